@@ -1,0 +1,74 @@
+"""hexcal calibration core: geometry, kinematics, constraint operators, calibration equations.
+
+The core is the controller's side of a calibration. It never imports MuJoCo
+or the testbed; it drives a machine only through the hardware protocol.
+
+Units: mm and rad. Poses x = (Ω_x, Ω_y, Ω_z [rad], P_x, P_y, P_z [mm]) of {P}
+in {W} with R = Rz(Ω_z)·Ry(Ω_y)·Rx(Ω_x) (SPEC §2).
+"""
+
+from .constraints import C1, C3, TWIST_COORDINATES, ConstraintOperator
+from .equations import (
+    CalibrationEquations,
+    KinematicsError,
+    ObservationMatrix,
+    observable_jacobian,
+    observation_matrix,
+    pose_parameter_jacobian,
+)
+from .geometry import (
+    KINEMATIC_PARAMETERS,
+    PARAMETER_NAMES,
+    PROBE_PARAMETERS,
+    Geometry,
+    MachineFileError,
+    available_machines,
+)
+from .kinematics import (
+    FKStatus,
+    ForwardKinematicsResult,
+    forward_kinematics,
+    home_pose,
+    indicator_positions,
+    inverse_kinematics,
+    leg_jacobian,
+    leg_lengths,
+    point_positions,
+    probe_position,
+    within_stroke,
+)
+from .rotation import angles_from_matrix, rotation_matrix
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "C1",
+    "C3",
+    "KINEMATIC_PARAMETERS",
+    "PARAMETER_NAMES",
+    "PROBE_PARAMETERS",
+    "TWIST_COORDINATES",
+    "CalibrationEquations",
+    "ConstraintOperator",
+    "FKStatus",
+    "ForwardKinematicsResult",
+    "Geometry",
+    "KinematicsError",
+    "MachineFileError",
+    "ObservationMatrix",
+    "angles_from_matrix",
+    "available_machines",
+    "forward_kinematics",
+    "home_pose",
+    "indicator_positions",
+    "inverse_kinematics",
+    "leg_jacobian",
+    "leg_lengths",
+    "observable_jacobian",
+    "observation_matrix",
+    "point_positions",
+    "pose_parameter_jacobian",
+    "probe_position",
+    "rotation_matrix",
+    "within_stroke",
+]

@@ -1,0 +1,322 @@
+"""Compiled kernels for the leg-loop equations (numba).
+
+The public front ends in :mod:`calib.kinematics` and :mod:`calib.equations`
+validate and normalise input, then call these. Every kernel works on flat
+batches: poses (n, 6) with rotations first (rad) and positions (mm),
+R = Rz·Ry·Rx. Nothing raises inside a kernel: failures are status codes or NaN.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba as nb
+import numpy as np
+
+CONVERGED = 0
+MAX_ITERATIONS = 1
+SINGULAR = 2
+DIVERGED = 3
+OUTSIDE_STROKE = 4
+OTHER_ASSEMBLY = 5
+
+# Parameter kinds of the loop-closure derivative (see calib.equations._parameter_layout)
+KIND_OFFSET, KIND_BASE, KIND_PLATFORM, KIND_ORIGIN, KIND_PROBE = 0, 1, 2, 3, 4
+
+# Angles enter the Jacobian multiplied by a lever arm of a few hundred mm; scaling
+# the angle columns by this length makes the pivot ratio a unit-free singularity test.
+_ANGLE_SCALE_MM = 300.0
+
+
+@nb.njit(cache=True, error_model="numpy", inline="always")
+def rotation_terms(wx, wy, wz):  # pragma: no cover - compiled
+    """R = Rz·Ry·Rx (row-major, 9 entries), then a_x (3) and the x, y of a_y = Rz·e_y.
+
+    ∂(R v)/∂Ω_k = a_k × (R v) with a_x = Rz·Ry·e_x, a_y = Rz·e_y, a_z = e_z.
+    """
+    cx, sx = math.cos(wx), math.sin(wx)
+    cy, sy = math.cos(wy), math.sin(wy)
+    cz, sz = math.cos(wz), math.sin(wz)
+    return (
+        cz * cy, cz * sy * sx - sz * cx, cz * sy * cx + sz * sx,
+        sz * cy, sz * sy * sx + cz * cx, sz * sy * cx - cz * sx,
+        -sy, cy * sx, cy * cx,
+        cz * cy, sz * cy, -sy,
+        -sz, cz,
+    )
+
+
+@nb.njit(cache=True, error_model="numpy")
+def legs_and_jacobian(x, platform, base_world, lengths, jacobian):  # pragma: no cover - compiled
+    """Leg lengths (6,) and ∂q/∂x (6, 6) at pose x; writes into the output arrays.
+
+    Row i of the Jacobian: [(R P_i × u_i) · a_k for k = x, y, z, u_i], u_i the leg's unit vector.
+    """
+    r00, r01, r02, r10, r11, r12, r20, r21, r22, axx, axy, axz, ayx, ayy = rotation_terms(
+        x[0], x[1], x[2]
+    )
+    for i in range(6):
+        px, py, pz = platform[i, 0], platform[i, 1], platform[i, 2]
+        wx = r00 * px + r01 * py + r02 * pz
+        wy = r10 * px + r11 * py + r12 * pz
+        wz = r20 * px + r21 * py + r22 * pz
+        lx = x[3] + wx - base_world[i, 0]
+        ly = x[4] + wy - base_world[i, 1]
+        lz = x[5] + wz - base_world[i, 2]
+        length = math.sqrt(lx * lx + ly * ly + lz * lz)
+        ux, uy, uz = lx / length, ly / length, lz / length
+        # u · (a × w) = a · (w × u)
+        cxp = wy * uz - wz * uy
+        cyp = wz * ux - wx * uz
+        czp = wx * uy - wy * ux
+        lengths[i] = length
+        jacobian[i, 0] = axx * cxp + axy * cyp + axz * czp
+        jacobian[i, 1] = ayx * cxp + ayy * cyp
+        jacobian[i, 2] = czp
+        jacobian[i, 3] = ux
+        jacobian[i, 4] = uy
+        jacobian[i, 5] = uz
+
+
+@nb.njit(cache=True, error_model="numpy")
+def solve6(matrix, rhs, out, work):  # pragma: no cover - compiled
+    """Solve matrix · out = rhs for a 6 × 6 leg Jacobian and m right-hand sides (6, m).
+
+    Gaussian elimination with partial pivoting, written out rather than calling
+    LAPACK so that a singular configuration is a flag (the returned pivot
+    ratio), not an exception inside a parallel loop, and nothing is allocated
+    per solve. Angle columns are scaled by _ANGLE_SCALE_MM so the pivot ratio
+    is unit-free. ``work`` is a (6, 6 + m) scratch array.
+    """
+    m = rhs.shape[1]
+    width = 6 + m
+    for i in range(6):
+        for j in range(3):
+            work[i, j] = matrix[i, j] * _ANGLE_SCALE_MM
+        for j in range(3, 6):
+            work[i, j] = matrix[i, j]
+        for j in range(m):
+            work[i, 6 + j] = rhs[i, j]
+    largest = 0.0
+    smallest = np.inf
+    for k in range(6):
+        pivot_row = k
+        best = abs(work[k, k])
+        for i in range(k + 1, 6):
+            value = abs(work[i, k])
+            if value > best:
+                best = value
+                pivot_row = i
+        if pivot_row != k:
+            for j in range(k, width):
+                swap = work[k, j]
+                work[k, j] = work[pivot_row, j]
+                work[pivot_row, j] = swap
+        largest = max(largest, best)
+        smallest = min(smallest, best)
+        if best == 0.0:
+            return 0.0
+        inverse_pivot = 1.0 / work[k, k]
+        for i in range(k + 1, 6):
+            factor = work[i, k] * inverse_pivot
+            if factor != 0.0:
+                for j in range(k + 1, width):
+                    work[i, j] -= factor * work[k, j]
+    for r in range(m):
+        for i in range(5, -1, -1):
+            value = work[i, 6 + r]
+            for j in range(i + 1, 6):
+                value -= work[i, j] * out[j, r]
+            out[i, r] = value / work[i, i]
+        for j in range(3):
+            out[j, r] *= _ANGLE_SCALE_MM
+    return smallest / largest
+
+
+@nb.njit(cache=True, error_model="numpy")
+def step_scale(step, max_step_rad, max_step_mm):  # pragma: no cover - compiled
+    """Factor ≤ 1 that keeps every angle step ≤ max_step_rad and shift ≤ max_step_mm."""
+    scale = 1.0
+    for k in range(3):
+        if abs(step[k, 0]) * scale > max_step_rad:
+            scale = max_step_rad / abs(step[k, 0])
+        if abs(step[k + 3, 0]) * scale > max_step_mm:
+            scale = max_step_mm / abs(step[k + 3, 0])
+    return scale
+
+
+@nb.njit(cache=True, error_model="numpy")
+def newton_one(
+    base_world, platform, target, guess, tolerance, max_iterations, max_step_rad, max_step_mm,
+    singular_ratio, leg_signs, x, lengths, jacobian, residual, step, work,
+):  # pragma: no cover - compiled
+    """Newton–Raphson on one configuration; x (6,) receives the pose.
+
+    ``leg_signs`` (6,) are the signs of the legs' vertical components on the
+    machine's assembly mode; a solution with other signs is OTHER_ASSEMBLY.
+    ``residual`` and ``step`` are (6, 1) scratch arrays.
+    Returns (status, iterations, largest leg residual in mm).
+    """
+    for k in range(6):
+        x[k] = guess[k]
+    count = 0
+    while True:
+        legs_and_jacobian(x, platform, base_world, lengths, jacobian)
+        largest = 0.0
+        for i in range(6):
+            residual[i, 0] = target[i] - lengths[i]
+            largest = max(largest, abs(residual[i, 0]))
+        if not math.isfinite(largest):
+            return DIVERGED, count, largest
+        if largest < tolerance:
+            for i in range(6):
+                # jacobian[i, 5] is the z component of the leg's unit vector
+                if jacobian[i, 5] * leg_signs[i] <= 0.0:
+                    return OTHER_ASSEMBLY, count, largest
+            return CONVERGED, count, largest
+        if count >= max_iterations:
+            return MAX_ITERATIONS, count, largest
+        if not solve6(jacobian, residual, step, work) > singular_ratio:
+            return SINGULAR, count, largest
+        scale = step_scale(step, max_step_rad, max_step_mm)
+        for k in range(6):
+            x[k] += scale * step[k, 0]
+        count += 1
+
+
+@nb.njit(cache=True, parallel=True, error_model="numpy")
+def forward_batch(
+    base_world, platform, offsets, dq, guesses, home, home_inverse, stroke, tolerance,
+    max_iterations, max_step_rad, max_step_mm, singular_ratio, leg_signs, n_chunks,
+    poses, iterations, residuals, status,
+):  # pragma: no cover - compiled
+    """Newton–Raphson forward kinematics for a batch of encoder readings dq (n, 6).
+
+    ``guesses`` (n, 6) are the starting poses, or an empty (0, 6) array to start
+    from the home pose plus the linearised step ``home_inverse · dq`` (Newton's
+    first step from home, the same Jacobian for every configuration), limited
+    like every other step. Readings outside ``stroke`` (lower, upper) are
+    flagged OUTSIDE_STROKE and not solved. Scratch arrays are allocated once
+    per chunk of configurations (``n_chunks`` chunks shared among the threads).
+    """
+    n = dq.shape[0]
+    for chunk in nb.prange(n_chunks):
+        x = np.empty(6)
+        start = np.empty(6)
+        target = np.empty(6)
+        lengths = np.empty(6)
+        jacobian = np.empty((6, 6))
+        residual = np.empty((6, 1))
+        step = np.empty((6, 1))
+        work = np.empty((6, 7))
+        for c in range(chunk * n // n_chunks, (chunk + 1) * n // n_chunks):
+            inside = True
+            for i in range(6):
+                target[i] = offsets[i] + dq[c, i]
+                if dq[c, i] < stroke[0] or dq[c, i] > stroke[1]:
+                    inside = False
+            if not inside:
+                for k in range(6):
+                    poses[c, k] = np.nan
+                iterations[c] = 0
+                residuals[c] = np.nan
+                status[c] = OUTSIDE_STROKE
+                continue
+            if guesses.shape[0] == 0:
+                for k in range(6):
+                    value = 0.0
+                    for i in range(6):
+                        value += home_inverse[k, i] * dq[c, i]
+                    step[k, 0] = value
+                scale = step_scale(step, max_step_rad, max_step_mm)
+                for k in range(6):
+                    start[k] = home[k] + scale * step[k, 0]
+            else:
+                for k in range(6):
+                    start[k] = guesses[c, k]
+            state, count, largest = newton_one(
+                base_world, platform, target, start, tolerance, max_iterations,
+                max_step_rad, max_step_mm, singular_ratio, leg_signs, x, lengths, jacobian,
+                residual, step, work,
+            )
+            for k in range(6):
+                poses[c, k] = x[k] if state == CONVERGED else np.nan
+            iterations[c] = count
+            residuals[c] = largest
+            status[c] = state
+
+
+@nb.njit(cache=True, parallel=True, error_model="numpy")
+def jacobians_batch(base_world, platform, poses, lengths, jacobians):  # pragma: no cover
+    """Leg lengths (n, 6) and ∂q/∂x (n, 6, 6) for a batch of poses."""
+    for c in nb.prange(poses.shape[0]):
+        legs_and_jacobian(poses[c], platform, base_world, lengths[c], jacobians[c])
+
+
+@nb.njit(cache=True, parallel=True, error_model="numpy")
+def pose_parameter_jacobian_batch(
+    base_world, platform, poses, legs, kinds, components, out
+):  # pragma: no cover - compiled
+    """∂x/∂ρ (n, 6, p) by implicit differentiation: −(∂Φ/∂x)⁻¹ ∂Φ/∂ρ.
+
+    Column j of ∂Φ/∂ρ is sparse: parameter j of kind ``kinds[j]`` acts on leg
+    ``legs[j]`` (all legs for the base origin) along axis ``components[j]``:
+    q_off,i: −e_i; B_i: −u_i,a e_i; P_i: (u_i · R e_a) e_i; ᵂB_1: −u_·,a;
+    probe ball: 0. A singular leg Jacobian gives NaN.
+    """
+    p = legs.shape[0]
+    for c in nb.prange(poses.shape[0]):
+        lengths = np.empty(6)
+        jacobian = np.empty((6, 6))
+        identity = np.eye(6)
+        inverse = np.empty((6, 6))
+        work = np.empty((6, 12))
+        legs_and_jacobian(poses[c], platform, base_world, lengths, jacobian)
+        if not solve6(jacobian, identity, inverse, work) > 0.0:
+            out[c, :, :] = np.nan
+            continue
+        r = rotation_terms(poses[c, 0], poses[c, 1], poses[c, 2])
+        for j in range(p):
+            kind, leg, axis = kinds[j], legs[j], components[j]
+            for row in range(6):
+                value = 0.0
+                if kind == KIND_OFFSET:
+                    value = inverse[row, leg]
+                elif kind == KIND_BASE:
+                    value = inverse[row, leg] * jacobian[leg, 3 + axis]
+                elif kind == KIND_PLATFORM:
+                    along = (
+                        jacobian[leg, 3] * r[axis]
+                        + jacobian[leg, 4] * r[3 + axis]
+                        + jacobian[leg, 5] * r[6 + axis]
+                    )
+                    value = -inverse[row, leg] * along
+                elif kind == KIND_ORIGIN:
+                    for i in range(6):
+                        value += inverse[row, i] * jacobian[i, 3 + axis]
+                out[c, row, j] = value
+
+
+@nb.njit(cache=True, parallel=True, error_model="numpy")
+def point_jacobian_batch(poses, pose_jacobian, point, out):  # pragma: no cover - compiled
+    """∂(ᵂ point)/∂ρ (n, 3, p) of a point fixed in {P}, from ∂x/∂ρ (n, 6, p).
+
+    d(p + R v) = dp + Σ_k (a_k × R v) dΩ_k.
+    """
+    p = pose_jacobian.shape[2]
+    for c in nb.prange(poses.shape[0]):
+        r00, r01, r02, r10, r11, r12, r20, r21, r22, axx, axy, axz, ayx, ayy = rotation_terms(
+            poses[c, 0], poses[c, 1], poses[c, 2]
+        )
+        vx = r00 * point[0] + r01 * point[1] + r02 * point[2]
+        vy = r10 * point[0] + r11 * point[1] + r12 * point[2]
+        vz = r20 * point[0] + r21 * point[1] + r22 * point[2]
+        # a_k × v for a_x = (axx, axy, axz), a_y = (ayx, ayy, 0), a_z = (0, 0, 1)
+        tx = (axy * vz - axz * vy, ayy * vz, -vy)
+        ty = (axz * vx - axx * vz, -ayx * vz, vx)
+        tz = (axx * vy - axy * vx, ayx * vy - ayy * vx, 0.0)
+        for j in range(p):
+            d0, d1, d2 = pose_jacobian[c, 0, j], pose_jacobian[c, 1, j], pose_jacobian[c, 2, j]
+            out[c, 0, j] = pose_jacobian[c, 3, j] + tx[0] * d0 + tx[1] * d1 + tx[2] * d2
+            out[c, 1, j] = pose_jacobian[c, 4, j] + ty[0] * d0 + ty[1] * d1 + ty[2] * d2
+            out[c, 2, j] = pose_jacobian[c, 5, j] + tz[0] * d0 + tz[1] * d1 + tz[2] * d2

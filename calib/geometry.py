@@ -1,0 +1,626 @@
+"""Machine geometry: joint centres, leg offsets, frames, and the parameter vector ρ.
+
+A :class:`Geometry` is one machine in the frames of SPEC §2: base joints B_i
+in {B} (origin at B_1, orientation of {W}), platform joints P_i in the
+canonical {P} (origin P_1, X_P toward P_2, P_6 in the X_P–Y_P plane), the base
+origin ᵂB_1 in the table frame {W}, leg lengths at encoder zero q_off,i, the
+single indicator's contact ball ᴾP_E and, optionally, the three indicator balls
+of the C3 set-up. Every length is in mm.
+
+The parameter vector ρ has 36 entries (39 with the probe ball) with stable names::
+
+    q_off1..q_off6, B2x, B2y, B2z, ..., B6z, P2x, P3x, P3y, P3z, ..., P5z,
+    P6x, P6y, W_B1x, W_B1y, W_B1z, PEx, PEy, PEz
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import json
+import logging
+import math
+import os
+import tempfile
+import tomllib
+from collections.abc import Mapping, Sequence
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+
+logger = logging.getLogger(__name__)
+
+N_LEGS = 6
+
+# (name, field, flat index into the field's array)
+_SLOTS: list[tuple[str, str, int]] = []
+_SLOTS += [(f"q_off{i + 1}", "leg_offsets", i) for i in range(N_LEGS)]
+_SLOTS += [(f"B{i + 1}{a}", "base_joints", 3 * i + k) for i in range(1, 6) for k, a in enumerate("xyz")]
+_SLOTS += [("P2x", "platform_joints", 3)]
+_SLOTS += [(f"P{i + 1}{a}", "platform_joints", 3 * i + k) for i in range(2, 5) for k, a in enumerate("xyz")]
+_SLOTS += [("P6x", "platform_joints", 15), ("P6y", "platform_joints", 16)]
+_SLOTS += [(f"W_B1{a}", "base_origin", k) for k, a in enumerate("xyz")]
+_SLOTS += [(f"PE{a}", "probe_ball", k) for k, a in enumerate("xyz")]
+
+#: Names of the 39 parameters, in the order of ρ (the first 36 are the kinematic ones).
+PARAMETER_NAMES: tuple[str, ...] = tuple(name for name, _, _ in _SLOTS)
+#: The 36 kinematic parameters (SPEC §2), without the probe ball.
+KINEMATIC_PARAMETERS: tuple[str, ...] = PARAMETER_NAMES[:36]
+#: The probe ball's position in {P}: parameters only under the single-indicator set-up (C1).
+PROBE_PARAMETERS: tuple[str, ...] = PARAMETER_NAMES[36:]
+_SLOT_OF = {name: (field, index) for name, field, index in _SLOTS}
+
+#: Default radius of the three-indicator circle about the platform centre, mm (SPEC §7).
+DEFAULT_INDICATOR_RADIUS = 150.0
+#: Joints closer than this are taken as coincident, mm.
+COINCIDENT_JOINT_DISTANCE = 1e-3
+#: Coordinates smaller than this count as the zeros of the canonical frames, mm.
+CANONICAL_TOLERANCE = 1e-9
+
+_TOP_LEVEL = {"name", "description", "base", "platform", "legs", "world", "probe", "indicators"}
+
+
+class MachineFileError(ValueError):
+    """A machine file that cannot be read, with the field and what was expected."""
+
+
+def parameter_index(names: Sequence[str]) -> np.ndarray:
+    """Indices of parameter ``names`` in :data:`PARAMETER_NAMES`.
+
+    Raises
+    ------
+    ValueError
+        If a name is unknown.
+    """
+    lookup = {name: k for k, name in enumerate(PARAMETER_NAMES)}
+    unknown = [name for name in names if name not in lookup]
+    if unknown:
+        raise ValueError(
+            f"unknown parameter name(s) {unknown}; expected names from {PARAMETER_NAMES[0]}, "
+            f"{PARAMETER_NAMES[1]}, …, {PARAMETER_NAMES[-1]}"
+        )
+    return np.array([lookup[name] for name in names], dtype=int)
+
+
+def _readonly(array: np.ndarray) -> np.ndarray:
+    array = np.array(array, dtype=float)
+    array.setflags(write=False)
+    return array
+
+
+def _canonical_platform_frame(platform: np.ndarray) -> np.ndarray:
+    """Rotation whose columns are X_P, Y_P, Z_P of the canonical {P}, in the input frame.
+
+    X_P points from P_1 to P_2 and P_6 lies in the X_P–Y_P plane. Of the two
+    such frames, the one whose Z_P agrees with the input's z axis is taken, so
+    that a platform written "up" stays up.
+    """
+    x_axis = platform[1] - platform[0]
+    x_axis /= np.linalg.norm(x_axis)
+    normal = np.cross(x_axis, platform[5] - platform[0])
+    length = np.linalg.norm(normal)
+    if length < COINCIDENT_JOINT_DISTANCE:
+        raise MachineFileError(
+            "platform.joints: P1, P2 and P6 are collinear, so the platform frame {P} is undefined"
+        )
+    z_axis = normal / length
+    if z_axis[2] < 0.0:
+        z_axis = -z_axis
+    y_axis = np.cross(z_axis, x_axis)
+    return np.column_stack([x_axis, y_axis, z_axis])
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Geometry:
+    """One hexapod machine in the frames of SPEC §2 (immutable, mm).
+
+    Parameters
+    ----------
+    name : str
+        Machine name.
+    base_joints : (6, 3) array_like, mm, in {B}
+        Ball-joint centres B_i; B_1 must be the origin.
+    platform_joints : (6, 3) array_like, mm, in {P}
+        Universal-joint centres P_i in the canonical {P}: P_1 = 0,
+        P_2y = P_2z = 0, P_6z = 0. Use :meth:`from_joints` for joints in any frame.
+    leg_offsets : (6,) array_like, mm
+        q_off,i, the leg length at encoder zero.
+    stroke : (2,) array_like, mm
+        Encoder range [lower, upper] of every leg.
+    base_origin : (3,) array_like, mm, in {W}
+        ᵂB_1, the base origin seen from the table frame.
+    probe_ball : (3,) array_like, mm, in {P}
+        ᴾP_E, the single indicator's contact ball (C1).
+    indicator_balls : (3, 3) array_like or None, mm, in {P}
+        The three-indicator set-up's balls (C3, not calibration parameters).
+        ``None``: the default of SPEC §7, fixed at construction: on a 150 mm
+        radius circle about the platform centre, 120° apart (the first on the
+        +X_P side), at the probe ball's height.
+    notes : tuple of str
+        What the loader changed to reach the canonical frames.
+
+    Examples
+    --------
+    >>> g = Geometry.load("pmc-design")
+    >>> g.parameters().shape
+    (39,)
+    >>> Geometry.from_parameters(g.parameters(), g) == g
+    True
+    """
+
+    name: str
+    base_joints: np.ndarray
+    platform_joints: np.ndarray
+    leg_offsets: np.ndarray
+    stroke: np.ndarray
+    base_origin: np.ndarray
+    probe_ball: np.ndarray
+    indicator_balls: np.ndarray | None = None
+    notes: tuple[str, ...] = ()
+
+    def __post_init__(self) -> None:
+        if self.indicator_balls is None:
+            object.__setattr__(self, "indicator_balls", _default_indicator_balls(self))
+        shapes = {
+            "base_joints": (N_LEGS, 3),
+            "platform_joints": (N_LEGS, 3),
+            "leg_offsets": (N_LEGS,),
+            "stroke": (2,),
+            "base_origin": (3,),
+            "probe_ball": (3,),
+            "indicator_balls": (3, 3),
+        }
+        for field, shape in shapes.items():
+            value = getattr(self, field)
+            array = np.asarray(value, dtype=float)
+            if array.shape != shape:
+                raise ValueError(f"Geometry.{field}: expected shape {shape}, got {array.shape}")
+            if not np.all(np.isfinite(array)):
+                raise ValueError(f"Geometry.{field}: expected finite numbers, got {array.tolist()}")
+            object.__setattr__(self, field, _readonly(array))
+        object.__setattr__(self, "notes", tuple(self.notes))
+        _check_layout(self)
+
+    # ------------------------------------------------------------------ construction
+    @classmethod
+    def from_joints(
+        cls,
+        name: str,
+        base_joints: np.ndarray,
+        platform_joints: np.ndarray,
+        leg_offsets: np.ndarray,
+        stroke: np.ndarray,
+        base_origin: np.ndarray,
+        probe_ball: np.ndarray,
+        indicator_balls: np.ndarray | None = None,
+    ) -> Geometry:
+        """Build a geometry from joints in any platform frame and any base origin.
+
+        Platform joints are re-expressed in the canonical {P} (the probe and
+        indicator balls with them); base joints are shifted so that B_1 is the
+        origin, ``base_origin`` absorbing the shift ({B}'s orientation is
+        {W}'s and is kept). What changed is listed in :attr:`notes`.
+        """
+        base = np.array(base_joints, dtype=float)
+        platform = np.array(platform_joints, dtype=float)
+        origin = np.array(base_origin, dtype=float)
+        probe = np.array(probe_ball, dtype=float)
+        balls = None if indicator_balls is None else np.array(indicator_balls, dtype=float)
+        notes: list[str] = []
+
+        if np.any(np.abs(base[0]) > CANONICAL_TOLERANCE):
+            shift = base[0].copy()
+            base = base - shift
+            origin = origin + shift
+            notes.append(
+                f"base joints shifted by {_fmt(-shift)} mm so that B1 is the origin of {{B}}; "
+                f"base_origin became {_fmt(origin)} mm"
+            )
+        base[0] = 0.0
+
+        off_canonical = max(
+            np.abs(platform[0]).max(), abs(platform[1, 1]), abs(platform[1, 2]), abs(platform[5, 2])
+        )
+        if off_canonical > CANONICAL_TOLERANCE or platform[1, 0] <= 0.0:
+            frame = _canonical_platform_frame(platform)
+            offset = platform[0].copy()
+            platform = (platform - offset) @ frame
+            probe = (probe - offset) @ frame
+            if balls is not None:
+                balls = (balls - offset) @ frame
+            angle = math.degrees(math.acos(np.clip((np.trace(frame) - 1.0) / 2.0, -1.0, 1.0)))
+            notes.append(
+                "platform joints re-expressed in the canonical {P} (P1 at the origin, X_P toward "
+                f"P2, P6 in the X_P-Y_P plane): shifted by {_fmt(-offset)} mm and turned by "
+                f"{angle:.6g} deg; the probe and indicator balls moved with them"
+            )
+        platform[0] = 0.0
+        platform[1, 1:] = 0.0
+        platform[5, 2] = 0.0
+        return cls(
+            name=name,
+            base_joints=base,
+            platform_joints=platform,
+            leg_offsets=leg_offsets,
+            stroke=stroke,
+            base_origin=origin,
+            probe_ball=probe,
+            indicator_balls=balls,
+            notes=tuple(notes),
+        )
+
+    @classmethod
+    def from_parameters(
+        cls, values: np.ndarray, template: Geometry, names: Sequence[str] | None = None
+    ) -> Geometry:
+        """A geometry with parameters ``names`` set to ``values``, the rest from ``template``.
+
+        Parameters
+        ----------
+        values : (p,) array_like, mm
+            Parameter values in the order of ``names``.
+        template : Geometry
+            Supplies every parameter not named, the stroke and the indicator balls.
+        names : sequence of str, optional
+            Parameter names; default: the first ``p`` of :data:`PARAMETER_NAMES`.
+        """
+        values = np.asarray(values, dtype=float).reshape(-1)
+        names = PARAMETER_NAMES[: values.size] if names is None else tuple(names)
+        if len(names) != values.size:
+            raise ValueError(
+                f"values: expected {len(names)} values for {len(names)} names, got {values.size}"
+            )
+        fields = {
+            field: np.array(getattr(template, field), dtype=float)
+            for field in ("leg_offsets", "base_joints", "platform_joints", "base_origin", "probe_ball")
+        }
+        for name, value in zip(names, values, strict=True):
+            if name not in _SLOT_OF:
+                parameter_index([name])  # raises with the list of valid names
+            field, index = _SLOT_OF[name]
+            fields[field].reshape(-1)[index] = value
+        return dataclasses.replace(template, notes=(), **fields)
+
+    # ------------------------------------------------------------------ parameters
+    def parameters(self, names: Sequence[str] | None = None) -> np.ndarray:
+        """The parameter vector ρ, mm.
+
+        Parameters
+        ----------
+        names : sequence of str, optional
+            Which parameters; default all 39 (:data:`PARAMETER_NAMES`).
+
+        Returns
+        -------
+        rho : (p,) ndarray, mm
+        """
+        names = PARAMETER_NAMES if names is None else tuple(names)
+        parameter_index(names)
+        return np.array([getattr(self, _SLOT_OF[n][0]).reshape(-1)[_SLOT_OF[n][1]] for n in names])
+
+    def perturbed(
+        self,
+        rng: np.random.Generator | int | None = None,
+        offset_error: float = 5.0,
+        other_error: float = 3.0,
+        names: Sequence[str] = PARAMETER_NAMES,
+        name: str | None = None,
+    ) -> Geometry:
+        """A machine drawn uniformly around this one (the paper's errors by default).
+
+        Parameters
+        ----------
+        rng : numpy.random.Generator, int or None
+            Random source or seed.
+        offset_error : float, mm
+            Half-width of the uniform error on every q_off,i.
+        other_error : float, mm
+            Half-width of the uniform error on every other parameter in ``names``.
+        names : sequence of str
+            Parameters to perturb (default all 39).
+        name : str, optional
+            Name of the new machine (default: ``"<name>-perturbed"``).
+        """
+        rng = np.random.default_rng(rng)
+        names = tuple(names)
+        half_width = np.array([offset_error if n.startswith("q_off") else other_error for n in names])
+        values = self.parameters(names) + rng.uniform(-1.0, 1.0, len(names)) * half_width
+        perturbed = Geometry.from_parameters(values, self, names)
+        return dataclasses.replace(perturbed, name=name or f"{self.name}-perturbed")
+
+    # ------------------------------------------------------------------ derived
+    @property
+    def base_joints_world(self) -> np.ndarray:
+        """B_i in {W}, (6, 3) mm."""
+        return self.base_origin + self.base_joints
+
+    @property
+    def platform_centre(self) -> np.ndarray:
+        """Centroid of the platform joints in {P}, (3,) mm."""
+        return self.platform_joints.mean(axis=0)
+
+    @functools.cached_property
+    def home_pose(self) -> np.ndarray:
+        """Pose of {P} in {W} with every encoder at zero, (6,) rad and mm."""
+        from .kinematics import home_pose
+
+        pose = home_pose(self)
+        pose.setflags(write=False)
+        return pose
+
+    @functools.cached_property
+    def home_inverse_jacobian(self) -> np.ndarray:
+        """(∂q/∂x)⁻¹ at the home pose, (6, 6): rad/mm and unitless."""
+        from .kinematics import leg_jacobian
+
+        inverse = np.linalg.inv(leg_jacobian(self, self.home_pose))
+        inverse.setflags(write=False)
+        return inverse
+
+    # ------------------------------------------------------------------ comparison
+    def __eq__(self, other: object) -> bool:
+        if not isinstance(other, Geometry):
+            return NotImplemented
+        if self.name != other.name:
+            return False
+        fields = ["base_joints", "platform_joints", "leg_offsets", "stroke", "base_origin"]
+        fields += ["probe_ball", "indicator_balls"]
+        return all(np.array_equal(getattr(self, f), getattr(other, f)) for f in fields)
+
+    __hash__ = None  # type: ignore[assignment]
+
+    # ------------------------------------------------------------------ files
+    @classmethod
+    def load(cls, name_or_path: str | os.PathLike[str]) -> Geometry:
+        """Load a machine by embedded name (``pmc-design``) or from a TOML file.
+
+        Raises
+        ------
+        MachineFileError
+            If the file is missing, not TOML, or a field is missing or malformed;
+            the message names the field and what was expected.
+        """
+        path = Path(name_or_path)
+        if path.suffix == "" and not path.exists() and str(name_or_path) in available_machines():
+            text = resources.files("calib.machines").joinpath(f"{name_or_path}.toml").read_text()
+            source = f"embedded machine '{name_or_path}'"
+        else:
+            if not path.is_file():
+                raise MachineFileError(
+                    f"{name_or_path}: no such machine file and no embedded machine of that name "
+                    f"(embedded: {', '.join(available_machines())})"
+                )
+            try:
+                text = path.read_text(encoding="utf-8")
+            except (OSError, UnicodeDecodeError) as error:
+                raise MachineFileError(f"{path}: cannot read the machine file ({error})") from None
+            source = str(path)
+        geometry = cls.from_toml(text, source=source, default_name=path.stem)
+        for note in geometry.notes:
+            logger.info("%s: %s", source, note)
+        return geometry
+
+    @classmethod
+    def from_toml(cls, text: str, source: str = "<string>", default_name: str = "machine") -> Geometry:
+        """Parse a machine file's text (see :meth:`load`)."""
+        try:
+            data = tomllib.loads(text)
+        except tomllib.TOMLDecodeError as error:
+            raise MachineFileError(f"{source}: not a valid TOML file ({error})") from None
+        try:
+            return _geometry_from_mapping(data, default_name)
+        except MachineFileError as error:
+            raise MachineFileError(f"{source}: {error}") from None
+
+    def to_toml(self) -> str:
+        """The machine file's text; floats are written in full, so loading is exact."""
+        matrix = _toml_matrix
+        return (
+            "# hexcal machine file: mm; frames as in SPEC §2.\n"
+            f"name = {json.dumps(self.name, ensure_ascii=False)}\n\n"
+            "[base]      # joint centres B_i in {B} (B1 at the origin, orientation of {W})\n"
+            f"joints = {matrix(self.base_joints)}\n\n"
+            "[platform]  # joint centres P_i in the canonical {P}\n"
+            f"joints = {matrix(self.platform_joints)}\n\n"
+            "[legs]\n"
+            f"offset = {_toml_vector(self.leg_offsets)}   # q_off,i: length at encoder zero\n"
+            f"stroke = {_toml_vector(self.stroke)}   # encoder range [lower, upper]\n\n"
+            "[world]\n"
+            f"base_origin = {_toml_vector(self.base_origin)}   # B1 in {{W}}, the table frame\n\n"
+            "[probe]\n"
+            f"ball = {_toml_vector(self.probe_ball)}   # single-indicator contact ball in {{P}}\n\n"
+            "[indicators]  # three-indicator set-up (C3), balls in {P}\n"
+            f"balls = {matrix(self.indicator_balls)}\n"
+        )
+
+    def save(self, path: str | os.PathLike[str]) -> Path:
+        """Write the machine file atomically (no partial file on failure)."""
+        path = Path(path)
+        write_text_atomic(path, self.to_toml())
+        return path
+
+
+def _default_indicator_balls(geometry: Geometry) -> np.ndarray:
+    """SPEC §7: 150 mm radius circle about the platform centre, 120° apart, at the probe's height."""
+    platform = np.asarray(geometry.platform_joints, dtype=float)
+    probe = np.asarray(geometry.probe_ball, dtype=float)
+    if platform.shape != (N_LEGS, 3) or probe.shape != (3,):
+        return np.full((3, 3), np.nan)  # the shape checks report the real problem
+    angles = np.deg2rad([0.0, 120.0, 240.0])
+    centre = platform.mean(axis=0)
+    return np.column_stack(
+        [
+            centre[0] + DEFAULT_INDICATOR_RADIUS * np.cos(angles),
+            centre[1] + DEFAULT_INDICATOR_RADIUS * np.sin(angles),
+            np.full(3, probe[2]),
+        ]
+    )
+
+
+def _toml_vector(values: np.ndarray) -> str:
+    # repr() of a float is the shortest text that reads back to the same float
+    return "[" + ", ".join(repr(float(v)) for v in values) + "]"
+
+
+def _toml_matrix(rows: np.ndarray) -> str:
+    return "[\n" + "".join(f"    {_toml_vector(row)},\n" for row in rows) + "]"
+
+
+def write_text_atomic(path: Path, text: str) -> None:
+    """Write ``text`` to ``path`` through a temporary file and a rename."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    handle, temporary = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(handle, "w", encoding="utf-8") as stream:
+            stream.write(text)
+            stream.flush()
+            os.fsync(stream.fileno())
+        os.replace(temporary, path)
+    except BaseException:
+        Path(temporary).unlink(missing_ok=True)
+        raise
+
+
+def available_machines() -> list[str]:
+    """Names of the machines embedded in the package."""
+    folder = resources.files("calib.machines")
+    return sorted(p.name[: -len(".toml")] for p in folder.iterdir() if p.name.endswith(".toml"))
+
+
+# ---------------------------------------------------------------------- file parsing
+def _fmt(vector: np.ndarray) -> str:
+    return "[" + ", ".join(f"{v:.6g}" for v in vector) + "]"
+
+
+def _number(value: object, field: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise MachineFileError(f"{field}: expected a number, got {value!r}")
+    number = float(value)
+    if not math.isfinite(number):
+        raise MachineFileError(f"{field}: expected a finite number, got {value!r}")
+    return number
+
+
+def _vector(value: object, field: str, length: int) -> np.ndarray:
+    if not isinstance(value, list) or len(value) != length:
+        got = f"{len(value)} entries" if isinstance(value, list) else repr(value)
+        raise MachineFileError(f"{field}: expected a list of {length} numbers, got {got}")
+    return np.array([_number(v, f"{field}[{k}]") for k, v in enumerate(value)])
+
+
+def _matrix(value: object, field: str, rows: int) -> np.ndarray:
+    if not isinstance(value, list) or len(value) != rows:
+        got = f"{len(value)} rows" if isinstance(value, list) else repr(value)
+        raise MachineFileError(f"{field}: expected {rows} rows of 3 numbers ({rows} × 3), got {got}")
+    return np.array([_vector(row, f"{field}[{k}]", 3) for k, row in enumerate(value)])
+
+
+def _table(data: Mapping[str, object], key: str, required: bool = True) -> Mapping[str, object] | None:
+    if key not in data:
+        if required:
+            raise MachineFileError(f"[{key}]: table is missing")
+        return None
+    value = data[key]
+    if not isinstance(value, dict):
+        raise MachineFileError(f"[{key}]: expected a table, got {value!r}")
+    return value
+
+
+def _entry(table: Mapping[str, object], table_name: str, key: str, allowed: set[str]) -> object:
+    unknown = sorted(set(table) - allowed)
+    if unknown:
+        raise MachineFileError(f"[{table_name}]: unknown key(s) {unknown}; expected {sorted(allowed)}")
+    if key not in table:
+        raise MachineFileError(f"{table_name}.{key}: missing")
+    return table[key]
+
+
+def _geometry_from_mapping(data: Mapping[str, object], default_name: str) -> Geometry:
+    unknown = sorted(set(data) - _TOP_LEVEL)
+    if unknown:
+        raise MachineFileError(f"unknown table(s) or key(s) {unknown}; expected {sorted(_TOP_LEVEL)}")
+    name = data.get("name", default_name)
+    if not isinstance(name, str) or not name:
+        raise MachineFileError(f"name: expected a non-empty string, got {name!r}")
+    base = _table(data, "base")
+    platform = _table(data, "platform")
+    legs = _table(data, "legs")
+    world = _table(data, "world")
+    probe = _table(data, "probe")
+    indicators = _table(data, "indicators", required=False)
+
+    base_joints = _matrix(_entry(base, "base", "joints", {"joints"}), "base.joints", N_LEGS)
+    platform_joints = _matrix(
+        _entry(platform, "platform", "joints", {"joints"}), "platform.joints", N_LEGS
+    )
+    offsets = _vector(_entry(legs, "legs", "offset", {"offset", "stroke"}), "legs.offset", N_LEGS)
+    stroke = _vector(_entry(legs, "legs", "stroke", {"offset", "stroke"}), "legs.stroke", 2)
+    origin = _vector(_entry(world, "world", "base_origin", {"base_origin"}), "world.base_origin", 3)
+    ball = _vector(_entry(probe, "probe", "ball", {"ball"}), "probe.ball", 3)
+    balls = None
+    if indicators is not None:
+        balls = _matrix(_entry(indicators, "indicators", "balls", {"balls"}), "indicators.balls", 3)
+    _check_raw_layout(base_joints, platform_joints, offsets, stroke, balls)
+    return Geometry.from_joints(name, base_joints, platform_joints, offsets, stroke, origin, ball, balls)
+
+
+def _check_coincident(points: np.ndarray, field: str, label: str) -> None:
+    distance = np.linalg.norm(points[:, None, :] - points[None, :, :], axis=-1)
+    i, j = np.triu_indices(len(points), k=1)
+    close = distance[i, j] < COINCIDENT_JOINT_DISTANCE
+    if np.any(close):
+        a, b = i[close][0], j[close][0]
+        raise MachineFileError(
+            f"{field}: {label}{a + 1} and {label}{b + 1} coincide (distance "
+            f"{distance[a, b]:.3g} mm, expected at least {COINCIDENT_JOINT_DISTANCE} mm)"
+        )
+
+
+def _check_raw_layout(
+    base: np.ndarray,
+    platform: np.ndarray,
+    offsets: np.ndarray,
+    stroke: np.ndarray,
+    balls: np.ndarray | None,
+) -> None:
+    _check_coincident(base, "base.joints", "B")
+    _check_coincident(platform, "platform.joints", "P")
+    spread = np.linalg.norm(np.cross(platform[1] - platform[0], platform[5] - platform[0]))
+    if spread < COINCIDENT_JOINT_DISTANCE * np.linalg.norm(platform[1] - platform[0]):
+        raise MachineFileError(
+            "platform.joints: P1, P2 and P6 are collinear, so the platform frame {P} is undefined"
+        )
+    if balls is not None:
+        _check_coincident(balls, "indicators.balls", "ball ")
+    if np.any(offsets <= 0.0):
+        k = int(np.argmax(offsets <= 0.0))
+        raise MachineFileError(f"legs.offset[{k}]: expected a positive leg length in mm, got {offsets[k]}")
+    if not stroke[0] < stroke[1]:
+        raise MachineFileError(
+            f"legs.stroke: expected [lower, upper] with lower < upper, got {stroke.tolist()}"
+        )
+    if np.any(offsets + stroke[0] <= 0.0):
+        raise MachineFileError(
+            f"legs.stroke: the lower end {stroke[0]} mm makes a leg length ≤ 0 "
+            f"(offsets {offsets.tolist()})"
+        )
+
+
+def _check_layout(geometry: Geometry) -> None:
+    """Canonical frames and sane joints; raises ValueError naming the field."""
+    if np.any(geometry.base_joints[0] != 0.0):
+        raise ValueError("Geometry.base_joints: B1 must be the origin of {B}; use Geometry.from_joints")
+    p = geometry.platform_joints
+    if np.any(p[0] != 0.0) or p[1, 1] != 0.0 or p[1, 2] != 0.0 or p[5, 2] != 0.0 or p[1, 0] <= 0.0:
+        raise ValueError(
+            "Geometry.platform_joints: expected the canonical {P} (P1 = 0, P2x > 0, P2y = P2z = 0, "
+            "P6z = 0); "
+            "use Geometry.from_joints"
+        )
+    try:
+        _check_raw_layout(
+            geometry.base_joints, p, geometry.leg_offsets, geometry.stroke, geometry.indicator_balls
+        )
+    except MachineFileError as error:
+        raise ValueError(f"Geometry: {error}") from None

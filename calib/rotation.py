@@ -1,0 +1,93 @@
+"""Orientation of {P} in {W}: fixed-axis X-Y-Z angles, R = Rz(Ω_z)·Ry(Ω_y)·Rx(Ω_x).
+
+SPEC §2. Ω_x and Ω_y describe the tilt, Ω_z the turn about the table normal.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ._checks import check_array
+
+
+def rotation_matrix(angles: np.ndarray) -> np.ndarray:
+    """Rotation matrices for fixed-axis X-Y-Z angles.
+
+    Parameters
+    ----------
+    angles : (..., 3) array_like, rad
+        (Ω_x, Ω_y, Ω_z).
+
+    Returns
+    -------
+    R : (..., 3, 3) ndarray
+        R = Rz(Ω_z)·Ry(Ω_y)·Rx(Ω_x); maps {P} coordinates to {W} directions.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> R = rotation_matrix([0.0, 0.0, np.pi / 2])
+    >>> np.round(R @ [1.0, 0.0, 0.0], 12)
+    array([0., 1., 0.])
+    """
+    angles = check_array(angles, "angles", (3,))
+    cx, cy, cz = (np.cos(angles[..., k]) for k in range(3))
+    sx, sy, sz = (np.sin(angles[..., k]) for k in range(3))
+    R = np.empty((*angles.shape[:-1], 3, 3))
+    R[..., 0, 0] = cz * cy
+    R[..., 0, 1] = cz * sy * sx - sz * cx
+    R[..., 0, 2] = cz * sy * cx + sz * sx
+    R[..., 1, 0] = sz * cy
+    R[..., 1, 1] = sz * sy * sx + cz * cx
+    R[..., 1, 2] = sz * sy * cx - cz * sx
+    R[..., 2, 0] = -sy
+    R[..., 2, 1] = cy * sx
+    R[..., 2, 2] = cy * cx
+    return R
+
+
+def angular_axes(angles: np.ndarray) -> np.ndarray:
+    """World axes about which each angle turns the platform.
+
+    For R = Rz·Ry·Rx, ∂(R v)/∂Ω_k = a_k × (R v) with a_x = Rz·Ry·e_x,
+    a_y = Rz·e_y and a_z = e_z.
+
+    Parameters
+    ----------
+    angles : (..., 3) array_like, rad
+
+    Returns
+    -------
+    axes : (..., 3, 3) ndarray
+        ``axes[..., k, :]`` is a_k in {W}.
+    """
+    angles = check_array(angles, "angles", (3,))
+    cy, cz = np.cos(angles[..., 1]), np.cos(angles[..., 2])
+    sy, sz = np.sin(angles[..., 1]), np.sin(angles[..., 2])
+    axes = np.zeros((*angles.shape[:-1], 3, 3))
+    axes[..., 0, 0] = cz * cy
+    axes[..., 0, 1] = sz * cy
+    axes[..., 0, 2] = -sy
+    axes[..., 1, 0] = -sz
+    axes[..., 1, 1] = cz
+    axes[..., 2, 2] = 1.0
+    return axes
+
+
+def angles_from_matrix(R: np.ndarray) -> np.ndarray:
+    """Fixed-axis X-Y-Z angles of rotation matrices (inverse of :func:`rotation_matrix`).
+
+    Parameters
+    ----------
+    R : (..., 3, 3) array_like
+
+    Returns
+    -------
+    angles : (..., 3) ndarray, rad
+        Ω_y in [-π/2, π/2].
+    """
+    R = check_array(R, "R", (3, 3))
+    wy = np.arcsin(np.clip(-R[..., 2, 0], -1.0, 1.0))
+    wx = np.arctan2(R[..., 2, 1], R[..., 2, 2])
+    wz = np.arctan2(R[..., 1, 0], R[..., 0, 0])
+    return np.stack([wx, wy, wz], axis=-1)
