@@ -30,10 +30,10 @@ def check_array(
         array = np.asarray(value, dtype=float)
     except (TypeError, ValueError) as error:
         raise ValueError(f"{name}: expected numbers, got {type(value).__name__} ({error})") from None
-    expected = "(..., " + ", ".join(str(n) for n in trailing) + ")"
     if array.ndim < len(trailing) or array.shape[array.ndim - len(trailing) :] != trailing:
+        expected = "(..., " + ", ".join(str(n) for n in trailing) + ")"
         raise ValueError(f"{name}: expected shape {expected}, got {array.shape}")
-    if finite and not np.all(np.isfinite(array)):
+    if finite and not np.isfinite(array).all():
         bad = np.argwhere(~np.isfinite(array))[0]
         raise ValueError(f"{name}: expected finite numbers, got {array[tuple(bad)]} at index {tuple(bad)}")
     return array

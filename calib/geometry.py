@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-import json
 import logging
 import math
 import os
@@ -28,6 +27,8 @@ from importlib import resources
 from pathlib import Path
 
 import numpy as np
+
+from . import _toml
 
 logger = logging.getLogger(__name__)
 
@@ -329,6 +330,41 @@ class Geometry:
         perturbed = Geometry.from_parameters(values, self, names)
         return dataclasses.replace(perturbed, name=name or f"{self.name}-perturbed")
 
+    def turned_about_table_normal(self, angle: float) -> Geometry:
+        """The same machine seen from a table frame {W} turned by ``angle`` (rad) about Z_W.
+
+        {B} keeps {W}'s orientation, so base joints and the base origin are
+        re-expressed by Rz(−angle); platform joints and balls, in {P}, do not
+        change. A pose x of the old frames becomes (Rz(−angle)·R, Rz(−angle)·p).
+        """
+        c, s = math.cos(angle), math.sin(angle)
+        turn = np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])  # Rz(−angle)
+        base = self.base_joints @ turn.T
+        base[0] = 0.0
+        return dataclasses.replace(
+            self, base_joints=base, base_origin=turn @ self.base_origin, notes=()
+        )
+
+    def with_base_x_toward_b2(self) -> tuple[Geometry, float]:
+        """The paper's re-definition of {B} (eq. 21): X_B from B1 toward b2, so B2y = 0.
+
+        b2 is B2 projected onto the table plane. The table frame turns with {B}
+        about Z_W; heights, and so squareness and flatness of work on the
+        table, do not change.
+
+        Returns
+        -------
+        geometry : Geometry
+            The machine in the turned frames (``B2y`` exactly 0).
+        angle : float, rad
+            How far {W} and {B} turned about Z_W.
+        """
+        angle = math.atan2(self.base_joints[1, 1], self.base_joints[1, 0])
+        turned = self.turned_about_table_normal(angle)
+        base = np.array(turned.base_joints)
+        base[1, 1] = 0.0
+        return dataclasses.replace(turned, base_joints=base), angle
+
     # ------------------------------------------------------------------ derived
     @property
     def base_joints_world(self) -> np.ndarray:
@@ -418,7 +454,7 @@ class Geometry:
         matrix = _toml_matrix
         return (
             "# hexcal machine file: mm; frames as in SPEC §2.\n"
-            f"name = {json.dumps(self.name, ensure_ascii=False)}\n\n"
+            f"name = {_toml.value(self.name)}\n\n"
             "[base]      # joint centres B_i in {B} (B1 at the origin, orientation of {W})\n"
             f"joints = {matrix(self.base_joints)}\n\n"
             "[platform]  # joint centres P_i in the canonical {P}\n"
@@ -459,8 +495,7 @@ def _default_indicator_balls(geometry: Geometry) -> np.ndarray:
 
 
 def _toml_vector(values: np.ndarray) -> str:
-    # repr() of a float is the shortest text that reads back to the same float
-    return "[" + ", ".join(repr(float(v)) for v in values) + "]"
+    return _toml.value([float(v) for v in values])
 
 
 def _toml_matrix(rows: np.ndarray) -> str:

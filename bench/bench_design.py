@@ -1,0 +1,46 @@
+"""Configuration design: the paper's simulation sizes, against a uniform random design.
+
+Targets: C1 3 planes × 60 and C3 3 planes × 20 each designed in ≤ 10 s on this
+2-core machine; the design clearly better than a design of the same size drawn
+uniformly from the reachable set (condition number, O1–O5, predicted standard errors).
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from calib import C1, C3, Geometry
+from calib.design import design_configurations, uniform_design
+from calib.planes import default_planes
+
+
+def summary(design) -> str:
+    indices = design.indices()
+    errors = np.array(list(design.standard_errors().values())) * 1e3
+    heights = design.height_standard_errors() * 1e3
+    return (f"N {indices.condition_number:8.1f}  O1 {indices.O1:7.3f}  O2 {indices.O2:.2e}  "
+            f"O3 {indices.O3:7.3f}  O4 {indices.O4:.2e}  O5 {indices.O5:6.3f}  "
+            f"σ(ρ) median {np.median(errors):6.2f} max {errors.max():7.1f} µm  "
+            f"σ(height) max {heights.max():5.2f} µm")
+
+
+def main() -> None:
+    machine = Geometry.load("pmc-design")
+    _ = machine.home_pose  # kernels compiled / loaded from cache before timing
+    design_configurations(machine, C3, default_planes(C3, 1), None, free=["px", "py"], rng=0)
+    for operator, per_plane in ((C1, 60), (C3, 20)):
+        planes = default_planes(operator, 3)
+        start = time.perf_counter()
+        ours = design_configurations(machine, operator, planes, per_plane, rng=0)
+        wall = time.perf_counter() - start
+        uniform = uniform_design(machine, operator, planes, per_plane, rng=0)
+        print(f"{operator.name}: 3 planes × {per_plane} configurations, rank {ours.report.rank}, "
+              f"designed in {wall:.1f} s (target ≤ 10 s)")
+        print(f"  greedy QR + augmentation: {summary(ours)}")
+        print(f"  uniform random (baseline): {summary(uniform)}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,398 @@
+"""Observability of a set of calibration configurations (SPEC §4–5, §7).
+
+Given the observation matrix of configurations on constraint planes, this
+module answers: what is its rank, which parameters are identifiable, which
+combinations are not (named, with a plain-language reading where the
+direction is a known motion of the machine relative to the table), which
+parameters to fix so that the rest are identifiable (the gauge), and how well
+the identifiable ones are determined (observability indices, predicted
+standard errors).
+
+Rows are divided by their measurement σ (SPEC §7). With one unknown held value
+per plane, what the data determine is the spread of the rows about their
+plane's mean: :func:`centered_rows` removes the plane means, which is the same
+as eliminating the held values from the least-squares problem.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Sequence
+
+import numpy as np
+import scipy.linalg
+
+from .constraints import ConstraintOperator
+from .geometry import Geometry, parameter_index
+
+#: Singular values (and QR diagonals) below this fraction of the largest count as zero.
+RANK_TOLERANCE = 1e-8
+#: Entries of a null-space direction at least this fraction of its largest are named.
+DOMINANT_FRACTION = 0.1
+#: Structural gauge: the base origin in {W} and the turn about the table normal (SPEC §7).
+BASE_ORIGIN = ("W_B1x", "W_B1y", "W_B1z")
+
+
+def centered_rows(jacobian: np.ndarray, planes: np.ndarray) -> np.ndarray:
+    """Rows (n·k, p) with each plane's mean row (per equation) removed.
+
+    Parameters
+    ----------
+    jacobian : (n, k, p) ndarray
+        ∂h/∂ρ per configuration and equation, divided by σ.
+    planes : (n,) array_like of int
+        Plane of each configuration.
+    """
+    planes = np.asarray(planes)
+    centred = np.array(jacobian, dtype=float)
+    for plane in np.unique(planes):
+        mask = planes == plane
+        centred[mask] -= centred[mask].mean(axis=0, keepdims=True)
+    return centred.reshape(-1, centred.shape[-1])
+
+
+def numerical_rank(matrix: np.ndarray) -> tuple[int, np.ndarray]:
+    """Rank and singular values of ``matrix`` (relative tolerance :data:`RANK_TOLERANCE`)."""
+    if matrix.size == 0:
+        return 0, np.zeros(0)
+    singular = np.linalg.svd(matrix, compute_uv=False)
+    if singular.size == 0 or singular[0] == 0.0:
+        return 0, singular
+    return int(np.sum(singular > RANK_TOLERANCE * singular[0])), singular
+
+
+# ---------------------------------------------------------------------- known motions
+@dataclasses.dataclass(frozen=True)
+class KnownMotion:
+    """A motion of the machine relative to the table, as a direction in parameter space."""
+
+    name: str
+    reading: str
+    direction: np.ndarray
+
+
+def known_motions(geometry: Geometry, names: Sequence[str]) -> list[KnownMotion]:
+    """Directions a plate-based set-up cannot see (SPEC §7), in the parameters ``names``.
+
+    - translation of the base relative to the table along X_W, Y_W, Z_W (ᵂB_1);
+    - rotation of the whole machine about the table normal Z_W through B_1: base
+      joints move by e_z × ᴮB_i; {P}, its joints and balls ride along unchanged.
+    """
+    names = tuple(names)
+    index = {n: k for k, n in enumerate(names)}
+    motions = []
+    for axis, name in zip("xyz", BASE_ORIGIN, strict=True):
+        if name in index:
+            direction = np.zeros(len(names))
+            direction[index[name]] = 1.0
+            what = "vertical" if axis == "z" else "sideways"
+            motions.append(
+                KnownMotion(
+                    f"base translation {axis.upper()}_W",
+                    f"translation of the base relative to the table along {axis.upper()}_W ({what}); "
+                    + ("absorbed by the unknown held height of each plane"
+                       if axis == "z" else "a flat table looks the same everywhere"),
+                    direction,
+                )
+            )
+    turn = np.zeros(len(names))
+    for i in range(1, 6):
+        bx, by, _ = geometry.base_joints[i]
+        for axis, weight in (("x", -by), ("y", bx)):
+            name = f"B{i + 1}{axis}"
+            if name in index:
+                turn[index[name]] = weight
+    if np.any(turn):
+        motions.append(
+            KnownMotion(
+                "turn about the table normal",
+                "rotation of the whole machine about the table normal Z_W (through B1): "
+                "heights on the table do not change",
+                turn / np.linalg.norm(turn),
+            )
+        )
+    return motions
+
+
+# ---------------------------------------------------------------------- report
+@dataclasses.dataclass(frozen=True)
+class NullDirection:
+    """One unobservable combination of parameters (a unit vector of the null space)."""
+
+    weights: dict[str, float]
+    reading: str | None
+
+    def dominant(self, fraction: float = DOMINANT_FRACTION) -> list[tuple[str, float]]:
+        """The entries at least ``fraction`` of the largest, largest first."""
+        largest = max(abs(w) for w in self.weights.values())
+        items = [(n, w) for n, w in self.weights.items() if abs(w) >= fraction * largest]
+        return sorted(items, key=lambda item: -abs(item[1]))
+
+    def describe(self) -> str:
+        terms = " ".join(f"{w:+.3f}·{n}" for n, w in self.dominant())
+        return f"{self.reading}: {terms}" if self.reading else f"no simple reading: {terms}"
+
+
+@dataclasses.dataclass(frozen=True)
+class Gauge:
+    """Parameters fixed at given values so that the others are identifiable.
+
+    Attributes
+    ----------
+    fixed : tuple of str
+        Names, structural ones first.
+    values : tuple of float, mm
+        Their values (from the model).
+    reasons : tuple of str
+        Why each is fixed.
+    """
+
+    fixed: tuple[str, ...]
+    values: tuple[float, ...]
+    reasons: tuple[str, ...]
+
+    def to_dict(self) -> dict[str, object]:
+        return {"fixed": list(self.fixed), "values": list(self.values), "reasons": list(self.reasons)}
+
+
+@dataclasses.dataclass(frozen=True)
+class ObservabilityIndices:
+    """Observability indices of Sun & Hollerbach for the identifiable parameters.
+
+    With singular values σ_1 ≥ … ≥ σ_m of the (σ-weighted) observation matrix
+    over m parameters and n equations: O1 = (σ_1⋯σ_m)^(1/m)/√n, O2 = σ_m/σ_1,
+    O3 = σ_m, O4 = σ_m²/σ_1, O5 = 1/Σ(1/σ_i); the condition number is 1/O2.
+    """
+
+    n_equations: int
+    n_parameters: int
+    singular_values: np.ndarray
+    O1: float
+    O2: float
+    O3: float
+    O4: float
+    O5: float
+
+    @property
+    def condition_number(self) -> float:
+        return 1.0 / self.O2 if self.O2 > 0.0 else np.inf
+
+    def to_dict(self) -> dict[str, float]:
+        return {
+            "equations": self.n_equations,
+            "parameters": self.n_parameters,
+            "condition_number": self.condition_number,
+            "O1": self.O1, "O2": self.O2, "O3": self.O3, "O4": self.O4, "O5": self.O5,
+        }
+
+
+def observability_indices(matrix: np.ndarray) -> ObservabilityIndices:
+    """O1–O5 of a σ-weighted observation matrix (n × m), every column identifiable."""
+    singular = np.linalg.svd(matrix, compute_uv=False)
+    n, m = matrix.shape
+    if singular.size < m or singular[-1] <= 0.0:
+        singular = np.r_[singular, np.zeros(m - singular.size)]
+        return ObservabilityIndices(n, m, singular, 0.0, 0.0, 0.0, 0.0, 0.0)
+    return ObservabilityIndices(
+        n_equations=n,
+        n_parameters=m,
+        singular_values=singular,
+        O1=float(np.exp(np.mean(np.log(singular))) / np.sqrt(n)),
+        O2=float(singular[-1] / singular[0]),
+        O3=float(singular[-1]),
+        O4=float(singular[-1] ** 2 / singular[0]),
+        O5=float(1.0 / np.sum(1.0 / singular)),
+    )
+
+
+@dataclasses.dataclass(frozen=True)
+class IdentifiabilityReport:
+    """Rank, identifiable parameters, unobservable directions and a gauge.
+
+    Attributes
+    ----------
+    parameters : tuple of str
+        The operator's parameters (columns).
+    rank : int
+        Rank of the observation matrix (held values eliminated).
+    identifiable : tuple of str
+        Parameters determined by the data alone (no null-space component).
+    unobservable : tuple of NullDirection
+        An orthonormal basis of the null space: known motions first.
+    gauge : Gauge
+        Parameters to fix; with them fixed, the rest has full column rank.
+    singular_values : ndarray
+    """
+
+    parameters: tuple[str, ...]
+    rank: int
+    identifiable: tuple[str, ...]
+    unobservable: tuple[NullDirection, ...]
+    gauge: Gauge
+    singular_values: np.ndarray
+
+    @property
+    def estimated(self) -> tuple[str, ...]:
+        """Parameters left free once the gauge is fixed."""
+        return tuple(n for n in self.parameters if n not in self.gauge.fixed)
+
+    def to_dict(self) -> dict[str, object]:
+        return {
+            "rank": self.rank,
+            "parameters": len(self.parameters),
+            "parameter_names": list(self.parameters),
+            "identifiable": list(self.identifiable),
+            "unobservable": [d.weights for d in self.unobservable],
+            "unobservable_readings": [d.reading for d in self.unobservable],
+            "gauge": list(self.gauge.fixed),
+            "gauge_values": list(self.gauge.values),
+            "gauge_reasons": list(self.gauge.reasons),
+        }
+
+    def format(self) -> str:
+        lines = [
+            f"rank {self.rank} of {len(self.parameters)} parameters "
+            f"({len(self.parameters) - self.rank} unobservable direction(s))",
+            f"identifiable on their own ({len(self.identifiable)}): {', '.join(self.identifiable)}",
+        ]
+        if self.unobservable:
+            lines.append("unobservable directions (null-space basis, dominant entries):")
+            lines += [f"  {k + 1}. {d.describe()}" for k, d in enumerate(self.unobservable)]
+        lines.append("proposed gauge (fixed at the model's values):")
+        lines += [
+            f"  {name} = {value:.6g} mm  ({reason})"
+            for name, value, reason in zip(
+                self.gauge.fixed, self.gauge.values, self.gauge.reasons, strict=True
+            )
+        ]
+        return "\n".join(lines)
+
+
+def _null_space(matrix: np.ndarray, rank: int) -> np.ndarray:
+    _, _, vt = np.linalg.svd(matrix, full_matrices=True)
+    return vt[rank:].T  # (p, p − rank)
+
+
+def _named_null_basis(
+    null: np.ndarray, names: Sequence[str], motions: Sequence[KnownMotion]
+) -> list[NullDirection]:
+    """Orthonormal null-space basis: known motions it contains first, then the rest."""
+    basis: list[np.ndarray] = []
+    readings: list[str | None] = []
+    for motion in motions:
+        inside = null @ (null.T @ motion.direction)
+        if np.linalg.norm(inside - motion.direction) > 1e-6:
+            continue  # not (entirely) unobservable
+        vector = motion.direction.copy()
+        for b in basis:
+            vector -= (b @ vector) * b
+        if np.linalg.norm(vector) > 1e-6:
+            basis.append(vector / np.linalg.norm(vector))
+            readings.append(motion.reading)
+    if len(basis) < null.shape[1]:
+        known = np.array(basis).T if basis else np.zeros((null.shape[0], 0))
+        rest = null - known @ (known.T @ null)
+        u = np.linalg.svd(rest, full_matrices=False)[0]
+        for k in range(null.shape[1] - len(basis)):
+            vector = u[:, k]
+            vector = vector * np.sign(vector[np.argmax(np.abs(vector))])
+            basis.append(vector)
+            readings.append(None)
+    return [
+        NullDirection({n: float(w) for n, w in zip(names, vector, strict=True)}, reading)
+        for vector, reading in zip(basis, readings, strict=True)
+    ]
+
+
+def structural_gauge(geometry: Geometry, names: Sequence[str]) -> list[tuple[str, str]]:
+    """The set-up's gauge (SPEC §7): ᵂB_1, and B2y for the turn about the table normal."""
+    names = tuple(names)
+    reason = "base position relative to the table: structural (SPEC §7)"
+    gauge = [(n, reason) for n in BASE_ORIGIN if n in names]
+    turn = next((m for m in known_motions(geometry, names) if m.name == "turn about the table normal"), None)
+    if turn is not None:
+        choice = "B2y" if "B2y" in names and abs(turn.direction[names.index("B2y")]) > 0.1 else None
+        if choice is None:
+            choice = names[int(np.argmax(np.abs(turn.direction)))]
+        gauge.append((choice, "turn about the table normal: structural (SPEC §7; paper eq. 21)"))
+    return gauge
+
+
+def analyse(
+    matrix: np.ndarray,
+    names: Sequence[str],
+    geometry: Geometry,
+    fixed: Sequence[str] | None = None,
+) -> IdentifiabilityReport:
+    """Identifiability of the parameters ``names`` from a σ-weighted, plane-centred matrix.
+
+    Parameters
+    ----------
+    matrix : (n, p) ndarray
+        Observation rows with the held values eliminated (:func:`centered_rows`).
+    names : sequence of str
+        Column names.
+    geometry : Geometry
+        The model: supplies the values of fixed parameters and the known motions.
+    fixed : sequence of str, optional
+        The user's gauge instead of the proposed one. It must leave the rest
+        with full column rank.
+
+    Raises
+    ------
+    ValueError
+        If the user's gauge leaves parameters unobservable.
+    """
+    names = tuple(names)
+    rank, singular = numerical_rank(matrix)
+    null = _null_space(matrix, rank)
+    motions = known_motions(geometry, names)
+    directions = _named_null_basis(null, names, motions)
+    identifiable = tuple(n for k, n in enumerate(names) if np.linalg.norm(null[k]) < 1e-6)
+
+    if fixed is None:
+        chosen = [(n, r) for n, r in structural_gauge(geometry, names)]
+        free = [k for k, n in enumerate(names) if n not in {c for c, _ in chosen}]
+        sub = matrix[:, free]
+        sub_rank, _ = numerical_rank(sub)
+        if sub_rank < len(free):
+            _, _, pivots = scipy.linalg.qr(sub, pivoting=True, mode="economic")
+            for k in pivots[sub_rank:]:
+                chosen.append((names[free[k]], "left unobservable by this design (QR with column pivoting)"))
+    else:
+        parameter_index(list(fixed))
+        unknown = [n for n in fixed if n not in names]
+        if unknown:
+            raise ValueError(f"gauge: {unknown} are not parameters of this set-up")
+        chosen = [(n, "fixed by the user") for n in fixed]
+    fixed_names = [n for n, _ in chosen]
+    free = [k for k, n in enumerate(names) if n not in fixed_names]
+    free_rank, _ = numerical_rank(matrix[:, free])
+    if free_rank < len(free):
+        missing = len(free) - free_rank
+        raise ValueError(
+            f"gauge: fixing {fixed_names} leaves {missing} direction(s) unobservable; "
+            f"the design has rank {rank} of {len(names)}, so {len(names) - rank} parameters must be fixed"
+        )
+    values = tuple(float(v) for v in geometry.parameters(fixed_names)) if fixed_names else ()
+    gauge = Gauge(tuple(fixed_names), values, tuple(r for _, r in chosen))
+    return IdentifiabilityReport(names, rank, identifiable, tuple(directions), gauge, singular)
+
+
+def parameter_covariance(matrix: np.ndarray) -> np.ndarray:
+    """Covariance (m, m), mm², of parameters estimated from σ-weighted, plane-centred rows."""
+    _, singular, vt = np.linalg.svd(matrix, full_matrices=False)
+    if singular.size < matrix.shape[1] or singular[-1] <= RANK_TOLERANCE * singular[0]:
+        raise ValueError("covariance: the observation matrix does not have full column rank")
+    return (vt.T / singular**2) @ vt
+
+
+def prediction_standard_error(covariance: np.ndarray, sensitivities: np.ndarray) -> np.ndarray:
+    """Standard error of quantities with sensitivities (…, m) to the parameters, in their unit."""
+    return np.sqrt(np.einsum("...i,ij,...j->...", sensitivities, covariance, sensitivities))
+
+
+def operator_sigma(operator: ConstraintOperator, height_sigma: float, lever: float) -> np.ndarray:
+    """σ (k,) of each equation: ``height_sigma`` mm for heights, height_sigma/lever rad for angles."""
+    units = operator.equation_units
+    return np.array([height_sigma if u == "mm" else height_sigma / lever for u in units])
