@@ -29,11 +29,16 @@ def test_docstring_examples(name):
     assert result.attempted > 0 and result.failed == 0
 
 
-def test_readme_python_example(tmp_path, monkeypatch):
+def test_readme_python_examples(tmp_path, monkeypatch):
     readme = (ROOT / "README.md").read_text()
-    (example,) = re.findall(r"```python\n(.*?)\n```", readme, flags=re.S)
+    examples = re.findall(r"```python\n(.*?)\n```", readme, flags=re.S)
+    assert len(examples) >= 2
     monkeypatch.chdir(tmp_path)
-    namespace: dict[str, object] = {}
-    exec(compile(example, "README.md", "exec"), namespace)
-    assert namespace["fk"].success
-    assert namespace["J"].matrix.shape == (1, 39)
+    results = []
+    for example in examples:
+        namespace: dict[str, object] = {}
+        exec(compile(example, "README.md", "exec"), namespace)
+        results.append(namespace)
+    api = next(n for n in results if "fk" in n)
+    assert api["fk"].success and api["J"].matrix.shape == (1, 39)
+    assert (tmp_path / "run.rrd").stat().st_size > 0

@@ -1,0 +1,257 @@
+"""Hardware emulation shared by the physics testbed and the kinematic twin.
+
+Each piece is a small model with documented defaults and seeded noise:
+
+- :class:`LegDrive`: position command in, encoder reading out. The encoder
+  reads the motor side (a rotary encoder on a ball screw), so backlash — a play
+  operator with ``lost_motion`` per leg — sits between the reading and the true
+  leg extension. Encoder resolution quantises the reading.
+- :class:`TableSurface`: the granite table, 500 × 500 mm², its top a smooth
+  random height map scaled to ``flatness`` peak to valley, at an adjustable height.
+- :class:`IndicatorModel`: touch-probe indicators with 25 mm travel, 1 µm
+  resolution and 0.3 µm noise; readings follow SPEC §7 (they increase as the
+  ball moves toward the table), saturate and are flagged outside the travel.
+
+Units: mm (the testbed converts to MuJoCo's metres at its boundary).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import scipy.interpolate
+
+#: Default lost motion of each leg's ball screw on reversal, mm (SPEC §7: 5 µm).
+DEFAULT_LOST_MOTION = 5e-3
+#: Default encoder resolution, mm (SPEC §7: 0.1 µm).
+DEFAULT_ENCODER_RESOLUTION = 1e-4
+#: Default table flatness, mm peak to valley (paper: 5 µm).
+DEFAULT_FLATNESS = 5e-3
+#: Control points per side of the table's random height map (its smoothness).
+HEIGHT_MAP_KNOTS = 6
+
+
+@dataclasses.dataclass(frozen=True)
+class HardwareOptions:
+    """The virtual hardware's imperfections (mm); :meth:`ideal` turns them all off.
+
+    Parameters
+    ----------
+    lost_motion : float, mm
+        Backlash of every leg (play operator width).
+    encoder_resolution : float, mm
+        Encoder quantum; 0 reads the motor position exactly.
+    flatness : float, mm
+        Table top peak-to-valley; 0 is a perfect plane.
+    indicator_noise : float, mm
+        Standard deviation of the reading noise.
+    indicator_resolution : float, mm
+        Reading quantum; 0 reads exactly.
+    indicator_travel : float, mm
+        Plunger travel.
+    table_size : (2,) float, mm
+    gravity_compensation : bool
+        Physics testbed only: perfect static compensation of every moving body's
+        weight (the default), or none, so that the stiff servo droops by
+        load / kp — a realistic non-kinematic error.
+    """
+
+    lost_motion: float = DEFAULT_LOST_MOTION
+    encoder_resolution: float = DEFAULT_ENCODER_RESOLUTION
+    flatness: float = DEFAULT_FLATNESS
+    indicator_noise: float = 0.3e-3
+    indicator_resolution: float = 1e-3
+    indicator_travel: float = 25.0
+    table_size: tuple[float, float] = (500.0, 500.0)
+    gravity_compensation: bool = True
+
+    def __post_init__(self) -> None:
+        for field in dataclasses.fields(self):
+            value = getattr(self, field.name)
+            if isinstance(value, bool) or field.name == "table_size":
+                continue
+            if not (np.isfinite(value) and value >= 0.0):
+                raise ValueError(f"HardwareOptions.{field.name}: expected a number ≥ 0, got {value}")
+        if not self.indicator_travel > 0.0:
+            raise ValueError("HardwareOptions.indicator_travel: expected a positive travel in mm")
+
+    @classmethod
+    def ideal(cls) -> HardwareOptions:
+        """A flat table, exact indicators and encoders, no backlash."""
+        return cls(
+            lost_motion=0.0,
+            encoder_resolution=0.0,
+            flatness=0.0,
+            indicator_noise=0.0,
+            indicator_resolution=0.0,
+        )
+
+    def to_dict(self) -> dict[str, object]:
+        data = dataclasses.asdict(self)
+        data["table_size"] = list(self.table_size)
+        return data
+
+
+def quantise(values: np.ndarray, resolution: float) -> np.ndarray:
+    """Round to the nearest multiple of ``resolution`` (unchanged when 0)."""
+    if resolution <= 0.0:
+        return np.asarray(values, dtype=float)
+    return np.round(np.asarray(values, dtype=float) / resolution) * resolution
+
+
+class LegDrive:
+    """Six ball-screw legs: motor positions, backlash, encoder readings (mm).
+
+    The motor follows the command exactly (its servo loop is on the encoder);
+    the leg follows the motor through a play operator: it does not move until
+    the motor has taken up the lost motion, then lags it by half the lost motion.
+    Starts centred in the play, at encoder zero.
+    """
+
+    def __init__(self, lost_motion: float, resolution: float) -> None:
+        self.lost_motion = float(lost_motion)
+        self.resolution = float(resolution)
+        self.motor = np.zeros(6)
+        self.leg = np.zeros(6)
+
+    def follow(self, motor_path: np.ndarray) -> np.ndarray:
+        """Leg extensions (n, 6) along a motor path (n, 6), each leg monotone from the current motor.
+
+        The play operator keeps each leg within ±lost/2 of its motor; on a
+        monotone stretch that is a running maximum (rising) or minimum (falling).
+        """
+        motor_path = np.atleast_2d(np.asarray(motor_path, dtype=float))
+        if len(motor_path) == 0:
+            return motor_path.copy()
+        half = 0.5 * self.lost_motion
+        rising = motor_path[-1] >= self.motor
+        bound = np.where(rising, motor_path - half, motor_path + half)
+        stacked = np.vstack([self.leg, bound])
+        legs = np.where(
+            rising, np.maximum.accumulate(stacked, axis=0), np.minimum.accumulate(stacked, axis=0)
+        )[1:]
+        self.motor = motor_path[-1].copy()
+        self.leg = legs[-1].copy()
+        return legs
+
+    def follow_path(self, motor_path: np.ndarray, segment_ends: np.ndarray) -> np.ndarray:
+        """Leg extensions (n, 6) along a motor path made of monotone segments ending at ``segment_ends``."""
+        legs, start = [], 0
+        for end in segment_ends:
+            legs.append(self.follow(motor_path[start : end + 1]))
+            start = end + 1
+        return np.concatenate(legs) if legs else np.zeros((0, 6))
+
+    def encoders(self) -> np.ndarray:
+        """Encoder readings (6,), mm: the motor side, quantised."""
+        return quantise(self.motor, self.resolution)
+
+
+class TableSurface:
+    """The granite table top: a smooth random height map at an adjustable height (mm, in {W}).
+
+    Parameters
+    ----------
+    size : (2,) float, mm
+    flatness : float, mm
+        Peak-to-valley of the map over the table.
+    rng : numpy.random.Generator, int or None
+    """
+
+    def __init__(
+        self, size: tuple[float, float], flatness: float, rng: np.random.Generator | int | None = None
+    ) -> None:
+        rng = np.random.default_rng(rng)
+        self.size = (float(size[0]), float(size[1]))
+        self.flatness = float(flatness)
+        self.height = 0.0
+        self.centre = np.zeros(2)
+        half = 0.5 * np.asarray(self.size)
+        xs = np.linspace(-half[0], half[0], HEIGHT_MAP_KNOTS)
+        ys = np.linspace(-half[1], half[1], HEIGHT_MAP_KNOTS)
+        self._spline = None
+        if self.flatness > 0.0:
+            spline = scipy.interpolate.RectBivariateSpline(
+                xs, ys, rng.standard_normal((HEIGHT_MAP_KNOTS, HEIGHT_MAP_KNOTS)), kx=3, ky=3
+            )
+            fine_x = np.linspace(-half[0], half[0], 201)
+            fine_y = np.linspace(-half[1], half[1], 201)
+            fine = spline(fine_x, fine_y)
+            self._offset = float(0.5 * (fine.max() + fine.min()))
+            self._scale = self.flatness / float(fine.max() - fine.min())
+            self._spline = spline
+
+    def place(self, height: float, centre: np.ndarray) -> None:
+        """Put the top's mean plane at ``height`` mm with its centre at ``centre`` (x, y) mm."""
+        self.height = float(height)
+        self.centre = np.asarray(centre, dtype=float).reshape(2)
+
+    def deviation(self, local: np.ndarray) -> np.ndarray:
+        """Height-map deviation (n,) at table-local points (n, 2), mm (zero mid-way between P and V)."""
+        local = np.atleast_2d(local)
+        if self._spline is None:
+            return np.zeros(len(local))
+        return (self._spline.ev(local[:, 0], local[:, 1]) - self._offset) * self._scale
+
+    def surface(self, xy: np.ndarray) -> np.ndarray:
+        """Top height (n,) at points (n, 2) in {W}, mm; NaN off the table."""
+        xy = np.atleast_2d(np.asarray(xy, dtype=float))
+        local = xy - self.centre
+        inside = np.all(np.abs(local) <= 0.5 * np.asarray(self.size), axis=1)
+        heights = np.full(len(xy), np.nan)
+        heights[inside] = self.height + self.deviation(local[inside])
+        return heights
+
+    def grid(self, n: int = 41) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Table-local x (n,), y (n,) and deviations (n, n), mm — for plots and recordings."""
+        half = 0.5 * np.asarray(self.size)
+        xs, ys = np.linspace(-half[0], half[0], n), np.linspace(-half[1], half[1], n)
+        X, Y = np.meshgrid(xs, ys, indexing="ij")
+        return xs, ys, self.deviation(np.column_stack([X.ravel(), Y.ravel()])).reshape(n, n)
+
+
+class IndicatorModel:
+    """Touch-probe indicators: travel, resolution, seeded noise (mm).
+
+    A ball point b (fixed in {P}) is where the contact ball sits at the
+    reference reading r_ref = travel / 2. The plunger runs along Z_P; in contact
+    the ball rests on the table, so the reading is
+    r = r_ref + (H(x, y) − b_z) / (Z_P)_z, H the table top under the ball.
+    """
+
+    def __init__(self, options: HardwareOptions, rng: np.random.Generator | int | None = None) -> None:
+        self.options = options
+        self.rng = np.random.default_rng(rng)
+
+    @property
+    def reference_reading(self) -> float:
+        return 0.5 * self.options.indicator_travel
+
+    def true_readings(self, balls: np.ndarray, axis_z: np.ndarray, table: TableSurface) -> np.ndarray:
+        """Noise-free plunger travel (m,) for ball points (m, 3) in {W} and Z_P (3,) in {W}, mm.
+
+        NaN where a ball is not over the table.
+        """
+        balls = np.atleast_2d(balls)
+        reading = np.full(len(balls), self.reference_reading)
+        for _ in range(2):  # the contact point moves along the plunger: evaluate the map there
+            contact = balls[:, :2] + (reading - self.reference_reading)[:, None] * axis_z[:2]
+            reading = self.reference_reading + (table.surface(contact) - balls[:, 2]) / axis_z[2]
+        return reading
+
+    def read(
+        self, balls: np.ndarray, axis_z: np.ndarray, table: TableSurface
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Readings (m,) and in-travel flags (m,): noisy, quantised, saturated."""
+        exact = self.true_readings(balls, axis_z, table)
+        noisy = (
+            exact + self.rng.normal(0.0, self.options.indicator_noise, exact.shape)
+            if self.options.indicator_noise > 0.0
+            else exact
+        )
+        travel = self.options.indicator_travel
+        off_table = ~np.isfinite(noisy)
+        values = quantise(np.where(off_table, 0.0, noisy), self.options.indicator_resolution)
+        in_travel = (~off_table) & (values >= 0.0) & (values <= travel)
+        return np.clip(values, 0.0, travel), in_travel

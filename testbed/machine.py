@@ -1,0 +1,197 @@
+"""The virtual machine: the hardware protocol over emulated servos, table and indicators.
+
+:class:`VirtualMachine` holds what the physics testbed and the kinematic twin
+share — leg drives with backlash and encoders, the table, the indicators, the
+time-parametrised paths and the recording — and leaves one thing to them: how
+the platform actually moves along a path (:meth:`_run`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from calib import Geometry, point_positions, rotation_matrix
+from calib.hardware import DEFAULT_FEED_RATE, IndicatorMount, IndicatorReadings, MoveRefused, MoveResult
+
+from .emulation import HardwareOptions, IndicatorModel, LegDrive, TableSurface
+
+if TYPE_CHECKING:
+    from .recording import Recorder
+
+#: Time step of path samples, s (the physics timestep).
+PATH_STEP = 1e-3
+
+
+@dataclasses.dataclass(frozen=True)
+class PathSamples:
+    """One move, sampled every ``PATH_STEP``: the motor commands and what the legs did."""
+
+    times: np.ndarray  # (n,) s, machine time
+    motor: np.ndarray  # (n, 6) mm, commanded motor positions (encoder side)
+    legs: np.ndarray  # (n, 6) mm, leg extensions after backlash (servo set-points)
+    segment_ends: np.ndarray  # indices into the samples where each waypoint is reached
+
+
+def motor_profile(
+    start: np.ndarray, waypoints: np.ndarray, feed_rate: float, step: float = PATH_STEP
+) -> tuple[np.ndarray, np.ndarray]:
+    """Motor positions (n, 6) and segment-end indices for a path through ``waypoints`` (k, 6), mm.
+
+    Each segment takes distance / feed_rate (the largest leg travel at the
+    feed rate) with a cosine velocity profile, so every leg starts and stops
+    smoothly and moves monotonically within a segment.
+    """
+    samples, ends = [], []
+    current = np.asarray(start, dtype=float)
+    for target in waypoints:
+        distance = float(np.max(np.abs(target - current)))
+        count = max(1, math.ceil(distance / feed_rate / step))
+        fraction = (1.0 - np.cos(np.pi * np.arange(1, count + 1) / count)) / 2.0
+        samples.append(current + fraction[:, None] * (target - current))
+        ends.append(sum(len(s) for s in samples) - 1)
+        current = np.asarray(target, dtype=float)
+    return np.concatenate(samples), np.array(ends)
+
+
+class VirtualMachine:
+    """A virtual PMC implementing :class:`calib.hardware.Machine`.
+
+    Parameters
+    ----------
+    truth : Geometry
+        The true machine (which the calibration core does not know).
+    options : HardwareOptions
+        Backlash, encoder, table and indicator imperfections.
+    rng : numpy.random.Generator, int or None
+        Seeds the table's height map and the indicator noise (independent streams).
+    recorder : Recorder, optional
+        Receives every path, reading and event.
+    """
+
+    kind = "virtual"
+
+    def __init__(
+        self,
+        truth: Geometry,
+        options: HardwareOptions | None = None,
+        rng: np.random.Generator | int | None = None,
+        recorder: Recorder | None = None,
+    ) -> None:
+        self.truth = truth
+        self.options = options or HardwareOptions()
+        table_seed, noise_seed = np.random.SeedSequence(
+            rng if isinstance(rng, int) or rng is None else int(rng.integers(2**63))
+        ).spawn(2)
+        self.drive = LegDrive(self.options.lost_motion, self.options.encoder_resolution)
+        self.table = TableSurface(
+            self.options.table_size, self.options.flatness, np.random.default_rng(table_seed)
+        )
+        self.indicators = IndicatorModel(self.options, np.random.default_rng(noise_seed))
+        self.mount: IndicatorMount = "probe"
+        self.time = 0.0
+        self.recorder = recorder
+        home = point_positions(truth.home_pose, truth.probe_ball)
+        self.table.place(0.0, home[:2])
+        if recorder is not None:
+            recorder.start(self)
+
+    # ------------------------------------------------------------------ operator steps
+    def set_table(self, height: float, centre: tuple[float, float] | None = None) -> None:
+        centre = self.table.centre if centre is None else np.asarray(centre, dtype=float)
+        self.table.place(height, centre)
+        self._place_table()
+        if self.recorder is not None:
+            self.recorder.log_table(self.time, self.table)
+            self.recorder.log_event(
+                self.time, f"operator: table at {height:g} mm, centre {np.round(centre, 3).tolist()} mm"
+            )
+
+    def mount_indicators(self, mount: IndicatorMount) -> None:
+        if mount not in ("probe", "fixture"):
+            raise ValueError(f"mount: expected 'probe' or 'fixture', got {mount!r}")
+        self.mount = mount
+        if self.recorder is not None:
+            self.recorder.log_event(self.time, f"operator: mounted the {mount}")
+
+    # ------------------------------------------------------------------ protocol
+    def move_legs(self, path: np.ndarray, feed_rate: float = DEFAULT_FEED_RATE) -> MoveResult:
+        path = np.atleast_2d(np.asarray(path, dtype=float))
+        if path.ndim != 2 or path.shape[1] != 6 or not np.all(np.isfinite(path)):
+            raise MoveRefused(
+                f"move refused: expected finite encoder targets of shape (k, 6), got {path.shape}"
+            )
+        if not feed_rate > 0.0:
+            raise MoveRefused(f"move refused: feed rate must be positive, got {feed_rate}")
+        lower, upper = self.truth.stroke
+        outside = (path < lower) | (path > upper)
+        if np.any(outside):
+            row, leg = np.argwhere(outside)[0]
+            raise MoveRefused(
+                f"move refused: leg {leg + 1} target {path[row, leg]:.4f} mm (waypoint {row}) is beyond the "
+                f"stroke [{lower:g}, {upper:g}] mm"
+            )
+        motor, ends = motor_profile(self.drive.motor, path, feed_rate)
+        legs = self.drive.follow_path(motor, ends)
+        times = self.time + PATH_STEP * np.arange(1, len(motor) + 1)
+        samples = PathSamples(times, motor, legs, ends)
+        settled, settle_time, poses = self._run(samples)
+        self.time = float(times[-1]) + settle_time
+        if self.recorder is not None:
+            self.recorder.log_path(samples, poses, self.truth)
+        return MoveResult(
+            settled,
+            float(len(motor) * PATH_STEP + settle_time),
+            self.read_encoders(),
+            "settled" if settled else "did not settle within the settle time",
+        )
+
+    def read_encoders(self) -> np.ndarray:
+        readings = self.drive.encoders()
+        if self.recorder is not None:
+            self.recorder.log_scalars(self.time, "encoders", readings)
+        return readings
+
+    def read_indicators(self) -> IndicatorReadings:
+        balls = self.truth.probe_ball[None] if self.mount == "probe" else self.truth.indicator_balls
+        pose = self.pose()
+        values, in_travel = self.indicators.read(
+            point_positions(pose, balls), rotation_matrix(pose[:3])[:, 2], self.table
+        )
+        if self.recorder is not None:
+            self.recorder.log_scalars(self.time, f"indicators/{self.mount}", values)
+        return IndicatorReadings(values, in_travel)
+
+    def log_event(self, text: str, level: str = "INFO") -> None:
+        if self.recorder is not None:
+            self.recorder.log_event(self.time, text, level)
+
+    # ------------------------------------------------------------------ truth (evaluation only)
+    def leg_extensions(self) -> np.ndarray:
+        """True leg extensions from encoder zero (6,), mm: what the legs did after backlash."""
+        return self.drive.leg.copy()
+
+    def pose(self) -> np.ndarray:  # pragma: no cover - implemented by the subclasses
+        """The platform's true pose (6,) in {W}, rad and mm."""
+        raise NotImplementedError
+
+    def _run(self, samples: PathSamples) -> tuple[bool, float, np.ndarray]:  # pragma: no cover
+        """Move the platform along ``samples``; returns (settled, settle time s, poses (n, 6) or empty)."""
+        raise NotImplementedError
+
+    def _place_table(self) -> None:
+        """Move the table in the simulator, if there is one."""
+
+    def close(self) -> None:
+        """Finish the recording."""
+        if self.recorder is not None:
+            self.recorder.close()
+
+    def __enter__(self) -> VirtualMachine:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()

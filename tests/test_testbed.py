@@ -1,0 +1,280 @@
+"""The virtual PMC: MuJoCo model, emulated hardware, kinematic twin, recording."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+mujoco = pytest.importorskip("mujoco")
+
+from rerun.chunk import RrdReader  # noqa: E402
+
+from calib import (  # noqa: E402
+    C1,
+    Geometry,
+    forward_kinematics,
+    inverse_kinematics,
+    point_positions,
+    rotation_matrix,
+)
+from calib.hardware import Machine, MoveRefused  # noqa: E402
+from calib.workspace import sample_poses  # noqa: E402
+from testbed import (  # noqa: E402
+    HardwareOptions,
+    IndicatorModel,
+    KinematicTwin,
+    LegDrive,
+    PhysicsMachine,
+    Recorder,
+    TableSurface,
+    draw_true_machine,
+)
+from testbed.model import build_model, mjcf_dir  # noqa: E402
+from testbed.physics import mujoco_warnings  # noqa: E402
+
+EXACT = HardwareOptions(
+    lost_motion=0.0, encoder_resolution=0.0, flatness=0.0, indicator_noise=0.0, indicator_resolution=0.0
+)
+
+
+@pytest.fixture(scope="module")
+def truth(design):
+    return draw_true_machine(design, 2024)
+
+
+@pytest.mark.parametrize("scene", sorted(p.name for p in mjcf_dir().glob("*.xml")))
+def test_every_scene_loads_steps_and_raises_no_warning(scene):
+    model = mujoco.MjModel.from_xml_path(str(mjcf_dir() / scene))
+    data = mujoco.MjData(model)
+    if model.nkey:
+        mujoco.mj_resetDataKeyframe(model, data, model.key("home").id)
+    for _ in range(500):
+        mujoco.mj_step(model, data)
+    assert mujoco_warnings(data) == {}
+    assert np.all(np.isfinite(data.qpos))
+
+
+def test_true_machine_model_closes_its_loops_and_raises_no_warning(truth):
+    machine = PhysicsMachine(truth, EXACT, rng=0)
+    assert machine.loop_error() < 1e-6  # mm: a nanometre
+    machine.move_legs(np.full((1, 6), 20.0))
+    assert mujoco_warnings(machine.data) == {}
+    assert machine.loop_error() < 1e-5
+    assert isinstance(machine, Machine) and isinstance(KinematicTwin(truth), Machine)
+
+
+def test_at_rest_physics_matches_forward_kinematics_of_the_truth(truth, design):
+    """20 seeded poses across the workspace, gravity on: ≤ 0.01 µm and ≤ 0.01 µrad."""
+    machine = PhysicsMachine(truth, EXACT, rng=0)
+    targets = inverse_kinematics(design, sample_poses(design, 20, rng=8, margin=5.0))
+    worst_position, worst_angle = 0.0, 0.0
+    for target in targets:
+        result = machine.move_legs(target[None])
+        assert result.settled
+        expected = forward_kinematics(truth, machine.read_encoders()).poses
+        error = np.abs(machine.pose() - expected)
+        worst_position = max(worst_position, error[3:].max())
+        worst_angle = max(worst_angle, error[:3].max())
+    assert worst_position <= 1e-5  # mm
+    assert worst_angle <= 1e-8  # rad
+    assert model_gravity_is_on(machine)
+
+
+def model_gravity_is_on(machine: PhysicsMachine) -> bool:
+    return bool(machine.model.opt.gravity[2] < -9.0)
+
+
+@pytest.mark.parametrize("kind", [KinematicTwin, PhysicsMachine], ids=["twin", "physics"])
+@pytest.mark.parametrize("lost_motion", [5e-3, 0.0])
+def test_backlash_shows_on_reversal(truth, kind, lost_motion):
+    options = HardwareOptions(
+        lost_motion=lost_motion,
+        encoder_resolution=0.0,
+        flatness=0.0,
+        indicator_noise=0.0,
+        indicator_resolution=0.0,
+    )
+    machine = kind(truth, options, rng=0)
+    target = np.array([10.0, -5.0, 3.0, 8.0, -2.0, 6.0])
+    machine.move_legs(np.array([target - 2.0, target]))  # approach from below
+    from_below = (machine.read_encoders(), machine.leg_extensions(), machine.pose())
+    machine.move_legs(np.array([target + 2.0, target]))  # approach from above
+    from_above = (machine.read_encoders(), machine.leg_extensions(), machine.pose())
+    np.testing.assert_array_equal(from_below[0], target)
+    np.testing.assert_array_equal(from_above[0], target)
+    np.testing.assert_allclose(from_above[1] - from_below[1], lost_motion, atol=1e-12)
+    expected_shift = (
+        forward_kinematics(truth, target + lost_motion / 2).poses
+        - forward_kinematics(truth, target - lost_motion / 2).poses
+    )
+    np.testing.assert_allclose(from_above[2] - from_below[2], expected_shift, atol=2e-5)
+    if lost_motion == 0.0:
+        np.testing.assert_allclose(from_above[2], from_below[2], atol=2e-5)
+
+
+def test_leg_drive_play_operator():
+    drive = LegDrive(lost_motion=0.01, resolution=0.001)
+    legs = drive.follow(np.linspace(0, 1, 11)[:, None] * np.ones(6))
+    np.testing.assert_allclose(legs[-1], 0.995)
+    legs = drive.follow(np.linspace(1, 0.998, 3)[:, None] * np.ones(6))  # inside the play: no motion
+    np.testing.assert_allclose(legs, 0.995)
+    legs = drive.follow(np.linspace(0.998, 0.5, 5)[:, None] * np.ones(6))
+    np.testing.assert_allclose(legs[-1], 0.505)
+    drive.motor = np.full(6, 0.12345678)
+    np.testing.assert_allclose(drive.encoders(), 0.123)
+
+
+def test_table_flatness_and_placement():
+    table = TableSurface((500.0, 500.0), 5e-3, rng=4)
+    _, _, deviation = table.grid(201)
+    assert np.ptp(deviation) == pytest.approx(5e-3, rel=1e-9)
+    table.place(100.0, np.array([10.0, -20.0]))
+    heights = table.surface(np.array([[10.0, -20.0], [300.0, 0.0]]))
+    assert abs(heights[0] - 100.0) <= 5e-3 and np.isnan(heights[1])
+    slope = np.abs(np.diff(deviation, axis=0)).max() / 2.5  # mm per mm
+    assert slope < 3e-4  # smooth: under 0.3 µm per mm, no roughness at the ball's scale
+    flat = TableSurface((500.0, 500.0), 0.0, rng=4)
+    assert np.all(flat.grid(11)[2] == 0.0)
+    np.testing.assert_array_equal(TableSurface((500.0, 500.0), 5e-3, rng=4).grid(11)[2], table.grid(11)[2])
+
+
+def test_indicator_quantises_saturates_flags_and_is_seeded():
+    options = HardwareOptions()
+    table = TableSurface((500.0, 500.0), 0.0, rng=0)
+    up = np.array([0.0, 0.0, 1.0])
+    heights = np.array([[0.0, 0.0, -0.0034], [0.0, 0.0, 20.0], [0.0, 0.0, -20.0], [400.0, 0.0, 0.0]])
+    first = IndicatorModel(options, rng=5).read(heights, up, table)
+    second = IndicatorModel(options, rng=5).read(heights, up, table)
+    np.testing.assert_array_equal(first[0], second[0])
+    values, in_travel = first
+    assert in_travel.tolist() == [True, False, False, False]
+    np.testing.assert_allclose(values[0] / 1e-3, np.round(values[0] / 1e-3), atol=1e-9)  # 1 µm steps
+    assert abs(values[0] - 12.5034) <= 2e-3
+    assert values[1] == 0.0 and values[2] == 25.0 and values[3] == 0.0
+    noisy = IndicatorModel(HardwareOptions(indicator_resolution=0.0), rng=1)
+    samples = np.array([noisy.read(heights[:1], up, table)[0][0] for _ in range(4000)])
+    assert np.std(samples) == pytest.approx(0.3e-3, rel=0.05)
+    other = IndicatorModel(HardwareOptions(indicator_resolution=0.0), rng=2).read(heights[:1], up, table)[0]
+    assert other[0] != samples[0]
+
+
+def test_reading_convention_increases_toward_the_table(truth):
+    machine = KinematicTwin(truth, EXACT, rng=0)
+    machine.set_table(0.0)
+    start = machine.read_indicators().values[0]
+    lower = inverse_kinematics(truth, machine.pose() - np.array([0, 0, 0, 0, 0, 0.01]))
+    machine.move_legs(lower[None])
+    along_plunger = rotation_matrix(machine.pose()[:3])[2, 2]  # Z_P's vertical component
+    assert machine.read_indicators().values[0] == pytest.approx(start + 0.01 / along_plunger, abs=1e-9)
+
+
+def test_twin_and_physics_read_the_same(truth, design):
+    twin, physics = KinematicTwin(truth, EXACT, rng=0), PhysicsMachine(truth, EXACT, rng=0)
+    for machine in (twin, physics):
+        machine.set_table(-5.0, (0.0, 0.0))
+        machine.mount_indicators("fixture")
+    targets = inverse_kinematics(
+        design, sample_poses(design, 4, rng=3, half_widths=(0.02, 0.02, 0.1, 40, 40, 5))
+    )
+    for target in targets:
+        twin.move_legs(target[None])
+        physics.move_legs(target[None])
+        np.testing.assert_allclose(physics.read_indicators().values, twin.read_indicators().values, atol=2e-5)
+
+
+def test_moves_beyond_the_stroke_are_refused(truth):
+    machine = KinematicTwin(truth, rng=0)
+    with pytest.raises(MoveRefused, match="leg 3 target 151"):
+        machine.move_legs(np.array([[0, 0, 151.0, 0, 0, 0]]))
+    np.testing.assert_array_equal(machine.read_encoders(), 0.0)
+
+
+def test_servo_droop_without_gravity_compensation(truth):
+    drooping = PhysicsMachine(
+        truth, HardwareOptions(lost_motion=0.0, encoder_resolution=0.0, gravity_compensation=False), rng=0
+    )
+    drooping.move_legs(np.full((1, 6), 5.0))
+    expected = forward_kinematics(truth, drooping.read_encoders()).poses
+    sag = expected[5] - drooping.pose()[5]
+    assert 0.5e-3 < sag < 20e-3  # microns, not nanometres: a real non-kinematic error
+
+
+def test_same_seed_gives_a_bit_identical_run(truth, design):
+    def run(seed):
+        machine = PhysicsMachine(truth, HardwareOptions(), rng=seed)
+        machine.set_table(0.0, (0.0, 0.0))
+        readings = []
+        for target in inverse_kinematics(
+            design, sample_poses(design, 3, rng=1, half_widths=(0.02, 0.02, 0.1, 40, 40, 3))
+        ):
+            machine.move_legs(target[None])
+            readings.append(np.r_[machine.read_encoders(), machine.read_indicators().values, machine.pose()])
+        return np.array(readings)
+
+    np.testing.assert_array_equal(run(7), run(7))
+    assert not np.array_equal(run(7)[:, 6], run(8)[:, 6])  # the indicator noise follows the seed
+
+
+@pytest.mark.parametrize("kind", [KinematicTwin, PhysicsMachine], ids=["twin", "physics"])
+def test_recording_reads_back(truth, design, tmp_path, kind):
+    path = tmp_path / "run.rrd"
+    readings = []
+    with kind(truth, HardwareOptions(), rng=3, recorder=Recorder(path, recording_id="test")) as machine:
+        machine.set_table(0.0, (0.0, 0.0))
+        targets = inverse_kinematics(
+            design, sample_poses(design, 3, rng=2, half_widths=(0.02, 0.02, 0.1, 40, 40, 3))
+        )
+        for target in targets:
+            machine.move_legs(np.array([np.zeros(6), target]))
+            readings.append(machine.read_indicators().values[0])
+            machine.log_event("configuration reached")
+        logged = machine.recorder.samples_logged
+    reader = RrdReader(path)
+    entities = set(reader.store().schema().entity_paths())
+    expected = {
+        "/world/base",
+        "/world/platform",
+        "/world/platform/joints",
+        "/world/table/surface",
+        "/world/legs",
+        "/legs/commanded/leg1",
+        "/legs/actual/leg6",
+        "/encoders/leg1",
+        "/indicators/probe/1",
+        "/events",
+        "/pose/pz",
+    }
+    assert expected <= entities
+    rows = {"/legs/commanded/leg1": 0, "/indicators/probe/1": []}
+    for chunk in reader.stream().to_chunks():
+        batch = chunk.to_record_batch()
+        name = chunk.entity_path
+        if name == "/legs/commanded/leg1":
+            rows[name] += batch.num_rows
+        if name == "/indicators/probe/1":
+            rows[name] += [v for row in batch.column("Scalars:scalars").to_pylist() for v in row]
+    assert rows["/legs/commanded/leg1"] == logged > 0
+    assert rows["/indicators/probe/1"] == readings
+
+
+def test_true_machines_are_seeded_and_within_the_paper_errors(design):
+    first, again, other = (
+        draw_true_machine(design, 1),
+        draw_true_machine(design, 1),
+        draw_true_machine(design, 2),
+    )
+    assert first == again and first != other
+    error = first.parameters() - design.parameters()
+    assert np.abs(error[:6]).max() <= 5.0 and np.abs(error[6:]).max() <= 3.0
+    np.testing.assert_array_equal(first.indicator_balls, design.indicator_balls)
+
+
+def test_model_follows_the_true_geometry(truth):
+    model = build_model(truth)
+    data = mujoco.MjData(model)
+    mujoco.mj_resetDataKeyframe(model, data, model.key("home").id)
+    mujoco.mj_forward(model, data)
+    probe = data.site_xpos[model.site("probe_ball").id] * 1e3
+    np.testing.assert_allclose(probe, point_positions(truth.home_pose, truth.probe_ball), atol=1e-9)
+    assert C1.observables(truth, truth.home_pose)[0] == pytest.approx(probe[2], abs=1e-9)
+    assert Geometry is not None
