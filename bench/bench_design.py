@@ -20,10 +20,12 @@ def summary(design) -> str:
     indices = design.indices()
     errors = np.array(list(design.standard_errors().values())) * 1e3
     heights = design.height_standard_errors() * 1e3
-    return (f"N {indices.condition_number:8.1f}  O1 {indices.O1:7.3f}  O2 {indices.O2:.2e}  "
-            f"O3 {indices.O3:7.3f}  O4 {indices.O4:.2e}  O5 {indices.O5:6.3f}  "
-            f"σ(ρ) median {np.median(errors):6.2f} max {errors.max():7.1f} µm  "
-            f"σ(height) max {heights.max():5.2f} µm")
+    return (
+        f"N {indices.condition_number:8.1f}  O1 {indices.O1:7.3f}  O2 {indices.O2:.2e}  "
+        f"O3 {indices.O3:7.3f}  O4 {indices.O4:.2e}  O5 {indices.O5:6.3f}  "
+        f"σ(ρ) median {np.median(errors):6.2f} max {errors.max():7.1f} µm  "
+        f"σ(height) max {heights.max():5.2f} µm"
+    )
 
 
 def main() -> None:
@@ -36,8 +38,10 @@ def main() -> None:
         ours = design_configurations(machine, operator, planes, per_plane, rng=0)
         wall = time.perf_counter() - start
         uniform = uniform_design(machine, operator, planes, per_plane, rng=0)
-        print(f"{operator.name}: 3 planes × {per_plane} configurations, rank {ours.report.rank}, "
-              f"designed in {wall:.1f} s (target ≤ 10 s)")
+        print(
+            f"{operator.name}: 3 planes × {per_plane} configurations, rank {ours.report.rank}, "
+            f"designed in {wall:.1f} s (target ≤ 10 s)"
+        )
         print(f"  greedy QR + augmentation: {summary(ours)}")
         print(f"  uniform random (baseline): {summary(uniform)}")
 

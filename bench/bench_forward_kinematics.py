@@ -85,21 +85,28 @@ def main() -> None:
 
     child = subprocess.run(
         [sys.executable, __file__, "--memory-child", str(args.n)],
-        capture_output=True, text=True, check=True,
+        capture_output=True,
+        text=True,
+        check=True,
     )
     memory = json.loads(child.stdout)
 
     print(f"forward kinematics, pmc-design, {args.n} configurations spanning the stroke")
-    print(f"  hexcal  batched Newton (numba): {ours * 1e3:9.1f} ms  = {per_ours * 1e6:8.3f} µs/config"
-          f"   max error {our_error[:, 3:].max():.1e} mm, {our_error[:, :3].max():.1e} rad,"
-          f" iterations ≤ {result.iterations.max()}")
-    print(f"  baseline fsolve loop ({args.baseline} configs): {theirs:7.2f} s"
-          f"  = {per_theirs * 1e6:8.1f} µs/config"
-          f"   max error {their_error[:, 3:].max():.1e} mm, {their_error[:, :3].max():.1e} rad")
-    print(f"  speed-up {speedup:.0f}×   (target ≥ 500×;"
-          f" fsolve for all {args.n}: ≈ {per_theirs * args.n:.0f} s)")
-    print(f"  peak memory of a process running the {args.n}-configuration FK: {memory['peak_mb']:.0f} MB"
-          f" (after imports and sampling: {memory['before_mb']:.0f} MB; target ≤ 300 MB)")
+    print(
+        f"  hexcal  batched Newton (numba): {ours * 1e3:9.1f} ms  = {per_ours * 1e6:8.3f} µs/config"
+        f"   max error {our_error[:, 3:].max():.1e} mm, {our_error[:, :3].max():.1e} rad,"
+        f" iterations ≤ {result.iterations.max()}"
+    )
+    print(
+        f"  baseline fsolve loop ({args.baseline} configs): {theirs:7.2f} s"
+        f"  = {per_theirs * 1e6:8.1f} µs/config"
+        f"   max error {their_error[:, 3:].max():.1e} mm, {their_error[:, :3].max():.1e} rad"
+    )
+    print(f"  speed-up {speedup:.0f}×   (target ≥ 500×; fsolve for all {args.n}: ≈ {per_theirs * args.n:.0f} s)")
+    print(
+        f"  peak memory of a process running the {args.n}-configuration FK: {memory['peak_mb']:.0f} MB"
+        f" (after imports and sampling: {memory['before_mb']:.0f} MB; target ≤ 300 MB)"
+    )
 
 
 if __name__ == "__main__":

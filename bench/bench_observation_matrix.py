@@ -34,16 +34,19 @@ def main() -> None:
         observation_matrix(geometry, operator, dq[:2], method="central")
         exact_time, exact = best_of(20, observation_matrix, geometry, operator, dq)
         fd_time, central = best_of(5, observation_matrix, geometry, operator, dq, method="central")
-        _, paper = best_of(1, observation_matrix, geometry, operator, dq, method="forward",
-                           step=PAPER_FD_STEP_MM)
+        _, paper = best_of(1, observation_matrix, geometry, operator, dq, method="forward", step=PAPER_FD_STEP_MM)
         norm = np.linalg.norm(exact.matrix, 2)
         central_error = np.abs(central.matrix - exact.matrix).max() / norm
         paper_error = np.abs(paper.matrix - exact.matrix).max() / norm
-        print(f"  {operator.name} ({exact.matrix.shape[0]} × {exact.matrix.shape[1]}):"
-              f" exact {exact_time * 1e3:7.2f} ms, central differences {fd_time * 1e3:7.1f} ms"
-              f"  → {fd_time / exact_time:5.0f}× (target ≥ 30×)")
-        print(f"      max |FD − exact| / ‖J‖₂: central step {FD_STEP_MM:g} mm {central_error:.1e},"
-              f" paper's forward step {PAPER_FD_STEP_MM:g} mm {paper_error:.1e}")
+        print(
+            f"  {operator.name} ({exact.matrix.shape[0]} × {exact.matrix.shape[1]}):"
+            f" exact {exact_time * 1e3:7.2f} ms, central differences {fd_time * 1e3:7.1f} ms"
+            f"  → {fd_time / exact_time:5.0f}× (target ≥ 30×)"
+        )
+        print(
+            f"      max |FD − exact| / ‖J‖₂: central step {FD_STEP_MM:g} mm {central_error:.1e},"
+            f" paper's forward step {PAPER_FD_STEP_MM:g} mm {paper_error:.1e}"
+        )
 
 
 if __name__ == "__main__":

@@ -51,14 +51,16 @@ def main() -> None:
         twin.move_legs(start[None])
     twin_time = (time.perf_counter() - began) / 40
 
-    print(f"a {MOVE_MM:.0f} mm platform move ({leg_travel:.1f} mm of leg travel) plus settle, "
-          f"{steps} steps of {model.opt.timestep * 1e3:g} ms = {result.duration:.2f} s simulated, "
-          f"settled: {result.settled}")
+    print(
+        f"a {MOVE_MM:.0f} mm platform move ({leg_travel:.1f} mm of leg travel) plus settle, "
+        f"{steps} steps of {model.opt.timestep * 1e3:g} ms = {result.duration:.2f} s simulated, "
+        f"settled: {result.settled}"
+    )
     print(f"  physics testbed: {ours * 1e3:7.1f} ms wall = {ours / result.duration:.3f} s per simulated s")
-    print(f"  bare mj_step loop, same steps: {bare * 1e3:7.1f} ms  → testbed overhead {ours / bare:.2f}× "
-          "(target ≤ 1.5×)")
-    print(f"  kinematic twin, same move: {twin_time * 1e3:7.2f} ms "
-          f"({ours / twin_time:.0f}× faster than physics)")
+    print(
+        f"  bare mj_step loop, same steps: {bare * 1e3:7.1f} ms  → testbed overhead {ours / bare:.2f}× (target ≤ 1.5×)"
+    )
+    print(f"  kinematic twin, same move: {twin_time * 1e3:7.2f} ms ({ours / twin_time:.0f}× faster than physics)")
 
 
 if __name__ == "__main__":

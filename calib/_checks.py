@@ -10,9 +10,7 @@ from __future__ import annotations
 import numpy as np
 
 
-def check_array(
-    value: object, name: str, trailing: tuple[int, ...], *, finite: bool = True
-) -> np.ndarray:
+def check_array(value: object, name: str, trailing: tuple[int, ...], *, finite: bool = True) -> np.ndarray:
     """Return ``value`` as a float array whose last dimensions are ``trailing``.
 
     Parameters

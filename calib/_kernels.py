@@ -38,11 +38,20 @@ def rotation_terms(wx, wy, wz):  # pragma: no cover - compiled
     cy, sy = math.cos(wy), math.sin(wy)
     cz, sz = math.cos(wz), math.sin(wz)
     return (
-        cz * cy, cz * sy * sx - sz * cx, cz * sy * cx + sz * sx,
-        sz * cy, sz * sy * sx + cz * cx, sz * sy * cx - cz * sx,
-        -sy, cy * sx, cy * cx,
-        cz * cy, sz * cy, -sy,
-        -sz, cz,
+        cz * cy,
+        cz * sy * sx - sz * cx,
+        cz * sy * cx + sz * sx,
+        sz * cy,
+        sz * sy * sx + cz * cx,
+        sz * sy * cx - cz * sx,
+        -sy,
+        cy * sx,
+        cy * cx,
+        cz * cy,
+        sz * cy,
+        -sy,
+        -sz,
+        cz,
     )
 
 
@@ -52,9 +61,7 @@ def legs_and_jacobian(x, platform, base_world, lengths, jacobian):  # pragma: no
 
     Row i of the Jacobian: [(R P_i × u_i) · a_k for k = x, y, z, u_i], u_i the leg's unit vector.
     """
-    r00, r01, r02, r10, r11, r12, r20, r21, r22, axx, axy, axz, ayx, ayy = rotation_terms(
-        x[0], x[1], x[2]
-    )
+    r00, r01, r02, r10, r11, r12, r20, r21, r22, axx, axy, axz, ayx, ayy = rotation_terms(x[0], x[1], x[2])
     for i in range(6):
         px, py, pz = platform[i, 0], platform[i, 1], platform[i, 2]
         wx = r00 * px + r01 * py + r02 * pz
@@ -147,8 +154,22 @@ def step_scale(step, max_step_rad, max_step_mm):  # pragma: no cover - compiled
 
 @nb.njit(cache=True, error_model="numpy")
 def newton_one(
-    base_world, platform, target, guess, tolerance, max_iterations, max_step_rad, max_step_mm,
-    singular_ratio, leg_signs, x, lengths, jacobian, residual, step, work,
+    base_world,
+    platform,
+    target,
+    guess,
+    tolerance,
+    max_iterations,
+    max_step_rad,
+    max_step_mm,
+    singular_ratio,
+    leg_signs,
+    x,
+    lengths,
+    jacobian,
+    residual,
+    step,
+    work,
 ):  # pragma: no cover - compiled
     """Newton–Raphson on one configuration; x (6,) receives the pose.
 
@@ -186,9 +207,25 @@ def newton_one(
 
 @nb.njit(cache=True, parallel=True, error_model="numpy")
 def forward_batch(
-    base_world, platform, offsets, dq, guesses, home, home_inverse, stroke, tolerance,
-    max_iterations, max_step_rad, max_step_mm, singular_ratio, leg_signs, n_chunks,
-    poses, iterations, residuals, status,
+    base_world,
+    platform,
+    offsets,
+    dq,
+    guesses,
+    home,
+    home_inverse,
+    stroke,
+    tolerance,
+    max_iterations,
+    max_step_rad,
+    max_step_mm,
+    singular_ratio,
+    leg_signs,
+    n_chunks,
+    poses,
+    iterations,
+    residuals,
+    status,
 ):  # pragma: no cover - compiled
     """Newton–Raphson forward kinematics for a batch of encoder readings dq (n, 6).
 
@@ -235,9 +272,22 @@ def forward_batch(
                 for k in range(6):
                     start[k] = guesses[c, k]
             state, count, largest = newton_one(
-                base_world, platform, target, start, tolerance, max_iterations,
-                max_step_rad, max_step_mm, singular_ratio, leg_signs, x, lengths, jacobian,
-                residual, step, work,
+                base_world,
+                platform,
+                target,
+                start,
+                tolerance,
+                max_iterations,
+                max_step_rad,
+                max_step_mm,
+                singular_ratio,
+                leg_signs,
+                x,
+                lengths,
+                jacobian,
+                residual,
+                step,
+                work,
             )
             for k in range(6):
                 poses[c, k] = x[k] if state == CONVERGED else np.nan
@@ -285,11 +335,7 @@ def pose_parameter_jacobian_batch(
                 elif kind == KIND_BASE:
                     value = inverse[row, leg] * jacobian[leg, 3 + axis]
                 elif kind == KIND_PLATFORM:
-                    along = (
-                        jacobian[leg, 3] * r[axis]
-                        + jacobian[leg, 4] * r[3 + axis]
-                        + jacobian[leg, 5] * r[6 + axis]
-                    )
+                    along = jacobian[leg, 3] * r[axis] + jacobian[leg, 4] * r[3 + axis] + jacobian[leg, 5] * r[6 + axis]
                     value = -inverse[row, leg] * along
                 elif kind == KIND_ORIGIN:
                     for i in range(6):
@@ -298,8 +344,8 @@ def pose_parameter_jacobian_batch(
 
 
 @nb.njit(cache=True, parallel=True, error_model="numpy")
-def point_jacobian_batch(poses, pose_jacobian, point, out):  # pragma: no cover - compiled
-    """∂(ᵂ point)/∂ρ (n, 3, p) of a point fixed in {P}, from ∂x/∂ρ (n, 6, p).
+def point_jacobian_batch(poses, pose_jacobian, points, out):  # pragma: no cover - compiled
+    """∂(ᵂ point)/∂ρ (n, 3, p) of points fixed in {P} (one (3,) per configuration: points (n, 3)).
 
     d(p + R v) = dp + Σ_k (a_k × R v) dΩ_k.
     """
@@ -308,6 +354,7 @@ def point_jacobian_batch(poses, pose_jacobian, point, out):  # pragma: no cover 
         r00, r01, r02, r10, r11, r12, r20, r21, r22, axx, axy, axz, ayx, ayy = rotation_terms(
             poses[c, 0], poses[c, 1], poses[c, 2]
         )
+        point = points[c]
         vx = r00 * point[0] + r01 * point[1] + r02 * point[2]
         vy = r10 * point[0] + r11 * point[1] + r12 * point[2]
         vz = r20 * point[0] + r21 * point[1] + r22 * point[2]

@@ -73,9 +73,7 @@ def _print_machine(report: dict[str, object]) -> None:
     home = workspace["home_pose"]
     out("\n  workspace\n")
     out(
-        "    home pose (encoders at 0): "
-        + ", ".join(f"{n}={home[n]:.6g}" for n in TWIST_COORDINATES)
-        + "  (rad, mm)\n"
+        "    home pose (encoders at 0): " + ", ".join(f"{n}={home[n]:.6g}" for n in TWIST_COORDINATES) + "  (rad, mm)\n"
     )
     out(f"    probe ball at home:        {_vec(workspace['probe_home_mm'])} mm in {{W}}\n")
     out("    reach from home along one coordinate, within the stroke:\n")
@@ -173,32 +171,44 @@ def _cmd_observe(args: argparse.Namespace) -> int:
 
     geometry, operator, free, fixed = _load_for_design(args)
     design = design_configurations(
-        geometry, operator, _planes_from_args(args, operator), None, free=free,
-        setup=_setup_from_args(args), fixed=fixed, rng=args.seed,
+        geometry,
+        operator,
+        _planes_from_args(args, operator),
+        None,
+        free=free,
+        setup=_setup_from_args(args),
+        fixed=fixed,
+        rng=args.seed,
         progress=_progress_printer(args.verbose),
     )
     report = design.report
     greedy = sum(1 for s in design.history if s.phase == "greedy")
     if args.json:
         data = report.to_dict()
-        data.update({
-            "machine": geometry.name,
-            "constraint": operator.name,
-            "free": list(design.free),
-            "planes": [p.to_dict() for p in design.planes],
-            "configurations": int(design.plane_of.size),
-            "greedy_configurations": greedy,
-            "rank_history": [s.rank for s in design.history],
-        })
+        data.update(
+            {
+                "machine": geometry.name,
+                "constraint": operator.name,
+                "free": list(design.free),
+                "planes": [p.to_dict() for p in design.planes],
+                "configurations": int(design.plane_of.size),
+                "greedy_configurations": greedy,
+                "rank_history": [s.rank for s in design.history],
+            }
+        )
         json.dump(data, sys.stdout, indent=2)
         sys.stdout.write("\n")
         return EXIT_OK
-    print(f"machine {geometry.name}, constraint {operator.name}, free vector F = {list(design.free)}, "
-          f"{len(design.planes)} plane(s)")
+    print(
+        f"machine {geometry.name}, constraint {operator.name}, free vector F = {list(design.free)}, "
+        f"{len(design.planes)} plane(s)"
+    )
     for index, plane in enumerate(design.planes):
         print(f"  plane {index}: table at {plane.table_height:g} mm, held tilt {list(plane.held_tilt)} rad")
-    print(f"greedy QR design: {greedy} configurations beyond the plane centres; rank after each: "
-          + " ".join(str(s.rank) for s in design.history if s.phase == "greedy"))
+    print(
+        f"greedy QR design: {greedy} configurations beyond the plane centres; rank after each: "
+        + " ".join(str(s.rank) for s in design.history if s.phase == "greedy")
+    )
     print(report.format())
     return EXIT_OK
 
@@ -212,32 +222,148 @@ def _cmd_design(args: argparse.Namespace) -> int:
     if out.exists() and any(out.iterdir()) and not args.force:
         raise ValueError(f"--out {out}: the folder exists and is not empty (use --force to replace it)")
     planes = _planes_from_args(args, operator)
-    print(f"designing {args.per_plane} configurations on each of {len(planes)} plane(s) for "
-          f"{operator.name} on {geometry.name} …", file=sys.stderr, flush=True)
+    print(
+        f"designing {args.per_plane} configurations on each of {len(planes)} plane(s) for "
+        f"{operator.name} on {geometry.name} …",
+        file=sys.stderr,
+        flush=True,
+    )
     design = design_configurations(
-        geometry, operator, planes, args.per_plane, free=free, setup=_setup_from_args(args),
-        fixed=fixed, rng=args.seed, progress=_progress_printer(True),
+        geometry,
+        operator,
+        planes,
+        args.per_plane,
+        free=free,
+        setup=_setup_from_args(args),
+        fixed=fixed,
+        rng=args.seed,
+        progress=_progress_printer(True),
     )
     design.save(out)
-    extra = [n for n, r in zip(design.report.gauge.fixed, design.report.gauge.reasons, strict=True)
-             if "structural" not in r and "user" not in r]
+    extra = [
+        n
+        for n, r in zip(design.report.gauge.fixed, design.report.gauge.reasons, strict=True)
+        if "structural" not in r and "user" not in r
+    ]
     if extra:
-        print(f"warning: this design leaves {extra} unobservable beyond the set-up's structural gauge; "
-              "they are fixed at their design values. Add configurations or planes.", file=sys.stderr)
+        print(
+            f"warning: this design leaves {extra} unobservable beyond the set-up's structural gauge; "
+            "they are fixed at their design values. Add configurations or planes.",
+            file=sys.stderr,
+        )
     indices = design.indices()
     plot_condition_numbers([design], [operator.name], out / "condition-number.png")
     errors = design.standard_errors()
     heights = design.height_standard_errors()
     print(f"design written to {out}")
-    print(f"  rank {design.report.rank} of {len(design.report.parameters)}; gauge "
-          f"{list(design.report.gauge.fixed)}; {design.plane_of.size} configurations")
-    print(f"  condition number {indices.condition_number:.4g}; O1 {indices.O1:.4g}, O2 {indices.O2:.3g}, "
-          f"O3 {indices.O3:.4g}, O4 {indices.O4:.3g}, O5 {indices.O5:.4g}")
+    print(
+        f"  rank {design.report.rank} of {len(design.report.parameters)}; gauge "
+        f"{list(design.report.gauge.fixed)}; {design.plane_of.size} configurations"
+    )
+    print(
+        f"  condition number {indices.condition_number:.4g}; O1 {indices.O1:.4g}, O2 {indices.O2:.3g}, "
+        f"O3 {indices.O3:.4g}, O4 {indices.O4:.3g}, O5 {indices.O5:.4g}"
+    )
     worst = max(errors, key=errors.get)
-    print(f"  predicted standard errors (σ = {design.setup.measurement_sigma * 1e3:.3g} µm per reading): "
-          f"largest {worst} {errors[worst] * 1e3:.3g} µm; probe height over the table "
-          f"≤ {heights.max() * 1e3:.3g} µm")
+    print(
+        f"  predicted standard errors (σ = {design.setup.measurement_sigma * 1e3:.3g} µm per reading): "
+        f"largest {worst} {errors[worst] * 1e3:.3g} µm; probe height over the table "
+        f"≤ {heights.max() * 1e3:.3g} µm"
+    )
     return EXIT_OK
+
+
+def _cmd_commission(args: argparse.Namespace) -> int:
+    from .commissioning import CommissionSettings, run_commissioning
+
+    settings = CommissionSettings(
+        machine=args.machine,
+        constraint=args.constraint.upper(),
+        planes=args.planes,
+        per_plane=args.per_plane,
+        seed=args.seed,
+        physics=not args.twin,
+        backlash=0.0 if args.no_backlash else args.backlash * 1e-3,
+        ideal=args.ideal,
+        approach=args.approach,
+        recording=not args.no_recording,
+        design=args.design,
+    )
+    if args.out:
+        out = Path(args.out)
+    else:  # a fresh folder per run: runs/commission-c1-seed0, …-2, …-3
+        base = Path(f"runs/commission-{settings.constraint.lower()}-seed{settings.seed}")
+        out, count = base, 1
+        while out.exists():
+            count += 1
+            out = base.with_name(f"{base.name}-{count}")
+    if out.exists() and any(out.iterdir()) and not args.force:
+        raise ValueError(f"--out {out}: the folder exists and is not empty (use --force to replace it)")
+    if out.exists() and args.force:
+        import shutil
+
+        shutil.rmtree(out)
+    result = run_commissioning(settings, out, progress=_progress_printer(True))
+    s = result.summary
+    print(f"run written to {out}  ({s['wall_s']:.1f} s)")
+    print(f"  {result.identification.status}: {result.identification.message}")
+    print(
+        f"  configurations accepted {s['configurations_accepted']} of {s['configurations_planned']}; "
+        f"rank {s['rank']}, gauge {s['gauge']}"
+    )
+    print(
+        f"  validation line P-V: design model {s['validation_design_pv_um']:.1f} µm"
+        + (
+            f", calibrated {s['validation_calibrated_pv_um']:.2f} µm"
+            if s["validation_calibrated_pv_um"] is not None
+            else ""
+        )
+    )
+    if result.identification.success:
+        print(
+            f"  parameters: largest error {s['max_param_error_um']:.3g} µm = {s['max_param_error_sigma']:.2f} σ; "
+            f"displacement errors {s['displacement_error_um']['design']:.0f} → "
+            f"{s['displacement_error_um']['calibrated']:.2f} µm"
+        )
+        print(f"  report: {out / 'report.md'}")
+        return EXIT_OK
+    return EXIT_USER_ERROR
+
+
+def _cmd_identify(args: argparse.Namespace) -> int:
+    from .identification import ErrorBudget, identify
+    from .measurements import read_measurements
+
+    model = Geometry.load(args.machine)
+    data = read_measurements(args.data)
+    budget = ErrorBudget(
+        indicator_noise=args.indicator_noise * 1e-3,
+        indicator_resolution=args.indicator_resolution * 1e-3,
+        flatness=args.flatness * 1e-3,
+        lost_motion=args.lost_motion * 1e-3,
+    )
+    result = identify(model, data, travel=args.travel, budget=budget, source=str(args.data))
+    if result.success:
+        result.geometry.save(args.out)
+    if args.json:
+        json.dump(result.to_dict(), sys.stdout, indent=2)
+        sys.stdout.write("\n")
+    else:
+        print(f"{result.status}: {result.message}")
+        for line in result.unobservable:
+            print(f"  unobservable: {line}")
+        if result.success:
+            print(f"calibrated machine written to {args.out}")
+    if not result.success:
+        print(f"hexcal: error: {result.message}; no calibrated machine written", file=sys.stderr)
+        return EXIT_USER_ERROR
+    return EXIT_OK
+
+
+def _cmd_replay(args: argparse.Namespace) -> int:
+    from .replay import replay
+
+    return replay(Path(args.run))
 
 
 def _add_design_options(parser: argparse.ArgumentParser, planes_default: int) -> None:
@@ -253,8 +379,9 @@ def _add_design_options(parser: argparse.ArgumentParser, planes_default: int) ->
     parser.add_argument("--indicator-noise", type=float, default=0.3, help="reading noise σ, µm")
     parser.add_argument("--indicator-resolution", type=float, default=1.0, help="reading quantum, µm")
     parser.add_argument("--fix", help="gauge: parameters to fix, comma-separated (default: proposed)")
-    parser.add_argument("--redefine-base", action="store_true",
-                        help="re-define {B} with X_B toward b2 first (paper eq. 21)")
+    parser.add_argument(
+        "--redefine-base", action="store_true", help="re-define {B} with X_B toward b2 first (paper eq. 21)"
+    )
     parser.add_argument("--seed", type=int, default=0, help="seed of the optimiser")
 
 
@@ -269,9 +396,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     machine = commands.add_parser("machine", help="inspect and validate machine files")
     machine_commands = machine.add_subparsers(dest="machine_command", required=True, metavar="ACTION")
-    show = machine_commands.add_parser(
-        "show", help="geometry, parameter vector and workspace summary of a machine"
-    )
+    show = machine_commands.add_parser("show", help="geometry, parameter vector and workspace summary of a machine")
     show.add_argument(
         "machine",
         metavar="NAME|PATH",
@@ -296,6 +421,49 @@ def build_parser() -> argparse.ArgumentParser:
     design.add_argument("--out", required=True, help="design folder to write")
     design.add_argument("--force", action="store_true", help="replace an existing folder")
     design.set_defaults(handler=_cmd_design)
+
+    commission = commands.add_parser(
+        "commission",
+        help="virtual commissioning: design, measure on the virtual PMC, identify, validate, report",
+    )
+    commission.add_argument("--machine", default="pmc-design", help="design machine: embedded name or file")
+    commission.add_argument("--constraint", default="C1", choices=["C1", "C3", "c1", "c3"])
+    commission.add_argument("--planes", type=int, default=3)
+    commission.add_argument("--per-plane", type=int, help="configurations per plane (default C1 60, C3 20)")
+    commission.add_argument("--seed", type=int, default=0, help="seeds the true machine and every noise")
+    commission.add_argument("--out", help="run folder (default runs/commission-<constraint>-seed<N>)")
+    commission.add_argument("--force", action="store_true", help="replace an existing run folder")
+    commission.add_argument("--twin", action="store_true", help="the kinematic twin instead of physics")
+    commission.add_argument("--backlash", type=float, default=5.0, help="lost motion per leg, µm")
+    commission.add_argument("--no-backlash", action="store_true", help="no backlash")
+    commission.add_argument(
+        "--ideal", action="store_true", help="flat table, exact indicators and encoders, no backlash"
+    )
+    commission.add_argument("--approach", default="paper", choices=["paper", "unidirectional"])
+    commission.add_argument("--design", help="reuse a design folder (hexcal design)")
+    commission.add_argument("--no-recording", action="store_true", help="do not write run.rrd")
+    commission.set_defaults(handler=_cmd_commission)
+
+    identify = commands.add_parser("identify", help="identify the parameters from a measurement file")
+    identify.add_argument("--machine", required=True, help="the starting model (design machine file)")
+    identify.add_argument("--data", required=True, help="measurement CSV (plane,config,dq1..dq6,ind1[..3])")
+    identify.add_argument("--out", required=True, help="calibrated machine file to write")
+    identify.add_argument("--json", action="store_true", help="print a JSON object")
+    identify.add_argument("--travel", type=float, default=25.0, help="indicator travel, mm")
+    identify.add_argument("--indicator-noise", type=float, default=0.3, help="µm")
+    identify.add_argument("--indicator-resolution", type=float, default=1.0, help="µm")
+    identify.add_argument("--flatness", type=float, default=5.0, help="table P-V, µm")
+    identify.add_argument(
+        "--lost-motion",
+        type=float,
+        default=5.0,
+        help="backlash left in the data by the approach, µm (0 if unidirectional)",
+    )
+    identify.set_defaults(handler=_cmd_identify)
+
+    replay = commands.add_parser("replay", help="open a run's recording in the rerun viewer")
+    replay.add_argument("run", metavar="RUN_DIR", help="a run folder (or a .rrd file)")
+    replay.set_defaults(handler=_cmd_replay)
     return parser
 
 

@@ -20,7 +20,6 @@ import numpy as np
 
 from ._checks import check_poses
 from .geometry import KINEMATIC_PARAMETERS, PARAMETER_NAMES, Geometry
-from .kinematics import point_positions
 from .rotation import rotation_matrix
 
 #: Names of the six twist coordinates, rotations first (rad, rad, rad, mm, mm, mm).
@@ -128,13 +127,17 @@ class ConstraintOperator:
         """Parameters the equations depend on: 36, or 39 when the probe ball enters."""
         return PARAMETER_NAMES if self.frame == "probe" else KINEMATIC_PARAMETERS
 
-    def observables(self, geometry: Geometry, poses: np.ndarray) -> np.ndarray:
+    def observables(self, geometry: Geometry, poses: np.ndarray, offsets: np.ndarray | None = None) -> np.ndarray:
         """The held quantities at poses of {P}.
 
         Parameters
         ----------
         geometry : Geometry
         poses : (..., 6) array_like, rad and mm
+        offsets : (..., m) array_like, optional, mm
+            How far each contact point sits from its ball point along Z_P
+            (m = 1 for the probe frame, 3 for the indicators): a reading r moves the
+            contact by (r − r_ref) along the plunger (SPEC §7). Default 0.
 
         Returns
         -------
@@ -143,13 +146,19 @@ class ConstraintOperator:
             or the three indicator balls' heights in {W} (mm) when ``via_indicators``.
         """
         poses = check_poses(poses)
+        balls = geometry.probe_ball[None] if self.frame == "probe" else geometry.indicator_balls
+        R = rotation_matrix(poses[..., :3])
+        points = np.broadcast_to(balls, (*poses.shape[:-1], *balls.shape)).copy()
+        if offsets is not None:
+            if self.frame == "platform" and not self.via_indicators:
+                raise ValueError("offsets: contact offsets apply to the probe and the indicators only")
+            points[..., 2] += np.asarray(offsets, dtype=float).reshape(points.shape[:-1])
+        world = poses[..., None, 3:] + np.einsum("...jk,...mk->...mj", R, points)
         if self.via_indicators:
-            return point_positions(poses, geometry.indicator_balls)[..., 2]
+            return world[..., 2]
         coordinates = poses
         if self.frame == "probe":
-            R = rotation_matrix(poses[..., :3])
-            ball = poses[..., 3:] + np.einsum("...jk,k->...j", R, geometry.probe_ball)
-            coordinates = np.concatenate([poses[..., :3], ball], axis=-1)
+            coordinates = np.concatenate([poses[..., :3], world[..., 0, :]], axis=-1)
         return coordinates[..., self.held_indices]
 
 

@@ -219,8 +219,9 @@ class Design:
                     writer = csv.writer(stream)
                     writer.writerow(["step", "phase", "plane", "rank", "score", "equations"])
                     for step, entry in enumerate(self.history):
-                        writer.writerow([step, entry.phase, entry.plane, entry.rank, repr(entry.score),
-                                         entry.equations])
+                        writer.writerow(
+                            [step, entry.phase, entry.plane, entry.rank, repr(entry.score), entry.equations]
+                        )
             if folder.exists():
                 shutil.rmtree(folder)
             os.replace(staging, folder)
@@ -237,14 +238,16 @@ class Design:
             reference = self.poses[self.plane_of == index][0]
             held = frame_coordinates(self.machine, self.operator, reference)[self.operator.held_indices]
             readings = set_readings(self.machine, self.operator, plane, self.setup, reference)
-            planes.append({
-                "index": index,
-                "table_height": plane.table_height,
-                "held_tilt": list(plane.held_tilt),
-                "held": dict(zip(self.operator.held_coordinates, held.tolist(), strict=True)),
-                "set_readings": readings.tolist(),
-                "configurations": int(np.sum(self.plane_of == index)),
-            })
+            planes.append(
+                {
+                    "index": index,
+                    "table_height": plane.table_height,
+                    "held_tilt": list(plane.held_tilt),
+                    "held": dict(zip(self.operator.held_coordinates, held.tolist(), strict=True)),
+                    "set_readings": readings.tolist(),
+                    "configurations": int(np.sum(self.plane_of == index)),
+                }
+            )
         data = {
             "format": 1,
             "machine": MACHINE_FILE,
@@ -301,9 +304,7 @@ class Design:
                 if key in setup_data:
                     setup_data[key] = tuple(setup_data[key])
             setup = CalibrationSetup(**setup_data)
-            planes = tuple(
-                ConstraintPlane(float(p["table_height"]), tuple(p["held_tilt"])) for p in data["planes"]
-            )
+            planes = tuple(ConstraintPlane(float(p["table_height"]), tuple(p["held_tilt"])) for p in data["planes"])
             free = tuple(data["free"])
             gauge_fixed = list(data["gauge"]["fixed"])
             seed = int(data.get("seed", -1))
@@ -316,8 +317,19 @@ class Design:
         sigma = operator_sigma(operator, setup.measurement_sigma, SEPARATION_LEVER_MM)
         matrix = centered_rows(jacobian / sigma[None, :, None], plane_of)
         report = analyse(matrix, operator.parameter_names, machine, fixed=gauge_fixed)
-        return cls(machine, operator, setup, planes, free, plane_of, poses, dq, report, (),
-                   None if seed < 0 else seed)
+        return cls(
+            machine,
+            operator,
+            setup,
+            planes,
+            free,
+            plane_of,
+            poses,
+            dq,
+            report,
+            (),
+            None if seed < 0 else seed,
+        )
 
 
 def read_configurations(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -489,8 +501,9 @@ class _Search:
         # the initial population: reachable samples of the open planes
         size = population * len(bounds)
         slots = self.rng.integers(0, len(open_planes), size)
-        units = np.array([self.pools[open_planes[s]][self.rng.integers(len(self.pools[open_planes[s]]))]
-                          for s in slots])
+        units = np.array(
+            [self.pools[open_planes[s]][self.rng.integers(len(self.pools[open_planes[s]]))] for s in slots]
+        )
         init = np.column_stack([slots.astype(float), units]) if multi else units
         result = scipy.optimize.differential_evolution(
             objective,
@@ -649,22 +662,30 @@ def design_configurations(
             continue
         failures = 0
         search._add(plane, pose, "greedy", value)
-        say(f"greedy: configuration {len(search.plane_of)} on plane {plane}, M = {value:.4g}, "
-            f"rank {basis.shape[1]}")
+        say(f"greedy: configuration {len(search.plane_of)} on plane {plane}, M = {value:.4g}, rank {basis.shape[1]}")
 
     centred = search.centred(search.names_index())
     report = analyse(centred, search.names, machine, fixed=fixed)
-    say(f"greedy phase: rank {report.rank} of {len(search.names)} with {len(search.plane_of)} "
-        f"configurations; gauge {list(report.gauge.fixed)}")
+    say(
+        f"greedy phase: rank {report.rank} of {len(search.names)} with {len(search.plane_of)} "
+        f"configurations; gauge {list(report.gauge.fixed)}"
+    )
     if per_plane is not None and basis.shape[1] < len(search.names) and dropped < search.k:
         logger.warning(
             "the planes filled up (%d per plane) before the greedy design reached the set-up's rank; "
-            "the design's gauge fixes more than the structural one", per_plane,
+            "the design's gauge fixes more than the structural one",
+            per_plane,
         )
 
     # condition-number augmentation (eq. 11)
     if per_plane is not None:
         columns = np.array([search.names.index(n) for n in report.estimated], dtype=int)
+        if columns.size == 0:
+            raise DesignError(
+                "the reachable set is too small: no configuration adds information to the plane centres "
+                f"(free vector {[TWIST_COORDINATES[i] for i in search.free]}, at least {setup.min_separation:g} mm "
+                "apart); enlarge the table, the free vector or the workspace"
+            )
         while True:
             open_planes = [p for p in range(len(search.planes)) if search.count(p) < per_plane]
             if not open_planes:
@@ -742,13 +763,20 @@ def uniform_design(
                     search._add(plane, pose, "uniform", np.nan)
             drawn += 256
             if drawn > 200_000:
-                raise DesignError(
-                    f"plane {plane}: the reachable set is too small for {per_plane} configurations"
-                )
+                raise DesignError(f"plane {plane}: the reachable set is too small for {per_plane} configurations")
     centred = search.centred(search.names_index())
     report = analyse(centred, search.names, machine, fixed=fixed)
     plane_of = np.array(search.plane_of)
     poses = np.array(search.poses)
-    return Design(machine, operator, setup, tuple(search.planes),
-                  tuple(TWIST_COORDINATES[i] for i in search.free), plane_of, poses,
-                  inverse_kinematics(machine, poses), report, tuple(search.history))
+    return Design(
+        machine,
+        operator,
+        setup,
+        tuple(search.planes),
+        tuple(TWIST_COORDINATES[i] for i in search.free),
+        plane_of,
+        poses,
+        inverse_kinematics(machine, poses),
+        report,
+        tuple(search.history),
+    )

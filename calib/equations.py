@@ -100,12 +100,12 @@ def pose_parameter_jacobian(
     return out.reshape((*poses.shape[:-1], 6, columns.size))
 
 
-def _point_jacobian(poses: np.ndarray, pose_jacobian: np.ndarray, point: np.ndarray) -> np.ndarray:
-    """∂(ᵂ point)/∂ρ (n, 3, p) of a point fixed in {P}, from ∂x/∂ρ (n, 6, p)."""
+def point_jacobian(poses: np.ndarray, pose_jacobian: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """∂(ᵂ point)/∂ρ (n, 3, p) of points fixed in {P}, (3,) or one per configuration (n, 3)."""
+    points = np.broadcast_to(np.asarray(points, dtype=float), (poses.shape[0], 3))
     out = np.empty((poses.shape[0], 3, pose_jacobian.shape[2]))
     _kernels.point_jacobian_batch(
-        np.ascontiguousarray(poses), np.ascontiguousarray(pose_jacobian),
-        np.ascontiguousarray(point, dtype=float), out,
+        np.ascontiguousarray(poses), np.ascontiguousarray(pose_jacobian), np.ascontiguousarray(points), out
     )
     return out
 
@@ -115,6 +115,7 @@ def observable_jacobian(
     operator: ConstraintOperator,
     poses: np.ndarray,
     parameters: Sequence[str] | None = None,
+    offsets: np.ndarray | None = None,
 ) -> np.ndarray:
     """Exact ∂h/∂ρ of the operator's observables, the encoder readings held.
 
@@ -126,6 +127,9 @@ def observable_jacobian(
         Poses that close the leg loops.
     parameters : sequence of str, optional
         Default: ``operator.parameter_names``.
+    offsets : (n, m) array_like, optional, mm
+        Per configuration, how far each contact point sits from its ball point
+        along Z_P (see :meth:`ConstraintOperator.observables`).
 
     Returns
     -------
@@ -136,13 +140,12 @@ def observable_jacobian(
     names = operator.parameter_names if parameters is None else tuple(parameters)
     columns = parameter_index(names)
     dx = pose_parameter_jacobian(geometry, poses, names)
+    points = contact_points(geometry, operator, poses.shape[0], offsets)
     if operator.via_indicators:
-        return np.stack(
-            [_point_jacobian(poses, dx, ball)[:, 2, :] for ball in geometry.indicator_balls], axis=1
-        )
+        return np.stack([point_jacobian(poses, dx, points[:, m])[:, 2, :] for m in range(3)], axis=1)
     if operator.frame == "platform":
         return dx[:, operator.held_indices, :]
-    ball = _point_jacobian(poses, dx, geometry.probe_ball)
+    ball = point_jacobian(poses, dx, points[:, 0])
     probe_columns = columns >= PARAMETER_NAMES.index("PEx")
     if np.any(probe_columns):
         R = rotation_matrix(poses[:, :3])
@@ -150,6 +153,16 @@ def observable_jacobian(
         ball[:, :, probe_columns] += R[:, :, axis]
     coordinates = np.concatenate([dx[:, :3, :], ball], axis=1)
     return coordinates[:, operator.held_indices, :]
+
+
+def contact_points(geometry: Geometry, operator: ConstraintOperator, n: int, offsets: np.ndarray | None) -> np.ndarray:
+    """Contact points (n, m, 3) in {P}: the sensing balls moved by ``offsets`` (n, m) mm along Z_P."""
+    balls = geometry.probe_ball[None] if operator.frame == "probe" else geometry.indicator_balls
+    points = np.broadcast_to(balls, (n, *balls.shape)).copy()
+    if offsets is not None:
+        offsets = np.asarray(offsets, dtype=float).reshape(n, len(balls))
+        points[:, :, 2] += offsets
+    return points
 
 
 @dataclasses.dataclass(frozen=True)
@@ -270,6 +283,7 @@ def observation_matrix(
         rho = geometry.parameters(names)
         jacobian = np.empty((dq.shape[0], operator.n_equations, columns.size))
         for j in range(columns.size):
+
             def shifted(delta: float, j: int = j) -> np.ndarray:
                 values_j = rho.copy()
                 values_j[j] += delta
@@ -316,6 +330,10 @@ class CalibrationEquations:
         Standard deviation of each equation, in its unit (default 1).
     parameters : sequence of str, optional
         Free parameters; default ``operator.parameter_names``.
+    offsets : (n, m) array_like, optional, mm
+        Contact offsets along Z_P from the readings, r − r_ref (see
+        :meth:`ConstraintOperator.observables`): the exact way indicator readings
+        enter (the held quantity is then the table height under the contact).
 
     Examples
     --------
@@ -337,6 +355,7 @@ class CalibrationEquations:
         deviations: np.ndarray | None = None,
         sigma: float | np.ndarray | None = None,
         parameters: Sequence[str] | None = None,
+        offsets: np.ndarray | None = None,
     ) -> None:
         self.model = model
         self.operator = operator
@@ -352,7 +371,14 @@ class CalibrationEquations:
         if deviations.shape != (n, k):
             raise ValueError(f"deviations: expected shape ({n}, {k}), got {deviations.shape}")
         self.deviations = deviations
-        self.sigma = _sigma_row(sigma, k)
+        self.offsets = None if offsets is None else np.asarray(offsets, dtype=float).reshape(n, -1)
+        sigma = np.asarray(1.0 if sigma is None else sigma, dtype=float)
+        if sigma.ndim == 2:  # one σ per equation
+            if sigma.shape != (n, k) or not np.all(np.isfinite(sigma) & (sigma > 0.0)):
+                raise ValueError(f"sigma: expected positive standard deviations of shape ({n}, {k})")
+            self.sigma = sigma
+        else:
+            self.sigma = np.broadcast_to(_sigma_row(sigma, k), (n, k))
         self.parameters = operator.parameter_names if parameters is None else tuple(parameters)
         parameter_index(self.parameters)
         self._poses: np.ndarray | None = None
@@ -377,7 +403,7 @@ class CalibrationEquations:
         """θ_0: the model's parameters and each plane's mean held value under them."""
         rho = self.model.parameters(self.parameters) if rho is None else np.asarray(rho, float)
         geometry = Geometry.from_parameters(rho, self.model, self.parameters)
-        values = self.operator.observables(geometry, self._poses_for(geometry)) - self.deviations
+        values = self.values(geometry) - self.deviations
         held = np.array([values[self.plane_of == p].mean(axis=0) for p in range(self.n_planes)])
         return np.concatenate([rho, held.reshape(-1)])
 
@@ -386,10 +412,14 @@ class CalibrationEquations:
         self._poses = _solve_poses(geometry, self.dq, self._poses)
         return self._poses
 
+    def values(self, geometry: Geometry) -> np.ndarray:
+        """The observables h (n, k) of every configuration under ``geometry``."""
+        return self.operator.observables(geometry, self._poses_for(geometry), self.offsets)
+
     def residuals(self, theta: np.ndarray) -> np.ndarray:
         """g(θ) (n·k,): weighted residuals, configuration-major."""
         geometry = self.geometry(theta)
-        values = self.operator.observables(geometry, self._poses_for(geometry))
+        values = self.values(geometry)
         held = self.held_values(theta)[self.plane_of]
         return ((values - held - self.deviations) / self.sigma).reshape(-1)
 
@@ -398,8 +428,8 @@ class CalibrationEquations:
         geometry = self.geometry(theta)
         poses = self._poses_for(geometry)
         n, k = self.dq.shape[0], self.operator.n_equations
-        d_params = observable_jacobian(geometry, self.operator, poses, self.parameters)
+        d_params = observable_jacobian(geometry, self.operator, poses, self.parameters, self.offsets)
         d_held = np.zeros((n, k, self.n_planes, k))
         d_held[np.arange(n), :, self.plane_of, :] = -np.eye(k)
         full = np.concatenate([d_params, d_held.reshape(n, k, -1)], axis=-1)
-        return (full / self.sigma[None, :, None]).reshape(n * k, -1)
+        return (full / self.sigma[:, :, None]).reshape(n * k, -1)

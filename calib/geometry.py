@@ -102,9 +102,7 @@ def _canonical_platform_frame(platform: np.ndarray) -> np.ndarray:
     normal = np.cross(x_axis, platform[5] - platform[0])
     length = np.linalg.norm(normal)
     if length < COINCIDENT_JOINT_DISTANCE:
-        raise MachineFileError(
-            "platform.joints: P1, P2 and P6 are collinear, so the platform frame {P} is undefined"
-        )
+        raise MachineFileError("platform.joints: P1, P2 and P6 are collinear, so the platform frame {P} is undefined")
     z_axis = normal / length
     if z_axis[2] < 0.0:
         z_axis = -z_axis
@@ -220,9 +218,7 @@ class Geometry:
             )
         base[0] = 0.0
 
-        off_canonical = max(
-            np.abs(platform[0]).max(), abs(platform[1, 1]), abs(platform[1, 2]), abs(platform[5, 2])
-        )
+        off_canonical = max(np.abs(platform[0]).max(), abs(platform[1, 1]), abs(platform[1, 2]), abs(platform[5, 2]))
         if off_canonical > CANONICAL_TOLERANCE or platform[1, 0] <= 0.0:
             frame = _canonical_platform_frame(platform)
             offset = platform[0].copy()
@@ -252,9 +248,7 @@ class Geometry:
         )
 
     @classmethod
-    def from_parameters(
-        cls, values: np.ndarray, template: Geometry, names: Sequence[str] | None = None
-    ) -> Geometry:
+    def from_parameters(cls, values: np.ndarray, template: Geometry, names: Sequence[str] | None = None) -> Geometry:
         """A geometry with parameters ``names`` set to ``values``, the rest from ``template``.
 
         Parameters
@@ -269,9 +263,7 @@ class Geometry:
         values = np.asarray(values, dtype=float).reshape(-1)
         names = PARAMETER_NAMES[: values.size] if names is None else tuple(names)
         if len(names) != values.size:
-            raise ValueError(
-                f"values: expected {len(names)} values for {len(names)} names, got {values.size}"
-            )
+            raise ValueError(f"values: expected {len(names)} values for {len(names)} names, got {values.size}")
         fields = {
             field: np.array(getattr(template, field), dtype=float)
             for field in ("leg_offsets", "base_joints", "platform_joints", "base_origin", "probe_ball")
@@ -341,9 +333,7 @@ class Geometry:
         turn = np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])  # Rz(−angle)
         base = self.base_joints @ turn.T
         base[0] = 0.0
-        return dataclasses.replace(
-            self, base_joints=base, base_origin=turn @ self.base_origin, notes=()
-        )
+        return dataclasses.replace(self, base_joints=base, base_origin=turn @ self.base_origin, notes=())
 
     def with_base_x_toward_b2(self) -> tuple[Geometry, float]:
         """The paper's re-definition of {B} (eq. 21): X_B from B1 toward b2, so B2y = 0.
@@ -586,9 +576,7 @@ def _geometry_from_mapping(data: Mapping[str, object], default_name: str) -> Geo
     indicators = _table(data, "indicators", required=False)
 
     base_joints = _matrix(_entry(base, "base", "joints", {"joints"}), "base.joints", N_LEGS)
-    platform_joints = _matrix(
-        _entry(platform, "platform", "joints", {"joints"}), "platform.joints", N_LEGS
-    )
+    platform_joints = _matrix(_entry(platform, "platform", "joints", {"joints"}), "platform.joints", N_LEGS)
     offsets = _vector(_entry(legs, "legs", "offset", {"offset", "stroke"}), "legs.offset", N_LEGS)
     stroke = _vector(_entry(legs, "legs", "stroke", {"offset", "stroke"}), "legs.stroke", 2)
     origin = _vector(_entry(world, "world", "base_origin", {"base_origin"}), "world.base_origin", 3)
@@ -623,22 +611,17 @@ def _check_raw_layout(
     _check_coincident(platform, "platform.joints", "P")
     spread = np.linalg.norm(np.cross(platform[1] - platform[0], platform[5] - platform[0]))
     if spread < COINCIDENT_JOINT_DISTANCE * np.linalg.norm(platform[1] - platform[0]):
-        raise MachineFileError(
-            "platform.joints: P1, P2 and P6 are collinear, so the platform frame {P} is undefined"
-        )
+        raise MachineFileError("platform.joints: P1, P2 and P6 are collinear, so the platform frame {P} is undefined")
     if balls is not None:
         _check_coincident(balls, "indicators.balls", "ball ")
     if np.any(offsets <= 0.0):
         k = int(np.argmax(offsets <= 0.0))
         raise MachineFileError(f"legs.offset[{k}]: expected a positive leg length in mm, got {offsets[k]}")
     if not stroke[0] < stroke[1]:
-        raise MachineFileError(
-            f"legs.stroke: expected [lower, upper] with lower < upper, got {stroke.tolist()}"
-        )
+        raise MachineFileError(f"legs.stroke: expected [lower, upper] with lower < upper, got {stroke.tolist()}")
     if np.any(offsets + stroke[0] <= 0.0):
         raise MachineFileError(
-            f"legs.stroke: the lower end {stroke[0]} mm makes a leg length ≤ 0 "
-            f"(offsets {offsets.tolist()})"
+            f"legs.stroke: the lower end {stroke[0]} mm makes a leg length ≤ 0 (offsets {offsets.tolist()})"
         )
 
 
@@ -654,8 +637,6 @@ def _check_layout(geometry: Geometry) -> None:
             "use Geometry.from_joints"
         )
     try:
-        _check_raw_layout(
-            geometry.base_joints, p, geometry.leg_offsets, geometry.stroke, geometry.indicator_balls
-        )
+        _check_raw_layout(geometry.base_joints, p, geometry.leg_offsets, geometry.stroke, geometry.indicator_balls)
     except MachineFileError as error:
         raise ValueError(f"Geometry: {error}") from None

@@ -311,12 +311,8 @@ def forward_kinematics(
         try:
             guesses = np.broadcast_to(guess, dq.shape).reshape(-1, 6)
         except ValueError:
-            raise ValueError(
-                f"guess: expected shape (6,) or {dq.shape} to match dq, got {guess.shape}"
-            ) from None
-    poses, iterations, residuals, status = _newton(
-        geometry, flat, guesses, tolerance, max_iterations, check_stroke
-    )
+            raise ValueError(f"guess: expected shape (6,) or {dq.shape} to match dq, got {guess.shape}") from None
+    poses, iterations, residuals, status = _newton(geometry, flat, guesses, tolerance, max_iterations, check_stroke)
     converged = status == FKStatus.CONVERGED
     return ForwardKinematicsResult(
         poses=poses.reshape((*batch_shape, 6)),

@@ -33,8 +33,8 @@ DOMINANT_FRACTION = 0.1
 BASE_ORIGIN = ("W_B1x", "W_B1y", "W_B1z")
 
 
-def centered_rows(jacobian: np.ndarray, planes: np.ndarray) -> np.ndarray:
-    """Rows (n·k, p) with each plane's mean row (per equation) removed.
+def centered_rows(jacobian: np.ndarray, planes: np.ndarray, weights: np.ndarray | None = None) -> np.ndarray:
+    """Rows (n·k, p) with the held values eliminated: each plane's (weighted) mean row removed.
 
     Parameters
     ----------
@@ -42,13 +42,22 @@ def centered_rows(jacobian: np.ndarray, planes: np.ndarray) -> np.ndarray:
         ∂h/∂ρ per configuration and equation, divided by σ.
     planes : (n,) array_like of int
         Plane of each configuration.
+    weights : (n, k) array_like, optional
+        1/σ of every equation when the σ differ: a held value's column is then
+        −1/σ, and its elimination projects the rows off that vector, plane by
+        plane and equation by equation. Default: equal weights (plain means).
     """
     planes = np.asarray(planes)
     centred = np.array(jacobian, dtype=float)
+    if weights is None:
+        weights = np.ones(centred.shape[:2])
+    weights = np.asarray(weights, dtype=float)
     for plane in np.unique(planes):
         mask = planes == plane
-        centred[mask] -= centred[mask].mean(axis=0, keepdims=True)
-    return centred.reshape(-1, centred.shape[-1])
+        w = weights[mask]  # (m, k)
+        projection = np.einsum("mk,mkp->kp", w, centred[mask]) / np.sum(w**2, axis=0)[:, None]
+        centred[mask] -= w[:, :, None] * projection[None]
+    return centred.reshape(centred.shape[0] * centred.shape[1], centred.shape[-1])
 
 
 def numerical_rank(matrix: np.ndarray) -> tuple[int, np.ndarray]:
@@ -90,8 +99,11 @@ def known_motions(geometry: Geometry, names: Sequence[str]) -> list[KnownMotion]
                 KnownMotion(
                     f"base translation {axis.upper()}_W",
                     f"translation of the base relative to the table along {axis.upper()}_W ({what}); "
-                    + ("absorbed by the unknown held height of each plane"
-                       if axis == "z" else "a flat table looks the same everywhere"),
+                    + (
+                        "absorbed by the unknown held height of each plane"
+                        if axis == "z"
+                        else "a flat table looks the same everywhere"
+                    ),
                     direction,
                 )
             )
@@ -182,7 +194,11 @@ class ObservabilityIndices:
             "equations": self.n_equations,
             "parameters": self.n_parameters,
             "condition_number": self.condition_number,
-            "O1": self.O1, "O2": self.O2, "O3": self.O3, "O4": self.O4, "O5": self.O5,
+            "O1": self.O1,
+            "O2": self.O2,
+            "O3": self.O3,
+            "O4": self.O4,
+            "O5": self.O5,
         }
 
 
@@ -261,9 +277,7 @@ class IdentifiabilityReport:
         lines.append("proposed gauge (fixed at the model's values):")
         lines += [
             f"  {name} = {value:.6g} mm  ({reason})"
-            for name, value, reason in zip(
-                self.gauge.fixed, self.gauge.values, self.gauge.reasons, strict=True
-            )
+            for name, value, reason in zip(self.gauge.fixed, self.gauge.values, self.gauge.reasons, strict=True)
         ]
         return "\n".join(lines)
 
@@ -273,9 +287,7 @@ def _null_space(matrix: np.ndarray, rank: int) -> np.ndarray:
     return vt[rank:].T  # (p, p − rank)
 
 
-def _named_null_basis(
-    null: np.ndarray, names: Sequence[str], motions: Sequence[KnownMotion]
-) -> list[NullDirection]:
+def _named_null_basis(null: np.ndarray, names: Sequence[str], motions: Sequence[KnownMotion]) -> list[NullDirection]:
     """Orthonormal null-space basis: known motions it contains first, then the rest."""
     basis: list[np.ndarray] = []
     readings: list[str | None] = []

@@ -46,7 +46,8 @@ class CalibrationSetup:
         Table centre; ``None``: under the contact balls' home position (SPEC §7):
         the probe ball for C1, the centroid of the three indicator balls for C3.
     table_margin : float, mm
-        Contact balls stay this far inside the table edges.
+        Contact balls stay this far inside the table edges: room for the true
+        machine to sit a few mm away from where the design model puts it.
     indicator_travel : float, mm
         Plunger travel (paper: 25 mm); readings run from 0 to this.
     indicator_noise : float, mm
@@ -57,7 +58,8 @@ class CalibrationSetup:
         Largest turn of a leg away from its home direction, seen from the base
         (ball joint) and from the platform (universal joint).
     stroke_margin : float, mm
-        Encoder targets stay this far inside the stroke.
+        Encoder targets stay this far inside the stroke: room for the true
+        machine's leg lengths to differ from the design's (the paper: ±5 mm).
     min_separation : float, mm
         Smallest distance between two configurations of one plane, in the
         operator frame's coordinates (angles scaled by 150 mm).
@@ -65,12 +67,12 @@ class CalibrationSetup:
 
     table_size: tuple[float, float] = (500.0, 500.0)
     table_centre: tuple[float, float] | None = None
-    table_margin: float = 10.0
+    table_margin: float = 25.0
     indicator_travel: float = 25.0
     indicator_noise: float = 0.3e-3
     indicator_resolution: float = 1e-3
     joint_limit_deg: float = 30.0
-    stroke_margin: float = 1.0
+    stroke_margin: float = 10.0
     min_separation: float = 2.0
 
     def __post_init__(self) -> None:
@@ -82,8 +84,13 @@ class CalibrationSetup:
         for name, value in positive.items():
             if not value > 0.0:
                 raise ValueError(f"CalibrationSetup.{name}: expected a positive value, got {value}")
-        for name in ("table_margin", "indicator_noise", "indicator_resolution", "stroke_margin",
-                     "min_separation"):
+        for name in (
+            "table_margin",
+            "indicator_noise",
+            "indicator_resolution",
+            "stroke_margin",
+            "min_separation",
+        ):
             if not getattr(self, name) >= 0.0:
                 raise ValueError(f"CalibrationSetup.{name}: expected ≥ 0, got {getattr(self, name)}")
 
@@ -141,10 +148,7 @@ def default_planes(
         heights.append(spacing * ((k + 1) // 2) * (1 if k % 2 else -1))
     tilts = [(0.0, 0.0), (tilt, 0.0), (0.0, tilt), (-tilt, 0.0), (0.0, -tilt)]
     holds_tilt = operator.held[0] or operator.held[1]
-    return [
-        ConstraintPlane(h, tilts[k % len(tilts)] if holds_tilt else (0.0, 0.0))
-        for k, h in enumerate(heights)
-    ]
+    return [ConstraintPlane(h, tilts[k % len(tilts)] if holds_tilt else (0.0, 0.0)) for k, h in enumerate(heights)]
 
 
 # ---------------------------------------------------------------------- frames
@@ -192,7 +196,10 @@ def reference_coordinates(
 
 
 def set_readings(
-    geometry: Geometry, operator: ConstraintOperator, plane: ConstraintPlane, setup: CalibrationSetup,
+    geometry: Geometry,
+    operator: ConstraintOperator,
+    plane: ConstraintPlane,
+    setup: CalibrationSetup,
     poses: np.ndarray,
 ) -> np.ndarray:
     """Indicator readings (…, m) at poses on a flat table at the plane's height, mm."""
@@ -229,8 +236,10 @@ class Reachability:
         in_platform = np.einsum("...ij,...ki->...kj", R, units)  # Rᵀ u_k
         base = np.einsum("...kj,kj->...k", units, self._home_base)
         platform = np.einsum("...kj,kj->...k", in_platform, self._home_platform)
-        return (np.degrees(np.arccos(np.clip(base, -1.0, 1.0))),
-                np.degrees(np.arccos(np.clip(platform, -1.0, 1.0))))
+        return (
+            np.degrees(np.arccos(np.clip(base, -1.0, 1.0))),
+            np.degrees(np.arccos(np.clip(platform, -1.0, 1.0))),
+        )
 
     def joint_angles(self, poses: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Turn of every leg from its home direction (…, 6), degrees: at the base and at the platform."""
@@ -294,9 +303,7 @@ def free_indices(operator: ConstraintOperator, free: Sequence[str] | None) -> np
         return np.array([TWIST_COORDINATES.index(c) for c in operator.free_coordinates], dtype=int)
     free = list(free)
     if not free:
-        raise ValueError(
-            f"free: the free vector is empty; expected a subset of {list(operator.free_coordinates)}"
-        )
+        raise ValueError(f"free: the free vector is empty; expected a subset of {list(operator.free_coordinates)}")
     unknown = [c for c in free if c not in operator.free_coordinates]
     if unknown:
         raise ValueError(
@@ -307,7 +314,10 @@ def free_indices(operator: ConstraintOperator, free: Sequence[str] | None) -> np
 
 
 def search_box(
-    geometry: Geometry, operator: ConstraintOperator, setup: CalibrationSetup, free: np.ndarray,
+    geometry: Geometry,
+    operator: ConstraintOperator,
+    setup: CalibrationSetup,
+    free: np.ndarray,
     reference: np.ndarray,
 ) -> np.ndarray:
     """Bounds (len(free), 2) of the free coordinates around the reference, rad and mm."""

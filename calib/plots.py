@@ -29,9 +29,7 @@ def condition_number_curve(design) -> tuple[np.ndarray, np.ndarray]:
     return ratio, np.array([s.score for s in steps])
 
 
-def plot_condition_numbers(
-    designs: Sequence, labels: Sequence[str], path: str | os.PathLike[str]
-) -> Path:
+def plot_condition_numbers(designs: Sequence, labels: Sequence[str], path: str | os.PathLike[str]) -> Path:
     """N(F) against equations ÷ parameters for several designs (the paper's Fig. 4)."""
     plt = _pyplot()
     figure, axes = plt.subplots(figsize=(6.4, 4.2))

@@ -40,9 +40,7 @@ class WorkspaceSummary:
         return {
             "home_pose": dict(zip(TWIST_COORDINATES, self.home_pose.tolist(), strict=True)),
             "probe_home_mm": self.probe_home.tolist(),
-            "reach_from_home": {
-                name: self.reach[k].tolist() for k, name in enumerate(TWIST_COORDINATES)
-            },
+            "reach_from_home": {name: self.reach[k].tolist() for k, name in enumerate(TWIST_COORDINATES)},
         }
 
 
@@ -73,9 +71,7 @@ def workspace_summary(geometry: Geometry) -> WorkspaceSummary:
     >>> bool(summary.reach[5, 0] < 0.0 < summary.reach[5, 1])
     True
     """
-    reach = np.array(
-        [[-_reach_along(geometry, axis, -1.0), _reach_along(geometry, axis, 1.0)] for axis in range(6)]
-    )
+    reach = np.array([[-_reach_along(geometry, axis, -1.0), _reach_along(geometry, axis, 1.0)] for axis in range(6)])
     return WorkspaceSummary(
         home_pose=np.array(geometry.home_pose),
         probe_home=probe_position(geometry, geometry.home_pose),

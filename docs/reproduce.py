@@ -38,8 +38,10 @@ def gap(design) -> str:
     rank = design.report.rank
     if rank == len(singular):
         return f"smallest singular value {singular[-1] / singular[0]:.1e} of the largest"
-    return (f"singular values fall from {singular[rank - 1] / singular[0]:.1e} to "
-            f"{singular[rank] / singular[0]:.1e} of the largest at the rank")
+    return (
+        f"singular values fall from {singular[rank - 1] / singular[0]:.1e} to "
+        f"{singular[rank] / singular[0]:.1e} of the largest at the rank"
+    )
 
 
 def directions(design, limit: int = 6) -> list[str]:
@@ -53,8 +55,18 @@ def directions(design, limit: int = 6) -> list[str]:
 
 
 def section(title: str, paper: str, ours: list[str], verdict: str) -> list[str]:
-    return [f"## {title}", "", f"**Paper:** {paper}", "", "**Ours:**", "", *ours, "",
-            f"**Verdict:** {verdict}", ""]
+    return [
+        f"## {title}",
+        "",
+        f"**Paper:** {paper}",
+        "",
+        "**Ours:**",
+        "",
+        *ours,
+        "",
+        f"**Verdict:** {verdict}",
+        "",
+    ]
 
 
 def main() -> None:
@@ -78,9 +90,12 @@ def main() -> None:
     out += section(
         "C3, F = [P_x, P_y]: the platform slides on one plane",
         "6 optimal configurations; the 18th diagonal of R is zero, rank 17; 19 parameters unobservable.",
-        [f"- {len(steps)} configurations, rank after each: {[s.rank for s in steps]}; rank "
-         f"{design.report.rank} of 36, {36 - design.report.rank} unobservable directions ({gap(design)}).",
-         "- null-space basis (first directions):", *directions(design, 4)],
+        [
+            f"- {len(steps)} configurations, rank after each: {[s.rank for s in steps]}; rank "
+            f"{design.report.rank} of 36, {36 - design.report.rank} unobservable directions ({gap(design)}).",
+            "- null-space basis (first directions):",
+            *directions(design, 4),
+        ],
         "agrees: the sixth configuration adds only 2 of its 3 rows (the 18th diagonal vanishes)."
         if (len(steps), design.report.rank) == (6, 17)
         else f"differs: {len(steps)} configurations and rank {design.report.rank} against 6 and 17.",
@@ -90,8 +105,10 @@ def main() -> None:
     out += section(
         "C3, F = [P_x, P_y, Ω_z] on one plane",
         "9 optimal configurations while the held coordinates (Ω_x, Ω_y, P_z) keep their values.",
-        [f"- {len(steps)} configurations, rank after each: {[s.rank for s in steps]}; rank "
-         f"{design.report.rank} of 36 ({gap(design)})."],
+        [
+            f"- {len(steps)} configurations, rank after each: {[s.rank for s in steps]}; rank "
+            f"{design.report.rank} of 36 ({gap(design)})."
+        ],
         "agrees: 9 configurations, 3 rows each, rank 27."
         if (len(steps), design.report.rank) == (9, 27)
         else f"differs: {len(steps)} configurations and rank {design.report.rank} against 9 (rank 27).",
@@ -102,10 +119,13 @@ def main() -> None:
     out += section(
         "C3 with changed held coordinates (other table heights and held tilts)",
         "up to 11 configurations, rank 33; the R diagonals 34–36 vanish and ᵂB_1 (x, y, z) is unobservable.",
-        [f"- 3 planes (heights 0, +100, −100 mm; tilts 0, 0.03 rad about X, 0.03 rad about Y): "
-         f"{len(steps)} configurations, rank {c3.report.rank} of 36 ({gap(c3)}).",
-         f"- 5 planes: {len(steps_five)} configurations, rank {c3_five.report.rank}.",
-         "- null-space basis:", *directions(c3)],
+        [
+            f"- 3 planes (heights 0, +100, −100 mm; tilts 0, 0.03 rad about X, 0.03 rad about Y): "
+            f"{len(steps)} configurations, rank {c3.report.rank} of 36 ({gap(c3)}).",
+            f"- 5 planes: {len(steps_five)} configurations, rank {c3_five.report.rank}.",
+            "- null-space basis:",
+            *directions(c3),
+        ],
         f"the count of configurations ({len(steps)}; paper 11) "
         f"{'agrees' if len(steps) == 11 else 'differs'}; the rank does not: ours is {c3.report.rank}, "
         "the paper's 33. "
@@ -129,11 +149,13 @@ def main() -> None:
         "C1, F = [P_x, P_y, Ω_x, Ω_y, Ω_z]",
         "up to 35 configurations, rank 35 of 39. Unobservable: ᵂB_1 (x, y, z) and ᴮB_2y, which is tied "
         "up with 8 parameters (ᴮB_3y, ᴮB_4y, ᴮB_5y among them).",
-        [f"- one plane: {len(steps)} configurations, rank {c1.report.rank} of 39 ({gap(c1)}); "
-         f"three planes: {len(steps_three)} configurations, rank {c1_three.report.rank}.",
-         f"- the fourth null direction involves {len(tied)} parameters: {', '.join(tied)}"
-         " — B2y and 8 others.",
-         "- null-space basis:", *directions(c1)],
+        [
+            f"- one plane: {len(steps)} configurations, rank {c1.report.rank} of 39 ({gap(c1)}); "
+            f"three planes: {len(steps_three)} configurations, rank {c1_three.report.rank}.",
+            f"- the fourth null direction involves {len(tied)} parameters: {', '.join(tied)} — B2y and 8 others.",
+            "- null-space basis:",
+            *directions(c1),
+        ],
         ("agrees. " if (c1.report.rank, len(tied)) == (35, 9) else "differs. ")
         + "The direction tying B2y to the others is the turn of the whole machine about the "
         "table normal (base joints move by e_z × ᴮB_i).",
@@ -146,32 +168,39 @@ def main() -> None:
         "C1 after re-defining {B} (eq. 21)",
         "with X_B from B_1 toward b_2, ᴮB_2y = 0 and every remaining parameter is observable; {B} is "
         "turned about Z_W by an unknown angle, which does not matter for squareness and flatness.",
-        [f"- `Geometry.with_base_x_toward_b2()` on a perturbed machine turns the frames by {angle:.4g} rad "
-         f"and gives B2y = {turned.base_joints[1, 1]:g}.",
-         f"- gauge {list(redefined.report.gauge.fixed)}: the remaining {estimated.shape[1]} parameters have "
-         f"rank {numerical_rank(estimated)[0]} — all identifiable."],
-        "agrees." if numerical_rank(estimated)[0] == estimated.shape[1]
-        else "differs: still rank deficient.",
+        [
+            f"- `Geometry.with_base_x_toward_b2()` on a perturbed machine turns the frames by {angle:.4g} rad "
+            f"and gives B2y = {turned.base_joints[1, 1]:g}.",
+            f"- gauge {list(redefined.report.gauge.fixed)}: the remaining {estimated.shape[1]} parameters have "
+            f"rank {numerical_rank(estimated)[0]} — all identifiable.",
+        ],
+        "agrees." if numerical_rank(estimated)[0] == estimated.shape[1] else "differs: still rank deficient.",
     )
 
     print("Fig. 4 designs (long augmentation) …", file=sys.stderr)
     long_c1 = design_configurations(machine, C1, default_planes(C1, 3), 100, rng=SEED)
     long_c3 = design_configurations(machine, C3, default_planes(C3, 3), 100, rng=SEED)
-    figure = plot_condition_numbers([long_c1, long_c3], ["C1 (35 parameters)", "C3 (32 parameters)"],
-                                    DOCS / "fig4-condition-number.png")
+    figure = plot_condition_numbers(
+        [long_c1, long_c3], ["C1 (35 parameters)", "C3 (32 parameters)"], DOCS / "fig4-condition-number.png"
+    )
     rows = []
     for label, design in (("C1", long_c1), ("C3", long_c3)):
         ratio, condition = condition_number_curve(design)
         picks = [condition[np.argmin(np.abs(ratio - r))] for r in (1.5, 2, 4, 6, 8)]
-        rows.append(f"| {label} | " + " | ".join(f"{v:.0f}" for v in picks)
-                    + f" | {100 * (1 - picks[4] / picks[2]):.0f} % |")
+        rows.append(
+            f"| {label} | " + " | ".join(f"{v:.0f}" for v in picks) + f" | {100 * (1 - picks[4] / picks[2]):.0f} % |"
+        )
     out += section(
         "Fig. 4: the condition number against equations ÷ parameters",
         "N(F) falls as configurations are added, for C1 and C3, and stops falling at ≥ 4× as many "
         "equations as parameters.",
-        ["| operator | N at 1.5× | 2× | 4× | 6× | 8× | fall from 4× to 8× |",
-         "|---|---|---|---|---|---|---|", *rows, "",
-         f"![N against equations ÷ parameters]({figure.name})"],
+        [
+            "| operator | N at 1.5× | 2× | 4× | 6× | 8× | fall from 4× to 8× |",
+            "|---|---|---|---|---|---|---|",
+            *rows,
+            "",
+            f"![N against equations ÷ parameters]({figure.name})",
+        ],
         "agrees in shape: N falls steeply up to about 2–4× and then flattens; beyond 4× it still creeps "
         "down by the fraction in the last column, without the paper's hard floor. Whether that matters: "
         "the predicted standard errors fall as 1/√equations regardless, so more configurations keep "

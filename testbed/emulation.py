@@ -128,9 +128,7 @@ class LegDrive:
         rising = motor_path[-1] >= self.motor
         bound = np.where(rising, motor_path - half, motor_path + half)
         stacked = np.vstack([self.leg, bound])
-        legs = np.where(
-            rising, np.maximum.accumulate(stacked, axis=0), np.minimum.accumulate(stacked, axis=0)
-        )[1:]
+        legs = np.where(rising, np.maximum.accumulate(stacked, axis=0), np.minimum.accumulate(stacked, axis=0))[1:]
         self.motor = motor_path[-1].copy()
         self.leg = legs[-1].copy()
         return legs
@@ -240,9 +238,7 @@ class IndicatorModel:
             reading = self.reference_reading + (table.surface(contact) - balls[:, 2]) / axis_z[2]
         return reading
 
-    def read(
-        self, balls: np.ndarray, axis_z: np.ndarray, table: TableSurface
-    ) -> tuple[np.ndarray, np.ndarray]:
+    def read(self, balls: np.ndarray, axis_z: np.ndarray, table: TableSurface) -> tuple[np.ndarray, np.ndarray]:
         """Readings (m,) and in-travel flags (m,): noisy, quantised, saturated."""
         exact = self.true_readings(balls, axis_z, table)
         noisy = (

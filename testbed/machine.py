@@ -87,9 +87,7 @@ class VirtualMachine:
             rng if isinstance(rng, int) or rng is None else int(rng.integers(2**63))
         ).spawn(2)
         self.drive = LegDrive(self.options.lost_motion, self.options.encoder_resolution)
-        self.table = TableSurface(
-            self.options.table_size, self.options.flatness, np.random.default_rng(table_seed)
-        )
+        self.table = TableSurface(self.options.table_size, self.options.flatness, np.random.default_rng(table_seed))
         self.indicators = IndicatorModel(self.options, np.random.default_rng(noise_seed))
         self.mount: IndicatorMount = "probe"
         self.time = 0.0
@@ -121,9 +119,7 @@ class VirtualMachine:
     def move_legs(self, path: np.ndarray, feed_rate: float = DEFAULT_FEED_RATE) -> MoveResult:
         path = np.atleast_2d(np.asarray(path, dtype=float))
         if path.ndim != 2 or path.shape[1] != 6 or not np.all(np.isfinite(path)):
-            raise MoveRefused(
-                f"move refused: expected finite encoder targets of shape (k, 6), got {path.shape}"
-            )
+            raise MoveRefused(f"move refused: expected finite encoder targets of shape (k, 6), got {path.shape}")
         if not feed_rate > 0.0:
             raise MoveRefused(f"move refused: feed rate must be positive, got {feed_rate}")
         lower, upper = self.truth.stroke

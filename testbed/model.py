@@ -36,9 +36,7 @@ def mjcf_dir() -> Path:
     checkout = Path(__file__).resolve().parents[1] / "mjcf"
     if (checkout / SCENE_FILE).is_file():
         return checkout
-    raise FileNotFoundError(
-        f"the MJCF model ({SCENE_FILE}) is neither installed (testbed.mjcf) nor at {checkout}"
-    )
+    raise FileNotFoundError(f"the MJCF model ({SCENE_FILE}) is neither installed (testbed.mjcf) nor at {checkout}")
 
 
 def scene_path() -> Path:

@@ -48,9 +48,7 @@ class PhysicsMachine(VirtualMachine):
         super().__init__(*args, **kwargs)
         self.model = build_model(self.truth, self.options.gravity_compensation)
         if abs(self.model.opt.timestep - PATH_STEP) > 1e-15:
-            raise ValueError(
-                f"the scene's timestep {self.model.opt.timestep} s is not the path step {PATH_STEP} s"
-            )
+            raise ValueError(f"the scene's timestep {self.model.opt.timestep} s is not the path step {PATH_STEP} s")
         self.index = ModelIndex.of(self.model)
         self.data = mujoco.MjData(self.model)
         mujoco.mj_resetDataKeyframe(self.model, self.data, self.model.key("home").id)

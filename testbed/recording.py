@@ -35,6 +35,8 @@ if TYPE_CHECKING:
     from .machine import PathSamples, VirtualMachine
 
 TIMELINE = "sim_time"
+#: Paths are recorded every this many samples (10 ms at the 1 ms step), waypoints always.
+PATH_DECIMATION = 10
 TWIST = ("wx", "wy", "wz", "px", "py", "pz")
 #: Height-map exaggeration in the 3D view (5 µm would be invisible).
 SURFACE_EXAGGERATION = 2000.0
@@ -98,16 +100,12 @@ class Recorder:
         )
         log(
             "world/platform/joints",
-            rr.Points3D(
-                truth.platform_joints, radii=8.0, colors=[220, 80, 60], labels=[f"P{i}" for i in range(1, 7)]
-            ),
+            rr.Points3D(truth.platform_joints, radii=8.0, colors=[220, 80, 60], labels=[f"P{i}" for i in range(1, 7)]),
             static=True,
         )
         log(
             "world/platform/disc",
-            rr.LineStrips3D(
-                [np.vstack([truth.platform_joints, truth.platform_joints[:1]])], colors=[60, 110, 180]
-            ),
+            rr.LineStrips3D([np.vstack([truth.platform_joints, truth.platform_joints[:1]])], colors=[60, 110, 180]),
             static=True,
         )
         log(
@@ -125,9 +123,7 @@ class Recorder:
         vertices = np.column_stack([X.ravel(), Y.ravel(), SURFACE_EXAGGERATION * deviation.ravel()])
         n = len(xs)
         faces = [[i * n + j, (i + 1) * n + j, i * n + j + 1] for i in range(n - 1) for j in range(n - 1)]
-        faces += [
-            [(i + 1) * n + j, (i + 1) * n + j + 1, i * n + j + 1] for i in range(n - 1) for j in range(n - 1)
-        ]
+        faces += [[(i + 1) * n + j, (i + 1) * n + j + 1, i * n + j + 1] for i in range(n - 1) for j in range(n - 1)]
         span = float(np.ptp(deviation)) or 1.0
         shade = ((deviation.ravel() - deviation.min()) / span * 155 + 60).astype(np.uint8)
         colors = np.column_stack([shade, shade, np.full_like(shade, 90)])
@@ -153,29 +149,33 @@ class Recorder:
 
     # ------------------------------------------------------------------ time series
     def log_path(self, samples: PathSamples, poses: np.ndarray, truth: Geometry) -> None:
-        """One move in bulk: commanded and actual leg paths, and the platform's path."""
-        index = [rr.TimeColumn(TIMELINE, duration=samples.times)]
+        """One move in bulk: commanded and actual leg paths, and the platform's path.
+
+        Every ``PATH_DECIMATION``-th sample is kept, and every waypoint.
+        """
+        keep = np.zeros(len(samples.times), dtype=bool)
+        keep[::PATH_DECIMATION] = True
+        keep[samples.segment_ends] = True
+        index = [rr.TimeColumn(TIMELINE, duration=samples.times[keep])]
         for leg in range(6):
             self.stream.send_columns(
                 f"legs/commanded/leg{leg + 1}",
                 indexes=index,
-                columns=rr.Scalars.columns(scalars=samples.motor[:, leg]),
+                columns=rr.Scalars.columns(scalars=samples.motor[keep, leg]),
             )
             self.stream.send_columns(
                 f"legs/actual/leg{leg + 1}",
                 indexes=index,
-                columns=rr.Scalars.columns(scalars=samples.legs[:, leg]),
+                columns=rr.Scalars.columns(scalars=samples.legs[keep, leg]),
             )
-        self.samples_logged += len(samples.times)
-        known = np.all(np.isfinite(poses), axis=1) if len(poses) else np.zeros(0, dtype=bool)
+        self.samples_logged += int(keep.sum())
+        known = keep & np.all(np.isfinite(poses), axis=1) if len(poses) else np.zeros(0, dtype=bool)
         if np.any(known):
             times = [rr.TimeColumn(TIMELINE, duration=samples.times[known])]
             self.stream.send_columns(
                 "world/platform",
                 indexes=times,
-                columns=rr.Transform3D.columns(
-                    translation=poses[known, 3:], quaternion=_quaternions(poses[known, :3])
-                ),
+                columns=rr.Transform3D.columns(translation=poses[known, 3:], quaternion=_quaternions(poses[known, :3])),
             )
             for k, name in enumerate(TWIST):
                 self.stream.send_columns(

@@ -13,11 +13,10 @@ import numpy as np
 from calib import forward_kinematics
 
 from .machine import PathSamples, VirtualMachine
+from .recording import PATH_DECIMATION
 
 #: Machine time the twin spends settling after a move, s (what the physics takes, roughly).
 TWIN_SETTLE_TIME = 0.03
-#: Path samples whose poses the twin computes for the recording (every n-th).
-RECORD_EVERY = 10
 
 
 class KinematicTwin(VirtualMachine):
@@ -42,7 +41,7 @@ class KinematicTwin(VirtualMachine):
     def _run(self, samples: PathSamples) -> tuple[bool, float, np.ndarray]:
         poses = np.zeros((0, 6))
         if self.recorder is not None:
-            picks = np.unique(np.r_[np.arange(0, len(samples.legs), RECORD_EVERY), len(samples.legs) - 1])
+            picks = np.unique(np.r_[np.arange(0, len(samples.legs), PATH_DECIMATION), samples.segment_ends])
             poses = np.full((len(samples.legs), 6), np.nan)
             poses[picks] = self._solve(samples.legs[picks], self._pose)
         self._pose = self._solve(samples.legs[-1], self._pose)

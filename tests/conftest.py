@@ -32,9 +32,7 @@ def reference_machine(reference_dir: Path) -> Geometry:
 def reference_poses(reference_dir: Path) -> dict[str, np.ndarray]:
     data = np.genfromtxt(reference_dir / "poses-and-encoders.csv", delimiter=",", names=True)
     return {
-        "poses": np.column_stack(
-            [data[c] for c in ("wx_rad", "wy_rad", "wz_rad", "px_mm", "py_mm", "pz_mm")]
-        ),
+        "poses": np.column_stack([data[c] for c in ("wx_rad", "wy_rad", "wz_rad", "px_mm", "py_mm", "pz_mm")]),
         "dq": np.column_stack([data[f"dq{i}_mm"] for i in range(1, 7)]),
         "probe": np.column_stack([data[c] for c in ("probe_x_mm", "probe_y_mm", "probe_z_mm")]),
     }

@@ -46,8 +46,7 @@ def test_observables(design, rng):
     moved = poses.copy()
     moved[:, 2:5] += rng.normal(size=(20, 3))  # Ω_z, P_x, P_y free
     np.testing.assert_allclose(C3.observables(design, moved), heights, atol=1e-9)
-    np.testing.assert_array_equal(C1.observables(design, poses)[:, 0],
-                                  probe_position(design, poses)[:, 2])
+    np.testing.assert_array_equal(C1.observables(design, poses)[:, 0], probe_position(design, poses)[:, 2])
     np.testing.assert_array_equal(TILT_AND_HEIGHT.observables(design, poses), poses[:, [0, 1, 5]])
 
 
@@ -118,8 +117,7 @@ def test_calibration_equations(design, operator):
     poses = sample_poses(truth, planes.size, rng)
     dq = inverse_kinematics(truth, poses)
     # deviations: what the truth's held quantities do relative to a per-plane value
-    set_values = np.array([[0.5] * operator.n_equations, [-1.0] * operator.n_equations,
-                           [2.0] * operator.n_equations])
+    set_values = np.array([[0.5] * operator.n_equations, [-1.0] * operator.n_equations, [2.0] * operator.n_equations])
     deviations = operator.observables(truth, poses) - set_values[planes]
     sigma = 0.0005
     equations = CalibrationEquations(design, operator, dq, planes, deviations, sigma=sigma)

@@ -79,8 +79,10 @@ def test_parameter_vector_maps_to_and_from_the_geometry(design, rng):
     # a subset by name leaves the others alone
     subset = Geometry.from_parameters([1.5, 852.5], design, ["B4z", "q_off2"])
     assert subset.base_joints[3, 2] == 1.5 and subset.leg_offsets[1] == 852.5
-    np.testing.assert_array_equal(np.delete(subset.parameters(), parameter_index(["B4z", "q_off2"])),
-                                  np.delete(rho, parameter_index(["B4z", "q_off2"])))
+    np.testing.assert_array_equal(
+        np.delete(subset.parameters(), parameter_index(["B4z", "q_off2"])),
+        np.delete(rho, parameter_index(["B4z", "q_off2"])),
+    )
 
 
 def test_geometry_is_immutable(design):
@@ -160,8 +162,7 @@ def _machine_text(**overrides: object) -> str:
     tables = {
         "base": f"joints = {overrides.get('base', base)}",
         "platform": f"joints = {overrides.get('platform', TABLE_1_PLATFORM)}",
-        "legs": f"offset = {overrides.get('offset', [850.0] * 6)}\n"
-        f"stroke = {overrides.get('stroke', [-150.0, 150.0])}",
+        "legs": f"offset = {overrides.get('offset', [850.0] * 6)}\nstroke = {overrides.get('stroke', [-150.0, 150.0])}",
         "world": "base_origin = [0.0, 0.0, 1190.0]",
         "probe": f"ball = {overrides.get('ball', [128.18, 53.49, -551.11])}",
     }
@@ -184,10 +185,24 @@ def _machine_text(**overrides: object) -> str:
         ({"ball": '[128.18, "x", -551.11]'}, "probe.ball[1]", "expected a number"),
         ({"stroke": [150.0, -150.0]}, "legs.stroke", "lower < upper"),
         ({"offset": [850.0, 850.0, -1.0, 850.0, 850.0, 850.0]}, "legs.offset[2]", "positive"),
-        ({"base": [TABLE_1_BASE[0], TABLE_1_BASE[1], TABLE_1_BASE[1], *TABLE_1_BASE[3:]]},
-         "base.joints", "B2 and B3 coincide"),
-        ({"platform": [TABLE_1_PLATFORM[0], TABLE_1_PLATFORM[1], [269.16, 0, 0], *TABLE_1_PLATFORM[3:5],
-                       [-100.0, 0.0, 0.0]]}, "platform.joints", "collinear"),
+        (
+            {"base": [TABLE_1_BASE[0], TABLE_1_BASE[1], TABLE_1_BASE[1], *TABLE_1_BASE[3:]]},
+            "base.joints",
+            "B2 and B3 coincide",
+        ),
+        (
+            {
+                "platform": [
+                    TABLE_1_PLATFORM[0],
+                    TABLE_1_PLATFORM[1],
+                    [269.16, 0, 0],
+                    *TABLE_1_PLATFORM[3:5],
+                    [-100.0, 0.0, 0.0],
+                ]
+            },
+            "platform.joints",
+            "collinear",
+        ),
         ({"extra": "[plattform]\njoints = []\n"}, "unknown table", "plattform"),
     ],
 )

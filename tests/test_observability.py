@@ -157,10 +157,8 @@ def test_base_redefinition_eq21(design, rng):
     from calib.rotation import angles_from_matrix
 
     turned_poses = np.column_stack([angles_from_matrix(R), poses[:, 3:] @ turn.T])
-    np.testing.assert_allclose(inverse_kinematics(turned, turned_poses), inverse_kinematics(machine, poses),
-                               atol=1e-9)
-    np.testing.assert_allclose(C1.observables(turned, turned_poses), C1.observables(machine, poses),
-                               atol=1e-9)
+    np.testing.assert_allclose(inverse_kinematics(turned, turned_poses), inverse_kinematics(machine, poses), atol=1e-9)
+    np.testing.assert_allclose(C1.observables(turned, turned_poses), C1.observables(machine, poses), atol=1e-9)
 
 
 def test_observability_indices_formulas():
@@ -199,8 +197,12 @@ def test_design_is_seeded(design):
 
 def test_design_folder_round_trip(small_design, tmp_path):
     folder = small_design.save(tmp_path / "design")
-    assert {p.name for p in folder.iterdir()} == {"design.toml", "configurations.csv", "machine.toml",
-                                                  "history.csv"}
+    assert {p.name for p in folder.iterdir()} == {
+        "design.toml",
+        "configurations.csv",
+        "machine.toml",
+        "history.csv",
+    }
     loaded = Design.load(folder)
     np.testing.assert_array_equal(loaded.poses, small_design.poses)
     np.testing.assert_array_equal(loaded.plane_of, small_design.plane_of)
@@ -214,7 +216,7 @@ def test_design_folder_round_trip(small_design, tmp_path):
         reach = Reachability(loaded.machine, C3, loaded.setup)
         assert reach.reachable(loaded.poses[loaded.plane_of == plane]).all()
         for i in range(1, len(dq) - 1):
-            remaining = np.linalg.norm(dq[i + 1:] - dq[i - 1], axis=1)
+            remaining = np.linalg.norm(dq[i + 1 :] - dq[i - 1], axis=1)
             assert np.linalg.norm(dq[i] - dq[i - 1]) <= remaining.min() + 1e-9
     assert not list(tmp_path.glob(".design.*"))
 
@@ -235,17 +237,29 @@ def test_predicted_errors(small_design):
         ({"free": []}, "free vector is empty"),
         ({"free": ["pz"]}, "not free under C3"),
         ({"planes": [ConstraintPlane(0.0, (0.2, 0.0))]}, "outside the indicator travel"),
-        ({"operator": C1, "free": ["px", "py"], "per_plane": 40,
-          "setup": CalibrationSetup(table_size=(60.0, 60.0), min_separation=10.0)},
-         "reachable set is too small"),
+        (
+            {
+                "operator": C1,
+                "free": ["px", "py"],
+                "per_plane": 40,
+                "setup": CalibrationSetup(table_size=(60.0, 60.0), min_separation=10.0),
+            },
+            "reachable set is too small",
+        ),
     ],
 )
 def test_unreachable_requests_fail_clearly(design, kwargs, message):
     arguments = {"planes": [ConstraintPlane(0.0)], "per_plane": None, "operator": C3, **kwargs}
     started = time.perf_counter()
     with pytest.raises(DesignError, match=message):
-        design_configurations(design, arguments.pop("operator"), arguments.pop("planes"),
-                              arguments.pop("per_plane"), rng=0, **arguments)
+        design_configurations(
+            design,
+            arguments.pop("operator"),
+            arguments.pop("planes"),
+            arguments.pop("per_plane"),
+            rng=0,
+            **arguments,
+        )
     assert time.perf_counter() - started < 30.0
 
 

@@ -20,8 +20,18 @@ def test_import_calib_loads_neither_mujoco_nor_testbed():
 def test_wheel_ships_the_runtime_data(tmp_path):
     """A normal (non-editable) install must carry the machine files and mjcf/."""
     subprocess.run(
-        [sys.executable, "-m", "pip", "wheel", "-q", "--no-deps", "--no-build-isolation",
-         "-w", str(tmp_path), str(ROOT)],
+        [
+            sys.executable,
+            "-m",
+            "pip",
+            "wheel",
+            "-q",
+            "--no-deps",
+            "--no-build-isolation",
+            "-w",
+            str(tmp_path),
+            str(ROOT),
+        ],
         check=True,
         capture_output=True,
     )

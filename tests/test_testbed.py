@@ -173,9 +173,7 @@ def test_twin_and_physics_read_the_same(truth, design):
     for machine in (twin, physics):
         machine.set_table(-5.0, (0.0, 0.0))
         machine.mount_indicators("fixture")
-    targets = inverse_kinematics(
-        design, sample_poses(design, 4, rng=3, half_widths=(0.02, 0.02, 0.1, 40, 40, 5))
-    )
+    targets = inverse_kinematics(design, sample_poses(design, 4, rng=3, half_widths=(0.02, 0.02, 0.1, 40, 40, 5)))
     for target in targets:
         twin.move_legs(target[None])
         physics.move_legs(target[None])
@@ -221,9 +219,7 @@ def test_recording_reads_back(truth, design, tmp_path, kind):
     readings = []
     with kind(truth, HardwareOptions(), rng=3, recorder=Recorder(path, recording_id="test")) as machine:
         machine.set_table(0.0, (0.0, 0.0))
-        targets = inverse_kinematics(
-            design, sample_poses(design, 3, rng=2, half_widths=(0.02, 0.02, 0.1, 40, 40, 3))
-        )
+        targets = inverse_kinematics(design, sample_poses(design, 3, rng=2, half_widths=(0.02, 0.02, 0.1, 40, 40, 3)))
         for target in targets:
             machine.move_legs(np.array([np.zeros(6), target]))
             readings.append(machine.read_indicators().values[0])

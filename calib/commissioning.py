@@ -1,0 +1,369 @@
+"""A virtual commissioning run, end to end: design → procedure → identification → validation → report.
+
+This is the main job (``hexcal commission``). The testbed is imported here,
+inside the run, never by ``import calib``. Every run writes a folder a user can
+keep and re-run from:
+
+``design/`` (the configuration design), ``truth.toml`` (the true machine),
+``measurements.csv`` (written as the run goes), ``calibrated.toml`` (only for a
+successful identification), ``summary.json``, ``report.md`` with PNG plots,
+``settings.json`` (everything needed to repeat the run exactly) and
+``run.rrd`` (the rerun recording).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import logging
+import os
+import shutil
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+
+from .constraints import ConstraintOperator
+from .design import Design, design_configurations
+from .geometry import Geometry, write_text_atomic
+from .identification import ErrorBudget, IdentificationResult, express_in_gauge, identify, with_extending_lag
+from .measurements import MeasurementWriter, read_measurements
+from .planes import default_planes
+from .procedure import ProcedureResult, ProcedureSettings, run_procedure
+from .validation import (
+    ValidationResult,
+    predicted_displacement_errors,
+    true_displacement_errors,
+    validation_line,
+    workspace_moves,
+)
+
+logger = logging.getLogger(__name__)
+
+#: Configurations per plane by default: the paper's simulation (180 equations either way).
+DEFAULT_PER_PLANE = {"C1": 60, "C3": 20}
+
+
+@dataclasses.dataclass(frozen=True)
+class CommissionSettings:
+    """Everything that makes a virtual commissioning run (saved as ``settings.json``).
+
+    Defaults: the embedded ``pmc-design``, a true machine drawn around it with the
+    paper's errors, C1 on 3 planes, the physics testbed, the paper's sensing
+    (5 µm table, 1 µm indicators, ±2 µm acceptance), 5 µm backlash, the paper's approach.
+    """
+
+    machine: str = "pmc-design"
+    constraint: str = "C1"
+    planes: int = 3
+    per_plane: int | None = None
+    seed: int = 0
+    physics: bool = True
+    backlash: float = 5e-3
+    ideal: bool = False
+    approach: str = "paper"
+    recording: bool = True
+    design: str | None = None
+    design_seed: int = 0
+    offset_error: float = 5.0
+    other_error: float = 3.0
+
+    def __post_init__(self) -> None:
+        ConstraintOperator.from_name(self.constraint)
+        ProcedureSettings(approach=self.approach)
+        if self.planes < 1:
+            raise ValueError(f"planes: expected at least 1, got {self.planes}")
+        if self.per_plane is not None and self.per_plane < 2:
+            raise ValueError(f"per_plane: expected at least 2, got {self.per_plane}")
+        if not self.backlash >= 0.0:
+            raise ValueError(f"backlash: expected ≥ 0 mm, got {self.backlash}")
+
+    @property
+    def configurations_per_plane(self) -> int:
+        return self.per_plane or DEFAULT_PER_PLANE[self.constraint.upper()]
+
+    def to_dict(self) -> dict[str, object]:
+        return dataclasses.asdict(self)
+
+
+def _cache_dir() -> Path:
+    root = os.environ.get("HEXCAL_CACHE") or os.path.join(
+        os.environ.get("XDG_CACHE_HOME") or os.path.expanduser("~/.cache"), "hexcal"
+    )
+    return Path(root) / "designs"
+
+
+def design_key(model: Geometry, constraint: str, planes: int, per_plane: int, seed: int) -> str:
+    """A digest of everything a design depends on."""
+    text = json.dumps([model.to_toml(), constraint.upper(), planes, per_plane, seed, "design-v1"])
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+def cached_design(
+    model: Geometry,
+    constraint: str,
+    planes: int,
+    per_plane: int,
+    seed: int = 0,
+    progress: Callable[[str], None] | None = None,
+) -> Design:
+    """The design for these settings, computed once and kept in the user's cache (``HEXCAL_CACHE``)."""
+    folder = _cache_dir() / design_key(model, constraint, planes, per_plane, seed)
+    if (folder / "design.toml").is_file():
+        try:
+            return Design.load(folder)
+        except ValueError as error:
+            logger.warning("ignoring a broken cached design %s: %s", folder, error)
+    operator = ConstraintOperator.from_name(constraint)
+    design = design_configurations(
+        model, operator, default_planes(operator, planes), per_plane, rng=seed, progress=progress
+    )
+    try:
+        design.save(folder)
+    except OSError as error:  # a read-only cache is not a reason to fail the run
+        logger.warning("could not cache the design in %s: %s", folder, error)
+    return design
+
+
+@dataclasses.dataclass
+class CommissionResult:
+    """What a run produced (the files are in ``folder``)."""
+
+    folder: Path
+    settings: CommissionSettings
+    design: Design
+    truth: Geometry
+    procedure: ProcedureResult
+    identification: IdentificationResult
+    validation: dict[str, ValidationResult]
+    summary: dict[str, object]
+
+
+def _hardware(settings: CommissionSettings):
+    from testbed import HardwareOptions
+
+    if settings.ideal:
+        return HardwareOptions.ideal()
+    return HardwareOptions(lost_motion=settings.backlash)
+
+
+def _budget(settings: CommissionSettings, options) -> ErrorBudget:
+    lost = options.lost_motion if settings.approach == "paper" else 0.0
+    return ErrorBudget(
+        indicator_noise=options.indicator_noise,
+        indicator_resolution=options.indicator_resolution,
+        flatness=options.flatness,
+        encoder_resolution=options.encoder_resolution,
+        lost_motion=lost,
+    )
+
+
+def run_commissioning(
+    settings: CommissionSettings,
+    out: str | os.PathLike[str],
+    progress: Callable[[str], None] | None = None,
+) -> CommissionResult:
+    """Commission a virtual machine with ``settings`` into the folder ``out``.
+
+    Raises
+    ------
+    ValueError
+        For settings or a machine file that cannot be used (before anything runs).
+    """
+    from testbed import KinematicTwin, PhysicsMachine, Recorder, draw_true_machine
+
+    say = progress or (lambda line: logger.info(line))
+    folder = Path(out)
+    folder.mkdir(parents=True, exist_ok=True)
+    wall: dict[str, float] = {}
+    started = time.perf_counter()
+
+    model = Geometry.load(settings.machine)
+    operator = ConstraintOperator.from_name(settings.constraint)
+    per_plane = settings.configurations_per_plane
+    say(f"design: {operator.name}, {settings.planes} planes × {per_plane} configurations on {model.name}")
+    tick = time.perf_counter()
+    if settings.design:
+        design = Design.load(settings.design)
+        if design.operator.name != operator.name:
+            raise ValueError(f"--design {settings.design}: a {design.operator.name} design, not {operator.name}")
+    else:
+        design = cached_design(model, operator.name, settings.planes, per_plane, settings.design_seed, say)
+    design_folder = folder / "design"
+    if design_folder.exists():
+        shutil.rmtree(design_folder)
+    design.save(design_folder)
+    model = design.machine
+    wall["design"] = time.perf_counter() - tick
+
+    truth = draw_true_machine(model, settings.seed, settings.offset_error, settings.other_error)
+    truth.save(folder / "truth.toml")
+    write_text_atomic(folder / "settings.json", json.dumps(settings.to_dict(), indent=2) + "\n")
+    options = _hardware(settings)
+    recorder = Recorder(folder / "run.rrd", recording_id=f"hexcal-{settings.seed}") if settings.recording else None
+    kind = PhysicsMachine if settings.physics else KinematicTwin
+    machine = kind(truth, options, rng=settings.seed, recorder=recorder)
+    try:
+        tick = time.perf_counter()
+        say(
+            f"procedure on the {'physics testbed' if settings.physics else 'kinematic twin'} "
+            f"({'ideal' if settings.ideal else 'paper sensing'}, backlash {options.lost_motion * 1e3:g} µm, "
+            f"{settings.approach} approach)"
+        )
+        measurements_path = folder / "measurements.csv"
+        with MeasurementWriter(measurements_path, operator.n_equations) as writer:
+            procedure = run_procedure(
+                machine, design, writer, ProcedureSettings(approach=settings.approach), progress=say
+            )
+        wall["simulation"] = time.perf_counter() - tick
+
+        tick = time.perf_counter()
+        measurements = read_measurements(measurements_path)
+        identification = identify(
+            model,
+            measurements,
+            travel=options.indicator_travel,
+            budget=_budget(settings, options),
+            source=str(measurements_path),
+        )
+        wall["identification"] = time.perf_counter() - tick
+        say(f"identification: {identification.message}")
+        if identification.success:
+            identification.geometry.save(folder / "calibrated.toml")
+
+        tick = time.perf_counter()
+        validation = {"design": validation_line(machine, model, design.setup)}
+        if identification.success:
+            validation["calibrated"] = validation_line(machine, identification.geometry, design.setup)
+        wall["validation"] = time.perf_counter() - tick
+    finally:
+        machine.close()
+
+    tick = time.perf_counter()
+    summary = summarise(settings, design, truth, procedure, identification, validation)
+    if not settings.ideal:
+        summary["approach_comparison_twin"] = compare_approaches(settings, design, truth)
+    wall["approach_comparison"] = time.perf_counter() - tick
+    tick = time.perf_counter()
+    wall["report"] = 0.0
+    summary["wall_s"] = time.perf_counter() - started
+    summary["wall_split_s"] = wall
+    result = CommissionResult(folder, settings, design, truth, procedure, identification, validation, summary)
+    from .report import write_report
+
+    write_report(result)
+    wall["report"] = time.perf_counter() - tick
+    summary["wall_s"] = time.perf_counter() - started
+    write_text_atomic(folder / "summary.json", json.dumps(summary, indent=2) + "\n")
+    return result
+
+
+def compare_approaches(settings: CommissionSettings, design: Design, truth: Geometry) -> list[dict[str, object]]:
+    """The paper's and the unidirectional approach on the kinematic twin, same truth and sensing.
+
+    A side study for the report (the twin takes about a second per approach):
+    how much each approach's handling of backlash costs.
+    """
+    import tempfile
+
+    from testbed import KinematicTwin
+
+    options = _hardware(settings)
+    rows = []
+    for approach in ("paper", "unidirectional"):
+        variant = dataclasses.replace(settings, approach=approach)
+        machine = KinematicTwin(truth, options, rng=settings.seed)
+        with tempfile.TemporaryDirectory() as scratch:
+            path = Path(scratch) / "measurements.csv"
+            with MeasurementWriter(path, design.operator.n_equations) as writer:
+                procedure = run_procedure(machine, design, writer, ProcedureSettings(approach=approach))
+            identification = identify(
+                design.machine,
+                read_measurements(path),
+                travel=options.indicator_travel,
+                budget=_budget(variant, options),
+            )
+        row: dict[str, object] = {
+            "approach": approach,
+            "accepted": procedure.accepted,
+            "mean_rounds": float(np.mean(procedure.rounds())) if procedure.accepted else None,
+            "status": identification.status,
+            "residual_rms_um": identification.residual_rms * 1e3,
+        }
+        lost = 0.0 if settings.ideal else settings.backlash
+        truth_g = express_in_gauge(with_extending_lag(truth, lost), design.machine, identification.gauge)
+        if identification.success and truth_g is not None:
+            errors = identification.values - truth_g.parameters(identification.parameters)
+            moves = workspace_moves(design.machine, design.setup)
+            row["max_param_error_sigma"] = float(np.abs(errors / identification.standard_errors).max())
+            row["displacement_error_um"] = float(
+                true_displacement_errors(truth_g, identification.geometry, moves).max() * 1e3
+            )
+            row["backlash_estimated_um"] = {k: v * 1e3 for k, (v, _) in identification.backlash.items()}
+        rows.append(row)
+    return rows
+
+
+def summarise(
+    settings: CommissionSettings,
+    design: Design,
+    truth: Geometry,
+    procedure: ProcedureResult,
+    identification: IdentificationResult,
+    validation: dict[str, ValidationResult],
+) -> dict[str, object]:
+    """The run's numbers (``summary.json``)."""
+    model = design.machine
+    lost_motion = 0.0 if settings.ideal else settings.backlash
+    summary: dict[str, object] = {
+        "converged": identification.success,
+        "status": identification.status,
+        "message": identification.message,
+        "constraint": design.operator.name,
+        "rank": identification.rank,
+        "gauge": list(identification.gauge),
+        "configurations_planned": int(design.plane_of.size),
+        "configurations_accepted": procedure.accepted,
+        "correction_rounds": {
+            str(k): int(v) for k, v in zip(*np.unique(procedure.rounds(), return_counts=True), strict=True)
+        },
+        "approach": procedure.approach,
+        "residual_rms_um": identification.residual_rms * 1e3,
+        "budget_rms_um": identification.budget_rms * 1e3,
+        "backlash_estimated_um": {k: v * 1e3 for k, (v, _) in identification.backlash.items()},
+        "validation_design_pv_um": validation["design"].peak_to_valley * 1e3,
+        "validation_calibrated_pv_um": (
+            validation["calibrated"].peak_to_valley * 1e3 if "calibrated" in validation else None
+        ),
+    }
+    # the truth as the calibration sees it: in its gauge, legs approached extending
+    truth_in_gauge = express_in_gauge(with_extending_lag(truth, lost_motion), model, identification.gauge)
+    moves = workspace_moves(model, design.setup)
+    if truth_in_gauge is not None:
+        summary["displacement_error_um"] = {
+            "design": float(true_displacement_errors(truth_in_gauge, model, moves).max() * 1e3),
+        }
+    if identification.success and truth_in_gauge is not None:
+        names = identification.parameters
+        errors = identification.values - truth_in_gauge.parameters(names)
+        sigma = identification.standard_errors
+        calibrated = true_displacement_errors(truth_in_gauge, identification.geometry, moves)
+        predicted = predicted_displacement_errors(identification.geometry, identification.covariance, names, moves)
+        summary.update(
+            {
+                "q_off_error_um": [float(errors[names.index(f"q_off{i}")] * 1e3) for i in range(1, 7)],
+                "max_param_error_um": float(np.abs(errors).max() * 1e3),
+                "max_param_error_sigma": float(np.abs(errors / sigma).max()),
+                "parameter_errors_um": dict(zip(names, (errors * 1e3).tolist(), strict=True)),
+                "standard_errors_um": dict(zip(names, (sigma * 1e3).tolist(), strict=True)),
+            }
+        )
+        summary["displacement_error_um"]["calibrated"] = float(calibrated.max() * 1e3)
+        summary["displacement_predicted_um"] = float(predicted.max() * 1e3)
+        summary["displacement_true_over_predicted"] = float(np.max(calibrated / np.maximum(predicted, 1e-12)))
+        summary["displacement_improvement"] = float(
+            summary["displacement_error_um"]["design"] / max(summary["displacement_error_um"]["calibrated"], 1e-9)
+        )
+    return summary

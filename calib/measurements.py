@@ -1,0 +1,226 @@
+"""Measurement files: one row per accepted configuration, as a data logger writes them.
+
+CSV with the header ``plane,config,dq1,dq2,dq3,dq4,dq5,dq6,ind1[,ind2,ind3]``:
+encoder readings and indicator readings in mm (SPEC §7: a reading increases as
+the contact ball moves toward the table). Rows with the same ``plane`` share
+the held coordinates; the first row of a plane is its touch-off. One indicator
+column means the single probe (C1), three the fixture (C3).
+
+hexcal's procedure adds six optional columns ``dir1..dir6``: the direction
+(+1 extending, −1 retracting) of each leg's last move before the row was
+taken, on which side the leg's lost motion sits. A data logger without them
+is read all the same; the identification then cannot estimate backlash.
+
+:class:`MeasurementWriter` appends and flushes a row as soon as it is
+accepted, so an interrupted run keeps every accepted row.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import os
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+from .constraints import C1, C3, ConstraintOperator
+from .geometry import Geometry
+
+ENCODER_COLUMNS = tuple(f"dq{i}" for i in range(1, 7))
+DIRECTION_COLUMNS = tuple(f"dir{i}" for i in range(1, 7))
+
+
+class MeasurementError(ValueError):
+    """A measurement file that cannot be used, with the row and column at fault."""
+
+
+def columns_for(indicators: int, directions: bool = False) -> tuple[str, ...]:
+    columns = ("plane", "config", *ENCODER_COLUMNS, *(f"ind{k}" for k in range(1, indicators + 1)))
+    return columns + DIRECTION_COLUMNS if directions else columns
+
+
+@dataclasses.dataclass(frozen=True)
+class Measurements:
+    """Accepted configurations: plane labels, encoder readings, indicator readings.
+
+    Attributes
+    ----------
+    plane : (n,) ndarray of int
+    config : (n,) ndarray of int
+    dq : (n, 6) ndarray, mm
+    readings : (n, m) ndarray, mm
+        m = 1 (probe, C1) or 3 (fixture, C3).
+    directions : (n, 6) ndarray of int or None
+        Each leg's last direction of motion (+1, −1), when the file has it.
+    """
+
+    plane: np.ndarray
+    config: np.ndarray
+    dq: np.ndarray
+    readings: np.ndarray
+    directions: np.ndarray | None = None
+
+    @property
+    def operator(self) -> ConstraintOperator:
+        """C1 for one indicator column, C3 for three."""
+        return C1 if self.readings.shape[1] == 1 else C3
+
+    def __len__(self) -> int:
+        return len(self.plane)
+
+    def validate(self, machine: Geometry, travel: float, source: str = "measurements") -> None:
+        """Raise :class:`MeasurementError` unless the data can be identified from.
+
+        Checks: every plane has at least two rows, readings within [0, travel],
+        encoder readings within the machine's stroke.
+        """
+        if len(self) == 0:
+            raise MeasurementError(f"{source}: no rows")
+        labels, counts = np.unique(self.plane, return_counts=True)
+        single = labels[counts < 2]
+        if single.size:
+            raise MeasurementError(
+                f"{source}: plane(s) {single.tolist()} have a single row; a plane needs at least two "
+                "configurations (the held value of each plane is unknown)"
+            )
+        outside = (self.readings < 0.0) | (self.readings > travel)
+        if np.any(outside):
+            row, column = np.argwhere(outside)[0]
+            raise MeasurementError(
+                f"{source}: row {row + 1}, ind{column + 1} = {self.readings[row, column]:g} mm is outside the "
+                f"indicator travel [0, {travel:g}] mm"
+            )
+        lower, upper = machine.stroke
+        beyond = (self.dq < lower) | (self.dq > upper)
+        if np.any(beyond):
+            row, column = np.argwhere(beyond)[0]
+            raise MeasurementError(
+                f"{source}: row {row + 1}, dq{column + 1} = {self.dq[row, column]:g} mm is outside the "
+                f"stroke [{lower:g}, {upper:g}] mm of machine '{machine.name}'"
+            )
+
+
+def read_measurements(path: str | os.PathLike[str]) -> Measurements:
+    """Read and check a measurement CSV (header, numbers, finiteness).
+
+    Raises
+    ------
+    MeasurementError
+        Naming the file, row and column.
+    """
+    path = Path(path)
+    try:
+        with open(path, newline="", encoding="utf-8") as stream:
+            rows = list(csv.reader(stream))
+    except FileNotFoundError:
+        raise MeasurementError(f"{path}: no such measurement file") from None
+    except (OSError, UnicodeDecodeError) as error:
+        raise MeasurementError(f"{path}: cannot read ({error})") from None
+    rows = [row for row in rows if row and not row[0].startswith("#")]
+    if not rows:
+        raise MeasurementError(f"{path}: empty file; expected the header {','.join(columns_for(1))}")
+    header = tuple(c.strip() for c in rows[0])
+    directions = header[-6:] == DIRECTION_COLUMNS
+    indicators = len(header) - 8 - (6 if directions else 0)
+    if indicators not in (1, 3) or header != columns_for(indicators, directions):
+        missing = [c for c in columns_for(1 if indicators < 3 else 3) if c not in header]
+        raise MeasurementError(
+            f"{path}: expected the columns {','.join(columns_for(1))} (C1) or "
+            f"{','.join(columns_for(3))} (C3), got {','.join(header)}" + (f"; missing {missing}" if missing else "")
+        )
+    values = np.empty((len(rows) - 1, len(header)))
+    for r, row in enumerate(rows[1:]):
+        if len(row) != len(header):
+            raise MeasurementError(f"{path}: row {r + 1} has {len(row)} values, expected {len(header)}")
+        for c, text in enumerate(row):
+            try:
+                values[r, c] = float(text)
+            except ValueError:
+                raise MeasurementError(
+                    f"{path}: row {r + 1}, column {header[c]}: expected a number, got {text!r}"
+                ) from None
+            if not np.isfinite(values[r, c]):
+                raise MeasurementError(f"{path}: row {r + 1}, column {header[c]}: expected a finite number")
+    for c in (0, 1):
+        if np.any(values[:, c] != np.round(values[:, c])):
+            raise MeasurementError(f"{path}: column {header[c]} must hold whole numbers")
+    signs = None
+    if directions:
+        signs = values[:, -6:]
+        if not np.all(np.isin(signs, (-1.0, 0.0, 1.0))):
+            raise MeasurementError(f"{path}: columns dir1..dir6 must hold -1, 0 or 1")
+        signs = signs.astype(int)
+    return Measurements(
+        values[:, 0].astype(int),
+        values[:, 1].astype(int),
+        values[:, 2:8],
+        values[:, 8 : 8 + indicators],
+        signs,
+    )
+
+
+class MeasurementWriter:
+    """Append accepted configurations to a measurement CSV, flushed row by row.
+
+    Parameters
+    ----------
+    path : path-like
+    indicators : int
+        1 (probe) or 3 (fixture).
+    resume : bool
+        Keep an existing file (same header) and append to it.
+    directions : bool
+        Write each leg's last direction of motion (``dir1..dir6``).
+    """
+
+    def __init__(
+        self, path: str | os.PathLike[str], indicators: int, resume: bool = False, directions: bool = True
+    ) -> None:
+        self.path = Path(path)
+        self.columns = columns_for(indicators, directions)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        exists = resume and self.path.exists() and self.path.stat().st_size > 0
+        if exists:
+            with open(self.path, newline="", encoding="utf-8") as stream:
+                first = next(csv.reader(stream), [])
+            if tuple(first) != self.columns:
+                raise MeasurementError(f"{self.path}: cannot resume, its header is {','.join(first)}")
+        self._stream = open(self.path, "a" if exists else "w", newline="", encoding="utf-8")
+        self._writer = csv.writer(self._stream)
+        if not exists:
+            self._writer.writerow(self.columns)
+            self._flush()
+
+    def _flush(self) -> None:
+        self._stream.flush()
+        os.fsync(self._stream.fileno())
+
+    def append(
+        self,
+        plane: int,
+        config: int,
+        dq: Sequence[float],
+        readings: Sequence[float],
+        directions: Sequence[int] | None = None,
+    ) -> None:
+        row = [int(plane), int(config), *(repr(float(v)) for v in dq), *(repr(float(v)) for v in readings)]
+        if self.columns[-1] == "dir6":
+            if directions is None:
+                raise ValueError("measurement row: this file records each leg's direction (dir1..dir6)")
+            row += [int(d) for d in directions]
+        if len(row) != len(self.columns):
+            raise ValueError(f"measurement row: expected {len(self.columns)} values, got {len(row)}")
+        self._writer.writerow(row)
+        self._flush()
+
+    def close(self) -> None:
+        if not self._stream.closed:
+            self._stream.close()
+
+    def __enter__(self) -> MeasurementWriter:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()

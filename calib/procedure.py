@@ -1,0 +1,341 @@
+"""The commissioning procedure: drive a machine through a design and record what it measures.
+
+It talks to the machine only through the hardware protocol
+(:class:`calib.hardware.Machine`), so the same procedure runs on the virtual
+PMC and on a real controller. For each constraint plane:
+
+1. operator steps: mount the indicators of the set-up, put the table at the
+   plane's height under them;
+2. touch-off at the plane's centre (its first configuration) until every
+   indicator reads within its travel; the readings there are the plane's set
+   readings (for C3 on a tilted plane, three different ones — SPEC §7);
+3. for each planned configuration, in visiting order: the backlash-avoiding
+   approach, the automatic constraint-motion generator (read the indicators,
+   compute from the model the leg corrections that cancel the deviation,
+   command them, repeat until every reading is within ±acceptance of its set
+   value), then read the encoders and append the row to the measurement file.
+
+Every correction keeps each leg's last direction of motion (a leg that must
+go back overshoots and comes again), so each leg ends a configuration with its
+lost motion taken up on a known side; the row records that side (``dir1..6``),
+which lets the identification estimate the backlash the paper's approach
+leaves in the data.
+
+A configuration that cannot be reached or does not converge in
+``max_rounds`` is logged and skipped, never fatal.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+from collections.abc import Callable
+from typing import Literal
+
+import numpy as np
+
+from .design import Design
+from .geometry import Geometry
+from .hardware import DEFAULT_FEED_RATE, HardwareError, Machine
+from .kinematics import forward_kinematics, inverse_kinematics, point_positions
+from .measurements import MeasurementWriter
+from .planes import frame_coordinates, poses_from_frame
+from .rotation import rotation_matrix
+
+logger = logging.getLogger(__name__)
+
+
+@dataclasses.dataclass(frozen=True)
+class ProcedureSettings:
+    """How the procedure moves and when it accepts a configuration (mm).
+
+    Parameters
+    ----------
+    acceptance : float, mm
+        A configuration counts when every reading is within ± this of its set value (paper: 2 µm).
+    max_rounds : int
+        Correction rounds of the constraint-motion generator before a configuration is skipped.
+    approach : {"paper", "unidirectional"}
+        ``"paper"``: move up and down at the plane centre, then out to the
+        configuration, so every approach starts from the same place (paper §6).
+        ``"unidirectional"``: every leg's final move runs in the same direction
+        (extending), overshooting by ``overshoot``; corrections too.
+    lift : float, mm
+        How far the platform rises at the plane centre in the paper's approach.
+    overshoot : float, mm
+        The unidirectional approach's overshoot; must exceed the legs' lost motion.
+    feed_rate : float, mm/s
+    touch_off_step : float, mm
+        Vertical step while seeking contact at touch-off.
+    """
+
+    acceptance: float = 2e-3
+    max_rounds: int = 8
+    approach: Literal["paper", "unidirectional"] = "paper"
+    lift: float = 5.0
+    overshoot: float = 0.05
+    feed_rate: float = DEFAULT_FEED_RATE
+    touch_off_step: float = 5.0
+
+    def __post_init__(self) -> None:
+        if self.approach not in ("paper", "unidirectional"):
+            raise ValueError(f"approach: expected 'paper' or 'unidirectional', got {self.approach!r}")
+        if not (self.acceptance > 0.0 and self.max_rounds >= 1 and self.feed_rate > 0.0):
+            raise ValueError("ProcedureSettings: acceptance and feed rate must be positive, max_rounds ≥ 1")
+
+
+@dataclasses.dataclass(frozen=True)
+class ConfigurationOutcome:
+    """What happened at one planned configuration."""
+
+    plane: int
+    config: int
+    accepted: bool
+    rounds: int  # corrections commanded by the generator
+    reason: str
+
+
+@dataclasses.dataclass(frozen=True)
+class ProcedureResult:
+    """Outcomes of every planned configuration, and each plane's set readings."""
+
+    outcomes: tuple[ConfigurationOutcome, ...]
+    set_readings: dict[int, np.ndarray]
+    approach: str
+
+    @property
+    def accepted(self) -> int:
+        return sum(o.accepted for o in self.outcomes)
+
+    @property
+    def skipped(self) -> list[ConfigurationOutcome]:
+        return [o for o in self.outcomes if not o.accepted]
+
+    def rounds(self) -> np.ndarray:
+        """Correction rounds of the accepted configurations (touch-offs excluded)."""
+        return np.array([o.rounds for o in self.outcomes if o.accepted and o.config > 0], dtype=int)
+
+
+class _Controller:
+    """The procedure's model of the machine: commanded poses and the legs they need."""
+
+    def __init__(self, model: Geometry, design: Design, settings: ProcedureSettings) -> None:
+        self.model, self.design, self.settings = model, design, settings
+        self.operator = design.operator
+        self.balls = model.probe_ball[None] if self.operator.frame == "probe" else model.indicator_balls
+        self.travel = design.setup.indicator_travel
+        self.motor = np.zeros(6)
+        self.direction = np.zeros(6, dtype=int)
+
+    def legs(self, pose: np.ndarray) -> np.ndarray:
+        return inverse_kinematics(self.model, pose)
+
+    def raised(self, pose: np.ndarray, dz: float) -> np.ndarray:
+        """The pose with the operator's frame moved ``dz`` mm along Z_W."""
+        coordinates = frame_coordinates(self.model, self.operator, pose)
+        coordinates[5] += dz
+        return poses_from_frame(self.model, self.operator, coordinates)
+
+    def corrected(self, pose: np.ndarray, deviation: np.ndarray) -> np.ndarray:
+        """The pose that cancels reading deviations (m,) mm, from the model.
+
+        A reading above its set value means the ball is low: raise it by the
+        deviation along the plunger. One ball (C1): move the probe frame
+        straight up. Three balls (C3): solve for the change of Ω_x, Ω_y, P_z
+        that moves each ball's height by its own amount.
+        """
+        lift = deviation * rotation_matrix(pose[:3])[2, 2]
+        if len(self.balls) == 1:
+            return self.raised(pose, float(lift[0]))
+        step = 1e-6
+        base = point_positions(pose, self.balls)[:, 2]
+        jacobian = np.empty((3, 3))
+        for column, coordinate in enumerate((0, 1, 5)):
+            shifted = pose.copy()
+            shifted[coordinate] += step
+            jacobian[:, column] = (point_positions(shifted, self.balls)[:, 2] - base) / step
+        change = np.linalg.solve(jacobian, lift)
+        corrected = pose.copy()
+        corrected[[0, 1, 5]] += change
+        return corrected
+
+    # -- motion: the controller knows what it commanded, so it knows each leg's last direction
+    def move(self, machine: Machine, path: np.ndarray) -> None:
+        """Command ``path`` (k, 6) and remember the motor targets and each leg's last direction."""
+        machine.move_legs(path, self.settings.feed_rate)
+        previous = self.motor
+        for waypoint in path:
+            step = waypoint - previous
+            self.direction = np.where(step > 0.0, 1, np.where(step < 0.0, -1, self.direction))
+            previous = waypoint
+        self.motor = np.array(path[-1])
+
+    def approach(self, target: np.ndarray, centre: np.ndarray) -> np.ndarray:
+        """Waypoints (k, 6) to the encoder ``target`` from wherever the machine is.
+
+        Paper: to the plane ``centre`` (a pose), up by ``lift`` and back down, then out to the
+        target; a leg that would move less than the overshoot from the centre comes from below,
+        so that every leg's last move takes up the lost motion. Unidirectional: every leg
+        from below, overshooting.
+        """
+        if self.settings.approach == "unidirectional":
+            return np.array([target - self.settings.overshoot, target])
+        middle = self.legs(centre)
+        up = self.legs(self.raised(centre, self.settings.lift))
+        short = np.abs(target - middle) < self.settings.overshoot
+        return np.array([middle, up, middle, np.where(short, target - self.settings.overshoot, target), target])
+
+    def correction(self, target: np.ndarray) -> np.ndarray:
+        """Waypoints to a corrected target keeping every leg's last direction (overshoot where it reverses)."""
+        keep = np.where(self.direction == 0, 1, self.direction)
+        reverses = np.sign(target - self.motor) == -keep
+        before = np.where(reverses, target - keep * self.settings.overshoot, target)
+        return np.array([before, target]) if np.any(reverses) else target[None]
+
+
+def run_procedure(
+    machine: Machine,
+    design: Design,
+    writer: MeasurementWriter,
+    settings: ProcedureSettings | None = None,
+    model: Geometry | None = None,
+    progress: Callable[[str], None] | None = None,
+) -> ProcedureResult:
+    """Commission ``machine`` along ``design``, appending every accepted configuration to ``writer``.
+
+    Parameters
+    ----------
+    machine : Machine
+        Real or virtual, driven only through the hardware protocol.
+    design : Design
+        Planes and configurations (commanded poses on the design model).
+    writer : MeasurementWriter
+    settings : ProcedureSettings, optional
+    model : Geometry, optional
+        The controller's model of the machine (default: the design's).
+    progress : callable, optional
+        Receives one line per configuration.
+    """
+    settings = settings or ProcedureSettings()
+    model = model or design.machine
+    controller = _Controller(model, design, settings)
+    say = progress or (lambda line: logger.info(line))
+    mount = "probe" if design.operator.frame == "probe" else "fixture"
+    centre_xy = tuple(design.setup.centre(model, design.operator))
+    outcomes: list[ConfigurationOutcome] = []
+    set_readings: dict[int, np.ndarray] = {}
+    machine.mount_indicators(mount)
+    total = len(design.plane_of)
+    done = 0
+    for plane_index, plane in enumerate(design.planes):
+        members = np.flatnonzero(design.plane_of == plane_index)
+        if members.size == 0:
+            continue
+        machine.set_table(plane.table_height, centre_xy)
+        machine.log_event(f"plane {plane_index}: table at {plane.table_height:g} mm")
+        reference = design.poses[members[0]]
+        touched = _touch_off(machine, controller, reference, settings)
+        if touched is None:
+            for config in range(members.size):
+                outcomes.append(ConfigurationOutcome(plane_index, config, False, 0, "touch-off failed"))
+            say(f"plane {plane_index}: touch-off failed, plane skipped")
+            done += members.size
+            continue
+        shift, readings = touched
+        centre = controller.raised(reference, shift)
+        set_readings[plane_index] = readings
+        writer.append(plane_index, 0, machine.read_encoders(), readings, controller.direction)
+        outcomes.append(ConfigurationOutcome(plane_index, 0, True, 0, "touch-off"))
+        machine.log_event(f"plane {plane_index} config 0: touch-off, set readings {np.round(readings, 4).tolist()} mm")
+        done += 1
+        for config, member in enumerate(members[1:], start=1):
+            target = controller.raised(design.poses[member], shift)
+            outcome = _visit(machine, controller, plane_index, config, target, centre, readings, settings)
+            outcomes.append(outcome)
+            done += 1
+            if outcome.accepted:
+                writer.append(
+                    plane_index,
+                    config,
+                    machine.read_encoders(),
+                    machine.read_indicators().values,
+                    controller.direction,
+                )
+                machine.log_event(f"plane {plane_index} config {config}: accepted after {outcome.rounds} round(s)")
+            else:
+                machine.log_event(f"plane {plane_index} config {config}: rejected: {outcome.reason}", "WARN")
+            say(
+                f"configuration {done}/{total} (plane {plane_index}, config {config}): "
+                + (
+                    f"accepted, {outcome.rounds} correction round(s)"
+                    if outcome.accepted
+                    else f"skipped: {outcome.reason}"
+                )
+            )
+    return ProcedureResult(tuple(outcomes), set_readings, settings.approach)
+
+
+def _touch_off(
+    machine: Machine, controller: _Controller, reference: np.ndarray, settings: ProcedureSettings
+) -> tuple[float, np.ndarray] | None:
+    """Approach the plane centre and step vertically until every indicator reads within its travel."""
+    shift = 0.0
+    for _ in range(12):
+        pose = controller.raised(reference, shift)
+        try:
+            controller.move(machine, controller.approach(controller.legs(pose), pose))
+        except HardwareError as error:
+            logger.warning("touch-off: %s", error)
+            return None
+        readings = machine.read_indicators()
+        if readings.ok:
+            # centre the readings in the travel, so the plane's configurations have room either way
+            centring = float(np.mean(readings.values) - 0.5 * controller.travel)
+            if abs(centring) <= settings.touch_off_step / 5.0:
+                return shift, readings.values
+            shift += centring * float(rotation_matrix(pose[:3])[2, 2])
+            continue
+        # all free (reading 0): the ball is above the table, go down; pushed in fully: go up
+        free = np.all(readings.values <= 0.0)
+        shift += -settings.touch_off_step if free else settings.touch_off_step
+    return None
+
+
+def _visit(
+    machine: Machine,
+    controller: _Controller,
+    plane: int,
+    config: int,
+    target: np.ndarray,
+    centre: np.ndarray,
+    set_values: np.ndarray,
+    settings: ProcedureSettings,
+) -> ConfigurationOutcome:
+    """Approach one configuration and hold the indicators at their set values."""
+    pose = target
+    try:
+        controller.move(machine, controller.approach(controller.legs(pose), centre))
+        for rounds in range(settings.max_rounds + 1):
+            readings = machine.read_indicators()
+            if not readings.ok:
+                return ConfigurationOutcome(plane, config, False, rounds, "indicator out of travel")
+            deviation = readings.values - set_values
+            if np.all(np.abs(deviation) <= settings.acceptance):
+                return ConfigurationOutcome(plane, config, True, rounds, "within the acceptance band")
+            if rounds == settings.max_rounds:
+                break
+            # what the model says the machine did, from its encoders
+            estimate = forward_kinematics(controller.model, machine.read_encoders(), guess=pose)
+            if estimate.success:
+                pose = estimate.poses
+            pose = controller.corrected(pose, deviation)
+            controller.move(machine, controller.correction(controller.legs(pose)))
+    except HardwareError as error:
+        return ConfigurationOutcome(plane, config, False, 0, str(error))
+    return ConfigurationOutcome(
+        plane,
+        config,
+        False,
+        settings.max_rounds,
+        f"not within ±{settings.acceptance * 1e3:g} µm after {settings.max_rounds} rounds",
+    )

@@ -1,0 +1,57 @@
+"""Replay a run's recording: the rerun viewer where there is a display, a summary where there is none."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+
+def recording_path(run: Path) -> Path:
+    path = run / "run.rrd" if run.is_dir() else run
+    if not path.is_file():
+        raise ValueError(f"{run}: no recording (expected a run folder with run.rrd, or a .rrd file)")
+    return path
+
+
+def has_display() -> bool:
+    return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")) or sys.platform in (
+        "darwin",
+        "win32",
+    )
+
+
+def summary(path: Path) -> str:
+    """Entities, samples per entity and the time span of a recording."""
+    from rerun.chunk import RrdReader
+
+    rows: dict[str, int] = {}
+    low, high = float("inf"), float("-inf")
+    for chunk in RrdReader(path).stream().to_chunks():
+        batch = chunk.to_record_batch()
+        rows[chunk.entity_path] = rows.get(chunk.entity_path, 0) + batch.num_rows
+        if "sim_time" in batch.schema.names:
+            times = [t for t in batch.column("sim_time").to_pylist() if t is not None]
+            if times:
+                seconds = [t.total_seconds() if hasattr(t, "total_seconds") else float(t) / 1e9 for t in times]
+                low, high = min(low, min(seconds)), max(high, max(seconds))
+    lines = [f"recording {path} ({path.stat().st_size / 1e6:.1f} MB)"]
+    if high >= low:
+        lines.append(f"  time span (sim_time): {low:.3f} s … {high:.3f} s")
+    lines.append(f"  {len(rows)} entities:")
+    lines += [f"    {name}: {count} samples" for name, count in sorted(rows.items())]
+    return "\n".join(lines)
+
+
+def replay(run: Path) -> int:
+    path = recording_path(run)
+    viewer = shutil.which("rerun")
+    if has_display() and viewer:
+        return subprocess.call([viewer, str(path)])
+    reason = "no display" if not has_display() else "the rerun viewer is not on PATH"
+    print(f"{reason}: cannot open the viewer; the recording holds:")
+    print(summary(path))
+    print(f"open it where there is a display with: rerun {path}")
+    return 0
