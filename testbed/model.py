@@ -27,12 +27,9 @@ INDICATOR_BODIES = ("indicator1", "indicator2", "indicator3")
 
 def mjcf_dir() -> Path:
     """The folder of the MJCF files: ``testbed.mjcf`` after a normal install, ``mjcf/`` in a checkout."""
-    try:
-        installed = Path(str(resources.files("testbed.mjcf")))
-        if (installed / SCENE_FILE).is_file():
-            return installed
-    except ModuleNotFoundError:
-        pass
+    installed = Path(str(resources.files("testbed"))) / "mjcf"  # testbed is a regular package
+    if (installed / SCENE_FILE).is_file():
+        return installed
     checkout = Path(__file__).resolve().parents[1] / "mjcf"
     if (checkout / SCENE_FILE).is_file():
         return checkout
