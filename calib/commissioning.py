@@ -69,6 +69,9 @@ class CommissionSettings:
     design_seed: int = 0
     offset_error: float = 5.0
     other_error: float = 3.0
+    indicator_noise: float = 0.3e-3
+    indicator_resolution: float = 1e-3
+    flatness: float = 5e-3
 
     def __post_init__(self) -> None:
         ConstraintOperator.from_name(self.constraint)
@@ -146,7 +149,12 @@ def _hardware(settings: CommissionSettings):
 
     if settings.ideal:
         return HardwareOptions.ideal()
-    return HardwareOptions(lost_motion=settings.backlash)
+    return HardwareOptions(
+        lost_motion=settings.backlash,
+        indicator_noise=settings.indicator_noise,
+        indicator_resolution=settings.indicator_resolution,
+        flatness=settings.flatness,
+    )
 
 
 def _budget(settings: CommissionSettings, options) -> ErrorBudget:
@@ -160,21 +168,51 @@ def _budget(settings: CommissionSettings, options) -> ErrorBudget:
     )
 
 
+class RunTimeout(RuntimeError):
+    """A run went past its deadline (checked between configurations)."""
+
+
 def run_commissioning(
     settings: CommissionSettings,
     out: str | os.PathLike[str],
     progress: Callable[[str], None] | None = None,
+    *,
+    design: Design | None = None,
+    report: bool = True,
+    deadline: float | None = None,
 ) -> CommissionResult:
     """Commission a virtual machine with ``settings`` into the folder ``out``.
+
+    Parameters
+    ----------
+    settings : CommissionSettings
+    out : path-like
+        The run folder.
+    progress : callable, optional
+        Receives one line per step.
+    design : Design, optional
+        A design already at hand (a study shares one per cell).
+    report : bool
+        Write ``report.md``, the plots and the approach comparison.
+    deadline : float, optional
+        ``time.monotonic()`` after which the run stops with :class:`RunTimeout`.
 
     Raises
     ------
     ValueError
         For settings or a machine file that cannot be used (before anything runs).
+    RunTimeout
+        Past the deadline.
     """
     from testbed import KinematicTwin, PhysicsMachine, Recorder, draw_true_machine
 
-    say = progress or (lambda line: logger.info(line))
+    talk = progress or (lambda line: logger.info(line))
+
+    def say(line: str) -> None:
+        if deadline is not None and time.monotonic() > deadline:
+            raise RunTimeout("the run went past its time limit")
+        talk(line)
+
     folder = Path(out)
     folder.mkdir(parents=True, exist_ok=True)
     wall: dict[str, float] = {}
@@ -185,7 +223,9 @@ def run_commissioning(
     per_plane = settings.configurations_per_plane
     say(f"design: {operator.name}, {settings.planes} planes × {per_plane} configurations on {model.name}")
     tick = time.perf_counter()
-    if settings.design:
+    if design is not None:
+        pass
+    elif settings.design:
         design = Design.load(settings.design)
         if design.operator.name != operator.name:
             raise ValueError(f"--design {settings.design}: a {design.operator.name} design, not {operator.name}")
@@ -243,18 +283,19 @@ def run_commissioning(
 
     tick = time.perf_counter()
     summary = summarise(settings, design, truth, procedure, identification, validation)
-    if not settings.ideal:
+    if report and not settings.ideal:
         summary["approach_comparison_twin"] = compare_approaches(settings, design, truth)
-    wall["approach_comparison"] = time.perf_counter() - tick
+        wall["approach_comparison"] = time.perf_counter() - tick
     tick = time.perf_counter()
     wall["report"] = 0.0
     summary["wall_s"] = time.perf_counter() - started
     summary["wall_split_s"] = wall
     result = CommissionResult(folder, settings, design, truth, procedure, identification, validation, summary)
-    from .report import write_report
+    if report:
+        from .report import write_report
 
-    write_report(result)
-    wall["report"] = time.perf_counter() - tick
+        write_report(result)
+        wall["report"] = time.perf_counter() - tick
     summary["wall_s"] = time.perf_counter() - started
     write_text_atomic(folder / "summary.json", json.dumps(summary, indent=2) + "\n")
     return result
@@ -333,6 +374,11 @@ def summarise(
         "residual_rms_um": identification.residual_rms * 1e3,
         "budget_rms_um": identification.budget_rms * 1e3,
         "backlash_estimated_um": {k: v * 1e3 for k, (v, _) in identification.backlash.items()},
+        "condition_number": design.indices().condition_number,
+        "predicted_standard_errors_um": (
+            dict(zip(identification.parameters, (identification.standard_errors * 1e3).tolist(), strict=True))
+            if identification.success else {}
+        ),
         "validation_design_pv_um": validation["design"].peak_to_valley * 1e3,
         "validation_calibrated_pv_um": (
             validation["calibrated"].peak_to_valley * 1e3 if "calibrated" in validation else None

@@ -25,6 +25,7 @@ def has_display() -> bool:
 
 def summary(path: Path) -> str:
     """Entities, samples per entity and the time span of a recording."""
+    import pyarrow as pa
     from rerun.chunk import RrdReader
 
     rows: dict[str, int] = {}
@@ -33,10 +34,10 @@ def summary(path: Path) -> str:
         batch = chunk.to_record_batch()
         rows[chunk.entity_path] = rows.get(chunk.entity_path, 0) + batch.num_rows
         if "sim_time" in batch.schema.names:
-            times = [t for t in batch.column("sim_time").to_pylist() if t is not None]
-            if times:
-                seconds = [t.total_seconds() if hasattr(t, "total_seconds") else float(t) / 1e9 for t in times]
-                low, high = min(low, min(seconds)), max(high, max(seconds))
+            column = batch.column("sim_time").drop_null()
+            if len(column):
+                nanoseconds = column.cast(pa.int64()).to_numpy(zero_copy_only=False)
+                low, high = min(low, nanoseconds.min() / 1e9), max(high, nanoseconds.max() / 1e9)
     lines = [f"recording {path} ({path.stat().st_size / 1e6:.1f} MB)"]
     if high >= low:
         lines.append(f"  time span (sim_time): {low:.3f} s … {high:.3f} s")

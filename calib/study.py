@@ -1,0 +1,474 @@
+"""Monte Carlo robustness studies: many seeded commissioning runs per cell of factors.
+
+A study is a grid of factors (constraint, planes, configurations per plane,
+indicator noise and resolution, table flatness, backlash, parameter-error
+magnitudes, physics testbed or kinematic twin) × a number of runs per cell.
+Each run draws its true machine and every noise from a seed derived with
+:class:`numpy.random.SeedSequence` from the study's seed, the cell and the run,
+so a run is the same wherever and whenever it executes.
+
+Execution is local (a process pool over all cores) or on a Dask distributed
+cluster (``scheduler="local"`` starts a ``LocalCluster``). Results land as runs
+finish, one small JSON part file per run written atomically (temporary file
+and rename): killing the study loses at most the runs in flight, and running
+the same study again resumes, skipping finished runs. A run that raises or
+passes its deadline (checked between configurations) is recorded as failed.
+The configuration design is computed once per cell, by the driver, and shared.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import itertools
+import json
+import logging
+import os
+import tempfile
+import time
+import traceback
+from collections.abc import Callable, Iterable, Sequence
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from pathlib import Path
+
+import numpy as np
+
+from .geometry import write_text_atomic
+
+logger = logging.getLogger(__name__)
+
+STUDY_FILE = "study.json"
+PARTS = "results"
+#: Factors a study can vary, their types, defaults and units (the run's settings).
+FACTORS: dict[str, tuple[type, object, str]] = {
+    "constraint": (str, "C1", ""),
+    "planes": (int, 3, ""),
+    "per_plane": (int, 0, "0: the default for the constraint (C1 60, C3 20)"),
+    "noise_um": (float, 0.3, "µm"),
+    "resolution_um": (float, 1.0, "µm"),
+    "flatness_um": (float, 5.0, "µm"),
+    "backlash_um": (float, 5.0, "µm"),
+    "offset_error_mm": (float, 5.0, "mm"),
+    "other_error_mm": (float, 3.0, "mm"),
+    "testbed": (str, "twin", "twin or physics"),
+    "approach": (str, "paper", "paper or unidirectional"),
+}
+#: Pin numerical libraries to one thread per worker (set before they load).
+THREAD_ENVIRONMENT = {
+    "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "NUMBA_NUM_THREADS": "1",
+}
+
+
+def parse_factor(text: str) -> tuple[str, list[object]]:
+    """``name=v1,v2,…`` → (name, values), typed; a clear error for anything else."""
+    if "=" not in text:
+        raise ValueError(f"--factor {text!r}: expected name=value1,value2,… with name one of {sorted(FACTORS)}")
+    name, values = text.split("=", 1)
+    name = name.strip()
+    if name not in FACTORS:
+        raise ValueError(f"--factor {text!r}: unknown factor {name!r}; expected one of {sorted(FACTORS)}")
+    kind = FACTORS[name][0]
+    items = [v.strip() for v in values.split(",") if v.strip()]
+    if not items:
+        raise ValueError(f"--factor {text!r}: no values")
+    try:
+        typed = [kind(v) if kind is not str else v for v in items]
+    except ValueError:
+        raise ValueError(f"--factor {text!r}: expected {kind.__name__} values") from None
+    if name == "constraint":
+        typed = [str(v).upper() for v in typed]
+        if set(typed) - {"C1", "C3"}:
+            raise ValueError(f"--factor {text!r}: constraint is C1 or C3")
+    if name == "testbed" and set(typed) - {"twin", "physics"}:
+        raise ValueError(f"--factor {text!r}: testbed is twin or physics")
+    if name == "approach" and set(typed) - {"paper", "unidirectional"}:
+        raise ValueError(f"--factor {text!r}: approach is paper or unidirectional")
+    return name, typed
+
+
+@dataclasses.dataclass(frozen=True)
+class Study:
+    """The factors, their values, runs per cell, seed, machine and time limit of a study."""
+
+    factors: dict[str, list[object]]
+    runs: int
+    seed: int = 0
+    machine: str = "pmc-design"
+    timeout: float = 600.0
+
+    def __post_init__(self) -> None:
+        if self.runs < 1:
+            raise ValueError(f"--runs: expected at least 1, got {self.runs}")
+        unknown = set(self.factors) - set(FACTORS)
+        if unknown:
+            raise ValueError(f"factors: unknown {sorted(unknown)}; expected some of {sorted(FACTORS)}")
+
+    def cells(self) -> list[dict[str, object]]:
+        """Every combination of the factors' values, the others at their defaults."""
+        names = list(FACTORS)
+        values = [self.factors.get(name, [FACTORS[name][1]]) for name in names]
+        return [dict(zip(names, combination, strict=True)) for combination in itertools.product(*values)]
+
+    def to_dict(self) -> dict[str, object]:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, object]) -> Study:
+        return cls(**data)
+
+
+def run_seed(study_seed: int, cell: int, run: int) -> int:
+    """The run's seed, derived with SeedSequence from the study's seed, the cell and the run."""
+    return int(np.random.SeedSequence([study_seed, cell, run]).generate_state(1, np.uint32)[0])
+
+
+@dataclasses.dataclass(frozen=True)
+class Task:
+    """One run of a study: everything a worker needs (the design travels with it)."""
+
+    cell: int
+    run: int
+    seed: int
+    factors: dict[str, object]
+    machine: str
+    design: object  # calib.design.Design
+    timeout: float
+
+
+def _settings(task: Task):
+    from .commissioning import CommissionSettings
+
+    f = task.factors
+    return CommissionSettings(
+        machine=task.machine,
+        constraint=str(f["constraint"]),
+        planes=int(f["planes"]),
+        per_plane=int(f["per_plane"]) or None,
+        seed=task.seed,
+        physics=f["testbed"] == "physics",
+        backlash=float(f["backlash_um"]) * 1e-3,
+        approach=str(f["approach"]),
+        recording=False,
+        offset_error=float(f["offset_error_mm"]),
+        other_error=float(f["other_error_mm"]),
+        indicator_noise=float(f["noise_um"]) * 1e-3,
+        indicator_resolution=float(f["resolution_um"]) * 1e-3,
+        flatness=float(f["flatness_um"]) * 1e-3,
+    )
+
+
+def execute(task: Task) -> dict[str, object]:
+    """Run one task and return its result row (never raises: failures are rows)."""
+    for key, value in THREAD_ENVIRONMENT.items():
+        os.environ.setdefault(key, value)
+    try:
+        import numba
+
+        numba.set_num_threads(1)
+    except (ImportError, ValueError):  # pragma: no cover - numba is a dependency
+        pass
+    from .commissioning import RunTimeout, run_commissioning
+
+    started = time.perf_counter()
+    row: dict[str, object] = {"cell": task.cell, "run": task.run, "seed": task.seed, **task.factors}
+    try:
+        with tempfile.TemporaryDirectory(prefix="hexcal-run-") as scratch:
+            result = run_commissioning(_settings(task), scratch, design=task.design, report=False,
+                                       deadline=time.monotonic() + task.timeout)
+        s = result.summary
+        sigma = list(s.get("predicted_standard_errors_um", {}).values())
+        row.update({
+            "converged": bool(s["converged"]),
+            "status": s["status"],
+            "rank": int(s["rank"]),
+            "condition_number": float(s["condition_number"]),
+            "q_off_error_um": float(np.max(np.abs(s["q_off_error_um"]))) if "q_off_error_um" in s else None,
+            "max_param_error_um": s.get("max_param_error_um"),
+            "max_param_error_sigma": s.get("max_param_error_sigma"),
+            "validation_design_pv_um": s["validation_design_pv_um"],
+            "validation_calibrated_pv_um": s["validation_calibrated_pv_um"],
+            "displacement_error_um": (s.get("displacement_error_um") or {}).get("calibrated"),
+            "predicted_se_median_um": float(np.median(sigma)) if sigma else None,
+            "predicted_se_max_um": float(np.max(sigma)) if sigma else None,
+            "configurations_accepted": int(s["configurations_accepted"]),
+            "parameter_errors_um": s.get("parameter_errors_um", {}),
+            "standard_errors_um": s.get("predicted_standard_errors_um", {}),
+            "error": "",
+        })
+    except RunTimeout as error:
+        row.update({"converged": False, "status": "timed out", "error": f"timed out after {task.timeout:g} s: {error}"})
+    except Exception as error:  # noqa: BLE001 - a failed run is a row, never the end of the study
+        row.update({"converged": False, "status": "failed",
+                    "error": f"{type(error).__name__}: {error}\n{traceback.format_exc(limit=3)}"})
+    row["wall_s"] = time.perf_counter() - started
+    return row
+
+
+# ---------------------------------------------------------------------- storage
+def part_path(folder: Path, cell: int, run: int) -> Path:
+    return folder / PARTS / f"cell{cell:03d}-run{run:05d}.json"
+
+
+def write_part(folder: Path, row: dict[str, object]) -> Path:
+    path = part_path(folder, int(row["cell"]), int(row["run"]))
+    write_text_atomic(path, json.dumps(row) + "\n")
+    return path
+
+
+def read_rows(folder: str | os.PathLike[str]) -> list[dict[str, object]]:
+    """Every finished run's row (part files; leftovers of a killed write are ignored)."""
+    rows = []
+    for path in sorted((Path(folder) / PARTS).glob("cell*-run*.json")):
+        try:
+            rows.append(json.loads(path.read_text(encoding="utf-8")))
+        except json.JSONDecodeError as error:  # pragma: no cover - writes are atomic
+            logger.warning("skipping an unreadable part %s: %s", path, error)
+    return rows
+
+
+def _check_folder(folder: Path, study: Study) -> None:
+    spec = folder / STUDY_FILE
+    if spec.exists():
+        existing = json.loads(spec.read_text(encoding="utf-8"))
+        if existing != json.loads(json.dumps(study.to_dict())):
+            raise ValueError(
+                f"--out {folder}: holds a different study ({spec}); use another folder or the same settings to resume"
+            )
+    else:
+        folder.mkdir(parents=True, exist_ok=True)
+        write_text_atomic(spec, json.dumps(study.to_dict(), indent=2) + "\n")
+
+
+# ---------------------------------------------------------------------- execution
+def _designs(study: Study, cells: list[dict[str, object]], say: Callable[[str], None]) -> dict[tuple, object]:
+    from .commissioning import DEFAULT_PER_PLANE, cached_design
+    from .geometry import Geometry
+
+    model = Geometry.load(study.machine)
+    designs = {}
+    for cell in cells:
+        per_plane = int(cell["per_plane"]) or DEFAULT_PER_PLANE[str(cell["constraint"])]
+        key = (cell["constraint"], int(cell["planes"]), per_plane)
+        if key not in designs:
+            say(f"design for {key[0]}, {key[1]} planes × {key[2]} (once per cell, shared)")
+            designs[key] = cached_design(model, key[0], key[1], key[2])
+    return designs
+
+
+def pending_tasks(study: Study, folder: Path, say: Callable[[str], None]) -> tuple[list[Task], int]:
+    """Tasks not finished yet, and the total number of runs."""
+    cells = study.cells()
+    designs = _designs(study, cells, say)
+    from .commissioning import DEFAULT_PER_PLANE
+
+    tasks, total = [], 0
+    for index, cell in enumerate(cells):
+        per_plane = int(cell["per_plane"]) or DEFAULT_PER_PLANE[str(cell["constraint"])]
+        design = designs[(cell["constraint"], int(cell["planes"]), per_plane)]
+        for run in range(study.runs):
+            total += 1
+            if not part_path(folder, index, run).exists():
+                tasks.append(Task(index, run, run_seed(study.seed, index, run), cell, study.machine, design,
+                                  study.timeout))
+    return tasks, total
+
+
+def _progress(done: int, total: int, started: float, already: int, say: Callable[[str], None]) -> None:
+    elapsed = time.perf_counter() - started
+    finished_now = done - already
+    rate = finished_now / elapsed if elapsed > 0 and finished_now else 0.0
+    eta = (total - done) / rate if rate else float("nan")
+    say(f"{done}/{total} runs done, {rate * 60:.1f} runs/min, ETA {eta:.0f} s")
+
+
+def run_study(
+    study: Study,
+    out: str | os.PathLike[str],
+    *,
+    workers: int | None = None,
+    scheduler: str | None = None,
+    progress: Callable[[str], None] | None = None,
+) -> list[dict[str, object]]:
+    """Run (or resume) ``study`` into the folder ``out``; returns every row.
+
+    Parameters
+    ----------
+    workers : int, optional
+        Processes of the local pool (default: all cores), or of the LocalCluster.
+    scheduler : str, optional
+        ``None``: the local process pool; ``"local"``: a Dask ``LocalCluster``;
+        otherwise the address of a Dask scheduler (``tcp://host:8786``).
+    """
+    say = progress or (lambda line: logger.info(line))
+    folder = Path(out)
+    _check_folder(folder, study)
+    tasks, total = pending_tasks(study, folder, say)
+    already = total - len(tasks)
+    if already:
+        say(f"resuming: {already} of {total} runs already done")
+    workers = workers or os.cpu_count() or 1
+    started = time.perf_counter()
+    done = already
+    for key, value in THREAD_ENVIRONMENT.items():
+        os.environ.setdefault(key, value)  # inherited by the workers, before numpy loads there
+    if tasks:
+        rows = _run_dask(tasks, scheduler, workers) if scheduler else _run_pool(tasks, workers)
+        for row in rows:
+            write_part(folder, row)
+            done += 1
+            _progress(done, total, started, already, say)
+    return read_rows(folder)
+
+
+def _run_pool(tasks: Sequence[Task], workers: int) -> Iterable[dict[str, object]]:
+    import multiprocessing
+
+    context = multiprocessing.get_context("spawn")  # a fresh interpreter per worker: no inherited state
+    with ProcessPoolExecutor(max_workers=workers, mp_context=context) as pool:
+        pending = {pool.submit(execute, task) for task in tasks}
+        while pending:
+            finished, pending = wait(pending, return_when=FIRST_COMPLETED)
+            for future in finished:
+                yield future.result()
+
+
+def _run_dask(tasks: Sequence[Task], scheduler: str, workers: int) -> Iterable[dict[str, object]]:
+    from dask.distributed import Client, LocalCluster, as_completed
+
+    cluster = None
+    if scheduler == "local":
+        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None,
+                               env=THREAD_ENVIRONMENT)
+        client = Client(cluster)
+    else:
+        client = Client(scheduler)
+    try:
+        futures = [client.submit(execute, task, pure=False, key=f"run-{task.cell}-{task.run}") for task in tasks]
+        for future in as_completed(futures):
+            yield future.result()
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()
+
+
+# ---------------------------------------------------------------------- summary
+SUMMARY_METRICS = (
+    "q_off_error_um",
+    "max_param_error_um",
+    "max_param_error_sigma",
+    "validation_calibrated_pv_um",
+    "validation_design_pv_um",
+    "displacement_error_um",
+    "predicted_se_max_um",
+    "wall_s",
+)
+
+
+def _cell_label(row: dict[str, object], varied: Sequence[str]) -> str:
+    return ", ".join(f"{name}={row[name]}" for name in varied) or "all"
+
+
+def summarize(folder: str | os.PathLike[str]) -> tuple[list[dict[str, object]], Study]:
+    """Per-cell statistics (median, 95th percentile, failure rate) and the covariance check.
+
+    The covariance check compares, per parameter, the spread of (identified − true)
+    over the cell's runs with the median predicted standard error: their ratio is 1
+    when the covariance tells the truth.
+    """
+    folder = Path(folder)
+    spec = folder / STUDY_FILE
+    if not spec.is_file():
+        raise ValueError(f"{folder}: not a study folder (no {STUDY_FILE})")
+    study = Study.from_dict(json.loads(spec.read_text(encoding="utf-8")))
+    rows = read_rows(folder)
+    if not rows:
+        raise ValueError(f"{folder}: no finished runs yet")
+    varied = [name for name, values in study.factors.items() if len(values) > 1]
+    cells: dict[int, list[dict[str, object]]] = {}
+    for row in rows:
+        cells.setdefault(int(row["cell"]), []).append(row)
+    table = []
+    for cell, members in sorted(cells.items()):
+        ok = [r for r in members if r.get("converged")]
+        entry: dict[str, object] = {
+            "cell": cell,
+            "label": _cell_label(members[0], varied),
+            **{name: members[0][name] for name in FACTORS},
+            "runs": len(members),
+            "failure_rate": 1.0 - len(ok) / len(members),
+        }
+        for metric in SUMMARY_METRICS:
+            values = np.array([r[metric] for r in ok if r.get(metric) is not None], dtype=float)
+            entry[f"{metric}_median"] = float(np.median(values)) if values.size else None
+            entry[f"{metric}_p95"] = float(np.percentile(values, 95)) if values.size else None
+        names = sorted({n for r in ok for n in r.get("parameter_errors_um", {})})
+        if len(ok) >= 3 and names:
+            errors = np.array([[r["parameter_errors_um"].get(n, np.nan) for n in names] for r in ok])
+            sigma = np.array([[r["standard_errors_um"].get(n, np.nan) for n in names] for r in ok])
+            spread = np.nanstd(errors, axis=0, ddof=1)
+            predicted = np.nanmedian(sigma, axis=0)
+            entry["spread_over_predicted_median"] = float(np.nanmedian(spread / predicted))
+            entry["covariance_check"] = {n: [float(p), float(s)] for n, p, s in zip(names, predicted, spread,
+                                                                                   strict=True)}
+        table.append(entry)
+    return table, study
+
+
+def write_summary(folder: str | os.PathLike[str]) -> list[dict[str, object]]:
+    """``summary.csv``, ``results.csv`` and the plots, into the study folder; returns the table."""
+    import csv
+    import io
+
+    from .plots import _pyplot
+
+    folder = Path(folder)
+    table, study = summarize(folder)
+    rows = read_rows(folder)
+    scalar = [k for k in rows[0] if not isinstance(rows[0][k], dict)]
+    buffer = io.StringIO()
+    writer = csv.DictWriter(buffer, fieldnames=scalar, extrasaction="ignore")
+    writer.writeheader()
+    writer.writerows(sorted(rows, key=lambda r: (r["cell"], r["run"])))
+    write_text_atomic(folder / "results.csv", buffer.getvalue())
+    columns = [k for k in table[0] if k != "covariance_check"]
+    buffer = io.StringIO()
+    writer = csv.DictWriter(buffer, fieldnames=columns, extrasaction="ignore")
+    writer.writeheader()
+    writer.writerows(table)
+    write_text_atomic(folder / "summary.csv", buffer.getvalue())
+
+    plt = _pyplot()
+    labels = [entry["label"] for entry in table]
+    by_cell = {entry["cell"]: [r for r in rows if r["cell"] == entry["cell"] and r.get("converged")]
+               for entry in table}
+    figure, axes = plt.subplots(1, 3, figsize=(15, max(3.5, 0.35 * len(table) + 1.5)))
+    for ax, metric, title in zip(axes, ("max_param_error_um", "validation_calibrated_pv_um", "displacement_error_um"),
+                                 ("largest parameter error (µm)", "validation P-V, calibrated (µm)",
+                                  "displacement error, calibrated (µm)"), strict=True):
+        data = [[r[metric] for r in by_cell[e["cell"]] if r.get(metric) is not None] or [np.nan] for e in table]
+        ax.boxplot(data, vert=False, tick_labels=labels if ax is axes[0] else [""] * len(labels))
+        ax.set_xscale("log")
+        ax.set_title(title)
+        ax.grid(True, axis="x", alpha=0.3)
+    figure.suptitle(f"{study.runs} runs per cell")
+    figure.tight_layout()
+    figure.savefig(folder / "distributions.png", dpi=110)
+    plt.close(figure)
+
+    figure, ax = plt.subplots(figsize=(5.5, 5))
+    for entry in table:
+        check = entry.get("covariance_check")
+        if check:
+            predicted, spread = np.array(list(check.values())).T
+            ax.loglog(predicted, spread, ".", label=entry["label"], alpha=0.7)
+    limits = ax.get_xlim()
+    ax.plot(limits, limits, "k--", linewidth=1, label="spread = predicted")
+    ax.set_xlabel("predicted standard error (µm, median over runs)")
+    ax.set_ylabel("empirical spread of the error (µm)")
+    ax.set_title("Does the covariance tell the truth?")
+    ax.legend(fontsize=6)
+    ax.grid(True, which="both", alpha=0.3)
+    figure.tight_layout()
+    figure.savefig(folder / "predicted-vs-empirical.png", dpi=110)
+    plt.close(figure)
+    return table
