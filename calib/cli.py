@@ -366,6 +366,47 @@ def _cmd_replay(args: argparse.Namespace) -> int:
     return replay(Path(args.run))
 
 
+def _cmd_study_run(args: argparse.Namespace) -> int:
+    from .study import Study, parse_factor, run_study
+
+    if args.workers is not None and args.scheduler is not None and args.scheduler != "local":
+        raise ValueError("--workers and --scheduler ADDRESS exclude each other (the cluster has its own workers)")
+    factors = dict(parse_factor(text) for text in args.factor or [])
+    study = Study(factors, runs=args.runs, seed=args.seed, machine=args.machine, timeout=args.timeout)
+    rows = run_study(study, args.out, workers=args.workers, scheduler=args.scheduler, progress=_progress_printer(True))
+    failed = sum(1 for r in rows if not r.get("converged"))
+    print(
+        f"study in {args.out}: {len(rows)} runs in {len(study.cells())} cell(s), {failed} failed "
+        f"(hexcal study summarize {args.out})"
+    )
+    return EXIT_OK
+
+
+def _cmd_study_summarize(args: argparse.Namespace) -> int:
+    from .study import write_summary
+
+    table = write_summary(args.folder)
+    print(
+        f"{'cell':<48} {'runs':>5} {'fail':>5} {'q_off err µm':>14} {'max err µm':>14} "
+        f"{'valid. P-V µm':>15} {'spread/pred':>11}"
+    )
+    print(f"{'':<48} {'':>5} {'':>5} {'med / p95':>14} {'med / p95':>14} {'med / p95':>15}")
+    for e in table:
+
+        def pair(metric: str, e: dict = e) -> str:
+            median, p95 = e.get(f"{metric}_median"), e.get(f"{metric}_p95")
+            return "—" if median is None else f"{median:.3g} / {p95:.3g}"
+
+        ratio = e.get("spread_over_predicted_median")
+        print(
+            f"{e['label'][:48]:<48} {e['runs']:>5} {e['failure_rate']:>5.0%} {pair('q_off_error_um'):>14} "
+            f"{pair('max_param_error_um'):>14} {pair('validation_calibrated_pv_um'):>15} "
+            f"{'—' if ratio is None else f'{ratio:.2f}':>11}"
+        )
+    print(f"written: {Path(args.folder) / 'summary.csv'}, results.csv, distributions.png, predicted-vs-empirical.png")
+    return EXIT_OK
+
+
 def _add_design_options(parser: argparse.ArgumentParser, planes_default: int) -> None:
     parser.add_argument("--machine", default="pmc-design", help="embedded name or machine file")
     parser.add_argument("--constraint", default="C1", choices=["C1", "C3", "c1", "c3"])
@@ -460,6 +501,27 @@ def build_parser() -> argparse.ArgumentParser:
         help="backlash left in the data by the approach, µm (0 if unidirectional)",
     )
     identify.set_defaults(handler=_cmd_identify)
+
+    study = commands.add_parser("study", help="Monte Carlo robustness studies (process pool or Dask)")
+    study_commands = study.add_subparsers(dest="study_command", required=True, metavar="ACTION")
+    study_run = study_commands.add_parser("run", help="run or resume a study")
+    study_run.add_argument("--runs", type=int, required=True, help="seeded runs per cell")
+    study_run.add_argument(
+        "--factor",
+        action="append",
+        metavar="NAME=V1,V2",
+        help="a factor and its values (repeat); e.g. constraint=C1,C3 backlash_um=0,5,20",
+    )
+    study_run.add_argument("--workers", type=int, help="local processes (default: all cores)")
+    study_run.add_argument("--scheduler", help="'local' (a Dask LocalCluster) or a Dask scheduler address")
+    study_run.add_argument("--out", required=True, help="study folder (re-run the same command to resume)")
+    study_run.add_argument("--seed", type=int, default=0, help="the study's seed")
+    study_run.add_argument("--machine", default="pmc-design")
+    study_run.add_argument("--timeout", type=float, default=600.0, help="time limit of one run, s")
+    study_run.set_defaults(handler=_cmd_study_run)
+    study_summary = study_commands.add_parser("summarize", help="per-cell statistics and plots of a study")
+    study_summary.add_argument("folder", metavar="DIR")
+    study_summary.set_defaults(handler=_cmd_study_summarize)
 
     replay = commands.add_parser("replay", help="open a run's recording in the rerun viewer")
     replay.add_argument("run", metavar="RUN_DIR", help="a run folder (or a .rrd file)")

@@ -204,7 +204,7 @@ def run_commissioning(
     RunTimeout
         Past the deadline.
     """
-    from testbed import KinematicTwin, PhysicsMachine, Recorder, draw_true_machine
+    from testbed import draw_true_machine
 
     talk = progress or (lambda line: logger.info(line))
 
@@ -242,8 +242,15 @@ def run_commissioning(
     truth.save(folder / "truth.toml")
     write_text_atomic(folder / "settings.json", json.dumps(settings.to_dict(), indent=2) + "\n")
     options = _hardware(settings)
-    recorder = Recorder(folder / "run.rrd", recording_id=f"hexcal-{settings.seed}") if settings.recording else None
-    kind = PhysicsMachine if settings.physics else KinematicTwin
+    recorder = None
+    if settings.recording:
+        from testbed.recording import Recorder
+
+        recorder = Recorder(folder / "run.rrd", recording_id=f"hexcal-{settings.seed}")
+    if settings.physics:
+        from testbed.physics import PhysicsMachine as kind
+    else:
+        from testbed.twin import KinematicTwin as kind
     machine = kind(truth, options, rng=settings.seed, recorder=recorder)
     try:
         tick = time.perf_counter()
@@ -377,7 +384,8 @@ def summarise(
         "condition_number": design.indices().condition_number,
         "predicted_standard_errors_um": (
             dict(zip(identification.parameters, (identification.standard_errors * 1e3).tolist(), strict=True))
-            if identification.success else {}
+            if identification.success
+            else {}
         ),
         "validation_design_pv_um": validation["design"].peak_to_valley * 1e3,
         "validation_calibrated_pv_um": (

@@ -54,7 +54,10 @@ FACTORS: dict[str, tuple[type, object, str]] = {
 }
 #: Pin numerical libraries to one thread per worker (set before they load).
 THREAD_ENVIRONMENT = {
-    "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "NUMBA_NUM_THREADS": "1",
+    "OMP_NUM_THREADS": "1",
+    "OPENBLAS_NUM_THREADS": "1",
+    "MKL_NUM_THREADS": "1",
+    "NUMBA_NUM_THREADS": "1",
 }
 
 
@@ -172,35 +175,50 @@ def execute(task: Task) -> dict[str, object]:
     row: dict[str, object] = {"cell": task.cell, "run": task.run, "seed": task.seed, **task.factors}
     try:
         with tempfile.TemporaryDirectory(prefix="hexcal-run-") as scratch:
-            result = run_commissioning(_settings(task), scratch, design=task.design, report=False,
-                                       deadline=time.monotonic() + task.timeout)
+            result = run_commissioning(
+                _settings(task), scratch, design=task.design, report=False, deadline=time.monotonic() + task.timeout
+            )
         s = result.summary
         sigma = list(s.get("predicted_standard_errors_um", {}).values())
-        row.update({
-            "converged": bool(s["converged"]),
-            "status": s["status"],
-            "rank": int(s["rank"]),
-            "condition_number": float(s["condition_number"]),
-            "q_off_error_um": float(np.max(np.abs(s["q_off_error_um"]))) if "q_off_error_um" in s else None,
-            "max_param_error_um": s.get("max_param_error_um"),
-            "max_param_error_sigma": s.get("max_param_error_sigma"),
-            "validation_design_pv_um": s["validation_design_pv_um"],
-            "validation_calibrated_pv_um": s["validation_calibrated_pv_um"],
-            "displacement_error_um": (s.get("displacement_error_um") or {}).get("calibrated"),
-            "predicted_se_median_um": float(np.median(sigma)) if sigma else None,
-            "predicted_se_max_um": float(np.max(sigma)) if sigma else None,
-            "configurations_accepted": int(s["configurations_accepted"]),
-            "parameter_errors_um": s.get("parameter_errors_um", {}),
-            "standard_errors_um": s.get("predicted_standard_errors_um", {}),
-            "error": "",
-        })
+        row.update(
+            {
+                "converged": bool(s["converged"]),
+                "status": s["status"],
+                "rank": int(s["rank"]),
+                "condition_number": float(s["condition_number"]),
+                "q_off_error_um": float(np.max(np.abs(s["q_off_error_um"]))) if "q_off_error_um" in s else None,
+                "max_param_error_um": s.get("max_param_error_um"),
+                "max_param_error_sigma": s.get("max_param_error_sigma"),
+                "validation_design_pv_um": s["validation_design_pv_um"],
+                "validation_calibrated_pv_um": s["validation_calibrated_pv_um"],
+                "displacement_error_um": (s.get("displacement_error_um") or {}).get("calibrated"),
+                "predicted_se_median_um": float(np.median(sigma)) if sigma else None,
+                "predicted_se_max_um": float(np.max(sigma)) if sigma else None,
+                "configurations_accepted": int(s["configurations_accepted"]),
+                "parameter_errors_um": s.get("parameter_errors_um", {}),
+                "standard_errors_um": s.get("predicted_standard_errors_um", {}),
+                "error": "",
+            }
+        )
     except RunTimeout as error:
         row.update({"converged": False, "status": "timed out", "error": f"timed out after {task.timeout:g} s: {error}"})
-    except Exception as error:  # noqa: BLE001 - a failed run is a row, never the end of the study
-        row.update({"converged": False, "status": "failed",
-                    "error": f"{type(error).__name__}: {error}\n{traceback.format_exc(limit=3)}"})
+    except Exception as error:
+        row.update(
+            {
+                "converged": False,
+                "status": "failed",
+                "error": f"{type(error).__name__}: {error}\n{traceback.format_exc(limit=3)}",
+            }
+        )
     row["wall_s"] = time.perf_counter() - started
+    row["worker_peak_mb"] = _peak_memory_mb()
     return row
+
+
+def _peak_memory_mb() -> float:
+    import resource
+
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
 # ---------------------------------------------------------------------- storage
@@ -267,8 +285,9 @@ def pending_tasks(study: Study, folder: Path, say: Callable[[str], None]) -> tup
         for run in range(study.runs):
             total += 1
             if not part_path(folder, index, run).exists():
-                tasks.append(Task(index, run, run_seed(study.seed, index, run), cell, study.machine, design,
-                                  study.timeout))
+                tasks.append(
+                    Task(index, run, run_seed(study.seed, index, run), cell, study.machine, design, study.timeout)
+                )
     return tasks, total
 
 
@@ -336,8 +355,9 @@ def _run_dask(tasks: Sequence[Task], scheduler: str, workers: int) -> Iterable[d
 
     cluster = None
     if scheduler == "local":
-        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None,
-                               env=THREAD_ENVIRONMENT)
+        cluster = LocalCluster(
+            n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None, env=THREAD_ENVIRONMENT
+        )
         client = Client(cluster)
     else:
         client = Client(scheduler)
@@ -408,8 +428,9 @@ def summarize(folder: str | os.PathLike[str]) -> tuple[list[dict[str, object]], 
             spread = np.nanstd(errors, axis=0, ddof=1)
             predicted = np.nanmedian(sigma, axis=0)
             entry["spread_over_predicted_median"] = float(np.nanmedian(spread / predicted))
-            entry["covariance_check"] = {n: [float(p), float(s)] for n, p, s in zip(names, predicted, spread,
-                                                                                   strict=True)}
+            entry["covariance_check"] = {
+                n: [float(p), float(s)] for n, p, s in zip(names, predicted, spread, strict=True)
+            }
         table.append(entry)
     return table, study
 
@@ -439,14 +460,16 @@ def write_summary(folder: str | os.PathLike[str]) -> list[dict[str, object]]:
 
     plt = _pyplot()
     labels = [entry["label"] for entry in table]
-    by_cell = {entry["cell"]: [r for r in rows if r["cell"] == entry["cell"] and r.get("converged")]
-               for entry in table}
+    by_cell = {entry["cell"]: [r for r in rows if r["cell"] == entry["cell"] and r.get("converged")] for entry in table}
     figure, axes = plt.subplots(1, 3, figsize=(15, max(3.5, 0.35 * len(table) + 1.5)))
-    for ax, metric, title in zip(axes, ("max_param_error_um", "validation_calibrated_pv_um", "displacement_error_um"),
-                                 ("largest parameter error (µm)", "validation P-V, calibrated (µm)",
-                                  "displacement error, calibrated (µm)"), strict=True):
+    for ax, metric, title in zip(
+        axes,
+        ("max_param_error_um", "validation_calibrated_pv_um", "displacement_error_um"),
+        ("largest parameter error (µm)", "validation P-V, calibrated (µm)", "displacement error, calibrated (µm)"),
+        strict=True,
+    ):
         data = [[r[metric] for r in by_cell[e["cell"]] if r.get(metric) is not None] or [np.nan] for e in table]
-        ax.boxplot(data, vert=False, tick_labels=labels if ax is axes[0] else [""] * len(labels))
+        ax.boxplot(data, orientation="horizontal", tick_labels=labels if ax is axes[0] else [""] * len(labels))
         ax.set_xscale("log")
         ax.set_title(title)
         ax.grid(True, axis="x", alpha=0.3)

@@ -4,23 +4,32 @@ Two implementations of the hardware protocol (:class:`calib.hardware.Machine`):
 :class:`PhysicsMachine` (MuJoCo) and :class:`KinematicTwin` (the same sensor and
 backlash models over the core's analytic kinematics). The model files ship as
 ``testbed.mjcf`` (the repository's top-level ``mjcf/``).
+
+MuJoCo and rerun load when :class:`PhysicsMachine` or :class:`Recorder` is
+first used, so a study on the twin starts its workers quickly.
 """
 
-from .emulation import HardwareOptions, IndicatorModel, LegDrive, TableSurface
-from .machine import VirtualMachine
-from .physics import PhysicsMachine
-from .recording import Recorder
-from .truth import draw_true_machine
-from .twin import KinematicTwin
+from __future__ import annotations
 
-__all__ = [
-    "HardwareOptions",
-    "IndicatorModel",
-    "KinematicTwin",
-    "LegDrive",
-    "PhysicsMachine",
-    "Recorder",
-    "TableSurface",
-    "VirtualMachine",
-    "draw_true_machine",
-]
+import importlib
+from typing import Any
+
+_EXPORTS = {
+    "HardwareOptions": "emulation",
+    "IndicatorModel": "emulation",
+    "LegDrive": "emulation",
+    "TableSurface": "emulation",
+    "VirtualMachine": "machine",
+    "PhysicsMachine": "physics",
+    "Recorder": "recording",
+    "draw_true_machine": "truth",
+    "KinematicTwin": "twin",
+}
+
+__all__ = sorted(_EXPORTS)
+
+
+def __getattr__(name: str) -> Any:
+    if name in _EXPORTS:
+        return getattr(importlib.import_module(f".{_EXPORTS[name]}", __name__), name)
+    raise AttributeError(f"module 'testbed' has no attribute {name!r}")

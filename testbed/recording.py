@@ -36,7 +36,7 @@ if TYPE_CHECKING:
 
 TIMELINE = "sim_time"
 #: Paths are recorded every this many samples (10 ms at the 1 ms step), waypoints always.
-PATH_DECIMATION = 10
+PATH_DECIMATION = 10  # the twin solves poses at the same samples (testbed.twin.PATH_DECIMATION)
 TWIST = ("wx", "wy", "wz", "px", "py", "pz")
 #: Height-map exaggeration in the 3D view (5 µm would be invisible).
 SURFACE_EXAGGERATION = 2000.0

@@ -13,7 +13,9 @@ import numpy as np
 from calib import forward_kinematics
 
 from .machine import PathSamples, VirtualMachine
-from .recording import PATH_DECIMATION
+
+#: Path samples whose poses the twin computes for a recording (every n-th; the recording's decimation).
+PATH_DECIMATION = 10
 
 #: Machine time the twin spends settling after a move, s (what the physics takes, roughly).
 TWIN_SETTLE_TIME = 0.03

@@ -1,0 +1,137 @@
+"""Monte Carlo studies: seeds, process pool vs Dask, kill and resume, failures as rows."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+pytest.importorskip("dask.distributed")
+
+from calib.cli import EXIT_USER_ERROR, main
+from calib.study import Study, parse_factor, read_rows, run_seed, run_study, write_summary
+
+SMALL = {"constraint": ["C3"], "per_plane": [6], "backlash_um": [0.0, 5.0]}
+TIMING = {"wall_s", "worker_peak_mb"}
+
+
+@pytest.fixture(autouse=True)
+def private_design_cache(tmp_path_factory, monkeypatch):
+    monkeypatch.setenv("HEXCAL_CACHE", str(tmp_path_factory.getbasetemp() / "study-design-cache"))
+
+
+def _strip(rows):
+    return sorted(({k: v for k, v in r.items() if k not in TIMING} for r in rows), key=lambda r: (r["cell"], r["run"]))
+
+
+def test_pool_and_local_cluster_give_identical_rows(tmp_path):
+    study = Study(SMALL, runs=2, seed=5)
+    pool = run_study(study, tmp_path / "pool", workers=2)
+    cluster = run_study(study, tmp_path / "dask", workers=2, scheduler="local")
+    assert len(pool) == 4
+    assert _strip(pool) == _strip(cluster)
+    assert all(r["converged"] for r in pool)
+    seeds = {(r["cell"], r["run"]): r["seed"] for r in pool}
+    assert seeds == {(c, k): run_seed(5, c, k) for c in range(2) for k in range(2)}
+    assert len(set(seeds.values())) == 4
+
+
+def test_killed_study_resumes_with_every_seed_once(tmp_path):
+    out = tmp_path / "killed"
+    command = [
+        str(Path(sys.executable).with_name("hexcal")),
+        "study",
+        "run",
+        "--runs",
+        "6",
+        "--workers",
+        "2",
+        "--factor",
+        "constraint=C3",
+        "--factor",
+        "per_plane=6",
+        "--seed",
+        "3",
+        "--out",
+        str(out),
+    ]
+    process = subprocess.Popen(
+        command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True, env=os.environ.copy()
+    )
+    deadline = time.monotonic() + 240
+    while time.monotonic() < deadline and len(list((out / "results").glob("*.json"))) < 2:
+        time.sleep(0.2)
+    os.killpg(process.pid, signal.SIGKILL)
+    process.wait()
+    before = list((out / "results").glob("*.json"))
+    assert 2 <= len(before) < 6, "the study should have been killed part-way"
+    for path in before:
+        json.loads(path.read_text())  # every part is whole
+    assert subprocess.run(command, capture_output=True, timeout=600).returncode == 0
+    rows = read_rows(out)
+    assert sorted((r["cell"], r["run"]) for r in rows) == [(0, k) for k in range(6)]
+    assert sorted(r["seed"] for r in rows) == sorted(run_seed(3, 0, k) for k in range(6))
+
+
+def test_a_run_past_its_deadline_is_a_failed_row(tmp_path):
+    study = Study({"constraint": ["C3"], "per_plane": [6]}, runs=2, seed=1, timeout=0.0)
+    rows = run_study(study, tmp_path / "late", workers=1)
+    assert len(rows) == 2
+    assert all(r["status"] == "timed out" and not r["converged"] and "timed out" in r["error"] for r in rows)
+    table = write_summary(tmp_path / "late")
+    assert table[0]["failure_rate"] == 1.0
+
+
+def test_summary_and_cli(tmp_path, capsys):
+    out = tmp_path / "cli"
+    assert (
+        main(
+            [
+                "study",
+                "run",
+                "--runs",
+                "2",
+                "--factor",
+                "constraint=C3",
+                "--factor",
+                "per_plane=6",
+                "--factor",
+                "noise_um=0.3,1",
+                "--workers",
+                "2",
+                "--out",
+                str(out),
+            ]
+        )
+        == 0
+    )
+    capsys.readouterr()
+    assert main(["study", "summarize", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert "noise_um=0.3" in printed and "noise_um=1.0" in printed
+    for name in ("summary.csv", "results.csv", "distributions.png", "predicted-vs-empirical.png"):
+        assert (out / name).exists()
+    # a different study in the same folder is refused, not mixed in
+    assert main(["study", "run", "--runs", "3", "--factor", "constraint=C3", "--out", str(out)]) == EXIT_USER_ERROR
+    assert "different study" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        ("noise", "expected name=value"),
+        ("colour=red", "unknown factor"),
+        ("planes=two", "expected int"),
+        ("constraint=C2", "C1 or C3"),
+        ("testbed=real", "twin or physics"),
+    ],
+)
+def test_bad_factors(text, message):
+    with pytest.raises(ValueError, match=message):
+        parse_factor(text)
