@@ -273,8 +273,185 @@ def _cmd_design(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _open_driver(spec: str, travel: float):
+    """``manual``, ``tcp://HOST:PORT`` or ``stdio:COMMAND …`` → a Machine."""
+    from .driver import JsonMachine
+    from .manual import ManualMachine
+
+    if spec == "manual":
+        return ManualMachine(travel)
+    if spec.startswith("tcp://"):
+        host, _, port = spec[len("tcp://") :].rpartition(":")
+        if not host or not port.isdigit():
+            raise ValueError(f"--driver {spec!r}: expected tcp://HOST:PORT")
+        return JsonMachine.connect(host, int(port))
+    if spec.startswith("stdio:"):
+        import shlex
+
+        return JsonMachine.spawn(shlex.split(spec[len("stdio:") :]))
+    raise ValueError(f"--driver {spec!r}: expected manual, tcp://HOST:PORT or stdio:COMMAND")
+
+
+def _cmd_commission_driver(args: argparse.Namespace) -> int:
+    from .commissioning import run_with_driver
+    from .design import Design
+    from .identification import ErrorBudget
+    from .procedure import ProcedureSettings
+
+    if not args.design:
+        raise ValueError("--driver needs --design DIR (hexcal design …): the configurations to visit")
+    design = Design.load(args.design)
+    out = Path(args.out or "runs/commission-driver")
+    if out.exists() and (out / "measurements.csv").exists() and not (args.resume or args.force):
+        raise ValueError(f"--out {out}: holds a measurement file; use --resume to continue it or --force")
+    if args.force and (out / "measurements.csv").exists():
+        (out / "measurements.csv").unlink()
+    machine = _open_driver(args.driver, design.setup.indicator_travel)
+    lost = 0.0 if args.no_backlash else args.backlash * 1e-3
+    try:
+        summary = run_with_driver(
+            machine,
+            design,
+            out,
+            resume=args.resume,
+            settings=ProcedureSettings(approach=args.approach),
+            budget=ErrorBudget(lost_motion=lost if args.approach == "paper" else 0.0),
+            validate=not args.no_validation,
+            progress=_progress_printer(True),
+        )
+    except KeyboardInterrupt:
+        print(f"stopped: every accepted row is in {out / 'measurements.csv'}; continue with --resume", file=sys.stderr)
+        return 130
+    finally:
+        close = getattr(machine, "close", None)
+        if close:
+            close()
+    print(f"{summary['status']}: {summary['message']}")
+    print(
+        f"measurements: {out / 'measurements.csv'}"
+        + (f"; calibrated machine: {out / 'calibrated.toml'}" if summary["converged"] else "")
+    )
+    return EXIT_OK if summary["converged"] else EXIT_USER_ERROR
+
+
+def _cmd_serve_virtual(args: argparse.Namespace) -> int:
+    from .commissioning import CommissionSettings, virtual_machine
+    from .driver import serve_stream, serve_tcp
+
+    settings = CommissionSettings(
+        machine=args.machine,
+        seed=args.seed,
+        physics=not args.twin,
+        backlash=0.0 if args.no_backlash else args.backlash * 1e-3,
+        ideal=args.ideal,
+        recording=False,
+    )
+    model = Geometry.load(args.machine)
+    machine = virtual_machine(settings, model)
+    if args.truth_out:
+        machine.truth.save(args.truth_out)
+    name = f"virtual PMC ({'twin' if args.twin else 'physics'}, seed {args.seed})"
+    try:
+        if args.stdio:
+            serve_stream(machine, sys.stdin, sys.stdout, name)
+        else:
+            print(f"serving {name} on tcp://{args.host}:{args.port}", file=sys.stderr, flush=True)
+            serve_tcp(machine, args.host, args.port, name, sessions=args.sessions)
+    finally:
+        machine.close()
+    return EXIT_OK
+
+
+def _cmd_validate(args: argparse.Namespace) -> int:
+    from .validation import ValidationResult, validation_line
+
+    if args.virtual:
+        from .commissioning import CommissionSettings, virtual_machine
+        from .planes import CalibrationSetup
+
+        design = Geometry.load(args.design_machine)
+        model = Geometry.load(args.machine)
+        settings = CommissionSettings(
+            machine=args.design_machine, seed=args.seed, physics=not args.twin, recording=False
+        )
+        machine = virtual_machine(settings, design)
+        try:
+            line = validation_line(machine, model, CalibrationSetup())
+        finally:
+            machine.close()
+    else:
+        if not args.data:
+            raise ValueError("validate: give --data line.csv (position,reading in mm) or --virtual")
+        positions, readings = _read_line(Path(args.data))
+        line = ValidationResult(Geometry.load(args.machine).name, positions - positions[0], -(readings - readings[0]))
+    print(
+        f"validation line, model {line.model}: {len(line.positions)} points over "
+        f"{line.positions[-1]:.0f} mm, height error P-V {line.peak_to_valley * 1e3:.2f} µm"
+    )
+    if args.out:
+        from .report import plot_validation
+
+        plot_validation({line.model: line}, args.out)
+        print(f"plot: {args.out}")
+    return EXIT_OK
+
+
+def _read_line(path: Path):
+    import csv
+
+    try:
+        rows = list(csv.reader(path.open(encoding="utf-8")))
+    except FileNotFoundError:
+        raise ValueError(f"{path}: no such file") from None
+    if not rows or [c.strip() for c in rows[0]] != ["position", "reading"]:
+        raise ValueError(f"{path}: expected the header position,reading (mm)")
+    try:
+        values = np.array([[float(v) for v in row] for row in rows[1:] if row], dtype=float)
+    except ValueError as error:
+        raise ValueError(f"{path}: non-numeric value ({error})") from None
+    if values.ndim != 2 or values.shape[1] != 2 or len(values) < 3 or not np.all(np.isfinite(values)):
+        raise ValueError(f"{path}: expected at least 3 rows of two finite numbers")
+    return values[:, 0], values[:, 1]
+
+
+def _cmd_import_linuxcnc(args: argparse.Namespace) -> int:
+    from .linuxcnc import import_hal
+
+    probe = tuple(_float_list(args.probe)) if args.probe else (0.0, 0.0, 0.0)
+    if len(probe) != 3:
+        raise ValueError("--probe: expected x,y,z in mm (the tool point in the platform frame)")
+    geometry = import_hal(args.file, args.ini, probe=probe)
+    for note in geometry.notes:
+        print(f"{args.file}: {note}")
+    out = Path(args.out or Path(args.file).with_suffix(".toml").name)
+    geometry.save(out)
+    print(f"machine file written to {out}")
+    return EXIT_OK
+
+
+def _cmd_export_linuxcnc(args: argparse.Namespace) -> int:
+    from .linuxcnc import export_hal
+
+    geometry = Geometry.load(args.machine)
+    hal, ini = export_hal(geometry, source=str(args.machine), run=args.run or "")
+    out = Path(args.out or ".")
+    out.mkdir(parents=True, exist_ok=True)
+    from .geometry import write_text_atomic
+
+    write_text_atomic(out / "genhexkins.hal", hal)
+    write_text_atomic(out / "genhexkins-joints.ini", ini + "\n")
+    print(
+        f"written: {out / 'genhexkins.hal'} (setp lines to include), {out / 'genhexkins-joints.ini'} "
+        "(HOME_OFFSET and limits per joint)"
+    )
+    return EXIT_OK
+
+
 def _cmd_commission(args: argparse.Namespace) -> int:
     from .commissioning import CommissionSettings, run_commissioning
+
+    if args.driver:
+        return _cmd_commission_driver(args)
 
     settings = CommissionSettings(
         machine=args.machine,
@@ -483,7 +660,55 @@ def build_parser() -> argparse.ArgumentParser:
     commission.add_argument("--approach", default="paper", choices=["paper", "unidirectional"])
     commission.add_argument("--design", help="reuse a design folder (hexcal design)")
     commission.add_argument("--no-recording", action="store_true", help="do not write run.rrd")
+    commission.add_argument(
+        "--driver",
+        help="a real machine: manual (operator at this terminal), "
+        "tcp://HOST:PORT or stdio:COMMAND (JSON driver protocol)",
+    )
+    commission.add_argument("--resume", action="store_true", help="with --driver: continue a measurement file")
+    commission.add_argument("--no-validation", action="store_true", help="with --driver: skip the validation line")
     commission.set_defaults(handler=_cmd_commission)
+
+    serve = commands.add_parser("serve-virtual", help="serve the virtual PMC over the JSON driver protocol")
+    serve.add_argument("--machine", default="pmc-design")
+    serve.add_argument("--seed", type=int, default=0)
+    serve.add_argument("--twin", action="store_true")
+    serve.add_argument("--ideal", action="store_true")
+    serve.add_argument("--backlash", type=float, default=5.0, help="µm")
+    serve.add_argument("--no-backlash", action="store_true")
+    serve.add_argument("--stdio", action="store_true", help="talk on standard input/output instead of TCP")
+    serve.add_argument("--host", default="127.0.0.1", help="TCP address (loopback by default)")
+    serve.add_argument("--port", type=int, default=7411)
+    serve.add_argument("--sessions", type=int, help="exit after this many clients")
+    serve.add_argument("--truth-out", help="write the true machine here (for evaluation)")
+    serve.set_defaults(handler=_cmd_serve_virtual)
+
+    validate = commands.add_parser("validate", help="the validation line (paper Fig. 10) of a machine file")
+    validate.add_argument("--machine", required=True, help="the model that commanded (or commands) the line")
+    validate.add_argument("--data", help="measured line: CSV position,reading (mm)")
+    validate.add_argument("--virtual", action="store_true", help="run the line on the virtual PMC")
+    validate.add_argument("--design-machine", default="pmc-design", help="--virtual: the true machine's design")
+    validate.add_argument("--seed", type=int, default=0, help="--virtual: the true machine's seed")
+    validate.add_argument("--twin", action="store_true", help="--virtual: the kinematic twin")
+    validate.add_argument("--out", help="plot (PNG)")
+    validate.set_defaults(handler=_cmd_validate)
+
+    importer = commands.add_parser("import", help="import a machine from another format")
+    importer_kinds = importer.add_subparsers(dest="import_kind", required=True, metavar="FORMAT")
+    import_cnc = importer_kinds.add_parser("linuxcnc", help="genhexkins setp lines of a HAL file")
+    import_cnc.add_argument("file", help="HAL file")
+    import_cnc.add_argument("--ini", help="INI file with HOME_OFFSET per [JOINT_n] (the leg offsets)")
+    import_cnc.add_argument("--probe", help="tool point in the platform frame, x,y,z mm")
+    import_cnc.add_argument("--out", help="machine file to write")
+    import_cnc.set_defaults(handler=_cmd_import_linuxcnc)
+
+    exporter = commands.add_parser("export", help="export a machine to another format")
+    exporter_kinds = exporter.add_subparsers(dest="export_kind", required=True, metavar="FORMAT")
+    export_cnc = exporter_kinds.add_parser("linuxcnc", help="genhexkins HAL snippet and INI joint offsets")
+    export_cnc.add_argument("machine", help="machine file (e.g. a run's calibrated.toml)")
+    export_cnc.add_argument("--out", help="folder for genhexkins.hal and genhexkins-joints.ini")
+    export_cnc.add_argument("--run", help="the run it came from (written into the comments)")
+    export_cnc.set_defaults(handler=_cmd_export_linuxcnc)
 
     identify = commands.add_parser("identify", help="identify the parameters from a measurement file")
     identify.add_argument("--machine", required=True, help="the starting model (design machine file)")

@@ -168,6 +168,72 @@ def _budget(settings: CommissionSettings, options) -> ErrorBudget:
     )
 
 
+def virtual_machine(settings: CommissionSettings, model: Geometry, recording: Path | None = None):
+    """The virtual PMC of ``settings``: its true machine drawn around ``model`` with the run's seed."""
+    from testbed import draw_true_machine
+
+    truth = draw_true_machine(model, settings.seed, settings.offset_error, settings.other_error)
+    recorder = None
+    if recording is not None:
+        from testbed.recording import Recorder
+
+        recorder = Recorder(recording, recording_id=f"hexcal-{settings.seed}")
+    if settings.physics:
+        from testbed.physics import PhysicsMachine as kind
+    else:
+        from testbed.twin import KinematicTwin as kind
+    return kind(truth, _hardware(settings), rng=settings.seed, recorder=recorder)
+
+
+def run_with_driver(
+    machine,
+    design: Design,
+    out: str | os.PathLike[str],
+    *,
+    resume: bool = False,
+    settings: ProcedureSettings | None = None,
+    budget: ErrorBudget | None = None,
+    validate: bool = True,
+    progress: Callable[[str], None] | None = None,
+) -> dict[str, object]:
+    """Commission a machine behind a driver (real, served, or an operator): no truth, honest numbers only.
+
+    Writes ``measurements.csv`` (appended to with ``resume``), ``calibrated.toml``
+    for a successful identification, and ``summary.json``.
+    """
+    from .measurements import MeasurementError
+
+    folder = Path(out)
+    folder.mkdir(parents=True, exist_ok=True)
+    path = folder / "measurements.csv"
+    done: dict[tuple[int, int], np.ndarray] = {}
+    if resume and path.exists():
+        try:
+            previous = read_measurements(path)
+        except MeasurementError as error:
+            raise ValueError(f"--resume: {error}") from None
+        done = {(int(p), int(c)): r for p, c, r in zip(previous.plane, previous.config, previous.readings, strict=True)}
+    with MeasurementWriter(path, design.operator.n_equations, resume=resume) as writer:
+        procedure = run_procedure(machine, design, writer, settings, progress=progress, done=done)
+    summary: dict[str, object] = {
+        "configurations_planned": int(design.plane_of.size),
+        "configurations_accepted": procedure.accepted + len(done),
+    }
+    measurements = read_measurements(path)
+    identification = identify(
+        design.machine, measurements, travel=design.setup.indicator_travel, budget=budget, source=str(path)
+    )
+    summary.update(identification.to_dict())
+    if identification.success:
+        identification.geometry.save(folder / "calibrated.toml")
+        if validate:
+            for label, model in (("design", design.machine), ("calibrated", identification.geometry)):
+                line = validation_line(machine, model, design.setup)
+                summary[f"validation_{label}_pv_um"] = line.peak_to_valley * 1e3
+    write_text_atomic(folder / "summary.json", json.dumps(summary, indent=2) + "\n")
+    return summary
+
+
 class RunTimeout(RuntimeError):
     """A run went past its deadline (checked between configurations)."""
 
@@ -242,16 +308,7 @@ def run_commissioning(
     truth.save(folder / "truth.toml")
     write_text_atomic(folder / "settings.json", json.dumps(settings.to_dict(), indent=2) + "\n")
     options = _hardware(settings)
-    recorder = None
-    if settings.recording:
-        from testbed.recording import Recorder
-
-        recorder = Recorder(folder / "run.rrd", recording_id=f"hexcal-{settings.seed}")
-    if settings.physics:
-        from testbed.physics import PhysicsMachine as kind
-    else:
-        from testbed.twin import KinematicTwin as kind
-    machine = kind(truth, options, rng=settings.seed, recorder=recorder)
+    machine = virtual_machine(settings, model, folder / "run.rrd" if settings.recording else None)
     try:
         tick = time.perf_counter()
         say(

@@ -34,6 +34,12 @@ class MoveRefused(HardwareError):
     """A move the controller will not make (e.g. a target beyond the stroke)."""
 
 
+class ConnectionLost(HardwareError):
+    """The link to the machine is gone: the procedure stops (its accepted rows are kept)."""
+
+    fatal = True
+
+
 @dataclasses.dataclass(frozen=True)
 class MoveResult:
     """Outcome of :meth:`Machine.move_legs`.

@@ -172,8 +172,12 @@ class IdentificationResult:
             "gauge": list(self.gauge),
             "rms_residual_um": self.residual_rms * 1e3,
             "budget_rms_um": self.budget_rms * 1e3,
-            "values": dict(zip(self.parameters, self.values.tolist(), strict=True)),
-            "standard_errors_um": dict(zip(self.parameters, (self.standard_errors * 1e3).tolist(), strict=True)),
+            "values": dict(zip(self.parameters, self.values.tolist(), strict=True)) if self.values.size else {},
+            "standard_errors_um": (
+                dict(zip(self.parameters, (self.standard_errors * 1e3).tolist(), strict=True))
+                if self.standard_errors.size
+                else {}
+            ),
             "unobservable": self.unobservable,
             "backlash_um": {
                 leg: {"lost_motion": v * 1e3, "standard_error": e * 1e3} for leg, (v, e) in self.backlash.items()

@@ -93,6 +93,7 @@ class ConfigurationOutcome:
     accepted: bool
     rounds: int  # corrections commanded by the generator
     reason: str
+    readings: np.ndarray | None = None  # the accepted readings, mm
 
 
 @dataclasses.dataclass(frozen=True)
@@ -200,6 +201,7 @@ def run_procedure(
     settings: ProcedureSettings | None = None,
     model: Geometry | None = None,
     progress: Callable[[str], None] | None = None,
+    done: dict[tuple[int, int], np.ndarray] | None = None,
 ) -> ProcedureResult:
     """Commission ``machine`` along ``design``, appending every accepted configuration to ``writer``.
 
@@ -215,7 +217,12 @@ def run_procedure(
         The controller's model of the machine (default: the design's).
     progress : callable, optional
         Receives one line per configuration.
+    done : dict, optional
+        Configurations already in the measurement file (a resumed run): (plane, config) →
+        readings. They are not visited again; a plane whose touch-off is among them keeps
+        its set readings.
     """
+    done = done or {}
     settings = settings or ProcedureSettings()
     model = model or design.machine
     controller = _Controller(model, design, settings)
@@ -226,7 +233,7 @@ def run_procedure(
     set_readings: dict[int, np.ndarray] = {}
     machine.mount_indicators(mount)
     total = len(design.plane_of)
-    done = 0
+    count = 0
     for plane_index, plane in enumerate(design.planes):
         members = np.flatnonzero(design.plane_of == plane_index)
         if members.size == 0:
@@ -239,33 +246,33 @@ def run_procedure(
             for config in range(members.size):
                 outcomes.append(ConfigurationOutcome(plane_index, config, False, 0, "touch-off failed"))
             say(f"plane {plane_index}: touch-off failed, plane skipped")
-            done += members.size
+            count += members.size
             continue
         shift, readings = touched
         centre = controller.raised(reference, shift)
+        if (plane_index, 0) in done:  # resumed: the plane's set readings are those recorded
+            readings = np.asarray(done[(plane_index, 0)], dtype=float)
+        else:
+            writer.append(plane_index, 0, machine.read_encoders(), readings, controller.direction)
+            outcomes.append(ConfigurationOutcome(plane_index, 0, True, 0, "touch-off"))
         set_readings[plane_index] = readings
-        writer.append(plane_index, 0, machine.read_encoders(), readings, controller.direction)
-        outcomes.append(ConfigurationOutcome(plane_index, 0, True, 0, "touch-off"))
         machine.log_event(f"plane {plane_index} config 0: touch-off, set readings {np.round(readings, 4).tolist()} mm")
-        done += 1
+        count += 1
         for config, member in enumerate(members[1:], start=1):
+            if (plane_index, config) in done:
+                count += 1
+                continue
             target = controller.raised(design.poses[member], shift)
             outcome = _visit(machine, controller, plane_index, config, target, centre, readings, settings)
             outcomes.append(outcome)
-            done += 1
+            count += 1
             if outcome.accepted:
-                writer.append(
-                    plane_index,
-                    config,
-                    machine.read_encoders(),
-                    machine.read_indicators().values,
-                    controller.direction,
-                )
+                writer.append(plane_index, config, machine.read_encoders(), outcome.readings, controller.direction)
                 machine.log_event(f"plane {plane_index} config {config}: accepted after {outcome.rounds} round(s)")
             else:
                 machine.log_event(f"plane {plane_index} config {config}: rejected: {outcome.reason}", "WARN")
             say(
-                f"configuration {done}/{total} (plane {plane_index}, config {config}): "
+                f"configuration {count}/{total} (plane {plane_index}, config {config}): "
                 + (
                     f"accepted, {outcome.rounds} correction round(s)"
                     if outcome.accepted
@@ -285,6 +292,8 @@ def _touch_off(
         try:
             controller.move(machine, controller.approach(controller.legs(pose), pose))
         except HardwareError as error:
+            if getattr(error, "fatal", False):
+                raise
             logger.warning("touch-off: %s", error)
             return None
         readings = machine.read_indicators()
@@ -321,9 +330,13 @@ def _visit(
                 return ConfigurationOutcome(plane, config, False, rounds, "indicator out of travel")
             deviation = readings.values - set_values
             if np.all(np.abs(deviation) <= settings.acceptance):
-                return ConfigurationOutcome(plane, config, True, rounds, "within the acceptance band")
+                return ConfigurationOutcome(plane, config, True, rounds, "within the acceptance band", readings.values)
             if rounds == settings.max_rounds:
                 break
+            machine.log_event(
+                f"readings deviate by {np.round(deviation * 1e3, 1).tolist()} µm from the set "
+                f"values: correcting the legs (round {rounds + 1})"
+            )
             # what the model says the machine did, from its encoders
             estimate = forward_kinematics(controller.model, machine.read_encoders(), guess=pose)
             if estimate.success:
@@ -331,6 +344,8 @@ def _visit(
             pose = controller.corrected(pose, deviation)
             controller.move(machine, controller.correction(controller.legs(pose)))
     except HardwareError as error:
+        if getattr(error, "fatal", False):
+            raise
         return ConfigurationOutcome(plane, config, False, 0, str(error))
     return ConfigurationOutcome(
         plane,

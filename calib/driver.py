@@ -1,0 +1,281 @@
+"""The hardware protocol over line-delimited JSON, on standard input/output or a TCP socket.
+
+One request per line, one reply per line (``docs/driver-protocol.md``)::
+
+    → {"id": 7, "op": "move_legs", "path": [[0.0, 1.2, …], …], "feed_rate": 100.0}
+    ← {"id": 7, "ok": true, "result": {"settled": true, "duration": 1.21, "encoders": […], "message": "settled"}}
+    ← {"id": 8, "ok": false, "error": {"name": "MoveRefused", "message": "leg 3 target 151 mm is beyond …"}}
+
+:class:`JsonMachine` is the procedure's side (a :class:`calib.hardware.Machine`);
+:func:`serve` puts any Machine — the virtual PMC, or a driver for a real
+controller — behind the protocol. Floats travel as JSON numbers, which Python
+writes with ``repr`` precision, so a run through the protocol reproduces the
+direct run's measurements bit for bit.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import socket
+import subprocess
+from collections.abc import Sequence
+from typing import IO, Any
+
+import numpy as np
+
+from .hardware import DEFAULT_FEED_RATE, HardwareError, IndicatorReadings, Machine, MoveRefused, MoveResult
+from .hardware import ConnectionLost as _Lost
+
+logger = logging.getLogger(__name__)
+
+PROTOCOL_VERSION = 1
+#: Default TCP address of ``hexcal serve-virtual`` (loopback only).
+DEFAULT_HOST, DEFAULT_PORT = "127.0.0.1", 7411
+#: Seconds a request may take before the client gives up (a 200 mm move takes ~2 s).
+DEFAULT_TIMEOUT = 120.0
+
+OPERATIONS = (
+    "hello",
+    "set_table",
+    "mount_indicators",
+    "move_legs",
+    "read_encoders",
+    "read_indicators",
+    "log_event",
+    "close",
+)
+
+
+class ProtocolError(HardwareError):
+    """A reply that breaks the protocol, or an error the other side reported (``name`` says which)."""
+
+    def __init__(self, name: str, message: str) -> None:
+        super().__init__(f"{name}: {message}")
+        self.name = name
+
+
+class ConnectionLost(ProtocolError, _Lost):
+    """The driver went away (fatal: the procedure stops, keeping its rows)."""
+
+    def __init__(self, message: str) -> None:
+        super().__init__("ConnectionLost", message)
+
+
+class RequestTimeout(ProtocolError):
+    def __init__(self, message: str) -> None:
+        super().__init__("Timeout", message)
+
+
+# ---------------------------------------------------------------------- client
+class JsonMachine:
+    """A :class:`calib.hardware.Machine` on the far side of the JSON protocol.
+
+    Parameters
+    ----------
+    reader, writer : text streams
+        Lines from and to the server.
+    close : callable, optional
+        Releases the connection.
+    """
+
+    def __init__(self, reader: IO[str], writer: IO[str], close=None, description: str = "driver") -> None:
+        self._reader, self._writer, self._close = reader, writer, close
+        self._next = 1
+        self.description = description
+        hello = self._call("hello", version=PROTOCOL_VERSION)
+        if hello.get("version") != PROTOCOL_VERSION:
+            raise ProtocolError(
+                "VersionMismatch", f"the driver speaks version {hello.get('version')}, we speak {PROTOCOL_VERSION}"
+            )
+        self.server = hello.get("machine", "unknown")
+
+    @classmethod
+    def connect(
+        cls, host: str = DEFAULT_HOST, port: int = DEFAULT_PORT, timeout: float = DEFAULT_TIMEOUT
+    ) -> JsonMachine:
+        """Connect to a driver listening on TCP ``host:port``."""
+        try:
+            sock = socket.create_connection((host, port), timeout=timeout)
+        except OSError as error:
+            raise ConnectionLost(f"cannot connect to {host}:{port} ({error})") from None
+        sock.settimeout(timeout)
+        stream = sock.makefile("rw", encoding="utf-8", newline="\n")
+
+        def close() -> None:
+            stream.close()
+            sock.close()
+
+        return cls(stream, stream, close, description=f"tcp://{host}:{port}")
+
+    @classmethod
+    def spawn(cls, command: Sequence[str]) -> JsonMachine:
+        """Start a driver program and talk to it over its standard input and output."""
+        process = subprocess.Popen(list(command), stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, bufsize=1)
+
+        def close() -> None:
+            for stream in (process.stdin, process.stdout):
+                if stream:
+                    stream.close()
+            process.wait(timeout=30)
+
+        return cls(process.stdout, process.stdin, close, description=" ".join(command))
+
+    def _call(self, op: str, **arguments: Any) -> dict[str, Any]:
+        request = {"id": self._next, "op": op, **arguments}
+        self._next += 1
+        try:
+            self._writer.write(json.dumps(request) + "\n")
+            self._writer.flush()
+            line = self._reader.readline()
+        except TimeoutError:
+            raise RequestTimeout(f"no reply to {op} from {self.description}") from None
+        except (OSError, ValueError) as error:
+            raise ConnectionLost(f"{self.description}: {error}") from None
+        if not line:
+            raise ConnectionLost(f"{self.description} closed the connection during {op}")
+        try:
+            reply = json.loads(line)
+        except json.JSONDecodeError:
+            raise ProtocolError("MalformedReply", f"not JSON: {line[:200]!r}") from None
+        if reply.get("id") != request["id"]:
+            raise ProtocolError("MalformedReply", f"reply id {reply.get('id')} for request {request['id']}")
+        if not reply.get("ok"):
+            error = reply.get("error") or {}
+            name, message = error.get("name", "HardwareError"), error.get("message", "")
+            if name == "MoveRefused":
+                raise MoveRefused(message)
+            raise ProtocolError(name, message)
+        return reply.get("result") or {}
+
+    # -- the hardware protocol
+    def set_table(self, height: float, centre: tuple[float, float] | None = None) -> None:
+        self._call("set_table", height=float(height), centre=None if centre is None else [float(c) for c in centre])
+
+    def mount_indicators(self, mount: str) -> None:
+        self._call("mount_indicators", mount=mount)
+
+    def move_legs(self, path: np.ndarray, feed_rate: float = DEFAULT_FEED_RATE) -> MoveResult:
+        path = np.atleast_2d(np.asarray(path, dtype=float))
+        result = self._call("move_legs", path=path.tolist(), feed_rate=float(feed_rate))
+        return MoveResult(
+            bool(result["settled"]),
+            float(result["duration"]),
+            np.array(result["encoders"]),
+            str(result.get("message", "")),
+        )
+
+    def read_encoders(self) -> np.ndarray:
+        return np.array(self._call("read_encoders")["encoders"], dtype=float)
+
+    def read_indicators(self) -> IndicatorReadings:
+        result = self._call("read_indicators")
+        return IndicatorReadings(np.array(result["values"], dtype=float), np.array(result["in_travel"], dtype=bool))
+
+    def log_event(self, text: str, level: str = "INFO") -> None:
+        self._call("log_event", text=str(text), level=str(level))
+
+    def close(self) -> None:
+        try:
+            self._call("close")
+        except ProtocolError:
+            pass
+        if self._close is not None:
+            self._close()
+            self._close = None
+
+    def __enter__(self) -> JsonMachine:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+# ---------------------------------------------------------------------- server
+def _error(request_id: object, name: str, message: str) -> dict[str, Any]:
+    return {"id": request_id, "ok": False, "error": {"name": name, "message": message}}
+
+
+def handle(machine: Machine, line: str, name: str = "virtual PMC") -> tuple[dict[str, Any], bool]:
+    """The reply to one request line, and whether the session should end."""
+    try:
+        request = json.loads(line)
+    except json.JSONDecodeError as error:
+        return _error(None, "MalformedRequest", f"not JSON ({error})"), False
+    if not isinstance(request, dict) or "op" not in request:
+        return _error(None, "MalformedRequest", "expected an object with 'id' and 'op'"), False
+    request_id, op = request.get("id"), request["op"]
+    try:
+        if op == "hello":
+            result: dict[str, Any] = {"version": PROTOCOL_VERSION, "machine": name, "operations": list(OPERATIONS)}
+        elif op == "set_table":
+            centre = request.get("centre")
+            machine.set_table(float(request["height"]), None if centre is None else tuple(centre))
+            result = {}
+        elif op == "mount_indicators":
+            machine.mount_indicators(request["mount"])
+            result = {}
+        elif op == "move_legs":
+            path = np.asarray(request["path"], dtype=float)
+            move = machine.move_legs(path, float(request.get("feed_rate", DEFAULT_FEED_RATE)))
+            result = {
+                "settled": move.settled,
+                "duration": move.duration,
+                "encoders": move.encoders.tolist(),
+                "message": move.message,
+            }
+        elif op == "read_encoders":
+            result = {"encoders": machine.read_encoders().tolist()}
+        elif op == "read_indicators":
+            readings = machine.read_indicators()
+            result = {"values": readings.values.tolist(), "in_travel": readings.in_travel.tolist()}
+        elif op == "log_event":
+            machine.log_event(str(request["text"]), str(request.get("level", "INFO")))
+            result = {}
+        elif op == "close":
+            return {"id": request_id, "ok": True, "result": {}}, True
+        else:
+            return _error(request_id, "UnknownOperation", f"{op!r}; expected one of {list(OPERATIONS)}"), False
+    except MoveRefused as error:
+        return _error(request_id, "MoveRefused", str(error)), False
+    except HardwareError as error:
+        return _error(request_id, type(error).__name__, str(error)), False
+    except (KeyError, TypeError, ValueError) as error:
+        return _error(request_id, "MalformedRequest", f"{op}: {type(error).__name__}: {error}"), False
+    return {"id": request_id, "ok": True, "result": result}, False
+
+
+def serve_stream(machine: Machine, reader: IO[str], writer: IO[str], name: str = "virtual PMC") -> None:
+    """Answer requests from ``reader`` on ``writer`` until ``close`` or the end of input."""
+    for line in reader:
+        if not line.strip():
+            continue
+        reply, done = handle(machine, line, name)
+        writer.write(json.dumps(reply) + "\n")
+        writer.flush()
+        if done:
+            return
+
+
+def serve_tcp(
+    machine: Machine,
+    host: str = DEFAULT_HOST,
+    port: int = DEFAULT_PORT,
+    name: str = "virtual PMC",
+    sessions: int | None = None,
+    ready=None,
+) -> None:
+    """Serve ``machine`` on TCP, one client at a time (``sessions`` clients, or forever)."""
+    with socket.create_server((host, port)) as server:
+        if ready is not None:
+            ready(server.getsockname()[1])
+        served = 0
+        while sessions is None or served < sessions:
+            connection, peer = server.accept()
+            logger.info("client %s connected", peer)
+            with connection, connection.makefile("rw", encoding="utf-8", newline="\n") as stream:
+                try:
+                    serve_stream(machine, stream, stream, name)
+                except (OSError, ValueError) as error:
+                    logger.warning("client %s dropped: %s", peer, error)
+            served += 1

@@ -1,0 +1,117 @@
+"""The operator-in-the-loop driver: the hardware protocol at a terminal, for a machine with no link yet.
+
+For each move the terminal shows the leg targets (the waypoints of the
+approach), and waits for the operator to confirm the move; for each reading it
+asks for the indicator values, checks them (numbers, within the travel) and
+asks again on a typo. The procedure's constraint-motion generator shows the
+deviation from the set readings and the correction it commands; accepted rows
+go to the measurement file at once, so a session can be interrupted (``q`` or
+Ctrl-C) and resumed (``--resume``) without losing a row.
+
+Lines the operator (or a script) can rely on::
+
+    MOVE <n> waypoint(s), feed <f> mm/s
+      TARGET dq = [<6 numbers>]          (one line per waypoint, mm, in order)
+    confirm the move [Enter = done, s = skip this configuration, q = quit]:
+    READ indicator <k> of <m> (mm, 0–<travel>; x = saturated):
+"""
+
+from __future__ import annotations
+
+import sys
+from typing import IO
+
+import numpy as np
+
+from .hardware import DEFAULT_FEED_RATE, IndicatorReadings, MoveRefused, MoveResult
+
+
+class OperatorQuit(KeyboardInterrupt):
+    """The operator asked to stop (rows so far are kept)."""
+
+
+class ManualMachine:
+    """A :class:`calib.hardware.Machine` whose moves and readings come from a person at a terminal.
+
+    Parameters
+    ----------
+    travel : float, mm
+        Indicator travel, for checking typed readings.
+    stdin, stdout : text streams
+    """
+
+    def __init__(self, travel: float = 25.0, stdin: IO[str] | None = None, stdout: IO[str] | None = None) -> None:
+        self.travel = float(travel)
+        self.stdin = stdin or sys.stdin
+        self.stdout = stdout or sys.stdout
+        self.mount = "probe"
+        self.encoders = np.zeros(6)
+
+    def _say(self, text: str) -> None:
+        self.stdout.write(text + "\n")
+        self.stdout.flush()
+
+    def _ask(self, prompt: str) -> str:
+        self.stdout.write(prompt)
+        self.stdout.flush()
+        line = self.stdin.readline()
+        if not line:
+            raise OperatorQuit("end of input")
+        answer = line.strip()
+        if answer.lower() in ("q", "quit"):
+            raise OperatorQuit("the operator stopped the session")
+        return answer
+
+    # -- operator steps
+    def set_table(self, height: float, centre: tuple[float, float] | None = None) -> None:
+        where = "" if centre is None else f", centred at ({centre[0]:.1f}, {centre[1]:.1f}) mm"
+        self._say(f"OPERATOR put the table top at {height:g} mm in the table frame{where}")
+        self._ask("press Enter when the table is in place: ")
+
+    def mount_indicators(self, mount: str) -> None:
+        self.mount = mount
+        what = "the single indicator (probe)" if mount == "probe" else "the three-indicator fixture"
+        self._say(f"OPERATOR mount {what}")
+        self._ask("press Enter when mounted: ")
+
+    # -- the protocol
+    def move_legs(self, path: np.ndarray, feed_rate: float = DEFAULT_FEED_RATE) -> MoveResult:
+        path = np.atleast_2d(np.asarray(path, dtype=float))
+        self._say(f"MOVE {len(path)} waypoint(s), feed {feed_rate:g} mm/s, in this order:")
+        for waypoint in path:
+            self._say("  TARGET dq = [" + ", ".join(repr(float(v)) for v in waypoint) + "]")
+        answer = self._ask("confirm the move [Enter = done, s = skip this configuration, q = quit]: ")
+        if answer.lower() == "s":
+            raise MoveRefused("move refused: the operator skipped it")
+        self.encoders = path[-1].copy()
+        return MoveResult(True, 0.0, self.encoders.copy(), "confirmed by the operator")
+
+    def read_encoders(self) -> np.ndarray:
+        return self.encoders.copy()
+
+    def read_indicators(self) -> IndicatorReadings:
+        count = 1 if self.mount == "probe" else 3
+        values, flags = np.empty(count), np.ones(count, dtype=bool)
+        for k in range(count):
+            while True:
+                answer = self._ask(f"READ indicator {k + 1} of {count} (mm, 0–{self.travel:g}; x = saturated): ")
+                if answer.lower() == "x":
+                    values[k], flags[k] = 0.0, False
+                    break
+                try:
+                    value = float(answer.replace(",", "."))
+                except ValueError:
+                    self._say(f"  could not read {answer!r}: type the reading in mm, e.g. 12.503")
+                    continue
+                if not np.isfinite(value) or not 0.0 <= value <= self.travel:
+                    self._say(
+                        f"  {answer} mm is outside the travel [0, {self.travel:g}] mm: type it again, "
+                        "or x if the indicator is saturated"
+                    )
+                    continue
+                values[k] = value
+                break
+        return IndicatorReadings(values, flags)
+
+    def log_event(self, text: str, level: str = "INFO") -> None:
+        self._say(f"{'NOTE' if level == 'INFO' else level} {text}")

@@ -1,0 +1,316 @@
+"""From the virtual machine to a real one: JSON driver protocol, operator driver, validation, LinuxCNC."""
+
+from __future__ import annotations
+
+import io
+import json
+import re
+import socket
+import subprocess
+import sys
+import threading
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from calib import Geometry, inverse_kinematics
+from calib.cli import EXIT_USER_ERROR, main
+from calib.design import design_configurations
+from calib.driver import ConnectionLost, JsonMachine, ProtocolError, handle, serve_stream, serve_tcp
+from calib.hardware import MoveRefused
+from calib.linuxcnc import export_hal, genhexkins_inverse, hexcal_pose_to_linuxcnc, import_hal
+from calib.measurements import MeasurementWriter, read_measurements
+from calib.planes import ConstraintPlane, default_planes
+from calib.procedure import run_procedure
+from calib.workspace import sample_poses
+from testbed import HardwareOptions, KinematicTwin, draw_true_machine
+
+HEXCAL = str(Path(sys.executable).with_name("hexcal"))
+
+
+@pytest.fixture(scope="module")
+def small_design(design):
+    return design_configurations(design, __import__("calib").C3, default_planes(__import__("calib").C3, 2), 6, rng=2)
+
+
+def _twin(design, seed=5):
+    return KinematicTwin(draw_true_machine(design, seed), HardwareOptions(), rng=seed)
+
+
+def _serve_in_thread(machine, sessions=1):
+    ready = threading.Event()
+    port = {}
+
+    def started(number):
+        port["value"] = number
+        ready.set()
+
+    thread = threading.Thread(target=serve_tcp, args=(machine, "127.0.0.1", 0, "test", sessions, started), daemon=True)
+    thread.start()
+    ready.wait(10)
+    return port["value"], thread
+
+
+def test_a_run_through_the_protocol_gives_the_direct_run_s_measurements(design, small_design, tmp_path):
+    direct = tmp_path / "direct.csv"
+    with MeasurementWriter(direct, 3) as writer:
+        run_procedure(_twin(design), small_design, writer)
+    port, thread = _serve_in_thread(_twin(design))
+    served = tmp_path / "served.csv"
+    with JsonMachine.connect("127.0.0.1", port) as machine, MeasurementWriter(served, 3) as writer:
+        run_procedure(machine, small_design, writer)
+    thread.join(10)
+    assert served.read_text() == direct.read_text()
+    assert len(read_measurements(served)) >= 10
+
+
+def test_serve_virtual_over_stdio_and_the_commission_driver(design, small_design, tmp_path):
+    folder = small_design.save(tmp_path / "design")
+    out = tmp_path / "run"
+    command = f"stdio:{HEXCAL} serve-virtual --stdio --twin --seed 5"
+    code = main(["commission", "--driver", command, "--design", str(folder), "--out", str(out), "--no-validation"])
+    assert (out / "measurements.csv").exists()
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["configurations_accepted"] >= 10
+    assert code in (0, EXIT_USER_ERROR)  # 12 configurations may not identify every parameter: said so
+
+
+@pytest.mark.parametrize(
+    ("line", "name"),
+    [
+        ("not json", "MalformedRequest"),
+        ('{"id": 1}', "MalformedRequest"),
+        ('{"id": 2, "op": "fly"}', "UnknownOperation"),
+        ('{"id": 3, "op": "move_legs", "path": [[0, 0, 151, 0, 0, 0]]}', "MoveRefused"),
+        ('{"id": 4, "op": "move_legs", "path": "up"}', "MalformedRequest"),
+        ('{"id": 5, "op": "set_table"}', "MalformedRequest"),
+    ],
+)
+def test_protocol_errors_are_named(design, line, name):
+    reply, done = handle(_twin(design), line)
+    assert not reply["ok"] and reply["error"]["name"] == name and not done
+
+
+def test_an_out_of_travel_reading_is_a_flag_not_an_error(design):
+    machine = _twin(design)
+    reply, _ = handle(machine, json.dumps({"id": 1, "op": "set_table", "height": 60.0}))
+    assert reply["ok"]
+    reply, _ = handle(machine, json.dumps({"id": 2, "op": "read_indicators"}))
+    assert reply["ok"] and reply["result"]["in_travel"] == [False]
+
+
+def test_a_dropped_connection_is_reported_and_keeps_the_rows(design, small_design, tmp_path):
+    class Dropping(KinematicTwin):
+        moves = 0
+
+        def move_legs(self, path, feed_rate=100.0):
+            Dropping.moves += 1
+            if Dropping.moves > 25:
+                raise OSError("the controller's link went down")  # the server drops the client
+            return super().move_legs(path, feed_rate)
+
+    server = Dropping(draw_true_machine(design, 5), HardwareOptions(), rng=5)
+    port, _ = _serve_in_thread(server)
+    data = tmp_path / "m.csv"
+    with pytest.raises(ConnectionLost, match="ConnectionLost"):
+        with JsonMachine.connect("127.0.0.1", port, timeout=20) as machine, MeasurementWriter(data, 3) as writer:
+            run_procedure(machine, small_design, writer)
+    kept = read_measurements(data)
+    assert 1 <= len(kept) < 12
+
+
+def test_move_refused_travels_as_move_refused(design):
+    lines = io.StringIO(
+        json.dumps({"id": 1, "op": "hello", "version": 1})
+        + "\n"
+        + json.dumps({"id": 2, "op": "move_legs", "path": [[0, 0, 200.0, 0, 0, 0]]})
+        + "\n"
+    )
+    out = io.StringIO()
+    serve_stream(_twin(design), lines, out)
+    replies = [json.loads(r) for r in out.getvalue().splitlines()]
+    assert replies[0]["result"]["version"] == 1
+    assert replies[1]["error"]["name"] == "MoveRefused"
+    client = JsonMachine(io.StringIO(out.getvalue()), io.StringIO())
+    with pytest.raises(MoveRefused):
+        client.move_legs(np.zeros((1, 6)))
+    with pytest.raises(ProtocolError, match="MalformedReply"):
+        JsonMachine(io.StringIO("garbage\n"), io.StringIO())
+
+
+def test_manual_driver_in_a_terminal_with_a_typo_and_an_out_of_band_reading(design, tmp_path):
+    """A person at a terminal: confirms moves, types readings (one typo, one out of band), quits, resumes."""
+    pexpect = pytest.importorskip("pexpect")
+    plan = design_configurations(design, __import__("calib").C1, [ConstraintPlane(0.0)], 4, rng=1)
+    folder = plan.save(tmp_path / "design")
+    out = tmp_path / "manual"
+    twin = _twin(design, seed=8)  # the machine the person operates
+    twin.mount_indicators("probe")
+    mistakes = {"typo": False, "band": False}
+
+    def session(stop_after_rows):
+        child = pexpect.spawn(
+            HEXCAL,
+            [
+                "commission",
+                "--driver",
+                "manual",
+                "--design",
+                str(folder),
+                "--out",
+                str(out),
+                "--no-validation",
+                *(["--resume"] if stop_after_rows is None else []),
+            ],
+            encoding="utf-8",
+            timeout=120,
+        )
+        targets = []
+        while True:
+            index = child.expect(
+                [
+                    r"TARGET dq = \[([^\]]*)\]",
+                    r"confirm the move.*: ",
+                    r"READ indicator .*: ",
+                    r"press Enter.*: ",
+                    pexpect.EOF,
+                ]
+            )
+            if index == 0:
+                targets.append([float(v) for v in child.match.group(1).split(",")])
+            elif index == 1:
+                twin.move_legs(np.array(targets))
+                targets = []
+                child.sendline("")
+            elif index == 2:
+                value = twin.read_indicators().values[0]
+                if not mistakes["typo"]:
+                    mistakes["typo"] = True
+                    child.sendline("12.5o3")
+                    child.expect("could not read")
+                    child.expect(r"READ indicator .*: ")
+                if not mistakes["band"] and len(read_measurements_safe(out)) >= 1:
+                    mistakes["band"] = True  # a reading 10 µm off: the generator must correct
+                    child.sendline(f"{value + 0.010:.3f}")
+                    child.expect(r"deviate by")
+                    continue
+                child.sendline(f"{value:.3f}")
+                if stop_after_rows is not None and len(read_measurements_safe(out)) >= stop_after_rows:
+                    child.expect([r"TARGET", r"READ", r"press"])
+                    child.sendline("q")
+                    child.expect(pexpect.EOF)
+                    break
+            elif index == 3:
+                if "table" in child.before + child.after and twin.table.height != 0.0:
+                    pass
+                child.sendline("")
+            else:
+                break
+        child.close()
+        return child.exitstatus
+
+    session(stop_after_rows=2)
+    first = read_measurements(out / "measurements.csv")
+    assert len(first) >= 2 and mistakes["typo"] and mistakes["band"]
+    session(stop_after_rows=None)
+    final = read_measurements(out / "measurements.csv")
+    assert len(final) >= len(first)
+    np.testing.assert_array_equal(final.dq[: len(first)], first.dq)  # resumed: nothing lost or rewritten
+    assert sorted(zip(final.plane, final.config, strict=True)) == sorted(
+        set(zip(final.plane, final.config, strict=True))
+    )
+
+
+def read_measurements_safe(out):
+    try:
+        return read_measurements(out / "measurements.csv")
+    except Exception:
+        return []
+
+
+def test_validate_cli_on_a_measured_line_and_on_the_testbed(tmp_path, capsys):
+    line = tmp_path / "line.csv"
+    positions = np.linspace(0, 200, 21)
+    line.write_text("position,reading\n" + "".join(f"{p},{12.5 + 0.001 * np.sin(p / 30):.6f}\n" for p in positions))
+    assert main(["validate", "--machine", "pmc-design", "--data", str(line), "--out", str(tmp_path / "v.png")]) == 0
+    out = capsys.readouterr().out
+    assert "P-V" in out and (tmp_path / "v.png").exists()
+    assert main(["validate", "--machine", "pmc-design", "--virtual", "--twin", "--seed", "3"]) == 0
+    assert "height error P-V" in capsys.readouterr().out
+    bad = tmp_path / "bad.csv"
+    bad.write_text("y,r\n1,2\n")
+    assert main(["validate", "--machine", "pmc-design", "--data", str(bad)]) == EXIT_USER_ERROR
+    assert "expected the header position,reading" in capsys.readouterr().err
+
+
+def test_linuxcnc_round_trip_and_inverse_kinematics(design, tmp_path):
+    machine = design.perturbed(12)
+    hal, ini = export_hal(machine, source="calibrated.toml", run="runs/x")
+    (tmp_path / "a.hal").write_text(hal)
+    (tmp_path / "a.ini").write_text(ini)
+    assert "calibrated.toml" in hal and "runs/x" in hal
+    first = import_hal(tmp_path / "a.hal", tmp_path / "a.ini", probe=tuple(machine.probe_ball))
+    hal2, ini2 = export_hal(first)
+    (tmp_path / "b.hal").write_text(hal2)
+    (tmp_path / "b.ini").write_text(ini2)
+    second = import_hal(tmp_path / "b.hal", tmp_path / "b.ini", probe=tuple(machine.probe_ball))
+    np.testing.assert_allclose(second.parameters(), first.parameters(), rtol=0, atol=1e-9)
+    np.testing.assert_allclose(first.parameters(), machine.parameters(), rtol=0, atol=1e-9)
+    # genhexkins' inverse kinematics on the exported numbers equals ours
+    base = np.array(
+        [[float(v) for v in re.findall(rf"setp genhexkins\.base\.{n}\.[xyz] (\S+)", hal)] for n in range(6)]
+    )
+    platform = np.array(
+        [[float(v) for v in re.findall(rf"setp genhexkins\.platform\.{n}\.[xyz] (\S+)", hal)] for n in range(6)]
+    )
+    poses = sample_poses(machine, 200, rng=4)
+    struts = genhexkins_inverse(base, platform, hexcal_pose_to_linuxcnc(poses))
+    np.testing.assert_allclose(struts - machine.leg_offsets, inverse_kinematics(machine, poses), rtol=0, atol=1e-9)
+
+
+def test_linuxcnc_cli_and_errors(tmp_path, capsys):
+    assert main(["export", "linuxcnc", "pmc-paper-table2", "--out", str(tmp_path)]) == 0
+    capsys.readouterr()
+    out = tmp_path / "imported.toml"
+    assert (
+        main(
+            [
+                "import",
+                "linuxcnc",
+                str(tmp_path / "genhexkins.hal"),
+                "--ini",
+                str(tmp_path / "genhexkins-joints.ini"),
+                "--probe",
+                "128.18,53.49,-551.11",
+                "--out",
+                str(out),
+            ]
+        )
+        == 0
+    )
+    assert "base joints shifted" in capsys.readouterr().out
+    np.testing.assert_allclose(
+        Geometry.load(out).parameters(), Geometry.load("pmc-paper-table2").parameters(), atol=1e-9
+    )
+    broken = tmp_path / "broken.hal"
+    broken.write_text((tmp_path / "genhexkins.hal").read_text().replace("setp genhexkins.base.3.y", "# gone"))
+    assert (
+        main(["import", "linuxcnc", str(broken), "--ini", str(tmp_path / "genhexkins-joints.ini")]) == EXIT_USER_ERROR
+    )
+    assert "genhexkins.base.3.y is missing" in capsys.readouterr().err
+
+
+def test_serve_virtual_refuses_nothing_it_should_not(tmp_path):
+    """hexcal serve-virtual over TCP as a user starts it."""
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+    server = subprocess.Popen(
+        [HEXCAL, "serve-virtual", "--twin", "--port", str(port), "--sessions", "1"], stderr=subprocess.PIPE, text=True
+    )
+    assert "serving" in server.stderr.readline()
+    with JsonMachine.connect("127.0.0.1", port) as machine:
+        assert machine.server.startswith("virtual PMC")
+        assert machine.read_encoders().tolist() == [0.0] * 6
+    assert server.wait(30) == 0
