@@ -84,6 +84,11 @@ class CommissionSettings:
             raise ValueError(f"backlash: expected ≥ 0 mm, got {self.backlash}")
 
     @property
+    def lost_motion(self) -> float:
+        """The virtual legs' backlash, mm (none when ideal)."""
+        return 0.0 if self.ideal else self.backlash
+
+    @property
     def configurations_per_plane(self) -> int:
         return self.per_plane or DEFAULT_PER_PLANE[self.constraint.upper()]
 
@@ -397,8 +402,8 @@ def compare_approaches(settings: CommissionSettings, design: Design, truth: Geom
             "status": identification.status,
             "residual_rms_um": identification.residual_rms * 1e3,
         }
-        lost = 0.0 if settings.ideal else settings.backlash
-        truth_g = express_in_gauge(with_extending_lag(truth, lost), design.machine, identification.gauge)
+        truth_g = express_in_gauge(with_extending_lag(truth, settings.lost_motion), design.machine,
+                                   identification.gauge)
         if identification.success and truth_g is not None:
             errors = identification.values - truth_g.parameters(identification.parameters)
             moves = workspace_moves(design.machine, design.setup)
@@ -421,7 +426,6 @@ def summarise(
 ) -> dict[str, object]:
     """The run's numbers (``summary.json``)."""
     model = design.machine
-    lost_motion = 0.0 if settings.ideal else settings.backlash
     summary: dict[str, object] = {
         "converged": identification.success,
         "status": identification.status,
@@ -450,7 +454,7 @@ def summarise(
         ),
     }
     # the truth as the calibration sees it: in its gauge, legs approached extending
-    truth_in_gauge = express_in_gauge(with_extending_lag(truth, lost_motion), model, identification.gauge)
+    truth_in_gauge = express_in_gauge(with_extending_lag(truth, settings.lost_motion), model, identification.gauge)
     moves = workspace_moves(model, design.setup)
     if truth_in_gauge is not None:
         summary["displacement_error_um"] = {

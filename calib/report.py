@@ -109,8 +109,7 @@ def plot_accuracy_map(result: CommissionResult, path) -> None:
 
 
 def _lagged_truth(result: CommissionResult):
-    lost = 0.0 if result.settings.ideal else result.settings.backlash
-    return with_extending_lag(result.truth, lost)
+    return with_extending_lag(result.truth, result.settings.lost_motion)
 
 
 def _table(result: CommissionResult) -> list[str]:
