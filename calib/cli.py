@@ -20,6 +20,7 @@ import numpy as np
 
 from .constraints import TWIST_COORDINATES
 from .geometry import PARAMETER_NAMES, Geometry, available_machines
+from .hardware import HardwareError
 from .workspace import workspace_summary
 
 logger = logging.getLogger("hexcal")
@@ -773,7 +774,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         # the reader went away (e.g. `| head`): stop quietly, as other Unix tools do
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 141
-    except (ValueError, OSError) as error:
+    except (ValueError, OSError, HardwareError) as error:
         print(f"hexcal: error: {error}", file=sys.stderr)
         return EXIT_USER_ERROR
     except Exception as error:

@@ -314,3 +314,14 @@ def test_serve_virtual_refuses_nothing_it_should_not(tmp_path):
         assert machine.server.startswith("virtual PMC")
         assert machine.read_encoders().tolist() == [0.0] * 6
     assert server.wait(30) == 0
+
+
+def test_an_unreachable_driver_is_a_clear_error(small_design, tmp_path, capsys):
+    folder = small_design.save(tmp_path / "design")
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]  # nothing listens here once the probe is closed
+    code = main(["commission", "--driver", f"tcp://127.0.0.1:{port}", "--design", str(folder), "--out",
+                 str(tmp_path / "run")])
+    err = capsys.readouterr().err
+    assert code == EXIT_USER_ERROR and "ConnectionLost: cannot connect" in err and "Traceback" not in err
