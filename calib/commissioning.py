@@ -294,13 +294,11 @@ def run_commissioning(
     per_plane = settings.configurations_per_plane
     say(f"design: {operator.name}, {settings.planes} planes × {per_plane} configurations on {model.name}")
     tick = time.perf_counter()
-    if design is not None:
-        pass
-    elif settings.design:
+    if design is None and settings.design:
         design = Design.load(settings.design)
         if design.operator.name != operator.name:
             raise ValueError(f"--design {settings.design}: a {design.operator.name} design, not {operator.name}")
-    else:
+    elif design is None:
         design = cached_design(model, operator.name, settings.planes, per_plane, settings.design_seed, say)
     design_folder = folder / "design"
     if design_folder.exists():
