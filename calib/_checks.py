@@ -46,7 +46,3 @@ def check_encoder_readings(dq: object, name: str = "dq") -> np.ndarray:
     """Encoder readings (..., 6), mm."""
     return check_array(dq, name, (6,))
 
-
-def check_points(points: object, name: str) -> np.ndarray:
-    """Points (..., 3), mm."""
-    return check_array(points, name, (3,))

@@ -361,11 +361,6 @@ class Geometry:
         """B_i in {W}, (6, 3) mm."""
         return self.base_origin + self.base_joints
 
-    @property
-    def platform_centre(self) -> np.ndarray:
-        """Centroid of the platform joints in {P}, (3,) mm."""
-        return self.platform_joints.mean(axis=0)
-
     @functools.cached_property
     def home_pose(self) -> np.ndarray:
         """Pose of {P} in {W} with every encoder at zero, (6,) rad and mm."""

@@ -300,7 +300,8 @@ def identify(
     start = forward_kinematics(model, measurements.dq)
     if not start.success:
         raise KinematicsError(f"{source}: the model's forward kinematics fails for some rows ({start.message})")
-    leg_sensitivity = -observable_jacobian(model, operator, start.poses, [f"q_off{i}" for i in range(1, 7)], offsets)
+    start_jacobian = observable_jacobian(model, operator, start.poses, names, offsets)  # (n, k, p)
+    leg_sensitivity = -start_jacobian[:, :, [names.index(f"q_off{i}") for i in range(1, 7)]]
     sigma = np.maximum(budget.sigmas(leg_sensitivity), budget.floor)
     equations = CalibrationEquations(
         model, operator, measurements.dq, measurements.plane, sigma=sigma, parameters=free, offsets=offsets
@@ -337,7 +338,7 @@ def identify(
         )
 
     # identifiability first: every parameter outside the gauge, with the held values eliminated
-    weighted = observable_jacobian(model, operator, start.poses, names, offsets) / sigma[:, :, None]
+    weighted = start_jacobian / sigma[:, :, None]
     centred = centered_rows(weighted, measurements.plane, weights=1.0 / sigma)
     rank = numerical_rank(centred)[0]
     free_columns = [names.index(n) for n in free]

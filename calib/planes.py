@@ -241,21 +241,11 @@ class Reachability:
             np.degrees(np.arccos(np.clip(platform, -1.0, 1.0))),
         )
 
-    def joint_angles(self, poses: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Turn of every leg from its home direction (…, 6), degrees: at the base and at the platform."""
-        units, _, R = self._legs_and_rotation(check_poses(poses))
-        return self._angles(units, R)
-
     def _on_table(self, poses: np.ndarray, R: np.ndarray) -> np.ndarray:
         points = sensing_points(self.geometry, self.operator)
         balls = poses[..., None, 3:5] + np.einsum("...jk,ik->...ij", R[..., :2, :], points)
         half = 0.5 * np.asarray(self.setup.table_size) - self.setup.table_margin
         return np.all(np.abs(balls - self._table_centre) <= half, axis=(-1, -2))
-
-    def on_table(self, poses: np.ndarray) -> np.ndarray:
-        """Every contact ball over the table, at least ``table_margin`` inside its edges."""
-        poses = check_poses(poses)
-        return self._on_table(poses, rotation_matrix(poses[..., :3]))
 
     def reachable(self, poses: np.ndarray) -> np.ndarray:
         """True where a pose (…, 6) is within stroke and joint limits with its balls on the table."""

@@ -46,34 +46,6 @@ def rotation_matrix(angles: np.ndarray) -> np.ndarray:
     return R
 
 
-def angular_axes(angles: np.ndarray) -> np.ndarray:
-    """World axes about which each angle turns the platform.
-
-    For R = Rz·Ry·Rx, ∂(R v)/∂Ω_k = a_k × (R v) with a_x = Rz·Ry·e_x,
-    a_y = Rz·e_y and a_z = e_z.
-
-    Parameters
-    ----------
-    angles : (..., 3) array_like, rad
-
-    Returns
-    -------
-    axes : (..., 3, 3) ndarray
-        ``axes[..., k, :]`` is a_k in {W}.
-    """
-    angles = check_array(angles, "angles", (3,))
-    cy, cz = np.cos(angles[..., 1]), np.cos(angles[..., 2])
-    sy, sz = np.sin(angles[..., 1]), np.sin(angles[..., 2])
-    axes = np.zeros((*angles.shape[:-1], 3, 3))
-    axes[..., 0, 0] = cz * cy
-    axes[..., 0, 1] = sz * cy
-    axes[..., 0, 2] = -sy
-    axes[..., 1, 0] = -sz
-    axes[..., 1, 1] = cz
-    axes[..., 2, 2] = 1.0
-    return axes
-
-
 def angles_from_matrix(R: np.ndarray) -> np.ndarray:
     """Fixed-axis X-Y-Z angles of rotation matrices (inverse of :func:`rotation_matrix`).
 
