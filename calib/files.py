@@ -9,10 +9,14 @@ Every output of hexcal goes through here:
   directory.
 - :func:`check_output` refuses, before anything is computed, an output that is
   one of the command's inputs, or that exists without ``--force``.
+- :func:`csv_number` writes a number into a CSV file at its precision;
+  :func:`json_text` writes JSON any reader parses (no ``NaN``: a number not known is ``null``).
 """
 
 from __future__ import annotations
 
+import json
+import math
 import os
 import shutil
 import tempfile
@@ -23,6 +27,36 @@ from pathlib import Path
 from .errors import HexcalError
 
 _UMASK_LOCK = threading.Lock()
+
+
+#: Significant digits of a float in a CSV file: a picometre at a metre, far below any
+#: instrument's resolution, without the binary noise of repr (``1573.0000000000005``).
+CSV_DIGITS = 12
+
+
+def csv_number(value: object) -> object:
+    """``value`` as a CSV file holds it: floats to :data:`CSV_DIGITS` significant digits, others unchanged."""
+    if isinstance(value, float):
+        return format(value, f".{CSV_DIGITS}g")
+    return value
+
+
+def json_safe(value: object) -> object:
+    """``value`` as JSON holds it: numpy scalars and arrays as numbers and lists, non-finite floats as None."""
+    if hasattr(value, "tolist"):
+        value = value.tolist()
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, dict):
+        return {str(k): json_safe(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [json_safe(v) for v in value]
+    return value
+
+
+def json_text(data: object, indent: int | None = 2) -> str:
+    """``data`` as a JSON document (one line with ``indent=None``), ending in a newline; strict JSON."""
+    return json.dumps(json_safe(data), indent=indent, allow_nan=False) + "\n"
 
 
 class OutputError(HexcalError):
@@ -47,12 +81,17 @@ def _new_folder_mode() -> int:
 
 def write_text_atomic(path: str | os.PathLike[str], text: str) -> Path:
     """Write ``text`` to ``path`` through a temporary file and a rename (no partial file on failure)."""
+    return write_bytes_atomic(path, text.encode("utf-8"))
+
+
+def write_bytes_atomic(path: str | os.PathLike[str], data: bytes) -> Path:
+    """Write ``data`` to ``path`` through a temporary file and a rename (no partial file on failure)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     handle, temporary = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
-        with os.fdopen(handle, "w", encoding="utf-8") as stream:
-            stream.write(text)
+        with os.fdopen(handle, "wb") as stream:
+            stream.write(data)
             stream.flush()
             os.fchmod(stream.fileno(), _new_file_mode())
             os.fsync(stream.fileno())

@@ -31,6 +31,7 @@ import numpy as np
 
 from .constraints import C1, C3, ConstraintOperator
 from .errors import HexcalError
+from .files import csv_number
 from .geometry import Geometry
 
 ENCODER_COLUMNS = tuple(f"dq{i}" for i in range(1, 7))
@@ -291,11 +292,11 @@ class MeasurementWriter:
         directions: Sequence[int] | None = None,
         time: float | None = None,
     ) -> None:
-        row = [int(plane), int(config), *(repr(float(v)) for v in dq), *(repr(float(v)) for v in readings)]
+        row = [int(plane), int(config), *(csv_number(float(v)) for v in dq), *(csv_number(float(v)) for v in readings)]
         if TIME_COLUMN in self.columns:
             if time is None:
                 raise HexcalError("measurement row: this file records each row's machine time (time_s)")
-            row.append(repr(float(time)))
+            row.append(csv_number(float(time)))
         if self.columns[-1] == "dir6":
             if directions is None:
                 raise HexcalError("measurement row: this file records each leg's direction (dir1..dir6)")

@@ -27,7 +27,7 @@ from .accuracy import PredictedAccuracy
 from .adequacy import SignatureTest
 from .constraints import ConstraintOperator
 from .errors import HexcalError
-from .files import write_text_atomic
+from .files import json_text, write_text_atomic
 from .geometry import Geometry
 from .identification import ErrorBudget, IdentificationResult, IdentificationStatus
 from .validation import ValidationResult
@@ -39,8 +39,13 @@ VALIDATION_FILE = "validation.json"
 SETTINGS_FILE = "settings.json"
 
 
+def _number(value: object) -> float:
+    """A float of a JSON file: ``null`` (a number not known, e.g. no residual without a solution) is NaN."""
+    return math.nan if value is None else float(value)
+
+
 def _json(data: object) -> str:
-    return json.dumps(data, indent=2) + "\n"
+    return json_text(data)
 
 
 def _read_json(path: Path) -> dict:
@@ -338,8 +343,8 @@ class RunRecord:
                 constraint=str(summary["constraint"]),
                 rank=int(summary["rank"]),
                 gauge=tuple(summary["gauge"]),
-                residual_rms_um=float(summary["residual_rms_um"]),
-                budget_rms_um=float(summary["budget_rms_um"]),
+                residual_rms_um=_number(summary["residual_rms_um"]),
+                budget_rms_um=_number(summary["budget_rms_um"]),
                 backlash_estimated_um=dict(summary.get("backlash_estimated_um") or {}),
                 predicted_standard_errors_um=dict(summary.get("predicted_standard_errors_um") or {}),
                 warnings=tuple(summary.get("warnings") or ()),

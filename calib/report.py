@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import os
 import tomllib
 from pathlib import Path
@@ -491,6 +492,13 @@ def _setup_lines(run: RunFolder) -> list[str]:
     return lines
 
 
+def _number(value: object, spec: str = ".2f") -> str:
+    """A number of a run's files for a table: "—" where it is not known (null, NaN)."""
+    if value is None or not math.isfinite(float(value)):
+        return "—"
+    return format(float(value), spec)
+
+
 def write_report(folder: str | os.PathLike[str]) -> Path:
     """``report.md`` and its plots, from the run folder's files; returns the report's path."""
     run = RunFolder.load(folder)
@@ -611,9 +619,9 @@ def write_report(folder: str | os.PathLike[str]) -> Path:
             "| displacement error (µm) |",
             "|---|---|---|---|---|---|",
             *[
-                f"| {row['approach']} | {row['accepted']} | {row['mean_rounds'] or 0:.2f} | "
-                f"{row['residual_rms_um']:.2f} | {row.get('max_param_error_sigma', float('nan')):.2f} | "
-                f"{row.get('displacement_error_um', float('nan')):.2f} |"
+                f"| {row['approach']} | {row['accepted']} | {_number(row.get('mean_rounds'))} | "
+                f"{_number(row.get('residual_rms_um'))} | {_number(row.get('max_param_error_sigma'))} | "
+                f"{_number(row.get('displacement_error_um'))} |"
                 for row in comparison
             ],
             "",

@@ -203,7 +203,7 @@ class VirtualMachine:
         self.time = float(times[-1])
         self.idle(settle_time)
         if self.recorder is not None:
-            self.recorder.log_path(samples, poses, self.truth)
+            self.recorder.log_path(samples, poses)
         return MoveResult(
             settled,
             float(len(motor) * PATH_STEP + settle_time),
@@ -215,6 +215,7 @@ class VirtualMachine:
         readings = self.drive.encoders()
         if self.recorder is not None:
             self.recorder.log_scalars(self.time, "encoders", readings)
+            self.recorder.log_pose(self.time, self.pose())
         return readings
 
     def read_indicators(self) -> IndicatorReadings:

@@ -4,22 +4,36 @@ Entity paths mirror the body tree of the MJCF model, in mm in {W}:
 
 - ``world/base`` (static: joint centres), ``world/table`` (its pose over time) with
   ``world/table/surface`` (static: the top, coloured by the height map),
-  ``world/platform`` (its pose over time) with ``world/platform/joints``,
-  ``world/platform/probe`` and ``world/platform/fixture`` (static, in {P});
-  ``world/legs`` (leg lines at the end of every move);
-- time series: ``legs/commanded/leg{i}`` (motor path, mm), ``legs/actual/leg{i}``
-  (leg extension after backlash, mm), ``pose/{wx…pz}`` (exact platform pose),
-  ``encoders/leg{i}`` and ``indicators/{probe|fixture}/{k}`` (every reading);
+  ``world/platform`` (its pose at every logged path sample) with
+  ``world/platform/joints``, ``world/platform/probe`` and ``world/platform/fixture``
+  (static, in {P});
+- ``world/legs``: the six legs at every logged path sample — drawn from base
+  joint to platform joint (arrows from the static base joints) and, as named
+  time series, their commanded (motor path) and actual (after backlash)
+  extensions, mm: one row per sample holds both, which keeps the file small;
+- ``encoders`` (every encoder reading, mm), ``indicators/{probe|fixture}`` (every
+  indicator reading, mm), and ``pose/position`` (mm) and ``pose/orientation``
+  (rad), the exact platform pose at every encoder reading (between readings the
+  platform's transform holds the pose, in float32);
 - ``events``: configuration reached, accepted, rejected, operator steps.
 
-Paths go in bulk with ``send_columns``; static geometry is logged once; the
-viewer blueprint (3D view beside the time series) is embedded. The file is
-finished (footer written) by :meth:`Recorder.close`, which every exit path calls.
+Two timelines: ``sim_time`` (machine time) and ``configuration`` (the row of
+``measurements.csv`` being measured, from 0; set by :meth:`Recorder.mark_configurations`,
+so the viewer can jump to configuration N). Moves are logged every
+``PATH_DECIMATION``-th path sample and at every waypoint; idle and dwell time
+is not sampled (nothing moves).
+
+Everything temporal is buffered and written in bulk with ``send_columns``, in
+chunks of at most :data:`CHUNK_ROWS` rows, so the file is stored as rerun's
+optimiser would store it; static geometry is logged once; the viewer blueprint
+is embedded. The file is finished (footer written) by :meth:`Recorder.close`,
+which every exit path calls.
 """
 
 from __future__ import annotations
 
 import os
+from collections import defaultdict
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -28,7 +42,7 @@ import rerun as rr
 import rerun.blueprint as rrb
 from scipy.spatial.transform import Rotation
 
-from calib import TWIST_COORDINATES, Geometry, point_positions, rotation_matrix
+from calib import TWIST_COORDINATES, point_positions, rotation_matrix
 
 from .machine import PATH_DECIMATION
 
@@ -37,22 +51,58 @@ if TYPE_CHECKING:
     from .machine import PathSamples, VirtualMachine
 
 TIMELINE = "sim_time"
+#: The sequence timeline of measurement rows.
+CONFIGURATION_TIMELINE = "configuration"
 #: Height-map exaggeration in the 3D view (5 µm would be invisible).
 SURFACE_EXAGGERATION = 2000.0
+#: Rows per chunk written: 16 384 rows of six scalars are ≈ 1.2 MB, under rerun's 2 MiB chunk target.
+CHUNK_ROWS = 16384
+LEG_NAMES = [f"leg{i}" for i in range(1, 7)]
+#: Names of the time series entities' series.
+SERIES = {
+    "world/legs": [f"{leg} commanded" for leg in LEG_NAMES] + [f"{leg} actual" for leg in LEG_NAMES],
+    "encoders": LEG_NAMES,
+    "pose/position": list(TWIST_COORDINATES[3:]),
+    "pose/orientation": list(TWIST_COORDINATES[:3]),
+    "indicators/probe": ["probe"],
+    "indicators/fixture": ["1", "2", "3"],
+}
+
+
+def _legs_view(name: str, commanded: bool) -> rrb.TimeSeriesView:
+    """The legs' commanded or actual extensions: one half of ``world/legs``' series."""
+    visible = [commanded] * 6 + [not commanded] * 6
+    return rrb.TimeSeriesView(
+        origin="world/legs", name=name, overrides={"world/legs": rr.SeriesLines.from_fields(visible_series=visible)}
+    )
 
 
 def blueprint() -> rrb.Blueprint:
-    """3D view of the machine beside the legs, indicators and events."""
+    """The machine in 3D beside the leg commands and actual legs, encoders, pose, readings and events."""
     return rrb.Blueprint(
         rrb.Horizontal(
             rrb.Spatial3DView(origin="world", name="machine"),
-            rrb.Vertical(
-                rrb.TimeSeriesView(origin="legs/commanded", name="leg commands (mm)"),
-                rrb.TimeSeriesView(origin="indicators", name="indicator readings (mm)"),
-                rrb.TextLogView(origin="events", name="events"),
+            rrb.Tabs(
+                rrb.Vertical(
+                    _legs_view("leg commands (mm)", commanded=True),
+                    _legs_view("actual legs (mm)", commanded=False),
+                    rrb.TimeSeriesView(origin="encoders", name="encoders (mm)"),
+                    name="legs",
+                ),
+                rrb.Vertical(
+                    rrb.TimeSeriesView(origin="pose/position", name="platform position (mm)"),
+                    rrb.TimeSeriesView(origin="pose/orientation", name="platform orientation (rad)"),
+                    name="pose",
+                ),
+                rrb.Vertical(
+                    rrb.TimeSeriesView(origin="indicators", name="indicator readings (mm)"),
+                    rrb.TextLogView(origin="events", name="events"),
+                    name="readings",
+                ),
             ),
             column_shares=[3, 2],
         ),
+        rrb.TimePanel(timeline=TIMELINE),
         collapse_panels=True,
     )
 
@@ -60,6 +110,23 @@ def blueprint() -> rrb.Blueprint:
 def _quaternions(angles: np.ndarray) -> np.ndarray:
     """(x, y, z, w) quaternions of fixed-axis X-Y-Z angles (n, 3), R = Rz·Ry·Rx."""
     return Rotation.from_matrix(rotation_matrix(np.atleast_2d(angles))).as_quat()
+
+
+class _Buffer:
+    """One entity's temporal rows, kept until the recording is written: times (s) and row values."""
+
+    def __init__(self) -> None:
+        self.times: list[np.ndarray] = []
+        self.rows: list[np.ndarray] = []
+
+    def add(self, times: np.ndarray, rows: np.ndarray) -> None:
+        self.times.append(np.atleast_1d(np.asarray(times, dtype=float)))
+        self.rows.append(np.asarray(rows))
+
+    def take(self) -> tuple[np.ndarray, np.ndarray]:
+        times, rows = np.concatenate(self.times), np.concatenate(self.rows)
+        self.times, self.rows = [], []
+        return times, rows
 
 
 class Recorder:
@@ -70,30 +137,37 @@ class Recorder:
     path : path-like
         The ``.rrd`` file.
     recording_id : str, optional
-        Stable id (e.g. the run's seed) so that re-runs are comparable.
+        The recording's id: unique per run (rerun merges recordings that share one).
+    name : str, optional
+        The recording's name, shown by the viewer.
     """
 
-    def __init__(self, path: str | os.PathLike[str], recording_id: str | None = None) -> None:
+    def __init__(self, path: str | os.PathLike[str], recording_id: str | None = None, name: str | None = None) -> None:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self.stream = rr.RecordingStream("hexcal", recording_id=recording_id)
         self.stream.save(self.path, default_blueprint=blueprint())
+        if name:
+            self.stream.send_recording_name(name)
         self.samples_logged = 0
+        self._buffers: defaultdict[str, _Buffer] = defaultdict(_Buffer)
+        self._configuration_times = np.zeros(0)
+        self._first_configuration = 0
+        self._base = np.zeros((6, 3))
+        self._platform_joints = np.zeros((6, 3))
         self._closed = False
 
     # ------------------------------------------------------------------ scene
     def start(self, machine: VirtualMachine) -> None:
-        """The static scene: frames, base, platform points, table surface."""
+        """The static scene: frames, base, platform points, table surface; the series' names."""
         truth = machine.truth
+        self._base, self._platform_joints = truth.base_joints_world, truth.platform_joints
         log = self.stream.log
         log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
         log(
             "world/base",
             rr.Points3D(
-                truth.base_joints_world,
-                radii=8.0,
-                colors=[220, 80, 60],
-                labels=[f"B{i}" for i in range(1, 7)],
+                truth.base_joints_world, radii=8.0, colors=[220, 80, 60], labels=[f"B{i}" for i in range(1, 7)]
             ),
             static=True,
         )
@@ -107,16 +181,17 @@ class Recorder:
             rr.LineStrips3D([np.vstack([truth.platform_joints, truth.platform_joints[:1]])], colors=[60, 110, 180]),
             static=True,
         )
+        log("world/platform/probe", rr.Points3D(truth.probe_ball[None], radii=5.0, colors=[255, 200, 0]), static=True)
+        log("world/platform/fixture", rr.Points3D(truth.indicator_balls, radii=5.0, colors=[255, 140, 0]), static=True)
         log(
-            "world/platform/probe",
-            rr.Points3D(truth.probe_ball[None], radii=5.0, colors=[255, 200, 0]),
+            "world/legs",
+            rr.Arrows3D.from_fields(
+                origins=truth.base_joints_world, colors=[170, 170, 175], radii=2.0, labels=LEG_NAMES
+            ),
             static=True,
         )
-        log(
-            "world/platform/fixture",
-            rr.Points3D(truth.indicator_balls, radii=5.0, colors=[255, 140, 0]),
-            static=True,
-        )
+        for entity, names in SERIES.items():
+            log(entity, rr.SeriesLines(names=names), static=True)
         xs, ys, deviation = machine.table.grid(41)
         X, Y = np.meshgrid(xs, ys, indexing="ij")
         vertices = np.column_stack([X.ravel(), Y.ravel(), SURFACE_EXAGGERATION * deviation.ravel()])
@@ -132,76 +207,109 @@ class Recorder:
             static=True,
         )
         self.log_table(machine.time, machine.table)
-        self.log_pose(machine.time, np.array(truth.home_pose), truth)
+        self._buffers["world/platform"].add(machine.time, np.array(truth.home_pose)[None])
 
     def log_table(self, time: float, table: TableSurface) -> None:
-        self.stream.set_time(TIMELINE, duration=time)
-        self.stream.log("world/table", rr.Transform3D(translation=[*table.centre, table.height]))
-
-    def log_pose(self, time: float, pose: np.ndarray, truth: Geometry) -> None:
-        self.stream.set_time(TIMELINE, duration=time)
-        self.stream.log(
-            "world/platform", rr.Transform3D(translation=pose[3:], quaternion=_quaternions(pose[None, :3])[0])
-        )
-        legs = np.stack([truth.base_joints_world, point_positions(pose, truth.platform_joints)], axis=1)
-        self.stream.log("world/legs", rr.LineStrips3D(legs, colors=[170, 170, 175]))
+        self._buffers["world/table"].add(time, np.array([[*table.centre, table.height]]))
 
     # ------------------------------------------------------------------ time series
-    def log_path(self, samples: PathSamples, poses: np.ndarray, truth: Geometry) -> None:
-        """One move in bulk: commanded and actual leg paths, and the platform's path.
+    def log_path(self, samples: PathSamples, poses: np.ndarray) -> None:
+        """One move: the commanded and actual legs and the platform's pose (n, 6) at each kept sample.
 
         Every ``PATH_DECIMATION``-th sample is kept, and every waypoint.
         """
         keep = np.zeros(len(samples.times), dtype=bool)
         keep[::PATH_DECIMATION] = True
         keep[samples.segment_ends] = True
-        index = [rr.TimeColumn(TIMELINE, duration=samples.times[keep])]
-        for leg in range(6):
-            self.stream.send_columns(
-                f"legs/commanded/leg{leg + 1}",
-                indexes=index,
-                columns=rr.Scalars.columns(scalars=samples.motor[keep, leg]),
-            )
-            self.stream.send_columns(
-                f"legs/actual/leg{leg + 1}",
-                indexes=index,
-                columns=rr.Scalars.columns(scalars=samples.legs[keep, leg]),
-            )
-        self.samples_logged += int(keep.sum())
-        known = keep & np.all(np.isfinite(poses), axis=1) if len(poses) else np.zeros(0, dtype=bool)
-        if np.any(known):
-            times = [rr.TimeColumn(TIMELINE, duration=samples.times[known])]
-            self.stream.send_columns(
-                "world/platform",
-                indexes=times,
-                columns=rr.Transform3D.columns(translation=poses[known, 3:], quaternion=_quaternions(poses[known, :3])),
-            )
-            for k, name in enumerate(TWIST_COORDINATES):
-                self.stream.send_columns(
-                    f"pose/{name}", indexes=times, columns=rr.Scalars.columns(scalars=poses[known, k])
-                )
-            self.log_pose(float(samples.times[known][-1]), poses[known][-1], truth)
-
-    def log_scalars(self, time: float, prefix: str, values: np.ndarray) -> None:
-        self.stream.set_time(TIMELINE, duration=time)
-        names = (
-            [f"leg{k + 1}" for k in range(len(values))]
-            if prefix == "encoders"
-            else [str(k + 1) for k in range(len(values))]
+        known = np.all(np.isfinite(poses), axis=1) if len(poses) else np.zeros(len(keep), dtype=bool)
+        platform = np.where(known[:, None], poses, np.nan) if len(poses) else np.full((len(keep), 6), np.nan)
+        self._buffers["world/legs"].add(
+            samples.times[keep], np.hstack([samples.motor[keep], samples.legs[keep], platform[keep]])
         )
-        for name, value in zip(names, np.atleast_1d(values), strict=True):
-            self.stream.log(f"{prefix}/{name}", rr.Scalars(float(value)))
+        self.samples_logged += int(keep.sum())
+        if np.any(keep & known):
+            self._buffers["world/platform"].add(samples.times[keep & known], poses[keep & known])
+
+    def log_pose(self, time: float, pose: np.ndarray) -> None:
+        """The exact platform pose (6,) at ``time`` s (at every encoder reading)."""
+        self._buffers["pose/position"].add(time, np.asarray(pose, dtype=float)[None, 3:])
+        self._buffers["pose/orientation"].add(time, np.asarray(pose, dtype=float)[None, :3])
+
+    def log_scalars(self, time: float, entity: str, values: np.ndarray) -> None:
+        """One reading (``encoders`` or ``indicators/{mount}``) at ``time`` s."""
+        self._buffers[entity].add(time, np.atleast_1d(np.asarray(values, dtype=float))[None])
 
     def log_event(self, time: float, text: str, level: str = "INFO") -> None:
-        self.stream.set_time(TIMELINE, duration=time)
-        self.stream.log("events", rr.TextLog(text, level=level))
+        self._buffers["events"].add(time, np.array([[text, level]], dtype=object))
+
+    def mark_configurations(self, times: np.ndarray, first: int = 0) -> None:
+        """Times (n,) s of this session's measurement rows, in file order, the first of them row ``first``.
+
+        Row k is configuration k on its timeline: everything logged after row k-1
+        up to row k belongs to it; what follows the last row (validation) is on
+        ``sim_time`` only. ``first`` is the rows earlier sessions of a resumed run wrote.
+        """
+        self._configuration_times = np.asarray(times, dtype=float)
+        self._first_configuration = int(first)
+
+    # ------------------------------------------------------------------ writing
+    def _send(self, entity: str, times: np.ndarray, rows: np.ndarray) -> None:
+        """Rows in time order, in chunks of at most ``CHUNK_ROWS``, on both timelines where they have both."""
+        order = np.argsort(times, kind="stable")
+        times, rows = times[order], rows[order]
+        # a row's own reading belongs to it: times match to the microsecond (the CSV's time_s has 12 digits)
+        configuration = np.searchsorted(self._configuration_times + 1e-6, times, side="left")
+        measured = configuration < len(self._configuration_times)
+        for on_configurations in (True, False):
+            mask = measured if on_configurations else ~measured
+            chosen_times, chosen_rows, chosen_configuration = times[mask], rows[mask], configuration[mask]
+            for low in range(0, len(chosen_times), CHUNK_ROWS):
+                part = slice(low, low + CHUNK_ROWS)
+                # whole nanoseconds, rounded: rerun truncates float seconds (3.242 s would be 3.241999999 s)
+                nanoseconds = np.round(chosen_times[part] * 1e9).astype("timedelta64[ns]")
+                indexes = [rr.TimeColumn(TIMELINE, duration=nanoseconds)]
+                if on_configurations:
+                    sequence = chosen_configuration[part] + self._first_configuration
+                    indexes.append(rr.TimeColumn(CONFIGURATION_TIMELINE, sequence=sequence))
+                self.stream.send_columns(entity, indexes=indexes, columns=self._columns(entity, chosen_rows[part]))
+
+    def _columns(self, entity: str, rows: np.ndarray) -> list:
+        if entity == "world/platform":
+            return rr.Transform3D.columns(translation=rows[:, 3:], quaternion=_quaternions(rows[:, :3]))
+        if entity == "world/table":
+            return rr.Transform3D.columns(translation=rows)
+        if entity == "world/legs":  # commanded (6), actual (6), platform pose (6) or NaN where not known
+            scalars = [*rr.Scalars.columns(scalars=rows[:, :12])]
+            if np.all(np.isfinite(rows[:, 12:])):
+                tips = point_positions(rows[:, 12:], self._platform_joints)  # (n, 6, 3)
+                vectors = (tips - self._base).reshape(-1, 3)
+                return [*rr.Arrows3D.columns(vectors=vectors).partition(np.full(len(rows), 6)), *scalars]
+            return scalars
+        if entity == "events":
+            return rr.TextLog.columns(text=rows[:, 0].tolist(), level=rows[:, 1].tolist())
+        return rr.Scalars.columns(scalars=rows.astype(float))
+
+    def _write(self) -> None:
+        legs = self._buffers.get("world/legs")
+        if legs is not None and legs.times:  # rows without a pose (none on today's platforms) go without arrows
+            times, rows = legs.take()
+            posed = np.all(np.isfinite(rows[:, 12:]), axis=1)
+            for mask in (posed, ~posed):
+                if np.any(mask):
+                    self._send("world/legs", times[mask], rows[mask])
+        for entity, buffer in self._buffers.items():
+            if buffer.times:
+                self._send(entity, *buffer.take())
 
     def close(self) -> None:
-        """Flush and finish the file (idempotent)."""
+        """Write the buffered rows, flush and finish the file (idempotent)."""
         if not self._closed:
             self._closed = True
-            self.stream.flush()
-            self.stream.disconnect()
+            try:
+                self._write()
+            finally:
+                self.stream.flush()
+                self.stream.disconnect()
 
     def __enter__(self) -> Recorder:
         return self

@@ -95,3 +95,94 @@ def test_console_script_runs_and_fails_cleanly(tmp_path):
     assert failed.returncode == EXIT_USER_ERROR
     assert "probe.ball[2]: expected a finite number" in failed.stderr
     assert "Traceback" not in failed.stderr
+
+
+# ---------------------------------------------------------------------- every command: help, --json
+def _commands(parser, path=()):
+    """Every (sub)command parser of the command line, with its path of command names."""
+    import argparse
+
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for name, sub in action.choices.items():
+                if not any(isinstance(a, argparse._SubParsersAction) for a in sub._actions):
+                    yield (*path, name), sub
+                yield from _commands(sub, (*path, name))
+
+
+#: Commands that report no result of their own: a server, the viewer.
+NO_RESULT = {("serve-virtual",), ("replay",)}
+
+
+def test_every_option_has_help_with_its_default_and_every_result_has_json():
+    import argparse
+
+    from calib.cli import build_parser
+
+    commands = dict(_commands(build_parser()))
+    assert len(commands) >= 15
+    for path, parser in commands.items():
+        options = {}
+        for action in parser._actions:
+            if isinstance(action, (argparse._HelpAction, argparse._VersionAction)):
+                continue
+            name = "/".join(action.option_strings) or action.dest
+            assert action.help, f"hexcal {' '.join(path)} {name}: no help text"
+            options[name] = action
+            if action.option_strings and not action.required:
+                shown = parser._get_formatter()._get_help_string(action)
+                assert "default" in shown.lower(), f"hexcal {' '.join(path)} {name}: its help shows no default"
+        assert ("--json" in options) == (path not in NO_RESULT), f"hexcal {' '.join(path)}: --json"
+        text = parser.format_help()
+        assert "(default: None)" not in text, f"hexcal {' '.join(path)}: a default shown as None"
+
+
+def _json_of(capsys, argv):
+    code = main(argv)
+    captured = capsys.readouterr()
+    return code, json.loads(captured.out)
+
+
+def test_json_outputs_carry_the_keys_of_the_files_written(tmp_path, capsys):
+    import tomllib
+
+    # design: design.toml's tables
+    folder = tmp_path / "design"
+    code, data = _json_of(
+        capsys, ["design", "--constraint", "C3", "--planes", "2", "--per-plane", "6", "--out", str(folder), "--json"]
+    )
+    written = tomllib.loads((folder / "design.toml").read_text())
+    assert code == 0 and {key: data[key] for key in written} == json.loads(json.dumps(written))
+    assert data["standard_errors_um"] and "problems" in data
+    # export and import: the machine file's tables, the pins written
+    code, exported = _json_of(capsys, ["export", "linuxcnc", "pmc-paper-table2", "--out", str(tmp_path), "--json"])
+    hal = (tmp_path / "genhexkins.hal").read_text()
+    assert code == 0 and exported["setp"] and all(f"setp {pin} " in hal for pin in exported["setp"])
+    machine = tmp_path / "imported.toml"
+    code, imported = _json_of(
+        capsys,
+        [
+            "import",
+            "linuxcnc",
+            str(tmp_path / "genhexkins.hal"),
+            "--ini",
+            str(tmp_path / "genhexkins-joints.ini"),
+            "--probe",
+            "128.18,53.49,-551.11",
+            "--out",
+            str(machine),
+            "--json",
+        ],
+    )
+    tables = tomllib.loads(machine.read_text())
+    assert code == 0 and {key: imported[key] for key in tables} == json.loads(json.dumps(tables))
+    # machine check: machine show's keys, and the verdict
+    code, checked = _json_of(capsys, ["machine", "check", str(machine), "--json"])
+    _, shown = _json_of(capsys, ["machine", "show", str(machine), "--json"])
+    assert code == 0 and checked["ok"] and set(shown) <= set(checked)
+    # validate: the keys of a run's validation.json entries
+    line = tmp_path / "line.csv"
+    line.write_text("position,reading\n0,12.5\n100,12.501\n200,12.4995\n")
+    code, validated = _json_of(capsys, ["validate", "--machine", "pmc-design", "--data", str(line), "--json"])
+    assert code == 0 and set(validated) == {"model", "positions_mm", "heights_mm", "heights_um", "peak_to_valley_um"}
+    assert validated["peak_to_valley_um"] == pytest.approx(1.5)

@@ -3,13 +3,18 @@
 from __future__ import annotations
 
 import csv
+import dataclasses
 import json
 import re
+import subprocess
 
 import numpy as np
 import pytest
 
 pytest.importorskip("mujoco")
+
+from rerun.chunk import RrdReader
+from scipy.spatial.transform import Rotation
 
 from calib import C3, Geometry, forward_kinematics, inverse_kinematics, point_positions
 from calib.cli import EXIT_USER_ERROR, main
@@ -18,8 +23,9 @@ from calib.identification import ErrorBudget, identify
 from calib.measurements import MeasurementError, MeasurementWriter, read_measurements
 from calib.procedure import ProcedureSettings, run_procedure
 from testbed import HardwareOptions, KinematicTwin, draw_true_machine
-from testbed.lab.commission import CommissionSettings, run_commissioning
+from testbed.lab.commission import CommissionSettings, recording_id, run_commissioning
 from testbed.lab.evaluation import express_in_gauge, frame_map, tool_point_errors, with_extending_lag
+from testbed.lab.replay import entity_rows, static_rows, viewer
 
 #: Today's virtual machine before profiles: point joints, exact screws, 5 µm of backlash (the ideal profile + it).
 TODAY = {"profile": "ideal", "backlash": 5e-3}
@@ -311,8 +317,55 @@ def test_replay_without_a_display_prints_the_summary(default_runs, capsys, monke
     monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
     assert main(["replay", str(default_runs["C1"].folder)]) == 0
     out = capsys.readouterr().out
-    assert "no display" in out and "/legs/commanded/leg1" in out and "time span" in out
+    assert "no display" in out and "/world/legs" in out and "time span" in out
     assert main(["replay", str(default_runs["C1"].folder / "nothing")]) == EXIT_USER_ERROR
+
+
+def test_the_recording_is_small_optimised_and_replays_truthfully(default_runs):
+    path = default_runs["C1"].folder / "run.rrd"
+    assert path.stat().st_size <= 12e6
+    stats = subprocess.run([viewer(), "rrd", "stats", str(path)], capture_output=True, text=True, timeout=120)
+    assert stats.returncode == 0 and "theoretical lower bound" in stats.stdout + stats.stderr
+    assert "unoptimized" not in stats.stdout + stats.stderr
+    # every logged path sample: the legs drawn from the base joints meet the platform joints at every time
+    legs = entity_rows(path, "world/legs", "Arrows3D:vectors")
+    extensions = entity_rows(path, "world/legs", "Scalars:scalars")
+    assert len(legs.times) == len(extensions.times) > 40_000
+    platform = entity_rows(path, "world/platform", "Transform3D:translation")
+    turn = entity_rows(path, "world/platform", "Transform3D:quaternion")
+    at = np.searchsorted(platform.times, legs.times)
+    np.testing.assert_array_equal(platform.times[at], legs.times)
+    joints = static_rows(path, "world/platform/joints", "Points3D:positions")
+    rotations = Rotation.from_quat(turn.values[at].reshape(-1, 4)).as_matrix()
+    platform_joints = np.einsum("nij,kj->nki", rotations, joints) + platform.values[at].reshape(-1, 1, 3)
+    tips = static_rows(path, "world/legs", "Arrows3D:origins") + legs.values
+    assert np.abs(tips - platform_joints).max() <= 0.01  # mm
+    # reading for reading: each measurement row is an encoder reading of the recording, on its configuration
+    measured = read_measurements(default_runs["C1"].folder / "measurements.csv")
+    encoders = entity_rows(path, "encoders", "Scalars:scalars")
+    row = np.searchsorted(encoders.times, measured.time - 1e-6)  # recorded times are whole nanoseconds
+    np.testing.assert_allclose(encoders.times[row], measured.time, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(encoders.values[row], measured.dq, rtol=1e-12, atol=0)  # the CSV's 12 digits
+    np.testing.assert_array_equal(encoders.configurations[row], np.arange(len(measured.time)))
+    indicators = entity_rows(path, "indicators/probe", "Scalars:scalars")
+    for k, reading in enumerate(measured.readings):  # the accepted reading is one of its configuration's
+        logged = indicators.values[indicators.configurations == k]
+        assert np.any(np.all(np.isclose(logged, reading, rtol=1e-12, atol=0), axis=1)), k
+
+
+def test_recording_ids_are_unique_per_run(tmp_path):
+    runs = {
+        "twin": CommissionSettings(constraint="C3", planes=2, per_plane=6, physics=False, seed=2),
+        "C1": CommissionSettings(constraint="C1", planes=2, per_plane=6, physics=False, seed=2),
+    }
+    ids = {}
+    for name, settings in runs.items():
+        result = run_commissioning(settings, tmp_path / name, report=False)
+        (entry,) = RrdReader(result.folder / "run.rrd").recordings()
+        ids[name] = entry.recording_id
+    physics = dataclasses.replace(runs["twin"], physics=True)
+    assert len({*ids.values(), recording_id(physics, tmp_path / "run.rrd")}) == 3
+    assert ids["twin"] == recording_id(runs["twin"], tmp_path / "twin" / "run.rrd")
 
 
 def test_the_error_model_keeps_systematic_errors_correlated():
@@ -447,8 +500,9 @@ def test_a_virtual_run_resumes_where_it_stopped(tmp_path, monkeypatch, capsys):
 
 def test_resuming_with_other_settings_is_an_error_naming_both(tmp_path, capsys):
     run = tmp_path / "run"
-    assert main([*SMALL_RUN, "--out", str(run)]) in (0, EXIT_USER_ERROR)
-    capsys.readouterr()
+    assert main([*SMALL_RUN, "--out", str(run), "--json"]) in (0, EXIT_USER_ERROR)
+    printed = json.loads(capsys.readouterr().out)  # --json: the run's summary.json, and nothing else on stdout
+    assert printed == json.loads((run / "summary.json").read_text())
     before = (run / "measurements.csv").read_bytes()
     assert main(["commission", "--resume", "--out", str(run), "--seed", "6"]) == EXIT_USER_ERROR
     err = capsys.readouterr().err

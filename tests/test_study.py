@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import csv
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -19,7 +21,7 @@ from calib.errors import HexcalError
 from testbed.lab.study import Study, parse_factor, read_rows, run_seed, run_study, write_summary
 
 SMALL = {"constraint": ["C3"], "per_plane": [12], "backlash_um": [0.0, 5.0]}
-TIMING = {"wall_s", "worker_peak_mb"}
+TIMING = {"wall_s", "worker_peak_mb", "worker"}  # where and how fast a run ran, not what it found
 
 
 @pytest.fixture(autouse=True)
@@ -114,8 +116,29 @@ def test_summary_and_cli(tmp_path, capsys):
     assert main(["study", "summarize", str(out)]) == 0
     printed = capsys.readouterr().out
     assert "noise_um=0.3" in printed and "noise_um=1.0" in printed
-    for name in ("summary.csv", "results.csv", "distributions.png", "predicted-vs-empirical.png"):
+    assert main(["study", "summarize", str(out), "--json"]) == 0
+    cells = json.loads(capsys.readouterr().out)["cells"]
+    with open(out / "summary.csv", newline="") as stream:
+        header = next(csv.reader(stream))
+    assert len(cells) == 2 and all(set(header) <= set(cell) for cell in cells)
+    for name in ("summary.csv", "results.csv", "results.parquet", "distributions.png", "predicted-vs-empirical.png"):
         assert (out / name).exists()
+    # one column per parameter, numbers at their precision, the same table in Parquet
+    import pyarrow.parquet as pq
+
+    rows = read_rows(out)
+    with open(out / "results.csv", newline="") as stream:
+        written = list(csv.DictReader(stream))
+    parquet = pq.read_table(out / "results.parquet").to_pylist()
+    assert len(written) == len(parquet) == len(rows) == 4
+    for row, line, typed in zip(sorted(rows, key=lambda r: (r["cell"], r["run"])), written, parquet, strict=True):
+        for name, error in row["parameter_errors_um"].items():
+            assert float(line[f"error_{name}_um"]) == pytest.approx(error, rel=1e-11, abs=1e-9)
+            assert typed[f"error_{name}_um"] == error
+            assert typed[f"sigma_{name}_um"] == row["standard_errors_um"][name]
+        assert typed["seed"] == row["seed"] and typed["status"] == row["status"]
+    numbers = [value for line in written for value in line.values() if re.fullmatch(r"-?[0-9.]+(e-?[0-9]+)?", value)]
+    assert numbers and max(len(value.lstrip("-").split("e")[0].replace(".", "").strip("0")) for value in numbers) <= 12
     # a different study in the same folder is refused, not mixed in
     assert main(["study", "run", "--runs", "3", "--factor", "constraint=C3", "--out", str(out)]) == EXIT_USER_ERROR
     assert "different study" in capsys.readouterr().err
@@ -235,3 +258,57 @@ def test_a_scheduler_without_workers_is_a_clear_error_within_the_timeout(tmp_pat
             )
         assert time.perf_counter() - started < 30.0
     assert not list((tmp_path / "s").glob("results*"))  # nothing run, nothing half-written
+
+
+def _completions(dask_scheduler) -> dict[str, int]:
+    """How often each task finished on the scheduler (its transition log): 2 means computed twice."""
+    counts: dict[str, int] = {}
+    for entry in dask_scheduler.transition_log:
+        key, finish = entry[0], entry[2]
+        if finish == "memory":
+            counts[str(key)] = counts.get(str(key), 0) + 1
+    return counts
+
+
+def test_a_lost_worker_costs_only_the_runs_it_had_in_flight(tmp_path):
+    from dask.distributed import Client, LocalCluster
+
+    study = Study({"constraint": ["C3"], "per_plane": [6]}, runs=6, seed=13)
+    out, killed = tmp_path / "lost", {}
+    with LocalCluster(
+        n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None, silence_logs=50
+    ) as cluster:
+
+        def progress(line: str) -> None:
+            rows = read_rows(out)
+            if not killed and len(rows) >= 2:  # kill the worker that ran a run already written
+                killed["worker"] = rows[0]["worker"]
+                killed["written"] = {(r["cell"], r["run"]) for r in rows}
+                os.kill(int(killed["worker"].rsplit(":", 1)[1]), signal.SIGKILL)
+
+        rows = run_study(study, out, scheduler=cluster.scheduler_address, progress=progress)
+        with Client(cluster) as client:
+            completions = client.run_on_scheduler(_completions)
+    assert killed and len(rows) == 6 and not any(r["error"] for r in rows)
+    assert {r["worker"] for r in rows} - {killed["worker"]}, "the study went on on the other worker"
+    for cell, run in killed["written"]:
+        key = f"hexcal-{study.digest}-cell{cell}-run{run}"
+        assert completions.get(key) == 1, f"{key} was computed {completions.get(key)} times"
+
+
+def test_losing_every_worker_is_a_clear_error_within_the_timeout(tmp_path):
+    from dask.distributed import LocalCluster
+
+    study = Study({"constraint": ["C3"], "per_plane": [6]}, runs=4, seed=14)
+    out, lost = tmp_path / "gone", []
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=False, dashboard_address=None) as cluster:
+
+        def progress(line: str) -> None:
+            if not lost and read_rows(out):
+                lost.append(time.perf_counter())
+                cluster.scale(0)
+
+        with pytest.raises(HexcalError, match="every worker is gone and none joined within 2 s"):
+            run_study(study, out, scheduler=cluster.scheduler_address, progress=progress, worker_timeout=2.0)
+        assert lost and time.perf_counter() - lost[0] < 60.0
+    assert 1 <= len(read_rows(out)) < 4  # what was written stays

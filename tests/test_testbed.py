@@ -34,6 +34,7 @@ from testbed import (  # noqa: E402
     draw_true_machine,
 )
 from testbed.imperfections import Compliance, Imperfections  # noqa: E402
+from testbed.lab.replay import entity_rows  # noqa: E402
 from testbed.model import build_model, mjcf_dir  # noqa: E402
 from testbed.physics import SimulationUnstable, check_stable_settings, mujoco_warnings  # noqa: E402
 
@@ -279,24 +280,16 @@ def test_recording_reads_back(truth, design, tmp_path, kind):
         "/world/platform/joints",
         "/world/table/surface",
         "/world/legs",
-        "/legs/commanded/leg1",
-        "/legs/actual/leg6",
-        "/encoders/leg1",
-        "/indicators/probe/1",
+        "/encoders",
+        "/indicators/probe",
         "/events",
-        "/pose/pz",
+        "/pose/position",
+        "/pose/orientation",
     }
     assert expected <= entities
-    rows = {"/legs/commanded/leg1": 0, "/indicators/probe/1": []}
-    for chunk in reader.stream().to_chunks():
-        batch = chunk.to_record_batch()
-        name = chunk.entity_path
-        if name == "/legs/commanded/leg1":
-            rows[name] += batch.num_rows
-        if name == "/indicators/probe/1":
-            rows[name] += [v for row in batch.column("Scalars:scalars").to_pylist() for v in row]
-    assert rows["/legs/commanded/leg1"] == logged > 0
-    assert rows["/indicators/probe/1"] == readings
+    legs = entity_rows(path, "world/legs", "Scalars:scalars")
+    assert len(legs.times) == logged > 0 and legs.values.shape == (logged, 12)
+    assert entity_rows(path, "indicators/probe", "Scalars:scalars").values[:, 0].tolist() == readings
 
 
 def test_true_machines_are_seeded_and_within_the_paper_errors(design):
@@ -403,3 +396,16 @@ def test_an_unstable_simulation_is_an_error_not_a_log_file(truth, tmp_path, monk
     model.opt.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
     with pytest.raises(ValueError, match="integrator='discrete'"):
         check_stable_settings(model)
+
+
+def test_replay_finds_the_viewer_of_hexcals_own_environment(monkeypatch):
+    import sys
+    from pathlib import Path
+
+    from testbed.lab.replay import viewer
+
+    beside = Path(sys.executable).parent / "rerun"
+    if not beside.is_file():
+        pytest.skip("rerun's viewer is not installed beside this Python")
+    monkeypatch.setenv("PATH", "")  # a venv that is not activated
+    assert viewer() == str(beside)

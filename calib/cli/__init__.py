@@ -22,7 +22,7 @@ import numpy as np
 from ..errors import HexcalError
 from ..hardware import HardwareError
 from . import commission, design, identify, machine, virtual
-from .common import EXIT_INTERNAL_ERROR, EXIT_OK, EXIT_USER_ERROR
+from .common import EXIT_INTERNAL_ERROR, EXIT_OK, EXIT_USER_ERROR, json_mode
 
 __all__ = ["EXIT_INTERNAL_ERROR", "EXIT_OK", "EXIT_USER_ERROR", "build_parser", "main"]
 
@@ -64,7 +64,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     np.set_printoptions(suppress=True)
     handler: Callable[[argparse.Namespace], int] = args.handler
     try:
-        return handler(args)
+        with json_mode(bool(getattr(args, "json", False))):
+            return handler(args)
     except KeyboardInterrupt:
         print("hexcal: interrupted", file=sys.stderr)
         return 130

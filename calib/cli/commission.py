@@ -19,8 +19,18 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import HexcalError
+from ..record import SUMMARY_FILE
 from ..sources import Given, resolve_many
-from .common import EXIT_OK, EXIT_USER_ERROR, Formatter, add_accuracy_options, progress_printer, warn
+from .common import (
+    EXIT_OK,
+    EXIT_USER_ERROR,
+    Formatter,
+    add_accuracy_options,
+    add_json_option,
+    print_json_file,
+    progress_printer,
+    warn,
+)
 
 #: Options of a virtual run and the settings they give: option → (field, conversion of the given value).
 VIRTUAL_OPTIONS = {
@@ -219,6 +229,8 @@ def run_driver(args: argparse.Namespace) -> int:
             close()
     ident = result.identification
     warn(ident.warnings)
+    if args.json:
+        print_json_file(out / SUMMARY_FILE)
     print(f"{ident.status}: {ident.message}")
     print(
         f"measurements: {out / 'measurements.csv'}"
@@ -263,13 +275,16 @@ def add_parsers(commands) -> None:
         "profile file (docs/conventions.md §15)",
     )
     commission.add_argument(
-        "--design", help="reuse a design folder (hexcal design): its constraint, planes and configurations"
+        "--design",
+        help="reuse a design folder (hexcal design): its constraint, planes and configurations "
+        "(default: none: designed for the run, or taken from the design cache)",
     )
     commission.add_argument("--no-recording", action="store_true", help="do not write run.rrd")
+    add_json_option(commission, "the run's summary.json")
     commission.add_argument(
         "--driver",
         help="a real machine: manual (operator at this terminal), "
-        "tcp://HOST:PORT or stdio:COMMAND (JSON driver protocol)",
+        "tcp://HOST:PORT or stdio:COMMAND (JSON driver protocol) (default: none: the virtual PMC)",
     )
     commission.add_argument(
         "--resume",

@@ -3,15 +3,57 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
+import json
 import sys
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Iterator
+from pathlib import Path
+from typing import TextIO
 
 from .. import defaults
 from ..errors import HexcalError
+from ..files import json_text
 
 EXIT_OK = 0
 EXIT_USER_ERROR = 1
 EXIT_INTERNAL_ERROR = 3
+
+
+#: Where ``--json`` output goes: the real standard output (text output is on standard error meanwhile).
+_json_streams: list[TextIO] = []
+
+
+def add_json_option(parser: argparse.ArgumentParser, what: str = "the result") -> None:
+    """``--json``: print ``what`` as one JSON object on standard output, with the keys of the files written."""
+    parser.add_argument(
+        "--json", action="store_true", help=f"print {what} as a JSON object (text output goes to standard error)"
+    )
+
+
+@contextlib.contextmanager
+def json_mode(enabled: bool) -> Iterator[None]:
+    """With ``--json``: everything a command prints goes to standard error, except :func:`print_json`'s object."""
+    if not enabled:
+        yield
+        return
+    _json_streams.append(sys.stdout)
+    try:
+        with contextlib.redirect_stdout(sys.stderr):
+            yield
+    finally:
+        _json_streams.pop()
+
+
+def print_json(data: object) -> None:
+    """A command's result as one JSON object on standard output."""
+    stream = _json_streams[-1] if _json_streams else sys.stdout
+    stream.write(json_text(data))
+    stream.flush()
+
+
+def print_json_file(path: Path) -> None:
+    """With ``--json``: a JSON file the command wrote (e.g. a run's ``summary.json``), as it is."""
+    print_json(json.loads(Path(path).read_text(encoding="utf-8")))
 
 
 def progress_printer(enabled: bool) -> Callable[[str], None]:
@@ -107,7 +149,13 @@ def add_accuracy_options(parser: argparse.ArgumentParser, accept: bool = True) -
 
 
 class Formatter(argparse.ArgumentDefaultsHelpFormatter):
-    """Help text with every option's default."""
+    """Help text with every option's default: argparse's ``(default: …)``, or the help's own words where the
+    default is "none" (an option that is off, or taken from elsewhere, says so itself)."""
+
+    def _get_help_string(self, action: argparse.Action) -> str:
+        if action.default is None or "default" in (action.help or "").lower():
+            return action.help or ""
+        return super()._get_help_string(action)
 
 
 #: What each extra of the package brings, by the modules a command needs from it.

@@ -3,17 +3,28 @@
 from __future__ import annotations
 
 import argparse
-import json
 import sys
+import tomllib
 from pathlib import Path
 
 from .. import defaults
 from ..constraints import ConstraintOperator
 from ..design import design_configurations
+from ..design.folder import DESIGN_FILE
 from ..errors import HexcalError
 from ..geometry import Geometry
 from ..planes import CalibrationSetup, ConstraintPlane, default_planes
-from .common import EXIT_OK, Formatter, add_accuracy_options, csv_list, float_list, progress_printer, sensing_um
+from .common import (
+    EXIT_OK,
+    Formatter,
+    add_accuracy_options,
+    add_json_option,
+    csv_list,
+    float_list,
+    print_json,
+    progress_printer,
+    sensing_um,
+)
 
 
 def _planes_from_args(args: argparse.Namespace, operator: ConstraintOperator) -> list[ConstraintPlane]:
@@ -73,8 +84,7 @@ def run_observe(args: argparse.Namespace) -> int:
                 "rank_history": [s.rank for s in design.history],
             }
         )
-        json.dump(data, sys.stdout, indent=2)
-        sys.stdout.write("\n")
+        print_json(data)
         return EXIT_OK
     print(
         f"machine {geometry.name}, constraint {operator.name}, free vector F = {list(design.free)}, "
@@ -150,6 +160,16 @@ def run_design(args: argparse.Namespace) -> int:
         )
     for problem in assessment.problems:
         print(f"hexcal: warning: this design cannot support a calibration: {problem}", file=sys.stderr)
+    if args.json:  # design.toml's tables, and what the design promises
+        print_json(
+            {
+                "folder": str(out),
+                **tomllib.loads((out / DESIGN_FILE).read_text(encoding="utf-8")),
+                "standard_errors_um": {name: value * 1e3 for name, value in errors.items()},
+                "accuracy": assessment.predicted.to_dict() if assessment.predicted is not None else None,
+                "problems": list(assessment.problems),
+            }
+        )
     return EXIT_OK
 
 
@@ -181,7 +201,11 @@ def _add_design_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--constraint", default="C1", choices=["C1", "C3", "c1", "c3"], help="sensing set-up")
     parser.add_argument("--free", help="free vector F, comma-separated (e.g. px,py,wz); default all")
     parser.add_argument("--planes", type=int, default=3, help="number of constraint planes")
-    parser.add_argument("--heights", type=float_list, help="table heights in mm (instead of --planes)")
+    parser.add_argument(
+        "--heights",
+        type=float_list,
+        help="table heights in mm, instead of --planes (default: --planes heights spread over the stroke)",
+    )
     parser.add_argument("--span", type=float, default=100.0, help="planes spread over ±SPAN mm")
     parser.add_argument("--tilt", type=float, default=0.03, help="held tilt of C3 planes, rad")
     parser.add_argument("--table-size", type=float, default=table.table_size[0], help="table side, mm")
@@ -232,7 +256,7 @@ def run_setup(args: argparse.Namespace) -> int:
             "predicted": accuracy.to_dict() if accuracy is not None else None,
             "caveat": SETUP_CAVEAT,
         }
-        print(json.dumps(data))
+        print_json(data)
         return EXIT_OK
     print(f"set-up {setup.name}: {setup.description}")
     for touch in setup.touches:
@@ -263,7 +287,7 @@ def add_parsers(commands) -> None:
         formatter_class=Formatter,
     )
     _add_design_options(observe)
-    observe.add_argument("--json", action="store_true", help="print a JSON object")
+    add_json_option(observe, "the observability report")
     observe.set_defaults(handler=run_observe)
 
     setup = commands.add_parser(
@@ -274,7 +298,7 @@ def add_parsers(commands) -> None:
     setup.add_argument("setup", metavar="NAME|FILE", help="an embedded set-up (plate, plate+square) or a setup.toml")
     setup.add_argument("--machine", default="pmc-design", help="machine file or embedded name")
     setup.add_argument("--seed", type=int, default=0, help="seed of the configurations drawn on faces")
-    setup.add_argument("--json", action="store_true", help="print a JSON object")
+    add_json_option(setup, "what the set-up determines")
     setup.set_defaults(handler=run_setup)
 
     design = commands.add_parser(
@@ -286,4 +310,5 @@ def add_parsers(commands) -> None:
     design.add_argument("--force", action="store_true", help="replace an existing folder")
     design.add_argument("--flatness", type=float, default=sensing_um("flatness"), help="table P-V, µm")
     add_accuracy_options(design, accept=False)
+    add_json_option(design, "design.toml's tables, the predicted standard errors and accuracy, and the problems")
     design.set_defaults(handler=run_design)

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import csv
-import json
 import sys
 from pathlib import Path
 
@@ -14,7 +13,16 @@ from .. import defaults
 from ..errors import HexcalError
 from ..files import check_output
 from ..geometry import Geometry
-from .common import EXIT_OK, EXIT_USER_ERROR, Formatter, add_accuracy_options, sensing_um, warn
+from .common import (
+    EXIT_OK,
+    EXIT_USER_ERROR,
+    Formatter,
+    add_accuracy_options,
+    add_json_option,
+    print_json,
+    sensing_um,
+    warn,
+)
 
 
 def run_identify(args: argparse.Namespace) -> int:
@@ -47,8 +55,7 @@ def run_identify(args: argparse.Namespace) -> int:
     if written:
         write_text_atomic(out, calibrated_text(result))
     if args.json:
-        json.dump(result.to_dict(), sys.stdout, indent=2)
-        sys.stdout.write("\n")
+        print_json(result.to_dict())
     else:
         print(f"{result.status.label}: {result.message}")
         for line in result.unobservable:
@@ -114,7 +121,7 @@ def run_ballbar(args: argparse.Namespace) -> int:
         "predicted": predicted.to_dict() if predicted is not None else None,
     }
     if args.json:
-        print(json.dumps(report))
+        print_json(report)
     else:
         head = (
             f"ballbar {trace.plane.upper()} {trace.direction}, R {trace.radius:g} mm, commanded with {commanded.name}"
@@ -165,6 +172,8 @@ def run_validate(args: argparse.Namespace) -> int:
             raise HexcalError("validate: give --data line.csv (position,reading in mm) or --virtual")
         positions, readings = read_line(Path(args.data))
         line = ValidationResult(Geometry.load(args.machine).name, positions - positions[0], -(readings - readings[0]))
+    if args.json:  # the keys of a run's validation.json entries
+        print_json(line.to_dict())
     print(
         f"validation line, model {line.model}: {len(line.positions)} points over "
         f"{line.positions[-1]:.0f} mm, height error P-V {line.peak_to_valley * 1e3:.2f} µm"
@@ -181,6 +190,8 @@ def run_report(args: argparse.Namespace) -> int:
     from ..report import write_report
 
     path = write_report(args.run)
+    if args.json:
+        print_json({"report": str(path), "files": sorted(p.name for p in Path(path).parent.iterdir() if p.is_file())})
     print(f"report written to {path}")
     return EXIT_OK
 
@@ -193,7 +204,7 @@ def add_parsers(commands) -> None:
     identify.add_argument("--data", required=True, help="measurement CSV (plane,config,dq1..dq6,ind1[..3])")
     identify.add_argument("--out", required=True, help="calibrated machine file to write")
     identify.add_argument("--force", action="store_true", help="replace an existing --out file (never an input)")
-    identify.add_argument("--json", action="store_true", help="print a JSON object")
+    add_json_option(identify, "the identification")
     identify.add_argument(
         "--travel", type=float, default=defaults.sensing().indicator_travel, help="indicator travel, mm"
     )
@@ -213,17 +224,19 @@ def add_parsers(commands) -> None:
         "validate", help="the validation line (paper Fig. 10) of a machine file", formatter_class=Formatter
     )
     validate.add_argument("--machine", required=True, help="the model that commanded (or commands) the line")
-    validate.add_argument("--data", help="measured line: CSV position,reading (mm)")
+    validate.add_argument(
+        "--data", help="measured line: CSV position,reading (mm) (one of --data, --ballbar, --virtual: default none)"
+    )
     validate.add_argument(
         "--ballbar",
         metavar="TRACE.csv",
         help="a ballbar circle (ISO 230-4; '# key: value' header, then angle_deg,deviation_um): evaluated and "
-        "compared with what --machine predicts of it",
+        "compared with what --machine predicts of it (default: none)",
     )
     validate.add_argument(
         "--commanded", metavar="MACHINE", help="--ballbar: the model the controller ran (default: the trace's header)"
     )
-    validate.add_argument("--json", action="store_true", help="--ballbar: print a JSON object")
+    add_json_option(validate, "the line (the keys of validation.json) or, with --ballbar, the circle's evaluation")
     validate.add_argument("--virtual", action="store_true", help="run the line on the virtual PMC")
     validate.add_argument("--design-machine", default="pmc-design", help="--virtual: the true machine's design")
     validate.add_argument("--seed", type=int, default=0, help="--virtual: the true machine's seed")
@@ -231,7 +244,7 @@ def add_parsers(commands) -> None:
     validate.add_argument(
         "--profile", metavar="NAME|FILE", help="--virtual: the machine's imperfections (default precision)"
     )
-    validate.add_argument("--out", help="plot (PNG)")
+    validate.add_argument("--out", help="plot (PNG) (default: none: no plot)")
     validate.add_argument("--force", action="store_true", help="replace an existing --out file")
     validate.set_defaults(handler=run_validate)
 
@@ -239,4 +252,5 @@ def add_parsers(commands) -> None:
         "report", help="rebuild a run's report.md and plots from its folder", formatter_class=Formatter
     )
     report.add_argument("run", metavar="RUN_DIR", help="a run folder (hexcal commission)")
+    add_json_option(report, "the report's path and the run folder's files")
     report.set_defaults(handler=run_report)

@@ -3,8 +3,8 @@
 from __future__ import annotations
 
 import argparse
-import json
 import sys
+import tomllib
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -13,7 +13,7 @@ from ..errors import HexcalError
 from ..files import check_output, write_text_atomic
 from ..geometry import PARAMETER_NAMES, Geometry, available_machines
 from ..workspace import reach_problems, workspace_summary
-from .common import EXIT_OK, Formatter, float_list
+from .common import EXIT_OK, Formatter, add_json_option, float_list, print_json
 
 
 def _machine_report(geometry: Geometry, source: str) -> dict[str, object]:
@@ -77,8 +77,7 @@ def run_machine_show(args: argparse.Namespace) -> int:
     geometry = Geometry.load(args.machine)
     report = _machine_report(geometry, str(args.machine))
     if args.json:
-        json.dump(report, sys.stdout, indent=2)
-        sys.stdout.write("\n")
+        print_json(report)
     else:
         _print_machine(report)
     return EXIT_OK
@@ -94,6 +93,8 @@ def run_machine_check(args: argparse.Namespace) -> int:
     if problems:
         raise HexcalError("\n".join(f"{args.path}: {problem}" for problem in problems))
     z_low, z_high = summary.reach[5]
+    if args.json:
+        print_json({"path": str(args.path), "ok": True, **_machine_report(geometry, str(args.path))})
     print(
         f"{args.path}: ok: machine '{geometry.name}', home pose "
         f"[{', '.join(f'{v:.6g}' for v in home)}], platform height reach "
@@ -124,8 +125,21 @@ def run_import_linuxcnc(args: argparse.Namespace) -> int:
             file=sys.stderr,
         )
     geometry.save(out)
+    if args.json:  # the machine file's tables, as it was written
+        tables = tomllib.loads(out.read_text(encoding="utf-8"))
+        print_json({"written": str(out), "notes": list(geometry.notes), **tables})
     print(f"machine file written to {out}")
     return EXIT_OK
+
+
+def _setp_values(hal: str) -> dict[str, float]:
+    """The ``setp`` pins and values of an exported HAL snippet (what genhexkins reads)."""
+    values = {}
+    for line in hal.splitlines():
+        words = line.split("#", 1)[0].split()
+        if len(words) == 3 and words[0] == "setp":
+            values[words[1]] = float(words[2])
+    return values
 
 
 def run_export_linuxcnc(args: argparse.Namespace) -> int:
@@ -139,6 +153,14 @@ def run_export_linuxcnc(args: argparse.Namespace) -> int:
     out.mkdir(parents=True, exist_ok=True)
     write_text_atomic(out / "genhexkins.hal", hal)
     write_text_atomic(out / "genhexkins-joints.ini", ini + "\n")
+    if args.json:
+        print_json(
+            {
+                "written": [str(out / "genhexkins.hal"), str(out / "genhexkins-joints.ini")],
+                "units": args.units,
+                "setp": _setp_values(hal),
+            }
+        )
     print(
         f"written: {out / 'genhexkins.hal'} (setp lines to include), {out / 'genhexkins-joints.ini'} "
         "(HOME_OFFSET and limits per joint)"
@@ -157,10 +179,11 @@ def add_parsers(commands) -> None:
         metavar="NAME|PATH",
         help=f"an embedded machine ({', '.join(available_machines())}) or a machine file",
     )
-    show.add_argument("--json", action="store_true", help="print a JSON object instead of text")
+    add_json_option(show, "the machine's report")
     show.set_defaults(handler=run_machine_show)
     check = machine_commands.add_parser("check", help="validate a machine file", formatter_class=Formatter)
     check.add_argument("path", metavar="PATH", help="machine file (TOML)")
+    add_json_option(check, "the verdict and the machine's report (machine show's keys)")
     check.set_defaults(handler=run_machine_check)
 
     importer = commands.add_parser("import", help="import a machine from another format", formatter_class=Formatter)
@@ -169,10 +192,18 @@ def add_parsers(commands) -> None:
         "linuxcnc", help="genhexkins setp lines of a HAL file", formatter_class=Formatter
     )
     import_cnc.add_argument("file", help="HAL file")
-    import_cnc.add_argument("--ini", help="INI file with HOME_OFFSET per [JOINT_n] (the leg offsets)")
-    import_cnc.add_argument("--probe", help="tool point in the platform frame, x,y,z mm")
+    import_cnc.add_argument(
+        "--ini",
+        required=True,
+        help="INI file with HOME_OFFSET per [JOINT_n] (the leg offsets), [TRAJ] LINEAR_UNITS and the joints' limits",
+    )
+    import_cnc.add_argument(
+        "--probe",
+        help="tool point in the platform frame, x,y,z mm (default: P1, the platform frame's origin, with a warning)",
+    )
     import_cnc.add_argument("--out", help="machine file to write (default: FILE's name with .toml)")
     import_cnc.add_argument("--force", action="store_true", help="replace an existing --out file")
+    add_json_option(import_cnc, "the machine file written (its tables) and the import's notes")
     import_cnc.set_defaults(handler=run_import_linuxcnc)
 
     exporter = commands.add_parser("export", help="export a machine to another format", formatter_class=Formatter)
@@ -182,9 +213,10 @@ def add_parsers(commands) -> None:
     )
     export_cnc.add_argument("machine", help="machine file (e.g. a run's calibrated.toml)")
     export_cnc.add_argument("--out", help="folder for genhexkins.hal and genhexkins-joints.ini (default: .)")
-    export_cnc.add_argument("--run", help="the run it came from (written into the comments)")
+    export_cnc.add_argument("--run", help="the run it came from, written into the comments (default: none)")
     export_cnc.add_argument(
         "--units", choices=("mm", "inch"), default="mm", help="the configuration's [TRAJ] LINEAR_UNITS"
     )
     export_cnc.add_argument("--force", action="store_true", help="replace existing files in --out")
+    add_json_option(export_cnc, "the files written and the genhexkins pins' values")
     export_cnc.set_defaults(handler=run_export_linuxcnc)

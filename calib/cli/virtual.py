@@ -17,8 +17,19 @@ from .. import defaults
 from ..errors import HexcalError
 from ..files import check_output
 from ..geometry import Geometry
+from ..record import SUMMARY_FILE
 from .commission import virtual_settings
-from .common import EXIT_OK, EXIT_USER_ERROR, Formatter, port_number, progress_printer, require_extra
+from .common import (
+    EXIT_OK,
+    EXIT_USER_ERROR,
+    Formatter,
+    add_json_option,
+    port_number,
+    print_json,
+    print_json_file,
+    progress_printer,
+    require_extra,
+)
 
 
 def run_virtual_commission(args: argparse.Namespace) -> int:
@@ -63,6 +74,8 @@ def run_virtual_commission(args: argparse.Namespace) -> int:
         return 130
     record = result.record
     ident, evaluation = record.identification, record.evaluation
+    if args.json:
+        print_json_file(out / SUMMARY_FILE)
     print(f"run written to {out}  ({record.timings.wall_s:.1f} s)")
     print(f"  {ident.status}: {ident.message}")
     print(
@@ -191,6 +204,10 @@ def run_study(args: argparse.Namespace) -> int:
         worker_timeout=args.worker_timeout,
     )
     failed = sum(1 for r in rows if not r.get("converged"))
+    if args.json:  # a run's row as results.csv holds it, with its per-parameter columns
+        from testbed.lab.study import flat_row
+
+        print_json({"folder": str(args.out), "runs": [flat_row(row) for row in rows]})
     print(
         f"study in {args.out}: {len(rows)} runs in {len(study.cells())} cell(s), {failed} failed "
         f"(hexcal study summarize {args.out})"
@@ -202,6 +219,8 @@ def run_study_summary(args: argparse.Namespace) -> int:
     from testbed.lab.study import write_summary
 
     table = write_summary(args.folder)
+    if args.json:  # the rows of summary.csv, with each cell's covariance check
+        print_json({"folder": str(args.folder), "cells": table})
     print(
         f"{'cell':<48} {'runs':>5} {'fail':>5} {'q_off err µm':>14} {'max err µm':>14} "
         f"{'valid. P-V µm':>15} {'spread/pred':>11}"
@@ -241,8 +260,8 @@ def add_parsers(commands) -> None:
     serve.add_argument(
         "--port", type=port_number, default=7411, help="TCP port (0: any free port, printed when listening)"
     )
-    serve.add_argument("--sessions", type=int, help="exit after this many clients")
-    serve.add_argument("--truth-out", help="write the true machine here (for evaluation)")
+    serve.add_argument("--sessions", type=int, help="exit after this many clients (default: serve until stopped)")
+    serve.add_argument("--truth-out", help="write the true machine here, for evaluation (default: not written)")
     serve.set_defaults(handler=run_serve_virtual)
 
     study = commands.add_parser(
@@ -255,10 +274,14 @@ def add_parsers(commands) -> None:
         "--factor",
         action="append",
         metavar="NAME=V1,V2",
-        help="a factor and its values (repeat); e.g. constraint=C1,C3 backlash_um=0,5,20",
+        help="a factor and its values (repeat); e.g. constraint=C1,C3 backlash_um=0,5,20 (default: none: a single "
+        "cell, every factor at its default)",
     )
     study_run.add_argument("--workers", type=int, help="local processes (default: all cores)")
-    study_run.add_argument("--scheduler", help="'local' (a Dask LocalCluster) or a Dask scheduler address")
+    study_run.add_argument(
+        "--scheduler",
+        help="'local' (a Dask LocalCluster) or a Dask scheduler address (default: none: a local process pool)",
+    )
     study_run.add_argument(
         "--worker-timeout",
         type=float,
@@ -270,11 +293,13 @@ def add_parsers(commands) -> None:
     study_run.add_argument("--seed", type=int, default=0, help="the study's seed")
     study_run.add_argument("--machine", default="pmc-design", help="design machine of every run")
     study_run.add_argument("--timeout", type=float, default=600.0, help="time limit of one run, s")
+    add_json_option(study_run, "every run's row (the columns of results.csv)")
     study_run.set_defaults(handler=run_study)
     study_summary = study_commands.add_parser(
         "summarize", help="per-cell statistics and plots of a study", formatter_class=Formatter
     )
-    study_summary.add_argument("folder", metavar="DIR")
+    study_summary.add_argument("folder", metavar="DIR", help="a study folder (hexcal study run --out)")
+    add_json_option(study_summary, "the per-cell table (the columns of summary.csv)")
     study_summary.set_defaults(handler=run_study_summary)
 
     replay = commands.add_parser("replay", help="open a run's recording in the rerun viewer", formatter_class=Formatter)

@@ -14,6 +14,7 @@ writes a folder a user can keep and re-run from (conventions §13): ``design/``,
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import json
 import logging
 import tempfile
@@ -28,7 +29,7 @@ from calib.ballbar import DEFAULT_POINTS
 from calib.constraints import ConstraintOperator
 from calib.design import Design, cached_design
 from calib.errors import HexcalError
-from calib.files import write_text_atomic
+from calib.files import json_text, write_text_atomic
 from calib.geometry import Geometry
 from calib.identification import ErrorBudget, IdentificationResult, identify
 from calib.measurements import MeasurementWriter, read_measurements
@@ -157,6 +158,17 @@ class CommissionSettings:
     def to_dict(self) -> dict[str, object]:
         return dataclasses.asdict(self)
 
+    def digest(self) -> str:
+        """A short digest of the settings: runs that differ in anything have different digests."""
+        text = json.dumps(self.to_dict(), sort_keys=True, default=str)
+        return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+    def describe(self) -> str:
+        """A one-line name of the run: seed, testbed, set-up and design."""
+        testbed = "physics" if self.physics else "twin"
+        design = f"{self.constraint} {self.planes} × {self.configurations_per_plane}"
+        return f"seed {self.seed} · {testbed} · {design} · {self.profile}"
+
 
 @dataclasses.dataclass(frozen=True)
 class CommissionResult:
@@ -212,6 +224,14 @@ def true_machine(settings: CommissionSettings, model: Geometry, workspace: np.nd
     return draw_true_machine(model, settings.seed, settings.offset_error, settings.other_error, workspace=workspace)
 
 
+def recording_id(settings: CommissionSettings, recording: Path) -> str:
+    """The id of the run's recording ``recording``: unique per run's settings and per session of a resumed run.
+
+    rerun merges recordings that share an id, so no two runs may share one.
+    """
+    return f"hexcal-{settings.digest()}-{Path(recording).stem}"
+
+
 def virtual_machine(
     settings: CommissionSettings,
     model: Geometry,
@@ -227,7 +247,11 @@ def virtual_machine(
     if recording is not None:
         from ..recording import Recorder
 
-        recorder = Recorder(recording, recording_id=f"hexcal-{settings.seed}")
+        recorder = Recorder(
+            recording,
+            recording_id=recording_id(settings, recording),
+            name=f"hexcal commission {settings.describe()} ({recording.name})",
+        )
     if settings.physics:
         from ..physics import PhysicsMachine as kind
     else:
@@ -429,9 +453,12 @@ def run_commissioning(
 
         tick = time.perf_counter()
         path = folder / MEASUREMENTS_FILE
+        measurements = read_measurements(path)
+        if machine.recorder is not None and measurements.time is not None:  # this session's rows
+            machine.recorder.mark_configurations(measurements.time[len(state.done) :], first=len(state.done))
         identification = identify(
             model,
-            read_measurements(path),
+            measurements,
             travel=options.indicator_travel,
             budget=error_budget(settings, options),
             source=str(path),
@@ -442,6 +469,10 @@ def run_commissioning(
         say(f"identification: {identification.status.label}: {identification.message}")
 
         tick = time.perf_counter()
+        say(
+            "validation line (paper Fig. 10): commanded with the design model"
+            + (" and the calibrated one" if accepted(identification, settings.accept) else "")
+        )
         validation = {"design": validation_line(machine, model, design.setup)}
         if accepted(identification, settings.accept):
             validation["calibrated"] = validation_line(machine, identification.geometry, design.setup)
@@ -450,15 +481,20 @@ def run_commissioning(
         machine.close()
 
     tick = time.perf_counter()
+    if report and not settings.ideal:
+        say("approach comparison on the kinematic twin (the paper's and the unidirectional)")
     comparison = compare_approaches(settings, design, truth, imperfections) if report and not settings.ideal else None
+    if identification.geometry is not None:
+        say("accuracy over the working volume: the calibrated machine against the virtual truth")
     lost = imperfections.backlash.lost_motion
     volume = volume_check(
         truth, design, identification, lost, lambda: virtual_machine(settings, model, None, truth, imperfections)
     )
     if volume is not None:
-        write_text_atomic(folder / ACCURACY_FILE, json.dumps(volume.to_dict()) + "\n")
+        write_text_atomic(folder / ACCURACY_FILE, json_text(volume.to_dict(), indent=None))
     wall["evaluation"] = time.perf_counter() - tick
     tick = time.perf_counter()
+    say("ballbar circles (ISO 230-4) in XY, YZ and ZX, both directions")
     ballbar = ballbar_check(
         truth,
         commanding_models(truth, model, identification),
@@ -488,6 +524,7 @@ def run_commissioning(
         from calib.report import write_report
 
         tick = time.perf_counter()
+        say("report and plots")
         write_report(folder)
         wall["report"] = time.perf_counter() - tick
         record = dataclasses.replace(

@@ -2,13 +2,18 @@
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import shutil
 import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
+
 from calib.errors import HexcalError
+
+from ..recording import CONFIGURATION_TIMELINE, TIMELINE
 
 
 def recording_path(run: Path) -> Path:
@@ -16,6 +21,57 @@ def recording_path(run: Path) -> Path:
     if not path.is_file():
         raise HexcalError(f"{run}: no recording (expected a run folder with run.rrd, or a .rrd file)")
     return path
+
+
+@dataclasses.dataclass(frozen=True)
+class EntityRows:
+    """One component of one entity of a recording, read back in time order.
+
+    ``times`` (n,) s on ``sim_time``; ``values`` (n, ...) the component's rows as floats;
+    ``configurations`` (n,) the ``configuration`` timeline (-1 where a row is not on it).
+    """
+
+    times: np.ndarray
+    values: np.ndarray
+    configurations: np.ndarray
+
+
+def entity_rows(path: Path, entity: str, component: str) -> EntityRows:
+    """The temporal rows of ``component`` (e.g. ``"Scalars:scalars"``) of ``entity`` in the recording ``path``."""
+    import pyarrow as pa
+    from rerun.chunk import RrdReader
+
+    name = "/" + entity.strip("/")
+    times, values, configurations = [], [], []
+    for chunk in RrdReader(path).stream().to_chunks():
+        batch = chunk.to_record_batch()
+        if chunk.entity_path != name or TIMELINE not in batch.schema.names or component not in batch.schema.names:
+            continue
+        times.append(batch.column(TIMELINE).cast(pa.int64()).to_numpy(zero_copy_only=False) / 1e9)
+        values += batch.column(component).to_pylist()
+        configurations.append(
+            batch.column(CONFIGURATION_TIMELINE).to_numpy(zero_copy_only=False)
+            if CONFIGURATION_TIMELINE in batch.schema.names
+            else np.full(batch.num_rows, -1)
+        )
+    if not times:
+        raise HexcalError(f"{path}: no {component} on {entity}")
+    order = np.argsort(np.concatenate(times), kind="stable")
+    return EntityRows(
+        np.concatenate(times)[order], np.array(values, dtype=float)[order], np.concatenate(configurations)[order]
+    )
+
+
+def static_rows(path: Path, entity: str, component: str) -> np.ndarray:
+    """The static value of ``component`` of ``entity`` in the recording ``path``."""
+    from rerun.chunk import RrdReader
+
+    name = "/" + entity.strip("/")
+    for chunk in RrdReader(path).stream().to_chunks():
+        batch = chunk.to_record_batch()
+        if chunk.entity_path == name and TIMELINE not in batch.schema.names and component in batch.schema.names:
+            return np.array(batch.column(component).to_pylist()[-1], dtype=float)
+    raise HexcalError(f"{path}: no static {component} on {entity}")
 
 
 def has_display() -> bool:
@@ -35,25 +91,34 @@ def summary(path: Path) -> str:
     for chunk in RrdReader(path).stream().to_chunks():
         batch = chunk.to_record_batch()
         rows[chunk.entity_path] = rows.get(chunk.entity_path, 0) + batch.num_rows
-        if "sim_time" in batch.schema.names:
-            column = batch.column("sim_time").drop_null()
+        if TIMELINE in batch.schema.names:
+            column = batch.column(TIMELINE).drop_null()
             if len(column):
                 nanoseconds = column.cast(pa.int64()).to_numpy(zero_copy_only=False)
                 low, high = min(low, nanoseconds.min() / 1e9), max(high, nanoseconds.max() / 1e9)
     lines = [f"recording {path} ({path.stat().st_size / 1e6:.1f} MB)"]
     if high >= low:
-        lines.append(f"  time span (sim_time): {low:.3f} s … {high:.3f} s")
+        lines.append(f"  time span ({TIMELINE}): {low:.3f} s … {high:.3f} s")
     lines.append(f"  {len(rows)} entities:")
     lines += [f"    {name}: {count} samples" for name, count in sorted(rows.items())]
     return "\n".join(lines)
 
 
+def viewer() -> str | None:
+    """The rerun viewer of hexcal's own environment (beside its Python, whether or not it is activated), else PATH's."""
+    folder = Path(sys.executable).parent
+    for name in ("rerun", "rerun.exe"):
+        if (folder / name).is_file() and os.access(folder / name, os.X_OK):
+            return str(folder / name)
+    return shutil.which("rerun")
+
+
 def replay(run: Path) -> int:
     path = recording_path(run)
-    viewer = shutil.which("rerun")
-    if has_display() and viewer:
-        return subprocess.call([viewer, str(path)])
-    reason = "no display" if not has_display() else "the rerun viewer is not on PATH"
+    program = viewer()
+    if has_display() and program:
+        return subprocess.call([program, str(path)])
+    reason = "no display" if not has_display() else "the rerun viewer is neither beside hexcal's Python nor on PATH"
     print(f"{reason}: cannot open the viewer; the recording holds:")
     print(summary(path))
     print(f"open it where there is a display with: rerun {path}")

@@ -24,6 +24,7 @@ import itertools
 import json
 import logging
 import os
+import socket
 import tempfile
 import threading
 import time
@@ -36,7 +37,7 @@ import numpy as np
 
 from calib import defaults
 from calib.errors import HexcalError
-from calib.files import write_text_atomic
+from calib.files import json_text, write_bytes_atomic, write_text_atomic
 from calib.record import Evaluation, RunRecord
 
 from ..profiles import DEFAULT_PROFILE, KEYS, Profile
@@ -281,8 +282,8 @@ def result_row(record: RunRecord) -> dict[str, object]:
     }
 
 
-def execute(task: Task) -> dict[str, object]:
-    """Run one task and return its result row (never raises: failures are rows)."""
+def _one_thread() -> None:
+    """Pin this worker's numerical libraries to one thread (a study runs one process per core)."""
     for key, value in THREAD_ENVIRONMENT.items():
         os.environ.setdefault(key, value)
     try:
@@ -291,6 +292,32 @@ def execute(task: Task) -> dict[str, object]:
         numba.set_num_threads(1)
     except (ImportError, ValueError):  # pragma: no cover - numba is a dependency
         pass
+
+
+def warm_up(machine: str = "pmc-design") -> float:
+    """Make a worker warm before its first run: imports, numba's compiled kernels, the MuJoCo model of ``machine``.
+
+    A worker pays this once (≈ 3 s cold) instead of in its first run; workers warm up
+    side by side. Returns the seconds it took.
+    """
+    started = time.perf_counter()
+    _one_thread()
+    from calib import Geometry, forward_kinematics, inverse_kinematics
+
+    from ..model import build_model
+    from ..twin import KinematicTwin  # noqa: F401 - the import is the warming
+    from .commission import run_commissioning  # noqa: F401
+
+    model = Geometry.load(machine)
+    home = np.asarray(model.home_pose, dtype=float)[None]
+    forward_kinematics(model, inverse_kinematics(model, home), guess=home)
+    build_model(model)
+    return time.perf_counter() - started
+
+
+def execute(task: Task) -> dict[str, object]:
+    """Run one task and return its result row (never raises: failures are rows)."""
+    _one_thread()
     from .commission import RunTimeout, run_commissioning
 
     started = time.perf_counter()
@@ -319,6 +346,7 @@ def execute(task: Task) -> dict[str, object]:
         )
     row["wall_s"] = time.perf_counter() - started
     row["worker_peak_mb"] = _peak_memory_mb()
+    row["worker"] = f"{socket.gethostname()}:{os.getpid()}"  # which process ran it (host:pid)
     return row
 
 
@@ -335,7 +363,7 @@ def part_path(folder: Path, cell: int, run: int) -> Path:
 
 def write_part(folder: Path, row: dict[str, object]) -> Path:
     path = part_path(folder, int(row["cell"]), int(row["run"]))
-    write_text_atomic(path, json.dumps(row) + "\n")
+    write_text_atomic(path, json_text(row, indent=None))
     return path
 
 
@@ -454,7 +482,11 @@ def run_study(
         started = time.perf_counter()
         done = already
         if tasks:
-            rows = _run_dask(tasks, connection[0]) if connection else _run_pool(tasks, workers)
+            rows = (
+                _run_dask(tasks, connection[0], scheduler, worker_timeout)
+                if connection
+                else _run_pool(tasks, workers)
+            )
             for row in rows:
                 if row.get("study") != study.digest:  # never file another study's result under this one
                     raise RuntimeError(
@@ -493,12 +525,18 @@ def end_with_parent(parent: int) -> None:
     threading.Thread(target=watch, name="hexcal-parent-watch", daemon=True).start()
 
 
+def _pool_worker(parent: int, machine: str) -> None:
+    """Pool-worker initialiser: end with the study, and start warm."""
+    end_with_parent(parent)
+    warm_up(machine)
+
+
 def _run_pool(tasks: Sequence[Task], workers: int) -> Iterable[dict[str, object]]:
     import multiprocessing
 
     context = multiprocessing.get_context("spawn")  # a fresh interpreter per worker: no inherited state
     with ProcessPoolExecutor(
-        max_workers=workers, mp_context=context, initializer=end_with_parent, initargs=(os.getpid(),)
+        max_workers=workers, mp_context=context, initializer=_pool_worker, initargs=(os.getpid(), tasks[0].machine)
     ) as pool:
         pending = {pool.submit(execute, task) for task in tasks}
         while pending:
@@ -543,14 +581,88 @@ def _dask_connect(scheduler: str, workers: int, worker_timeout: float = defaults
     return client, None
 
 
-def _run_dask(tasks: Sequence[Task], client) -> Iterable[dict[str, object]]:
+#: How often a Dask study looks for live workers while no run finishes, s.
+WORKER_CHECK_INTERVAL = 1.0
+
+
+def _warm_up_plugin(machine: str):
+    """A Dask worker plugin: every worker, present or joining later, warms up once (:func:`warm_up`)."""
+    from dask.distributed import WorkerPlugin
+
+    class WarmUp(WorkerPlugin):
+        name = "hexcal-warm-up"
+
+        def setup(self, worker) -> None:
+            warm_up(machine)
+
+    return WarmUp()
+
+
+def _run_dask(
+    tasks: Sequence[Task], client, scheduler: str, worker_timeout: float = defaults.WORKER_TIMEOUT_S
+) -> Iterable[dict[str, object]]:
+    """Each task's row as it finishes; its future released once the row is written.
+
+    Released futures let the scheduler forget finished runs, so a worker lost
+    later costs only the runs it had in flight (Dask recomputes a lost result
+    only while someone holds its future). With no worker left for
+    ``worker_timeout`` seconds, a :class:`HexcalError` names the scheduler.
+    """
+    import queue
+
     from dask.distributed import as_completed
 
-    futures = [client.submit(execute, task, pure=False, key=task_key(task)) for task in tasks]
+    client.register_plugin(_warm_up_plugin(tasks[0].machine))
+    finished: queue.Queue = queue.Queue()
+    futures = as_completed(
+        [client.submit(execute, task, pure=False, key=task_key(task)) for task in tasks], loop=client.loop
+    )
     # this client's loop, not the default client's: another study's client in this process may be the default
     # (dask/distributed#4357: as_completed on another client's loop hangs at random)
-    for future in as_completed(futures, loop=client.loop):
-        yield future.result()
+
+    def collect() -> None:
+        try:
+            for future in futures:
+                finished.put(future)
+        except Exception as error:  # pragma: no cover - reported by the driver
+            finished.put(error)
+
+    threading.Thread(target=collect, name="hexcal-dask-collect", daemon=True).start()
+    remaining, without_workers = len(tasks), None
+    while remaining:
+        try:
+            future = finished.get(timeout=WORKER_CHECK_INTERVAL)
+        except queue.Empty:
+            without_workers = _check_workers(client, scheduler, worker_timeout, without_workers)
+            continue
+        if isinstance(future, Exception):
+            raise future
+        without_workers = None
+        row = future.result()
+        remaining -= 1
+        yield row  # the driver writes it before asking for the next
+        future.release()
+        del future
+
+
+def _check_workers(client, scheduler: str, worker_timeout: float, since: float | None) -> float | None:
+    """When the cluster lost its last worker (None while it has one); raises after ``worker_timeout`` s without."""
+    try:
+        workers = client.scheduler_info(n_workers=-1).get("workers", {})
+    except (OSError, TimeoutError) as error:
+        raise HexcalError(f"--scheduler {scheduler}: the scheduler stopped answering ({error})") from None
+    if workers:
+        return None
+    now = time.monotonic()
+    if since is None:
+        return now
+    if now - since > worker_timeout:
+        raise HexcalError(
+            f"--scheduler {scheduler}: every worker is gone and none joined within {worker_timeout:g} s "
+            f"(--worker-timeout); the runs written so far are kept — start workers with `dask worker {scheduler}` "
+            "and run the study again to resume"
+        )
+    return since
 
 
 # ---------------------------------------------------------------------- summary
@@ -571,6 +683,10 @@ SUMMARY_METRICS = (
     "predicted_se_max_um",
     "wall_s",
 )
+
+
+#: Converged runs a cell needs for the covariance check (an empirical spread).
+MIN_RUNS_FOR_SPREAD = 3
 
 
 def _cell_label(row: dict[str, object], varied: Sequence[str]) -> str:
@@ -611,7 +727,7 @@ def summarize(folder: str | os.PathLike[str]) -> tuple[list[dict[str, object]], 
             entry[f"{metric}_median"] = float(np.median(values)) if values.size else None
             entry[f"{metric}_p95"] = float(np.percentile(values, 95)) if values.size else None
         names = sorted({n for r in ok for n in r.get("parameter_errors_um", {})})
-        if len(ok) >= 3 and names:
+        if len(ok) >= MIN_RUNS_FOR_SPREAD and names:
             errors = np.array([[r["parameter_errors_um"].get(n, np.nan) for n in names] for r in ok])
             sigma = np.array([[r["standard_errors_um"].get(n, np.nan) for n in names] for r in ok])
             spread = np.nanstd(errors, axis=0, ddof=1)
@@ -624,28 +740,57 @@ def summarize(folder: str | os.PathLike[str]) -> tuple[list[dict[str, object]], 
     return table, study
 
 
-def write_summary(folder: str | os.PathLike[str]) -> list[dict[str, object]]:
-    """``summary.csv``, ``results.csv`` and the plots, into the study folder; returns the table."""
+RESULTS_CSV = "results.csv"
+RESULTS_PARQUET = "results.parquet"
+
+
+def flat_row(row: dict[str, object]) -> dict[str, object]:
+    """A run's row with one column per parameter: ``error_{name}_um`` (identified − true), ``sigma_{name}_um``."""
+    flat = {key: value for key, value in row.items() if not isinstance(value, dict)}
+    flat.update({f"error_{name}_um": value for name, value in (row.get("parameter_errors_um") or {}).items()})
+    flat.update({f"sigma_{name}_um": value for name, value in (row.get("standard_errors_um") or {}).items()})
+    return flat
+
+
+def _csv_text(rows: Sequence[dict[str, object]], columns: Sequence[str]) -> str:
     import csv
     import io
+
+    from calib.files import csv_number
+
+    buffer = io.StringIO()
+    writer = csv.DictWriter(buffer, fieldnames=list(columns), extrasaction="ignore", lineterminator="\n")
+    writer.writeheader()
+    writer.writerows({key: csv_number(value) for key, value in row.items()} for row in rows)
+    return buffer.getvalue()
+
+
+def _write_parquet(path: Path, rows: Sequence[dict[str, object]], columns: Sequence[str]) -> None:
+    """``results.parquet``: the results' columns typed (pyarrow comes with the testbed's extra)."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    table = pa.table({column: [row.get(column) for row in rows] for column in columns})
+    buffer = pa.BufferOutputStream()
+    pq.write_table(table, buffer)
+    write_bytes_atomic(path, buffer.getvalue().to_pybytes())
+
+
+def write_summary(folder: str | os.PathLike[str]) -> list[dict[str, object]]:
+    """``summary.csv``, ``results.csv``, ``results.parquet`` and the plots, into the study folder; returns the table."""
+    from matplotlib.ticker import NullFormatter
 
     from calib.plots import _pyplot
 
     folder = Path(folder)
     table, study = summarize(folder)
     rows = read_rows(folder)
-    scalar = [k for k in rows[0] if not isinstance(rows[0][k], dict)]
-    buffer = io.StringIO()
-    writer = csv.DictWriter(buffer, fieldnames=scalar, extrasaction="ignore")
-    writer.writeheader()
-    writer.writerows(sorted(rows, key=lambda r: (r["cell"], r["run"])))
-    write_text_atomic(folder / "results.csv", buffer.getvalue())
-    columns = [k for k in table[0] if k != "covariance_check"]
-    buffer = io.StringIO()
-    writer = csv.DictWriter(buffer, fieldnames=columns, extrasaction="ignore")
-    writer.writeheader()
-    writer.writerows(table)
-    write_text_atomic(folder / "summary.csv", buffer.getvalue())
+    flat = [flat_row(row) for row in sorted(rows, key=lambda r: (r["cell"], r["run"]))]
+    columns = list(dict.fromkeys(key for row in flat for key in row))  # every run's columns, first seen first
+    write_text_atomic(folder / RESULTS_CSV, _csv_text(flat, columns))
+    _write_parquet(folder / RESULTS_PARQUET, flat, columns)
+    summary_columns = [k for k in table[0] if k != "covariance_check"]
+    write_text_atomic(folder / "summary.csv", _csv_text(table, summary_columns))
 
     plt = _pyplot()
     labels = [entry["label"] for entry in table]
@@ -660,6 +805,7 @@ def write_summary(folder: str | os.PathLike[str]) -> list[dict[str, object]]:
         data = [[r[metric] for r in by_cell[e["cell"]] if r.get(metric) is not None] or [np.nan] for e in table]
         ax.boxplot(data, orientation="horizontal", tick_labels=labels if ax is axes[0] else [""] * len(labels))
         ax.set_xscale("log")
+        ax.xaxis.set_minor_formatter(NullFormatter())  # decade labels only: minor labels overlap
         ax.set_title(title)
         ax.grid(True, axis="x", alpha=0.3)
     figure.suptitle(f"{study.runs} runs per cell")
@@ -668,17 +814,30 @@ def write_summary(folder: str | os.PathLike[str]) -> list[dict[str, object]]:
     plt.close(figure)
 
     figure, ax = plt.subplots(figsize=(5.5, 5))
-    for entry in table:
-        check = entry.get("covariance_check")
-        if check:
-            predicted, spread = np.array(list(check.values())).T
-            ax.loglog(predicted, spread, ".", label=entry["label"], alpha=0.7)
-    limits = ax.get_xlim()
-    ax.plot(limits, limits, "k--", linewidth=1, label="spread = predicted")
+    checked = [entry for entry in table if entry.get("covariance_check")]
+    for entry in checked:
+        predicted, spread = np.array(list(entry["covariance_check"].values())).T
+        ax.loglog(predicted, spread, ".", label=entry["label"], alpha=0.7)
+    if checked:
+        limits = ax.get_xlim()
+        ax.plot(limits, limits, "k--", linewidth=1, label="spread = predicted")
+        for axis in (ax.xaxis, ax.yaxis):
+            axis.set_minor_formatter(NullFormatter())
+    else:
+        ax.text(
+            0.5,
+            0.5,
+            f"no cell has the {MIN_RUNS_FOR_SPREAD} converged runs\na spread needs "
+            f"(most: {max(len(by_cell[e['cell']]) for e in table)})",
+            ha="center",
+            va="center",
+            transform=ax.transAxes,
+        )
     ax.set_xlabel("predicted standard error (µm, median over runs)")
     ax.set_ylabel("empirical spread of the error (µm)")
     ax.set_title("Does the covariance tell the truth?")
-    ax.legend(fontsize=6)
+    if checked:
+        ax.legend(fontsize=6)
     ax.grid(True, which="both", alpha=0.3)
     figure.tight_layout()
     figure.savefig(folder / "predicted-vs-empirical.png", dpi=110)
