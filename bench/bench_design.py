@@ -3,10 +3,15 @@
 Targets: C1 3 planes × 60 and C3 3 planes × 20 each designed in ≤ 10 s on this
 2-core machine; the design clearly better than a design of the same size drawn
 uniformly from the reachable set (condition number, O1–O5, predicted standard errors).
+One design over a mixed set-up (plate+square: the plate at three heights and two faces
+of a square, 300 configurations) in ≤ 15 s with a cold design cache (the plate's C1
+design computed inside), against the same counts drawn at random on the faces.
 """
 
 from __future__ import annotations
 
+import os
+import tempfile
 import time
 
 import numpy as np
@@ -44,6 +49,36 @@ def main() -> None:
         )
         print(f"  greedy QR + augmentation: {summary(ours)}")
         print(f"  uniform random (baseline): {summary(uniform)}")
+    mixed_setup(machine)
+
+
+def mixed_setup(machine: Geometry) -> None:
+    from calib.design.mixed import design_setup
+    from calib.references import SETUPS, SetupRows, assess_setup, setup_rows
+
+    setup = SETUPS["plate+square"]
+    with tempfile.TemporaryDirectory() as scratch:
+        os.environ["HEXCAL_CACHE"] = scratch  # cold: the plate's C1 design is part of the time
+        start = time.perf_counter()
+        design = design_setup(machine, setup, rng=0)
+        wall = time.perf_counter() - start
+    drawn = setup_rows(machine, setup, rng=0)
+    plate = design.rows.touch == 0
+    random_faces = SetupRows(
+        np.r_[design.rows.touch[plate], drawn.touch[drawn.touch > 0]],
+        np.r_[design.rows.level[plate], drawn.level[drawn.touch > 0]],
+        np.vstack([design.rows.poses[plate], drawn.poses[drawn.touch > 0]]),
+    )
+    ours, baseline = assess_setup(machine, setup, design.rows), assess_setup(machine, setup, random_faces)
+    print(
+        f"mixed set-up {setup.name}: {len(design.rows.poses)} configurations, rank {design.rank} of "
+        f"{design.unknowns}, designed in {wall:.1f} s (target ≤ 15 s; cold cache)"
+    )
+    print(
+        f"  predicted max_um {ours.accuracy.max_um:.1f} µm (X {ours.accuracy.x_um:.1f}, Y {ours.accuracy.y_um:.1f}); "
+        f"faces drawn at random (baseline): {baseline.accuracy.max_um:.1f} µm "
+        f"(X {baseline.accuracy.x_um:.1f}, Y {baseline.accuracy.y_um:.1f})"
+    )
 
 
 if __name__ == "__main__":

@@ -677,27 +677,11 @@ def _statement(
 
 
 def design_rows(geometry: Geometry, setup: ReferenceSetup, rng: np.random.Generator | int | None = 0) -> SetupRows:
-    """The configurations of a set-up: the plate's under the probe from the C1 design (greedy QR and
-    condition number), the other touches drawn (:func:`touching_poses`; a mixed design is still to come)."""
-    from .design import cached_design
+    """The configurations of a set-up: one design over all its references (:func:`calib.design.mixed.design_setup`:
+    greedy QR, then condition-number augmentation, among candidates that include the plate's C1 design)."""
+    from .design.mixed import design_setup
 
-    rng = np.random.default_rng(rng)
-    touch, level, poses = [], [], []
-    for t, block in enumerate(setup.touches):
-        reference = setup.reference(block.reference)
-        designed = None
-        if block.mounting == PROBE and np.allclose(reference.normal, _Z):
-            design = cached_design(geometry, "C1", len(block.levels), block.per_level)
-            heights = [plane.table_height for plane in design.planes]
-            if np.allclose(heights, block.levels):
-                designed = (design.plane_of, design.poses)
-        if designed is None:
-            drawn = [touching_poses(geometry, setup, t, lv, block.per_level, rng) for lv in range(len(block.levels))]
-            designed = (np.repeat(np.arange(len(drawn)), [len(d) for d in drawn]), np.vstack(drawn))
-        touch += [t] * len(designed[1])
-        level += list(designed[0])
-        poses.append(designed[1])
-    return SetupRows(np.array(touch), np.array(level), np.vstack(poses))
+    return design_setup(geometry, setup, rng).rows
 
 
 # ---------------------------------------------------------------------- identification over a set-up

@@ -5,8 +5,9 @@ Run from the repository root with the project installed::
     .venv/bin/python docs/setups.py            # a few seconds
 
 For each set-up (:data:`calib.references.SETUPS`, and variants with 1 µm references and with exact
-screws), the configurations of ``calib.references.design_rows`` (the plate's from the C1 design,
-the faces' drawn with seeds 0–4) and the error model of conventions §17 give the predicted
+screws), the configurations of ``calib.references.design_rows`` (one design over all the set-up's
+references, greedy QR then condition-number augmentation, candidates drawn with seeds 0–4 beside the
+plate's C1 design) and the error model of conventions §17 give the predicted
 accuracy statement over the working volume (±150 × ±150 × ±100 mm, level and tilted ±0.1 rad),
 per axis. Then a Monte Carlo (``MC_SEEDS`` true machines, the kinematic twin with the ``ideal`` profile
 and the paper's sensing, the screws declared exact): each set-up measured on the virtual lab's true

@@ -29,6 +29,7 @@ from calib.references import (
     identify_setup,
     reference_jacobian,
     reference_values,
+    setup_rows,
     touching_poses,
 )
 from calib.workspace import Workspace
@@ -301,3 +302,62 @@ def test_certificates_round_trip_and_take_the_map_out(machine, tmp_path):
     path.write_text("x_mm,y_mm,deviation_um\n0,0,1\n")
     with pytest.raises(HexcalError, match="uncertainty_um"):
         Certificate.read(path)
+
+
+# ---------------------------------------------------------------------- one design over a mixed set-up
+@pytest.fixture(scope="module")
+def mixed(machine):
+    from calib.design.mixed import design_setup
+
+    return design_setup(machine, SETUPS["plate+square"], rng=3)
+
+
+def test_a_mixed_design_fills_every_touch_and_reaches_the_pools_rank(machine, mixed):
+    setup = SETUPS["plate+square"]
+    counts = {
+        (t, lv): int(np.sum((mixed.rows.touch == t) & (mixed.rows.level == lv)))
+        for t, lv in {(t, lv) for t, touch in enumerate(setup.touches) for lv in range(len(touch.levels))}
+    }
+    assert all(counts[(t, lv)] == setup.touches[t].per_level for t, lv in counts)
+    assert {step.phase for step in mixed.history} == {"greedy", "augment"}
+    assert len({(step.touch, step.level) for step in mixed.history if step.phase == "greedy"}) >= 3  # across all
+    # the rank an independent SVD finds in the chosen rows (gauge removed, the squareness prior added)
+    assessment = assess_setup(machine, setup, mixed.rows)
+    assert mixed.rank == assessment.rank == assessment.unknowns
+    # chosen, not drawn: better conditioned and a sharper statement than the same counts drawn at random
+    drawn = setup_rows(machine, setup, rng=3)  # every touch drawn at random
+    faces = drawn.touch > 0
+    random_faces = SetupRows(
+        np.r_[mixed.rows.touch[mixed.rows.touch == 0], drawn.touch[faces]],
+        np.r_[mixed.rows.level[mixed.rows.touch == 0], drawn.level[faces]],
+        np.vstack([mixed.rows.poses[mixed.rows.touch == 0], drawn.poses[faces]]),
+    )
+    assert assessment.accuracy.max_um < assess_setup(machine, setup, random_faces).accuracy.max_um
+
+
+def test_design_and_observe_take_a_set_up(tmp_path, capsys):
+    import tomllib
+
+    folder = tmp_path / "square-design"
+    assert main(["design", "--setup", "plate+square", "--seed", "3", "--out", str(folder), "--json"]) == EXIT_OK
+    printed = json.loads(capsys.readouterr().out)
+    written = tomllib.loads((folder / "design.toml").read_text())
+    assert written["kind"] == "setup" and written["setup_name"] == "plate+square"
+    assert {key: printed[key] for key in written} == json.loads(json.dumps(written))
+    lines = (folder / "configurations.csv").read_text().splitlines()
+    assert (
+        len(lines) - 1
+        == written["configurations"]
+        == sum(t.per_level * len(t.levels) for t in SETUPS["plate+square"].touches)
+    )
+    assert lines[0].startswith("touch,reference,mounting,level_mm,wx")
+    assert {line.split(",")[1] for line in lines[1:]} == {"plate", "square-x", "square-y"}
+    # a plate-only command refuses it with a reason, not a traceback
+    assert main(["commission", "--twin", "--design", str(folder), "--out", str(tmp_path / "run")]) == EXIT_USER_ERROR
+    assert "a set-up design" in capsys.readouterr().err
+    # --setup and --constraint exclude each other
+    assert main(["observe", "--setup", "plate+square", "--constraint", "C1"]) == EXIT_USER_ERROR
+    assert "give one of them" in capsys.readouterr().err
+    assert main(["observe", "--setup", "plate", "--seed", "3", "--json"]) == EXIT_OK
+    plate = json.loads(capsys.readouterr().out)
+    assert plate["rank"] == plate["unknowns"] == 38 and plate["condition_number"] > 1

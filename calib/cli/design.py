@@ -50,13 +50,15 @@ def _load_for_design(args: argparse.Namespace):
     if args.redefine_base:
         geometry, angle = geometry.with_base_x_toward_b2()
         print(f"{{B}} re-defined (paper eq. 21): X_B toward b2, table frame turned by {angle:.6g} rad")
-    operator = ConstraintOperator.from_name(args.constraint)
+    operator = ConstraintOperator.from_name(args.constraint or DEFAULT_CONSTRAINT)
     free = csv_list(args.free) if args.free is not None else None
     fixed = csv_list(args.fix) if args.fix is not None else None
     return geometry, operator, free, fixed
 
 
 def run_observe(args: argparse.Namespace) -> int:
+    if args.setup:
+        return run_observe_setup(args)
     geometry, operator, free, fixed = _load_for_design(args)
     design = design_configurations(
         geometry,
@@ -101,12 +103,14 @@ def run_observe(args: argparse.Namespace) -> int:
 
 
 def run_design(args: argparse.Namespace) -> int:
-    geometry, operator, free, fixed = _load_for_design(args)
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         raise HexcalError(f"--out {out}: exists and is not a folder")
     if out.exists() and any(out.iterdir()) and not args.force:
         raise HexcalError(f"--out {out}: the folder exists and is not empty (use --force to replace it)")
+    if args.setup:
+        return run_design_setup(args, out)
+    geometry, operator, free, fixed = _load_for_design(args)
     planes = _planes_from_args(args, operator)
     print(
         f"designing {args.per_plane} configurations on each of {len(planes)} plane(s) for "
@@ -195,10 +199,24 @@ def _accuracy_from_args(args: argparse.Namespace, setup: CalibrationSetup):
     return budget, workspace, tolerance
 
 
+#: The plate's sensing when neither --constraint nor --setup is given.
+DEFAULT_CONSTRAINT = "C1"
+
+
 def _add_design_options(parser: argparse.ArgumentParser) -> None:
     table = CalibrationSetup()
     parser.add_argument("--machine", default="pmc-design", help="embedded name or machine file")
-    parser.add_argument("--constraint", default="C1", choices=["C1", "C3", "c1", "c3"], help="sensing set-up")
+    parser.add_argument(
+        "--constraint",
+        choices=["C1", "C3", "c1", "c3"],
+        help=f"the plate with 1 or 3 indicators (default {DEFAULT_CONSTRAINT})",
+    )
+    parser.add_argument(
+        "--setup",
+        metavar="NAME|FILE",
+        help="a set-up of references (hexcal setup; e.g. plate+square): one design over all its references "
+        "(default: none: the plate of --constraint)",
+    )
     parser.add_argument("--free", help="free vector F, comma-separated (e.g. px,py,wz); default all")
     parser.add_argument("--planes", type=int, default=3, help="number of constraint planes")
     parser.add_argument(
@@ -230,46 +248,40 @@ SETUP_CAVEAT = (
 )
 
 
-def run_setup(args: argparse.Namespace) -> int:
-    """``hexcal setup NAME|FILE``: a set-up's references, mountings and touches, and what its data determine."""
-    from ..references import ReferenceSetup, assess_setup, design_rows
+def _setup_data(setup, geometry: Geometry, assessment) -> dict[str, object]:
+    """What a set-up's data determine (``hexcal setup``, ``observe --setup``, ``design --setup`` alike)."""
+    return {
+        "setup": setup.name,
+        "description": setup.description,
+        "machine": geometry.name,
+        "references": [r.name for r in setup.references],
+        "mountings": [m.name for m in setup.mountings],
+        "equations": assessment.equations,
+        "unknowns": assessment.unknowns,
+        "rank": assessment.rank,
+        "null_space": [
+            {name: round(float(v), 4) for name, v in zip(assessment.names, direction, strict=True) if abs(v) > 0.05}
+            for direction in assessment.null_space.T
+        ],
+        "predicted": assessment.accuracy.to_dict() if assessment.accuracy is not None else None,
+        "caveat": SETUP_CAVEAT,
+    }
 
-    setup = ReferenceSetup.load(args.setup)
-    geometry = Geometry.load(args.machine)
-    assessment = assess_setup(geometry, setup, design_rows(geometry, setup, args.seed))
-    accuracy = assessment.accuracy
-    null = [
-        {name: round(float(v), 4) for name, v in zip(assessment.names, direction, strict=True) if abs(v) > 0.05}
-        for direction in assessment.null_space.T
-    ]
-    if args.json:
-        data = {
-            "setup": setup.name,
-            "description": setup.description,
-            "machine": geometry.name,
-            "references": [r.name for r in setup.references],
-            "mountings": [m.name for m in setup.mountings],
-            "equations": assessment.equations,
-            "unknowns": assessment.unknowns,
-            "rank": assessment.rank,
-            "null_space": null,
-            "predicted": accuracy.to_dict() if accuracy is not None else None,
-            "caveat": SETUP_CAVEAT,
-        }
-        print_json(data)
-        return EXIT_OK
+
+def _print_setup(data: dict[str, object], setup, assessment) -> None:
     print(f"set-up {setup.name}: {setup.description}")
     for touch in setup.touches:
         print(
-            f"  {touch.mounting} on {touch.reference}: levels {list(touch.levels)} mm, "
+            f"  {touch.mounting} on {touch.reference} at level(s) {list(touch.levels)} mm, "
             f"{touch.per_level} configurations each"
         )
     print(
-        f"machine {geometry.name}: {assessment.equations} equations, {assessment.unknowns} unknowns beyond the "
+        f"machine {data['machine']}: {assessment.equations} equations, {assessment.unknowns} unknowns beyond the "
         f"structural gauge, rank {assessment.rank}"
     )
-    for direction in null:
+    for direction in data["null_space"]:
         print(f"  undetermined: {direction}")
+    accuracy = assessment.accuracy
     if accuracy is not None:
         print(
             f"predicted accuracy over the working volume {accuracy.max_um:.3g} µm (95th percentile of the largest "
@@ -277,6 +289,65 @@ def run_setup(args: argparse.Namespace) -> int:
             f"{accuracy.sigma_max_um:.3g} µm)"
         )
         print(f"  {SETUP_CAVEAT}")
+
+
+def run_setup(args: argparse.Namespace) -> int:
+    """``hexcal setup NAME|FILE``: a set-up's references, mountings and touches, and what its data determine."""
+    from ..references import ReferenceSetup, assess_setup, design_rows
+
+    setup = ReferenceSetup.load(args.setup)
+    geometry = Geometry.load(args.machine)
+    assessment = assess_setup(geometry, setup, design_rows(geometry, setup, args.seed))
+    data = _setup_data(setup, geometry, assessment)
+    if args.json:
+        print_json(data)
+        return EXIT_OK
+    _print_setup(data, setup, assessment)
+    return EXIT_OK
+
+
+def _designed_setup(args: argparse.Namespace):
+    """``--setup``: the set-up, the design model, its mixed design and what that design determines."""
+    from ..design.mixed import design_setup
+    from ..references import ReferenceSetup, assess_setup
+
+    if args.constraint is not None:
+        raise HexcalError(
+            f"--setup {args.setup} with --constraint {args.constraint}: a set-up names its references and "
+            "indicators itself (the plate with one indicator is --setup plate); give one of them"
+        )
+    setup = ReferenceSetup.load(args.setup)
+    geometry = Geometry.load(args.machine)
+    print(f"designing over set-up {setup.name} on {geometry.name} …", file=sys.stderr, flush=True)
+    design = design_setup(geometry, setup, rng=args.seed, progress=progress_printer(True))
+    return setup, geometry, design, assess_setup(geometry, setup, design.rows)
+
+
+def run_observe_setup(args: argparse.Namespace) -> int:
+    setup, geometry, design, assessment = _designed_setup(args)
+    data = {**_setup_data(setup, geometry, assessment), "condition_number": design.condition_number}
+    if args.json:
+        print_json(data)
+        return EXIT_OK
+    _print_setup(data, setup, assessment)
+    print(f"mixed design: condition number {design.condition_number:.4g} ({design.wall:.1f} s)")
+    return EXIT_OK
+
+
+def run_design_setup(args: argparse.Namespace, out: Path) -> int:
+    from ..design.mixed import save_setup_design
+
+    setup, geometry, design, assessment = _designed_setup(args)
+    save_setup_design(design, geometry, out, source=str(args.setup), seed=args.seed, assessment=assessment)
+    data = _setup_data(setup, geometry, assessment)
+    if args.json:
+        print_json(
+            {"folder": str(out), **tomllib.loads((out / DESIGN_FILE).read_text(encoding="utf-8")), "assessment": data}
+        )
+        return EXIT_OK
+    print(f"set-up design written to {out}: {len(design.rows.poses)} configurations")
+    _print_setup(data, setup, assessment)
+    print(f"  condition number {design.condition_number:.4g} ({design.wall:.1f} s)")
     return EXIT_OK
 
 

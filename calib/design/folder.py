@@ -141,6 +141,12 @@ def load_design(folder: str | os.PathLike[str]) -> Design:
         raise DesignError(f"{folder}: not a design folder (no {DESIGN_FILE})") from None
     except tomllib.TOMLDecodeError as error:
         raise DesignError(f"{path}: not a valid TOML file ({error})") from None
+    if data.get("kind") == "setup":
+        raise DesignError(
+            f"{folder}: a set-up design ({data.get('setup_name')}; hexcal design --setup): its configurations touch "
+            "references other than the plate, which this command does not measure; hexcal observe --setup and "
+            "hexcal setup assess it"
+        )
     try:
         machine = Geometry.load(folder / data["machine"])
         operator = ConstraintOperator.from_name(data["constraint"])

@@ -1,0 +1,334 @@
+"""One design over a set-up of several references: greedy QR, then condition-number augmentation, across all.
+
+conventions §19. The plate design of :mod:`calib.design.search` chooses each
+configuration by an optimiser over a plane's free vector; a set-up mixes
+references of any orientation touched by different mountings, each with its
+own unknowns (its held values, its mounting's ball, its square's turn and
+squareness), so its design chooses among drawn candidates instead:
+
+1. **Candidates**: for every touch and level, ``candidates`` × its planned count
+   of poses that touch the reference within the stroke
+   (:func:`calib.references.touching_poses`).
+2. **Greedy QR** (the paper's eqs. 8–10 over rows): the rows of the whitened,
+   column-scaled Jacobian of every unknown are taken one at a time, each the
+   candidate whose row is most independent of those so far (the largest new
+   diagonal entry of R, by Gram–Schmidt), from the touches not yet full, until
+   no candidate adds rank. The squares' squareness priors and the length
+   standards are rows from the start.
+3. **Augmentation** (eq. 11): until every touch and level holds its planned
+   count, the candidate that minimises the condition number of the stacked
+   rows over the determined directions (exactly, among the few with the largest
+   leverage on the weakest directions).
+
+Rows are whitened by each equation's independent σ (the reference maps'
+correlation is left to the assessment, :func:`calib.references.assess_setup`).
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import io
+import os
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+
+from .. import _toml
+from ..budget import ErrorBudget
+from ..constraints import TWIST_COORDINATES
+from ..files import make_folder_atomic, write_text_atomic
+from ..geometry import PARAMETER_NAMES, Geometry
+from ..kinematics import inverse_kinematics
+from ..references import (
+    PROBE,
+    STRUCTURAL_GAUGE,
+    ReferenceSetup,
+    SetupAssessment,
+    SetupRows,
+    _prior_rows,
+    reference_jacobian,
+    touching_poses,
+)
+from .folder import CONFIGURATIONS_FILE, DESIGN_FILE, MACHINE_FILE
+
+#: Candidates drawn per planned configuration of each touch and level.
+CANDIDATES_PER_ROW = 4
+#: Candidates whose condition number is computed exactly at each augmentation step.
+SHORTLIST = 8
+#: A candidate adds rank when its new diagonal entry is above this fraction of its row's norm.
+RANK_FRACTION = 1e-6
+
+
+@dataclasses.dataclass(frozen=True)
+class SetupDesignStep:
+    """One chosen configuration: its phase (``greedy`` or ``augment``), touch, level and score."""
+
+    phase: str
+    touch: int
+    level: int
+    score: float
+
+
+@dataclasses.dataclass(frozen=True)
+class SetupDesign:
+    """The configurations of a set-up, chosen across all its references (greedy QR, then augmentation).
+
+    Attributes
+    ----------
+    setup : ReferenceSetup
+    rows : SetupRows
+        The chosen configurations, grouped by touch and level (the operator's order).
+    history : tuple of SetupDesignStep
+        In the order they were chosen.
+    rank : int
+        Of the chosen rows over every unknown (``unknowns`` when the set-up determines them all).
+    unknowns : int
+    condition_number : float
+        Of the whitened, column-scaled rows over the determined directions.
+    wall : float, s
+    """
+
+    setup: ReferenceSetup
+    rows: SetupRows
+    history: tuple[SetupDesignStep, ...]
+    rank: int
+    unknowns: int
+    condition_number: float
+    wall: float
+
+
+def _plate_design(geometry: Geometry, setup: ReferenceSetup, t: int) -> dict[int, np.ndarray]:
+    """The C1 design's configurations per level, for a probe touching a level plate at C1's heights (else none).
+
+    The plate's optimiser (:mod:`calib.design.search`) spans the plane's whole
+    reachable set; its configurations join the candidates, so a set-up's design
+    is never worse on the plate than the plate's own.
+    """
+    from .cache import cached_design
+
+    block = setup.touches[t]
+    reference = setup.reference(block.reference)
+    if block.mounting != PROBE or not np.allclose(reference.normal, (0.0, 0.0, 1.0)):
+        return {}
+    design = cached_design(geometry, "C1", len(block.levels), block.per_level)
+    heights = [plane.table_height for plane in design.planes]
+    if not np.allclose(heights, block.levels):
+        return {}
+    return {lv: design.poses[design.plane_of == lv] for lv in range(len(block.levels))}
+
+
+def _candidates(
+    geometry: Geometry, setup: ReferenceSetup, per_row: int, rng: np.random.Generator
+) -> tuple[SetupRows, dict[tuple[int, int], int]]:
+    touch, level, poses, quota = [], [], [], {}
+    for t, block in enumerate(setup.touches):
+        planned = _plate_design(geometry, setup, t)
+        for lv in range(len(block.levels)):
+            drawn = touching_poses(geometry, setup, t, lv, per_row * block.per_level, rng)
+            if lv in planned:
+                drawn = np.vstack([planned[lv], drawn])
+            touch += [t] * len(drawn)
+            level += [lv] * len(drawn)
+            poses.append(drawn)
+            quota[(t, lv)] = block.per_level
+    return SetupRows(np.array(touch), np.array(level), np.vstack(poses)), quota
+
+
+def _whitened_rows(
+    geometry: Geometry, setup: ReferenceSetup, rows: SetupRows, budget: ErrorBudget
+) -> tuple[np.ndarray, np.ndarray]:
+    """Each candidate's row of the Jacobian over every unknown, whitened and column-scaled; the prior rows."""
+    parameters = tuple(name for name in PARAMETER_NAMES if name not in STRUCTURAL_GAUGE)
+    jacobian, names = reference_jacobian(geometry, setup, rows, parameters)
+    legs = jacobian[:, [names.index(f"q_off{i}") for i in range(1, 7)]]
+    sigma = budget.independent_sigmas(legs[:, None, :]).reshape(-1)  # the maps' correlation: the assessment's
+    whitened = jacobian / sigma[:, None]
+    prior = _prior_rows(setup, names)[0]
+    scale = np.linalg.norm(np.vstack([whitened, prior]), axis=0)
+    scale[scale == 0.0] = 1.0
+    return whitened / scale, prior / scale
+
+
+def _condition(normal: np.ndarray, rank: int) -> float:
+    """σ_max/σ_min of the rows whose normal matrix is ``normal``, over its ``rank`` largest directions."""
+    eigenvalues = np.linalg.eigvalsh(normal)[::-1][:rank]
+    return float(np.sqrt(eigenvalues[0] / eigenvalues[-1])) if eigenvalues[-1] > 0 else float("inf")
+
+
+def design_setup(
+    geometry: Geometry,
+    setup: ReferenceSetup,
+    rng: np.random.Generator | int | None = 0,
+    *,
+    candidates: int = CANDIDATES_PER_ROW,
+    budget: ErrorBudget | None = None,
+    progress: Callable[[str], None] | None = None,
+) -> SetupDesign:
+    """Choose every touch's configurations of ``setup`` at once (greedy QR, then condition-number augmentation).
+
+    Parameters
+    ----------
+    geometry : Geometry
+        The design model.
+    setup : ReferenceSetup
+        Its touches' ``per_level`` are the counts chosen.
+    rng : numpy.random.Generator, int or None
+        Draws the candidates.
+    candidates : int
+        Candidates per planned configuration (≥ 1).
+    budget : ErrorBudget, optional
+        The rows' independent σ (default: the default sensing's, backlash estimated).
+    """
+    started = time.perf_counter()
+    say = progress or (lambda line: None)
+    if int(candidates) != candidates or candidates < 1:
+        raise ValueError(f"candidates: expected an integer ≥ 1, got {candidates!r}")
+    rng = np.random.default_rng(rng)
+    budget = budget or ErrorBudget(lost_motion=0.0)
+    pool, quota = _candidates(geometry, setup, int(candidates), rng)
+    say(f"set-up {setup.name}: {len(pool.poses)} candidate configurations over {len(setup.touches)} touch(es)")
+    rows, prior = _whitened_rows(geometry, setup, pool, budget)
+    groups = list(zip(pool.touch.tolist(), pool.level.tolist(), strict=True))
+    taken = dict.fromkeys(quota, 0)
+    chosen: list[int] = []
+    history: list[SetupDesignStep] = []
+    available = np.ones(len(groups), dtype=bool)
+
+    def take(index: int, phase: str, score: float) -> None:
+        chosen.append(index)
+        available[index] = False
+        taken[groups[index]] += 1
+        if taken[groups[index]] >= quota[groups[index]]:
+            available[[g == groups[index] for g in groups]] = False
+        history.append(SetupDesignStep(phase, *groups[index], score))
+
+    # greedy QR: the row most independent of the rows so far (the priors among them)
+    basis = np.zeros((rows.shape[1], 0))
+    for row in prior:
+        residual = row - basis @ (basis.T @ row)
+        if np.linalg.norm(residual) > RANK_FRACTION * np.linalg.norm(row):
+            basis = np.column_stack([basis, residual / np.linalg.norm(residual)])
+    norms = np.linalg.norm(rows, axis=1)
+    while available.any():
+        residuals = np.linalg.norm(rows - (rows @ basis) @ basis.T, axis=1)
+        ratio = np.where(available, residuals / np.maximum(norms, 1e-300), -1.0)
+        best = int(np.argmax(ratio))
+        if ratio[best] <= RANK_FRACTION:
+            break
+        residual = rows[best] - basis @ (basis.T @ rows[best])
+        basis = np.column_stack([basis, residual / np.linalg.norm(residual)])
+        take(best, "greedy", float(residuals[best]))
+    rank = basis.shape[1]
+    say(f"greedy phase: rank {rank} of {rows.shape[1]} unknowns with {len(chosen)} configurations")
+
+    # augmentation: the smallest condition number over the determined directions
+    normal = prior.T @ prior + rows[chosen].T @ rows[chosen]
+    total = sum(quota.values())
+    while available.any():
+        inverse = np.linalg.pinv(normal, rcond=1e-12, hermitian=True)
+        leverage = np.where(available, np.sum((rows @ inverse) * rows, axis=1), -np.inf)  # weak directions
+        shortlist = np.argsort(leverage)[::-1][: min(SHORTLIST, int(available.sum()))]
+        scores = [_condition(normal + np.outer(rows[i], rows[i]), rank) for i in shortlist]
+        best = int(shortlist[int(np.argmin(scores))])
+        normal += np.outer(rows[best], rows[best])
+        take(best, "augment", float(min(scores)))
+        if len(chosen) % 20 == 0:
+            say(f"augment: configuration {len(chosen)}/{total}, condition number {min(scores):.4g}")
+    order = sorted(chosen, key=lambda i: groups[i])
+    designed = SetupRows(pool.touch[order], pool.level[order], pool.poses[order])
+    condition = _condition(normal, rank)
+    wall = time.perf_counter() - started
+    say(f"set-up design: {len(order)} configurations, rank {rank}, condition number {condition:.4g} ({wall:.1f} s)")
+    return SetupDesign(setup, designed, tuple(history), rank, rows.shape[1], condition, wall)
+
+
+# ---------------------------------------------------------------------- the folder
+#: configurations.csv of a set-up design.
+SETUP_CONFIGURATION_COLUMNS = (
+    "touch",
+    "reference",
+    "mounting",
+    "level_mm",
+    *TWIST_COORDINATES,
+    *(f"dq{leg}" for leg in range(1, 7)),
+)
+
+
+def setup_design_toml(
+    design: SetupDesign, geometry: Geometry, source: str, seed: int | None, assessment: SetupAssessment
+) -> str:
+    """The text of a set-up design's ``design.toml``."""
+    setup = design.setup
+    counts = np.bincount(design.rows.touch, minlength=len(setup.touches))
+    data = {
+        "format": 1,
+        "kind": "setup",
+        "machine": MACHINE_FILE,
+        "machine_name": geometry.name,
+        "setup": source,
+        "setup_name": setup.name,
+        "configurations": len(design.rows.poses),
+        **({"seed": seed} if seed is not None else {}),
+        "touches": [
+            {
+                "index": t,
+                "reference": touch.reference,
+                "mounting": touch.mounting,
+                "levels": list(touch.levels),
+                "configurations": int(counts[t]),
+            }
+            for t, touch in enumerate(setup.touches)
+        ],
+        "result": {
+            "rank": assessment.rank,
+            "unknowns": assessment.unknowns,
+            "equations": assessment.equations,
+            "greedy_configurations": sum(1 for step in design.history if step.phase == "greedy"),
+            "condition_number": design.condition_number,
+            "unknown_names": list(assessment.names),
+            **(
+                {"predicted_max_um": assessment.accuracy.max_um, "predicted_median_um": assessment.accuracy.median_um}
+                if assessment.accuracy is not None
+                else {}
+            ),
+        },
+    }
+    header = (
+        f"# hexcal set-up design: {setup.name} ({setup.description}), {len(design.rows.poses)} configurations.\n"
+        "# Configurations (poses touching each reference, encoder targets): configurations.csv, grouped by\n"
+        "# touch and level, the operator's order. Units mm and rad.\n"
+    )
+    return _toml.dumps(data, header=header)
+
+
+def save_setup_design(
+    design: SetupDesign,
+    geometry: Geometry,
+    folder: str | os.PathLike[str],
+    *,
+    source: str,
+    seed: int | None,
+    assessment: SetupAssessment,
+) -> Path:
+    """Write a set-up design folder (``design.toml``, ``machine.toml``, ``configurations.csv``), whole or not at all."""
+    references = [design.setup.touches[t] for t in design.rows.touch]
+    dq = inverse_kinematics(geometry, design.rows.poses)
+
+    def fill(staging: Path) -> None:
+        geometry.save(staging / MACHINE_FILE)
+        write_text_atomic(staging / DESIGN_FILE, setup_design_toml(design, geometry, source, seed, assessment))
+        buffer = io.StringIO()
+        writer = csv.writer(buffer, lineterminator="\n")
+        writer.writerow(SETUP_CONFIGURATION_COLUMNS)
+        for t, touch, level, pose, legs in zip(
+            design.rows.touch, references, design.rows.level, design.rows.poses, dq, strict=True
+        ):
+            writer.writerow(
+                [int(t), touch.reference, touch.mounting, touch.levels[int(level)], *map(repr, pose), *map(repr, legs)]
+            )
+        write_text_atomic(staging / CONFIGURATIONS_FILE, buffer.getvalue())
+
+    return make_folder_atomic(folder, fill)
