@@ -37,6 +37,8 @@ from .geometry import Geometry
 ENCODER_COLUMNS = tuple(f"dq{i}" for i in range(1, 7))
 DIRECTION_COLUMNS = tuple(f"dir{i}" for i in range(1, 7))
 TIME_COLUMN = "time_s"
+#: A set-up's rows end with these (optional; a file without them is the plate's).
+SETUP_COLUMNS = ("reference", "mounting")
 
 
 class MeasurementError(HexcalError):
@@ -64,6 +66,10 @@ class Measurements:
         Each leg's last direction of motion (+1, −1), when the file has it.
     time : (n,) ndarray, s, or None
         Machine time of each row, when the file has it.
+    reference, mounting : (n,) tuple of str, or None
+        A set-up's rows (conventions §19): the reference each row touched and the mounting
+        that touched it; ``plane`` is then the set-up's (touch, level) group. None: the plate
+        and the probe (or the fixture), as every file before set-ups.
     """
 
     plane: np.ndarray
@@ -73,6 +79,8 @@ class Measurements:
     directions: np.ndarray | None = None
     notes: tuple[str, ...] = ()
     time: np.ndarray | None = None
+    reference: tuple[str, ...] | None = None
+    mounting: tuple[str, ...] | None = None
 
     @property
     def operator(self) -> ConstraintOperator:
@@ -138,7 +146,7 @@ def read_measurements(path: str | os.PathLike[str]) -> Measurements:
     rows = [row for row in rows if row and not row[0].startswith("#")]
     notes = []
     if tail and rows:
-        if is_whole_row(tail, len(rows[0])):
+        if is_whole_row(tail, len(rows[0]), len(SETUP_COLUMNS) if tuple(rows[0][-2:]) == SETUP_COLUMNS else 0):
             rows.append(next(csv.reader([tail])))
         else:
             notes.append(
@@ -148,6 +156,16 @@ def read_measurements(path: str | os.PathLike[str]) -> Measurements:
     if not rows:
         raise MeasurementError(f"{path}: empty file; expected the header {','.join(columns_for(1))}")
     header = tuple(c.strip() for c in rows[0])
+    names: tuple[tuple[str, ...], tuple[str, ...]] | None = None
+    if header[-2:] == SETUP_COLUMNS:  # a set-up's rows: the reference touched and the mounting touching it
+        for r, row in enumerate(rows[1:]):
+            if len(row) != len(header):
+                raise MeasurementError(f"{path}: row {r + 1} has {len(row)} values, expected {len(header)}")
+            if not (row[-2].strip() and row[-1].strip()):
+                raise MeasurementError(f"{path}: row {r + 1}: columns reference and mounting must each name one")
+        names = (tuple(row[-2].strip() for row in rows[1:]), tuple(row[-1].strip() for row in rows[1:]))
+        rows = [row[:-2] for row in rows]
+        header = header[:-2]
     directions = header[-6:] == DIRECTION_COLUMNS
     rest = header[:-6] if directions else header
     timed = bool(rest) and rest[-1] == TIME_COLUMN
@@ -202,6 +220,7 @@ def read_measurements(path: str | os.PathLike[str]) -> Measurements:
         signs,
         tuple(notes),
         values[:, 8 + indicators] if timed else None,
+        *(names or (None, None)),
     )
 
 
@@ -213,8 +232,9 @@ def split_tail(text: str) -> tuple[str, str]:
     return text[:cut], text[cut:]
 
 
-def is_whole_row(line: str, columns: int) -> bool:
-    """A line without its line end is a whole row if it has every value and each is a number.
+def is_whole_row(line: str, columns: int, text: int = 0) -> bool:
+    """A line without its line end is a whole row if it has every value and each is a number
+    (but the last ``text`` ones, names).
 
     A row cut short by a power cut lacks values, or ends in a cut number (hexcal's
     rows end with a direction, ±1, which a cut leaves as ``-`` or nothing).
@@ -222,6 +242,10 @@ def is_whole_row(line: str, columns: int) -> bool:
     values = next(csv.reader([line]), [])
     if len(values) != columns:
         return False
+    if text > 0:  # a set-up's row ends with names: whole if they are there and the numbers before them are
+        if not all(v.strip() for v in values[-text:]):
+            return False
+        values = values[:-text]
     try:
         [float(v) for v in values]
     except ValueError:
@@ -244,6 +268,8 @@ class MeasurementWriter:
     time : bool
         Write each row's machine time (``time_s``). Resuming a file without the
         column goes on without it.
+    setup : bool
+        A set-up's rows: each names its reference and mounting (``reference,mounting``).
     """
 
     def __init__(
@@ -253,20 +279,21 @@ class MeasurementWriter:
         resume: bool = False,
         directions: bool = True,
         time: bool = False,
+        setup: bool = False,
     ) -> None:
         self.path = Path(path)
-        self.columns = columns_for(indicators, directions, time)
+        self.columns = columns_for(indicators, directions, time) + (SETUP_COLUMNS if setup else ())
         self.path.parent.mkdir(parents=True, exist_ok=True)
         exists = resume and self.path.exists() and self.path.stat().st_size > 0
         if exists:
             text = self.path.read_bytes().decode("utf-8")  # as stored: \r\n counts for the truncation below
             first = tuple(next(csv.reader(io.StringIO(text)), []))
-            if first == columns_for(indicators, directions, not time):
+            if first == columns_for(indicators, directions, not time) + (SETUP_COLUMNS if setup else ()):
                 self.columns = first  # a file from before (or after) the time column: keep its columns
             if first != self.columns:
                 raise MeasurementError(f"{self.path}: cannot resume, its header is {','.join(first)}")
             body, tail = split_tail(text)
-            if tail and not is_whole_row(tail, len(self.columns)):
+            if tail and not is_whole_row(tail, len(self.columns), len(SETUP_COLUMNS) if setup else 0):
                 # a row cut short by a power cut: drop it (read_measurements does too)
                 with open(self.path, "r+", encoding="utf-8") as stream:
                     stream.truncate(len(body.encode("utf-8")))
@@ -291,16 +318,22 @@ class MeasurementWriter:
         readings: Sequence[float],
         directions: Sequence[int] | None = None,
         time: float | None = None,
+        reference: str | None = None,
+        mounting: str | None = None,
     ) -> None:
         row = [int(plane), int(config), *(csv_number(float(v)) for v in dq), *(csv_number(float(v)) for v in readings)]
         if TIME_COLUMN in self.columns:
             if time is None:
                 raise HexcalError("measurement row: this file records each row's machine time (time_s)")
             row.append(csv_number(float(time)))
-        if self.columns[-1] == "dir6":
+        if DIRECTION_COLUMNS[-1] in self.columns:
             if directions is None:
                 raise HexcalError("measurement row: this file records each leg's direction (dir1..dir6)")
             row += [int(d) for d in directions]
+        if self.columns[-2:] == SETUP_COLUMNS:
+            if not reference or not mounting:
+                raise HexcalError("measurement row: this file names each row's reference and mounting")
+            row += [reference, mounting]
         if len(row) != len(self.columns):
             raise HexcalError(f"measurement row: expected {len(self.columns)} values, got {len(row)}")
         self._writer.writerow(row)

@@ -704,6 +704,104 @@ class SetupData:
     offsets: np.ndarray
 
 
+def setup_verdict(fit: SetupFit, tolerance: float):
+    """The first rule a set-up's fit broke (an :class:`calib.identification.IdentificationStatus`) and why.
+
+    The plate's rules (conventions §17): the solver converged, more equations than
+    unknowns, χ² consistent with the error budget (p ≥ ``ADEQUACY_P``), the
+    predicted ``max_um`` within ``tolerance`` (mm).
+    """
+    import scipy.stats
+
+    from .identification import ADEQUACY_P, IdentificationStatus
+
+    if fit.dof <= 0:
+        return IdentificationStatus.TOO_FEW_EQUATIONS, (
+            f"{fit.dof + len(fit.names)} equations for {len(fit.names)} unknowns: add configurations"
+        )
+    if not fit.converged or fit.geometry is None:
+        return IdentificationStatus.NOT_CONVERGED, fit.message
+    p = float(scipy.stats.chi2.sf(fit.chi2, fit.dof))
+    if p < ADEQUACY_P:
+        return IdentificationStatus.MODEL_INADEQUATE, (
+            f"{fit.message}; p = {p:.2g}: the data do not fit the model within the error budget — check the "
+            "references (flatness, certificates), the mountings and the declared sensing"
+        )
+    if fit.accuracy is not None and fit.accuracy.max_um > tolerance * 1e3:
+        return IdentificationStatus.OVER_TOLERANCE, (
+            f"{fit.message}; predicted accuracy over the working volume {fit.accuracy.max_um:.3g} µm exceeds "
+            f"the tolerance {tolerance * 1e3:g} µm: add references or configurations"
+        )
+    return IdentificationStatus.OK, fit.message + (
+        f"; predicted accuracy over the working volume {fit.accuracy.max_um:.3g} µm" if fit.accuracy else ""
+    )
+
+
+def setup_groups(setup: ReferenceSetup) -> list[tuple[int, int]]:
+    """The (touch, level) groups of a set-up in its order: a set-up measurement file's ``plane`` column."""
+    return [(t, lv) for t, touch in enumerate(setup.touches) for lv in range(len(touch.levels))]
+
+
+def save_setup_measurements(
+    path: str | Path, setup: ReferenceSetup, data: SetupData, travel: float, time: np.ndarray | None = None
+) -> Path:
+    """A set-up's data as a measurement file (conventions §19): ``plane`` its (touch, level) group, the
+    reading at mid-travel plus the offset, each row's ``reference`` and ``mounting``."""
+    from .measurements import MeasurementWriter
+
+    groups = setup_groups(setup)
+    counters: dict[int, int] = {}
+    with MeasurementWriter(path, 1, directions=False, time=time is not None, setup=True) as writer:
+        for k, (t, lv) in enumerate(zip(data.touch.tolist(), data.level.tolist(), strict=True)):
+            group = groups.index((t, lv))
+            config = counters.get(group, 0)
+            counters[group] = config + 1
+            touch = setup.touches[t]
+            writer.append(
+                group,
+                config,
+                data.dq[k],
+                [0.5 * travel + data.offsets[k]],
+                time=None if time is None else float(time[k]),
+                reference=touch.reference,
+                mounting=touch.mounting,
+            )
+    return Path(path)
+
+
+def read_setup_measurements(path: str | Path, setup: ReferenceSetup, travel: float) -> SetupData:
+    """A set-up measurement file's rows as :class:`SetupData` (offsets from mid-travel); errors name the row."""
+    from .measurements import read_measurements
+
+    measured = read_measurements(path)
+    if measured.reference is None:
+        raise HexcalError(
+            f"{path}: no reference,mounting columns: a plate's measurement file (identify it without --setup)"
+        )
+    if measured.readings.shape[1] != 1:
+        raise HexcalError(f"{path}: a set-up's rows hold one reading each (ind1), got {measured.readings.shape[1]}")
+    groups = setup_groups(setup)
+    touch, level = [], []
+    for row, (group, reference, mounting) in enumerate(
+        zip(measured.plane.tolist(), measured.reference, measured.mounting, strict=True), start=1
+    ):
+        if not 0 <= group < len(groups):
+            raise HexcalError(
+                f"{path}: row {row}: plane {group} is not a (touch, level) group of set-up {setup.name!r} "
+                f"(0..{len(groups) - 1})"
+            )
+        t, lv = groups[group]
+        expected = setup.touches[t]
+        if (reference, mounting) != (expected.reference, expected.mounting):
+            raise HexcalError(
+                f"{path}: row {row}: plane {group} of set-up {setup.name!r} is {expected.mounting} on "
+                f"{expected.reference} at {expected.levels[lv]:g} mm, but the row says {mounting} on {reference}"
+            )
+        touch.append(t)
+        level.append(lv)
+    return SetupData(np.array(touch), np.array(level), measured.dq, measured.readings[:, 0] - 0.5 * travel)
+
+
 def with_unknowns(setup: ReferenceSetup, values: dict[str, float]) -> ReferenceSetup:
     """The set-up with its mounting balls and squares' turn and squareness at ``values`` (:func:`unknown_names`)."""
     mountings = tuple(

@@ -361,3 +361,41 @@ def test_design_and_observe_take_a_set_up(tmp_path, capsys):
     assert main(["observe", "--setup", "plate", "--seed", "3", "--json"]) == EXIT_OK
     plate = json.loads(capsys.readouterr().out)
     assert plate["rank"] == plate["unknowns"] == 38 and plate["condition_number"] > 1
+
+
+def test_a_set_up_measurement_file_round_trips_and_identify_takes_it(machine, tmp_path, capsys):
+    from calib.references import read_setup_measurements, save_setup_measurements
+
+    setup = SETUPS["plate+square"]
+    truth = draw_true_machine(machine, 4)
+    _, data, _ = _measure(machine, truth, setup, 4, sensing=HardwareOptions())
+    path = save_setup_measurements(tmp_path / "measurements.csv", setup, data, travel=25.0)
+    header = path.read_text().splitlines()[0]
+    assert header.endswith(",ind1,reference,mounting")
+    again = read_setup_measurements(path, setup, travel=25.0)
+    np.testing.assert_array_equal(again.touch, data.touch)
+    np.testing.assert_array_equal(again.level, data.level)
+    np.testing.assert_allclose(again.offsets, data.offsets, rtol=0, atol=1e-9)
+    out = tmp_path / "calibrated.toml"
+    argv = ["identify", "--setup", "plate+square", "--machine", "pmc-design", "--data", str(path), "--out", str(out)]
+    code = main([*argv, "--tolerance-um", "1000", "--json"])
+    report = json.loads(capsys.readouterr().out)
+    assert report["converged"] and report["status"] in ("ok", "model-inadequate")
+    assert (code == EXIT_OK) == (report["status"] == "ok") and out.exists() == report["accepted"]
+    assert {"stylus-x.x", "square.turn", "plate@0"} <= set(report["values"])
+    if out.exists():
+        expected = express_in_gauge(truth, machine, STRUCTURAL_GAUGE)
+        names = [n for n in PARAMETER_NAMES if n not in STRUCTURAL_GAUGE]
+        sigma = np.array([report["standard_errors"][n] for n in names])
+        errors = Geometry.load(out).parameters(names) - expected.parameters(names)
+        assert np.all(np.abs(errors) <= 4 * sigma + 1e-3)  # within the fit's own uncertainty
+    # what is not a set-up's file, or not this set-up's, is named
+    plate = tmp_path / "plate.csv"
+    plate.write_text("plane,config,dq1,dq2,dq3,dq4,dq5,dq6,ind1\n0,0,0,0,0,0,0,0,12.5\n")
+    assert main([*argv[:6], str(plate), "--out", str(tmp_path / "x.toml")]) == EXIT_USER_ERROR
+    assert "no reference,mounting columns" in capsys.readouterr().err
+    wrong = tmp_path / "wrong.csv"
+    lines = path.read_text().splitlines()
+    wrong.write_text("\n".join([lines[0], lines[1].replace(",plate,probe", ",square-x,probe"), *lines[2:]]) + "\n")
+    assert main([*argv[:6], str(wrong), "--out", str(tmp_path / "y.toml")]) == EXIT_USER_ERROR
+    assert "row 1: plane 0 of set-up 'plate+square' is probe on plate" in capsys.readouterr().err

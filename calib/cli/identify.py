@@ -25,11 +25,70 @@ from .common import (
 )
 
 
+def run_identify_setup(args: argparse.Namespace, out: Path, budget) -> int:
+    """``identify --setup``: a set-up's measurement file (reference and mounting columns), GLS over every unknown."""
+    from ..files import write_text_atomic
+    from ..references import ReferenceSetup, identify_setup, read_setup_measurements, setup_verdict
+    from ..workspace import Workspace
+
+    setup = ReferenceSetup.load(args.setup)
+    model = Geometry.load(args.machine)
+    data = read_setup_measurements(args.data, setup, args.travel)
+    workspace = Workspace(args.workspace[:3], args.workspace[3]) if args.workspace else None
+    fit = identify_setup(model, setup, data, budget=budget, workspace=workspace)
+    tolerance = args.tolerance_um * 1e-3 if args.tolerance_um is not None else defaults.sensing().tolerance
+    status, message = setup_verdict(fit, tolerance)
+    written = fit.geometry is not None and (status.label == "ok" or args.accept)
+    if written:
+        text = fit.geometry.to_toml()
+        if status.label != "ok":
+            text = f"# REFUSED: {status.label} — written because --accept was given.\n# {message}\n" + text
+        write_text_atomic(out, text)
+    report = {
+        "setup": setup.name,
+        "status": status.label,
+        "message": message,
+        "converged": fit.converged,
+        "accepted": written,
+        "chi2": fit.chi2,
+        "dof": fit.dof,
+        "equations": len(data.dq),
+        "values": dict(zip(fit.names, fit.values.tolist(), strict=True)),
+        "standard_errors": dict(zip(fit.names, np.sqrt(np.diag(fit.covariance)).tolist(), strict=True)),
+        "accuracy": {
+            "predicted": fit.accuracy.to_dict() if fit.accuracy is not None else None,
+            "tolerance_um": tolerance * 1e3,
+        },
+    }
+    if args.json:
+        print_json(report)
+    print(f"{status.label}: {message}")
+    if written:
+        print(f"calibrated machine written to {out}" + ("" if status.label == "ok" else " (refused; --accept)"))
+    if status.label != "ok":
+        note = "written anyway (--accept)" if written else "no calibrated machine written (--accept writes it)"
+        print(f"hexcal: error: {status.label}: {message}; {note}", file=sys.stderr)
+        return EXIT_USER_ERROR
+    return EXIT_OK
+
+
 def run_identify(args: argparse.Namespace) -> int:
     from ..identification import ErrorBudget, identify
     from ..measurements import read_measurements
 
     out = check_output(args.out, inputs=[("--data", args.data), ("--machine", args.machine)], force=args.force)
+    if args.setup:
+        return run_identify_setup(
+            args,
+            out,
+            ErrorBudget(
+                indicator_noise=args.indicator_noise * 1e-3,
+                indicator_resolution=args.indicator_resolution * 1e-3,
+                lost_motion=0.0,  # a set-up's fit estimates no lost motion: its rows carry no directions
+                **({"lead_ppm": args.lead_ppm} if args.lead_ppm is not None else {}),
+                **({"lead_periodic": args.lead_periodic_um * 1e-3} if args.lead_periodic_um is not None else {}),
+            ),
+        )
     model = Geometry.load(args.machine)
     data = read_measurements(args.data)
     from ..files import write_text_atomic
@@ -202,6 +261,12 @@ def add_parsers(commands) -> None:
     )
     identify.add_argument("--machine", required=True, help="the starting model (design machine file)")
     identify.add_argument("--data", required=True, help="measurement CSV (plane,config,dq1..dq6,ind1[..3])")
+    identify.add_argument(
+        "--setup",
+        metavar="NAME|FILE",
+        help="the set-up the data were measured on (rows name their reference and mounting; conventions §19) "
+        "(default: none: the plate)",
+    )
     identify.add_argument("--out", required=True, help="calibrated machine file to write")
     identify.add_argument("--force", action="store_true", help="replace an existing --out file (never an input)")
     add_json_option(identify, "the identification")
