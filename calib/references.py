@@ -913,6 +913,11 @@ class SetupFit:
 
 
 STRUCTURAL_GAUGE = ("W_B1x", "W_B1y", "W_B1z", "B2y")
+#: What every set-up statement is, until docs/setups.md finds it honest in every case.
+SETUP_CAVEAT = (
+    "a prediction of the error model, not a measured claim: docs/setups.md holds it against the virtual lab "
+    "per set-up (beyond the plate it is not yet honest in every run)"
+)
 
 
 def identify_setup(

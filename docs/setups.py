@@ -247,8 +247,8 @@ def main() -> None:
         + ", ".join(f"{case} {'holds' if honest(rows) else '**does not hold**'}" for case, rows in mc.items())
         + ". Where it does not, the set-up's error model misses something of the virtual lab. "
         + diagnosis
-        + " Until it is found these statements are not claims the tool makes (no measuring command takes a "
-        "set-up yet).",
+        + " Until it is found these statements are not claims: `hexcal setup`, `design --setup`, `observe "
+        "--setup` and `identify --setup` print them as predictions of the error model, saying so.",
         "- The lead model with gauge blocks determines each leg's lead only to the σ in the table: the plate's "
         "heights see a leg's lead weakly (its signature is mostly absorbed by the geometry), so the per-leg lead "
         "is not yet identified to 5 ppm; a length standard seen in X and Y (a step on the square) is the "

@@ -14,6 +14,7 @@ from ..design.folder import DESIGN_FILE
 from ..errors import HexcalError
 from ..geometry import Geometry
 from ..planes import CalibrationSetup, ConstraintPlane, default_planes
+from ..references import SETUP_CAVEAT
 from .common import (
     EXIT_OK,
     Formatter,
@@ -242,10 +243,6 @@ def _add_design_options(parser: argparse.ArgumentParser) -> None:
 
 
 #: What a set-up's statement is, and is not yet.
-SETUP_CAVEAT = (
-    "a prediction of the error model, not a measured claim: docs/setups.md holds it against the virtual lab "
-    "per set-up (beyond the plate it is not yet honest in every run)"
-)
 
 
 def _setup_data(setup, geometry: Geometry, assessment) -> dict[str, object]:

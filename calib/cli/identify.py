@@ -28,7 +28,7 @@ from .common import (
 def run_identify_setup(args: argparse.Namespace, out: Path, budget) -> int:
     """``identify --setup``: a set-up's measurement file (reference and mounting columns), GLS over every unknown."""
     from ..files import write_text_atomic
-    from ..references import ReferenceSetup, identify_setup, read_setup_measurements, setup_verdict
+    from ..references import SETUP_CAVEAT, ReferenceSetup, identify_setup, read_setup_measurements, setup_verdict
     from ..workspace import Workspace
 
     setup = ReferenceSetup.load(args.setup)
@@ -60,9 +60,11 @@ def run_identify_setup(args: argparse.Namespace, out: Path, budget) -> int:
             "tolerance_um": tolerance * 1e3,
         },
     }
+    report["caveat"] = SETUP_CAVEAT
     if args.json:
         print_json(report)
     print(f"{status.label}: {message}")
+    print(f"  the predicted accuracy is {SETUP_CAVEAT}")
     if written:
         print(f"calibrated machine written to {out}" + ("" if status.label == "ok" else " (refused; --accept)"))
     if status.label != "ok":
