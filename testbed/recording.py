@@ -221,14 +221,14 @@ class Recorder:
         keep = np.zeros(len(samples.times), dtype=bool)
         keep[::PATH_DECIMATION] = True
         keep[samples.segment_ends] = True
-        known = np.all(np.isfinite(poses), axis=1) if len(poses) else np.zeros(len(keep), dtype=bool)
-        platform = np.where(known[:, None], poses, np.nan) if len(poses) else np.full((len(keep), 6), np.nan)
+        platform = poses if len(poses) else np.full((len(keep), 6), np.nan)  # NaN rows: pose not known
+        known = np.all(np.isfinite(platform), axis=1)
         self._buffers["world/legs"].add(
             samples.times[keep], np.hstack([samples.motor[keep], samples.legs[keep], platform[keep]])
         )
         self.samples_logged += int(keep.sum())
         if np.any(keep & known):
-            self._buffers["world/platform"].add(samples.times[keep & known], poses[keep & known])
+            self._buffers["world/platform"].add(samples.times[keep & known], platform[keep & known])
 
     def log_pose(self, time: float, pose: np.ndarray) -> None:
         """The exact platform pose (6,) at ``time`` s (at every encoder reading)."""

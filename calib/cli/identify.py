@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import dataclasses
 import sys
 from pathlib import Path
 
@@ -79,24 +80,6 @@ def run_identify(args: argparse.Namespace) -> int:
     from ..measurements import read_measurements
 
     out = check_output(args.out, inputs=[("--data", args.data), ("--machine", args.machine)], force=args.force)
-    if args.setup:
-        return run_identify_setup(
-            args,
-            out,
-            ErrorBudget(
-                indicator_noise=args.indicator_noise * 1e-3,
-                indicator_resolution=args.indicator_resolution * 1e-3,
-                lost_motion=0.0,  # a set-up's fit estimates no lost motion: its rows carry no directions
-                **({"lead_ppm": args.lead_ppm} if args.lead_ppm is not None else {}),
-                **({"lead_periodic": args.lead_periodic_um * 1e-3} if args.lead_periodic_um is not None else {}),
-            ),
-        )
-    model = Geometry.load(args.machine)
-    data = read_measurements(args.data)
-    from ..files import write_text_atomic
-    from ..session import accepted, calibrated_text
-    from ..workspace import Workspace
-
     budget = ErrorBudget(
         indicator_noise=args.indicator_noise * 1e-3,
         indicator_resolution=args.indicator_resolution * 1e-3,
@@ -106,6 +89,14 @@ def run_identify(args: argparse.Namespace) -> int:
         **({"lead_periodic": args.lead_periodic_um * 1e-3} if args.lead_periodic_um is not None else {}),
         **({"thermal_drift": args.drift_um_per_hour * 1e-3} if args.drift_um_per_hour is not None else {}),
     )
+    if args.setup:  # its references carry their own flatness; its rows no directions, so no lost motion
+        return run_identify_setup(args, out, dataclasses.replace(budget, lost_motion=0.0))
+    model = Geometry.load(args.machine)
+    data = read_measurements(args.data)
+    from ..files import write_text_atomic
+    from ..session import accepted, calibrated_text
+    from ..workspace import Workspace
+
     workspace = Workspace(args.workspace[:3], args.workspace[3]) if args.workspace else None
     tolerance = args.tolerance_um * 1e-3 if args.tolerance_um is not None else None
     result = identify(

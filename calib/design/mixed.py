@@ -192,6 +192,7 @@ def design_setup(
     say(f"set-up {setup.name}: {len(pool.poses)} candidate configurations over {len(setup.touches)} touch(es)")
     rows, prior = _whitened_rows(geometry, setup, pool, budget)
     groups = list(zip(pool.touch.tolist(), pool.level.tolist(), strict=True))
+    group_of = np.array([list(quota).index(group) for group in groups])
     taken = dict.fromkeys(quota, 0)
     chosen: list[int] = []
     history: list[SetupDesignStep] = []
@@ -202,7 +203,7 @@ def design_setup(
         available[index] = False
         taken[groups[index]] += 1
         if taken[groups[index]] >= quota[groups[index]]:
-            available[[g == groups[index] for g in groups]] = False
+            available[group_of == group_of[index]] = False
         history.append(SetupDesignStep(phase, *groups[index], score))
 
     # greedy QR: the row most independent of the rows so far (the priors among them)

@@ -642,7 +642,6 @@ def _run_dask(
         remaining -= 1
         yield row  # the driver writes it before asking for the next
         future.release()
-        del future
 
 
 def _check_workers(client, scheduler: str, worker_timeout: float, since: float | None) -> float | None:
