@@ -12,6 +12,7 @@ import dataclasses
 from collections.abc import Sequence
 
 import numpy as np
+import scipy.linalg
 
 from .equations import point_jacobian, pose_parameter_jacobian
 from .geometry import Geometry
@@ -60,6 +61,8 @@ PREDICTION_DRAWS = 400
 #: The statement's percentile of the largest error over the volume.
 PREDICTION_PERCENTILE = 95.0
 LEG_OFFSETS = tuple(f"q_off{i}" for i in range(1, 7))
+#: The lead model's per-leg scales (:func:`volume_sensitivities`).
+LEAD_SCALES = tuple(f"lead{i}" for i in range(1, 7))
 
 
 def angular_velocity_map(angles: np.ndarray) -> np.ndarray:
@@ -148,6 +151,48 @@ class PredictedAccuracy:
         return dataclasses.asdict(self)
 
 
+@dataclasses.dataclass(frozen=True)
+class MeasurementBias:
+    """How a lead error during the measurement shifts the fitted parameters (first order).
+
+    A leg whose screw lead is off by a scale s_i is longer than read by s_i × its
+    extension at every reading. The fit absorbs what of that it can into the
+    parameters — ``lead`` · s — and the same screws are still off when the
+    calibrated machine is used (conventions §17): the statement draws both from
+    one s per draw.
+
+    Attributes
+    ----------
+    lead : (p, 6) ndarray, mm per unit scale
+        ∂θ̂/∂s_i of the statement's parameters.
+    """
+
+    lead: np.ndarray
+
+
+def fitted_shift(whitened_jacobian: np.ndarray, whitened_columns: np.ndarray) -> np.ndarray:
+    """∂θ̂/∂β (u, e): a truth whose residuals hold ``columns`` · β more than the model's is fitted with its
+    unknowns off by this times β (least squares, first order; both arguments whitened, (m, u) and (m, e))."""
+    return scipy.linalg.lstsq(whitened_jacobian, whitened_columns, check_finite=False)[0]
+
+
+def lead_sensitivities(
+    model: Geometry, poses: np.ndarray, names: Sequence[str], bias: MeasurementBias | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """∂(tool-point error)/∂s_i (n, 3, 6), mm, and ∂(platform turn)/∂s_i (n, 3, 6), rad, of each leg's lead scale.
+
+    At use the true leg is longer than commanded by s_i × its extension (0 at home);
+    with ``bias`` the fit also took some of the same lead into the parameters ``names``.
+    Relative to poses[0], as :func:`volume_sensitivities`.
+    """
+    lead_tool, lead_turn = volume_sensitivities(model, poses, LEAD_SCALES)
+    lead_tool, lead_turn = -lead_tool, -lead_turn  # the truth's leg is the longer one
+    if bias is not None:
+        tool, turn = volume_sensitivities(model, poses, names)
+        lead_tool, lead_turn = lead_tool + tool @ bias.lead, lead_turn + turn @ bias.lead
+    return lead_tool, lead_turn
+
+
 def predict_accuracy(
     model: Geometry,
     covariance: np.ndarray,
@@ -156,6 +201,8 @@ def predict_accuracy(
     lead_sigma: float = 0.0,
     draws: int = PREDICTION_DRAWS,
     rng: np.random.Generator | int | None = 0,
+    *,
+    bias: MeasurementBias | None = None,
 ) -> PredictedAccuracy:
     """The accuracy statement of a calibrated ``model`` over ``poses`` (the first is the reference, home).
 
@@ -168,30 +215,30 @@ def predict_accuracy(
     poses : (n, 6) ndarray, rad and mm
         The working volume (:class:`calib.workspace.Workspace`); poses[0] is the reference.
     lead_sigma : float
-        σ of each leg's lead scale at use (dimensionless, :attr:`ErrorBudget.lead_sigma`): its
+        σ of each leg's lead scale (dimensionless, :attr:`ErrorBudget.lead_sigma`): its
         error at a pose is the scale times the leg's extension there; 0 leaves it out.
     rng : numpy.random.Generator, int or None
         The draws' randomness (seeded by default: the same statement for the same inputs).
+    bias : MeasurementBias, optional
+        How the lead during the measurement shifted the fit: each draw's lead scales
+        then shift its parameters too, and the same scales act at use.
     """
-    from .kinematics import inverse_kinematics
-
     rng = np.random.default_rng(rng)
     poses = np.asarray(poses, dtype=float)
     tool, turn = volume_sensitivities(model, poses, names)
     factor = np.linalg.cholesky(covariance + 1e-30 * np.eye(len(covariance)))
     samples = rng.standard_normal((draws, len(covariance))) @ factor.T  # (draws, p)
+    # every error as a linear map of independent unit normals: the covariance's and each leg's lead
+    tool_maps = [np.einsum("nap,pq->naq", tool, factor)]
     errors = np.einsum("nap,dp->dna", tool, samples)
     turns = np.einsum("nap,dp->dna", turn, samples)
-    variance = np.einsum("nap,pq,naq->n", tool, covariance, tool)
     if lead_sigma > 0.0:
-        extension = inverse_kinematics(model, poses)  # (n, 6)
-        legs_tool, legs_turn = volume_sensitivities(model, poses, LEG_OFFSETS)
-        lead_tool = legs_tool * extension[:, None, :]  # ∂tool/∂s_i, relative to home (extension 0 there)
-        lead_turn = legs_turn * extension[:, None, :]
+        lead_tool, lead_turn = lead_sensitivities(model, poses, names, bias)
         scales = rng.standard_normal((draws, 6)) * lead_sigma
         errors += np.einsum("nai,di->dna", lead_tool, scales)
         turns += np.einsum("nai,di->dna", lead_turn, scales)
-        variance = variance + lead_sigma**2 * np.einsum("nai,nai->n", lead_tool, lead_tool)
+        tool_maps.append(lead_tool * lead_sigma)
+    variance = sum(np.einsum("naq,naq->n", m, m) for m in tool_maps)
     largest = np.linalg.norm(errors, axis=2).max(axis=1)
     per_axis = np.abs(errors).max(axis=1)  # (draws, 3)
     turned = np.linalg.norm(turns, axis=2).max(axis=1)

@@ -113,10 +113,10 @@ def score_test(
     return statistic, dof, float(scipy.stats.chi2.sf(statistic, dof)), estimates
 
 
-def signature_columns(
+def error_columns(
     offset_columns: np.ndarray, extensions: np.ndarray, time_s: np.ndarray | None, equations_per_row: int
-) -> dict[str, tuple[np.ndarray, np.ndarray, str, float]]:
-    """The extra columns of each signature, unwhitened, and how their parameters map to per-leg values.
+) -> dict[str, np.ndarray]:
+    """The residuals' derivatives (m, 6), unwhitened, with respect to each leg's lead scale and drift rate.
 
     Parameters
     ----------
@@ -126,7 +126,29 @@ def signature_columns(
     extensions : (n, 6) ndarray, mm
         The encoder readings Δq of the n rows (m = n · equations_per_row).
     time_s : (n,) ndarray, s, or None
-        Machine time of the rows (no ``drift`` test without it).
+        Machine time of the rows (no ``drift`` without it, or when it does not change).
+
+    Returns
+    -------
+    dict
+        ``lead``: a leg longer than read by its scale × its extension (per unit scale);
+        ``drift``: longer by its rate × the time from the rows' mean (per mm/h).
+    """
+    rows = np.repeat(np.asarray(extensions, dtype=float), equations_per_row, axis=0)
+    columns = {"lead": offset_columns * rows}
+    if time_s is not None:
+        hours = np.repeat(np.asarray(time_s, dtype=float) / 3600.0, equations_per_row)[:, None]
+        if np.ptp(hours) > 0.0:
+            columns["drift"] = offset_columns * (hours - hours.mean())
+    return columns
+
+
+def signature_columns(
+    offset_columns: np.ndarray, extensions: np.ndarray, time_s: np.ndarray | None, equations_per_row: int
+) -> dict[str, tuple[np.ndarray, np.ndarray, str, float]]:
+    """The extra columns of each signature, unwhitened, and how their parameters map to per-leg values.
+
+    Arguments as :func:`error_columns`.
 
     Returns
     -------
@@ -136,11 +158,9 @@ def signature_columns(
         differences between legs (``basis`` ⊥ the common scale, which is no error
         a plate can see); ``drift``: proportional to machine time (µm/h).
     """
-    rows = np.repeat(np.asarray(extensions, dtype=float), equations_per_row, axis=0)
+    columns = error_columns(offset_columns, extensions, time_s, equations_per_row)
     differences = scipy.linalg.null_space(np.ones((1, 6)))  # (6, 5), orthonormal
-    columns = {"lead": ((offset_columns * rows) @ differences, differences, "ppm", 1e6)}
-    if time_s is not None:
-        hours = np.repeat(np.asarray(time_s, dtype=float) / 3600.0, equations_per_row)[:, None]
-        if np.ptp(hours) > 0.0:
-            columns["drift"] = (offset_columns * (hours - hours.mean()), np.eye(6), "µm/h", 1e3)
-    return columns
+    signatures = {"lead": (columns["lead"] @ differences, differences, "ppm", 1e6)}
+    if "drift" in columns:
+        signatures["drift"] = (columns["drift"], np.eye(6), "µm/h", 1e3)
+    return signatures

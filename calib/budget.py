@@ -20,7 +20,8 @@ design (its predicted accuracy) and the report (conventions §17):
   declared class tolerance at 2σ), barely shows in plate readings — the geometry
   absorbs most of it — so it is not in the equations' covariance (where it would
   only blunt the adequacy test against screws far outside their class); it is in
-  the accuracy statement, as each leg's lead error at use, and a scale common to
+  the accuracy statement, as each leg's lead error at use and as the same lead
+  shifted the fit (:class:`calib.accuracy.MeasurementBias`), and a scale common to
   every leg, which no residual can see, is stated as an assumption.
 
 Correlated errors do not average down: with them in the covariance the
@@ -167,7 +168,7 @@ class ErrorBudget:
             f"table map (P-V/{TABLE_PV_SIGMAS:g}, correlated over the plate)": self.table_sigma * 1e3,
             "encoder resolution (per leg, res/√12)": self.encoder_resolution / math.sqrt(12) * 1e3,
             "backlash not modelled (per leg, lost/2)": self.lost_motion / 2.0 * 1e3,
-            f"lead scale at use (per leg, {self.lead_ppm:g} ppm at 2σ; × 100 mm of extension; in the statement)": (
+            f"lead scale (per leg, {self.lead_ppm:g} ppm at 2σ; × 100 mm of extension; in the statement)": (
                 self.lead_sigma * 100.0 * 1e3
             ),
             "periodic lead (per leg, v2πp/(4√2))": self.lead_periodic / (4.0 * math.sqrt(2.0)) * 1e3,

@@ -31,8 +31,8 @@ import scipy.optimize
 import scipy.stats
 
 from . import defaults
-from .accuracy import PredictedAccuracy, predict_accuracy
-from .adequacy import SignatureTest, score_test, signature_columns
+from .accuracy import MeasurementBias, PredictedAccuracy, fitted_shift, predict_accuracy
+from .adequacy import SignatureTest, error_columns, score_test, signature_columns
 from .budget import ErrorBudget
 from .constraints import ConstraintOperator
 from .equations import CalibrationEquations, KinematicsError, observable_jacobian
@@ -157,6 +157,8 @@ class IdentificationResult:
     signatures : tuple of SignatureTest
         Whether the residual follows the legs' extensions (lead) or machine time
         (drift) more than chance allows (:mod:`calib.adequacy`; converged fits only).
+    bias : MeasurementBias or None
+        How the legs' lead during the measurement shifted ``values`` (the statement draws it).
     """
 
     status: IdentificationStatus
@@ -192,6 +194,7 @@ class IdentificationResult:
     at_bound: tuple[str, ...] = ()
     normalised: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros((0, 1)))
     signatures: tuple[SignatureTest, ...] = ()
+    bias: MeasurementBias | None = None
 
     @property
     def success(self) -> bool:
@@ -521,11 +524,30 @@ def _estimates(
         f"leg{leg + 1}": (2.0 * float(solution.x[p + j]), 2.0 * float(np.sqrt(covariance[p + j, p + j])))
         for j, leg in enumerate(legs)
     }
-    transform = np.zeros((p, covariance.shape[0]))
-    transform[:, :p] = np.eye(p)
-    for j, leg in enumerate(legs):
-        transform[problem.free.index(f"q_off{leg + 1}"), p + j] = -1.0
+    transform = _to_parameters(problem, covariance.shape[0])
     return transform @ solution.x, transform @ covariance @ transform.T, backlash
+
+
+def _to_parameters(problem: _Problem, unknowns: int) -> np.ndarray:
+    """(p, u): the unknowns (parameters, held values, lost motions) to the parameters as reported (q_off − β)."""
+    p = len(problem.free)
+    transform = np.zeros((p, unknowns))
+    transform[:, :p] = np.eye(p)
+    for j, leg in enumerate(problem.legs):
+        transform[problem.free.index(f"q_off{leg + 1}"), p + j] = -1.0
+    return transform
+
+
+def _measurement_bias(problem: _Problem, jacobian: np.ndarray) -> MeasurementBias | None:
+    """How the legs' lead during the measurement shifts the solved fit (``jacobian`` σ-weighted at it);
+    none if a leg offset is held fixed."""
+    names = [f"q_off{leg}" for leg in range(1, 7)]
+    if not set(names) <= set(problem.free):
+        return None
+    offsets = jacobian[:, [problem.free.index(name) for name in names]]
+    lead = error_columns(offsets, problem.measurements.dq, None, problem.operator.n_equations)["lead"]
+    shift = fitted_shift(problem.whiten(jacobian), problem.whiten(lead))
+    return MeasurementBias(lead=_to_parameters(problem, jacobian.shape[1]) @ shift)
 
 
 def identify(
@@ -618,10 +640,16 @@ def identify(
     at_bound = tuple(
         f"leg{leg + 1}" for j, leg in enumerate(problem.legs) if solution.active_mask[len(problem.free) + j]
     )
-    accuracy = None
+    accuracy, bias = None, None
     if converged:
+        bias = _measurement_bias(problem, at_solution)
         accuracy = predict_accuracy(
-            geometry, covariance, problem.free, workspace.poses(geometry), lead_sigma=problem.budget.lead_sigma
+            geometry,
+            covariance,
+            problem.free,
+            workspace.poses(geometry),
+            lead_sigma=problem.budget.lead_sigma,
+            bias=bias,
         )
     fit = (
         f"χ² = {chi2:.4g} for ν = {dof} (p = {chi2_p:.2g}); residual RMS {residual_rms * 1e3:.3g} µm "
@@ -656,6 +684,7 @@ def identify(
         at_bound=at_bound,
         normalised=normalised,
         signatures=signatures,
+        bias=bias,
     )
 
 

@@ -35,7 +35,8 @@ from pathlib import Path
 import numpy as np
 
 from . import defaults
-from .accuracy import PredictedAccuracy, predict_accuracy
+from .accuracy import LEAD_SCALES, MeasurementBias, PredictedAccuracy, fitted_shift, predict_accuracy
+from .adequacy import error_columns
 from .budget import TABLE_PV_SIGMAS, ErrorBudget, surface_covariance
 from .equations import KinematicsError, point_jacobian, pose_parameter_jacobian
 from .errors import HexcalError
@@ -46,8 +47,6 @@ from .rotation import rotation_matrix
 from .workspace import Workspace
 
 PROBE = "probe"
-#: The lead model's unknowns: each leg's lead scale (dimensionless; reported in ppm).
-LEAD_SCALES = tuple(f"lead{leg}" for leg in range(1, 7))
 _Z = np.array([0.0, 0.0, 1.0])
 
 
@@ -650,7 +649,8 @@ def assess_setup(
     accuracy, full = None, None
     if rank == len(names):
         full = np.linalg.inv(whitened.T @ whitened)
-        accuracy = _statement(geometry, setup, names, parameters, full, budget, workspace)
+        bias = _lead_bias(setup, names, parameters, whitened, whitener, legs, inverse_kinematics(geometry, rows.poses))
+        accuracy = _statement(geometry, setup, names, parameters, full, budget, workspace, bias)
     return SetupAssessment(setup.name, len(rows.poses), len(names), rank, null, names, accuracy, full)
 
 
@@ -662,9 +662,11 @@ def _statement(
     covariance: np.ndarray,
     budget: ErrorBudget,
     workspace: Workspace,
+    bias: MeasurementBias | None = None,
 ) -> PredictedAccuracy:
     """The statement of §17 from a set-up's covariance: the machine's parameters, and with the lead
-    model the estimated lead scales (jointly, as the controller compensates them) instead of the declared lead."""
+    model the estimated lead scales (jointly, as the controller compensates them) instead of the declared lead
+    (without it, the declared lead at use and as it shifted the fit, ``bias``)."""
     chosen = [*parameters, *(LEAD_SCALES if setup.lead_model else ())]
     keep = [names.index(name) for name in chosen]
     return predict_accuracy(
@@ -673,7 +675,28 @@ def _statement(
         chosen,
         workspace.poses(geometry),
         lead_sigma=0.0 if setup.lead_model else budget.lead_sigma,
+        bias=bias,
     )
+
+
+def _lead_bias(
+    setup: ReferenceSetup,
+    names: Sequence[str],
+    parameters: Sequence[str],
+    whitened: np.ndarray,
+    whitener: np.ndarray,
+    offsets: np.ndarray,
+    extensions: np.ndarray,
+) -> MeasurementBias | None:
+    """How the legs' lead during the measurement shifts a set-up's fit (none with the lead model, which
+    estimates it). ``whitened``: the fit's whitened Jacobian with its prior rows below; ``offsets`` (n, 6):
+    the readings' unwhitened derivatives by the leg offsets; ``extensions`` (n, 6), mm: the encoder readings."""
+    if setup.lead_model:
+        return None
+    lead = np.linalg.solve(whitener, error_columns(offsets, extensions, None, 1)["lead"])
+    lead = np.vstack([lead, np.zeros((len(whitened) - len(lead), lead.shape[1]))])  # the priors see no lead
+    shift = fitted_shift(whitened, lead)
+    return MeasurementBias(shift[[list(names).index(name) for name in parameters]])
 
 
 def design_rows(geometry: Geometry, setup: ReferenceSetup, rng: np.random.Generator | int | None = 0) -> SetupRows:
@@ -1025,7 +1048,12 @@ def identify_setup(
     geometry = dataclasses.replace(
         Geometry.from_parameters(solution.x[:p], model, parameters), name=f"{model.name}-calibrated"
     )
-    accuracy = _statement(geometry, setup, names, parameters, covariance, budget, workspace) if converged else None
+    accuracy = None
+    if converged:
+        raw, _ = reference_jacobian(*unpack(solution.x), parameters)
+        offsets = raw[:, [names.index(f"q_off{i}") for i in range(1, 7)]]
+        bias = _lead_bias(setup, names, parameters, final, whitener, offsets, data.dq)
+        accuracy = _statement(geometry, setup, names, parameters, covariance, budget, workspace, bias)
     state = "converged" if converged else "not converged"
     message = f"set-up {setup.name}: {state} ({solution.message}); χ² = {chi2:.4g} for ν = {dof}"
     return SetupFit(

@@ -236,7 +236,7 @@ def plot_accuracy_volume(run: RunFolder, path) -> None:
     figure, axes = plt.subplots(3, 1, figsize=(11, 7.5), sharex=True)
     index = np.arange(len(poses))
     for axis, ax in enumerate(axes):
-        label = "predicted ±2σ (the fit's covariance; the lead at use not included)"
+        label = "predicted ±2σ (the fit's covariance; the declared lead not included)"
         ax.fill_between(index, -band[:, axis], band[:, axis], color="#9ecae1", step="mid", label=label)
         if true is not None and len(true["errors_mm"]) == len(poses):
             ax.plot(index, true["errors_mm"][:, axis] * 1e3, "o", color="#c0392b", markersize=3, label="true")
@@ -413,7 +413,7 @@ def _accuracy_statement(run: RunFolder) -> list[str]:
         "",
         f"- a lead error common to every leg (the screws' class, declared {ident.budget.lead_ppm:g} ppm at 2σ) "
         f"scales every extension alike and no plate sees it: at that size it moves the tool by up to {lead:.3g} µm "
-        "over the volume (each leg's lead at use is in the draws);",
+        "over the volume (each leg's lead, at use and as it shifted the fit, is in the draws);",
         "- the machine is rigid: deflection under its own weight or a cutting load is not modelled;",
     ]
     if preset:

@@ -257,10 +257,12 @@ def main() -> None:
         f"square's two faces take the largest X error from {medians[('plate', 'default')][2]:.1f} to "
         f"{medians[('plate+square', 'default')][2]:.1f} µm and Y from {medians[('plate', 'default')][3]:.1f} to "
         f"{medians[('plate+square', 'default')][3]:.1f} µm.",
-        "- With the default P3 screws, the lead at use (each leg's declared 40 ppm, which no reference here "
-        "can identify) dominates what is left: with the lead known, the same references predict several times "
-        "better. A length standard (gauge blocks, a step on the square) that makes the per-leg lead identifiable "
-        "is the next step to machining accuracy.",
+        "- With the default P3 screws, the lead (each leg's declared 40 ppm, which no reference here can "
+        "identify) dominates what is left — at use, and as the same screws shifted the fit while it was measured "
+        "(the statement draws both from one lead per draw, conventions §17; the square's faces, which the fit "
+        "bends its geometry to meet, take more of it in than the plate does): with the lead known, the same "
+        "references predict several times better. A length standard (gauge blocks, a step on the square) that "
+        "makes the per-leg lead identifiable is the next step to machining accuracy.",
         "",
     ]
     (DOCS / "setups.md").write_text("\n".join(text))

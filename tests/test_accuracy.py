@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from calib import Geometry, inverse_kinematics
-from calib.accuracy import per_axis_sigma, predict_accuracy, uniform_lead_effect
+from calib.accuracy import lead_sensitivities, per_axis_sigma, predict_accuracy, uniform_lead_effect
 from calib.adequacy import score_test
 from calib.budget import ErrorBudget
 from calib.cli import EXIT_OK, EXIT_USER_ERROR, main
@@ -20,6 +20,7 @@ from calib.workspace import Workspace
 from testbed import HardwareOptions, KinematicTwin, draw_true_machine
 from testbed.imperfections import Imperfections, LeadError, ThermalGrowth
 from testbed.lab.commission import CommissionSettings, run_commissioning
+from testbed.lab.evaluation import volume_check
 
 
 def _measure(design_model, truth, plan, path, imperfections=None, seed=0):
@@ -101,6 +102,39 @@ def test_a_lead_error_beyond_the_declared_class_is_refused_as_model_inadequate(d
     clean = identify(design, _measure(design, truth, plan, tmp_path / "clean.csv"))
     assert clean.status is IdentificationStatus.OK and clean.chi2_p > 1e-3
     assert {t.name for t in clean.signatures} == {"lead", "drift"} and all(t.p > 1e-3 for t in clean.signatures)
+
+
+def test_the_statement_draws_the_lead_as_it_shifted_the_fit_and_as_it_acts_at_use(design, tmp_path):
+    # within the declared class a lead error passes every test; what it does to the fit and at use must be
+    # what the statement draws: the same truth and noise with and without it, fitted and commanded on the twin
+    truth = draw_true_machine(design, 5)
+    plan = cached_design(design, "C1", 3, 60)
+    scales = np.array([30.0, -30.0, 20.0, -10.0, 30.0, -40.0]) * 1e-6
+    lead = Imperfections(lead=LeadError(scale_ppm=scales * 1e6))
+    fits, errors = {}, {}
+    for name, imperfections in (("clean", Imperfections()), ("lead", lead)):
+        data = _measure(design, truth, plan, tmp_path / f"{name}.csv", imperfections)
+        fits[name] = fit = identify(design, data)
+        assert fit.status is IdentificationStatus.OK, fit.message
+        twin = lambda imperfections=imperfections: KinematicTwin(  # noqa: E731
+            truth, HardwareOptions(), rng=0, imperfections=imperfections
+        )
+        errors[name] = volume_check(truth, plan, fit, 0.0, twin).errors
+    clean, shifted = fits["clean"], fits["lead"]
+    assert shifted.bias is not None and shifted.bias.lead.shape == (len(shifted.parameters), 6)
+    # the fit's shift: θ̂(lead) − θ̂(clean) = ∂θ̂/∂s · s (first order)
+    moved = shifted.values - clean.values
+    expected = shifted.bias.lead @ scales
+    assert np.linalg.norm(moved - expected) < 0.4 * np.linalg.norm(expected)  # the other sign: 2×, none: 1×
+    # at use: the tool-point errors move by the statement's lead map (its sign and size), shift and use together
+    poses = shifted.workspace.poses(shifted.geometry)
+    lead_tool, _ = lead_sensitivities(shifted.geometry, poses, shifted.parameters, shifted.bias)
+    change = errors["lead"] - errors["clean"]
+    predicted = -np.einsum("nai,i->na", lead_tool, scales)  # the statement's model − truth; the twin's the other
+    reached = np.all(np.isfinite(change), axis=1)
+    assert np.linalg.norm(change[reached] - predicted[reached]) < 0.4 * np.linalg.norm(predicted[reached])
+    at_use_only, _ = lead_sensitivities(shifted.geometry, poses, shifted.parameters)
+    assert not np.allclose(at_use_only, lead_tool, atol=0.1 * np.abs(lead_tool).max())  # the shift matters
 
 
 def test_legs_that_drift_during_the_run_are_refused_unless_the_drift_is_declared(design, tmp_path):

@@ -146,17 +146,17 @@ def test_ranks_and_null_spaces_agree_with_an_independent_svd(machine, plate_rows
 
 
 def test_a_square_sharpens_the_in_plane_statement(machine, plate_rows):
-    plate = assess_setup(machine, SETUPS["plate"], plate_rows).accuracy
-    square = assess_setup(machine, SETUPS["plate+square"], _square_rows(machine, plate_rows, 60)).accuracy
-    assert square.x_um < 0.8 * plate.x_um and square.y_um < 0.8 * plate.y_um
-    assert square.max_um < plate.max_um
-    # exact screws: the references, not the lead at use, set the floor
+    square_rows = _square_rows(machine, plate_rows, 60)
+    # exact screws: the references, not the lead, set the floor, and the faces see X and Y
     exact = ErrorBudget(lost_motion=0.0, lead_ppm=0.0, lead_periodic=0.0)
-    assert (
-        assess_setup(
-            machine, SETUPS["plate+square"], _square_rows(machine, plate_rows, 60), budget=exact
-        ).accuracy.max_um
-        < 0.6 * assess_setup(machine, SETUPS["plate"], plate_rows, budget=exact).accuracy.max_um
+    plate = assess_setup(machine, SETUPS["plate"], plate_rows, budget=exact).accuracy
+    square = assess_setup(machine, SETUPS["plate+square"], square_rows, budget=exact).accuracy
+    assert square.x_um < 0.8 * plate.x_um and square.y_um < 0.8 * plate.y_um
+    assert square.max_um < 0.6 * plate.max_um
+    # declared P3 screws: their lead, at use and as it shifts the fit, is most of what is left, the square
+    # still better
+    assert assess_setup(machine, SETUPS["plate+square"], square_rows).accuracy.max_um < (
+        assess_setup(machine, SETUPS["plate"], plate_rows).accuracy.max_um
     )
 
 

@@ -10,13 +10,20 @@ from pathlib import Path
 import numpy as np
 
 from .. import defaults
-from ..accuracy import PredictedAccuracy, predict_accuracy, probe_height_standard_errors
+from ..accuracy import (
+    MeasurementBias,
+    PredictedAccuracy,
+    fitted_shift,
+    predict_accuracy,
+    probe_height_standard_errors,
+)
+from ..adequacy import error_columns
 from ..budget import ErrorBudget
 from ..constraints import C1, ConstraintOperator
 from ..equations import observable_jacobian
 from ..errors import HexcalError
 from ..geometry import Geometry
-from ..kinematics import point_positions
+from ..kinematics import inverse_kinematics, point_positions
 from ..observability import (
     IdentifiabilityReport,
     ObservabilityIndices,
@@ -155,12 +162,14 @@ class Design:
             )
         predicted = None
         try:
-            covariance = self.gls_covariance(budget)
+            covariance, bias = self._generalised_least_squares(budget)
         except RankDeficientError:
             problems.append("the design does not determine every parameter outside the gauge")
         else:
             poses = workspace.poses(self.machine)
-            predicted = predict_accuracy(self.machine, covariance, names, poses, lead_sigma=budget.lead_sigma)
+            predicted = predict_accuracy(
+                self.machine, covariance, names, poses, lead_sigma=budget.lead_sigma, bias=bias
+            )
             if predicted.max_um > tolerance * 1e3:
                 problems.append(
                     f"predicted accuracy over the working volume {predicted.max_um:.3g} µm exceeds the tolerance "
@@ -170,13 +179,18 @@ class Design:
 
     def gls_covariance(self, budget: ErrorBudget) -> np.ndarray:
         """Predicted covariance (m, m), mm², of the estimated parameters under the full error model."""
+        return self._generalised_least_squares(budget)[0]
+
+    def _generalised_least_squares(self, budget: ErrorBudget) -> tuple[np.ndarray, MeasurementBias]:
+        """The covariance of :meth:`gls_covariance`, and how the legs' lead during the measurement would
+        shift the estimates (:class:`calib.accuracy.MeasurementBias`)."""
         names = tuple(self.report.estimated)
         k = self.operator.n_equations
         all_names = self.operator.parameter_names
         jacobian = observable_jacobian(self.machine, self.operator, self.poses, all_names)  # (n, k, p)
-        legs = -jacobian[:, :, [all_names.index(f"q_off{i}") for i in range(1, 7)]]
+        offsets = jacobian[:, :, [all_names.index(f"q_off{i}") for i in range(1, 7)]]
         contacts = point_positions(self.poses, self.operator.sensing_points(self.machine))[..., :2]
-        covariance = budget.covariance(legs, contacts)
+        covariance = budget.covariance(-offsets, contacts)
         whitener = np.linalg.cholesky(covariance)
         plane_index = np.unique(self.plane_of, return_inverse=True)[1]
         held = np.zeros((len(self.poses), k, plane_index.max() + 1, k))
@@ -186,7 +200,9 @@ class Design:
             [jacobian[:, :, [all_names.index(name) for name in names]], held.reshape(len(self.poses), k, -1)], axis=2
         ).reshape(len(self.poses) * k, -1)
         whitened = np.linalg.solve(whitener, rows)
-        return parameter_covariance(whitened)[: len(names), : len(names)]
+        lead = error_columns(offsets.reshape(-1, 6), inverse_kinematics(self.machine, self.poses), None, k)["lead"]
+        shift = fitted_shift(whitened, np.linalg.solve(whitener, lead))[: len(names)]
+        return parameter_covariance(whitened)[: len(names), : len(names)], MeasurementBias(shift)
 
     def accuracy_poses(self) -> np.ndarray:
         """Level poses putting the probe ball on a grid over the table at each plane's height.
