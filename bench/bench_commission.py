@@ -3,10 +3,13 @@
 Targets: the whole run ≤ 60 s on this 2-core machine (the design computed, not
 cached); identification ≤ 2 s, printed beside ``least_squares`` with a
 finite-difference Jacobian on the same data; peak memory of the run ≤ 1.5 GB.
+Then ``hexcal commission --setup plate+square`` on the physics end to end (its
+mixed design computed): ≤ 90 s, beside the default run's time as its baseline.
 """
 
 from __future__ import annotations
 
+import json
 import os
 import resource
 import subprocess
@@ -25,17 +28,10 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as scratch:
         run = Path(scratch) / "run"
         environment = {**os.environ, "HEXCAL_CACHE": str(Path(scratch) / "cache")}
-        hexcal = Path(sys.executable).with_name("hexcal")
-        started = time.perf_counter()
-        subprocess.run(
-            [str(hexcal), "commission", "--out", str(run)],
-            env=environment,
-            check=True,
-            stdout=subprocess.DEVNULL,
-            stderr=subprocess.DEVNULL,
-        )
-        wall = time.perf_counter() - started
+        wall = _timed(["commission", "--out", str(run)], environment)
         peak = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024
+        setup_wall = _timed(["commission", "--setup", "plate+square", "--out", str(run) + "-setup"], environment)
+        setup_summary = json.loads((Path(str(run) + "-setup") / "summary.json").read_text())
         record = RunRecord.load(run)
         model = Geometry.load(run / "design" / "machine.toml")
         data = read_measurements(run / "measurements.csv")
@@ -56,11 +52,28 @@ def main() -> None:
         f"{numeric.nfev} evaluations, {numeric.status} → {numeric.wall / exact.wall:.0f}× slower"
     )
     print(f"  peak memory of the run: {peak:.0f} MB (target ≤ 1500 MB)")
+    accuracy = setup_summary["accuracy"]
+    print(
+        f"hexcal commission --setup plate+square (physics): {setup_wall:.1f} s wall including start-up "
+        f"(target ≤ 90 s; the default run above: {wall:.1f} s); {setup_summary['status']}, "
+        f"{setup_summary['configurations_measured']} of {setup_summary['configurations_planned']} configurations, "
+        f"predicted {accuracy['predicted']['max_um']:.1f} µm, true {accuracy['true']['max_um']:.1f} µm"
+    )
     print(
         f"  result: validation P-V design {record.validation.design_pv_um:.0f} µm → calibrated "
         f"{record.validation.calibrated_pv_um:.1f} µm; displacement errors "
         f"{moved['design']:.0f} → {moved['calibrated']:.1f} µm"
     )
+
+
+def _timed(arguments: list[str], environment: dict[str, str]) -> float:
+    """Wall time, s, of one hexcal command (start-up included)."""
+    hexcal = Path(sys.executable).with_name("hexcal")
+    started = time.perf_counter()
+    subprocess.run(
+        [str(hexcal), *arguments], env=environment, check=False, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
+    )
+    return time.perf_counter() - started
 
 
 if __name__ == "__main__":

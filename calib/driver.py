@@ -28,7 +28,15 @@ from typing import IO, Any
 
 import numpy as np
 
-from .hardware import DEFAULT_FEED_RATE, HardwareError, IndicatorReadings, Machine, MoveRefused, MoveResult
+from .hardware import (
+    DEFAULT_FEED_RATE,
+    HardwareError,
+    IndicatorReadings,
+    Machine,
+    MoveRefused,
+    MoveResult,
+    SetupMachine,
+)
 from .hardware import ConnectionLost as _Lost
 
 logger = logging.getLogger(__name__)
@@ -43,6 +51,7 @@ OPERATIONS = (
     "hello",
     "set_table",
     "mount_indicators",
+    "place_reference",
     "move_legs",
     "read_encoders",
     "read_indicators",
@@ -201,6 +210,9 @@ class JsonMachine:
     def mount_indicators(self, mount: str) -> None:
         self._call("mount_indicators", mount=mount)
 
+    def place_reference(self, name: str, level: float = 0.0) -> None:
+        self._call("place_reference", name=str(name), level=float(level))
+
     def move_legs(self, path: np.ndarray, feed_rate: float = DEFAULT_FEED_RATE) -> MoveResult:
         path = np.atleast_2d(np.asarray(path, dtype=float))
         result = self._call("move_legs", path=path.tolist(), feed_rate=float(feed_rate))
@@ -260,6 +272,12 @@ def handle(machine: Machine, line: str, name: str = "virtual PMC") -> tuple[dict
             result = {}
         elif op == "mount_indicators":
             machine.mount_indicators(request["mount"])
+            result = {}
+        elif op == "place_reference":
+            if not isinstance(machine, SetupMachine):
+                message = f"{name} has no set-up references (only the plate's set_table)"
+                return _error(request_id, "NotSupported", message), False
+            machine.place_reference(str(request["name"]), float(request.get("level", 0.0)))
             result = {}
         elif op == "move_legs":
             path = np.asarray(request["path"], dtype=float)

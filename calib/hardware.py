@@ -114,3 +114,17 @@ class Machine(Protocol):
 
     def log_event(self, text: str, level: str = "INFO") -> None:
         """Record what the procedure is doing (a data logger's comment line)."""
+
+
+@runtime_checkable
+class SetupMachine(Machine, Protocol):
+    """A machine a set-up of references can be used on (conventions §19): besides the plate's steps, the
+    operator puts each of the set-up's references in place and mounts each of its indicators by name.
+
+    :meth:`Machine.mount_indicators` then also takes a set-up's mounting (``"stylus-x"``), and
+    :meth:`Machine.read_indicators` gives that one indicator's reading on the reference in place.
+    """
+
+    def place_reference(self, name: str, level: float = 0.0) -> None:
+        """Operator step: put the set-up's reference ``name`` in place, ``level`` mm along its normal from
+        where the set-up puts it (a plate: its height, on its gauge blocks; a face of a square: 0)."""

@@ -97,9 +97,14 @@ class ManualMachine:
         self._say(f"OPERATOR put the table top at {height:g} mm in the table frame{where}")
         self._ask("press Enter when the table is in place: ")
 
+    def place_reference(self, name: str, level: float = 0.0) -> None:
+        self._say(f"OPERATOR put the set-up's reference {name} in place, at {level:g} mm along its normal")
+        self._ask("press Enter when it is in place: ")
+
     def mount_indicators(self, mount: str) -> None:
         self.mount = mount
-        what = "the single indicator (probe)" if mount == "probe" else "the three-indicator fixture"
+        names = {"probe": "the single indicator (probe)", "fixture": "the three-indicator fixture"}
+        what = names.get(mount, f"the {mount} indicator")
         self._say(f"OPERATOR mount {what}")
         self._ask("press Enter when mounted: ")
 
@@ -144,7 +149,7 @@ class ManualMachine:
             return values
 
     def read_indicators(self) -> IndicatorReadings:
-        count = 1 if self.mount == "probe" else 3
+        count = 3 if self.mount == "fixture" else 1
         values, flags = np.empty(count), np.ones(count, dtype=bool)
         for k in range(count):
             while True:

@@ -31,6 +31,7 @@ import csv
 import dataclasses
 import io
 import logging
+import math
 import os
 import time
 from collections.abc import Callable, Collection
@@ -43,10 +44,11 @@ from . import defaults
 from .design import Design
 from .errors import HexcalError
 from .geometry import Geometry
-from .hardware import DEFAULT_FEED_RATE, HardwareError, Machine
+from .hardware import DEFAULT_FEED_RATE, HardwareError, Machine, SetupMachine
 from .kinematics import forward_kinematics, inverse_kinematics, point_positions
 from .measurements import MeasurementError, MeasurementWriter, split_tail
 from .planes import frame_coordinates, poses_from_frame
+from .references import Mounting, Reference, ReferenceSetup, SetupData, SetupRows, setup_groups
 from .rotation import rotation_matrix
 
 logger = logging.getLogger(__name__)
@@ -463,3 +465,154 @@ def _visit(
         settings.max_rounds,
         f"not within ±{settings.acceptance * 1e3:g} µm after {settings.max_rounds} rounds",
     )
+
+
+# ---------------------------------------------------------------------- a set-up of references
+#: Constraint-motion rounds on a set-up's reference, and the band about mid-travel a reading is taken in, mm:
+#: a set-up's fit uses each reading's offset (conventions §19), so it need not sit at a set value.
+SETUP_ROUNDS, SETUP_BAND = 3, 1.0
+#: Steps of the touch-off onto a reference while a reading is out of travel (each 0.45 of the travel).
+SETUP_TOUCH_OFF_STEPS = 12
+
+
+def run_setup_procedure(
+    machine: SetupMachine,
+    model: Geometry,
+    setup: ReferenceSetup,
+    rows: SetupRows,
+    writer: MeasurementWriter | None = None,
+    travel: float | None = None,
+    feed_rate: float = DEFAULT_FEED_RATE,
+    progress: Callable[[str], None] | None = None,
+) -> SetupData:
+    """Measure ``setup`` along ``rows`` on ``machine``: the operator steps, then each configuration.
+
+    Each (touch, level) group starts with what the operator does — put its reference in
+    place at its level (the plate on its blocks at a height, the square on the plate),
+    mount its indicator (the probe, a side stylus) — and each configuration is reached by
+    the constraint motion: commanded with ``model``, the platform moves along the
+    reference's normal by what the reading says until it is within ±:data:`SETUP_BAND` of
+    mid-travel (at most :data:`SETUP_ROUNDS` corrections), after a touch-off while the reading
+    is out of travel. Configurations beyond the stroke, or that no touch-off brings into
+    travel, are skipped (the machine's log says why).
+
+    Parameters
+    ----------
+    machine : SetupMachine
+        Real or virtual, driven only through the hardware protocol.
+    model : Geometry
+        The controller's model of the machine.
+    setup : ReferenceSetup
+        As the controller knows it (nominal normals and balls).
+    rows : SetupRows
+        The configurations (:func:`calib.references.design_rows`), in the order measured.
+    writer : MeasurementWriter, optional
+        Opened with ``setup=True``, one reading and the time column: each configuration is
+        appended as it is measured (``plane`` is its group, :func:`calib.references.setup_groups`).
+    travel : float, mm
+        The indicators' travel (default the default sensing's).
+
+    Returns
+    -------
+    SetupData
+        The measured rows (offsets from mid-travel).
+    """
+    if not isinstance(machine, SetupMachine):
+        raise HexcalError(
+            f"{type(machine).__name__}: this machine cannot be given a set-up's references (no place_reference "
+            "operator step); measure the plate with the plate's procedure"
+        )
+    travel = defaults.SENSING.indicator_travel if travel is None else float(travel)
+    clock = machine_clock(machine)
+    groups = setup_groups(setup)
+    placed: tuple[str, float] | None = None
+    mounted: str | None = None
+    counters: dict[int, int] = {}
+    touch_rows, level_rows, readings, offsets = [], [], [], []
+    for k, commanded in enumerate(np.asarray(rows.poses, dtype=float)):
+        t, lv = int(rows.touch[k]), int(rows.level[k])
+        touch = setup.touches[t]
+        reference, mounting = setup.reference(touch.reference), setup.mounting(touch.mounting)
+        if placed != (touch.reference, touch.levels[lv]):
+            placed = (touch.reference, touch.levels[lv])
+            machine.place_reference(*placed)
+        if mounted != touch.mounting:
+            mounted = touch.mounting
+            machine.mount_indicators(mounted)
+        reading = _touch_reference(machine, model, reference, mounting, commanded, travel, feed_rate)
+        if reading is None:
+            continue
+        group = groups.index((t, lv))
+        config = counters.get(group, 0)
+        counters[group] = config + 1
+        dq = machine.read_encoders()
+        if writer is not None:
+            writer.append(group, config, dq, [reading], time=clock(), reference=touch.reference, mounting=mounted)
+        touch_rows.append(t)
+        level_rows.append(lv)
+        readings.append(dq)
+        offsets.append(reading - 0.5 * travel)
+        if progress is not None and (k + 1) % 20 == 0:
+            progress(f"set-up {setup.name}: {k + 1}/{len(rows.poses)} configurations, {len(offsets)} measured")
+    return SetupData(
+        np.array(touch_rows, dtype=int),
+        np.array(level_rows, dtype=int),
+        np.array(readings, dtype=float).reshape(-1, 6),
+        np.array(offsets, dtype=float),
+    )
+
+
+def _touch_reference(
+    machine: SetupMachine,
+    model: Geometry,
+    reference: Reference,
+    mounting: Mounting,
+    commanded: np.ndarray,
+    travel: float,
+    feed_rate: float,
+) -> float | None:
+    """The constraint motion onto one configuration: its reading within the band, or None (skipped).
+
+    A reading out of travel says only which way the surface is (free: beyond the plunger; bottomed
+    out: closer than its travel): the platform then steps that way along the normal by 0.45 of the
+    travel, so the plunger never passes its end, for at most :data:`SETUP_TOUCH_OFF_STEPS` steps.
+    """
+    target = np.array(commanded, dtype=float)
+    # the plunger's direction as the model has it: a reading's offset is a move of this much along it
+    along = float(reference.normal @ (rotation_matrix(target[:3]) @ np.asarray(mounting.axis, dtype=float)))
+    normal = np.asarray(reference.normal, dtype=float)
+    corrections, steps, offset = 0, 0, math.nan
+    while True:
+        try:
+            machine.move_legs(inverse_kinematics(model, target)[None], feed_rate)
+        except HardwareError as error:
+            if getattr(error, "fatal", False):
+                raise
+            machine.log_event(f"configuration skipped: {error}", "WARNING")
+            return None
+        measured = machine.read_indicators()
+        if not measured.ok:  # free (0) or bottomed out (travel): step toward the surface, or back
+            if steps == SETUP_TOUCH_OFF_STEPS:
+                machine.log_event(
+                    f"configuration skipped: the {mounting.name} reading stayed out of travel over "
+                    f"{steps} steps of {0.45 * travel:g} mm",
+                    "WARNING",
+                )
+                return None
+            steps += 1
+            direction = -1.0 if measured.values[0] <= 0.5 * travel else 1.0
+            target[3:] += direction * 0.45 * travel * along * normal
+            continue
+        offset = float(measured.values[0]) - 0.5 * travel
+        if abs(offset) <= SETUP_BAND:
+            return float(measured.values[0])
+        if corrections == SETUP_ROUNDS:
+            break
+        corrections += 1
+        target[3:] += offset * along * normal
+    machine.log_event(
+        f"configuration skipped: the {mounting.name} reading is {offset:+.3f} mm from mid-travel after "
+        f"{SETUP_ROUNDS} corrections",
+        "WARNING",
+    )
+    return None

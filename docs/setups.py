@@ -2,7 +2,7 @@
 
 Run from the repository root with the project installed::
 
-    .venv/bin/python docs/setups.py            # a few seconds
+    .venv/bin/python docs/setups.py            # about 20 minutes on 2 cores; finished cases are read back
 
 For each set-up (:data:`calib.references.SETUPS`, and variants with 1 µm references and with exact
 screws), the configurations of ``calib.references.design_rows`` (one design over all the set-up's
@@ -10,7 +10,8 @@ references, greedy QR then condition-number augmentation, candidates drawn with 
 plate's C1 design) and the error model of conventions §17 give the predicted
 accuracy statement over the working volume (±150 × ±150 × ±100 mm, level and tilted ±0.1 rad),
 per axis. Then a Monte Carlo (``MC_SEEDS`` true machines, the kinematic twin with the ``ideal`` profile
-and the paper's sensing, the screws declared exact): each set-up measured on the virtual lab's true
+and the paper's sensing, the screws declared exact): each set-up measured by its procedure
+(``calib.procedure.run_setup_procedure``, through the hardware protocol) on the virtual lab's true
 references (``testbed/lab/references.py``: maps, a square placed by hand, mountings off their drawings,
 gauge blocks), identified by ``calib.references.identify_setup``, and the calibrated model commanded on
 the twin over the working volume — the true ``max_um`` against the predicted, run by run.
@@ -18,6 +19,7 @@ the twin over the working volume — the true ``max_um`` against the predicted, 
 
 from __future__ import annotations
 
+import concurrent.futures
 import dataclasses
 import json
 import sys
@@ -38,6 +40,8 @@ DOCS = Path(__file__).resolve().parent
 RUNS = Path("runs") / "setups"
 SEEDS = range(5)
 MC_SEEDS = 50
+#: Changes whenever a Monte Carlo run would come out differently (v2: measured by the set-up's procedure).
+MC_VERSION = "v2"
 #: The Monte Carlo's per-leg lead errors on the gauge-block set-up: uniform within ± this, ppm.
 LEAD_PPM = 50.0
 #: Each certificate's survey uncertainty (1σ, mm) and grid spacing (mm).
@@ -124,11 +128,13 @@ def monte_carlo(machine: Geometry) -> tuple[list[str], dict[str, list[dict[str, 
     RUNS.mkdir(parents=True, exist_ok=True)
     for case in MC_CASES:
         print(f"Monte Carlo: {case}, {MC_SEEDS} seeds", file=sys.stderr)
-        done = RUNS / f"{case.replace(' ', '').replace(',', '-')}.json"  # rerunning reads finished cases back
+        # rerunning reads finished cases back; the version keeps a changed measurement from reading old ones
+        done = RUNS / f"{case.replace(' ', '').replace(',', '-')}-{MC_VERSION}.json"
         if done.exists() and len(json.loads(done.read_text())) == MC_SEEDS:
             results[case] = json.loads(done.read_text())
             continue
-        results[case] = [monte_carlo_run(machine, case, seed) for seed in range(MC_SEEDS)]
+        with concurrent.futures.ProcessPoolExecutor() as pool:  # one true machine per task, all cores
+            results[case] = list(pool.map(monte_carlo_run, [machine] * MC_SEEDS, [case] * MC_SEEDS, range(MC_SEEDS)))
         done.write_text(json.dumps(results[case]))
     lines = []
     for case, rows in results.items():
@@ -225,7 +231,8 @@ def main() -> None:
         "",
         f"{MC_SEEDS} true machines each (seeds 0–{MC_SEEDS - 1}), the twin with the `ideal` profile (no lead, heat, "
         "joint or backlash errors unless said) and the paper's sensing; each set-up measured on its true "
-        "references and identified with the screws declared exact; the calibrated model (with its lead "
+        "references by the set-up's procedure through the hardware protocol (`calib.procedure.run_setup_procedure`: "
+        "the operator's steps, a touch-off, the constraint motion along each reference's normal) and identified with the screws declared exact; the calibrated model (with its lead "
         "compensation where the lead model ran) commanded on the twin over the working volume. "
         f"`plate+gauge-blocks`: true per-leg lead errors uniform within ±{LEAD_PPM:g} ppm; certificates: "
         f"each reference's map surveyed every {CERTIFICATE_SPACING:g} mm to {CERTIFICATE_UNCERTAINTY * 1e3:g} µm (1σ).",

@@ -139,6 +139,33 @@ def test_an_out_of_travel_reading_is_a_flag_not_an_error(design):
     assert reply["ok"] and reply["result"]["in_travel"] == [False]
 
 
+def test_a_set_up_s_operator_steps_travel_the_protocol_and_a_plate_machine_says_it_has_none(design):
+    from calib.references import SETUPS
+    from testbed.lab.references import SetupBench, draw_true_references
+
+    setup = SETUPS["plate+square"]
+    truth = draw_true_machine(design, 5)
+    bench = SetupBench(_twin(design), draw_true_references(setup, design, truth, 5), 0.0, 1e-3, 25.0)
+    for k, request in enumerate(
+        (
+            {"op": "place_reference", "name": "square-x", "level": 0.0},
+            {"op": "mount_indicators", "mount": "stylus-x"},
+            {"op": "read_indicators"},
+        )
+    ):
+        reply, _ = handle(bench, json.dumps({"id": k, **request}))
+        assert reply["ok"], reply
+    assert len(reply["result"]["values"]) == 1
+    reply, _ = handle(bench, json.dumps({"id": 9, "op": "place_reference", "name": "overhead"}))
+    assert not reply["ok"] and "no reference 'overhead'" in reply["error"]["message"]
+    reply, _ = handle(_twin(design), json.dumps({"id": 10, "op": "place_reference", "name": "square-x"}))
+    assert not reply["ok"] and reply["error"]["name"] == "NotSupported"
+    # the client side is a set-up machine: the procedure can drive a driver
+    from calib.hardware import SetupMachine
+
+    assert issubclass(JsonMachine, SetupMachine)
+
+
 def test_a_dropped_connection_is_reported_and_keeps_the_rows(design, small_design, tmp_path):
     class Dropping(KinematicTwin):
         moves = 0

@@ -15,6 +15,9 @@ from calib.cli import EXIT_OK, EXIT_USER_ERROR, main
 from calib.design import cached_design
 from calib.errors import HexcalError
 from calib.geometry import PARAMETER_NAMES
+from calib.hardware import SetupMachine
+from calib.measurements import MeasurementWriter, read_measurements
+from calib.procedure import SETUP_BAND, run_setup_procedure
 from calib.references import (
     LEAD_SCALES,
     SETUPS,
@@ -27,8 +30,10 @@ from calib.references import (
     assess_setup,
     design_rows,
     identify_setup,
+    read_setup_measurements,
     reference_jacobian,
     reference_values,
+    setup_groups,
     setup_rows,
     touching_poses,
 )
@@ -36,7 +41,14 @@ from calib.workspace import Workspace
 from testbed import HardwareOptions, KinematicTwin, draw_true_machine
 from testbed.imperfections import Imperfections, LeadError
 from testbed.lab.evaluation import express_in_gauge, tool_point_errors
-from testbed.lab.references import LeadCompensated, certify, draw_true_references, measure_on_twin, with_certificates
+from testbed.lab.references import (
+    LeadCompensated,
+    SetupBench,
+    certify,
+    draw_true_references,
+    measure_on_twin,
+    with_certificates,
+)
 
 
 @pytest.fixture(scope="module")
@@ -399,3 +411,71 @@ def test_a_set_up_measurement_file_round_trips_and_identify_takes_it(machine, tm
     wrong.write_text("\n".join([lines[0], lines[1].replace(",plate,probe", ",square-x,probe"), *lines[2:]]) + "\n")
     assert main([*argv[:6], str(wrong), "--out", str(tmp_path / "y.toml")]) == EXIT_USER_ERROR
     assert "row 1: plane 0 of set-up 'plate+square' is probe on plate" in capsys.readouterr().err
+
+
+def test_the_set_up_procedure_drives_the_protocol_and_writes_what_it_measured(machine, tmp_path):
+    # operator steps once per (touch, level), a touch-off from commanded poses far off the true faces, every
+    # row in a measurement file that reads back as the data; a machine without references is refused
+    setup = SETUPS["plate+square"]
+    truth = draw_true_machine(machine, 4)
+    references = draw_true_references(setup, machine, truth, 4)
+    rows = design_rows(machine, setup, 4)
+    keep = np.concatenate([np.flatnonzero((rows.touch == t) & (rows.level == lv))[:5] for t, lv in setup_groups(setup)])
+    poses = rows.poses[keep].copy()
+    for k, t in enumerate(rows.touch[keep]):  # commanded 20 mm off the faces, alternately either side
+        if t > 0:
+            poses[k, 3:] += (20.0 if k % 2 else -20.0) * np.asarray(setup.reference(setup.touches[t].reference).normal)
+    rows = SetupRows(rows.touch[keep], rows.level[keep], poses)
+    events = []
+    path = tmp_path / "setup.csv"
+    with KinematicTwin(truth, HardwareOptions(), rng=4) as twin:
+        twin.log_event = lambda text, level="INFO": events.append(text)
+        bench = SetupBench(twin, references, 0.3e-3, 1e-3, 25.0, rng=4)
+        assert isinstance(bench, SetupMachine) and not isinstance(twin, SetupMachine)
+        read, saturated = bench.read_indicators, []
+        bench.read_indicators = lambda: saturated.append(not (r := read()).ok) or r
+        with MeasurementWriter(path, 1, directions=False, time=True, setup=True) as writer:
+            data = run_setup_procedure(bench, machine, setup, rows, writer, travel=25.0)
+        with pytest.raises(HexcalError, match="cannot be given a set-up's references"):
+            run_setup_procedure(twin, machine, setup, rows)
+    steps = [e for e in events if e.startswith("operator:")]
+    assert len([e for e in steps if "placed" in e]) == len(setup_groups(setup))
+    assert [e for e in steps if "mounted" in e] == [f"operator: mounted the {m.name}" for m in setup.mountings]
+    assert len(data.dq) >= len(rows.poses) - 2 and np.abs(data.offsets).max() <= SETUP_BAND
+    # the faces' rows started 20 mm off, the plunger free or bottomed out: the touch-off found them
+    assert np.count_nonzero(data.touch > 0) >= 8
+    assert sum(saturated) >= 5  # readings out of travel on the way
+    back = read_setup_measurements(path, setup, 25.0)
+    assert np.array_equal(back.touch, data.touch) and np.array_equal(back.level, data.level)
+    assert np.allclose(back.dq, data.dq, atol=1e-9) and np.allclose(back.offsets, data.offsets, atol=1e-9)
+    assert read_measurements(path).time is not None
+
+
+def test_commission_over_a_set_up_on_the_twin_states_its_accuracy_beside_the_truth(tmp_path, capsys):
+    run = tmp_path / "run"
+    argv = ["commission", "--setup", "plate+square", "--twin", "--seed", "2", "--out", str(run)]
+    code = main([*argv, "--json"])
+    summary = json.loads(capsys.readouterr().out)
+    assert summary == json.loads((run / "summary.json").read_text())
+    assert summary["kind"] == "setup-commission" and summary["setup"] == "plate+square" and summary["converged"]
+    assert (code == EXIT_OK) == (summary["status"] == "ok") and (run / "calibrated.toml").exists() == summary[
+        "accepted"
+    ]
+    assert summary["configurations_measured"] >= 0.9 * summary["configurations_planned"]
+    predicted, true = summary["accuracy"]["predicted"], summary["accuracy"]["true"]
+    assert predicted["max_um"] > 0.0 and 0.0 < true["max_um"] < 1.5 * predicted["max_um"]
+    for name in ("settings.json", "truth.toml", "measurements.csv", "design/design.toml"):
+        assert (run / name).is_file(), name
+    # the run's measurements are a set-up's file: identify --setup gives the run's statement from it
+    again = tmp_path / "again.toml"
+    data = str(run / "measurements.csv")
+    identify = ["identify", "--setup", "plate+square", "--machine", "pmc-design", "--data", data, "--json"]
+    assert main([*identify, "--out", str(again)]) in (EXIT_OK, EXIT_USER_ERROR)  # the defaults are the run's
+    report = json.loads(capsys.readouterr().out)
+    assert report["accuracy"]["predicted"]["max_um"] == pytest.approx(predicted["max_um"], rel=1e-6)
+    # a set-up names its own references and design, and is virtual only for now
+    assert main([*argv[:3], "--constraint", "C3", "--out", str(tmp_path / "x")]) == EXIT_USER_ERROR
+    assert "--setup plate+square with --constraint" in capsys.readouterr().err
+    assert main([*argv[:3], "--driver", "manual", "--out", str(tmp_path / "y")]) == EXIT_USER_ERROR
+    assert "not built yet" in capsys.readouterr().err
+    assert not (tmp_path / "x").exists() and not (tmp_path / "y").exists()

@@ -53,7 +53,10 @@ VIRTUAL_OPTIONS = {
     "drift_um_per_hour": ("thermal_drift", lambda um: um * 1e-3),
     "workspace": ("workspace", tuple),
     "accept": ("accept", bool),
+    "setup": ("setup", str),
 }
+#: With --setup (a set-up names its own references and design), these options do not apply.
+NOT_WITH_SETUP = ("constraint", "planes", "per_plane", "design", "resume", "retry_skipped", "driver", "no_validation")
 #: Settings a resumed run may change: they do not change what is measured.
 RESUMABLE = {"recording", "tolerance", "lead_ppm", "lead_periodic", "thermal_drift", "workspace", "accept"}
 DESIGN_FIXES = ("constraint", "planes", "per_plane")
@@ -240,6 +243,15 @@ def run_driver(args: argparse.Namespace) -> int:
 
 
 def run_commission(args: argparse.Namespace) -> int:
+    if args.setup:
+        clashing = [f"--{name.replace('_', '-')}" for name in NOT_WITH_SETUP if getattr(args, name, None)]
+        if clashing:
+            raise HexcalError(
+                f"--setup {args.setup} with {', '.join(clashing)}: a set-up names its references, indicators and "
+                "design itself (the plate with one indicator is --setup plate), and is commissioned on the "
+                "virtual machine only: a set-up through --driver is not built yet (identify --setup reads a "
+                "set-up's measurement file however it was measured)"
+            )
     if args.driver:
         return run_driver(args)
     from .virtual import run_virtual_commission
@@ -256,6 +268,13 @@ def add_parsers(commands) -> None:
     )
     commission.add_argument("--machine", help="design machine: embedded name or file (default pmc-design)")
     commission.add_argument("--constraint", choices=["C1", "C3", "c1", "c3"], help="sensing set-up (default C1)")
+    commission.add_argument(
+        "--setup",
+        metavar="NAME|FILE",
+        help="a set-up of references (hexcal setup; e.g. plate+square), measured by its procedure on the virtual "
+        "machine: one design over all its references, identified over every unknown (default: none: the plate "
+        "of --constraint)",
+    )
     commission.add_argument("--planes", type=int, help="constraint planes (default 3)")
     commission.add_argument("--per-plane", type=int, help="configurations per plane (default C1 60, C3 20)")
     commission.add_argument("--seed", type=int, help="seeds the true machine and every noise (default 0)")

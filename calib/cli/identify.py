@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import csv
-import dataclasses
 import sys
 from pathlib import Path
 
@@ -89,8 +88,8 @@ def run_identify(args: argparse.Namespace) -> int:
         **({"lead_periodic": args.lead_periodic_um * 1e-3} if args.lead_periodic_um is not None else {}),
         **({"thermal_drift": args.drift_um_per_hour * 1e-3} if args.drift_um_per_hour is not None else {}),
     )
-    if args.setup:  # its references carry their own flatness; its rows no directions, so no lost motion
-        return run_identify_setup(args, out, dataclasses.replace(budget, lost_motion=0.0))
+    if args.setup:  # its references carry their own flatness; the play its approach leaves stays in the budget
+        return run_identify_setup(args, out, budget)
     model = Geometry.load(args.machine)
     data = read_measurements(args.data)
     from ..files import write_text_atomic
@@ -273,7 +272,7 @@ def add_parsers(commands) -> None:
         "--lost-motion",
         type=float,
         default=sensing_um("lost_motion"),
-        help="backlash left in the data by the approach, µm (0 if unidirectional)",
+        help="backlash left in the data by the approach, µm (0 if unidirectional; a set-up's procedure leaves it)",
     )
     add_accuracy_options(identify)
     identify.set_defaults(handler=run_identify)

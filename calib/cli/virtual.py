@@ -57,6 +57,8 @@ def run_virtual_commission(args: argparse.Namespace) -> int:
             count += 1
             out = base.with_name(f"{base.name}-{count}")
     run = RunFolder(out, force=args.force, resume=args.resume)
+    if settings.setup:
+        return _run_setup(settings, run, out, args.json)
     try:
         with run:
             result = run_commissioning(
@@ -305,3 +307,34 @@ def add_parsers(commands) -> None:
     replay = commands.add_parser("replay", help="open a run's recording in the rerun viewer", formatter_class=Formatter)
     replay.add_argument("run", metavar="RUN_DIR", help="a run folder (or a .rrd file)")
     replay.set_defaults(handler=run_replay)
+
+
+def _run_setup(settings, run, out: Path, json_output: bool) -> int:
+    """``commission --setup``: the set-up's virtual commissioning (:mod:`testbed.lab.setup_commission`)."""
+    from testbed.lab.setup_commission import run_setup_commissioning
+
+    try:
+        with run:
+            result = run_setup_commissioning(settings, out, progress=progress_printer(True), on_measuring=run.measuring)
+    except KeyboardInterrupt:
+        print("stopped", file=sys.stderr)
+        return 130
+    summary = result.summary
+    if json_output:
+        print_json_file(out / SUMMARY_FILE)
+    print(f"run written to {out}  ({summary['wall_s']:.1f} s)")
+    print(f"  {summary['status']}: {summary['message']}")
+    print(f"  configurations measured {summary['configurations_measured']} of {summary['configurations_planned']}")
+    accuracy = summary["accuracy"]
+    if accuracy["predicted"]:
+        true = accuracy["true"]
+        print(
+            f"  accuracy over the workspace: predicted {accuracy['predicted']['max_um']:.1f} µm (95 %; tolerance "
+            f"{accuracy['tolerance_um']:g} µm)" + (f", true {true['max_um']:.1f} µm" if true else "")
+        )
+        print(f"  the predicted accuracy is {summary['caveat']}")
+    if summary["status"] != "ok":
+        note = "calibrated.toml written (--accept)" if summary["accepted"] else "no calibrated.toml (refused)"
+        print(f"  {note}", file=sys.stderr)
+        return EXIT_USER_ERROR
+    return EXIT_OK

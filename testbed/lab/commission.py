@@ -102,6 +102,7 @@ class CommissionSettings:
     thermal_drift: float = defaults.default("thermal_drift")
     workspace: tuple[float, ...] | None = None
     accept: bool = False
+    setup: str | None = None
 
     def __post_init__(self) -> None:
         ConstraintOperator.from_name(self.constraint)
@@ -167,6 +168,8 @@ class CommissionSettings:
         """A one-line name of the run: seed, testbed, set-up and design."""
         testbed = "physics" if self.physics else "twin"
         design = f"{self.constraint} {self.planes} × {self.configurations_per_plane}"
+        if self.setup:
+            design = f"set-up {self.setup}"
         return f"seed {self.seed} · {testbed} · {design} · {self.profile}"
 
 

@@ -15,8 +15,10 @@ import math
 
 import numpy as np
 
-from calib import Geometry, inverse_kinematics, rotation_matrix
-from calib.hardware import Machine, MoveRefused
+from calib import Geometry, rotation_matrix
+from calib.errors import HexcalError
+from calib.hardware import IndicatorReadings, Machine
+from calib.procedure import run_setup_procedure
 from calib.references import PROBE, Certificate, ReferenceSetup, SetupData, SetupRows, with_unknowns
 
 from ..emulation import TableSurface
@@ -25,8 +27,6 @@ from ..emulation import TableSurface
 SQUARE_TURN_SD, MOUNTING_SD = 5e-3, 0.2
 #: How far each reference level really is from where the design put it (1σ, mm).
 LEVEL_SD = 0.5
-#: Constraint-motion rounds that bring a reading back within ±BAND mm of mid-travel.
-CORRECTIONS, BAND = 3, 1.0
 
 
 @dataclasses.dataclass(frozen=True)
@@ -45,6 +45,8 @@ class TrueReferences:
         Where on each reference's plane its map is centred (under its first touch at home).
     probe_ball : (3,) ndarray, mm
         The true probe ball (the truth's).
+    nominal : ReferenceSetup
+        The set-up as the controller knows it (what it was drawn from).
     """
 
     setup: ReferenceSetup
@@ -52,6 +54,7 @@ class TrueReferences:
     maps: dict[str, TableSurface]
     centres: dict[str, np.ndarray]
     probe_ball: np.ndarray
+    nominal: ReferenceSetup
 
     def surface(self, reference: str, level: tuple[int, int], contact: np.ndarray) -> float:
         """Where the true surface is along its normal under ``contact`` (3,) mm in {W}."""
@@ -95,12 +98,90 @@ def draw_true_references(
                 levels[lower] = levels[upper] - separation
             placed |= {lower, upper}
     maps = {r.name: TableSurface((r.side, r.side), r.flatness, rng) for r in setup.references}
-    return TrueReferences(true_setup, levels, maps, centres, np.array(truth.probe_ball))
+    return TrueReferences(true_setup, levels, maps, centres, np.array(truth.probe_ball), setup)
+
+
+class SetupBench:
+    """A virtual machine on the virtual lab's true references: a :class:`calib.hardware.SetupMachine`.
+
+    The operator's steps place the true references and mount the true indicators; a
+    reading is the plunger's travel from mid-travel to where its tip meets the true
+    surface (map included) along the true mounting's axis, with the indicator's noise
+    and resolution, saturated at the travel's ends. Motion, encoders, time and the log
+    are the wrapped machine's (a virtual one: its ``pose()`` is the truth).
+    """
+
+    def __init__(
+        self,
+        machine: Machine,
+        references: TrueReferences,
+        noise: float,
+        resolution: float,
+        travel: float,
+        rng: np.random.Generator | int | None = None,
+    ) -> None:
+        self.machine = machine
+        self.references = references
+        self.noise, self.resolution, self.travel = float(noise), float(resolution), float(travel)
+        self.rng = np.random.default_rng(rng)
+        self._level: tuple[int, int] | None = None
+        self._mounting: str | None = None
+
+    def place_reference(self, name: str, level: float = 0.0) -> None:
+        setup = self.references.setup
+        found = [
+            (t, lv)
+            for t, touch in enumerate(setup.touches)
+            if touch.reference == name
+            for lv, value in enumerate(touch.levels)
+            if math.isclose(value, level, abs_tol=1e-9)
+        ]
+        if not found:
+            raise HexcalError(f"place_reference: set-up {setup.name!r} has no reference {name!r} at level {level:g} mm")
+        self._level = found[0]
+        self._idle("table_change_s")
+        self.machine.log_event(f"operator: placed {name} at level {level:g} mm")
+
+    def mount_indicators(self, mount: str) -> None:
+        names = [mounting.name for mounting in self.references.setup.mountings]
+        if mount not in names:
+            raise HexcalError(f"mount: set-up {self.references.setup.name!r} mounts {names}, not {mount!r}")
+        self._mounting = mount
+        self._idle("mount_s")
+        self.machine.log_event(f"operator: mounted the {mount}")
+
+    def read_indicators(self) -> IndicatorReadings:
+        if self._level is None or self._mounting is None:
+            raise HexcalError("read_indicators: place a reference and mount an indicator first")
+        self._idle("dwell_s")
+        real, (t, lv) = self.references.setup, self._level
+        reference, mounting = real.reference(real.touches[t].reference), real.mounting(self._mounting)
+        ball = self.references.probe_ball if mounting.name == PROBE else mounting.ball
+        pose = self.machine.pose()
+        R = rotation_matrix(pose[:3])
+        axis = R @ np.asarray(mounting.axis, dtype=float)
+        along = float(reference.normal @ axis)
+        offset = 0.0
+        for _ in range(3):  # the map moves the contact a little along the face
+            contact = pose[3:] + R @ ball + offset * axis
+            offset += (self.references.surface(reference.name, (t, lv), contact) - reference.normal @ contact) / along
+        value = 0.5 * self.travel + offset + (self.rng.normal(0.0, self.noise) if self.noise > 0.0 else 0.0)
+        if self.resolution > 0.0:
+            value = float(np.round(value / self.resolution) * self.resolution)
+        in_travel = 0.0 <= value <= self.travel
+        return IndicatorReadings(np.array([min(max(value, 0.0), self.travel)]), np.array([in_travel]))
+
+    def _idle(self, step: str) -> None:
+        idle, imperfections = getattr(self.machine, "idle", None), getattr(self.machine, "imperfections", None)
+        if callable(idle) and imperfections is not None:
+            idle(getattr(imperfections.timing, step))
+
+    def __getattr__(self, name: str):
+        return getattr(self.machine, name)
 
 
 def measure_setup(
     machine: Machine,
-    truth: Geometry,
     model: Geometry,
     true_references: TrueReferences,
     rows: SetupRows,
@@ -109,51 +190,10 @@ def measure_setup(
     travel: float,
     rng: np.random.Generator | int | None = None,
 ) -> SetupData:
-    """Visit ``rows``' poses commanded with ``model`` and read the mounted indicator on its true reference.
-
-    ``machine`` is a virtual one (its ``pose()`` is the truth). The reading is
-    the plunger's travel from mid-travel to where its tip meets the true surface
-    (map included), with the indicator's noise and resolution; rows whose
-    reading would leave the travel are dropped (as an operator would skip them).
-    """
-    rng = np.random.default_rng(rng)
-    real = true_references.setup
-    touch, level, dq, offsets = [], [], [], []
-    for k, commanded in enumerate(rows.poses):
-        t, lv = int(rows.touch[k]), int(rows.level[k])
-        block = real.touches[t]
-        reference, mounting = real.reference(block.reference), real.mounting(block.mounting)
-        ball = true_references.probe_ball if mounting.name == PROBE else mounting.ball
-        target = np.array(commanded, dtype=float)
-        offset = math.inf
-        for _ in range(CORRECTIONS + 1):  # the operator's constraint motion: move along the normal onto mid-travel
-            try:
-                machine.move_legs(inverse_kinematics(model, target)[None])
-            except MoveRefused:
-                offset = math.inf  # beyond the stroke: skipped, as the procedure skips it
-                break
-            pose = machine.pose()
-            R = rotation_matrix(pose[:3])
-            axis = R @ mounting.axis
-            along = reference.normal @ axis
-            offset = 0.0
-            for _ in range(3):  # the map moves the contact a little along the face
-                contact = pose[3:] + R @ ball + offset * axis
-                surface = true_references.surface(reference.name, (t, lv), contact)
-                offset += (surface - reference.normal @ contact) / along
-            if abs(offset) <= BAND:
-                break
-            target[3:] += offset * along * reference.normal
-        if abs(offset) > 0.5 * travel:
-            continue
-        reading = offset + rng.normal(0.0, noise)
-        if resolution > 0.0:
-            reading = np.round(reading / resolution) * resolution
-        touch.append(t)
-        level.append(lv)
-        dq.append(machine.read_encoders())
-        offsets.append(reading)
-    return SetupData(np.array(touch), np.array(level), np.array(dq), np.array(offsets))
+    """The set-up's procedure (:func:`calib.procedure.run_setup_procedure`) along ``rows``, commanded with
+    ``model``, on ``machine`` (a virtual one) placed on ``true_references`` (:class:`SetupBench`)."""
+    bench = SetupBench(machine, true_references, noise, resolution, travel, rng)
+    return run_setup_procedure(bench, model, true_references.nominal, rows, travel=travel)
 
 
 def certify(
@@ -221,7 +261,6 @@ def measure_on_twin(
     with KinematicTwin(truth, options, rng=seed, imperfections=imperfections) as twin:
         return measure_setup(
             twin,
-            truth,
             model,
             true_references,
             rows,

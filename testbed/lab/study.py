@@ -483,9 +483,7 @@ def run_study(
         done = already
         if tasks:
             rows = (
-                _run_dask(tasks, connection[0], scheduler, worker_timeout)
-                if connection
-                else _run_pool(tasks, workers)
+                _run_dask(tasks, connection[0], scheduler, worker_timeout) if connection else _run_pool(tasks, workers)
             )
             for row in rows:
                 if row.get("study") != study.digest:  # never file another study's result under this one
