@@ -89,6 +89,17 @@ def test_a_run_past_its_deadline_is_a_failed_row(tmp_path):
     assert table[0]["failure_rate"] == 1.0
 
 
+def test_a_set_up_is_a_study_factor_with_the_plate_s_columns(tmp_path):
+    study = Study({"setup": ["plate+square"], "testbed": ["twin"]}, runs=1, seed=2)
+    (row,) = run_study(study, tmp_path / "setups", workers=1)
+    assert row["setup"] == "plate+square" and row["converged"] and row["error"] == "", row.get("error")
+    assert row["predicted_max_um"] > 0.0 and row["true_max_um"] > 0.0 and row["configurations_accepted"] > 250
+    # its deadline holds between configurations too
+    late = Study({"setup": ["plate+square"], "testbed": ["twin"]}, runs=1, seed=2, timeout=0.0)
+    (row,) = run_study(late, tmp_path / "late", workers=1)
+    assert row["status"] == "timed out"
+
+
 def test_summary_and_cli(tmp_path, capsys):
     out = tmp_path / "cli"
     assert (

@@ -70,6 +70,7 @@ def factors() -> dict[str, tuple[type, object, str]]:
         "approach": (str, "paper", "paper or unidirectional"),
         "tolerance_um": (float, sensing.tolerance * 1e3, "µm: the accuracy a calibration must reach"),
         "lead_ppm": (float, sensing.lead_ppm, "ppm: the declared lead accuracy of the screws"),
+        "setup": (str, "", "a set-up (hexcal setup: name or file), measured by its procedure; empty: the plate"),
     }
 
 
@@ -240,7 +241,23 @@ def _settings(task: Task):
         flatness=float(f["flatness_um"]) * 1e-3,
         tolerance=float(f["tolerance_um"]) * 1e-3,
         lead_ppm=float(f["lead_ppm"]),
+        setup=str(f["setup"]) or None,
     )
+
+
+def setup_row(summary: dict[str, object]) -> dict[str, object]:
+    """A set-up run's row of a study's results (:mod:`testbed.lab.setup_commission`), in the plate's columns."""
+    accuracy = summary["accuracy"]
+    return {
+        "converged": summary["converged"],
+        "status": summary["status"],
+        "accepted": summary["accepted"],
+        "chi2_over_dof": summary["chi2"] / summary["dof"] if summary["dof"] > 0 else None,
+        "predicted_max_um": (accuracy["predicted"] or {}).get("max_um"),
+        "true_max_um": (accuracy["true"] or {}).get("max_um"),
+        "configurations_accepted": summary["configurations_measured"],
+        "error": "",
+    }
 
 
 def result_row(record: RunRecord) -> dict[str, object]:
@@ -328,12 +345,21 @@ def execute(task: Task) -> dict[str, object]:
         "seed": task.seed,
         **task.factors,
     }
+    deadline = time.monotonic() + task.timeout
     try:
+        settings = _settings(task)
         with tempfile.TemporaryDirectory(prefix="hexcal-run-") as scratch:
-            result = run_commissioning(
-                _settings(task), scratch, design=task.design, report=False, deadline=time.monotonic() + task.timeout
-            )
-        row.update(result_row(result.record))
+            if settings.setup:
+                from .setup_commission import run_setup_commissioning
+
+                def check(line: str) -> None:  # the set-up run's progress lines come between configurations
+                    if time.monotonic() > deadline:
+                        raise RunTimeout(line)
+
+                row.update(setup_row(run_setup_commissioning(settings, scratch, progress=check).summary))
+            else:
+                result = run_commissioning(settings, scratch, design=task.design, report=False, deadline=deadline)
+                row.update(result_row(result.record))
     except RunTimeout as error:
         row.update({"converged": False, "status": "timed out", "error": f"timed out after {task.timeout:g} s: {error}"})
     except Exception as error:
