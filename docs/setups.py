@@ -178,11 +178,19 @@ def diagnose(machine: Geometry, rows: list[dict[str, float]]) -> str:
         label: monte_carlo_run(machine, "plate+square", seed, lab)["true"]
         for label, lab in (("an exact square", exact_square), ("flat faces", flat_faces))
     }
+    within = [label for label, value in found.items() if value <= worst["predicted"]]
+    verdict = (
+        f": with {' or with '.join(within)} it is within its statement, so that part of the virtual lab is what "
+        "the set-up's error model holds least well."
+        if within
+        else ": neither brings it within its statement, so neither the squareness prior nor the faces' field is the "
+        "cause."
+    )
     return (
-        f"On the worst plate+square run (seed {seed}: true {worst['true']:.1f} µm against {worst['predicted']:.1f} "
-        "predicted) the virtual lab with "
+        f"The worst plate+square run by true ÷ predicted (seed {seed}: true {worst['true']:.1f} µm against "
+        f"{worst['predicted']:.1f} predicted) on the virtual lab with "
         + " and with ".join(f"{label} gives {value:.1f} µm" for label, value in found.items())
-        + ": where neither moves it, neither the squareness prior nor the faces' field is the cause."
+        + verdict
     )
 
 
@@ -232,8 +240,9 @@ def main() -> None:
         f"{MC_SEEDS} true machines each (seeds 0–{MC_SEEDS - 1}), the twin with the `ideal` profile (no lead, heat, "
         "joint or backlash errors unless said) and the paper's sensing; each set-up measured on its true "
         "references by the set-up's procedure through the hardware protocol (`calib.procedure.run_setup_procedure`: "
-        "the operator's steps, a touch-off, the constraint motion along each reference's normal) and identified with the screws declared exact; the calibrated model (with its lead "
-        "compensation where the lead model ran) commanded on the twin over the working volume. "
+        "the operator's steps, a touch-off, the constraint motion along each reference's normal) and identified "
+        "with the screws declared exact; the calibrated model (with its lead compensation where the lead model "
+        "ran) commanded on the twin over the working volume. "
         f"`plate+gauge-blocks`: true per-leg lead errors uniform within ±{LEAD_PPM:g} ppm; certificates: "
         f"each reference's map surveyed every {CERTIFICATE_SPACING:g} mm to {CERTIFICATE_UNCERTAINTY * 1e3:g} µm (1σ).",
         "",
@@ -252,10 +261,15 @@ def main() -> None:
         + ".",
         "- Honesty (the rule of `docs/accuracy.md`: true ≤ predicted in ≥ 85 % of runs, ≤ 1.5× in all): "
         + ", ".join(f"{case} {'holds' if honest(rows) else '**does not hold**'}" for case, rows in mc.items())
-        + ". Where it does not, the set-up's error model misses something of the virtual lab. "
-        + diagnosis
-        + " Until it is found these statements are not claims: `hexcal setup`, `design --setup`, `observe "
-        "--setup` and `identify --setup` print them as predictions of the error model, saying so.",
+        + ". "
+        + (
+            "Where it does not, the set-up's error model misses something of the virtual lab, and until it is "
+            "found these statements are not claims: `hexcal setup`, `design --setup`, `observe --setup`, "
+            "`identify --setup` and `commission --setup` print them as predictions of the error model, saying so. "
+            if not all(honest(rows) for rows in mc.values())
+            else "Every case holds. "
+        )
+        + diagnosis,
         "- The lead model with gauge blocks determines each leg's lead only to the σ in the table: the plate's "
         "heights see a leg's lead weakly (its signature is mostly absorbed by the geometry), so the per-leg lead "
         "is not yet identified to 5 ppm; a length standard seen in X and Y (a step on the square) is the "
