@@ -183,7 +183,7 @@ def test_two_studies_on_one_cluster_keep_their_own_results(tmp_path):
     assert studies["a"].digest != studies["b"].digest
     results, errors = {}, []
     with LocalCluster(
-        n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None, silence_logs=50
+        n_workers=2, threads_per_worker=1, processes=True, dashboard_address=":0", silence_logs=50
     ) as cluster:
 
         def run(name):
@@ -258,7 +258,7 @@ def test_a_killed_study_takes_its_pool_workers_with_it(tmp_path, spawn):
 def test_a_scheduler_without_workers_is_a_clear_error_within_the_timeout(tmp_path):
     from dask.distributed import LocalCluster
 
-    with LocalCluster(n_workers=0, processes=False, dashboard_address=None) as cluster:
+    with LocalCluster(n_workers=0, processes=False, dashboard_address=":0") as cluster:
         started = time.perf_counter()
         with pytest.raises(HexcalError, match="no worker joined within 1 s"):
             run_study(
@@ -287,7 +287,7 @@ def test_a_lost_worker_costs_only_the_runs_it_had_in_flight(tmp_path):
     study = Study({"constraint": ["C3"], "per_plane": [6]}, runs=6, seed=13)
     out, killed = tmp_path / "lost", {}
     with LocalCluster(
-        n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None, silence_logs=50
+        n_workers=2, threads_per_worker=1, processes=True, dashboard_address=":0", silence_logs=50
     ) as cluster:
 
         def progress(line: str) -> None:
@@ -312,7 +312,7 @@ def test_losing_every_worker_is_a_clear_error_within_the_timeout(tmp_path):
 
     study = Study({"constraint": ["C3"], "per_plane": [6]}, runs=4, seed=14)
     out, lost = tmp_path / "gone", []
-    with LocalCluster(n_workers=1, threads_per_worker=1, processes=False, dashboard_address=None) as cluster:
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=False, dashboard_address=":0") as cluster:
 
         def progress(line: str) -> None:
             if not lost and read_rows(out):

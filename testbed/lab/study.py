@@ -585,7 +585,7 @@ def _dask_connect(scheduler: str, workers: int, worker_timeout: float = defaults
             n_workers=workers,
             threads_per_worker=1,
             processes=True,
-            dashboard_address=None,
+            dashboard_address=":0",  # a free port: None still binds the scheduler's HTTP server to 8787
             env=THREAD_ENVIRONMENT,
             silence_logs=logging.ERROR,  # a study's progress lines, not Dask's INFO
         )
