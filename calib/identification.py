@@ -508,7 +508,7 @@ def _solve(problem: _Problem, max_nfev: int, jacobian: str):
 
 
 def _estimates(
-    problem: _Problem, solution, at_solution: np.ndarray
+    problem: _Problem, solution, whitened: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, dict[str, tuple[float, float]]]:
     """Parameter values and covariance at the solution, the legs' offsets as an extending approach sees them.
 
@@ -517,7 +517,7 @@ def _estimates(
     directly, and what the calibrated machine file holds.
     """
     p, legs = len(problem.free), problem.legs
-    covariance = parameter_covariance(problem.whiten(at_solution))
+    covariance = parameter_covariance(whitened)
     dof = problem.n_equations - problem.unknowns
     covariance *= max(1.0, 2.0 * float(solution.cost) / dof)  # χ²/ν > 1: the data scatter more than the model says
     backlash = {
@@ -538,15 +538,15 @@ def _to_parameters(problem: _Problem, unknowns: int) -> np.ndarray:
     return transform
 
 
-def _measurement_bias(problem: _Problem, jacobian: np.ndarray) -> MeasurementBias | None:
-    """How the legs' lead during the measurement shifts the solved fit (``jacobian`` σ-weighted at it);
-    none if a leg offset is held fixed."""
+def _measurement_bias(problem: _Problem, jacobian: np.ndarray, whitened: np.ndarray) -> MeasurementBias | None:
+    """How the legs' lead during the measurement shifts the solved fit (``jacobian`` σ-weighted at it, and
+    whitened); none if a leg offset is held fixed."""
     names = [f"q_off{leg}" for leg in range(1, 7)]
     if not set(names) <= set(problem.free):
         return None
     offsets = jacobian[:, [problem.free.index(name) for name in names]]
     lead = error_columns(offsets, problem.measurements.dq, None, problem.operator.n_equations)["lead"]
-    shift = fitted_shift(problem.whiten(jacobian), problem.whiten(lead))
+    shift = fitted_shift(whitened, problem.whiten(lead))
     return MeasurementBias(lead=_to_parameters(problem, jacobian.shape[1]) @ shift)
 
 
@@ -619,7 +619,8 @@ def identify(
     try:
         solution, cost_history, value_history = _solve(problem, max_nfev, jacobian)
         at_solution = problem.equations.jacobian(solution.x)  # σ-weighted, not whitened
-        values, covariance, backlash = _estimates(problem, solution, at_solution)
+        whitened = problem.whiten(at_solution)
+        values, covariance, backlash = _estimates(problem, solution, whitened)
     except KinematicsError as error:
         message = f"{source}: the solver left the workspace ({error})"
         return problem.result(IdentificationStatus.NOT_CONVERGED, message, rank=rank)
@@ -642,7 +643,7 @@ def identify(
     )
     accuracy, bias = None, None
     if converged:
-        bias = _measurement_bias(problem, at_solution)
+        bias = _measurement_bias(problem, at_solution, whitened)
         accuracy = predict_accuracy(
             geometry,
             covariance,
@@ -655,7 +656,7 @@ def identify(
         f"χ² = {chi2:.4g} for ν = {dof} (p = {chi2_p:.2g}); residual RMS {residual_rms * 1e3:.3g} µm "
         f"against equations' σ of {budget_rms * 1e3:.3g} µm (RMS)"
     )
-    signatures = _signatures(problem, solution.x, at_solution) if converged else ()
+    signatures = _signatures(problem, solution.x, at_solution, whitened) if converged else ()
     status, message = _verdict(problem, solution, len(cost_history), accuracy, fit, chi2_p, normalised, signatures)
     if at_bound:
         problem.warnings.append(
@@ -688,14 +689,15 @@ def identify(
     )
 
 
-def _signatures(problem: _Problem, theta: np.ndarray, jacobian: np.ndarray) -> tuple[SignatureTest, ...]:
-    """The signature tests of the solved fit (:mod:`calib.adequacy`; ``jacobian`` σ-weighted at ``theta``);
-    none if a leg offset is held fixed."""
+def _signatures(
+    problem: _Problem, theta: np.ndarray, jacobian: np.ndarray, whitened_jacobian: np.ndarray
+) -> tuple[SignatureTest, ...]:
+    """The signature tests of the solved fit (:mod:`calib.adequacy`; ``jacobian`` σ-weighted at ``theta``,
+    and whitened); none if a leg offset is held fixed."""
     names = [f"q_off{leg}" for leg in range(1, 7)]
     if not set(names) <= set(problem.free):
         return ()
     offsets = jacobian[:, [problem.free.index(name) for name in names]]
-    whitened_jacobian = problem.whiten(jacobian)
     residuals = problem.whiten(problem.equations.residuals(theta))
     columns = signature_columns(
         offsets, problem.measurements.dq, problem.measurements.time, problem.operator.n_equations

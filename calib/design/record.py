@@ -177,13 +177,9 @@ class Design:
                 )
         return DesignAssessment(n * k, unknowns, predicted, tolerance, tuple(problems))
 
-    def gls_covariance(self, budget: ErrorBudget) -> np.ndarray:
-        """Predicted covariance (m, m), mm², of the estimated parameters under the full error model."""
-        return self._generalised_least_squares(budget)[0]
-
     def _generalised_least_squares(self, budget: ErrorBudget) -> tuple[np.ndarray, MeasurementBias]:
-        """The covariance of :meth:`gls_covariance`, and how the legs' lead during the measurement would
-        shift the estimates (:class:`calib.accuracy.MeasurementBias`)."""
+        """Predicted covariance (m, m), mm², of the estimated parameters under the full error model, and how
+        the legs' lead during the measurement would shift them (:class:`calib.accuracy.MeasurementBias`)."""
         names = tuple(self.report.estimated)
         k = self.operator.n_equations
         all_names = self.operator.parameter_names

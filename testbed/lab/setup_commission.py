@@ -163,5 +163,6 @@ def run_setup_commissioning(
         "machine_time_s": machine_time,
         "wall_s": time.monotonic() - started,
     }
-    write_text_atomic(folder / SUMMARY_FILE, json_text(summary))
-    return SetupCommissionResult(folder, json.loads((folder / SUMMARY_FILE).read_text(encoding="utf-8")))
+    text = json_text(summary)
+    write_text_atomic(folder / SUMMARY_FILE, text)
+    return SetupCommissionResult(folder, json.loads(text))  # as written: strict JSON (null, not NaN)
