@@ -412,23 +412,52 @@ def _plate_and_square() -> ReferenceSetup:
     )
 
 
+#: 1σ of a 100 mm gauge-block stack as set up: ISO 3650 grade 0 (±0.30 µm limit deviation at 75–100 mm,
+#: 0.17 µm as a uniform 1σ) and its seating under a plate or against a square (≈ 0.25 µm), in quadrature.
+GAUGE_STACK_SD = 0.3e-3
+
+
 def _plate_and_gauge_blocks() -> ReferenceSetup:
     plate = _plate()
-    # the plate set at its heights on gauge-block stacks (ISO 3650 grade 0, and their seating): the
-    # separations known to 1 µm make each leg's lead identifiable
+    # the plate set at its heights on gauge-block stacks: the separations known to 0.3 µm fix the
+    # machine's scale, and each leg's lead scale is an unknown
     return dataclasses.replace(
         plate,
         name="plate+gauge-blocks",
-        description="the plate at 0, +100 and −100 mm set on gauge blocks (separations known to 1 µm), "
+        description="the plate at 0, +100 and −100 mm set on gauge-block stacks (separations known to 0.3 µm), "
         "each leg's lead scale identified",
-        standards=(LengthStandard("plate", 0.0, 100.0), LengthStandard("plate", -100.0, 0.0)),
+        standards=(
+            LengthStandard("plate", 0.0, 100.0, GAUGE_STACK_SD),
+            LengthStandard("plate", -100.0, 0.0, GAUGE_STACK_SD),
+        ),
+        lead_model=True,
+    )
+
+
+def _plate_square_and_gauge_blocks() -> ReferenceSetup:
+    square, blocks = _plate_and_square(), _plate_and_gauge_blocks()
+    # the plate on its stacks, and the square set against a stop (an angle plate clamped to the plate),
+    # then moved 100 mm along each face's normal by a stack between the stop and the square: a length
+    # standard in X and in Y, which a leg's lead needs (heights alone see it mostly through the geometry)
+    faces = tuple(dataclasses.replace(touch, levels=(0.0, 100.0), per_level=40) for touch in square.touches[1:])
+    return dataclasses.replace(
+        square,
+        name="plate+square+gauge-blocks",
+        description="the plate on gauge-block stacks at 0, +100 and −100 mm, and the square's two faces, each at "
+        "0 and moved 100 mm along its normal on a stack (separations known to 0.3 µm), each leg's lead identified",
+        touches=(square.touches[0], *faces),
+        standards=(
+            *blocks.standards,
+            *(LengthStandard(touch.reference, 0.0, 100.0, GAUGE_STACK_SD) for touch in faces),
+        ),
         lead_model=True,
     )
 
 
 #: Embedded set-ups by name.
 SETUPS: dict[str, ReferenceSetup] = {
-    setup.name: setup for setup in (_plate(), _plate_and_square(), _plate_and_gauge_blocks())
+    setup.name: setup
+    for setup in (_plate(), _plate_and_square(), _plate_and_gauge_blocks(), _plate_square_and_gauge_blocks())
 }
 
 

@@ -22,6 +22,7 @@ import numpy as np
 from .accuracy import per_axis_sigma, uniform_lead_effect
 from .ballbar import DIRECTIONS, PLANES, BallbarTrace, evaluate_trace, read_trace
 from .design import Design
+from .errors import HexcalError
 from .files import write_text_atomic
 from .identification import ADEQUACY_P, EQUATIONS_PER_UNKNOWN, SIGNATURE_CAUSES, IdentificationResult, worst_rows
 from .kinematics import forward_kinematics, point_positions
@@ -673,3 +674,88 @@ def write_report(folder: str | os.PathLike[str]) -> Path:
         + ". This report is rebuilt from them by `hexcal report` on this folder.",
     ]
     return write_text_atomic(folder / REPORT_FILE, "\n".join(lines) + "\n")
+
+
+#: The statistics of a set-up's accuracy statement, in the report's order: summary key, label, unit.
+_SETUP_STATISTICS = (
+    ("max_um", "largest 3-D tool-point error", "µm"),
+    ("x_um", "largest X error", "µm"),
+    ("y_um", "largest Y error", "µm"),
+    ("z_um", "largest Z error", "µm"),
+    ("orientation_urad", "largest platform turn", "µrad"),
+)
+
+
+def plot_setup_accuracy(accuracy: dict, path: str | os.PathLike[str]) -> Path:
+    """Per-axis bars of a set-up run's statement (95th percentiles), beside the truth when it is known."""
+    plt = _pyplot()
+    keys = [key for key, _, unit in _SETUP_STATISTICS if unit == "µm"]
+    figure, axes = plt.subplots(figsize=(6.4, 3.6))
+    position = np.arange(len(keys))
+    predicted = accuracy.get("predicted") or {}
+    axes.bar(position - 0.2, [predicted.get(k, np.nan) for k in keys], 0.4, label="predicted (95 %)")
+    if accuracy.get("true"):
+        axes.bar(position + 0.2, [accuracy["true"].get(k, np.nan) for k in keys], 0.4, label="true (virtual)")
+    axes.axhline(accuracy["tolerance_um"], color="grey", linestyle=":", linewidth=1, label="tolerance")
+    axes.set_xticks(position, ["3-D", "X", "Y", "Z"])
+    axes.set_ylabel("largest error over the working volume, µm")
+    axes.legend()
+    figure.tight_layout()
+    figure.savefig(path, dpi=110)
+    plt.close(figure)
+    return Path(path)
+
+
+def write_setup_report(folder: str | os.PathLike[str]) -> Path:
+    """``report.md`` and ``accuracy.png`` of a set-up run, from its ``summary.json`` (and ``settings.json``)."""
+    folder = Path(folder)
+    try:
+        summary = json.loads((folder / "summary.json").read_text(encoding="utf-8"))
+    except (OSError, json.JSONDecodeError) as error:
+        raise HexcalError(f"{folder}: not a set-up run folder ({error})") from None
+    accuracy = summary["accuracy"]
+    predicted, true = accuracy.get("predicted"), accuracy.get("true")
+    workspace = accuracy["workspace"]
+    virtual = summary["kind"] == "setup-commission"
+    title = "Virtual commissioning" if virtual else "Commissioning"
+    lines = [
+        f"# {title} over set-up {summary['setup']} — {summary['machine']}",
+        "",
+        f"**Status: {summary['status']}.** {summary['message']}",
+        "",
+        f"- set-up: `{summary['setup_source']}`; {summary['configurations_measured']} of "
+        f"{summary['configurations_planned']} planned configurations measured (`measurements.csv`)",
+        f"- χ²/ν = {_number(summary['chi2'])} / {summary['dof']}"
+        + (f" = {_number(summary['chi2'] / summary['dof'])}" if summary["dof"] > 0 else ""),
+        f"- calibrated machine: {'`calibrated.toml`' if summary['accepted'] else 'none written'}",
+        "",
+        "## Accuracy over the working volume",
+        "",
+        f"Working volume: ±{' × ±'.join(f'{h:g}' for h in workspace['half_extent_mm'])} mm about home, level "
+        f"and tilted ±{workspace['tilt_rad']:g} rad; tolerance {accuracy['tolerance_um']:g} µm. The statement is "
+        f"{summary['caveat']}.",
+        "",
+        "| statistic | predicted (95 %) |" + (" true |" if true else ""),
+        "|---|---|" + ("---|" if true else ""),
+    ]
+    for key, label, unit in _SETUP_STATISTICS:
+        cells = [_number((predicted or {}).get(key), ".1f")] + ([_number(true.get(key), ".1f")] if true else [])
+        lines.append(f"| {label}, {unit} | " + " | ".join(cells) + " |")
+    if predicted:
+        plot_setup_accuracy(accuracy, folder / "accuracy.png")
+        lines += ["", "![accuracy](accuracy.png)"]
+    leads = [name for name in summary["values"] if name.startswith("lead")]
+    if leads:
+        lines += ["", "## Each leg's lead (identified with the set-up's length standards)", ""]
+        lines += ["| leg | lead, ppm | 1σ, ppm |", "|---|---|---|"]
+        for leg, name in enumerate(leads, start=1):
+            lines.append(
+                f"| {leg} | {_number(summary['values'][name] * 1e6, '.1f')} | "
+                f"{_number(summary['sigmas'][name] * 1e6, '.1f')} |"
+            )
+    lines += ["", "## Unknowns", "", "| unknown | value | 1σ |", "|---|---|---|"]
+    for name, value in summary["values"].items():
+        lines.append(f"| {name} | {value:.6g} | {_number(summary['sigmas'][name], '.3g')} |")
+    path = folder / "report.md"
+    write_text_atomic(path, "\n".join(lines) + "\n")
+    return path

@@ -16,20 +16,32 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import shutil
 import textwrap
+import time
 from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 
 from .design import Design
-from .files import write_text_atomic
-from .hardware import Machine
-from .identification import ErrorBudget, IdentificationResult, identify
+from .design.mixed import SavedSetupDesign
+from .files import json_text, make_folder_atomic, write_text_atomic
+from .hardware import Machine, SetupMachine
+from .identification import ErrorBudget, IdentificationResult, IdentificationStatus, identify
 from .measurements import MeasurementError, MeasurementWriter, read_measurements
-from .procedure import OutcomeLog, ProcedureResult, ProcedureSettings, read_skipped, run_procedure
+from .procedure import (
+    OutcomeLog,
+    ProcedureResult,
+    ProcedureSettings,
+    machine_clock,
+    read_skipped,
+    run_procedure,
+    run_setup_procedure,
+)
 from .record import (
     SETTINGS_FILE,
+    SUMMARY_FILE,
     IdentificationRecord,
     ProcedureRecord,
     RunRecord,
@@ -38,6 +50,7 @@ from .record import (
     save_identification,
     save_validation,
 )
+from .references import SETUP_CAVEAT, SetupData, SetupFit, identify_setup, setup_verdict
 from .validation import ValidationResult, validation_line
 from .workspace import Workspace
 
@@ -208,3 +221,131 @@ def run_with_driver(
     )
     write_results(folder, run, identification, lines, accept)
     return run
+
+
+# ---------------------------------------------------------------------- a set-up's session
+@dataclasses.dataclass(frozen=True)
+class SetupSessionResult:
+    """What a set-up's measuring session produced (its files are in ``folder``).
+
+    Attributes
+    ----------
+    folder : Path
+    fit : SetupFit
+    status : IdentificationStatus
+        The first rule the fit broke, or ``ok`` (:func:`calib.references.setup_verdict`).
+    message : str
+    accepted : bool
+        Whether ``calibrated.toml`` was written.
+    data : SetupData
+        What was measured.
+    summary : dict
+        ``summary.json`` as written (strict JSON: null, not NaN).
+    """
+
+    folder: Path
+    fit: SetupFit
+    status: IdentificationStatus
+    message: str
+    accepted: bool
+    data: SetupData
+    summary: dict[str, object]
+
+
+def setup_calibrated_text(fit: SetupFit, status: IdentificationStatus, message: str) -> str:
+    """A set-up's ``calibrated.toml``: the machine file, headed by the verdict when it was refused."""
+    text = fit.geometry.to_toml()
+    if status is IdentificationStatus.OK:
+        return text
+    header = f"# REFUSED: {status.label} — written because --accept was given.\n" + "".join(
+        f"# {line}\n" for line in textwrap.wrap(message, 100)
+    )
+    return header + text
+
+
+def run_setup_session(
+    machine: SetupMachine,
+    design: SavedSetupDesign,
+    out: str | Path,
+    *,
+    budget: ErrorBudget,
+    workspace: Workspace,
+    tolerance: float,
+    accept: bool = False,
+    travel: float | None = None,
+    record: dict[str, object] | None = None,
+    progress: Callable[[str], None] | None = None,
+    on_measuring: Callable[[], None] | None = None,
+    truth: Callable[[SetupFit], dict[str, float] | None] | None = None,
+    kind: str = "setup-driver",
+    extra: dict[str, object] | None = None,
+    started: float | None = None,
+) -> SetupSessionResult:
+    """Measure a set-up design on a machine behind the hardware protocol, identify, and fill the run folder.
+
+    Writes ``design/`` (a copy of the design folder, unless there), ``settings.json``
+    (``record``: what ran), ``measurements.csv`` (each row as it is measured: nothing
+    measured is lost if the link goes), ``calibrated.toml`` when accepted,
+    ``summary.json`` and ``report.md``. ``truth``, given by a virtual run, returns the
+    true accuracy statistics of a solved fit (the summary's ``accuracy.true``); ``extra``
+    adds keys to the summary (what only a virtual run knows).
+    """
+    started = time.monotonic() if started is None else started
+    folder = Path(out)
+    folder.mkdir(parents=True, exist_ok=True)
+    if not (folder / DESIGN_FOLDER / "design.toml").is_file():
+        make_folder_atomic(
+            folder / DESIGN_FOLDER, lambda staging: shutil.copytree(design.folder, staging, dirs_exist_ok=True)
+        )
+    record = {key: value for key, value in (record or {}).items() if key != "validation"}  # a set-up has no line
+    write_text_atomic(folder / SETTINGS_FILE, json_text(record))
+    if on_measuring is not None:
+        on_measuring()
+    setup, model = design.setup, design.machine
+    say = progress or (lambda line: None)
+    say(f"measuring {len(design.rows.poses)} configurations over {len(setup.touches)} touches of set-up {setup.name}")
+    with MeasurementWriter(folder / MEASUREMENTS_FILE, 1, directions=False, time=True, setup=True) as writer:
+        data = run_setup_procedure(machine, model, setup, design.rows, writer, travel=travel, progress=say)
+    machine_time = machine_clock(machine)()
+    say(f"identifying over {len(data.dq)} readings")
+    fit = identify_setup(model, setup, data, budget=budget, workspace=workspace)
+    status, message = setup_verdict(fit, tolerance)
+    taken = fit.geometry is not None and (status is IdentificationStatus.OK or accept)
+    if taken:
+        write_text_atomic(folder / CALIBRATED_FILE, setup_calibrated_text(fit, status, message))
+    true = truth(fit) if truth is not None and fit.geometry is not None else None
+    sigma = (
+        np.sqrt(np.clip(np.diag(fit.covariance), 0.0, None)) if fit.covariance.size else np.full(len(fit.names), np.nan)
+    )
+    summary = {
+        "kind": kind,
+        "setup": setup.name,
+        "setup_source": design.source,
+        "machine": model.name,
+        "status": status.label,
+        "message": message,
+        "converged": fit.converged,
+        "accepted": taken,
+        "configurations_planned": len(design.rows.poses),
+        "configurations_measured": len(data.dq),
+        "chi2": fit.chi2,
+        "dof": fit.dof,
+        "accuracy": {
+            "workspace": workspace.to_dict(),
+            "tolerance_um": tolerance * 1e3,
+            "predicted": fit.accuracy.to_dict() if fit.accuracy is not None else None,
+            "true": true,
+        },
+        "values": dict(zip(fit.names, fit.values.tolist(), strict=True)),
+        "sigmas": dict(zip(fit.names, sigma.tolist(), strict=True)),
+        "caveat": SETUP_CAVEAT,
+        "machine_time_s": machine_time,
+        "wall_s": time.monotonic() - started,
+        **(extra or {}),
+    }
+    text = json_text(summary)
+    write_text_atomic(folder / SUMMARY_FILE, text)
+    from .report import write_setup_report
+
+    write_setup_report(folder)
+    return SetupSessionResult(folder, fit, status, message, taken, data, json.loads(text))

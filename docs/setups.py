@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import concurrent.futures
 import dataclasses
+import hashlib
 import json
 import sys
 from pathlib import Path
@@ -42,8 +43,10 @@ SEEDS = range(5)
 MC_SEEDS = 50
 #: Changes whenever a Monte Carlo run would come out differently (v2: measured by the set-up's procedure).
 MC_VERSION = "v2"
-#: The Monte Carlo's per-leg lead errors on the gauge-block set-up: uniform within ± this, ppm.
+#: The Monte Carlo's per-leg lead errors on the gauge-block set-ups: uniform within ± this, ppm.
 LEAD_PPM = 50.0
+#: The target for each leg's identified lead (1σ), ppm.
+LEAD_TARGET_PPM = 5.0
 #: Each certificate's survey uncertainty (1σ, mm) and grid spacing (mm).
 CERTIFICATE_UNCERTAINTY, CERTIFICATE_SPACING = 0.3e-3, 25.0
 #: What each set-up costs at the machine: equipment beyond the machine, operator steps.
@@ -52,6 +55,14 @@ COST = {
     "plate+square": (
         "the plate, a granite cube square 300 mm, a side stylus",
         "3 table heights, place the square, 2 stylus mountings",
+    ),
+    "plate+gauge-blocks": (
+        "the plate, two 100 mm gauge-block stacks (grade 0) under it",
+        "3 table heights on blocks, 1 mounting",
+    ),
+    "plate+square+gauge-blocks": (
+        "the plate and the square, a stop (angle plate) and 100 mm gauge-block stacks",
+        "3 table heights on blocks, place the square, 2 stylus mountings, move the square 100 mm twice",
     ),
 }
 
@@ -74,14 +85,13 @@ def monte_carlo_run(machine: Geometry, case: str, seed: int, lab=None) -> dict[s
     """
     options = HardwareOptions()
     exact = ErrorBudget(lost_motion=0.0, lead_ppm=0.0, lead_periodic=0.0)
-    name = {"plate+square+certificates": "plate+square", "plate+gauge-blocks, no lead error": "plate+gauge-blocks"}
-    setup = SETUPS[name.get(case, case)]
+    setup = SETUPS[base_setup(case)]
     truth = draw_true_machine(machine, seed)
     truth_in_gauge = express_in_gauge(truth, machine, STRUCTURAL_GAUGE)
     rows = design_rows(machine, setup, seed)
     references = draw_true_references(lab or setup, machine, truth, seed)
     lead = np.zeros(6)
-    if case == "plate+gauge-blocks":
+    if case in LEAD_CASES:
         lead = np.random.default_rng(10_000 + seed).uniform(-LEAD_PPM, LEAD_PPM, 6)
     imperfections = Imperfections(lead=LeadError(scale_ppm=lead))
     data = measure_on_twin(truth, machine, references, rows, options, imperfections, seed)
@@ -120,7 +130,23 @@ MC_CASES = (
     "plate+square+certificates",
     "plate+gauge-blocks",
     "plate+gauge-blocks, no lead error",
+    "plate+square+gauge-blocks",
+    "plate+square+gauge-blocks, no lead error",
 )
+#: The cases whose true machine has per-leg lead errors (±LEAD_PPM).
+LEAD_CASES = ("plate+gauge-blocks", "plate+square+gauge-blocks")
+
+
+def base_setup(case: str) -> str:
+    """The embedded set-up a Monte Carlo case measures."""
+    return case.removesuffix(", no lead error").removesuffix("+certificates")
+
+
+def cache_file(case: str) -> Path:
+    """Where a case's finished runs are kept: named by the version and the set-up's definition, so that a changed
+    set-up or measurement never reads old runs back."""
+    definition = hashlib.sha256(repr(SETUPS[base_setup(case)]).encode()).hexdigest()[:8]
+    return RUNS / f"{case.replace(' ', '').replace(',', '-')}-{MC_VERSION}-{definition}.json"
 
 
 def monte_carlo(machine: Geometry) -> tuple[list[str], dict[str, list[dict[str, float]]]]:
@@ -128,8 +154,7 @@ def monte_carlo(machine: Geometry) -> tuple[list[str], dict[str, list[dict[str, 
     RUNS.mkdir(parents=True, exist_ok=True)
     for case in MC_CASES:
         print(f"Monte Carlo: {case}, {MC_SEEDS} seeds", file=sys.stderr)
-        # rerunning reads finished cases back; the version keeps a changed measurement from reading old ones
-        done = RUNS / f"{case.replace(' ', '').replace(',', '-')}-{MC_VERSION}.json"
+        done = cache_file(case)  # rerunning reads finished cases back
         if done.exists() and len(json.loads(done.read_text())) == MC_SEEDS:
             results[case] = json.loads(done.read_text())
             continue
@@ -157,6 +182,34 @@ def monte_carlo(machine: Geometry) -> tuple[list[str], dict[str, list[dict[str, 
             cells.append("—")
         lines.append(f"| {case} | " + " | ".join(cells) + " |")
     return lines, results
+
+
+def lead_lines(mc: dict[str, list[dict[str, float]]]) -> list[str]:
+    """What the lead model determines per leg with each length standard, and what the lead costs in accuracy."""
+    lines = []
+    for case in LEAD_CASES:
+        rows = [r for r in mc[case] if "lead_sigma_ppm" in r]
+        sigma = np.array([r["lead_sigma_ppm"] for r in rows])
+        error = np.array([r["lead_error_ppm"] for r in rows])
+        true = np.percentile([r["true"] for r in mc[case] if np.isfinite(r["true"])], 90)
+        without = np.percentile([r["true"] for r in mc[f"{case}, no lead error"] if np.isfinite(r["true"])], 90)
+        verdict = "within" if sigma.max() <= LEAD_TARGET_PPM else "**not** within"
+        lines.append(
+            f"- `{case}`: each leg's lead determined to 1σ ≤ {sigma.max():.1f} ppm in every run (median of the "
+            f"largest {np.median(sigma):.1f} ppm; {verdict} the {LEAD_TARGET_PPM:g} ppm target), the largest "
+            f"error median {np.median(error):.1f} ppm and {np.percentile(error, 90):.1f} at the 90th percentile; "
+            f"the true max_um's 90th percentile {true:.1f} µm with ±{LEAD_PPM:g} ppm leads against {without:.1f} µm "
+            f"without ({true / without:.2f}×)."
+        )
+    return [
+        *lines,
+        "- Why heights alone do not determine a leg's lead: a lead error scales how much a leg's length changes "
+        "per unit of motion along it, which no change of joint positions can do (those turn the legs, they do "
+        "not stretch their rate) — but a reference that reads one direction sees only that direction's part of "
+        "the error, and the plate's heights see the legs' lead in Z alone, where the geometry's 30-odd other "
+        "parameters can imitate it over the working volume. Faces ⊥X and ⊥Y with a known step (the square moved "
+        "100 mm on a stack) read the same rate in X and Y, where the geometry cannot follow.",
+    ]
 
 
 def honest(rows: list[dict[str, float]]) -> bool:
@@ -243,7 +296,7 @@ def main() -> None:
         "the operator's steps, a touch-off, the constraint motion along each reference's normal) and identified "
         "with the screws declared exact; the calibrated model (with its lead compensation where the lead model "
         "ran) commanded on the twin over the working volume. "
-        f"`plate+gauge-blocks`: true per-leg lead errors uniform within ±{LEAD_PPM:g} ppm; certificates: "
+        f"The gauge-block set-ups: true per-leg lead errors uniform within ±{LEAD_PPM:g} ppm; certificates: "
         f"each reference's map surveyed every {CERTIFICATE_SPACING:g} mm to {CERTIFICATE_UNCERTAINTY * 1e3:g} µm (1σ).",
         "",
         "| case | solved | predicted max_um, median | true max_um, median | true, 90th percentile | true ≤ predicted | "
@@ -270,20 +323,20 @@ def main() -> None:
             else "Every case holds. "
         )
         + diagnosis,
-        "- The lead model with gauge blocks determines each leg's lead only to the σ in the table: the plate's "
-        "heights see a leg's lead weakly (its signature is mostly absorbed by the geometry), so the per-leg lead "
-        "is not yet identified to 5 ppm; a length standard seen in X and Y (a step on the square) is the "
-        "candidate.",
+        *lead_lines(mc),
         "- The plate alone is limited in X and Y (its heights see the in-plane scale and squareness weakly); the "
         f"square's two faces take the largest X error from {medians[('plate', 'default')][2]:.1f} to "
         f"{medians[('plate+square', 'default')][2]:.1f} µm and Y from {medians[('plate', 'default')][3]:.1f} to "
         f"{medians[('plate+square', 'default')][3]:.1f} µm.",
-        "- With the default P3 screws, the lead (each leg's declared 40 ppm, which no reference here can "
-        "identify) dominates what is left — at use, and as the same screws shifted the fit while it was measured "
-        "(the statement draws both from one lead per draw, conventions §17; the square's faces, which the fit "
-        "bends its geometry to meet, take more of it in than the plate does): with the lead known, the same "
-        "references predict several times better. A length standard (gauge blocks, a step on the square) that "
-        "makes the per-leg lead identifiable is the next step to machining accuracy.",
+        "- With the default P3 screws, the lead (each leg's declared 40 ppm) dominates what is left wherever no "
+        "reference identifies it — at use, and as the same screws shifted the fit while it was measured (the "
+        "statement draws both from one lead per draw, conventions §17; the square's faces, which the fit bends "
+        "its geometry to meet, take more of it in than the plate does): with the lead known, the same references "
+        f"predict several times better. The steps on the square identify it: `plate+square+gauge-blocks` with P3 "
+        f"screws predicts {medians[('plate+square+gauge-blocks', 'default')][0]:.1f} µm against "
+        f"{medians[('plate', 'default')][0]:.1f} µm for the plate and "
+        f"{medians[('plate+square', 'default')][0]:.1f} µm for the square without steps; what is left is the "
+        "screws' periodic lead error, which no set-up here identifies.",
         "",
     ]
     (DOCS / "setups.md").write_text("\n".join(text))

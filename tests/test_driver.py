@@ -88,6 +88,98 @@ def test_serve_virtual_over_stdio_and_the_commission_driver(design, small_design
     assert "residual_rms_um" in summary and "rms_residual_um" not in summary  # the names virtual runs use
 
 
+SMALL_SQUARE_SETUP = """
+name = "small-square"
+description = "the plate at three heights and the square's two faces, few configurations (a test's)"
+[[reference]]
+name = "plate"
+normal = [0, 0, 1]
+[[reference]]
+name = "square-x"
+normal = [-1, 0, 0]
+flatness = 0.002
+side = 300.0
+square = "square"
+[[reference]]
+name = "square-y"
+normal = [0, -1, 0]
+flatness = 0.002
+side = 300.0
+square = "square"
+second_face = true
+[[mounting]]
+name = "probe"
+axis = [0, 0, 1]
+[[mounting]]
+name = "stylus-x"
+axis = [1, 0, 0]
+ball = [278.18, 53.49, -551.11]
+[[mounting]]
+name = "stylus-y"
+axis = [0, 1, 0]
+ball = [128.18, 203.49, -551.11]
+[[square]]
+name = "square"
+[[touch]]
+reference = "plate"
+mounting = "probe"
+levels = [0, 100, -100]
+per_level = 20
+[[touch]]
+reference = "square-x"
+mounting = "stylus-x"
+per_level = 25
+[[touch]]
+reference = "square-y"
+mounting = "stylus-y"
+per_level = 25
+"""
+
+
+def test_a_set_up_through_the_driver_measures_its_design_and_keeps_a_run_folder(tmp_path, capsys):
+    """hexcal design --setup, then commission --driver on a served virtual lab: the operator's steps travel the
+    protocol, the run folder holds what a virtual set-up run holds but the truth."""
+    setup_file = tmp_path / "small-square.toml"
+    setup_file.write_text(SMALL_SQUARE_SETUP)
+    design = tmp_path / "design"
+    assert main(["design", "--setup", str(setup_file), "--seed", "2", "--out", str(design)]) == 0
+    capsys.readouterr()
+    out = tmp_path / "run"
+    server = f"stdio:{HEXCAL} serve-virtual --stdio --twin --seed 2 --setup {shlex.quote(str(setup_file))}"
+    code = main(["commission", "--driver", server, "--design", str(design), "--out", str(out), "--json"])
+    summary = json.loads(capsys.readouterr().out)
+    assert summary == json.loads((out / "summary.json").read_text())
+    assert summary["kind"] == "setup-driver" and summary["setup"] == "small-square" and summary["converged"]
+    assert "true" not in summary["accuracy"] or summary["accuracy"]["true"] is None  # no truth behind a driver
+    assert (code == 0) == (summary["status"] == "ok") and (out / "calibrated.toml").exists() == summary["accepted"]
+    assert summary["configurations_planned"] == 110
+    assert summary["configurations_measured"] >= 0.9 * summary["configurations_planned"]
+    rows = read_measurements(out / "measurements.csv")
+    assert len(rows.dq) == summary["configurations_measured"] and rows.time is not None
+    for name in ("design/design.toml", "design/configurations.csv", "settings.json", "report.md", "accuracy.png"):
+        assert (out / name).is_file(), name
+    report = (out / "report.md").read_text()
+    assert summary["status"] in report and f"{summary['accuracy']['predicted']['max_um']:.1f}" in report
+    # what it measured is a set-up's measurement file: identify --setup gives the run's statement from it
+    argv = ["identify", "--setup", str(setup_file), "--machine", str(design / "machine.toml")]
+    argv += ["--data", str(out / "measurements.csv"), "--out", str(tmp_path / "again.toml"), "--json"]
+    main(argv)
+    again = json.loads(capsys.readouterr().out)
+    assert again["accuracy"]["predicted"]["max_um"] == pytest.approx(summary["accuracy"]["predicted"]["max_um"])
+    # the design names its set-up: another one is refused by name, before anything is touched
+    for argv, message in (
+        (["--setup", "plate+square"], "the design is for set-up 'small-square'"),
+        (["--setup", "plate+square", "--design", str(tmp_path / "missing")], "not a design folder"),
+    ):
+        if "--design" not in argv:
+            argv = [*argv, "--design", str(design)]
+        assert main(["commission", "--driver", server, *argv, "--out", str(tmp_path / "x")]) == EXIT_USER_ERROR
+        assert message in capsys.readouterr().err
+    assert main(["commission", "--driver", "manual", "--setup", "plate", "--out", str(tmp_path / "x")]) == 1
+    assert "needs --design DIR" in capsys.readouterr().err
+    assert not (tmp_path / "x").exists()
+
+
 DYING_DRIVER = """
 import json, os, sys
 from calib import Geometry

@@ -290,6 +290,25 @@ def test_the_lead_model_needs_a_length_standard_and_gauge_blocks_give_each_leg(m
     assert errors.accuracy()["max_um"] < 0.05  # the controller's lead compensation puts the tool where commanded
 
 
+def test_a_step_on_the_square_determines_each_leg_s_lead_to_5_ppm_where_heights_alone_do_not(machine):
+    """The lead model's σ per leg under the error model (the paper's sensing, screws otherwise exact), and one
+    twin run of the step set-up within 3σ of ±50 ppm true leads (docs/setups.md runs 50)."""
+    screws_exact = ErrorBudget(lost_motion=0.0, lead_ppm=0.0, lead_periodic=0.0)
+    sigma = {}
+    for name in ("plate+gauge-blocks", "plate+square+gauge-blocks"):
+        setup = SETUPS[name]
+        assessment = assess_setup(machine, setup, design_rows(machine, setup, 0), budget=screws_exact)
+        sigma[name] = np.array([assessment.sigma(n) for n in LEAD_SCALES]) * 1e6
+    assert sigma["plate+square+gauge-blocks"].max() <= 5.0 < sigma["plate+gauge-blocks"].max()
+    setup = SETUPS["plate+square+gauge-blocks"]
+    truth = draw_true_machine(machine, 6)
+    lead = np.random.default_rng(6).uniform(-50.0, 50.0, 6)
+    _, data, _ = _measure(machine, truth, setup, 6, lead, sensing=HardwareOptions())
+    fit = identify_setup(machine, setup, data, budget=screws_exact)
+    estimated, spread = fit.lead_ppm()
+    assert spread.max() <= 5.0 and np.all(np.abs(estimated - lead) < 3.0 * spread)
+
+
 def test_certificates_round_trip_and_take_the_map_out(machine, tmp_path):
 
     setup = SETUPS["plate+square"]  # real maps: 5 µm plate, 2 µm faces
@@ -476,6 +495,8 @@ def test_commission_over_a_set_up_on_the_twin_states_its_accuracy_beside_the_tru
     # a set-up names its own references and design, and is virtual only for now
     assert main([*argv[:3], "--constraint", "C3", "--out", str(tmp_path / "x")]) == EXIT_USER_ERROR
     assert "--setup plate+square with --constraint" in capsys.readouterr().err
-    assert main([*argv[:3], "--driver", "manual", "--out", str(tmp_path / "y")]) == EXIT_USER_ERROR
-    assert "not built yet" in capsys.readouterr().err
+    assert main([*argv[:3], "--design", str(run / "design"), "--out", str(tmp_path / "y")]) == EXIT_USER_ERROR
+    assert "a virtual set-up run designs itself" in capsys.readouterr().err
+    assert "accuracy.png" in (run / "report.md").read_text() and (run / "accuracy.png").is_file()
+    assert "| true |" in (run / "report.md").read_text()  # the truth beside the statement
     assert not (tmp_path / "x").exists() and not (tmp_path / "y").exists()

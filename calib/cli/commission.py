@@ -56,7 +56,7 @@ VIRTUAL_OPTIONS = {
     "setup": ("setup", str),
 }
 #: With --setup (a set-up names its own references and design), these options do not apply.
-NOT_WITH_SETUP = ("constraint", "planes", "per_plane", "design", "resume", "retry_skipped", "driver", "no_validation")
+NOT_WITH_SETUP = ("constraint", "planes", "per_plane", "resume", "retry_skipped", "no_validation")
 #: Settings a resumed run may change: they do not change what is measured.
 RESUMABLE = {"recording", "tolerance", "lead_ppm", "lead_periodic", "thermal_drift", "workspace", "accept"}
 DESIGN_FIXES = ("constraint", "planes", "per_plane")
@@ -144,9 +144,105 @@ def _same_design(a, b) -> bool:
     )
 
 
+def _driver_record(args: argparse.Namespace, design: str) -> tuple[dict[str, object], float]:
+    """What a driver run ran (its ``settings.json``), and the lost motion it declares, mm."""
+    from .. import defaults
+
+    lost = 0.0 if args.no_backlash else (args.backlash * 1e-3 if args.backlash is not None else None)
+    lost = defaults.sensing().lost_motion if lost is None else lost
+    record = {
+        "driver": args.driver,
+        "design": design,
+        "lost_motion_um": lost * 1e3,
+        "validation": not args.no_validation,
+        "tolerance_um": args.tolerance_um if args.tolerance_um is not None else defaults.sensing().tolerance * 1e3,
+        "lead_ppm": args.lead_ppm if args.lead_ppm is not None else defaults.sensing().lead_ppm,
+        "lead_periodic_um": (
+            args.lead_periodic_um if args.lead_periodic_um is not None else defaults.sensing().lead_periodic * 1e3
+        ),
+        "drift_um_per_hour": (
+            args.drift_um_per_hour if args.drift_um_per_hour is not None else defaults.sensing().thermal_drift * 1e3
+        ),
+        "workspace": list(args.workspace) if args.workspace else None,
+        "accept": args.accept,
+    }
+    return record, lost
+
+
+def run_setup_driver(args: argparse.Namespace) -> int:
+    """A set-up's design measured on a machine behind a driver: the operator's steps, the procedure, the fit."""
+    from .. import defaults
+    from ..design.mixed import load_setup_design
+    from ..driver import ConnectionLost
+    from ..identification import ErrorBudget
+    from ..references import SETUP_CAVEAT, ReferenceSetup
+    from ..runfolder import RunFolder
+    from ..session import run_setup_session
+    from ..workspace import Workspace
+
+    if not args.design:
+        raise HexcalError(
+            "--driver with --setup needs --design DIR (hexcal design --setup NAME --out DIR): the configurations "
+            "to visit"
+        )
+    design = load_setup_design(args.design)
+    if args.setup and ReferenceSetup.load(args.setup).name != design.setup.name:
+        raise HexcalError(
+            f"--setup {args.setup} with --design {args.design}: the design is for set-up {design.setup.name!r}"
+        )
+    out = Path(args.out or "runs/commission-setup-driver")
+    run = RunFolder(out, force=args.force)
+    record, lost = _driver_record(args, str(args.design))
+    record["setup"] = design.source
+    # the set-up's procedure approaches each reference as the paper does: its lost motion stays in the data
+    budget = ErrorBudget(
+        lost_motion=lost,
+        lead_ppm=record["lead_ppm"],
+        lead_periodic=record["lead_periodic_um"] * 1e-3,
+        thermal_drift=record["drift_um_per_hour"] * 1e-3,
+    )
+    workspace = Workspace(args.workspace[:3], args.workspace[3]) if args.workspace else Workspace()
+    travel = defaults.sensing().indicator_travel
+    machine = open_driver(args.driver, travel)  # connect before the folder is touched
+    try:
+        with run:
+            result = run_setup_session(
+                machine,
+                design,
+                out,
+                budget=budget,
+                workspace=workspace,
+                tolerance=record["tolerance_um"] * 1e-3,
+                accept=args.accept,
+                travel=travel,
+                record=record,
+                progress=progress_printer(True),
+                on_measuring=run.measuring,
+            )
+    except KeyboardInterrupt:
+        print(f"stopped: the rows measured so far are in {out / 'measurements.csv'}", file=sys.stderr)
+        return 130
+    except ConnectionLost as error:
+        raise HexcalError(
+            f"{error}; the rows measured so far are in {out / 'measurements.csv'} (identify --setup reads them)"
+        ) from None
+    finally:
+        close = getattr(machine, "close", None)
+        if close:
+            close()
+    if args.json:
+        print_json_file(out / SUMMARY_FILE)
+    print(f"{result.status.label}: {result.message}")
+    print(f"  the predicted accuracy is {SETUP_CAVEAT}")
+    print(
+        f"measurements: {out / 'measurements.csv'}; report: {out / 'report.md'}"
+        + (f"; calibrated machine: {out / 'calibrated.toml'}" if result.accepted else "; no calibrated machine")
+    )
+    return EXIT_OK if result.status.label == "ok" else EXIT_USER_ERROR
+
+
 def run_driver(args: argparse.Namespace) -> int:
     """A real machine (or any machine behind a driver): the controller's session, no truth."""
-    from .. import defaults
     from ..design import Design
     from ..driver import ConnectionLost
     from ..identification import ErrorBudget
@@ -177,25 +273,8 @@ def run_driver(args: argparse.Namespace) -> int:
         warn(state.notes)
         print(state.describe(), file=sys.stderr)
     approach = args.approach or "paper"
-    lost = 0.0 if args.no_backlash else (args.backlash * 1e-3 if args.backlash is not None else None)
-    lost = defaults.sensing().lost_motion if lost is None else lost
-    record = {
-        "driver": args.driver,
-        "design": str(args.design or recorded),
-        "approach": approach,
-        "lost_motion_um": lost * 1e3,
-        "validation": not args.no_validation,
-        "tolerance_um": args.tolerance_um if args.tolerance_um is not None else defaults.sensing().tolerance * 1e3,
-        "lead_ppm": args.lead_ppm if args.lead_ppm is not None else defaults.sensing().lead_ppm,
-        "lead_periodic_um": (
-            args.lead_periodic_um if args.lead_periodic_um is not None else defaults.sensing().lead_periodic * 1e3
-        ),
-        "drift_um_per_hour": (
-            args.drift_um_per_hour if args.drift_um_per_hour is not None else defaults.sensing().thermal_drift * 1e3
-        ),
-        "workspace": list(args.workspace) if args.workspace else None,
-        "accept": args.accept,
-    }
+    record, lost = _driver_record(args, str(args.design or recorded))
+    record["approach"] = approach
     # connect before the folder is touched: a link that fails writes nothing
     machine = open_driver(args.driver, design.setup.indicator_travel)
     hint = resume_hint(out, f"hexcal commission --driver {shlex.quote(args.driver)}")
@@ -248,11 +327,19 @@ def run_commission(args: argparse.Namespace) -> int:
         if clashing:
             raise HexcalError(
                 f"--setup {args.setup} with {', '.join(clashing)}: a set-up names its references, indicators and "
-                "design itself (the plate with one indicator is --setup plate), and is commissioned on the "
-                "virtual machine only: a set-up through --driver is not built yet (identify --setup reads a "
-                "set-up's measurement file however it was measured)"
+                "configurations itself (the plate with one indicator is --setup plate; a set-up run is not "
+                "resumed: identify --setup reads what it measured)"
+            )
+        if args.design and not args.driver:
+            raise HexcalError(
+                f"--setup {args.setup} with --design: a virtual set-up run designs itself; --design is for "
+                "--driver (a set-up design folder, hexcal design --setup)"
             )
     if args.driver:
+        from ..design.mixed import is_setup_design
+
+        if args.setup or (args.design and is_setup_design(args.design)):
+            return run_setup_driver(args)
         return run_driver(args)
     from .virtual import run_virtual_commission
 
@@ -272,8 +359,8 @@ def add_parsers(commands) -> None:
         "--setup",
         metavar="NAME|FILE",
         help="a set-up of references (hexcal setup; e.g. plate+square), measured by its procedure on the virtual "
-        "machine: one design over all its references, identified over every unknown (default: none: the plate "
-        "of --constraint)",
+        "machine (one design over all its references, identified over every unknown), or with --driver on the "
+        "set-up design folder of --design (hexcal design --setup) (default: none: the plate of --constraint)",
     )
     commission.add_argument("--planes", type=int, help="constraint planes (default 3)")
     commission.add_argument("--per-plane", type=int, help="configurations per plane (default C1 60, C3 20)")

@@ -29,6 +29,7 @@ def run_identify_setup(args: argparse.Namespace, out: Path, budget) -> int:
     """``identify --setup``: a set-up's measurement file (reference and mounting columns), GLS over every unknown."""
     from ..files import write_text_atomic
     from ..references import SETUP_CAVEAT, ReferenceSetup, identify_setup, read_setup_measurements, setup_verdict
+    from ..session import setup_calibrated_text
     from ..workspace import Workspace
 
     setup = ReferenceSetup.load(args.setup)
@@ -40,10 +41,7 @@ def run_identify_setup(args: argparse.Namespace, out: Path, budget) -> int:
     status, message = setup_verdict(fit, tolerance)
     written = fit.geometry is not None and (status.label == "ok" or args.accept)
     if written:
-        text = fit.geometry.to_toml()
-        if status.label != "ok":
-            text = f"# REFUSED: {status.label} — written because --accept was given.\n# {message}\n" + text
-        write_text_atomic(out, text)
+        write_text_atomic(out, setup_calibrated_text(fit, status, message))
     report = {
         "setup": setup.name,
         "status": status.label,

@@ -138,19 +138,40 @@ def run_serve_virtual(args: argparse.Namespace) -> int:
     if args.truth_out:
         truth_out = check_output(args.truth_out, option="--truth-out", inputs=[("--machine", args.machine)])
     model = Geometry.load(args.machine)
+    setup = None
+    if args.setup:
+        from ..references import ReferenceSetup
+
+        setup = ReferenceSetup.load(args.setup)
     machine = virtual_machine(settings, model)
     if truth_out is not None:
         machine.truth.save(truth_out)
     name = f"virtual PMC ({'twin' if args.twin else 'physics'}, seed {args.seed})"
+    served = machine
+    if setup is not None:  # the virtual lab's true references of the set-up, placed by the operator's steps
+        from testbed.lab.commission import hardware_options
+        from testbed.lab.references import SetupBench, draw_true_references
+
+        options = hardware_options(settings)
+        references = draw_true_references(setup, model, machine.truth, args.seed)
+        served = SetupBench(
+            machine,
+            references,
+            options.indicator_noise,
+            options.indicator_resolution,
+            options.indicator_travel,
+            rng=args.seed,
+        )
+        name += f" on set-up {setup.name}"
 
     def announce(port: int) -> None:  # called once the socket is bound and listening
         print(f"serving {name} on tcp://{args.host}:{port}", file=sys.stderr, flush=True)
 
     try:
         if args.stdio:
-            serve_stream(machine, sys.stdin, sys.stdout, name)
+            serve_stream(served, sys.stdin, sys.stdout, name)
         else:
-            serve_tcp(machine, args.host, args.port, name, sessions=args.sessions, ready=announce)
+            serve_tcp(served, args.host, args.port, name, sessions=args.sessions, ready=announce)
     finally:
         machine.close()
     return EXIT_OK
@@ -264,6 +285,12 @@ def add_parsers(commands) -> None:
     )
     serve.add_argument("--sessions", type=int, help="exit after this many clients (default: serve until stopped)")
     serve.add_argument("--truth-out", help="write the true machine here, for evaluation (default: not written)")
+    serve.add_argument(
+        "--setup",
+        metavar="NAME|FILE",
+        help="serve the machine on a set-up's true references (the operator's place_reference steps; default: "
+        "the plate of the plate's protocol)",
+    )
     serve.set_defaults(handler=run_serve_virtual)
 
     study = commands.add_parser(

@@ -31,6 +31,7 @@ import dataclasses
 import io
 import os
 import time
+import tomllib
 from collections.abc import Callable
 from pathlib import Path
 
@@ -39,6 +40,7 @@ import numpy as np
 from .. import _toml
 from ..budget import ErrorBudget
 from ..constraints import TWIST_COORDINATES
+from ..errors import HexcalError
 from ..files import make_folder_atomic, write_text_atomic
 from ..geometry import PARAMETER_NAMES, Geometry
 from ..kinematics import inverse_kinematics
@@ -53,6 +55,7 @@ from ..references import (
     touching_poses,
 )
 from .folder import CONFIGURATIONS_FILE, DESIGN_FILE, MACHINE_FILE
+from .record import DesignError
 
 #: Candidates drawn per planned configuration of each touch and level.
 CANDIDATES_PER_ROW = 4
@@ -314,7 +317,14 @@ def save_setup_design(
     seed: int | None,
     assessment: SetupAssessment,
 ) -> Path:
-    """Write a set-up design folder (``design.toml``, ``machine.toml``, ``configurations.csv``), whole or not at all."""
+    """Write a set-up design folder (``design.toml``, ``machine.toml``, ``configurations.csv``), whole or not at all.
+
+    ``source``: the set-up as given (an embedded name, or a file, recorded by its absolute path so that the
+    folder can be measured from anywhere: :func:`load_setup_design`)."""
+    from ..references import SETUPS
+
+    if source not in SETUPS and Path(source).is_file():
+        source = str(Path(source).resolve())
     references = [design.setup.touches[t] for t in design.rows.touch]
     dq = inverse_kinematics(geometry, design.rows.poses)
 
@@ -328,8 +338,110 @@ def save_setup_design(
             design.rows.touch, references, design.rows.level, design.rows.poses, dq, strict=True
         ):
             writer.writerow(
-                [int(t), touch.reference, touch.mounting, touch.levels[int(level)], *map(repr, pose), *map(repr, legs)]
+                [
+                    int(t),
+                    touch.reference,
+                    touch.mounting,
+                    touch.levels[int(level)],
+                    *(repr(float(v)) for v in (*pose, *legs)),
+                ]
             )
         write_text_atomic(staging / CONFIGURATIONS_FILE, buffer.getvalue())
 
     return make_folder_atomic(folder, fill)
+
+
+@dataclasses.dataclass(frozen=True)
+class SavedSetupDesign:
+    """A set-up design folder as read back: what a measuring session needs.
+
+    Attributes
+    ----------
+    folder : Path
+    setup : ReferenceSetup
+        Loaded from the name or file the design recorded.
+    machine : Geometry
+        The design model (the folder's ``machine.toml``).
+    rows : SetupRows
+        The configurations in the operator's order.
+    source : str
+        The set-up as the design was given it (an embedded name or a file).
+    """
+
+    folder: Path
+    setup: ReferenceSetup
+    machine: Geometry
+    rows: SetupRows
+    source: str
+
+
+def is_setup_design(folder: str | os.PathLike[str]) -> bool:
+    """Whether ``folder`` holds a set-up design (``hexcal design --setup``) rather than a plate design."""
+    try:
+        return tomllib.loads((Path(folder) / DESIGN_FILE).read_text(encoding="utf-8")).get("kind") == "setup"
+    except (OSError, tomllib.TOMLDecodeError):
+        return False
+
+
+def load_setup_design(folder: str | os.PathLike[str]) -> SavedSetupDesign:
+    """Read a set-up design folder written by :func:`save_setup_design`.
+
+    Raises
+    ------
+    DesignError
+        If a file is missing or malformed, the set-up it names cannot be loaded, or the
+        configurations do not match that set-up's touches and levels.
+    """
+    folder = Path(folder)
+    path = folder / DESIGN_FILE
+    try:
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise DesignError(f"{folder}: not a design folder (no {DESIGN_FILE})") from None
+    except tomllib.TOMLDecodeError as error:
+        raise DesignError(f"{path}: not a valid TOML file ({error})") from None
+    if data.get("kind") != "setup":
+        raise DesignError(f"{folder}: a plate design (hexcal design), not a set-up design (hexcal design --setup)")
+    try:
+        source = str(data["setup"])
+        machine = Geometry.load(folder / data["machine"])
+    except KeyError as error:
+        raise DesignError(f"{path}: missing entry {error}") from None
+    except HexcalError as error:
+        raise DesignError(f"{path}: {error}") from None
+    try:
+        setup = ReferenceSetup.load(source)
+    except HexcalError as error:
+        raise DesignError(f"{path}: the set-up it was designed for cannot be loaded: {error}") from None
+    if setup.name != data.get("setup_name", setup.name):
+        raise DesignError(f"{path}: designed for set-up {data['setup_name']!r}, but {source} is {setup.name!r}")
+    configurations = folder / CONFIGURATIONS_FILE
+    try:
+        with configurations.open(newline="", encoding="utf-8") as handle:
+            table = list(csv.reader(handle))
+    except FileNotFoundError:
+        raise DesignError(f"{configurations}: missing") from None
+    if not table or tuple(table[0]) != SETUP_CONFIGURATION_COLUMNS:
+        raise DesignError(f"{configurations}: expected the header {','.join(SETUP_CONFIGURATION_COLUMNS)}")
+    touch, level, poses = [], [], []
+    for number, row in enumerate(table[1:], start=2):
+        try:
+            t = int(row[0])
+            planned = setup.touches[t]
+            if (row[1], row[2]) != (planned.reference, planned.mounting):
+                raise ValueError(f"touch {t} is {planned.reference} by {planned.mounting} in the set-up")
+            lv = planned.levels.index(float(row[3]))
+            pose = [float(v) for v in row[4:10]]
+        except IndexError:
+            raise DesignError(f"{configurations}, line {number}: not a touch of set-up {setup.name!r}") from None
+        except ValueError as error:
+            raise DesignError(f"{configurations}, line {number}: {error}") from None
+        if not np.all(np.isfinite(pose)):
+            raise DesignError(f"{configurations}, line {number}: expected finite numbers for the pose")
+        touch.append(t)
+        level.append(lv)
+        poses.append(pose)
+    if not poses:
+        raise DesignError(f"{configurations}: no configurations")
+    rows = SetupRows(np.array(touch), np.array(level), np.array(poses, dtype=float))
+    return SavedSetupDesign(folder, setup, machine, rows, source)
