@@ -60,7 +60,12 @@ COINCIDENT_JOINT_DISTANCE = 1e-3
 #: Coordinates smaller than this count as the zeros of the canonical frames, mm.
 CANONICAL_TOLERANCE = 1e-9
 
-_TOP_LEVEL = {"name", "description", "base", "platform", "legs", "world", "probe", "indicators"}
+_TOP_LEVEL = {"name", "description", "base", "platform", "legs", "world", "probe", "indicators", "assembly"}
+#: Legs whose vertical component at the reference pose is below this fraction of their length are too level to
+#: tell the assembly mode.
+LEVEL_LEG_FRACTION = 1e-3
+#: The assembly mode without a reference pose: the default machine hangs from its base (conventions §2).
+HANGING = (-1.0,) * 6
 
 
 class MachineFileError(HexcalError):
@@ -169,6 +174,10 @@ class Geometry:
         +X_P side), at the probe ball's height.
     notes : tuple of str
         What the loader changed to reach the canonical frames.
+    reference_pose : (6,) array_like or None, rad and mm
+        A pose of {P} in {W} on the machine's assembly mode (the controller's home): each
+        leg keeps the side of its base joint it has there (:attr:`leg_signs`), and the
+        forward kinematics follow that branch. ``None``: the platform hangs below the base.
 
     Examples
     --------
@@ -188,6 +197,7 @@ class Geometry:
     probe_ball: np.ndarray
     indicator_balls: np.ndarray | None = None
     notes: tuple[str, ...] = ()
+    reference_pose: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         if self.indicator_balls is None:
@@ -209,8 +219,15 @@ class Geometry:
             if not np.all(np.isfinite(array)):
                 raise HexcalError(f"Geometry.{field}: expected finite numbers, got {array.tolist()}")
             object.__setattr__(self, field, _readonly(array))
+        if self.reference_pose is not None:
+            pose = np.asarray(self.reference_pose, dtype=float)
+            if pose.shape != (6,) or not np.all(np.isfinite(pose)):
+                raise HexcalError(f"Geometry.reference_pose: expected 6 finite numbers (rad, mm), got {pose.tolist()}")
+            object.__setattr__(self, "reference_pose", _readonly(pose))
         object.__setattr__(self, "notes", tuple(self.notes))
         _check_layout(self)
+        if self.reference_pose is not None:
+            _ = self.leg_signs  # a reference pose that cannot tell the assembly mode is refused here
 
     # ------------------------------------------------------------------ construction
     @classmethod
@@ -224,13 +241,15 @@ class Geometry:
         base_origin: np.ndarray,
         probe_ball: np.ndarray,
         indicator_balls: np.ndarray | None = None,
+        reference_pose: np.ndarray | None = None,
     ) -> Geometry:
         """Build a geometry from joints in any platform frame and any base origin.
 
         Platform joints are re-expressed in the canonical {P} (the probe and
-        indicator balls with them); base joints are shifted so that B_1 is the
-        origin, ``base_origin`` absorbing the shift ({B}'s orientation is
-        {W}'s and is kept). What changed is listed in :attr:`notes`.
+        indicator balls with them, and ``reference_pose``, given for the input's
+        platform frame); base joints are shifted so that B_1 is the origin,
+        ``base_origin`` absorbing the shift ({B}'s orientation is {W}'s and is
+        kept). What changed is listed in :attr:`notes`.
         """
         base = np.array(base_joints, dtype=float)
         platform = np.array(platform_joints, dtype=float)
@@ -257,6 +276,8 @@ class Geometry:
             probe = (probe - offset) @ frame
             if balls is not None:
                 balls = (balls - offset) @ frame
+            if reference_pose is not None:
+                reference_pose = _reexpress_pose(np.asarray(reference_pose, dtype=float), frame, offset)
             angle = math.degrees(math.acos(np.clip((np.trace(frame) - 1.0) / 2.0, -1.0, 1.0)))
             notes.append(
                 "platform joints re-expressed in the canonical {P} (P1 at the origin, X_P toward "
@@ -276,6 +297,7 @@ class Geometry:
             probe_ball=probe,
             indicator_balls=balls,
             notes=tuple(notes),
+            reference_pose=reference_pose,
         )
 
     @classmethod
@@ -364,7 +386,16 @@ class Geometry:
         turn = np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])  # Rz(−angle)
         base = self.base_joints @ turn.T
         base[0] = 0.0
-        return dataclasses.replace(self, base_joints=base, base_origin=turn @ self.base_origin, notes=())
+        pose = None
+        if self.reference_pose is not None:
+            from .rotation import angles_from_matrix, rotation_matrix
+
+            pose = np.r_[
+                angles_from_matrix(turn @ rotation_matrix(self.reference_pose[:3])), turn @ self.reference_pose[3:]
+            ]
+        return dataclasses.replace(
+            self, base_joints=base, base_origin=turn @ self.base_origin, notes=(), reference_pose=pose
+        )
 
     def with_base_x_toward_b2(self) -> tuple[Geometry, float]:
         """The paper's re-definition of {B} (eq. 21): X_B from B1 toward b2, so B2y = 0.
@@ -393,6 +424,41 @@ class Geometry:
         return self.base_origin + self.base_joints
 
     @functools.cached_property
+    def leg_signs(self) -> np.ndarray:
+        """(6,) the sign of each leg's Z component (from B_i toward P_i in {W}) on the machine's assembly mode.
+
+        From :attr:`reference_pose`, or all −1 (hanging) without one.
+
+        Raises
+        ------
+        HexcalError
+            If a leg is level at the reference pose (its side cannot be told).
+        """
+        if self.reference_pose is None:
+            signs = np.array(HANGING)
+        else:
+            from .rotation import rotation_matrix
+
+            pose = self.reference_pose
+            legs = pose[3:] + self.platform_joints @ rotation_matrix(pose[:3]).T - self.base_joints_world
+            vertical = legs[:, 2] / np.linalg.norm(legs, axis=1)
+            level = np.flatnonzero(np.abs(vertical) < LEVEL_LEG_FRACTION)
+            if level.size:
+                raise HexcalError(
+                    f"assembly.reference_pose: leg(s) {(level + 1).tolist()} are level there, so the assembly mode "
+                    "(platform above or below each base joint) cannot be told; give a pose with every leg inclined"
+                )
+            signs = np.sign(vertical)
+        signs.setflags(write=False)
+        return signs
+
+    @property
+    def assembly(self) -> str:
+        """``hanging`` (every leg points down from its base joint), ``standing`` (up), or ``mixed``."""
+        signs = self.leg_signs
+        return "hanging" if np.all(signs < 0) else "standing" if np.all(signs > 0) else "mixed"
+
+    @functools.cached_property
     def home_pose(self) -> np.ndarray:
         """Pose of {P} in {W} with every encoder at zero, (6,) rad and mm."""
         from .kinematics import home_pose
@@ -418,6 +484,10 @@ class Geometry:
             return False
         fields = ["base_joints", "platform_joints", "leg_offsets", "stroke", "base_origin"]
         fields += ["probe_ball", "indicator_balls"]
+        if (self.reference_pose is None) != (other.reference_pose is None):
+            return False
+        if self.reference_pose is not None and not np.array_equal(self.reference_pose, other.reference_pose):
+            return False
         return all(np.array_equal(getattr(self, f), getattr(other, f)) for f in fields)
 
     __hash__ = None  # type: ignore[assignment]
@@ -484,6 +554,12 @@ class Geometry:
             f"ball = {_toml_vector(self.probe_ball)}   # single-indicator contact ball in {{P}}\n\n"
             "[indicators]  # three-indicator set-up (C3), balls in {P}\n"
             f"balls = {matrix(self.indicator_balls)}\n"
+            + (
+                ""
+                if self.reference_pose is None
+                else "\n[assembly]  # a pose of {P} in {W} on the machine's assembly mode (the controller's home)\n"
+                f"reference_pose = {_toml_vector(self.reference_pose)}   # rad, mm ({self.assembly})\n"
+            )
         )
 
     def save(self, path: str | os.PathLike[str]) -> Path:
@@ -571,6 +647,7 @@ _TABLE_KEYS = {
     "world": {"base_origin"},
     "probe": {"ball"},
     "indicators": {"balls"},
+    "assembly": {"reference_pose"},
 }
 
 
@@ -597,6 +674,7 @@ def _geometry_from_mapping(data: Mapping[str, object], default_name: str) -> Geo
         problems.found.append(f"name: expected a non-empty string, got {name!r}")
     tables = {key: problems.check(_table, data, key) for key in ("base", "platform", "legs", "world", "probe")}
     tables["indicators"] = problems.check(_table, data, "indicators", False)
+    tables["assembly"] = problems.check(_table, data, "assembly", False)
     for table_name, table in tables.items():
         if table is not None:
             problems.check(_unknown_keys, table, table_name)
@@ -614,21 +692,50 @@ def _geometry_from_mapping(data: Mapping[str, object], default_name: str) -> Geo
     origin = field("world", "base_origin", _vector, 3)
     ball = field("probe", "ball", _vector, 3)
     balls = field("indicators", "balls", _matrix, 3)
+    reference = field("assembly", "reference_pose", _vector, 6)
     if base_joints is not None and platform_joints is not None and offsets is not None and stroke is not None:
         problems.check(_check_raw_layout, base_joints, platform_joints, offsets, stroke, balls)
     problems.raise_any()
-    return Geometry.from_joints(name, base_joints, platform_joints, offsets, stroke, origin, ball, balls)
+    try:
+        return Geometry.from_joints(name, base_joints, platform_joints, offsets, stroke, origin, ball, balls, reference)
+    except MachineFileError:
+        raise
+    except HexcalError as error:
+        raise MachineFileError(str(error)) from None
+
+
+def _reexpress_pose(pose: np.ndarray, frame: np.ndarray, offset: np.ndarray) -> np.ndarray:
+    """The pose (6,) of the canonical {P}, given the pose of an input platform frame whose joints were
+    re-expressed as (p − offset) @ frame (``frame``'s columns: the canonical axes in the input frame)."""
+    from .rotation import angles_from_matrix, rotation_matrix
+
+    rotation = rotation_matrix(pose[:3])
+    return np.r_[angles_from_matrix(rotation @ frame), pose[3:] + rotation @ offset]
+
+
+def _coincident_pairs(points: np.ndarray) -> list[tuple[int, int]]:
+    """Index pairs (a < b) of points closer than :data:`COINCIDENT_JOINT_DISTANCE`."""
+    distance = np.linalg.norm(points[:, None, :] - points[None, :, :], axis=-1)
+    i, j = np.triu_indices(len(points), k=1)
+    close = distance[i, j] < COINCIDENT_JOINT_DISTANCE
+    return [(int(a), int(b)) for a, b in zip(i[close], j[close], strict=True)]
 
 
 def _coincident(points: np.ndarray, field: str, label: str) -> list[str]:
     distance = np.linalg.norm(points[:, None, :] - points[None, :, :], axis=-1)
-    i, j = np.triu_indices(len(points), k=1)
-    close = distance[i, j] < COINCIDENT_JOINT_DISTANCE
     return [
         f"{field}: {label}{a + 1} and {label}{b + 1} coincide (distance "
         f"{distance[a, b]:.3g} mm, expected at least {COINCIDENT_JOINT_DISTANCE} mm)"
-        for a, b in zip(i[close], j[close], strict=True)
+        for a, b in _coincident_pairs(points)
     ]
+
+
+def shared_joints(geometry: Geometry) -> dict[str, list[tuple[int, int]]]:
+    """Legs that share a base or a platform joint (1-based leg pairs): a 3-3 or 6-3 machine's pairs."""
+    return {
+        "base": [(a + 1, b + 1) for a, b in _coincident_pairs(geometry.base_joints)],
+        "platform": [(a + 1, b + 1) for a, b in _coincident_pairs(geometry.platform_joints)],
+    }
 
 
 def _check_raw_layout(
@@ -638,10 +745,21 @@ def _check_raw_layout(
     stroke: np.ndarray,
     balls: np.ndarray | None,
 ) -> None:
-    found = _coincident(base, "base.joints", "B") + _coincident(platform, "platform.joints", "P")
-    spread = np.linalg.norm(np.cross(platform[1] - platform[0], platform[5] - platform[0]))
-    if spread < COINCIDENT_JOINT_DISTANCE * np.linalg.norm(platform[1] - platform[0]):
-        found.append("platform.joints: P1, P2 and P6 are collinear, so the platform frame {P} is undefined")
+    # legs may share a joint at one end (3-3 and 6-3 machines), not at both: that would be one leg twice
+    both = {(a, b) for a, b in _coincident_pairs(base)} & {(a, b) for a, b in _coincident_pairs(platform)}
+    found = [
+        f"legs {a + 1} and {b + 1}: join the same base joint and the same platform joint (one leg twice)"
+        for a, b in sorted(both)
+    ]
+    if np.linalg.norm(platform[1] - platform[0]) < COINCIDENT_JOINT_DISTANCE:
+        found.append(
+            "platform.joints: P1 and P2 coincide, so the platform frame {P} (X_P from P1 toward P2) is undefined; "
+            "number the legs so that legs 1 and 2 end on different platform joints"
+        )
+    else:
+        spread = np.linalg.norm(np.cross(platform[1] - platform[0], platform[5] - platform[0]))
+        if spread < COINCIDENT_JOINT_DISTANCE * np.linalg.norm(platform[1] - platform[0]):
+            found.append("platform.joints: P1, P2 and P6 are collinear, so the platform frame {P} is undefined")
     if balls is not None:
         found += _coincident(balls, "indicators.balls", "ball ")
     for k in np.flatnonzero(offsets <= 0.0):

@@ -33,8 +33,12 @@ FK_SINGULAR_RATIO = 1e-10
 STROKE_TOLERANCE_MM = 1e-9
 
 
-#: The PMC hangs from its base (conventions §2): every leg points down from B_i to P_i.
-_HANGING = np.full(6, -1.0)
+#: How :func:`home_pose` names a machine's assembly mode.
+_ASSEMBLY_TEXT = {
+    "hanging": "hanging below the base",
+    "standing": "standing above the base",
+    "mixed": "on the reference pose's assembly",
+}
 
 
 class FKStatus(enum.IntEnum):
@@ -184,7 +188,9 @@ def leg_jacobian(geometry: Geometry, poses: np.ndarray) -> np.ndarray:
 
 
 def _initial_home_guess(geometry: Geometry) -> np.ndarray:
-    """A level pose with the platform centred under the base, legs near q_off."""
+    """The reference pose, or a level pose with the platform centred under the base, legs near q_off."""
+    if geometry.reference_pose is not None:
+        return np.array(geometry.reference_pose, dtype=float)
     base = geometry.base_joints_world
     platform = geometry.platform_joints
     position = base.mean(axis=0) - platform.mean(axis=0)
@@ -231,7 +237,7 @@ def _newton(
         FK_MAX_STEP_RAD,
         FK_MAX_STEP_MM,
         FK_SINGULAR_RATIO,
-        _HANGING,
+        _kernels.arg(geometry.leg_signs),
         max(1, min(n, 64 * _kernels.nb.get_num_threads())),
         poses,
         iterations,
@@ -247,8 +253,8 @@ def home_pose(geometry: Geometry) -> np.ndarray:
     Raises
     ------
     ValueError
-        If the legs at q_off do not close on an assembly with the platform
-        hanging below the base.
+        If the legs at q_off do not close on the machine's assembly mode
+        (:attr:`Geometry.leg_signs`).
     """
     guess = _initial_home_guess(geometry)[None]
     poses, _, residual, status = _newton(
@@ -257,7 +263,7 @@ def home_pose(geometry: Geometry) -> np.ndarray:
     if status[0] != FKStatus.CONVERGED:
         raise HexcalError(
             f"machine '{geometry.name}': the legs at their offsets (encoder zero) do not close on a "
-            f"platform hanging below the base ({_STATUS_TEXT[FKStatus(status[0])]}, residual "
+            f"platform {_ASSEMBLY_TEXT[geometry.assembly]} ({_STATUS_TEXT[FKStatus(status[0])]}, residual "
             f"{residual[0]:.3g} mm); check legs.offset against the joint positions"
         )
     return poses[0]
@@ -381,7 +387,7 @@ def follow_path(
         FK_MAX_STEP_RAD,
         FK_MAX_STEP_MM,
         FK_SINGULAR_RATIO,
-        _HANGING,
+        _kernels.arg(geometry.leg_signs),
         int(max_halvings),
         poses,
         iterations,

@@ -33,12 +33,13 @@ from pathlib import Path
 
 import numpy as np
 
+from .errors import HexcalError
 from .geometry import Geometry, MachineFileError
 from .rotation import rotation_matrix
 
 _SETP = re.compile(r"^\s*setp\s+(genhexkins\.(base|platform)\.([0-5])\.([xyz]))\s+(\S+)\s*(#.*)?$")
 _OTHER = re.compile(r"^\s*setp\s+(genhexkins\.[^\s]+)\s+(\S+)")
-_KEY = re.compile(r"^\s*([A-Z_]+)\s*=\s*(\S+)")
+_KEY = re.compile(r"^\s*([A-Z_]+)\s*=\s*([^#;]*?)\s*(?:[#;].*)?$")
 _SECTION = re.compile(r"^\s*\[([A-Z_0-9]+)\]\s*$")
 DEFAULT_STROKE = (-150.0, 150.0)
 #: LinuxCNC's [TRAJ] LINEAR_UNITS names, in mm.
@@ -95,14 +96,23 @@ def parse_hal(text: str, source: str = "<hal>") -> tuple[np.ndarray, np.ndarray]
     return joints["base"], joints["platform"]
 
 
+#: Joint limits further than this fraction of the strut length at HOME_OFFSET from it make no physical
+#: sense for a strut (LinuxCNC's sample configurations write ±1000): they are clamped there, with a note.
+LIMIT_FRACTION = 0.5
+
+
 @dataclasses.dataclass(frozen=True)
 class IniJoints:
-    """What an INI file says of the struts: units, each joint's HOME_OFFSET and limits (machine units)."""
+    """What an INI file says of the struts: units, each joint's HOME_OFFSET and limits (machine units).
+
+    ``home`` is ``[TRAJ] HOME`` (X Y Z in machine units, A B C in degrees), or None.
+    """
 
     units: float
     home_offsets: np.ndarray
     min_limits: np.ndarray
     max_limits: np.ndarray
+    home: np.ndarray | None = None
 
 
 def parse_ini(text: str, source: str = "<ini>") -> IniJoints:
@@ -136,12 +146,28 @@ def parse_ini(text: str, source: str = "<ini>") -> IniJoints:
                 raise MachineFileError(f"{source}: [JOINT_{n}] {key} = {raw!r}: expected a number") from None
         return np.array(values)
 
+    home = None
+    raw_home = sections.get("TRAJ", {}).get("HOME")
+    if raw_home is not None:
+        home = _home_pose(raw_home, source)
     return IniJoints(
         UNITS_MM[unit_name],
         joint_values("HOME_OFFSET", True),
         joint_values("MIN_LIMIT", False),
         joint_values("MAX_LIMIT", False),
+        home,
     )
+
+
+def _home_pose(raw: str, source: str) -> np.ndarray:
+    """``[TRAJ] HOME = X Y Z A B C`` → (6,) in machine units and degrees."""
+    try:
+        values = np.array([float(v) for v in raw.split()])
+    except ValueError:
+        values = np.array([])
+    if values.shape != (6,) or not np.all(np.isfinite(values)):
+        raise MachineFileError(f"{source}: [TRAJ] HOME = {raw!r}: expected six numbers X Y Z A B C")
+    return values
 
 
 def parse_home_offsets(text: str, source: str = "<ini>") -> np.ndarray:
@@ -151,7 +177,11 @@ def parse_home_offsets(text: str, source: str = "<ini>") -> np.ndarray:
 
 
 def stroke_from_limits(joints: IniJoints, source: str) -> tuple[tuple[float, float], list[str]]:
-    """The common stroke (mm about each joint's HOME_OFFSET) its limits allow, and what was assumed."""
+    """The common stroke (mm about each joint's HOME_OFFSET) its limits allow, and what was assumed.
+
+    Limits further from HOME_OFFSET than :data:`LIMIT_FRACTION` of the strut's length there are
+    clamped to it (a note says so): a strut cannot shorten to nothing or double.
+    """
     if np.any(np.isnan(joints.min_limits)) or np.any(np.isnan(joints.max_limits)):
         return DEFAULT_STROKE, [
             f"{source}: MIN_LIMIT/MAX_LIMIT not given for every joint: stroke assumed {DEFAULT_STROKE} mm"
@@ -163,8 +193,16 @@ def stroke_from_limits(joints: IniJoints, source: str) -> tuple[tuple[float, flo
             f"{source}: each joint's MIN_LIMIT < HOME_OFFSET < MAX_LIMIT expected (the encoder's zero inside "
             f"its travel); got lower {np.round(lower, 3).tolist()} and upper {np.round(upper, 3).tolist()} mm"
         )
-    stroke = (float(lower.max()), float(upper.min()))
     notes = []
+    reach = LIMIT_FRACTION * joints.home_offsets * joints.units
+    if np.any(lower < -reach) or np.any(upper > reach):
+        notes.append(
+            f"{source}: joint limits beyond ±{LIMIT_FRACTION:.0%} of the strut length at HOME_OFFSET "
+            f"(MIN_LIMIT/MAX_LIMIT {joints.min_limits.tolist()}/{joints.max_limits.tolist()}) make no physical "
+            f"sense for a strut: clamped to ±{float(reach.min()):.6g} mm"
+        )
+        lower, upper = np.maximum(lower, -reach), np.minimum(upper, reach)
+    stroke = (float(lower.max()), float(upper.min()))
     if np.ptp(lower) > 1e-9 or np.ptp(upper) > 1e-9:
         notes.append(
             f"{source}: the joints' limits differ; the stroke is what every joint allows, "
@@ -185,12 +223,15 @@ def import_hal(
     """A hexcal machine from a genhexkins HAL file (and the INI's HOME_OFFSETs, or ``offsets``).
 
     The base joints are taken as {W} coordinates (B1 becomes the base origin),
-    the platform joints are re-expressed in hexcal's canonical {P}; the
-    machine's notes say what changed.
+    the platform joints are re-expressed in hexcal's canonical {P}; the INI's
+    ``[TRAJ] HOME`` becomes the machine's reference pose (its assembly mode:
+    a platform standing above its base as well as hanging); the machine's
+    notes say what changed.
     """
     hal = Path(hal)
     base, platform = parse_hal(hal.read_text(encoding="utf-8"), str(hal))
     notes: list[str] = []
+    reference = None
     if offsets is None:
         if ini is None:
             raise MachineFileError(
@@ -204,9 +245,27 @@ def import_hal(
         offsets = joints.home_offsets * joints.units
         stroke, assumed = stroke_from_limits(joints, str(ini))
         notes += assumed
-    geometry = Geometry.from_joints(
-        name or hal.stem, base, platform, offsets, stroke, np.zeros(3), np.asarray(probe, dtype=float)
-    )
+        if joints.home is not None:  # the controller's home: the assembly mode the machine runs in
+            reference = np.r_[np.deg2rad(joints.home[3:]), joints.home[:3] * joints.units]
+    try:
+        geometry = Geometry.from_joints(
+            name or hal.stem,
+            base,
+            platform,
+            offsets,
+            stroke,
+            np.zeros(3),
+            np.asarray(probe, dtype=float),
+            reference_pose=reference,
+        )
+    except MachineFileError:
+        raise
+    except HexcalError as error:  # the joints or the home pose as the configuration gives them
+        raise MachineFileError(
+            f"{hal}{f' and {ini}' if ini else ''}: {str(error).removeprefix('Geometry: ')}"
+        ) from None
+    if reference is not None:
+        notes.append(f"{ini}: [TRAJ] HOME is the reference pose: the platform is {geometry.assembly}")
     if notes:
         geometry = dataclasses.replace(geometry, notes=(*geometry.notes, *notes))
     return geometry
@@ -217,6 +276,7 @@ def export_hal(geometry: Geometry, source: str = "", run: str = "", units: str =
     if units not in ("mm", "inch"):
         raise MachineFileError(f"units: expected mm or inch (the configuration's [TRAJ] LINEAR_UNITS), got {units!r}")
     scale = 1.0 / UNITS_MM[units]
+    home = geometry.home_pose
     stamp = datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%d %H:%M UTC")
     header = [
         f"# genhexkins parameters written by hexcal from machine '{geometry.name}'",
@@ -241,12 +301,16 @@ def export_hal(geometry: Geometry, source: str = "", run: str = "", units: str =
         f"[{geometry.stroke[0] * scale:g}, {geometry.stroke[1] * scale:g}] {units} from it.",
         "[TRAJ]",
         f"LINEAR_UNITS = {units}",
+        "# HOME: this machine's pose with every joint at its HOME (= HOME_OFFSET, the encoders' zero), X Y Z of P1",
+        "# and A B C in degrees; recomputed for this calibration (it moves whenever the calibration does).",
+        "HOME = " + " ".join(repr(float(v)) for v in np.r_[home[3:] * scale, np.degrees(home[:3])]),
         "",
     ]
     for n, offset in enumerate(geometry.leg_offsets):
         ini += [
             f"[JOINT_{n}]",
             f"HOME_OFFSET = {float(offset) * scale!r}",
+            f"HOME = {float(offset) * scale!r}",
             f"MIN_LIMIT = {float(offset + geometry.stroke[0]) * scale!r}",
             f"MAX_LIMIT = {float(offset + geometry.stroke[1]) * scale!r}",
             "",

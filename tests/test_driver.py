@@ -540,8 +540,11 @@ def test_linuxcnc_units_limits_and_unmodelled_parameters(tmp_path):
     )
     assert "LINEAR_UNITS = mm" in ini
     inch_ini = re.sub(
-        r"^(HOME_OFFSET|MIN_LIMIT|MAX_LIMIT) = (\S+)",
-        lambda m: f"{m.group(1)} = {float(m.group(2)) / 25.4!r}",
+        r"^(HOME_OFFSET|HOME|MIN_LIMIT|MAX_LIMIT) = (.+)$",  # [TRAJ] HOME: X Y Z in inches, A B C in degrees
+        lambda m: (
+            f"{m.group(1)} = "
+            + " ".join(repr(float(v) / 25.4 if k < 3 else float(v)) for k, v in enumerate(m.group(2).split()))
+        ),
         ini.replace("LINEAR_UNITS = mm", "LINEAR_UNITS = inch"),
         flags=re.M,
     )

@@ -186,9 +186,17 @@ def _machine_text(**overrides: object) -> str:
         ({"stroke": [150.0, -150.0]}, "legs.stroke", "lower < upper"),
         ({"offset": [850.0, 850.0, -1.0, 850.0, 850.0, 850.0]}, "legs.offset[2]", "positive"),
         (
-            {"base": [TABLE_1_BASE[0], TABLE_1_BASE[1], TABLE_1_BASE[1], *TABLE_1_BASE[3:]]},
-            "base.joints",
-            "B2 and B3 coincide",
+            {
+                "base": [TABLE_1_BASE[0], TABLE_1_BASE[1], TABLE_1_BASE[1], *TABLE_1_BASE[3:]],
+                "platform": [TABLE_1_PLATFORM[0], TABLE_1_PLATFORM[1], TABLE_1_PLATFORM[1], *TABLE_1_PLATFORM[3:]],
+            },
+            "legs 2 and 3",
+            "one leg twice",
+        ),
+        (
+            {"platform": [TABLE_1_PLATFORM[0], TABLE_1_PLATFORM[0], *TABLE_1_PLATFORM[2:]]},
+            "platform.joints",
+            "P1 and P2 coincide",
         ),
         (
             {

@@ -1,0 +1,153 @@
+"""LinuxCNC configurations as users have them: the stock hexapod simulator (standing, base joints shared in pairs).
+
+The configuration below is written from LinuxCNC's documentation of genhexkins and of its
+INI files, with the numbers of LinuxCNC's ``configs/sim/axis/vismach/hexapod-sim``
+(``kinematics.hal`` and ``hexapod.ini``): base joints in pairs, the platform standing 20 inch
+above the base at ``[TRAJ] HOME``, lengths in inch, joint limits of ±1000 inch.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+
+import numpy as np
+import pytest
+
+from calib import Geometry, inverse_kinematics
+from calib.cli import EXIT_OK, main
+from calib.geometry import MachineFileError, shared_joints
+from calib.linuxcnc import export_hal, genhexkins_inverse, hexcal_pose_to_linuxcnc, import_hal
+from calib.workspace import sample_poses
+
+INCH = 25.4
+BASE = [[-22.95, 13.25, 0.0], [22.95, 13.25, 0.0], [22.95, 13.25, 0.0], [0.0, -26.5, 0.0], [0.0, -26.5, 0.0]]
+BASE.append([-22.95, 13.25, 0.0])
+PLATFORM = [[-1.0, 11.5, 0.0], [1.0, 11.5, 0.0], [10.459, -4.884, 0.0], [9.459, -6.616, 0.0]]
+PLATFORM += [[-9.459, -6.616, 0.0], [-10.459, -4.884, 0.0]]
+OVERHEAD = """
+name = "overhead"
+description = "a granite plate above the standing platform, touched by the probe pointing up"
+[[reference]]
+name = "ceiling"
+normal = [0, 0, -1]
+[[mounting]]
+name = "probe"
+axis = [0, 0, -1]
+[[touch]]
+reference = "ceiling"
+mounting = "probe"
+levels = [0, 50, -50]
+per_level = 40
+"""
+
+
+def stock_config(units: str = "inch") -> tuple[str, str]:
+    """The simulator's kinematics.hal and hexapod.ini (their settings for the kinematics), in ``units``."""
+    scale = 1.0 if units == "inch" else INCH
+    lines = ["# Base joints positions in base (world) coordinates"]
+    for part, joints in (("base", BASE), ("platform", PLATFORM)):
+        for n, joint in enumerate(joints):
+            lines += [
+                f"setp genhexkins.{part}.{n}.{axis} {value * scale:.6f}"
+                for axis, value in zip("xyz", joint, strict=True)
+            ]
+    lines += ["net tool-offset genhexkins.tool-offset motion.tooloffset.z", "# setp genhexkins.max-error 100.0"]
+    joints = "".join(
+        f"[JOINT_{n}]\nTYPE = LINEAR\nMIN_LIMIT = {-1000.0 * scale}\nMAX_LIMIT = {1000.0 * scale}\n"
+        f"HOME_OFFSET= {29.7466 * scale:.6f}\nHOME = {29.7466 * scale:.6f}\nHOME_SEQUENCE = 0\n"
+        for n in range(6)
+    )
+    ini = (
+        "[EMC]\nMACHINE = hexapod (switchkins)\n[TRAJ]\n# Note: the HOME Z coordinate should not be zero for this "
+        f"config\nHOME = 0 0 {20 * scale:g} 0 0 0\nCOORDINATES = X Y Z A B C\nLINEAR_UNITS = {units}\n"
+        f"ANGULAR_UNITS = degree\n[KINS]\nKINEMATICS = genhexkins\nJOINTS = 6\n{joints}"
+    )
+    return "\n".join(lines) + "\n", ini
+
+
+def _write(tmp_path, hal: str, ini: str, stem: str = "hexapod"):
+    (tmp_path / f"{stem}.hal").write_text(hal)
+    (tmp_path / f"{stem}.ini").write_text(ini)
+    return tmp_path / f"{stem}.hal", tmp_path / f"{stem}.ini"
+
+
+def _joints(hal: str, part: str) -> np.ndarray:
+    return np.array(
+        [[float(v) for v in re.findall(rf"setp genhexkins\.{part}\.{n}\.[xyz] (\S+)", hal)] for n in range(6)]
+    )
+
+
+@pytest.mark.parametrize("units", ["inch", "mm"])
+def test_the_stock_hexapod_simulator_imports_standing_with_its_shared_joints(tmp_path, units):
+    hal, ini = _write(tmp_path, *stock_config(units))
+    machine = import_hal(hal, ini, probe=(0.0, 0.0, 2.0 * (INCH if units == "inch" else 1.0)))
+    assert machine.assembly == "standing"
+    # the platform 20 inch above the base at the encoders' zero (the joints' HOME_OFFSET)
+    home = machine.home_pose
+    assert home[5] == pytest.approx(20 * INCH, abs=1e-2) and np.abs(home[:3]).max() < 1e-4
+    assert home[5] > machine.base_joints_world[:, 2].max()
+    assert shared_joints(machine) == {"base": [(1, 6), (2, 3), (4, 5)], "platform": []}
+    assert machine.leg_offsets == pytest.approx(np.full(6, 29.7466 * INCH))
+    assert machine.stroke[1] == pytest.approx(0.5 * 29.7466 * INCH)  # ±1000 inch limits clamped, with a note
+    assert any("clamped" in note for note in machine.notes) and any("standing" in note for note in machine.notes)
+    assert Geometry.from_toml(machine.to_toml()) == machine  # the machine file keeps the assembly mode
+
+
+@pytest.mark.parametrize("units", ["inch", "mm"])
+def test_export_and_import_again_is_the_identity_and_genhexkins_agrees(tmp_path, units):
+    first = import_hal(*_write(tmp_path, *stock_config(units)), probe=(0.0, 0.0, 50.0))
+    hal, ini = export_hal(first, units=units)
+    assert re.search(r"^HOME = ", ini, re.MULTILINE) and f"LINEAR_UNITS = {units}" in ini
+    second = import_hal(*_write(tmp_path, hal, ini, "again"), probe=tuple(first.probe_ball))
+    np.testing.assert_allclose(second.parameters(), first.parameters(), rtol=0, atol=1e-9)
+    np.testing.assert_allclose(second.stroke, first.stroke, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(second.home_pose, first.home_pose, rtol=0, atol=1e-9)
+    assert second.assembly == "standing"
+    # at home every joint is at its HOME and the world at [TRAJ] HOME: genhexkins' inverse of the one is the other
+    scale = INCH if units == "inch" else 1.0
+    traj_home = np.array([float(v) for v in re.search(r"^HOME = (.*)$", ini, re.MULTILINE).group(1).split()])
+    joint_home = np.array([float(v) for v in re.findall(r"^\[JOINT_\d\]\nHOME_OFFSET = \S+\nHOME = (\S+)", ini, re.M)])
+    assert joint_home.shape == (6,)
+    np.testing.assert_allclose(
+        genhexkins_inverse(_joints(hal, "base"), _joints(hal, "platform"), traj_home), joint_home, rtol=0, atol=1e-9
+    )
+    # genhexkins' inverse kinematics on the exported numbers (machine units) gives hexcal's leg lengths
+    poses = sample_poses(first, 100, rng=3)
+    linuxcnc = hexcal_pose_to_linuxcnc(poses)
+    linuxcnc[:, :3] /= scale
+    struts = genhexkins_inverse(_joints(hal, "base"), _joints(hal, "platform"), linuxcnc) * scale
+    np.testing.assert_allclose(struts - first.leg_offsets, inverse_kinematics(first, poses), rtol=0, atol=1e-9)
+
+
+def test_legs_sharing_both_joints_and_a_level_reference_pose_are_refused(tmp_path):
+    hal, ini = stock_config("mm")
+    # legs 2 and 3 share their base joint already: ending on one platform joint too, they are one leg twice
+    doubled = re.sub(r"platform\.2\.x \S+", "platform.2.x 25.400000", hal)
+    doubled = re.sub(r"platform\.2\.y \S+", "platform.2.y 292.100000", doubled)
+    with pytest.raises(MachineFileError, match="legs 2 and 3: join the same base joint and the same platform joint"):
+        import_hal(*_write(tmp_path, doubled, ini))
+    level = re.sub(r"^HOME = .*$", "HOME = 0 0 0 0 0 0", ini, flags=re.MULTILINE)
+    with pytest.raises(MachineFileError, match="level there"):
+        import_hal(*_write(tmp_path, hal, level))
+
+
+def test_a_standing_machine_with_a_plate_above_is_observed_and_commissioned(tmp_path, capsys):
+    """observe --setup gives the full rank; a twin commissioning converges with its statement honest."""
+    hal, ini = _write(tmp_path, *stock_config("inch"))
+    machine = tmp_path / "stock.toml"
+    assert main(["import", "linuxcnc", str(hal), "--ini", str(ini), "--probe", "0,0,60", "--out", str(machine)]) == 0
+    setup = tmp_path / "overhead.toml"
+    setup.write_text(OVERHEAD)
+    capsys.readouterr()
+    assert main(["observe", "--setup", str(setup), "--machine", str(machine), "--json"]) == EXIT_OK
+    observed = json.loads(capsys.readouterr().out)
+    # 36 kinematic parameters and the probe ball, less the structural gauge (4), and three held values
+    assert observed["rank"] == observed["unknowns"] == 36 + 3 - 4 + 3
+    run = tmp_path / "run"
+    argv = ["commission", "--setup", str(setup), "--machine", str(machine), "--twin", "--seed", "1"]
+    main([*argv, "--out", str(run), "--json"])
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["converged"] and summary["configurations_measured"] >= 0.9 * summary["configurations_planned"]
+    predicted, true = summary["accuracy"]["predicted"]["max_um"], summary["accuracy"]["true"]["max_um"]
+    assert 0.0 < true <= 1.5 * predicted
