@@ -178,6 +178,10 @@ class Geometry:
         A pose of {P} in {W} on the machine's assembly mode (the controller's home): each
         leg keeps the side of its base joint it has there (:attr:`leg_signs`), and the
         forward kinematics follow that branch. ``None``: the platform hangs below the base.
+    user_frame : (4, 4) array_like or None
+        ᴾT_U, the platform frame the user gave {U} (a LinuxCNC configuration's, whose origin
+        is its controlled point) in the canonical {P}: a point u of {U} is R·u + t in {P}.
+        Kept so that exports speak the user's frames; ``None``: {U} is {P}.
 
     Examples
     --------
@@ -198,6 +202,7 @@ class Geometry:
     indicator_balls: np.ndarray | None = None
     notes: tuple[str, ...] = ()
     reference_pose: np.ndarray | None = None
+    user_frame: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         if self.indicator_balls is None:
@@ -224,6 +229,8 @@ class Geometry:
             if pose.shape != (6,) or not np.all(np.isfinite(pose)):
                 raise HexcalError(f"Geometry.reference_pose: expected 6 finite numbers (rad, mm), got {pose.tolist()}")
             object.__setattr__(self, "reference_pose", _readonly(pose))
+        if self.user_frame is not None:
+            object.__setattr__(self, "user_frame", _readonly(_check_user_frame(self.user_frame)))
         object.__setattr__(self, "notes", tuple(self.notes))
         _check_layout(self)
         if self.reference_pose is not None:
@@ -257,6 +264,7 @@ class Geometry:
         probe = np.array(probe_ball, dtype=float)
         balls = None if indicator_balls is None else np.array(indicator_balls, dtype=float)
         notes: list[str] = []
+        user_frame = None
 
         if np.any(np.abs(base[0]) > CANONICAL_TOLERANCE):
             shift = base[0].copy()
@@ -278,6 +286,8 @@ class Geometry:
                 balls = (balls - offset) @ frame
             if reference_pose is not None:
                 reference_pose = _reexpress_pose(np.asarray(reference_pose, dtype=float), frame, offset)
+            user_frame = np.eye(4)
+            user_frame[:3, :3], user_frame[:3, 3] = frame.T, -frame.T @ offset
             angle = math.degrees(math.acos(np.clip((np.trace(frame) - 1.0) / 2.0, -1.0, 1.0)))
             notes.append(
                 "platform joints re-expressed in the canonical {P} (P1 at the origin, X_P toward "
@@ -298,6 +308,7 @@ class Geometry:
             indicator_balls=balls,
             notes=tuple(notes),
             reference_pose=reference_pose,
+            user_frame=user_frame,
         )
 
     @classmethod
@@ -484,10 +495,10 @@ class Geometry:
             return False
         fields = ["base_joints", "platform_joints", "leg_offsets", "stroke", "base_origin"]
         fields += ["probe_ball", "indicator_balls"]
-        if (self.reference_pose is None) != (other.reference_pose is None):
-            return False
-        if self.reference_pose is not None and not np.array_equal(self.reference_pose, other.reference_pose):
-            return False
+        for optional in ("reference_pose", "user_frame"):
+            mine, theirs = getattr(self, optional), getattr(other, optional)
+            if (mine is None) != (theirs is None) or (mine is not None and not np.array_equal(mine, theirs)):
+                return False
         return all(np.array_equal(getattr(self, f), getattr(other, f)) for f in fields)
 
     __hash__ = None  # type: ignore[assignment]
@@ -544,7 +555,15 @@ class Geometry:
             "[base]      # joint centres B_i in {B} (B1 at the origin, orientation of {W})\n"
             f"joints = {matrix(self.base_joints)}\n\n"
             "[platform]  # joint centres P_i in the canonical {P}\n"
-            f"joints = {matrix(self.platform_joints)}\n\n"
+            f"joints = {matrix(self.platform_joints)}\n"
+            + (
+                ""
+                if self.user_frame is None
+                else "# the platform frame the user gave {U}, in {P}: its origin (the controlled point) and axes\n"
+                f"user_frame_origin = {_toml_vector(self.user_frame[:3, 3])}\n"
+                f"user_frame_axes = {matrix(self.user_frame[:3, :3].T)}   # rows X_U, Y_U, Z_U\n"
+            )
+            + "\n"
             "[legs]\n"
             f"offset = {_toml_vector(self.leg_offsets)}   # q_off,i: length at encoder zero\n"
             f"stroke = {_toml_vector(self.stroke)}   # encoder range [lower, upper]\n\n"
@@ -642,7 +661,7 @@ def _table(data: Mapping[str, object], key: str, required: bool = True) -> Mappi
 #: The keys of each table of a machine file.
 _TABLE_KEYS = {
     "base": {"joints"},
-    "platform": {"joints"},
+    "platform": {"joints", "user_frame_origin", "user_frame_axes"},
     "legs": {"offset", "stroke"},
     "world": {"base_origin"},
     "probe": {"ball"},
@@ -693,15 +712,49 @@ def _geometry_from_mapping(data: Mapping[str, object], default_name: str) -> Geo
     ball = field("probe", "ball", _vector, 3)
     balls = field("indicators", "balls", _matrix, 3)
     reference = field("assembly", "reference_pose", _vector, 6)
+    user_frame = None
+    if tables["platform"] is not None and ("user_frame_origin" in tables["platform"]) != (
+        "user_frame_axes" in tables["platform"]
+    ):
+        problems.found.append("[platform]: user_frame_origin and user_frame_axes go together")
+    elif tables["platform"] is not None and "user_frame_origin" in tables["platform"]:
+        origin_u = field("platform", "user_frame_origin", _vector, 3)
+        axes_u = field("platform", "user_frame_axes", _matrix, 3)
+        if origin_u is not None and axes_u is not None:
+            user_frame = np.eye(4)
+            user_frame[:3, :3], user_frame[:3, 3] = np.asarray(axes_u).T, origin_u
     if base_joints is not None and platform_joints is not None and offsets is not None and stroke is not None:
         problems.check(_check_raw_layout, base_joints, platform_joints, offsets, stroke, balls)
     problems.raise_any()
     try:
-        return Geometry.from_joints(name, base_joints, platform_joints, offsets, stroke, origin, ball, balls, reference)
+        geometry = Geometry.from_joints(
+            name, base_joints, platform_joints, offsets, stroke, origin, ball, balls, reference
+        )
+        if user_frame is not None:
+            if geometry.user_frame is not None:
+                raise MachineFileError(
+                    "[platform] user_frame_origin/user_frame_axes: given with joints outside the canonical {P}; "
+                    "give the joints in {P} with the user's frame, or the joints in the user's frame alone"
+                )
+            geometry = dataclasses.replace(geometry, user_frame=user_frame)
+        return geometry
     except MachineFileError:
         raise
     except HexcalError as error:
         raise MachineFileError(str(error)) from None
+
+
+def _check_user_frame(frame: object) -> np.ndarray:
+    """A rigid transform (4, 4): orthonormal, right-handed rotation, finite translation."""
+    matrix = np.asarray(frame, dtype=float)
+    if matrix.shape != (4, 4) or not np.all(np.isfinite(matrix)):
+        raise HexcalError(f"Geometry.user_frame: expected a finite (4, 4) transform, got shape {matrix.shape}")
+    rotation = matrix[:3, :3]
+    if not np.allclose(rotation @ rotation.T, np.eye(3), atol=1e-9) or np.linalg.det(rotation) < 0.0:
+        raise HexcalError(
+            "platform.user_frame_axes: expected three orthonormal, right-handed axes (rows X_U, Y_U, Z_U in {P})"
+        )
+    return matrix
 
 
 def _reexpress_pose(pose: np.ndarray, frame: np.ndarray, offset: np.ndarray) -> np.ndarray:

@@ -18,9 +18,12 @@ HOME_OFFSET), and any other ``genhexkins.*`` parameter set non-zero
 not carry yet and so refuses rather than drops.
 
 Frames: hexcal writes the base joints in its table frame {W} (LinuxCNC's world
-is then the table frame, poses are the same numbers) and the platform joints in
-its canonical {P} (LinuxCNC's platform frame; the controlled point is its origin
-P1 unless a tool offset moves it along the platform's Z).
+is then the table frame) and the platform joints in the platform frame the
+configuration was imported in (:attr:`Geometry.user_frame`, kept in the machine
+file), so LinuxCNC's controlled point — that frame's origin, moved along its Z by
+a tool offset — and existing work offsets keep their meaning; a machine hexcal
+made itself has its canonical {P} (origin P1). Poses are converted to that frame
+(:func:`linuxcnc_pose`).
 """
 
 from __future__ import annotations
@@ -35,7 +38,7 @@ import numpy as np
 
 from .errors import HexcalError
 from .geometry import Geometry, MachineFileError
-from .rotation import rotation_matrix
+from .rotation import angles_from_matrix, rotation_matrix
 
 _SETP = re.compile(r"^\s*setp\s+(genhexkins\.(base|platform)\.([0-5])\.([xyz]))\s+(\S+)\s*(#.*)?$")
 _OTHER = re.compile(r"^\s*setp\s+(genhexkins\.[^\s]+)\s+(\S+)")
@@ -277,6 +280,12 @@ def export_hal(geometry: Geometry, source: str = "", run: str = "", units: str =
         raise MachineFileError(f"units: expected mm or inch (the configuration's [TRAJ] LINEAR_UNITS), got {units!r}")
     scale = 1.0 / UNITS_MM[units]
     home = geometry.home_pose
+    frame = (
+        "the configuration's own platform frame (kept from its import)"
+        if geometry.user_frame is not None
+        else ("hexcal's platform frame {P} (origin P1, X toward P2, P6 in the X-Y plane)")
+    )
+    tool = user_point(geometry, geometry.probe_ball)
     stamp = datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%d %H:%M UTC")
     header = [
         f"# genhexkins parameters written by hexcal from machine '{geometry.name}'",
@@ -284,13 +293,14 @@ def export_hal(geometry: Geometry, source: str = "", run: str = "", units: str =
         f"# written {stamp}. Units: {units} (the INI's [TRAJ] LINEAR_UNITS must be {units}). "
         "Include this file from your HAL configuration.",
         "# Base joints: hexcal's table frame {W} (LinuxCNC's world = the table frame).",
-        "# Platform joints: hexcal's platform frame {P} (origin P1, X toward P2, P6 in the X-Y plane).",
-        "# Poses: X Y Z of P1, A B C roll-pitch-yaw in degrees, R = Rz(C)*Ry(B)*Rx(A) (hexcal's angles in rad).",
-        f"# The probe/tool point is at {np.round(geometry.probe_ball, 4).tolist()} mm in {{P}}: "
+        f"# Platform joints: {frame}.",
+        "# Poses: X Y Z of that frame's origin (the controlled point), A B C roll-pitch-yaw in degrees,",
+        "# R = Rz(C)*Ry(B)*Rx(A) (hexcal's angles in rad).",
+        f"# The probe/tool point is at {np.round(tool * scale, 6).tolist()} {units} in that frame: "
         "use a tool offset for it.",
     ]
     lines = list(header)
-    for part, joints in (("base", geometry.base_joints_world), ("platform", geometry.platform_joints)):
+    for part, joints in (("base", geometry.base_joints_world), ("platform", user_platform_joints(geometry))):
         for n, joint in enumerate(joints):
             for axis, value in zip("xyz", joint, strict=True):
                 lines.append(f"setp genhexkins.{part}.{n}.{axis} {float(value) * scale!r}")
@@ -301,9 +311,9 @@ def export_hal(geometry: Geometry, source: str = "", run: str = "", units: str =
         f"[{geometry.stroke[0] * scale:g}, {geometry.stroke[1] * scale:g}] {units} from it.",
         "[TRAJ]",
         f"LINEAR_UNITS = {units}",
-        "# HOME: this machine's pose with every joint at its HOME (= HOME_OFFSET, the encoders' zero), X Y Z of P1",
-        "# and A B C in degrees; recomputed for this calibration (it moves whenever the calibration does).",
-        "HOME = " + " ".join(repr(float(v)) for v in np.r_[home[3:] * scale, np.degrees(home[:3])]),
+        "# HOME: this machine's pose with every joint at its HOME (= HOME_OFFSET, the encoders' zero): X Y Z of",
+        "# the platform frame's origin and A B C in degrees; recomputed for this calibration (it moves with it).",
+        "HOME = " + " ".join(repr(float(v)) for v in linuxcnc_pose(geometry, home, units)),
         "",
     ]
     for n, offset in enumerate(geometry.leg_offsets):
@@ -316,6 +326,33 @@ def export_hal(geometry: Geometry, source: str = "", run: str = "", units: str =
             "",
         ]
     return "\n".join(lines) + "\n", "\n".join(ini)
+
+
+def user_platform_joints(geometry: Geometry) -> np.ndarray:
+    """The platform joints (6, 3), mm, in the user's platform frame (:attr:`Geometry.user_frame`; {P} without)."""
+    return user_point(geometry, geometry.platform_joints)
+
+
+def user_point(geometry: Geometry, points: np.ndarray) -> np.ndarray:
+    """Points (..., 3) of {P}, mm, in the user's platform frame."""
+    points = np.asarray(points, dtype=float)
+    if geometry.user_frame is None:
+        return points
+    rotation, origin = geometry.user_frame[:3, :3], geometry.user_frame[:3, 3]
+    return (points - origin) @ rotation
+
+
+def linuxcnc_pose(geometry: Geometry, poses: np.ndarray, units: str = "mm") -> np.ndarray:
+    """Poses (..., 6) of {P} in {W} (rad, mm) → LinuxCNC's X Y Z A B C of the user's platform frame (units, deg)."""
+    poses = np.asarray(poses, dtype=float)
+    if geometry.user_frame is not None:
+        rotation = rotation_matrix(poses[..., :3])
+        frame, origin = geometry.user_frame[:3, :3], geometry.user_frame[:3, 3]
+        angles = angles_from_matrix(rotation @ frame)
+        poses = np.concatenate([angles, poses[..., 3:] + rotation @ origin], axis=-1)
+    converted = hexcal_pose_to_linuxcnc(poses)
+    converted[..., :3] /= UNITS_MM[units]
+    return converted
 
 
 def genhexkins_inverse(base: np.ndarray, platform: np.ndarray, pose: np.ndarray) -> np.ndarray:
@@ -332,4 +369,13 @@ def hexcal_pose_to_linuxcnc(pose: np.ndarray) -> np.ndarray:
     return np.concatenate([pose[..., 3:], np.degrees(pose[..., :3])], axis=-1)
 
 
-__all__ = ["export_hal", "genhexkins_inverse", "hexcal_pose_to_linuxcnc", "import_hal", "parse_hal"]
+__all__ = [
+    "export_hal",
+    "genhexkins_inverse",
+    "hexcal_pose_to_linuxcnc",
+    "import_hal",
+    "linuxcnc_pose",
+    "parse_hal",
+    "user_platform_joints",
+    "user_point",
+]

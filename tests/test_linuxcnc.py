@@ -17,7 +17,7 @@ import pytest
 from calib import Geometry, inverse_kinematics
 from calib.cli import EXIT_OK, main
 from calib.geometry import MachineFileError, shared_joints
-from calib.linuxcnc import export_hal, genhexkins_inverse, hexcal_pose_to_linuxcnc, import_hal
+from calib.linuxcnc import export_hal, genhexkins_inverse, import_hal, linuxcnc_pose, user_point
 from calib.workspace import sample_poses
 
 INCH = 25.4
@@ -99,7 +99,7 @@ def test_export_and_import_again_is_the_identity_and_genhexkins_agrees(tmp_path,
     first = import_hal(*_write(tmp_path, *stock_config(units)), probe=(0.0, 0.0, 50.0))
     hal, ini = export_hal(first, units=units)
     assert re.search(r"^HOME = ", ini, re.MULTILINE) and f"LINEAR_UNITS = {units}" in ini
-    second = import_hal(*_write(tmp_path, hal, ini, "again"), probe=tuple(first.probe_ball))
+    second = import_hal(*_write(tmp_path, hal, ini, "again"), probe=tuple(user_point(first, first.probe_ball)))
     np.testing.assert_allclose(second.parameters(), first.parameters(), rtol=0, atol=1e-9)
     np.testing.assert_allclose(second.stroke, first.stroke, rtol=0, atol=1e-9)
     np.testing.assert_allclose(second.home_pose, first.home_pose, rtol=0, atol=1e-9)
@@ -112,12 +112,18 @@ def test_export_and_import_again_is_the_identity_and_genhexkins_agrees(tmp_path,
     np.testing.assert_allclose(
         genhexkins_inverse(_joints(hal, "base"), _joints(hal, "platform"), traj_home), joint_home, rtol=0, atol=1e-9
     )
-    # genhexkins' inverse kinematics on the exported numbers (machine units) gives hexcal's leg lengths
+    # the user's frames kept: the platform joints are the configuration's numbers, and the controlled point
+    # (its platform frame's origin) is where the configuration's [TRAJ] HOME put it
+    given = stock_config(units)[0]
+    np.testing.assert_allclose(_joints(hal, "platform"), _joints(given, "platform"), rtol=0, atol=1e-9)
+    np.testing.assert_allclose(_joints(hal, "base"), _joints(given, "base"), rtol=0, atol=1e-9)
+    # (to the rounding of the simulator's HOME_OFFSET 29.7466 inch: 0.03 mm and 0.01°)
+    np.testing.assert_allclose(traj_home[:3], [0.0, 0.0, 20.0 * INCH / scale], rtol=0, atol=0.03 / scale)
+    np.testing.assert_allclose(traj_home[3:], 0.0, rtol=0, atol=0.01)
+    # genhexkins' inverse kinematics on the exported numbers, poses in the user's frame, gives hexcal's legs
     poses = sample_poses(first, 100, rng=3)
-    linuxcnc = hexcal_pose_to_linuxcnc(poses)
-    linuxcnc[:, :3] /= scale
-    struts = genhexkins_inverse(_joints(hal, "base"), _joints(hal, "platform"), linuxcnc) * scale
-    np.testing.assert_allclose(struts - first.leg_offsets, inverse_kinematics(first, poses), rtol=0, atol=1e-9)
+    struts = genhexkins_inverse(_joints(hal, "base"), _joints(hal, "platform"), linuxcnc_pose(first, poses, units))
+    np.testing.assert_allclose(struts * scale - first.leg_offsets, inverse_kinematics(first, poses), rtol=0, atol=1e-9)
 
 
 def test_legs_sharing_both_joints_and_a_level_reference_pose_are_refused(tmp_path):
@@ -151,3 +157,15 @@ def test_a_standing_machine_with_a_plate_above_is_observed_and_commissioned(tmp_
     assert summary["converged"] and summary["configurations_measured"] >= 0.9 * summary["configurations_planned"]
     predicted, true = summary["accuracy"]["predicted"]["max_um"], summary["accuracy"]["true"]["max_um"]
     assert 0.0 < true <= 1.5 * predicted
+
+
+def test_the_user_s_platform_frame_is_kept_in_the_machine_file_and_checked(tmp_path):
+    machine = import_hal(*_write(tmp_path, *stock_config("mm")))
+    text = machine.to_toml()
+    assert "user_frame_origin" in text and Geometry.from_toml(text).user_frame.tolist() == machine.user_frame.tolist()
+    skewed = re.sub(r"user_frame_axes = \[\n\s*\[1\.0,", "user_frame_axes = [\n    [1.5,", text)
+    assert skewed != text
+    with pytest.raises(MachineFileError, match="orthonormal"):
+        Geometry.from_toml(skewed)
+    with pytest.raises(MachineFileError, match="go together"):
+        Geometry.from_toml(re.sub(r"user_frame_origin = .*\n", "", text))

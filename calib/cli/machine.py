@@ -163,7 +163,7 @@ def run_export_linuxcnc(args: argparse.Namespace) -> int:
         )
     print(
         f"written: {out / 'genhexkins.hal'} (setp lines to include), {out / 'genhexkins-joints.ini'} "
-        "(HOME_OFFSET and limits per joint)"
+        "([TRAJ] HOME; HOME_OFFSET, HOME and limits per joint)"
     )
     return EXIT_OK
 
