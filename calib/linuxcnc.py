@@ -13,9 +13,13 @@ at encoder zero.
 Import reads what the configuration holds or refuses it by name: ``[TRAJ]
 LINEAR_UNITS`` (inch converted to mm), each ``[JOINT_n]``'s ``HOME_OFFSET`` and
 ``MIN_LIMIT``/``MAX_LIMIT`` (the stroke: what every joint allows about its
-HOME_OFFSET), and any other ``genhexkins.*`` parameter set non-zero
-(``spindle-offset``, ``tool-offset``, ``screw-lead``…), which hexcal's model does
-not carry yet and so refuses rather than drops.
+HOME_OFFSET, clamped where they make no physical sense), ``[TRAJ] HOME`` (the
+assembly mode), and any other ``genhexkins.*`` parameter set non-zero
+(``spindle-offset``, ``tool-offset``, ``screw-lead`` with the joint axes
+``base-n``/``platform-n`` it uses), which hexcal's model does not carry yet and so
+refuses rather than drops. The forward-kinematics controls
+(:data:`FORWARD_CONTROLS`) and joint axes without a screw lead change nothing of
+the machine and are read past.
 
 Frames: hexcal writes the base joints in its table frame {W} (LinuxCNC's world
 is then the table frame) and the platform joints in the platform frame the
@@ -45,6 +49,9 @@ _OTHER = re.compile(r"^\s*setp\s+(genhexkins\.[^\s]+)\s+(\S+)")
 _KEY = re.compile(r"^\s*([A-Z_]+)\s*=\s*([^#;]*?)\s*(?:[#;].*)?$")
 _SECTION = re.compile(r"^\s*\[([A-Z_0-9]+)\]\s*$")
 DEFAULT_STROKE = (-150.0, 150.0)
+_JOINT_AXIS = re.compile(r"^genhexkins\.(base|platform)-n\.[0-5]\.[xyz]$")
+#: Parameters of genhexkins' forward-kinematics iterations: they change how LinuxCNC solves, not the machine.
+FORWARD_CONTROLS = ("genhexkins.convergence-criterion", "genhexkins.limit-iterations", "genhexkins.max-error")
 #: LinuxCNC's [TRAJ] LINEAR_UNITS names, in mm.
 UNITS_MM = {"mm": 1.0, "metric": 1.0, "inch": 25.4, "imperial": 25.4, "in": 25.4}
 
@@ -59,17 +66,21 @@ def parse_hal(text: str, source: str = "<hal>") -> tuple[np.ndarray, np.ndarray]
     """
     found: dict[str, float] = {}
     unmodelled: list[str] = []
+    joint_axes: list[str] = []
     for number, line in enumerate(text.splitlines(), start=1):
         match = _SETP.match(line)
         if not match:
             other = _OTHER.match(line)
-            if other:
+            if other and other.group(1) not in FORWARD_CONTROLS:
                 try:
                     value = float(other.group(2))
                 except ValueError:
                     value = math.nan
-                if value != 0.0:
-                    unmodelled.append(f"{other.group(1)} = {other.group(2)} (line {number})")
+                setting = f"{other.group(1)} = {other.group(2)} (line {number})"
+                if _JOINT_AXIS.match(other.group(1)):
+                    joint_axes.append(setting)  # used by the strut length correction only
+                elif value != 0.0:
+                    unmodelled.append(setting)
             continue
         try:
             found[match.group(1)] = float(match.group(5))
@@ -77,6 +88,8 @@ def parse_hal(text: str, source: str = "<hal>") -> tuple[np.ndarray, np.ndarray]
             raise MachineFileError(
                 f"{source}:{number}: {match.group(1)}: expected a number, got {match.group(5)!r}"
             ) from None
+    if unmodelled and joint_axes:
+        unmodelled.append(f"the joint axes it uses ({len(joint_axes)} genhexkins.base-n/platform-n settings)")
     if unmodelled:
         raise MachineFileError(
             f"{source}: hexcal's machine model does not carry {'; '.join(unmodelled)}: importing the joints "

@@ -169,3 +169,20 @@ def test_the_user_s_platform_frame_is_kept_in_the_machine_file_and_checked(tmp_p
         Geometry.from_toml(skewed)
     with pytest.raises(MachineFileError, match="go together"):
         Geometry.from_toml(re.sub(r"user_frame_origin = .*\n", "", text))
+
+
+def test_what_genhexkins_holds_beyond_the_joints_is_read_past_or_refused_by_name(tmp_path):
+    """Forward-kinematics controls and joint axes without a screw lead change nothing; offsets and the lead do."""
+    hal, ini = stock_config("mm")
+    axes = "".join(f"setp genhexkins.base-n.{n}.z 1.0\nsetp genhexkins.platform-n.{n}.z 1.0\n" for n in range(6))
+    harmless = hal + "setp genhexkins.max-error 100.0\nsetp genhexkins.limit-iterations 120\n" + axes
+    assert import_hal(*_write(tmp_path, harmless, ini), name="x") == import_hal(
+        *_write(tmp_path, hal, ini, "plain"), name="x"
+    )
+    for setting, named in (
+        ("setp genhexkins.spindle-offset 25.0\n", "spindle-offset = 25.0"),
+        ("setp genhexkins.tool-offset 10.0\n", "tool-offset = 10.0"),
+        ("setp genhexkins.screw-lead 5.0\n" + axes, "the joint axes it uses (12 genhexkins.base-n/platform-n"),
+    ):
+        with pytest.raises(MachineFileError, match=re.escape(named)):
+            import_hal(*_write(tmp_path, hal + setting, ini, "offset"))
