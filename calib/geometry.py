@@ -60,7 +60,18 @@ COINCIDENT_JOINT_DISTANCE = 1e-3
 #: Coordinates smaller than this count as the zeros of the canonical frames, mm.
 CANONICAL_TOLERANCE = 1e-9
 
-_TOP_LEVEL = {"name", "description", "base", "platform", "legs", "world", "probe", "indicators", "assembly"}
+_TOP_LEVEL = {
+    "name",
+    "description",
+    "base",
+    "platform",
+    "legs",
+    "world",
+    "probe",
+    "indicators",
+    "assembly",
+    "controller",
+}
 #: Legs whose vertical component at the reference pose is below this fraction of their length are too level to
 #: tell the assembly mode.
 LEVEL_LEG_FRACTION = 1e-3
@@ -182,6 +193,10 @@ class Geometry:
         ᴾT_U, the platform frame the user gave {U} (a LinuxCNC configuration's, whose origin
         is its controlled point) in the canonical {P}: a point u of {U} is R·u + t in {P}.
         Kept so that exports speak the user's frames; ``None``: {U} is {P}.
+    controller : tuple of (str, float)
+        Settings of the controller's kinematics already folded into the joints, mm (a LinuxCNC
+        configuration's ``spindle-offset``, ``tool-offset``), kept to write the configuration
+        back; hexcal's kinematics do not use them.
 
     Examples
     --------
@@ -203,6 +218,7 @@ class Geometry:
     notes: tuple[str, ...] = ()
     reference_pose: np.ndarray | None = None
     user_frame: np.ndarray | None = None
+    controller: tuple[tuple[str, float], ...] = ()
 
     def __post_init__(self) -> None:
         if self.indicator_balls is None:
@@ -232,6 +248,7 @@ class Geometry:
         if self.user_frame is not None:
             object.__setattr__(self, "user_frame", _readonly(_check_user_frame(self.user_frame)))
         object.__setattr__(self, "notes", tuple(self.notes))
+        object.__setattr__(self, "controller", _check_controller(self.controller))
         _check_layout(self)
         if self.reference_pose is not None:
             _ = self.leg_signs  # a reference pose that cannot tell the assembly mode is refused here
@@ -495,6 +512,8 @@ class Geometry:
             return False
         fields = ["base_joints", "platform_joints", "leg_offsets", "stroke", "base_origin"]
         fields += ["probe_ball", "indicator_balls"]
+        if self.controller != other.controller:
+            return False
         for optional in ("reference_pose", "user_frame"):
             mine, theirs = getattr(self, optional), getattr(other, optional)
             if (mine is None) != (theirs is None) or (mine is not None and not np.array_equal(mine, theirs)):
@@ -578,6 +597,12 @@ class Geometry:
                 if self.reference_pose is None
                 else "\n[assembly]  # a pose of {P} in {W} on the machine's assembly mode (the controller's home)\n"
                 f"reference_pose = {_toml_vector(self.reference_pose)}   # rad, mm ({self.assembly})\n"
+            )
+            + (
+                ""
+                if not self.controller
+                else "\n[controller]  # the controller's settings folded into the joints, mm (kept to write it back)\n"
+                + "".join(f"{_toml.value(key)} = {value!r}\n" for key, value in self.controller)
             )
         )
 
@@ -694,6 +719,7 @@ def _geometry_from_mapping(data: Mapping[str, object], default_name: str) -> Geo
     tables = {key: problems.check(_table, data, key) for key in ("base", "platform", "legs", "world", "probe")}
     tables["indicators"] = problems.check(_table, data, "indicators", False)
     tables["assembly"] = problems.check(_table, data, "assembly", False)
+    controller = problems.check(_controller_table, data)
     for table_name, table in tables.items():
         if table is not None:
             problems.check(_unknown_keys, table, table_name)
@@ -737,9 +763,33 @@ def _geometry_from_mapping(data: Mapping[str, object], default_name: str) -> Geo
                     "give the joints in {P} with the user's frame, or the joints in the user's frame alone"
                 )
             geometry = dataclasses.replace(geometry, user_frame=user_frame)
+        if controller:
+            geometry = dataclasses.replace(geometry, controller=controller)
         return geometry
     except MachineFileError:
         raise
+    except HexcalError as error:
+        raise MachineFileError(str(error)) from None
+
+
+def _check_controller(settings: object) -> tuple[tuple[str, float], ...]:
+    """(key, value) pairs with string keys and finite values, in the given order."""
+    pairs = tuple(settings.items()) if isinstance(settings, Mapping) else tuple(settings)
+    checked = []
+    for pair in pairs:
+        key, value = pair
+        if not isinstance(key, str) or not isinstance(value, int | float) or not math.isfinite(value):
+            raise HexcalError(f"controller.{key}: expected a finite number (mm), got {value!r}")
+        checked.append((key, float(value)))
+    return tuple(checked)
+
+
+def _controller_table(data: Mapping[str, object]) -> tuple[tuple[str, float], ...]:
+    table = data.get("controller", {})
+    if not isinstance(table, Mapping):
+        raise MachineFileError(f"[controller]: expected a table of numbers, got {table!r}")
+    try:
+        return _check_controller(table)
     except HexcalError as error:
         raise MachineFileError(str(error)) from None
 

@@ -14,10 +14,11 @@ Import reads what the configuration holds or refuses it by name: ``[TRAJ]
 LINEAR_UNITS`` (inch converted to mm), each ``[JOINT_n]``'s ``HOME_OFFSET`` and
 ``MIN_LIMIT``/``MAX_LIMIT`` (the stroke: what every joint allows about its
 HOME_OFFSET, clamped where they make no physical sense), ``[TRAJ] HOME`` (the
-assembly mode), and any other ``genhexkins.*`` parameter set non-zero
-(``spindle-offset``, ``tool-offset``, ``screw-lead`` with the joint axes
-``base-n``/``platform-n`` it uses), which hexcal's model does not carry yet and so
-refuses rather than drops. The forward-kinematics controls
+assembly mode), ``spindle-offset`` and a fixed ``tool-offset`` (added to every
+joint's Z, as genhexkins does; kept in the machine file's ``[controller]`` to be
+written back), and refuses by name any other ``genhexkins.*`` parameter set
+non-zero (``screw-lead`` with the joint axes ``base-n``/``platform-n`` it uses),
+which hexcal's model does not carry. The forward-kinematics controls
 (:data:`FORWARD_CONTROLS`) and joint axes without a screw lead change nothing of
 the machine and are read past.
 
@@ -56,15 +57,30 @@ FORWARD_CONTROLS = ("genhexkins.convergence-criterion", "genhexkins.limit-iterat
 UNITS_MM = {"mm": 1.0, "metric": 1.0, "inch": 25.4, "imperial": 25.4, "in": 25.4}
 
 
-def parse_hal(text: str, source: str = "<hal>") -> tuple[np.ndarray, np.ndarray]:
-    """Base and platform joints (6, 3) from ``setp genhexkins…`` lines.
+#: genhexkins' offsets hexcal's model carries: added to the Z coordinate of every joint, base and platform
+#: (the spindle's position and a fixed tool length: the controlled point moves along the platform's Z).
+Z_OFFSETS = ("spindle-offset", "tool-offset")
+
+
+@dataclasses.dataclass(frozen=True)
+class HalJoints:
+    """What a genhexkins HAL file sets: joints (6, 3) and the Z offsets (:data:`Z_OFFSETS`), machine units."""
+
+    base: np.ndarray
+    platform: np.ndarray
+    z_offsets: dict[str, float]
+
+
+def parse_hal(text: str, source: str = "<hal>") -> HalJoints:
+    """Base and platform joints and the Z offsets from ``setp genhexkins…`` lines.
 
     Raises
     ------
     MachineFileError
-        Naming the missing or malformed parameter.
+        Naming the missing or malformed parameter, or one hexcal's model does not carry.
     """
     found: dict[str, float] = {}
+    offsets: dict[str, float] = {}
     unmodelled: list[str] = []
     joint_axes: list[str] = []
     for number, line in enumerate(text.splitlines(), start=1):
@@ -77,7 +93,10 @@ def parse_hal(text: str, source: str = "<hal>") -> tuple[np.ndarray, np.ndarray]
                 except ValueError:
                     value = math.nan
                 setting = f"{other.group(1)} = {other.group(2)} (line {number})"
-                if _JOINT_AXIS.match(other.group(1)):
+                key = other.group(1).removeprefix("genhexkins.")
+                if key in Z_OFFSETS and math.isfinite(value):
+                    offsets[key] = value
+                elif _JOINT_AXIS.match(other.group(1)):
                     joint_axes.append(setting)  # used by the strut length correction only
                 elif value != 0.0:
                     unmodelled.append(setting)
@@ -109,7 +128,7 @@ def parse_hal(text: str, source: str = "<hal>") -> tuple[np.ndarray, np.ndarray]
                     )
                 values[n, k] = found[key]
         joints[part] = values
-    return joints["base"], joints["platform"]
+    return HalJoints(joints["base"], joints["platform"], offsets)
 
 
 #: Joint limits further than this fraction of the strut length at HOME_OFFSET from it make no physical
@@ -245,7 +264,8 @@ def import_hal(
     notes say what changed.
     """
     hal = Path(hal)
-    base, platform = parse_hal(hal.read_text(encoding="utf-8"), str(hal))
+    parsed = parse_hal(hal.read_text(encoding="utf-8"), str(hal))
+    base, platform, units = parsed.base, parsed.platform, 1.0
     notes: list[str] = []
     reference = None
     if offsets is None:
@@ -255,6 +275,7 @@ def import_hal(
                 "of each [JOINT_n]) or the offsets"
             )
         joints = parse_ini(Path(ini).read_text(encoding="utf-8"), str(ini))
+        units = joints.units
         if joints.units != 1.0:  # the HAL's joint coordinates are in the same machine units
             base, platform = base * joints.units, platform * joints.units
             notes.append(f"{ini}: LINEAR_UNITS inch: every length converted to mm (× 25.4); export with --units inch")
@@ -263,6 +284,15 @@ def import_hal(
         notes += assumed
         if joints.home is not None:  # the controller's home: the assembly mode the machine runs in
             reference = np.r_[np.deg2rad(joints.home[3:]), joints.home[:3] * joints.units]
+    z_offsets = {key: value * units for key, value in parsed.z_offsets.items() if value != 0.0}
+    if z_offsets:  # as genhexkins does: added to the Z coordinate of every joint, base and platform
+        shift = np.array([0.0, 0.0, sum(z_offsets.values())])
+        base, platform = base + shift, platform + shift
+        notes.append(
+            f"{hal}: {', '.join(f'{k} {v:g} mm' for k, v in z_offsets.items())} added to every joint's Z, as "
+            "genhexkins does (the controlled point and the world's origin move along Z); the export writes "
+            "the joints and the offsets apart again"
+        )
     try:
         geometry = Geometry.from_joints(
             name or hal.stem,
@@ -282,6 +312,8 @@ def import_hal(
         ) from None
     if reference is not None:
         notes.append(f"{ini}: [TRAJ] HOME is the reference pose: the platform is {geometry.assembly}")
+    if z_offsets:
+        geometry = dataclasses.replace(geometry, controller=tuple(z_offsets.items()))
     if notes:
         geometry = dataclasses.replace(geometry, notes=(*geometry.notes, *notes))
     return geometry
@@ -313,10 +345,14 @@ def export_hal(geometry: Geometry, source: str = "", run: str = "", units: str =
         "use a tool offset for it.",
     ]
     lines = list(header)
+    z_offsets = {key: value for key, value in geometry.controller if key in Z_OFFSETS}
+    shift = np.array([0.0, 0.0, sum(z_offsets.values())])
     for part, joints in (("base", geometry.base_joints_world), ("platform", user_platform_joints(geometry))):
-        for n, joint in enumerate(joints):
+        for n, joint in enumerate(joints - shift):
             for axis, value in zip("xyz", joint, strict=True):
                 lines.append(f"setp genhexkins.{part}.{n}.{axis} {float(value) * scale!r}")
+    for key, value in z_offsets.items():
+        lines.append(f"setp genhexkins.{key} {float(value) * scale!r}")
     ini = [
         f"# Leg offsets of '{geometry.name}' (hexcal q_off): strut length at encoder zero, {units}.",
         "# genhexkins joints are absolute strut lengths: with the home switch at encoder zero,",
@@ -368,9 +404,14 @@ def linuxcnc_pose(geometry: Geometry, poses: np.ndarray, units: str = "mm") -> n
     return converted
 
 
-def genhexkins_inverse(base: np.ndarray, platform: np.ndarray, pose: np.ndarray) -> np.ndarray:
-    """Strut lengths (…, 6) as genhexkins computes them, for poses (…, 6) = X, Y, Z mm, A, B, C degrees."""
+def genhexkins_inverse(base: np.ndarray, platform: np.ndarray, pose: np.ndarray, z_offset: float = 0.0) -> np.ndarray:
+    """Strut lengths (…, 6) as genhexkins' documentation defines them, for poses (…, 6) = X, Y, Z, A, B, C (deg).
+
+    ``z_offset``: spindle-offset + tool-offset, added to the Z coordinate of every joint.
+    """
     pose = np.asarray(pose, dtype=float)
+    shift = np.array([0.0, 0.0, float(z_offset)])
+    base, platform = np.asarray(base, dtype=float) + shift, np.asarray(platform, dtype=float) + shift
     R = rotation_matrix(np.deg2rad(pose[..., 3:]))
     legs = pose[..., None, :3] + np.einsum("...jk,ik->...ij", R, platform) - base
     return np.linalg.norm(legs, axis=-1)
@@ -383,6 +424,7 @@ def hexcal_pose_to_linuxcnc(pose: np.ndarray) -> np.ndarray:
 
 
 __all__ = [
+    "HalJoints",
     "export_hal",
     "genhexkins_inverse",
     "hexcal_pose_to_linuxcnc",

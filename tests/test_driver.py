@@ -580,8 +580,8 @@ def test_linuxcnc_units_limits_and_unmodelled_parameters(tmp_path):
     assumed = import_hal(tmp_path / "mm.hal", tmp_path / "nolimits.ini")
     assert any("stroke assumed" in note for note in assumed.notes)
     # what genhexkins can carry but hexcal's model does not: refused by name, never dropped
-    (tmp_path / "offset.hal").write_text(hal + "setp genhexkins.spindle-offset 50.0\n")
-    with pytest.raises(MachineFileError, match=re.escape("genhexkins.spindle-offset = 50.0")):
-        import_hal(tmp_path / "offset.hal", tmp_path / "mm.ini")
+    (tmp_path / "lead.hal").write_text(hal + "setp genhexkins.screw-lead 5.0\n")
+    with pytest.raises(MachineFileError, match=re.escape("genhexkins.screw-lead = 5.0")):
+        import_hal(tmp_path / "lead.hal", tmp_path / "mm.ini")
     (tmp_path / "zero.hal").write_text(hal + "setp genhexkins.tool-offset 0\n")
     assert import_hal(tmp_path / "zero.hal", tmp_path / "mm.ini").parameters() == pytest.approx(reference.parameters())

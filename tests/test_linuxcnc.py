@@ -66,6 +66,44 @@ def stock_config(units: str = "inch") -> tuple[str, str]:
     return "\n".join(lines) + "\n", ini
 
 
+def hanging_config(offset_hal: str = "") -> tuple[str, str]:
+    """A 6-6 machine hanging 700 mm below its base, in mm, every joint its own (a configuration as a user
+    writes one from genhexkins' documentation: joints in world and platform coordinates, HOME_OFFSET the strut
+    length at the home switch, limits about it, [TRAJ] HOME the pose there)."""
+    base = [[500.0 * np.cos(np.radians(a)), 500.0 * np.sin(np.radians(a)), 0.0] for a in (-10, 10, 110, 130, 230, 250)]
+    platform = [
+        [200.0 * np.cos(np.radians(a)), 200.0 * np.sin(np.radians(a)), 0.0] for a in (-50, 50, 70, 170, 190, 290)
+    ]
+    home = np.array([0.0, 0.0, -700.0])
+    lengths = np.linalg.norm(home + np.array(platform) - np.array(base), axis=1)
+    lines = [
+        f"setp genhexkins.{part}.{n}.{axis} {value:.6f}"
+        for part, joints in (("base", base), ("platform", platform))
+        for n, joint in enumerate(joints)
+        for axis, value in zip("xyz", joint, strict=True)
+    ]
+    joints = "".join(
+        f"[JOINT_{n}]\nTYPE = LINEAR\nHOME_OFFSET = {length:.9f}\nHOME = {length:.9f}\n"
+        f"MIN_LIMIT = {length - 150.0:.9f}\nMAX_LIMIT = {length + 150.0:.9f}\n"
+        for n, length in enumerate(lengths)
+    )
+    ini = "[TRAJ]\nHOME = 0 0 -700 0 0 0\nLINEAR_UNITS = mm\nANGULAR_UNITS = degree\n"
+    ini += f"[KINS]\nKINEMATICS = genhexkins\n{joints}"
+    return "\n".join(lines) + "\n" + offset_hal, ini
+
+
+CONFIGURATIONS = {
+    "simulator, inch": (lambda: stock_config("inch"), "inch", "standing"),
+    "simulator, mm": (lambda: stock_config("mm"), "mm", "standing"),
+    "hanging 6-6, mm": (hanging_config, "mm", "hanging"),
+    "hanging 6-6 with a spindle offset": (
+        lambda: hanging_config("setp genhexkins.spindle-offset 120.0\n"),
+        "mm",
+        "hanging",
+    ),
+}
+
+
 def _write(tmp_path, hal: str, ini: str, stem: str = "hexapod"):
     (tmp_path / f"{stem}.hal").write_text(hal)
     (tmp_path / f"{stem}.ini").write_text(ini)
@@ -94,35 +132,43 @@ def test_the_stock_hexapod_simulator_imports_standing_with_its_shared_joints(tmp
     assert Geometry.from_toml(machine.to_toml()) == machine  # the machine file keeps the assembly mode
 
 
-@pytest.mark.parametrize("units", ["inch", "mm"])
-def test_export_and_import_again_is_the_identity_and_genhexkins_agrees(tmp_path, units):
-    first = import_hal(*_write(tmp_path, *stock_config(units)), probe=(0.0, 0.0, 50.0))
+@pytest.mark.parametrize("case", list(CONFIGURATIONS))
+def test_export_and_import_again_is_the_identity_and_genhexkins_agrees(tmp_path, case):
+    make, units, assembly = CONFIGURATIONS[case]
+    given, given_ini = make()
+    first = import_hal(*_write(tmp_path, given, given_ini), probe=(0.0, 0.0, 50.0))
+    assert first.assembly == assembly
     hal, ini = export_hal(first, units=units)
     assert re.search(r"^HOME = ", ini, re.MULTILINE) and f"LINEAR_UNITS = {units}" in ini
     second = import_hal(*_write(tmp_path, hal, ini, "again"), probe=tuple(user_point(first, first.probe_ball)))
     np.testing.assert_allclose(second.parameters(), first.parameters(), rtol=0, atol=1e-9)
     np.testing.assert_allclose(second.stroke, first.stroke, rtol=0, atol=1e-9)
     np.testing.assert_allclose(second.home_pose, first.home_pose, rtol=0, atol=1e-9)
-    assert second.assembly == "standing"
+    assert second.assembly == assembly and dict(second.controller) == pytest.approx(dict(first.controller))
     # at home every joint is at its HOME and the world at [TRAJ] HOME: genhexkins' inverse of the one is the other
     scale = INCH if units == "inch" else 1.0
+    z_offset = sum(value for _, value in first.controller) / scale
     traj_home = np.array([float(v) for v in re.search(r"^HOME = (.*)$", ini, re.MULTILINE).group(1).split()])
     joint_home = np.array([float(v) for v in re.findall(r"^\[JOINT_\d\]\nHOME_OFFSET = \S+\nHOME = (\S+)", ini, re.M)])
     assert joint_home.shape == (6,)
     np.testing.assert_allclose(
-        genhexkins_inverse(_joints(hal, "base"), _joints(hal, "platform"), traj_home), joint_home, rtol=0, atol=1e-9
+        genhexkins_inverse(_joints(hal, "base"), _joints(hal, "platform"), traj_home, z_offset),
+        joint_home,
+        rtol=0,
+        atol=1e-9,
     )
-    # the user's frames kept: the platform joints are the configuration's numbers, and the controlled point
-    # (its platform frame's origin) is where the configuration's [TRAJ] HOME put it
-    given = stock_config(units)[0]
-    np.testing.assert_allclose(_joints(hal, "platform"), _joints(given, "platform"), rtol=0, atol=1e-9)
-    np.testing.assert_allclose(_joints(hal, "base"), _joints(given, "base"), rtol=0, atol=1e-9)
-    # (to the rounding of the simulator's HOME_OFFSET 29.7466 inch: 0.03 mm and 0.01°)
-    np.testing.assert_allclose(traj_home[:3], [0.0, 0.0, 20.0 * INCH / scale], rtol=0, atol=0.03 / scale)
-    np.testing.assert_allclose(traj_home[3:], 0.0, rtol=0, atol=0.01)
+    # the user's frames kept: the configuration's own numbers again, and the controlled point (its platform
+    # frame's origin) where the configuration's [TRAJ] HOME put it (to the rounding of its HOME_OFFSETs)
+    for part in ("base", "platform"):
+        np.testing.assert_allclose(_joints(hal, part), _joints(given, part), rtol=0, atol=1e-9)
+    given_home = np.array([float(v) for v in re.search(r"^HOME = (.*)$", given_ini, re.MULTILINE).group(1).split()])
+    np.testing.assert_allclose(traj_home[:3], given_home[:3], rtol=0, atol=0.03 / scale)
+    np.testing.assert_allclose(traj_home[3:], given_home[3:], rtol=0, atol=0.01)
     # genhexkins' inverse kinematics on the exported numbers, poses in the user's frame, gives hexcal's legs
     poses = sample_poses(first, 100, rng=3)
-    struts = genhexkins_inverse(_joints(hal, "base"), _joints(hal, "platform"), linuxcnc_pose(first, poses, units))
+    struts = genhexkins_inverse(
+        _joints(hal, "base"), _joints(hal, "platform"), linuxcnc_pose(first, poses, units), z_offset
+    )
     np.testing.assert_allclose(struts * scale - first.leg_offsets, inverse_kinematics(first, poses), rtol=0, atol=1e-9)
 
 
@@ -179,10 +225,36 @@ def test_what_genhexkins_holds_beyond_the_joints_is_read_past_or_refused_by_name
     assert import_hal(*_write(tmp_path, harmless, ini), name="x") == import_hal(
         *_write(tmp_path, hal, ini, "plain"), name="x"
     )
-    for setting, named in (
-        ("setp genhexkins.spindle-offset 25.0\n", "spindle-offset = 25.0"),
-        ("setp genhexkins.tool-offset 10.0\n", "tool-offset = 10.0"),
-        ("setp genhexkins.screw-lead 5.0\n" + axes, "the joint axes it uses (12 genhexkins.base-n/platform-n"),
-    ):
-        with pytest.raises(MachineFileError, match=re.escape(named)):
-            import_hal(*_write(tmp_path, hal + setting, ini, "offset"))
+    with pytest.raises(MachineFileError, match=re.escape("the joint axes it uses (12 genhexkins.base-n/platform-n")):
+        import_hal(*_write(tmp_path, hal + "setp genhexkins.screw-lead 5.0\n" + axes, ini, "lead"))
+
+
+@pytest.mark.parametrize("units", ["inch", "mm"])
+def test_a_spindle_and_a_tool_offset_are_in_the_model_and_written_back(tmp_path, units):
+    """genhexkins adds spindle-offset and tool-offset to the Z of every joint: the controlled point moves to the
+    tool's tip; hexcal folds them into its joints and the export separates them again."""
+    hal, ini = stock_config(units)
+    offset_hal = hal + "setp genhexkins.spindle-offset 2.5\nsetp genhexkins.tool-offset 1.25\n"
+    machine = import_hal(*_write(tmp_path, offset_hal, ini), probe=(0.0, 0.0, 0.0))
+    scale = INCH if units == "inch" else 1.0
+    assert dict(machine.controller) == pytest.approx({"spindle-offset": 2.5 * scale, "tool-offset": 1.25 * scale})
+    assert Geometry.from_toml(machine.to_toml()) == machine
+    exported, exported_ini = export_hal(machine, units=units)
+    for part in ("base", "platform"):
+        np.testing.assert_allclose(_joints(exported, part), _joints(offset_hal, part), rtol=0, atol=1e-9)
+    assert "setp genhexkins.spindle-offset" in exported and "setp genhexkins.tool-offset" in exported
+    again = import_hal(*_write(tmp_path, exported, exported_ini, "again"), probe=(0.0, 0.0, 0.0))
+    np.testing.assert_allclose(again.parameters(), machine.parameters(), rtol=0, atol=1e-9)
+    # genhexkins' inverse with the offsets, in the user's frame, gives hexcal's legs
+    poses = sample_poses(machine, 50, rng=5)
+    struts = genhexkins_inverse(
+        _joints(exported, "base"), _joints(exported, "platform"), linuxcnc_pose(machine, poses, units), 3.75
+    )
+    np.testing.assert_allclose(struts * scale - machine.leg_offsets, inverse_kinematics(machine, poses), atol=1e-9)
+    # the controlled point is the tool's tip, 3.75 (machine units) below the platform frame's origin along its Z,
+    # and the world's origin moved down with it: level, LinuxCNC reads the same home; the joints sit 3.75 higher
+    plain = import_hal(*_write(tmp_path, hal, ini, "plain"), probe=(0.0, 0.0, 0.0))
+    np.testing.assert_allclose(  # (the simulator's home is tilted by 1e-5 rad: its rounded HOME_OFFSET)
+        linuxcnc_pose(machine, machine.home_pose, units), linuxcnc_pose(plain, plain.home_pose, units), atol=1e-4
+    )
+    np.testing.assert_allclose(machine.home_pose[5] - plain.home_pose[5], 3.75 * scale, atol=1e-9)
