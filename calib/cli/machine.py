@@ -120,8 +120,8 @@ def run_import_linuxcnc(args: argparse.Namespace) -> int:
     if not args.probe:
         print(
             f"hexcal: warning: {args.file}: no --probe given: the probe ball (the tool point, a calibration "
-            "parameter under C1) is put at P1, the platform frame's origin; give --probe x,y,z (mm, in the "
-            "platform frame of the HAL file) or edit [probe] ball in the machine file",
+            "parameter under C1) is put at the origin of the HAL file's platform frame (LinuxCNC's controlled "
+            "point); give --probe x,y,z (mm, in that frame) or edit [probe] ball in the machine file",
             file=sys.stderr,
         )
     geometry.save(out)
