@@ -728,6 +728,7 @@ def write_setup_report(folder: str | os.PathLike[str]) -> Path:
         f"- χ²/ν = {_number(summary['chi2'])} / {summary['dof']}"
         + (f" = {_number(summary['chi2'] / summary['dof'])}" if summary["dof"] > 0 else ""),
         f"- calibrated machine: {'`calibrated.toml`' if summary['accepted'] else 'none written'}",
+        *([f"- recording: `{summary['recording']}` (`hexcal replay {folder}`)"] if summary.get("recording") else []),
         "",
         "## Accuracy over the working volume",
         "",

@@ -483,7 +483,8 @@ def test_commission_over_a_set_up_on_the_twin_states_its_accuracy_beside_the_tru
     assert summary["configurations_measured"] >= 0.9 * summary["configurations_planned"]
     predicted, true = summary["accuracy"]["predicted"], summary["accuracy"]["true"]
     assert predicted["max_um"] > 0.0 and 0.0 < true["max_um"] < 1.5 * predicted["max_um"]
-    for name in ("settings.json", "truth.toml", "measurements.csv", "design/design.toml"):
+    assert summary["recording"] == "run.rrd"
+    for name in ("settings.json", "truth.toml", "measurements.csv", "design/design.toml", "run.rrd", "report.md"):
         assert (run / name).is_file(), name
     # the run's measurements are a set-up's file: identify --setup gives the run's statement from it
     again = tmp_path / "again.toml"

@@ -10,7 +10,8 @@ over every unknown with the plate's refusals, and the truth beside the statement
 
 The run folder: ``settings.json``, ``design/`` (a set-up design folder),
 ``measurements.csv`` (reference and mounting columns), ``calibrated.toml`` when
-accepted, ``truth.toml``, ``summary.json``, ``report.md`` — the session of
+accepted, ``truth.toml``, ``summary.json``, ``report.md``, ``run.rrd`` (unless
+``settings.recording`` is off) — the session of
 :func:`calib.session.run_setup_session`, which a real machine runs through ``--driver``.
 """
 
@@ -26,8 +27,9 @@ import numpy as np
 from calib import Geometry
 from calib.design.mixed import design_setup, load_setup_design, save_setup_design
 from calib.files import write_text_atomic
+from calib.measurements import read_measurements
 from calib.references import STRUCTURAL_GAUGE, ReferenceSetup, SetupFit, assess_setup
-from calib.session import DESIGN_FOLDER, run_setup_session
+from calib.session import DESIGN_FOLDER, MEASUREMENTS_FILE, run_setup_session
 
 from .commission import (
     TRUTH_FILE,
@@ -39,6 +41,9 @@ from .commission import (
 )
 from .evaluation import express_in_gauge, tool_point_errors
 from .references import LeadCompensated, SetupBench, draw_true_references
+
+#: The run's rerun recording (the machine's motion, the configurations measured).
+RECORDING_FILE = "run.rrd"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -99,7 +104,8 @@ def run_setup_commissioning(
             )
         return errors.accuracy()
 
-    with virtual_machine(settings, model, truth=truth, imperfections=imperfections) as machine:
+    recording = folder / RECORDING_FILE if settings.recording else None
+    with virtual_machine(settings, model, recording, truth=truth, imperfections=imperfections) as machine:
         bench = SetupBench(
             machine,
             references,
@@ -122,7 +128,15 @@ def run_setup_commissioning(
             on_measuring=on_measuring,
             truth=true_accuracy,
             kind="setup-commission",
-            extra={"testbed": "physics" if settings.physics else "twin", "profile": settings.profile},
+            extra={
+                "testbed": "physics" if settings.physics else "twin",
+                "profile": settings.profile,
+                "recording": RECORDING_FILE if recording is not None else None,
+            },
             started=started,
         )
+        if machine.recorder is not None:
+            times = read_measurements(folder / MEASUREMENTS_FILE).time
+            if times is not None:
+                machine.recorder.mark_configurations(times)
     return SetupCommissionResult(folder, result.summary)
