@@ -192,6 +192,9 @@ def test_a_standing_machine_with_a_plate_above_is_observed_and_commissioned(tmp_
     setup = tmp_path / "overhead.toml"
     setup.write_text(OVERHEAD)
     capsys.readouterr()
+    # the plate of --constraint lies under a hanging platform: for a standing one the refusal says what to use
+    assert main(["observe", "--machine", str(machine)]) == 1
+    assert "is standing" in capsys.readouterr().err
     assert main(["observe", "--setup", str(setup), "--machine", str(machine), "--json"]) == EXIT_OK
     observed = json.loads(capsys.readouterr().out)
     # 36 kinematic parameters and the probe ball, less the structural gauge (4), and three held values

@@ -105,10 +105,18 @@ class Search:
             )
         reasons = self.reach.explain(pose)
         if reasons:
+            standing = (
+                f"; machine '{self.machine.name}' is {self.machine.assembly} (conventions §2): the plate of "
+                "--constraint lies under a hanging platform, so give a set-up with a plate above it "
+                "(--setup FILE, a reference with normal [0, 0, -1]: docs/linuxcnc.md)"
+                if self.machine.assembly != "hanging"
+                else ""
+            )
             raise DesignError(
                 f"{where}: the configuration at the table centre is not reachable: "
                 + "; ".join(reasons)
                 + ". Choose a table height inside the workspace, or change the set-up"
+                + standing
             )
 
     def _reachable_units(self, plane: int) -> np.ndarray:
