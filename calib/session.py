@@ -34,7 +34,6 @@ from .procedure import (
     OutcomeLog,
     ProcedureResult,
     ProcedureSettings,
-    machine_clock,
     read_skipped,
     run_procedure,
     run_setup_procedure,
@@ -306,7 +305,8 @@ def run_setup_session(
     say(f"measuring {len(design.rows.poses)} configurations over {len(setup.touches)} touches of set-up {setup.name}")
     with MeasurementWriter(folder / MEASUREMENTS_FILE, 1, directions=False, time=True, setup=True) as writer:
         data = run_setup_procedure(machine, model, setup, design.rows, writer, travel=travel, progress=say)
-    machine_time = machine_clock(machine)()
+    clock = getattr(machine, "clock", None)  # a controller that keeps no machine time says none
+    machine_time = float(clock()) if callable(clock) else None
     say(f"identifying over {len(data.dq)} readings")
     fit = identify_setup(model, setup, data, budget=budget, workspace=workspace)
     status, message = setup_verdict(fit, tolerance)

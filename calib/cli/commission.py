@@ -56,7 +56,7 @@ VIRTUAL_OPTIONS = {
     "setup": ("setup", str),
 }
 #: With --setup (a set-up names its own references and design), these options do not apply.
-NOT_WITH_SETUP = ("constraint", "planes", "per_plane", "resume", "retry_skipped", "no_validation")
+NOT_WITH_SETUP = ("constraint", "planes", "per_plane", "approach", "resume", "retry_skipped", "no_validation")
 #: Settings a resumed run may change: they do not change what is measured.
 RESUMABLE = {"recording", "tolerance", "lead_ppm", "lead_periodic", "thermal_drift", "workspace", "accept"}
 DESIGN_FIXES = ("constraint", "planes", "per_plane")

@@ -125,6 +125,23 @@ def design_toml(design: Design) -> str:
     return _toml.dumps(data, header=header)
 
 
+def read_design_toml(folder: Path) -> tuple[Path, dict[str, object]]:
+    """A design folder's ``design.toml``: its path and contents.
+
+    Raises
+    ------
+    DesignError
+        If the folder has none, or it is not TOML.
+    """
+    path = folder / DESIGN_FILE
+    try:
+        return path, tomllib.loads(path.read_text(encoding="utf-8"))
+    except (FileNotFoundError, NotADirectoryError):
+        raise DesignError(f"{folder}: not a design folder (no {DESIGN_FILE})") from None
+    except tomllib.TOMLDecodeError as error:
+        raise DesignError(f"{path}: not a valid TOML file ({error})") from None
+
+
 def load_design(folder: str | os.PathLike[str]) -> Design:
     """Read a design folder written by :func:`save_design`.
 
@@ -134,18 +151,12 @@ def load_design(folder: str | os.PathLike[str]) -> Design:
         If a file is missing or malformed.
     """
     folder = Path(folder)
-    path = folder / DESIGN_FILE
-    try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise DesignError(f"{folder}: not a design folder (no {DESIGN_FILE})") from None
-    except tomllib.TOMLDecodeError as error:
-        raise DesignError(f"{path}: not a valid TOML file ({error})") from None
+    path, data = read_design_toml(folder)
     if data.get("kind") == "setup":
         raise DesignError(
             f"{folder}: a set-up design ({data.get('setup_name')}; hexcal design --setup): its configurations touch "
-            "references other than the plate, which this command does not measure; hexcal observe --setup and "
-            "hexcal setup assess it"
+            "references other than the plate, which this command does not measure; hexcal commission --driver "
+            "SPEC --design measures it, hexcal observe --setup and hexcal setup assess it"
         )
     try:
         machine = Geometry.load(folder / data["machine"])

@@ -31,7 +31,6 @@ import dataclasses
 import io
 import os
 import time
-import tomllib
 from collections.abc import Callable
 from pathlib import Path
 
@@ -54,7 +53,7 @@ from ..references import (
     reference_jacobian,
     touching_poses,
 )
-from .folder import CONFIGURATIONS_FILE, DESIGN_FILE, MACHINE_FILE
+from .folder import CONFIGURATIONS_FILE, DESIGN_FILE, MACHINE_FILE, read_design_toml
 from .record import DesignError
 
 #: Candidates drawn per planned configuration of each touch and level.
@@ -378,8 +377,8 @@ class SavedSetupDesign:
 def is_setup_design(folder: str | os.PathLike[str]) -> bool:
     """Whether ``folder`` holds a set-up design (``hexcal design --setup``) rather than a plate design."""
     try:
-        return tomllib.loads((Path(folder) / DESIGN_FILE).read_text(encoding="utf-8")).get("kind") == "setup"
-    except (OSError, tomllib.TOMLDecodeError):
+        return read_design_toml(Path(folder))[1].get("kind") == "setup"
+    except (OSError, DesignError):
         return False
 
 
@@ -393,13 +392,7 @@ def load_setup_design(folder: str | os.PathLike[str]) -> SavedSetupDesign:
         configurations do not match that set-up's touches and levels.
     """
     folder = Path(folder)
-    path = folder / DESIGN_FILE
-    try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise DesignError(f"{folder}: not a design folder (no {DESIGN_FILE})") from None
-    except tomllib.TOMLDecodeError as error:
-        raise DesignError(f"{path}: not a valid TOML file ({error})") from None
+    path, data = read_design_toml(folder)
     if data.get("kind") != "setup":
         raise DesignError(f"{folder}: a plate design (hexcal design), not a set-up design (hexcal design --setup)")
     try:
