@@ -147,8 +147,13 @@ class ConstraintOperator:
 
     @property
     def parameter_names(self) -> tuple[str, ...]:
-        """Parameters the equations depend on: 36, or 39 when the probe ball enters."""
+        """Parameters the equations depend on, for a machine with the default frame joints: 36, or 39 when the
+        probe ball enters (:meth:`parameters_for` a given machine)."""
         return PARAMETER_NAMES if self.frame == "probe" else KINEMATIC_PARAMETERS
+
+    def parameters_for(self, geometry: Geometry) -> tuple[str, ...]:
+        """The parameters the equations depend on for ``geometry`` (named for its frame joints): 36 or 39."""
+        return geometry.parameter_names if self.frame == "probe" else geometry.kinematic_parameter_names
 
     def observables(self, geometry: Geometry, poses: np.ndarray, offsets: np.ndarray | None = None) -> np.ndarray:
         """The held quantities at poses of {P}.

@@ -29,7 +29,7 @@ from . import _kernels
 from ._checks import check_array, check_encoder_readings, check_poses
 from .constraints import ConstraintOperator
 from .errors import HexcalError
-from .geometry import PARAMETER_NAMES, Geometry, parameter_index
+from .geometry import ALL_PARAMETER_NAMES, Geometry, parameter_index
 from .kinematics import forward_kinematics
 from .rotation import rotation_matrix
 
@@ -44,13 +44,13 @@ class KinematicsError(HexcalError):
 
 
 def _parameter_layout() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """For each of the 39 parameters: (leg, kind, axis) for the compiled loop derivative.
+    """For each name of :data:`ALL_PARAMETER_NAMES`: (leg, kind, axis) for the compiled loop derivative.
 
     kind: q_off, base joint, platform joint, base origin (all legs) or probe ball
     (not in the loops); see :func:`calib._kernels.pose_parameter_jacobian_batch`.
     """
     leg, kind, axis = [], [], []
-    for name in PARAMETER_NAMES:
+    for name in ALL_PARAMETER_NAMES:
         if name.startswith("q_off"):
             leg.append(int(name[5:]) - 1), kind.append(_kernels.KIND_OFFSET), axis.append(0)
         elif name.startswith("W_B1"):
@@ -65,10 +65,11 @@ def _parameter_layout() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 
 _LEG, _KIND, _AXIS = _parameter_layout()
+_PROBE_START = ALL_PARAMETER_NAMES.index("PEx")
 
 
 def pose_parameter_jacobian(
-    geometry: Geometry, poses: np.ndarray, parameters: Sequence[str] = PARAMETER_NAMES
+    geometry: Geometry, poses: np.ndarray, parameters: Sequence[str] | None = None
 ) -> np.ndarray:
     """∂x/∂ρ with the encoder readings held: how the pose moves as parameters change.
 
@@ -78,7 +79,7 @@ def pose_parameter_jacobian(
     poses : (..., 6) array_like, rad and mm
         Poses of {P} in {W} that close the leg loops (forward kinematics results).
     parameters : sequence of str
-        Parameter names (default all 39; the probe ball's columns are zero).
+        Parameter names (default the machine's 39; the probe ball's columns are zero).
 
     Returns
     -------
@@ -87,7 +88,7 @@ def pose_parameter_jacobian(
     """
     poses = check_poses(poses)
     flat = _kernels.arg(poses.reshape(-1, 6))
-    columns = parameter_index(parameters)
+    columns = parameter_index(geometry.parameter_names if parameters is None else parameters)
     out = np.empty((flat.shape[0], 6, columns.size))
     _kernels.pose_parameter_jacobian_batch(
         _kernels.arg(geometry.base_joints_world),
@@ -136,7 +137,7 @@ def observable_jacobian(
         Units: the observable's (mm or rad) per mm.
     """
     poses = check_array(poses, "poses", (6,)).reshape(-1, 6)
-    names = operator.parameter_names if parameters is None else tuple(parameters)
+    names = operator.parameters_for(geometry) if parameters is None else tuple(parameters)
     columns = parameter_index(names)
     dx = pose_parameter_jacobian(geometry, poses, names)
     points = contact_points(geometry, operator, poses.shape[0], offsets)
@@ -145,7 +146,7 @@ def observable_jacobian(
     if operator.frame == "platform":
         return dx[:, operator.held_indices, :]
     ball = point_jacobian(poses, dx, points[:, 0])
-    probe_columns = columns >= PARAMETER_NAMES.index("PEx")
+    probe_columns = columns >= _PROBE_START
     if np.any(probe_columns):
         R = rotation_matrix(poses[:, :3])
         axis = _AXIS[columns[probe_columns]]
@@ -268,7 +269,7 @@ def observation_matrix(
     (2, 39)
     """
     dq = check_encoder_readings(dq).reshape(-1, 6)
-    names = operator.parameter_names if parameters is None else tuple(parameters)
+    names = operator.parameters_for(geometry) if parameters is None else tuple(parameters)
     columns = parameter_index(names)
     weights = 1.0 / _sigma_row(sigma, operator.n_equations)
     poses = _solve_poses(geometry, dq, guess)
@@ -378,7 +379,7 @@ class CalibrationEquations:
             self.sigma = sigma
         else:
             self.sigma = np.broadcast_to(_sigma_row(sigma, k), (n, k))
-        self.parameters = operator.parameter_names if parameters is None else tuple(parameters)
+        self.parameters = operator.parameters_for(model) if parameters is None else tuple(parameters)
         parameter_index(self.parameters)
         self._poses: np.ndarray | None = None
 

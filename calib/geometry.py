@@ -35,18 +35,41 @@ logger = logging.getLogger(__name__)
 
 N_LEGS = 6
 
-# (name, field, flat index into the field's array)
+#: The platform joints that define {P} by default (0-based): X_P from P1 toward P2, P6 in the X_P–Y_P plane.
+DEFAULT_FRAME_JOINTS = (1, 5)
+
+# (name, field, flat index into the field's array) of every coordinate a parameter can name
 _SLOTS: list[tuple[str, str, int]] = []
 _SLOTS += [(f"q_off{i + 1}", "leg_offsets", i) for i in range(N_LEGS)]
 _SLOTS += [(f"B{i + 1}{a}", "base_joints", 3 * i + k) for i in range(1, 6) for k, a in enumerate("xyz")]
-_SLOTS += [("P2x", "platform_joints", 3)]
-_SLOTS += [(f"P{i + 1}{a}", "platform_joints", 3 * i + k) for i in range(2, 5) for k, a in enumerate("xyz")]
-_SLOTS += [("P6x", "platform_joints", 15), ("P6y", "platform_joints", 16)]
+_SLOTS += [(f"P{i + 1}{a}", "platform_joints", 3 * i + k) for i in range(6) for k, a in enumerate("xyz")]
 _SLOTS += [(f"W_B1{a}", "base_origin", k) for k, a in enumerate("xyz")]
 _SLOTS += [(f"PE{a}", "probe_ball", k) for k, a in enumerate("xyz")]
+#: Every name a parameter can have (the platform's coordinates all: which are the frame's zeros depends on
+#: the machine's frame joints), in a fixed order.
+ALL_PARAMETER_NAMES: tuple[str, ...] = tuple(name for name, _, _ in _SLOTS)
 
-#: Names of the 39 parameters, in the order of ρ (the first 36 are the kinematic ones).
-PARAMETER_NAMES: tuple[str, ...] = tuple(name for name, _, _ in _SLOTS)
+
+def parameter_names_for(frame_joints: tuple[int, int] = DEFAULT_FRAME_JOINTS) -> tuple[str, ...]:
+    """The 39 parameter names of a machine whose {P} is defined by P1 and the joints ``frame_joints``
+    (0-based: X_P toward the first, the second in the X_P–Y_P plane): their zeros left out."""
+    toward, plane = frame_joints
+    platform = []
+    for i in range(1, N_LEGS):
+        axes = "x" if i == toward else "xy" if i == plane else "xyz"
+        platform += [f"P{i + 1}{a}" for a in axes]
+    return (
+        *(f"q_off{i + 1}" for i in range(N_LEGS)),
+        *(f"B{i + 1}{a}" for i in range(1, 6) for a in "xyz"),
+        *platform,
+        *(f"W_B1{a}" for a in "xyz"),
+        *(f"PE{a}" for a in "xyz"),
+    )
+
+
+#: Names of the 39 parameters of a machine with the default frame joints, in the order of ρ (the first 36 are
+#: the kinematic ones).
+PARAMETER_NAMES: tuple[str, ...] = parameter_names_for()
 #: The 36 kinematic parameters (conventions §3), without the probe ball.
 KINEMATIC_PARAMETERS: tuple[str, ...] = PARAMETER_NAMES[:36]
 #: The probe ball's position in {P}: parameters only under the single-indicator set-up (C1).
@@ -113,22 +136,24 @@ class _Problems:
             raise MachineFileError(*self.found)
 
 
+_INDEX_OF = {name: k for k, name in enumerate(ALL_PARAMETER_NAMES)}
+
+
 def parameter_index(names: Sequence[str]) -> np.ndarray:
-    """Indices of parameter ``names`` in :data:`PARAMETER_NAMES`.
+    """Indices of parameter ``names`` in :data:`ALL_PARAMETER_NAMES`.
 
     Raises
     ------
     ValueError
         If a name is unknown.
     """
-    lookup = {name: k for k, name in enumerate(PARAMETER_NAMES)}
-    unknown = [name for name in names if name not in lookup]
+    unknown = [name for name in names if name not in _INDEX_OF]
     if unknown:
         raise HexcalError(
             f"unknown parameter name(s) {unknown}; expected names from {PARAMETER_NAMES[0]}, "
             f"{PARAMETER_NAMES[1]}, …, {PARAMETER_NAMES[-1]}"
         )
-    return np.array([lookup[name] for name in names], dtype=int)
+    return np.array([_INDEX_OF[name] for name in names], dtype=int)
 
 
 def _readonly(array: np.ndarray) -> np.ndarray:
@@ -137,24 +162,57 @@ def _readonly(array: np.ndarray) -> np.ndarray:
     return array
 
 
-def _canonical_platform_frame(platform: np.ndarray) -> np.ndarray:
+def _canonical_platform_frame(platform: np.ndarray, frame_joints: tuple[int, int] = DEFAULT_FRAME_JOINTS) -> np.ndarray:
     """Rotation whose columns are X_P, Y_P, Z_P of the canonical {P}, in the input frame.
 
-    X_P points from P_1 to P_2 and P_6 lies in the X_P–Y_P plane. Of the two
-    such frames, the one whose Z_P agrees with the input's z axis is taken, so
-    that a platform written "up" stays up.
+    X_P points from P_1 toward the first of ``frame_joints`` and the second lies in the
+    X_P–Y_P plane. Of the two such frames, the one whose Z_P agrees with the input's z
+    axis is taken, so that a platform written "up" stays up.
     """
-    x_axis = platform[1] - platform[0]
+    toward, plane = frame_joints
+    x_axis = platform[toward] - platform[0]
     x_axis /= np.linalg.norm(x_axis)
-    normal = np.cross(x_axis, platform[5] - platform[0])
+    normal = np.cross(x_axis, platform[plane] - platform[0])
     length = np.linalg.norm(normal)
     if length < COINCIDENT_JOINT_DISTANCE:
-        raise MachineFileError("platform.joints: P1, P2 and P6 are collinear, so the platform frame {P} is undefined")
+        raise MachineFileError(
+            f"platform.joints: P1, P{toward + 1} and P{plane + 1} are collinear, so the platform frame {{P}} is "
+            "undefined"
+        )
     z_axis = normal / length
     if z_axis[2] < 0.0:
         z_axis = -z_axis
     y_axis = np.cross(z_axis, x_axis)
     return np.column_stack([x_axis, y_axis, z_axis])
+
+
+def choose_frame_joints(platform: np.ndarray) -> tuple[int, int]:
+    """The platform joints that define {P} (0-based): P2 and P6 unless one shares P1's joint or the three are
+    collinear (a 3-3 machine's pairs); then the first joint apart from P1, and the last one off their line.
+
+    Raises
+    ------
+    MachineFileError
+        If every platform joint lies on one line through P1.
+    """
+    platform = np.asarray(platform, dtype=float)
+
+    def spread(toward: int, plane: int) -> float:
+        axis = platform[toward] - platform[0]
+        length = np.linalg.norm(axis)
+        if length < COINCIDENT_JOINT_DISTANCE:
+            return 0.0
+        return float(np.linalg.norm(np.cross(axis / length, platform[plane] - platform[0])))
+
+    if spread(*DEFAULT_FRAME_JOINTS) >= COINCIDENT_JOINT_DISTANCE:
+        return DEFAULT_FRAME_JOINTS
+    for toward in range(1, N_LEGS):
+        if np.linalg.norm(platform[toward] - platform[0]) < COINCIDENT_JOINT_DISTANCE:
+            continue
+        for plane in range(N_LEGS - 1, 0, -1):
+            if plane != toward and spread(toward, plane) >= COINCIDENT_JOINT_DISTANCE:
+                return toward, plane
+    raise MachineFileError("platform.joints: every joint lies on one line through P1: the platform frame is undefined")
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -197,6 +255,11 @@ class Geometry:
         Settings of the controller's kinematics already folded into the joints, mm (a LinuxCNC
         configuration's ``spindle-offset``, ``tool-offset``), kept to write the configuration
         back; hexcal's kinematics do not use them.
+    frame_joints : (int, int)
+        The platform joints (0-based) that define {P} with P1: X_P toward the first, the
+        second in the X_P–Y_P plane — P2 and P6 unless a 3-3 machine's pairs forbid them
+        (:func:`choose_frame_joints`); they decide which coordinates are the frame's zeros
+        and so the names of the parameters (:attr:`parameter_names`).
 
     Examples
     --------
@@ -219,6 +282,7 @@ class Geometry:
     reference_pose: np.ndarray | None = None
     user_frame: np.ndarray | None = None
     controller: tuple[tuple[str, float], ...] = ()
+    frame_joints: tuple[int, int] = DEFAULT_FRAME_JOINTS
 
     def __post_init__(self) -> None:
         if self.indicator_balls is None:
@@ -249,6 +313,10 @@ class Geometry:
             object.__setattr__(self, "user_frame", _readonly(_check_user_frame(self.user_frame)))
         object.__setattr__(self, "notes", tuple(self.notes))
         object.__setattr__(self, "controller", _check_controller(self.controller))
+        toward, plane = (int(j) for j in self.frame_joints)
+        if not (0 < toward < N_LEGS and 0 < plane < N_LEGS and toward != plane):
+            raise HexcalError(f"Geometry.frame_joints: expected two different joints of 1…5, got {self.frame_joints}")
+        object.__setattr__(self, "frame_joints", (toward, plane))
         _check_layout(self)
         if self.reference_pose is not None:
             _ = self.leg_signs  # a reference pose that cannot tell the assembly mode is refused here
@@ -266,8 +334,11 @@ class Geometry:
         probe_ball: np.ndarray,
         indicator_balls: np.ndarray | None = None,
         reference_pose: np.ndarray | None = None,
+        frame_joints: tuple[int, int] | None = None,
     ) -> Geometry:
         """Build a geometry from joints in any platform frame and any base origin.
+
+        ``frame_joints`` (0-based) define {P} with P1; default :func:`choose_frame_joints`.
 
         Platform joints are re-expressed in the canonical {P} (the probe and
         indicator balls with them, and ``reference_pose``, given for the input's
@@ -293,9 +364,17 @@ class Geometry:
             )
         base[0] = 0.0
 
-        off_canonical = max(np.abs(platform[0]).max(), abs(platform[1, 1]), abs(platform[1, 2]), abs(platform[5, 2]))
-        if off_canonical > CANONICAL_TOLERANCE or platform[1, 0] <= 0.0:
-            frame = _canonical_platform_frame(platform)
+        toward, plane = frame_joints = choose_frame_joints(platform) if frame_joints is None else frame_joints
+        if frame_joints != DEFAULT_FRAME_JOINTS:
+            notes.append(
+                f"P1 shares its joint with P2 or P6, or the three are collinear: {{P}} is defined by P1, "
+                f"P{toward + 1} (X_P) and P{plane + 1} (the X_P-Y_P plane), and the parameters are named for it"
+            )
+        off_canonical = max(
+            np.abs(platform[0]).max(), abs(platform[toward, 1]), abs(platform[toward, 2]), abs(platform[plane, 2])
+        )
+        if off_canonical > CANONICAL_TOLERANCE or platform[toward, 0] <= 0.0:
+            frame = _canonical_platform_frame(platform, frame_joints)
             offset = platform[0].copy()
             platform = (platform - offset) @ frame
             probe = (probe - offset) @ frame
@@ -308,12 +387,12 @@ class Geometry:
             angle = math.degrees(math.acos(np.clip((np.trace(frame) - 1.0) / 2.0, -1.0, 1.0)))
             notes.append(
                 "platform joints re-expressed in the canonical {P} (P1 at the origin, X_P toward "
-                f"P2, P6 in the X_P-Y_P plane): shifted by {_fmt(-offset)} mm and turned by "
+                f"P{toward + 1}, P{plane + 1} in the X_P-Y_P plane): shifted by {_fmt(-offset)} mm and turned by "
                 f"{angle:.6g} deg; the probe and indicator balls moved with them"
             )
         platform[0] = 0.0
-        platform[1, 1:] = 0.0
-        platform[5, 2] = 0.0
+        platform[toward, 1:] = 0.0
+        platform[plane, 2] = 0.0
         return cls(
             name=name,
             base_joints=base,
@@ -326,6 +405,7 @@ class Geometry:
             notes=tuple(notes),
             reference_pose=reference_pose,
             user_frame=user_frame,
+            frame_joints=frame_joints,
         )
 
     @classmethod
@@ -339,19 +419,26 @@ class Geometry:
         template : Geometry
             Supplies every parameter not named, the stroke and the indicator balls.
         names : sequence of str, optional
-            Parameter names; default: the first ``p`` of :data:`PARAMETER_NAMES`.
+            Parameter names; default: the first ``p`` of the template's :attr:`parameter_names`.
         """
         values = np.asarray(values, dtype=float).reshape(-1)
-        names = PARAMETER_NAMES[: values.size] if names is None else tuple(names)
+        names = template.parameter_names[: values.size] if names is None else tuple(names)
         if len(names) != values.size:
             raise HexcalError(f"values: expected {len(names)} values for {len(names)} names, got {values.size}")
         fields = {
             field: np.array(getattr(template, field), dtype=float)
             for field in ("leg_offsets", "base_joints", "platform_joints", "base_origin", "probe_ball")
         }
+        frame_zeros = set(ALL_PARAMETER_NAMES) - set(template.parameter_names)
         for name, value in zip(names, values, strict=True):
             if name not in _SLOT_OF:
                 parameter_index([name])  # raises with the list of valid names
+            if name in frame_zeros:
+                toward, plane = template.frame_joints
+                raise HexcalError(
+                    f"{name}: a zero of machine '{template.name}''s platform frame (defined by P1, P{toward + 1} "
+                    f"and P{plane + 1}), not a parameter; its parameters are {template.parameter_names[21:33]}"
+                )
             field, index = _SLOT_OF[name]
             fields[field].reshape(-1)[index] = value
         return dataclasses.replace(template, notes=(), **fields)
@@ -363,13 +450,14 @@ class Geometry:
         Parameters
         ----------
         names : sequence of str, optional
-            Which parameters; default all 39 (:data:`PARAMETER_NAMES`).
+            Which parameters (any coordinate :data:`ALL_PARAMETER_NAMES` names); default all 39
+            (:attr:`parameter_names`).
 
         Returns
         -------
         rho : (p,) ndarray, mm
         """
-        names = PARAMETER_NAMES if names is None else tuple(names)
+        names = self.parameter_names if names is None else tuple(names)
         parameter_index(names)
         return np.array([getattr(self, _SLOT_OF[n][0]).reshape(-1)[_SLOT_OF[n][1]] for n in names])
 
@@ -378,7 +466,7 @@ class Geometry:
         rng: np.random.Generator | int | None = None,
         offset_error: float = 5.0,
         other_error: float = 3.0,
-        names: Sequence[str] = PARAMETER_NAMES,
+        names: Sequence[str] | None = None,
         name: str | None = None,
     ) -> Geometry:
         """A machine drawn uniformly around this one (the paper's errors by default).
@@ -397,7 +485,7 @@ class Geometry:
             Name of the new machine (default: ``"<name>-perturbed"``).
         """
         rng = np.random.default_rng(rng)
-        names = tuple(names)
+        names = self.parameter_names if names is None else tuple(names)
         half_width = np.array([offset_error if n.startswith("q_off") else other_error for n in names])
         values = self.parameters(names) + rng.uniform(-1.0, 1.0, len(names)) * half_width
         perturbed = Geometry.from_parameters(values, self, names)
@@ -450,6 +538,16 @@ class Geometry:
     def base_joints_world(self) -> np.ndarray:
         """B_i in {W}, (6, 3) mm."""
         return self.base_origin + self.base_joints
+
+    @property
+    def parameter_names(self) -> tuple[str, ...]:
+        """The machine's 39 parameter names, in the order of ρ (:func:`parameter_names_for` its frame joints)."""
+        return parameter_names_for(self.frame_joints)
+
+    @property
+    def kinematic_parameter_names(self) -> tuple[str, ...]:
+        """The first 36 of :attr:`parameter_names` (without the probe ball)."""
+        return self.parameter_names[:36]
 
     @functools.cached_property
     def leg_signs(self) -> np.ndarray:
@@ -512,7 +610,7 @@ class Geometry:
             return False
         fields = ["base_joints", "platform_joints", "leg_offsets", "stroke", "base_origin"]
         fields += ["probe_ball", "indicator_balls"]
-        if self.controller != other.controller:
+        if self.controller != other.controller or self.frame_joints != other.frame_joints:
             return False
         for optional in ("reference_pose", "user_frame"):
             mine, theirs = getattr(self, optional), getattr(other, optional)
@@ -575,6 +673,13 @@ class Geometry:
             f"joints = {matrix(self.base_joints)}\n\n"
             "[platform]  # joint centres P_i in the canonical {P}\n"
             f"joints = {matrix(self.platform_joints)}\n"
+            + (
+                ""
+                if self.frame_joints == DEFAULT_FRAME_JOINTS
+                else f"frame_joints = [{self.frame_joints[0] + 1}, {self.frame_joints[1] + 1}]   "
+                "# {P}: X_P from P1 toward the first, the second in the X_P-Y_P plane\n"
+            )
+            + ""
             + (
                 ""
                 if self.user_frame is None
@@ -686,7 +791,7 @@ def _table(data: Mapping[str, object], key: str, required: bool = True) -> Mappi
 #: The keys of each table of a machine file.
 _TABLE_KEYS = {
     "base": {"joints"},
-    "platform": {"joints", "user_frame_origin", "user_frame_axes"},
+    "platform": {"joints", "user_frame_origin", "user_frame_axes", "frame_joints"},
     "legs": {"offset", "stroke"},
     "world": {"base_origin"},
     "probe": {"ball"},
@@ -738,6 +843,9 @@ def _geometry_from_mapping(data: Mapping[str, object], default_name: str) -> Geo
     ball = field("probe", "ball", _vector, 3)
     balls = field("indicators", "balls", _matrix, 3)
     reference = field("assembly", "reference_pose", _vector, 6)
+    frame_joints = None
+    if tables["platform"] is not None and "frame_joints" in tables["platform"]:
+        frame_joints = problems.check(_frame_joints, tables["platform"]["frame_joints"])
     user_frame = None
     if tables["platform"] is not None and ("user_frame_origin" in tables["platform"]) != (
         "user_frame_axes" in tables["platform"]
@@ -750,11 +858,11 @@ def _geometry_from_mapping(data: Mapping[str, object], default_name: str) -> Geo
             user_frame = np.eye(4)
             user_frame[:3, :3], user_frame[:3, 3] = np.asarray(axes_u).T, origin_u
     if base_joints is not None and platform_joints is not None and offsets is not None and stroke is not None:
-        problems.check(_check_raw_layout, base_joints, platform_joints, offsets, stroke, balls)
+        problems.check(_check_raw_layout, base_joints, platform_joints, offsets, stroke, balls, frame_joints)
     problems.raise_any()
     try:
         geometry = Geometry.from_joints(
-            name, base_joints, platform_joints, offsets, stroke, origin, ball, balls, reference
+            name, base_joints, platform_joints, offsets, stroke, origin, ball, balls, reference, frame_joints
         )
         if user_frame is not None:
             if geometry.user_frame is not None:
@@ -770,6 +878,21 @@ def _geometry_from_mapping(data: Mapping[str, object], default_name: str) -> Geo
         raise
     except HexcalError as error:
         raise MachineFileError(str(error)) from None
+
+
+def _frame_joints(value: object) -> tuple[int, int]:
+    """``[platform] frame_joints = [a, b]``: two different legs of 2…6 → 0-based."""
+    if (
+        not isinstance(value, list)
+        or len(value) != 2
+        or not all(isinstance(v, int) and 2 <= v <= N_LEGS for v in value)
+        or value[0] == value[1]
+    ):
+        raise MachineFileError(
+            f"platform.frame_joints: expected two different legs of 2…6 (X_P toward the first, the second in the "
+            f"X_P-Y_P plane), got {value!r}"
+        )
+    return value[0] - 1, value[1] - 1
 
 
 def _check_controller(settings: object) -> tuple[tuple[str, float], ...]:
@@ -847,22 +970,21 @@ def _check_raw_layout(
     offsets: np.ndarray,
     stroke: np.ndarray,
     balls: np.ndarray | None,
+    frame_joints: tuple[int, int] | None = None,
 ) -> None:
     # legs may share a joint at one end (3-3 and 6-3 machines), not at both: that would be one leg twice
-    both = {(a, b) for a, b in _coincident_pairs(base)} & {(a, b) for a, b in _coincident_pairs(platform)}
+    both = set(_coincident_pairs(base)) & set(_coincident_pairs(platform))
     found = [
         f"legs {a + 1} and {b + 1}: join the same base joint and the same platform joint (one leg twice)"
         for a, b in sorted(both)
     ]
-    if np.linalg.norm(platform[1] - platform[0]) < COINCIDENT_JOINT_DISTANCE:
-        found.append(
-            "platform.joints: P1 and P2 coincide, so the platform frame {P} (X_P from P1 toward P2) is undefined; "
-            "number the legs so that legs 1 and 2 end on different platform joints"
-        )
-    else:
-        spread = np.linalg.norm(np.cross(platform[1] - platform[0], platform[5] - platform[0]))
-        if spread < COINCIDENT_JOINT_DISTANCE * np.linalg.norm(platform[1] - platform[0]):
-            found.append("platform.joints: P1, P2 and P6 are collinear, so the platform frame {P} is undefined")
+    try:
+        if frame_joints is None:
+            choose_frame_joints(platform)
+        else:
+            _canonical_platform_frame(platform, frame_joints)
+    except MachineFileError as error:
+        found += list(error.problems)
     if balls is not None:
         found += _coincident(balls, "indicators.balls", "ball ")
     for k in np.flatnonzero(offsets <= 0.0):
@@ -880,13 +1002,20 @@ def _check_layout(geometry: Geometry) -> None:
     if np.any(geometry.base_joints[0] != 0.0):
         raise HexcalError("Geometry.base_joints: B1 must be the origin of {B}; use Geometry.from_joints")
     p = geometry.platform_joints
-    if np.any(p[0] != 0.0) or p[1, 1] != 0.0 or p[1, 2] != 0.0 or p[5, 2] != 0.0 or p[1, 0] <= 0.0:
+    t, k = geometry.frame_joints
+    if np.any(p[0] != 0.0) or p[t, 1] != 0.0 or p[t, 2] != 0.0 or p[k, 2] != 0.0 or p[t, 0] <= 0.0:
         raise HexcalError(
-            "Geometry.platform_joints: expected the canonical {P} (P1 = 0, P2x > 0, P2y = P2z = 0, "
-            "P6z = 0); "
-            "use Geometry.from_joints"
+            f"Geometry.platform_joints: expected the canonical {{P}} (P1 = 0, P{t + 1}x > 0, P{t + 1}y = "
+            f"P{t + 1}z = 0, P{k + 1}z = 0); use Geometry.from_joints"
         )
     try:
-        _check_raw_layout(geometry.base_joints, p, geometry.leg_offsets, geometry.stroke, geometry.indicator_balls)
+        _check_raw_layout(
+            geometry.base_joints,
+            p,
+            geometry.leg_offsets,
+            geometry.stroke,
+            geometry.indicator_balls,
+            geometry.frame_joints,
+        )
     except MachineFileError as error:
         raise HexcalError(f"Geometry: {error}") from None

@@ -387,7 +387,7 @@ def _check(
     started = time.perf_counter()
     operator = measurements.operator
     measurements.validate(model, travel, source)
-    names = operator.parameter_names
+    names = operator.parameters_for(model)
     fixed = tuple(gauge) if gauge is not None else tuple(n for n, _ in structural_gauge(model, names))
     parameter_index(list(fixed))
     free = tuple(n for n in names if n not in fixed)

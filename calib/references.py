@@ -40,7 +40,7 @@ from .adequacy import error_columns
 from .budget import TABLE_PV_SIGMAS, ErrorBudget, surface_covariance
 from .equations import KinematicsError, point_jacobian, pose_parameter_jacobian
 from .errors import HexcalError
-from .geometry import PARAMETER_NAMES, Geometry
+from .geometry import Geometry
 from .kinematics import inverse_kinematics, within_stroke
 from .observability import numerical_rank
 from .rotation import rotation_matrix
@@ -503,13 +503,14 @@ def _contacts(geometry: Geometry, setup: ReferenceSetup, rows: SetupRows) -> tup
 
 
 def reference_jacobian(
-    geometry: Geometry, setup: ReferenceSetup, rows: SetupRows, parameters: Sequence[str] = PARAMETER_NAMES
+    geometry: Geometry, setup: ReferenceSetup, rows: SetupRows, parameters: Sequence[str] | None = None
 ) -> tuple[np.ndarray, tuple[str, ...]]:
     """Exact ∂h/∂(unknowns) (n, u) of the held quantities, the encoder readings held, and the columns' names.
 
     At the set-up's references as given (:func:`with_unknowns` puts a fit's square
     turn and squareness into their normals); ``parameters`` are the machine's (any of the 39).
     """
+    parameters = geometry.parameter_names if parameters is None else tuple(parameters)
     names = unknown_names(setup, parameters)
     column = {name: j for j, name in enumerate(names)}
     n = len(rows.poses)
@@ -649,7 +650,7 @@ def assess_setup(
     geometry: Geometry,
     setup: ReferenceSetup,
     rows: SetupRows,
-    gauge: Sequence[str] = ("W_B1x", "W_B1y", "W_B1z", "B2y"),
+    gauge: Sequence[str] | None = None,
     budget: ErrorBudget | None = None,
     workspace: Workspace | None = None,
 ) -> SetupAssessment:
@@ -664,7 +665,8 @@ def assess_setup(
     """
     budget = budget or ErrorBudget(lost_motion=0.0)  # lost motions estimated, as the identification does
     workspace = workspace or Workspace()
-    parameters = tuple(name for name in PARAMETER_NAMES if name not in set(gauge))
+    gauge = structural_gauge_of(geometry) if gauge is None else tuple(gauge)
+    parameters = tuple(name for name in geometry.parameter_names if name not in set(gauge))
     jacobian, names = reference_jacobian(geometry, setup, rows, parameters)
     legs = jacobian[:, [names.index(f"q_off{i}") for i in range(1, 7)]]
     _, world = _contacts(geometry, setup, rows)
@@ -965,6 +967,19 @@ class SetupFit:
 
 
 STRUCTURAL_GAUGE = ("W_B1x", "W_B1y", "W_B1z", "B2y")
+
+
+def structural_gauge_of(geometry: Geometry) -> tuple[str, ...]:
+    """A set-up's structural gauge for ``geometry``: ᵂB_1, and for the turn about the table normal a coordinate
+    of the first base joint apart from B1 (B2y for the default machine; base joints shared in pairs move it on)."""
+    base = np.asarray(geometry.base_joints, dtype=float)
+    for i in range(1, len(base)):
+        x, y = base[i, :2]
+        if math.hypot(x, y) >= 1.0:  # mm: a joint this far from B1 in the table plane shows the turn
+            return ("W_B1x", "W_B1y", "W_B1z", f"B{i + 1}{'y' if abs(x) >= abs(y) else 'x'}")
+    raise HexcalError(f"machine '{geometry.name}': every base joint is above B1: the turn about the table normal")
+
+
 #: What every set-up statement is, until docs/setups.md finds it honest in every case.
 SETUP_CAVEAT = (
     "a prediction of the error model, not a measured claim: docs/setups.md holds it against the virtual lab "
@@ -977,7 +992,7 @@ def identify_setup(
     setup: ReferenceSetup,
     data: SetupData,
     budget: ErrorBudget | None = None,
-    gauge: Sequence[str] = STRUCTURAL_GAUGE,
+    gauge: Sequence[str] | None = None,
     workspace: Workspace | None = None,
     max_nfev: int = 100,
 ) -> SetupFit:
@@ -993,7 +1008,8 @@ def identify_setup(
 
     budget = budget or ErrorBudget(lost_motion=0.0)
     workspace = workspace or Workspace()
-    parameters = tuple(name for name in PARAMETER_NAMES if name not in set(gauge))
+    gauge = structural_gauge_of(model) if gauge is None else tuple(gauge)
+    parameters = tuple(name for name in model.parameter_names if name not in set(gauge))
     names = unknown_names(setup, parameters)
     p = len(parameters)
     dq = np.asarray(data.dq, dtype=float)

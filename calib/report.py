@@ -434,7 +434,7 @@ def _parameter_table(run: RunFolder) -> list[str]:
     lines = ["| " + " | ".join(columns) + " |", "|---" * len(columns) + "|"]
     values = dict(zip(ident.parameters, ident.values, strict=True))
     sigma = dict(zip(ident.parameters, ident.standard_errors, strict=True))
-    for name in run.design.operator.parameter_names:
+    for name in run.design.operator.parameters_for(run.design.machine):
         cells = [name, f"{model.parameters([name])[0]:.3f}"]
         if name not in values:
             cells += ["fixed (gauge)"] + ["—"] * (len(columns) - 3)
@@ -526,7 +526,8 @@ def write_report(folder: str | os.PathLike[str]) -> Path:
         "",
         "## Rank and gauge",
         "",
-        f"Rank {ident.rank} of {len(design.operator.parameter_names)}; fixed (gauge): {list(ident.gauge)} "
+        f"Rank {ident.rank} of {len(design.operator.parameters_for(design.machine))}; fixed (gauge): "
+        f"{list(ident.gauge)} "
         "at the design's values — the set-up's structural gauge (conventions §9): the base's position on the table "
         "and the machine's turn about the table normal cannot be seen by any plate-based constraint.",
         "",

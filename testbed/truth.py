@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from calib import PARAMETER_NAMES, Geometry, follow_path, inverse_kinematics
+from calib import Geometry, follow_path, inverse_kinematics
 from calib.errors import HexcalError
 from calib.workspace import sample_poses
 
@@ -90,7 +90,9 @@ def draw_true_machine(
     if workspace is not None:
         poses = np.vstack([poses, np.asarray(workspace, dtype=float).reshape(-1, 6)])
     for _ in range(MAX_DRAWS):
-        truth = design.perturbed(rng, offset_error, other_error, names=PARAMETER_NAMES, name=f"{design.name}-true")
+        truth = design.perturbed(
+            rng, offset_error, other_error, names=design.parameter_names, name=f"{design.name}-true"
+        )
         try:
             if assembles(truth, design, poses):
                 return truth

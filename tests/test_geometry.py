@@ -194,22 +194,9 @@ def _machine_text(**overrides: object) -> str:
             "one leg twice",
         ),
         (
-            {"platform": [TABLE_1_PLATFORM[0], TABLE_1_PLATFORM[0], *TABLE_1_PLATFORM[2:]]},
+            {"platform": [[0.0, 0.0, 0.0], [100.0, 0, 0], [269.16, 0, 0], [50.0, 0, 0], [-50.0, 0, 0], [-100.0, 0, 0]]},
             "platform.joints",
-            "P1 and P2 coincide",
-        ),
-        (
-            {
-                "platform": [
-                    TABLE_1_PLATFORM[0],
-                    TABLE_1_PLATFORM[1],
-                    [269.16, 0, 0],
-                    *TABLE_1_PLATFORM[3:5],
-                    [-100.0, 0.0, 0.0],
-                ]
-            },
-            "platform.joints",
-            "collinear",
+            "every joint lies on one line",
         ),
         ({"extra": "[plattform]\njoints = []\n"}, "unknown table", "plattform"),
     ],

@@ -16,6 +16,7 @@ import pytest
 
 from calib import Geometry, inverse_kinematics
 from calib.cli import EXIT_OK, main
+from calib.errors import HexcalError
 from calib.geometry import MachineFileError, shared_joints
 from calib.linuxcnc import export_hal, genhexkins_inverse, import_hal, linuxcnc_pose, user_point
 from calib.workspace import sample_poses
@@ -92,7 +93,32 @@ def hanging_config(offset_hal: str = "") -> tuple[str, str]:
     return "\n".join(lines) + "\n" + offset_hal, ini
 
 
+def three_three_config() -> tuple[str, str]:
+    """A standing 3-3 machine, in mm: legs 1-2, 3-4 and 5-6 share a base joint, legs 2-3, 4-5 and 6-1 a platform
+    joint (P1 shares P6's joint, so {P} is defined by other joints than P2 and P6), the platform 600 mm up."""
+    corners = [np.radians(a) for a in (0, 120, 240)]
+    base_points = [450.0 * np.array([np.cos(a), np.sin(a), 0.0]) for a in corners]
+    platform_points = [200.0 * np.array([np.cos(a + np.pi / 3), np.sin(a + np.pi / 3), 0.0]) for a in corners]
+    base = [base_points[i // 2] for i in range(6)]
+    platform = [platform_points[((i + 1) // 2) % 3 - 1] for i in range(6)]
+    home = np.array([0.0, 0.0, 600.0])
+    lengths = np.linalg.norm(home + np.array(platform) - np.array(base), axis=1)
+    lines = [
+        f"setp genhexkins.{part}.{n}.{axis} {value:.6f}"
+        for part, joints in (("base", base), ("platform", platform))
+        for n, joint in enumerate(joints)
+        for axis, value in zip("xyz", joint, strict=True)
+    ]
+    joints = "".join(
+        f"[JOINT_{n}]\nHOME_OFFSET = {length:.9f}\nHOME = {length:.9f}\n"
+        f"MIN_LIMIT = {length - 150.0:.9f}\nMAX_LIMIT = {length + 150.0:.9f}\n"
+        for n, length in enumerate(lengths)
+    )
+    return "\n".join(lines) + "\n", f"[TRAJ]\nHOME = 0 0 600 0 0 0\nLINEAR_UNITS = mm\n{joints}"
+
+
 CONFIGURATIONS = {
+    "standing 3-3, mm": (three_three_config, "mm", "standing"),
     "simulator, inch": (lambda: stock_config("inch"), "inch", "standing"),
     "simulator, mm": (lambda: stock_config("mm"), "mm", "standing"),
     "hanging 6-6, mm": (hanging_config, "mm", "hanging"),
@@ -118,6 +144,7 @@ def _joints(hal: str, part: str) -> np.ndarray:
 
 @pytest.mark.parametrize("units", ["inch", "mm"])
 def test_the_stock_hexapod_simulator_imports_standing_with_its_shared_joints(tmp_path, units):
+    """As shipped: base joints in pairs, the platform standing, inch or (converted) mm."""
     hal, ini = _write(tmp_path, *stock_config(units))
     machine = import_hal(hal, ini, probe=(0.0, 0.0, 2.0 * (INCH if units == "inch" else 1.0)))
     assert machine.assembly == "standing"
@@ -184,9 +211,10 @@ def test_legs_sharing_both_joints_and_a_level_reference_pose_are_refused(tmp_pat
         import_hal(*_write(tmp_path, hal, level))
 
 
-def test_a_standing_machine_with_a_plate_above_is_observed_and_commissioned(tmp_path, capsys):
+@pytest.mark.parametrize("case", ["simulator, inch", "standing 3-3, mm"])
+def test_a_standing_machine_with_a_plate_above_is_observed_and_commissioned(tmp_path, capsys, case):
     """observe --setup gives the full rank; a twin commissioning converges with its statement honest."""
-    hal, ini = _write(tmp_path, *stock_config("inch"))
+    hal, ini = _write(tmp_path, *CONFIGURATIONS[case][0]())
     machine = tmp_path / "stock.toml"
     assert main(["import", "linuxcnc", str(hal), "--ini", str(ini), "--probe", "0,0,60", "--out", str(machine)]) == 0
     setup = tmp_path / "overhead.toml"
@@ -201,6 +229,7 @@ def test_a_standing_machine_with_a_plate_above_is_observed_and_commissioned(tmp_
     assert observed["rank"] == observed["unknowns"] == 36 + 3 - 4 + 3
     run = tmp_path / "run"
     argv = ["commission", "--setup", str(setup), "--machine", str(machine), "--twin", "--seed", "1"]
+    argv += ["--tolerance-um", "1000"]  # the statement against the truth, whatever the machine supports
     main([*argv, "--out", str(run), "--json"])
     summary = json.loads(capsys.readouterr().out)
     assert summary["converged"] and summary["configurations_measured"] >= 0.9 * summary["configurations_planned"]
@@ -261,3 +290,17 @@ def test_a_spindle_and_a_tool_offset_are_in_the_model_and_written_back(tmp_path,
         linuxcnc_pose(machine, machine.home_pose, units), linuxcnc_pose(plain, plain.home_pose, units), atol=1e-4
     )
     np.testing.assert_allclose(machine.home_pose[5] - plain.home_pose[5], 3.75 * scale, atol=1e-9)
+
+
+def test_a_3_3_machine_takes_other_frame_joints_and_names_its_parameters_for_them(tmp_path):
+    machine = import_hal(*_write(tmp_path, *three_three_config()), probe=(0.0, 0.0, 60.0))
+    assert shared_joints(machine) == {"base": [(1, 2), (3, 4), (5, 6)], "platform": [(1, 6), (2, 3), (4, 5)]}
+    assert machine.frame_joints != (1, 5) and any("defined by P1" in note for note in machine.notes)
+    toward, plane = machine.frame_joints
+    names = machine.parameter_names
+    assert len(names) == 39 and f"P{toward + 1}y" not in names and f"P{plane + 1}z" not in names
+    assert "P6z" in names  # P6 shares P1's joint: no longer a frame joint, its coordinates all parameters
+    again = Geometry.from_toml(machine.to_toml())
+    assert again == machine and again.frame_joints == machine.frame_joints
+    with pytest.raises(HexcalError, match=f"P{toward + 1}y: a zero of machine"):
+        Geometry.from_parameters([1.0], machine, [f"P{toward + 1}y"])

@@ -11,7 +11,7 @@ from pathlib import Path
 from ..constraints import TWIST_COORDINATES
 from ..errors import HexcalError
 from ..files import check_output, write_text_atomic
-from ..geometry import PARAMETER_NAMES, Geometry, available_machines
+from ..geometry import Geometry, available_machines
 from ..workspace import reach_problems, workspace_summary
 from .common import EXIT_OK, Formatter, add_json_option, float_list, print_json
 
@@ -29,7 +29,7 @@ def _machine_report(geometry: Geometry, source: str) -> dict[str, object]:
         "base_origin_mm": geometry.base_origin.tolist(),
         "probe_ball_mm": geometry.probe_ball.tolist(),
         "indicator_balls_mm": geometry.indicator_balls.tolist(),
-        "parameters": dict(zip(PARAMETER_NAMES, geometry.parameters().tolist(), strict=True)),
+        "parameters": dict(zip(geometry.parameter_names, geometry.parameters().tolist(), strict=True)),
         "workspace": summary.to_dict(),
     }
 

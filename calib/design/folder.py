@@ -178,7 +178,7 @@ def load_design(folder: str | os.PathLike[str]) -> Design:
     jacobian = observable_jacobian(machine, operator, poses)
     sigma = operator_sigma(operator, setup.measurement_sigma, SEPARATION_LEVER_MM)
     matrix = centered_rows(jacobian / sigma[None, :, None], plane_of)
-    report = analyse(matrix, operator.parameter_names, machine, fixed=gauge.fixed)
+    report = analyse(matrix, operator.parameters_for(machine), machine, fixed=gauge.fixed)
     report = dataclasses.replace(report, gauge=gauge)  # why each is fixed: as the design said, not "by the user"
     history = read_history(folder / HISTORY_FILE)
     return Design(

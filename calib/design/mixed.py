@@ -41,16 +41,16 @@ from ..budget import ErrorBudget
 from ..constraints import TWIST_COORDINATES
 from ..errors import HexcalError
 from ..files import make_folder_atomic, write_text_atomic
-from ..geometry import PARAMETER_NAMES, Geometry
+from ..geometry import Geometry
 from ..kinematics import inverse_kinematics
 from ..references import (
     PROBE,
-    STRUCTURAL_GAUGE,
     ReferenceSetup,
     SetupAssessment,
     SetupRows,
     _prior_rows,
     reference_jacobian,
+    structural_gauge_of,
     touching_poses,
 )
 from .folder import CONFIGURATIONS_FILE, DESIGN_FILE, MACHINE_FILE, read_design_toml
@@ -143,7 +143,7 @@ def _whitened_rows(
     geometry: Geometry, setup: ReferenceSetup, rows: SetupRows, budget: ErrorBudget
 ) -> tuple[np.ndarray, np.ndarray]:
     """Each candidate's row of the Jacobian over every unknown, whitened and column-scaled; the prior rows."""
-    parameters = tuple(name for name in PARAMETER_NAMES if name not in STRUCTURAL_GAUGE)
+    parameters = tuple(name for name in geometry.parameter_names if name not in structural_gauge_of(geometry))
     jacobian, names = reference_jacobian(geometry, setup, rows, parameters)
     legs = jacobian[:, [names.index(f"q_off{i}") for i in range(1, 7)]]
     sigma = budget.independent_sigmas(legs[:, None, :]).reshape(-1)  # the maps' correlation: the assessment's

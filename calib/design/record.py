@@ -110,7 +110,7 @@ class Design:
 
     def matrix(self, parameters: Sequence[str] | None = None) -> np.ndarray:
         """σ-weighted, plane-centred observation matrix of the design (held values eliminated)."""
-        names = self.operator.parameter_names if parameters is None else tuple(parameters)
+        names = self.operator.parameters_for(self.machine) if parameters is None else tuple(parameters)
         jacobian = observable_jacobian(self.machine, self.operator, self.poses, names)
         return centered_rows(jacobian / self.sigma[None, :, None], self.plane_of)
 
@@ -182,7 +182,7 @@ class Design:
         the legs' lead during the measurement would shift them (:class:`calib.accuracy.MeasurementBias`)."""
         names = tuple(self.report.estimated)
         k = self.operator.n_equations
-        all_names = self.operator.parameter_names
+        all_names = self.operator.parameters_for(self.machine)
         jacobian = observable_jacobian(self.machine, self.operator, self.poses, all_names)  # (n, k, p)
         offsets = jacobian[:, :, [all_names.index(f"q_off{i}") for i in range(1, 7)]]
         contacts = point_positions(self.poses, self.operator.sensing_points(self.machine))[..., :2]

@@ -76,7 +76,7 @@ class Search:
             raise DesignError("planes: expected at least one constraint plane")
         self.free = free_indices(operator, free)
         self.reach = Reachability(machine, operator, setup)
-        self.names = operator.parameter_names
+        self.names = operator.parameters_for(machine)
         self.sigma = operator_sigma(operator, setup.measurement_sigma, SEPARATION_LEVER_MM)
         self.k = operator.n_equations
         self.references, self.boxes = [], []

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 from collections.abc import Callable, Sequence
 
 import numpy as np
@@ -35,21 +36,34 @@ def express_in_gauge(truth: Geometry, model: Geometry, gauge: Sequence[str]) -> 
     """The true machine seen in the identification's frames: the gauge's parameters at the model's values.
 
     For the structural gauge: turn the table frame about Z_W so that the true
-    B2y takes the model's value, then move the frame so that ᵂB_1 is the model's
+    base coordinate of the gauge (B2y, or one of the first base joint apart
+    from B1) takes the model's value, then move the frame so that ᵂB_1 is the model's
     (neither changes a height). Other gauges have no such exact re-expression:
     returns ``None``.
     """
-    if set(gauge) - {*BASE_ORIGIN, "B2y"}:
+    turns = [name for name in gauge if name not in BASE_ORIGIN]
+    if len(turns) > 1 or any(re.fullmatch(r"B[2-6][xy]", name) is None for name in turns):
         return None
     turned = truth
-    if "B2y" in gauge:
-        bx, by = truth.base_joints[1, :2]
-        target = float(model.base_joints[1, 1])
+    if turns:  # a base joint's x or y coordinate fixes the turn about the table normal
+        joint, axis = int(turns[0][1]) - 1, "xy".index(turns[0][2])
+        bx, by = truth.base_joints[joint, :2]
+        target = float(model.base_joints[joint, axis])
         radius = math.hypot(bx, by)
-        angle = math.atan2(by, bx) - math.asin(np.clip(target / radius, -1.0, 1.0))
+        # turned by θ the joint's angle is φ − θ; of the two angles whose coordinate is the target, the one
+        # nearest the model's joint (the truth is near the model: θ is small)
+        if axis == 1:
+            first = math.asin(np.clip(target / radius, -1.0, 1.0))
+            candidates = (first, math.pi - first)
+        else:
+            first = math.acos(np.clip(target / radius, -1.0, 1.0))
+            candidates = (first, -first)
+        model_angle = math.atan2(model.base_joints[joint, 1], model.base_joints[joint, 0])
+        chosen = min(candidates, key=lambda c: abs(math.remainder(c - model_angle, 2.0 * math.pi)))
+        angle = math.atan2(by, bx) - chosen
         turned = truth.turned_about_table_normal(angle)
         base = np.array(turned.base_joints)
-        base[1, 1] = target
+        base[joint, axis] = target
         turned = dataclasses.replace(turned, base_joints=base)
     origin = np.array(turned.base_origin)
     for axis, name in enumerate(BASE_ORIGIN):

@@ -28,7 +28,7 @@ from calib import Geometry
 from calib.design.mixed import design_setup, load_setup_design, save_setup_design
 from calib.files import write_text_atomic
 from calib.measurements import read_measurements
-from calib.references import STRUCTURAL_GAUGE, ReferenceSetup, SetupFit, assess_setup
+from calib.references import ReferenceSetup, SetupFit, assess_setup, structural_gauge_of
 from calib.session import DESIGN_FOLDER, MEASUREMENTS_FILE, run_setup_session
 
 from .commission import (
@@ -97,7 +97,7 @@ def run_setup_commissioning(
         talk("the calibrated model over the working volume on a fresh virtual machine")
         leads = fit.lead_ppm()
         scales = np.zeros(6) if leads is None else leads[0] * 1e-6
-        truth_in_gauge = express_in_gauge(truth, model, STRUCTURAL_GAUGE)
+        truth_in_gauge = express_in_gauge(truth, model, structural_gauge_of(model))
         with virtual_machine(settings, model, truth=truth, imperfections=imperfections) as fresh:
             errors = tool_point_errors(
                 LeadCompensated(fresh, scales), truth, truth_in_gauge, fit.geometry, workspace.poses(fit.geometry)
