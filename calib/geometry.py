@@ -50,6 +50,7 @@ _SLOTS += [(f"PE{a}", "probe_ball", k) for k, a in enumerate("xyz")]
 ALL_PARAMETER_NAMES: tuple[str, ...] = tuple(name for name, _, _ in _SLOTS)
 
 
+@functools.cache
 def parameter_names_for(frame_joints: tuple[int, int] = DEFAULT_FRAME_JOINTS) -> tuple[str, ...]:
     """The 39 parameter names of a machine whose {P} is defined by P1 and the joints ``frame_joints``
     (0-based: X_P toward the first, the second in the X_P–Y_P plane): their zeros left out."""
