@@ -88,7 +88,16 @@ def pose_parameter_jacobian(
     """
     poses = check_poses(poses)
     flat = _kernels.arg(poses.reshape(-1, 6))
-    columns = parameter_index(geometry.parameter_names if parameters is None else parameters)
+    names = geometry.parameter_names if parameters is None else tuple(parameters)
+    # with shared joints tied, a leader's coordinate moves its followers too: their columns add to its own
+    followers = [
+        (j, f"{name[0]}{follower + 1}{name[2]}")
+        for j, name in enumerate(names)
+        if name[0] in "BP" and not name.startswith("PE")
+        for follower, leader in (geometry.tied_base if name[0] == "B" else geometry.tied_platform).items()
+        if leader == int(name[1]) - 1
+    ]
+    columns = parameter_index([*names, *(follower for _, follower in followers)])
     out = np.empty((flat.shape[0], 6, columns.size))
     _kernels.pose_parameter_jacobian_batch(
         _kernels.arg(geometry.base_joints_world),
@@ -99,7 +108,10 @@ def pose_parameter_jacobian(
         _AXIS[columns],
         out,
     )
-    return out.reshape((*poses.shape[:-1], 6, columns.size))
+    for k, (j, _) in enumerate(followers):
+        out[:, :, j] += out[:, :, len(names) + k]
+    out = out[:, :, : len(names)]
+    return out.reshape((*poses.shape[:-1], 6, len(names)))
 
 
 def point_jacobian(poses: np.ndarray, pose_jacobian: np.ndarray, points: np.ndarray) -> np.ndarray:

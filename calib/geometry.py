@@ -261,6 +261,9 @@ class Geometry:
         second in the X_P–Y_P plane — P2 and P6 unless a 3-3 machine's pairs forbid them
         (:func:`choose_frame_joints`); they decide which coordinates are the frame's zeros
         and so the names of the parameters (:attr:`parameter_names`).
+    tied : bool
+        Legs that share a joint (:func:`shared_joints`) end on one point: the later joint of
+        each pair follows the first, and has no parameters of its own (:meth:`with_shared_joints_tied`).
 
     Examples
     --------
@@ -284,6 +287,7 @@ class Geometry:
     user_frame: np.ndarray | None = None
     controller: tuple[tuple[str, float], ...] = ()
     frame_joints: tuple[int, int] = DEFAULT_FRAME_JOINTS
+    tied: bool = False
 
     def __post_init__(self) -> None:
         if self.indicator_balls is None:
@@ -318,6 +322,8 @@ class Geometry:
         if not (0 < toward < N_LEGS and 0 < plane < N_LEGS and toward != plane):
             raise HexcalError(f"Geometry.frame_joints: expected two different joints of 1…5, got {self.frame_joints}")
         object.__setattr__(self, "frame_joints", (toward, plane))
+        if self.tied:
+            _check_tied(self)
         _check_layout(self)
         if self.reference_pose is not None:
             _ = self.leg_signs  # a reference pose that cannot tell the assembly mode is refused here
@@ -430,18 +436,28 @@ class Geometry:
             field: np.array(getattr(template, field), dtype=float)
             for field in ("leg_offsets", "base_joints", "platform_joints", "base_origin", "probe_ball")
         }
-        frame_zeros = set(ALL_PARAMETER_NAMES) - set(template.parameter_names)
+        frame_zeros = set(ALL_PARAMETER_NAMES) - set(template.parameter_names)  # and, tied, the followers'
         for name, value in zip(names, values, strict=True):
             if name not in _SLOT_OF:
                 parameter_index([name])  # raises with the list of valid names
+            if name in frame_zeros and name in parameter_names_for(template.frame_joints):
+                raise HexcalError(
+                    f"{name}: its joint is tied to another leg's on machine '{template.name}' (shared joints tied): "
+                    "set the first leg's joint instead"
+                )
             if name in frame_zeros:
                 toward, plane = template.frame_joints
                 raise HexcalError(
                     f"{name}: a zero of machine '{template.name}''s platform frame (defined by P1, P{toward + 1} "
-                    f"and P{plane + 1}), not a parameter; its parameters are {template.parameter_names[21:33]}"
+                    f"and P{plane + 1}), not a parameter; its parameters are "
+                    f"{[n for n in template.parameter_names if n.startswith('P') and not n.startswith('PE')]}"
                 )
             field, index = _SLOT_OF[name]
             fields[field].reshape(-1)[index] = value
+        if template.tied:  # a shared joint is one point: its followers take the first leg's coordinates
+            for field, follows in (("base_joints", template.tied_base), ("platform_joints", template.tied_platform)):
+                for follower, leader in follows.items():
+                    fields[field][follower] = fields[field][leader]
         return dataclasses.replace(template, notes=(), **fields)
 
     # ------------------------------------------------------------------ parameters
@@ -542,13 +558,49 @@ class Geometry:
 
     @property
     def parameter_names(self) -> tuple[str, ...]:
-        """The machine's 39 parameter names, in the order of ρ (:func:`parameter_names_for` its frame joints)."""
-        return parameter_names_for(self.frame_joints)
+        """The machine's parameter names, in the order of ρ: 39 (:func:`parameter_names_for` its frame joints),
+        fewer with shared joints tied (a follower's coordinates are its leader's)."""
+        names = parameter_names_for(self.frame_joints)
+        if not self.tied:
+            return names
+        return _tied_names(names, self.tied_base, self.tied_platform)
 
     @property
     def kinematic_parameter_names(self) -> tuple[str, ...]:
-        """The first 36 of :attr:`parameter_names` (without the probe ball)."""
-        return self.parameter_names[:36]
+        """:attr:`parameter_names` without the probe ball's."""
+        return tuple(n for n in self.parameter_names if n not in PROBE_PARAMETERS)
+
+    @functools.cached_property
+    def tied_base(self) -> dict[int, int]:
+        """With shared joints tied: each follower base joint (0-based) and the joint it follows; else empty."""
+        return _followers(self.base_joints) if self.tied else {}
+
+    @functools.cached_property
+    def tied_platform(self) -> dict[int, int]:
+        """With shared joints tied: each follower platform joint (0-based) and the joint it follows; else empty."""
+        return _followers(self.platform_joints) if self.tied else {}
+
+    def with_shared_joints_tied(self) -> Geometry:
+        """The machine with each shared joint one point (fewer parameters): a pair's later joint moved onto the
+        first (they are within :data:`COINCIDENT_JOINT_DISTANCE`) and following it from then on.
+
+        Raises
+        ------
+        HexcalError
+            If no legs share a joint.
+        """
+        shared = shared_joints(self)
+        if not shared["base"] and not shared["platform"]:
+            raise HexcalError(f"machine '{self.name}': no legs share a joint, so there is nothing to tie")
+        base, platform = np.array(self.base_joints), np.array(self.platform_joints)
+        free = set(self.parameter_names)
+        for letter, points in (("B", base), ("P", platform)):
+            for follower, leader in _followers(points).items():
+                for k, axis in enumerate("xyz"):  # a member's frame zero holds for the group's one point
+                    if f"{letter}{follower + 1}{axis}" not in free or f"{letter}{leader + 1}{axis}" not in free:
+                        points[leader, k] = points[follower, k] = 0.0 if letter == "P" else points[leader, k]
+                points[follower] = points[leader]
+        return dataclasses.replace(self, base_joints=base, platform_joints=platform, tied=True, notes=())
 
     @functools.cached_property
     def leg_signs(self) -> np.ndarray:
@@ -611,7 +663,7 @@ class Geometry:
             return False
         fields = ["base_joints", "platform_joints", "leg_offsets", "stroke", "base_origin"]
         fields += ["probe_ball", "indicator_balls"]
-        if self.controller != other.controller or self.frame_joints != other.frame_joints:
+        if self.controller != other.controller or self.frame_joints != other.frame_joints or self.tied != other.tied:
             return False
         for optional in ("reference_pose", "user_frame"):
             mine, theirs = getattr(self, optional), getattr(other, optional)
@@ -691,7 +743,13 @@ class Geometry:
             + "\n"
             "[legs]\n"
             f"offset = {_toml_vector(self.leg_offsets)}   # q_off,i: length at encoder zero\n"
-            f"stroke = {_toml_vector(self.stroke)}   # encoder range [lower, upper]\n\n"
+            f"stroke = {_toml_vector(self.stroke)}   # encoder range [lower, upper]\n"
+            + (
+                'shared_joints = "tied"   # legs sharing a joint end on one point (fewer parameters)\n'
+                if self.tied
+                else ""
+            )
+            + "\n"
             "[world]\n"
             f"base_origin = {_toml_vector(self.base_origin)}   # B1 in {{W}}, the table frame\n\n"
             "[probe]\n"
@@ -793,7 +851,7 @@ def _table(data: Mapping[str, object], key: str, required: bool = True) -> Mappi
 _TABLE_KEYS = {
     "base": {"joints"},
     "platform": {"joints", "user_frame_origin", "user_frame_axes", "frame_joints"},
-    "legs": {"offset", "stroke"},
+    "legs": {"offset", "stroke", "shared_joints"},
     "world": {"base_origin"},
     "probe": {"ball"},
     "indicators": {"balls"},
@@ -844,6 +902,12 @@ def _geometry_from_mapping(data: Mapping[str, object], default_name: str) -> Geo
     ball = field("probe", "ball", _vector, 3)
     balls = field("indicators", "balls", _matrix, 3)
     reference = field("assembly", "reference_pose", _vector, 6)
+    tied = False
+    if tables["legs"] is not None and "shared_joints" in tables["legs"]:
+        mode = tables["legs"]["shared_joints"]
+        if mode not in ("tied", "separate"):
+            problems.found.append(f'legs.shared_joints: expected "tied" or "separate", got {mode!r}')
+        tied = mode == "tied"
     frame_joints = None
     if tables["platform"] is not None and "frame_joints" in tables["platform"]:
         frame_joints = problems.check(_frame_joints, tables["platform"]["frame_joints"])
@@ -874,6 +938,8 @@ def _geometry_from_mapping(data: Mapping[str, object], default_name: str) -> Geo
             geometry = dataclasses.replace(geometry, user_frame=user_frame)
         if controller:
             geometry = dataclasses.replace(geometry, controller=controller)
+        if tied:
+            geometry = geometry.with_shared_joints_tied()
         return geometry
     except MachineFileError:
         raise
@@ -955,6 +1021,49 @@ def _coincident(points: np.ndarray, field: str, label: str) -> list[str]:
         f"{distance[a, b]:.3g} mm, expected at least {COINCIDENT_JOINT_DISTANCE} mm)"
         for a, b in _coincident_pairs(points)
     ]
+
+
+def _followers(points: np.ndarray) -> dict[int, int]:
+    """Each point (0-based) that coincides with an earlier one, and the first of its group."""
+    leaders: dict[int, int] = {}
+    for a, b in _coincident_pairs(np.asarray(points, dtype=float)):
+        if b not in leaders:
+            leaders[b] = leaders.get(a, a)
+    return leaders
+
+
+@functools.cache
+def _tied_names_cached(names: tuple[str, ...], base: tuple, platform: tuple) -> tuple[str, ...]:
+    out = set(names)
+    for letter, follows in (("B", dict(base)), ("P", dict(platform))):
+        for follower, leader in follows.items():
+            for axis in "xyz":
+                # a group is one point: a coordinate is free only where every member's is (a frame joint's zero
+                # holds for the whole group), and only the leader names it
+                if f"{letter}{follower + 1}{axis}" not in names:
+                    out.discard(f"{letter}{leader + 1}{axis}")
+                out.discard(f"{letter}{follower + 1}{axis}")
+    return tuple(n for n in names if n in out)
+
+
+def _tied_names(names: tuple[str, ...], base: dict[int, int], platform: dict[int, int]) -> tuple[str, ...]:
+    """The parameter names of a machine with shared joints tied (see :attr:`Geometry.parameter_names`)."""
+    return _tied_names_cached(names, tuple(sorted(base.items())), tuple(sorted(platform.items())))
+
+
+def _check_tied(geometry: Geometry) -> None:
+    """A tied machine's followers sit exactly on their leaders (as :meth:`Geometry.with_shared_joints_tied` puts
+    them, and :meth:`Geometry.from_parameters` keeps them)."""
+    for label, points, follows in (
+        ("base", geometry.base_joints, _followers(geometry.base_joints)),
+        ("platform", geometry.platform_joints, _followers(geometry.platform_joints)),
+    ):
+        for follower, leader in follows.items():
+            if not np.array_equal(points[follower], points[leader]):
+                raise HexcalError(
+                    f"Geometry.{label}_joints: with shared joints tied, joint {follower + 1} must sit on joint "
+                    f"{leader + 1}; use Geometry.with_shared_joints_tied"
+                )
 
 
 def shared_joints(geometry: Geometry) -> dict[str, list[tuple[int, int]]]:

@@ -304,3 +304,50 @@ def test_a_3_3_machine_takes_other_frame_joints_and_names_its_parameters_for_the
     assert again == machine and again.frame_joints == machine.frame_joints
     with pytest.raises(HexcalError, match=f"P{toward + 1}y: a zero of machine"):
         Geometry.from_parameters([1.0], machine, [f"P{toward + 1}y"])
+
+
+def test_shared_joints_tied_are_one_point_with_fewer_parameters_and_observe_says_what_that_changes(tmp_path, capsys):
+    """The option to tie: followers sit on their leaders, their columns add to the leaders' (checked against
+    finite differences of the forward kinematics), and observe --setup sets the two side by side."""
+    from calib.equations import pose_parameter_jacobian
+    from calib.kinematics import forward_kinematics
+
+    machine = import_hal(*_write(tmp_path, *three_three_config()), probe=(0.0, 0.0, 60.0))
+    tied = machine.with_shared_joints_tied()
+    assert len(tied.parameter_names) < len(machine.parameter_names) == 39
+    assert Geometry.from_toml(tied.to_toml()) == tied and 'shared_joints = "tied"' in tied.to_toml()
+    pose = tied.home_pose + np.array([0.03, -0.02, 0.01, 10.0, -5.0, 3.0])
+    dq = inverse_kinematics(tied, pose)
+    exact = pose_parameter_jacobian(tied, pose[None])[0]
+    rho, step = tied.parameters(), 1e-4
+    numeric = np.empty_like(exact)
+    for j in range(rho.size):
+        moved = [rho + step * np.eye(rho.size)[j], rho - step * np.eye(rho.size)[j]]
+        poses = [forward_kinematics(Geometry.from_parameters(r, tied), dq[None], pose[None]).poses[0] for r in moved]
+        numeric[:, j] = (poses[0] - poses[1]) / (2.0 * step)
+    np.testing.assert_allclose(exact, numeric, rtol=0, atol=1e-7)
+    follower, leader = next((f, a) for f, a in tied.tied_platform.items() if f"P{a + 1}x" in tied.parameter_names)
+    moved = Geometry.from_parameters([1.0], tied, [f"P{leader + 1}x"])
+    assert moved.platform_joints[follower, 0] == moved.platform_joints[leader, 0] == 1.0
+    # the CLI: a tied machine file, a refusal where nothing is shared, and observe's comparison
+    machine_file, tied_file = tmp_path / "m.toml", tmp_path / "tied.toml"
+    machine.save(machine_file)
+    assert main(["machine", "tie", str(machine_file), "--out", str(tied_file)]) == EXIT_OK
+    assert Geometry.load(tied_file) == tied
+    assert main(["machine", "tie", "pmc-design", "--out", str(tmp_path / "none.toml")]) == 1
+    assert "nothing to tie" in capsys.readouterr().err
+    setup = tmp_path / "overhead.toml"
+    setup.write_text(OVERHEAD)
+    assert main(["observe", "--setup", str(setup), "--machine", str(machine_file), "--json"]) == EXIT_OK
+    observed = json.loads(capsys.readouterr().out)
+    comparison = observed["shared_joints_tied"]
+    assert comparison["rank"] == comparison["unknowns"] < observed["unknowns"]
+    assert comparison["predicted"]["max_um"] < observed["predicted"]["max_um"]
+    # a twin commissioning of the tied machine (its truth tied too: one joint per pair) within its statement
+    run = tmp_path / "run"
+    argv = ["commission", "--setup", str(setup), "--machine", str(tied_file), "--twin", "--seed", "1"]
+    main([*argv, "--tolerance-um", "1000", "--out", str(run), "--json"])
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["converged"] and 0.0 < summary["accuracy"]["true"]["max_um"] <= (
+        1.5 * summary["accuracy"]["predicted"]["max_um"]
+    )

@@ -320,13 +320,42 @@ def _designed_setup(args: argparse.Namespace):
     return setup, geometry, design, assess_setup(geometry, setup, design.rows)
 
 
+def _tied_comparison(setup, geometry: Geometry, rows) -> dict[str, object] | None:
+    """What tying a machine's shared joints (one point each, fewer parameters) changes over the same rows."""
+    from ..geometry import shared_joints
+    from ..references import assess_setup
+
+    shared = shared_joints(geometry)
+    if geometry.tied or not (shared["base"] or shared["platform"]):
+        return None
+    tied = assess_setup(geometry.with_shared_joints_tied(), setup, rows)
+    return {
+        "shared": shared,
+        "unknowns": tied.unknowns,
+        "rank": tied.rank,
+        "predicted": tied.accuracy.to_dict() if tied.accuracy is not None else None,
+    }
+
+
 def run_observe_setup(args: argparse.Namespace) -> int:
     setup, geometry, design, assessment = _designed_setup(args)
     data = {**_setup_data(setup, geometry, assessment), "condition_number": design.condition_number}
+    tied = _tied_comparison(setup, geometry, design.rows)
+    if tied is not None:
+        data["shared_joints_tied"] = tied
     if args.json:
         print_json(data)
         return EXIT_OK
     _print_setup(data, setup, assessment)
+    if tied is not None:
+        predicted = tied["predicted"]["max_um"] if tied["predicted"] else None
+        print(
+            f"with the shared joints tied (legs {tied['shared']}; hexcal machine tie): {tied['unknowns']} unknowns, "
+            f"rank {tied['rank']}"
+            + (f", predicted accuracy {predicted:.3g} µm" if predicted is not None else "")
+            + f" (separate: {assessment.unknowns} unknowns"
+            + (f", {assessment.accuracy.max_um:.3g} µm)" if assessment.accuracy is not None else ")")
+        )
     print(f"mixed design: condition number {design.condition_number:.4g} ({design.wall:.1f} s)")
     return EXIT_OK
 

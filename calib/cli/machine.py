@@ -11,7 +11,7 @@ from pathlib import Path
 from ..constraints import TWIST_COORDINATES
 from ..errors import HexcalError
 from ..files import check_output, write_text_atomic
-from ..geometry import Geometry, available_machines
+from ..geometry import Geometry, available_machines, shared_joints
 from ..workspace import reach_problems, workspace_summary
 from .common import EXIT_OK, Formatter, add_json_option, float_list, print_json
 
@@ -80,6 +80,20 @@ def run_machine_show(args: argparse.Namespace) -> int:
         print_json(report)
     else:
         _print_machine(report)
+    return EXIT_OK
+
+
+def run_machine_tie(args: argparse.Namespace) -> int:
+    """``hexcal machine tie IN --out OUT``: the machine with each shared joint one point (fewer parameters)."""
+    geometry = Geometry.load(args.file)
+    out = check_output(args.out, inputs=[("machine file", args.file)], force=args.force)
+    tied = geometry.with_shared_joints_tied()
+    tied.save(out)
+    dropped = len(geometry.parameter_names) - len(tied.parameter_names)
+    print(
+        f"machine file written to {out}: shared joints {shared_joints(geometry)} tied, {len(tied.parameter_names)} "
+        f"parameters ({dropped} fewer); hexcal observe --setup on the untied machine says what that changes"
+    )
     return EXIT_OK
 
 
@@ -181,6 +195,15 @@ def add_parsers(commands) -> None:
     )
     add_json_option(show, "the machine's report")
     show.set_defaults(handler=run_machine_show)
+    tie = machine_commands.add_parser(
+        "tie",
+        help="tie a machine's shared joints: legs sharing a joint end on one point (fewer parameters)",
+        formatter_class=Formatter,
+    )
+    tie.add_argument("file", help="machine file (or embedded name)")
+    tie.add_argument("--out", required=True, help="the tied machine file")
+    tie.add_argument("--force", action="store_true", help="replace an existing file")
+    tie.set_defaults(handler=run_machine_tie)
     check = machine_commands.add_parser("check", help="validate a machine file", formatter_class=Formatter)
     check.add_argument("path", metavar="PATH", help="machine file (TOML)")
     add_json_option(check, "the verdict and the machine's report (machine show's keys)")

@@ -64,6 +64,8 @@ def express_in_gauge(truth: Geometry, model: Geometry, gauge: Sequence[str]) -> 
         turned = truth.turned_about_table_normal(angle)
         base = np.array(turned.base_joints)
         base[joint, axis] = target
+        for follower, leader in turned.tied_base.items():  # a tied machine's shared joints stay one point
+            base[follower] = base[leader]
         turned = dataclasses.replace(turned, base_joints=base)
     origin = np.array(turned.base_origin)
     for axis, name in enumerate(BASE_ORIGIN):
