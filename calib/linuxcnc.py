@@ -362,6 +362,7 @@ def export_hal(geometry: Geometry, source: str = "", run: str = "", units: str =
         f"LINEAR_UNITS = {units}",
         "# HOME: this machine's pose with every joint at its HOME (= HOME_OFFSET, the encoders' zero): X Y Z of",
         "# the platform frame's origin and A B C in degrees; recomputed for this calibration (it moves with it).",
+        *home_moved_note(geometry, units),
         "HOME = " + " ".join(repr(float(v)) for v in linuxcnc_pose(geometry, home, units)),
         "",
     ]
@@ -375,6 +376,29 @@ def export_hal(geometry: Geometry, source: str = "", run: str = "", units: str =
             "",
         ]
     return "\n".join(lines) + "\n", "\n".join(ini)
+
+
+#: [TRAJ] HOME counts as moved beyond this (mm, and deg for the angles).
+HOME_MOVED = 1e-3
+
+
+def home_moved_note(geometry: Geometry, units: str = "mm") -> list[str]:
+    """INI comment lines saying how far [TRAJ] HOME moved from the configuration's (its reference pose), if at all.
+
+    The reference pose is the configuration's [TRAJ] HOME as imported; a calibration changes the joints, so the
+    pose with every joint at HOME is another one, and LinuxCNC must be told.
+    """
+    if geometry.reference_pose is None:
+        return []
+    before = linuxcnc_pose(geometry, geometry.reference_pose, units)
+    after = linuxcnc_pose(geometry, geometry.home_pose, units)
+    shift, turn = after[:3] - before[:3], after[3:] - before[3:]
+    if np.abs(shift).max() * UNITS_MM[units] < HOME_MOVED and np.abs(turn).max() < HOME_MOVED:
+        return []
+    return [
+        f"# NOTE: [TRAJ] HOME moved from the configuration's ({' '.join(f'{v:.6g}' for v in before)}): by "
+        f"{' '.join(f'{v:+.6g}' for v in shift)} {units} and {' '.join(f'{v:+.6g}' for v in turn)} deg",
+    ]
 
 
 def user_platform_joints(geometry: Geometry) -> np.ndarray:

@@ -351,3 +351,17 @@ def test_shared_joints_tied_are_one_point_with_fewer_parameters_and_observe_says
     assert summary["converged"] and 0.0 < summary["accuracy"]["true"]["max_um"] <= (
         1.5 * summary["accuracy"]["predicted"]["max_um"]
     )
+
+
+def test_an_export_of_a_changed_machine_says_that_traj_home_moved(tmp_path, capsys):
+    """A calibration changes the joints: the pose with every joint at HOME is another, and the export says by
+    how much it moved from the configuration's [TRAJ] HOME."""
+    machine = import_hal(*_write(tmp_path, *hanging_config()), probe=(0.0, 0.0, 50.0))
+    _, unchanged = export_hal(machine)  # its HOME_OFFSETs are the strut lengths at its [TRAJ] HOME
+    assert "NOTE" not in unchanged
+    calibrated = Geometry.from_parameters(machine.parameters(["q_off1"]) + 0.2, machine, ["q_off1"])
+    path = tmp_path / "calibrated.toml"
+    calibrated.save(path)
+    assert main(["export", "linuxcnc", str(path), "--out", str(tmp_path / "out")]) == EXIT_OK
+    assert "[TRAJ] HOME moved from the configuration's" in capsys.readouterr().out
+    assert "# NOTE: [TRAJ] HOME moved" in (tmp_path / "out" / "genhexkins-joints.ini").read_text()

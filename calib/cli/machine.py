@@ -157,7 +157,7 @@ def _setp_values(hal: str) -> dict[str, float]:
 
 
 def run_export_linuxcnc(args: argparse.Namespace) -> int:
-    from ..linuxcnc import export_hal
+    from ..linuxcnc import export_hal, home_moved_note
 
     out = Path(args.out or ".")
     for name in ("genhexkins.hal", "genhexkins-joints.ini"):
@@ -179,6 +179,8 @@ def run_export_linuxcnc(args: argparse.Namespace) -> int:
         f"written: {out / 'genhexkins.hal'} (setp lines to include), {out / 'genhexkins-joints.ini'} "
         "([TRAJ] HOME; HOME_OFFSET, HOME and limits per joint)"
     )
+    for note in home_moved_note(geometry, args.units):
+        print(f"  {note.removeprefix('# NOTE: ')}: copy the new one into your INI file")
     return EXIT_OK
 
 
