@@ -30,6 +30,8 @@ def _machine_report(geometry: Geometry, source: str) -> dict[str, object]:
         "probe_ball_mm": geometry.probe_ball.tolist(),
         "indicator_balls_mm": geometry.indicator_balls.tolist(),
         "parameters": dict(zip(geometry.parameter_names, geometry.parameters().tolist(), strict=True)),
+        "assembly": geometry.assembly,
+        "shared_joints": "tied" if geometry.tied else shared_joints(geometry),
         "workspace": summary.to_dict(),
     }
 
@@ -56,8 +58,12 @@ def _print_machine(report: dict[str, object]) -> None:
     out(f"  probe ball P_E            {_vec(report['probe_ball_mm'])} mm in {{P}}\n")
     for k, ball in enumerate(report["indicator_balls_mm"]):
         out(f"  indicator ball {k + 1}          {_vec(ball)} mm in {{P}}\n")
-    out("\n  parameter vector rho (39; the first 36 are kinematic, PE* join under C1), mm:\n")
     items = list(report["parameters"].items())
+    out(
+        f"\n  parameter vector rho ({len(items)}; all but PE* are kinematic, PE* join under C1"
+        + ("; shared joints tied" if report.get("shared_joints") == "tied" else "")
+        + "), mm:\n"
+    )
     for start in range(0, len(items), 6):
         out("   " + "".join(f" {name:>6} {value:10.3f}" for name, value in items[start : start + 6]) + "\n")
     workspace = report["workspace"]
