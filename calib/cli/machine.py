@@ -96,6 +96,8 @@ def run_machine_tie(args: argparse.Namespace) -> int:
     tied = geometry.with_shared_joints_tied()
     tied.save(out)
     dropped = len(geometry.parameter_names) - len(tied.parameter_names)
+    if args.json:
+        print_json({"written": str(out), "shared_joints": shared_joints(geometry), "parameters": tied.parameter_names})
     print(
         f"machine file written to {out}: shared joints {shared_joints(geometry)} tied, {len(tied.parameter_names)} "
         f"parameters ({dropped} fewer); hexcal observe --setup on the untied machine says what that changes"
@@ -211,6 +213,7 @@ def add_parsers(commands) -> None:
     tie.add_argument("file", help="machine file (or embedded name)")
     tie.add_argument("--out", required=True, help="the tied machine file")
     tie.add_argument("--force", action="store_true", help="replace an existing file")
+    add_json_option(tie, "the machine file written and its parameters")
     tie.set_defaults(handler=run_machine_tie)
     check = machine_commands.add_parser("check", help="validate a machine file", formatter_class=Formatter)
     check.add_argument("path", metavar="PATH", help="machine file (TOML)")
