@@ -18,7 +18,8 @@ from conftest import read_line
 
 from calib import Geometry, inverse_kinematics
 from calib.cli import EXIT_USER_ERROR, main
-from calib.design import design_configurations
+from calib.design import DesignError, design_configurations
+from calib.design.mixed import load_setup_design
 from calib.driver import ConnectionLost, JsonMachine, ProtocolError, handle, serve_stream, serve_tcp
 from calib.geometry import MachineFileError
 from calib.hardware import MoveRefused
@@ -178,6 +179,13 @@ def test_a_set_up_through_the_driver_measures_its_design_and_keeps_a_run_folder(
     assert main(["commission", "--driver", "manual", "--setup", "plate", "--out", str(tmp_path / "x")]) == 1
     assert "needs --design DIR" in capsys.readouterr().err
     assert not (tmp_path / "x").exists()
+    # a design folder whose configurations do not match its set-up is named by file and line
+    configurations = design / "configurations.csv"
+    lines = configurations.read_text().splitlines()
+    lines[1] = ",".join(["0", "plate", "probe", "7.0", *lines[1].split(",")[4:]])
+    configurations.write_text("\n".join(lines) + "\n")
+    with pytest.raises(DesignError, match=r"configurations.csv, line 2: level 7 mm is not one of touch 0's levels"):
+        load_setup_design(design)
 
 
 DYING_DRIVER = """

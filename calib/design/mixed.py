@@ -423,7 +423,10 @@ def load_setup_design(folder: str | os.PathLike[str]) -> SavedSetupDesign:
             planned = setup.touches[t]
             if (row[1], row[2]) != (planned.reference, planned.mounting):
                 raise ValueError(f"touch {t} is {planned.reference} by {planned.mounting} in the set-up")
-            lv = planned.levels.index(float(row[3]))
+            at = float(row[3])
+            if at not in planned.levels:
+                raise ValueError(f"level {at:g} mm is not one of touch {t}'s levels {list(planned.levels)}")
+            lv = planned.levels.index(at)
             pose = [float(v) for v in row[4:10]]
         except IndexError:
             raise DesignError(f"{configurations}, line {number}: not a touch of set-up {setup.name!r}") from None
