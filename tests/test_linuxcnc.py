@@ -67,16 +67,11 @@ def stock_config(units: str = "inch") -> tuple[str, str]:
     return "\n".join(lines) + "\n", ini
 
 
-def hanging_config(offset_hal: str = "") -> tuple[str, str]:
-    """A 6-6 machine hanging 700 mm below its base, in mm, every joint its own (a configuration as a user
-    writes one from genhexkins' documentation: joints in world and platform coordinates, HOME_OFFSET the strut
-    length at the home switch, limits about it, [TRAJ] HOME the pose there)."""
-    base = [[500.0 * np.cos(np.radians(a)), 500.0 * np.sin(np.radians(a)), 0.0] for a in (-10, 10, 110, 130, 230, 250)]
-    platform = [
-        [200.0 * np.cos(np.radians(a)), 200.0 * np.sin(np.radians(a)), 0.0] for a in (-50, 50, 70, 170, 190, 290)
-    ]
-    home = np.array([0.0, 0.0, -700.0])
-    lengths = np.linalg.norm(home + np.array(platform) - np.array(base), axis=1)
+def config_text(base, platform, height: float, offset_hal: str = "") -> tuple[str, str]:
+    """A genhexkins HAL and INI in mm, as a user writes them from the documentation: joints in world and platform
+    coordinates, each HOME_OFFSET the strut length at the home switch (the platform level at ``height`` mm),
+    limits 150 mm about it, [TRAJ] HOME that pose."""
+    lengths = np.linalg.norm(np.array([0.0, 0.0, height]) + np.array(platform) - np.array(base), axis=1)
     lines = [
         f"setp genhexkins.{part}.{n}.{axis} {value:.6f}"
         for part, joints in (("base", base), ("platform", platform))
@@ -88,33 +83,28 @@ def hanging_config(offset_hal: str = "") -> tuple[str, str]:
         f"MIN_LIMIT = {length - 150.0:.9f}\nMAX_LIMIT = {length + 150.0:.9f}\n"
         for n, length in enumerate(lengths)
     )
-    ini = "[TRAJ]\nHOME = 0 0 -700 0 0 0\nLINEAR_UNITS = mm\nANGULAR_UNITS = degree\n"
-    ini += f"[KINS]\nKINEMATICS = genhexkins\n{joints}"
-    return "\n".join(lines) + "\n" + offset_hal, ini
+    ini = f"[TRAJ]\nHOME = 0 0 {height:g} 0 0 0\nLINEAR_UNITS = mm\nANGULAR_UNITS = degree\n"
+    return "\n".join(lines) + "\n" + offset_hal, ini + f"[KINS]\nKINEMATICS = genhexkins\n{joints}"
+
+
+def _ring(radius: float, degrees) -> list[np.ndarray]:
+    return [radius * np.array([np.cos(np.radians(a)), np.sin(np.radians(a)), 0.0]) for a in degrees]
+
+
+def hanging_config(offset_hal: str = "") -> tuple[str, str]:
+    """A 6-6 machine hanging 700 mm below its base, every joint its own."""
+    return config_text(
+        _ring(500.0, (-10, 10, 110, 130, 230, 250)), _ring(200.0, (-50, 50, 70, 170, 190, 290)), -700.0, offset_hal
+    )
 
 
 def three_three_config() -> tuple[str, str]:
-    """A standing 3-3 machine, in mm: legs 1-2, 3-4 and 5-6 share a base joint, legs 2-3, 4-5 and 6-1 a platform
+    """A standing 3-3 machine: legs 1-2, 3-4 and 5-6 share a base joint, legs 2-3, 4-5 and 6-1 a platform
     joint (P1 shares P6's joint, so {P} is defined by other joints than P2 and P6), the platform 600 mm up."""
-    corners = [np.radians(a) for a in (0, 120, 240)]
-    base_points = [450.0 * np.array([np.cos(a), np.sin(a), 0.0]) for a in corners]
-    platform_points = [200.0 * np.array([np.cos(a + np.pi / 3), np.sin(a + np.pi / 3), 0.0]) for a in corners]
+    base_points, platform_points = _ring(450.0, (0, 120, 240)), _ring(200.0, (60, 180, 300))
     base = [base_points[i // 2] for i in range(6)]
     platform = [platform_points[((i + 1) // 2) % 3 - 1] for i in range(6)]
-    home = np.array([0.0, 0.0, 600.0])
-    lengths = np.linalg.norm(home + np.array(platform) - np.array(base), axis=1)
-    lines = [
-        f"setp genhexkins.{part}.{n}.{axis} {value:.6f}"
-        for part, joints in (("base", base), ("platform", platform))
-        for n, joint in enumerate(joints)
-        for axis, value in zip("xyz", joint, strict=True)
-    ]
-    joints = "".join(
-        f"[JOINT_{n}]\nHOME_OFFSET = {length:.9f}\nHOME = {length:.9f}\n"
-        f"MIN_LIMIT = {length - 150.0:.9f}\nMAX_LIMIT = {length + 150.0:.9f}\n"
-        for n, length in enumerate(lengths)
-    )
-    return "\n".join(lines) + "\n", f"[TRAJ]\nHOME = 0 0 600 0 0 0\nLINEAR_UNITS = mm\n{joints}"
+    return config_text(base, platform, 600.0)
 
 
 CONFIGURATIONS = {
