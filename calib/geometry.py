@@ -616,10 +616,9 @@ class Geometry:
         if self.reference_pose is None:
             signs = np.array(HANGING)
         else:
-            from .rotation import rotation_matrix
+            from .kinematics import leg_vectors
 
-            pose = self.reference_pose
-            legs = pose[3:] + self.platform_joints @ rotation_matrix(pose[:3]).T - self.base_joints_world
+            legs = leg_vectors(self, self.reference_pose)
             vertical = legs[:, 2] / np.linalg.norm(legs, axis=1)
             level = np.flatnonzero(np.abs(vertical) < LEVEL_LEG_FRACTION)
             if level.size:
@@ -1000,10 +999,9 @@ def _check_user_frame(frame: object) -> np.ndarray:
 def _reexpress_pose(pose: np.ndarray, frame: np.ndarray, offset: np.ndarray) -> np.ndarray:
     """The pose (6,) of the canonical {P}, given the pose of an input platform frame whose joints were
     re-expressed as (p − offset) @ frame (``frame``'s columns: the canonical axes in the input frame)."""
-    from .rotation import angles_from_matrix, rotation_matrix
+    from .rotation import pose_of_attached_frame
 
-    rotation = rotation_matrix(pose[:3])
-    return np.r_[angles_from_matrix(rotation @ frame), pose[3:] + rotation @ offset]
+    return pose_of_attached_frame(pose, frame, offset)
 
 
 def _coincident_pairs(points: np.ndarray) -> list[tuple[int, int]]:

@@ -43,7 +43,7 @@ import numpy as np
 
 from .errors import HexcalError
 from .geometry import Geometry, MachineFileError
-from .rotation import angles_from_matrix, rotation_matrix
+from .rotation import pose_of_attached_frame, rotation_matrix
 
 _SETP = re.compile(r"^\s*setp\s+(genhexkins\.(base|platform)\.([0-5])\.([xyz]))\s+(\S+)\s*(#.*)?$")
 _OTHER = re.compile(r"^\s*setp\s+(genhexkins\.[^\s]+)\s+(\S+)")
@@ -419,10 +419,7 @@ def linuxcnc_pose(geometry: Geometry, poses: np.ndarray, units: str = "mm") -> n
     """Poses (..., 6) of {P} in {W} (rad, mm) → LinuxCNC's X Y Z A B C of the user's platform frame (units, deg)."""
     poses = np.asarray(poses, dtype=float)
     if geometry.user_frame is not None:
-        rotation = rotation_matrix(poses[..., :3])
-        frame, origin = geometry.user_frame[:3, :3], geometry.user_frame[:3, 3]
-        angles = angles_from_matrix(rotation @ frame)
-        poses = np.concatenate([angles, poses[..., 3:] + rotation @ origin], axis=-1)
+        poses = pose_of_attached_frame(poses, geometry.user_frame[:3, :3], geometry.user_frame[:3, 3])
     converted = hexcal_pose_to_linuxcnc(poses)
     converted[..., :3] /= UNITS_MM[units]
     return converted

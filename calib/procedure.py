@@ -528,7 +528,7 @@ def run_setup_procedure(
     placed: tuple[str, float] | None = None
     mounted: str | None = None
     counters: dict[int, int] = {}
-    touch_rows, level_rows, readings, offsets = [], [], [], []
+    touch_rows, level_rows, readings, offsets, times = [], [], [], [], []
     for k, commanded in enumerate(np.asarray(rows.poses, dtype=float)):
         t, lv = int(rows.touch[k]), int(rows.level[k])
         touch = setup.touches[t]
@@ -545,9 +545,10 @@ def run_setup_procedure(
         group = groups.index((t, lv))
         config = counters.get(group, 0)
         counters[group] = config + 1
-        dq = machine.read_encoders()
+        dq, now = machine.read_encoders(), clock()
         if writer is not None:
-            writer.append(group, config, dq, [reading], time=clock(), reference=touch.reference, mounting=mounted)
+            writer.append(group, config, dq, [reading], time=now, reference=touch.reference, mounting=mounted)
+        times.append(now)
         touch_rows.append(t)
         level_rows.append(lv)
         readings.append(dq)
@@ -559,6 +560,7 @@ def run_setup_procedure(
         np.array(level_rows, dtype=int),
         np.array(readings, dtype=float).reshape(-1, 6),
         np.array(offsets, dtype=float),
+        np.array(times, dtype=float),
     )
 
 

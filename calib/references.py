@@ -750,12 +750,15 @@ class SetupData:
         Encoder readings.
     offsets : (n,) ndarray, mm
         The indicator's reading less its reference reading, r − r_ref.
+    time : (n,) ndarray, s, optional
+        Machine time of each row, where the measuring kept it.
     """
 
     touch: np.ndarray
     level: np.ndarray
     dq: np.ndarray
     offsets: np.ndarray
+    time: np.ndarray | None = None
 
 
 def setup_verdict(fit: SetupFit, tolerance: float):

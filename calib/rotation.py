@@ -63,3 +63,13 @@ def angles_from_matrix(R: np.ndarray) -> np.ndarray:
     wx = np.arctan2(R[..., 2, 1], R[..., 2, 2])
     wz = np.arctan2(R[..., 1, 0], R[..., 0, 0])
     return np.stack([wx, wy, wz], axis=-1)
+
+
+def pose_of_attached_frame(poses: np.ndarray, rotation: np.ndarray, origin: np.ndarray) -> np.ndarray:
+    """Poses (..., 6) of a frame fixed on the platform, given the platform's poses (..., 6) (rad, mm).
+
+    The frame's axes are the columns of ``rotation`` (3, 3) and its origin is ``origin`` (3,), mm, both in
+    the platform's frame.
+    """
+    R = rotation_matrix(poses[..., :3])
+    return np.concatenate([angles_from_matrix(R @ rotation), poses[..., 3:] + R @ origin], axis=-1)

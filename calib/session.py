@@ -27,6 +27,7 @@ import numpy as np
 from .design import Design
 from .design.mixed import SavedSetupDesign
 from .files import json_text, make_folder_atomic, write_text_atomic
+from .geometry import Geometry
 from .hardware import Machine, SetupMachine
 from .identification import ErrorBudget, IdentificationResult, IdentificationStatus, identify
 from .measurements import MeasurementError, MeasurementWriter, read_measurements
@@ -137,15 +138,20 @@ def accepted(identification: IdentificationResult, accept: bool = False) -> bool
     return identification.success or (accept and identification.geometry is not None)
 
 
-def calibrated_text(identification: IdentificationResult) -> str:
-    """``calibrated.toml``: the machine file, headed by the identification's verdict when it was refused."""
-    text = identification.geometry.to_toml()
-    if identification.success:
+def machine_file_with_verdict(geometry: Geometry, status: IdentificationStatus, message: str) -> str:
+    """``calibrated.toml``: the machine file, headed by the verdict when the fit was refused (``--accept``)."""
+    text = geometry.to_toml()
+    if status is IdentificationStatus.OK:
         return text
-    header = f"# REFUSED: {identification.status.label} — written because --accept was given.\n" + "".join(
-        f"# {line}\n" for line in textwrap.wrap(identification.message, 100)
+    header = f"# REFUSED: {status.label} — written because --accept was given.\n" + "".join(
+        f"# {line}\n" for line in textwrap.wrap(message, 100)
     )
     return header + text
+
+
+def calibrated_text(identification: IdentificationResult) -> str:
+    """``calibrated.toml`` of a plate's identification (:func:`machine_file_with_verdict`)."""
+    return machine_file_with_verdict(identification.geometry, identification.status, identification.message)
 
 
 def write_results(
@@ -252,14 +258,8 @@ class SetupSessionResult:
 
 
 def setup_calibrated_text(fit: SetupFit, status: IdentificationStatus, message: str) -> str:
-    """A set-up's ``calibrated.toml``: the machine file, headed by the verdict when it was refused."""
-    text = fit.geometry.to_toml()
-    if status is IdentificationStatus.OK:
-        return text
-    header = f"# REFUSED: {status.label} — written because --accept was given.\n" + "".join(
-        f"# {line}\n" for line in textwrap.wrap(message, 100)
-    )
-    return header + text
+    """``calibrated.toml`` of a set-up's fit (:func:`machine_file_with_verdict`)."""
+    return machine_file_with_verdict(fit.geometry, status, message)
 
 
 def run_setup_session(

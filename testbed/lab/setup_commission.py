@@ -27,9 +27,8 @@ import numpy as np
 from calib import Geometry
 from calib.design.mixed import design_setup, load_setup_design, save_setup_design
 from calib.files import write_text_atomic
-from calib.measurements import read_measurements
 from calib.references import ReferenceSetup, SetupFit, assess_setup, structural_gauge_of
-from calib.session import DESIGN_FOLDER, MEASUREMENTS_FILE, run_setup_session
+from calib.session import DESIGN_FOLDER, run_setup_session
 
 from .commission import (
     TRUTH_FILE,
@@ -136,7 +135,5 @@ def run_setup_commissioning(
             started=started,
         )
         if machine.recorder is not None:
-            times = read_measurements(folder / MEASUREMENTS_FILE).time
-            if times is not None:
-                machine.recorder.mark_configurations(times)
+            machine.recorder.mark_configurations(result.data.time)
     return SetupCommissionResult(folder, result.summary)
