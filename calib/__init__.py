@@ -13,6 +13,7 @@ in {W} with R = Rz(Ω_z)·Ry(Ω_y)·Rx(Ω_x) (conventions §4).
 Conventions are those of ``docs/conventions.md``, cited as *conventions §N*.
 """
 
+from . import _startup  # noqa: F401  (first: Ctrl-C while the command line loads prints one line)
 from .constraints import C1, C3, TWIST_COORDINATES, ConstraintOperator
 from .equations import (
     CalibrationEquations,

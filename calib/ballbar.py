@@ -45,7 +45,39 @@ DIRECTIONS = ("ccw", "cw")
 DEFAULT_RADIUS, DEFAULT_FEED, DEFAULT_POINTS = 100.0, 1000.0, 360
 #: The header keys of a trace file, in order (``# key: value`` lines before the columns).
 HEADER_KEYS = ("plane", "radius_mm", "centre_mm", "direction", "feed_mm_per_min", "model")
+#: The bar's measuring range (± mm about its length), a header key of its own: files written before it read
+#: with :data:`DEFAULT_RANGE`.
+RANGE_KEY = "range_mm"
+#: A telescoping ballbar's usual measuring range, ± mm.
+DEFAULT_RANGE = 1.0
 COLUMNS = ("angle_deg", "deviation_um")
+#: How a trace file writes a reading the bar could not take (beyond its measuring range).
+OVER_RANGE = "over-range"
+#: Radii (mm) a trace may have: ISO 230-4's bars are usually 50–600 mm long, with extensions longer; below
+#: this range a trace is not a ballbar's in mm (the lower bound is above the usual bars in inches, 2–24 in, so
+#: that such a trace shows; an inch radius of 25–39 would pass as mm).
+RADIUS_RANGE = (25.0, 1000.0)
+#: A deviation beyond the bar's range is no reading (the bar reads over range there); beyond this many times
+#: the range it is a unit or scale error (1000× too large: nm written as µm), and the refusal says so.
+SCALE_ERROR_FACTOR = 2.0
+
+
+def check_radius(radius: float) -> None:
+    """A ballbar's radius in mm (:data:`RADIUS_RANGE`); a radius in inches is named as such."""
+    if not (math.isfinite(radius) and radius > 0.0):
+        raise HexcalError(f"radius_mm {radius!r}: expected a positive length in mm")
+    low, high = RADIUS_RANGE
+    if low <= radius <= high:
+        return
+    message = (
+        f"radius_mm {radius:g}: a ballbar's radius is {low:g}–{high:g} mm (ISO 230-4's bars are usually 50–600 mm long)"
+    )
+    if low <= radius * 25.4 <= high:
+        message += (
+            f"; {radius:g} × 25.4 = {radius * 25.4:.4g} mm: the trace looks written in inches — give radius_mm "
+            "and centre_mm in mm and the deviations in µm"
+        )
+    raise HexcalError(message)
 
 
 def check_plane(plane: str) -> tuple[int, int]:
@@ -73,6 +105,8 @@ class BallbarTrace:
         θ of each reading, in the order recorded.
     deviations : (n,) ndarray, mm
         Bar length − nominal radius; NaN where the bar was over its range.
+    measuring_range : float, mm
+        The bar's range, ± about the nominal radius (``inf``: an ideal bar's, as :func:`predicted_trace`'s).
     """
 
     plane: str
@@ -83,13 +117,15 @@ class BallbarTrace:
     model: str
     angles: np.ndarray
     deviations: np.ndarray
+    measuring_range: float = DEFAULT_RANGE
 
     def __post_init__(self) -> None:
         check_plane(self.plane)
         if self.direction not in DIRECTIONS:
             raise HexcalError(f"direction: expected ccw or cw, got {self.direction!r}")
-        if not (math.isfinite(self.radius) and self.radius > 0.0):
-            raise HexcalError(f"radius: expected a positive length in mm, got {self.radius!r}")
+        check_radius(self.radius)
+        if not self.measuring_range > 0.0:  # inf is an ideal bar's
+            raise HexcalError(f"{RANGE_KEY} {self.measuring_range!r}: expected the bar's positive range, ± mm")
         centre = np.asarray(self.centre, dtype=float)
         if centre.shape != (3,) or not np.all(np.isfinite(centre)):
             raise HexcalError(f"centre: expected 3 finite coordinates in mm, got {self.centre!r}")
@@ -117,13 +153,14 @@ class BallbarTrace:
             "direction": self.direction,
             "feed_mm_per_min": f"{self.feed:.6g}",
             "model": self.model,
+            RANGE_KEY: f"{self.measuring_range:.6g}",
         }
-        for key in HEADER_KEYS:
+        for key in (*HEADER_KEYS, RANGE_KEY):
             out.write(f"# {key}: {values[key]}\n")
         writer = csv.writer(out, lineterminator="\n")
         writer.writerow(COLUMNS)
         for angle, deviation in zip(np.degrees(self.angles), self.deviations * 1e3, strict=True):
-            writer.writerow([f"{angle:.6f}", "over-range" if not math.isfinite(deviation) else f"{deviation:.4f}"])
+            writer.writerow([f"{angle:.6f}", OVER_RANGE if not math.isfinite(deviation) else f"{deviation:.4f}"])
         return out.getvalue()
 
     def save(self, path: str | os.PathLike[str]) -> Path:
@@ -131,47 +168,77 @@ class BallbarTrace:
 
 
 def read_trace(path: str | os.PathLike[str]) -> BallbarTrace:
-    """Read a trace file (:meth:`BallbarTrace.to_csv`); every problem is a :class:`HexcalError` naming the file."""
+    """Read a trace file (:meth:`BallbarTrace.to_csv`); every problem is a :class:`HexcalError` naming the file.
+
+    A trace that cannot be a ballbar's in mm and µm is refused by line: a radius outside
+    :data:`RADIUS_RANGE` (in inches, said so), a deviation beyond the bar's range (``range_mm``,
+    default :data:`DEFAULT_RANGE`) — a bar reads ``over-range`` there, and far beyond it the column
+    is scaled — and a cell that is no number (blank, NaN), which is no over-range reading either.
+    """
     path = Path(path)
     try:
         text = path.read_text()
     except OSError as error:
         raise HexcalError(f"{path}: cannot read the ballbar trace ({error.strerror})") from None
     header: dict[str, str] = {}
-    rows: list[list[str]] = []
+    where: dict[str, int] = {}  # header key → its line
+    rows: list[tuple[int, list[str]]] = []
     for number, line in enumerate(text.splitlines(), start=1):
         if line.startswith("#"):
             key, colon, value = line[1:].partition(":")
             if not colon:
                 raise HexcalError(f"{path}:{number}: expected a header line '# key: value', got {line!r}")
-            header[key.strip()] = value.strip()
+            header[key.strip()], where[key.strip()] = value.strip(), number
         elif line.strip():
-            rows.append([cell.strip() for cell in line.split(",")])
+            rows.append((number, [cell.strip() for cell in line.split(",")]))
     missing = [key for key in HEADER_KEYS if key not in header]
     if missing:
         raise HexcalError(
             f"{path}: the header lacks {', '.join(missing)} (expected '# key: value' lines for "
             f"{', '.join(HEADER_KEYS)})"
         )
-    if not rows or tuple(rows[0]) != COLUMNS:
+    if not rows or tuple(rows[0][1]) != COLUMNS:
         raise HexcalError(f"{path}: expected the column line {','.join(COLUMNS)} after the header")
-    angles, deviations = [], []
-    for number, row in enumerate(rows[1:], start=2):
+
+    def number_of(key: str, unit: str) -> float:
         try:
-            if len(row) != 2:
-                raise ValueError
-            angles.append(math.radians(float(row[0])))
-            deviations.append(math.nan if row[1] == "over-range" else float(row[1]) * 1e-3)
+            value = float(header[key])
         except ValueError:
-            raise HexcalError(
-                f"{path}: data row {number - 1}: expected angle_deg,deviation_um (numbers, or 'over-range'), "
-                f"got {','.join(row)!r}"
-            ) from None
+            value = math.nan
+        if math.isnan(value):
+            raise HexcalError(f"{path}:{where[key]}: {key} {header[key]!r}: expected a number ({unit})")
+        return value
+
+    radius, feed = number_of("radius_mm", "mm"), number_of("feed_mm_per_min", "mm/min")
     try:
-        radius, feed = float(header["radius_mm"]), float(header["feed_mm_per_min"])
+        check_radius(radius)
+    except HexcalError as error:
+        raise HexcalError(f"{path}:{where['radius_mm']}: {error}") from None
+    try:
         centre = [float(v) for v in header["centre_mm"].split()]
     except ValueError:
-        raise HexcalError(f"{path}: radius_mm, feed_mm_per_min and centre_mm (3 numbers) must be numbers") from None
+        raise HexcalError(f"{path}:{where['centre_mm']}: centre_mm: expected 3 numbers (mm)") from None
+    bar_range, stated = DEFAULT_RANGE, RANGE_KEY in header
+    if stated:
+        bar_range = number_of(RANGE_KEY, "± mm, the bar's measuring range")
+        if not bar_range > 0.0:
+            raise HexcalError(f"{path}:{where[RANGE_KEY]}: {RANGE_KEY} {bar_range:g}: expected the bar's range, > 0 mm")
+    angles, deviations = [], []
+    for number, row in rows[1:]:
+        if len(row) != 2:
+            raise HexcalError(
+                f"{path}:{number}: expected angle_deg,deviation_um (numbers, or '{OVER_RANGE}'), got {','.join(row)!r}"
+            )
+        angles.append(math.radians(_finite_cell(path, number, "angle_deg", row[0], "degrees")))
+        if row[1] == OVER_RANGE:
+            deviations.append(math.nan)
+            continue
+        deviation = _finite_cell(
+            path, number, "deviation_um", row[1], f"µm, or '{OVER_RANGE}' where the bar could not read"
+        )
+        if abs(deviation) * 1e-3 > bar_range:
+            raise HexcalError(f"{path}:{number}: " + _beyond_range(row[1], abs(deviation) * 1e-3, bar_range, stated))
+        deviations.append(deviation * 1e-3)
     try:
         return BallbarTrace(
             plane=header["plane"],
@@ -182,9 +249,36 @@ def read_trace(path: str | os.PathLike[str]) -> BallbarTrace:
             model=header["model"],
             angles=np.array(angles),
             deviations=np.array(deviations),
+            measuring_range=bar_range,
         )
     except HexcalError as error:
         raise HexcalError(f"{path}: {error}") from None
+
+
+def _finite_cell(path: Path, number: int, column: str, cell: str, expected: str) -> float:
+    """A cell's finite number; a blank, NaN or infinite one is malformed (over range is written as such)."""
+    try:
+        value = float(cell)
+    except ValueError:
+        value = math.nan
+    if not math.isfinite(value):
+        raise HexcalError(f"{path}:{number}: {column} {cell!r}: expected a finite number of {expected}")
+    return value
+
+
+def _beyond_range(cell: str, deviation: float, bar_range: float, stated: bool) -> str:
+    """Why a reading ``deviation`` mm beyond the bar's ± ``bar_range`` mm cannot be one."""
+    source = f"header {RANGE_KEY}" if stated else f"the default: the trace has no '# {RANGE_KEY}:' line"
+    if deviation > SCALE_ERROR_FACTOR * bar_range:
+        return (
+            f"deviation_um {cell} is {deviation / bar_range:.3g}× the bar's ±{bar_range:g} mm measuring range "
+            f"({source}): no bar reads that — a unit or scale error (the column is in µm; "
+            f"÷ 1000 it would be {deviation:.4g} µm: nm written as µm?)"
+        )
+    return (
+        f"deviation_um {cell} is beyond the bar's ±{bar_range:g} mm measuring range ({source}): a bar reads "
+        f"'{OVER_RANGE}' there, not a number; if the bar's range is larger, state it with '# {RANGE_KEY}: R'"
+    )
 
 
 @dataclasses.dataclass(frozen=True)
@@ -307,6 +401,5 @@ def predicted_trace(
     legs = inverse_kinematics(commanded, np.vstack([centre_pose, poses]))
     reached = forward_kinematics(actual, legs, check_stroke=False).poses
     tools = point_positions(reached, actual.probe_ball)
-    return BallbarTrace(
-        plane, radius, centre, direction, feed, commanded.name, angles, radial_deviations(tools[1:], tools[0], radius)
-    )
+    deviations = radial_deviations(tools[1:], tools[0], radius)
+    return BallbarTrace(plane, radius, centre, direction, feed, commanded.name, angles, deviations, math.inf)

@@ -37,7 +37,10 @@ import math
 import numpy as np
 
 from . import defaults
+from .errors import HexcalError
 
+#: The unit of each :class:`ErrorBudget` field that is not in mm (what its refusals say).
+BUDGET_UNITS = {"lead_ppm": "ppm", "thermal_drift": "mm/h"}
 #: Peak-to-valley over σ of the table's field: the median over the plate of a field of its correlation.
 TABLE_PV_SIGMAS = 4.1
 #: The table field's long and short correlation lengths as shares of the table's smaller side.
@@ -107,11 +110,12 @@ class ErrorBudget:
 
     def __post_init__(self) -> None:
         for field in dataclasses.fields(self):
-            value = getattr(self, field.name)
-            if not (math.isfinite(value) and value >= 0.0):
-                raise ValueError(f"ErrorBudget.{field.name}: expected a finite value ≥ 0, got {value!r}")
+            value, unit = getattr(self, field.name), BUDGET_UNITS.get(field.name, "mm")
+            number = isinstance(value, int | float | np.integer | np.floating) and not isinstance(value, bool)
+            if not (number and math.isfinite(value) and value >= 0.0):
+                raise HexcalError(f"ErrorBudget.{field.name}: expected a finite value ≥ 0 {unit}, got {value!r}")
         if not self.table_side > 0.0:
-            raise ValueError(f"ErrorBudget.table_side: expected > 0 mm, got {self.table_side!r}")
+            raise HexcalError(f"ErrorBudget.table_side: expected > 0 mm, got {self.table_side!r}")
 
     @property
     def table_sigma(self) -> float:

@@ -16,6 +16,7 @@ Every output of hexcal goes through here:
 from __future__ import annotations
 
 import json
+import logging
 import math
 import os
 import shutil
@@ -25,6 +26,8 @@ from collections.abc import Callable, Iterable
 from pathlib import Path
 
 from .errors import HexcalError
+
+logger = logging.getLogger("hexcal")
 
 _UMASK_LOCK = threading.Lock()
 
@@ -125,6 +128,47 @@ def make_folder_atomic(folder: str | os.PathLike[str], fill: Callable[[Path], No
         shutil.rmtree(staging, ignore_errors=True)
         raise
     return folder
+
+
+_clashes_said: set[tuple[str, str]] = set()
+
+
+def resolve_name(text: str | os.PathLike[str], embedded: Iterable[str], kind: str) -> Path | str:
+    """What a machine, profile or set-up argument names, by one rule for all three.
+
+    A name that is an existing *file* is that file; a folder is never one; otherwise
+    an embedded name is the embedded ``kind``. Where a file and an embedded name
+    clash (``./plate`` beside the embedded set-up ``plate``), the file is used and
+    a warning says so (once per name).
+
+    Returns
+    -------
+    Path or str
+        The file, or the embedded name.
+
+    Raises
+    ------
+    HexcalError
+        Neither a file nor an embedded name (a folder says it is one).
+    """
+    names = list(embedded)
+    path = Path(text)
+    if path.is_file():
+        if str(text) in names and (kind, str(text)) not in _clashes_said:
+            _clashes_said.add((kind, str(text)))
+            logger.warning(
+                "%s: using the file %s, not the embedded %s of that name (write ./%s or another file name to "
+                "make it plain)",
+                text,
+                path.resolve(),
+                kind,
+                text,
+            )
+        return path
+    if str(text) in names:
+        return str(text)
+    folder = " is a folder, not a" if path.is_dir() else ": no such"
+    raise HexcalError(f"{text}{folder} {kind} file, and no embedded {kind} of that name (embedded: {', '.join(names)})")
 
 
 def same_file(a: str | os.PathLike[str], b: str | os.PathLike[str]) -> bool:

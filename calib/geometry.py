@@ -683,22 +683,34 @@ class Geometry:
             If the file is missing, not TOML, or a field is missing or malformed;
             the message names the field and what was expected.
         """
+        from .files import resolve_name
+
         path = Path(name_or_path)
-        if path.suffix == "" and not path.exists() and str(name_or_path) in available_machines():
-            text = resources.files("calib.machines").joinpath(f"{name_or_path}.toml").read_text()
-            source = f"embedded machine '{name_or_path}'"
-        else:
-            if not path.is_file():
-                raise MachineFileError(
-                    f"{name_or_path}: no such machine file and no embedded machine of that name "
-                    f"(embedded: {', '.join(available_machines())})"
-                )
-            try:
-                text = path.read_text(encoding="utf-8")
-            except (OSError, UnicodeDecodeError) as error:
-                raise MachineFileError(f"{path}: cannot read the machine file ({error})") from None
-            source = str(path)
-        geometry = cls.from_toml(text, source=source, default_name=path.stem)
+        try:
+            named = resolve_name(name_or_path, available_machines(), "machine")
+        except HexcalError as error:
+            raise MachineFileError(str(error)) from None
+        if isinstance(named, str):
+            return cls.embedded(named)
+        try:
+            text = path.read_text(encoding="utf-8")
+        except (OSError, UnicodeDecodeError) as error:
+            raise MachineFileError(f"{path}: cannot read the machine file ({error})") from None
+        return cls._from_source(text, str(path), path.stem)
+
+    @classmethod
+    def embedded(cls, name: str) -> Geometry:
+        """An embedded machine by name, whatever files the working directory holds."""
+        if name not in available_machines():
+            raise MachineFileError(
+                f"{name}: no embedded machine of that name (embedded: {', '.join(available_machines())})"
+            )
+        text = resources.files("calib.machines").joinpath(f"{name}.toml").read_text()
+        return cls._from_source(text, f"embedded machine '{name}'", name)
+
+    @classmethod
+    def _from_source(cls, text: str, source: str, default_name: str) -> Geometry:
+        geometry = cls.from_toml(text, source=source, default_name=default_name)
         for note in geometry.notes:
             logger.info("%s: %s", source, note)
         return geometry

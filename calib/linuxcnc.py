@@ -11,7 +11,12 @@ at the encoder's zero: ``HOME_OFFSET`` in the INI file when the home switch is
 at encoder zero.
 
 Import reads what the configuration holds or refuses it by name: ``[TRAJ]
-LINEAR_UNITS`` (inch converted to mm), each ``[JOINT_n]``'s ``HOME_OFFSET`` and
+LINEAR_UNITS`` (inch converted to mm; required — LinuxCNC has no default — unless
+the user says ``--units``; recorded in the machine file's ``[controller]`` as
+:data:`UNITS_KEY`, so that the export writes the configuration's units again; a
+base beyond :data:`MAX_BASE_RADIUS` in them is a unit mistake, refused), a
+``genhexkins`` pin set twice (refused naming both lines when the values differ,
+a warning when they do not: HAL keeps the last silently), each ``[JOINT_n]``'s ``HOME_OFFSET`` and
 ``MIN_LIMIT``/``MAX_LIMIT`` (the stroke: what every joint allows about its
 HOME_OFFSET, clamped where they make no physical sense), ``[TRAJ] HOME`` (the
 assembly mode), ``spindle-offset`` and a fixed ``tool-offset`` (added to every
@@ -28,7 +33,10 @@ configuration was imported in (:attr:`Geometry.user_frame`, kept in the machine
 file), so LinuxCNC's controlled point — that frame's origin, moved along its Z by
 a tool offset — and existing work offsets keep their meaning; a machine hexcal
 made itself has its canonical {P} (origin P1). Poses are converted to that frame
-(:func:`linuxcnc_pose`).
+(:func:`linuxcnc_pose`). genhexkins' ``tool-offset`` moves the controlled point
+along the platform frame's Z only; a tool point off that axis becomes the
+controlled point only with the platform joints given relative to it
+(:func:`controlled_at_probe`, ``export --controlled-point probe``).
 """
 
 from __future__ import annotations
@@ -37,6 +45,7 @@ import dataclasses
 import datetime
 import math
 import re
+import textwrap
 from pathlib import Path
 
 import numpy as np
@@ -64,11 +73,44 @@ Z_OFFSETS = ("spindle-offset", "tool-offset")
 
 @dataclasses.dataclass(frozen=True)
 class HalJoints:
-    """What a genhexkins HAL file sets: joints (6, 3) and the Z offsets (:data:`Z_OFFSETS`), machine units."""
+    """What a genhexkins HAL file sets: joints (6, 3) and the Z offsets (:data:`Z_OFFSETS`), machine units.
+
+    ``warnings``: what the file does that changes nothing but is worth a word (a pin set twice to one value).
+    """
 
     base: np.ndarray
     platform: np.ndarray
     z_offsets: dict[str, float]
+    warnings: tuple[str, ...] = ()
+
+
+def _repeated_setp(lines: list[str], source: str) -> list[str]:
+    """Warnings for a genhexkins pin set twice to the same value; a pin set twice to different values is refused.
+
+    HAL keeps the last ``setp`` without a word, so two values mean the file says two machines.
+    """
+    seen: dict[str, tuple[int, str]] = {}
+    warnings = []
+    for number, line in enumerate(lines, start=1):
+        match = _OTHER.match(line)
+        if not match:
+            continue
+        pin, value = match.group(1), match.group(2)
+        if pin not in seen:
+            seen[pin] = (number, value)
+            continue
+        first, before = seen[pin]
+        try:
+            same = float(before) == float(value)
+        except ValueError:
+            same = before == value
+        if not same:
+            raise MachineFileError(
+                f"{source}:{number}: {pin} is set twice with different values: {before} on line {first}, {value} "
+                f"on line {number} (HAL keeps the last without a word): keep the one the machine has"
+            )
+        warnings.append(f"{source}:{number}: {pin} is set again to the value line {first} set ({value}): remove one")
+    return warnings
 
 
 def parse_hal(text: str, source: str = "<hal>") -> HalJoints:
@@ -77,12 +119,14 @@ def parse_hal(text: str, source: str = "<hal>") -> HalJoints:
     Raises
     ------
     MachineFileError
-        Naming the missing or malformed parameter, or one hexcal's model does not carry.
+        Naming the missing or malformed parameter, one set twice to different values (both lines), or one
+        hexcal's model does not carry.
     """
     found: dict[str, float] = {}
     offsets: dict[str, float] = {}
     unmodelled: list[str] = []
     joint_axes: list[str] = []
+    warnings = _repeated_setp(text.splitlines(), source)
     for number, line in enumerate(text.splitlines(), start=1):
         match = _SETP.match(line)
         if not match:
@@ -128,7 +172,7 @@ def parse_hal(text: str, source: str = "<hal>") -> HalJoints:
                     )
                 values[n, k] = found[key]
         joints[part] = values
-    return HalJoints(joints["base"], joints["platform"], offsets)
+    return HalJoints(joints["base"], joints["platform"], offsets, tuple(warnings))
 
 
 #: Joint limits further than this fraction of the strut length at HOME_OFFSET from it make no physical
@@ -148,10 +192,15 @@ class IniJoints:
     min_limits: np.ndarray
     max_limits: np.ndarray
     home: np.ndarray | None = None
+    units_from: str = "[TRAJ] LINEAR_UNITS"
 
 
-def parse_ini(text: str, source: str = "<ini>") -> IniJoints:
-    """``[TRAJ] LINEAR_UNITS`` and ``HOME_OFFSET``, ``MIN_LIMIT``, ``MAX_LIMIT`` of ``[JOINT_0]`` … ``[JOINT_5]``."""
+def parse_ini(text: str, source: str = "<ini>", units: str | None = None) -> IniJoints:
+    """``[TRAJ] LINEAR_UNITS`` and ``HOME_OFFSET``, ``MIN_LIMIT``, ``MAX_LIMIT`` of ``[JOINT_0]`` … ``[JOINT_5]``.
+
+    ``units`` (mm or inch, the user's ``--units``) stands for a missing ``LINEAR_UNITS``: LinuxCNC has no
+    default for it, and neither has hexcal; given beside one that differs, it is refused.
+    """
     sections: dict[str, dict[str, str]] = {}
     section = None
     for line in text.splitlines():
@@ -162,9 +211,22 @@ def parse_ini(text: str, source: str = "<ini>") -> IniJoints:
         match = _KEY.match(line)
         if match and section is not None:
             section[match.group(1)] = match.group(2)
-    unit_name = sections.get("TRAJ", {}).get("LINEAR_UNITS", "mm").lower()
+    if units is not None and units not in UNITS_MM:
+        raise MachineFileError(f"--units {units!r}: expected mm or inch")
+    stated = sections.get("TRAJ", {}).get("LINEAR_UNITS")
+    if stated is None and units is None:
+        raise MachineFileError(
+            f"{source}: [TRAJ] LINEAR_UNITS is not set: the HAL's and the INI's lengths are in it, and LinuxCNC "
+            "has no default for it: add LINEAR_UNITS = mm (or inch) to [TRAJ], or give --units mm|inch"
+        )
+    unit_name = (stated if stated is not None else units).lower()
     if unit_name not in UNITS_MM:
         raise MachineFileError(f"{source}: [TRAJ] LINEAR_UNITS = {unit_name!r}: expected mm or inch")
+    if stated is not None and units is not None and UNITS_MM[unit_name] != UNITS_MM[units]:
+        raise MachineFileError(
+            f"{source}: [TRAJ] LINEAR_UNITS = {stated} and --units {units} disagree: the INI's is what LinuxCNC "
+            "runs; drop --units, or correct the INI"
+        )
 
     def joint_values(key: str, required: bool) -> np.ndarray:
         values = []
@@ -191,6 +253,7 @@ def parse_ini(text: str, source: str = "<ini>") -> IniJoints:
         joint_values("MIN_LIMIT", False),
         joint_values("MAX_LIMIT", False),
         home,
+        f"[TRAJ] LINEAR_UNITS = {stated}" if stated is not None else f"--units {units}",
     )
 
 
@@ -246,6 +309,49 @@ def stroke_from_limits(joints: IniJoints, source: str) -> tuple[tuple[float, flo
     return stroke, notes
 
 
+#: A hexapod's base joints lie within this radius (mm) of their centre; beyond, the lengths are in another
+#: unit than the configuration says (an inch INI over a HAL in mm makes a 30 m machine).
+MAX_BASE_RADIUS = 5000.0
+#: The [controller] key that records the configuration's length unit in the machine file: its length in mm
+#: (1.0: mm, 25.4: inch), so that an export without --units writes the configuration's own units again.
+UNITS_KEY = "linear-units-mm"
+
+
+@dataclasses.dataclass(frozen=True)
+class LinuxcncImport:
+    """A configuration read: the machine, the configuration's units (mm or inch) and what is worth a warning.
+
+    :attr:`machine` is what ``hexcal import linuxcnc`` writes: the geometry with the units recorded.
+    """
+
+    geometry: Geometry
+    units: str
+    warnings: tuple[str, ...] = ()
+
+    @property
+    def machine(self) -> Geometry:
+        return with_units(self.geometry, self.units)
+
+
+def with_units(geometry: Geometry, units: str) -> Geometry:
+    """``geometry`` with the controller's length unit (mm or inch) recorded in its ``[controller]`` table."""
+    settings = [(key, value) for key, value in geometry.controller if key != UNITS_KEY]
+    return dataclasses.replace(geometry, controller=(*settings, (UNITS_KEY, UNITS_MM[units])))
+
+
+def recorded_units(geometry: Geometry) -> str | None:
+    """The configuration's length unit the machine file recorded at import (mm or inch), or None."""
+    recorded = dict(geometry.controller).get(UNITS_KEY)
+    if recorded is None:
+        return None
+    for name in ("mm", "inch"):
+        if recorded == UNITS_MM[name]:
+            return name
+    raise MachineFileError(
+        f"[controller] {UNITS_KEY} = {recorded!r}: expected 1.0 (mm) or 25.4 (inch), the configuration's length unit"
+    )
+
+
 def import_hal(
     hal: str | Path,
     ini: str | Path | None = None,
@@ -254,6 +360,7 @@ def import_hal(
     probe: tuple[float, float, float] = (0.0, 0.0, 0.0),
     offsets: np.ndarray | None = None,
     stroke: tuple[float, float] = DEFAULT_STROKE,
+    units: str | None = None,
 ) -> Geometry:
     """A hexcal machine from a genhexkins HAL file (and the INI's HOME_OFFSETs, or ``offsets``).
 
@@ -261,11 +368,36 @@ def import_hal(
     the platform joints are re-expressed in hexcal's canonical {P}; the INI's
     ``[TRAJ] HOME`` becomes the machine's reference pose (its assembly mode:
     a platform standing above its base as well as hanging); the machine's
-    notes say what changed.
+    notes say what changed. :func:`read_configuration` also gives the units and
+    the warnings (the machine file ``hexcal import`` writes records the units).
+    """
+    return read_configuration(hal, ini, name=name, probe=probe, offsets=offsets, stroke=stroke, units=units).geometry
+
+
+def read_configuration(
+    hal: str | Path,
+    ini: str | Path | None = None,
+    *,
+    name: str | None = None,
+    probe: tuple[float, float, float] = (0.0, 0.0, 0.0),
+    offsets: np.ndarray | None = None,
+    stroke: tuple[float, float] = DEFAULT_STROKE,
+    units: str | None = None,
+) -> LinuxcncImport:
+    """:func:`import_hal`, with the configuration's units and the warnings.
+
+    ``units`` (mm or inch) stands for an INI without ``[TRAJ] LINEAR_UNITS`` (refused without either);
+    with ``offsets`` (mm) instead of an INI it is the HAL's unit (default mm).
+
+    Raises
+    ------
+    MachineFileError
+        Naming the file and what is wrong: besides :func:`parse_hal`'s and :func:`parse_ini`'s, a machine
+        whose base is beyond :data:`MAX_BASE_RADIUS` in the units given (the HAL's numbers in another unit).
     """
     hal = Path(hal)
     parsed = parse_hal(hal.read_text(encoding="utf-8"), str(hal))
-    base, platform, units = parsed.base, parsed.platform, 1.0
+    base, platform = parsed.base, parsed.platform
     notes: list[str] = []
     reference = None
     if offsets is None:
@@ -274,17 +406,24 @@ def import_hal(
                 f"{hal}: the leg offsets are not in a HAL file: give the INI file (HOME_OFFSET "
                 "of each [JOINT_n]) or the offsets"
             )
-        joints = parse_ini(Path(ini).read_text(encoding="utf-8"), str(ini))
-        units = joints.units
-        if joints.units != 1.0:  # the HAL's joint coordinates are in the same machine units
-            base, platform = base * joints.units, platform * joints.units
-            notes.append(f"{ini}: LINEAR_UNITS inch: every length converted to mm (× 25.4); export with --units inch")
-        offsets = joints.home_offsets * joints.units
+        joints = parse_ini(Path(ini).read_text(encoding="utf-8"), str(ini), units)
+        scale, said = joints.units, f"{ini}'s {joints.units_from}"
+    else:
+        if units is not None and units not in UNITS_MM:
+            raise MachineFileError(f"--units {units!r}: expected mm or inch")
+        scale, said = UNITS_MM[units or "mm"], f"--units {units or 'mm'}"
+    unit_name = "inch" if scale != 1.0 else "mm"
+    _check_size(base * scale, hal, ini, unit_name, said)
+    if offsets is None:
+        if scale != 1.0:  # the HAL's joint coordinates are in the same machine units
+            notes.append(f"{ini}: LINEAR_UNITS inch: every length converted to mm (× 25.4)")
+        offsets = joints.home_offsets * scale
         stroke, assumed = stroke_from_limits(joints, str(ini))
         notes += assumed
         if joints.home is not None:  # the controller's home: the assembly mode the machine runs in
-            reference = np.r_[np.deg2rad(joints.home[3:]), joints.home[:3] * joints.units]
-    z_offsets = {key: value * units for key, value in parsed.z_offsets.items() if value != 0.0}
+            reference = np.r_[np.deg2rad(joints.home[3:]), joints.home[:3] * scale]
+    base, platform = base * scale, platform * scale
+    z_offsets = {key: value * scale for key, value in parsed.z_offsets.items() if value != 0.0}
     if z_offsets:  # as genhexkins does: added to the Z coordinate of every joint, base and platform
         shift = np.array([0.0, 0.0, sum(z_offsets.values())])
         base, platform = base + shift, platform + shift
@@ -316,21 +455,93 @@ def import_hal(
         geometry = dataclasses.replace(geometry, controller=tuple(z_offsets.items()))
     if notes:
         geometry = dataclasses.replace(geometry, notes=(*geometry.notes, *notes))
-    return geometry
+    return LinuxcncImport(geometry, unit_name, parsed.warnings)
 
 
-def export_hal(geometry: Geometry, source: str = "", run: str = "", units: str = "mm") -> tuple[str, str]:
-    """HAL snippet and INI snippet for ``geometry`` (see the module's notes on frames), in ``units`` (mm or inch)."""
+def _check_size(base: np.ndarray, hal: Path, ini: str | Path | None, units: str, said: str) -> None:
+    """Refuse base joints (6, 3), mm, spread beyond :data:`MAX_BASE_RADIUS`: the HAL's numbers are in another unit."""
+    radius = float(np.linalg.norm(base - base.mean(axis=0), axis=1).max())
+    if radius <= MAX_BASE_RADIUS:
+        return
+    files = f"{hal} and {ini}" if ini is not None else str(hal)
+    other = "mm" if units == "inch" else "a smaller unit"
+    raise MachineFileError(
+        f"{files}: read in {units} ({said}), the base joints lie up to {radius / 1000:.1f} m from their centre: "
+        f"no hexapod's base is over {MAX_BASE_RADIUS / 1000:g} m in radius. The HAL's numbers look like {other}: "
+        f"if the configuration is in mm, say LINEAR_UNITS = mm (its HOME_OFFSETs and limits are then mm too); "
+        f"if it is in {units}, give {hal.name}'s joints in {units}"
+    )
+
+
+#: A tool point this close (mm) to the platform frame's Z axis is on it: a tool offset reaches it.
+ON_AXIS = 1e-6
+#: Where LinuxCNC's controlled point is in an export: the platform frame's origin, or the probe ball.
+CONTROLLED_POINTS = ("frame", "probe")
+
+
+def controlled_at_probe(geometry: Geometry) -> Geometry:
+    """``geometry`` with its user frame's origin moved to the probe ball, axes kept: exported so, the platform
+    joints are relative to the tool point and LinuxCNC's X Y Z are the tool point's."""
+    frame = np.eye(4) if geometry.user_frame is None else np.array(geometry.user_frame, dtype=float)
+    frame[:3, 3] = geometry.probe_ball
+    return dataclasses.replace(geometry, user_frame=frame)
+
+
+def tool_point_advice(geometry: Geometry, units: str = "mm") -> str:
+    """What makes the probe/tool point LinuxCNC's controlled point, as genhexkins allows it.
+
+    genhexkins' ``tool-offset`` is added to every joint's Z: it moves the controlled point along the
+    platform frame's Z only. A tool point off that axis needs the platform joints relative to it
+    (:func:`controlled_at_probe`, ``export --controlled-point probe``).
+    """
+    tool = user_point(geometry, geometry.probe_ball)
+    shown = f"{np.round(tool / UNITS_MM[units], 6).tolist()} {units}"
+    if np.linalg.norm(tool) <= ON_AXIS:
+        return "The probe/tool point is the controlled point (the platform frame's origin)."
+    if np.hypot(tool[0], tool[1]) <= ON_AXIS:
+        return (
+            f"The probe/tool point is at {shown} in that frame, on its Z axis: a tool offset of "
+            f"{-tool[2] / UNITS_MM[units]:.6g} {units} along the platform's Z (genhexkins.tool-offset, added to what "
+            "it holds; LinuxCNC's G43 where motion.tooloffset.z is netted to it) makes it the controlled point."
+        )
+    return (
+        f"The probe/tool point is at {shown} in that frame, off its Z axis: genhexkins' tool-offset moves the "
+        "controlled point along the platform's Z only and cannot reach it. To command the tool point, export with "
+        "--controlled-point probe (the platform joints relative to it, [TRAJ] HOME its pose); as written, "
+        "LinuxCNC's X Y Z are the platform frame origin's."
+    )
+
+
+def export_hal(
+    geometry: Geometry, source: str = "", run: str = "", units: str | None = None, controlled_point: str = "frame"
+) -> tuple[str, str]:
+    """HAL snippet and INI snippet for ``geometry`` (see the module's notes on frames), in ``units`` (mm or inch).
+
+    ``units`` defaults to the configuration's the machine file recorded at import (:func:`recorded_units`),
+    else mm. ``controlled_point`` ``"probe"`` writes the platform joints relative to the probe ball
+    (:func:`controlled_at_probe`), ``"frame"`` in the platform frame kept from the import.
+    """
+    units = units or recorded_units(geometry) or "mm"
     if units not in ("mm", "inch"):
         raise MachineFileError(f"units: expected mm or inch (the configuration's [TRAJ] LINEAR_UNITS), got {units!r}")
+    if controlled_point not in CONTROLLED_POINTS:
+        raise MachineFileError(f"controlled point: expected frame or probe, got {controlled_point!r}")
+    if controlled_point == "probe":
+        frame = (
+            "the configuration's platform frame, its origin moved to the probe ball (--controlled-point probe)"
+            if geometry.user_frame is not None
+            else "hexcal's platform axes {P}, the origin at the probe ball (--controlled-point probe)"
+        )
+        geometry = controlled_at_probe(geometry)
+    else:
+        frame = (
+            "the configuration's own platform frame (kept from its import)"
+            if geometry.user_frame is not None
+            else ("hexcal's platform frame {P} (origin P1, X toward P2, P6 in the X-Y plane)")
+        )
     scale = 1.0 / UNITS_MM[units]
     home = geometry.home_pose
-    frame = (
-        "the configuration's own platform frame (kept from its import)"
-        if geometry.user_frame is not None
-        else ("hexcal's platform frame {P} (origin P1, X toward P2, P6 in the X-Y plane)")
-    )
-    tool = user_point(geometry, geometry.probe_ball)
+    advice = textwrap.wrap(tool_point_advice(geometry, units), 110)
     stamp = datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%d %H:%M UTC")
     header = [
         f"# genhexkins parameters written by hexcal from machine '{geometry.name}'",
@@ -341,8 +552,7 @@ def export_hal(geometry: Geometry, source: str = "", run: str = "", units: str =
         f"# Platform joints: {frame}.",
         "# Poses: X Y Z of that frame's origin (the controlled point), A B C roll-pitch-yaw in degrees,",
         "# R = Rz(C)*Ry(B)*Rx(A) (hexcal's angles in rad).",
-        f"# The probe/tool point is at {np.round(tool * scale, 6).tolist()} {units} in that frame: "
-        "use a tool offset for it.",
+        *(f"# {line}" for line in advice),
     ]
     lines = list(header)
     z_offsets = {key: value for key, value in geometry.controller if key in Z_OFFSETS}
@@ -446,12 +656,18 @@ def hexcal_pose_to_linuxcnc(pose: np.ndarray) -> np.ndarray:
 
 __all__ = [
     "HalJoints",
+    "LinuxcncImport",
+    "controlled_at_probe",
     "export_hal",
     "genhexkins_inverse",
     "hexcal_pose_to_linuxcnc",
     "import_hal",
     "linuxcnc_pose",
     "parse_hal",
+    "read_configuration",
+    "recorded_units",
+    "tool_point_advice",
     "user_platform_joints",
     "user_point",
+    "with_units",
 ]

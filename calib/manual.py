@@ -12,6 +12,8 @@ What is recorded is what the operator types: after each move the terminal
 asks for the six encoder readings the controller shows (Enter takes the last
 target, i.e. a controller without following error), and for the indicator
 readings. Values are shown at the encoder's resolution (0.1 µm: 4 decimals in mm).
+Encoder readings are typed as the prompt shows them (``a, b, c, …``), or apart by
+spaces or ``;`` (a comma inside a value is then a decimal comma): :func:`encoder_values`.
 
 Lines the operator (or a script) can rely on::
 
@@ -25,6 +27,7 @@ Lines the operator (or a script) can rely on::
 from __future__ import annotations
 
 import math
+import re
 import sys
 from typing import IO
 
@@ -33,6 +36,22 @@ import numpy as np
 from . import defaults
 from .errors import HexcalError
 from .hardware import DEFAULT_FEED_RATE, IndicatorReadings, MoveRefused, MoveResult
+
+
+def encoder_values(answer: str) -> list[str] | None:
+    """The values of a typed line of encoder readings, as text; None where a comma's role cannot be told.
+
+    The prompt shows the targets as ``a, b, c, …``: a comma beside a space (or at either end of the line)
+    separates values, as do spaces and ``;``. A comma inside a value (``12,5``) is a decimal comma
+    when the values are apart otherwise (six of them), and a separator when nothing else parts them
+    (``1,2,3,4,5,6``); a line with both kinds cannot be read either way without guessing.
+    """
+    parts = re.sub(r",(?=\s|$)|(?<=\s),|^,", " ", answer).replace(";", " ").split()
+    if len(parts) == 6:
+        return [part.replace(",", ".") for part in parts]
+    if len(parts) == 1:
+        return parts[0].split(",")
+    return None if any("," in part for part in parts) else parts
 
 
 class OperatorQuit(KeyboardInterrupt):
@@ -133,11 +152,14 @@ class ManualMachine:
             answer = self._ask(f"READ encoders dq1..dq6 (mm) [Enter = {default}]: ")
             if not answer:
                 return self.target.copy()
-            parts = answer.replace(";", " ").split()
-            if len(parts) == 6:  # six values apart: a comma in one is a decimal comma
-                parts = [part.replace(",", ".") for part in parts]
-            else:
-                parts = answer.replace(",", " ").split()
+            parts = encoder_values(answer)
+            if parts is None:
+                self._say(
+                    f"  could not read {answer!r}: a comma between numbers with no space after it is a decimal "
+                    "comma when the values are apart, a separator when they are not; separate the six values "
+                    "with ', ' (as shown), spaces or ';'"
+                )
+                continue
             try:
                 values = np.array([float(v) for v in parts])
             except ValueError:

@@ -206,6 +206,23 @@ def read_measurements(path: str | os.PathLike[str]) -> Measurements:
             + (f" and {len(duplicates) - 5} more" if len(duplicates) > 5 else "")
             + "; keep one row per (plane, config)"
         )
+    if timed:  # machine time only goes forward: a negative or earlier time is a mixed-up or edited file
+        times = values[:, 8 + indicators]
+        negative = np.flatnonzero(times < 0.0)
+        if negative.size:
+            raise MeasurementError(
+                f"{path}: row {negative[0] + 1}, column {TIME_COLUMN} = {times[negative[0]]:g} s: expected a machine "
+                "time ≥ 0"
+            )
+        back = np.flatnonzero(np.diff(times) < 0.0)
+        if back.size:
+            r = back[0] + 1
+            raise MeasurementError(
+                f"{path}: row {r + 1}, column {TIME_COLUMN} = {times[r]:g} s is earlier than row {r}'s "
+                f"{times[r - 1]:g} s: rows are written in the order measured, so machine time never goes back "
+                "(older hexcal versions restarted the clock at each resumed session: add the earlier sessions' "
+                f"last time to the later rows, or remove the {TIME_COLUMN} column)"
+            )
     signs = None
     if directions:
         signs = values[:, -6:]
@@ -285,8 +302,11 @@ class MeasurementWriter:
         self.columns = columns_for(indicators, directions, time) + (SETUP_COLUMNS if setup else ())
         self.path.parent.mkdir(parents=True, exist_ok=True)
         exists = resume and self.path.exists() and self.path.stat().st_size > 0
+        # lines end in \n (a Unix text file); a file of an older hexcal (\r\n, csv's default) keeps its own
+        self._line_end = "\n"
         if exists:
             text = self.path.read_bytes().decode("utf-8")  # as stored: \r\n counts for the truncation below
+            self._line_end = "\r\n" if text.split("\n", 1)[0].endswith("\r") else "\n"
             first = tuple(next(csv.reader(io.StringIO(text)), []))
             if first == columns_for(indicators, directions, not time) + (SETUP_COLUMNS if setup else ()):
                 self.columns = first  # a file from before (or after) the time column: keep its columns
@@ -299,9 +319,9 @@ class MeasurementWriter:
                     stream.truncate(len(body.encode("utf-8")))
             elif tail:  # a whole last row without its line end: end it, or the next row would be glued to it
                 with open(self.path, "a", encoding="utf-8", newline="") as stream:
-                    stream.write("\r\n")
+                    stream.write(self._line_end)
         self._stream = open(self.path, "a" if exists else "w", newline="", encoding="utf-8")
-        self._writer = csv.writer(self._stream)
+        self._writer = csv.writer(self._stream, lineterminator=self._line_end)
         if not exists:
             self._writer.writerow(self.columns)
             self._flush()

@@ -76,6 +76,11 @@ class ProcedureSettings:
     feed_rate : float, mm/s
     touch_off_step : float, mm
         Vertical step while seeking contact at touch-off.
+    resume_tolerance : float, mm
+        A resumed plane's indicators, back at the recorded touch-off's encoder readings, must read
+        the recorded set values within this: more, and the indicator or the table moved between
+        the sessions (a remounted indicator is millimetres off; a few µm are the lost motion, the
+        noise and the heat of a pause).
     """
 
     acceptance: float = defaults.default("acceptance")
@@ -85,12 +90,17 @@ class ProcedureSettings:
     overshoot: float = 0.05
     feed_rate: float = DEFAULT_FEED_RATE
     touch_off_step: float = 5.0
+    resume_tolerance: float = 0.01
 
     def __post_init__(self) -> None:
         if self.approach not in ("paper", "unidirectional"):
             raise HexcalError(f"approach: expected 'paper' or 'unidirectional', got {self.approach!r}")
         if not (self.acceptance > 0.0 and self.max_rounds >= 1 and self.feed_rate > 0.0):
             raise HexcalError("ProcedureSettings: acceptance and feed rate must be positive, max_rounds ≥ 1")
+
+
+class SetupMoved(HexcalError):
+    """A resumed session's indicators do not read what the run recorded at a plane's touch-off."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -224,7 +234,7 @@ class OutcomeLog:
                 with open(self.path, "r+", encoding="utf-8") as stream:
                     stream.truncate(len(body.encode("utf-8")))
         self._stream = open(self.path, "a" if exists else "w", newline="", encoding="utf-8")
-        self._writer = csv.writer(self._stream)
+        self._writer = csv.writer(self._stream, lineterminator="\n")
         if not exists:
             self._writer.writerow(OUTCOME_COLUMNS)
             self._flush()
@@ -267,13 +277,23 @@ def read_skipped(path: str | os.PathLike[str]) -> dict[tuple[int, int], str]:
     return skipped
 
 
-def machine_clock(machine: Machine) -> Callable[[], float]:
-    """The machine time of a row, s: the machine's ``clock()`` if it keeps one, else the wall clock from now."""
+def machine_clock(machine: Machine, after: float | None = None) -> Callable[[], float]:
+    """The machine time of a row, s: the machine's ``clock()`` if it keeps one, else the wall clock from now.
+
+    ``after``: the last machine time a resumed run recorded. A clock that restarted (a new session of a
+    virtual machine, a controller switched off) is shifted to continue from it, so a run's ``time_s``
+    never goes back; a clock that kept counting is taken as it is.
+    """
     clock = getattr(machine, "clock", None)
     if callable(clock):
-        return lambda: float(clock())
-    started = time.monotonic()
-    return lambda: time.monotonic() - started
+        read = lambda: float(clock())  # noqa: E731
+    else:
+        started = time.monotonic()
+        read = lambda: time.monotonic() - started  # noqa: E731
+    if after is None:
+        return read
+    offset = max(0.0, after - read())
+    return lambda: read() + offset
 
 
 def run_procedure(
@@ -287,6 +307,8 @@ def run_procedure(
     *,
     skipped: Collection[tuple[int, int]] = (),
     log: OutcomeLog | None = None,
+    touch_offs: dict[int, np.ndarray] | None = None,
+    after: float | None = None,
 ) -> ProcedureResult:
     """Commission ``machine`` along ``design``, appending every accepted configuration to ``writer``.
 
@@ -312,8 +334,21 @@ def run_procedure(
         (no mounting, no table) and no touch-off.
     log : OutcomeLog, optional
         Receives the outcome of every configuration visited.
+    touch_offs : dict, optional
+        A resumed run's recorded touch-offs: plane → its encoder readings (6,) mm. Before a plane
+        goes on, the machine returns there and its indicators must read the recorded set values
+        (within ``settings.resume_tolerance``); otherwise :class:`SetupMoved` stops the session
+        before anything is written, since the rows of both sessions would not share one held value.
+    after : float, s, optional
+        The last machine time the run recorded: this session's times continue from it.
+
+    Raises
+    ------
+    SetupMoved
+        A resumed plane's indicators read other set values than the run recorded.
     """
     done = done or {}
+    touch_offs = touch_offs or {}
     skipped = set(skipped)
     settings = settings or ProcedureSettings()
     model = model or design.machine
@@ -326,7 +361,7 @@ def run_procedure(
     total = len(design.plane_of)
     count = 0
     mounted = False
-    clock = machine_clock(machine)
+    clock = machine_clock(machine, after)
 
     def record(outcome: ConfigurationOutcome) -> None:
         outcomes.append(outcome)
@@ -359,8 +394,10 @@ def run_procedure(
             continue
         shift, readings = touched
         centre = controller.raised(reference, shift)
-        if (plane_index, 0) in done:  # resumed: the plane's set readings are those recorded
+        if (plane_index, 0) in done:  # resumed: the plane's set readings are those recorded, if they still hold
             readings = np.asarray(done[(plane_index, 0)], dtype=float)
+            if plane_index in touch_offs:
+                _check_set_readings(machine, controller, plane_index, touch_offs[plane_index], centre, readings)
         else:
             writer.append(plane_index, 0, machine.read_encoders(), readings, controller.direction, clock())
             record(ConfigurationOutcome(plane_index, 0, True, 0, "touch-off", readings))
@@ -391,6 +428,29 @@ def run_procedure(
                 )
             )
     return ProcedureResult(tuple(outcomes), set_readings, settings.approach)
+
+
+def _check_set_readings(
+    machine: Machine,
+    controller: _Controller,
+    plane: int,
+    legs: np.ndarray,
+    centre: np.ndarray,
+    recorded: np.ndarray,
+) -> None:
+    """Return to a plane's recorded touch-off (encoder readings ``legs``) and compare the indicators with it."""
+    controller.move(machine, controller.approach(np.asarray(legs, dtype=float), centre))
+    now = machine.read_indicators()
+    difference = np.asarray(now.values, dtype=float) - recorded
+    if not now.ok or np.max(np.abs(difference)) > controller.settings.resume_tolerance:
+        shown = ", ".join(f"{v:.4f}" for v in now.values)
+        raise SetupMoved(
+            f"plane {plane}: back at the recorded touch-off the indicators read {shown} mm where the run "
+            f"recorded {', '.join(f'{v:.4f}' for v in recorded)} mm (more than "
+            f"{controller.settings.resume_tolerance * 1e3:g} µm apart): the indicator or the table moved between "
+            "the sessions, and this session's rows would not share the plane's held value. Nothing was written; "
+            "put the set-up back as it was and resume, or start a new run"
+        )
 
 
 def _touch_off(

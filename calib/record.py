@@ -22,7 +22,6 @@ from pathlib import Path
 
 import numpy as np
 
-from . import defaults
 from .accuracy import PredictedAccuracy
 from .adequacy import SignatureTest
 from .constraints import ConstraintOperator
@@ -470,7 +469,7 @@ def identification_from_dict(data: dict[str, object]) -> IdentificationResult:
         chi2_p=math.nan if data.get("chi2_p") is None else float(data["chi2_p"]),
         accuracy=PredictedAccuracy(**data["accuracy"]) if data.get("accuracy") else None,
         workspace=Workspace.from_dict(data["workspace"]) if data.get("workspace") else Workspace(),
-        tolerance=float(data.get("tolerance_mm", defaults.default("tolerance"))),
+        tolerance=float(data["tolerance_mm"]),  # what the verdict was held to: never guessed
         at_bound=tuple(data.get("lost_motion_at_bound") or ()),
         normalised=_array(data.get("normalised") or np.zeros((0, residuals.shape[1]))).reshape(-1, residuals.shape[1]),
         signatures=tuple(SignatureTest.from_dict(test) for test in data.get("signatures") or ()),
@@ -482,7 +481,15 @@ def save_identification(folder: str | os.PathLike[str], result: IdentificationRe
 
 
 def load_identification(folder: str | os.PathLike[str]) -> IdentificationResult:
-    return identification_from_dict(_read_json(Path(folder) / IDENTIFICATION_FILE))
+    """A run folder's ``identification.json``; a key it lacks is a :class:`HexcalError` naming the file and key."""
+    path = Path(folder) / IDENTIFICATION_FILE
+    data = _read_json(path)
+    try:
+        return identification_from_dict(data)
+    except KeyError as error:
+        raise HexcalError(f"{path}: missing key {error} (not written by this hexcal, or edited)") from None
+    except HexcalError as error:  # a value the file holds that its class refuses (a negative budget term)
+        raise HexcalError(f"{path}: {error}") from None
 
 
 def save_validation(folder: str | os.PathLike[str], lines: dict[str, ValidationResult]) -> Path:

@@ -42,7 +42,7 @@ from .equations import KinematicsError, point_jacobian, pose_parameter_jacobian
 from .errors import HexcalError
 from .geometry import Geometry
 from .kinematics import inverse_kinematics, within_stroke
-from .observability import numerical_rank
+from .observability import RANK_TOLERANCE, NullDirection, numerical_rank
 from .rotation import rotation_matrix
 from .workspace import Workspace
 
@@ -51,11 +51,29 @@ _Z = np.array([0.0, 0.0, 1.0])
 
 
 def _unit(vector, what: str) -> np.ndarray:
-    vector = np.asarray(vector, dtype=float)
+    try:
+        vector = np.asarray(vector, dtype=float)
+    except (TypeError, ValueError):
+        raise HexcalError(f"{what}: expected a non-zero direction of 3 finite numbers, got {vector!r}") from None
     norm = float(np.linalg.norm(vector)) if vector.shape == (3,) else 0.0
     if not (math.isfinite(norm) and norm > 0.0):
         raise HexcalError(f"{what}: expected a non-zero direction of 3 finite numbers, got {vector.tolist()}")
     return vector / norm
+
+
+def _number(value, what: str) -> float:
+    """``value`` as a finite float, or a :class:`HexcalError` naming ``what`` (a file's string is no number)."""
+    if isinstance(value, bool) or not isinstance(value, int | float | np.integer | np.floating):
+        raise HexcalError(f"{what}: expected a number, got {value!r}")
+    if not math.isfinite(value):
+        raise HexcalError(f"{what}: expected a finite number, got {value!r}")
+    return float(value)
+
+
+def _flag(value, what: str) -> bool:
+    if not isinstance(value, bool):
+        raise HexcalError(f"{what}: expected true or false, got {value!r}")
+    return value
 
 
 @dataclasses.dataclass(frozen=True)
@@ -185,8 +203,11 @@ class Reference:
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "normal", _unit(self.normal, f"reference {self.name!r} normal"))
-        if not (self.flatness >= 0.0 and self.side > 0.0):
+        flatness = _number(self.flatness, f"reference {self.name!r} flatness")
+        side = _number(self.side, f"reference {self.name!r} side")
+        if not (flatness >= 0.0 and side > 0.0):
             raise HexcalError(f"reference {self.name!r}: expected flatness ≥ 0 and side > 0 mm")
+        object.__setattr__(self, "second_face", _flag(self.second_face, f"reference {self.name!r} second_face"))
 
     def plane_axes(self) -> np.ndarray:
         """Two orthonormal directions (2, 3) in the plane: where on it a contact lies."""
@@ -220,7 +241,10 @@ class Mounting:
         if (self.ball is None) != (self.name == PROBE):
             raise HexcalError(f"mounting {self.name!r}: the probe takes the machine's ball, any other gives its own")
         if self.ball is not None:
-            ball = np.asarray(self.ball, dtype=float)
+            try:
+                ball = np.asarray(self.ball, dtype=float)
+            except (TypeError, ValueError):
+                ball = np.full(1, np.nan)
             if ball.shape != (3,) or not np.all(np.isfinite(ball)):
                 raise HexcalError(f"mounting {self.name!r} ball: expected 3 finite numbers (mm in {{P}})")
             object.__setattr__(self, "ball", ball)
@@ -246,6 +270,13 @@ class Touch:
     levels: tuple[float, ...] = (0.0,)
     per_level: int = 60
 
+    def __post_init__(self) -> None:
+        what = f"touch of {self.reference!r} by {self.mounting!r}"
+        levels = self.levels if isinstance(self.levels, list | tuple) else [self.levels]
+        object.__setattr__(self, "levels", tuple(_number(level, f"{what}: levels") for level in levels))
+        if isinstance(self.per_level, bool) or not isinstance(self.per_level, int | np.integer):
+            raise HexcalError(f"{what}: per_level: expected a whole number ≥ 1, got {self.per_level!r}")
+
 
 @dataclasses.dataclass(frozen=True)
 class Square:
@@ -254,6 +285,11 @@ class Square:
     name: str
     squareness: float = 2e-3
     length: float = 300.0
+
+    def __post_init__(self) -> None:
+        for field in ("squareness", "length"):
+            if not _number(getattr(self, field), f"square {self.name!r} {field}") > 0.0:
+                raise HexcalError(f"square {self.name!r} {field}: expected > 0 mm, got {getattr(self, field)!r}")
 
     @property
     def squareness_rad(self) -> float:
@@ -278,12 +314,23 @@ class LengthStandard:
     upper: float
     uncertainty: float = 1e-3
 
+    def __post_init__(self) -> None:
+        for field in ("lower", "upper", "uncertainty"):
+            value = _number(getattr(self, field), f"length standard on {self.reference!r} {field}")
+            object.__setattr__(self, field, value)
+
     @property
     def separation(self) -> float:
         return self.upper - self.lower
 
     def held_names(self) -> tuple[str, str]:
         return f"{self.reference}@{self.lower:g}", f"{self.reference}@{self.upper:g}"
+
+
+#: Why a mounting's ball must lie within the platform's joint radius plus its longest leg of its centre.
+REACH_RULE = "no tool reaches farther from the platform than the legs that carry it"
+#: A reference faces the platform when its normal is within 60° of Z_P at home (|n · Z_P| ≥ cos 60°).
+FACING_PLATFORM = 0.5
 
 
 @dataclasses.dataclass(frozen=True)
@@ -325,6 +372,75 @@ class ReferenceSetup:
             if int(touch.per_level) != touch.per_level or touch.per_level < 1 or not touch.levels:
                 raise HexcalError(f"set-up {self.name!r}: touch {touch}: expected levels and per_level ≥ 1")
 
+    def check_on(self, geometry: Geometry) -> None:
+        """Refuse a set-up whose balls cannot be on ``geometry``'s platform (conventions §19).
+
+        Three rules, each from the machine itself:
+
+        - a mounting's ball lies within the platform's joint radius plus its longest leg
+          (:data:`REACH_RULE`) of the platform's centre (the joints' mean, in {P});
+        - a ball touching a reference that faces the platform (its normal within 60° of Z_P at
+          home) lies on the reference's side of the platform: n · (b − centre) < 0 with n in {P} at
+          home, since n points from the reference's material toward the ball and the platform is
+          beyond the ball (a plate under a hanging platform: the ball below; a plate above a
+          standing one: the ball above);
+        - a mounting's ball lies on the machine's tool side, the side of the platform along Z_P
+          where the machine's probe ball is (hanging: below, −Z_P; standing: above), where the
+          machine's probe is more than 1 mm off the joints' plane.
+
+        Raises
+        ------
+        HexcalError
+            Naming the mounting (and the reference), where its ball is and the bound it breaks.
+        """
+        joints = np.asarray(geometry.platform_joints, dtype=float)
+        centre = joints.mean(axis=0)
+        radius = float(np.linalg.norm(joints - centre, axis=1).max())
+        leg = float(np.max(geometry.leg_offsets) + np.max(geometry.stroke))
+        for mounting in self.mountings:
+            if mounting.ball is None:
+                continue
+            distance = float(np.linalg.norm(mounting.ball - centre))
+            if distance > radius + leg:
+                raise HexcalError(
+                    f"set-up {self.name!r}: mounting {mounting.name!r}: its ball {mounting.ball.tolist()} mm in "
+                    f"{{P}} is {distance:.0f} mm from the platform's centre, farther than machine '{geometry.name}' "
+                    f"can carry it (at most {radius + leg:.0f} mm: {REACH_RULE}: the platform's joint radius "
+                    f"{radius:.0f} mm plus its longest leg {leg:.0f} mm); check the ball's units (mm) and frame "
+                    "({P}: P1 at the origin, Z_P along the platform's axis)"
+                )
+        turn = rotation_matrix(np.asarray(geometry.home_pose, dtype=float)[:3])
+        for touch in self.touches:
+            reference, mounting = self.reference(touch.reference), self.mounting(touch.mounting)
+            normal = turn.T @ reference.normal  # the reference's normal seen from the platform at home
+            if abs(normal[2]) < FACING_PLATFORM:
+                continue  # a face beside the platform: the tool side below says where its ball may be
+            beyond = float(normal @ (mounting.ball_in(geometry) - centre))
+            if beyond >= 0.0:
+                ball = "the machine's probe ball" if mounting.name == PROBE else f"mounting {mounting.name!r}'s ball"
+                raise HexcalError(
+                    f"set-up {self.name!r}: {touch.mounting} on {touch.reference}: the reference's normal "
+                    f"{reference.normal.round(6).tolist()} points from its material toward the ball, so the ball "
+                    f"must lie between the platform and the reference, but {ball} is {beyond:.0f} mm on the other "
+                    f"side of the platform's centre along it (at home, in {{P}}): the platform would be inside the "
+                    "reference; check the normal's sign and the ball's Z_P"
+                )
+        height = float(geometry.probe_ball[2] - centre[2])
+        if abs(height) < 1.0:
+            return  # a probe in the joints' plane: the machine says nothing of its tool side
+        side = "−Z_P, below" if height < 0.0 else "+Z_P, above"
+        for mounting in self.mountings:
+            if mounting.ball is None:
+                continue
+            along = float(mounting.ball[2] - centre[2])
+            if along * height <= 0.0:
+                raise HexcalError(
+                    f"set-up {self.name!r}: mounting {mounting.name!r}: its ball is {along:+.0f} mm along Z_P from "
+                    f"the platform's joints, but the tool side of machine '{geometry.name}' is "
+                    f"{side} the platform (its probe ball at {height:+.0f} mm): a ball on the other side of the "
+                    "platform cannot reach a reference; check the sign of the ball's z"
+                )
+
     def reference(self, name: str) -> Reference:
         for reference in self.references:
             if reference.name == name:
@@ -339,9 +455,18 @@ class ReferenceSetup:
 
     @classmethod
     def from_toml(cls, text: str, source: str = "setup.toml") -> ReferenceSetup:
-        """A set-up file (conventions §19)."""
+        """A set-up file (conventions §19). Unknown or missing keys are errors naming the file, table and key."""
         try:
             data = tomllib.loads(text)
+        except tomllib.TOMLDecodeError as error:
+            raise HexcalError(f"{source}: not a TOML file ({error})") from None
+        unknown = sorted(set(data) - set(SETUP_FILE_KEYS))
+        if unknown:
+            raise HexcalError(
+                f"{source}: unknown key(s) {', '.join(repr(k) for k in unknown)} at the top level; expected some of "
+                f"{', '.join(SETUP_FILE_KEYS)}"
+            )
+        try:
             return cls(
                 name=str(data.get("name", Path(source).stem)),
                 description=str(data.get("description", "")),
@@ -349,34 +474,60 @@ class ReferenceSetup:
                     Reference(**{**item, "certificate": Certificate.read(Path(source).parent / item["certificate"])})
                     if "certificate" in item
                     else Reference(**item)
-                    for item in data.get("reference", [])
+                    for item in _file_tables(data, "reference")
                 ),
-                mountings=tuple(Mounting(**item) for item in data.get("mounting", [])),
-                touches=tuple(
-                    Touch(**{**item, "levels": tuple(item.get("levels", (0.0,)))}) for item in data.get("touch", [])
-                ),
-                squares=tuple(Square(**item) for item in data.get("square", [])),
-                standards=tuple(LengthStandard(**item) for item in data.get("standard", [])),
-                lead_model=bool(data.get("lead_model", False)),
+                mountings=tuple(Mounting(**item) for item in _file_tables(data, "mounting")),
+                touches=tuple(Touch(**item) for item in _file_tables(data, "touch")),
+                squares=tuple(Square(**item) for item in _file_tables(data, "square")),
+                standards=tuple(LengthStandard(**item) for item in _file_tables(data, "standard")),
+                lead_model=_flag(data.get("lead_model", False), "lead_model"),
             )
-        except tomllib.TOMLDecodeError as error:
-            raise HexcalError(f"{source}: not a TOML file ({error})") from None
-        except TypeError as error:
-            raise HexcalError(f"{source}: {error}") from None
         except HexcalError as error:
             raise HexcalError(f"{source}: {error}") from None
 
     @classmethod
     def load(cls, name_or_path: str) -> ReferenceSetup:
         """An embedded set-up by name (:data:`SETUPS`), or a set-up file."""
-        if name_or_path in SETUPS:
-            return SETUPS[name_or_path]
-        path = Path(name_or_path)
-        if not path.is_file():
+        from .files import resolve_name
+
+        named = resolve_name(name_or_path, SETUPS, "set-up")
+        if isinstance(named, str):
+            return SETUPS[named]
+        return cls.from_toml(named.read_text(), str(named))
+
+
+#: A set-up file's top-level keys (conventions §19): its arrays of tables by their classes, then the plain keys.
+SETUP_TABLES: dict[str, type] = {
+    "reference": Reference,
+    "mounting": Mounting,
+    "touch": Touch,
+    "square": Square,
+    "standard": LengthStandard,
+}
+SETUP_FILE_KEYS = ("name", "description", *SETUP_TABLES, "lead_model")
+
+
+def _file_tables(data: dict, table: str) -> list[dict]:
+    """The ``[[table]]`` entries of a set-up file, each with only its class's keys and all it requires."""
+    entries = data.get(table, [])
+    if not isinstance(entries, list) or not all(isinstance(entry, dict) for entry in entries):
+        raise HexcalError(f"'{table}' must be an array of tables, [[{table}]]")
+    fields = dataclasses.fields(SETUP_TABLES[table])
+    expected = [field.name for field in fields]
+    required = [f.name for f in fields if f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING]
+    for number, entry in enumerate(entries, start=1):
+        label = f"[[{table}]] {entry['name']!r}" if isinstance(entry.get("name"), str) else f"[[{table}]] {number}"
+        unknown = [key for key in entry if key not in expected]
+        if unknown:
             raise HexcalError(
-                f"--setup {name_or_path!r}: no such file and no embedded set-up (embedded: {', '.join(SETUPS)})"
+                f"{label}: unknown key(s) {', '.join(repr(k) for k in unknown)}; expected some of {', '.join(expected)}"
             )
-        return cls.from_toml(path.read_text(), str(path))
+        missing = [key for key in required if key not in entry]
+        if missing:
+            raise HexcalError(
+                f"{label}: missing key(s) {', '.join(repr(k) for k in missing)} (required: {', '.join(required)})"
+            )
+    return entries
 
 
 def _plate() -> ReferenceSetup:
@@ -663,6 +814,7 @@ def assess_setup(
     The default budget is the default sensing's with the backlash term out (the
     identification estimates each leg's lost motion where the data show both directions).
     """
+    setup.check_on(geometry)
     budget = budget or ErrorBudget(lost_motion=0.0)  # lost motions estimated, as the identification does
     workspace = workspace or Workspace()
     gauge = structural_gauge_of(geometry) if gauge is None else tuple(gauge)
@@ -764,14 +916,17 @@ class SetupData:
 def setup_verdict(fit: SetupFit, tolerance: float):
     """The first rule a set-up's fit broke (an :class:`calib.identification.IdentificationStatus`) and why.
 
-    The plate's rules (conventions §17): the solver converged, more equations than
-    unknowns, χ² consistent with the error budget (p ≥ ``ADEQUACY_P``), the
-    predicted ``max_um`` within ``tolerance`` (mm).
+    The plate's rules (conventions §17): every unknown determined by the rows (rank, with the
+    fit's ``unobservable`` named), more equations than unknowns, the solver converged, χ²
+    consistent with the error budget (p ≥ ``ADEQUACY_P``), the predicted ``max_um`` within
+    ``tolerance`` (mm).
     """
     import scipy.stats
 
     from .identification import ADEQUACY_P, IdentificationStatus
 
+    if fit.unobservable:
+        return IdentificationStatus.RANK_DEFICIENT, fit.message
     if fit.dof <= 0:
         return IdentificationStatus.TOO_FEW_EQUATIONS, (
             f"{fit.dof + len(fit.names)} equations for {len(fit.names)} unknowns: add configurations"
@@ -949,6 +1104,11 @@ class SetupFit:
     chi2 : float
     dof : int
     accuracy : PredictedAccuracy or None
+    rank : int or None
+        Of the whitened Jacobian with the priors, columns scaled (None: not reached).
+    unobservable : tuple of str
+        What the rows cannot determine (rank deficiency): touches and levels without rows, the
+        unknowns nothing moves, other undetermined combinations.
     """
 
     converged: bool
@@ -960,6 +1120,8 @@ class SetupFit:
     chi2: float
     dof: int
     accuracy: PredictedAccuracy | None
+    rank: int | None = None
+    unobservable: tuple[str, ...] = ()
 
     def lead_ppm(self) -> tuple[np.ndarray, np.ndarray] | None:
         """Each leg's identified lead scale and its 1σ, ppm (the lead model only)."""
@@ -1009,6 +1171,7 @@ def identify_setup(
 
     from .kinematics import forward_kinematics
 
+    setup.check_on(model)
     budget = budget or ErrorBudget(lost_motion=0.0)
     workspace = workspace or Workspace()
     gauge = structural_gauge_of(model) if gauge is None else tuple(gauge)
@@ -1067,31 +1230,27 @@ def identify_setup(
         white = scipy.linalg.solve_triangular(whitener, j, lower=True)
         return np.vstack([white, prior_matrix])
 
+    nothing = np.full((len(names), len(names)), np.nan)
+    dof = len(data.dq) - len(names)
+    # the rank guard, before the solve (as the plate's identification does): what no row can move stays named
+    rank, unobservable = setup_identifiability(setup, data, names, jac(start))
+    if unobservable:
+        message = _rank_message(setup, gauge, rank, names, unobservable)
+        return SetupFit(False, message, names, start, nothing, None, math.nan, dof, None, rank, unobservable)
     try:
         solution = scipy.optimize.least_squares(
             residuals, start, jac=jac, method="lm", max_nfev=max_nfev, x_scale="jac"
         )
     except KinematicsError as error:
-        nothing = np.full((len(names), len(names)), np.nan)
         message = f"set-up {setup.name}: the solver left the workspace ({error})"
-        return SetupFit(False, message, names, start, nothing, None, math.nan, len(data.dq) - len(names), None)
+        return SetupFit(False, message, names, start, nothing, None, math.nan, dof, None, rank)
     converged = bool(solution.status > 0)
     final = jac(solution.x)
-    rank, _ = numerical_rank(final)
     chi2 = 2.0 * float(solution.cost)
-    dof = len(data.dq) - len(names)
-    if rank < len(names):
-        return SetupFit(
-            False,
-            f"set-up {setup.name}: rank {rank} of {len(names)}",
-            names,
-            solution.x,
-            np.full((len(names), len(names)), np.nan),
-            None,
-            chi2,
-            dof,
-            None,
-        )
+    rank, unobservable = setup_identifiability(setup, data, names, final)
+    if unobservable:  # determined at the start, not at the solution
+        message = _rank_message(setup, gauge, rank, names, unobservable) + " (at the solution)"
+        return SetupFit(False, message, names, solution.x, nothing, None, chi2, dof, None, rank, unobservable)
     covariance = np.linalg.inv(final.T @ final)
     geometry = dataclasses.replace(
         Geometry.from_parameters(solution.x[:p], model, parameters), name=f"{model.name}-calibrated"
@@ -1105,5 +1264,48 @@ def identify_setup(
     state = "converged" if converged else "not converged"
     message = f"set-up {setup.name}: {state} ({solution.message}); χ² = {chi2:.4g} for ν = {dof}"
     return SetupFit(
-        converged, message, names, solution.x, covariance, geometry if converged else None, chi2, dof, accuracy
+        converged, message, names, solution.x, covariance, geometry if converged else None, chi2, dof, accuracy, rank
+    )
+
+
+def setup_identifiability(
+    setup: ReferenceSetup, data: SetupData, names: Sequence[str], jacobian: np.ndarray
+) -> tuple[int, tuple[str, ...]]:
+    """The rank of a set-up fit's whitened Jacobian (rows, then the priors' rows; (n + k, u)) and what it misses.
+
+    Columns are scaled to unit norm first (mm, rad and lead scales alike), so the rank is
+    :func:`calib.observability.numerical_rank`'s of the directions, not of the units. Returns the
+    rank and, where it is short of ``len(names)``: each touch and level without rows, the unknowns
+    no row moves, then every other undetermined combination by its dominant unknowns.
+    """
+    scale = np.linalg.norm(jacobian, axis=0)
+    scaled = jacobian / np.where(scale > 0.0, scale, 1.0)
+    rank, _ = numerical_rank(scaled)
+    if rank == len(names):
+        return rank, ()
+    said = []
+    present = set(zip(np.asarray(data.touch).tolist(), np.asarray(data.level).tolist(), strict=True))
+    for t, lv in setup_groups(setup):
+        if (t, lv) not in present:
+            touch = setup.touches[t]
+            said.append(f"no rows of {touch.mounting} on {touch.reference} at {touch.levels[lv]:g} mm")
+    still = scale <= RANK_TOLERANCE * scale.max()
+    if still.any():
+        said.append(f"no row moves {', '.join(name for name, zero in zip(names, still, strict=True) if zero)}")
+    _, _, vt = np.linalg.svd(scaled, full_matrices=True)
+    rest = vt[rank:].T
+    rest[still] = 0.0  # the unknowns named above: what is left are combinations of the others
+    vectors, sizes, _ = np.linalg.svd(rest, full_matrices=False)
+    for k in range(int(np.sum(sizes > 1e-6))):
+        direction = NullDirection({name: float(w) for name, w in zip(names, vectors[:, k], strict=True)})
+        terms = " ".join(f"{w:+.3f}·{n}" for n, w in direction.dominant())
+        said.append(f"undetermined together (each unknown in units of its column's norm): {terms}")
+    return rank, tuple(said)
+
+
+def _rank_message(setup: ReferenceSetup, gauge: Sequence[str], rank: int, names, unobservable) -> str:
+    return (
+        f"set-up {setup.name}: the rows cannot identify every unknown beyond the structural gauge {list(gauge)}: "
+        f"rank {rank} of {len(names)}; " + "; ".join(unobservable) + "; add configurations (or a reference, a "
+        "length standard) that determine them"
     )

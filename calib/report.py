@@ -14,6 +14,7 @@ import dataclasses
 import json
 import math
 import os
+import shlex
 import tomllib
 from pathlib import Path
 
@@ -408,6 +409,7 @@ def _accuracy_statement(run: RunFolder) -> list[str]:
             f"| true (the virtual machine itself) | {true['max_um']:.3g} | {true['x_um']:.3g} | {true['y_um']:.3g} | "
             f"{true['z_um']:.3g} | {true['orientation_urad']:.3g} |"
         )
+        lines += ["", *_truth_beside_statement(run.record.to_summary())]
     lines += [
         "",
         "Assumptions no residual can test:",
@@ -500,6 +502,184 @@ def _number(value: object, spec: str = ".2f") -> str:
     return format(float(value), spec)
 
 
+def _predicted_and_true(summary: dict) -> tuple[float, float] | None:
+    """A run's predicted and true largest tool-point error over the working volume, µm (None without a truth)."""
+    accuracy = summary.get("accuracy") or {}
+    predicted, true = (accuracy.get("predicted") or {}).get("max_um"), (accuracy.get("true") or {}).get("max_um")
+    if predicted is None or true is None or not (math.isfinite(predicted) and math.isfinite(true)):
+        return None
+    return float(predicted), float(true)
+
+
+def truth_against_statement(summary: dict) -> list[str]:
+    """What a virtual run's truth says of its accuracy statement, in plain words (empty without a truth).
+
+    ``summary``: a run's ``summary.json`` (plate or set-up). Where the true largest error exceeds the
+    predicted one, the statement did not hold on this run: the true figure is the one to believe, and
+    the verdict can still be ``ok`` because it is made only of what a real machine would know.
+    """
+    figures = _predicted_and_true(summary)
+    if figures is None:
+        return []
+    (predicted, true), status = figures, summary.get("status", "?")
+    if true <= predicted:
+        return [
+            f"The statement held on this run: on the virtual machine itself the largest tool-point error over the "
+            f"working volume is {true:.3g} µm, within the predicted {predicted:.3g} µm."
+        ]
+    why = (
+        f"The verdict is `{status}` all the same because it is made only of what a real machine would know — the "
+        "residuals against the error model, the equations per unknown, the predicted statement against the "
+        "tolerance; only a virtual run can measure the truth, and on a real machine nothing would have shown this"
+        if status == "ok"
+        else f"The fit was refused anyway (`{status}`)"
+    )
+    return [
+        f"**The statement did not hold on this run.** On the virtual machine itself the largest tool-point error "
+        f"over the working volume is {true:.3g} µm, {true / predicted:.2f}× the predicted {predicted:.3g} µm: believe "
+        f"the true figure, measured with every imperfection at work. {why}. How often the statement holds over many "
+        "runs: `docs/accuracy.md`."
+    ]
+
+
+def _recordings(folder: Path) -> list[Path]:
+    """The run's recordings: ``run.rrd`` and a resumed run's ``run-N.rrd``."""
+    return sorted(folder.glob("run*.rrd"))
+
+
+def next_steps(folder: str | os.PathLike[str]) -> list[str]:
+    """What to do after the run in ``folder``, most important first, each with the exact command for this folder.
+
+    A calibration accepted: put it into the controller (``hexcal export linuxcnc``), check it on the
+    machine (``hexcal validate``), watch the run (``hexcal replay``, where it was recorded). A refused
+    one: what to change, by the rule it broke. Lines are plain text with the commands in backticks:
+    the report lists them all under "Next steps", and ``hexcal commission`` prints the first ones.
+    """
+    folder = Path(folder)
+    try:
+        summary = json.loads((folder / "summary.json").read_text(encoding="utf-8"))
+    except (OSError, json.JSONDecodeError) as error:
+        raise HexcalError(f"{folder}: not a finished run folder ({error})") from None
+    run = shlex.quote(str(folder))
+    model = shlex.quote(str(folder / DESIGN_FOLDER / "machine.toml"))
+    data = shlex.quote(str(folder / "measurements.csv"))
+    calibrated = shlex.quote(str(folder / "calibrated.toml"))
+    kind, status = str(summary.get("kind", "")), str(summary.get("status", ""))
+    setup = summary.get("setup_source") if kind.startswith("setup") else None
+    virtual = kind in ("virtual", "setup-commission")
+    setup_option = f" --setup {shlex.quote(str(setup))}" if setup else ""
+    again = f"hexcal identify --machine {model} --data {data}{setup_option} --out calibrated.toml"
+    steps: list[str] = []
+    if status != "ok":
+        steps.append(_refusal_step(folder, summary, status, model, again))
+        if summary.get("accepted"):
+            steps.append(
+                f"`{calibrated}` was written only because of --accept: keep it out of a controller until the cause "
+                "is fixed"
+            )
+    if summary.get("accepted"):
+        steps.append(
+            f"put the calibrated model into the controller: `hexcal export linuxcnc {calibrated} --run {run} "
+            f"--out {shlex.quote(str(folder / 'linuxcnc'))}` (LinuxCNC's genhexkins; `--units inch` for an inch "
+            "configuration; docs/linuxcnc.md)"
+        )
+        where = (
+            "this was a virtual machine, checked against its truth in report.md; on a real machine, check"
+            if virtual
+            else "check"
+        )
+        steps.append(
+            f"{where} the calibration with the calibrated model in the controller: measure the validation line and "
+            f"run `hexcal validate --machine {calibrated} --data LINE.csv` (position,reading in mm), or a ballbar "
+            f"circle: `hexcal validate --machine {calibrated} --ballbar TRACE.csv` (ISO 230-4)"
+        )
+    if _recordings(folder):
+        steps.append(f"watch the run in the rerun viewer: `hexcal replay {run}`")
+    return steps
+
+
+def _refusal_step(folder: Path, summary: dict, status: str, model: str, again: str) -> str:
+    """What to change after a refusal, by the rule the fit broke (``status``), with the command to run."""
+    if summary.get("kind", "").startswith("setup"):
+        design = f"`hexcal design --setup {shlex.quote(str(summary.get('setup_source')))} --out DESIGN`"
+    else:
+        try:
+            record = Design.load(folder / DESIGN_FOLDER)
+        except (OSError, ValueError):  # no design to scale: the command with its numbers left to fill in
+            record = None
+        constraint, planes, per_plane = summary.get("constraint", "C1"), "PLANES", "PER_PLANE"
+        if record is not None:
+            constraint, planes = record.operator.name, len(record.planes)
+            per_plane = int(np.bincount(record.plane_of).max())
+            if status == "too-few-equations" and summary.get("equations"):
+                # equations grow with the configurations: enough of them for the rule, and one more per plane
+                wanted = EQUATIONS_PER_UNKNOWN * float(summary["unknowns"]) / float(summary["equations"])
+                per_plane = math.ceil(per_plane * wanted) + 1
+            elif status in ("rank-deficient", "over-tolerance"):
+                planes, per_plane = planes + 2, 2 * per_plane
+        design = (
+            f"`hexcal design --machine {model} --constraint {constraint} --planes {planes} --per-plane {per_plane} "
+            "--out DESIGN`"
+        )
+    accuracy = summary.get("accuracy") or {}
+    predicted = (accuracy.get("predicted") or {}).get("max_um")
+    head = f"the calibration was refused ({status}): "
+    if status == "too-few-equations":
+        return head + f"measure more configurations — a design with enough of them: {design}, then measure it"
+    if status == "rank-deficient":
+        return (
+            head + "the data leave directions of the machine undetermined (report.md names them): measure more planes "
+            f"or references, e.g. {design}, then measure it"
+        )
+    if status == "not-converged":
+        return (
+            head + "check the measurement file (the worst rows in report.md's Verdict: a bad reading, a wrong machine "
+            f"model), then identify again: `{again}`"
+        )
+    if status == "model-inadequate":
+        return (
+            head + "the data hold an error the model does not (report.md's Verdict names the signatures and what to "
+            "check, residuals.png shows them): fix the cause and measure again; only if the screws' class or the "
+            f"shop's stability was declared wrongly, identify again declaring them: `{again} --lead-ppm PPM "
+            "--drift-um-per-hour UM_PER_HOUR`"
+        )
+    if status == "over-tolerance" and predicted is not None:
+        return (
+            head + f"these data support {predicted:.3g} µm over the working volume, not the tolerance "
+            f"{accuracy.get('tolerance_um', float('nan')):g} µm: measure more (e.g. {design}, then measure it), "
+            f"claim a smaller working volume (`--workspace`), or, if {predicted:.3g} µm is good enough for the work, "
+            f"identify again with that tolerance: `{again} --tolerance-um {math.floor(predicted) + 1}`"
+        )
+    return head + f"see report.md's Verdict, then identify again: `{again}`"
+
+
+def _held(summary: dict) -> bool | None:
+    """Whether a virtual run's statement held (true ≤ predicted); None without a truth."""
+    figures = _predicted_and_true(summary)
+    return None if figures is None else figures[1] <= figures[0]
+
+
+def _truth_callout(summary: dict) -> list[str]:
+    """Beside the status: the truth's word on the statement, where it did not hold (virtual runs only)."""
+    return [f"> {line}" for line in truth_against_statement(summary)] + [""] if _held(summary) is False else []
+
+
+def _truth_beside_statement(summary: dict) -> list[str]:
+    """Under the statement's table: that it held, or where to read that it did not."""
+    held = _held(summary)
+    if held is None:
+        return []
+    return (
+        truth_against_statement(summary)
+        if held
+        else ["The statement did not hold on this run: see the note under the status."]
+    )
+
+
+def _next_steps_lines(folder: Path) -> list[str]:
+    return ["## Next steps", "", *[f"- {step}" for step in next_steps(folder)], ""]
+
+
 def write_report(folder: str | os.PathLike[str]) -> Path:
     """``report.md`` and its plots, from the run folder's files; returns the report's path."""
     run = RunFolder.load(folder)
@@ -519,6 +699,7 @@ def write_report(folder: str | os.PathLike[str]) -> Path:
         "",
         f"**Status: {ident.status.label}.** {ident.message}",
         "",
+        *_truth_callout(record.to_summary()),
         *([f"> **Warning.** {warning}" for warning in ident.warnings] + [""] if ident.warnings else []),
         "## Set-up",
         "",
@@ -583,8 +764,14 @@ def write_report(folder: str | os.PathLike[str]) -> Path:
                 f"over the table), true, largest: design model {shown['design']:.1f} µm, "
                 f"calibrated {shown['calibrated']:.2f} µm "
                 f"({evaluation.displacement_improvement:.0f}× better); predicted (1σ) ≤ "
-                f"{evaluation.displacement_predicted_um:.2f} µm; largest true / predicted ratio "
-                f"{evaluation.displacement_true_over_predicted:.2f}.",
+                f"{evaluation.displacement_predicted_um:.2f} µm; largest true ÷ predicted 1σ "
+                f"{evaluation.displacement_true_over_predicted:.2f}"
+                + (
+                    " — beyond 3σ: here the prediction understates this run's errors, and the true figures are the "
+                    "ones to believe (the verdict uses only what a real machine would know)."
+                    if evaluation.displacement_true_over_predicted > 3.0
+                    else " (within 3σ, as a prediction should be)."
+                ),
                 "",
             ]
         volume = evaluation.tool_point_error_um if evaluation is not None else {}
@@ -673,8 +860,10 @@ def write_report(folder: str | os.PathLike[str]) -> Path:
         + "`design/`, `settings.json`"
         + (", `run.rrd` (`hexcal replay` on this folder)" if run.virtual and s.get("recording") else "")
         + ". This report is rebuilt from them by `hexcal report` on this folder.",
+        "",
+        *_next_steps_lines(folder),
     ]
-    return write_text_atomic(folder / REPORT_FILE, "\n".join(lines) + "\n")
+    return write_text_atomic(folder / REPORT_FILE, "\n".join(lines).rstrip("\n") + "\n")
 
 
 #: The statistics of a set-up's accuracy statement, in the report's order: summary key, label, unit.
@@ -724,6 +913,7 @@ def write_setup_report(folder: str | os.PathLike[str]) -> Path:
         "",
         f"**Status: {summary['status']}.** {summary['message']}",
         "",
+        *_truth_callout(summary),
         f"- set-up: `{summary['setup_source']}`; {summary['configurations_measured']} of "
         f"{summary['configurations_planned']} planned configurations measured (`measurements.csv`)",
         f"- χ²/ν = {_number(summary['chi2'])} / {summary['dof']}"
@@ -743,6 +933,9 @@ def write_setup_report(folder: str | os.PathLike[str]) -> Path:
     for key, label, unit in _SETUP_STATISTICS:
         cells = [_number((predicted or {}).get(key), ".1f")] + ([_number(true.get(key), ".1f")] if true else [])
         lines.append(f"| {label}, {unit} | " + " | ".join(cells) + " |")
+    truth = _truth_beside_statement(summary)
+    if truth:
+        lines += ["", *truth]
     if predicted:
         plot_setup_accuracy(accuracy, folder / "accuracy.png")
         lines += ["", "![accuracy](accuracy.png)"]
@@ -758,6 +951,7 @@ def write_setup_report(folder: str | os.PathLike[str]) -> Path:
     lines += ["", "## Unknowns", "", "| unknown | value | 1σ |", "|---|---|---|"]
     for name, value in summary["values"].items():
         lines.append(f"| {name} | {value:.6g} | {_number(summary['sigmas'][name], '.3g')} |")
+    lines += ["", *_next_steps_lines(folder)]
     path = folder / "report.md"
-    write_text_atomic(path, "\n".join(lines) + "\n")
+    write_text_atomic(path, "\n".join(lines).rstrip("\n") + "\n")
     return path

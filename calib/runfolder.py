@@ -1,26 +1,26 @@
-"""A run's folder: created only once every input has been checked, replaced without losing the old one early.
+"""A run's folder: created only once every input has been checked, replaced only once the new run has measured.
 
 A run writes into its folder as it goes (the measurement file row by row).
 :class:`RunFolder` decides what happens to the folder around that:
 
 - a new run may only write into a folder that does not exist or is empty;
 - ``force``: an existing run is *moved aside* (to a hidden sibling) before the new
-  one starts, put back if the new run fails before it measured anything, and
-  removed only when the new run ends;
+  one starts; it is removed only once the new run holds a measured row
+  (``measurements.csv`` with at least one row), and put back on every other exit —
+  an error, Ctrl-C or SIGTERM (:mod:`calib.cli` turns SIGTERM into
+  :class:`Terminated`) before the first row;
 - ``resume``: the folder must hold a run, which is continued in place;
-- a run that fails before measuring leaves no folder behind (nor an empty one).
+- a run that ends before measuring leaves no folder behind (nor an empty one).
 
-Use it as a context manager and call :meth:`RunFolder.measuring` when the first
-measurement is about to be taken::
-
-    with RunFolder(out, force=True) as run:
-        ...               # design, truth, settings
-        run.measuring()   # from here on the new run is kept whatever happens
-        ...
+After the block, :attr:`RunFolder.outcome` says which of these happened and
+:meth:`RunFolder.stop_message` says it to the user. A replacement cut short by
+SIGKILL (nothing can run then) leaves the old run aside: the next run on the same
+folder names where it is.
 """
 
 from __future__ import annotations
 
+import enum
 import os
 import shutil
 import tempfile
@@ -33,6 +33,40 @@ MEASUREMENTS_FILE = "measurements.csv"
 
 class RunFolderError(HexcalError):
     """A run folder that cannot be used as asked (exists, is not a run, …)."""
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, raised where the process is, so that a run folder is left as it should be (as for Ctrl-C)."""
+
+
+class Outcome(enum.Enum):
+    """What a run folder holds after its run ended (or stopped)."""
+
+    RUNNING = "running"
+    #: The new run holds measured rows (kept, resumable), or a resumed run went on in place.
+    MEASURED = "measured"
+    #: Nothing was measured: the previous run was put back as it was.
+    RESTORED = "restored"
+    #: Nothing was measured and no run was there before: no folder left.
+    REMOVED = "removed"
+
+
+def measured_rows(folder: Path) -> int:
+    """How many whole rows ``folder``'s measurement file holds (0 without one; comments and the header aside)."""
+    try:
+        text = (folder / MEASUREMENTS_FILE).read_text(encoding="utf-8", errors="replace")
+    except OSError:
+        return 0
+    lines = [line for line in text.splitlines(keepends=True) if line.strip() and not line.startswith("#")]
+    whole = [line for line in lines[1:] if line.endswith("\n")]
+    return len(whole)
+
+
+def left_aside(path: Path) -> list[Path]:
+    """Runs of ``path`` left aside by a replacement that was killed (SIGKILL) before it could restore them."""
+    return sorted(
+        holder / path.name for holder in path.parent.glob(f".{path.name}.replaced-*") if (holder / path.name).is_dir()
+    )
 
 
 class RunFolder:
@@ -55,14 +89,17 @@ class RunFolder:
         self.path = Path(path)
         self.force, self.resume, self.option = force, resume, option
         self.aside: Path | None = None
+        self.outcome = Outcome.RUNNING
         self._created = False
-        self._measuring = False
         if force and resume:
             raise RunFolderError(f"{option} {self.path}: --force and --resume exclude each other")
+        #: Runs of this folder an earlier, killed replacement left aside (named by every stop message).
+        self.orphans = left_aside(self.path)
         if resume:
             if not (self.path / MEASUREMENTS_FILE).is_file():
                 raise RunFolderError(
                     f"{option} {self.path}: nothing to resume (no {MEASUREMENTS_FILE}); start the run without --resume"
+                    + self._orphan_note()
                 )
         elif self.path.exists():
             if not self.path.is_dir():
@@ -74,11 +111,18 @@ class RunFolder:
                     "--force to replace it, or another folder"
                 )
 
+    def _orphan_note(self) -> str:
+        if not self.orphans:
+            return ""
+        return "; an earlier replacement of this run was killed and left the old run aside in " + ", ".join(
+            str(p) for p in self.orphans
+        )
+
     def __enter__(self) -> RunFolder:
         if self.resume:
             return self
         if self.path.exists() and any(self.path.iterdir()):
-            # force: keep the old run until the new one is under way
+            # force: keep the old run until the new one has measured
             holder = Path(tempfile.mkdtemp(dir=self.path.parent, prefix=f".{self.path.name}.replaced-"))
             self.aside = holder / self.path.name
             os.replace(self.path, self.aside)
@@ -87,22 +131,50 @@ class RunFolder:
             self._created = True
         return self
 
-    def measuring(self) -> None:
-        """The run is about to take its first measurement: from now on it is kept."""
-        self._measuring = True
-
     def __exit__(self, kind, error, traceback) -> None:
-        if kind is not None and not self._measuring and not self.resume:
-            # failed before measuring: leave things as they were
-            if self._created:
-                shutil.rmtree(self.path, ignore_errors=True)
-            if self.aside is not None:
-                if self.path.exists():
-                    shutil.rmtree(self.path, ignore_errors=True)
-                os.replace(self.aside, self.path)
+        if self.resume or measured_rows(self.path) > 0:
+            self.outcome = Outcome.MEASURED
+            if self.aside is not None:  # the new run has measured: the old one goes
                 shutil.rmtree(self.aside.parent, ignore_errors=True)
                 self.aside = None
             return
-        if self.aside is not None:  # the new run ended: the old one goes
+        if kind is None:  # ended without measuring anything (e.g. nothing left to measure): keep what it wrote
+            self.outcome = Outcome.MEASURED
+            if self.aside is not None:
+                shutil.rmtree(self.aside.parent, ignore_errors=True)
+                self.aside = None
+            return
+        # stopped before the first row: leave things as they were
+        if self._created or self.aside is not None:
+            shutil.rmtree(self.path, ignore_errors=True)
+        self.outcome = Outcome.REMOVED
+        if self.aside is not None:
+            os.replace(self.aside, self.path)
             shutil.rmtree(self.aside.parent, ignore_errors=True)
             self.aside = None
+            self.outcome = Outcome.RESTORED
+
+    def stop_message(self, resume_command: str | None) -> str:
+        """What a stopped run left, true to :attr:`outcome`.
+
+        ``resume_command`` continues the run with ``--out PATH --resume`` added; None: the run cannot be
+        resumed (a set-up's), and ``hexcal identify`` reads its rows.
+        """
+        rows = measured_rows(self.path)
+        if self.outcome is Outcome.RESTORED:
+            text = f"stopped before the first measurement: the previous run in {self.path} is kept as it was"
+        elif self.outcome is Outcome.REMOVED:
+            text = f"stopped before the first measurement: nothing was measured and no folder {self.path} was left"
+        elif resume_command is None:
+            text = f"stopped: {rows} row(s) are in {self.path / MEASUREMENTS_FILE} (hexcal identify reads them)"
+        elif rows:
+            text = (
+                f"stopped: {rows} accepted row(s) are in {self.path / MEASUREMENTS_FILE}; continue with: "
+                f"{resume_command} --out {self.path} --resume"
+            )
+        else:
+            text = (
+                f"stopped: {self.path} holds no measured row yet; continue with: {resume_command} --out "
+                f"{self.path} --resume"
+            )
+        return text + self._orphan_note()

@@ -62,11 +62,28 @@ CALIBRATED_FILE = "calibrated.toml"
 
 @dataclasses.dataclass(frozen=True)
 class ResumeState:
-    """What an earlier session of a run left: accepted rows and skipped configurations."""
+    """What an earlier session of a run left: accepted rows and skipped configurations.
+
+    Attributes
+    ----------
+    done : dict
+        (plane, config) → the accepted row's readings, mm.
+    skipped : dict
+        (plane, config) → why it was skipped.
+    notes : tuple of str
+        What reading the measurement file noted (a cut last row).
+    touch_offs : dict
+        plane → the encoder readings (6,) mm of its recorded touch-off: a resumed session checks its
+        indicators there (:func:`calib.procedure.run_procedure`).
+    last_time : float, s, or None
+        The last machine time recorded: the next session's times continue from it.
+    """
 
     done: dict[tuple[int, int], np.ndarray]
     skipped: dict[tuple[int, int], str]
     notes: tuple[str, ...]
+    touch_offs: dict[int, np.ndarray] = dataclasses.field(default_factory=dict)
+    last_time: float | None = None
 
     @classmethod
     def empty(cls) -> ResumeState:
@@ -84,7 +101,11 @@ class ResumeState:
             raise MeasurementError(f"--resume: {error}") from None
         done = {(int(p), int(c)): r for p, c, r in zip(previous.plane, previous.config, previous.readings, strict=True)}
         skipped = {} if retry_skipped else read_skipped(folder / OUTCOMES_FILE)
-        return cls(done, {k: v for k, v in skipped.items() if k not in done}, previous.notes)
+        touch_offs = {
+            int(p): dq for p, c, dq in zip(previous.plane, previous.config, previous.dq, strict=True) if int(c) == 0
+        }
+        last = float(np.max(previous.time)) if previous.time is not None and len(previous) else None
+        return cls(done, {k: v for k, v in skipped.items() if k not in done}, previous.notes, touch_offs, last)
 
     def describe(self) -> str:
         text = f"resuming: {len(self.done)} accepted configuration(s) kept"
@@ -117,7 +138,16 @@ def measure(
         OutcomeLog(folder / OUTCOMES_FILE, resume=appending) as log,
     ):
         return run_procedure(
-            machine, design, writer, settings, progress=progress, done=resume.done, skipped=resume.skipped, log=log
+            machine,
+            design,
+            writer,
+            settings,
+            progress=progress,
+            done=resume.done,
+            skipped=resume.skipped,
+            log=log,
+            touch_offs=resume.touch_offs,
+            after=resume.last_time,
         )
 
 
@@ -183,7 +213,6 @@ def run_with_driver(
     validate: bool = True,
     progress: Callable[[str], None] | None = None,
     record: dict[str, object] | None = None,
-    on_measuring: Callable[[], None] | None = None,
 ) -> RunRecord:
     """Commission a machine behind a driver (real, served, or an operator): no truth, honest numbers only.
 
@@ -198,8 +227,6 @@ def run_with_driver(
         design.save(folder / DESIGN_FOLDER)
     record = dict(record or {})
     write_text_atomic(folder / SETTINGS_FILE, json.dumps(record, indent=2) + "\n")
-    if on_measuring is not None:
-        on_measuring()
     procedure = measure(machine, design, folder, settings=settings, resume=resume, progress=progress)
     path = folder / MEASUREMENTS_FILE
     identification = identify(
@@ -274,7 +301,6 @@ def run_setup_session(
     travel: float | None = None,
     record: dict[str, object] | None = None,
     progress: Callable[[str], None] | None = None,
-    on_measuring: Callable[[], None] | None = None,
     truth: Callable[[SetupFit], dict[str, float] | None] | None = None,
     kind: str = "setup-driver",
     extra: dict[str, object] | None = None,
@@ -298,8 +324,6 @@ def run_setup_session(
         )
     record = {key: value for key, value in (record or {}).items() if key != "validation"}  # a set-up has no line
     write_text_atomic(folder / SETTINGS_FILE, json_text(record))
-    if on_measuring is not None:
-        on_measuring()
     setup, model = design.setup, design.machine
     say = progress or (lambda line: None)
     say(f"measuring {len(design.rows.poses)} configurations over {len(setup.touches)} touches of set-up {setup.name}")

@@ -31,6 +31,7 @@ import numpy as np
 import scipy.signal
 
 from calib import Geometry, rotation_matrix
+from calib.errors import HexcalError
 from calib.kinematics import leg_vectors
 
 N_LEGS = 6
@@ -38,9 +39,12 @@ MM_PER_UM = 1e-3
 
 
 def _legs(values, name: str) -> np.ndarray:
-    array = np.broadcast_to(np.asarray(values, dtype=float), (N_LEGS,)).copy()
+    try:
+        array = np.broadcast_to(np.asarray(values, dtype=float), (N_LEGS,)).copy()
+    except (TypeError, ValueError):
+        raise HexcalError(f"{name}: expected one number or {N_LEGS} (one per leg), got {values!r}") from None
     if not np.all(np.isfinite(array)):
-        raise ValueError(f"{name}: expected finite numbers, got {array.tolist()}")
+        raise HexcalError(f"{name}: expected finite numbers, got {array.tolist()}")
     array.setflags(write=False)
     return array
 
@@ -65,7 +69,7 @@ class LeadError:
         for name in ("scale_ppm", "periodic_um", "phase_rad"):
             object.__setattr__(self, name, _legs(getattr(self, name), f"lead.{name}"))
         if not self.period_mm > 0.0:
-            raise ValueError(f"lead.period_mm: expected a positive screw lead in mm, got {self.period_mm}")
+            raise HexcalError(f"lead.period_mm: expected a positive screw lead in mm, got {self.period_mm}")
 
     @property
     def active(self) -> bool:
@@ -91,7 +95,7 @@ class Backlash:
     def __post_init__(self) -> None:
         object.__setattr__(self, "lost_motion_um", _legs(self.lost_motion_um, "backlash.lost_motion_um"))
         if np.any(self.lost_motion_um < 0.0):
-            raise ValueError(f"backlash.lost_motion_um: expected ≥ 0 µm, got {self.lost_motion_um.tolist()}")
+            raise HexcalError(f"backlash.lost_motion_um: expected ≥ 0 µm, got {self.lost_motion_um.tolist()}")
 
     @property
     def lost_motion(self) -> np.ndarray:
@@ -123,7 +127,10 @@ class ThermalGrowth:
         for name in ("drift_um_per_hour", "heating_um_per_mm_s"):
             object.__setattr__(self, name, _legs(getattr(self, name), f"thermal.{name}"))
         if not self.time_constant_s > 0.0:
-            raise ValueError(f"thermal.time_constant_s: expected a positive time constant, got {self.time_constant_s}")
+            raise HexcalError(f"thermal.time_constant_s: expected a positive time constant, got {self.time_constant_s}")
+        for name in ("ambient_k_per_hour", "cte_ppm_per_k"):
+            if not math.isfinite(getattr(self, name)):
+                raise HexcalError(f"thermal.{name}: expected a finite number, got {getattr(self, name)}")
 
     @property
     def active(self) -> bool:
@@ -238,12 +245,12 @@ class Compliance:
     def __post_init__(self) -> None:
         stiffness = np.broadcast_to(np.asarray(self.leg_stiffness_n_per_um, dtype=float), (N_LEGS,)).copy()
         if not np.all(stiffness > 0.0):
-            raise ValueError(f"compliance.leg_stiffness_n_per_um: expected > 0, got {stiffness.tolist()}")
+            raise HexcalError(f"compliance.leg_stiffness_n_per_um: expected > 0, got {stiffness.tolist()}")
         stiffness.setflags(write=False)
         object.__setattr__(self, "leg_stiffness_n_per_um", stiffness)
         for name in ("platform_mass_kg", "spindle_mass_kg"):
             if not getattr(self, name) >= 0.0:
-                raise ValueError(f"compliance.{name}: expected ≥ 0 kg, got {getattr(self, name)}")
+                raise HexcalError(f"compliance.{name}: expected ≥ 0 kg, got {getattr(self, name)}")
         for name in ("platform_com_mm", "spindle_com_mm"):
             value = getattr(self, name)
             if value is not None:
@@ -271,7 +278,7 @@ class Timing:
     def __post_init__(self) -> None:
         for field in dataclasses.fields(self):
             if not getattr(self, field.name) >= 0.0:
-                raise ValueError(f"timing.{field.name}: expected ≥ 0 s, got {getattr(self, field.name)}")
+                raise HexcalError(f"timing.{field.name}: expected ≥ 0 s, got {getattr(self, field.name)}")
 
 
 # ---------------------------------------------------------------------- all of them

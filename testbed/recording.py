@@ -33,6 +33,8 @@ which every exit path calls.
 from __future__ import annotations
 
 import os
+import re
+import uuid
 from collections import defaultdict
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -43,6 +45,7 @@ import rerun.blueprint as rrb
 from scipy.spatial.transform import Rotation
 
 from calib import TWIST_COORDINATES, point_positions, rotation_matrix
+from calib.files import write_text_atomic
 
 from .machine import PATH_DECIMATION
 
@@ -67,6 +70,31 @@ SERIES = {
     "indicators/probe": ["probe"],
     "indicators/fixture": ["1", "2", "3"],
 }
+
+
+#: A run folder's recording id (one line), drawn when its first recording starts.
+RECORDING_ID_FILE = "recording-id"
+_RECORDING_ID = re.compile(r"hexcal-[0-9a-f]{32}")
+
+
+def run_recording_id(folder: str | os.PathLike[str]) -> str:
+    """The recording id of the run in ``folder``: its ``recording-id`` file's, or drawn at random and written there.
+
+    rerun merges recordings that share an id. The id is the run folder's identity, not its settings':
+    every session of a resumed run (``run.rrd``, ``run-2.rrd``, …) carries the folder's, so the viewer
+    shows them as one run, and a run in any other folder — the same settings in another ``--out``, or
+    a run that replaced this one (``--force`` starts a new folder) — draws its own.
+    """
+    path = Path(folder) / RECORDING_ID_FILE
+    try:
+        recorded = path.read_text(encoding="utf-8").strip()
+    except (FileNotFoundError, UnicodeDecodeError):
+        recorded = ""
+    if _RECORDING_ID.fullmatch(recorded):
+        return recorded
+    drawn = f"hexcal-{uuid.uuid4().hex}"  # a missing or damaged file: this run's sessions from now on
+    write_text_atomic(path, drawn + "\n")
+    return drawn
 
 
 def _legs_view(name: str, commanded: bool) -> rrb.TimeSeriesView:

@@ -11,7 +11,7 @@ from calib import Geometry, inverse_kinematics
 from calib.accuracy import lead_sensitivities, per_axis_sigma, predict_accuracy, uniform_lead_effect
 from calib.adequacy import score_test
 from calib.budget import ErrorBudget
-from calib.cli import EXIT_OK, EXIT_USER_ERROR, main
+from calib.cli import EXIT_OK, EXIT_REFUSED, main
 from calib.design import cached_design
 from calib.identification import IdentificationStatus, identify
 from calib.measurements import MeasurementWriter, read_measurements
@@ -182,9 +182,9 @@ def test_over_tolerance_is_refused_and_accept_writes_the_machine_with_its_verdic
     _measure(design, truth, cached_design(design, "C1", 3, 60), data)
     out = tmp_path / "calibrated.toml"
     args = ["identify", "--machine", "pmc-design", "--data", str(data), "--out", str(out), "--tolerance-um", "1"]
-    assert main(args) == EXIT_USER_ERROR
+    assert main(args) == EXIT_REFUSED
     assert "over-tolerance" in capsys.readouterr().err and not out.exists()
-    assert main([*args, "--accept"]) == EXIT_USER_ERROR
+    assert main([*args, "--accept"]) == EXIT_REFUSED
     text = out.read_text()
     assert text.startswith("# REFUSED: over-tolerance") and Geometry.load(out).name.endswith("calibrated")
     assert main([*args[:-2], "--out", str(tmp_path / "ok.toml")]) == EXIT_OK

@@ -17,7 +17,7 @@ from rerun.chunk import RrdReader
 from scipy.spatial.transform import Rotation
 
 from calib import C3, Geometry, forward_kinematics, inverse_kinematics, point_positions
-from calib.cli import EXIT_USER_ERROR, main
+from calib.cli import EXIT_REFUSED, EXIT_USER_ERROR, main
 from calib.design import cached_design
 from calib.identification import ErrorBudget, identify
 from calib.measurements import MeasurementError, MeasurementWriter, read_measurements
@@ -230,8 +230,7 @@ def test_identify_cli_recovers_the_machine_and_refuses_deficient_data(tmp_path, 
         csv.writer(stream).writerows([rows[0], *[r for r in rows[1:] if r[0] == "0"][:5]])
     refused = tmp_path / "refused.toml"
     assert (
-        main(["identify", "--machine", "pmc-design", "--data", str(deficient), "--out", str(refused)])
-        == EXIT_USER_ERROR
+        main(["identify", "--machine", "pmc-design", "--data", str(deficient), "--out", str(refused)]) == EXIT_REFUSED
     )
     captured = capsys.readouterr()
     assert "rank-deficient" in captured.out and "cannot identify every parameter" in captured.err
@@ -482,7 +481,7 @@ def test_a_virtual_run_resumes_where_it_stopped(tmp_path, monkeypatch, capsys):
         return original_log(self, text, level)
 
     monkeypatch.setattr(KinematicTwin, "log_event", logged)
-    assert main(["commission", "--resume", "--out", str(run)]) in (0, EXIT_USER_ERROR)
+    assert main(["commission", "--resume", "--out", str(run)]) in (0, EXIT_REFUSED)
     err = capsys.readouterr().err
     assert "cut short" in err and "resuming: " in err
     final = read_measurements(run / "measurements.csv")
@@ -500,7 +499,7 @@ def test_a_virtual_run_resumes_where_it_stopped(tmp_path, monkeypatch, capsys):
 
 def test_resuming_with_other_settings_is_an_error_naming_both(tmp_path, capsys):
     run = tmp_path / "run"
-    assert main([*SMALL_RUN, "--out", str(run), "--json"]) in (0, EXIT_USER_ERROR)
+    assert main([*SMALL_RUN, "--out", str(run), "--json"]) in (0, EXIT_REFUSED)
     printed = json.loads(capsys.readouterr().out)  # --json: the run's summary.json, and nothing else on stdout
     assert printed == json.loads((run / "summary.json").read_text())
     before = (run / "measurements.csv").read_bytes()
@@ -520,7 +519,8 @@ def test_a_design_fixes_its_settings_and_the_run_records_what_ran(tmp_path, caps
     err = capsys.readouterr().err
     assert code == EXIT_USER_ERROR and "--planes 1 against 2" in err and "--per-plane 7 against 6" in err
     assert not out.exists()
-    assert main(["commission", "--twin", "--design", str(folder), "--no-recording", "--out", str(out)]) in (0, 1)
+    code = main(["commission", "--twin", "--design", str(folder), "--no-recording", "--out", str(out)])
+    assert code in (0, EXIT_REFUSED)
     settings = json.loads((out / "settings.json").read_text())
     assert (settings["constraint"], settings["planes"], settings["per_plane"]) == ("C3", 2, 6)
     recorded = out / "design"
@@ -598,7 +598,7 @@ def test_a_report_is_rebuilt_from_its_run_folder_alone(default_runs, tmp_path, c
     assert "report written" in capsys.readouterr().out
 
     def lines(folder):
-        text = (folder / "report.md").read_text()
+        text = (folder / "report.md").read_text().replace(str(folder), "RUN")  # next steps name the folder
         return [line for line in text.splitlines() if not re.search(r"\d \s?s\.|\d s\b", line)]
 
     assert lines(copy) == lines(original)

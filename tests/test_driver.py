@@ -17,7 +17,7 @@ import pytest
 from conftest import read_line
 
 from calib import Geometry, inverse_kinematics
-from calib.cli import EXIT_USER_ERROR, main
+from calib.cli import EXIT_REFUSED, EXIT_USER_ERROR, main
 from calib.design import DesignError, design_configurations
 from calib.design.mixed import load_setup_design
 from calib.driver import ConnectionLost, JsonMachine, ProtocolError, handle, serve_stream, serve_tcp
@@ -80,7 +80,7 @@ def test_serve_virtual_over_stdio_and_the_commission_driver(design, small_design
     # 2 planes × 6 configurations cannot identify every parameter of C3 (the design's gauge says so):
     # the run says why, and writes no calibrated machine
     assert len(small_design.report.gauge.fixed) > 4
-    assert code == EXIT_USER_ERROR and summary["status"] == "rank-deficient" and not summary["converged"]
+    assert code == EXIT_REFUSED and summary["status"] == "rank-deficient" and not summary["converged"]
     assert not (out / "calibrated.toml").exists()
     # a driver run keeps its design and what ran, like a virtual one
     assert (out / "design" / "design.toml").is_file() and (out / "outcomes.csv").is_file()

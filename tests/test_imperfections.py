@@ -12,7 +12,7 @@ import pytest
 import scipy.optimize
 
 from calib import forward_kinematics, inverse_kinematics, point_positions, rotation_matrix
-from calib.cli import EXIT_USER_ERROR, main
+from calib.cli import EXIT_REFUSED, EXIT_USER_ERROR, main
 from calib.design import cached_design
 from calib.measurements import MeasurementWriter, read_measurements
 from calib.procedure import run_procedure
@@ -250,7 +250,7 @@ def test_a_user_profile_is_applied_and_recorded(tmp_path, capsys):
     out = tmp_path / "run"
     code = main(["commission", "--twin", "--constraint", "C3", "--per-plane", "6", "--no-recording",
                  "--profile", str(path), "--out", str(out)])  # fmt: skip
-    assert code in (0, EXIT_USER_ERROR), capsys.readouterr().err
+    assert code in (0, EXIT_REFUSED), capsys.readouterr().err
     recorded = tomllib.loads((out / "profile.toml").read_text())
     assert recorded["name"] == "my-shop"
     assert recorded["lead"]["period_mm"] == 5.0 and recorded["timing"]["dwell_s"] == 1.5

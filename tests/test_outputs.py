@@ -13,7 +13,7 @@ from calib.cli import EXIT_USER_ERROR, main
 from calib.design import design_configurations
 from calib.files import write_text_atomic
 from calib.planes import ConstraintPlane
-from calib.runfolder import RunFolder, RunFolderError
+from calib.runfolder import Outcome, RunFolder, RunFolderError
 
 HEADER = "plane,config,dq1,dq2,dq3,dq4,dq5,dq6,ind1\n"
 
@@ -41,11 +41,14 @@ def test_a_failed_start_puts_the_previous_run_back(tmp_path):
     assert [p.name for p in tmp_path.iterdir()] == ["run"]  # nothing left aside
 
 
-def test_the_previous_run_goes_only_when_the_new_one_ends(tmp_path):
+def test_the_previous_run_goes_only_once_the_new_one_has_measured(tmp_path):
     run = tmp_path / "run"
-    _previous_run(run)
+    before = _previous_run(run)
     with pytest.raises(KeyboardInterrupt), RunFolder(run, force=True) as folder:
-        folder.measuring()
+        (run / "measurements.csv").write_text(HEADER)  # a header is not a measurement
+        raise KeyboardInterrupt
+    assert _contents(run) == before and folder.outcome is Outcome.RESTORED
+    with pytest.raises(KeyboardInterrupt), RunFolder(run, force=True) as folder:
         (run / "measurements.csv").write_text(HEADER + "1,0,0,0,0,0,0,0,12.5\n")
         assert len(list(tmp_path.iterdir())) == 2  # the old run still exists, aside
         raise KeyboardInterrupt

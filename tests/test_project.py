@@ -9,8 +9,6 @@ import sys
 import zipfile
 from pathlib import Path
 
-import pytest
-
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -189,6 +187,4 @@ def test_version_is_the_installed_package_s(capsys):
 
     from calib.cli import main
 
-    with pytest.raises(SystemExit) as stop:
-        main(["--version"])
-    assert stop.value.code == 0 and capsys.readouterr().out.strip() == f"hexcal {version('hexcal')}"
+    assert main(["--version"]) == 0 and capsys.readouterr().out.strip() == f"hexcal {version('hexcal')}"

@@ -11,7 +11,7 @@ import scipy.linalg
 
 from calib import Geometry, forward_kinematics, inverse_kinematics
 from calib.budget import ErrorBudget
-from calib.cli import EXIT_OK, EXIT_USER_ERROR, main
+from calib.cli import EXIT_OK, EXIT_REFUSED, EXIT_USER_ERROR, main
 from calib.design import cached_design
 from calib.errors import HexcalError
 from calib.geometry import PARAMETER_NAMES
@@ -205,7 +205,7 @@ per_level = 30
             ReferenceSetup.load(str(path))
     with pytest.raises(HexcalError, match="the probe takes the machine's ball"):
         Mounting("probe", (0, 0, 1), ball=(0, 0, 0))
-    with pytest.raises(HexcalError, match="no such file"):
+    with pytest.raises(HexcalError, match="no such set-up file"):
         ReferenceSetup.load(str(tmp_path / "missing.toml"))
     assert Reference("wall", (2.0, 0.0, 0.0)).normal.tolist() == [1.0, 0.0, 0.0]
 
@@ -490,7 +490,7 @@ def test_commission_over_a_set_up_on_the_twin_states_its_accuracy_beside_the_tru
     again = tmp_path / "again.toml"
     data = str(run / "measurements.csv")
     identify = ["identify", "--setup", "plate+square", "--machine", "pmc-design", "--data", data, "--json"]
-    assert main([*identify, "--out", str(again)]) in (EXIT_OK, EXIT_USER_ERROR)  # the defaults are the run's
+    assert main([*identify, "--out", str(again)]) in (EXIT_OK, EXIT_REFUSED)  # the defaults are the run's
     report = json.loads(capsys.readouterr().out)
     assert report["accuracy"]["predicted"]["max_um"] == pytest.approx(predicted["max_um"], rel=1e-6)
     # a set-up names its own references and design, and is virtual only for now

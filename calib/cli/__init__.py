@@ -1,9 +1,11 @@
 """The ``hexcal`` command line, one module per group of commands.
 
-Every user error (a bad file, an unreachable request, a solver that did not
-converge) is printed as one message per problem naming the input, without a
-traceback, and the command exits 1; anything else is an internal error (exit 3,
-``--debug`` for the traceback).
+Every user error (a bad file, an out-of-range number, an unreachable request)
+is printed as one message per problem naming the input, without a traceback.
+Exit statuses (:data:`~calib.cli.common.EXIT_STATUSES`, the README's table): 0
+success, 1 bad input, 2 usage, 3 internal error (``--debug`` for the traceback),
+4 refused (the data cannot support the calibration asked for), 130 Ctrl-C, 143
+SIGTERM.
 
 May import the calibration core only; :mod:`calib.cli.virtual`, the
 virtual-commands entry, imports ``testbed`` inside its commands.
@@ -12,19 +14,43 @@ virtual-commands entry, imports ``testbed`` inside its commands.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import logging
 import os
+import signal
 import sys
-from collections.abc import Callable, Sequence
+import threading
+from collections.abc import Callable, Iterator, Sequence
 
 import numpy as np
 
 from ..errors import HexcalError
 from ..hardware import HardwareError
+from ..runfolder import Terminated
 from . import commission, design, identify, machine, virtual
-from .common import EXIT_INTERNAL_ERROR, EXIT_OK, EXIT_USER_ERROR, json_mode
+from .common import (
+    EXIT_INTERNAL_ERROR,
+    EXIT_INTERRUPTED,
+    EXIT_OK,
+    EXIT_REFUSED,
+    EXIT_STATUSES,
+    EXIT_TERMINATED,
+    EXIT_USAGE,
+    EXIT_USER_ERROR,
+    json_mode,
+)
+from .ranges import check_ranges
 
-__all__ = ["EXIT_INTERNAL_ERROR", "EXIT_OK", "EXIT_USER_ERROR", "build_parser", "main"]
+__all__ = [
+    "EXIT_INTERNAL_ERROR",
+    "EXIT_OK",
+    "EXIT_REFUSED",
+    "EXIT_STATUSES",
+    "EXIT_USAGE",
+    "EXIT_USER_ERROR",
+    "build_parser",
+    "main",
+]
 
 
 def _version() -> str:
@@ -53,22 +79,49 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    """Run the command line; returns the exit status."""
-    parser = build_parser()
-    args = parser.parse_args(argv)
-    logging.basicConfig(
-        level=logging.INFO if args.verbose else logging.WARNING,
-        format="%(levelname)s %(name)s: %(message)s",
-    )
-    np.set_printoptions(suppress=True)
-    handler: Callable[[argparse.Namespace], int] = args.handler
+@contextlib.contextmanager
+def _sigterm_as_interrupt() -> Iterator[None]:
+    """SIGTERM raises :class:`~calib.runfolder.Terminated` where the process is, so that every ``finally`` and
+    every run folder's exit runs (the default action would end the process with nothing cleaned up)."""
+    if threading.current_thread() is not threading.main_thread():  # signals can only be set from the main thread
+        yield
+        return
+
+    def terminate(number, frame) -> None:
+        raise Terminated(f"signal {number}")
+
+    previous = signal.signal(signal.SIGTERM, terminate)
     try:
-        with json_mode(bool(getattr(args, "json", False))):
-            return handler(args)
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the command line; returns the exit status (:data:`EXIT_STATUSES`)."""
+    debug = False
+    try:
+        with _sigterm_as_interrupt():
+            parser = build_parser()
+            args = parser.parse_args(argv)
+            debug = args.debug
+            logging.basicConfig(
+                level=logging.INFO if args.verbose else logging.WARNING,
+                format="%(levelname)s %(name)s: %(message)s",
+            )
+            np.set_printoptions(suppress=True)
+            handler: Callable[[argparse.Namespace], int] = args.handler
+            check_ranges(parser, args)
+            with json_mode(bool(getattr(args, "json", False))):
+                return handler(args)
+    except SystemExit as exit_:  # argparse: --help (0) or a usage error (2)
+        return exit_.code if isinstance(exit_.code, int) else EXIT_USAGE
+    except Terminated:
+        print("hexcal: terminated", file=sys.stderr)
+        return EXIT_TERMINATED
     except KeyboardInterrupt:
         print("hexcal: interrupted", file=sys.stderr)
-        return 130
+        return EXIT_INTERRUPTED
     except BrokenPipeError:
         # the reader went away (e.g. `| head`): stop quietly, as other Unix tools do
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
@@ -78,7 +131,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             print(f"hexcal: error: {line}", file=sys.stderr)
         return EXIT_USER_ERROR
     except Exception as error:
-        if args.debug:
+        if debug:
             raise
         print(
             f"hexcal: internal error: {type(error).__name__}: {error} (run with --debug for the traceback)",

@@ -23,11 +23,12 @@ from ..record import SUMMARY_FILE
 from ..sources import Given, resolve_many
 from .common import (
     EXIT_OK,
-    EXIT_USER_ERROR,
+    EXIT_REFUSED,
     Formatter,
     add_accuracy_options,
     add_json_option,
     print_json_file,
+    print_next_steps,
     progress_printer,
     warn,
 )
@@ -144,29 +145,91 @@ def _same_design(a, b) -> bool:
     )
 
 
-def _driver_record(args: argparse.Namespace, design: str) -> tuple[dict[str, object], float]:
-    """What a driver run ran (its ``settings.json``), and the lost motion it declares, mm."""
+#: A driver run's settings (its ``settings.json``): field → (option, conversion of the option's value).
+DRIVER_OPTIONS = {
+    "approach": ("approach", str),
+    "lost_motion_um": ("backlash", float),
+    "tolerance_um": ("tolerance_um", float),
+    "lead_ppm": ("lead_ppm", float),
+    "lead_periodic_um": ("lead_periodic_um", float),
+    "drift_um_per_hour": ("drift_um_per_hour", float),
+    "workspace": ("workspace", list),
+    "accept": ("accept", bool),
+    "validation": ("no_validation", lambda given: not given),
+}
+#: Settings a resumed driver run may change: they do not change what is measured (the approach and the lost
+#: motion it leaves do).
+DRIVER_RESUMABLE = {
+    "tolerance_um",
+    "lead_ppm",
+    "lead_periodic_um",
+    "drift_um_per_hour",
+    "workspace",
+    "accept",
+    "validation",
+}
+
+
+def driver_defaults() -> dict[str, object]:
+    """A driver run's settings when nothing is given (:mod:`calib.defaults`)."""
     from .. import defaults
 
-    lost = 0.0 if args.no_backlash else (args.backlash * 1e-3 if args.backlash is not None else None)
-    lost = defaults.sensing().lost_motion if lost is None else lost
-    record = {
-        "driver": args.driver,
-        "design": design,
-        "lost_motion_um": lost * 1e3,
-        "validation": not args.no_validation,
-        "tolerance_um": args.tolerance_um if args.tolerance_um is not None else defaults.sensing().tolerance * 1e3,
-        "lead_ppm": args.lead_ppm if args.lead_ppm is not None else defaults.sensing().lead_ppm,
-        "lead_periodic_um": (
-            args.lead_periodic_um if args.lead_periodic_um is not None else defaults.sensing().lead_periodic * 1e3
-        ),
-        "drift_um_per_hour": (
-            args.drift_um_per_hour if args.drift_um_per_hour is not None else defaults.sensing().thermal_drift * 1e3
-        ),
-        "workspace": list(args.workspace) if args.workspace else None,
-        "accept": args.accept,
+    sensing = defaults.sensing()
+    return {
+        "approach": "paper",
+        "lost_motion_um": sensing.lost_motion * 1e3,
+        "tolerance_um": sensing.tolerance * 1e3,
+        "lead_ppm": sensing.lead_ppm,
+        "lead_periodic_um": sensing.lead_periodic * 1e3,
+        "drift_um_per_hour": sensing.thermal_drift * 1e3,
+        "workspace": None,
+        "accept": False,
+        "validation": True,
     }
-    return record, lost
+
+
+def driver_settings(args: argparse.Namespace, resumed: Path | None = None) -> dict[str, object]:
+    """A driver run's settings by :mod:`calib.sources`' rule: options, then the resumed run's ``settings.json``
+    (binding where it records what was measured), then :func:`driver_defaults`."""
+    given: dict[str, Given] = {}
+    for field, (option, convert) in DRIVER_OPTIONS.items():
+        value = getattr(args, option, None)
+        if value is not None and value is not False:
+            given[field] = Given(convert(value), f"--{option.replace('_', '-')}")
+    if getattr(args, "no_backlash", False):
+        if "lost_motion_um" in given:
+            raise HexcalError("--backlash and --no-backlash both set the lost motion; give one")
+        given["lost_motion_um"] = Given(0.0, "--no-backlash")
+    files: dict[str, list[Given]] = {}
+    if resumed is not None:
+        path = resumed / "settings.json"
+        try:
+            recorded = json.loads(path.read_text(encoding="utf-8"))
+        except (OSError, ValueError) as error:
+            raise HexcalError(f"--resume {resumed}: cannot read its settings ({path}: {error})") from None
+        for field in DRIVER_OPTIONS:
+            if field in recorded:
+                files[field] = [Given(recorded[field], str(path), binding=field not in DRIVER_RESUMABLE)]
+    entries = {name: (default, given.get(name), files.get(name, ())) for name, default in driver_defaults().items()}
+    return resolve_many(entries)
+
+
+def _driver_budget(record: dict[str, object], lost_motion: float):
+    from ..identification import ErrorBudget
+
+    return ErrorBudget(
+        lost_motion=lost_motion,
+        lead_ppm=record["lead_ppm"],
+        lead_periodic=record["lead_periodic_um"] * 1e-3,
+        thermal_drift=record["drift_um_per_hour"] * 1e-3,
+    )
+
+
+def _workspace(record: dict[str, object]):
+    from ..workspace import Workspace
+
+    workspace = record["workspace"]
+    return Workspace(workspace[:3], workspace[3]) if workspace else Workspace()
 
 
 def run_setup_driver(args: argparse.Namespace) -> int:
@@ -174,11 +237,9 @@ def run_setup_driver(args: argparse.Namespace) -> int:
     from .. import defaults
     from ..design.mixed import load_setup_design
     from ..driver import ConnectionLost
-    from ..identification import ErrorBudget
     from ..references import SETUP_CAVEAT, ReferenceSetup
     from ..runfolder import RunFolder
     from ..session import run_setup_session
-    from ..workspace import Workspace
 
     if not args.design:
         raise HexcalError(
@@ -192,16 +253,11 @@ def run_setup_driver(args: argparse.Namespace) -> int:
         )
     out = Path(args.out or "runs/commission-setup-driver")
     run = RunFolder(out, force=args.force)
-    record, lost = _driver_record(args, str(args.design))
-    record["setup"] = design.source
+    settings = driver_settings(args)
+    settings.pop("approach")  # a set-up's procedure has its own
+    record = {"driver": args.driver, "design": str(args.design), **settings, "setup": design.source}
     # the set-up's procedure approaches each reference as the paper does: its lost motion stays in the data
-    budget = ErrorBudget(
-        lost_motion=lost,
-        lead_ppm=record["lead_ppm"],
-        lead_periodic=record["lead_periodic_um"] * 1e-3,
-        thermal_drift=record["drift_um_per_hour"] * 1e-3,
-    )
-    workspace = Workspace(args.workspace[:3], args.workspace[3]) if args.workspace else Workspace()
+    budget = _driver_budget(record, record["lost_motion_um"] * 1e-3)
     travel = defaults.sensing().indicator_travel
     machine = open_driver(args.driver, travel)  # connect before the folder is touched
     try:
@@ -211,17 +267,16 @@ def run_setup_driver(args: argparse.Namespace) -> int:
                 design,
                 out,
                 budget=budget,
-                workspace=workspace,
+                workspace=_workspace(record),
                 tolerance=record["tolerance_um"] * 1e-3,
-                accept=args.accept,
+                accept=record["accept"],
                 travel=travel,
                 record=record,
                 progress=progress_printer(True),
-                on_measuring=run.measuring,
             )
     except KeyboardInterrupt:
-        print(f"stopped: the rows measured so far are in {out / 'measurements.csv'}", file=sys.stderr)
-        return 130
+        print(run.stop_message(None), file=sys.stderr)
+        raise
     except ConnectionLost as error:
         raise HexcalError(
             f"{error}; the rows measured so far are in {out / 'measurements.csv'} (identify --setup reads them)"
@@ -238,18 +293,17 @@ def run_setup_driver(args: argparse.Namespace) -> int:
         f"measurements: {out / 'measurements.csv'}; report: {out / 'report.md'}"
         + (f"; calibrated machine: {out / 'calibrated.toml'}" if result.accepted else "; no calibrated machine")
     )
-    return EXIT_OK if result.status.label == "ok" else EXIT_USER_ERROR
+    print_next_steps(out)
+    return EXIT_OK if result.status.label == "ok" else EXIT_REFUSED
 
 
 def run_driver(args: argparse.Namespace) -> int:
     """A real machine (or any machine behind a driver): the controller's session, no truth."""
     from ..design import Design
     from ..driver import ConnectionLost
-    from ..identification import ErrorBudget
     from ..procedure import ProcedureSettings
     from ..runfolder import RunFolder
     from ..session import DESIGN_FOLDER, ResumeState, resume_hint, run_with_driver
-    from ..workspace import Workspace
 
     given_by_user = [f"--{name.replace('_', '-')}" for name in DESIGN_FIXES if getattr(args, name) is not None]
     if given_by_user:
@@ -268,16 +322,21 @@ def run_driver(args: argparse.Namespace) -> int:
         design = Design.load(recorded)
     else:
         raise HexcalError("--driver needs --design DIR (hexcal design …): the configurations to visit")
+    record = {
+        "driver": args.driver,
+        "design": str(args.design or recorded),
+        **driver_settings(args, out if args.resume else None),
+    }
     state = ResumeState.read(out, retry_skipped=args.retry_skipped) if args.resume else None
     if state is not None:
         warn(state.notes)
         print(state.describe(), file=sys.stderr)
-    approach = args.approach or "paper"
-    record, lost = _driver_record(args, str(args.design or recorded))
-    record["approach"] = approach
+    approach = record["approach"]
+    lost = record["lost_motion_um"] * 1e-3
     # connect before the folder is touched: a link that fails writes nothing
     machine = open_driver(args.driver, design.setup.indicator_travel)
-    hint = resume_hint(out, f"hexcal commission --driver {shlex.quote(args.driver)}")
+    command = f"hexcal commission --driver {shlex.quote(args.driver)}"
+    hint = resume_hint(out, command)
     try:
         with run:
             result = run_with_driver(
@@ -286,23 +345,17 @@ def run_driver(args: argparse.Namespace) -> int:
                 out,
                 resume=state,
                 settings=ProcedureSettings(approach=approach),
-                budget=ErrorBudget(
-                    lost_motion=lost if approach == "paper" else 0.0,
-                    lead_ppm=record["lead_ppm"],
-                    lead_periodic=record["lead_periodic_um"] * 1e-3,
-                    thermal_drift=record["drift_um_per_hour"] * 1e-3,
-                ),
-                workspace=Workspace(args.workspace[:3], args.workspace[3]) if args.workspace else None,
+                budget=_driver_budget(record, lost if approach == "paper" else 0.0),
+                workspace=_workspace(record) if record["workspace"] else None,
                 tolerance=record["tolerance_um"] * 1e-3,
-                accept=args.accept,
-                validate=not args.no_validation,
+                accept=record["accept"],
+                validate=record["validation"],
                 progress=progress_printer(True),
                 record=record,
-                on_measuring=run.measuring,
             )
     except KeyboardInterrupt:
-        print(f"stopped: {hint}", file=sys.stderr)
-        return 130
+        print(run.stop_message(command), file=sys.stderr)
+        raise
     except ConnectionLost as error:
         raise HexcalError(f"{error}; {hint}") from None
     finally:
@@ -318,7 +371,8 @@ def run_driver(args: argparse.Namespace) -> int:
         f"measurements: {out / 'measurements.csv'}"
         + (f"; calibrated machine: {out / 'calibrated.toml'}" if ident.accepted else "; no calibrated machine")
     )
-    return EXIT_OK if ident.status == "ok" else EXIT_USER_ERROR
+    print_next_steps(out)
+    return EXIT_OK if ident.status == "ok" else EXIT_REFUSED
 
 
 def run_commission(args: argparse.Namespace) -> int:

@@ -16,7 +16,21 @@ from ..files import json_text
 
 EXIT_OK = 0
 EXIT_USER_ERROR = 1
+EXIT_USAGE = 2
 EXIT_INTERNAL_ERROR = 3
+EXIT_REFUSED = 4
+EXIT_INTERRUPTED = 130
+EXIT_TERMINATED = 143
+#: Every exit status of ``hexcal`` and what it means (the README's table; tests/test_exit_statuses.py holds each).
+EXIT_STATUSES = {
+    EXIT_OK: "success",
+    EXIT_USER_ERROR: "bad input: a file, an option's value or a request that cannot be used (the message names it)",
+    EXIT_USAGE: "usage: an unknown option or a missing argument (argparse's message)",
+    EXIT_INTERNAL_ERROR: "internal error: a bug in hexcal (--debug shows the traceback)",
+    EXIT_REFUSED: "refused: the calibration ran, but the data cannot support it (the verdict says why)",
+    EXIT_INTERRUPTED: "interrupted (Ctrl-C); the message says what the run folder holds",
+    EXIT_TERMINATED: "terminated (SIGTERM); the message says what the run folder holds",
+}
 
 
 #: Where ``--json`` output goes: the real standard output (text output is on standard error meanwhile).
@@ -64,6 +78,14 @@ def progress_printer(enabled: bool) -> Callable[[str], None]:
             print(f"  {line}", file=sys.stderr, flush=True)
 
     return show
+
+
+def print_next_steps(folder: Path, count: int = 2) -> None:
+    """The first steps after a run (the report lists them all under "Next steps")."""
+    from ..report import next_steps
+
+    for step in next_steps(folder)[:count]:
+        print(f"  next: {step}")
 
 
 def warn(messages: Iterable[str]) -> None:

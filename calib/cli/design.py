@@ -113,6 +113,7 @@ def run_design(args: argparse.Namespace) -> int:
         return run_design_setup(args, out)
     geometry, operator, free, fixed = _load_for_design(args)
     planes = _planes_from_args(args, operator)
+    accuracy = _accuracy_from_args(args, _setup_from_args(args))  # its numbers checked before the design
     print(
         f"designing {args.per_plane} configurations on each of {len(planes)} plane(s) for "
         f"{operator.name} on {geometry.name} …",
@@ -156,7 +157,7 @@ def run_design(args: argparse.Namespace) -> int:
         f"screws aside): largest {worst} {errors[worst] * 1e3:.3g} µm; probe height over the table "
         f"≤ {heights.max() * 1e3:.3g} µm"
     )
-    assessment = design.assessment(*_accuracy_from_args(args, design.setup))
+    assessment = design.assessment(*accuracy)
     if assessment.predicted is not None:
         print(
             f"  accuracy over the working volume, predicted under the full error model (table {args.flatness:g} µm "
@@ -204,6 +205,60 @@ def _accuracy_from_args(args: argparse.Namespace, setup: CalibrationSetup):
 DEFAULT_CONSTRAINT = "C1"
 
 
+class _Given(argparse.Action):
+    """Store the option's value and note it as given: a set-up design refuses the plate's options by name, and
+    an option left at its default is not one the user gave."""
+
+    def __init__(self, *args, **kwargs) -> None:
+        super().__init__(*args, **kwargs)
+        NOTED.add(self.dest)
+
+    def __call__(self, parser, namespace, values, option_string=None) -> None:
+        setattr(namespace, self.dest, values)
+        setattr(namespace, GIVEN, {*getattr(namespace, GIVEN, ()), self.dest})
+
+
+#: The namespace attribute that holds the options given on the command line (:class:`_Given`), and the options
+#: noted so (any other is given when it is not None or False, its default).
+GIVEN = "given_plate_options"
+NOTED: set[str] = set()
+
+
+#: Options of the plate's design a set-up design has no use for, and why (``--setup`` refuses them by name).
+NOT_WITH_SETUP = {
+    "planes": "its levels are each touch's own",
+    "heights": "its levels are each touch's own",
+    "span": "its levels are each touch's own",
+    "per_plane": "its configurations per level are each touch's own",
+    "tilt": "C3's held tilt: its references hold none",
+    "free": "its fit estimates every unknown beyond the structural gauge",
+    "fix": "its fit estimates every unknown beyond the structural gauge",
+    "redefine_base": "its references' normals are given in {W}, which that turns",
+    "table_size": "its references carry their own side",
+    "flatness": "its references carry their own flatness",
+    "joint_limit": "its design keeps to the legs' stroke",
+    "tolerance_um": "its design states no verdict (identify --setup and commission --setup do)",
+}
+
+
+def _refuse_plate_options(args: argparse.Namespace) -> None:
+    """``--setup`` with an option only the plate's design uses: refused by name, never silently ignored."""
+    noted = getattr(args, GIVEN, set())
+    given = [
+        name
+        for name in NOT_WITH_SETUP
+        if (name in noted if name in NOTED else getattr(args, name, None) not in (None, False))
+    ]
+    if given:
+        options = ", ".join(f"--{name.replace('_', '-')}" for name in given)
+        reasons = "; ".join(f"--{name.replace('_', '-')}: {NOT_WITH_SETUP[name]}" for name in given)
+        raise HexcalError(
+            f"--setup {args.setup} with {options}: a set-up names its own levels and configurations (each "
+            f"[[touch]]'s levels and per_level in its file; hexcal setup {args.setup} lists them), and "
+            f"{reasons}; give the option without --setup, or edit the set-up"
+        )
+
+
 def _add_design_options(parser: argparse.ArgumentParser) -> None:
     table = CalibrationSetup()
     parser.add_argument("--machine", default="pmc-design", help="embedded name or machine file")
@@ -215,20 +270,25 @@ def _add_design_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--setup",
         metavar="NAME|FILE",
-        help="a set-up of references (hexcal setup; e.g. plate+square): one design over all its references "
+        help="a set-up of references (hexcal setup; e.g. plate+square): one design over all its references, "
+        "with the indicator's and screws' options and --workspace; the plate's options (--planes, --per-plane, "
+        "--heights, --span, --tilt, --free, --fix, --table-size, --joint-limit, --flatness, --tolerance-um, "
+        "--redefine-base) are refused: the set-up names its own levels and configurations "
         "(default: none: the plate of --constraint)",
     )
     parser.add_argument("--free", help="free vector F, comma-separated (e.g. px,py,wz); default all")
-    parser.add_argument("--planes", type=int, default=3, help="number of constraint planes")
+    parser.add_argument("--planes", type=int, default=3, action=_Given, help="number of constraint planes")
     parser.add_argument(
         "--heights",
         type=float_list,
         help="table heights in mm, instead of --planes (default: --planes heights spread over the stroke)",
     )
-    parser.add_argument("--span", type=float, default=100.0, help="planes spread over ±SPAN mm")
-    parser.add_argument("--tilt", type=float, default=0.03, help="held tilt of C3 planes, rad")
-    parser.add_argument("--table-size", type=float, default=table.table_size[0], help="table side, mm")
-    parser.add_argument("--joint-limit", type=float, default=table.joint_limit_deg, help="joint angle limit, degrees")
+    parser.add_argument("--span", type=float, default=100.0, action=_Given, help="planes spread over ±SPAN mm")
+    parser.add_argument("--tilt", type=float, default=0.03, action=_Given, help="held tilt of C3 planes, rad")
+    parser.add_argument("--table-size", type=float, default=table.table_size[0], action=_Given, help="table side, mm")
+    parser.add_argument(
+        "--joint-limit", type=float, default=table.joint_limit_deg, action=_Given, help="joint angle limit, degrees"
+    )
     parser.add_argument(
         "--indicator-noise", type=float, default=sensing_um("indicator_noise"), help="reading noise σ, µm"
     )
@@ -313,14 +373,39 @@ def _designed_setup(args: argparse.Namespace):
             f"--setup {args.setup} with --constraint {args.constraint}: a set-up names its references and "
             "indicators itself (the plate with one indicator is --setup plate); give one of them"
         )
+    _refuse_plate_options(args)
+    budget, workspace = _setup_budget(args)
     setup = ReferenceSetup.load(args.setup)
     geometry = Geometry.load(args.machine)
+    setup.check_on(geometry)  # refused before "designing" is said (design_setup checks it too)
     print(f"designing over set-up {setup.name} on {geometry.name} …", file=sys.stderr, flush=True)
-    design = design_setup(geometry, setup, rng=args.seed, progress=progress_printer(True))
-    return setup, geometry, design, assess_setup(geometry, setup, design.rows)
+    design = design_setup(geometry, setup, rng=args.seed, budget=budget, progress=progress_printer(True))
+    return setup, geometry, design, assess_setup(geometry, setup, design.rows, budget=budget, workspace=workspace)
 
 
-def _tied_comparison(setup, geometry: Geometry, rows) -> dict[str, object] | None:
+def _setup_budget(args: argparse.Namespace):
+    """A set-up design's error budget and workspace from the options it shares with the plate's (the sensing's
+    defaults, the backlash estimated as the set-up fit does): the indicator's noise and resolution, the screws'
+    declared lead (``design``), where accuracy is claimed (``design``)."""
+    from ..budget import ErrorBudget
+    from ..workspace import Workspace
+
+    given = {
+        "indicator_noise": args.indicator_noise,
+        "indicator_resolution": args.indicator_resolution,
+        "lead_ppm": getattr(args, "lead_ppm", None),
+        "lead_periodic": getattr(args, "lead_periodic_um", None),
+    }
+    micrometres = {"indicator_noise", "indicator_resolution", "lead_periodic"}
+    budget = ErrorBudget(
+        lost_motion=0.0,
+        **{name: value * 1e-3 if name in micrometres else value for name, value in given.items() if value is not None},
+    )
+    spec = getattr(args, "workspace", None)
+    return budget, Workspace(spec[:3], spec[3]) if spec else None
+
+
+def _tied_comparison(setup, geometry: Geometry, rows, budget=None) -> dict[str, object] | None:
     """What tying a machine's shared joints (one point each, fewer parameters) changes over the same rows."""
     from ..geometry import shared_joints
     from ..references import assess_setup
@@ -328,7 +413,7 @@ def _tied_comparison(setup, geometry: Geometry, rows) -> dict[str, object] | Non
     shared = shared_joints(geometry)
     if geometry.tied or not (shared["base"] or shared["platform"]):
         return None
-    tied = assess_setup(geometry.with_shared_joints_tied(), setup, rows)
+    tied = assess_setup(geometry.with_shared_joints_tied(), setup, rows, budget=budget)
     return {
         "shared": shared,
         "unknowns": tied.unknowns,
@@ -340,7 +425,7 @@ def _tied_comparison(setup, geometry: Geometry, rows) -> dict[str, object] | Non
 def run_observe_setup(args: argparse.Namespace) -> int:
     setup, geometry, design, assessment = _designed_setup(args)
     data = {**_setup_data(setup, geometry, assessment), "condition_number": design.condition_number}
-    tied = _tied_comparison(setup, geometry, design.rows)
+    tied = _tied_comparison(setup, geometry, design.rows, _setup_budget(args)[0])
     if tied is not None:
         data["shared_joints_tied"] = tied
     if args.json:
@@ -402,10 +487,10 @@ def add_parsers(commands) -> None:
         "design", help="design calibration configurations into a folder", formatter_class=Formatter
     )
     _add_design_options(design)
-    design.add_argument("--per-plane", type=int, default=60, help="configurations per plane")
+    design.add_argument("--per-plane", type=int, default=60, action=_Given, help="configurations per plane")
     design.add_argument("--out", required=True, help="design folder to write")
     design.add_argument("--force", action="store_true", help="replace an existing folder")
-    design.add_argument("--flatness", type=float, default=sensing_um("flatness"), help="table P-V, µm")
+    design.add_argument("--flatness", type=float, default=sensing_um("flatness"), action=_Given, help="table P-V, µm")
     add_accuracy_options(design, accept=False)
     add_json_option(design, "design.toml's tables, the predicted standard errors and accuracy, and the problems")
     design.set_defaults(handler=run_design)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import os
 import sys
 from pathlib import Path
 
@@ -15,7 +16,7 @@ from ..files import check_output
 from ..geometry import Geometry
 from .common import (
     EXIT_OK,
-    EXIT_USER_ERROR,
+    EXIT_REFUSED,
     Formatter,
     add_accuracy_options,
     add_json_option,
@@ -67,8 +68,8 @@ def run_identify_setup(args: argparse.Namespace, out: Path, budget) -> int:
         print(f"calibrated machine written to {out}" + ("" if status.label == "ok" else " (refused; --accept)"))
     if status.label != "ok":
         note = "written anyway (--accept)" if written else "no calibrated machine written (--accept writes it)"
-        print(f"hexcal: error: {status.label}: {message}; {note}", file=sys.stderr)
-        return EXIT_USER_ERROR
+        print(f"hexcal: refused: {status.label}: {message}; {note}", file=sys.stderr)
+        return EXIT_REFUSED
     return EXIT_OK
 
 
@@ -113,8 +114,8 @@ def run_identify(args: argparse.Namespace) -> int:
             print(f"calibrated machine written to {out}" + ("" if result.success else " (refused; --accept)"))
     if not result.success:
         note = "written anyway (--accept)" if written else "no calibrated machine written (--accept writes it)"
-        print(f"hexcal: error: {result.status.label}: {result.message}; {note}", file=sys.stderr)
-        return EXIT_USER_ERROR
+        print(f"hexcal: refused: {result.status.label}: {result.message}; {note}", file=sys.stderr)
+        return EXIT_REFUSED
     return EXIT_OK
 
 
@@ -136,6 +137,33 @@ def read_line(path: Path) -> tuple[np.ndarray, np.ndarray]:
     return values[:, 0], values[:, 1]
 
 
+def _commanded_model(trace_path: Path, header: str, commanded: str | None) -> Geometry:
+    """The model the controller ran: ``--commanded`` (relative to the working directory, as every option), else
+    the trace's header ``model`` — a machine file relative to the trace's own folder (so that a copied run folder
+    keeps working; never looked for in the working directory, where another run's file would predict silently
+    wrong), or an embedded machine's name."""
+    if commanded:
+        source, path = commanded, commanded
+    else:
+        beside = trace_path.parent / header
+        named_file = header.endswith(".toml") or "/" in header or "\\" in header or Path(header).is_absolute()
+        if not beside.is_file() and named_file:
+            raise HexcalError(
+                f"{trace_path}: the header's model {header!r} is a machine file relative to the trace's folder, "
+                f"and {os.path.normpath(beside)} is not there (a trace copied without it?); give --commanded "
+                "MACHINE_FILE"
+            )
+        source, path = f"{header!r} (the header's model)", str(beside) if beside.is_file() else header
+    try:
+        if not commanded and not beside.is_file():  # an embedded name: never a file of the working directory
+            return Geometry.embedded(header)
+        return Geometry.load(path)
+    except HexcalError as error:
+        raise HexcalError(
+            f"{trace_path}: the controller's model {source} cannot be loaded ({error}); give --commanded MACHINE_FILE"
+        ) from None
+
+
 def run_ballbar(args: argparse.Namespace) -> int:
     """``validate --ballbar``: a measured circle against what the calibrated model predicts of it."""
     from ..ballbar import evaluate_trace, predicted_trace, read_trace
@@ -144,15 +172,7 @@ def run_ballbar(args: argparse.Namespace) -> int:
         check_output(args.out, inputs=[("--ballbar", args.ballbar), ("--machine", args.machine)], force=args.force)
     trace = read_trace(args.ballbar)
     calibrated = Geometry.load(args.machine)
-    source = args.commanded or trace.model
-    beside = Path(args.ballbar).parent / source  # a header may name a machine file relative to the trace
-    try:
-        commanded = Geometry.load(str(beside) if not args.commanded and beside.is_file() else source)
-    except HexcalError as error:
-        raise HexcalError(
-            f"{args.ballbar}: the controller's model {source!r} (header 'model', or --commanded) cannot be loaded "
-            f"({error}); give --commanded MACHINE_FILE"
-        ) from None
+    commanded = _commanded_model(Path(args.ballbar), trace.model, args.commanded)
     measured = evaluate_trace(trace)
     predicted_trace_ = predicted_trace(
         commanded, calibrated, trace.plane, trace.direction, trace.radius, trace.centre, trace.angles, trace.feed

@@ -8,12 +8,15 @@ import tomllib
 from collections.abc import Sequence
 from pathlib import Path
 
+import numpy as np
+
 from ..constraints import TWIST_COORDINATES
 from ..errors import HexcalError
 from ..files import check_output, write_text_atomic
 from ..geometry import Geometry, available_machines, shared_joints
+from ..linuxcnc import UNITS_KEY, recorded_units
 from ..workspace import reach_problems, workspace_summary
-from .common import EXIT_OK, Formatter, add_json_option, float_list, print_json
+from .common import EXIT_OK, Formatter, add_json_option, float_list, print_json, warn
 
 
 def _machine_report(geometry: Geometry, source: str) -> dict[str, object]:
@@ -32,8 +35,20 @@ def _machine_report(geometry: Geometry, source: str) -> dict[str, object]:
         "parameters": dict(zip(geometry.parameter_names, geometry.parameters().tolist(), strict=True)),
         "assembly": geometry.assembly,
         "shared_joints": "tied" if geometry.tied else shared_joints(geometry),
+        "controller": dict(geometry.controller),
+        "controller_units": recorded_units(geometry),
         "workspace": summary.to_dict(),
     }
+
+
+def _shared_text(geometry_pairs: object) -> str:
+    """``shared_joints`` of the report in words: ``base: legs 1-2; platform: none`` (``none`` if nothing is shared)."""
+    if geometry_pairs == "tied":
+        return "tied: each shared joint is one point (fewer parameters)"
+    pairs = {end: [f"{a}-{b}" for a, b in legs] for end, legs in geometry_pairs.items()}
+    if not any(pairs.values()):
+        return "none"
+    return "; ".join(f"{end}: {'legs ' + ', '.join(p) if p else 'none'}" for end, p in pairs.items())
 
 
 def _vec(values: Sequence[float]) -> str:
@@ -58,6 +73,15 @@ def _print_machine(report: dict[str, object]) -> None:
     out(f"  probe ball P_E            {_vec(report['probe_ball_mm'])} mm in {{P}}\n")
     for k, ball in enumerate(report["indicator_balls_mm"]):
         out(f"  indicator ball {k + 1}          {_vec(ball)} mm in {{P}}\n")
+    assembly = report["assembly"]
+    side = "above" if assembly == "standing" else "below"
+    out(f"  assembly                  {assembly} (the platform {side} its base)\n")
+    out(f"  shared joints             {_shared_text(report['shared_joints'])}\n")
+    offsets = {key: value for key, value in report["controller"].items() if key != UNITS_KEY}
+    if report["controller_units"] is not None:
+        out(f"  controller units          {report['controller_units']} (the configuration's; the export's default)\n")
+    if offsets:
+        out("  controller offsets        " + ", ".join(f"{k} {v:g} mm" for k, v in offsets.items()) + "\n")
     items = list(report["parameters"].items())
     out(
         f"\n  parameter vector rho ({len(items)}; all but PE* are kinematic, PE* join under C1"
@@ -126,7 +150,7 @@ def run_machine_check(args: argparse.Namespace) -> int:
 
 
 def run_import_linuxcnc(args: argparse.Namespace) -> int:
-    from ..linuxcnc import import_hal
+    from ..linuxcnc import read_configuration
 
     probe = tuple(float_list(args.probe)) if args.probe else (0.0, 0.0, 0.0)
     if len(probe) != 3:
@@ -136,7 +160,9 @@ def run_import_linuxcnc(args: argparse.Namespace) -> int:
         inputs=[("FILE", args.file), ("--ini", args.ini)],
         force=args.force,
     )
-    geometry = import_hal(args.file, args.ini, probe=probe)
+    imported = read_configuration(args.file, args.ini, probe=probe, units=args.units)
+    warn(imported.warnings)
+    geometry = imported.machine  # the configuration's units recorded: the export writes them again
     for note in geometry.notes:
         print(f"{args.file}: {note}")
     if not args.probe:
@@ -149,8 +175,8 @@ def run_import_linuxcnc(args: argparse.Namespace) -> int:
     geometry.save(out)
     if args.json:  # the machine file's tables, as it was written
         tables = tomllib.loads(out.read_text(encoding="utf-8"))
-        print_json({"written": str(out), "notes": list(geometry.notes), **tables})
-    print(f"machine file written to {out}")
+        print_json({"written": str(out), "notes": list(geometry.notes), "warnings": list(imported.warnings), **tables})
+    print(f"machine file written to {out} (the configuration's units, {imported.units}, recorded for the export)")
     return EXIT_OK
 
 
@@ -165,13 +191,26 @@ def _setp_values(hal: str) -> dict[str, float]:
 
 
 def run_export_linuxcnc(args: argparse.Namespace) -> int:
-    from ..linuxcnc import export_hal, home_moved_note
+    from ..linuxcnc import ON_AXIS, controlled_at_probe, export_hal, home_moved_note, user_point
 
     out = Path(args.out or ".")
     for name in ("genhexkins.hal", "genhexkins-joints.ini"):
         check_output(out / name, inputs=[("MACHINE", args.machine)], force=args.force)
     geometry = Geometry.load(args.machine)
-    hal, ini = export_hal(geometry, source=str(args.machine), run=args.run or "", units=args.units)
+    recorded = recorded_units(geometry)
+    units = args.units or recorded or "mm"
+    if recorded is not None and units != recorded:
+        warn(
+            [
+                f"{args.machine} came from a configuration in {recorded} ([controller] {UNITS_KEY}); writing "
+                f"{units} as --units asks: the INI's [TRAJ] LINEAR_UNITS must then be {units}"
+            ]
+        )
+    hal, ini = export_hal(
+        geometry, source=str(args.machine), run=args.run or "", units=units, controlled_point=args.controlled_point
+    )
+    if args.controlled_point == "probe":
+        geometry = controlled_at_probe(geometry)
     out.mkdir(parents=True, exist_ok=True)
     write_text_atomic(out / "genhexkins.hal", hal)
     write_text_atomic(out / "genhexkins-joints.ini", ini + "\n")
@@ -179,7 +218,8 @@ def run_export_linuxcnc(args: argparse.Namespace) -> int:
         print_json(
             {
                 "written": [str(out / "genhexkins.hal"), str(out / "genhexkins-joints.ini")],
-                "units": args.units,
+                "units": units,
+                "controlled_point": args.controlled_point,
                 "setp": _setp_values(hal),
             }
         )
@@ -187,8 +227,14 @@ def run_export_linuxcnc(args: argparse.Namespace) -> int:
         f"written: {out / 'genhexkins.hal'} (setp lines to include), {out / 'genhexkins-joints.ini'} "
         "([TRAJ] HOME; HOME_OFFSET, HOME and limits per joint)"
     )
-    for note in home_moved_note(geometry, args.units):
+    for note in home_moved_note(geometry, units):
         print(f"  {note.removeprefix('# NOTE: ')}: copy the new one into your INI file")
+    tool = user_point(geometry, geometry.probe_ball)
+    if float(np.hypot(tool[0], tool[1])) > ON_AXIS:  # no tool offset reaches it: say what does
+        print(
+            f"  the probe/tool point is off the platform frame's Z axis ({_vec(tool)} mm): genhexkins' tool-offset "
+            "acts along Z only; --controlled-point probe makes it LinuxCNC's controlled point"
+        )
     return EXIT_OK
 
 
@@ -232,6 +278,12 @@ def add_parsers(commands) -> None:
         help="INI file with HOME_OFFSET per [JOINT_n] (the leg offsets), [TRAJ] LINEAR_UNITS and the joints' limits",
     )
     import_cnc.add_argument(
+        "--units",
+        choices=("mm", "inch"),
+        help="the configuration's length unit, for an INI without [TRAJ] LINEAR_UNITS (default: the INI's; "
+        "refused without either, and beside a LINEAR_UNITS that differs)",
+    )
+    import_cnc.add_argument(
         "--probe",
         help="tool point in the platform frame, x,y,z mm (default: P1, the platform frame's origin, with a warning)",
     )
@@ -249,7 +301,17 @@ def add_parsers(commands) -> None:
     export_cnc.add_argument("--out", help="folder for genhexkins.hal and genhexkins-joints.ini (default: .)")
     export_cnc.add_argument("--run", help="the run it came from, written into the comments (default: none)")
     export_cnc.add_argument(
-        "--units", choices=("mm", "inch"), default="mm", help="the configuration's [TRAJ] LINEAR_UNITS"
+        "--units",
+        choices=("mm", "inch"),
+        help="the configuration's [TRAJ] LINEAR_UNITS (default: the units the machine file recorded at import, "
+        "else mm)",
+    )
+    export_cnc.add_argument(
+        "--controlled-point",
+        choices=("frame", "probe"),
+        default="frame",
+        help="LinuxCNC's controlled point: the platform frame's origin (kept from the import), or the probe/tool "
+        "point (the platform joints written relative to it: genhexkins' tool-offset reaches only along Z)",
     )
     export_cnc.add_argument("--force", action="store_true", help="replace existing files in --out")
     add_json_option(export_cnc, "the files written and the genhexkins pins' values")

@@ -21,12 +21,13 @@ from ..record import SUMMARY_FILE
 from .commission import virtual_settings
 from .common import (
     EXIT_OK,
-    EXIT_USER_ERROR,
+    EXIT_REFUSED,
     Formatter,
     add_json_option,
     port_number,
     print_json,
     print_json_file,
+    print_next_steps,
     progress_printer,
     require_extra,
 )
@@ -38,7 +39,6 @@ def run_virtual_commission(args: argparse.Namespace) -> int:
     from testbed.lab.commission import CommissionSettings, run_commissioning
 
     from ..runfolder import RunFolder
-    from ..session import resume_hint
 
     if args.retry_skipped and not args.resume:
         raise HexcalError("--retry-skipped: only with --resume")
@@ -50,12 +50,11 @@ def run_virtual_commission(args: argparse.Namespace) -> int:
     settings = CommissionSettings(**chosen)
     if design is None and not args.resume:
         Geometry.load(settings.machine)  # a bad machine file is an error before any folder is touched
+    if not args.resume:
+        settings.imperfections()  # and so is a profile the machine cannot have (before a design is searched)
     if out is None:  # a fresh folder per run: runs/commission-c1-seed0, …-2, …-3
-        base = Path(f"runs/commission-{settings.constraint.lower()}-seed{settings.seed}")
-        out, count = base, 1
-        while out.exists():
-            count += 1
-            out = base.with_name(f"{base.name}-{count}")
+        kind = Path(settings.setup).stem if settings.setup else settings.constraint.lower()
+        out = fresh_folder(Path("runs") / f"commission-{kind}-seed{settings.seed}")
     run = RunFolder(out, force=args.force, resume=args.resume)
     if settings.setup:
         return _run_setup(settings, run, out, args.json)
@@ -68,12 +67,10 @@ def run_virtual_commission(args: argparse.Namespace) -> int:
                 design=design,
                 resume=args.resume,
                 retry_skipped=args.retry_skipped,
-                on_measuring=run.measuring,
             )
     except KeyboardInterrupt:
-        if run.path.exists():
-            print(f"stopped: {resume_hint(out)}", file=sys.stderr)
-        return 130
+        print(run.stop_message("hexcal commission"), file=sys.stderr)
+        raise
     record = result.record
     ident, evaluation = record.identification, record.evaluation
     if args.json:
@@ -104,7 +101,8 @@ def run_virtual_commission(args: argparse.Namespace) -> int:
             "  calibrated.toml written (--accept)" if ident.accepted else "  no calibrated.toml (refused)",
             file=sys.stderr,
         )
-        return EXIT_USER_ERROR
+        print_next_steps(out)
+        return EXIT_REFUSED
     if evaluation is not None and evaluation.max_param_error_um is not None:
         moved = evaluation.displacement_error_um
         print(
@@ -113,7 +111,19 @@ def run_virtual_commission(args: argparse.Namespace) -> int:
             f"{moved['design']:.0f} → {moved['calibrated']:.2f} µm"
         )
     print(f"  report: {out / 'report.md'}")
+    print_next_steps(out)
     return EXIT_OK
+
+
+def fresh_folder(base: Path) -> Path:
+    """``base``, or the first free ``base-2``, ``base-3``, …, said on stderr when it is not ``base``."""
+    out, count = base, 1
+    while out.exists():
+        count += 1
+        out = base.with_name(f"{base.name}-{count}")
+    if out != base:
+        print(f"hexcal: {base} holds an earlier run (kept): writing this run to {out}", file=sys.stderr)
+    return out
 
 
 def run_serve_virtual(args: argparse.Namespace) -> int:
@@ -342,10 +352,10 @@ def _run_setup(settings, run, out: Path, json_output: bool) -> int:
 
     try:
         with run:
-            result = run_setup_commissioning(settings, out, progress=progress_printer(True), on_measuring=run.measuring)
-    except KeyboardInterrupt:
-        print("stopped", file=sys.stderr)
-        return 130
+            result = run_setup_commissioning(settings, out, progress=progress_printer(True))
+    except KeyboardInterrupt:  # a set-up run is not resumed yet: identify --setup reads what it measured
+        print(run.stop_message(None), file=sys.stderr)
+        raise
     summary = result.summary
     if json_output:
         print_json_file(out / SUMMARY_FILE)
@@ -363,5 +373,7 @@ def _run_setup(settings, run, out: Path, json_output: bool) -> int:
     if summary["status"] != "ok":
         note = "calibrated.toml written (--accept)" if summary["accepted"] else "no calibrated.toml (refused)"
         print(f"  {note}", file=sys.stderr)
-        return EXIT_USER_ERROR
+        print_next_steps(out)
+        return EXIT_REFUSED
+    print_next_steps(out)
     return EXIT_OK

@@ -198,7 +198,7 @@ def load_design(folder: str | os.PathLike[str]) -> Design:
 
 def _csv_text(rows: Sequence[Sequence[object]]) -> str:
     buffer = io.StringIO()
-    csv.writer(buffer).writerows(rows)
+    csv.writer(buffer, lineterminator="\n").writerows(rows)
     return buffer.getvalue()
 
 

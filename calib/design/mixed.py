@@ -180,14 +180,15 @@ def design_setup(
     rng : numpy.random.Generator, int or None
         Draws the candidates.
     candidates : int
-        Candidates per planned configuration (≥ 1).
+        Candidates per planned configuration (a whole number ≥ 1).
     budget : ErrorBudget, optional
         The rows' independent σ (default: the default sensing's, backlash estimated).
     """
     started = time.perf_counter()
     say = progress or (lambda line: None)
-    if int(candidates) != candidates or candidates < 1:
-        raise ValueError(f"candidates: expected an integer ≥ 1, got {candidates!r}")
+    if isinstance(candidates, bool) or not isinstance(candidates, int | np.integer) or candidates < 1:
+        raise HexcalError(f"candidates: expected a whole number ≥ 1 per configuration, got {candidates!r}")
+    setup.check_on(geometry)  # a ball the platform cannot carry is refused before any candidate is drawn
     rng = np.random.default_rng(rng)
     budget = budget or ErrorBudget(lost_motion=0.0)
     pool, quota = _candidates(geometry, setup, int(candidates), rng)
@@ -408,6 +409,10 @@ def load_setup_design(folder: str | os.PathLike[str]) -> SavedSetupDesign:
         raise DesignError(f"{path}: the set-up it was designed for cannot be loaded: {error}") from None
     if setup.name != data.get("setup_name", setup.name):
         raise DesignError(f"{path}: designed for set-up {data['setup_name']!r}, but {source} is {setup.name!r}")
+    try:
+        setup.check_on(machine)
+    except HexcalError as error:
+        raise DesignError(f"{path}: {error}") from None
     configurations = folder / CONFIGURATIONS_FILE
     try:
         with configurations.open(newline="", encoding="utf-8") as handle:

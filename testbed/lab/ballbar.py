@@ -32,7 +32,6 @@ from calib.ballbar import (
     radial_deviations,
 )
 from calib.hardware import Machine, MoveRefused
-from calib.session import CALIBRATED_FILE
 
 from .evaluation import commanding_model
 
@@ -74,7 +73,9 @@ class VirtualBallbar:
         reading = deviation + (rng.normal(0.0, self.noise, deviation.shape) if self.noise > 0.0 else 0.0)
         if self.resolution > 0.0:
             reading = np.round(reading / self.resolution) * self.resolution
-        return np.where(np.abs(deviation) <= self.measuring_range, reading, np.nan)
+        # a bar gives no number beyond its range, its own noise's included (a trace file is read so)
+        taken = (np.abs(deviation) <= self.measuring_range) & (np.abs(reading) <= self.measuring_range)
+        return np.where(taken, reading, np.nan)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -128,8 +129,10 @@ def run_circle(
             break  # as a ballbar program does: the test stops where the bar leaves its range
     lengths = np.linalg.norm(tools - ball, axis=1)
     label = label or model.name
-    trace = BallbarTrace(plane, radius, centre, direction, feed, label, angles, bar.read(lengths, radius, rng))
-    ideal = BallbarTrace(plane, radius, centre, direction, feed, label, angles, radial_deviations(tools, ball, radius))
+    readings = bar.read(lengths, radius, rng)
+    trace = BallbarTrace(plane, radius, centre, direction, feed, label, angles, readings, bar.measuring_range)
+    true = radial_deviations(tools, ball, radius)
+    ideal = BallbarTrace(plane, radius, centre, direction, feed, label, angles, true, math.inf)
     return BallbarRun(trace, ideal, tools, ball)
 
 
@@ -137,6 +140,8 @@ def run_circle(
 PHYSICS_POINTS = 72
 #: Folder of a run's traces.
 BALLBAR_FOLDER = "ballbar"
+#: ``{model}-model.toml`` in that folder: the machine model that commanded the circles, which their header names.
+MODEL_SUFFIX = "-model.toml"
 
 
 def commanding_models(truth: Geometry, design: Geometry, identification) -> dict[str, Geometry]:
@@ -163,23 +168,26 @@ def ballbar_check(
 ) -> dict[str, dict[str, float | None]]:
     """Circles in every plane, both directions, commanded with each model on a fresh virtual machine each.
 
-    Writes each trace to ``folder/ballbar/{model}-{plane}-{direction}.csv`` and
-    returns, per plane, ``{model}_um`` (G, the larger direction; None where the bar
-    went over range or a move was refused) and ``calibrated_truth_um`` (:class:`BallbarRun`).
+    Writes each trace to ``folder/ballbar/{model}-{plane}-{direction}.csv``, the model
+    that commanded it beside them (``{model}-model.toml``, the header's ``model``: a
+    copied run folder, or its ballbar folder alone, still names it), and returns, per
+    plane, ``{model}_um`` (G, the larger direction; None where the bar went over range
+    or a move was refused) and ``calibrated_truth_um`` (:class:`BallbarRun`).
     """
     rng = np.random.default_rng(rng)
     (folder / BALLBAR_FOLDER).mkdir(parents=True, exist_ok=True)
-    # the header names a file `hexcal validate --ballbar` can load, relative to the trace
-    labels = {"calibrated": f"../{CALIBRATED_FILE}"}
     results: dict[str, dict[str, float | None]] = {plane: {} for plane in PLANES}
     for label, model in models.items():
+        # the model as it commanded, beside its traces: the run's calibrated.toml is not it under C3 (the tool
+        # preset) nor written when the fit was refused, and a path out of the folder breaks when it is copied
+        model_file = model.save(folder / BALLBAR_FOLDER / f"{label}{MODEL_SUFFIX}")
         with machine() as fresh:  # one test session per model: circle after circle, as in a shop
             for plane in PLANES:
                 measured, true = [], []
                 for direction in DIRECTIONS:
                     try:
                         run = run_circle(
-                            fresh, truth, model, plane, direction, bar, rng, points=points, label=labels.get(label)
+                            fresh, truth, model, plane, direction, bar, rng, points=points, label=model_file.name
                         )
                     except MoveRefused:
                         measured.append(None)

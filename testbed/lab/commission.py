@@ -8,7 +8,7 @@ writes a folder a user can keep and re-run from (conventions §13): ``design/``,
 ``measurements.csv`` and ``outcomes.csv`` (written as the run goes),
 ``calibrated.toml`` (only for a successful identification), ``summary.json``,
 ``identification.json``, ``validation.json``, ``report.md`` with PNG plots, and
-``run.rrd`` (the rerun recording).
+``run.rrd`` (the rerun recording) and ``recording-id`` (its id, shared by every session of the run).
 """
 
 from __future__ import annotations
@@ -228,11 +228,15 @@ def true_machine(settings: CommissionSettings, model: Geometry, workspace: np.nd
 
 
 def recording_id(settings: CommissionSettings, recording: Path) -> str:
-    """The id of the run's recording ``recording``: unique per run's settings and per session of a resumed run.
+    """The id of the run's recording ``recording``: its run folder's (:func:`testbed.recording.run_recording_id`).
 
-    rerun merges recordings that share an id, so no two runs may share one.
+    rerun merges recordings that share an id: no two runs share one, and every session of a resumed
+    run joins it. The settings do not enter it: a resumed session may change some (``--tolerance-um``)
+    and is still the same run.
     """
-    return f"hexcal-{settings.digest()}-{Path(recording).stem}"
+    from ..recording import run_recording_id
+
+    return run_recording_id(Path(recording).parent)
 
 
 def virtual_machine(
@@ -345,7 +349,6 @@ def run_commissioning(
     deadline: float | None = None,
     resume: bool = False,
     retry_skipped: bool = False,
-    on_measuring: Callable[[], None] | None = None,
 ) -> CommissionResult:
     """Commission a virtual machine with ``settings`` into the folder ``out``.
 
@@ -369,8 +372,6 @@ def run_commissioning(
         Continue the run in ``out``: its design, the same true machine (same seed),
         its accepted rows kept, configurations it skipped not tried again unless
         ``retry_skipped``.
-    on_measuring : callable, optional
-        Called just before the first measurement (the run folder's point of no return).
 
     Raises
     ------
@@ -439,8 +440,6 @@ def run_commissioning(
     write_text_atomic(folder / SETTINGS_FILE, json.dumps(settings.to_dict(), indent=2) + "\n")
     options = hardware_options(settings)
     recording = _recording_path(folder) if settings.recording else None
-    if on_measuring is not None:
-        on_measuring()
     machine = virtual_machine(settings, model, recording, truth, imperfections)
     try:
         tick = time.perf_counter()
@@ -459,6 +458,7 @@ def run_commissioning(
         measurements = read_measurements(path)
         if machine.recorder is not None and measurements.time is not None:  # this session's rows
             machine.recorder.mark_configurations(measurements.time[len(state.done) :], first=len(state.done))
+        say(f"identifying over {len(measurements)} accepted configurations")
         identification = identify(
             model,
             measurements,

@@ -57,7 +57,6 @@ def run_setup_commissioning(
     settings: CommissionSettings,
     out: str | Path,
     progress: Callable[[str], None] | None = None,
-    on_measuring: Callable[[], None] | None = None,
 ) -> SetupCommissionResult:
     """Commission the run's virtual machine over ``settings.setup`` into the folder ``out``.
 
@@ -124,7 +123,6 @@ def run_setup_commissioning(
             travel=options.indicator_travel,
             record=settings.to_dict(),
             progress=talk,
-            on_measuring=on_measuring,
             truth=true_accuracy,
             kind="setup-commission",
             extra={

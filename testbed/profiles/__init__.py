@@ -26,6 +26,7 @@ import numpy as np
 
 from calib import _toml
 from calib.errors import HexcalError
+from calib.files import resolve_name
 
 from ..imperfections import (
     N_LEGS,
@@ -83,6 +84,8 @@ KEYS: dict[str, dict[str, tuple[str, bool]]] = {
         "spindle_com_mm": ("vector3", False),
     },
 }
+#: Keys whose value must be above 0, not only ≥ 0: a screw's lead, a time constant, a leg's stiffness.
+POSITIVE = {("lead", "period_mm"), ("thermal", "time_constant_s"), ("compliance", "leg_stiffness_n_per_um")}
 #: Drawn keys: value key → its standard deviation's key.
 DRAWS = {
     ("lead", "scale_ppm"): "scale_sd_ppm",
@@ -112,7 +115,7 @@ def available_profiles() -> list[str]:
     return sorted(p.name[: -len(".toml")] for p in folder.iterdir() if p.name.endswith(".toml"))
 
 
-def _check_value(value: object, where: str, kind: str, non_negative: bool) -> object:
+def _check_value(value: object, where: str, kind: str, non_negative: bool, positive: bool = False) -> object:
     if kind == "bool":
         if not isinstance(value, bool):
             raise ProfileError(f"{where}: expected true or false, got {value!r}")
@@ -130,6 +133,8 @@ def _check_value(value: object, where: str, kind: str, non_negative: bool) -> ob
             raise ProfileError(f"{where}: expected finite numbers, got {item!r}")
         if non_negative and item < 0.0:
             raise ProfileError(f"{where}: expected a value ≥ 0, got {item!r}")
+        if positive and item <= 0.0:
+            raise ProfileError(f"{where}: expected a value > 0, got {item!r}")
     return [float(v) for v in value] if isinstance(value, list) else float(value)
 
 
@@ -151,7 +156,8 @@ def check_data(data: Mapping[str, object], source: str) -> dict[str, dict[str, o
                 problems.append(f"{source}: [{table}] unknown key {key!r}; expected some of {sorted(KEYS[table])}")
                 continue
             try:
-                checked[table][key] = _check_value(value, f"{source}: {table}.{key}", *KEYS[table][key])
+                where, positive = f"{source}: {table}.{key}", (table, key) in POSITIVE
+                checked[table][key] = _check_value(value, where, *KEYS[table][key], positive)
             except ProfileError as error:
                 problems.append(str(error))
     if problems:
@@ -172,21 +178,25 @@ class Profile:
     def load(cls, name_or_path: str | os.PathLike[str]) -> Profile:
         """An embedded profile by name, or a profile file (TOML)."""
         text = str(name_or_path)
-        if text in available_profiles() and not Path(text).exists():
+        try:
+            named = resolve_name(name_or_path, available_profiles(), "profile")
+        except HexcalError as error:
+            raise ProfileError(str(error)) from None
+        if isinstance(named, str):
             source = f"embedded profile '{text}'"
             content = resources.files("testbed.profiles").joinpath(f"{text}.toml").read_text(encoding="utf-8")
         else:
-            path = Path(name_or_path)
-            if not path.is_file():
-                raise ProfileError(
-                    f"{text}: no such profile file and no embedded profile of that name "
-                    f"(embedded: {', '.join(available_profiles())})"
-                )
-            source, content = str(path), path.read_text(encoding="utf-8")
+            source, content = str(named), named.read_text(encoding="utf-8")
         try:
             data = tomllib.loads(content)
         except tomllib.TOMLDecodeError as error:
             raise ProfileError(f"{source}: not a valid TOML file ({error})") from None
+        if not isinstance(named, str) and not set(data) & set(KEYS):
+            # an empty or misspelt file would silently run the ideal machine
+            raise ProfileError(
+                f"{source}: no imperfection table ({', '.join(f'[{table}]' for table in KEYS)}): the machine would "
+                "be ideal; for that say --profile ideal, otherwise write the tables (docs/conventions.md §15)"
+            )
         name = data.get("name", Path(text).stem)
         if not isinstance(name, str) or not name:
             raise ProfileError(f"{source}: name must be a non-empty string")
@@ -201,7 +211,7 @@ class Profile:
             table, _, key = dotted.partition(".")
             if table not in KEYS or key not in KEYS[table]:
                 raise ProfileError(f"{dotted}: not a profile key; expected table.key with {sorted(KEYS)} tables")
-            tables.setdefault(table, {})[key] = _check_value(value, dotted, *KEYS[table][key])
+            tables.setdefault(table, {})[key] = _check_value(value, dotted, *KEYS[table][key], (table, key) in POSITIVE)
         described = ", ".join(f"{k}={v}" for k, v in overrides.items())
         return dataclasses.replace(self, tables=tables, description=f"{self.description} (overridden: {described})")
 
@@ -229,15 +239,18 @@ class Profile:
                 elif key in given:
                     resolved[key] = np.asarray(given[key], dtype=float) if kind in ("legs", "stiffness") else given[key]
             values[table] = resolved
-        return Imperfections(
-            name=self.name,
-            lead=LeadError(**values["lead"]),
-            thermal=ThermalGrowth(**values["thermal"]),
-            joints=JointGeometry(**values["joints"]),
-            backlash=Backlash(**values["backlash"]),
-            timing=Timing(**values["timing"]),
-            compliance=Compliance(**values["compliance"]),
-        )
+        try:
+            return Imperfections(
+                name=self.name,
+                lead=LeadError(**values["lead"]),
+                thermal=ThermalGrowth(**values["thermal"]),
+                joints=JointGeometry(**values["joints"]),
+                backlash=Backlash(**values["backlash"]),
+                timing=Timing(**values["timing"]),
+                compliance=Compliance(**values["compliance"]),
+            )
+        except HexcalError as error:  # a drawn value the machine cannot have: the profile's, by its key
+            raise ProfileError(f"{self.source}: {error}") from None
 
 
 def resolved_toml(imperfections: Imperfections, profile: Profile) -> str:
