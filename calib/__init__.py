@@ -7,45 +7,57 @@ lazily) matplotlib — never ``testbed``, MuJoCo or rerun, except the command
 line's virtual-commands entry (:mod:`calib.cli.virtual`), inside its commands.
 It drives a machine only through the hardware protocol.
 
+``import calib`` loads no module of its own but :mod:`calib._startup`: each public
+name below is loaded from its module on first use (PEP 562 ``__getattr__``), and
+numba only where a compiled kernel is first called, so a command pays only for
+what it uses (``tests/test_project.py`` checks what ``import calib`` leaves out).
+
 Units: mm and rad. Poses x = (Ω_x, Ω_y, Ω_z [rad], P_x, P_y, P_z [mm]) of {P}
 in {W} with R = Rz(Ω_z)·Ry(Ω_y)·Rx(Ω_x) (conventions §4).
 
 Conventions are those of ``docs/conventions.md``, cited as *conventions §N*.
 """
 
-from . import _startup  # noqa: F401  (first: Ctrl-C while the command line loads prints one line)
-from .constraints import C1, C3, TWIST_COORDINATES, ConstraintOperator
-from .equations import (
-    CalibrationEquations,
-    KinematicsError,
-    ObservationMatrix,
-    observable_jacobian,
-    observation_matrix,
-    pose_parameter_jacobian,
-)
-from .geometry import (
-    KINEMATIC_PARAMETERS,
-    PARAMETER_NAMES,
-    PROBE_PARAMETERS,
-    Geometry,
-    MachineFileError,
-    available_machines,
-)
-from .kinematics import (
-    FKStatus,
-    ForwardKinematicsResult,
-    follow_path,
-    forward_kinematics,
-    home_pose,
-    indicator_positions,
-    inverse_kinematics,
-    leg_jacobian,
-    leg_lengths,
-    point_positions,
-    probe_position,
-    within_stroke,
-)
-from .rotation import angles_from_matrix, rotation_matrix
+# _startup first, before any other import: Ctrl-C while the command line loads prints one line
+from . import _startup  # noqa: F401, I001
+
+import importlib
+import importlib.util
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:  # the names below are loaded on first use (:func:`__getattr__`); type checkers see them here
+    from .constraints import C1, C3, TWIST_COORDINATES, ConstraintOperator
+    from .equations import (
+        CalibrationEquations,
+        KinematicsError,
+        ObservationMatrix,
+        observable_jacobian,
+        observation_matrix,
+        pose_parameter_jacobian,
+    )
+    from .geometry import (
+        KINEMATIC_PARAMETERS,
+        PARAMETER_NAMES,
+        PROBE_PARAMETERS,
+        Geometry,
+        MachineFileError,
+        available_machines,
+    )
+    from .kinematics import (
+        FKStatus,
+        ForwardKinematicsResult,
+        follow_path,
+        forward_kinematics,
+        home_pose,
+        indicator_positions,
+        inverse_kinematics,
+        leg_jacobian,
+        leg_lengths,
+        point_positions,
+        probe_position,
+        within_stroke,
+    )
+    from .rotation import angles_from_matrix, rotation_matrix
 
 __version__ = "0.1.0"
 
@@ -81,3 +93,64 @@ __all__ = [
     "rotation_matrix",
     "within_stroke",
 ]
+
+#: Where each public name lives: loaded on first use, so ``import calib`` (and every ``hexcal`` call) pays only
+#: for the modules a command uses — numba, scipy and matplotlib are not imported with the package.
+_EXPORTS = {
+    **dict.fromkeys(("C1", "C3", "TWIST_COORDINATES", "ConstraintOperator"), "constraints"),
+    **dict.fromkeys(
+        (
+            "CalibrationEquations",
+            "KinematicsError",
+            "ObservationMatrix",
+            "observable_jacobian",
+            "observation_matrix",
+            "pose_parameter_jacobian",
+        ),
+        "equations",
+    ),
+    **dict.fromkeys(
+        (
+            "KINEMATIC_PARAMETERS",
+            "PARAMETER_NAMES",
+            "PROBE_PARAMETERS",
+            "Geometry",
+            "MachineFileError",
+            "available_machines",
+        ),
+        "geometry",
+    ),
+    **dict.fromkeys(
+        (
+            "FKStatus",
+            "ForwardKinematicsResult",
+            "follow_path",
+            "forward_kinematics",
+            "home_pose",
+            "indicator_positions",
+            "inverse_kinematics",
+            "leg_jacobian",
+            "leg_lengths",
+            "point_positions",
+            "probe_position",
+            "within_stroke",
+        ),
+        "kinematics",
+    ),
+    **dict.fromkeys(("angles_from_matrix", "rotation_matrix"), "rotation"),
+}
+
+
+def __getattr__(name: str) -> object:
+    """A public name (from its module, then kept here) or a submodule (``calib.kinematics``), loaded on first use."""
+    if name in _EXPORTS:
+        value = getattr(importlib.import_module(f".{_EXPORTS[name]}", __name__), name)
+        globals()[name] = value  # the next access is a plain attribute
+        return value
+    if not name.startswith("__") and importlib.util.find_spec(f"{__name__}.{name}") is not None:
+        return importlib.import_module(f"{__name__}.{name}")
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return sorted({*globals(), *__all__})

@@ -1,8 +1,8 @@
 """Ctrl-C while the ``hexcal`` command is still loading: one line, not a traceback.
 
 :func:`calib.cli.main` handles interrupts once it runs; before that, Python is
-still importing the core (numpy, scipy, numba), and an uncaught
-``KeyboardInterrupt`` would print its traceback. Only the ``hexcal`` console
+still importing the command line, and an uncaught ``KeyboardInterrupt`` would
+print its traceback. Only the ``hexcal`` console
 script gets this hook: a program that imports ``calib`` keeps its own.
 """
 

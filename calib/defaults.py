@@ -95,3 +95,6 @@ def default(name: str):
 
 #: How long a Monte Carlo study waits for a first worker of a Dask scheduler, s (``--worker-timeout``).
 WORKER_TIMEOUT_S = 60.0
+#: The embedded set-ups' names (calib.references.SETUPS, which a test holds equal), for help texts that must not
+#: import the set-ups' module to be printed.
+EMBEDDED_SETUPS = ("plate", "plate+square", "plate+gauge-blocks", "plate+square+gauge-blocks")

@@ -13,7 +13,6 @@ import enum
 
 import numpy as np
 
-from . import _kernels
 from ._checks import check_encoder_readings, check_poses
 from .errors import HexcalError
 from .geometry import Geometry
@@ -42,14 +41,18 @@ _ASSEMBLY_TEXT = {
 
 
 class FKStatus(enum.IntEnum):
-    """Outcome of the forward kinematics for one configuration."""
+    """Outcome of the forward kinematics for one configuration.
 
-    CONVERGED = _kernels.CONVERGED
-    MAX_ITERATIONS = _kernels.MAX_ITERATIONS
-    SINGULAR = _kernels.SINGULAR
-    DIVERGED = _kernels.DIVERGED
-    OUTSIDE_STROKE = _kernels.OUTSIDE_STROKE
-    OTHER_ASSEMBLY = _kernels.OTHER_ASSEMBLY
+    The kernels' status codes (:mod:`calib._kernels`, which this module imports only where a kernel is called:
+    numba is loaded on first use); ``tests/test_project.py`` checks that they agree.
+    """
+
+    CONVERGED = 0
+    MAX_ITERATIONS = 1
+    SINGULAR = 2
+    DIVERGED = 3
+    OUTSIDE_STROKE = 4
+    OTHER_ASSEMBLY = 5
 
 
 _STATUS_TEXT = {
@@ -173,6 +176,8 @@ def leg_jacobian(geometry: Geometry, poses: np.ndarray) -> np.ndarray:
     jacobian : (..., 6, 6) ndarray
         Row i: ∂q_i/∂(Ω_x, Ω_y, Ω_z) in mm/rad, then ∂q_i/∂(P_x, P_y, P_z), unitless.
     """
+    from . import _kernels  # numba is loaded where a kernel is first called, not with the module
+
     poses = check_poses(poses)
     flat = _kernels.arg(poses.reshape(-1, 6))
     lengths = np.empty((flat.shape[0], 6))
@@ -209,6 +214,8 @@ def _newton(
     check_stroke: bool,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Run the compiled Newton kernel on flat (n, 6) readings; ``guesses=None``: from home."""
+    from . import _kernels  # numba is loaded where a kernel is first called, not with the module
+
     n = dq.shape[0]
     if guesses is None:
         guesses = np.empty((0, 6))
@@ -369,6 +376,8 @@ def follow_path(
         is NaN with its status. The stroke is not checked (the path is what the
         legs did).
     """
+    from . import _kernels  # numba is loaded where a kernel is first called, not with the module
+
     dq = check_encoder_readings(dq).reshape(-1, 6)
     start = check_poses(start, "start").reshape(6)
     n = dq.shape[0]

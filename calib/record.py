@@ -377,12 +377,25 @@ class RunRecord:
 
     @classmethod
     def load(cls, folder: str | os.PathLike[str]) -> RunRecord:
-        folder = Path(folder)
-        settings = _read_json(folder / SETTINGS_FILE) if (folder / SETTINGS_FILE).exists() else {}
-        return cls.from_summary(_read_json(folder / SUMMARY_FILE), settings)
+        return cls.from_summary(*read_summary(folder))
 
     def save(self, folder: str | os.PathLike[str]) -> Path:
         return write_text_atomic(Path(folder) / SUMMARY_FILE, self.to_json())
+
+    def as_saved(self) -> tuple[dict[str, object], dict[str, object]]:
+        """What :func:`read_summary` will read once this record is saved (its settings as ``settings.json``).
+
+        A run's report, made before its ``summary.json`` is written (once, when every phase is timed),
+        so reads exactly what ``hexcal report`` on the folder reads later.
+        """
+        return json.loads(self.to_json()), json.loads(json.dumps(self.settings))
+
+
+def read_summary(folder: str | os.PathLike[str]) -> tuple[dict[str, object], dict[str, object]]:
+    """A run folder's ``summary.json`` and ``settings.json`` (empty when it has none) as objects."""
+    folder = Path(folder)
+    settings = _read_json(folder / SETTINGS_FILE) if (folder / SETTINGS_FILE).exists() else {}
+    return _read_json(folder / SUMMARY_FILE), settings
 
 
 # ---------------------------------------------------------------------- the identification, whole

@@ -11,10 +11,12 @@ report shows it where it is there.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import math
 import os
 import shlex
+import shutil
 import tomllib
 from pathlib import Path
 
@@ -23,14 +25,15 @@ import numpy as np
 from .accuracy import per_axis_sigma, uniform_lead_effect
 from .ballbar import DIRECTIONS, PLANES, BallbarTrace, evaluate_trace, read_trace
 from .design import Design
+from .design.folder import PLOT_FILE as DESIGN_PLOT
 from .errors import HexcalError
 from .files import write_text_atomic
 from .identification import ADEQUACY_P, EQUATIONS_PER_UNKNOWN, SIGNATURE_CAUSES, IdentificationResult, worst_rows
 from .kinematics import forward_kinematics, point_positions
-from .measurements import read_measurements
+from .measurements import Measurements, read_measurements
 from .plots import _pyplot, plot_condition_numbers
-from .record import RunRecord, load_identification, load_validation
-from .session import DESIGN_FOLDER
+from .record import SUMMARY_FILE, RunRecord, load_identification, load_validation, read_summary
+from .session import DESIGN_FOLDER, MEASUREMENTS_FILE
 from .validation import ValidationResult
 
 REPORT_FILE = "report.md"
@@ -52,25 +55,43 @@ ACCURACY_FILE = "accuracy.json"
 
 @dataclasses.dataclass(frozen=True)
 class RunFolder:
-    """What a report is made of, as read from a run folder."""
+    """What a report is made of, as read from a run folder (each file read once, when first needed)."""
 
     folder: Path
     record: RunRecord
     design: Design
     identification: IdentificationResult
     validation: dict[str, ValidationResult]
+    #: ``summary.json`` as its object (what :func:`next_steps` reads).
+    summary: dict[str, object] = dataclasses.field(default_factory=dict, repr=False, compare=False)
+    #: ``measurements.csv`` as the run read it, when it passes it on (None: read from the folder).
+    given_measurements: Measurements | None = dataclasses.field(default=None, repr=False, compare=False)
 
     @classmethod
-    def load(cls, folder: str | os.PathLike[str]) -> RunFolder:
+    def load(
+        cls,
+        folder: str | os.PathLike[str],
+        *,
+        record: RunRecord | None = None,
+        measurements: Measurements | None = None,
+        design: Design | None = None,
+    ) -> RunFolder:
+        """The run in ``folder``; ``record``: its record before it is saved, read as ``summary.json`` will say it.
+
+        ``measurements`` and ``design``: the run's ``measurements.csv`` and ``design/``, when already at hand.
+        """
         folder = Path(folder)
-        if not (folder / "summary.json").is_file():
+        if record is None and not (folder / SUMMARY_FILE).is_file():
             raise FileNotFoundError(f"{folder}: not a run folder (no summary.json)")
+        summary, settings = read_summary(folder) if record is None else record.as_saved()
         return cls(
             folder,
-            RunRecord.load(folder),
-            Design.load(folder / DESIGN_FOLDER),
+            RunRecord.from_summary(summary, settings),
+            Design.load(folder / DESIGN_FOLDER) if design is None else design,
             load_identification(folder),
             load_validation(folder),
+            summary,
+            measurements,
         )
 
     @property
@@ -81,7 +102,14 @@ class RunFolder:
     def virtual(self) -> bool:
         return self.record.kind == "virtual"
 
-    @property
+    @functools.cached_property
+    def measurements(self) -> Measurements:
+        """The run's ``measurements.csv``."""
+        if self.given_measurements is not None:
+            return self.given_measurements
+        return read_measurements(self.folder / MEASUREMENTS_FILE)
+
+    @functools.cached_property
     def true_volume(self) -> dict[str, np.ndarray] | None:
         """A virtual run's true errors per pose of the working volume (``accuracy.json``), or None."""
         path = self.folder / ACCURACY_FILE
@@ -90,7 +118,12 @@ class RunFolder:
         data = json.loads(path.read_text(encoding="utf-8"))
         return {key: np.array(value, dtype=float) for key, value in data.items()}
 
-    @property
+    @functools.cached_property
+    def volume_poses(self) -> np.ndarray:
+        """The poses (n, 6) of the accuracy statement's working volume for the calibrated model."""
+        return self.identification.workspace.poses(self.identification.geometry)
+
+    @functools.cached_property
     def profile(self) -> dict[str, object]:
         """A virtual run's resolved profile of imperfections (``profile.toml``), as data; empty otherwise."""
         path = self.folder / "profile.toml"
@@ -164,12 +197,15 @@ def plot_validation(validation: dict[str, ValidationResult], path) -> None:
     _save(figure, path)
 
 
-def plot_accuracy_map(ident: IdentificationResult, path) -> None:
-    """Per axis, the predicted 1σ of the tool point over the working volume's level mid-plane, relative to home."""
+def plot_accuracy_map(ident: IdentificationResult, path, volume: np.ndarray | None = None) -> None:
+    """Per axis, the predicted 1σ of the tool point over the working volume's level mid-plane, relative to home.
+
+    ``volume``: the working volume's poses for the calibrated model, when already at hand.
+    """
     plt = _pyplot()
     model = ident.geometry
     home = np.asarray(model.home_pose, dtype=float)
-    volume = ident.workspace.poses(model)
+    volume = ident.workspace.poses(model) if volume is None else volume
     level = volume[np.all(np.isclose(volume[:, :3], home[:3]), axis=1) & np.isclose(volume[:, 5], home[5])]
     low, high = level[:, 3:5].min(axis=0), level[:, 3:5].max(axis=0)
     xs, ys = np.linspace(low[0], high[0], 21), np.linspace(low[1], high[1], 21)
@@ -193,7 +229,7 @@ def plot_residuals(run: RunFolder, path) -> None:
     """Normalised residuals against each leg's extension, machine time and the table: where a model error shows."""
     plt = _pyplot()
     ident, model = run.identification, run.design.machine
-    data = read_measurements(run.folder / "measurements.csv")
+    data = run.measurements
     normalised = ident.normalised
     figure, axes = plt.subplots(3, 3, figsize=(12, 9))
     for leg in range(6):
@@ -230,10 +266,8 @@ def plot_residuals(run: RunFolder, path) -> None:
 def plot_accuracy_volume(run: RunFolder, path) -> None:
     """Per axis, the predicted 95 % band of the tool point over the working volume, and the truth where known."""
     plt = _pyplot()
-    ident = run.identification
-    model = ident.geometry
-    poses = ident.workspace.poses(model)
-    band = 2.0 * per_axis_sigma(model, ident.covariance, ident.parameters, poses) * 1e3
+    ident, poses = run.identification, run.volume_poses
+    band = 2.0 * per_axis_sigma(ident.geometry, ident.covariance, ident.parameters, poses) * 1e3
     true = run.true_volume
     figure, axes = plt.subplots(3, 1, figsize=(11, 7.5), sharex=True)
     index = np.arange(len(poses))
@@ -259,9 +293,15 @@ def ballbar_traces(folder: Path) -> dict[str, dict[str, BallbarTrace]]:
     return traces
 
 
-def plot_ballbar(traces: dict[str, BallbarTrace], path, title: str = "Ballbar (ISO 230-4)") -> None:
-    """Polar error traces per plane, as a ballbar program draws them: the deviation about the LSQ circle."""
+def plot_ballbar(
+    traces: dict[str, BallbarTrace], path, title: str = "Ballbar (ISO 230-4)", results: dict | None = None
+) -> None:
+    """Polar error traces per plane, as a ballbar program draws them: the deviation about the LSQ circle.
+
+    ``results``: each trace's :func:`calib.ballbar.evaluate_trace`, by the same keys, when already at hand.
+    """
     plt = _pyplot()
+    results = {key: evaluate_trace(trace) for key, trace in traces.items()} if results is None else results
     planes = sorted({key.split("-")[0] for key in traces}, key=list(PLANES).index)
     figure, axes = plt.subplots(1, len(planes), figsize=(4.6 * len(planes), 4.8), subplot_kw={"projection": "polar"})
     axes = np.atleast_1d(axes)
@@ -269,7 +309,7 @@ def plot_ballbar(traces: dict[str, BallbarTrace], path, title: str = "Ballbar (I
         shown = {key: t for key, t in traces.items() if key.startswith(plane)}
         spans = []
         for key, trace in shown.items():
-            result = evaluate_trace(trace)
+            result = results[key]
             if result is None:
                 continue
             basis = np.column_stack([np.cos(trace.angles), np.sin(trace.angles)])
@@ -317,9 +357,10 @@ def _ballbar_lines(run: RunFolder) -> list[str]:
         "| model | plane | G ccw (µm) | G cw (µm) | scale mismatch (ppm) | squareness (µrad) | local (µm) |",
         "|---|---|---|---|---|---|---|",
     ]
-    for model, circles in traces.items():
+    evaluated = {model: {key: evaluate_trace(t) for key, t in circles.items()} for model, circles in traces.items()}
+    for model, circles in evaluated.items():
         for plane in PLANES:
-            results = {d: evaluate_trace(circles[f"{plane}-{d}"]) for d in DIRECTIONS if f"{plane}-{d}" in circles}
+            results = {d: circles[f"{plane}-{d}"] for d in DIRECTIONS if f"{plane}-{d}" in circles}
             if not results:
                 continue
             cells = [f"{r.circular_deviation_um:.2f}" if r else "over range" for r in results.values()]
@@ -343,7 +384,8 @@ def _ballbar_lines(run: RunFolder) -> list[str]:
             + ".",
         ]
     if "calibrated" in traces:
-        plot_ballbar(traces["calibrated"], run.folder / "ballbar.png", "Ballbar, the calibrated model (ISO 230-4)")
+        title = "Ballbar, the calibrated model (ISO 230-4)"
+        plot_ballbar(traces["calibrated"], run.folder / "ballbar.png", title, evaluated["calibrated"])
         lines += ["", "![ballbar](ballbar.png)"]
     return [*lines, ""]
 
@@ -363,7 +405,7 @@ def _verdict_lines(run: RunFolder) -> list[str]:
         lines += [
             f"- model adequacy: χ² = {ident.chi2:.4g} for ν = {ident.dof} degrees of freedom, p = {ident.chi2_p:.2g} "
             f"(refused below {ADEQUACY_P:g}): the residuals against the error model's covariance",
-            f"- worst rows: {worst_rows(read_measurements(run.folder / 'measurements.csv'), ident.normalised)}",
+            f"- worst rows: {worst_rows(run.measurements, ident.normalised)}",
         ]
         for test in ident.signatures:
             per_leg = ", ".join(f"{v:+.3g}" for v in test.estimates)
@@ -388,7 +430,7 @@ def _accuracy_statement(run: RunFolder) -> list[str]:
     """The accuracy statement over the working volume, its assumptions, and the truth of a virtual run."""
     ident, evaluation = run.identification, run.record.evaluation
     statement, workspace = ident.accuracy, ident.workspace
-    poses = workspace.poses(ident.geometry)
+    poses = run.volume_poses
     lead = uniform_lead_effect(ident.geometry, poses, ident.budget.lead_ppm * 1e-6) * 1e3
     preset = not any(name.startswith("PE") for name in ident.parameters)
     lines = [
@@ -547,19 +589,21 @@ def _recordings(folder: Path) -> list[Path]:
     return sorted(folder.glob("run*.rrd"))
 
 
-def next_steps(folder: str | os.PathLike[str]) -> list[str]:
+def next_steps(folder: str | os.PathLike[str], summary: dict | None = None, design: Design | None = None) -> list[str]:
     """What to do after the run in ``folder``, most important first, each with the exact command for this folder.
 
     A calibration accepted: put it into the controller (``hexcal export linuxcnc``), check it on the
     machine (``hexcal validate``), watch the run (``hexcal replay``, where it was recorded). A refused
     one: what to change, by the rule it broke. Lines are plain text with the commands in backticks:
     the report lists them all under "Next steps", and ``hexcal commission`` prints the first ones.
+    ``summary`` (its ``summary.json``) and ``design`` (its ``design/``): the run's, when already read.
     """
     folder = Path(folder)
-    try:
-        summary = json.loads((folder / "summary.json").read_text(encoding="utf-8"))
-    except (OSError, json.JSONDecodeError) as error:
-        raise HexcalError(f"{folder}: not a finished run folder ({error})") from None
+    if summary is None:
+        try:
+            summary = json.loads((folder / SUMMARY_FILE).read_text(encoding="utf-8"))
+        except (OSError, json.JSONDecodeError) as error:
+            raise HexcalError(f"{folder}: not a finished run folder ({error})") from None
     run = shlex.quote(str(folder))
     model = shlex.quote(str(folder / DESIGN_FOLDER / "machine.toml"))
     data = shlex.quote(str(folder / "measurements.csv"))
@@ -571,7 +615,7 @@ def next_steps(folder: str | os.PathLike[str]) -> list[str]:
     again = f"hexcal identify --machine {model} --data {data}{setup_option} --out calibrated.toml"
     steps: list[str] = []
     if status != "ok":
-        steps.append(_refusal_step(folder, summary, status, model, again))
+        steps.append(_refusal_step(folder, summary, status, model, again, design))
         if summary.get("accepted"):
             steps.append(
                 f"`{calibrated}` was written only because of --accept: keep it out of a controller until the cause "
@@ -598,13 +642,15 @@ def next_steps(folder: str | os.PathLike[str]) -> list[str]:
     return steps
 
 
-def _refusal_step(folder: Path, summary: dict, status: str, model: str, again: str) -> str:
+def _refusal_step(
+    folder: Path, summary: dict, status: str, model: str, again: str, record: Design | None = None
+) -> str:
     """What to change after a refusal, by the rule the fit broke (``status``), with the command to run."""
     if summary.get("kind", "").startswith("setup"):
         design = f"`hexcal design --setup {shlex.quote(str(summary.get('setup_source')))} --out DESIGN`"
     else:
         try:
-            record = Design.load(folder / DESIGN_FOLDER)
+            record = Design.load(folder / DESIGN_FOLDER) if record is None else record
         except (OSError, ValueError):  # no design to scale: the command with its numbers left to fill in
             record = None
         constraint, planes, per_plane = summary.get("constraint", "C1"), "PLANES", "PER_PLANE"
@@ -676,17 +722,32 @@ def _truth_beside_statement(summary: dict) -> list[str]:
     )
 
 
-def _next_steps_lines(folder: Path) -> list[str]:
-    return ["## Next steps", "", *[f"- {step}" for step in next_steps(folder)], ""]
+def _next_steps_lines(folder: Path, summary: dict | None = None, design: Design | None = None) -> list[str]:
+    return ["## Next steps", "", *[f"- {step}" for step in next_steps(folder, summary, design)], ""]
 
 
-def write_report(folder: str | os.PathLike[str]) -> Path:
-    """``report.md`` and its plots, from the run folder's files; returns the report's path."""
-    run = RunFolder.load(folder)
+def write_report(
+    folder: str | os.PathLike[str],
+    *,
+    record: RunRecord | None = None,
+    measurements: Measurements | None = None,
+    design: Design | None = None,
+) -> Path:
+    """``report.md`` and its plots, from the run folder's files; returns the report's path.
+
+    A run that writes its report before its ``summary.json`` (written once, last) passes its ``record``
+    (read as that file will say it), and the ``measurements`` and ``design`` it saved, so nothing is
+    read back.
+    """
+    run = RunFolder.load(folder, record=record, measurements=measurements, design=design)
     folder, ident, design, record = run.folder, run.identification, run.design, run.record
     s, evaluation = run.settings, record.evaluation
     if any(step.phase == "augment" for step in design.history):
-        plot_condition_numbers([design], [design.operator.name], folder / "condition-number.png")
+        drawn = folder / DESIGN_FOLDER / DESIGN_PLOT
+        if drawn.is_file():  # the design folder's own plot is this one: drawn once, copied
+            shutil.copyfile(drawn, folder / "condition-number.png")
+        else:
+            plot_condition_numbers([design], [design.operator.name], folder / "condition-number.png")
     if run.validation:
         plot_validation(run.validation, folder / "validation.png")
     title = (
@@ -724,7 +785,7 @@ def write_report(folder: str | os.PathLike[str]) -> Path:
         if truth:
             errors = np.array([ident.values[k] - truth[n] for k, n in enumerate(ident.parameters)])
             plot_parameter_errors(ident.parameters, errors, ident.standard_errors, folder / "parameter-errors.png")
-        plot_accuracy_map(ident, folder / "accuracy-map.png")
+        plot_accuracy_map(ident, folder / "accuracy-map.png", run.volume_poses)
         plot_accuracy_volume(run, folder / "accuracy-volume.png")
         lines += [
             "## Convergence",
@@ -819,6 +880,15 @@ def write_report(folder: str | os.PathLike[str]) -> Path:
             "extending, so the lag is the same everywhere and the leg offsets absorb it.",
             "",
         ]
+    elif run.virtual and not s.get("ideal"):  # off by default: it measures the run twice more
+        lines += [
+            "## The two approaches",
+            "",
+            "approach comparison: not run (--compare-approaches): it measures this true machine again on the "
+            "kinematic twin with the paper's and the unidirectional approach, to show what each one's handling of "
+            "backlash costs.",
+            "",
+        ]
     valid = record.validation
     if valid.design_pv_um is not None:
         lines += [
@@ -861,7 +931,7 @@ def write_report(folder: str | os.PathLike[str]) -> Path:
         + (", `run.rrd` (`hexcal replay` on this folder)" if run.virtual and s.get("recording") else "")
         + ". This report is rebuilt from them by `hexcal report` on this folder.",
         "",
-        *_next_steps_lines(folder),
+        *_next_steps_lines(folder, run.summary or None, design),
     ]
     return write_text_atomic(folder / REPORT_FILE, "\n".join(lines).rstrip("\n") + "\n")
 

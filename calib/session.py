@@ -30,7 +30,7 @@ from .files import json_text, make_folder_atomic, write_text_atomic
 from .geometry import Geometry
 from .hardware import Machine, SetupMachine
 from .identification import ErrorBudget, IdentificationResult, IdentificationStatus, identify
-from .measurements import MeasurementError, MeasurementWriter, read_measurements
+from .measurements import MeasurementError, Measurements, MeasurementWriter, read_measurements
 from .procedure import (
     OutcomeLog,
     ProcedureResult,
@@ -151,12 +151,18 @@ def measure(
         )
 
 
-def procedure_record(design: Design, folder: Path, procedure: ProcedureResult) -> ProcedureRecord:
-    """Counts over the whole measurement file (every session), rounds of this session."""
+def procedure_record(
+    design: Design, folder: Path, procedure: ProcedureResult, measurements: Measurements | None = None
+) -> ProcedureRecord:
+    """Counts over the whole measurement file (every session), rounds of this session.
+
+    ``measurements``: the run's measurement file as already read (default: read here).
+    """
     rounds = procedure.rounds()
+    measurements = read_measurements(folder / MEASUREMENTS_FILE) if measurements is None else measurements
     return ProcedureRecord(
         planned=int(design.plane_of.size),
-        accepted=len(read_measurements(folder / MEASUREMENTS_FILE)),
+        accepted=len(measurements),
         skipped=len(read_skipped(folder / OUTCOMES_FILE)),
         approach=procedure.approach,
         correction_rounds={str(k): int(v) for k, v in zip(*np.unique(rounds, return_counts=True), strict=True)},
@@ -190,13 +196,19 @@ def write_results(
     identification: IdentificationResult,
     validation: dict[str, ValidationResult],
     accept: bool = False,
+    *,
+    summary: bool = True,
 ) -> None:
-    """The run's results, as files: ``calibrated.toml`` (if accepted) and the record's three JSON files."""
+    """The run's results, as files: ``calibrated.toml`` (if accepted) and the record's three JSON files.
+
+    ``summary``: write ``summary.json`` too (a run that writes it later, once its last phase is timed, says no).
+    """
     if accepted(identification, accept):
         write_text_atomic(folder / CALIBRATED_FILE, calibrated_text(identification))
     save_identification(folder, identification)
     save_validation(folder, validation)
-    record.save(folder)
+    if summary:
+        record.save(folder)
 
 
 def run_with_driver(
@@ -229,9 +241,10 @@ def run_with_driver(
     write_text_atomic(folder / SETTINGS_FILE, json.dumps(record, indent=2) + "\n")
     procedure = measure(machine, design, folder, settings=settings, resume=resume, progress=progress)
     path = folder / MEASUREMENTS_FILE
+    measurements = read_measurements(path)  # once: the identification and the record's counts
     identification = identify(
         design.machine,
-        read_measurements(path),
+        measurements,
         travel=design.setup.indicator_travel,
         budget=budget,
         source=str(path),
@@ -246,7 +259,7 @@ def run_with_driver(
         kind="driver",
         settings=record,
         condition_number=design.indices().condition_number,
-        procedure=procedure_record(design, folder, procedure),
+        procedure=procedure_record(design, folder, procedure, measurements),
         identification=IdentificationRecord.of(identification, accepted(identification, accept)),
         validation=ValidationRecord.of(lines),
         timings=Timings(wall_s=identification.wall),

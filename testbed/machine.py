@@ -57,6 +57,9 @@ class Platform(Protocol):
     def place_table(self, table: TableSurface) -> None:
         """Put the table where ``table`` says, in the simulator if there is one."""
 
+    def restart(self) -> None:
+        """Back to the state it was made in (at home, at rest), without building it again."""
+
 
 @dataclasses.dataclass(frozen=True)
 class PathSamples:
@@ -138,6 +141,13 @@ class VirtualMachine:
         home = point_positions(truth.home_pose, truth.probe_ball)
         self.table.place(0.0, home[:2])
         self.platform.place_table(self.table)
+        # the state as made, for restart(): what the drives, the table and the indicators' noise stream start from
+        self._made = (
+            self.drive.state(),
+            self.table.height,
+            self.table.centre.copy(),
+            self.indicators.rng.bit_generator.state,
+        )
         if recorder is not None:
             recorder.start(self)
 
@@ -270,6 +280,30 @@ class VirtualMachine:
     def pose(self) -> np.ndarray:
         """The platform's true pose (6,) in {W}, rad and mm."""
         return self.platform.pose()
+
+    def restart(self) -> None:
+        """Switch the machine off and on again, cold: exactly the machine as it was made, without rebuilding it.
+
+        The clock back at zero, the screws at room temperature, the drives at encoder zero centred in
+        their play, the platform at home at rest, the probe mounted, the table where it was, the
+        indicators' noise from the start of its stream: a check after the measuring (the working volume,
+        a ballbar session) sees the very machine a new one of the same truth, imperfections and seed
+        would be, none of the state the measuring left (its time, heat, last directions). A physics
+        machine keeps its compiled model. The recording, if any, is finished first: it is the measuring's.
+        """
+        if self.recorder is not None:
+            self.recorder.close()
+            self.recorder = None
+        drive, height, centre, noise = self._made
+        self.drive.restore(drive)
+        self.heating = np.zeros(6)
+        self._placed = np.zeros(6)
+        self.mount = "probe"
+        self.time = 0.0
+        self.indicators.rng.bit_generator.state = noise
+        self.platform.restart()
+        self.table.place(height, centre)
+        self.platform.place_table(self.table)
 
     def close(self) -> None:
         """Finish the recording."""

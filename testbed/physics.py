@@ -19,7 +19,7 @@ from calib.hardware import MoveRefused
 
 from .emulation import HardwareOptions, TableSurface
 from .imperfections import Imperfections
-from .machine import PATH_STEP, PathSamples, VirtualMachine
+from .machine import PATH_DECIMATION, PATH_STEP, PathSamples, VirtualMachine
 from .model import MM, ModelIndex, build_model
 
 #: Settled: every slide within this of its set-point, m, …
@@ -59,12 +59,16 @@ class PhysicsPlatform:
         self._warnings: dict[str, int] = {}
         self.index = ModelIndex.of(self.model)
         self.data = mujoco.MjData(self.model)
+        self._roller = rollout.Rollout(nthread=0)  # one for the machine's life, on the calling thread
         mujoco.mj_resetDataKeyframe(self.model, self.data, self.model.key("home").id)
         self.target = np.zeros(6)  # the slides' set-points, m: what the encoders are held at
         self.data.ctrl[:] = 0.0
         mujoco.mj_forward(self.model, self.data)
         self.steps = 0
         self.settle()
+        # at rest at home as made: restart() copies it back instead of building and settling the model again
+        self._made = (mujoco.MjData(self.model), self.target.copy(), self.steps)
+        mujoco.mj_copyData(self._made[0], self.model, self.data)
 
     # ------------------------------------------------------------------ state
     def state(self) -> np.ndarray:
@@ -81,15 +85,29 @@ class PhysicsPlatform:
 
     def _rollout(self, control: np.ndarray) -> np.ndarray:
         start = self.state()
-        states, _ = rollout.rollout(self.model, self.data, start, control[None])
+        steps = len(control)
+        states = np.empty((1, steps, len(start)))
+        # mujoco.rollout's shape checks and per-call pool left out (the inputs are made right here): same steps
+        self._roller.rollout(
+            [self.model],
+            [self.data],
+            start[None],
+            np.ascontiguousarray(control[None], dtype=float),
+            skip_checks=True,
+            nstep=steps,
+            state=states,
+            sensordata=np.empty((1, steps, self.model.nsensordata)),
+        )
         states = states[0]
         # rollout clears data.warning on every call: keep the count, and stop at the first sign of
         # divergence (MuJoCo resets a diverged simulation to the model's default pose and time 0)
-        for name, count in mujoco_warnings(self.data).items():
-            self._warnings[name] = self._warnings.get(name, 0) + count
+        if self.data.warning.number.any():
+            for name, count in mujoco_warnings(self.data).items():
+                self._warnings[name] = self._warnings.get(name, 0) + count
         times = states[:, 0]
-        expected = start[0] + PATH_STEP * np.arange(1, len(control) + 1)
-        if self._warnings or not np.allclose(times, expected, rtol=0.0, atol=0.5 * PATH_STEP):
+        expected = start[0] + PATH_STEP * np.arange(1, steps + 1)
+        # not within half a step (NaN included): diverged
+        if self._warnings or not np.max(np.abs(times - expected)) <= 0.5 * PATH_STEP:
             raise SimulationUnstable(
                 f"the physics simulation of '{self.truth.name}' went unstable (MuJoCo warnings {self._warnings}, "
                 f"time {times[-1]:.4f} s where {expected[-1]:.4f} s was due); its results cannot be used"
@@ -134,7 +152,11 @@ class PhysicsPlatform:
         offset = self.data.ctrl - self.target  # the integral action's part of the command, carried along
         states = self._rollout(samples.legs * MM + offset)
         self.target = samples.legs[-1] * MM
-        poses = pose_from_state(self.model, self.index, self._qpos(states)) if recording else np.zeros((0, 6))
+        poses = np.zeros((0, 6))
+        if recording:  # the recording keeps every PATH_DECIMATION-th sample and every waypoint: only those are posed
+            picks = np.unique(np.r_[np.arange(0, len(states), PATH_DECIMATION), samples.segment_ends])
+            poses = np.full((len(states), 6), np.nan)
+            poses[picks] = pose_from_state(self.model, self.index, self._qpos(states[picks]))
         settled, elapsed = self.settle()
         gap = self.loop_error()
         if gap > LOOP_LIMIT_MM:  # the legs do not close on the platform there: a real machine would jam
@@ -162,6 +184,12 @@ class PhysicsPlatform:
 
     def pose(self) -> np.ndarray:
         return pose_from_state(self.model, self.index, self.data.qpos)[0]
+
+    def restart(self) -> None:
+        made, target, self.steps = self._made
+        mujoco.mj_copyData(self.data, self.model, made)  # every field: state, controls, warm start
+        self.target = target.copy()
+        self._warnings = {}
 
     def loop_error(self) -> float:
         """Largest gap in a leg's loop closure, mm: piston tip to platform joint, or ball to base joint."""

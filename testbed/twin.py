@@ -99,6 +99,9 @@ class KinematicPlatform:
     def place_table(self, table: TableSurface) -> None:
         """Nothing to move: the table is only sensed."""
 
+    def restart(self) -> None:
+        self._pose = np.array(self.truth.home_pose)
+
 
 class KinematicTwin(VirtualMachine):
     """A :class:`VirtualMachine` whose platform follows the true geometry's forward kinematics."""

@@ -90,3 +90,16 @@ def read_line(stream, timeout: float) -> str:
     ready, _, _ = select.select([stream], [], [], timeout)
     assert ready, f"no line within {timeout:g} s"
     return stream.readline()
+
+
+#: Module- and session-scoped fixtures that run a whole commissioning (or the README's runs): a test that uses
+#: one is slow however quick its own body, since run alone it pays for the run.
+RUNS = {"default_runs", "twin_measurements", "template", "outcomes", "mixed"}
+
+
+def pytest_collection_modifyitems(config, items) -> None:
+    """Mark ``slow`` every test over 5 s: those marked by hand, and those that use a whole run (:data:`RUNS`);
+    ``pytest -m "not slow"`` is the fast lane."""
+    for item in items:
+        if RUNS & set(getattr(item, "fixturenames", ())):
+            item.add_marker(pytest.mark.slow)

@@ -203,3 +203,15 @@ def test_machine_time_that_is_negative_or_goes_back_is_an_error(tmp_path, times,
     path.write_text(HEADER + "".join(f"0,{k},0,0,0,0,0,0,12.5,{t}\n" for k, t in enumerate(times)))
     with pytest.raises(MeasurementError, match=re.escape(message)):
         read_measurements(path)
+
+
+def test_setup_help_lists_every_embedded_set_up(capsys, monkeypatch):
+    from calib import defaults
+
+    monkeypatch.setenv("COLUMNS", "400")  # no wrapping (textwrap would break a name at its hyphens)
+    from calib.references import SETUPS
+
+    assert tuple(SETUPS) == defaults.EMBEDDED_SETUPS
+    assert main(["setup", "--help"]) == EXIT_OK
+    shown = capsys.readouterr().out
+    assert all(name in shown for name in SETUPS)

@@ -188,3 +188,49 @@ def test_version_is_the_installed_package_s(capsys):
     from calib.cli import main
 
     assert main(["--version"]) == 0 and capsys.readouterr().out.strip() == f"hexcal {version('hexcal')}"
+
+
+#: What ``import calib`` and the command line's parser leave to the commands that use them (issue 25): a call that
+#: only reads a file starts without numba, scipy's optimiser, matplotlib, the design search or the LinuxCNC I/O.
+LOADED_ON_USE = ("matplotlib", "numba", "scipy.optimize", "calib._kernels", "calib.design.search", "calib.linuxcnc")
+LOADED_PROBE = "import json, sys; {code}; print(json.dumps(sorted(m for m in {names!r} if m in sys.modules)))"
+
+
+def _loaded(code: str) -> list[str]:
+    probe = LOADED_PROBE.format(code=code, names=LOADED_ON_USE)
+    return json.loads(subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, check=True).stdout)
+
+
+def test_import_calib_and_the_parser_load_only_what_a_command_uses():
+    assert _loaded("import calib") == []
+    assert _loaded("import calib.cli; calib.cli.build_parser()") == []
+    # the flat API resolves on use, and a name that needs no kernel loads none
+    assert _loaded("from calib import C1, Geometry, inverse_kinematics, rotation_matrix; import calib.kinematics") == []
+    # the laziness is real: the first kernel call loads numba (and only the kernels' modules)
+    used = "import calib; calib.Geometry.load('pmc-design').home_pose"
+    assert _loaded(used) == ["calib._kernels", "numba"]
+
+
+def test_the_flat_api_is_the_modules_own():
+    import importlib
+
+    import pytest
+
+    import calib
+
+    assert sorted(calib._EXPORTS) == sorted(calib.__all__)
+    for name in calib.__all__:
+        module = importlib.import_module(f"calib.{calib._EXPORTS[name]}")
+        assert getattr(calib, name) is getattr(module, name), name
+    assert set(calib.__all__) <= set(dir(calib))
+    assert calib.kinematics is importlib.import_module("calib.kinematics")  # a submodule, as `calib.X`
+    with pytest.raises(AttributeError, match="no_such_name"):
+        calib.no_such_name  # noqa: B018
+
+
+def test_forward_kinematics_status_codes_are_the_kernels():
+    """:class:`calib.kinematics.FKStatus` spells the kernels' codes, so that kinematics loads numba on use only."""
+    from calib import _kernels
+    from calib.kinematics import FKStatus
+
+    assert {status.name: status.value for status in FKStatus} == {s.name: getattr(_kernels, s.name) for s in FKStatus}

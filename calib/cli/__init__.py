@@ -8,13 +8,16 @@ success, 1 bad input, 2 usage, 3 internal error (``--debug`` for the traceback),
 SIGTERM.
 
 May import the calibration core only; :mod:`calib.cli.virtual`, the
-virtual-commands entry, imports ``testbed`` inside its commands.
+virtual-commands entry, imports ``testbed`` inside its commands. Each command
+module imports what a command does inside its handler, so building the parser
+loads no scientific library beyond numpy (``tests/test_project.py`` checks it).
 """
 
 from __future__ import annotations
 
 import argparse
 import contextlib
+import gc
 import logging
 import os
 import signal
@@ -62,12 +65,23 @@ def _version() -> str:
         return "unknown (not installed)"
 
 
+class _Version(argparse.Action):
+    """``--version``, the installed package's, looked up only when asked (importlib.metadata is slow to import)."""
+
+    def __init__(self, option_strings: Sequence[str], dest: str = argparse.SUPPRESS, **kwargs) -> None:
+        super().__init__(option_strings, dest, nargs=0, default=argparse.SUPPRESS, **kwargs)
+
+    def __call__(self, parser, namespace, values, option_string=None) -> None:
+        print(f"hexcal {_version()}")
+        parser.exit()
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="hexcal",
         description="Kinematic calibration of hexapod machine tools with a surface plate and indicators.",
     )
-    parser.add_argument("--version", action="version", version=f"hexcal {_version()}")
+    parser.add_argument("--version", action=_Version, help="show program's version number and exit")
     parser.add_argument("-v", "--verbose", action="store_true", help="log progress and details")
     parser.add_argument("--debug", action="store_true", help="show tracebacks of internal errors")
     commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
@@ -98,7 +112,21 @@ def _sigterm_as_interrupt() -> Iterator[None]:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Run the command line; returns the exit status (:data:`EXIT_STATUSES`)."""
+    """Run the command line; returns the exit status (:data:`EXIT_STATUSES`).
+
+    Without ``argv`` (the ``hexcal`` console script, whose process ends when this returns) the heap is frozen
+    on the way out: the interpreter's last garbage collection would otherwise walk every object numba and LLVM
+    made (≈ 0.3 s of a ``hexcal machine show``) to free memory the process is about to give back. A caller
+    that passes ``argv`` (a test, a program) keeps its collector as it was.
+    """
+    try:
+        return _run(argv)
+    finally:
+        if argv is None:
+            gc.freeze()
+
+
+def _run(argv: Sequence[str] | None) -> int:
     debug = False
     try:
         with _sigterm_as_interrupt():

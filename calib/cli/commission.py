@@ -19,7 +19,6 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import HexcalError
-from ..record import SUMMARY_FILE
 from ..sources import Given, resolve_many
 from .common import (
     EXIT_OK,
@@ -55,11 +54,30 @@ VIRTUAL_OPTIONS = {
     "workspace": ("workspace", tuple),
     "accept": ("accept", bool),
     "setup": ("setup", str),
+    "compare_approaches": ("compare_approaches", bool),
 }
 #: With --setup (a set-up names its own references and design), these options do not apply.
-NOT_WITH_SETUP = ("constraint", "planes", "per_plane", "approach", "resume", "retry_skipped", "no_validation")
+NOT_WITH_SETUP = (
+    "constraint",
+    "planes",
+    "per_plane",
+    "approach",
+    "compare_approaches",
+    "resume",
+    "retry_skipped",
+    "no_validation",
+)
 #: Settings a resumed run may change: they do not change what is measured.
-RESUMABLE = {"recording", "tolerance", "lead_ppm", "lead_periodic", "thermal_drift", "workspace", "accept"}
+RESUMABLE = {
+    "recording",
+    "tolerance",
+    "lead_ppm",
+    "lead_periodic",
+    "thermal_drift",
+    "workspace",
+    "accept",
+    "compare_approaches",
+}
 DESIGN_FIXES = ("constraint", "planes", "per_plane")
 
 
@@ -237,6 +255,7 @@ def run_setup_driver(args: argparse.Namespace) -> int:
     from .. import defaults
     from ..design.mixed import load_setup_design
     from ..driver import ConnectionLost
+    from ..record import SUMMARY_FILE
     from ..references import SETUP_CAVEAT, ReferenceSetup
     from ..runfolder import RunFolder
     from ..session import run_setup_session
@@ -302,6 +321,7 @@ def run_driver(args: argparse.Namespace) -> int:
     from ..design import Design
     from ..driver import ConnectionLost
     from ..procedure import ProcedureSettings
+    from ..record import SUMMARY_FILE
     from ..runfolder import RunFolder
     from ..session import DESIGN_FOLDER, ResumeState, resume_hint, run_with_driver
 
@@ -428,6 +448,12 @@ def add_parsers(commands) -> None:
         "--ideal", action="store_true", help="flat table, exact indicators and encoders, no backlash"
     )
     commission.add_argument("--approach", choices=["paper", "unidirectional"], help="(default paper)")
+    commission.add_argument(
+        "--compare-approaches",
+        action="store_true",
+        help="also measure the paper's and the unidirectional approach on the kinematic twin, for a table of the "
+        "report (default: not: it measures the run twice more)",
+    )
     commission.add_argument(
         "--profile",
         metavar="NAME|FILE",

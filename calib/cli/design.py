@@ -9,12 +9,9 @@ from pathlib import Path
 
 from .. import defaults
 from ..constraints import ConstraintOperator
-from ..design import design_configurations
-from ..design.folder import DESIGN_FILE
 from ..errors import HexcalError
 from ..geometry import Geometry
 from ..planes import CalibrationSetup, ConstraintPlane, default_planes
-from ..references import SETUP_CAVEAT
 from .common import (
     EXIT_OK,
     Formatter,
@@ -58,6 +55,8 @@ def _load_for_design(args: argparse.Namespace):
 
 
 def run_observe(args: argparse.Namespace) -> int:
+    from ..design import design_configurations  # the design search (scipy.optimize): loaded by its commands only
+
     if args.setup:
         return run_observe_setup(args)
     geometry, operator, free, fixed = _load_for_design(args)
@@ -104,6 +103,9 @@ def run_observe(args: argparse.Namespace) -> int:
 
 
 def run_design(args: argparse.Namespace) -> int:
+    from ..design import design_configurations
+    from ..design.folder import DESIGN_FILE
+
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         raise HexcalError(f"--out {out}: exists and is not a folder")
@@ -307,6 +309,8 @@ def _add_design_options(parser: argparse.ArgumentParser) -> None:
 
 def _setup_data(setup, geometry: Geometry, assessment) -> dict[str, object]:
     """What a set-up's data determine (``hexcal setup``, ``observe --setup``, ``design --setup`` alike)."""
+    from ..references import SETUP_CAVEAT
+
     return {
         "setup": setup.name,
         "description": setup.description,
@@ -326,6 +330,8 @@ def _setup_data(setup, geometry: Geometry, assessment) -> dict[str, object]:
 
 
 def _print_setup(data: dict[str, object], setup, assessment) -> None:
+    from ..references import SETUP_CAVEAT
+
     print(f"set-up {setup.name}: {setup.description}")
     for touch in setup.touches:
         print(
@@ -446,6 +452,7 @@ def run_observe_setup(args: argparse.Namespace) -> int:
 
 
 def run_design_setup(args: argparse.Namespace, out: Path) -> int:
+    from ..design.folder import DESIGN_FILE
     from ..design.mixed import save_setup_design
 
     setup, geometry, design, assessment = _designed_setup(args)
@@ -477,7 +484,9 @@ def add_parsers(commands) -> None:
         help="a set-up of references (plate, square faces) and mountings: what its data determine",
         formatter_class=Formatter,
     )
-    setup.add_argument("setup", metavar="NAME|FILE", help="an embedded set-up (plate, plate+square) or a setup.toml")
+    setup.add_argument(
+        "setup", metavar="NAME|FILE", help=f"an embedded set-up ({', '.join(defaults.EMBEDDED_SETUPS)}) or a setup.toml"
+    )
     setup.add_argument("--machine", default="pmc-design", help="machine file or embedded name")
     setup.add_argument("--seed", type=int, default=0, help="seed of the configurations drawn on faces")
     add_json_option(setup, "what the set-up determines")

@@ -14,12 +14,13 @@ from ..constraints import TWIST_COORDINATES
 from ..errors import HexcalError
 from ..files import check_output, write_text_atomic
 from ..geometry import Geometry, available_machines, shared_joints
-from ..linuxcnc import UNITS_KEY, recorded_units
-from ..workspace import reach_problems, workspace_summary
 from .common import EXIT_OK, Formatter, add_json_option, float_list, print_json, warn
 
 
 def _machine_report(geometry: Geometry, source: str) -> dict[str, object]:
+    from ..linuxcnc import recorded_units
+    from ..workspace import workspace_summary
+
     summary = workspace_summary(geometry)
     return {
         "name": geometry.name,
@@ -56,6 +57,8 @@ def _vec(values: Sequence[float]) -> str:
 
 
 def _print_machine(report: dict[str, object]) -> None:
+    from ..linuxcnc import UNITS_KEY
+
     out = sys.stdout.write
     out(f"machine {report['name']}  ({report['source']})\n")
     for note in report["notes"]:
@@ -130,6 +133,8 @@ def run_machine_tie(args: argparse.Namespace) -> int:
 
 
 def run_machine_check(args: argparse.Namespace) -> int:
+    from ..workspace import reach_problems, workspace_summary
+
     geometry = Geometry.load(args.path)
     home = geometry.home_pose  # raises if the legs do not close at encoder zero
     summary = workspace_summary(geometry)
@@ -191,7 +196,15 @@ def _setp_values(hal: str) -> dict[str, float]:
 
 
 def run_export_linuxcnc(args: argparse.Namespace) -> int:
-    from ..linuxcnc import ON_AXIS, controlled_at_probe, export_hal, home_moved_note, user_point
+    from ..linuxcnc import (
+        ON_AXIS,
+        UNITS_KEY,
+        controlled_at_probe,
+        export_hal,
+        home_moved_note,
+        recorded_units,
+        user_point,
+    )
 
     out = Path(args.out or ".")
     for name in ("genhexkins.hal", "genhexkins-joints.ini"):

@@ -17,7 +17,6 @@ from .. import defaults
 from ..errors import HexcalError
 from ..files import check_output
 from ..geometry import Geometry
-from ..record import SUMMARY_FILE
 from .commission import virtual_settings
 from .common import (
     EXIT_OK,
@@ -38,6 +37,7 @@ def run_virtual_commission(args: argparse.Namespace) -> int:
     require_extra("testbed", "hexcal commission without --driver (a virtual run)")
     from testbed.lab.commission import CommissionSettings, run_commissioning
 
+    from ..record import SUMMARY_FILE
     from ..runfolder import RunFolder
 
     if args.retry_skipped and not args.resume:
@@ -349,6 +349,8 @@ def add_parsers(commands) -> None:
 def _run_setup(settings, run, out: Path, json_output: bool) -> int:
     """``commission --setup``: the set-up's virtual commissioning (:mod:`testbed.lab.setup_commission`)."""
     from testbed.lab.setup_commission import run_setup_commissioning
+
+    from ..record import SUMMARY_FILE
 
     try:
         with run:

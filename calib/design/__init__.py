@@ -12,7 +12,16 @@ May import the rest of the calibration core, numpy and scipy (matplotlib for the
 from .cache import cached_design, design_key
 from .folder import CONFIGURATION_COLUMNS, load_design, save_design
 from .record import Design, DesignError, DesignStep
-from .search import design_configurations, uniform_design
+
+
+def __getattr__(name: str) -> object:
+    """The design search (scipy.optimize and all) loads when it is first asked for, not with a design's record."""
+    if name in ("design_configurations", "uniform_design"):
+        from . import search
+
+        return getattr(search, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
 
 __all__ = [
     "CONFIGURATION_COLUMNS",

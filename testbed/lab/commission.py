@@ -49,6 +49,7 @@ from calib.workspace import Workspace
 
 from ..emulation import HardwareOptions
 from ..imperfections import Imperfections
+from ..machine import VirtualMachine
 from ..profiles import DEFAULT_PROFILE, Profile, resolved_toml
 from ..truth import draw_true_machine
 from .ballbar import PHYSICS_POINTS, VirtualBallbar, ballbar_check, commanding_models
@@ -75,6 +76,9 @@ class CommissionSettings:
     ``ideal``: the ``ideal`` profile and exact sensing. ``backlash`` (mm), when
     given, overrides the profile's lost motion on every leg, as a
     ``profile_overrides`` entry ``"table.key": value`` overrides that key.
+    ``compare_approaches``: also measure the paper's and the unidirectional
+    approach on the kinematic twin for the report (:func:`compare_approaches`;
+    off by default: it measures the run twice more).
     """
 
     machine: str = "pmc-design"
@@ -103,6 +107,7 @@ class CommissionSettings:
     workspace: tuple[float, ...] | None = None
     accept: bool = False
     setup: str | None = None
+    compare_approaches: bool = False
 
     def __post_init__(self) -> None:
         ConstraintOperator.from_name(self.constraint)
@@ -123,6 +128,8 @@ class CommissionSettings:
         self.accuracy_workspace()  # a workspace that cannot be used is an error now
         if self.ideal and self.profile not in (DEFAULT_PROFILE, "ideal"):
             raise HexcalError(f"ideal: the ideal profile and sensing; it excludes the profile {self.profile!r}")
+        if self.ideal and self.compare_approaches:
+            raise HexcalError("compare_approaches: an ideal run has no backlash, so both approaches measure alike")
 
     def imperfection_profile(self) -> Profile:
         """The profile of the run's machine, with the run's overrides (``ideal``: the ideal one)."""
@@ -365,7 +372,7 @@ def run_commissioning(
         A design already at hand (a study shares one per cell); default: the one
         ``settings.design`` names, or the cached design for the settings.
     report : bool
-        Write ``report.md``, the plots and the approach comparison.
+        Write ``report.md`` and its plots (the approach comparison is ``settings.compare_approaches``).
     deadline : float, optional
         ``time.monotonic()`` after which the run stops with :class:`RunTimeout`.
     resume : bool
@@ -455,7 +462,7 @@ def run_commissioning(
 
         tick = time.perf_counter()
         path = folder / MEASUREMENTS_FILE
-        measurements = read_measurements(path)
+        measurements = read_measurements(path)  # read once: the identification, the record and the report use it
         if machine.recorder is not None and measurements.time is not None:  # this session's rows
             machine.recorder.mark_configurations(measurements.time[len(state.done) :], first=len(state.done))
         say(f"identifying over {len(measurements)} accepted configurations")
@@ -483,16 +490,20 @@ def run_commissioning(
     finally:
         machine.close()
 
+    def cold() -> VirtualMachine:
+        """The run's one machine, restarted for a check: what a new machine of the run would be, not rebuilt."""
+        machine.restart()
+        return machine
+
     tick = time.perf_counter()
-    if report and not settings.ideal:
+    comparison = None
+    if settings.compare_approaches:
         say("approach comparison on the kinematic twin (the paper's and the unidirectional)")
-    comparison = compare_approaches(settings, design, truth, imperfections) if report and not settings.ideal else None
+        comparison = compare_approaches(settings, design, truth, imperfections)
     if identification.geometry is not None:
         say("accuracy over the working volume: the calibrated machine against the virtual truth")
     lost = imperfections.backlash.lost_motion
-    volume = volume_check(
-        truth, design, identification, lost, lambda: virtual_machine(settings, model, None, truth, imperfections)
-    )
+    volume = volume_check(truth, design, identification, lost, cold)
     if volume is not None:
         write_text_atomic(folder / ACCURACY_FILE, json_text(volume.to_dict(), indent=None))
     wall["evaluation"] = time.perf_counter() - tick
@@ -501,7 +512,7 @@ def run_commissioning(
     ballbar = ballbar_check(
         truth,
         commanding_models(truth, model, identification),
-        lambda: virtual_machine(settings, model, None, truth, imperfections),
+        cold,
         folder,
         VirtualBallbar.exact() if settings.ideal else VirtualBallbar(),
         rng=settings.seed,
@@ -516,20 +527,23 @@ def run_commissioning(
         settings=settings.to_dict(),
         profile=imperfections.name,
         condition_number=design.indices().condition_number,
-        procedure=procedure_record(design, folder, procedure),
+        procedure=procedure_record(design, folder, procedure, measurements),
         identification=IdentificationRecord.of(identification, accepted(identification, settings.accept)),
         validation=ValidationRecord.of(validation),
         evaluation=evaluation,
         timings=Timings(wall_s=time.perf_counter() - started, wall_split_s=dict(wall)),
     )
-    write_results(folder, record, identification, validation, settings.accept)
-    if report:
-        from calib.report import write_report
+    # summary.json is written once, last, with every phase's time: the report reads the record as it will say
+    write_results(folder, record, identification, validation, settings.accept, summary=False)
+    try:
+        if report:
+            from calib.report import write_report
 
-        tick = time.perf_counter()
-        say("report and plots")
-        write_report(folder)
-        wall["report"] = time.perf_counter() - tick
+            tick = time.perf_counter()
+            say("report and plots")
+            write_report(folder, record=record, measurements=measurements, design=design)
+            wall["report"] = time.perf_counter() - tick
+    finally:  # a report that fails leaves the run's results whole
         record = dataclasses.replace(
             record, timings=Timings(wall_s=time.perf_counter() - started, wall_split_s=dict(wall))
         )
