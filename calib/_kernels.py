@@ -29,6 +29,11 @@ def arg(array, dtype=np.float64) -> np.ndarray:
     through here, so each kernel has exactly one version, compiled once per
     installation and then loaded from the cache (``__pycache__`` beside this file).
     """
+    # np.require takes ~2 µs an array, half of a one-configuration call: the usual cases go around it
+    if type(array) is np.ndarray and array.dtype == dtype:
+        flags = array.flags
+        if flags.c_contiguous and flags.aligned:
+            return array if flags.writeable else array.copy()
     return np.require(array, dtype=dtype, requirements=("C", "A", "W"))
 
 
@@ -68,33 +73,60 @@ def rotation_terms(wx, wy, wz):  # pragma: no cover - compiled
 
 
 @nb.njit(cache=True, error_model="numpy")
-def legs_and_jacobian(x, platform, base_world, lengths, jacobian):  # pragma: no cover - compiled
-    """Leg lengths (6,) and ∂q/∂x (6, 6) at pose x; writes into the output arrays.
+def leg(rotation, position, joint, base):  # pragma: no cover - compiled
+    """One leg at a pose: its row of ∂q/∂x, then its length (a 7-tuple).
 
-    Row i of the Jacobian: [(R P_i × u_i) · a_k for k = x, y, z, u_i], u_i the leg's unit vector.
+    ``rotation``: :func:`rotation_terms` of the pose's angles; ``position`` its (P_x, P_y, P_z); ``joint`` the
+    leg's platform joint in {P}, ``base`` its base joint in {W}. The row: [(R P_i × u_i) · a_k for k = x, y, z,
+    u_i], u_i the leg's unit vector. Scalars only, so that a call passes no array (no reference counting).
     """
-    r00, r01, r02, r10, r11, r12, r20, r21, r22, axx, axy, axz, ayx, ayy = rotation_terms(x[0], x[1], x[2])
+    r00, r01, r02, r10, r11, r12, r20, r21, r22, axx, axy, axz, ayx, ayy = rotation
+    px, py, pz = joint
+    wx = r00 * px + r01 * py + r02 * pz
+    wy = r10 * px + r11 * py + r12 * pz
+    wz = r20 * px + r21 * py + r22 * pz
+    lx = position[0] + wx - base[0]
+    ly = position[1] + wy - base[1]
+    lz = position[2] + wz - base[2]
+    length = math.sqrt(lx * lx + ly * ly + lz * lz)
+    ux, uy, uz = lx / length, ly / length, lz / length
+    # u · (a × w) = a · (w × u)
+    cxp = wy * uz - wz * uy
+    cyp = wz * ux - wx * uz
+    czp = wx * uy - wy * ux
+    return axx * cxp + axy * cyp + axz * czp, ayx * cxp + ayy * cyp, czp, ux, uy, uz, length
+
+
+@nb.njit(cache=True, error_model="numpy")
+def legs_and_jacobian(x, platform, base_world, lengths, jacobian):  # pragma: no cover - compiled
+    """Leg lengths (6,) and ∂q/∂x (6, 6) at pose x (rows: :func:`leg`); writes into the output arrays."""
+    rotation = rotation_terms(x[0], x[1], x[2])
     for i in range(6):
-        px, py, pz = platform[i, 0], platform[i, 1], platform[i, 2]
-        wx = r00 * px + r01 * py + r02 * pz
-        wy = r10 * px + r11 * py + r12 * pz
-        wz = r20 * px + r21 * py + r22 * pz
-        lx = x[3] + wx - base_world[i, 0]
-        ly = x[4] + wy - base_world[i, 1]
-        lz = x[5] + wz - base_world[i, 2]
-        length = math.sqrt(lx * lx + ly * ly + lz * lz)
-        ux, uy, uz = lx / length, ly / length, lz / length
-        # u · (a × w) = a · (w × u)
-        cxp = wy * uz - wz * uy
-        cyp = wz * ux - wx * uz
-        czp = wx * uy - wy * ux
-        lengths[i] = length
-        jacobian[i, 0] = axx * cxp + axy * cyp + axz * czp
-        jacobian[i, 1] = ayx * cxp + ayy * cyp
-        jacobian[i, 2] = czp
-        jacobian[i, 3] = ux
-        jacobian[i, 4] = uy
-        jacobian[i, 5] = uz
+        row = leg(
+            rotation,
+            (x[3], x[4], x[5]),
+            (platform[i, 0], platform[i, 1], platform[i, 2]),
+            (base_world[i, 0], base_world[i, 1], base_world[i, 2]),
+        )
+        for k in range(6):
+            jacobian[i, k] = row[k]
+        lengths[i] = row[6]
+
+
+# newton_row, step_scale and newton_one are inlined where they are called: a call counts references on each of
+# its array arguments (atomic operations), per iteration and per configuration.
+@nb.njit(cache=True, error_model="numpy", inline="always")
+def newton_row(rotation, x, platform, base_world, target, i):  # pragma: no cover - compiled
+    """Row i of the Newton step's system, as :func:`solve6_rows` takes it: ∂q_i/∂x, angle columns scaled by
+    _ANGLE_SCALE_MM as :func:`solve6` scales them, then the residual target_i − q_i (mm)."""
+    row = leg(
+        rotation,
+        (x[3], x[4], x[5]),
+        (platform[i, 0], platform[i, 1], platform[i, 2]),
+        (base_world[i, 0], base_world[i, 1], base_world[i, 2]),
+    )
+    s = _ANGLE_SCALE_MM
+    return (row[0] * s, row[1] * s, row[2] * s, row[3], row[4], row[5], target[i] - row[6])
 
 
 @nb.njit(cache=True, error_model="numpy")
@@ -153,6 +185,150 @@ def solve6(matrix, rhs, out, work):  # pragma: no cover - compiled
 
 
 @nb.njit(cache=True, error_model="numpy")
+def _eliminated(row, pivot_row, factor):  # pragma: no cover - compiled
+    """row − factor · pivot_row, all 7 entries (those left of the pivot column are never read again)."""
+    if factor == 0.0:
+        return row
+    return (
+        row[0] - factor * pivot_row[0],
+        row[1] - factor * pivot_row[1],
+        row[2] - factor * pivot_row[2],
+        row[3] - factor * pivot_row[3],
+        row[4] - factor * pivot_row[4],
+        row[5] - factor * pivot_row[5],
+        row[6] - factor * pivot_row[6],
+    )
+
+
+@nb.njit(cache=True, error_model="numpy")
+def solve6_rows(r0, r1, r2, r3, r4, r5):  # pragma: no cover - compiled
+    """:func:`solve6` for one right-hand side, the Newton step: rows r_i = (matrix row i with the angle columns
+    already scaled, right-hand side i) -> (pivot ratio, solution 6-tuple); a singular matrix gives (0.0, zeros).
+
+    The same operations in the same order as :func:`solve6`, so every result is bit for bit the same; but
+    written out on tuples, so that the 42 entries stay in registers instead of a scratch array and no array
+    crosses a call (the solve was over half of the forward kinematics' time).
+    """
+    s = _ANGLE_SCALE_MM
+    # column 0
+    pivot, best = 0, abs(r0[0])
+    if abs(r1[0]) > best:
+        pivot, best = 1, abs(r1[0])
+    if abs(r2[0]) > best:
+        pivot, best = 2, abs(r2[0])
+    if abs(r3[0]) > best:
+        pivot, best = 3, abs(r3[0])
+    if abs(r4[0]) > best:
+        pivot, best = 4, abs(r4[0])
+    if abs(r5[0]) > best:
+        pivot, best = 5, abs(r5[0])
+    if pivot == 1:
+        r0, r1 = r1, r0
+    if pivot == 2:
+        r0, r2 = r2, r0
+    if pivot == 3:
+        r0, r3 = r3, r0
+    if pivot == 4:
+        r0, r4 = r4, r0
+    if pivot == 5:
+        r0, r5 = r5, r0
+    largest, smallest = max(0.0, best), min(np.inf, best)
+    if best == 0.0:
+        return 0.0, (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+    inverse_pivot = 1.0 / r0[0]
+    r1 = _eliminated(r1, r0, r1[0] * inverse_pivot)
+    r2 = _eliminated(r2, r0, r2[0] * inverse_pivot)
+    r3 = _eliminated(r3, r0, r3[0] * inverse_pivot)
+    r4 = _eliminated(r4, r0, r4[0] * inverse_pivot)
+    r5 = _eliminated(r5, r0, r5[0] * inverse_pivot)
+    # column 1
+    pivot, best = 1, abs(r1[1])
+    if abs(r2[1]) > best:
+        pivot, best = 2, abs(r2[1])
+    if abs(r3[1]) > best:
+        pivot, best = 3, abs(r3[1])
+    if abs(r4[1]) > best:
+        pivot, best = 4, abs(r4[1])
+    if abs(r5[1]) > best:
+        pivot, best = 5, abs(r5[1])
+    if pivot == 2:
+        r1, r2 = r2, r1
+    if pivot == 3:
+        r1, r3 = r3, r1
+    if pivot == 4:
+        r1, r4 = r4, r1
+    if pivot == 5:
+        r1, r5 = r5, r1
+    largest, smallest = max(largest, best), min(smallest, best)
+    if best == 0.0:
+        return 0.0, (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+    inverse_pivot = 1.0 / r1[1]
+    r2 = _eliminated(r2, r1, r2[1] * inverse_pivot)
+    r3 = _eliminated(r3, r1, r3[1] * inverse_pivot)
+    r4 = _eliminated(r4, r1, r4[1] * inverse_pivot)
+    r5 = _eliminated(r5, r1, r5[1] * inverse_pivot)
+    # column 2
+    pivot, best = 2, abs(r2[2])
+    if abs(r3[2]) > best:
+        pivot, best = 3, abs(r3[2])
+    if abs(r4[2]) > best:
+        pivot, best = 4, abs(r4[2])
+    if abs(r5[2]) > best:
+        pivot, best = 5, abs(r5[2])
+    if pivot == 3:
+        r2, r3 = r3, r2
+    if pivot == 4:
+        r2, r4 = r4, r2
+    if pivot == 5:
+        r2, r5 = r5, r2
+    largest, smallest = max(largest, best), min(smallest, best)
+    if best == 0.0:
+        return 0.0, (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+    inverse_pivot = 1.0 / r2[2]
+    r3 = _eliminated(r3, r2, r3[2] * inverse_pivot)
+    r4 = _eliminated(r4, r2, r4[2] * inverse_pivot)
+    r5 = _eliminated(r5, r2, r5[2] * inverse_pivot)
+    # column 3
+    pivot, best = 3, abs(r3[3])
+    if abs(r4[3]) > best:
+        pivot, best = 4, abs(r4[3])
+    if abs(r5[3]) > best:
+        pivot, best = 5, abs(r5[3])
+    if pivot == 4:
+        r3, r4 = r4, r3
+    if pivot == 5:
+        r3, r5 = r5, r3
+    largest, smallest = max(largest, best), min(smallest, best)
+    if best == 0.0:
+        return 0.0, (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+    inverse_pivot = 1.0 / r3[3]
+    r4 = _eliminated(r4, r3, r4[3] * inverse_pivot)
+    r5 = _eliminated(r5, r3, r5[3] * inverse_pivot)
+    # column 4
+    pivot, best = 4, abs(r4[4])
+    if abs(r5[4]) > best:
+        pivot, best = 5, abs(r5[4])
+    if pivot == 5:
+        r4, r5 = r5, r4
+    largest, smallest = max(largest, best), min(smallest, best)
+    if best == 0.0:
+        return 0.0, (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+    r5 = _eliminated(r5, r4, r5[4] * (1.0 / r4[4]))
+    # column 5
+    best = abs(r5[5])
+    largest, smallest = max(largest, best), min(smallest, best)
+    if best == 0.0:
+        return 0.0, (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+    x5 = r5[6] / r5[5]
+    x4 = (r4[6] - r4[5] * x5) / r4[4]
+    x3 = (r3[6] - r3[4] * x4 - r3[5] * x5) / r3[3]
+    x2 = (r2[6] - r2[3] * x3 - r2[4] * x4 - r2[5] * x5) / r2[2]
+    x1 = (r1[6] - r1[2] * x2 - r1[3] * x3 - r1[4] * x4 - r1[5] * x5) / r1[1]
+    x0 = (r0[6] - r0[1] * x1 - r0[2] * x2 - r0[3] * x3 - r0[4] * x4 - r0[5] * x5) / r0[0]
+    return smallest / largest, (x0 * s, x1 * s, x2 * s, x3, x4, x5)
+
+
+@nb.njit(cache=True, error_model="numpy", inline="always")
 def step_scale(step, max_step_rad, max_step_mm):  # pragma: no cover - compiled
     """Factor ≤ 1 that keeps every angle step ≤ max_step_rad and shift ≤ max_step_mm."""
     scale = 1.0
@@ -164,7 +340,7 @@ def step_scale(step, max_step_rad, max_step_mm):  # pragma: no cover - compiled
     return scale
 
 
-@nb.njit(cache=True, error_model="numpy")
+@nb.njit(cache=True, error_model="numpy", inline="always")
 def newton_one(
     base_world,
     platform,
@@ -177,44 +353,126 @@ def newton_one(
     singular_ratio,
     leg_signs,
     x,
-    lengths,
-    jacobian,
-    residual,
     step,
-    work,
 ):  # pragma: no cover - compiled
     """Newton–Raphson on one configuration; x (6,) receives the pose.
 
     ``leg_signs`` (6,) are the signs of the legs' vertical components on the
     machine's assembly mode; a solution with other signs is OTHER_ASSEMBLY.
-    ``residual`` and ``step`` are (6, 1) scratch arrays.
+    ``step`` is a (6, 1) scratch array.
     Returns (status, iterations, largest leg residual in mm).
     """
     for k in range(6):
         x[k] = guess[k]
     count = 0
     while True:
-        legs_and_jacobian(x, platform, base_world, lengths, jacobian)
+        rotation = rotation_terms(x[0], x[1], x[2])
+        r0 = newton_row(rotation, x, platform, base_world, target, 0)
+        r1 = newton_row(rotation, x, platform, base_world, target, 1)
+        r2 = newton_row(rotation, x, platform, base_world, target, 2)
+        r3 = newton_row(rotation, x, platform, base_world, target, 3)
+        r4 = newton_row(rotation, x, platform, base_world, target, 4)
+        r5 = newton_row(rotation, x, platform, base_world, target, 5)
         largest = 0.0
-        for i in range(6):
-            residual[i, 0] = target[i] - lengths[i]
-            largest = max(largest, abs(residual[i, 0]))
+        for residual in (r0[6], r1[6], r2[6], r3[6], r4[6], r5[6]):
+            largest = max(largest, abs(residual))
         if not math.isfinite(largest):
             return DIVERGED, count, largest
         if largest < tolerance:
-            for i in range(6):
-                # jacobian[i, 5] is the z component of the leg's unit vector
-                if jacobian[i, 5] * leg_signs[i] <= 0.0:
+            # entry 5 of a row is the z component of the leg's unit vector
+            for i, uz in enumerate((r0[5], r1[5], r2[5], r3[5], r4[5], r5[5])):
+                if uz * leg_signs[i] <= 0.0:
                     return OTHER_ASSEMBLY, count, largest
             return CONVERGED, count, largest
         if count >= max_iterations:
             return MAX_ITERATIONS, count, largest
-        if not solve6(jacobian, residual, step, work) > singular_ratio:
+        ratio, solution = solve6_rows(r0, r1, r2, r3, r4, r5)
+        if not ratio > singular_ratio:
             return SINGULAR, count, largest
+        step[0, 0], step[1, 0], step[2, 0], step[3, 0], step[4, 0], step[5, 0] = solution
         scale = step_scale(step, max_step_rad, max_step_mm)
         for k in range(6):
             x[k] += scale * step[k, 0]
         count += 1
+
+
+#: Below this many configurations forward_batch runs on the calling thread: waking the thread pool costs more
+#: (milliseconds on a loaded machine, where the call waits for every thread to be scheduled).
+SERIAL_BELOW = 64
+
+
+@nb.njit(cache=True, error_model="numpy")
+def _forward_range(
+    first,
+    last,
+    base_world,
+    platform,
+    offsets,
+    dq,
+    guesses,
+    home,
+    home_inverse,
+    stroke,
+    tolerance,
+    max_iterations,
+    max_step_rad,
+    max_step_mm,
+    singular_ratio,
+    leg_signs,
+    poses,
+    iterations,
+    residuals,
+    status,
+):  # pragma: no cover - compiled
+    """:func:`forward_batch` for configurations first … last − 1, on one thread, with one set of scratch arrays."""
+    x = np.empty(6)
+    start = np.empty(6)
+    target = np.empty(6)
+    step = np.empty((6, 1))
+    for c in range(first, last):
+        inside = True
+        for i in range(6):
+            target[i] = offsets[i] + dq[c, i]
+            if dq[c, i] < stroke[0] or dq[c, i] > stroke[1]:
+                inside = False
+        if not inside:
+            for k in range(6):
+                poses[c, k] = np.nan
+            iterations[c] = 0
+            residuals[c] = np.nan
+            status[c] = OUTSIDE_STROKE
+            continue
+        if guesses.shape[0] == 0:
+            for k in range(6):
+                value = 0.0
+                for i in range(6):
+                    value += home_inverse[k, i] * dq[c, i]
+                step[k, 0] = value
+            scale = step_scale(step, max_step_rad, max_step_mm)
+            for k in range(6):
+                start[k] = home[k] + scale * step[k, 0]
+        else:
+            for k in range(6):
+                start[k] = guesses[c, k]
+        state, count, largest = newton_one(
+            base_world,
+            platform,
+            target,
+            start,
+            tolerance,
+            max_iterations,
+            max_step_rad,
+            max_step_mm,
+            singular_ratio,
+            leg_signs,
+            x,
+            step,
+        )
+        for k in range(6):
+            poses[c, k] = x[k] if state == CONVERGED else np.nan
+        iterations[c] = count
+        residuals[c] = largest
+        status[c] = state
 
 
 @nb.njit(cache=True, parallel=True, error_model="numpy")
@@ -245,67 +503,58 @@ def forward_batch(
     from the home pose plus the linearised step ``home_inverse · dq`` (Newton's
     first step from home, the same Jacobian for every configuration), limited
     like every other step. Readings outside ``stroke`` (lower, upper) are
-    flagged OUTSIDE_STROKE and not solved. Scratch arrays are allocated once
-    per chunk of configurations (``n_chunks`` chunks shared among the threads).
+    flagged OUTSIDE_STROKE and not solved. The configurations are cut into
+    ``n_chunks`` chunks shared among the threads (fewer than SERIAL_BELOW: one,
+    on this thread).
     """
     n = dq.shape[0]
+    if n < SERIAL_BELOW or n_chunks < 2:
+        _forward_range(
+            0,
+            n,
+            base_world,
+            platform,
+            offsets,
+            dq,
+            guesses,
+            home,
+            home_inverse,
+            stroke,
+            tolerance,
+            max_iterations,
+            max_step_rad,
+            max_step_mm,
+            singular_ratio,
+            leg_signs,
+            poses,
+            iterations,
+            residuals,
+            status,
+        )
+        return
     for chunk in nb.prange(n_chunks):
-        x = np.empty(6)
-        start = np.empty(6)
-        target = np.empty(6)
-        lengths = np.empty(6)
-        jacobian = np.empty((6, 6))
-        residual = np.empty((6, 1))
-        step = np.empty((6, 1))
-        work = np.empty((6, 7))
-        for c in range(chunk * n // n_chunks, (chunk + 1) * n // n_chunks):
-            inside = True
-            for i in range(6):
-                target[i] = offsets[i] + dq[c, i]
-                if dq[c, i] < stroke[0] or dq[c, i] > stroke[1]:
-                    inside = False
-            if not inside:
-                for k in range(6):
-                    poses[c, k] = np.nan
-                iterations[c] = 0
-                residuals[c] = np.nan
-                status[c] = OUTSIDE_STROKE
-                continue
-            if guesses.shape[0] == 0:
-                for k in range(6):
-                    value = 0.0
-                    for i in range(6):
-                        value += home_inverse[k, i] * dq[c, i]
-                    step[k, 0] = value
-                scale = step_scale(step, max_step_rad, max_step_mm)
-                for k in range(6):
-                    start[k] = home[k] + scale * step[k, 0]
-            else:
-                for k in range(6):
-                    start[k] = guesses[c, k]
-            state, count, largest = newton_one(
-                base_world,
-                platform,
-                target,
-                start,
-                tolerance,
-                max_iterations,
-                max_step_rad,
-                max_step_mm,
-                singular_ratio,
-                leg_signs,
-                x,
-                lengths,
-                jacobian,
-                residual,
-                step,
-                work,
-            )
-            for k in range(6):
-                poses[c, k] = x[k] if state == CONVERGED else np.nan
-            iterations[c] = count
-            residuals[c] = largest
-            status[c] = state
+        _forward_range(
+            chunk * n // n_chunks,
+            (chunk + 1) * n // n_chunks,
+            base_world,
+            platform,
+            offsets,
+            dq,
+            guesses,
+            home,
+            home_inverse,
+            stroke,
+            tolerance,
+            max_iterations,
+            max_step_rad,
+            max_step_mm,
+            singular_ratio,
+            leg_signs,
+            poses,
+            iterations,
+            residuals,
+            status,
+        )
 
 
 @nb.njit(cache=True, parallel=True, error_model="numpy")
@@ -418,9 +667,7 @@ def follow_path(
     target = np.empty(6)
     lengths = np.empty(6)
     jacobian = np.empty((6, 6))
-    residual = np.empty((6, 1))
     step = np.empty((6, 1))
-    work = np.empty((6, 7))
     for k in range(6):
         previous[k] = start[k]
     # the readings at the start: whatever closes the loops at ``start``
@@ -452,11 +699,7 @@ def follow_path(
                     singular_ratio,
                     leg_signs,
                     x,
-                    lengths,
-                    jacobian,
-                    residual,
                     step,
-                    work,
                 )
                 total += count
                 if state != CONVERGED:
