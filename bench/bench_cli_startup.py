@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import shutil
 import statistics
 import subprocess
 import sys
@@ -26,22 +25,13 @@ import tempfile
 import time
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
+from _baseline import ROOT, add_worktree, hexcal_script, load, remove_worktree
+
 TARGET_S = 0.6
 #: The interpreter with numpy alone: the start-up no command of hexcal goes below.
 FLOOR = [sys.executable, "-c", "import numpy"]
 #: The one kernel machine show runs, in a process that ends as the console script's does (the heap frozen).
 HOME_POSE = "import gc; from calib import Geometry; Geometry.load('pmc-design').home_pose; gc.freeze()"
-
-
-def load() -> str:
-    return ", ".join(f"{v:.2f}" for v in os.getloadavg())
-
-
-def hexcal_script() -> str:
-    """The ``hexcal`` console script of this environment (it installs the Ctrl-C hook, as a user's call does)."""
-    beside = Path(sys.executable).with_name("hexcal")
-    return str(beside) if beside.exists() else shutil.which("hexcal") or "hexcal"
 
 
 def commands() -> dict[str, list[str]]:
@@ -68,17 +58,6 @@ def compile_kernels(tree: Path, cwd: str) -> None:
     subprocess.run([sys.executable, "-c", warm], cwd=cwd, env={**os.environ, "PYTHONPATH": str(tree)}, check=True)
 
 
-def add_worktree(revision: str, scratch: str) -> Path | None:
-    path = Path(scratch) / "baseline"
-    done = subprocess.run(
-        ["git", "worktree", "add", "--detach", str(path), revision], cwd=ROOT, capture_output=True, text=True
-    )
-    if done.returncode:
-        print(f"no baseline worktree of {revision} ({done.stderr.strip()}): the interpreter's floor stands in")
-        return None
-    return path
-
-
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--runs", type=int, default=7, help="timed runs of each command per tree (best counts)")
@@ -92,7 +71,7 @@ def main() -> None:
             if (args.baseline_tree / "calib" / "__init__.py").exists():
                 baseline = args.baseline_tree
             else:
-                baseline = made = add_worktree(args.baseline, scratch)
+                baseline = made = add_worktree(args.baseline, scratch, "the interpreter's floor stands in")
         try:
             trees = {"this tree": ROOT, **({f"baseline {args.baseline} ({baseline})": baseline} if baseline else {})}
             for tree in trees.values():
@@ -115,8 +94,7 @@ def main() -> None:
                     print(f"  {label:<{width}}  best {best:5.2f} s  median {median:5.2f} s  ({len(values)} runs)")
             print(f"load average before {before}; after {load()}")
         finally:
-            if made is not None:
-                subprocess.run(["git", "worktree", "remove", "--force", str(made)], cwd=ROOT, capture_output=True)
+            remove_worktree(made)
     print(f"target: hexcal machine show pmc-design ≤ {TARGET_S} s wall (best of {args.runs}) on 2 cores")
 
 

@@ -27,38 +27,18 @@ import json
 import os
 import shutil
 import subprocess
-import sys
 import tempfile
 import time
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
+from _baseline import ROOT, add_worktree, hexcal_script, load, remove_worktree
+
 DEFAULT, TWIN = "hexcal commission (defaults: physics, with recording)", "hexcal commission --twin --no-recording"
 CASES = {DEFAULT: [], TWIN: ["--twin", "--no-recording"]}
 TARGET_S = {DEFAULT: 15.0, TWIN: 6.0}
 AFTER_SHARE, AFTER_S = 0.30, 4.5
 BEFORE = ("start-up", "design", "set-up", "simulation")
 AFTER = ("identification", "validation", "evaluation", "ballbar", "report")
-
-
-def load() -> str:
-    return ", ".join(f"{v:.2f}" for v in os.getloadavg())
-
-
-def hexcal_script() -> str:
-    beside = Path(sys.executable).with_name("hexcal")
-    return str(beside) if beside.exists() else shutil.which("hexcal") or "hexcal"
-
-
-def add_worktree(revision: str, scratch: str) -> Path | None:
-    path = Path(scratch) / "baseline"
-    done = subprocess.run(
-        ["git", "worktree", "add", "--detach", str(path), revision], cwd=ROOT, capture_output=True, text=True
-    )
-    if done.returncode:
-        print(f"no baseline worktree of {revision} ({done.stderr.strip()}): this tree alone")
-        return None
-    return path
 
 
 def run(tree: Path, arguments: list[str], out: Path) -> tuple[float, float, float]:
@@ -129,7 +109,7 @@ def main() -> None:
             if (args.baseline_tree / "calib" / "__init__.py").exists():
                 baseline = args.baseline_tree
             else:
-                baseline = made = add_worktree(args.baseline, scratch)
+                baseline = made = add_worktree(args.baseline, scratch, "this tree alone")
         trees = {"this tree": ROOT, **({f"baseline {args.baseline}": baseline} if baseline else {})}
         peak = 0.0
         try:
@@ -152,7 +132,7 @@ def main() -> None:
                 print(verdict(case, *current))
         finally:
             if made is not None:
-                subprocess.run(["git", "worktree", "remove", "--force", str(made)], cwd=ROOT, capture_output=True)
+                remove_worktree(made)
         _identification(default_run)
         print(f"  peak memory of the default run: {peak:.0f} MB (target ≤ 1500 MB)")
         if not args.no_setup:

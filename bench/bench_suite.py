@@ -23,12 +23,9 @@ import tempfile
 import time
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
+from _baseline import ROOT, add_worktree, load, remove_worktree
+
 DURATION = re.compile(r"^\s*([\d.]+)s (call|setup|teardown)\s+(\S+)")
-
-
-def load() -> str:
-    return ", ".join(f"{v:.2f}" for v in os.getloadavg())
 
 
 def compile_kernels(tree: Path) -> None:
@@ -68,15 +65,8 @@ def main() -> None:
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as scratch:
         trees = [("this tree", ROOT)]
-        worktree = None
-        if args.baseline != "none":
-            worktree = Path(scratch) / "baseline"
-            subprocess.run(
-                ["git", "worktree", "add", "--detach", str(worktree), args.baseline],
-                cwd=ROOT,
-                check=True,
-                capture_output=True,
-            )
+        worktree = None if args.baseline == "none" else add_worktree(args.baseline, scratch, "this tree alone")
+        if worktree is not None:
             trees.append((f"baseline {args.baseline}", worktree))
         try:
             for name, tree in trees:
@@ -84,8 +74,7 @@ def main() -> None:
                 before = load()
                 report(name, *run_suite(tree, args.lane), before)
         finally:
-            if worktree is not None:
-                subprocess.run(["git", "worktree", "remove", "--force", str(worktree)], cwd=ROOT, capture_output=True)
+            remove_worktree(worktree)
     target = 60 if args.lane == "fast" else 120
     print(f"target: ≤ {target} s on 2 cores")
 
