@@ -67,6 +67,12 @@ def _interrupt(spawn, argv, phase: str, number: int, cwd: Path, env=None) -> tup
     return process.wait(timeout=PHASE_TIMEOUT), "".join(seen) + rest
 
 
+def _resume(cwd: Path) -> subprocess.CompletedProcess:
+    """``hexcal commission --out run --resume`` in ``cwd``, as a user continues a stopped run."""
+    command = [HEXCAL, "commission", "--out", "run", "--resume"]
+    return subprocess.run(command, cwd=cwd, capture_output=True, text=True, timeout=PHASE_TIMEOUT)
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("number", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
 def test_an_interrupted_replacement_keeps_the_old_run_or_leaves_a_resumable_new_one(
@@ -95,13 +101,7 @@ def test_an_interrupted_replacement_keeps_the_old_run_or_leaves_a_resumable_new_
     assert 2 <= len(rows) < 12 and not (run / "summary.json").exists()
     assert f"{len(rows)} accepted row(s) are in run/measurements.csv" in err and "--out run --resume" in err, err
     assert not list(tmp_path.glob(".run.replaced-*"))
-    resumed = subprocess.run(
-        [HEXCAL, "commission", "--out", "run", "--resume"],
-        cwd=tmp_path,
-        capture_output=True,
-        text=True,
-        timeout=PHASE_TIMEOUT,
-    )
+    resumed = _resume(tmp_path)
     assert resumed.returncode == EXIT_REFUSED, resumed.stderr
     final = read_measurements(run / "measurements.csv")
     assert len(final) == 12 and np.array_equal(final.dq[: len(rows)], rows.dq)
@@ -112,13 +112,7 @@ def test_an_interrupted_replacement_keeps_the_old_run_or_leaves_a_resumable_new_
     code, err = _interrupt(spawn, force, "identifying over", number, tmp_path)
     assert code == status, err
     assert len(read_measurements(run / "measurements.csv")) == 12 and "--out run --resume" in err
-    resumed = subprocess.run(
-        [HEXCAL, "commission", "--out", "run", "--resume"],
-        cwd=tmp_path,
-        capture_output=True,
-        text=True,
-        timeout=PHASE_TIMEOUT,
-    )
+    resumed = _resume(tmp_path)
     assert resumed.returncode == EXIT_REFUSED and "12 accepted configuration(s) kept" in resumed.stderr
     assert json.loads((run / "summary.json").read_text())["configurations_accepted"] == 12
 
