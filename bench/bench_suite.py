@@ -1,6 +1,6 @@
 """The test suite's wall time and its 15 slowest tests, against a baseline commit measured in the same run.
 
-Targets (issue 20): the README's test command (ruff, then the whole suite) ≤ 2 minutes on this 2-core
+Targets (issue 25): the README's test command (ruff, then the whole suite) ≤ 2 minutes on this 2-core
 machine with the package installed and the kernels compiled; the fast lane (``pytest -m "not slow"``)
 ≤ 60 s. The baseline is the same suite of another commit (``--baseline REV``, default e1cae5a), run
 from a git worktree with its own code first on ``sys.path``, right after this tree's. Each suite computes
@@ -38,6 +38,8 @@ def run_suite(tree: Path, lane: str) -> tuple[float, str, list[str]]:
     """(wall s, pytest's closing line, the 15 slowest entries) of the suite in ``tree``."""
     env = {**os.environ, "PYTHONPATH": str(tree)}
     command = [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "--durations=15"]
+    if "pytest-xdist" in (tree / "pyproject.toml").read_text(encoding="utf-8"):
+        command += ["-n", "auto"]  # the README's test command, since issue 25 (a tree before it ran serially)
     if lane == "fast":
         command += ["-m", "not slow"]
     start = time.perf_counter()

@@ -21,13 +21,27 @@ degrees of freedom as Z⊥ has directions the fit cannot already take
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import numpy as np
 import scipy.linalg
-import scipy.stats
+import scipy.special
 
 #: Singular values of Z⊥ below this fraction of the largest are directions the model already has.
 DIRECTION_TOLERANCE = 1e-6
+
+
+def chi2_survival(statistic: float, dof: int) -> float:
+    """P(χ²_dof ≥ ``statistic``): ``scipy.stats.chi2.sf(statistic, dof)``, the same float, without ``scipy.stats``.
+
+    ``chi2.sf`` is ``scipy.special.chdtrc`` behind argument checks; importing ``scipy.stats`` for it alone costs
+    most of a second at every start. Its edges are kept: NaN for ``dof`` ≤ 0, 1 for a ``statistic`` ≤ 0.
+    """
+    if not dof > 0:
+        return math.nan
+    if statistic <= 0:
+        return 1.0
+    return float(scipy.special.chdtrc(dof, statistic))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -110,7 +124,7 @@ def score_test(
     statistic = float(np.sum(projections**2 / (1.0 + (prior_sd * s) ** 2)))
     estimates = -vt.T @ (projections / s)  # the augmented fit's step: min ‖r + Z⊥β‖
     dof = int(keep.sum())
-    return statistic, dof, float(scipy.stats.chi2.sf(statistic, dof)), estimates
+    return statistic, dof, chi2_survival(statistic, dof), estimates
 
 
 def error_columns(

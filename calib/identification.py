@@ -28,11 +28,10 @@ from collections.abc import Sequence
 import numpy as np
 import scipy.linalg
 import scipy.optimize
-import scipy.stats
 
 from . import defaults
 from .accuracy import MeasurementBias, PredictedAccuracy, fitted_shift, predict_accuracy
-from .adequacy import SignatureTest, error_columns, score_test, signature_columns
+from .adequacy import SignatureTest, chi2_survival, error_columns, score_test, signature_columns
 from .budget import ErrorBudget
 from .constraints import ConstraintOperator
 from .equations import CalibrationEquations, KinematicsError, observable_jacobian
@@ -633,7 +632,7 @@ def identify(
     residual_rms = float(np.sqrt(np.mean(residuals**2)))
     budget_rms = float(np.sqrt(np.mean(problem.sigma**2)))
     chi2, dof = 2.0 * float(solution.cost), problem.n_equations - problem.unknowns
-    chi2_p = float(scipy.stats.chi2.sf(chi2, dof))
+    chi2_p = chi2_survival(chi2, dof)
     converged = solution.status > 0
     geometry = dataclasses.replace(
         Geometry.from_parameters(values, model, problem.free), name=f"{model.name}-calibrated"

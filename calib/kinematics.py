@@ -263,9 +263,32 @@ def home_pose(geometry: Geometry) -> np.ndarray:
         If the legs at q_off do not close on the machine's assembly mode
         (:attr:`Geometry.leg_signs`).
     """
-    guess = _initial_home_guess(geometry)[None]
-    poses, _, residual, status = _newton(
-        geometry, np.zeros((1, 6)), guess, FK_TOLERANCE_MM, FK_MAX_ITERATIONS, check_stroke=False
+    from . import _kernels
+
+    # one configuration, interpreted: the compiled kernel's bits without loading it (reading a machine file
+    # needs its home pose, and often nothing compiled)
+    poses, iterations, residual, status = np.empty((1, 6)), np.empty(1, dtype=np.int64), np.empty(1), np.empty(1, int)
+    _kernels.interpreted("_forward_range")(
+        0,
+        1,
+        _kernels.arg(geometry.base_joints_world),
+        _kernels.arg(geometry.platform_joints),
+        _kernels.arg(geometry.leg_offsets),
+        np.zeros((1, 6)),
+        _kernels.arg(_initial_home_guess(geometry)[None]),
+        np.zeros(6),
+        np.zeros((6, 6)),
+        np.array([-np.inf, np.inf]),
+        FK_TOLERANCE_MM,
+        FK_MAX_ITERATIONS,
+        FK_MAX_STEP_RAD,
+        FK_MAX_STEP_MM,
+        FK_SINGULAR_RATIO,
+        _kernels.arg(geometry.leg_signs),
+        poses,
+        iterations,
+        residual,
+        status,
     )
     if status[0] != FKStatus.CONVERGED:
         raise HexcalError(

@@ -21,6 +21,31 @@ def _pyplot():
     return plt
 
 
+#: An axes title's height, in axes coordinates, given to ``set_title``: left to matplotlib, it measures the
+#: axes' tick labels with one more pass over them for every title at every draw.
+TITLE_Y = 1.0
+
+
+def fixed_margins(
+    figure, left: float, right: float, bottom: float, top: float, wspace: float = 0.2, hspace: float = 0.2
+) -> None:
+    """Set ``figure``'s margins, in inches from each edge, once, in place of ``tight_layout``.
+
+    ``tight_layout`` measures every label by drawing the figure once more, and leaves a layout engine behind
+    that makes ``savefig`` draw it yet again before the real draw: fixed margins draw each figure once.
+    ``wspace``, ``hspace``: the gaps between axes, as fractions of their average width and height (matplotlib's).
+    """
+    width, height = figure.get_size_inches()
+    figure.subplots_adjust(
+        left=left / width,
+        right=1.0 - right / width,
+        bottom=bottom / height,
+        top=1.0 - top / height,
+        wspace=wspace,
+        hspace=hspace,
+    )
+
+
 def condition_number_curve(design) -> tuple[np.ndarray, np.ndarray]:
     """(equations ÷ parameters, N) after each augmentation step of a design (paper Fig. 4)."""
     steps = [s for s in design.history if s.phase == "augment"]
@@ -39,10 +64,10 @@ def plot_condition_numbers(designs: Sequence, labels: Sequence[str], path: str |
     axes.axvline(4.0, color="grey", linestyle=":", linewidth=1)
     axes.set_xlabel("equations ÷ identifiable parameters")
     axes.set_ylabel("condition number N = σ₁ / σ_min")
-    axes.set_title("Condition-number augmentation (paper Fig. 4)")
+    axes.set_title("Condition-number augmentation (paper Fig. 4)", y=TITLE_Y)
     axes.grid(True, which="both", alpha=0.3)
     axes.legend()
-    figure.tight_layout()
+    fixed_margins(figure, left=1.0, right=0.15, bottom=0.6, top=0.4)
     path = Path(path)
     figure.savefig(path, dpi=120)
     plt.close(figure)

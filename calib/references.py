@@ -36,7 +36,7 @@ import numpy as np
 
 from . import defaults
 from .accuracy import LEAD_SCALES, MeasurementBias, PredictedAccuracy, fitted_shift, predict_accuracy
-from .adequacy import error_columns
+from .adequacy import chi2_survival, error_columns
 from .budget import TABLE_PV_SIGMAS, ErrorBudget, surface_covariance
 from .equations import KinematicsError, point_jacobian, pose_parameter_jacobian
 from .errors import HexcalError
@@ -921,8 +921,6 @@ def setup_verdict(fit: SetupFit, tolerance: float):
     consistent with the error budget (p ≥ ``ADEQUACY_P``), the predicted ``max_um`` within
     ``tolerance`` (mm).
     """
-    import scipy.stats
-
     from .identification import ADEQUACY_P, IdentificationStatus
 
     if fit.unobservable:
@@ -933,7 +931,7 @@ def setup_verdict(fit: SetupFit, tolerance: float):
         )
     if not fit.converged or fit.geometry is None:
         return IdentificationStatus.NOT_CONVERGED, fit.message
-    p = float(scipy.stats.chi2.sf(fit.chi2, fit.dof))
+    p = chi2_survival(fit.chi2, fit.dof)
     if p < ADEQUACY_P:
         return IdentificationStatus.MODEL_INADEQUATE, (
             f"{fit.message}; p = {p:.2g}: the data do not fit the model within the error budget — check the "

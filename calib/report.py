@@ -31,7 +31,7 @@ from .files import write_text_atomic
 from .identification import ADEQUACY_P, EQUATIONS_PER_UNKNOWN, SIGNATURE_CAUSES, IdentificationResult, worst_rows
 from .kinematics import forward_kinematics, point_positions
 from .measurements import Measurements, read_measurements
-from .plots import _pyplot, plot_condition_numbers
+from .plots import TITLE_Y, _pyplot, fixed_margins, plot_condition_numbers
 from .record import SUMMARY_FILE, RunRecord, load_identification, load_validation, read_summary
 from .session import DESIGN_FOLDER, MEASUREMENTS_FILE
 from .validation import ValidationResult
@@ -131,7 +131,7 @@ class RunFolder:
 
 
 def _save(figure, path) -> None:
-    figure.tight_layout()
+    # Each figure sets its margins when made (fixed_margins): no tight_layout, one draw per figure.
     figure.savefig(path, dpi=110)
     _pyplot().close(figure)
 
@@ -139,10 +139,11 @@ def _save(figure, path) -> None:
 def plot_convergence(ident: IdentificationResult, path) -> None:
     plt = _pyplot()
     figure, (left, right) = plt.subplots(1, 2, figsize=(10, 3.8))
+    fixed_margins(figure, left=0.85, right=0.15, bottom=0.6, top=0.4, wspace=0.25)
     left.semilogy(np.arange(1, len(ident.cost_history) + 1), ident.cost_history, marker="o")
     left.set_xlabel("iteration")
     left.set_ylabel("cost ½Σ(g/σ)²")
-    left.set_title("Convergence (paper Fig. 6 / 9a)")
+    left.set_title("Convergence (paper Fig. 6 / 9a)", y=TITLE_Y)
     left.grid(True, alpha=0.3)
     if len(ident.value_history):
         names = ident.parameters
@@ -156,7 +157,7 @@ def plot_convergence(ident: IdentificationResult, path) -> None:
         right.set_yscale("symlog", linthresh=1.0)
         right.set_xlabel("iteration")
         right.set_ylabel("q_off − final (µm)")
-        right.set_title("Leg offsets per iteration (Fig. 7 / 9b)")
+        right.set_title("Leg offsets per iteration (Fig. 7 / 9b)", y=TITLE_Y)
         right.legend(fontsize=7, ncol=2)
         right.grid(True, alpha=0.3)
     _save(figure, path)
@@ -165,6 +166,7 @@ def plot_convergence(ident: IdentificationResult, path) -> None:
 def plot_parameter_errors(names, errors, sigma, path) -> None:
     plt = _pyplot()
     figure, axes = plt.subplots(figsize=(11, 3.8))
+    fixed_margins(figure, left=0.85, right=0.15, bottom=0.7, top=0.4)
     x = np.arange(len(names))
     axes.bar(x, errors * 1e3, color="#4a7ab5", label="identified − true")
     axes.errorbar(
@@ -178,7 +180,7 @@ def plot_parameter_errors(names, errors, sigma, path) -> None:
     )
     axes.set_xticks(x, names, rotation=90, fontsize=7)
     axes.set_ylabel("µm")
-    axes.set_title("Parameter errors in the identification's gauge")
+    axes.set_title("Parameter errors in the identification's gauge", y=TITLE_Y)
     axes.legend(fontsize=8)
     axes.grid(True, axis="y", alpha=0.3)
     _save(figure, path)
@@ -187,9 +189,10 @@ def plot_parameter_errors(names, errors, sigma, path) -> None:
 def plot_validation(validation: dict[str, ValidationResult], path) -> None:
     plt = _pyplot()
     figure, axes = plt.subplots(1, len(validation), figsize=(5 * len(validation), 3.5), squeeze=False)
+    fixed_margins(figure, left=0.9, right=0.15, bottom=0.6, top=0.7, wspace=0.25)
     for ax, (label, line) in zip(axes[0], validation.items(), strict=True):
         ax.plot(line.positions, line.heights * 1e3, marker=".")
-        ax.set_title(f"{label} model: P-V {line.peak_to_valley * 1e3:.1f} µm")
+        ax.set_title(f"{label} model: P-V {line.peak_to_valley * 1e3:.1f} µm", y=TITLE_Y)
         ax.set_xlabel("position along Y_W (mm)")
         ax.set_ylabel("height error (µm)")
         ax.grid(True, alpha=0.3)
@@ -214,12 +217,13 @@ def plot_accuracy_map(ident: IdentificationResult, path, volume: np.ndarray | No
     grid[:, 3], grid[:, 4] = X.ravel(), Y.ravel()
     sigma = per_axis_sigma(model, ident.covariance, ident.parameters, np.vstack([home, grid]))[1:] * 1e3
     figure, axes = plt.subplots(1, 3, figsize=(13, 4.2), sharey=True)
+    fixed_margins(figure, left=0.85, right=0.4, bottom=0.5, top=0.55, wspace=0.08)
     for axis, ax in enumerate(axes):
         image = ax.pcolormesh(X - home[3], Y - home[4], sigma[:, axis].reshape(X.shape), shading="auto", cmap="viridis")
         figure.colorbar(image, ax=ax, label=f"predicted 1σ of the tool point's {'XYZ'[axis]} (µm)")
         ax.set_aspect("equal")
         ax.set_xlabel("tool point X_W − home (mm)")
-        ax.set_title(f"{'XYZ'[axis]} error")
+        ax.set_title(f"{'XYZ'[axis]} error", y=TITLE_Y)
     axes[0].set_ylabel("tool point Y_W − home (mm)")
     figure.suptitle("Predicted accuracy over the working volume (level platform at home height), relative to home")
     _save(figure, path)
@@ -232,6 +236,7 @@ def plot_residuals(run: RunFolder, path) -> None:
     data = run.measurements
     normalised = ident.normalised
     figure, axes = plt.subplots(3, 3, figsize=(12, 9))
+    fixed_margins(figure, left=0.8, right=0.25, bottom=0.6, top=0.5, wspace=0.3, hspace=0.4)
     for leg in range(6):
         ax = axes.flat[leg]
         ax.plot(np.repeat(data.dq[:, leg], normalised.shape[1]), normalised.ravel(), ".", markersize=3)
@@ -258,7 +263,7 @@ def plot_residuals(run: RunFolder, path) -> None:
     ax = axes.flat[8]
     ax.hist(normalised.ravel(), bins=30)
     ax.set_xlabel("residual / σ")
-    ax.set_title(f"χ² = {ident.chi2:.4g}, ν = {ident.dof}")
+    ax.set_title(f"χ² = {ident.chi2:.4g}, ν = {ident.dof}", y=TITLE_Y)
     figure.suptitle("Residuals: against each leg, machine time and the table (structure means a model error)")
     _save(figure, path)
 
@@ -270,6 +275,7 @@ def plot_accuracy_volume(run: RunFolder, path) -> None:
     band = 2.0 * per_axis_sigma(ident.geometry, ident.covariance, ident.parameters, poses) * 1e3
     true = run.true_volume
     figure, axes = plt.subplots(3, 1, figsize=(11, 7.5), sharex=True)
+    fixed_margins(figure, left=0.8, right=0.15, bottom=0.6, top=0.5, hspace=0.12)
     index = np.arange(len(poses))
     for axis, ax in enumerate(axes):
         label = "predicted ±2σ (the fit's covariance; the declared lead not included)"
@@ -304,6 +310,8 @@ def plot_ballbar(
     results = {key: evaluate_trace(trace) for key, trace in traces.items()} if results is None else results
     planes = sorted({key.split("-")[0] for key in traces}, key=list(PLANES).index)
     figure, axes = plt.subplots(1, len(planes), figsize=(4.6 * len(planes), 4.8), subplot_kw={"projection": "polar"})
+    # The polar axes' angle labels lie outside them: room for those, the titles and the suptitle.
+    fixed_margins(figure, left=0.55, right=0.45, bottom=0.35, top=0.8, wspace=0.25)
     axes = np.atleast_1d(axes)
     for ax, plane in zip(axes, planes, strict=True):
         shown = {key: t for key, t in traces.items() if key.startswith(plane)}
@@ -327,7 +335,8 @@ def plot_ballbar(
             )
         ax.set_rlim(0.0, ring + 1.2 * scale)
         ax.set_yticklabels([])
-        ax.set_title(f"{plane.upper()}  (ring = nominal; ±{scale:.2f} µm to the edge)", fontsize=9)
+        # Above the 90° label, which lies outside the polar axes (a fixed place: no measuring draw).
+        ax.set_title(f"{plane.upper()}  (ring = nominal; ±{scale:.2f} µm to the edge)", fontsize=9, y=TITLE_Y, pad=26)
         if spans:
             ax.legend(fontsize=7, loc="lower right")
         else:
@@ -726,6 +735,18 @@ def _next_steps_lines(folder: Path, summary: dict | None = None, design: Design 
     return ["## Next steps", "", *[f"- {step}" for step in next_steps(folder, summary, design)], ""]
 
 
+#: ``summary.json`` ``kind`` of a run over a set-up of references (its own report: :func:`write_setup_report`).
+SETUP_RUN_KINDS = ("setup-commission", "setup-driver")
+
+
+def _summary_kind(folder: Path) -> str | None:
+    """The ``kind`` a run folder's ``summary.json`` states; None where it cannot be read (the caller says why)."""
+    try:
+        return json.loads((folder / "summary.json").read_text(encoding="utf-8")).get("kind")
+    except (OSError, ValueError, AttributeError):
+        return None
+
+
 def write_report(
     folder: str | os.PathLike[str],
     *,
@@ -739,6 +760,8 @@ def write_report(
     (read as that file will say it), and the ``measurements`` and ``design`` it saved, so nothing is
     read back.
     """
+    if record is None and _summary_kind(Path(folder)) in SETUP_RUN_KINDS:
+        return write_setup_report(folder)
     run = RunFolder.load(folder, record=record, measurements=measurements, design=design)
     folder, ident, design, record = run.folder, run.identification, run.design, run.record
     s, evaluation = run.settings, record.evaluation
@@ -951,6 +974,7 @@ def plot_setup_accuracy(accuracy: dict, path: str | os.PathLike[str]) -> Path:
     plt = _pyplot()
     keys = [key for key, _, unit in _SETUP_STATISTICS if unit == "µm"]
     figure, axes = plt.subplots(figsize=(6.4, 3.6))
+    fixed_margins(figure, left=0.7, right=0.15, bottom=0.4, top=0.15)
     position = np.arange(len(keys))
     predicted = accuracy.get("predicted") or {}
     axes.bar(position - 0.2, [predicted.get(k, np.nan) for k in keys], 0.4, label="predicted (95 %)")
@@ -960,9 +984,7 @@ def plot_setup_accuracy(accuracy: dict, path: str | os.PathLike[str]) -> Path:
     axes.set_xticks(position, ["3-D", "X", "Y", "Z"])
     axes.set_ylabel("largest error over the working volume, µm")
     axes.legend()
-    figure.tight_layout()
-    figure.savefig(path, dpi=110)
-    plt.close(figure)
+    _save(figure, path)
     return Path(path)
 
 

@@ -28,7 +28,6 @@ import dataclasses
 import math
 
 import numpy as np
-import scipy.signal
 
 from calib import Geometry, rotation_matrix
 from calib.errors import HexcalError
@@ -146,6 +145,8 @@ class ThermalGrowth:
         """The heating state (n, 6) µm along samples of leg speed (n, 6) mm/s, every ``step`` s, from ``heating``."""
         decay = math.exp(-step / self.time_constant_s)
         drive = np.abs(speeds) * self.heating_um_per_mm_s * (1.0 - decay)
+        import scipy.signal  # loaded on a heated machine's first move: it brings scipy.stats (~0.4 s)
+
         # H_k = decay·H_{k-1} + drive_k, per leg: a one-pole filter
         states, _ = scipy.signal.lfilter([1.0], [1.0, -decay], drive, axis=0, zi=(decay * heating)[None, :])
         return states

@@ -9,6 +9,13 @@ import signal
 import subprocess
 from pathlib import Path
 
+if os.environ.get("PYTEST_XDIST_WORKER"):
+    # Each pytest-xdist worker is one of the cores: numba's threads of its own would only contend with the other
+    # workers, and its OpenMP threads spin while they wait (a design search ten times slower). Set before numba
+    # loads; the processes a test starts inherit it. The results are the same (OpenBLAS's thread count is left:
+    # it changes results in the last bits).
+    os.environ.setdefault("NUMBA_NUM_THREADS", "1")
+
 import numpy as np
 import pytest
 
@@ -25,8 +32,16 @@ def reference_dir() -> Path:
 
 @pytest.fixture(scope="session", autouse=True)
 def design_cache(tmp_path_factory):
-    """Designs are computed once per test session, in a private cache (never the user's)."""
-    folder = tmp_path_factory.mktemp("design-cache")
+    """Designs are computed once per test session, in a private cache (never the user's).
+
+    Under pytest-xdist the workers share it (their temporary folders' common parent): a design one worker
+    searched, the others read, and two asking at once search it once (the cache's lock).
+    """
+    if os.environ.get("PYTEST_XDIST_WORKER"):
+        folder = tmp_path_factory.getbasetemp().parent / "design-cache"
+        folder.mkdir(exist_ok=True)
+    else:
+        folder = tmp_path_factory.mktemp("design-cache")
     previous = os.environ.get("HEXCAL_CACHE")
     os.environ["HEXCAL_CACHE"] = str(folder)
     yield folder
@@ -94,12 +109,91 @@ def read_line(stream, timeout: float) -> str:
 
 #: Module- and session-scoped fixtures that run a whole commissioning (or the README's runs): a test that uses
 #: one is slow however quick its own body, since run alone it pays for the run.
-RUNS = {"default_runs", "twin_measurements", "template", "outcomes", "mixed"}
+RUNS = {"default_runs", "twin_measurements", "template", "outcomes", "mixed", "pool_study", "killed", "dask_cluster"}
 
 
 def pytest_collection_modifyitems(config, items) -> None:
     """Mark ``slow`` every test over 5 s: those marked by hand, and those that use a whole run (:data:`RUNS`);
-    ``pytest -m "not slow"`` is the fast lane."""
+    ``pytest -m "not slow"`` is the fast lane.
+
+    Under pytest-xdist (``-n``, with ``--dist loadgroup``) the tests that read one such run are one group, sent
+    to one worker, so the run is made once; every other test goes to whichever worker is free.
+    """
     for item in items:
-        if RUNS & set(getattr(item, "fixturenames", ())):
+        runs = sorted(RUNS & set(getattr(item, "fixturenames", ())))
+        if runs:
             item.add_marker(pytest.mark.slow)
+            item.add_marker(pytest.mark.xdist_group(f"{item.module.__name__}:{runs[0]}"))
+
+
+#: Runs made on e1cae5a, the commit before issue 25 (``tests/stored-runs/README.md``): what a run finds must not
+#: change when the code that finds it is made faster.
+STORED_RUNS = Path(__file__).resolve().parent / "stored-runs"
+#: What a stored run's files hold that is not a result: how long it took, and what later commits added or made
+#: optional (the approach comparison, off by default since issue 25).
+NOT_RESULTS = {"wall_s", "wall_split_s", "approach_comparison_twin", "compare_approaches", "recording"}
+
+
+def _same(stored, now, tolerance: float, where: str) -> list[str]:
+    """Where ``now`` differs from ``stored`` (parsed JSON or CSV cells): numbers within ``tolerance``."""
+    if isinstance(stored, dict) and isinstance(now, dict):
+        differences = []
+        for key in sorted(set(stored) | set(now)):
+            if key in NOT_RESULTS:
+                continue
+            if key not in stored or key not in now:
+                differences.append(f"{where}.{key}: only in the {'new' if key in now else 'stored'} run")
+            else:
+                differences += _same(stored[key], now[key], tolerance, f"{where}.{key}")
+        return differences
+    if isinstance(stored, list) and isinstance(now, list):
+        if len(stored) != len(now):
+            return [f"{where}: {len(now)} items, stored {len(stored)}"]
+        return [
+            d for k, (a, b) in enumerate(zip(stored, now, strict=True)) for d in _same(a, b, tolerance, f"{where}[{k}]")
+        ]
+    if isinstance(stored, str) and isinstance(now, str) and stored != now:
+        try:  # a CSV cell: a number read back from text
+            stored, now = float(stored), float(now)
+        except ValueError:
+            return [f"{where}: {now!r}, stored {stored!r}"]
+    if isinstance(stored, (int, float)) and isinstance(now, (int, float)) and not isinstance(stored, bool):
+        if stored == now or abs(stored - now) <= tolerance:  # NaN is never the same
+            return []
+        return [f"{where}: {now!r}, stored {stored!r}"]
+    return [] if stored == now else [f"{where}: {now!r}, stored {stored!r}"]
+
+
+def assert_same_results(stored: Path, folder: Path, tolerance: float = 0.0) -> None:
+    """Every file of the stored run ``stored`` equals the run folder ``folder``'s, cell for cell.
+
+    JSON files leaf for leaf, CSV files cell for cell (a trace's header line by line, but its ``model`` line,
+    which names a file, and lines added since), TOML files line for line; numbers within ``tolerance`` (0: the
+    same float).
+    """
+    import csv
+    import json
+
+    differences = []
+    for path in sorted(p for p in stored.rglob("*") if p.is_file() and p.name != "README.md"):
+        name = path.relative_to(stored).as_posix()
+        new = folder / name
+        if not new.is_file():
+            differences.append(f"{name}: not written")
+            continue
+        if path.suffix == ".json":
+            old_data, new_data = (json.loads(p.read_text(encoding="utf-8")) for p in (path, new))
+        elif path.suffix == ".csv":
+
+            def cells(p: Path) -> list[list[str]]:
+                lines = p.read_text(encoding="utf-8").splitlines()
+                header = [line for line in lines if line.startswith("#") and not line.startswith("# model:")]
+                return [header, *csv.reader(line for line in lines if not line.startswith("#"))]
+
+            old_data, new_data = cells(path), cells(new)
+            added = [line for line in new_data[0] if line not in old_data[0]]
+            new_data[0] = [line for line in new_data[0] if line not in added]  # a header line added since
+        else:
+            old_data, new_data = (p.read_text(encoding="utf-8").splitlines() for p in (path, new))
+        differences += _same(old_data, new_data, tolerance, name)
+    assert not differences, f"{len(differences)} results differ from {stored.name}:\n" + "\n".join(differences[:40])

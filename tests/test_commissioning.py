@@ -13,6 +13,7 @@ import pytest
 
 pytest.importorskip("mujoco")
 
+from conftest import STORED_RUNS, assert_same_results
 from rerun.chunk import RrdReader
 from scipy.spatial.transform import Rotation
 
@@ -152,6 +153,11 @@ def test_default_run_meets_the_paper_and_its_own_predictions(default_runs, const
     ):
         assert key in summary
     assert len(summary["q_off_error_um"]) == 6
+
+
+def test_the_physics_run_finds_what_e1cae5a_found(default_runs):
+    """The default physics run, made faster since (issue 25), against the same run stored from e1cae5a."""
+    assert_same_results(STORED_RUNS / "e1cae5a-physics-c1-seed21-today", default_runs["C1"].folder, 1e-9)
 
 
 def test_c1_and_c3_agree(default_runs):
@@ -611,3 +617,34 @@ def test_a_report_is_rebuilt_from_its_run_folder_alone(default_runs, tmp_path, c
     assert {"residual_rms_um", "budget_rms_um", "displacement_error_um", "q_off_error_um", "wall_split_s"} <= set(
         summary
     )
+
+
+def test_two_runs_asking_for_one_design_at_once_search_it_once(tmp_path, monkeypatch, design):
+    """The second waits on the first's search (the cache's lock) and reads what it saved."""
+    import threading
+
+    import calib.design.cache as cache
+
+    monkeypatch.setenv("HEXCAL_CACHE", str(tmp_path / "cache"))
+    settings = (design, "C3", 1, 6)
+    searched = cache.design_configurations(design, C3, cache.default_planes(C3, 1), 6, rng=0)
+    folder = cache.cache_dir() / cache.design_key(*settings, 0)
+    searches, checked = [], threading.Event()
+    found_nothing = cache._cached
+
+    def first_check(path):
+        found = found_nothing(path)
+        checked.set()  # the second run has looked and found nothing: it now waits on the lock
+        return found
+
+    monkeypatch.setattr(cache, "_cached", first_check)
+    monkeypatch.setattr(cache, "design_configurations", lambda *a, **k: searches.append(a) or searched)
+    result = {}
+    with cache._searching(folder):  # the first run, searching
+        second = threading.Thread(target=lambda: result.setdefault("design", cache.cached_design(*settings)))
+        second.start()
+        assert checked.wait(60)
+        searched.save(folder, plot=False)  # the first run's search done and saved, the lock still held
+    second.join(60)
+    assert not second.is_alive() and not searches, "the waiting run searched the design again"
+    np.testing.assert_array_equal(result["design"].dq, searched.dq)

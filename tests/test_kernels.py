@@ -47,3 +47,36 @@ def test_forward_kinematics_of_one_configuration_or_many_is_the_same(design, rng
     assert whole.success
     assert np.array_equal(np.concatenate([p.poses for p in pieces]), whole.poses)
     assert np.array_equal(np.concatenate([p.iterations for p in pieces]), whole.iterations)
+
+
+def _bits(array) -> np.ndarray:
+    return np.ascontiguousarray(array, dtype=np.float64).view(np.int64)
+
+
+def test_an_interpreted_kernel_gives_the_compiled_bits(design, reference_machine, rng):
+    """The home pose is solved by the Newton kernel's own Python source (no compiled code to load): the same
+    poses, iterations, residuals and statuses as the compiled kernel, on machines far from the design too."""
+    from calib.kinematics import FK_MAX_ITERATIONS, FK_TOLERANCE_MM, _initial_home_guess, _newton, home_pose
+
+    machines = [design, reference_machine]
+    machines += [design.perturbed(rng, 5.0 * scale, 3.0 * scale) for scale in (0.1, 1.0, 10.0)]
+    for machine in machines:
+        guesses = np.repeat(_initial_home_guess(machine)[None], 8, axis=0)
+        dq = np.vstack([np.zeros((1, 6)), rng.uniform(-120.0, 120.0, (7, 6))])  # some do not converge
+        compiled = _newton(machine, dq, guesses, FK_TOLERANCE_MM, 40, False)
+        interpreted = (np.empty((8, 6)), np.empty(8, dtype=np.int64), np.empty(8), np.empty(8, dtype=np.int64))
+        kernel = _kernels.interpreted("_forward_range")
+        kernel(0, 8, machine.base_joints_world, machine.platform_joints, machine.leg_offsets, dq, guesses,
+               np.zeros(6), np.zeros((6, 6)), np.array([-np.inf, np.inf]), FK_TOLERANCE_MM, 40,
+               *_limits(), machine.leg_signs, *interpreted)  # fmt: skip
+        assert np.array_equal(_bits(compiled[0]), _bits(interpreted[0]))  # NaN where not converged, both
+        assert np.array_equal(compiled[1], interpreted[1]) and np.array_equal(compiled[3], interpreted[3])
+        assert np.array_equal(_bits(np.nan_to_num(compiled[2])), _bits(np.nan_to_num(interpreted[2])))
+        home = _newton(machine, np.zeros((1, 6)), guesses[:1], FK_TOLERANCE_MM, FK_MAX_ITERATIONS, False)[0][0]
+        assert np.array_equal(_bits(home_pose(machine)), _bits(home))
+
+
+def _limits() -> tuple[float, float, float]:
+    from calib.kinematics import FK_MAX_STEP_MM, FK_MAX_STEP_RAD, FK_SINGULAR_RATIO
+
+    return FK_MAX_STEP_RAD, FK_MAX_STEP_MM, FK_SINGULAR_RATIO

@@ -22,6 +22,7 @@ import shutil
 from pathlib import Path
 
 import pytest
+from conftest import STORED_RUNS, assert_same_results
 
 from calib import Geometry
 from calib.cli import build_parser, main
@@ -229,3 +230,10 @@ def test_conventions_19_names_the_files_a_set_up_run_writes(outcomes):
     written = {path.name for path in folder.iterdir()}
     assert listed <= written, f"§19 lists files a set-up run does not write: {sorted(listed - written)}"
     assert written <= named, f"a set-up run writes files §19 does not name: {sorted(written - named)}"
+
+
+@pytest.mark.slow
+def test_the_first_example_finds_what_e1cae5a_found(outcomes):
+    """The README's first run, made faster since (issue 25), against the same run stored from e1cae5a."""
+    _, work = outcomes
+    assert_same_results(STORED_RUNS / "e1cae5a-twin-c1-seed0", work / MAIN_RUN)

@@ -501,3 +501,8 @@ def test_commission_over_a_set_up_on_the_twin_states_its_accuracy_beside_the_tru
     assert "accuracy.png" in (run / "report.md").read_text() and (run / "accuracy.png").is_file()
     assert "| true |" in (run / "report.md").read_text()  # the truth beside the statement
     assert not (tmp_path / "x").exists() and not (tmp_path / "y").exists()
+    # the report is rebuilt from the folder alone, as a plate run's is
+    written = (run / "report.md").read_text()
+    (run / "report.md").unlink()
+    assert main(["report", str(run)]) == EXIT_OK
+    assert (run / "report.md").read_text() == written

@@ -52,9 +52,42 @@ def template(tmp_path_factory, small_design) -> Path:
     return out
 
 
+#: ``hexcal``, as its console script runs it, that sends itself a signal as it writes the progress line of a phase:
+#: the signal lands in that phase however busy the machine. (Sent from the test on reading the line, it can arrive
+#: after a short phase has ended, when the test process was not scheduled in time.)
+TRIPWIRE = """
+import os, sys
+phase, number = sys.argv[1], int(sys.argv[2])
+
+
+class Tripwire:
+    def __init__(self, stream):
+        self.stream = stream
+
+    def write(self, text):
+        written = self.stream.write(text)
+        if phase in text:
+            self.stream.flush()
+            os.kill(os.getpid(), number)  # handled before the next line of Python runs: here, in the phase
+        return written
+
+    def __getattr__(self, name):
+        return getattr(self.stream, name)
+
+
+sys.stderr = Tripwire(sys.stderr)
+sys.argv = ["hexcal", *sys.argv[3:]]
+from calib.cli import main
+
+sys.exit(main())
+"""
+
+
 def _interrupt(spawn, argv, phase: str, number: int, cwd: Path, env=None) -> tuple[int, str]:
-    """Run ``hexcal argv``, send signal ``number`` once a progress line contains ``phase``; (status, stderr)."""
-    process = spawn([HEXCAL, *argv], cwd=cwd, stderr=subprocess.PIPE, stdout=subprocess.DEVNULL, text=True, env=env)
+    """Run ``hexcal argv`` until it signals itself ``number`` on a progress line containing ``phase``;
+    (status, stderr)."""
+    command = [sys.executable, "-c", TRIPWIRE, phase, str(int(number)), *argv]
+    process = spawn(command, cwd=cwd, stderr=subprocess.PIPE, stdout=subprocess.DEVNULL, text=True, env=env)
     seen = []
     while True:
         line = read_line(process.stderr, PHASE_TIMEOUT)
@@ -62,7 +95,6 @@ def _interrupt(spawn, argv, phase: str, number: int, cwd: Path, env=None) -> tup
         seen.append(line)
         if phase in line:
             break
-    os.kill(process.pid, number)
     rest = process.stderr.read()
     return process.wait(timeout=PHASE_TIMEOUT), "".join(seen) + rest
 

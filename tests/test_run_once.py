@@ -25,8 +25,8 @@ from testbed.profiles import Profile
 
 #: Indicator noise that every reading shows (no quantum to hide it).
 NOISY = HardwareOptions(indicator_noise=1e-3, indicator_resolution=0.0)
-#: A small twin run (C3's default design, 3 planes × 20, solved): every phase, the report included.
-SMALL = {"physics": False, "constraint": "C3", "recording": False, "seed": 5}
+#: A small twin run (C3, 3 planes × 12, the design other tests share, solved): every phase, the report included.
+SMALL = {"physics": False, "constraint": "C3", "per_plane": 12, "recording": False, "seed": 5}
 
 
 def _session(machine, targets) -> list[np.ndarray]:

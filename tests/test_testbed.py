@@ -326,8 +326,8 @@ def c1_design(design):
 
 
 def test_drawn_truths_assemble_over_the_design_and_keep_their_seed(design, c1_design):
-    """A few hundred draws: every truth reaches every design configuration; good first draws are kept."""
-    seeds = [SEED_THAT_CRASHED, *np.random.default_rng(99).integers(0, 2**32, 299).tolist()]
+    """120 draws: every truth reaches every design configuration; good first draws are kept."""
+    seeds = [SEED_THAT_CRASHED, *np.random.default_rng(99).integers(0, 2**32, 119).tolist()]
     redrawn = []
     for seed in seeds:
         truth = draw_true_machine(design, seed, workspace=c1_design.poses)

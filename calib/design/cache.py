@@ -7,11 +7,12 @@ depends on, so a cached design is the design those settings compute.
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import logging
 import os
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 from ..constraints import ConstraintOperator
@@ -50,17 +51,52 @@ def cached_design(
 ) -> Design:
     """The design for these settings: from the cache, or computed and cached."""
     folder = cache_dir() / design_key(model, constraint, planes, per_plane, seed)
+    design = _cached(folder)
+    if design is not None:
+        return design
+    with _searching(folder):
+        design = _cached(folder)  # another run may have searched it while this one waited
+        if design is not None:
+            return design
+        operator = ConstraintOperator.from_name(constraint)
+        design = design_configurations(
+            model, operator, default_planes(operator, planes), per_plane, rng=seed, progress=progress
+        )
+        try:
+            design.save(folder, plot=False)  # a run folder's copy draws its plot from the history
+        except OSError as error:  # a read-only cache is not a reason to fail the run
+            logger.warning("could not cache the design in %s: %s", folder, error)
+    return design
+
+
+def _cached(folder: Path) -> Design | None:
+    """The design cached in ``folder``, or None (none there, or a broken one, which is searched again)."""
     if (folder / "design.toml").is_file():
         try:
             return Design.load(folder)
         except ValueError as error:
             logger.warning("ignoring a broken cached design %s: %s", folder, error)
-    operator = ConstraintOperator.from_name(constraint)
-    design = design_configurations(
-        model, operator, default_planes(operator, planes), per_plane, rng=seed, progress=progress
-    )
+    return None
+
+
+@contextlib.contextmanager
+def _searching(folder: Path) -> Iterator[None]:
+    """Held while the design for ``folder`` is searched, so that runs asking for it at once search it once.
+
+    An advisory lock on ``{folder}.lock``; where there is none (no ``fcntl``, a read-only cache), each run
+    searches for itself, as before.
+    """
     try:
-        design.save(folder, plot=False)  # a run folder's copy draws its plot from the history
-    except OSError as error:  # a read-only cache is not a reason to fail the run
-        logger.warning("could not cache the design in %s: %s", folder, error)
-    return design
+        import fcntl
+
+        folder.parent.mkdir(parents=True, exist_ok=True)
+        handle = open(folder.with_name(folder.name + ".lock"), "a")
+    except (ImportError, OSError):
+        yield
+        return
+    with handle:
+        fcntl.flock(handle, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(handle, fcntl.LOCK_UN)
