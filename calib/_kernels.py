@@ -8,9 +8,7 @@ R = Rz·Ry·Rx. Nothing raises inside a kernel: failures are status codes or NaN
 
 from __future__ import annotations
 
-import functools
 import math
-import types
 
 import numba as nb
 import numpy as np
@@ -37,22 +35,6 @@ def arg(array, dtype=np.float64) -> np.ndarray:
         if flags.c_contiguous and flags.aligned:
             return array if flags.writeable else array.copy()
     return np.require(array, dtype=dtype, requirements=("C", "A", "W"))
-
-
-@functools.cache
-def interpreted(name: str) -> types.FunctionType:
-    """The kernel ``name`` run by the interpreter, and every kernel it calls: their own Python source.
-
-    The same operations in the same order as the compiled kernel, so the same bits (tests/test_kernels.py),
-    without loading compiled code, which costs a process ~0.7 s the first time: for a one-off call such as a
-    machine's home pose in a command that needs nothing else compiled (``hexcal machine show``).
-    """
-    namespace = dict(globals())
-    for key, value in globals().items():
-        if isinstance(value, nb.core.registry.CPUDispatcher):
-            function = value.py_func
-            namespace[key] = types.FunctionType(function.__code__, namespace, key, function.__defaults__)
-    return namespace[name]
 
 
 # Parameter kinds of the loop-closure derivative (see calib.equations._parameter_layout)

@@ -263,19 +263,20 @@ def home_pose(geometry: Geometry) -> np.ndarray:
         If the legs at q_off do not close on the machine's assembly mode
         (:attr:`Geometry.leg_signs`).
     """
-    from . import _kernels
+    from ._interpreted import kernel
 
-    # one configuration, interpreted: the compiled kernel's bits without loading it (reading a machine file
+    # one configuration, interpreted: the compiled kernel's bits without loading numba (reading a machine file
     # needs its home pose, and often nothing compiled)
     poses, iterations, residual, status = np.empty((1, 6)), np.empty(1, dtype=np.int64), np.empty(1), np.empty(1, int)
-    _kernels.interpreted("_forward_range")(
+    arg = kernel("arg")
+    kernel("_forward_range")(
         0,
         1,
-        _kernels.arg(geometry.base_joints_world),
-        _kernels.arg(geometry.platform_joints),
-        _kernels.arg(geometry.leg_offsets),
+        arg(geometry.base_joints_world),
+        arg(geometry.platform_joints),
+        arg(geometry.leg_offsets),
         np.zeros((1, 6)),
-        _kernels.arg(_initial_home_guess(geometry)[None]),
+        arg(_initial_home_guess(geometry)[None]),
         np.zeros(6),
         np.zeros((6, 6)),
         np.array([-np.inf, np.inf]),
@@ -284,7 +285,7 @@ def home_pose(geometry: Geometry) -> np.ndarray:
         FK_MAX_STEP_RAD,
         FK_MAX_STEP_MM,
         FK_SINGULAR_RATIO,
-        _kernels.arg(geometry.leg_signs),
+        arg(geometry.leg_signs),
         poses,
         iterations,
         residual,

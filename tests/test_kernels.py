@@ -56,6 +56,7 @@ def _bits(array) -> np.ndarray:
 def test_an_interpreted_kernel_gives_the_compiled_bits(design, reference_machine, rng):
     """The home pose is solved by the Newton kernel's own Python source (no compiled code to load): the same
     poses, iterations, residuals and statuses as the compiled kernel, on machines far from the design too."""
+    from calib._interpreted import kernel as python_kernel
     from calib.kinematics import FK_MAX_ITERATIONS, FK_TOLERANCE_MM, _initial_home_guess, _newton, home_pose
 
     machines = [design, reference_machine]
@@ -65,7 +66,7 @@ def test_an_interpreted_kernel_gives_the_compiled_bits(design, reference_machine
         dq = np.vstack([np.zeros((1, 6)), rng.uniform(-120.0, 120.0, (7, 6))])  # some do not converge
         compiled = _newton(machine, dq, guesses, FK_TOLERANCE_MM, 40, False)
         interpreted = (np.empty((8, 6)), np.empty(8, dtype=np.int64), np.empty(8), np.empty(8, dtype=np.int64))
-        kernel = _kernels.interpreted("_forward_range")
+        kernel = python_kernel("_forward_range")
         kernel(0, 8, machine.base_joints_world, machine.platform_joints, machine.leg_offsets, dq, guesses,
                np.zeros(6), np.zeros((6, 6)), np.array([-np.inf, np.inf]), FK_TOLERANCE_MM, 40,
                *_limits(), machine.leg_signs, *interpreted)  # fmt: skip

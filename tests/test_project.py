@@ -198,7 +198,8 @@ LOADED_PROBE = "import json, sys; {code}; print(json.dumps(sorted(m for m in {na
 
 def _loaded(code: str) -> list[str]:
     probe = LOADED_PROBE.format(code=code, names=LOADED_ON_USE)
-    return json.loads(subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, check=True).stdout)
+    done = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, check=True)
+    return json.loads(done.stdout.splitlines()[-1])  # after what the code printed
 
 
 def test_import_calib_and_the_parser_load_only_what_a_command_uses():
@@ -206,8 +207,12 @@ def test_import_calib_and_the_parser_load_only_what_a_command_uses():
     assert _loaded("import calib.cli; calib.cli.build_parser()") == []
     # the flat API resolves on use, and a name that needs no kernel loads none
     assert _loaded("from calib import C1, Geometry, inverse_kinematics, rotation_matrix; import calib.kinematics") == []
+    # reading a machine and its home pose (machine show, check) loads no compiled code: it is solved interpreted
+    assert _loaded("import calib; calib.Geometry.load('pmc-design').home_pose") == []
+    shown = _loaded("import calib.cli; calib.cli.main(['machine', 'show', 'pmc-design'])")
+    assert set(shown) <= {"calib.linuxcnc"}  # it shows the machine as genhexkins sees it; nothing compiled
     # the laziness is real: the first kernel call loads numba (and only the kernels' modules)
-    used = "import calib; calib.Geometry.load('pmc-design').home_pose"
+    used = "import calib; g = calib.Geometry.load('pmc-design'); calib.forward_kinematics(g, [[0.0] * 6])"
     assert _loaded(used) == ["calib._kernels", "numba"]
 
 
