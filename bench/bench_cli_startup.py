@@ -7,7 +7,7 @@ with its code first on ``sys.path`` (``--baseline-tree``, default /tmp/hexcal-ba
 removed). With ``--baseline none`` (or no git), the floor stands in: the interpreter importing numpy alone,
 what any command pays. The runs alternate between the trees, so a change of load hits both; each tree's kernels
 are compiled, and each command run once, before anything is timed. ``import calib``, ``hexcal --help`` and the
-home pose alone (the one numba kernel machine show runs) are timed the same way, for where the time goes.
+home pose alone (machine show's one kernel, run interpreted) are timed the same way, for where the time goes.
 
     python bench/bench_cli_startup.py                 # this tree against /tmp/hexcal-base (or e1cae5a)
     python bench/bench_cli_startup.py --runs 11
@@ -41,7 +41,7 @@ def commands() -> dict[str, list[str]]:
         "hexcal --help": [hexcal, "--help"],
         'python -c "import calib"': [sys.executable, "-c", "import calib"],
         # what machine show cannot skip: numba, its CPU target and the one kernel the home pose runs
-        "the home pose alone (numba's first kernel call)": [sys.executable, "-c", HOME_POSE],
+        "the home pose alone (solved interpreted, no numba)": [sys.executable, "-c", HOME_POSE],
     }
 
 
