@@ -142,8 +142,8 @@ def main() -> None:
 
 def _identification(folder: Path) -> None:
     from calib import Geometry
-    from calib.identification import identify
-    from calib.measurements import read_measurements
+    from calib.acquisition.measurements import read_measurements
+    from calib.estimation.identification import identify
 
     model = Geometry.load(folder / "design" / "machine.toml")
     data = read_measurements(folder / "measurements.csv")

@@ -18,7 +18,7 @@ import numpy as np
 
 from calib import C1, C3, Geometry
 from calib.design import design_configurations, uniform_design
-from calib.planes import default_planes
+from calib.setup.planes import default_planes
 
 
 def summary(design) -> str:
@@ -54,7 +54,7 @@ def main() -> None:
 
 def mixed_setup(machine: Geometry) -> None:
     from calib.design.mixed import design_setup
-    from calib.references import SETUPS, SetupRows, assess_setup, setup_rows
+    from calib.setup.references import SETUPS, SetupRows, assess_setup, setup_rows
 
     setup = SETUPS["plate+square"]
     with tempfile.TemporaryDirectory() as scratch:

@@ -29,7 +29,7 @@ import numpy as np
 from scipy.optimize import fsolve
 
 from calib import Geometry, forward_kinematics, inverse_kinematics, rotation_matrix
-from calib.workspace import sample_poses
+from calib.machine.workspace import sample_poses
 
 
 def fsolve_loop(geometry: Geometry, dq: np.ndarray) -> np.ndarray:

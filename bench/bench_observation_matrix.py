@@ -12,8 +12,8 @@ import time
 import numpy as np
 
 from calib import C1, C3, Geometry, inverse_kinematics, observation_matrix
-from calib.equations import FD_STEP_MM, PAPER_FD_STEP_MM
-from calib.workspace import sample_poses
+from calib.estimation.equations import FD_STEP_MM, PAPER_FD_STEP_MM
+from calib.machine.workspace import sample_poses
 
 
 def best_of(repeats: int, function, *args, **kwargs):

@@ -7,6 +7,13 @@ lazily) matplotlib — never ``testbed``, MuJoCo or rerun, except the command
 line's virtual-commands entry (:mod:`calib.cli.virtual`), inside its commands.
 It drives a machine only through the hardware protocol.
 
+Its subpackages are the stages of a calibration, each importing only the ones
+before it (``tests/test_project.py`` holds the order, lazy imports included):
+the base modules here (errors, files, defaults, sources, plots), then
+:mod:`~calib.machine`, :mod:`~calib.setup`, :mod:`~calib.acquisition`,
+:mod:`~calib.estimation`, :mod:`~calib.design`, :mod:`~calib.checks`,
+:mod:`~calib.run` and :mod:`~calib.cli`.
+
 ``import calib`` loads no module of its own but :mod:`calib._startup`: each public
 name below is loaded from its module on first use (PEP 562 ``__getattr__``), and
 numba only where a compiled kernel is first called, so a command pays only for
@@ -19,15 +26,14 @@ Conventions are those of ``docs/conventions.md``, cited as *conventions §N*.
 """
 
 # _startup first, before any other import: Ctrl-C while the command line loads prints one line
-from . import _startup  # noqa: F401, I001
+from calib import _startup  # noqa: F401, I001
 
 import importlib
 import importlib.util
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:  # the names below are loaded on first use (:func:`__getattr__`); type checkers see them here
-    from .constraints import C1, C3, TWIST_COORDINATES, ConstraintOperator
-    from .equations import (
+    from calib.estimation.equations import (
         CalibrationEquations,
         KinematicsError,
         ObservationMatrix,
@@ -35,7 +41,7 @@ if TYPE_CHECKING:  # the names below are loaded on first use (:func:`__getattr__
         observation_matrix,
         pose_parameter_jacobian,
     )
-    from .geometry import (
+    from calib.machine.geometry import (
         KINEMATIC_PARAMETERS,
         PARAMETER_NAMES,
         PROBE_PARAMETERS,
@@ -43,7 +49,7 @@ if TYPE_CHECKING:  # the names below are loaded on first use (:func:`__getattr__
         MachineFileError,
         available_machines,
     )
-    from .kinematics import (
+    from calib.machine.kinematics import (
         FKStatus,
         ForwardKinematicsResult,
         follow_path,
@@ -57,7 +63,8 @@ if TYPE_CHECKING:  # the names below are loaded on first use (:func:`__getattr__
         probe_position,
         within_stroke,
     )
-    from .rotation import angles_from_matrix, rotation_matrix
+    from calib.machine.rotation import TWIST_COORDINATES, angles_from_matrix, rotation_matrix
+    from calib.setup.constraints import C1, C3, ConstraintOperator
 
 __version__ = "0.1.0"
 
@@ -97,7 +104,7 @@ __all__ = [
 #: Where each public name lives: loaded on first use, so ``import calib`` (and every ``hexcal`` call) pays only
 #: for the modules a command uses — numba, scipy and matplotlib are not imported with the package.
 _EXPORTS = {
-    **dict.fromkeys(("C1", "C3", "TWIST_COORDINATES", "ConstraintOperator"), "constraints"),
+    **dict.fromkeys(("C1", "C3", "ConstraintOperator"), "setup.constraints"),
     **dict.fromkeys(
         (
             "CalibrationEquations",
@@ -107,7 +114,7 @@ _EXPORTS = {
             "observation_matrix",
             "pose_parameter_jacobian",
         ),
-        "equations",
+        "estimation.equations",
     ),
     **dict.fromkeys(
         (
@@ -118,7 +125,7 @@ _EXPORTS = {
             "MachineFileError",
             "available_machines",
         ),
-        "geometry",
+        "machine.geometry",
     ),
     **dict.fromkeys(
         (
@@ -135,14 +142,14 @@ _EXPORTS = {
             "probe_position",
             "within_stroke",
         ),
-        "kinematics",
+        "machine.kinematics",
     ),
-    **dict.fromkeys(("angles_from_matrix", "rotation_matrix"), "rotation"),
+    **dict.fromkeys(("TWIST_COORDINATES", "angles_from_matrix", "rotation_matrix"), "machine.rotation"),
 }
 
 
 def __getattr__(name: str) -> object:
-    """A public name (from its module, then kept here) or a submodule (``calib.kinematics``), loaded on first use."""
+    """A public name (from its module, kept here) or a submodule (``calib.machine.kinematics``), loaded on first use."""
     if name in _EXPORTS:
         value = getattr(importlib.import_module(f".{_EXPORTS[name]}", __name__), name)
         globals()[name] = value  # the next access is a plain attribute

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .errors import HexcalError
+from calib.errors import HexcalError
 
 
 def check_array(value: object, name: str, trailing: tuple[int, ...], *, finite: bool = True) -> np.ndarray:

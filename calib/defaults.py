@@ -1,8 +1,8 @@
 """The one home of the default sensing: the paper's hardware (conventions §12), in mm.
 
 Everything that has a sensing default takes it from :data:`SENSING` when it is
-*used*, not when it is imported: the set-up (:class:`calib.planes.CalibrationSetup`),
-the error budget (:class:`calib.identification.ErrorBudget`), the procedure's
+*used*, not when it is imported: the set-up (:class:`calib.setup.planes.CalibrationSetup`),
+the error budget (:class:`calib.estimation.identification.ErrorBudget`), the procedure's
 acceptance band, the manual driver, the command line's defaults, and — on the
 virtual side — the testbed's hardware and the study factors. Change it in one
 place and all of them follow. The virtual machine's *truth* may differ from what
@@ -15,7 +15,7 @@ from __future__ import annotations
 import dataclasses
 import math
 
-from .errors import HexcalError
+from calib.errors import HexcalError
 
 
 @dataclasses.dataclass(frozen=True)
@@ -95,6 +95,6 @@ def default(name: str):
 
 #: How long a Monte Carlo study waits for a first worker of a Dask scheduler, s (``--worker-timeout``).
 WORKER_TIMEOUT_S = 60.0
-#: The embedded set-ups' names (calib.references.SETUPS, which a test holds equal), for help texts that must not
+#: The embedded set-ups' names (calib.setup.references.SETUPS, which a test holds equal), for help texts that must not
 #: import the set-ups' module to be printed.
 EMBEDDED_SETUPS = ("plate", "plate+square", "plate+gauge-blocks", "plate+square+gauge-blocks")

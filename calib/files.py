@@ -25,7 +25,7 @@ import threading
 from collections.abc import Callable, Iterable
 from pathlib import Path
 
-from .errors import HexcalError
+from calib.errors import HexcalError
 
 logger = logging.getLogger("hexcal")
 

@@ -19,7 +19,7 @@ from __future__ import annotations
 import dataclasses
 from collections.abc import Sequence
 
-from .errors import HexcalError
+from calib.errors import HexcalError
 
 
 @dataclasses.dataclass(frozen=True)

@@ -23,10 +23,10 @@ from pathlib import Path
 import numpy as np
 
 from calib import Geometry
+from calib.acquisition.measurements import MeasurementWriter, read_measurements
 from calib.design import cached_design
-from calib.identification import identify
-from calib.measurements import MeasurementWriter, read_measurements
-from calib.procedure import run_procedure
+from calib.estimation.identification import identify
+from calib.run.procedure import run_procedure
 from testbed import HardwareOptions, KinematicTwin, draw_true_machine
 from testbed.lab.study import Study, read_rows, run_study
 from testbed.profiles import Profile

@@ -19,9 +19,9 @@ import numpy as np
 
 from calib import C1, C3, Geometry
 from calib.design import design_configurations
-from calib.observability import numerical_rank
-from calib.planes import ConstraintPlane, default_planes
+from calib.estimation.observability import numerical_rank
 from calib.plots import condition_number_curve, plot_condition_numbers
+from calib.setup.planes import ConstraintPlane, default_planes
 
 DOCS = Path(__file__).resolve().parent
 SEED = 0

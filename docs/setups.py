@@ -4,16 +4,16 @@ Run from the repository root with the project installed::
 
     .venv/bin/python docs/setups.py            # about 20 minutes on 2 cores; finished cases are read back
 
-For each set-up (:data:`calib.references.SETUPS`, and variants with 1 µm references and with exact
-screws), the configurations of ``calib.references.design_rows`` (one design over all the set-up's
+For each set-up (:data:`calib.setup.references.SETUPS`, and variants with 1 µm references and with exact
+screws), the configurations of ``calib.setup.references.design_rows`` (one design over all the set-up's
 references, greedy QR then condition-number augmentation, candidates drawn with seeds 0–4 beside the
 plate's C1 design) and the error model of conventions §17 give the predicted
 accuracy statement over the working volume (±150 × ±150 × ±100 mm, level and tilted ±0.1 rad),
 per axis. Then a Monte Carlo (``MC_SEEDS`` true machines, the kinematic twin with the ``ideal`` profile
 and the paper's sensing, the screws declared exact): each set-up measured by its procedure
-(``calib.procedure.run_setup_procedure``, through the hardware protocol) on the virtual lab's true
+(``calib.run.procedure.run_setup_procedure``, through the hardware protocol) on the virtual lab's true
 references (``testbed/lab/references.py``: maps, a square placed by hand, mountings off their drawings,
-gauge blocks), identified by ``calib.references.identify_setup``, and the calibrated model commanded on
+gauge blocks), identified by ``calib.setup.references.identify_setup``, and the calibrated model commanded on
 the twin over the working volume — the true ``max_um`` against the predicted, run by run.
 """
 
@@ -29,9 +29,9 @@ from pathlib import Path
 import numpy as np
 
 from calib import Geometry
-from calib.budget import ErrorBudget
-from calib.references import SETUPS, STRUCTURAL_GAUGE, assess_setup, design_rows, identify_setup
-from calib.workspace import Workspace
+from calib.machine.workspace import Workspace
+from calib.setup.budget import ErrorBudget
+from calib.setup.references import SETUPS, STRUCTURAL_GAUGE, assess_setup, design_rows, identify_setup
 from testbed import HardwareOptions, KinematicTwin, draw_true_machine
 from testbed.imperfections import Imperfections, LeadError
 from testbed.lab.evaluation import express_in_gauge, tool_point_errors
@@ -292,7 +292,8 @@ def main() -> None:
         "",
         f"{MC_SEEDS} true machines each (seeds 0–{MC_SEEDS - 1}), the twin with the `ideal` profile (no lead, heat, "
         "joint or backlash errors unless said) and the paper's sensing; each set-up measured on its true "
-        "references by the set-up's procedure through the hardware protocol (`calib.procedure.run_setup_procedure`: "
+        "references by the set-up's procedure through the hardware protocol "
+        "(`calib.run.procedure.run_setup_procedure`: "
         "the operator's steps, a touch-off, the constraint motion along each reference's normal) and identified "
         "with the screws declared exact; the calibrated model (with its lead compensation where the lead model "
         "ran) commanded on the twin over the working volume. "

@@ -1,6 +1,6 @@
 """hexcal testbed: the virtual PMC — MuJoCo machine, emulated servos, table and indicators.
 
-Two implementations of the hardware protocol (:class:`calib.hardware.Machine`):
+Two implementations of the hardware protocol (:class:`calib.acquisition.hardware.Machine`):
 :class:`PhysicsMachine` (MuJoCo) and :class:`KinematicTwin` (the same sensor and
 backlash models over the core's analytic kinematics). The model files ship as
 ``testbed.mjcf`` (the repository's top-level ``mjcf/``).

@@ -31,7 +31,7 @@ import numpy as np
 
 from calib import Geometry, rotation_matrix
 from calib.errors import HexcalError
-from calib.kinematics import leg_vectors
+from calib.machine.kinematics import leg_vectors
 
 N_LEGS = 6
 MM_PER_UM = 1e-3

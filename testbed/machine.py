@@ -16,9 +16,9 @@ from typing import TYPE_CHECKING, Protocol
 import numpy as np
 
 from calib import Geometry, point_positions, rotation_matrix
-from calib.constraints import mounted_balls
+from calib.acquisition.hardware import DEFAULT_FEED_RATE, IndicatorMount, IndicatorReadings, MoveRefused, MoveResult
 from calib.errors import HexcalError
-from calib.hardware import DEFAULT_FEED_RATE, IndicatorMount, IndicatorReadings, MoveRefused, MoveResult
+from calib.machine.geometry import mounted_balls
 
 from .emulation import HardwareOptions, IndicatorModel, LegDrive, TableSurface
 from .imperfections import Imperfections
@@ -93,7 +93,7 @@ def motor_profile(
 
 
 class VirtualMachine:
-    """A virtual PMC implementing :class:`calib.hardware.Machine`.
+    """A virtual PMC implementing :class:`calib.acquisition.hardware.Machine`.
 
     Parameters
     ----------

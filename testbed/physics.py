@@ -14,8 +14,8 @@ import numpy as np
 from mujoco import rollout
 
 from calib import Geometry, angles_from_matrix
+from calib.acquisition.hardware import MoveRefused
 from calib.errors import HexcalError
-from calib.hardware import MoveRefused
 
 from .emulation import HardwareOptions, TableSurface
 from .imperfections import Imperfections

@@ -13,7 +13,7 @@ import numpy as np
 
 from calib import Geometry, follow_path, inverse_kinematics
 from calib.errors import HexcalError
-from calib.workspace import sample_poses
+from calib.machine.workspace import sample_poses
 
 #: The paper's errors (conventions §12): uniform ±5 mm on every q_off,i, ±3 mm on every other parameter.
 PAPER_OFFSET_ERROR, PAPER_OTHER_ERROR = 5.0, 3.0

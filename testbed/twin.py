@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 
 from calib import Geometry, follow_path
-from calib.hardware import MoveRefused
+from calib.acquisition.hardware import MoveRefused
 
 from .emulation import HardwareOptions, TableSurface
 from .imperfections import Imperfections, JointGeometry

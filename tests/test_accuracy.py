@@ -8,15 +8,15 @@ import numpy as np
 import pytest
 
 from calib import Geometry, inverse_kinematics
-from calib.accuracy import lead_sensitivities, per_axis_sigma, predict_accuracy, uniform_lead_effect
-from calib.adequacy import score_test
-from calib.budget import ErrorBudget
+from calib.acquisition.measurements import MeasurementWriter, read_measurements
 from calib.cli import EXIT_OK, EXIT_REFUSED, main
 from calib.design import cached_design
-from calib.identification import IdentificationStatus, identify
-from calib.measurements import MeasurementWriter, read_measurements
-from calib.procedure import run_procedure
-from calib.workspace import Workspace
+from calib.estimation.accuracy import lead_sensitivities, per_axis_sigma, predict_accuracy, uniform_lead_effect
+from calib.estimation.adequacy import score_test
+from calib.estimation.identification import IdentificationStatus, identify
+from calib.machine.workspace import Workspace
+from calib.run.procedure import run_procedure
+from calib.setup.budget import ErrorBudget
 from testbed import HardwareOptions, KinematicTwin, draw_true_machine
 from testbed.imperfections import Imperfections, LeadError, ThermalGrowth
 from testbed.lab.commission import CommissionSettings, run_commissioning

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from calib import Geometry, point_positions
-from calib.ballbar import (
+from calib.checks.ballbar import (
     PLANES,
     BallbarTrace,
     circle_angles,

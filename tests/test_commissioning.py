@@ -18,11 +18,11 @@ from rerun.chunk import RrdReader
 from scipy.spatial.transform import Rotation
 
 from calib import C3, Geometry, forward_kinematics, inverse_kinematics, point_positions
+from calib.acquisition.measurements import MeasurementError, MeasurementWriter, read_measurements
 from calib.cli import EXIT_REFUSED, EXIT_USER_ERROR, main
 from calib.design import cached_design
-from calib.identification import ErrorBudget, identify
-from calib.measurements import MeasurementError, MeasurementWriter, read_measurements
-from calib.procedure import ProcedureSettings, run_procedure
+from calib.estimation.identification import ErrorBudget, identify
+from calib.run.procedure import ProcedureSettings, run_procedure
 from testbed import HardwareOptions, KinematicTwin, draw_true_machine
 from testbed.lab.commission import CommissionSettings, recording_id, run_commissioning
 from testbed.lab.evaluation import express_in_gauge, frame_map, tool_point_errors, with_extending_lag
@@ -593,7 +593,7 @@ def test_a_report_is_rebuilt_from_its_run_folder_alone(default_runs, tmp_path, c
     """Delete report.md and the plots; `hexcal report` makes them again from the files the run kept."""
     import shutil
 
-    from calib.report import PLOTS
+    from calib.run.report import PLOTS
 
     original = default_runs["C1"].folder
     copy = tmp_path / "run"

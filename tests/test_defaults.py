@@ -7,11 +7,11 @@ import dataclasses
 import pytest
 
 from calib import defaults
+from calib.acquisition.manual import ManualMachine
 from calib.cli import build_parser
-from calib.identification import ErrorBudget
-from calib.manual import ManualMachine
-from calib.planes import CalibrationSetup
-from calib.procedure import ProcedureSettings
+from calib.estimation.identification import ErrorBudget
+from calib.run.procedure import ProcedureSettings
+from calib.setup.planes import CalibrationSetup
 
 OTHER = defaults.Sensing(
     indicator_noise=0.7e-3,

@@ -12,12 +12,12 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 MODULES = [
-    "calib.constraints",
-    "calib.equations",
-    "calib.geometry",
-    "calib.kinematics",
-    "calib.rotation",
-    "calib.workspace",
+    "calib.setup.constraints",
+    "calib.estimation.equations",
+    "calib.machine.geometry",
+    "calib.machine.kinematics",
+    "calib.machine.rotation",
+    "calib.machine.workspace",
 ]
 
 

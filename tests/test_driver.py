@@ -17,17 +17,17 @@ import pytest
 from conftest import read_line
 
 from calib import Geometry, inverse_kinematics
+from calib.acquisition.driver import ConnectionLost, JsonMachine, ProtocolError, handle, serve_stream, serve_tcp
+from calib.acquisition.hardware import MoveRefused
+from calib.acquisition.measurements import MeasurementWriter, read_measurements
 from calib.cli import EXIT_REFUSED, EXIT_USER_ERROR, main
 from calib.design import DesignError, design_configurations
 from calib.design.mixed import load_setup_design
-from calib.driver import ConnectionLost, JsonMachine, ProtocolError, handle, serve_stream, serve_tcp
-from calib.geometry import MachineFileError
-from calib.hardware import MoveRefused
-from calib.linuxcnc import export_hal, genhexkins_inverse, hexcal_pose_to_linuxcnc, import_hal
-from calib.measurements import MeasurementWriter, read_measurements
-from calib.planes import ConstraintPlane, default_planes
-from calib.procedure import run_procedure
-from calib.workspace import sample_poses
+from calib.machine.geometry import MachineFileError
+from calib.machine.linuxcnc import export_hal, genhexkins_inverse, hexcal_pose_to_linuxcnc, import_hal
+from calib.machine.workspace import sample_poses
+from calib.run.procedure import run_procedure
+from calib.setup.planes import ConstraintPlane, default_planes
 from testbed import HardwareOptions, KinematicTwin, draw_true_machine
 
 HEXCAL = str(Path(sys.executable).with_name("hexcal"))
@@ -191,7 +191,7 @@ def test_a_set_up_through_the_driver_measures_its_design_and_keeps_a_run_folder(
 DYING_DRIVER = """
 import json, os, sys
 from calib import Geometry
-from calib.driver import handle
+from calib.acquisition.driver import handle
 from testbed import HardwareOptions, KinematicTwin, draw_true_machine
 machine = KinematicTwin(draw_true_machine(Geometry.load("pmc-design"), 5), HardwareOptions(), rng=5)
 for count, line in enumerate(sys.stdin):
@@ -240,7 +240,7 @@ def test_an_out_of_travel_reading_is_a_flag_not_an_error(design):
 
 
 def test_a_set_up_s_operator_steps_travel_the_protocol_and_a_plate_machine_says_it_has_none(design):
-    from calib.references import SETUPS
+    from calib.setup.references import SETUPS
     from testbed.lab.references import SetupBench, draw_true_references
 
     setup = SETUPS["plate+square"]
@@ -261,7 +261,7 @@ def test_a_set_up_s_operator_steps_travel_the_protocol_and_a_plate_machine_says_
     reply, _ = handle(_twin(design), json.dumps({"id": 10, "op": "place_reference", "name": "square-x"}))
     assert not reply["ok"] and reply["error"]["name"] == "NotSupported"
     # the client side is a set-up machine: the procedure can drive a driver
-    from calib.hardware import SetupMachine
+    from calib.acquisition.hardware import SetupMachine
 
     assert issubclass(JsonMachine, SetupMachine)
 

@@ -17,8 +17,8 @@ from calib import (
     pose_parameter_jacobian,
     probe_position,
 )
-from calib.equations import FD_STEP_MM, PAPER_FD_STEP_MM
-from calib.workspace import sample_poses
+from calib.estimation.equations import FD_STEP_MM, PAPER_FD_STEP_MM
+from calib.machine.workspace import sample_poses
 
 TILT_AND_HEIGHT = ConstraintOperator("tilt-height", (1, 1, 0, 0, 0, 1), frame="platform")
 

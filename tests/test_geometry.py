@@ -19,7 +19,7 @@ from calib import (
     probe_position,
     rotation_matrix,
 )
-from calib.geometry import parameter_index
+from calib.machine.geometry import parameter_index
 
 TABLE_1_BASE = [
     [0, 0, 0],
@@ -149,7 +149,7 @@ def test_loader_reports_what_it_changed(tmp_path, caplog):
     text = _machine_text(base_first=[10.0, 0.0, 0.0])
     path = tmp_path / "shifted.toml"
     path.write_text(text)
-    with caplog.at_level("INFO", logger="calib.geometry"):
+    with caplog.at_level("INFO", logger="calib.machine.geometry"):
         geometry = Geometry.load(path)
     assert geometry.base_origin.tolist() == [10.0, 0.0, 1190.0]
     assert any("B1 is the origin" in record.getMessage() for record in caplog.records)

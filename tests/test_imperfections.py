@@ -12,11 +12,11 @@ import pytest
 import scipy.optimize
 
 from calib import forward_kinematics, inverse_kinematics, point_positions, rotation_matrix
+from calib.acquisition.measurements import MeasurementWriter, read_measurements
 from calib.cli import EXIT_REFUSED, EXIT_USER_ERROR, main
 from calib.design import cached_design
-from calib.measurements import MeasurementWriter, read_measurements
-from calib.procedure import run_procedure
-from calib.workspace import sample_poses
+from calib.machine.workspace import sample_poses
+from calib.run.procedure import run_procedure
 from testbed import HardwareOptions, KinematicTwin, PhysicsMachine, draw_true_machine
 from testbed.imperfections import (
     Imperfections,

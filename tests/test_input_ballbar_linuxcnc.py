@@ -13,11 +13,11 @@ import numpy as np
 import pytest
 
 from calib import Geometry, inverse_kinematics, point_positions
-from calib.ballbar import BallbarTrace, circle_angles, evaluate_trace, read_trace
+from calib.checks.ballbar import BallbarTrace, circle_angles, evaluate_trace, read_trace
 from calib.cli import EXIT_OK, EXIT_USER_ERROR, main
 from calib.errors import HexcalError
-from calib.linuxcnc import genhexkins_inverse, import_hal, linuxcnc_pose
-from calib.workspace import sample_poses
+from calib.machine.linuxcnc import genhexkins_inverse, import_hal, linuxcnc_pose
+from calib.machine.workspace import sample_poses
 from testbed import HardwareOptions, KinematicTwin, draw_true_machine
 from testbed.imperfections import Imperfections
 from testbed.lab.ballbar import ballbar_check

@@ -18,7 +18,7 @@ from calib import Geometry
 from calib.cli import EXIT_INTERNAL_ERROR, EXIT_OK, EXIT_STATUSES, EXIT_USAGE, EXIT_USER_ERROR, build_parser, main
 from calib.cli.ranges import CHECKED_BY_TYPE, RANGES, numeric_actions, ranges_markdown
 from calib.cli.virtual import fresh_folder
-from calib.references import ReferenceSetup
+from calib.setup.references import ReferenceSetup
 
 ROOT = Path(__file__).resolve().parents[1]
 HEXCAL = str(Path(sys.executable).with_name("hexcal"))
@@ -197,7 +197,7 @@ HEADER = "plane,config,dq1,dq2,dq3,dq4,dq5,dq6,ind1,time_s\n"
     ],
 )
 def test_machine_time_that_is_negative_or_goes_back_is_an_error(tmp_path, times, message):
-    from calib.measurements import MeasurementError, read_measurements
+    from calib.acquisition.measurements import MeasurementError, read_measurements
 
     path = tmp_path / "m.csv"
     path.write_text(HEADER + "".join(f"0,{k},0,0,0,0,0,0,12.5,{t}\n" for k, t in enumerate(times)))
@@ -209,7 +209,7 @@ def test_setup_help_lists_every_embedded_set_up(capsys, monkeypatch):
     from calib import defaults
 
     monkeypatch.setenv("COLUMNS", "400")  # no wrapping (textwrap would break a name at its hyphens)
-    from calib.references import SETUPS
+    from calib.setup.references import SETUPS
 
     assert tuple(SETUPS) == defaults.EMBEDDED_SETUPS
     assert main(["setup", "--help"]) == EXIT_OK

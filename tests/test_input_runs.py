@@ -16,12 +16,12 @@ import numpy as np
 import pytest
 
 from calib import C1
+from calib.acquisition.manual import ManualMachine, OperatorQuit
+from calib.acquisition.measurements import MeasurementWriter, read_measurements
 from calib.cli import build_parser
 from calib.design import design_configurations
-from calib.manual import ManualMachine, OperatorQuit
-from calib.measurements import MeasurementWriter, read_measurements
-from calib.planes import ConstraintPlane
-from calib.report import next_steps, truth_against_statement
+from calib.run.report import next_steps, truth_against_statement
+from calib.setup.planes import ConstraintPlane
 from testbed.lab.commission import CommissionSettings, recording_id
 
 ROOT = Path(__file__).resolve().parents[1]

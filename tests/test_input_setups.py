@@ -17,14 +17,14 @@ import numpy as np
 import pytest
 
 from calib import Geometry, inverse_kinematics
-from calib.budget import ErrorBudget
+from calib.acquisition.measurements import MeasurementWriter, read_measurements
 from calib.cli import EXIT_OK, EXIT_USER_ERROR, main
 from calib.errors import HexcalError
-from calib.identification import identify
-from calib.linuxcnc import import_hal
-from calib.measurements import MeasurementWriter, read_measurements
-from calib.record import IDENTIFICATION_FILE, identification_to_dict, load_identification
-from calib.references import SETUPS, ReferenceSetup, SetupData, save_setup_measurements, touching_poses
+from calib.estimation.identification import identify
+from calib.machine.linuxcnc import import_hal
+from calib.run.record import IDENTIFICATION_FILE, identification_to_dict, load_identification
+from calib.setup.budget import ErrorBudget
+from calib.setup.references import SETUPS, ReferenceSetup, SetupData, save_setup_measurements, touching_poses
 
 #: A face ⊥X touched by a side stylus, as plate+square has it; ``{ball}`` is the stylus ball in {P}.
 FACE = """

@@ -4,8 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from calib import _kernels, forward_kinematics, inverse_kinematics, leg_jacobian
-from calib.workspace import sample_poses
+from calib import forward_kinematics, inverse_kinematics, leg_jacobian
+from calib.machine import _kernels
+from calib.machine.workspace import sample_poses
 
 
 def _matrices(design, rng) -> np.ndarray:
@@ -56,8 +57,8 @@ def _bits(array) -> np.ndarray:
 def test_an_interpreted_kernel_gives_the_compiled_bits(design, reference_machine, rng):
     """The home pose is solved by the Newton kernel's own Python source (no compiled code to load): the same
     poses, iterations, residuals and statuses as the compiled kernel, on machines far from the design too."""
-    from calib._interpreted import kernel as python_kernel
-    from calib.kinematics import FK_MAX_ITERATIONS, FK_TOLERANCE_MM, _initial_home_guess, _newton, home_pose
+    from calib.machine._interpreted import kernel as python_kernel
+    from calib.machine.kinematics import FK_MAX_ITERATIONS, FK_TOLERANCE_MM, _initial_home_guess, _newton, home_pose
 
     machines = [design, reference_machine]
     machines += [design.perturbed(rng, 5.0 * scale, 3.0 * scale) for scale in (0.1, 1.0, 10.0)]
@@ -78,6 +79,6 @@ def test_an_interpreted_kernel_gives_the_compiled_bits(design, reference_machine
 
 
 def _limits() -> tuple[float, float, float]:
-    from calib.kinematics import FK_MAX_STEP_MM, FK_MAX_STEP_RAD, FK_SINGULAR_RATIO
+    from calib.machine.kinematics import FK_MAX_STEP_MM, FK_MAX_STEP_RAD, FK_SINGULAR_RATIO
 
     return FK_MAX_STEP_RAD, FK_MAX_STEP_MM, FK_SINGULAR_RATIO

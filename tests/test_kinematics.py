@@ -15,8 +15,8 @@ from calib import (
     rotation_matrix,
     within_stroke,
 )
-from calib.rotation import angles_from_matrix
-from calib.workspace import sample_poses, workspace_summary
+from calib.machine.rotation import angles_from_matrix
+from calib.machine.workspace import sample_poses, workspace_summary
 
 N_ROUND_TRIP = 10_000
 

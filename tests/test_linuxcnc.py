@@ -17,9 +17,9 @@ import pytest
 from calib import Geometry, inverse_kinematics
 from calib.cli import EXIT_OK, main
 from calib.errors import HexcalError
-from calib.geometry import MachineFileError, shared_joints
-from calib.linuxcnc import export_hal, genhexkins_inverse, import_hal, linuxcnc_pose, user_point
-from calib.workspace import sample_poses
+from calib.machine.geometry import MachineFileError, shared_joints
+from calib.machine.linuxcnc import export_hal, genhexkins_inverse, import_hal, linuxcnc_pose, user_point
+from calib.machine.workspace import sample_poses
 
 INCH = 25.4
 BASE = [[-22.95, 13.25, 0.0], [22.95, 13.25, 0.0], [22.95, 13.25, 0.0], [0.0, -26.5, 0.0], [0.0, -26.5, 0.0]]
@@ -299,8 +299,8 @@ def test_a_3_3_machine_takes_other_frame_joints_and_names_its_parameters_for_the
 def test_shared_joints_tied_are_one_point_with_fewer_parameters_and_observe_says_what_that_changes(tmp_path, capsys):
     """The option to tie: followers sit on their leaders, their columns add to the leaders' (checked against
     finite differences of the forward kinematics), and observe --setup sets the two side by side."""
-    from calib.equations import pose_parameter_jacobian
-    from calib.kinematics import forward_kinematics
+    from calib.estimation.equations import pose_parameter_jacobian
+    from calib.machine.kinematics import forward_kinematics
 
     machine = import_hal(*_write(tmp_path, *three_three_config()), probe=(0.0, 0.0, 60.0))
     tied = machine.with_shared_joints_tied()

@@ -11,15 +11,9 @@ import pytest
 from calib import C1, C3, Geometry, inverse_kinematics, rotation_matrix
 from calib.cli import EXIT_USER_ERROR, main
 from calib.design import Design, DesignError, design_configurations, uniform_design
-from calib.equations import observable_jacobian
-from calib.observability import (
-    analyse,
-    centered_rows,
-    known_motions,
-    numerical_rank,
-    observability_indices,
-)
-from calib.planes import CalibrationSetup, ConstraintPlane, Reachability, default_planes
+from calib.estimation.equations import observable_jacobian
+from calib.estimation.observability import analyse, centered_rows, known_motions, numerical_rank, observability_indices
+from calib.setup.planes import CalibrationSetup, ConstraintPlane, Reachability, default_planes
 
 # Set-up facts (conventions §9, our model): both leave the base position and the turn about the
 # table normal unobservable, nothing else. The paper reports 33 for C3: see docs/reproduction.md.
@@ -148,13 +142,13 @@ def test_base_redefinition_eq21(design, rng):
     assert turned.base_joints[1, 1] == 0.0
     assert angle == pytest.approx(np.arctan2(machine.base_joints[1, 1], machine.base_joints[1, 0]))
     # the same physical machine: a pose maps to the same readings and the same heights
-    from calib.workspace import sample_poses
+    from calib.machine.workspace import sample_poses
 
     poses = sample_poses(machine, 50, rng)
     c, s = np.cos(-angle), np.sin(-angle)
     turn = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]])
     R = turn @ rotation_matrix(poses[:, :3])
-    from calib.rotation import angles_from_matrix
+    from calib.machine.rotation import angles_from_matrix
 
     turned_poses = np.column_stack([angles_from_matrix(R), poses[:, 3:] @ turn.T])
     np.testing.assert_allclose(inverse_kinematics(turned, turned_poses), inverse_kinematics(machine, poses), atol=1e-9)

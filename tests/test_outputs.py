@@ -12,8 +12,8 @@ from calib import Geometry
 from calib.cli import EXIT_USER_ERROR, main
 from calib.design import design_configurations
 from calib.files import write_text_atomic
-from calib.planes import ConstraintPlane
-from calib.runfolder import Outcome, RunFolder, RunFolderError
+from calib.run.folder import Outcome, RunFolder, RunFolderError
+from calib.setup.planes import ConstraintPlane
 
 HEADER = "plane,config,dq1,dq2,dq3,dq4,dq5,dq6,ind1\n"
 

@@ -9,6 +9,8 @@ import sys
 import zipfile
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -63,7 +65,7 @@ def test_ci_runs_the_readme_test_command():
 KERNEL_PROBE = """
 import json, numpy as np
 from calib import C1, Geometry, follow_path, forward_kinematics, inverse_kinematics, leg_jacobian, observation_matrix
-from calib import _kernels
+from calib.machine import _kernels
 g = Geometry.load("pmc-design")
 dq = inverse_kinematics(g, g.home_pose + np.array([[0, 0, 0, 1.0, 0, 0], [0.01, 0, 0, 0, 2.0, 0]]))
 frozen = dq.copy()
@@ -137,12 +139,94 @@ def test_import_calib_cli_loads_no_heavy_library():
     assert result.stdout.strip() == "[]"
 
 
-def test_every_package_says_what_it_may_import():
+#: The core's stages, lowest first: a module imports only modules of its own stage or of stages before it.
+#: "base" is calib's top-level modules (errors, files, defaults, sources, plots, …) and the machine files.
+LAYERS = ("base", "machine", "setup", "acquisition", "estimation", "design", "checks", "run", "cli")
+
+
+def _module_name(path: Path) -> str:
+    parts = list(path.relative_to(ROOT).with_suffix("").parts)
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+def _import_graph(package: str) -> dict[str, set[str]]:
+    """Each module of ``package`` and the modules of ``package`` it imports, at module level or inside a function."""
+    import ast
+
+    paths = {_module_name(path): path for path in sorted((ROOT / package).rglob("*.py"))}
+    graph: dict[str, set[str]] = {}
+    for name, path in paths.items():
+        here = name.split(".") if path.name == "__init__.py" else name.split(".")[:-1]
+        targets: set[str] = set()
+        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+            if isinstance(node, ast.Import):
+                imported = [alias.name for alias in node.names]
+            elif isinstance(node, ast.ImportFrom):
+                base = here[: len(here) - node.level + 1] if node.level else []
+                module = ".".join(base + ([node.module] if node.module else []))
+                submodules = [f"{module}.{alias.name}" for alias in node.names if f"{module}.{alias.name}" in paths]
+                imported = submodules if len(submodules) == len(node.names) else [module, *submodules]
+            else:
+                continue
+            for module in imported:
+                while module not in paths and "." in module:
+                    module = module.rsplit(".", 1)[0]
+                if module in paths and module != name:
+                    targets.add(module)
+        graph[name] = targets
+    return graph
+
+
+def _circles(graph: dict[str, set[str]]) -> list[list[str]]:
+    """The import circles of ``graph``: its strongly connected components of more than one module."""
+    from scipy.sparse import csr_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    names = sorted(graph)
+    index = {name: k for k, name in enumerate(names)}
+    edges = [(index[a], index[b]) for a in names for b in graph[a]]
+    rows, cols = zip(*edges, strict=True) if edges else ((), ())
+    matrix = csr_matrix(([1] * len(edges), (rows, cols)), shape=(len(names), len(names)))
+    _, labels = connected_components(matrix, directed=True, connection="strong")
+    groups = [[names[k] for k in range(len(names)) if labels[k] == label] for label in set(labels.tolist())]
+    return sorted(sorted(group) for group in groups if len(group) > 1)
+
+
+def _layer(module: str) -> str:
+    parts = module.split(".")
+    return parts[1] if len(parts) > 2 or (len(parts) == 2 and parts[1] in LAYERS) else "base"
+
+
+@pytest.mark.xfail(reason="in progress: the references split and six circles", strict=True)
+def test_the_core_s_stages_import_only_the_stages_before_them_and_nothing_imports_in_a_circle():
+    graph = _import_graph("calib")
+    stages = {
+        name.split(".")[1] for name in graph if name.count(".") >= 1 and (ROOT / "calib" / name.split(".")[1]).is_dir()
+    }
+    assert stages - {"machines"} == set(LAYERS) - {"base"}  # every subpackage has its place in the order
+    upward = sorted(
+        f"{a} imports {b}"
+        for a, targets in graph.items()
+        if a != "calib"
+        for b in targets
+        if b == "calib" or LAYERS.index(_layer(b)) > LAYERS.index(_layer(a))
+    )
+    assert upward == []  # `from calib import X` inside the core reaches every stage through the façade: not allowed
+    assert _circles(graph) == []
+    assert _circles(_import_graph("testbed")) == []
+
+
+def test_every_package_says_what_it_holds_and_what_it_may_import():
     import importlib
 
-    for name in ("calib", "calib.cli", "calib.design", "testbed", "testbed.lab"):
+    packages = ["calib", *(f"calib.{stage}" for stage in LAYERS[1:]), "testbed", "testbed.lab"]
+    for name in packages:
         doc = importlib.import_module(name).__doc__ or ""
         assert "may import" in doc.lower(), name
+        modules = sorted(path.stem for path in (ROOT / name.replace(".", "/")).glob("*.py") if path.stem != "__init__")
+        if name.startswith("calib."):  # each stage's docstring names each of its modules
+            missing = [module for module in modules if f"{name}.{module}" not in doc]
+            assert missing == [], name
 
 
 BLOCKER = """
@@ -192,7 +276,14 @@ def test_version_is_the_installed_package_s(capsys):
 
 #: What ``import calib`` and the command line's parser leave to the commands that use them (issue 25): a call that
 #: only reads a file starts without numba, scipy's optimiser, matplotlib, the design search or the LinuxCNC I/O.
-LOADED_ON_USE = ("matplotlib", "numba", "scipy.optimize", "calib._kernels", "calib.design.search", "calib.linuxcnc")
+LOADED_ON_USE = (
+    "matplotlib",
+    "numba",
+    "scipy.optimize",
+    "calib.machine._kernels",
+    "calib.design.search",
+    "calib.machine.linuxcnc",
+)
 LOADED_PROBE = "import json, sys; {code}; print(json.dumps(sorted(m for m in {names!r} if m in sys.modules)))"
 
 
@@ -206,14 +297,17 @@ def test_import_calib_and_the_parser_load_only_what_a_command_uses():
     assert _loaded("import calib") == []
     assert _loaded("import calib.cli; calib.cli.build_parser()") == []
     # the flat API resolves on use, and a name that needs no kernel loads none
-    assert _loaded("from calib import C1, Geometry, inverse_kinematics, rotation_matrix; import calib.kinematics") == []
+    assert (
+        _loaded("from calib import C1, Geometry, inverse_kinematics, rotation_matrix; import calib.machine.kinematics")
+        == []
+    )
     # reading a machine and its home pose (machine show, check) loads no compiled code: it is solved interpreted
     assert _loaded("import calib; calib.Geometry.load('pmc-design').home_pose") == []
     shown = _loaded("import calib.cli; calib.cli.main(['machine', 'show', 'pmc-design'])")
-    assert set(shown) <= {"calib.linuxcnc"}  # it shows the machine as genhexkins sees it; nothing compiled
+    assert set(shown) <= {"calib.machine.linuxcnc"}  # it shows the machine as genhexkins sees it; nothing compiled
     # the laziness is real: the first kernel call loads numba (and only the kernels' modules)
     used = "import calib; g = calib.Geometry.load('pmc-design'); calib.forward_kinematics(g, [[0.0] * 6])"
-    assert _loaded(used) == ["calib._kernels", "numba"]
+    assert _loaded(used) == ["calib.machine._kernels", "numba"]
 
 
 def test_the_flat_api_is_the_modules_own():
@@ -228,14 +322,14 @@ def test_the_flat_api_is_the_modules_own():
         module = importlib.import_module(f"calib.{calib._EXPORTS[name]}")
         assert getattr(calib, name) is getattr(module, name), name
     assert set(calib.__all__) <= set(dir(calib))
-    assert calib.kinematics is importlib.import_module("calib.kinematics")  # a submodule, as `calib.X`
+    assert calib.machine.kinematics is importlib.import_module("calib.machine.kinematics")  # a submodule, as `calib.X`
     with pytest.raises(AttributeError, match="no_such_name"):
         calib.no_such_name  # noqa: B018
 
 
 def test_forward_kinematics_status_codes_are_the_kernels():
-    """:class:`calib.kinematics.FKStatus` spells the kernels' codes, so that kinematics loads numba on use only."""
-    from calib import _kernels
-    from calib.kinematics import FKStatus
+    """:class:`calib.machine.kinematics.FKStatus` spells the kernels' codes, so kinematics loads numba on use only."""
+    from calib.machine import _kernels
+    from calib.machine.kinematics import FKStatus
 
     assert {status.name: status.value for status in FKStatus} == {s.name: getattr(_kernels, s.name) for s in FKStatus}

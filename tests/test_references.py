@@ -10,15 +10,16 @@ import pytest
 import scipy.linalg
 
 from calib import Geometry, forward_kinematics, inverse_kinematics
-from calib.budget import ErrorBudget
+from calib.acquisition.hardware import SetupMachine
+from calib.acquisition.measurements import MeasurementWriter, read_measurements
 from calib.cli import EXIT_OK, EXIT_REFUSED, EXIT_USER_ERROR, main
 from calib.design import cached_design
 from calib.errors import HexcalError
-from calib.geometry import PARAMETER_NAMES
-from calib.hardware import SetupMachine
-from calib.measurements import MeasurementWriter, read_measurements
-from calib.procedure import SETUP_BAND, run_setup_procedure
-from calib.references import (
+from calib.machine.geometry import PARAMETER_NAMES
+from calib.machine.workspace import Workspace
+from calib.run.procedure import SETUP_BAND, run_setup_procedure
+from calib.setup.budget import ErrorBudget
+from calib.setup.references import (
     LEAD_SCALES,
     SETUPS,
     STRUCTURAL_GAUGE,
@@ -37,7 +38,6 @@ from calib.references import (
     setup_rows,
     touching_poses,
 )
-from calib.workspace import Workspace
 from testbed import HardwareOptions, KinematicTwin, draw_true_machine
 from testbed.imperfections import Imperfections, LeadError
 from testbed.lab.evaluation import express_in_gauge, tool_point_errors
@@ -395,7 +395,7 @@ def test_design_and_observe_take_a_set_up(tmp_path, capsys):
 
 
 def test_a_set_up_measurement_file_round_trips_and_identify_takes_it(machine, tmp_path, capsys):
-    from calib.references import read_setup_measurements, save_setup_measurements
+    from calib.setup.references import read_setup_measurements, save_setup_measurements
 
     setup = SETUPS["plate+square"]
     truth = draw_true_machine(machine, 4)

@@ -20,12 +20,12 @@ import pytest
 from conftest import read_line
 
 from calib import Geometry
+from calib.acquisition.measurements import read_measurements
 from calib.cli import EXIT_INTERRUPTED, EXIT_OK, EXIT_REFUSED, EXIT_TERMINATED, EXIT_USER_ERROR, main
 from calib.design.cache import cached_design
-from calib.measurements import read_measurements
-from calib.procedure import SetupMoved
-from calib.runfolder import RunFolder
-from calib.session import ResumeState, measure
+from calib.run.folder import RunFolder
+from calib.run.procedure import SetupMoved
+from calib.run.session import ResumeState, measure
 
 HEXCAL = str(Path(sys.executable).with_name("hexcal"))
 RUN = ["commission", "--twin", "--no-recording", "--seed", "0"]

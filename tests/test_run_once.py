@@ -14,11 +14,11 @@ import pytest
 
 pytest.importorskip("mujoco")
 
-import calib.measurements
-import calib.record
+import calib.acquisition.measurements
+import calib.run.record
 from calib import inverse_kinematics
 from calib.errors import HexcalError
-from calib.workspace import sample_poses
+from calib.machine.workspace import sample_poses
 from testbed import HardwareOptions, KinematicTwin, PhysicsMachine, draw_true_machine
 from testbed.lab.commission import CommissionSettings, run_commissioning
 from testbed.profiles import Profile
@@ -66,7 +66,11 @@ def test_a_restarted_machine_is_a_fresh_one(design, kind):
 def counted(monkeypatch):
     """Counts of what a run does: twins built, measurement files read, summary.json written."""
     counts = {"machines": 0, "reads": 0, "summaries": 0}
-    build, read, write = KinematicTwin.__init__, calib.measurements.read_measurements, calib.record.write_text_atomic
+    build, read, write = (
+        KinematicTwin.__init__,
+        calib.acquisition.measurements.read_measurements,
+        calib.run.record.write_text_atomic,
+    )
 
     def building(self, *args, **kwargs):
         counts["machines"] += 1
@@ -84,7 +88,7 @@ def counted(monkeypatch):
     for module in list(sys.modules.values()):  # every module that imported the reader by name
         if getattr(module, "read_measurements", None) is read:
             monkeypatch.setattr(module, "read_measurements", reading)
-    monkeypatch.setattr(calib.record, "write_text_atomic", writing)
+    monkeypatch.setattr(calib.run.record, "write_text_atomic", writing)
     return counts
 
 

@@ -32,7 +32,7 @@ pytest.importorskip("dask.distributed")
 
 from calib.cli import EXIT_USER_ERROR, main
 from calib.errors import HexcalError
-from calib.references import ReferenceSetup
+from calib.setup.references import ReferenceSetup
 from testbed.lab.study import (
     THREAD_ENVIRONMENT,
     Study,

@@ -18,11 +18,11 @@ from calib import (  # noqa: E402
     point_positions,
     rotation_matrix,
 )
+from calib.acquisition.hardware import Machine, MoveRefused  # noqa: E402
+from calib.acquisition.measurements import MeasurementWriter  # noqa: E402
 from calib.design import cached_design  # noqa: E402
-from calib.hardware import Machine, MoveRefused  # noqa: E402
-from calib.measurements import MeasurementWriter  # noqa: E402
-from calib.procedure import run_procedure  # noqa: E402
-from calib.workspace import sample_poses  # noqa: E402
+from calib.machine.workspace import sample_poses  # noqa: E402
+from calib.run.procedure import run_procedure  # noqa: E402
 from testbed import (  # noqa: E402
     HardwareOptions,
     IndicatorModel,

@@ -7,7 +7,15 @@ success, 1 bad input, 2 usage, 3 internal error (``--debug`` for the traceback),
 4 refused (the data cannot support the calibration asked for), 130 Ctrl-C, 143
 SIGTERM.
 
-May import the calibration core only; :mod:`calib.cli.virtual`, the
+- :mod:`~calib.cli.common` — shared options, settings and the exit statuses;
+- :mod:`~calib.cli.ranges` — the one table of every numeric option's range;
+- :mod:`~calib.cli.machine` — ``machine`` (show, check, tie, import, export): files and LinuxCNC;
+- :mod:`~calib.cli.design` — ``design``, ``observe`` and ``setup``: configurations and set-ups;
+- :mod:`~calib.cli.commission` — ``commission`` on a real machine (driver, manual) or a virtual one;
+- :mod:`~calib.cli.identify` — ``identify``, ``validate`` and ``report`` on the files a user keeps;
+- :mod:`~calib.cli.virtual` — ``serve-virtual``, ``study``, ``replay``: the one module reaching ``testbed``.
+
+Layer 8, the top: may import the calibration core only; :mod:`calib.cli.virtual`, the
 virtual-commands entry, imports ``testbed`` inside its commands. Each command
 module imports what a command does inside its handler, so building the parser
 loads no scientific library beyond numpy (``tests/test_project.py`` checks it).
@@ -27,11 +35,9 @@ from collections.abc import Callable, Iterator, Sequence
 
 import numpy as np
 
-from ..errors import HexcalError
-from ..hardware import HardwareError
-from ..runfolder import Terminated
-from . import commission, design, identify, machine, virtual
-from .common import (
+from calib.acquisition.hardware import HardwareError
+from calib.cli import commission, design, identify, machine, virtual
+from calib.cli.common import (
     EXIT_INTERNAL_ERROR,
     EXIT_INTERRUPTED,
     EXIT_OK,
@@ -42,7 +48,9 @@ from .common import (
     EXIT_USER_ERROR,
     json_mode,
 )
-from .ranges import check_ranges
+from calib.cli.ranges import check_ranges
+from calib.errors import HexcalError
+from calib.run.folder import Terminated
 
 __all__ = [
     "EXIT_INTERNAL_ERROR",
@@ -95,7 +103,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 @contextlib.contextmanager
 def _sigterm_as_interrupt() -> Iterator[None]:
-    """SIGTERM raises :class:`~calib.runfolder.Terminated` where the process is, so that every ``finally`` and
+    """SIGTERM raises :class:`~calib.run.folder.Terminated` where the process is, so that every ``finally`` and
     every run folder's exit runs (the default action would end the process with nothing cleaned up)."""
     if threading.current_thread() is not threading.main_thread():  # signals can only be set from the main thread
         yield

@@ -1,6 +1,6 @@
 """``hexcal commission``: measure and calibrate — a real machine behind a driver, or the virtual one.
 
-With ``--driver`` the run is the controller's session (:mod:`calib.session`);
+With ``--driver`` the run is the controller's session (:mod:`calib.run.session`);
 without, it is a virtual commissioning, handed to the virtual-commands entry
 (:mod:`calib.cli.virtual`), the only part of the CLI that loads the testbed.
 Where a run's settings come from follows :mod:`calib.sources`: options, then a
@@ -18,9 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import HexcalError
-from ..sources import Given, resolve_many
-from .common import (
+from calib.cli.common import (
     EXIT_OK,
     EXIT_REFUSED,
     Formatter,
@@ -31,6 +29,8 @@ from .common import (
     progress_printer,
     warn,
 )
+from calib.errors import HexcalError
+from calib.sources import Given, resolve_many
 
 #: Options of a virtual run and the settings they give: option → (field, conversion of the given value).
 VIRTUAL_OPTIONS = {
@@ -100,7 +100,7 @@ def virtual_settings(args: argparse.Namespace, out: Path | None, fields: dict[st
 
     Returns (settings as a dict, design or None).
     """
-    from ..design import Design
+    from calib.design import Design
 
     given = given_options(args)
     if "ideal" in given and "profile" in given:
@@ -125,7 +125,7 @@ def virtual_settings(args: argparse.Namespace, out: Path | None, fields: dict[st
         for field, value in fixed.items():
             files.setdefault(field, []).append(Given(value, f"the design {args.design}", binding=True))
         if "machine" in given:
-            from ..geometry import Geometry
+            from calib.machine.geometry import Geometry
 
             machine = Geometry.load(given["machine"].value)
             if not np.array_equal(machine.parameters(), design.machine.parameters()):
@@ -139,8 +139,8 @@ def virtual_settings(args: argparse.Namespace, out: Path | None, fields: dict[st
 
 def open_driver(spec: str, travel: float):
     """``manual``, ``tcp://HOST:PORT`` or ``stdio:COMMAND …`` → a Machine."""
-    from ..driver import JsonMachine
-    from ..manual import ManualMachine
+    from calib.acquisition.driver import JsonMachine
+    from calib.acquisition.manual import ManualMachine
 
     if spec == "manual":
         return ManualMachine(travel)
@@ -190,7 +190,7 @@ DRIVER_RESUMABLE = {
 
 def driver_defaults() -> dict[str, object]:
     """A driver run's settings when nothing is given (:mod:`calib.defaults`)."""
-    from .. import defaults
+    from calib import defaults
 
     sensing = defaults.sensing()
     return {
@@ -233,7 +233,7 @@ def driver_settings(args: argparse.Namespace, resumed: Path | None = None) -> di
 
 
 def _driver_budget(record: dict[str, object], lost_motion: float):
-    from ..identification import ErrorBudget
+    from calib.estimation.identification import ErrorBudget
 
     return ErrorBudget(
         lost_motion=lost_motion,
@@ -244,7 +244,7 @@ def _driver_budget(record: dict[str, object], lost_motion: float):
 
 
 def _workspace(record: dict[str, object]):
-    from ..workspace import Workspace
+    from calib.machine.workspace import Workspace
 
     workspace = record["workspace"]
     return Workspace(workspace[:3], workspace[3]) if workspace else Workspace()
@@ -252,13 +252,13 @@ def _workspace(record: dict[str, object]):
 
 def run_setup_driver(args: argparse.Namespace) -> int:
     """A set-up's design measured on a machine behind a driver: the operator's steps, the procedure, the fit."""
-    from .. import defaults
-    from ..design.mixed import load_setup_design
-    from ..driver import ConnectionLost
-    from ..record import SUMMARY_FILE
-    from ..references import SETUP_CAVEAT, ReferenceSetup
-    from ..runfolder import RunFolder
-    from ..session import run_setup_session
+    from calib import defaults
+    from calib.acquisition.driver import ConnectionLost
+    from calib.design.mixed import load_setup_design
+    from calib.run.folder import RunFolder
+    from calib.run.record import SUMMARY_FILE
+    from calib.run.session import run_setup_session
+    from calib.setup.references import SETUP_CAVEAT, ReferenceSetup
 
     if not args.design:
         raise HexcalError(
@@ -318,12 +318,12 @@ def run_setup_driver(args: argparse.Namespace) -> int:
 
 def run_driver(args: argparse.Namespace) -> int:
     """A real machine (or any machine behind a driver): the controller's session, no truth."""
-    from ..design import Design
-    from ..driver import ConnectionLost
-    from ..procedure import ProcedureSettings
-    from ..record import SUMMARY_FILE
-    from ..runfolder import RunFolder
-    from ..session import DESIGN_FOLDER, ResumeState, resume_hint, run_with_driver
+    from calib.acquisition.driver import ConnectionLost
+    from calib.design import Design
+    from calib.run.folder import RunFolder
+    from calib.run.procedure import ProcedureSettings
+    from calib.run.record import SUMMARY_FILE
+    from calib.run.session import DESIGN_FOLDER, ResumeState, resume_hint, run_with_driver
 
     given_by_user = [f"--{name.replace('_', '-')}" for name in DESIGN_FIXES if getattr(args, name) is not None]
     if given_by_user:
@@ -410,12 +410,12 @@ def run_commission(args: argparse.Namespace) -> int:
                 "--driver (a set-up design folder, hexcal design --setup)"
             )
     if args.driver:
-        from ..design.mixed import is_setup_design
+        from calib.design.mixed import is_setup_design
 
         if args.setup or (args.design and is_setup_design(args.design)):
             return run_setup_driver(args)
         return run_driver(args)
-    from .virtual import run_virtual_commission
+    from calib.cli.virtual import run_virtual_commission
 
     return run_virtual_commission(args)
 

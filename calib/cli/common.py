@@ -10,9 +10,9 @@ from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
 from typing import TextIO
 
-from .. import defaults
-from ..errors import HexcalError
-from ..files import json_text
+from calib import defaults
+from calib.errors import HexcalError
+from calib.files import json_text
 
 EXIT_OK = 0
 EXIT_USER_ERROR = 1
@@ -82,7 +82,7 @@ def progress_printer(enabled: bool) -> Callable[[str], None]:
 
 def print_next_steps(folder: Path, count: int = 2) -> None:
     """The first steps after a run (the report lists them all under "Next steps")."""
-    from ..report import next_steps
+    from calib.run.report import next_steps
 
     for step in next_steps(folder)[:count]:
         print(f"  next: {step}")
@@ -122,7 +122,7 @@ def sensing_um(name: str) -> float:
 
 def workspace_spec(text: str) -> tuple[float, ...]:
     """``--workspace HX,HY,HZ[,TILT]`` (mm, rad) → its numbers, checked as a workspace."""
-    from ..workspace import Workspace
+    from calib.machine.workspace import Workspace
 
     try:
         workspace = Workspace.parse(text)

@@ -7,12 +7,8 @@ import sys
 import tomllib
 from pathlib import Path
 
-from .. import defaults
-from ..constraints import ConstraintOperator
-from ..errors import HexcalError
-from ..geometry import Geometry
-from ..planes import CalibrationSetup, ConstraintPlane, default_planes
-from .common import (
+from calib import defaults
+from calib.cli.common import (
     EXIT_OK,
     Formatter,
     add_accuracy_options,
@@ -23,6 +19,10 @@ from .common import (
     progress_printer,
     sensing_um,
 )
+from calib.errors import HexcalError
+from calib.machine.geometry import Geometry
+from calib.setup.constraints import ConstraintOperator
+from calib.setup.planes import CalibrationSetup, ConstraintPlane, default_planes
 
 
 def _planes_from_args(args: argparse.Namespace, operator: ConstraintOperator) -> list[ConstraintPlane]:
@@ -55,7 +55,7 @@ def _load_for_design(args: argparse.Namespace):
 
 
 def run_observe(args: argparse.Namespace) -> int:
-    from ..design import design_configurations  # the design search (scipy.optimize): loaded by its commands only
+    from calib.design import design_configurations  # the design search (scipy.optimize): loaded by its commands only
 
     if args.setup:
         return run_observe_setup(args)
@@ -103,8 +103,8 @@ def run_observe(args: argparse.Namespace) -> int:
 
 
 def run_design(args: argparse.Namespace) -> int:
-    from ..design import design_configurations
-    from ..design.folder import DESIGN_FILE
+    from calib.design import design_configurations
+    from calib.design.folder import DESIGN_FILE
 
     out = Path(args.out)
     if out.exists() and not out.is_dir():
@@ -187,8 +187,8 @@ def assessment_lead(args: argparse.Namespace) -> float:
 
 def _accuracy_from_args(args: argparse.Namespace, setup: CalibrationSetup):
     """(budget, workspace, tolerance) of a design's assessment, from its options."""
-    from ..budget import ErrorBudget
-    from ..workspace import Workspace
+    from calib.machine.workspace import Workspace
+    from calib.setup.budget import ErrorBudget
 
     budget = ErrorBudget(
         indicator_noise=setup.indicator_noise,
@@ -309,7 +309,7 @@ def _add_design_options(parser: argparse.ArgumentParser) -> None:
 
 def _setup_data(setup, geometry: Geometry, assessment) -> dict[str, object]:
     """What a set-up's data determine (``hexcal setup``, ``observe --setup``, ``design --setup`` alike)."""
-    from ..references import SETUP_CAVEAT
+    from calib.setup.references import SETUP_CAVEAT
 
     return {
         "setup": setup.name,
@@ -330,7 +330,7 @@ def _setup_data(setup, geometry: Geometry, assessment) -> dict[str, object]:
 
 
 def _print_setup(data: dict[str, object], setup, assessment) -> None:
-    from ..references import SETUP_CAVEAT
+    from calib.setup.references import SETUP_CAVEAT
 
     print(f"set-up {setup.name}: {setup.description}")
     for touch in setup.touches:
@@ -356,7 +356,7 @@ def _print_setup(data: dict[str, object], setup, assessment) -> None:
 
 def run_setup(args: argparse.Namespace) -> int:
     """``hexcal setup NAME|FILE``: a set-up's references, mountings and touches, and what its data determine."""
-    from ..references import ReferenceSetup, assess_setup, design_rows
+    from calib.setup.references import ReferenceSetup, assess_setup, design_rows
 
     setup = ReferenceSetup.load(args.setup)
     geometry = Geometry.load(args.machine)
@@ -371,8 +371,8 @@ def run_setup(args: argparse.Namespace) -> int:
 
 def _designed_setup(args: argparse.Namespace):
     """``--setup``: the set-up, the design model, its mixed design and what that design determines."""
-    from ..design.mixed import design_setup
-    from ..references import ReferenceSetup, assess_setup
+    from calib.design.mixed import design_setup
+    from calib.setup.references import ReferenceSetup, assess_setup
 
     if args.constraint is not None:
         raise HexcalError(
@@ -393,8 +393,8 @@ def _setup_budget(args: argparse.Namespace):
     """A set-up design's error budget and workspace from the options it shares with the plate's (the sensing's
     defaults, the backlash estimated as the set-up fit does): the indicator's noise and resolution, the screws'
     declared lead (``design``), where accuracy is claimed (``design``)."""
-    from ..budget import ErrorBudget
-    from ..workspace import Workspace
+    from calib.machine.workspace import Workspace
+    from calib.setup.budget import ErrorBudget
 
     given = {
         "indicator_noise": args.indicator_noise,
@@ -413,8 +413,8 @@ def _setup_budget(args: argparse.Namespace):
 
 def _tied_comparison(setup, geometry: Geometry, rows, budget=None) -> dict[str, object] | None:
     """What tying a machine's shared joints (one point each, fewer parameters) changes over the same rows."""
-    from ..geometry import shared_joints
-    from ..references import assess_setup
+    from calib.machine.geometry import shared_joints
+    from calib.setup.references import assess_setup
 
     shared = shared_joints(geometry)
     if geometry.tied or not (shared["base"] or shared["platform"]):
@@ -452,8 +452,8 @@ def run_observe_setup(args: argparse.Namespace) -> int:
 
 
 def run_design_setup(args: argparse.Namespace, out: Path) -> int:
-    from ..design.folder import DESIGN_FILE
-    from ..design.mixed import save_setup_design
+    from calib.design.folder import DESIGN_FILE
+    from calib.design.mixed import save_setup_design
 
     setup, geometry, design, assessment = _designed_setup(args)
     save_setup_design(design, geometry, out, source=str(args.setup), seed=args.seed, assessment=assessment)

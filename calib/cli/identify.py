@@ -10,11 +10,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .. import defaults
-from ..errors import HexcalError
-from ..files import check_output
-from ..geometry import Geometry
-from .common import (
+from calib import defaults
+from calib.cli.common import (
     EXIT_OK,
     EXIT_REFUSED,
     Formatter,
@@ -24,14 +21,23 @@ from .common import (
     sensing_um,
     warn,
 )
+from calib.errors import HexcalError
+from calib.files import check_output
+from calib.machine.geometry import Geometry
 
 
 def run_identify_setup(args: argparse.Namespace, out: Path, budget) -> int:
     """``identify --setup``: a set-up's measurement file (reference and mounting columns), GLS over every unknown."""
-    from ..files import write_text_atomic
-    from ..references import SETUP_CAVEAT, ReferenceSetup, identify_setup, read_setup_measurements, setup_verdict
-    from ..session import setup_calibrated_text
-    from ..workspace import Workspace
+    from calib.files import write_text_atomic
+    from calib.machine.workspace import Workspace
+    from calib.run.session import setup_calibrated_text
+    from calib.setup.references import (
+        SETUP_CAVEAT,
+        ReferenceSetup,
+        identify_setup,
+        read_setup_measurements,
+        setup_verdict,
+    )
 
     setup = ReferenceSetup.load(args.setup)
     model = Geometry.load(args.machine)
@@ -74,8 +80,8 @@ def run_identify_setup(args: argparse.Namespace, out: Path, budget) -> int:
 
 
 def run_identify(args: argparse.Namespace) -> int:
-    from ..identification import ErrorBudget, identify
-    from ..measurements import read_measurements
+    from calib.acquisition.measurements import read_measurements
+    from calib.estimation.identification import ErrorBudget, identify
 
     out = check_output(args.out, inputs=[("--data", args.data), ("--machine", args.machine)], force=args.force)
     budget = ErrorBudget(
@@ -91,9 +97,9 @@ def run_identify(args: argparse.Namespace) -> int:
         return run_identify_setup(args, out, budget)
     model = Geometry.load(args.machine)
     data = read_measurements(args.data)
-    from ..files import write_text_atomic
-    from ..session import accepted, calibrated_text
-    from ..workspace import Workspace
+    from calib.files import write_text_atomic
+    from calib.machine.workspace import Workspace
+    from calib.run.session import accepted, calibrated_text
 
     workspace = Workspace(args.workspace[:3], args.workspace[3]) if args.workspace else None
     tolerance = args.tolerance_um * 1e-3 if args.tolerance_um is not None else None
@@ -166,7 +172,7 @@ def _commanded_model(trace_path: Path, header: str, commanded: str | None) -> Ge
 
 def run_ballbar(args: argparse.Namespace) -> int:
     """``validate --ballbar``: a measured circle against what the calibrated model predicts of it."""
-    from ..ballbar import evaluate_trace, predicted_trace, read_trace
+    from calib.checks.ballbar import evaluate_trace, predicted_trace, read_trace
 
     if args.out:
         check_output(args.out, inputs=[("--ballbar", args.ballbar), ("--machine", args.machine)], force=args.force)
@@ -210,7 +216,7 @@ def run_ballbar(args: argparse.Namespace) -> int:
                 f"  measured − predicted G: {measured.circular_deviation_um - predicted.circular_deviation_um:+.2f} µm"
             )
     if args.out:
-        from ..report import plot_ballbar
+        from calib.run.report import plot_ballbar
 
         plot_ballbar({f"{trace.plane}-measured": trace, f"{trace.plane}-predicted": predicted_trace_}, args.out)
         if not args.json:
@@ -219,7 +225,7 @@ def run_ballbar(args: argparse.Namespace) -> int:
 
 
 def run_validate(args: argparse.Namespace) -> int:
-    from ..validation import ValidationResult
+    from calib.checks.validation import ValidationResult
 
     given = [
         flag
@@ -233,7 +239,7 @@ def run_validate(args: argparse.Namespace) -> int:
     if args.out:
         check_output(args.out, inputs=[("--data", args.data), ("--machine", args.machine)], force=args.force)
     if args.virtual:
-        from .virtual import validation_on_the_testbed
+        from calib.cli.virtual import validation_on_the_testbed
 
         line = validation_on_the_testbed(args)
     else:
@@ -248,7 +254,7 @@ def run_validate(args: argparse.Namespace) -> int:
         f"{line.positions[-1]:.0f} mm, height error P-V {line.peak_to_valley * 1e3:.2f} µm"
     )
     if args.out:
-        from ..report import plot_validation
+        from calib.run.report import plot_validation
 
         plot_validation({line.model: line}, args.out)
         print(f"plot: {args.out}")
@@ -256,7 +262,7 @@ def run_validate(args: argparse.Namespace) -> int:
 
 
 def run_report(args: argparse.Namespace) -> int:
-    from ..report import write_report
+    from calib.run.report import write_report
 
     path = write_report(args.run)
     if args.json:

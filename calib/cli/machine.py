@@ -10,16 +10,16 @@ from pathlib import Path
 
 import numpy as np
 
-from ..constraints import TWIST_COORDINATES
-from ..errors import HexcalError
-from ..files import check_output, write_text_atomic
-from ..geometry import Geometry, available_machines, shared_joints
-from .common import EXIT_OK, Formatter, add_json_option, float_list, print_json, warn
+from calib.cli.common import EXIT_OK, Formatter, add_json_option, float_list, print_json, warn
+from calib.errors import HexcalError
+from calib.files import check_output, write_text_atomic
+from calib.machine.geometry import Geometry, available_machines, shared_joints
+from calib.machine.rotation import TWIST_COORDINATES
 
 
 def _machine_report(geometry: Geometry, source: str) -> dict[str, object]:
-    from ..linuxcnc import recorded_units
-    from ..workspace import workspace_summary
+    from calib.machine.linuxcnc import recorded_units
+    from calib.machine.workspace import workspace_summary
 
     summary = workspace_summary(geometry)
     return {
@@ -57,7 +57,7 @@ def _vec(values: Sequence[float]) -> str:
 
 
 def _print_machine(report: dict[str, object]) -> None:
-    from ..linuxcnc import UNITS_KEY
+    from calib.machine.linuxcnc import UNITS_KEY
 
     out = sys.stdout.write
     out(f"machine {report['name']}  ({report['source']})\n")
@@ -133,7 +133,7 @@ def run_machine_tie(args: argparse.Namespace) -> int:
 
 
 def run_machine_check(args: argparse.Namespace) -> int:
-    from ..workspace import reach_problems, workspace_summary
+    from calib.machine.workspace import reach_problems, workspace_summary
 
     geometry = Geometry.load(args.path)
     home = geometry.home_pose  # raises if the legs do not close at encoder zero
@@ -155,7 +155,7 @@ def run_machine_check(args: argparse.Namespace) -> int:
 
 
 def run_import_linuxcnc(args: argparse.Namespace) -> int:
-    from ..linuxcnc import read_configuration
+    from calib.machine.linuxcnc import read_configuration
 
     probe = tuple(float_list(args.probe)) if args.probe else (0.0, 0.0, 0.0)
     if len(probe) != 3:
@@ -196,7 +196,7 @@ def _setp_values(hal: str) -> dict[str, float]:
 
 
 def run_export_linuxcnc(args: argparse.Namespace) -> int:
-    from ..linuxcnc import (
+    from calib.machine.linuxcnc import (
         ON_AXIS,
         UNITS_KEY,
         controlled_at_probe,

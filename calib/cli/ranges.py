@@ -19,7 +19,7 @@ import dataclasses
 import math
 from collections.abc import Iterable
 
-from ..errors import HexcalError
+from calib.errors import HexcalError
 
 
 @dataclasses.dataclass(frozen=True)

@@ -13,12 +13,9 @@ import dataclasses
 import sys
 from pathlib import Path
 
-from .. import defaults
-from ..errors import HexcalError
-from ..files import check_output
-from ..geometry import Geometry
-from .commission import virtual_settings
-from .common import (
+from calib import defaults
+from calib.cli.commission import virtual_settings
+from calib.cli.common import (
     EXIT_OK,
     EXIT_REFUSED,
     Formatter,
@@ -30,15 +27,17 @@ from .common import (
     progress_printer,
     require_extra,
 )
+from calib.errors import HexcalError
+from calib.files import check_output
+from calib.machine.geometry import Geometry
 
 
 def run_virtual_commission(args: argparse.Namespace) -> int:
     """``hexcal commission`` without a driver: a virtual commissioning run on the testbed."""
     require_extra("testbed", "hexcal commission without --driver (a virtual run)")
+    from calib.run.folder import RunFolder
+    from calib.run.record import SUMMARY_FILE
     from testbed.lab.commission import CommissionSettings, run_commissioning
-
-    from ..record import SUMMARY_FILE
-    from ..runfolder import RunFolder
 
     if args.retry_skipped and not args.resume:
         raise HexcalError("--retry-skipped: only with --resume")
@@ -128,9 +127,8 @@ def fresh_folder(base: Path) -> Path:
 
 def run_serve_virtual(args: argparse.Namespace) -> int:
     require_extra("testbed", "hexcal serve-virtual")
+    from calib.acquisition.driver import serve_stream, serve_tcp
     from testbed.lab.commission import CommissionSettings, virtual_machine
-
-    from ..driver import serve_stream, serve_tcp
 
     if args.ideal and args.profile:
         raise HexcalError("--ideal is the ideal profile with exact sensing: it excludes --profile")
@@ -150,7 +148,7 @@ def run_serve_virtual(args: argparse.Namespace) -> int:
     model = Geometry.load(args.machine)
     setup = None
     if args.setup:
-        from ..references import ReferenceSetup
+        from calib.setup.references import ReferenceSetup
 
         setup = ReferenceSetup.load(args.setup)
     machine = virtual_machine(settings, model)
@@ -190,10 +188,9 @@ def run_serve_virtual(args: argparse.Namespace) -> int:
 def validation_on_the_testbed(args: argparse.Namespace):
     """``hexcal validate --virtual``: the line run on a virtual PMC, commanded with ``--machine``."""
     require_extra("testbed", "hexcal validate --virtual")
+    from calib.checks.validation import validation_line
+    from calib.setup.planes import CalibrationSetup
     from testbed.lab.commission import CommissionSettings, virtual_machine
-
-    from ..planes import CalibrationSetup
-    from ..validation import validation_line
 
     design = Geometry.load(args.design_machine)
     model = Geometry.load(args.machine)
@@ -348,9 +345,8 @@ def add_parsers(commands) -> None:
 
 def _run_setup(settings, run, out: Path, json_output: bool) -> int:
     """``commission --setup``: the set-up's virtual commissioning (:mod:`testbed.lab.setup_commission`)."""
+    from calib.run.record import SUMMARY_FILE
     from testbed.lab.setup_commission import run_setup_commissioning
-
-    from ..record import SUMMARY_FILE
 
     try:
         with run:

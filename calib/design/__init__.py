@@ -4,20 +4,22 @@
 - :mod:`~calib.design.search` — the paper's greedy QR design and condition-number
   augmentation (:func:`design_configurations`), and a uniform baseline;
 - :mod:`~calib.design.folder` — the design folder a user keeps;
-- :mod:`~calib.design.cache` — designs computed once per set of settings, in the user's cache.
+- :mod:`~calib.design.cache` — designs computed once per set of settings, in the user's cache;
+- :mod:`~calib.design.mixed` — one design over a set-up of several references.
 
-May import the rest of the calibration core, numpy and scipy (matplotlib for the folder's plot, when drawn).
+Layer 5: may import :mod:`calib.estimation` and every layer below it, numpy and scipy (matplotlib for the
+folder's plot, when drawn).
 """
 
-from .cache import cached_design, design_key
-from .folder import CONFIGURATION_COLUMNS, load_design, save_design
-from .record import Design, DesignError, DesignStep
+from calib.design.cache import cached_design, design_key
+from calib.design.folder import CONFIGURATION_COLUMNS, load_design, save_design
+from calib.design.record import Design, DesignError, DesignStep
 
 
 def __getattr__(name: str) -> object:
     """The design search (scipy.optimize and all) loads when it is first asked for, not with a design's record."""
     if name in ("design_configurations", "uniform_design"):
-        from . import search
+        from calib.design import search
 
         return getattr(search, name)
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -15,11 +15,11 @@ import os
 from collections.abc import Callable, Iterator
 from pathlib import Path
 
-from ..constraints import ConstraintOperator
-from ..geometry import Geometry
-from ..planes import default_planes
-from .record import Design
-from .search import design_configurations
+from calib.design.record import Design
+from calib.design.search import design_configurations
+from calib.machine.geometry import Geometry
+from calib.setup.constraints import ConstraintOperator
+from calib.setup.planes import default_planes
 
 logger = logging.getLogger(__name__)
 

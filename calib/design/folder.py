@@ -24,14 +24,15 @@ from pathlib import Path
 
 import numpy as np
 
-from .. import _toml
-from ..constraints import TWIST_COORDINATES, ConstraintOperator
-from ..equations import observable_jacobian
-from ..files import make_folder_atomic, write_text_atomic
-from ..geometry import Geometry
-from ..observability import Gauge, analyse, centered_rows, operator_sigma
-from ..planes import SEPARATION_LEVER_MM, CalibrationSetup, ConstraintPlane, frame_coordinates, set_readings
-from .record import Design, DesignError, DesignStep
+from calib import _toml
+from calib.design.record import Design, DesignError, DesignStep
+from calib.estimation.equations import observable_jacobian
+from calib.estimation.observability import Gauge, analyse, centered_rows, operator_sigma
+from calib.files import make_folder_atomic, write_text_atomic
+from calib.machine.geometry import Geometry
+from calib.machine.rotation import TWIST_COORDINATES
+from calib.setup.constraints import ConstraintOperator
+from calib.setup.planes import SEPARATION_LEVER_MM, CalibrationSetup, ConstraintPlane, frame_coordinates, set_readings
 
 DESIGN_FILE = "design.toml"
 CONFIGURATIONS_FILE = "configurations.csv"
@@ -69,7 +70,7 @@ def _fill_folder(design: Design, staging: Path, plot: bool) -> None:
         ]
         write_text_atomic(staging / HISTORY_FILE, _csv_text(rows))
     if plot and any(step.phase == "augment" for step in design.history):
-        from ..plots import plot_condition_numbers
+        from calib.plots import plot_condition_numbers
 
         plot_condition_numbers([design], [design.operator.name], staging / PLOT_FILE)
 

@@ -8,7 +8,7 @@ squareness), so its design chooses among drawn candidates instead:
 
 1. **Candidates**: for every touch and level, ``candidates`` × its planned count
    of poses that touch the reference within the stroke
-   (:func:`calib.references.touching_poses`).
+   (:func:`calib.setup.references.touching_poses`).
 2. **Greedy QR** (the paper's eqs. 8–10 over rows): the rows of the whitened,
    column-scaled Jacobian of every unknown are taken one at a time, each the
    candidate whose row is most independent of those so far (the largest new
@@ -21,7 +21,7 @@ squareness), so its design chooses among drawn candidates instead:
    leverage on the weakest directions).
 
 Rows are whitened by each equation's independent σ (the reference maps'
-correlation is left to the assessment, :func:`calib.references.assess_setup`).
+correlation is left to the assessment, :func:`calib.setup.references.assess_setup`).
 """
 
 from __future__ import annotations
@@ -36,14 +36,16 @@ from pathlib import Path
 
 import numpy as np
 
-from .. import _toml
-from ..budget import ErrorBudget
-from ..constraints import TWIST_COORDINATES
-from ..errors import HexcalError
-from ..files import make_folder_atomic, write_text_atomic
-from ..geometry import Geometry
-from ..kinematics import inverse_kinematics
-from ..references import (
+from calib import _toml
+from calib.design.folder import CONFIGURATIONS_FILE, DESIGN_FILE, MACHINE_FILE, read_design_toml
+from calib.design.record import DesignError
+from calib.errors import HexcalError
+from calib.files import make_folder_atomic, write_text_atomic
+from calib.machine.geometry import Geometry
+from calib.machine.kinematics import inverse_kinematics
+from calib.machine.rotation import TWIST_COORDINATES
+from calib.setup.budget import ErrorBudget
+from calib.setup.references import (
     PROBE,
     ReferenceSetup,
     SetupAssessment,
@@ -53,8 +55,6 @@ from ..references import (
     structural_gauge_of,
     touching_poses,
 )
-from .folder import CONFIGURATIONS_FILE, DESIGN_FILE, MACHINE_FILE, read_design_toml
-from .record import DesignError
 
 #: Candidates drawn per planned configuration of each touch and level.
 CANDIDATES_PER_ROW = 4
@@ -109,7 +109,7 @@ def _plate_design(geometry: Geometry, setup: ReferenceSetup, t: int) -> dict[int
     reachable set; its configurations join the candidates, so a set-up's design
     is never worse on the plate than the plate's own.
     """
-    from .cache import cached_design
+    from calib.design.cache import cached_design
 
     block = setup.touches[t]
     reference = setup.reference(block.reference)
@@ -321,7 +321,7 @@ def save_setup_design(
 
     ``source``: the set-up as given (an embedded name, or a file, recorded by its absolute path so that the
     folder can be measured from anywhere: :func:`load_setup_design`)."""
-    from ..references import SETUPS
+    from calib.setup.references import SETUPS
 
     if source not in SETUPS and Path(source).is_file():
         source = str(Path(source).resolve())

@@ -9,22 +9,18 @@ from pathlib import Path
 
 import numpy as np
 
-from .. import defaults
-from ..accuracy import (
+from calib import defaults
+from calib.errors import HexcalError
+from calib.estimation.accuracy import (
     MeasurementBias,
     PredictedAccuracy,
     fitted_shift,
     predict_accuracy,
     probe_height_standard_errors,
 )
-from ..adequacy import error_columns
-from ..budget import ErrorBudget
-from ..constraints import C1, ConstraintOperator
-from ..equations import observable_jacobian
-from ..errors import HexcalError
-from ..geometry import Geometry
-from ..kinematics import inverse_kinematics, point_positions
-from ..observability import (
+from calib.estimation.adequacy import error_columns
+from calib.estimation.equations import observable_jacobian
+from calib.estimation.observability import (
     IdentifiabilityReport,
     ObservabilityIndices,
     RankDeficientError,
@@ -33,8 +29,12 @@ from ..observability import (
     operator_sigma,
     parameter_covariance,
 )
-from ..planes import SEPARATION_LEVER_MM, CalibrationSetup, ConstraintPlane, Reachability
-from ..workspace import Workspace
+from calib.machine.geometry import Geometry
+from calib.machine.kinematics import inverse_kinematics, point_positions
+from calib.machine.workspace import Workspace
+from calib.setup.budget import ErrorBudget
+from calib.setup.constraints import C1, ConstraintOperator
+from calib.setup.planes import SEPARATION_LEVER_MM, CalibrationSetup, ConstraintPlane, Reachability
 
 #: Probe positions of the accuracy map: a grid over the table at these heights above each plane, mm.
 ACCURACY_GRID = 5
@@ -136,13 +136,13 @@ class Design:
     ) -> DesignAssessment:
         """What an identification from this design can support, before anything is measured.
 
-        The same rules and error model as :func:`calib.identification.identify`:
+        The same rules and error model as :func:`calib.estimation.identification.identify`:
         equations against unknowns (the free parameters, a held value per plane and
         equation, ``lost_motions`` estimated lost motions), and the accuracy statement
         over the working volume from the generalised least-squares covariance at the
         design's poses (the table's map correlated over the readings).
         """
-        from ..identification import EQUATIONS_PER_UNKNOWN
+        from calib.estimation.identification import EQUATIONS_PER_UNKNOWN
 
         budget = budget or ErrorBudget()
         if lost_motions == 6:  # every leg's lost motion estimated: the budget's backlash term drops out
@@ -179,7 +179,7 @@ class Design:
 
     def _generalised_least_squares(self, budget: ErrorBudget) -> tuple[np.ndarray, MeasurementBias]:
         """Predicted covariance (m, m), mm², of the estimated parameters under the full error model, and how
-        the legs' lead during the measurement would shift them (:class:`calib.accuracy.MeasurementBias`)."""
+        the legs' lead during the measurement would shift them (:class:`calib.estimation.accuracy.MeasurementBias`)."""
         names = tuple(self.report.estimated)
         k = self.operator.n_equations
         all_names = self.operator.parameters_for(self.machine)
@@ -229,13 +229,13 @@ class Design:
     # ------------------------------------------------------------------ files
     def save(self, folder: str | os.PathLike[str], *, plot: bool = True) -> Path:
         """Write the design folder (:func:`calib.design.folder.save_design`)."""
-        from .folder import save_design
+        from calib.design.folder import save_design
 
         return save_design(self, folder, plot=plot)
 
     @classmethod
     def load(cls, folder: str | os.PathLike[str]) -> Design:
         """Read a design folder written by :meth:`save` (:func:`calib.design.folder.load_design`)."""
-        from .folder import load_design
+        from calib.design.folder import load_design
 
         return load_design(folder)

@@ -27,12 +27,14 @@ import numpy as np
 import scipy.linalg
 import scipy.optimize
 
-from ..constraints import TWIST_COORDINATES, ConstraintOperator
-from ..equations import observable_jacobian
-from ..geometry import Geometry
-from ..kinematics import inverse_kinematics
-from ..observability import RANK_TOLERANCE, analyse, centered_rows, numerical_rank, operator_sigma
-from ..planes import (
+from calib.design.record import Design, DesignError, DesignStep
+from calib.estimation.equations import observable_jacobian
+from calib.estimation.observability import RANK_TOLERANCE, analyse, centered_rows, numerical_rank, operator_sigma
+from calib.machine.geometry import Geometry
+from calib.machine.kinematics import inverse_kinematics
+from calib.machine.rotation import TWIST_COORDINATES
+from calib.setup.constraints import ConstraintOperator
+from calib.setup.planes import (
     SEPARATION_LEVER_MM,
     CalibrationSetup,
     ConstraintPlane,
@@ -44,7 +46,6 @@ from ..planes import (
     search_box,
     set_readings,
 )
-from .record import Design, DesignError, DesignStep
 
 logger = logging.getLogger(__name__)
 

@@ -1,7 +1,7 @@
 """The virtual lab: what one does with the virtual machine that one cannot do with a real one.
 
 - :mod:`~testbed.lab.commission` — a virtual commissioning run (the controller's
-  session of :mod:`calib.session` on the virtual PMC, and its truth);
+  session of :mod:`calib.run.session` on the virtual PMC, and its truth);
 - :mod:`~testbed.lab.evaluation` — a calibration against the truth;
 - :mod:`~testbed.lab.study` — Monte Carlo studies of many seeded runs (process pool or Dask);
 - :mod:`~testbed.lab.replay` — a run's rerun recording, in the viewer or summarised.

@@ -6,7 +6,7 @@ reading is flagged, not taken), and a centre ball placed by hand — set where
 the machine puts its tool when commanded to the centre, off by a placement
 error the controller does not know. The spindle ball is the tool point (the
 true probe ball). The machine is driven only through the hardware protocol,
-the circle commanded with any machine model (:mod:`calib.ballbar`).
+the circle commanded with any machine model (:mod:`calib.checks.ballbar`).
 """
 
 from __future__ import annotations
@@ -19,7 +19,8 @@ from pathlib import Path
 import numpy as np
 
 from calib import Geometry, inverse_kinematics, point_positions
-from calib.ballbar import (
+from calib.acquisition.hardware import Machine, MoveRefused
+from calib.checks.ballbar import (
     DEFAULT_FEED,
     DEFAULT_POINTS,
     DEFAULT_RADIUS,
@@ -31,7 +32,6 @@ from calib.ballbar import (
     evaluate_trace,
     radial_deviations,
 )
-from calib.hardware import Machine, MoveRefused
 
 from .evaluation import commanding_model
 

@@ -1,7 +1,7 @@
 """A virtual commissioning run, end to end: design → procedure → identification → validation → report.
 
 This is the main job (``hexcal commission``): the controller's session
-(:mod:`calib.session`) on the virtual machine, plus what only a virtual run
+(:mod:`calib.run.session`) on the virtual machine, plus what only a virtual run
 knows — its true machine, and the calibration's errors against it. Every run
 writes a folder a user can keep and re-run from (conventions §13): ``design/``,
 ``truth.toml``, ``settings.json`` (everything needed to repeat the run exactly),
@@ -25,17 +25,18 @@ from pathlib import Path
 import numpy as np
 
 from calib import defaults
-from calib.ballbar import DEFAULT_POINTS
-from calib.constraints import ConstraintOperator
+from calib.acquisition.measurements import MeasurementWriter, read_measurements
+from calib.checks.ballbar import DEFAULT_POINTS
+from calib.checks.validation import ValidationResult, validation_line, workspace_moves
 from calib.design import Design, cached_design
 from calib.errors import HexcalError
+from calib.estimation.identification import ErrorBudget, IdentificationResult, identify
 from calib.files import json_text, write_text_atomic
-from calib.geometry import Geometry
-from calib.identification import ErrorBudget, IdentificationResult, identify
-from calib.measurements import MeasurementWriter, read_measurements
-from calib.procedure import ProcedureResult, ProcedureSettings, run_procedure
-from calib.record import SETTINGS_FILE, IdentificationRecord, RunRecord, Timings, ValidationRecord
-from calib.session import (
+from calib.machine.geometry import Geometry
+from calib.machine.workspace import Workspace
+from calib.run.procedure import ProcedureResult, ProcedureSettings, run_procedure
+from calib.run.record import SETTINGS_FILE, IdentificationRecord, RunRecord, Timings, ValidationRecord
+from calib.run.session import (
     DESIGN_FOLDER,
     MEASUREMENTS_FILE,
     ResumeState,
@@ -44,8 +45,7 @@ from calib.session import (
     procedure_record,
     write_results,
 )
-from calib.validation import ValidationResult, validation_line, workspace_moves
-from calib.workspace import Workspace
+from calib.setup.constraints import ConstraintOperator
 
 from ..emulation import HardwareOptions
 from ..imperfections import Imperfections
@@ -537,7 +537,7 @@ def run_commissioning(
     write_results(folder, record, identification, validation, settings.accept, summary=False)
     try:
         if report:
-            from calib.report import write_report
+            from calib.run.report import write_report
 
             tick = time.perf_counter()
             say("report and plots")

@@ -3,7 +3,7 @@
 The testbed knows the true machine; the calibration core must not. Everything
 that compares an identification with the truth lives here: the truth seen in
 the identification's frames and gauge, the true tool-point errors of a model,
-and a run's :class:`calib.record.Evaluation`.
+and a run's :class:`calib.run.record.Evaluation`.
 """
 
 from __future__ import annotations
@@ -16,15 +16,15 @@ from collections.abc import Callable, Sequence
 import numpy as np
 
 from calib import Geometry, forward_kinematics, inverse_kinematics, point_positions, rotation_matrix
-from calib.accuracy import predicted_displacement_errors
+from calib.acquisition.hardware import Machine, MoveRefused
+from calib.checks.validation import workspace_moves
 from calib.design import Design
-from calib.hardware import Machine, MoveRefused
-from calib.identification import IdentificationResult
-from calib.observability import BASE_ORIGIN
-from calib.procedure import ProcedureSettings
-from calib.record import Evaluation
-from calib.validation import Move, workspace_moves
-from calib.workspace import Workspace
+from calib.estimation.accuracy import Move, predicted_displacement_errors
+from calib.estimation.identification import IdentificationResult
+from calib.estimation.observability import BASE_ORIGIN
+from calib.machine.workspace import Workspace
+from calib.run.procedure import ProcedureSettings
+from calib.run.record import Evaluation
 
 
 def with_extending_lag(truth: Geometry, lost_motion: float) -> Geometry:
@@ -112,7 +112,7 @@ class ToolPointErrors:
     Attributes
     ----------
     poses : (n, 6) ndarray, rad and mm
-        The commanded poses (:class:`calib.workspace.Workspace`; the first is home).
+        The commanded poses (:class:`calib.machine.workspace.Workspace`; the first is home).
     errors : (n, 3) ndarray, mm
         Actual − commanded tool point in the identification's {W}, relative to
         home's (a part is cut from a datum); NaN where the move was refused.
@@ -190,7 +190,7 @@ def tool_point_errors(
     model : Geometry
         The calibrated model that commands (its tool: the probe ball).
     poses : (n, 6) ndarray, optional
-        Default: the default :class:`calib.workspace.Workspace` of ``model``.
+        Default: the default :class:`calib.machine.workspace.Workspace` of ``model``.
     """
     from scipy.spatial.transform import Rotation
 

@@ -16,10 +16,10 @@ import math
 import numpy as np
 
 from calib import Geometry, rotation_matrix
+from calib.acquisition.hardware import IndicatorReadings, Machine
 from calib.errors import HexcalError
-from calib.hardware import IndicatorReadings, Machine
-from calib.procedure import run_setup_procedure
-from calib.references import PROBE, Certificate, ReferenceSetup, SetupData, SetupRows, with_unknowns
+from calib.run.procedure import run_setup_procedure
+from calib.setup.references import PROBE, Certificate, ReferenceSetup, SetupData, SetupRows, with_unknowns
 
 from ..emulation import TableSurface
 
@@ -102,7 +102,7 @@ def draw_true_references(
 
 
 class SetupBench:
-    """A virtual machine on the virtual lab's true references: a :class:`calib.hardware.SetupMachine`.
+    """A virtual machine on the virtual lab's true references: a :class:`calib.acquisition.hardware.SetupMachine`.
 
     The operator's steps place the true references and mount the true indicators; a
     reading is the plunger's travel from mid-travel to where its tip meets the true
@@ -190,7 +190,7 @@ def measure_setup(
     travel: float,
     rng: np.random.Generator | int | None = None,
 ) -> SetupData:
-    """The set-up's procedure (:func:`calib.procedure.run_setup_procedure`) along ``rows``, commanded with
+    """The set-up's procedure (:func:`calib.run.procedure.run_setup_procedure`) along ``rows``, commanded with
     ``model``, on ``machine`` (a virtual one) placed on ``true_references`` (:class:`SetupBench`)."""
     bench = SetupBench(machine, true_references, noise, resolution, travel, rng)
     return run_setup_procedure(bench, model, true_references.nominal, rows, travel=travel)
@@ -228,7 +228,7 @@ def with_certificates(setup: ReferenceSetup, certificates: dict[str, Certificate
 class LeadCompensated:
     """A machine commanded through a controller's screw-lead compensation: motor = nut / (1 + s) per leg.
 
-    Wraps any :class:`calib.hardware.Machine`; encoders read back in nut travel. What a
+    Wraps any :class:`calib.acquisition.hardware.Machine`; encoders read back in nut travel. What a
     calibration with the lead model hands the controller besides its machine file.
     """
 

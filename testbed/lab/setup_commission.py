@@ -12,7 +12,7 @@ The run folder: ``settings.json``, ``design/`` (a set-up design folder),
 ``measurements.csv`` (reference and mounting columns), ``calibrated.toml`` when
 accepted, ``truth.toml``, ``summary.json``, ``report.md``, ``run.rrd`` (unless
 ``settings.recording`` is off) — the session of
-:func:`calib.session.run_setup_session`, which a real machine runs through ``--driver``.
+:func:`calib.run.session.run_setup_session`, which a real machine runs through ``--driver``.
 """
 
 from __future__ import annotations
@@ -27,8 +27,8 @@ import numpy as np
 from calib import Geometry
 from calib.design.mixed import design_setup, load_setup_design, save_setup_design
 from calib.files import write_text_atomic
-from calib.references import ReferenceSetup, SetupFit, assess_setup, structural_gauge_of
-from calib.session import DESIGN_FOLDER, run_setup_session
+from calib.run.session import DESIGN_FOLDER, run_setup_session
+from calib.setup.references import ReferenceSetup, SetupFit, assess_setup, structural_gauge_of
 
 from .commission import (
     TRUTH_FILE,

@@ -38,7 +38,7 @@ import numpy as np
 from calib import defaults
 from calib.errors import HexcalError
 from calib.files import json_text, write_bytes_atomic, write_text_atomic
-from calib.record import Evaluation, RunRecord
+from calib.run.record import Evaluation, RunRecord
 
 from ..profiles import DEFAULT_PROFILE, KEYS, Profile
 
@@ -420,7 +420,7 @@ def _check_folder(folder: Path, study: Study) -> None:
 # ---------------------------------------------------------------------- execution
 def _designs(study: Study, cells: list[dict[str, object]], say: Callable[[str], None]) -> dict[tuple, object]:
     from calib.design import cached_design
-    from calib.geometry import Geometry
+    from calib.machine.geometry import Geometry
 
     from .commission import DEFAULT_PER_PLANE
 

@@ -25,13 +25,13 @@ from typing import Literal
 
 import numpy as np
 
-from . import _kernels
-from ._checks import check_array, check_encoder_readings, check_poses
-from .constraints import ConstraintOperator
-from .errors import HexcalError
-from .geometry import ALL_PARAMETER_NAMES, Geometry, parameter_index
-from .kinematics import forward_kinematics
-from .rotation import rotation_matrix
+from calib._checks import check_array, check_encoder_readings, check_poses
+from calib.errors import HexcalError
+from calib.machine import _kernels
+from calib.machine.geometry import ALL_PARAMETER_NAMES, Geometry, parameter_index
+from calib.machine.kinematics import forward_kinematics
+from calib.machine.rotation import rotation_matrix
+from calib.setup.constraints import ConstraintOperator
 
 #: Step of the accurate central finite differences, mm (truncation and rounding balanced).
 FD_STEP_MM = 1e-4
@@ -47,7 +47,7 @@ def _parameter_layout() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """For each name of :data:`ALL_PARAMETER_NAMES`: (leg, kind, axis) for the compiled loop derivative.
 
     kind: q_off, base joint, platform joint, base origin (all legs) or probe ball
-    (not in the loops); see :func:`calib._kernels.pose_parameter_jacobian_batch`.
+    (not in the loops); see :func:`calib.machine._kernels.pose_parameter_jacobian_batch`.
     """
     leg, kind, axis = [], [], []
     for name in ALL_PARAMETER_NAMES:

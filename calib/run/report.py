@@ -22,19 +22,25 @@ from pathlib import Path
 
 import numpy as np
 
-from .accuracy import per_axis_sigma, uniform_lead_effect
-from .ballbar import DIRECTIONS, PLANES, BallbarTrace, evaluate_trace, read_trace
-from .design import Design
-from .design.folder import PLOT_FILE as DESIGN_PLOT
-from .errors import HexcalError
-from .files import write_text_atomic
-from .identification import ADEQUACY_P, EQUATIONS_PER_UNKNOWN, SIGNATURE_CAUSES, IdentificationResult, worst_rows
-from .kinematics import forward_kinematics, point_positions
-from .measurements import Measurements, read_measurements
-from .plots import TITLE_Y, _pyplot, fixed_margins, plot_condition_numbers
-from .record import SUMMARY_FILE, RunRecord, load_identification, load_validation, read_summary
-from .session import DESIGN_FOLDER, MEASUREMENTS_FILE
-from .validation import ValidationResult
+from calib.acquisition.measurements import Measurements, read_measurements
+from calib.checks.ballbar import DIRECTIONS, PLANES, BallbarTrace, evaluate_trace, read_trace
+from calib.checks.validation import ValidationResult
+from calib.design import Design
+from calib.design.folder import PLOT_FILE as DESIGN_PLOT
+from calib.errors import HexcalError
+from calib.estimation.accuracy import per_axis_sigma, uniform_lead_effect
+from calib.estimation.identification import (
+    ADEQUACY_P,
+    EQUATIONS_PER_UNKNOWN,
+    SIGNATURE_CAUSES,
+    IdentificationResult,
+    worst_rows,
+)
+from calib.files import write_text_atomic
+from calib.machine.kinematics import forward_kinematics, point_positions
+from calib.plots import TITLE_Y, _pyplot, fixed_margins, plot_condition_numbers
+from calib.run.record import SUMMARY_FILE, RunRecord, load_identification, load_validation, read_summary
+from calib.run.session import DESIGN_FOLDER, MEASUREMENTS_FILE
 
 REPORT_FILE = "report.md"
 PLOTS = (
@@ -47,7 +53,7 @@ PLOTS = (
     "residuals.png",
     "ballbar.png",
 )
-#: A run's ballbar traces, ``{model}-{plane}-{direction}.csv`` (:mod:`calib.ballbar`).
+#: A run's ballbar traces, ``{model}-{plane}-{direction}.csv`` (:mod:`calib.checks.ballbar`).
 BALLBAR_FOLDER = "ballbar"
 #: A virtual run's per-pose true errors over the working volume (written by the testbed).
 ACCURACY_FILE = "accuracy.json"
@@ -304,7 +310,7 @@ def plot_ballbar(
 ) -> None:
     """Polar error traces per plane, as a ballbar program draws them: the deviation about the LSQ circle.
 
-    ``results``: each trace's :func:`calib.ballbar.evaluate_trace`, by the same keys, when already at hand.
+    ``results``: each trace's :func:`calib.checks.ballbar.evaluate_trace`, by the same keys, when already at hand.
     """
     plt = _pyplot()
     results = {key: evaluate_trace(trace) for key, trace in traces.items()} if results is None else results

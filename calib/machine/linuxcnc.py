@@ -50,9 +50,9 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import HexcalError
-from .geometry import Geometry, MachineFileError
-from .rotation import pose_of_attached_frame, rotation_matrix
+from calib.errors import HexcalError
+from calib.machine.geometry import Geometry, MachineFileError
+from calib.machine.rotation import pose_of_attached_frame, rotation_matrix
 
 _SETP = re.compile(r"^\s*setp\s+(genhexkins\.(base|platform)\.([0-5])\.([xyz]))\s+(\S+)\s*(#.*)?$")
 _OTHER = re.compile(r"^\s*setp\s+(genhexkins\.[^\s]+)\s+(\S+)")

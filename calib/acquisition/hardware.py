@@ -19,7 +19,7 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
-from .constraints import IndicatorMount
+from calib.machine.geometry import IndicatorMount
 
 #: Default leg feed rate of a move, mm/s (largest leg speed along each path segment).
 DEFAULT_FEED_RATE = 100.0

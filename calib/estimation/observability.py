@@ -23,9 +23,9 @@ from collections.abc import Sequence
 import numpy as np
 import scipy.linalg
 
-from .constraints import ConstraintOperator
-from .errors import HexcalError
-from .geometry import Geometry, parameter_index
+from calib.errors import HexcalError
+from calib.machine.geometry import Geometry, parameter_index
+from calib.setup.constraints import ConstraintOperator
 
 #: Singular values (and QR diagonals) below this fraction of the largest count as zero.
 RANK_TOLERANCE = 1e-8

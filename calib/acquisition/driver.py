@@ -6,7 +6,7 @@ One request per line, one reply per line (``docs/driver-protocol.md``)::
     ← {"id": 7, "ok": true, "result": {"settled": true, "duration": 1.21, "encoders": […], "message": "settled"}}
     ← {"id": 8, "ok": false, "error": {"name": "MoveRefused", "message": "leg 3 target 151 mm is beyond …"}}
 
-:class:`JsonMachine` is the procedure's side (a :class:`calib.hardware.Machine`);
+:class:`JsonMachine` is the procedure's side (a :class:`calib.acquisition.hardware.Machine`);
 :func:`serve` puts any Machine — the virtual PMC, or a driver for a real
 controller — behind the protocol. Floats travel as JSON numbers, which Python
 writes with ``repr`` precision, so a run through the protocol reproduces the
@@ -28,7 +28,7 @@ from typing import IO, Any
 
 import numpy as np
 
-from .hardware import (
+from calib.acquisition.hardware import (
     DEFAULT_FEED_RATE,
     HardwareError,
     IndicatorReadings,
@@ -37,7 +37,7 @@ from .hardware import (
     MoveResult,
     SetupMachine,
 )
-from .hardware import ConnectionLost as _Lost
+from calib.acquisition.hardware import ConnectionLost as _Lost
 
 logger = logging.getLogger(__name__)
 
@@ -109,7 +109,7 @@ class _LineReader:
 
 
 class JsonMachine:
-    """A :class:`calib.hardware.Machine` on the far side of the JSON protocol.
+    """A :class:`calib.acquisition.hardware.Machine` on the far side of the JSON protocol.
 
     Parameters
     ----------

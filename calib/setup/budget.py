@@ -21,7 +21,7 @@ design (its predicted accuracy) and the report (conventions §17):
   absorbs most of it — so it is not in the equations' covariance (where it would
   only blunt the adequacy test against screws far outside their class); it is in
   the accuracy statement, as each leg's lead error at use and as the same lead
-  shifted the fit (:class:`calib.accuracy.MeasurementBias`), and a scale common to
+  shifted the fit (:class:`calib.estimation.accuracy.MeasurementBias`), and a scale common to
   every leg, which no residual can see, is stated as an assumption.
 
 Correlated errors do not average down: with them in the covariance the
@@ -36,8 +36,8 @@ import math
 
 import numpy as np
 
-from . import defaults
-from .errors import HexcalError
+from calib import defaults
+from calib.errors import HexcalError
 
 #: The unit of each :class:`ErrorBudget` field that is not in mm (what its refusals say).
 BUDGET_UNITS = {"lead_ppm": "ppm", "thermal_drift": "mm/h"}
@@ -91,7 +91,7 @@ class ErrorBudget:
         The class's tolerance of the travel within one revolution, v2πp (default P3's 6 µm).
     thermal_drift : float, mm/h
         Declared thermal stability of each leg during a run (1σ of its drift rate): not in
-        the equations' covariance, but the prior of the fit's drift test (:mod:`calib.adequacy`).
+        the equations' covariance, but the prior of the fit's drift test (:mod:`calib.estimation.adequacy`).
     table_side : float, mm
         The table's smaller side, which sets the field's correlation lengths (default the default table's).
     """

@@ -6,10 +6,10 @@ import dataclasses
 
 import numpy as np
 
-from .constraints import TWIST_COORDINATES, mounted_balls
-from .errors import HexcalError
-from .geometry import Geometry
-from .kinematics import inverse_kinematics, point_positions, probe_position, within_stroke
+from calib.errors import HexcalError
+from calib.machine.geometry import Geometry, mounted_balls
+from calib.machine.kinematics import inverse_kinematics, point_positions, probe_position, within_stroke
+from calib.machine.rotation import TWIST_COORDINATES
 
 #: Search limits of the single-axis reach from home: rad for rotations, mm for positions.
 _REACH_LIMITS = np.array([1.0, 1.0, 1.0, 2000.0, 2000.0, 2000.0])
@@ -257,7 +257,7 @@ def volume_poses(
     """
     half_extent = np.asarray(half_extent, dtype=float)
     volume_poses_checks(per_axis, half_extent, tilt)
-    from .rotation import angles_from_matrix, rotation_matrix
+    from calib.machine.rotation import angles_from_matrix, rotation_matrix
 
     home = np.array(geometry.home_pose)
     reach = workspace_summary(geometry).reach[3:]

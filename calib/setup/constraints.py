@@ -18,26 +18,11 @@ from typing import Literal
 
 import numpy as np
 
-from ._checks import check_poses
-from .errors import HexcalError
-from .geometry import KINEMATIC_PARAMETERS, PARAMETER_NAMES, Geometry
-from .rotation import rotation_matrix
+from calib._checks import check_poses
+from calib.errors import HexcalError
+from calib.machine.geometry import KINEMATIC_PARAMETERS, PARAMETER_NAMES, Geometry, IndicatorMount, mounted_balls
+from calib.machine.rotation import TWIST_COORDINATES, rotation_matrix
 
-#: Which indicators are mounted: the single probe (C1) or the three-indicator fixture (C3).
-IndicatorMount = Literal["probe", "fixture"]
-
-
-def mounted_balls(geometry: Geometry, mount: IndicatorMount) -> np.ndarray:
-    """The contact balls (m, 3) in {P} of a mount: the probe ball (1), or the fixture's three (conventions §6)."""
-    if mount == "probe":
-        return geometry.probe_ball[None, :]
-    if mount == "fixture":
-        return geometry.indicator_balls
-    raise HexcalError(f"mount: expected 'probe' or 'fixture', got {mount!r}")
-
-
-#: Names of the six twist coordinates, rotations first (rad, rad, rad, mm, mm, mm).
-TWIST_COORDINATES: tuple[str, ...] = ("wx", "wy", "wz", "px", "py", "pz")
 _UNITS = ("rad", "rad", "rad", "mm", "mm", "mm")
 _TILT_AND_HEIGHT = (True, True, False, False, False, True)
 

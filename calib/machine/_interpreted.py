@@ -2,7 +2,7 @@
 
 Loading numba and a compiled kernel costs a process ~0.5–0.7 s; a command that needs one small result (a
 machine's home pose, for ``hexcal machine show``) and nothing else compiled would spend most of its time there.
-:func:`kernel` runs the source of :mod:`calib._kernels` with numba's decorators as the identity and ``prange`` as
+:func:`kernel` runs the source of :mod:`calib.machine._kernels` with numba's decorators as the identity, ``prange`` as
 ``range``: the same operations in the same order, so the same bits (``tests/test_kernels.py``), at interpreter
 speed.
 """
@@ -35,7 +35,7 @@ class _NumbaAsPython(types.ModuleType):
 
 @functools.cache
 def _namespace() -> dict:
-    spec = importlib.util.find_spec("calib._kernels")
+    spec = importlib.util.find_spec("calib.machine._kernels")
     source = spec.loader.get_source(spec.name)
     stub = _NumbaAsPython()
 
@@ -43,7 +43,7 @@ def _namespace() -> dict:
         return stub if name == "numba" else builtins.__import__(name, *args, **kwargs)
 
     namespace = {
-        "__name__": "calib._kernels(interpreted)",
+        "__name__": "calib.machine._kernels(interpreted)",
         "__file__": spec.origin,
         "__builtins__": {**vars(builtins), "__import__": importing},
     }
@@ -52,5 +52,5 @@ def _namespace() -> dict:
 
 
 def kernel(name: str) -> types.FunctionType:
-    """The kernel ``name`` of :mod:`calib._kernels`, and every kernel it calls, as interpreted Python."""
+    """The kernel ``name`` of :mod:`calib.machine._kernels`, and every kernel it calls, as interpreted Python."""
     return _namespace()[name]

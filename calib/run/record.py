@@ -8,7 +8,7 @@ names; a virtual run adds its :class:`Evaluation` against the truth.
 Beside it the run folder keeps what the report needs and the summary does not
 hold: ``identification.json`` (the whole identification: covariance, histories,
 residuals) and ``validation.json`` (the validation lines). With ``design/`` and
-``settings.json`` these make the report (:mod:`calib.report`) rebuildable from
+``settings.json`` these make the report (:mod:`calib.run.report`) rebuildable from
 the folder alone.
 """
 
@@ -22,15 +22,15 @@ from pathlib import Path
 
 import numpy as np
 
-from .accuracy import PredictedAccuracy
-from .adequacy import SignatureTest
-from .constraints import ConstraintOperator
-from .errors import HexcalError
-from .files import json_text, write_text_atomic
-from .geometry import Geometry
-from .identification import ErrorBudget, IdentificationResult, IdentificationStatus
-from .validation import ValidationResult
-from .workspace import Workspace
+from calib.checks.validation import ValidationResult
+from calib.errors import HexcalError
+from calib.estimation.accuracy import PredictedAccuracy
+from calib.estimation.adequacy import SignatureTest
+from calib.estimation.identification import ErrorBudget, IdentificationResult, IdentificationStatus
+from calib.files import json_text, write_text_atomic
+from calib.machine.geometry import Geometry
+from calib.machine.workspace import Workspace
+from calib.setup.constraints import ConstraintOperator
 
 SUMMARY_FILE = "summary.json"
 IDENTIFICATION_FILE = "identification.json"

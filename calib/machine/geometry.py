@@ -24,12 +24,13 @@ import tomllib
 from collections.abc import Mapping, Sequence
 from importlib import resources
 from pathlib import Path
+from typing import Literal
 
 import numpy as np
 
-from . import _toml
-from .errors import HexcalError
-from .files import write_text_atomic
+from calib import _toml
+from calib.errors import HexcalError
+from calib.files import write_text_atomic
 
 logger = logging.getLogger(__name__)
 
@@ -521,7 +522,7 @@ class Geometry:
         base[0] = 0.0
         pose = None
         if self.reference_pose is not None:
-            from .rotation import angles_from_matrix, rotation_matrix
+            from calib.machine.rotation import angles_from_matrix, rotation_matrix
 
             pose = np.r_[
                 angles_from_matrix(turn @ rotation_matrix(self.reference_pose[:3])), turn @ self.reference_pose[3:]
@@ -616,7 +617,7 @@ class Geometry:
         if self.reference_pose is None:
             signs = np.array(HANGING)
         else:
-            from .kinematics import leg_vectors
+            from calib.machine.kinematics import leg_vectors
 
             legs = leg_vectors(self, self.reference_pose)
             vertical = legs[:, 2] / np.linalg.norm(legs, axis=1)
@@ -639,7 +640,7 @@ class Geometry:
     @functools.cached_property
     def home_pose(self) -> np.ndarray:
         """Pose of {P} in {W} with every encoder at zero, (6,) rad and mm."""
-        from .kinematics import home_pose
+        from calib.machine.kinematics import home_pose
 
         pose = home_pose(self)
         pose.setflags(write=False)
@@ -648,7 +649,7 @@ class Geometry:
     @functools.cached_property
     def home_inverse_jacobian(self) -> np.ndarray:
         """(∂q/∂x)⁻¹ at the home pose, (6, 6): rad/mm and unitless."""
-        from .kinematics import leg_jacobian
+        from calib.machine.kinematics import leg_jacobian
 
         inverse = np.linalg.inv(leg_jacobian(self, self.home_pose))
         inverse.setflags(write=False)
@@ -683,7 +684,7 @@ class Geometry:
             If the file is missing, not TOML, or a field is missing or malformed;
             the message names the field and what was expected.
         """
-        from .files import resolve_name
+        from calib.files import resolve_name
 
         path = Path(name_or_path)
         try:
@@ -1011,7 +1012,7 @@ def _check_user_frame(frame: object) -> np.ndarray:
 def _reexpress_pose(pose: np.ndarray, frame: np.ndarray, offset: np.ndarray) -> np.ndarray:
     """The pose (6,) of the canonical {P}, given the pose of an input platform frame whose joints were
     re-expressed as (p − offset) @ frame (``frame``'s columns: the canonical axes in the input frame)."""
-    from .rotation import pose_of_attached_frame
+    from calib.machine.rotation import pose_of_attached_frame
 
     return pose_of_attached_frame(pose, frame, offset)
 
@@ -1139,3 +1140,16 @@ def _check_layout(geometry: Geometry) -> None:
         )
     except MachineFileError as error:
         raise HexcalError(f"Geometry: {error}") from None
+
+
+#: Which indicators are mounted: the single probe (C1) or the three-indicator fixture (C3).
+IndicatorMount = Literal["probe", "fixture"]
+
+
+def mounted_balls(geometry: Geometry, mount: IndicatorMount) -> np.ndarray:
+    """The contact balls (m, 3) in {P} of a mount: the probe ball (1), or the fixture's three (conventions §6)."""
+    if mount == "probe":
+        return geometry.probe_ball[None, :]
+    if mount == "fixture":
+        return geometry.indicator_balls
+    raise HexcalError(f"mount: expected 'probe' or 'fixture', got {mount!r}")

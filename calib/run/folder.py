@@ -26,7 +26,7 @@ import shutil
 import tempfile
 from pathlib import Path
 
-from .errors import HexcalError
+from calib.errors import HexcalError
 
 MEASUREMENTS_FILE = "measurements.csv"
 

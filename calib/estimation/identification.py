@@ -3,7 +3,7 @@
 Generalised least squares (``scipy.optimize.least_squares`` on whitened
 residuals) on the calibration equations with the exact Jacobian: one unknown
 held value per plane, the equations' covariance from the error model
-(:mod:`calib.budget`: independent reading errors, the table's correlated map,
+(:mod:`calib.setup.budget`: independent reading errors, the table's correlated map,
 each leg's lead), the readings entering exactly (the contact point sits
 r − r_ref along the plunger from its ball point, so the held quantity is the
 table height under it). Started from the model, with the set-up's structural
@@ -29,17 +29,13 @@ import numpy as np
 import scipy.linalg
 import scipy.optimize
 
-from . import defaults
-from .accuracy import MeasurementBias, PredictedAccuracy, fitted_shift, predict_accuracy
-from .adequacy import SignatureTest, chi2_survival, error_columns, score_test, signature_columns
-from .budget import ErrorBudget
-from .constraints import ConstraintOperator
-from .equations import CalibrationEquations, KinematicsError, observable_jacobian
-from .errors import HexcalError
-from .geometry import Geometry, parameter_index
-from .kinematics import forward_kinematics, point_positions
-from .measurements import Measurements
-from .observability import (
+from calib import defaults
+from calib.acquisition.measurements import Measurements
+from calib.errors import HexcalError
+from calib.estimation.accuracy import MeasurementBias, PredictedAccuracy, fitted_shift, predict_accuracy
+from calib.estimation.adequacy import SignatureTest, chi2_survival, error_columns, score_test, signature_columns
+from calib.estimation.equations import CalibrationEquations, KinematicsError, observable_jacobian
+from calib.estimation.observability import (
     RankDeficientError,
     analyse,
     centered_rows,
@@ -47,7 +43,11 @@ from .observability import (
     parameter_covariance,
     structural_gauge,
 )
-from .workspace import Workspace
+from calib.machine.geometry import Geometry, parameter_index
+from calib.machine.kinematics import forward_kinematics, point_positions
+from calib.machine.workspace import Workspace
+from calib.setup.budget import ErrorBudget
+from calib.setup.constraints import ConstraintOperator
 
 #: A fit whose χ² is this improbable under the error model is refused as model-inadequate.
 ADEQUACY_P = 1e-3
@@ -155,7 +155,7 @@ class IdentificationResult:
         Residual ÷ σ of each equation (its marginal σ; rows are named by it).
     signatures : tuple of SignatureTest
         Whether the residual follows the legs' extensions (lead) or machine time
-        (drift) more than chance allows (:mod:`calib.adequacy`; converged fits only).
+        (drift) more than chance allows (:mod:`calib.estimation.adequacy`; converged fits only).
     bias : MeasurementBias or None
         How the legs' lead during the measurement shifted ``values`` (the statement draws it).
     """
@@ -691,7 +691,7 @@ def identify(
 def _signatures(
     problem: _Problem, theta: np.ndarray, jacobian: np.ndarray, whitened_jacobian: np.ndarray
 ) -> tuple[SignatureTest, ...]:
-    """The signature tests of the solved fit (:mod:`calib.adequacy`; ``jacobian`` σ-weighted at ``theta``,
+    """The signature tests of the solved fit (:mod:`calib.estimation.adequacy`; ``jacobian`` σ-weighted at ``theta``,
     and whitened); none if a leg offset is held fixed."""
     names = [f"q_off{leg}" for leg in range(1, 7)]
     if not set(names) <= set(problem.free):

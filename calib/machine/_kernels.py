@@ -1,6 +1,6 @@
 """Compiled kernels for the leg-loop equations (numba).
 
-The public front ends in :mod:`calib.kinematics` and :mod:`calib.equations`
+The public front ends in :mod:`calib.machine.kinematics` and :mod:`calib.estimation.equations`
 validate and normalise input, then call these. Every kernel works on flat
 batches: poses (n, 6) with rotations first (rad) and positions (mm),
 R = Rz·Ry·Rx. Nothing raises inside a kernel: failures are status codes or NaN.
@@ -37,7 +37,7 @@ def arg(array, dtype=np.float64) -> np.ndarray:
     return np.require(array, dtype=dtype, requirements=("C", "A", "W"))
 
 
-# Parameter kinds of the loop-closure derivative (see calib.equations._parameter_layout)
+# Parameter kinds of the loop-closure derivative (see calib.estimation.equations._parameter_layout)
 KIND_OFFSET, KIND_BASE, KIND_PLATFORM, KIND_ORIGIN, KIND_PROBE = 0, 1, 2, 3, 4
 
 # Angles enter the Jacobian multiplied by a lever arm of a few hundred mm; scaling

@@ -29,10 +29,10 @@ from pathlib import Path
 
 import numpy as np
 
-from .constraints import C1, C3, ConstraintOperator
-from .errors import HexcalError
-from .files import csv_number
-from .geometry import Geometry
+from calib.errors import HexcalError
+from calib.files import csv_number
+from calib.machine.geometry import Geometry
+from calib.setup.constraints import C1, C3, ConstraintOperator
 
 ENCODER_COLUMNS = tuple(f"dq{i}" for i in range(1, 7))
 DIRECTION_COLUMNS = tuple(f"dir{i}" for i in range(1, 7))

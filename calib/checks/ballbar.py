@@ -33,10 +33,10 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import HexcalError
-from .files import write_text_atomic
-from .geometry import Geometry
-from .kinematics import forward_kinematics, inverse_kinematics, point_positions
+from calib.errors import HexcalError
+from calib.files import write_text_atomic
+from calib.machine.geometry import Geometry
+from calib.machine.kinematics import forward_kinematics, inverse_kinematics, point_positions
 
 #: Plane name → (first axis, second axis) of {W}.
 PLANES = {"xy": (0, 1), "yz": (1, 2), "zx": (2, 0)}

@@ -33,9 +33,9 @@ from typing import IO
 
 import numpy as np
 
-from . import defaults
-from .errors import HexcalError
-from .hardware import DEFAULT_FEED_RATE, IndicatorReadings, MoveRefused, MoveResult
+from calib import defaults
+from calib.acquisition.hardware import DEFAULT_FEED_RATE, IndicatorReadings, MoveRefused, MoveResult
+from calib.errors import HexcalError
 
 
 def encoder_values(answer: str) -> list[str] | None:
@@ -59,7 +59,7 @@ class OperatorQuit(KeyboardInterrupt):
 
 
 class ManualMachine:
-    """A :class:`calib.hardware.Machine` whose moves and readings come from a person at a terminal.
+    """A :class:`calib.acquisition.hardware.Machine` whose moves and readings come from a person at a terminal.
 
     Parameters
     ----------

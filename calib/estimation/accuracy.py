@@ -14,10 +14,18 @@ from collections.abc import Sequence
 import numpy as np
 import scipy.linalg
 
-from .equations import point_jacobian, pose_parameter_jacobian
-from .geometry import Geometry
-from .rotation import rotation_matrix
-from .validation import Move
+from calib.estimation.equations import point_jacobian, pose_parameter_jacobian
+from calib.machine.geometry import Geometry
+from calib.machine.rotation import rotation_matrix
+
+
+@dataclasses.dataclass(frozen=True)
+class Move:
+    """A commanded move of the tool point from ``start`` to ``end`` (poses, rad and mm)."""
+
+    name: str
+    start: np.ndarray
+    end: np.ndarray
 
 
 def tool_sensitivity(model: Geometry, poses: np.ndarray, names: Sequence[str]) -> np.ndarray:
@@ -81,10 +89,10 @@ def volume_sensitivities(model: Geometry, poses: np.ndarray, names: Sequence[str
     """∂(tool point)/∂ρ (n, 3, p) mm/mm and ∂(platform turn)/∂ρ (n, 3, p) rad/mm at poses, relative to the first.
 
     Besides the machine's parameters, ``names`` may hold the lead scales ``lead1..6``
-    (:mod:`calib.references`' lead model; per unit scale): a leg's length error is its
+    (:mod:`calib.setup.references`' lead model; per unit scale): a leg's length error is its
     scale times its extension at the pose.
     """
-    from .kinematics import inverse_kinematics
+    from calib.machine.kinematics import inverse_kinematics
 
     names = tuple(names)
     leads = [k for k, name in enumerate(names) if name.startswith("lead")]
@@ -213,7 +221,7 @@ def predict_accuracy(
     covariance : (p, p) ndarray, mm²
         Of the parameters ``names``.
     poses : (n, 6) ndarray, rad and mm
-        The working volume (:class:`calib.workspace.Workspace`); poses[0] is the reference.
+        The working volume (:class:`calib.machine.workspace.Workspace`); poses[0] is the reference.
     lead_sigma : float
         σ of each leg's lead scale (dimensionless, :attr:`ErrorBudget.lead_sigma`): its
         error at a pose is the scale times the leg's extension there; 0 leaves it out.
@@ -268,7 +276,7 @@ def uniform_lead_effect(model: Geometry, poses: np.ndarray, scale: float) -> flo
     No plate-based residual sees such a scale: what it does over the working volume is an assumption
     the accuracy statement states (from the declared lead accuracy).
     """
-    from .kinematics import inverse_kinematics
+    from calib.machine.kinematics import inverse_kinematics
 
     poses = np.asarray(poses, dtype=float)
     tool, _ = volume_sensitivities(model, poses, LEG_OFFSETS)

@@ -34,17 +34,17 @@ from pathlib import Path
 
 import numpy as np
 
-from . import defaults
-from .accuracy import LEAD_SCALES, MeasurementBias, PredictedAccuracy, fitted_shift, predict_accuracy
-from .adequacy import chi2_survival, error_columns
-from .budget import TABLE_PV_SIGMAS, ErrorBudget, surface_covariance
-from .equations import KinematicsError, point_jacobian, pose_parameter_jacobian
-from .errors import HexcalError
-from .geometry import Geometry
-from .kinematics import inverse_kinematics, within_stroke
-from .observability import RANK_TOLERANCE, NullDirection, numerical_rank
-from .rotation import rotation_matrix
-from .workspace import Workspace
+from calib import defaults
+from calib.errors import HexcalError
+from calib.estimation.accuracy import LEAD_SCALES, MeasurementBias, PredictedAccuracy, fitted_shift, predict_accuracy
+from calib.estimation.adequacy import chi2_survival, error_columns
+from calib.estimation.equations import KinematicsError, point_jacobian, pose_parameter_jacobian
+from calib.estimation.observability import RANK_TOLERANCE, NullDirection, numerical_rank
+from calib.machine.geometry import Geometry
+from calib.machine.kinematics import inverse_kinematics, within_stroke
+from calib.machine.rotation import rotation_matrix
+from calib.machine.workspace import Workspace
+from calib.setup.budget import TABLE_PV_SIGMAS, ErrorBudget, surface_covariance
 
 PROBE = "probe"
 _Z = np.array([0.0, 0.0, 1.0])
@@ -488,7 +488,7 @@ class ReferenceSetup:
     @classmethod
     def load(cls, name_or_path: str) -> ReferenceSetup:
         """An embedded set-up by name (:data:`SETUPS`), or a set-up file."""
-        from .files import resolve_name
+        from calib.files import resolve_name
 
         named = resolve_name(name_or_path, SETUPS, "set-up")
         if isinstance(named, str):
@@ -885,7 +885,7 @@ def _lead_bias(
 def design_rows(geometry: Geometry, setup: ReferenceSetup, rng: np.random.Generator | int | None = 0) -> SetupRows:
     """The configurations of a set-up: one design over all its references (:func:`calib.design.mixed.design_setup`:
     greedy QR, then condition-number augmentation, among candidates that include the plate's C1 design)."""
-    from .design.mixed import design_setup
+    from calib.design.mixed import design_setup
 
     return design_setup(geometry, setup, rng).rows
 
@@ -914,14 +914,14 @@ class SetupData:
 
 
 def setup_verdict(fit: SetupFit, tolerance: float):
-    """The first rule a set-up's fit broke (an :class:`calib.identification.IdentificationStatus`) and why.
+    """The first rule a set-up's fit broke (an :class:`calib.estimation.identification.IdentificationStatus`) and why.
 
     The plate's rules (conventions §17): every unknown determined by the rows (rank, with the
     fit's ``unobservable`` named), more equations than unknowns, the solver converged, χ²
     consistent with the error budget (p ≥ ``ADEQUACY_P``), the predicted ``max_um`` within
     ``tolerance`` (mm).
     """
-    from .identification import ADEQUACY_P, IdentificationStatus
+    from calib.estimation.identification import ADEQUACY_P, IdentificationStatus
 
     if fit.unobservable:
         return IdentificationStatus.RANK_DEFICIENT, fit.message
@@ -957,7 +957,7 @@ def save_setup_measurements(
 ) -> Path:
     """A set-up's data as a measurement file (conventions §19): ``plane`` its (touch, level) group, the
     reading at mid-travel plus the offset, each row's ``reference`` and ``mounting``."""
-    from .measurements import MeasurementWriter
+    from calib.acquisition.measurements import MeasurementWriter
 
     groups = setup_groups(setup)
     counters: dict[int, int] = {}
@@ -981,7 +981,7 @@ def save_setup_measurements(
 
 def read_setup_measurements(path: str | Path, setup: ReferenceSetup, travel: float) -> SetupData:
     """A set-up measurement file's rows as :class:`SetupData` (offsets from mid-travel); errors name the row."""
-    from .measurements import read_measurements
+    from calib.acquisition.measurements import read_measurements
 
     measured = read_measurements(path)
     if measured.reference is None:
@@ -1162,12 +1162,12 @@ def identify_setup(
     """Identify the machine, the mountings' balls, the squares and the held values from a set-up's data.
 
     Started from ``model`` and the set-up's nominal values; the equations'
-    covariance is taken at the start (as :func:`calib.identification.identify`
+    covariance is taken at the start (as :func:`calib.estimation.identification.identify`
     does), the squares' squareness held to its certificate by a prior.
     """
     import scipy.optimize
 
-    from .kinematics import forward_kinematics
+    from calib.machine.kinematics import forward_kinematics
 
     setup.check_on(model)
     budget = budget or ErrorBudget(lost_motion=0.0)
@@ -1272,7 +1272,7 @@ def setup_identifiability(
     """The rank of a set-up fit's whitened Jacobian (rows, then the priors' rows; (n + k, u)) and what it misses.
 
     Columns are scaled to unit norm first (mm, rad and lead scales alike), so the rank is
-    :func:`calib.observability.numerical_rank`'s of the directions, not of the units. Returns the
+    :func:`calib.estimation.observability.numerical_rank`'s of the directions, not of the units. Returns the
     rank and, where it is short of ``len(names)``: each touch and level without rows, the unknowns
     no row moves, then every other undetermined combination by its dominant unknowns.
     """

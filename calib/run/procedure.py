@@ -1,7 +1,7 @@
 """The commissioning procedure: drive a machine through a design and record what it measures.
 
 It talks to the machine only through the hardware protocol
-(:class:`calib.hardware.Machine`), so the same procedure runs on the virtual
+(:class:`calib.acquisition.hardware.Machine`), so the same procedure runs on the virtual
 PMC and on a real controller. For each constraint plane:
 
 1. operator steps: mount the indicators of the set-up, put the table at the
@@ -40,16 +40,16 @@ from typing import Literal
 
 import numpy as np
 
-from . import defaults
-from .design import Design
-from .errors import HexcalError
-from .geometry import Geometry
-from .hardware import DEFAULT_FEED_RATE, HardwareError, Machine, SetupMachine
-from .kinematics import forward_kinematics, inverse_kinematics, point_positions
-from .measurements import MeasurementError, MeasurementWriter, split_tail
-from .planes import frame_coordinates, poses_from_frame
-from .references import Mounting, Reference, ReferenceSetup, SetupData, SetupRows, setup_groups
-from .rotation import rotation_matrix
+from calib import defaults
+from calib.acquisition.hardware import DEFAULT_FEED_RATE, HardwareError, Machine, SetupMachine
+from calib.acquisition.measurements import MeasurementError, MeasurementWriter, split_tail
+from calib.design import Design
+from calib.errors import HexcalError
+from calib.machine.geometry import Geometry
+from calib.machine.kinematics import forward_kinematics, inverse_kinematics, point_positions
+from calib.machine.rotation import rotation_matrix
+from calib.setup.planes import frame_coordinates, poses_from_frame
+from calib.setup.references import Mounting, Reference, ReferenceSetup, SetupData, SetupRows, setup_groups
 
 logger = logging.getLogger(__name__)
 
@@ -565,10 +565,10 @@ def run_setup_procedure(
     setup : ReferenceSetup
         As the controller knows it (nominal normals and balls).
     rows : SetupRows
-        The configurations (:func:`calib.references.design_rows`), in the order measured.
+        The configurations (:func:`calib.setup.references.design_rows`), in the order measured.
     writer : MeasurementWriter, optional
         Opened with ``setup=True``, one reading and the time column: each configuration is
-        appended as it is measured (``plane`` is its group, :func:`calib.references.setup_groups`).
+        appended as it is measured (``plane`` is its group, :func:`calib.setup.references.setup_groups`).
     travel : float, mm
         The indicators' travel (default the default sensing's).
 

@@ -22,13 +22,13 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from . import defaults
-from ._checks import check_poses
-from .constraints import TWIST_COORDINATES, ConstraintOperator
-from .errors import HexcalError
-from .geometry import DEFAULT_INDICATOR_RADIUS, Geometry
-from .kinematics import leg_vectors, point_positions, within_stroke
-from .rotation import rotation_matrix
+from calib import defaults
+from calib._checks import check_poses
+from calib.errors import HexcalError
+from calib.machine.geometry import DEFAULT_INDICATOR_RADIUS, Geometry
+from calib.machine.kinematics import leg_vectors, point_positions, within_stroke
+from calib.machine.rotation import TWIST_COORDINATES, rotation_matrix
+from calib.setup.constraints import ConstraintOperator
 
 #: Search box half-widths of free angles around the reference: Ω_x, Ω_y, Ω_z, rad.
 ANGLE_SEARCH_HALF_WIDTH = (0.35, 0.35, 0.6)

@@ -7,7 +7,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from ._checks import check_array
+from calib._checks import check_array
+
+#: Names of the six twist coordinates, rotations first (rad, rad, rad, mm, mm, mm).
+TWIST_COORDINATES: tuple[str, ...] = ("wx", "wy", "wz", "px", "py", "pz")
 
 
 def rotation_matrix(angles: np.ndarray) -> np.ndarray:

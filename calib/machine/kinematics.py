@@ -13,10 +13,10 @@ import enum
 
 import numpy as np
 
-from ._checks import check_encoder_readings, check_poses
-from .errors import HexcalError
-from .geometry import Geometry
-from .rotation import rotation_matrix
+from calib._checks import check_encoder_readings, check_poses
+from calib.errors import HexcalError
+from calib.machine.geometry import Geometry
+from calib.machine.rotation import rotation_matrix
 
 #: Default convergence tolerance of the forward kinematics: every leg residual below it, mm.
 FK_TOLERANCE_MM = 1e-11
@@ -43,7 +43,7 @@ _ASSEMBLY_TEXT = {
 class FKStatus(enum.IntEnum):
     """Outcome of the forward kinematics for one configuration.
 
-    The kernels' status codes (:mod:`calib._kernels`, which this module imports only where a kernel is called:
+    The kernels' status codes (:mod:`calib.machine._kernels`, which this module imports only where a kernel is called:
     numba is loaded on first use); ``tests/test_project.py`` checks that they agree.
     """
 
@@ -176,7 +176,7 @@ def leg_jacobian(geometry: Geometry, poses: np.ndarray) -> np.ndarray:
     jacobian : (..., 6, 6) ndarray
         Row i: ∂q_i/∂(Ω_x, Ω_y, Ω_z) in mm/rad, then ∂q_i/∂(P_x, P_y, P_z), unitless.
     """
-    from . import _kernels  # numba is loaded where a kernel is first called, not with the module
+    from calib.machine import _kernels  # numba is loaded where a kernel is first called, not with the module
 
     poses = check_poses(poses)
     flat = _kernels.arg(poses.reshape(-1, 6))
@@ -214,7 +214,7 @@ def _newton(
     check_stroke: bool,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Run the compiled Newton kernel on flat (n, 6) readings; ``guesses=None``: from home."""
-    from . import _kernels  # numba is loaded where a kernel is first called, not with the module
+    from calib.machine import _kernels  # numba is loaded where a kernel is first called, not with the module
 
     n = dq.shape[0]
     if guesses is None:
@@ -263,7 +263,7 @@ def home_pose(geometry: Geometry) -> np.ndarray:
         If the legs at q_off do not close on the machine's assembly mode
         (:attr:`Geometry.leg_signs`).
     """
-    from ._interpreted import kernel
+    from calib.machine._interpreted import kernel
 
     # one configuration, interpreted: the compiled kernel's bits without loading numba (reading a machine file
     # needs its home pose, and often nothing compiled)
@@ -400,7 +400,7 @@ def follow_path(
         is NaN with its status. The stroke is not checked (the path is what the
         legs did).
     """
-    from . import _kernels  # numba is loaded where a kernel is first called, not with the module
+    from calib.machine import _kernels  # numba is loaded where a kernel is first called, not with the module
 
     dq = check_encoder_readings(dq).reshape(-1, 6)
     start = check_poses(start, "start").reshape(6)

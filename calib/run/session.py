@@ -24,14 +24,16 @@ from pathlib import Path
 
 import numpy as np
 
-from .design import Design
-from .design.mixed import SavedSetupDesign
-from .files import json_text, make_folder_atomic, write_text_atomic
-from .geometry import Geometry
-from .hardware import Machine, SetupMachine
-from .identification import ErrorBudget, IdentificationResult, IdentificationStatus, identify
-from .measurements import MeasurementError, Measurements, MeasurementWriter, read_measurements
-from .procedure import (
+from calib.acquisition.hardware import Machine, SetupMachine
+from calib.acquisition.measurements import MeasurementError, Measurements, MeasurementWriter, read_measurements
+from calib.checks.validation import ValidationResult, validation_line
+from calib.design import Design
+from calib.design.mixed import SavedSetupDesign
+from calib.estimation.identification import ErrorBudget, IdentificationResult, IdentificationStatus, identify
+from calib.files import json_text, make_folder_atomic, write_text_atomic
+from calib.machine.geometry import Geometry
+from calib.machine.workspace import Workspace
+from calib.run.procedure import (
     OutcomeLog,
     ProcedureResult,
     ProcedureSettings,
@@ -39,7 +41,7 @@ from .procedure import (
     run_procedure,
     run_setup_procedure,
 )
-from .record import (
+from calib.run.record import (
     SETTINGS_FILE,
     SUMMARY_FILE,
     IdentificationRecord,
@@ -50,9 +52,7 @@ from .record import (
     save_identification,
     save_validation,
 )
-from .references import SETUP_CAVEAT, SetupData, SetupFit, identify_setup, setup_verdict
-from .validation import ValidationResult, validation_line
-from .workspace import Workspace
+from calib.setup.references import SETUP_CAVEAT, SetupData, SetupFit, identify_setup, setup_verdict
 
 MEASUREMENTS_FILE = "measurements.csv"
 OUTCOMES_FILE = "outcomes.csv"
@@ -74,7 +74,7 @@ class ResumeState:
         What reading the measurement file noted (a cut last row).
     touch_offs : dict
         plane → the encoder readings (6,) mm of its recorded touch-off: a resumed session checks its
-        indicators there (:func:`calib.procedure.run_procedure`).
+        indicators there (:func:`calib.run.procedure.run_procedure`).
     last_time : float, s, or None
         The last machine time recorded: the next session's times continue from it.
     """
@@ -278,7 +278,7 @@ class SetupSessionResult:
     folder : Path
     fit : SetupFit
     status : IdentificationStatus
-        The first rule the fit broke, or ``ok`` (:func:`calib.references.setup_verdict`).
+        The first rule the fit broke, or ``ok`` (:func:`calib.setup.references.setup_verdict`).
     message : str
     accepted : bool
         Whether ``calibrated.toml`` was written.
@@ -382,7 +382,7 @@ def run_setup_session(
     }
     text = json_text(summary)
     write_text_atomic(folder / SUMMARY_FILE, text)
-    from .report import write_setup_report
+    from calib.run.report import write_setup_report
 
     write_setup_report(folder)
     return SetupSessionResult(folder, fit, status, message, taken, data, json.loads(text))

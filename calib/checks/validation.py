@@ -5,7 +5,7 @@
   indicator gives the height error along the line.
 - :func:`workspace_moves` — moves of the tool point (the probe ball) over the
   workspace: ±100 mm along X, Y and Z from home, and a grid over the table.
-  :mod:`calib.accuracy` predicts their errors from a covariance; the virtual
+  :mod:`calib.estimation.accuracy` predicts their errors from a covariance; the virtual
   lab (``testbed.lab``) measures them against the truth.
 """
 
@@ -15,11 +15,12 @@ import dataclasses
 
 import numpy as np
 
-from .constraints import C1
-from .geometry import Geometry
-from .hardware import DEFAULT_FEED_RATE, Machine
-from .kinematics import inverse_kinematics, point_positions
-from .planes import CalibrationSetup
+from calib.acquisition.hardware import DEFAULT_FEED_RATE, Machine
+from calib.estimation.accuracy import Move
+from calib.machine.geometry import Geometry
+from calib.machine.kinematics import inverse_kinematics, point_positions
+from calib.setup.constraints import C1
+from calib.setup.planes import CalibrationSetup
 
 #: The paper's validation line: 200 mm along Y_W, sampled every 5 mm.
 LINE_LENGTH, LINE_POINTS = 200.0, 41
@@ -99,15 +100,6 @@ def validation_line(
 
 
 # ---------------------------------------------------------------------- displacement accuracy
-@dataclasses.dataclass(frozen=True)
-class Move:
-    """A commanded move of the tool point from ``start`` to ``end`` (poses, rad and mm)."""
-
-    name: str
-    start: np.ndarray
-    end: np.ndarray
-
-
 def workspace_moves(model: Geometry, setup: CalibrationSetup, grid: int = 5) -> list[Move]:
     """±100 mm along X_W, Y_W, Z_W from home, and a grid over the table, from home (level platform)."""
     home = np.array(model.home_pose)

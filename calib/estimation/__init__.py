@@ -1,0 +1,11 @@
+"""Estimation: from measurements to kinematic parameters, and what they are worth.
+
+- :mod:`~calib.estimation.equations` — the loop-closure equations and the observation matrix;
+- :mod:`~calib.estimation.observability` — rank, null directions and the gauge (conventions §11);
+- :mod:`~calib.estimation.identification` — the weighted least-squares identification;
+- :mod:`~calib.estimation.adequacy` — signature tests of the residuals (conventions §17);
+- :mod:`~calib.estimation.accuracy` — the accuracy a covariance predicts at the tool point.
+
+Layer 4: may import :mod:`calib.acquisition` (its measurement files), :mod:`calib.setup`,
+:mod:`calib.machine` and the base modules.
+"""
