@@ -54,7 +54,9 @@ def main() -> None:
 
 def mixed_setup(machine: Geometry) -> None:
     from calib.design.mixed import design_setup
-    from calib.setup.references import SETUPS, SetupRows, assess_setup, setup_rows
+    from calib.estimation.reference_equations import SetupRows, setup_rows
+    from calib.estimation.setup_fit import assess_setup
+    from calib.setup.references import SETUPS
 
     setup = SETUPS["plate+square"]
     with tempfile.TemporaryDirectory() as scratch:

@@ -18,7 +18,8 @@ from pathlib import Path
 
 from calib import Geometry
 from calib.design import cached_design
-from testbed.lab.study import Study, run_study
+from testbed.lab.study import run_study
+from testbed.lab.study_factors import Study
 
 
 def timed(study: Study, workers: int, folder: Path, scheduler: str | None = None) -> tuple[float, list[dict]]:

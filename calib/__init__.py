@@ -41,16 +41,8 @@ if TYPE_CHECKING:  # the names below are loaded on first use (:func:`__getattr__
         observation_matrix,
         pose_parameter_jacobian,
     )
-    from calib.machine.geometry import (
-        KINEMATIC_PARAMETERS,
-        PARAMETER_NAMES,
-        PROBE_PARAMETERS,
-        Geometry,
-        MachineFileError,
-        available_machines,
-    )
+    from calib.machine.geometry import Geometry
     from calib.machine.kinematics import (
-        FKStatus,
         ForwardKinematicsResult,
         follow_path,
         forward_kinematics,
@@ -63,6 +55,9 @@ if TYPE_CHECKING:  # the names below are loaded on first use (:func:`__getattr__
         probe_position,
         within_stroke,
     )
+    from calib.machine.legs import FKStatus
+    from calib.machine.machine_file import MachineFileError, available_machines
+    from calib.machine.parameters import KINEMATIC_PARAMETERS, PARAMETER_NAMES, PROBE_PARAMETERS
     from calib.machine.rotation import TWIST_COORDINATES, angles_from_matrix, rotation_matrix
     from calib.setup.constraints import C1, C3, ConstraintOperator
 
@@ -116,20 +111,12 @@ _EXPORTS = {
         ),
         "estimation.equations",
     ),
+    **dict.fromkeys(("KINEMATIC_PARAMETERS", "PARAMETER_NAMES", "PROBE_PARAMETERS"), "machine.parameters"),
+    "Geometry": "machine.geometry",
+    **dict.fromkeys(("MachineFileError", "available_machines"), "machine.machine_file"),
+    "FKStatus": "machine.legs",
     **dict.fromkeys(
         (
-            "KINEMATIC_PARAMETERS",
-            "PARAMETER_NAMES",
-            "PROBE_PARAMETERS",
-            "Geometry",
-            "MachineFileError",
-            "available_machines",
-        ),
-        "machine.geometry",
-    ),
-    **dict.fromkeys(
-        (
-            "FKStatus",
             "ForwardKinematicsResult",
             "follow_path",
             "forward_kinematics",

@@ -28,7 +28,8 @@ from calib.design import cached_design
 from calib.estimation.identification import identify
 from calib.run.procedure import run_procedure
 from testbed import HardwareOptions, KinematicTwin, draw_true_machine
-from testbed.lab.study import Study, read_rows, run_study
+from testbed.lab.study import read_rows, run_study
+from testbed.lab.study_factors import Study
 from testbed.profiles import Profile
 
 DOCS = Path(__file__).resolve().parent

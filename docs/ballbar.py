@@ -29,12 +29,14 @@ import numpy as np
 
 from calib import Geometry, point_positions
 from calib.checks.ballbar import PLANES, circle_angles, circle_poses, evaluate_trace
-from calib.run.report import ballbar_traces, plot_ballbar
+from calib.run.contents import ballbar_traces
+from calib.run.figures import plot_ballbar
 from testbed import HardwareOptions, KinematicTwin, draw_true_machine
 from testbed.imperfections import Imperfections, LeadError
 from testbed.lab.ballbar import VirtualBallbar, run_circle
 from testbed.lab.commission import CommissionSettings, run_commissioning
-from testbed.lab.study import Study, read_rows, run_study
+from testbed.lab.study import read_rows, run_study
+from testbed.lab.study_factors import Study
 
 DOCS = Path(__file__).resolve().parent
 RUNS = Path("runs") / "ballbar"

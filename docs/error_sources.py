@@ -23,7 +23,8 @@ from pathlib import Path
 
 import numpy as np
 
-from testbed.lab.study import Study, read_rows, run_study
+from testbed.lab.study import read_rows, run_study
+from testbed.lab.study_factors import Study
 from testbed.profiles import Profile
 
 DOCS = Path(__file__).resolve().parent

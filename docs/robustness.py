@@ -20,7 +20,9 @@ from pathlib import Path
 
 import numpy as np
 
-from testbed.lab.study import Study, run_study, write_summary
+from testbed.lab.study import run_study
+from testbed.lab.study_factors import Study
+from testbed.lab.study_summary import write_summary
 
 DOCS = Path(__file__).resolve().parent
 RUNS = Path("runs")

@@ -5,7 +5,7 @@ Run from the repository root with the project installed::
     .venv/bin/python docs/setups.py            # about 20 minutes on 2 cores; finished cases are read back
 
 For each set-up (:data:`calib.setup.references.SETUPS`, and variants with 1 µm references and with exact
-screws), the configurations of ``calib.setup.references.design_rows`` (one design over all the set-up's
+screws), the configurations of ``calib.design.mixed.design_rows`` (one design over all the set-up's
 references, greedy QR then condition-number augmentation, candidates drawn with seeds 0–4 beside the
 plate's C1 design) and the error model of conventions §17 give the predicted
 accuracy statement over the working volume (±150 × ±150 × ±100 mm, level and tilted ±0.1 rad),
@@ -13,7 +13,7 @@ per axis. Then a Monte Carlo (``MC_SEEDS`` true machines, the kinematic twin wit
 and the paper's sensing, the screws declared exact): each set-up measured by its procedure
 (``calib.run.procedure.run_setup_procedure``, through the hardware protocol) on the virtual lab's true
 references (``testbed/lab/references.py``: maps, a square placed by hand, mountings off their drawings,
-gauge blocks), identified by ``calib.setup.references.identify_setup``, and the calibrated model commanded on
+gauge blocks), identified by ``calib.estimation.setup_fit.identify_setup``, and the calibrated model commanded on
 the twin over the working volume — the true ``max_um`` against the predicted, run by run.
 """
 
@@ -29,9 +29,12 @@ from pathlib import Path
 import numpy as np
 
 from calib import Geometry
+from calib.design.mixed import design_rows
+from calib.estimation.observability import STRUCTURAL_GAUGE
+from calib.estimation.setup_fit import assess_setup, identify_setup
 from calib.machine.workspace import Workspace
 from calib.setup.budget import ErrorBudget
-from calib.setup.references import SETUPS, STRUCTURAL_GAUGE, assess_setup, design_rows, identify_setup
+from calib.setup.references import SETUPS
 from testbed import HardwareOptions, KinematicTwin, draw_true_machine
 from testbed.imperfections import Imperfections, LeadError
 from testbed.lab.evaluation import express_in_gauge, tool_point_errors

@@ -5,13 +5,16 @@ backlash and encoders, the table, the indicators, the time-parametrised paths
 and the recording — and a :class:`Platform`: how the platform actually moves
 along a path. The kinematic twin and the physics testbed are the same
 machine with another platform (composition, not inheritance of hooks).
+What it asks of a recording is :class:`PathRecorder`, which
+:class:`testbed.recording.Recorder` implements (the recording imports the
+machine, never the other way).
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
-from typing import TYPE_CHECKING, Protocol
+from typing import Protocol
 
 import numpy as np
 
@@ -22,9 +25,6 @@ from calib.machine.geometry import mounted_balls
 
 from .emulation import HardwareOptions, IndicatorModel, LegDrive, TableSurface
 from .imperfections import Imperfections
-
-if TYPE_CHECKING:
-    from .recording import Recorder
 
 #: Time step of path samples, s (the physics timestep).
 PATH_STEP = 1e-3
@@ -71,6 +71,35 @@ class PathSamples:
     segment_ends: np.ndarray  # indices into the samples where each waypoint is reached
 
 
+class PathRecorder(Protocol):
+    """What a virtual machine tells its recording (:class:`testbed.recording.Recorder`): every path, reading,
+    table placement and event, at machine time ``time`` s."""
+
+    def start(self, machine: VirtualMachine) -> None:
+        """The machine as made: its static scene (the truth's frames and points, the table)."""
+
+    def log_table(self, time: float, table: TableSurface) -> None:
+        """The table placed (its centre and height)."""
+
+    def log_path(self, samples: PathSamples, poses: np.ndarray) -> None:
+        """One move: its samples and the platform's poses (n, 6) along them (empty where not known)."""
+
+    def log_pose(self, time: float, pose: np.ndarray) -> None:
+        """The platform's true pose (6,)."""
+
+    def log_scalars(self, time: float, entity: str, values: np.ndarray) -> None:
+        """One reading: ``encoders`` or ``indicators/{mount}``."""
+
+    def log_event(self, time: float, text: str, level: str = "INFO") -> None:
+        """A line of the procedure's or the operator's log."""
+
+    def mark_configurations(self, times: np.ndarray, first: int = 0) -> None:
+        """Times (n,) s of the session's measurement rows, the first of them row ``first``."""
+
+    def close(self) -> None:
+        """Finish the recording (idempotent)."""
+
+
 def motor_profile(
     start: np.ndarray, waypoints: np.ndarray, feed_rate: float, step: float = PATH_STEP
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -103,8 +132,8 @@ class VirtualMachine:
         Backlash, encoder, table and indicator imperfections.
     rng : numpy.random.Generator, int or None
         Seeds the table's height map and the indicator noise (independent streams).
-    recorder : Recorder, optional
-        Receives every path, reading and event.
+    recorder : PathRecorder, optional
+        Receives every path, reading and event (a :class:`testbed.recording.Recorder`).
     platform : Platform
         How the platform moves (:class:`testbed.twin.KinematicPlatform`,
         :class:`testbed.physics.PhysicsPlatform`).
@@ -118,7 +147,7 @@ class VirtualMachine:
         truth: Geometry,
         options: HardwareOptions | None = None,
         rng: np.random.Generator | int | None = None,
-        recorder: Recorder | None = None,
+        recorder: PathRecorder | None = None,
         *,
         platform: Platform,
         imperfections: Imperfections,

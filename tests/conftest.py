@@ -169,7 +169,7 @@ def assert_same_results(stored: Path, folder: Path, tolerance: float = 0.0) -> N
 
     JSON files leaf for leaf, CSV files cell for cell (a trace's header line by line, but its ``model`` line,
     which names a file, and lines added since), TOML files line for line; numbers within ``tolerance`` (0: the
-    same float).
+    same float). A message naming the run folder names it ``{run}`` in the stored files.
     """
     import csv
     import json
@@ -182,7 +182,8 @@ def assert_same_results(stored: Path, folder: Path, tolerance: float = 0.0) -> N
             differences.append(f"{name}: not written")
             continue
         if path.suffix == ".json":
-            old_data, new_data = (json.loads(p.read_text(encoding="utf-8")) for p in (path, new))
+            old_data = json.loads(path.read_text(encoding="utf-8"))
+            new_data = json.loads(new.read_text(encoding="utf-8").replace(json.dumps(str(folder))[1:-1], "{run}"))
         elif path.suffix == ".csv":
 
             def cells(p: Path) -> list[list[str]]:

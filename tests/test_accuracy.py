@@ -13,7 +13,8 @@ from calib.cli import EXIT_OK, EXIT_REFUSED, main
 from calib.design import cached_design
 from calib.estimation.accuracy import lead_sensitivities, per_axis_sigma, predict_accuracy, uniform_lead_effect
 from calib.estimation.adequacy import score_test
-from calib.estimation.identification import IdentificationStatus, identify
+from calib.estimation.identification import identify
+from calib.estimation.result import IdentificationStatus
 from calib.machine.workspace import Workspace
 from calib.run.procedure import run_procedure
 from calib.setup.budget import ErrorBudget

@@ -21,8 +21,10 @@ from calib import C3, Geometry, forward_kinematics, inverse_kinematics, point_po
 from calib.acquisition.measurements import MeasurementError, MeasurementWriter, read_measurements
 from calib.cli import EXIT_REFUSED, EXIT_USER_ERROR, main
 from calib.design import cached_design
-from calib.estimation.identification import ErrorBudget, identify
+from calib.design.folder import save_design
+from calib.estimation.identification import identify
 from calib.run.procedure import ProcedureSettings, run_procedure
+from calib.setup.budget import ErrorBudget
 from testbed import HardwareOptions, KinematicTwin, draw_true_machine
 from testbed.lab.commission import CommissionSettings, recording_id, run_commissioning
 from testbed.lab.evaluation import express_in_gauge, frame_map, tool_point_errors, with_extending_lag
@@ -517,7 +519,7 @@ def test_resuming_with_other_settings_is_an_error_naming_both(tmp_path, capsys):
 
 def test_a_design_fixes_its_settings_and_the_run_records_what_ran(tmp_path, capsys):
     plan = cached_design(Geometry.load("pmc-design"), "C3", 2, 6)
-    folder = plan.save(tmp_path / "design")
+    folder = save_design(plan, tmp_path / "design")
     out = tmp_path / "run"
     code = main(
         ["commission", "--twin", "--design", str(folder), "--planes", "1", "--per-plane", "7", "--out", str(out)]
@@ -593,7 +595,7 @@ def test_a_report_is_rebuilt_from_its_run_folder_alone(default_runs, tmp_path, c
     """Delete report.md and the plots; `hexcal report` makes them again from the files the run kept."""
     import shutil
 
-    from calib.run.report import PLOTS
+    from calib.run.layout import PLOTS
 
     original = default_runs["C1"].folder
     copy = tmp_path / "run"
@@ -644,7 +646,7 @@ def test_two_runs_asking_for_one_design_at_once_search_it_once(tmp_path, monkeyp
         second = threading.Thread(target=lambda: result.setdefault("design", cache.cached_design(*settings)))
         second.start()
         assert checked.wait(60)
-        searched.save(folder, plot=False)  # the first run's search done and saved, the lock still held
+        save_design(searched, folder, plot=False)  # the first run's search done and saved, the lock still held
     second.join(60)
     assert not second.is_alive() and not searches, "the waiting run searched the design again"
     np.testing.assert_array_equal(result["design"].dq, searched.dq)

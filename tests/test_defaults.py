@@ -9,8 +9,8 @@ import pytest
 from calib import defaults
 from calib.acquisition.manual import ManualMachine
 from calib.cli import build_parser
-from calib.estimation.identification import ErrorBudget
 from calib.run.procedure import ProcedureSettings
+from calib.setup.budget import ErrorBudget
 from calib.setup.planes import CalibrationSetup
 
 OTHER = defaults.Sensing(
@@ -55,7 +55,7 @@ def test_the_set_up_the_budget_and_the_procedure_follow(other_sensing):
 def test_the_hardware_options_and_the_study_factors_follow(other_sensing):
     from testbed import HardwareOptions
     from testbed.lab.commission import CommissionSettings
-    from testbed.lab.study import factors
+    from testbed.lab.study_factors import factors
 
     options = HardwareOptions()
     assert (options.encoder_resolution, options.flatness) == (0.5e-4, 2e-3)

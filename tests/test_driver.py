@@ -22,9 +22,10 @@ from calib.acquisition.hardware import MoveRefused
 from calib.acquisition.measurements import MeasurementWriter, read_measurements
 from calib.cli import EXIT_REFUSED, EXIT_USER_ERROR, main
 from calib.design import DesignError, design_configurations
+from calib.design.folder import save_design
 from calib.design.mixed import load_setup_design
-from calib.machine.geometry import MachineFileError
 from calib.machine.linuxcnc import export_hal, genhexkins_inverse, hexcal_pose_to_linuxcnc, import_hal
+from calib.machine.machine_file import MachineFileError
 from calib.machine.workspace import sample_poses
 from calib.run.procedure import run_procedure
 from calib.setup.planes import ConstraintPlane, default_planes
@@ -70,7 +71,7 @@ def test_a_run_through_the_protocol_gives_the_direct_run_s_measurements(design, 
 
 
 def test_serve_virtual_over_stdio_and_the_commission_driver(design, small_design, tmp_path):
-    folder = small_design.save(tmp_path / "design")
+    folder = save_design(small_design, tmp_path / "design")
     out = tmp_path / "run"
     command = f"stdio:{HEXCAL} serve-virtual --stdio --twin --seed 5"
     code = main(["commission", "--driver", command, "--design", str(folder), "--out", str(out), "--no-validation"])
@@ -203,7 +204,7 @@ for count, line in enumerate(sys.stdin):
 
 
 def test_a_lost_link_says_how_to_resume(small_design, tmp_path, capsys):
-    folder = small_design.save(tmp_path / "design")
+    folder = save_design(small_design, tmp_path / "design")
     out = tmp_path / "run"
     (tmp_path / "driver.py").write_text(DYING_DRIVER)
     command = f"stdio:{shlex.quote(sys.executable)} {tmp_path / 'driver.py'}"
@@ -309,7 +310,7 @@ def test_manual_driver_in_a_terminal_with_a_typo_and_an_out_of_band_reading(desi
     """A person at a terminal: confirms moves, types readings (one typo, one out of band), quits, resumes."""
     pexpect = pytest.importorskip("pexpect")
     plan = design_configurations(design, __import__("calib").C1, [ConstraintPlane(0.0)], 4, rng=1)
-    folder = plan.save(tmp_path / "design")
+    folder = save_design(plan, tmp_path / "design")
     out = tmp_path / "manual"
     twin = _twin(design, seed=8)  # the machine the person operates
     twin.mount_indicators("probe")
@@ -523,7 +524,7 @@ def test_serve_virtual_refuses_a_taken_or_impossible_port(tmp_path):
 
 
 def test_an_unreachable_driver_is_a_clear_error(small_design, tmp_path, capsys):
-    folder = small_design.save(tmp_path / "design")
+    folder = save_design(small_design, tmp_path / "design")
     with socket.socket() as probe:
         probe.bind(("127.0.0.1", 0))
         port = probe.getsockname()[1]  # nothing listens here once the probe is closed

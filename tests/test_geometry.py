@@ -19,7 +19,7 @@ from calib import (
     probe_position,
     rotation_matrix,
 )
-from calib.machine.geometry import parameter_index
+from calib.machine.parameters import parameter_index
 
 TABLE_1_BASE = [
     [0, 0, 0],

@@ -26,7 +26,7 @@ from testbed.imperfections import (
     Timing,
 )
 from testbed.lab.commission import CommissionSettings, run_commissioning
-from testbed.lab.study import Study, parse_factor
+from testbed.lab.study_factors import Study, parse_factor
 from testbed.profiles import DEFAULT_PROFILE, Profile, ProfileError, available_profiles
 
 EXACT = HardwareOptions.ideal()  # exact sensing

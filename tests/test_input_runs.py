@@ -20,7 +20,9 @@ from calib.acquisition.manual import ManualMachine, OperatorQuit
 from calib.acquisition.measurements import MeasurementWriter, read_measurements
 from calib.cli import build_parser
 from calib.design import design_configurations
-from calib.run.report import next_steps, truth_against_statement
+from calib.design.folder import save_design
+from calib.run.advice import next_steps
+from calib.run.report import truth_against_statement
 from calib.setup.planes import ConstraintPlane
 from testbed.lab.commission import CommissionSettings, recording_id
 
@@ -168,7 +170,7 @@ def test_next_steps_of_an_accepted_run_export_validate_and_replay_this_folder(tm
 def test_next_steps_of_a_refused_run_say_what_to_change(tmp_path, design, status, extra, says):
     folder = _run_folder(tmp_path, _summary(status, **extra), recording=False)
     # the run's design: one plane of 4 configurations (more of the same: 41 equations → 88 for 44 unknowns)
-    design_configurations(design, C1, [ConstraintPlane(0.0)], 4, rng=1).save(folder / "design", plot=False)
+    save_design(design_configurations(design, C1, [ConstraintPlane(0.0)], 4, rng=1), folder / "design", plot=False)
     steps = next_steps(folder)
     assert steps[0].startswith(f"the calibration was refused ({status})") and says in steps[0]
     assert not any("export" in step for step in steps)  # nothing to put in a controller

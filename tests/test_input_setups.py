@@ -18,13 +18,16 @@ import pytest
 
 from calib import Geometry, inverse_kinematics
 from calib.acquisition.measurements import MeasurementWriter, read_measurements
+from calib.acquisition.setup_measurements import SetupData, save_setup_measurements
 from calib.cli import EXIT_OK, EXIT_USER_ERROR, main
 from calib.errors import HexcalError
 from calib.estimation.identification import identify
+from calib.estimation.reference_equations import touching_poses
 from calib.machine.linuxcnc import import_hal
-from calib.run.record import IDENTIFICATION_FILE, identification_to_dict, load_identification
+from calib.run.layout import IDENTIFICATION_FILE
+from calib.run.record import identification_to_dict, load_identification
 from calib.setup.budget import ErrorBudget
-from calib.setup.references import SETUPS, ReferenceSetup, SetupData, save_setup_measurements, touching_poses
+from calib.setup.references import SETUPS, ReferenceSetup
 
 #: A face ⊥X touched by a side stylus, as plate+square has it; ``{ball}`` is the stylus ball in {P}.
 FACE = """

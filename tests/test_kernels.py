@@ -58,7 +58,9 @@ def test_an_interpreted_kernel_gives_the_compiled_bits(design, reference_machine
     """The home pose is solved by the Newton kernel's own Python source (no compiled code to load): the same
     poses, iterations, residuals and statuses as the compiled kernel, on machines far from the design too."""
     from calib.machine._interpreted import kernel as python_kernel
-    from calib.machine.kinematics import FK_MAX_ITERATIONS, FK_TOLERANCE_MM, _initial_home_guess, _newton, home_pose
+    from calib.machine.geometry import _initial_home_guess
+    from calib.machine.kinematics import _newton, home_pose
+    from calib.machine.legs import FK_MAX_ITERATIONS, FK_TOLERANCE_MM
 
     machines = [design, reference_machine]
     machines += [design.perturbed(rng, 5.0 * scale, 3.0 * scale) for scale in (0.1, 1.0, 10.0)]
@@ -79,6 +81,6 @@ def test_an_interpreted_kernel_gives_the_compiled_bits(design, reference_machine
 
 
 def _limits() -> tuple[float, float, float]:
-    from calib.machine.kinematics import FK_MAX_STEP_MM, FK_MAX_STEP_RAD, FK_SINGULAR_RATIO
+    from calib.machine.legs import FK_MAX_STEP_MM, FK_MAX_STEP_RAD, FK_SINGULAR_RATIO
 
     return FK_MAX_STEP_RAD, FK_MAX_STEP_MM, FK_SINGULAR_RATIO

@@ -17,8 +17,9 @@ import pytest
 from calib import Geometry, inverse_kinematics
 from calib.cli import EXIT_OK, main
 from calib.errors import HexcalError
-from calib.machine.geometry import MachineFileError, shared_joints
+from calib.machine.geometry import shared_joints
 from calib.machine.linuxcnc import export_hal, genhexkins_inverse, import_hal, linuxcnc_pose, user_point
+from calib.machine.machine_file import MachineFileError
 from calib.machine.workspace import sample_poses
 
 INCH = 25.4

@@ -10,7 +10,8 @@ import pytest
 
 from calib import C1, C3, Geometry, inverse_kinematics, rotation_matrix
 from calib.cli import EXIT_USER_ERROR, main
-from calib.design import Design, DesignError, design_configurations, uniform_design
+from calib.design import DesignError, design_configurations, uniform_design
+from calib.design.folder import load_design, save_design
 from calib.estimation.equations import observable_jacobian
 from calib.estimation.observability import analyse, centered_rows, known_motions, numerical_rank, observability_indices
 from calib.setup.planes import CalibrationSetup, ConstraintPlane, Reachability, default_planes
@@ -190,7 +191,7 @@ def test_design_is_seeded(design):
 
 
 def test_design_folder_round_trip(small_design, tmp_path):
-    folder = small_design.save(tmp_path / "design")
+    folder = save_design(small_design, tmp_path / "design")
     assert {p.name for p in folder.iterdir()} == {
         "design.toml",
         "configurations.csv",
@@ -198,14 +199,14 @@ def test_design_folder_round_trip(small_design, tmp_path):
         "history.csv",
         "condition-number.png",
     }
-    loaded = Design.load(folder)
+    loaded = load_design(folder)
     # complete and the same as the design that was computed: history, gauge and its reasons
     np.testing.assert_equal(
         [dataclasses.astuple(h) for h in loaded.history], [dataclasses.astuple(h) for h in small_design.history]
     )
     assert loaded.report.gauge == small_design.report.gauge
     assert "fixed by the user" not in " ".join(loaded.report.gauge.reasons)
-    again = loaded.save(tmp_path / "again")
+    again = save_design(loaded, tmp_path / "again")
     for name in ("design.toml", "configurations.csv", "machine.toml", "history.csv", "condition-number.png"):
         assert (again / name).read_bytes() == (folder / name).read_bytes(), name
     np.testing.assert_array_equal(loaded.poses, small_design.poses)

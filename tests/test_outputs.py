@@ -11,6 +11,7 @@ import pytest
 from calib import Geometry
 from calib.cli import EXIT_USER_ERROR, main
 from calib.design import design_configurations
+from calib.design.folder import save_design
 from calib.files import write_text_atomic
 from calib.run.folder import Outcome, RunFolder, RunFolderError
 from calib.setup.planes import ConstraintPlane
@@ -97,7 +98,7 @@ def test_commission_force_whose_design_fails_keeps_the_previous_run(tmp_path, ca
 
 def test_a_driver_run_with_force_keeps_the_measurements_until_it_measures(design, tmp_path, capsys):
     plan = design_configurations(design, __import__("calib").C1, [ConstraintPlane(0.0)], 4, rng=1)
-    folder = plan.save(tmp_path / "design")
+    folder = save_design(plan, tmp_path / "design")
     run = tmp_path / "run"
     before = _previous_run(run)
     with socket.socket() as probe:
@@ -155,7 +156,7 @@ def test_outputs_respect_the_umask(tmp_path, umask_022, design):
     assert main(["export", "linuxcnc", "pmc-design", "--out", str(tmp_path / "cnc")]) == 0
     assert {_mode(p) for p in (tmp_path / "cnc").iterdir()} == {0o644}
     plan = design_configurations(design, __import__("calib").C1, [ConstraintPlane(0.0)], 4, rng=1)
-    folder = plan.save(tmp_path / "design")
+    folder = save_design(plan, tmp_path / "design")
     assert _mode(folder) == 0o755
     assert {_mode(p) for p in folder.iterdir()} == {0o644}
     os.umask(0o077)

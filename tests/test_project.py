@@ -197,7 +197,6 @@ def _layer(module: str) -> str:
     return parts[1] if len(parts) > 2 or (len(parts) == 2 and parts[1] in LAYERS) else "base"
 
 
-@pytest.mark.xfail(reason="in progress: the references split and six circles", strict=True)
 def test_the_core_s_stages_import_only_the_stages_before_them_and_nothing_imports_in_a_circle():
     graph = _import_graph("calib")
     stages = {
@@ -313,8 +312,6 @@ def test_import_calib_and_the_parser_load_only_what_a_command_uses():
 def test_the_flat_api_is_the_modules_own():
     import importlib
 
-    import pytest
-
     import calib
 
     assert sorted(calib._EXPORTS) == sorted(calib.__all__)
@@ -328,8 +325,22 @@ def test_the_flat_api_is_the_modules_own():
 
 
 def test_forward_kinematics_status_codes_are_the_kernels():
-    """:class:`calib.machine.kinematics.FKStatus` spells the kernels' codes, so kinematics loads numba on use only."""
+    """:class:`calib.machine.legs.FKStatus` spells the kernels' codes, so kinematics loads numba on use only."""
     from calib.machine import _kernels
-    from calib.machine.kinematics import FKStatus
+    from calib.machine.legs import FKStatus
 
     assert {status.name: status.value for status in FKStatus} == {s.name: getattr(_kernels, s.name) for s in FKStatus}
+
+
+def test_the_readme_s_table_has_a_row_per_package_in_the_stages_order():
+    section = (ROOT / "README.md").read_text(encoding="utf-8").split("## What is here", 1)[1].split("\n## ", 1)[0]
+    rows = re.findall(r"^\| `((?:calib|testbed)/[\w/]*)` \|", section, re.MULTILINE)
+    packages = sorted(
+        str(path.parent.relative_to(ROOT)) + "/"
+        for top in ("calib", "testbed")
+        for path in (ROOT / top).rglob("__init__.py")
+        if "__pycache__" not in path.parts
+    )
+    assert sorted(rows) == packages
+    stages = [row.split("/")[1] for row in rows if row.startswith("calib/") and row.count("/") == 2]
+    assert [stage for stage in stages if stage in LAYERS] == list(LAYERS[1:])

@@ -26,7 +26,7 @@ from conftest import STORED_RUNS, assert_same_results
 
 from calib import Geometry
 from calib.cli import build_parser, main
-from calib.run.report import next_steps
+from calib.run.advice import next_steps
 
 ROOT = Path(__file__).resolve().parents[1]
 README = ROOT / "README.md"

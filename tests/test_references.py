@@ -12,32 +12,26 @@ import scipy.linalg
 from calib import Geometry, forward_kinematics, inverse_kinematics
 from calib.acquisition.hardware import SetupMachine
 from calib.acquisition.measurements import MeasurementWriter, read_measurements
+from calib.acquisition.setup_measurements import read_setup_measurements, setup_groups
 from calib.cli import EXIT_OK, EXIT_REFUSED, EXIT_USER_ERROR, main
 from calib.design import cached_design
+from calib.design.mixed import design_rows
 from calib.errors import HexcalError
-from calib.machine.geometry import PARAMETER_NAMES
-from calib.machine.workspace import Workspace
-from calib.run.procedure import SETUP_BAND, run_setup_procedure
-from calib.setup.budget import ErrorBudget
-from calib.setup.references import (
-    LEAD_SCALES,
-    SETUPS,
-    STRUCTURAL_GAUGE,
-    Certificate,
-    Mounting,
-    Reference,
-    ReferenceSetup,
+from calib.estimation.accuracy import LEAD_SCALES
+from calib.estimation.observability import STRUCTURAL_GAUGE
+from calib.estimation.reference_equations import (
     SetupRows,
-    assess_setup,
-    design_rows,
-    identify_setup,
-    read_setup_measurements,
     reference_jacobian,
     reference_values,
-    setup_groups,
     setup_rows,
     touching_poses,
 )
+from calib.estimation.setup_fit import assess_setup, identify_setup
+from calib.machine.parameters import PARAMETER_NAMES
+from calib.machine.workspace import Workspace
+from calib.run.procedure import SETUP_BAND, run_setup_procedure
+from calib.setup.budget import ErrorBudget
+from calib.setup.references import SETUPS, Certificate, Mounting, Reference, ReferenceSetup
 from testbed import HardwareOptions, KinematicTwin, draw_true_machine
 from testbed.imperfections import Imperfections, LeadError
 from testbed.lab.evaluation import express_in_gauge, tool_point_errors
@@ -395,7 +389,7 @@ def test_design_and_observe_take_a_set_up(tmp_path, capsys):
 
 
 def test_a_set_up_measurement_file_round_trips_and_identify_takes_it(machine, tmp_path, capsys):
-    from calib.setup.references import read_setup_measurements, save_setup_measurements
+    from calib.acquisition.setup_measurements import read_setup_measurements, save_setup_measurements
 
     setup = SETUPS["plate+square"]
     truth = draw_true_machine(machine, 4)

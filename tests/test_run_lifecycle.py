@@ -23,6 +23,7 @@ from calib import Geometry
 from calib.acquisition.measurements import read_measurements
 from calib.cli import EXIT_INTERRUPTED, EXIT_OK, EXIT_REFUSED, EXIT_TERMINATED, EXIT_USER_ERROR, main
 from calib.design.cache import cached_design
+from calib.design.folder import save_design
 from calib.run.folder import RunFolder
 from calib.run.procedure import SetupMoved
 from calib.run.session import ResumeState, measure
@@ -40,7 +41,7 @@ def _tree(folder: Path) -> dict[str, bytes]:
 def small_design(tmp_path_factory) -> Path:
     """2 planes × 6 configurations of C1 (12): cheap to measure."""
     plan = cached_design(Geometry.load("pmc-design"), "C1", 2, 6)
-    return plan.save(tmp_path_factory.mktemp("design") / "design")
+    return save_design(plan, tmp_path_factory.mktemp("design") / "design")
 
 
 @pytest.fixture(scope="module")
@@ -242,9 +243,9 @@ def test_a_resumed_session_refuses_a_moved_indicator_and_continues_machine_time(
 def _driver_run(folder: Path, plan) -> Path:
     """A driver run's folder as a first session leaves it (its settings resolved by the driver's own rule)."""
     from calib.cli import build_parser
-    from calib.cli.commission import driver_settings
+    from calib.cli.run_settings import driver_settings
 
-    plan.save(folder / "design")
+    save_design(plan, folder / "design")
     args = build_parser().parse_args(["commission", "--driver", "manual", "--tolerance-um", "30"])
     record = {"driver": "manual", "design": "d", **driver_settings(args)}
     (folder / "settings.json").write_text(json.dumps(record))
@@ -274,7 +275,7 @@ def test_a_resumed_driver_run_refuses_another_approach_or_backlash(tmp_path, cap
 
 def test_a_resumed_driver_run_keeps_its_recorded_settings_by_the_precedence_rule(tmp_path):
     from calib.cli import build_parser
-    from calib.cli.commission import driver_settings
+    from calib.cli.run_settings import driver_settings
 
     plan = cached_design(Geometry.load("pmc-design"), "C1", 2, 6)
     _driver_run(tmp_path / "run", plan)

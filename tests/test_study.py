@@ -33,15 +33,9 @@ pytest.importorskip("dask.distributed")
 from calib.cli import EXIT_USER_ERROR, main
 from calib.errors import HexcalError
 from calib.setup.references import ReferenceSetup
-from testbed.lab.study import (
-    THREAD_ENVIRONMENT,
-    Study,
-    parse_factor,
-    read_rows,
-    run_seed,
-    run_study,
-    write_summary,
-)
+from testbed.lab.study import THREAD_ENVIRONMENT, read_rows, run_study
+from testbed.lab.study_factors import Study, parse_factor, run_seed
+from testbed.lab.study_summary import write_summary
 
 TIMING = {"wall_s", "worker_peak_mb", "worker"}  # where and how fast a run ran, not what it found
 HEXCAL = str(Path(sys.executable).with_name("hexcal"))

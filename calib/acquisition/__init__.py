@@ -2,6 +2,7 @@
 
 - :mod:`~calib.acquisition.hardware` — the hardware protocol a real controller or the testbed implements;
 - :mod:`~calib.acquisition.measurements` — measurement files, one row per accepted configuration;
+- :mod:`~calib.acquisition.setup_measurements` — what was measured over a set-up, and its measurement file;
 - :mod:`~calib.acquisition.driver` — the protocol over line-delimited JSON (stdin/stdout, TCP);
 - :mod:`~calib.acquisition.manual` — the operator-in-the-loop driver at a terminal.
 

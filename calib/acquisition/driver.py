@@ -233,6 +233,10 @@ class JsonMachine:
     def log_event(self, text: str, level: str = "INFO") -> None:
         self._call("log_event", text=str(text), level=str(level))
 
+    def clock(self) -> None:
+        """None: the protocol's replies carry no machine time (the procedure records the wall clock)."""
+        return None
+
     def close(self) -> None:
         try:
             self._call("close")

@@ -115,6 +115,19 @@ class Machine(Protocol):
     def log_event(self, text: str, level: str = "INFO") -> None:
         """Record what the procedure is doing (a data logger's comment line)."""
 
+    def clock(self) -> float | None:
+        """The machine's time, s, from any fixed origin: each measurement row records it (``time_s``).
+
+        None from a controller that keeps no machine time (or does not report it): the procedure then
+        records the wall clock from the session's start.
+        """
+
+    def close(self) -> None:
+        """End the session: release the link to the controller, finish what the machine records.
+
+        Called once the run is over, however it ended; nothing is asked of the machine after it.
+        """
+
 
 @runtime_checkable
 class SetupMachine(Machine, Protocol):

@@ -196,3 +196,10 @@ class ManualMachine:
 
     def log_event(self, text: str, level: str = "INFO") -> None:
         self._say(f"{'NOTE' if level == 'INFO' else level} {text}")
+
+    def clock(self) -> None:
+        """None: the operator reads no machine time off the controller (the procedure records the wall clock)."""
+        return None
+
+    def close(self) -> None:
+        """Nothing to release: the terminal is the operator's."""

@@ -12,6 +12,7 @@ SIGTERM.
 - :mod:`~calib.cli.machine` — ``machine`` (show, check, tie, import, export): files and LinuxCNC;
 - :mod:`~calib.cli.design` — ``design``, ``observe`` and ``setup``: configurations and set-ups;
 - :mod:`~calib.cli.commission` — ``commission`` on a real machine (driver, manual) or a virtual one;
+- :mod:`~calib.cli.run_settings` — a commission run's settings: options, a design or resumed run, the defaults;
 - :mod:`~calib.cli.identify` — ``identify``, ``validate`` and ``report`` on the files a user keeps;
 - :mod:`~calib.cli.virtual` — ``serve-virtual``, ``study``, ``replay``: the one module reaching ``testbed``.
 

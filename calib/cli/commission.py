@@ -3,15 +3,13 @@
 With ``--driver`` the run is the controller's session (:mod:`calib.run.session`);
 without, it is a virtual commissioning, handed to the virtual-commands entry
 (:mod:`calib.cli.virtual`), the only part of the CLI that loads the testbed.
-Where a run's settings come from follows :mod:`calib.sources`: options, then a
-design or a resumed run's ``settings.json`` (facts an option cannot change),
-then the defaults.
+Where a run's settings come from (options, then a design or a resumed run's
+``settings.json``, then the defaults) is :mod:`calib.cli.run_settings`.
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import shlex
 import sys
 from pathlib import Path
@@ -29,33 +27,9 @@ from calib.cli.common import (
     progress_printer,
     warn,
 )
+from calib.cli.run_settings import driver_settings
 from calib.errors import HexcalError
-from calib.sources import Given, resolve_many
 
-#: Options of a virtual run and the settings they give: option → (field, conversion of the given value).
-VIRTUAL_OPTIONS = {
-    "machine": ("machine", str),
-    "constraint": ("constraint", str.upper),
-    "planes": ("planes", int),
-    "per_plane": ("per_plane", int),
-    "seed": ("seed", int),
-    "twin": ("physics", lambda given: not given),
-    "backlash": ("backlash", lambda um: um * 1e-3),
-    "no_backlash": ("backlash", lambda given: 0.0),
-    "ideal": ("ideal", bool),
-    "approach": ("approach", str),
-    "design": ("design", str),
-    "no_recording": ("recording", lambda given: False),
-    "profile": ("profile", str),
-    "tolerance_um": ("tolerance", lambda um: um * 1e-3),
-    "lead_ppm": ("lead_ppm", float),
-    "lead_periodic_um": ("lead_periodic", lambda um: um * 1e-3),
-    "drift_um_per_hour": ("thermal_drift", lambda um: um * 1e-3),
-    "workspace": ("workspace", tuple),
-    "accept": ("accept", bool),
-    "setup": ("setup", str),
-    "compare_approaches": ("compare_approaches", bool),
-}
 #: With --setup (a set-up names its own references and design), these options do not apply.
 NOT_WITH_SETUP = (
     "constraint",
@@ -67,74 +41,7 @@ NOT_WITH_SETUP = (
     "retry_skipped",
     "no_validation",
 )
-#: Settings a resumed run may change: they do not change what is measured.
-RESUMABLE = {
-    "recording",
-    "tolerance",
-    "lead_ppm",
-    "lead_periodic",
-    "thermal_drift",
-    "workspace",
-    "accept",
-    "compare_approaches",
-}
 DESIGN_FIXES = ("constraint", "planes", "per_plane")
-
-
-def given_options(args: argparse.Namespace) -> dict[str, Given]:
-    """Settings fields the user set on the command line, with the option that set them."""
-    given: dict[str, Given] = {}
-    for option, (field, convert) in VIRTUAL_OPTIONS.items():
-        value = getattr(args, option)
-        if value is None or value is False:
-            continue
-        flag = f"--{option.replace('_', '-')}"
-        if field in given:
-            raise HexcalError(f"{given[field].source} and {flag} both set {field}; give one")
-        given[field] = Given(convert(value), flag)
-    return given
-
-
-def virtual_settings(args: argparse.Namespace, out: Path | None, fields: dict[str, object]):
-    """The settings of a virtual run (fields: the settings' defaults), and the design the user gave, if any.
-
-    Returns (settings as a dict, design or None).
-    """
-    from calib.design import Design
-
-    given = given_options(args)
-    if "ideal" in given and "profile" in given:
-        raise HexcalError("--ideal is the ideal profile with exact sensing: it excludes --profile")
-    files: dict[str, list[Given]] = {}
-    design = None
-    if args.resume:
-        path = out / "settings.json"
-        try:
-            recorded = json.loads(path.read_text(encoding="utf-8"))
-        except (OSError, ValueError) as error:
-            raise HexcalError(f"--resume {out}: cannot read its settings ({path}: {error})") from None
-        unknown = set(recorded) - set(fields)
-        if unknown:
-            raise HexcalError(f"--resume {out}: {path} holds unknown settings {sorted(unknown)}")
-        for field, value in recorded.items():
-            files.setdefault(field, []).append(Given(value, str(path), binding=field not in RESUMABLE))
-    elif args.design:
-        design = Design.load(args.design)
-        counts = np.bincount(design.plane_of, minlength=len(design.planes))
-        fixed = {"constraint": design.operator.name, "planes": len(design.planes), "per_plane": int(counts.max())}
-        for field, value in fixed.items():
-            files.setdefault(field, []).append(Given(value, f"the design {args.design}", binding=True))
-        if "machine" in given:
-            from calib.machine.geometry import Geometry
-
-            machine = Geometry.load(given["machine"].value)
-            if not np.array_equal(machine.parameters(), design.machine.parameters()):
-                raise HexcalError(
-                    f"--machine {given['machine'].value} is not the machine the design {args.design} was computed "
-                    "on (its machine.toml); drop --machine"
-                )
-    entries = {name: (default, given.get(name), files.get(name, ())) for name, default in fields.items()}
-    return resolve_many(entries), design
 
 
 def open_driver(spec: str, travel: float):
@@ -163,77 +70,8 @@ def _same_design(a, b) -> bool:
     )
 
 
-#: A driver run's settings (its ``settings.json``): field → (option, conversion of the option's value).
-DRIVER_OPTIONS = {
-    "approach": ("approach", str),
-    "lost_motion_um": ("backlash", float),
-    "tolerance_um": ("tolerance_um", float),
-    "lead_ppm": ("lead_ppm", float),
-    "lead_periodic_um": ("lead_periodic_um", float),
-    "drift_um_per_hour": ("drift_um_per_hour", float),
-    "workspace": ("workspace", list),
-    "accept": ("accept", bool),
-    "validation": ("no_validation", lambda given: not given),
-}
-#: Settings a resumed driver run may change: they do not change what is measured (the approach and the lost
-#: motion it leaves do).
-DRIVER_RESUMABLE = {
-    "tolerance_um",
-    "lead_ppm",
-    "lead_periodic_um",
-    "drift_um_per_hour",
-    "workspace",
-    "accept",
-    "validation",
-}
-
-
-def driver_defaults() -> dict[str, object]:
-    """A driver run's settings when nothing is given (:mod:`calib.defaults`)."""
-    from calib import defaults
-
-    sensing = defaults.sensing()
-    return {
-        "approach": "paper",
-        "lost_motion_um": sensing.lost_motion * 1e3,
-        "tolerance_um": sensing.tolerance * 1e3,
-        "lead_ppm": sensing.lead_ppm,
-        "lead_periodic_um": sensing.lead_periodic * 1e3,
-        "drift_um_per_hour": sensing.thermal_drift * 1e3,
-        "workspace": None,
-        "accept": False,
-        "validation": True,
-    }
-
-
-def driver_settings(args: argparse.Namespace, resumed: Path | None = None) -> dict[str, object]:
-    """A driver run's settings by :mod:`calib.sources`' rule: options, then the resumed run's ``settings.json``
-    (binding where it records what was measured), then :func:`driver_defaults`."""
-    given: dict[str, Given] = {}
-    for field, (option, convert) in DRIVER_OPTIONS.items():
-        value = getattr(args, option, None)
-        if value is not None and value is not False:
-            given[field] = Given(convert(value), f"--{option.replace('_', '-')}")
-    if getattr(args, "no_backlash", False):
-        if "lost_motion_um" in given:
-            raise HexcalError("--backlash and --no-backlash both set the lost motion; give one")
-        given["lost_motion_um"] = Given(0.0, "--no-backlash")
-    files: dict[str, list[Given]] = {}
-    if resumed is not None:
-        path = resumed / "settings.json"
-        try:
-            recorded = json.loads(path.read_text(encoding="utf-8"))
-        except (OSError, ValueError) as error:
-            raise HexcalError(f"--resume {resumed}: cannot read its settings ({path}: {error})") from None
-        for field in DRIVER_OPTIONS:
-            if field in recorded:
-                files[field] = [Given(recorded[field], str(path), binding=field not in DRIVER_RESUMABLE)]
-    entries = {name: (default, given.get(name), files.get(name, ())) for name, default in driver_defaults().items()}
-    return resolve_many(entries)
-
-
 def _driver_budget(record: dict[str, object], lost_motion: float):
-    from calib.estimation.identification import ErrorBudget
+    from calib.setup.budget import ErrorBudget
 
     return ErrorBudget(
         lost_motion=lost_motion,
@@ -255,10 +93,11 @@ def run_setup_driver(args: argparse.Namespace) -> int:
     from calib import defaults
     from calib.acquisition.driver import ConnectionLost
     from calib.design.mixed import load_setup_design
+    from calib.estimation.setup_fit import SETUP_CAVEAT
     from calib.run.folder import RunFolder
-    from calib.run.record import SUMMARY_FILE
+    from calib.run.layout import SUMMARY_FILE
     from calib.run.session import run_setup_session
-    from calib.setup.references import SETUP_CAVEAT, ReferenceSetup
+    from calib.setup.references import ReferenceSetup
 
     if not args.design:
         raise HexcalError(
@@ -301,9 +140,7 @@ def run_setup_driver(args: argparse.Namespace) -> int:
             f"{error}; the rows measured so far are in {out / 'measurements.csv'} (identify --setup reads them)"
         ) from None
     finally:
-        close = getattr(machine, "close", None)
-        if close:
-            close()
+        machine.close()
     if args.json:
         print_json_file(out / SUMMARY_FILE)
     print(f"{result.status.label}: {result.message}")
@@ -319,11 +156,11 @@ def run_setup_driver(args: argparse.Namespace) -> int:
 def run_driver(args: argparse.Namespace) -> int:
     """A real machine (or any machine behind a driver): the controller's session, no truth."""
     from calib.acquisition.driver import ConnectionLost
-    from calib.design import Design
+    from calib.design.folder import load_design
     from calib.run.folder import RunFolder
+    from calib.run.layout import DESIGN_FOLDER, SUMMARY_FILE
     from calib.run.procedure import ProcedureSettings
-    from calib.run.record import SUMMARY_FILE
-    from calib.run.session import DESIGN_FOLDER, ResumeState, resume_hint, run_with_driver
+    from calib.run.session import ResumeState, resume_hint, run_with_driver
 
     given_by_user = [f"--{name.replace('_', '-')}" for name in DESIGN_FIXES if getattr(args, name) is not None]
     if given_by_user:
@@ -332,14 +169,14 @@ def run_driver(args: argparse.Namespace) -> int:
     run = RunFolder(out, force=args.force, resume=args.resume)
     recorded = out / DESIGN_FOLDER
     if args.design:
-        design = Design.load(args.design)
-        if args.resume and (recorded / "design.toml").is_file() and not _same_design(Design.load(recorded), design):
+        design = load_design(args.design)
+        if args.resume and (recorded / "design.toml").is_file() and not _same_design(load_design(recorded), design):
             raise HexcalError(
                 f"--design {args.design}: is not the design the run in {out} measured ({recorded}); "
                 "resume without --design, or start a new run"
             )
     elif args.resume and (recorded / "design.toml").is_file():
-        design = Design.load(recorded)
+        design = load_design(recorded)
     else:
         raise HexcalError("--driver needs --design DIR (hexcal design …): the configurations to visit")
     record = {
@@ -379,9 +216,7 @@ def run_driver(args: argparse.Namespace) -> int:
     except ConnectionLost as error:
         raise HexcalError(f"{error}; {hint}") from None
     finally:
-        close = getattr(machine, "close", None)
-        if close:
-            close()
+        machine.close()
     ident = result.identification
     warn(ident.warnings)
     if args.json:

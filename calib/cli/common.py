@@ -82,7 +82,7 @@ def progress_printer(enabled: bool) -> Callable[[str], None]:
 
 def print_next_steps(folder: Path, count: int = 2) -> None:
     """The first steps after a run (the report lists them all under "Next steps")."""
-    from calib.run.report import next_steps
+    from calib.run.advice import next_steps
 
     for step in next_steps(folder)[:count]:
         print(f"  next: {step}")

@@ -104,7 +104,7 @@ def run_observe(args: argparse.Namespace) -> int:
 
 def run_design(args: argparse.Namespace) -> int:
     from calib.design import design_configurations
-    from calib.design.folder import DESIGN_FILE
+    from calib.design.folder import DESIGN_FILE, save_design
 
     out = Path(args.out)
     if out.exists() and not out.is_dir():
@@ -133,7 +133,7 @@ def run_design(args: argparse.Namespace) -> int:
         rng=args.seed,
         progress=progress_printer(True),
     )
-    design.save(out)  # replaces an existing folder only once the new one is complete
+    save_design(design, out)  # replaces an existing folder only once the new one is complete
     extra = design.report.gauge.beyond_structural()
     if extra and fixed is None:
         print(
@@ -309,7 +309,7 @@ def _add_design_options(parser: argparse.ArgumentParser) -> None:
 
 def _setup_data(setup, geometry: Geometry, assessment) -> dict[str, object]:
     """What a set-up's data determine (``hexcal setup``, ``observe --setup``, ``design --setup`` alike)."""
-    from calib.setup.references import SETUP_CAVEAT
+    from calib.estimation.setup_fit import SETUP_CAVEAT
 
     return {
         "setup": setup.name,
@@ -330,7 +330,7 @@ def _setup_data(setup, geometry: Geometry, assessment) -> dict[str, object]:
 
 
 def _print_setup(data: dict[str, object], setup, assessment) -> None:
-    from calib.setup.references import SETUP_CAVEAT
+    from calib.estimation.setup_fit import SETUP_CAVEAT
 
     print(f"set-up {setup.name}: {setup.description}")
     for touch in setup.touches:
@@ -356,7 +356,9 @@ def _print_setup(data: dict[str, object], setup, assessment) -> None:
 
 def run_setup(args: argparse.Namespace) -> int:
     """``hexcal setup NAME|FILE``: a set-up's references, mountings and touches, and what its data determine."""
-    from calib.setup.references import ReferenceSetup, assess_setup, design_rows
+    from calib.design.mixed import design_rows
+    from calib.estimation.setup_fit import assess_setup
+    from calib.setup.references import ReferenceSetup
 
     setup = ReferenceSetup.load(args.setup)
     geometry = Geometry.load(args.machine)
@@ -372,7 +374,8 @@ def run_setup(args: argparse.Namespace) -> int:
 def _designed_setup(args: argparse.Namespace):
     """``--setup``: the set-up, the design model, its mixed design and what that design determines."""
     from calib.design.mixed import design_setup
-    from calib.setup.references import ReferenceSetup, assess_setup
+    from calib.estimation.setup_fit import assess_setup
+    from calib.setup.references import ReferenceSetup
 
     if args.constraint is not None:
         raise HexcalError(
@@ -413,8 +416,8 @@ def _setup_budget(args: argparse.Namespace):
 
 def _tied_comparison(setup, geometry: Geometry, rows, budget=None) -> dict[str, object] | None:
     """What tying a machine's shared joints (one point each, fewer parameters) changes over the same rows."""
+    from calib.estimation.setup_fit import assess_setup
     from calib.machine.geometry import shared_joints
-    from calib.setup.references import assess_setup
 
     shared = shared_joints(geometry)
     if geometry.tied or not (shared["base"] or shared["platform"]):

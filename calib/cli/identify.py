@@ -28,16 +28,12 @@ from calib.machine.geometry import Geometry
 
 def run_identify_setup(args: argparse.Namespace, out: Path, budget) -> int:
     """``identify --setup``: a set-up's measurement file (reference and mounting columns), GLS over every unknown."""
+    from calib.acquisition.setup_measurements import read_setup_measurements
+    from calib.estimation.setup_fit import SETUP_CAVEAT, identify_setup, setup_verdict
     from calib.files import write_text_atomic
     from calib.machine.workspace import Workspace
     from calib.run.session import setup_calibrated_text
-    from calib.setup.references import (
-        SETUP_CAVEAT,
-        ReferenceSetup,
-        identify_setup,
-        read_setup_measurements,
-        setup_verdict,
-    )
+    from calib.setup.references import ReferenceSetup
 
     setup = ReferenceSetup.load(args.setup)
     model = Geometry.load(args.machine)
@@ -81,7 +77,8 @@ def run_identify_setup(args: argparse.Namespace, out: Path, budget) -> int:
 
 def run_identify(args: argparse.Namespace) -> int:
     from calib.acquisition.measurements import read_measurements
-    from calib.estimation.identification import ErrorBudget, identify
+    from calib.estimation.identification import identify
+    from calib.setup.budget import ErrorBudget
 
     out = check_output(args.out, inputs=[("--data", args.data), ("--machine", args.machine)], force=args.force)
     budget = ErrorBudget(
@@ -216,7 +213,7 @@ def run_ballbar(args: argparse.Namespace) -> int:
                 f"  measured − predicted G: {measured.circular_deviation_um - predicted.circular_deviation_um:+.2f} µm"
             )
     if args.out:
-        from calib.run.report import plot_ballbar
+        from calib.run.figures import plot_ballbar
 
         plot_ballbar({f"{trace.plane}-measured": trace, f"{trace.plane}-predicted": predicted_trace_}, args.out)
         if not args.json:
@@ -254,7 +251,7 @@ def run_validate(args: argparse.Namespace) -> int:
         f"{line.positions[-1]:.0f} mm, height error P-V {line.peak_to_valley * 1e3:.2f} µm"
     )
     if args.out:
-        from calib.run.report import plot_validation
+        from calib.run.figures import plot_validation
 
         plot_validation({line.model: line}, args.out)
         print(f"plot: {args.out}")

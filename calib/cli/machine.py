@@ -13,7 +13,8 @@ import numpy as np
 from calib.cli.common import EXIT_OK, Formatter, add_json_option, float_list, print_json, warn
 from calib.errors import HexcalError
 from calib.files import check_output, write_text_atomic
-from calib.machine.geometry import Geometry, available_machines, shared_joints
+from calib.machine.geometry import Geometry, shared_joints
+from calib.machine.machine_file import available_machines
 from calib.machine.rotation import TWIST_COORDINATES
 
 

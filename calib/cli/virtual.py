@@ -14,7 +14,6 @@ import sys
 from pathlib import Path
 
 from calib import defaults
-from calib.cli.commission import virtual_settings
 from calib.cli.common import (
     EXIT_OK,
     EXIT_REFUSED,
@@ -27,6 +26,7 @@ from calib.cli.common import (
     progress_printer,
     require_extra,
 )
+from calib.cli.run_settings import virtual_settings
 from calib.errors import HexcalError
 from calib.files import check_output
 from calib.machine.geometry import Geometry
@@ -36,7 +36,7 @@ def run_virtual_commission(args: argparse.Namespace) -> int:
     """``hexcal commission`` without a driver: a virtual commissioning run on the testbed."""
     require_extra("testbed", "hexcal commission without --driver (a virtual run)")
     from calib.run.folder import RunFolder
-    from calib.run.record import SUMMARY_FILE
+    from calib.run.layout import SUMMARY_FILE
     from testbed.lab.commission import CommissionSettings, run_commissioning
 
     if args.retry_skipped and not args.resume:
@@ -219,7 +219,8 @@ def run_study(args: argparse.Namespace) -> int:
     require_extra("testbed", "hexcal study run")
     if args.scheduler is not None:
         require_extra("cluster", "hexcal study run --scheduler")
-    from testbed.lab.study import Study, parse_factor, run_study
+    from testbed.lab.study import run_study
+    from testbed.lab.study_factors import Study, parse_factor
 
     if args.workers is not None and args.scheduler is not None and args.scheduler != "local":
         raise HexcalError("--workers and --scheduler ADDRESS exclude each other (the cluster has its own workers)")
@@ -235,7 +236,7 @@ def run_study(args: argparse.Namespace) -> int:
     )
     failed = sum(1 for r in rows if not r.get("converged"))
     if args.json:  # a run's row as results.csv holds it, with its per-parameter columns
-        from testbed.lab.study import flat_row
+        from testbed.lab.study_summary import flat_row
 
         print_json({"folder": str(args.out), "runs": [flat_row(row) for row in rows]})
     print(
@@ -246,7 +247,7 @@ def run_study(args: argparse.Namespace) -> int:
 
 
 def run_study_summary(args: argparse.Namespace) -> int:
-    from testbed.lab.study import write_summary
+    from testbed.lab.study_summary import write_summary
 
     table = write_summary(args.folder)
     if args.json:  # the rows of summary.csv, with each cell's covariance check
@@ -345,7 +346,7 @@ def add_parsers(commands) -> None:
 
 def _run_setup(settings, run, out: Path, json_output: bool) -> int:
     """``commission --setup``: the set-up's virtual commissioning (:mod:`testbed.lab.setup_commission`)."""
-    from calib.run.record import SUMMARY_FILE
+    from calib.run.layout import SUMMARY_FILE
     from testbed.lab.setup_commission import run_setup_commissioning
 
     try:

@@ -3,7 +3,7 @@
 - :mod:`~calib.design.record` — :class:`Design`, what a design is and what it predicts;
 - :mod:`~calib.design.search` — the paper's greedy QR design and condition-number
   augmentation (:func:`design_configurations`), and a uniform baseline;
-- :mod:`~calib.design.folder` — the design folder a user keeps;
+- :mod:`~calib.design.folder` — the design folder a user keeps (:func:`save_design`, :func:`load_design`);
 - :mod:`~calib.design.cache` — designs computed once per set of settings, in the user's cache;
 - :mod:`~calib.design.mixed` — one design over a set-up of several references.
 

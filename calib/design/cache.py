@@ -15,6 +15,7 @@ import os
 from collections.abc import Callable, Iterator
 from pathlib import Path
 
+from calib.design.folder import DESIGN_FILE, load_design, save_design
 from calib.design.record import Design
 from calib.design.search import design_configurations
 from calib.machine.geometry import Geometry
@@ -63,7 +64,7 @@ def cached_design(
             model, operator, default_planes(operator, planes), per_plane, rng=seed, progress=progress
         )
         try:
-            design.save(folder, plot=False)  # a run folder's copy draws its plot from the history
+            save_design(design, folder, plot=False)  # a run folder's copy draws its plot from the history
         except OSError as error:  # a read-only cache is not a reason to fail the run
             logger.warning("could not cache the design in %s: %s", folder, error)
     return design
@@ -71,9 +72,9 @@ def cached_design(
 
 def _cached(folder: Path) -> Design | None:
     """The design cached in ``folder``, or None (none there, or a broken one, which is searched again)."""
-    if (folder / "design.toml").is_file():
+    if (folder / DESIGN_FILE).is_file():
         try:
-            return Design.load(folder)
+            return load_design(folder)
         except ValueError as error:
             logger.warning("ignoring a broken cached design %s: %s", folder, error)
     return None

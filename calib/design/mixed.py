@@ -8,7 +8,7 @@ squareness), so its design chooses among drawn candidates instead:
 
 1. **Candidates**: for every touch and level, ``candidates`` × its planned count
    of poses that touch the reference within the stroke
-   (:func:`calib.setup.references.touching_poses`).
+   (:func:`calib.estimation.reference_equations.touching_poses`).
 2. **Greedy QR** (the paper's eqs. 8–10 over rows): the rows of the whitened,
    column-scaled Jacobian of every unknown are taken one at a time, each the
    candidate whose row is most independent of those so far (the largest new
@@ -21,7 +21,7 @@ squareness), so its design chooses among drawn candidates instead:
    leverage on the weakest directions).
 
 Rows are whitened by each equation's independent σ (the reference maps'
-correlation is left to the assessment, :func:`calib.setup.references.assess_setup`).
+correlation is left to the assessment, :func:`calib.estimation.setup_fit.assess_setup`).
 """
 
 from __future__ import annotations
@@ -40,21 +40,15 @@ from calib import _toml
 from calib.design.folder import CONFIGURATIONS_FILE, DESIGN_FILE, MACHINE_FILE, read_design_toml
 from calib.design.record import DesignError
 from calib.errors import HexcalError
+from calib.estimation.observability import structural_gauge_of
+from calib.estimation.reference_equations import SetupRows, prior_rows, reference_jacobian, touching_poses
+from calib.estimation.setup_fit import SetupAssessment
 from calib.files import make_folder_atomic, write_text_atomic
 from calib.machine.geometry import Geometry
 from calib.machine.kinematics import inverse_kinematics
 from calib.machine.rotation import TWIST_COORDINATES
 from calib.setup.budget import ErrorBudget
-from calib.setup.references import (
-    PROBE,
-    ReferenceSetup,
-    SetupAssessment,
-    SetupRows,
-    _prior_rows,
-    reference_jacobian,
-    structural_gauge_of,
-    touching_poses,
-)
+from calib.setup.references import PROBE, ReferenceSetup
 
 #: Candidates drawn per planned configuration of each touch and level.
 CANDIDATES_PER_ROW = 4
@@ -148,7 +142,7 @@ def _whitened_rows(
     legs = jacobian[:, [names.index(f"q_off{i}") for i in range(1, 7)]]
     sigma = budget.independent_sigmas(legs[:, None, :]).reshape(-1)  # the maps' correlation: the assessment's
     whitened = jacobian / sigma[:, None]
-    prior = _prior_rows(setup, names)[0]
+    prior = prior_rows(setup, names)[0]
     scale = np.linalg.norm(np.vstack([whitened, prior]), axis=0)
     scale[scale == 0.0] = 1.0
     return whitened / scale, prior / scale
@@ -247,6 +241,12 @@ def design_setup(
     wall = time.perf_counter() - started
     say(f"set-up design: {len(order)} configurations, rank {rank}, condition number {condition:.4g} ({wall:.1f} s)")
     return SetupDesign(setup, designed, tuple(history), rank, rows.shape[1], condition, wall)
+
+
+def design_rows(geometry: Geometry, setup: ReferenceSetup, rng: np.random.Generator | int | None = 0) -> SetupRows:
+    """The configurations of a set-up: one design over all its references (:func:`design_setup`: greedy QR,
+    then condition-number augmentation, among candidates that include the plate's C1 design)."""
+    return design_setup(geometry, setup, rng).rows
 
 
 # ---------------------------------------------------------------------- the folder

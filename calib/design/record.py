@@ -3,9 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
-import os
 from collections.abc import Sequence
-from pathlib import Path
 
 import numpy as np
 
@@ -29,6 +27,7 @@ from calib.estimation.observability import (
     operator_sigma,
     parameter_covariance,
 )
+from calib.estimation.result import EQUATIONS_PER_UNKNOWN
 from calib.machine.geometry import Geometry
 from calib.machine.kinematics import inverse_kinematics, point_positions
 from calib.machine.workspace import Workspace
@@ -142,8 +141,6 @@ class Design:
         over the working volume from the generalised least-squares covariance at the
         design's poses (the table's map correlated over the readings).
         """
-        from calib.estimation.identification import EQUATIONS_PER_UNKNOWN
-
         budget = budget or ErrorBudget()
         if lost_motions == 6:  # every leg's lost motion estimated: the budget's backlash term drops out
             budget = dataclasses.replace(budget, lost_motion=0.0)
@@ -225,17 +222,3 @@ class Design:
         """
         poses = self.accuracy_poses() if poses is None else np.asarray(poses, dtype=float)
         return probe_height_standard_errors(self.machine, self.covariance(), self.report.estimated, poses)
-
-    # ------------------------------------------------------------------ files
-    def save(self, folder: str | os.PathLike[str], *, plot: bool = True) -> Path:
-        """Write the design folder (:func:`calib.design.folder.save_design`)."""
-        from calib.design.folder import save_design
-
-        return save_design(self, folder, plot=plot)
-
-    @classmethod
-    def load(cls, folder: str | os.PathLike[str]) -> Design:
-        """Read a design folder written by :meth:`save` (:func:`calib.design.folder.load_design`)."""
-        from calib.design.folder import load_design
-
-        return load_design(folder)

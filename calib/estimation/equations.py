@@ -28,8 +28,9 @@ import numpy as np
 from calib._checks import check_array, check_encoder_readings, check_poses
 from calib.errors import HexcalError
 from calib.machine import _kernels
-from calib.machine.geometry import ALL_PARAMETER_NAMES, Geometry, parameter_index
+from calib.machine.geometry import Geometry
 from calib.machine.kinematics import forward_kinematics
+from calib.machine.parameters import ALL_PARAMETER_NAMES, parameter_index
 from calib.machine.rotation import rotation_matrix
 from calib.setup.constraints import ConstraintOperator
 

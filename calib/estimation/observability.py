@@ -18,13 +18,15 @@ from __future__ import annotations
 
 import dataclasses
 import enum
+import math
 from collections.abc import Sequence
 
 import numpy as np
 import scipy.linalg
 
 from calib.errors import HexcalError
-from calib.machine.geometry import Geometry, parameter_index
+from calib.machine.geometry import Geometry
+from calib.machine.parameters import parameter_index
 from calib.setup.constraints import ConstraintOperator
 
 #: Singular values (and QR diagonals) below this fraction of the largest count as zero.
@@ -401,6 +403,27 @@ def structural_gauge(geometry: Geometry, names: Sequence[str]) -> list[tuple[str
             choice = names[int(np.argmax(np.abs(motion.direction)))]
         gauge.append((choice, motion.kind))
     return gauge
+
+
+#: The structural gauge of a set-up over the default machine (:func:`structural_gauge_of`).
+STRUCTURAL_GAUGE = (*BASE_ORIGIN, "B2y")
+
+
+def structural_gauge_of(geometry: Geometry) -> tuple[str, ...]:
+    """A set-up's structural gauge for ``geometry``: ᵂB_1, and for the turn about the table normal a coordinate
+    of the first base joint apart from B1 (B2y for the default machine; base joints shared in pairs move it on).
+
+    The gauge of every fit over a set-up of references (:mod:`calib.estimation.setup_fit`, and its design,
+    :mod:`calib.design.mixed`). Not :func:`structural_gauge`'s rule, which the plate's identification keeps:
+    that one picks among the parameters present by the turn's direction and can choose another joint's
+    coordinate for a machine other than the default one.
+    """
+    base = np.asarray(geometry.base_joints, dtype=float)
+    for i in range(1, len(base)):
+        x, y = base[i, :2]
+        if math.hypot(x, y) >= 1.0:  # mm: a joint this far from B1 in the table plane shows the turn
+            return (*BASE_ORIGIN, f"B{i + 1}{'y' if abs(x) >= abs(y) else 'x'}")
+    raise HexcalError(f"machine '{geometry.name}': every base joint is above B1: the turn about the table normal")
 
 
 def analyse(

@@ -1,7 +1,7 @@
 """Compiled kernels for the leg-loop equations (numba).
 
-The public front ends in :mod:`calib.machine.kinematics` and :mod:`calib.estimation.equations`
-validate and normalise input, then call these. Every kernel works on flat
+The front ends in :mod:`calib.machine.kinematics`, :mod:`calib.machine.legs` and
+:mod:`calib.estimation.equations` validate and normalise input, then call these. Every kernel works on flat
 batches: poses (n, 6) with rotations first (rad) and positions (mm),
 R = Rz·Ry·Rx. Nothing raises inside a kernel: failures are status codes or NaN.
 """
@@ -341,27 +341,16 @@ def step_scale(step, max_step_rad, max_step_mm):  # pragma: no cover - compiled
 
 
 @nb.njit(cache=True, error_model="numpy", inline="always")
-def newton_one(
-    base_world,
-    platform,
-    target,
-    guess,
-    tolerance,
-    max_iterations,
-    max_step_rad,
-    max_step_mm,
-    singular_ratio,
-    leg_signs,
-    x,
-    step,
-):  # pragma: no cover - compiled
+def newton_one(base_world, platform, target, guess, limits, leg_signs, x, step):  # pragma: no cover - compiled
     """Newton–Raphson on one configuration; x (6,) receives the pose.
 
-    ``leg_signs`` (6,) are the signs of the legs' vertical components on the
-    machine's assembly mode; a solution with other signs is OTHER_ASSEMBLY.
-    ``step`` is a (6, 1) scratch array.
+    ``limits`` are the settings as :func:`forward_batch` takes them: (tolerance, max_iterations,
+    max_step_rad, max_step_mm, singular_ratio). ``leg_signs`` (6,) are the signs of the legs'
+    vertical components on the machine's assembly mode; a solution with other signs is
+    OTHER_ASSEMBLY. ``step`` is a (6, 1) scratch array.
     Returns (status, iterations, largest leg residual in mm).
     """
+    tolerance, max_iterations, max_step_rad, max_step_mm, singular_ratio = limits
     for k in range(6):
         x[k] = guess[k]
     count = 0
@@ -425,6 +414,7 @@ def _forward_range(
     status,
 ):  # pragma: no cover - compiled
     """:func:`forward_batch` for configurations first … last − 1, on one thread, with one set of scratch arrays."""
+    limits = (tolerance, max_iterations, max_step_rad, max_step_mm, singular_ratio)
     x = np.empty(6)
     start = np.empty(6)
     target = np.empty(6)
@@ -454,20 +444,7 @@ def _forward_range(
         else:
             for k in range(6):
                 start[k] = guesses[c, k]
-        state, count, largest = newton_one(
-            base_world,
-            platform,
-            target,
-            start,
-            tolerance,
-            max_iterations,
-            max_step_rad,
-            max_step_mm,
-            singular_ratio,
-            leg_signs,
-            x,
-            step,
-        )
+        state, count, largest = newton_one(base_world, platform, target, start, limits, leg_signs, x, step)
         for k in range(6):
             poses[c, k] = x[k] if state == CONVERGED else np.nan
         iterations[c] = count
@@ -660,6 +637,7 @@ def follow_path(
     is NaN with that configuration's status. Serial: a path is one machine.
     """
     n = dq.shape[0]
+    limits = (tolerance, max_iterations, max_step_rad, max_step_mm, singular_ratio)
     x = np.empty(6)
     previous = np.empty(6)
     previous_dq = np.empty(6)
@@ -687,20 +665,7 @@ def follow_path(
                 fraction = piece / pieces
                 for i in range(6):
                     target[i] = offsets[i] + previous_dq[i] + fraction * (dq[c, i] - previous_dq[i])
-                state, count, largest = newton_one(
-                    base_world,
-                    platform,
-                    target,
-                    trial,
-                    tolerance,
-                    max_iterations,
-                    max_step_rad,
-                    max_step_mm,
-                    singular_ratio,
-                    leg_signs,
-                    x,
-                    step,
-                )
+                state, count, largest = newton_one(base_world, platform, target, trial, limits, leg_signs, x, step)
                 total += count
                 if state != CONVERGED:
                     ok = False

@@ -9,60 +9,27 @@ is the encoder reading.
 from __future__ import annotations
 
 import dataclasses
-import enum
 
 import numpy as np
 
 from calib._checks import check_encoder_readings, check_poses
 from calib.errors import HexcalError
 from calib.machine.geometry import Geometry
+from calib.machine.legs import (
+    FK_MAX_ITERATIONS,
+    FK_MAX_STEP_MM,
+    FK_MAX_STEP_RAD,
+    FK_SINGULAR_RATIO,
+    FK_TOLERANCE_MM,
+    STATUS_TEXT,
+    FKStatus,
+    leg_jacobian_from_joints,
+    leg_vectors_from_joints,
+)
 from calib.machine.rotation import rotation_matrix
 
-#: Default convergence tolerance of the forward kinematics: every leg residual below it, mm.
-FK_TOLERANCE_MM = 1e-11
-#: Newton iterations before a configuration counts as not converged.
-FK_MAX_ITERATIONS = 50
-#: A Newton step is scaled down so that no angle moves more than this, rad …
-FK_MAX_STEP_RAD = 0.2
-#: … and no position more than this, mm (keeps far guesses from jumping branches).
-FK_MAX_STEP_MM = 200.0
-#: Smallest pivot ratio of the (scaled) leg Jacobian before a pose counts as singular.
-FK_SINGULAR_RATIO = 1e-10
 #: Encoder readings may exceed the stroke by this much (rounding), mm.
 STROKE_TOLERANCE_MM = 1e-9
-
-
-#: How :func:`home_pose` names a machine's assembly mode.
-_ASSEMBLY_TEXT = {
-    "hanging": "hanging below the base",
-    "standing": "standing above the base",
-    "mixed": "on the reference pose's assembly",
-}
-
-
-class FKStatus(enum.IntEnum):
-    """Outcome of the forward kinematics for one configuration.
-
-    The kernels' status codes (:mod:`calib.machine._kernels`, which this module imports only where a kernel is called:
-    numba is loaded on first use); ``tests/test_project.py`` checks that they agree.
-    """
-
-    CONVERGED = 0
-    MAX_ITERATIONS = 1
-    SINGULAR = 2
-    DIVERGED = 3
-    OUTSIDE_STROKE = 4
-    OTHER_ASSEMBLY = 5
-
-
-_STATUS_TEXT = {
-    FKStatus.CONVERGED: "converged",
-    FKStatus.MAX_ITERATIONS: "did not converge within the iteration limit",
-    FKStatus.SINGULAR: "singular leg Jacobian",
-    FKStatus.DIVERGED: "Newton iteration diverged",
-    FKStatus.OUTSIDE_STROKE: "encoder readings outside the stroke",
-    FKStatus.OTHER_ASSEMBLY: "converged to another assembly mode (legs flipped)",
-}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -104,7 +71,7 @@ class ForwardKinematicsResult:
             return f"all {total} configurations converged"
         codes, numbers = np.unique(self.status, return_counts=True)
         counts = {FKStatus(s): int(n) for s, n in zip(codes, numbers, strict=True)}
-        parts = [f"{n} {_STATUS_TEXT[s]}" for s, n in counts.items() if s != FKStatus.CONVERGED]
+        parts = [f"{n} {STATUS_TEXT[s]}" for s, n in counts.items() if s != FKStatus.CONVERGED]
         return f"{failed} of {total} configurations failed: " + "; ".join(parts)
 
 
@@ -120,10 +87,7 @@ def leg_vectors(geometry: Geometry, poses: np.ndarray) -> np.ndarray:
     -------
     legs : (..., 6, 3) ndarray, mm, in {W}
     """
-    poses = check_poses(poses)
-    R = rotation_matrix(poses[..., :3])
-    platform_world = np.einsum("...jk,ik->...ij", R, geometry.platform_joints)
-    return poses[..., None, 3:] + platform_world - geometry.base_joints_world
+    return leg_vectors_from_joints(geometry.base_joints_world, geometry.platform_joints, poses)
 
 
 def leg_lengths(geometry: Geometry, poses: np.ndarray) -> np.ndarray:
@@ -176,33 +140,7 @@ def leg_jacobian(geometry: Geometry, poses: np.ndarray) -> np.ndarray:
     jacobian : (..., 6, 6) ndarray
         Row i: ∂q_i/∂(Ω_x, Ω_y, Ω_z) in mm/rad, then ∂q_i/∂(P_x, P_y, P_z), unitless.
     """
-    from calib.machine import _kernels  # numba is loaded where a kernel is first called, not with the module
-
-    poses = check_poses(poses)
-    flat = _kernels.arg(poses.reshape(-1, 6))
-    lengths = np.empty((flat.shape[0], 6))
-    jacobians = np.empty((flat.shape[0], 6, 6))
-    _kernels.jacobians_batch(
-        _kernels.arg(geometry.base_joints_world),
-        _kernels.arg(geometry.platform_joints),
-        flat,
-        lengths,
-        jacobians,
-    )
-    return jacobians.reshape((*poses.shape[:-1], 6, 6))
-
-
-def _initial_home_guess(geometry: Geometry) -> np.ndarray:
-    """The reference pose, or a level pose with the platform centred under the base, legs near q_off."""
-    if geometry.reference_pose is not None:
-        return np.array(geometry.reference_pose, dtype=float)
-    base = geometry.base_joints_world
-    platform = geometry.platform_joints
-    position = base.mean(axis=0) - platform.mean(axis=0)
-    horizontal = np.linalg.norm((position[:2] + platform[:, :2]) - base[:, :2], axis=-1)
-    drop = np.sqrt(np.maximum(geometry.leg_offsets**2 - horizontal**2, 1.0))
-    position[2] = np.mean(base[:, 2] - platform[:, 2] - drop)
-    return np.r_[0.0, 0.0, 0.0, position]
+    return leg_jacobian_from_joints(geometry.base_joints_world, geometry.platform_joints, poses)
 
 
 def _newton(
@@ -263,41 +201,7 @@ def home_pose(geometry: Geometry) -> np.ndarray:
         If the legs at q_off do not close on the machine's assembly mode
         (:attr:`Geometry.leg_signs`).
     """
-    from calib.machine._interpreted import kernel
-
-    # one configuration, interpreted: the compiled kernel's bits without loading numba (reading a machine file
-    # needs its home pose, and often nothing compiled)
-    poses, iterations, residual, status = np.empty((1, 6)), np.empty(1, dtype=np.int64), np.empty(1), np.empty(1, int)
-    arg = kernel("arg")
-    kernel("_forward_range")(
-        0,
-        1,
-        arg(geometry.base_joints_world),
-        arg(geometry.platform_joints),
-        arg(geometry.leg_offsets),
-        np.zeros((1, 6)),
-        arg(_initial_home_guess(geometry)[None]),
-        np.zeros(6),
-        np.zeros((6, 6)),
-        np.array([-np.inf, np.inf]),
-        FK_TOLERANCE_MM,
-        FK_MAX_ITERATIONS,
-        FK_MAX_STEP_RAD,
-        FK_MAX_STEP_MM,
-        FK_SINGULAR_RATIO,
-        arg(geometry.leg_signs),
-        poses,
-        iterations,
-        residual,
-        status,
-    )
-    if status[0] != FKStatus.CONVERGED:
-        raise HexcalError(
-            f"machine '{geometry.name}': the legs at their offsets (encoder zero) do not close on a "
-            f"platform {_ASSEMBLY_TEXT[geometry.assembly]} ({_STATUS_TEXT[FKStatus(status[0])]}, residual "
-            f"{residual[0]:.3g} mm); check legs.offset against the joint positions"
-        )
-    return poses[0]
+    return np.array(geometry.home_pose)  # solved (interpreted) and kept by the geometry
 
 
 def forward_kinematics(

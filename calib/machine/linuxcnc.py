@@ -51,7 +51,8 @@ from pathlib import Path
 import numpy as np
 
 from calib.errors import HexcalError
-from calib.machine.geometry import Geometry, MachineFileError
+from calib.machine.geometry import Geometry
+from calib.machine.machine_file import MachineFileError
 from calib.machine.rotation import pose_of_attached_frame, rotation_matrix
 
 _SETP = re.compile(r"^\s*setp\s+(genhexkins\.(base|platform)\.([0-5])\.([xyz]))\s+(\S+)\s*(#.*)?$")

@@ -27,8 +27,7 @@ import tempfile
 from pathlib import Path
 
 from calib.errors import HexcalError
-
-MEASUREMENTS_FILE = "measurements.csv"
+from calib.run.layout import MEASUREMENTS_FILE
 
 
 class RunFolderError(HexcalError):

@@ -43,13 +43,15 @@ import numpy as np
 from calib import defaults
 from calib.acquisition.hardware import DEFAULT_FEED_RATE, HardwareError, Machine, SetupMachine
 from calib.acquisition.measurements import MeasurementError, MeasurementWriter, split_tail
+from calib.acquisition.setup_measurements import SetupData, setup_groups
 from calib.design import Design
 from calib.errors import HexcalError
+from calib.estimation.reference_equations import SetupRows
 from calib.machine.geometry import Geometry
 from calib.machine.kinematics import forward_kinematics, inverse_kinematics, point_positions
 from calib.machine.rotation import rotation_matrix
 from calib.setup.planes import frame_coordinates, poses_from_frame
-from calib.setup.references import Mounting, Reference, ReferenceSetup, SetupData, SetupRows, setup_groups
+from calib.setup.references import Mounting, Reference, ReferenceSetup
 
 logger = logging.getLogger(__name__)
 
@@ -278,15 +280,14 @@ def read_skipped(path: str | os.PathLike[str]) -> dict[tuple[int, int], str]:
 
 
 def machine_clock(machine: Machine, after: float | None = None) -> Callable[[], float]:
-    """The machine time of a row, s: the machine's ``clock()`` if it keeps one, else the wall clock from now.
+    """The machine time of a row, s: the machine's ``clock()``, or the wall clock from now where it says None.
 
     ``after``: the last machine time a resumed run recorded. A clock that restarted (a new session of a
     virtual machine, a controller switched off) is shifted to continue from it, so a run's ``time_s``
     never goes back; a clock that kept counting is taken as it is.
     """
-    clock = getattr(machine, "clock", None)
-    if callable(clock):
-        read = lambda: float(clock())  # noqa: E731
+    if machine.clock() is not None:
+        read = lambda: float(machine.clock())  # noqa: E731
     else:
         started = time.monotonic()
         read = lambda: time.monotonic() - started  # noqa: E731
@@ -565,10 +566,10 @@ def run_setup_procedure(
     setup : ReferenceSetup
         As the controller knows it (nominal normals and balls).
     rows : SetupRows
-        The configurations (:func:`calib.setup.references.design_rows`), in the order measured.
+        The configurations (:func:`calib.design.mixed.design_rows`), in the order measured.
     writer : MeasurementWriter, optional
         Opened with ``setup=True``, one reading and the time column: each configuration is
-        appended as it is measured (``plane`` is its group, :func:`calib.setup.references.setup_groups`).
+        appended as it is measured (``plane`` is its group, :func:`calib.acquisition.setup_measurements.setup_groups`).
     travel : float, mm
         The indicators' travel (default the default sensing's).
 

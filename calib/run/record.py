@@ -26,16 +26,13 @@ from calib.checks.validation import ValidationResult
 from calib.errors import HexcalError
 from calib.estimation.accuracy import PredictedAccuracy
 from calib.estimation.adequacy import SignatureTest
-from calib.estimation.identification import ErrorBudget, IdentificationResult, IdentificationStatus
+from calib.estimation.result import IdentificationResult, IdentificationStatus
 from calib.files import json_text, write_text_atomic
 from calib.machine.geometry import Geometry
 from calib.machine.workspace import Workspace
+from calib.run.layout import IDENTIFICATION_FILE, SETTINGS_FILE, SUMMARY_FILE, VALIDATION_FILE
+from calib.setup.budget import ErrorBudget
 from calib.setup.constraints import ConstraintOperator
-
-SUMMARY_FILE = "summary.json"
-IDENTIFICATION_FILE = "identification.json"
-VALIDATION_FILE = "validation.json"
-SETTINGS_FILE = "settings.json"
 
 
 def _number(value: object) -> float:
@@ -446,7 +443,7 @@ def identification_from_dict(data: dict[str, object]) -> IdentificationResult:
     """The :class:`IdentificationResult` of :func:`identification_to_dict`, exactly."""
     parameters = tuple(data["parameters"])
     calibrated = data.get("calibrated")
-    geometry = Geometry.from_toml(calibrated, source="identification.json") if calibrated else None
+    geometry = Geometry.from_toml(calibrated, source=IDENTIFICATION_FILE) if calibrated else None
     value_history = _array(data["value_history_mm"]).reshape(-1, len(parameters))
     residuals = _array(data["residuals_mm"])
     if residuals.ndim == 1:

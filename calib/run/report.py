@@ -1,357 +1,52 @@
-"""The run report: ``report.md`` and its PNG plots, rebuilt from a run folder alone.
+"""The run report: ``report.md``, rebuilt from a run folder alone, with its figures.
 
 Everything the report shows is read from the folder (``summary.json``,
-``settings.json``, ``identification.json``, ``validation.json``, ``design/``), so
-``hexcal report RUN`` recreates it after the fact, and a commissioning run
-writes it the same way, after it has written those files. A virtual run's
-folder also holds its evaluation against the truth (in ``summary.json``); the
-report shows it where it is there.
+``settings.json``, ``identification.json``, ``validation.json``, ``design/``;
+:mod:`calib.run.contents`), so ``hexcal report RUN`` recreates it after the fact,
+and a commissioning run writes it the same way, after it has written those files.
+A virtual run's folder also holds its evaluation against the truth (in
+``summary.json``); the report shows it where it is there. The figures are drawn by
+:mod:`calib.run.figures`, the next steps said by :mod:`calib.run.advice`; a run over
+a set-up of references has its own, shorter report (:func:`write_setup_report`).
 """
 
 from __future__ import annotations
 
-import dataclasses
-import functools
 import json
 import math
 import os
-import shlex
 import shutil
-import tomllib
 from pathlib import Path
 
 import numpy as np
 
-from calib.acquisition.measurements import Measurements, read_measurements
-from calib.checks.ballbar import DIRECTIONS, PLANES, BallbarTrace, evaluate_trace, read_trace
-from calib.checks.validation import ValidationResult
-from calib.design import Design
+from calib.acquisition.measurements import Measurements
+from calib.checks.ballbar import DIRECTIONS, PLANES, evaluate_trace
 from calib.design.folder import PLOT_FILE as DESIGN_PLOT
+from calib.design.record import Design
 from calib.errors import HexcalError
-from calib.estimation.accuracy import per_axis_sigma, uniform_lead_effect
-from calib.estimation.identification import (
-    ADEQUACY_P,
-    EQUATIONS_PER_UNKNOWN,
-    SIGNATURE_CAUSES,
-    IdentificationResult,
-    worst_rows,
-)
+from calib.estimation.accuracy import uniform_lead_effect
+from calib.estimation.result import ADEQUACY_P, EQUATIONS_PER_UNKNOWN, SIGNATURE_CAUSES, worst_rows
 from calib.files import write_text_atomic
-from calib.machine.kinematics import forward_kinematics, point_positions
-from calib.plots import TITLE_Y, _pyplot, fixed_margins, plot_condition_numbers
-from calib.run.record import SUMMARY_FILE, RunRecord, load_identification, load_validation, read_summary
-from calib.run.session import DESIGN_FOLDER, MEASUREMENTS_FILE
-
-REPORT_FILE = "report.md"
-PLOTS = (
-    "condition-number.png",
-    "validation.png",
-    "convergence.png",
-    "parameter-errors.png",
-    "accuracy-map.png",
-    "accuracy-volume.png",
-    "residuals.png",
-    "ballbar.png",
+from calib.plots import plot_condition_numbers
+from calib.run.advice import next_steps
+from calib.run.contents import RunContents, ballbar_traces
+from calib.run.figures import (
+    SETUP_STATISTICS,
+    plot_accuracy_map,
+    plot_accuracy_volume,
+    plot_ballbar,
+    plot_convergence,
+    plot_parameter_errors,
+    plot_residuals,
+    plot_setup_accuracy,
+    plot_validation,
 )
-#: A run's ballbar traces, ``{model}-{plane}-{direction}.csv`` (:mod:`calib.checks.ballbar`).
-BALLBAR_FOLDER = "ballbar"
-#: A virtual run's per-pose true errors over the working volume (written by the testbed).
-ACCURACY_FILE = "accuracy.json"
+from calib.run.layout import DESIGN_FOLDER, REPORT_FILE, SUMMARY_FILE
+from calib.run.record import RunRecord
 
 
-@dataclasses.dataclass(frozen=True)
-class RunFolder:
-    """What a report is made of, as read from a run folder (each file read once, when first needed)."""
-
-    folder: Path
-    record: RunRecord
-    design: Design
-    identification: IdentificationResult
-    validation: dict[str, ValidationResult]
-    #: ``summary.json`` as its object (what :func:`next_steps` reads).
-    summary: dict[str, object] = dataclasses.field(default_factory=dict, repr=False, compare=False)
-    #: ``measurements.csv`` as the run read it, when it passes it on (None: read from the folder).
-    given_measurements: Measurements | None = dataclasses.field(default=None, repr=False, compare=False)
-
-    @classmethod
-    def load(
-        cls,
-        folder: str | os.PathLike[str],
-        *,
-        record: RunRecord | None = None,
-        measurements: Measurements | None = None,
-        design: Design | None = None,
-    ) -> RunFolder:
-        """The run in ``folder``; ``record``: its record before it is saved, read as ``summary.json`` will say it.
-
-        ``measurements`` and ``design``: the run's ``measurements.csv`` and ``design/``, when already at hand.
-        """
-        folder = Path(folder)
-        if record is None and not (folder / SUMMARY_FILE).is_file():
-            raise FileNotFoundError(f"{folder}: not a run folder (no summary.json)")
-        summary, settings = read_summary(folder) if record is None else record.as_saved()
-        return cls(
-            folder,
-            RunRecord.from_summary(summary, settings),
-            Design.load(folder / DESIGN_FOLDER) if design is None else design,
-            load_identification(folder),
-            load_validation(folder),
-            summary,
-            measurements,
-        )
-
-    @property
-    def settings(self) -> dict[str, object]:
-        return self.record.settings
-
-    @property
-    def virtual(self) -> bool:
-        return self.record.kind == "virtual"
-
-    @functools.cached_property
-    def measurements(self) -> Measurements:
-        """The run's ``measurements.csv``."""
-        if self.given_measurements is not None:
-            return self.given_measurements
-        return read_measurements(self.folder / MEASUREMENTS_FILE)
-
-    @functools.cached_property
-    def true_volume(self) -> dict[str, np.ndarray] | None:
-        """A virtual run's true errors per pose of the working volume (``accuracy.json``), or None."""
-        path = self.folder / ACCURACY_FILE
-        if not path.is_file():
-            return None
-        data = json.loads(path.read_text(encoding="utf-8"))
-        return {key: np.array(value, dtype=float) for key, value in data.items()}
-
-    @functools.cached_property
-    def volume_poses(self) -> np.ndarray:
-        """The poses (n, 6) of the accuracy statement's working volume for the calibrated model."""
-        return self.identification.workspace.poses(self.identification.geometry)
-
-    @functools.cached_property
-    def profile(self) -> dict[str, object]:
-        """A virtual run's resolved profile of imperfections (``profile.toml``), as data; empty otherwise."""
-        path = self.folder / "profile.toml"
-        return tomllib.loads(path.read_text(encoding="utf-8")) if path.is_file() else {}
-
-
-def _save(figure, path) -> None:
-    # Each figure sets its margins when made (fixed_margins): no tight_layout, one draw per figure.
-    figure.savefig(path, dpi=110)
-    _pyplot().close(figure)
-
-
-def plot_convergence(ident: IdentificationResult, path) -> None:
-    plt = _pyplot()
-    figure, (left, right) = plt.subplots(1, 2, figsize=(10, 3.8))
-    fixed_margins(figure, left=0.85, right=0.15, bottom=0.6, top=0.4, wspace=0.25)
-    left.semilogy(np.arange(1, len(ident.cost_history) + 1), ident.cost_history, marker="o")
-    left.set_xlabel("iteration")
-    left.set_ylabel("cost ½Σ(g/σ)²")
-    left.set_title("Convergence (paper Fig. 6 / 9a)", y=TITLE_Y)
-    left.grid(True, alpha=0.3)
-    if len(ident.value_history):
-        names = ident.parameters
-        for i in range(1, 7):
-            k = names.index(f"q_off{i}")
-            right.plot(
-                np.arange(1, len(ident.value_history) + 1),
-                (ident.value_history[:, k] - ident.values[k]) * 1e3,
-                label=f"q_off{i}",
-            )
-        right.set_yscale("symlog", linthresh=1.0)
-        right.set_xlabel("iteration")
-        right.set_ylabel("q_off − final (µm)")
-        right.set_title("Leg offsets per iteration (Fig. 7 / 9b)", y=TITLE_Y)
-        right.legend(fontsize=7, ncol=2)
-        right.grid(True, alpha=0.3)
-    _save(figure, path)
-
-
-def plot_parameter_errors(names, errors, sigma, path) -> None:
-    plt = _pyplot()
-    figure, axes = plt.subplots(figsize=(11, 3.8))
-    fixed_margins(figure, left=0.85, right=0.15, bottom=0.7, top=0.4)
-    x = np.arange(len(names))
-    axes.bar(x, errors * 1e3, color="#4a7ab5", label="identified − true")
-    axes.errorbar(
-        x,
-        np.zeros_like(x, dtype=float),
-        yerr=3 * sigma * 1e3,
-        fmt="none",
-        ecolor="#c0392b",
-        capsize=2,
-        label="±3 predicted σ",
-    )
-    axes.set_xticks(x, names, rotation=90, fontsize=7)
-    axes.set_ylabel("µm")
-    axes.set_title("Parameter errors in the identification's gauge", y=TITLE_Y)
-    axes.legend(fontsize=8)
-    axes.grid(True, axis="y", alpha=0.3)
-    _save(figure, path)
-
-
-def plot_validation(validation: dict[str, ValidationResult], path) -> None:
-    plt = _pyplot()
-    figure, axes = plt.subplots(1, len(validation), figsize=(5 * len(validation), 3.5), squeeze=False)
-    fixed_margins(figure, left=0.9, right=0.15, bottom=0.6, top=0.7, wspace=0.25)
-    for ax, (label, line) in zip(axes[0], validation.items(), strict=True):
-        ax.plot(line.positions, line.heights * 1e3, marker=".")
-        ax.set_title(f"{label} model: P-V {line.peak_to_valley * 1e3:.1f} µm", y=TITLE_Y)
-        ax.set_xlabel("position along Y_W (mm)")
-        ax.set_ylabel("height error (µm)")
-        ax.grid(True, alpha=0.3)
-    figure.suptitle("Validation line (paper Fig. 10)")
-    _save(figure, path)
-
-
-def plot_accuracy_map(ident: IdentificationResult, path, volume: np.ndarray | None = None) -> None:
-    """Per axis, the predicted 1σ of the tool point over the working volume's level mid-plane, relative to home.
-
-    ``volume``: the working volume's poses for the calibrated model, when already at hand.
-    """
-    plt = _pyplot()
-    model = ident.geometry
-    home = np.asarray(model.home_pose, dtype=float)
-    volume = ident.workspace.poses(model) if volume is None else volume
-    level = volume[np.all(np.isclose(volume[:, :3], home[:3]), axis=1) & np.isclose(volume[:, 5], home[5])]
-    low, high = level[:, 3:5].min(axis=0), level[:, 3:5].max(axis=0)
-    xs, ys = np.linspace(low[0], high[0], 21), np.linspace(low[1], high[1], 21)
-    X, Y = np.meshgrid(xs, ys, indexing="ij")
-    grid = np.tile(home, (X.size, 1))
-    grid[:, 3], grid[:, 4] = X.ravel(), Y.ravel()
-    sigma = per_axis_sigma(model, ident.covariance, ident.parameters, np.vstack([home, grid]))[1:] * 1e3
-    figure, axes = plt.subplots(1, 3, figsize=(13, 4.2), sharey=True)
-    fixed_margins(figure, left=0.85, right=0.4, bottom=0.5, top=0.55, wspace=0.08)
-    for axis, ax in enumerate(axes):
-        image = ax.pcolormesh(X - home[3], Y - home[4], sigma[:, axis].reshape(X.shape), shading="auto", cmap="viridis")
-        figure.colorbar(image, ax=ax, label=f"predicted 1σ of the tool point's {'XYZ'[axis]} (µm)")
-        ax.set_aspect("equal")
-        ax.set_xlabel("tool point X_W − home (mm)")
-        ax.set_title(f"{'XYZ'[axis]} error", y=TITLE_Y)
-    axes[0].set_ylabel("tool point Y_W − home (mm)")
-    figure.suptitle("Predicted accuracy over the working volume (level platform at home height), relative to home")
-    _save(figure, path)
-
-
-def plot_residuals(run: RunFolder, path) -> None:
-    """Normalised residuals against each leg's extension, machine time and the table: where a model error shows."""
-    plt = _pyplot()
-    ident, model = run.identification, run.design.machine
-    data = run.measurements
-    normalised = ident.normalised
-    figure, axes = plt.subplots(3, 3, figsize=(12, 9))
-    fixed_margins(figure, left=0.8, right=0.25, bottom=0.6, top=0.5, wspace=0.3, hspace=0.4)
-    for leg in range(6):
-        ax = axes.flat[leg]
-        ax.plot(np.repeat(data.dq[:, leg], normalised.shape[1]), normalised.ravel(), ".", markersize=3)
-        ax.set_xlabel(f"leg {leg + 1} extension (mm)")
-        ax.set_ylabel("residual / σ")
-        ax.grid(True, alpha=0.3)
-    ax = axes.flat[6]
-    if data.time is not None:
-        ax.plot(np.repeat(data.time / 3600.0, normalised.shape[1]), normalised.ravel(), ".", markersize=3)
-        ax.set_xlabel("machine time (h)")
-    else:
-        ax.text(0.5, 0.5, "no time_s column", ha="center", transform=ax.transAxes)
-    ax.set_ylabel("residual / σ")
-    ax.grid(True, alpha=0.3)
-    ax = axes.flat[7]
-    poses = forward_kinematics(model, data.dq).poses
-    contacts = point_positions(poses, ident.operator.sensing_points(model)).reshape(-1, 3)
-    limit = max(3.0, float(np.abs(normalised).max()))
-    image = ax.scatter(contacts[:, 0], contacts[:, 1], c=normalised.ravel(), cmap="coolwarm", vmin=-limit, vmax=limit)
-    figure.colorbar(image, ax=ax, label="residual / σ")
-    ax.set_aspect("equal")
-    ax.set_xlabel("X_W (mm)")
-    ax.set_ylabel("Y_W (mm)")
-    ax = axes.flat[8]
-    ax.hist(normalised.ravel(), bins=30)
-    ax.set_xlabel("residual / σ")
-    ax.set_title(f"χ² = {ident.chi2:.4g}, ν = {ident.dof}", y=TITLE_Y)
-    figure.suptitle("Residuals: against each leg, machine time and the table (structure means a model error)")
-    _save(figure, path)
-
-
-def plot_accuracy_volume(run: RunFolder, path) -> None:
-    """Per axis, the predicted 95 % band of the tool point over the working volume, and the truth where known."""
-    plt = _pyplot()
-    ident, poses = run.identification, run.volume_poses
-    band = 2.0 * per_axis_sigma(ident.geometry, ident.covariance, ident.parameters, poses) * 1e3
-    true = run.true_volume
-    figure, axes = plt.subplots(3, 1, figsize=(11, 7.5), sharex=True)
-    fixed_margins(figure, left=0.8, right=0.15, bottom=0.6, top=0.5, hspace=0.12)
-    index = np.arange(len(poses))
-    for axis, ax in enumerate(axes):
-        label = "predicted ±2σ (the fit's covariance; the declared lead not included)"
-        ax.fill_between(index, -band[:, axis], band[:, axis], color="#9ecae1", step="mid", label=label)
-        if true is not None and len(true["errors_mm"]) == len(poses):
-            ax.plot(index, true["errors_mm"][:, axis] * 1e3, "o", color="#c0392b", markersize=3, label="true")
-        ax.set_ylabel(f"{'XYZ'[axis]} error (µm)")
-        ax.grid(True, alpha=0.3)
-    axes[0].legend(fontsize=8, loc="upper right")
-    axes[-1].set_xlabel("pose of the working volume (home first; level, then tilted about X and Y)")
-    figure.suptitle("Tool-point accuracy over the working volume, relative to home")
-    _save(figure, path)
-
-
-def ballbar_traces(folder: Path) -> dict[str, dict[str, BallbarTrace]]:
-    """A run's ballbar traces by model, then ``{plane}-{direction}``."""
-    traces: dict[str, dict[str, BallbarTrace]] = {}
-    for path in sorted((folder / BALLBAR_FOLDER).glob("*.csv")):
-        model, _, circle = path.stem.partition("-")
-        traces.setdefault(model, {})[circle] = read_trace(path)
-    return traces
-
-
-def plot_ballbar(
-    traces: dict[str, BallbarTrace], path, title: str = "Ballbar (ISO 230-4)", results: dict | None = None
-) -> None:
-    """Polar error traces per plane, as a ballbar program draws them: the deviation about the LSQ circle.
-
-    ``results``: each trace's :func:`calib.checks.ballbar.evaluate_trace`, by the same keys, when already at hand.
-    """
-    plt = _pyplot()
-    results = {key: evaluate_trace(trace) for key, trace in traces.items()} if results is None else results
-    planes = sorted({key.split("-")[0] for key in traces}, key=list(PLANES).index)
-    figure, axes = plt.subplots(1, len(planes), figsize=(4.6 * len(planes), 4.8), subplot_kw={"projection": "polar"})
-    # The polar axes' angle labels lie outside them: room for those, the titles and the suptitle.
-    fixed_margins(figure, left=0.55, right=0.45, bottom=0.35, top=0.8, wspace=0.25)
-    axes = np.atleast_1d(axes)
-    for ax, plane in zip(axes, planes, strict=True):
-        shown = {key: t for key, t in traces.items() if key.startswith(plane)}
-        spans = []
-        for key, trace in shown.items():
-            result = results[key]
-            if result is None:
-                continue
-            basis = np.column_stack([np.cos(trace.angles), np.sin(trace.angles)])
-            centred = (trace.deviations - basis @ (np.array(result.centre_offset_um) * 1e-3)) * 1e3
-            spans.append((key, trace, centred - centred.mean(), result))
-        scale = max([float(np.abs(c).max()) for _, _, c, _ in spans] + [1.0])
-        ring = 2.0 * scale  # the nominal circle, drawn at twice the largest deviation
-        ax.plot(np.linspace(0, 2 * np.pi, 361), np.full(361, ring), color="0.6", linewidth=0.8)
-        for key, trace, centred, result in spans:
-            ax.plot(
-                trace.angles,
-                ring + centred,
-                linewidth=1.0,
-                label=f"{key.split('-')[1]}: G {result.circular_deviation_um:.2f} µm",
-            )
-        ax.set_rlim(0.0, ring + 1.2 * scale)
-        ax.set_yticklabels([])
-        # Above the 90° label, which lies outside the polar axes (a fixed place: no measuring draw).
-        ax.set_title(f"{plane.upper()}  (ring = nominal; ±{scale:.2f} µm to the edge)", fontsize=9, y=TITLE_Y, pad=26)
-        if spans:
-            ax.legend(fontsize=7, loc="lower right")
-        else:
-            ax.text(0.5, 0.5, "over range", transform=ax.transAxes, ha="center")
-    figure.suptitle(title)
-    _save(figure, path)
-
-
-def _ballbar_lines(run: RunFolder) -> list[str]:
+def _ballbar_lines(run: RunContents) -> list[str]:
     """The circular tests of the run's ballbar traces, with the plot."""
     traces = ballbar_traces(run.folder)
     if not traces:
@@ -405,7 +100,7 @@ def _ballbar_lines(run: RunFolder) -> list[str]:
     return [*lines, ""]
 
 
-def _verdict_lines(run: RunFolder) -> list[str]:
+def _verdict_lines(run: RunContents) -> list[str]:
     """The rules the fit was held to, and what each found."""
     ident, record = run.identification, run.record.identification
     lines = [
@@ -441,7 +136,7 @@ def _verdict_lines(run: RunFolder) -> list[str]:
     return lines
 
 
-def _accuracy_statement(run: RunFolder) -> list[str]:
+def _accuracy_statement(run: RunContents) -> list[str]:
     """The accuracy statement over the working volume, its assumptions, and the truth of a virtual run."""
     ident, evaluation = run.identification, run.record.evaluation
     statement, workspace = ident.accuracy, ident.workspace
@@ -485,7 +180,7 @@ def _accuracy_statement(run: RunFolder) -> list[str]:
     return lines
 
 
-def _parameter_table(run: RunFolder) -> list[str]:
+def _parameter_table(run: RunContents) -> list[str]:
     ident, model = run.identification, run.design.machine
     truth = run.record.evaluation.true_values_mm if run.record.evaluation is not None else {}
     columns = ["parameter", "design (mm)", "identified (mm)"]
@@ -524,7 +219,7 @@ def _imperfections_line(profile: dict[str, object]) -> str:
     )
 
 
-def _setup_lines(run: RunFolder) -> list[str]:
+def _setup_lines(run: RunContents) -> list[str]:
     s, design, proc = run.settings, run.design, run.record.procedure
     lines = []
     if run.virtual:
@@ -599,121 +294,6 @@ def truth_against_statement(summary: dict) -> list[str]:
     ]
 
 
-def _recordings(folder: Path) -> list[Path]:
-    """The run's recordings: ``run.rrd`` and a resumed run's ``run-N.rrd``."""
-    return sorted(folder.glob("run*.rrd"))
-
-
-def next_steps(folder: str | os.PathLike[str], summary: dict | None = None, design: Design | None = None) -> list[str]:
-    """What to do after the run in ``folder``, most important first, each with the exact command for this folder.
-
-    A calibration accepted: put it into the controller (``hexcal export linuxcnc``), check it on the
-    machine (``hexcal validate``), watch the run (``hexcal replay``, where it was recorded). A refused
-    one: what to change, by the rule it broke. Lines are plain text with the commands in backticks:
-    the report lists them all under "Next steps", and ``hexcal commission`` prints the first ones.
-    ``summary`` (its ``summary.json``) and ``design`` (its ``design/``): the run's, when already read.
-    """
-    folder = Path(folder)
-    if summary is None:
-        try:
-            summary = json.loads((folder / SUMMARY_FILE).read_text(encoding="utf-8"))
-        except (OSError, json.JSONDecodeError) as error:
-            raise HexcalError(f"{folder}: not a finished run folder ({error})") from None
-    run = shlex.quote(str(folder))
-    model = shlex.quote(str(folder / DESIGN_FOLDER / "machine.toml"))
-    data = shlex.quote(str(folder / "measurements.csv"))
-    calibrated = shlex.quote(str(folder / "calibrated.toml"))
-    kind, status = str(summary.get("kind", "")), str(summary.get("status", ""))
-    setup = summary.get("setup_source") if kind.startswith("setup") else None
-    virtual = kind in ("virtual", "setup-commission")
-    setup_option = f" --setup {shlex.quote(str(setup))}" if setup else ""
-    again = f"hexcal identify --machine {model} --data {data}{setup_option} --out calibrated.toml"
-    steps: list[str] = []
-    if status != "ok":
-        steps.append(_refusal_step(folder, summary, status, model, again, design))
-        if summary.get("accepted"):
-            steps.append(
-                f"`{calibrated}` was written only because of --accept: keep it out of a controller until the cause "
-                "is fixed"
-            )
-    if summary.get("accepted"):
-        steps.append(
-            f"put the calibrated model into the controller: `hexcal export linuxcnc {calibrated} --run {run} "
-            f"--out {shlex.quote(str(folder / 'linuxcnc'))}` (LinuxCNC's genhexkins; `--units inch` for an inch "
-            "configuration; docs/linuxcnc.md)"
-        )
-        where = (
-            "this was a virtual machine, checked against its truth in report.md; on a real machine, check"
-            if virtual
-            else "check"
-        )
-        steps.append(
-            f"{where} the calibration with the calibrated model in the controller: measure the validation line and "
-            f"run `hexcal validate --machine {calibrated} --data LINE.csv` (position,reading in mm), or a ballbar "
-            f"circle: `hexcal validate --machine {calibrated} --ballbar TRACE.csv` (ISO 230-4)"
-        )
-    if _recordings(folder):
-        steps.append(f"watch the run in the rerun viewer: `hexcal replay {run}`")
-    return steps
-
-
-def _refusal_step(
-    folder: Path, summary: dict, status: str, model: str, again: str, record: Design | None = None
-) -> str:
-    """What to change after a refusal, by the rule the fit broke (``status``), with the command to run."""
-    if summary.get("kind", "").startswith("setup"):
-        design = f"`hexcal design --setup {shlex.quote(str(summary.get('setup_source')))} --out DESIGN`"
-    else:
-        try:
-            record = Design.load(folder / DESIGN_FOLDER) if record is None else record
-        except (OSError, ValueError):  # no design to scale: the command with its numbers left to fill in
-            record = None
-        constraint, planes, per_plane = summary.get("constraint", "C1"), "PLANES", "PER_PLANE"
-        if record is not None:
-            constraint, planes = record.operator.name, len(record.planes)
-            per_plane = int(np.bincount(record.plane_of).max())
-            if status == "too-few-equations" and summary.get("equations"):
-                # equations grow with the configurations: enough of them for the rule, and one more per plane
-                wanted = EQUATIONS_PER_UNKNOWN * float(summary["unknowns"]) / float(summary["equations"])
-                per_plane = math.ceil(per_plane * wanted) + 1
-            elif status in ("rank-deficient", "over-tolerance"):
-                planes, per_plane = planes + 2, 2 * per_plane
-        design = (
-            f"`hexcal design --machine {model} --constraint {constraint} --planes {planes} --per-plane {per_plane} "
-            "--out DESIGN`"
-        )
-    accuracy = summary.get("accuracy") or {}
-    predicted = (accuracy.get("predicted") or {}).get("max_um")
-    head = f"the calibration was refused ({status}): "
-    if status == "too-few-equations":
-        return head + f"measure more configurations — a design with enough of them: {design}, then measure it"
-    if status == "rank-deficient":
-        return (
-            head + "the data leave directions of the machine undetermined (report.md names them): measure more planes "
-            f"or references, e.g. {design}, then measure it"
-        )
-    if status == "not-converged":
-        return (
-            head + "check the measurement file (the worst rows in report.md's Verdict: a bad reading, a wrong machine "
-            f"model), then identify again: `{again}`"
-        )
-    if status == "model-inadequate":
-        return (
-            head + "the data hold an error the model does not (report.md's Verdict names the signatures and what to "
-            "check, residuals.png shows them): fix the cause and measure again; only if the screws' class or the "
-            f"shop's stability was declared wrongly, identify again declaring them: `{again} --lead-ppm PPM "
-            "--drift-um-per-hour UM_PER_HOUR`"
-        )
-    if status == "over-tolerance" and predicted is not None:
-        return (
-            head + f"these data support {predicted:.3g} µm over the working volume, not the tolerance "
-            f"{accuracy.get('tolerance_um', float('nan')):g} µm: measure more (e.g. {design}, then measure it), "
-            f"claim a smaller working volume (`--workspace`), or, if {predicted:.3g} µm is good enough for the work, "
-            f"identify again with that tolerance: `{again} --tolerance-um {math.floor(predicted) + 1}`"
-        )
-    return head + f"see report.md's Verdict, then identify again: `{again}`"
-
-
 def _held(summary: dict) -> bool | None:
     """Whether a virtual run's statement held (true ≤ predicted); None without a truth."""
     figures = _predicted_and_true(summary)
@@ -748,7 +328,7 @@ SETUP_RUN_KINDS = ("setup-commission", "setup-driver")
 def _summary_kind(folder: Path) -> str | None:
     """The ``kind`` a run folder's ``summary.json`` states; None where it cannot be read (the caller says why)."""
     try:
-        return json.loads((folder / "summary.json").read_text(encoding="utf-8")).get("kind")
+        return json.loads((folder / SUMMARY_FILE).read_text(encoding="utf-8")).get("kind")
     except (OSError, ValueError, AttributeError):
         return None
 
@@ -768,7 +348,7 @@ def write_report(
     """
     if record is None and _summary_kind(Path(folder)) in SETUP_RUN_KINDS:
         return write_setup_report(folder)
-    run = RunFolder.load(folder, record=record, measurements=measurements, design=design)
+    run = RunContents.load(folder, record=record, measurements=measurements, design=design)
     folder, ident, design, record = run.folder, run.identification, run.design, run.record
     s, evaluation = run.settings, record.evaluation
     if any(step.phase == "augment" for step in design.history):
@@ -965,40 +545,11 @@ def write_report(
     return write_text_atomic(folder / REPORT_FILE, "\n".join(lines).rstrip("\n") + "\n")
 
 
-#: The statistics of a set-up's accuracy statement, in the report's order: summary key, label, unit.
-_SETUP_STATISTICS = (
-    ("max_um", "largest 3-D tool-point error", "µm"),
-    ("x_um", "largest X error", "µm"),
-    ("y_um", "largest Y error", "µm"),
-    ("z_um", "largest Z error", "µm"),
-    ("orientation_urad", "largest platform turn", "µrad"),
-)
-
-
-def plot_setup_accuracy(accuracy: dict, path: str | os.PathLike[str]) -> Path:
-    """Per-axis bars of a set-up run's statement (95th percentiles), beside the truth when it is known."""
-    plt = _pyplot()
-    keys = [key for key, _, unit in _SETUP_STATISTICS if unit == "µm"]
-    figure, axes = plt.subplots(figsize=(6.4, 3.6))
-    fixed_margins(figure, left=0.7, right=0.15, bottom=0.4, top=0.15)
-    position = np.arange(len(keys))
-    predicted = accuracy.get("predicted") or {}
-    axes.bar(position - 0.2, [predicted.get(k, np.nan) for k in keys], 0.4, label="predicted (95 %)")
-    if accuracy.get("true"):
-        axes.bar(position + 0.2, [accuracy["true"].get(k, np.nan) for k in keys], 0.4, label="true (virtual)")
-    axes.axhline(accuracy["tolerance_um"], color="grey", linestyle=":", linewidth=1, label="tolerance")
-    axes.set_xticks(position, ["3-D", "X", "Y", "Z"])
-    axes.set_ylabel("largest error over the working volume, µm")
-    axes.legend()
-    _save(figure, path)
-    return Path(path)
-
-
 def write_setup_report(folder: str | os.PathLike[str]) -> Path:
     """``report.md`` and ``accuracy.png`` of a set-up run, from its ``summary.json`` (and ``settings.json``)."""
     folder = Path(folder)
     try:
-        summary = json.loads((folder / "summary.json").read_text(encoding="utf-8"))
+        summary = json.loads((folder / SUMMARY_FILE).read_text(encoding="utf-8"))
     except (OSError, json.JSONDecodeError) as error:
         raise HexcalError(f"{folder}: not a set-up run folder ({error})") from None
     accuracy = summary["accuracy"]
@@ -1028,7 +579,7 @@ def write_setup_report(folder: str | os.PathLike[str]) -> Path:
         "| statistic | predicted (95 %) |" + (" true |" if true else ""),
         "|---|---|" + ("---|" if true else ""),
     ]
-    for key, label, unit in _SETUP_STATISTICS:
+    for key, label, unit in SETUP_STATISTICS:
         cells = [_number((predicted or {}).get(key), ".1f")] + ([_number(true.get(key), ".1f")] if true else [])
         lines.append(f"| {label}, {unit} | " + " | ".join(cells) + " |")
     truth = _truth_beside_statement(summary)
@@ -1050,6 +601,6 @@ def write_setup_report(folder: str | os.PathLike[str]) -> Path:
     for name, value in summary["values"].items():
         lines.append(f"| {name} | {value:.6g} | {_number(summary['sigmas'][name], '.3g')} |")
     lines += ["", *_next_steps_lines(folder)]
-    path = folder / "report.md"
+    path = folder / REPORT_FILE
     write_text_atomic(path, "\n".join(lines).rstrip("\n") + "\n")
     return path

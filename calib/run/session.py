@@ -6,10 +6,10 @@ run the validation line, and keep everything in a run folder. The virtual lab
 (``testbed.lab.commission``) runs the same :func:`measure` on the virtual machine
 and writes the same files, plus what only a virtual run knows (its truth).
 
-Files of a run folder (conventions §13): ``design/``, ``settings.json``,
-``measurements.csv`` and ``outcomes.csv`` (appended to when resuming),
-``calibrated.toml`` (only for an accepted identification), ``summary.json``,
-``identification.json``, ``validation.json``.
+Files of a run folder (conventions §13, named by :mod:`calib.run.layout`):
+``design/``, ``settings.json``, ``measurements.csv`` and ``outcomes.csv``
+(appended to when resuming), ``calibrated.toml`` (only for an accepted
+identification), ``summary.json``, ``identification.json``, ``validation.json``.
 """
 
 from __future__ import annotations
@@ -26,13 +26,25 @@ import numpy as np
 
 from calib.acquisition.hardware import Machine, SetupMachine
 from calib.acquisition.measurements import MeasurementError, Measurements, MeasurementWriter, read_measurements
+from calib.acquisition.setup_measurements import SetupData
 from calib.checks.validation import ValidationResult, validation_line
-from calib.design import Design
+from calib.design.folder import DESIGN_FILE, save_design
 from calib.design.mixed import SavedSetupDesign
-from calib.estimation.identification import ErrorBudget, IdentificationResult, IdentificationStatus, identify
+from calib.design.record import Design
+from calib.estimation.identification import identify
+from calib.estimation.result import IdentificationResult, IdentificationStatus
+from calib.estimation.setup_fit import SETUP_CAVEAT, SetupFit, identify_setup, setup_verdict
 from calib.files import json_text, make_folder_atomic, write_text_atomic
 from calib.machine.geometry import Geometry
 from calib.machine.workspace import Workspace
+from calib.run.layout import (
+    CALIBRATED_FILE,
+    DESIGN_FOLDER,
+    MEASUREMENTS_FILE,
+    OUTCOMES_FILE,
+    SETTINGS_FILE,
+    SUMMARY_FILE,
+)
 from calib.run.procedure import (
     OutcomeLog,
     ProcedureResult,
@@ -42,8 +54,6 @@ from calib.run.procedure import (
     run_setup_procedure,
 )
 from calib.run.record import (
-    SETTINGS_FILE,
-    SUMMARY_FILE,
     IdentificationRecord,
     ProcedureRecord,
     RunRecord,
@@ -52,12 +62,8 @@ from calib.run.record import (
     save_identification,
     save_validation,
 )
-from calib.setup.references import SETUP_CAVEAT, SetupData, SetupFit, identify_setup, setup_verdict
-
-MEASUREMENTS_FILE = "measurements.csv"
-OUTCOMES_FILE = "outcomes.csv"
-DESIGN_FOLDER = "design"
-CALIBRATED_FILE = "calibrated.toml"
+from calib.run.report import write_setup_report
+from calib.setup.budget import ErrorBudget
 
 
 @dataclasses.dataclass(frozen=True)
@@ -235,8 +241,8 @@ def run_with_driver(
     """
     folder = Path(out)
     folder.mkdir(parents=True, exist_ok=True)
-    if not (folder / DESIGN_FOLDER / "design.toml").is_file():
-        design.save(folder / DESIGN_FOLDER)
+    if not (folder / DESIGN_FOLDER / DESIGN_FILE).is_file():
+        save_design(design, folder / DESIGN_FOLDER)
     record = dict(record or {})
     write_text_atomic(folder / SETTINGS_FILE, json.dumps(record, indent=2) + "\n")
     procedure = measure(machine, design, folder, settings=settings, resume=resume, progress=progress)
@@ -278,7 +284,7 @@ class SetupSessionResult:
     folder : Path
     fit : SetupFit
     status : IdentificationStatus
-        The first rule the fit broke, or ``ok`` (:func:`calib.setup.references.setup_verdict`).
+        The first rule the fit broke, or ``ok`` (:func:`calib.estimation.setup_fit.setup_verdict`).
     message : str
     accepted : bool
         Whether ``calibrated.toml`` was written.
@@ -331,7 +337,7 @@ def run_setup_session(
     started = time.monotonic() if started is None else started
     folder = Path(out)
     folder.mkdir(parents=True, exist_ok=True)
-    if not (folder / DESIGN_FOLDER / "design.toml").is_file():
+    if not (folder / DESIGN_FOLDER / DESIGN_FILE).is_file():
         make_folder_atomic(
             folder / DESIGN_FOLDER, lambda staging: shutil.copytree(design.folder, staging, dirs_exist_ok=True)
         )
@@ -342,8 +348,8 @@ def run_setup_session(
     say(f"measuring {len(design.rows.poses)} configurations over {len(setup.touches)} touches of set-up {setup.name}")
     with MeasurementWriter(folder / MEASUREMENTS_FILE, 1, directions=False, time=True, setup=True) as writer:
         data = run_setup_procedure(machine, model, setup, design.rows, writer, travel=travel, progress=say)
-    clock = getattr(machine, "clock", None)  # a controller that keeps no machine time says none
-    machine_time = float(clock()) if callable(clock) else None
+    clock = machine.clock()  # None: a controller that keeps no machine time
+    machine_time = None if clock is None else float(clock)
     say(f"identifying over {len(data.dq)} readings")
     fit = identify_setup(model, setup, data, budget=budget, workspace=workspace)
     status, message = setup_verdict(fit, tolerance)
@@ -382,7 +388,5 @@ def run_setup_session(
     }
     text = json_text(summary)
     write_text_atomic(folder / SUMMARY_FILE, text)
-    from calib.run.report import write_setup_report
-
     write_setup_report(folder)
     return SetupSessionResult(folder, fit, status, message, taken, data, json.loads(text))

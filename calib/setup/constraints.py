@@ -20,7 +20,8 @@ import numpy as np
 
 from calib._checks import check_poses
 from calib.errors import HexcalError
-from calib.machine.geometry import KINEMATIC_PARAMETERS, PARAMETER_NAMES, Geometry, IndicatorMount, mounted_balls
+from calib.machine.geometry import Geometry, IndicatorMount, mounted_balls
+from calib.machine.parameters import KINEMATIC_PARAMETERS, PARAMETER_NAMES
 from calib.machine.rotation import TWIST_COORDINATES, rotation_matrix
 
 _UNITS = ("rad", "rad", "rad", "mm", "mm", "mm")

@@ -3,7 +3,9 @@
 - :mod:`~testbed.lab.commission` — a virtual commissioning run (the controller's
   session of :mod:`calib.run.session` on the virtual PMC, and its truth);
 - :mod:`~testbed.lab.evaluation` — a calibration against the truth;
-- :mod:`~testbed.lab.study` — Monte Carlo studies of many seeded runs (process pool or Dask);
+- :mod:`~testbed.lab.study_factors` — what a Monte Carlo study is: its factors, cells and seeds;
+- :mod:`~testbed.lab.study` — a study's many seeded runs (process pool or Dask) and its folder;
+- :mod:`~testbed.lab.study_summary` — a study's per-cell statistics, results tables and plots;
 - :mod:`~testbed.lab.replay` — a run's rerun recording, in the viewer or summarised.
 
 May import the calibration core (:mod:`calib`), the testbed, and the lab's own

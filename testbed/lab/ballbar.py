@@ -32,6 +32,7 @@ from calib.checks.ballbar import (
     evaluate_trace,
     radial_deviations,
 )
+from calib.run.layout import BALLBAR_FOLDER
 
 from .evaluation import commanding_model
 
@@ -138,9 +139,8 @@ def run_circle(
 
 #: Points per circle on the physics testbed (each is a simulated move; the twin takes the default).
 PHYSICS_POINTS = 72
-#: Folder of a run's traces.
-BALLBAR_FOLDER = "ballbar"
-#: ``{model}-model.toml`` in that folder: the machine model that commanded the circles, which their header names.
+#: ``{model}-model.toml`` in the run's ``ballbar/`` (:data:`calib.run.layout.BALLBAR_FOLDER`): the machine model
+#: that commanded the circles, which their header names.
 MODEL_SUFFIX = "-model.toml"
 
 

@@ -29,22 +29,31 @@ from calib.acquisition.measurements import MeasurementWriter, read_measurements
 from calib.checks.ballbar import DEFAULT_POINTS
 from calib.checks.validation import ValidationResult, validation_line, workspace_moves
 from calib.design import Design, cached_design
+from calib.design.folder import load_design, save_design
 from calib.errors import HexcalError
-from calib.estimation.identification import ErrorBudget, IdentificationResult, identify
+from calib.estimation.identification import identify
+from calib.estimation.result import IdentificationResult
 from calib.files import json_text, write_text_atomic
 from calib.machine.geometry import Geometry
 from calib.machine.workspace import Workspace
-from calib.run.procedure import ProcedureResult, ProcedureSettings, run_procedure
-from calib.run.record import SETTINGS_FILE, IdentificationRecord, RunRecord, Timings, ValidationRecord
-from calib.run.session import (
+from calib.run.layout import (
+    ACCURACY_FILE,
     DESIGN_FOLDER,
     MEASUREMENTS_FILE,
+    PROFILE_FILE,
+    SETTINGS_FILE,
+    TRUTH_FILE,
+)
+from calib.run.procedure import ProcedureResult, ProcedureSettings, run_procedure
+from calib.run.record import IdentificationRecord, RunRecord, Timings, ValidationRecord
+from calib.run.session import (
     ResumeState,
     accepted,
     measure,
     procedure_record,
     write_results,
 )
+from calib.setup.budget import ErrorBudget
 from calib.setup.constraints import ConstraintOperator
 
 from ..emulation import HardwareOptions
@@ -59,10 +68,6 @@ logger = logging.getLogger(__name__)
 
 #: Configurations per plane by default: the paper's simulation (180 equations either way).
 DEFAULT_PER_PLANE = {"C1": 60, "C3": 20}
-TRUTH_FILE = "truth.toml"
-PROFILE_FILE = "profile.toml"
-#: Per pose of the working volume, the true tool-point errors of the solved model (virtual runs).
-ACCURACY_FILE = "accuracy.json"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -276,7 +281,7 @@ def virtual_machine(
 def resolve_design(settings: CommissionSettings, progress: Callable[[str], None] | None = None) -> Design:
     """The run's design: the folder ``settings.design`` names, or the cached one for its settings."""
     if settings.design:
-        return Design.load(settings.design)
+        return load_design(settings.design)
     model = Geometry.load(settings.machine)
     operator = ConstraintOperator.from_name(settings.constraint)
     return cached_design(
@@ -401,7 +406,7 @@ def run_commissioning(
 
     tick = time.perf_counter()
     if resume:
-        design = Design.load(folder / DESIGN_FOLDER)
+        design = load_design(folder / DESIGN_FOLDER)
     elif design is None:
         say(
             f"design: {settings.constraint}, {settings.planes} planes × {settings.configurations_per_plane} "
@@ -423,7 +428,7 @@ def run_commissioning(
     settings = dataclasses.replace(settings, **recorded)  # settings.json says what ran
     model = design.machine
     if not resume:
-        design.save(folder / DESIGN_FOLDER, plot=report)
+        save_design(design, folder / DESIGN_FOLDER, plot=report)
     wall["design"] = time.perf_counter() - tick
 
     truth = true_machine(settings, model, design.poses)

@@ -20,8 +20,8 @@ from calib.acquisition.hardware import Machine, MoveRefused
 from calib.checks.validation import workspace_moves
 from calib.design import Design
 from calib.estimation.accuracy import Move, predicted_displacement_errors
-from calib.estimation.identification import IdentificationResult
 from calib.estimation.observability import BASE_ORIGIN
+from calib.estimation.result import IdentificationResult
 from calib.machine.workspace import Workspace
 from calib.run.procedure import ProcedureSettings
 from calib.run.record import Evaluation

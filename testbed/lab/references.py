@@ -16,12 +16,15 @@ import math
 import numpy as np
 
 from calib import Geometry, rotation_matrix
-from calib.acquisition.hardware import IndicatorReadings, Machine
+from calib.acquisition.hardware import IndicatorReadings
+from calib.acquisition.setup_measurements import SetupData
 from calib.errors import HexcalError
+from calib.estimation.reference_equations import SetupRows
 from calib.run.procedure import run_setup_procedure
-from calib.setup.references import PROBE, Certificate, ReferenceSetup, SetupData, SetupRows, with_unknowns
+from calib.setup.references import PROBE, Certificate, ReferenceSetup, with_unknowns
 
 from ..emulation import TableSurface
+from ..machine import VirtualMachine
 
 #: How far a square is turned when placed by hand (1σ, rad), and each stylus ball off its drawing (1σ, mm).
 SQUARE_TURN_SD, MOUNTING_SD = 5e-3, 0.2
@@ -113,7 +116,7 @@ class SetupBench:
 
     def __init__(
         self,
-        machine: Machine,
+        machine: VirtualMachine,
         references: TrueReferences,
         noise: float,
         resolution: float,
@@ -139,7 +142,7 @@ class SetupBench:
         if not found:
             raise HexcalError(f"place_reference: set-up {setup.name!r} has no reference {name!r} at level {level:g} mm")
         self._level = found[0]
-        self._idle("table_change_s")
+        self.machine.idle(self.machine.imperfections.timing.table_change_s)
         self.machine.log_event(f"operator: placed {name} at level {level:g} mm")
 
     def mount_indicators(self, mount: str) -> None:
@@ -147,13 +150,13 @@ class SetupBench:
         if mount not in names:
             raise HexcalError(f"mount: set-up {self.references.setup.name!r} mounts {names}, not {mount!r}")
         self._mounting = mount
-        self._idle("mount_s")
+        self.machine.idle(self.machine.imperfections.timing.mount_s)
         self.machine.log_event(f"operator: mounted the {mount}")
 
     def read_indicators(self) -> IndicatorReadings:
         if self._level is None or self._mounting is None:
             raise HexcalError("read_indicators: place a reference and mount an indicator first")
-        self._idle("dwell_s")
+        self.machine.idle(self.machine.imperfections.timing.dwell_s)
         real, (t, lv) = self.references.setup, self._level
         reference, mounting = real.reference(real.touches[t].reference), real.mounting(self._mounting)
         ball = self.references.probe_ball if mounting.name == PROBE else mounting.ball
@@ -171,17 +174,12 @@ class SetupBench:
         in_travel = 0.0 <= value <= self.travel
         return IndicatorReadings(np.array([min(max(value, 0.0), self.travel)]), np.array([in_travel]))
 
-    def _idle(self, step: str) -> None:
-        idle, imperfections = getattr(self.machine, "idle", None), getattr(self.machine, "imperfections", None)
-        if callable(idle) and imperfections is not None:
-            idle(getattr(imperfections.timing, step))
-
     def __getattr__(self, name: str):
         return getattr(self.machine, name)
 
 
 def measure_setup(
-    machine: Machine,
+    machine: VirtualMachine,
     model: Geometry,
     true_references: TrueReferences,
     rows: SetupRows,

@@ -26,12 +26,14 @@ import numpy as np
 
 from calib import Geometry
 from calib.design.mixed import design_setup, load_setup_design, save_setup_design
+from calib.estimation.observability import structural_gauge_of
+from calib.estimation.setup_fit import SetupFit, assess_setup
 from calib.files import write_text_atomic
-from calib.run.session import DESIGN_FOLDER, run_setup_session
-from calib.setup.references import ReferenceSetup, SetupFit, assess_setup, structural_gauge_of
+from calib.run.layout import DESIGN_FOLDER, RECORDING_FILE, TRUTH_FILE
+from calib.run.session import run_setup_session
+from calib.setup.references import ReferenceSetup
 
 from .commission import (
-    TRUTH_FILE,
     CommissionSettings,
     error_budget,
     hardware_options,
@@ -40,9 +42,6 @@ from .commission import (
 )
 from .evaluation import express_in_gauge, tool_point_errors
 from .references import LeadCompensated, SetupBench, draw_true_references
-
-#: The run's rerun recording (the machine's motion, the configurations measured).
-RECORDING_FILE = "run.rrd"
 
 
 @dataclasses.dataclass(frozen=True)

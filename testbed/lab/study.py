@@ -1,11 +1,4 @@
-"""Monte Carlo robustness studies: many seeded commissioning runs per cell of factors.
-
-A study is a grid of factors (constraint, planes, configurations per plane,
-indicator noise and resolution, table flatness, backlash, parameter-error
-magnitudes, physics testbed or kinematic twin) × a number of runs per cell.
-Each run draws its true machine and every noise from a seed derived with
-:class:`numpy.random.SeedSequence` from the study's seed, the cell and the run,
-so a run is the same wherever and whenever it executes.
+"""Running a Monte Carlo study (:mod:`testbed.lab.study_factors`): its runs, where they execute, their rows.
 
 Execution is local (a process pool over all cores) or on a Dask distributed
 cluster (``scheduler="local"`` starts a ``LocalCluster``). Results land as runs
@@ -14,13 +7,12 @@ and rename): killing the study loses at most the runs in flight, and running
 the same study again resumes, skipping finished runs. A run that raises or
 passes its deadline (checked between configurations) is recorded as failed.
 The configuration design is computed once per cell, by the driver, and shared.
+The per-cell statistics and plots of the rows are :mod:`testbed.lab.study_summary`.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import hashlib
-import itertools
 import json
 import logging
 import os
@@ -37,41 +29,15 @@ import numpy as np
 
 from calib import defaults
 from calib.errors import HexcalError
-from calib.files import json_text, write_bytes_atomic, write_text_atomic
+from calib.files import json_text, write_text_atomic
 from calib.run.record import Evaluation, RunRecord
 
-from ..profiles import DEFAULT_PROFILE, KEYS, Profile
+from .study_factors import Study, is_profile_key
 
 logger = logging.getLogger(__name__)
 
 STUDY_FILE = "study.json"
 PARTS = "results"
-
-
-def factors() -> dict[str, tuple[type, object, str]]:
-    """Factors a study can vary: their types, defaults (the default sensing's, µm) and units.
-
-    Besides these, any key of a profile, ``table.key`` (e.g. ``lead.scale_sd_ppm``),
-    is a factor: it overrides the profile's value (:func:`is_profile_key`).
-    """
-    sensing = defaults.sensing()
-    return {
-        "constraint": (str, "C1", ""),
-        "planes": (int, 3, ""),
-        "per_plane": (int, 0, "0: the default for the constraint (C1 60, C3 20)"),
-        "noise_um": (float, sensing.indicator_noise * 1e3, "µm"),
-        "resolution_um": (float, sensing.indicator_resolution * 1e3, "µm"),
-        "flatness_um": (float, sensing.flatness * 1e3, "µm"),
-        "backlash_um": (float, None, "µm; default: the profile's"),
-        "profile": (str, DEFAULT_PROFILE, "an embedded profile or a profile file"),
-        "offset_error_mm": (float, 5.0, "mm"),
-        "other_error_mm": (float, 3.0, "mm"),
-        "testbed": (str, "twin", "twin or physics"),
-        "approach": (str, "paper", "paper or unidirectional"),
-        "tolerance_um": (float, sensing.tolerance * 1e3, "µm: the accuracy a calibration must reach"),
-        "lead_ppm": (float, sensing.lead_ppm, "ppm: the declared lead accuracy of the screws"),
-        "setup": (str, "", "a set-up (hexcal setup: name or file), measured by its procedure; empty: the plate"),
-    }
 
 
 #: Pin numerical libraries to one thread per worker (set before they load).
@@ -81,123 +47,6 @@ THREAD_ENVIRONMENT = {
     "MKL_NUM_THREADS": "1",
     "NUMBA_NUM_THREADS": "1",
 }
-
-
-def parse_factor(text: str) -> tuple[str, list[object]]:
-    """``name=v1,v2,…`` → (name, values), typed; a clear error for anything else."""
-    table = factors()
-    if "=" not in text:
-        raise HexcalError(f"--factor {text!r}: expected name=value1,value2,… with name one of {sorted(table)}")
-    name, values = text.split("=", 1)
-    name = name.strip()
-    if name not in table and not is_profile_key(name):
-        raise HexcalError(
-            f"--factor {text!r}: unknown factor {name!r}; expected one of {sorted(table)} or a profile key "
-            "table.key (docs/conventions.md §15)"
-        )
-    kind = table[name][0] if name in table else _profile_key_type(name)
-    if kind is None:
-        raise HexcalError(f"--factor {text!r}: {name} is a vector, not a study factor; put it in a profile file")
-    items = [v.strip() for v in values.split(",") if v.strip()]
-    if not items:
-        raise HexcalError(f"--factor {text!r}: no values")
-    try:
-        typed = [kind(v) if kind is not str else v for v in items]
-    except ValueError:
-        expected = "true or false" if kind is _boolean else f"{kind.__name__}"
-        raise HexcalError(f"--factor {text!r}: expected {expected} values") from None
-    if name == "constraint":
-        typed = [str(v).upper() for v in typed]
-        if set(typed) - {"C1", "C3"}:
-            raise HexcalError(f"--factor {text!r}: constraint is C1 or C3")
-    if name == "testbed" and set(typed) - {"twin", "physics"}:
-        raise HexcalError(f"--factor {text!r}: testbed is twin or physics")
-    if name == "approach" and set(typed) - {"paper", "unidirectional"}:
-        raise HexcalError(f"--factor {text!r}: approach is paper or unidirectional")
-    if name == "profile":
-        for value in typed:
-            Profile.load(value)  # a profile that cannot be read is an error now, not in every run
-    return name, typed
-
-
-def _boolean(text: str) -> bool:
-    if text.lower() not in ("true", "false"):
-        raise ValueError(text)
-    return text.lower() == "true"
-
-
-def _profile_key_type(name: str) -> Callable[[str], object] | None:
-    """How a profile key's factor values are read: numbers, true/false, or (vectors) not at all."""
-    table, _, key = name.partition(".")
-    kind = KEYS[table][key][0]
-    return {"bool": _boolean, "vector3": None}.get(kind, float)
-
-
-def is_profile_key(name: str) -> bool:
-    """``table.key`` of a profile (:data:`testbed.profiles.KEYS`)."""
-    table, _, key = name.partition(".")
-    return key in KEYS.get(table, {})
-
-
-@dataclasses.dataclass(frozen=True)
-class Study:
-    """The factors, their values, runs per cell, seed, machine and time limit of a study.
-
-    ``plain_seeds``: run k of every cell has seed k (0 … runs − 1: the same true
-    machines in every cell, numbered as a user would); otherwise seeds are derived
-    from ``seed``, the cell and the run (:func:`run_seed`).
-    """
-
-    factors: dict[str, list[object]]
-    runs: int
-    seed: int = 0
-    machine: str = "pmc-design"
-    timeout: float = 600.0
-    plain_seeds: bool = False
-
-    def seed_of(self, cell: int, run: int) -> int:
-        """The seed of run ``run`` of cell ``cell``."""
-        return run if self.plain_seeds else run_seed(self.seed, cell, run)
-
-    def __post_init__(self) -> None:
-        if self.runs < 1:
-            raise HexcalError(f"--runs: expected at least 1, got {self.runs}")
-        table = factors()
-        unknown = {name for name in self.factors if name not in table and not is_profile_key(name)}
-        if unknown:
-            raise HexcalError(f"factors: unknown {sorted(unknown)}; expected some of {sorted(table)}")
-
-    def cells(self) -> list[dict[str, object]]:
-        """Every combination of the factors' values, the others at their defaults."""
-        table = factors()
-        names = list(table) + sorted(name for name in self.factors if name not in table)
-        values = [self.factors.get(name, [table[name][1]] if name in table else [None]) for name in names]
-        return [dict(zip(names, combination, strict=True)) for combination in itertools.product(*values)]
-
-    def to_dict(self) -> dict[str, object]:
-        data = dataclasses.asdict(self)
-        if not self.plain_seeds:  # the studies of before: the same identity
-            del data["plain_seeds"]
-        return data
-
-    @property
-    def digest(self) -> str:
-        """A short digest of everything the study's results depend on: its identity.
-
-        It names the study's tasks on a shared Dask cluster (two studies never
-        share a task key) and is written into every row.
-        """
-        text = json.dumps(self.to_dict(), sort_keys=True)
-        return hashlib.sha256(text.encode()).hexdigest()[:16]
-
-    @classmethod
-    def from_dict(cls, data: dict[str, object]) -> Study:
-        return cls(**data)
-
-
-def run_seed(study_seed: int, cell: int, run: int) -> int:
-    """The run's seed, derived with SeedSequence from the study's seed, the cell and the run."""
-    return int(np.random.SeedSequence([study_seed, cell, run]).generate_state(1, np.uint32)[0])
 
 
 @dataclasses.dataclass(frozen=True)
@@ -686,183 +535,3 @@ def _check_workers(client, scheduler: str, worker_timeout: float, since: float |
             "and run the study again to resume"
         )
     return since
-
-
-# ---------------------------------------------------------------------- summary
-SUMMARY_METRICS = (
-    "q_off_error_um",
-    "max_param_error_um",
-    "max_param_error_sigma",
-    "validation_calibrated_pv_um",
-    "validation_design_pv_um",
-    "displacement_error_um",
-    "displacement_predicted_um",
-    "tool_error_um",
-    "tool_error_x_um",
-    "tool_error_y_um",
-    "tool_error_z_um",
-    "residual_rms_um",
-    "residual_over_budget",
-    "predicted_se_max_um",
-    "wall_s",
-)
-
-
-#: Converged runs a cell needs for the covariance check (an empirical spread).
-MIN_RUNS_FOR_SPREAD = 3
-
-
-def _cell_label(row: dict[str, object], varied: Sequence[str]) -> str:
-    return ", ".join(f"{name}={row[name]}" for name in varied) or "all"
-
-
-def summarize(folder: str | os.PathLike[str]) -> tuple[list[dict[str, object]], Study]:
-    """Per-cell statistics (median, 95th percentile, failure rate) and the covariance check.
-
-    The covariance check compares, per parameter, the spread of (identified − true)
-    over the cell's runs with the median predicted standard error: their ratio is 1
-    when the covariance tells the truth.
-    """
-    folder = Path(folder)
-    spec = folder / STUDY_FILE
-    if not spec.is_file():
-        raise HexcalError(f"{folder}: not a study folder (no {STUDY_FILE})")
-    study = Study.from_dict(json.loads(spec.read_text(encoding="utf-8")))
-    rows = read_rows(folder)
-    if not rows:
-        raise HexcalError(f"{folder}: no finished runs yet")
-    varied = [name for name, values in study.factors.items() if len(values) > 1]
-    cells: dict[int, list[dict[str, object]]] = {}
-    for row in rows:
-        cells.setdefault(int(row["cell"]), []).append(row)
-    table = []
-    for cell, members in sorted(cells.items()):
-        ok = [r for r in members if r.get("converged")]
-        entry: dict[str, object] = {
-            "cell": cell,
-            "label": _cell_label(members[0], varied),
-            **{name: value for name, value in members[0].items() if name in factors() or is_profile_key(name)},
-            "runs": len(members),
-            "failure_rate": 1.0 - len(ok) / len(members),
-        }
-        for metric in SUMMARY_METRICS:
-            values = np.array([r[metric] for r in ok if r.get(metric) is not None], dtype=float)
-            entry[f"{metric}_median"] = float(np.median(values)) if values.size else None
-            entry[f"{metric}_p95"] = float(np.percentile(values, 95)) if values.size else None
-        names = sorted({n for r in ok for n in r.get("parameter_errors_um", {})})
-        if len(ok) >= MIN_RUNS_FOR_SPREAD and names:
-            errors = np.array([[r["parameter_errors_um"].get(n, np.nan) for n in names] for r in ok])
-            sigma = np.array([[r["standard_errors_um"].get(n, np.nan) for n in names] for r in ok])
-            spread = np.nanstd(errors, axis=0, ddof=1)
-            predicted = np.nanmedian(sigma, axis=0)
-            entry["spread_over_predicted_median"] = float(np.nanmedian(spread / predicted))
-            entry["covariance_check"] = {
-                n: [float(p), float(s)] for n, p, s in zip(names, predicted, spread, strict=True)
-            }
-        table.append(entry)
-    return table, study
-
-
-RESULTS_CSV = "results.csv"
-RESULTS_PARQUET = "results.parquet"
-
-
-def flat_row(row: dict[str, object]) -> dict[str, object]:
-    """A run's row with one column per parameter: ``error_{name}_um`` (identified − true), ``sigma_{name}_um``."""
-    flat = {key: value for key, value in row.items() if not isinstance(value, dict)}
-    flat.update({f"error_{name}_um": value for name, value in (row.get("parameter_errors_um") or {}).items()})
-    flat.update({f"sigma_{name}_um": value for name, value in (row.get("standard_errors_um") or {}).items()})
-    return flat
-
-
-def _csv_text(rows: Sequence[dict[str, object]], columns: Sequence[str]) -> str:
-    import csv
-    import io
-
-    from calib.files import csv_number
-
-    buffer = io.StringIO()
-    writer = csv.DictWriter(buffer, fieldnames=list(columns), extrasaction="ignore", lineterminator="\n")
-    writer.writeheader()
-    writer.writerows({key: csv_number(value) for key, value in row.items()} for row in rows)
-    return buffer.getvalue()
-
-
-def _write_parquet(path: Path, rows: Sequence[dict[str, object]], columns: Sequence[str]) -> None:
-    """``results.parquet``: the results' columns typed (pyarrow comes with the testbed's extra)."""
-    import pyarrow as pa
-    import pyarrow.parquet as pq
-
-    table = pa.table({column: [row.get(column) for row in rows] for column in columns})
-    buffer = pa.BufferOutputStream()
-    pq.write_table(table, buffer)
-    write_bytes_atomic(path, buffer.getvalue().to_pybytes())
-
-
-def write_summary(folder: str | os.PathLike[str]) -> list[dict[str, object]]:
-    """``summary.csv``, ``results.csv``, ``results.parquet`` and the plots, into the study folder; returns the table."""
-    from matplotlib.ticker import NullFormatter
-
-    from calib.plots import _pyplot
-
-    folder = Path(folder)
-    table, study = summarize(folder)
-    rows = read_rows(folder)
-    flat = [flat_row(row) for row in sorted(rows, key=lambda r: (r["cell"], r["run"]))]
-    columns = list(dict.fromkeys(key for row in flat for key in row))  # every run's columns, first seen first
-    write_text_atomic(folder / RESULTS_CSV, _csv_text(flat, columns))
-    _write_parquet(folder / RESULTS_PARQUET, flat, columns)
-    summary_columns = [k for k in table[0] if k != "covariance_check"]
-    write_text_atomic(folder / "summary.csv", _csv_text(table, summary_columns))
-
-    plt = _pyplot()
-    labels = [entry["label"] for entry in table]
-    by_cell = {entry["cell"]: [r for r in rows if r["cell"] == entry["cell"] and r.get("converged")] for entry in table}
-    figure, axes = plt.subplots(1, 3, figsize=(15, max(3.5, 0.35 * len(table) + 1.5)))
-    for ax, metric, title in zip(
-        axes,
-        ("max_param_error_um", "validation_calibrated_pv_um", "displacement_error_um"),
-        ("largest parameter error (µm)", "validation P-V, calibrated (µm)", "displacement error, calibrated (µm)"),
-        strict=True,
-    ):
-        data = [[r[metric] for r in by_cell[e["cell"]] if r.get(metric) is not None] or [np.nan] for e in table]
-        ax.boxplot(data, orientation="horizontal", tick_labels=labels if ax is axes[0] else [""] * len(labels))
-        ax.set_xscale("log")
-        ax.xaxis.set_minor_formatter(NullFormatter())  # decade labels only: minor labels overlap
-        ax.set_title(title)
-        ax.grid(True, axis="x", alpha=0.3)
-    figure.suptitle(f"{study.runs} runs per cell")
-    figure.tight_layout()
-    figure.savefig(folder / "distributions.png", dpi=110)
-    plt.close(figure)
-
-    figure, ax = plt.subplots(figsize=(5.5, 5))
-    checked = [entry for entry in table if entry.get("covariance_check")]
-    for entry in checked:
-        predicted, spread = np.array(list(entry["covariance_check"].values())).T
-        ax.loglog(predicted, spread, ".", label=entry["label"], alpha=0.7)
-    if checked:
-        limits = ax.get_xlim()
-        ax.plot(limits, limits, "k--", linewidth=1, label="spread = predicted")
-        for axis in (ax.xaxis, ax.yaxis):
-            axis.set_minor_formatter(NullFormatter())
-    else:
-        ax.text(
-            0.5,
-            0.5,
-            f"no cell has the {MIN_RUNS_FOR_SPREAD} converged runs\na spread needs "
-            f"(most: {max(len(by_cell[e['cell']]) for e in table)})",
-            ha="center",
-            va="center",
-            transform=ax.transAxes,
-        )
-    ax.set_xlabel("predicted standard error (µm, median over runs)")
-    ax.set_ylabel("empirical spread of the error (µm)")
-    ax.set_title("Does the covariance tell the truth?")
-    if checked:
-        ax.legend(fontsize=6)
-    ax.grid(True, which="both", alpha=0.3)
-    figure.tight_layout()
-    figure.savefig(folder / "predicted-vs-empirical.png", dpi=110)
-    plt.close(figure)
-    return table

@@ -1,0 +1,179 @@
+"""A ``hexcal commission`` run's settings, by :mod:`calib.sources`' rule: what the options give, then a design
+or a resumed run's ``settings.json`` (binding where it fixes what is measured), then the defaults.
+
+:func:`virtual_settings` for a run on the virtual PMC (:mod:`calib.cli.virtual` runs it), :func:`driver_settings`
+for a run behind a driver (:mod:`calib.cli.commission`). Both command modules import them from here, so neither
+imports the other.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+
+from calib.errors import HexcalError
+from calib.sources import Given, resolve_many
+
+#: Options of a virtual run and the settings they give: option → (field, conversion of the given value).
+VIRTUAL_OPTIONS = {
+    "machine": ("machine", str),
+    "constraint": ("constraint", str.upper),
+    "planes": ("planes", int),
+    "per_plane": ("per_plane", int),
+    "seed": ("seed", int),
+    "twin": ("physics", lambda given: not given),
+    "backlash": ("backlash", lambda um: um * 1e-3),
+    "no_backlash": ("backlash", lambda given: 0.0),
+    "ideal": ("ideal", bool),
+    "approach": ("approach", str),
+    "design": ("design", str),
+    "no_recording": ("recording", lambda given: False),
+    "profile": ("profile", str),
+    "tolerance_um": ("tolerance", lambda um: um * 1e-3),
+    "lead_ppm": ("lead_ppm", float),
+    "lead_periodic_um": ("lead_periodic", lambda um: um * 1e-3),
+    "drift_um_per_hour": ("thermal_drift", lambda um: um * 1e-3),
+    "workspace": ("workspace", tuple),
+    "accept": ("accept", bool),
+    "setup": ("setup", str),
+    "compare_approaches": ("compare_approaches", bool),
+}
+#: Settings a resumed virtual run may change: they do not change what is measured.
+VIRTUAL_RESUMABLE = {
+    "recording",
+    "tolerance",
+    "lead_ppm",
+    "lead_periodic",
+    "thermal_drift",
+    "workspace",
+    "accept",
+    "compare_approaches",
+}
+
+
+def given_options(args: argparse.Namespace) -> dict[str, Given]:
+    """Settings fields the user set on the command line, with the option that set them."""
+    given: dict[str, Given] = {}
+    for option, (field, convert) in VIRTUAL_OPTIONS.items():
+        value = getattr(args, option)
+        if value is None or value is False:
+            continue
+        flag = f"--{option.replace('_', '-')}"
+        if field in given:
+            raise HexcalError(f"{given[field].source} and {flag} both set {field}; give one")
+        given[field] = Given(convert(value), flag)
+    return given
+
+
+def virtual_settings(args: argparse.Namespace, out: Path | None, fields: dict[str, object]):
+    """The settings of a virtual run (fields: the settings' defaults), and the design the user gave, if any.
+
+    Returns (settings as a dict, design or None).
+    """
+    from calib.design.folder import load_design
+
+    given = given_options(args)
+    if "ideal" in given and "profile" in given:
+        raise HexcalError("--ideal is the ideal profile with exact sensing: it excludes --profile")
+    files: dict[str, list[Given]] = {}
+    design = None
+    if args.resume:
+        path = out / "settings.json"
+        try:
+            recorded = json.loads(path.read_text(encoding="utf-8"))
+        except (OSError, ValueError) as error:
+            raise HexcalError(f"--resume {out}: cannot read its settings ({path}: {error})") from None
+        unknown = set(recorded) - set(fields)
+        if unknown:
+            raise HexcalError(f"--resume {out}: {path} holds unknown settings {sorted(unknown)}")
+        for field, value in recorded.items():
+            files.setdefault(field, []).append(Given(value, str(path), binding=field not in VIRTUAL_RESUMABLE))
+    elif args.design:
+        design = load_design(args.design)
+        counts = np.bincount(design.plane_of, minlength=len(design.planes))
+        fixed = {"constraint": design.operator.name, "planes": len(design.planes), "per_plane": int(counts.max())}
+        for field, value in fixed.items():
+            files.setdefault(field, []).append(Given(value, f"the design {args.design}", binding=True))
+        if "machine" in given:
+            from calib.machine.geometry import Geometry
+
+            machine = Geometry.load(given["machine"].value)
+            if not np.array_equal(machine.parameters(), design.machine.parameters()):
+                raise HexcalError(
+                    f"--machine {given['machine'].value} is not the machine the design {args.design} was computed "
+                    "on (its machine.toml); drop --machine"
+                )
+    entries = {name: (default, given.get(name), files.get(name, ())) for name, default in fields.items()}
+    return resolve_many(entries), design
+
+
+#: A driver run's settings (its ``settings.json``): field → (option, conversion of the option's value).
+DRIVER_OPTIONS = {
+    "approach": ("approach", str),
+    "lost_motion_um": ("backlash", float),
+    "tolerance_um": ("tolerance_um", float),
+    "lead_ppm": ("lead_ppm", float),
+    "lead_periodic_um": ("lead_periodic_um", float),
+    "drift_um_per_hour": ("drift_um_per_hour", float),
+    "workspace": ("workspace", list),
+    "accept": ("accept", bool),
+    "validation": ("no_validation", lambda given: not given),
+}
+#: Settings a resumed driver run may change: they do not change what is measured (the approach and the lost
+#: motion it leaves do).
+DRIVER_RESUMABLE = {
+    "tolerance_um",
+    "lead_ppm",
+    "lead_periodic_um",
+    "drift_um_per_hour",
+    "workspace",
+    "accept",
+    "validation",
+}
+
+
+def driver_defaults() -> dict[str, object]:
+    """A driver run's settings when nothing is given (:mod:`calib.defaults`)."""
+    from calib import defaults
+
+    sensing = defaults.sensing()
+    return {
+        "approach": "paper",
+        "lost_motion_um": sensing.lost_motion * 1e3,
+        "tolerance_um": sensing.tolerance * 1e3,
+        "lead_ppm": sensing.lead_ppm,
+        "lead_periodic_um": sensing.lead_periodic * 1e3,
+        "drift_um_per_hour": sensing.thermal_drift * 1e3,
+        "workspace": None,
+        "accept": False,
+        "validation": True,
+    }
+
+
+def driver_settings(args: argparse.Namespace, resumed: Path | None = None) -> dict[str, object]:
+    """A driver run's settings by :mod:`calib.sources`' rule: options, then the resumed run's ``settings.json``
+    (binding where it records what was measured), then :func:`driver_defaults`."""
+    given: dict[str, Given] = {}
+    for field, (option, convert) in DRIVER_OPTIONS.items():
+        value = getattr(args, option, None)
+        if value is not None and value is not False:
+            given[field] = Given(convert(value), f"--{option.replace('_', '-')}")
+    if getattr(args, "no_backlash", False):
+        if "lost_motion_um" in given:
+            raise HexcalError("--backlash and --no-backlash both set the lost motion; give one")
+        given["lost_motion_um"] = Given(0.0, "--no-backlash")
+    files: dict[str, list[Given]] = {}
+    if resumed is not None:
+        path = resumed / "settings.json"
+        try:
+            recorded = json.loads(path.read_text(encoding="utf-8"))
+        except (OSError, ValueError) as error:
+            raise HexcalError(f"--resume {resumed}: cannot read its settings ({path}: {error})") from None
+        for field in DRIVER_OPTIONS:
+            if field in recorded:
+                files[field] = [Given(recorded[field], str(path), binding=field not in DRIVER_RESUMABLE)]
+    entries = {name: (default, given.get(name), files.get(name, ())) for name, default in driver_defaults().items()}
+    return resolve_many(entries)

@@ -1,0 +1,405 @@
+"""What a set-up's data determine, and the identification over a set-up (conventions §19).
+
+:func:`assess_setup` gives the rank, null space and predicted accuracy (the
+statement of conventions §17) of a set-up's configurations under the error model,
+before anything is measured; :func:`identify_setup` identifies the machine, the
+mountings' balls, the squares and the held values from a set-up's measurements
+(generalised least squares, :class:`SetupFit`), with its rank guard
+(:func:`setup_identifiability`) and its verdict (:func:`setup_verdict`).
+The equations are :mod:`calib.estimation.reference_equations`'.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Sequence
+
+import numpy as np
+
+from calib.acquisition.setup_measurements import SetupData, setup_groups
+from calib.estimation.accuracy import LEAD_SCALES, MeasurementBias, PredictedAccuracy, fitted_shift, predict_accuracy
+from calib.estimation.adequacy import chi2_survival, error_columns
+from calib.estimation.equations import KinematicsError
+from calib.estimation.observability import RANK_TOLERANCE, NullDirection, numerical_rank, structural_gauge_of
+from calib.estimation.reference_equations import (
+    SetupRows,
+    certified_map,
+    contacts,
+    equation_covariance,
+    prior_rows,
+    reference_jacobian,
+    reference_values,
+    unknown_names,
+)
+from calib.machine.geometry import Geometry
+from calib.machine.kinematics import inverse_kinematics
+from calib.machine.workspace import Workspace
+from calib.setup.budget import ErrorBudget
+from calib.setup.references import ReferenceSetup, with_unknowns
+
+
+# ---------------------------------------------------------------------- assessment
+@dataclasses.dataclass(frozen=True)
+class SetupAssessment:
+    """What a set-up's data can determine, under the error model.
+
+    Attributes
+    ----------
+    setup : str
+    equations, unknowns, rank : int
+        Rows, columns (gauge removed) and the numerical rank of the whitened Jacobian.
+    null_space : (u, d) ndarray
+        Orthonormal basis of the undetermined directions (d = unknowns − rank).
+    names : tuple of str
+        The columns.
+    accuracy : PredictedAccuracy or None
+        The statement over the working volume (full rank only).
+    covariance : (u, u) ndarray or None
+        Of the unknowns (full rank only), in their units (mm, rad, lead scales).
+    """
+
+    setup: str
+    equations: int
+    unknowns: int
+    rank: int
+    null_space: np.ndarray
+    names: tuple[str, ...]
+    accuracy: PredictedAccuracy | None
+    covariance: np.ndarray | None = None
+
+    def sigma(self, name: str) -> float:
+        """Predicted 1σ of one unknown (NaN if the data do not determine it)."""
+        if self.covariance is None:
+            return math.nan
+        return float(np.sqrt(self.covariance[self.names.index(name), self.names.index(name)]))
+
+
+def assess_setup(
+    geometry: Geometry,
+    setup: ReferenceSetup,
+    rows: SetupRows,
+    gauge: Sequence[str] | None = None,
+    budget: ErrorBudget | None = None,
+    workspace: Workspace | None = None,
+) -> SetupAssessment:
+    """Rank, null space and the predicted accuracy of a set-up's data (generalised least squares).
+
+    The equations' covariance: each reading's independent part (indicator, encoder,
+    backlash, periodic lead, through ∂h/∂q) and each reference's map as its own
+    correlated field over its plane (flatness, side); the squares' squareness as a
+    prior of its certified size. The accuracy is the statement of conventions §17.
+    The default budget is the default sensing's with the backlash term out (the
+    identification estimates each leg's lost motion where the data show both directions).
+    """
+    setup.check_on(geometry)
+    budget = budget or ErrorBudget(lost_motion=0.0)  # lost motions estimated, as the identification does
+    workspace = workspace or Workspace()
+    gauge = structural_gauge_of(geometry) if gauge is None else tuple(gauge)
+    parameters = tuple(name for name in geometry.parameter_names if name not in set(gauge))
+    jacobian, names = reference_jacobian(geometry, setup, rows, parameters)
+    legs = jacobian[:, [names.index(f"q_off{i}") for i in range(1, 7)]]
+    _, world = contacts(geometry, setup, rows)
+    covariance = equation_covariance(setup, rows, world, legs, budget)
+    whitener = np.linalg.cholesky(covariance)
+    whitened = np.linalg.solve(whitener, jacobian)
+    whitened = np.vstack([whitened, prior_rows(setup, names)[0]])
+    rank, _ = numerical_rank(whitened)
+    _, _, vt = np.linalg.svd(whitened, full_matrices=True)
+    null = vt[rank:].T
+    accuracy, full = None, None
+    if rank == len(names):
+        full = np.linalg.inv(whitened.T @ whitened)
+        bias = _lead_bias(setup, names, parameters, whitened, whitener, legs, inverse_kinematics(geometry, rows.poses))
+        accuracy = _statement(geometry, setup, names, parameters, full, budget, workspace, bias)
+    return SetupAssessment(setup.name, len(rows.poses), len(names), rank, null, names, accuracy, full)
+
+
+def _statement(
+    geometry: Geometry,
+    setup: ReferenceSetup,
+    names: Sequence[str],
+    parameters: Sequence[str],
+    covariance: np.ndarray,
+    budget: ErrorBudget,
+    workspace: Workspace,
+    bias: MeasurementBias | None = None,
+) -> PredictedAccuracy:
+    """The statement of §17 from a set-up's covariance: the machine's parameters, and with the lead
+    model the estimated lead scales (jointly, as the controller compensates them) instead of the declared lead
+    (without it, the declared lead at use and as it shifted the fit, ``bias``)."""
+    chosen = [*parameters, *(LEAD_SCALES if setup.lead_model else ())]
+    keep = [names.index(name) for name in chosen]
+    return predict_accuracy(
+        geometry,
+        covariance[np.ix_(keep, keep)],
+        chosen,
+        workspace.poses(geometry),
+        lead_sigma=0.0 if setup.lead_model else budget.lead_sigma,
+        bias=bias,
+    )
+
+
+def _lead_bias(
+    setup: ReferenceSetup,
+    names: Sequence[str],
+    parameters: Sequence[str],
+    whitened: np.ndarray,
+    whitener: np.ndarray,
+    offsets: np.ndarray,
+    extensions: np.ndarray,
+) -> MeasurementBias | None:
+    """How the legs' lead during the measurement shifts a set-up's fit (none with the lead model, which
+    estimates it). ``whitened``: the fit's whitened Jacobian with its prior rows below; ``offsets`` (n, 6):
+    the readings' unwhitened derivatives by the leg offsets; ``extensions`` (n, 6), mm: the encoder readings."""
+    if setup.lead_model:
+        return None
+    lead = np.linalg.solve(whitener, error_columns(offsets, extensions, None, 1)["lead"])
+    lead = np.vstack([lead, np.zeros((len(whitened) - len(lead), lead.shape[1]))])  # the priors see no lead
+    shift = fitted_shift(whitened, lead)
+    return MeasurementBias(shift[[list(names).index(name) for name in parameters]])
+
+
+# ---------------------------------------------------------------------- identification over a set-up
+@dataclasses.dataclass(frozen=True)
+class SetupFit:
+    """A set-up's identification (generalised least squares under the error model).
+
+    Attributes
+    ----------
+    converged : bool
+    message : str
+    names : tuple of str
+        The unknowns (:func:`calib.estimation.reference_equations.unknown_names`).
+    values : (u,) ndarray
+    covariance : (u, u) ndarray
+    geometry : Geometry or None
+        The calibrated machine (converged fits).
+    chi2 : float
+    dof : int
+    accuracy : PredictedAccuracy or None
+    rank : int or None
+        Of the whitened Jacobian with the priors, columns scaled (None: not reached).
+    unobservable : tuple of str
+        What the rows cannot determine (rank deficiency): touches and levels without rows, the
+        unknowns nothing moves, other undetermined combinations.
+    """
+
+    converged: bool
+    message: str
+    names: tuple[str, ...]
+    values: np.ndarray
+    covariance: np.ndarray
+    geometry: Geometry | None
+    chi2: float
+    dof: int
+    accuracy: PredictedAccuracy | None
+    rank: int | None = None
+    unobservable: tuple[str, ...] = ()
+
+    def lead_ppm(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """Each leg's identified lead scale and its 1σ, ppm (the lead model only)."""
+        if LEAD_SCALES[0] not in self.names:
+            return None
+        columns = [self.names.index(name) for name in LEAD_SCALES]
+        return self.values[columns] * 1e6, np.sqrt(np.diag(self.covariance)[columns]) * 1e6
+
+
+#: What every set-up statement is, until docs/setups.md finds it honest in every case.
+SETUP_CAVEAT = (
+    "a prediction of the error model, not a measured claim: docs/setups.md holds it against the virtual lab "
+    "per set-up (beyond the plate it is not yet honest in every run)"
+)
+
+
+def identify_setup(
+    model: Geometry,
+    setup: ReferenceSetup,
+    data: SetupData,
+    budget: ErrorBudget | None = None,
+    gauge: Sequence[str] | None = None,
+    workspace: Workspace | None = None,
+    max_nfev: int = 100,
+) -> SetupFit:
+    """Identify the machine, the mountings' balls, the squares and the held values from a set-up's data.
+
+    Started from ``model`` and the set-up's nominal values; the equations'
+    covariance is taken at the start (as :func:`calib.estimation.identification.identify`
+    does), the squares' squareness held to its certificate by a prior.
+    """
+    import scipy.optimize
+
+    from calib.machine.kinematics import forward_kinematics
+
+    setup.check_on(model)
+    budget = budget or ErrorBudget(lost_motion=0.0)
+    workspace = workspace or Workspace()
+    gauge = structural_gauge_of(model) if gauge is None else tuple(gauge)
+    parameters = tuple(name for name in model.parameter_names if name not in set(gauge))
+    names = unknown_names(setup, parameters)
+    p = len(parameters)
+    dq = np.asarray(data.dq, dtype=float)
+
+    lead_columns = [names.index(name) for name in LEAD_SCALES] if setup.lead_model else []
+
+    last: list[np.ndarray | None] = [None]  # warm start: the parameters move little between evaluations
+
+    def unpack(theta: np.ndarray) -> tuple[Geometry, ReferenceSetup, SetupRows]:
+        geometry = Geometry.from_parameters(theta[:p], model, parameters)
+        current = with_unknowns(setup, dict(zip(names, theta, strict=True)))
+        extension = dq * (1.0 + theta[lead_columns]) if lead_columns else dq  # the nut's travel for the motor's
+        result = forward_kinematics(geometry, extension, last[0], check_stroke=False)
+        if not result.success:
+            raise KinematicsError(f"forward kinematics of {geometry.name}: {result.message}")
+        last[0] = result.poses
+        return geometry, current, SetupRows(data.touch, data.level, result.poses, data.offsets)
+
+    held_column = np.array(
+        [
+            names.index(f"{setup.touches[t].reference}@{setup.touches[t].levels[lv]:g}")
+            for t, lv in zip(data.touch, data.level, strict=True)
+        ]
+    )
+    start = np.zeros(len(names))
+    start[:p] = model.parameters(parameters)
+    for mounting in setup.mountings:
+        for axis, name in enumerate(mounting.parameters):
+            start[names.index(name)] = mounting.ball[axis]
+    geometry, current, rows = unpack(start)
+    values = reference_values(geometry, current, rows)
+    for column in np.unique(held_column):
+        start[column] = values[held_column == column].mean()
+    jacobian, _ = reference_jacobian(geometry, current, rows, parameters)
+    legs = jacobian[:, [names.index(f"q_off{i}") for i in range(1, 7)]]
+    _, world = contacts(geometry, current, rows)
+    whitener = np.linalg.cholesky(equation_covariance(current, rows, world, legs, budget))
+    prior_matrix, prior_targets = prior_rows(setup, names)
+
+    def residuals(theta: np.ndarray) -> np.ndarray:
+        geometry, current, rows = unpack(theta)
+        _, world = contacts(geometry, current, rows)
+        r = reference_values(geometry, current, rows) - certified_map(current, rows, world) - theta[held_column]
+        white = scipy.linalg.solve_triangular(whitener, r, lower=True)
+        return np.concatenate([white, prior_matrix @ theta - prior_targets])
+
+    def jac(theta: np.ndarray) -> np.ndarray:
+        geometry, current, rows = unpack(theta)
+        j, _ = reference_jacobian(geometry, current, rows, parameters)
+        if lead_columns:  # at the nut's travel: the extension seen by the lead columns is the motor's
+            j[:, lead_columns] /= 1.0 + theta[lead_columns]
+        white = scipy.linalg.solve_triangular(whitener, j, lower=True)
+        return np.vstack([white, prior_matrix])
+
+    nothing = np.full((len(names), len(names)), np.nan)
+    dof = len(data.dq) - len(names)
+    # the rank guard, before the solve (as the plate's identification does): what no row can move stays named
+    rank, unobservable = setup_identifiability(setup, data, names, jac(start))
+    if unobservable:
+        message = _rank_message(setup, gauge, rank, names, unobservable)
+        return SetupFit(False, message, names, start, nothing, None, math.nan, dof, None, rank, unobservable)
+    try:
+        solution = scipy.optimize.least_squares(
+            residuals, start, jac=jac, method="lm", max_nfev=max_nfev, x_scale="jac"
+        )
+    except KinematicsError as error:
+        message = f"set-up {setup.name}: the solver left the workspace ({error})"
+        return SetupFit(False, message, names, start, nothing, None, math.nan, dof, None, rank)
+    converged = bool(solution.status > 0)
+    final = jac(solution.x)
+    chi2 = 2.0 * float(solution.cost)
+    rank, unobservable = setup_identifiability(setup, data, names, final)
+    if unobservable:  # determined at the start, not at the solution
+        message = _rank_message(setup, gauge, rank, names, unobservable) + " (at the solution)"
+        return SetupFit(False, message, names, solution.x, nothing, None, chi2, dof, None, rank, unobservable)
+    covariance = np.linalg.inv(final.T @ final)
+    geometry = dataclasses.replace(
+        Geometry.from_parameters(solution.x[:p], model, parameters), name=f"{model.name}-calibrated"
+    )
+    accuracy = None
+    if converged:
+        raw, _ = reference_jacobian(*unpack(solution.x), parameters)
+        offsets = raw[:, [names.index(f"q_off{i}") for i in range(1, 7)]]
+        bias = _lead_bias(setup, names, parameters, final, whitener, offsets, data.dq)
+        accuracy = _statement(geometry, setup, names, parameters, covariance, budget, workspace, bias)
+    state = "converged" if converged else "not converged"
+    message = f"set-up {setup.name}: {state} ({solution.message}); χ² = {chi2:.4g} for ν = {dof}"
+    return SetupFit(
+        converged, message, names, solution.x, covariance, geometry if converged else None, chi2, dof, accuracy, rank
+    )
+
+
+def setup_identifiability(
+    setup: ReferenceSetup, data: SetupData, names: Sequence[str], jacobian: np.ndarray
+) -> tuple[int, tuple[str, ...]]:
+    """The rank of a set-up fit's whitened Jacobian (rows, then the priors' rows; (n + k, u)) and what it misses.
+
+    Columns are scaled to unit norm first (mm, rad and lead scales alike), so the rank is
+    :func:`calib.estimation.observability.numerical_rank`'s of the directions, not of the units. Returns the
+    rank and, where it is short of ``len(names)``: each touch and level without rows, the unknowns
+    no row moves, then every other undetermined combination by its dominant unknowns.
+    """
+    scale = np.linalg.norm(jacobian, axis=0)
+    scaled = jacobian / np.where(scale > 0.0, scale, 1.0)
+    rank, _ = numerical_rank(scaled)
+    if rank == len(names):
+        return rank, ()
+    said = []
+    present = set(zip(np.asarray(data.touch).tolist(), np.asarray(data.level).tolist(), strict=True))
+    for t, lv in setup_groups(setup):
+        if (t, lv) not in present:
+            touch = setup.touches[t]
+            said.append(f"no rows of {touch.mounting} on {touch.reference} at {touch.levels[lv]:g} mm")
+    still = scale <= RANK_TOLERANCE * scale.max()
+    if still.any():
+        said.append(f"no row moves {', '.join(name for name, zero in zip(names, still, strict=True) if zero)}")
+    _, _, vt = np.linalg.svd(scaled, full_matrices=True)
+    rest = vt[rank:].T
+    rest[still] = 0.0  # the unknowns named above: what is left are combinations of the others
+    vectors, sizes, _ = np.linalg.svd(rest, full_matrices=False)
+    for k in range(int(np.sum(sizes > 1e-6))):
+        direction = NullDirection({name: float(w) for name, w in zip(names, vectors[:, k], strict=True)})
+        terms = " ".join(f"{w:+.3f}·{n}" for n, w in direction.dominant())
+        said.append(f"undetermined together (each unknown in units of its column's norm): {terms}")
+    return rank, tuple(said)
+
+
+def _rank_message(setup: ReferenceSetup, gauge: Sequence[str], rank: int, names, unobservable) -> str:
+    return (
+        f"set-up {setup.name}: the rows cannot identify every unknown beyond the structural gauge {list(gauge)}: "
+        f"rank {rank} of {len(names)}; " + "; ".join(unobservable) + "; add configurations (or a reference, a "
+        "length standard) that determine them"
+    )
+
+
+def setup_verdict(fit: SetupFit, tolerance: float):
+    """The first rule a set-up's fit broke (an :class:`calib.estimation.result.IdentificationStatus`) and why.
+
+    The plate's rules (conventions §17): every unknown determined by the rows (rank, with the
+    fit's ``unobservable`` named), more equations than unknowns, the solver converged, χ²
+    consistent with the error budget (p ≥ ``ADEQUACY_P``), the predicted ``max_um`` within
+    ``tolerance`` (mm).
+    """
+    from calib.estimation.result import ADEQUACY_P, IdentificationStatus
+
+    if fit.unobservable:
+        return IdentificationStatus.RANK_DEFICIENT, fit.message
+    if fit.dof <= 0:
+        return IdentificationStatus.TOO_FEW_EQUATIONS, (
+            f"{fit.dof + len(fit.names)} equations for {len(fit.names)} unknowns: add configurations"
+        )
+    if not fit.converged or fit.geometry is None:
+        return IdentificationStatus.NOT_CONVERGED, fit.message
+    p = chi2_survival(fit.chi2, fit.dof)
+    if p < ADEQUACY_P:
+        return IdentificationStatus.MODEL_INADEQUATE, (
+            f"{fit.message}; p = {p:.2g}: the data do not fit the model within the error budget — check the "
+            "references (flatness, certificates), the mountings and the declared sensing"
+        )
+    if fit.accuracy is not None and fit.accuracy.max_um > tolerance * 1e3:
+        return IdentificationStatus.OVER_TOLERANCE, (
+            f"{fit.message}; predicted accuracy over the working volume {fit.accuracy.max_um:.3g} µm exceeds "
+            f"the tolerance {tolerance * 1e3:g} µm: add references or configurations"
+        )
+    return IdentificationStatus.OK, fit.message + (
+        f"; predicted accuracy over the working volume {fit.accuracy.max_um:.3g} µm" if fit.accuracy else ""
+    )

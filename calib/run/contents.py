@@ -1,0 +1,117 @@
+"""A run folder read back: what a run's files hold, each file read once, when first needed.
+
+:class:`RunContents` is what the report (:mod:`calib.run.report`) and its figures
+(:mod:`calib.run.figures`) are made of: the record, the design, the identification
+and the validation lines, then what a virtual run adds (the true errors over the
+working volume, the resolved profile, the ballbar traces), all named by
+:mod:`calib.run.layout`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import json
+import os
+import tomllib
+from pathlib import Path
+
+import numpy as np
+
+from calib.acquisition.measurements import Measurements, read_measurements
+from calib.checks.ballbar import BallbarTrace, read_trace
+from calib.checks.validation import ValidationResult
+from calib.design.folder import load_design
+from calib.design.record import Design
+from calib.estimation.result import IdentificationResult
+from calib.run.layout import ACCURACY_FILE, BALLBAR_FOLDER, DESIGN_FOLDER, MEASUREMENTS_FILE, PROFILE_FILE, SUMMARY_FILE
+from calib.run.record import RunRecord, load_identification, load_validation, read_summary
+
+
+@dataclasses.dataclass(frozen=True)
+class RunContents:
+    """A run folder read back: what its report is made of (each file read once, when first needed).
+
+    Not :class:`calib.run.folder.RunFolder`, which decides the folder's life while a run writes it.
+    """
+
+    folder: Path
+    record: RunRecord
+    design: Design
+    identification: IdentificationResult
+    validation: dict[str, ValidationResult]
+    #: ``summary.json`` as its object (what :func:`calib.run.advice.next_steps` reads).
+    summary: dict[str, object] = dataclasses.field(default_factory=dict, repr=False, compare=False)
+    #: ``measurements.csv`` as the run read it, when it passes it on (None: read from the folder).
+    given_measurements: Measurements | None = dataclasses.field(default=None, repr=False, compare=False)
+
+    @classmethod
+    def load(
+        cls,
+        folder: str | os.PathLike[str],
+        *,
+        record: RunRecord | None = None,
+        measurements: Measurements | None = None,
+        design: Design | None = None,
+    ) -> RunContents:
+        """The run in ``folder``; ``record``: its record before it is saved, read as ``summary.json`` will say it.
+
+        ``measurements`` and ``design``: the run's ``measurements.csv`` and ``design/``, when already at hand.
+        """
+        folder = Path(folder)
+        if record is None and not (folder / SUMMARY_FILE).is_file():
+            raise FileNotFoundError(f"{folder}: not a run folder (no summary.json)")
+        summary, settings = read_summary(folder) if record is None else record.as_saved()
+        return cls(
+            folder,
+            RunRecord.from_summary(summary, settings),
+            load_design(folder / DESIGN_FOLDER) if design is None else design,
+            load_identification(folder),
+            load_validation(folder),
+            summary,
+            measurements,
+        )
+
+    @property
+    def settings(self) -> dict[str, object]:
+        return self.record.settings
+
+    @property
+    def virtual(self) -> bool:
+        return self.record.kind == "virtual"
+
+    @functools.cached_property
+    def measurements(self) -> Measurements:
+        """The run's ``measurements.csv``."""
+        if self.given_measurements is not None:
+            return self.given_measurements
+        return read_measurements(self.folder / MEASUREMENTS_FILE)
+
+    @functools.cached_property
+    def true_volume(self) -> dict[str, np.ndarray] | None:
+        """A virtual run's true errors per pose of the working volume (``accuracy.json``), or None."""
+        path = self.folder / ACCURACY_FILE
+        if not path.is_file():
+            return None
+        data = json.loads(path.read_text(encoding="utf-8"))
+        return {key: np.array(value, dtype=float) for key, value in data.items()}
+
+    @functools.cached_property
+    def volume_poses(self) -> np.ndarray:
+        """The poses (n, 6) of the accuracy statement's working volume for the calibrated model."""
+        return self.identification.workspace.poses(self.identification.geometry)
+
+    @functools.cached_property
+    def profile(self) -> dict[str, object]:
+        """A virtual run's resolved profile of imperfections (``profile.toml``), as data; empty otherwise."""
+        path = self.folder / PROFILE_FILE
+        return tomllib.loads(path.read_text(encoding="utf-8")) if path.is_file() else {}
+
+
+def ballbar_traces(folder: Path) -> dict[str, dict[str, BallbarTrace]]:
+    """A run's ballbar traces by model, then ``{plane}-{direction}``."""
+    traces: dict[str, dict[str, BallbarTrace]] = {}
+    for path in sorted((folder / BALLBAR_FOLDER).glob("*.csv")):
+        model, _, circle = path.stem.partition("-")
+        traces.setdefault(model, {})[circle] = read_trace(path)
+    return traces
