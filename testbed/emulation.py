@@ -10,8 +10,10 @@ Each piece is a small model with documented defaults and seeded noise:
 - :class:`TableSurface`: the granite table, 500 × 500 mm², its top a smooth
   random height map scaled to ``flatness`` peak to valley, at an adjustable height.
 - :class:`IndicatorModel`: touch-probe indicators with 25 mm travel, 1 µm
-  resolution and 0.3 µm noise; readings follow conventions §6 (they increase as the
-  ball moves toward the table), saturate and are flagged outside the travel.
+  resolution and 0.3 µm noise, on any surface given by its normal and where it is
+  along it (the table's height map; a set-up's reference faces,
+  :class:`testbed.lab.references.SetupBench`); readings follow conventions §6 (they
+  increase as the ball moves toward the surface), saturate and are flagged outside the travel.
 
 Units: mm (the testbed converts to MuJoCo's metres at its boundary).
 """
@@ -19,6 +21,7 @@ Units: mm (the testbed converts to MuJoCo's metres at its boundary).
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable
 
 import numpy as np
 
@@ -247,13 +250,31 @@ class TableSurface:
         return xs, ys, self.deviation(np.column_stack([X.ravel(), Y.ravel()])).reshape(n, n)
 
 
-class IndicatorModel:
-    """Touch-probe indicators: travel, resolution, seeded noise (mm).
+#: The contact's fixed-point iteration stops once no reading moves by this much, mm, or after
+#: :data:`CONTACT_ITERATIONS` passes.
+CONTACT_TOLERANCE, CONTACT_ITERATIONS = 1e-12, 8
+#: The plate's normal in {W}: its height map is a height along +Z.
+UP = np.array([0.0, 0.0, 1.0])
 
-    A ball point b (fixed in {P}) is where the contact ball sits at the
-    reference reading r_ref = travel / 2. The plunger runs along Z_P; in contact
-    the ball rests on the table, so the reading is
-    r = r_ref + (H(x, y) − b_z) / (Z_P)_z, H the table top under the ball.
+
+class IndicatorModel:
+    """Touch-probe indicators: travel, resolution, seeded noise (mm), and where a plunger meets a surface.
+
+    A ball point b is where the contact ball sits at the reference reading
+    r_ref = travel / 2; the plunger runs along the unit axis a, so at reading r
+    the ball is at b + (r − r_ref) a. A surface is a unit normal n and a function
+    S giving, under contact points c, where the surface is along n (the face is
+    n · x = S(c)). In contact the ball rests on it, so the reading is
+    r = r_ref + (S(c) − n · b) / (n · a), c the contact — which moves with r
+    along the plunger. The plate is S = H(x, y), the table top, with n = +Z;
+    a reference of a set-up is its true face with its normal.
+
+    Parameters
+    ----------
+    options : HardwareOptions
+        Its ``indicator_travel``, ``indicator_resolution`` and ``indicator_noise``.
+    rng : numpy.random.Generator, int or None
+        The noise stream.
     """
 
     def __init__(self, options: HardwareOptions, rng: np.random.Generator | int | None = None) -> None:
@@ -264,28 +285,60 @@ class IndicatorModel:
     def reference_reading(self) -> float:
         return 0.5 * self.options.indicator_travel
 
-    def true_readings(self, balls: np.ndarray, axis_z: np.ndarray, table: TableSurface) -> np.ndarray:
-        """Noise-free plunger travel (m,) for ball points (m, 3) in {W} and Z_P (3,) in {W}, mm.
+    def contact_readings(
+        self,
+        balls: np.ndarray,
+        axis: np.ndarray,
+        normal: np.ndarray,
+        surface: Callable[[np.ndarray], np.ndarray],
+    ) -> np.ndarray:
+        """Noise-free plunger travel (m,) for ball points (m, 3) and a plunger ``axis`` (3,) on a surface, mm.
 
-        NaN where a ball is not over the table.
+        ``surface`` maps contact points (m, 3) to where the surface is along ``normal`` (3,) there;
+        NaN where it is not under the ball (the reading is NaN).
         """
-        balls = np.atleast_2d(balls)
-        reading = np.full(len(balls), self.reference_reading)
-        for _ in range(2):  # the contact point moves along the plunger: evaluate the map there
-            contact = balls[:, :2] + (reading - self.reference_reading)[:, None] * axis_z[:2]
-            reading = self.reference_reading + (table.surface(contact) - balls[:, 2]) / axis_z[2]
+        balls = np.atleast_2d(np.asarray(balls, dtype=float))
+        axis, normal = np.asarray(axis, dtype=float), np.asarray(normal, dtype=float)
+        along, start = float(normal @ axis), balls @ normal
+        reference = self.reference_reading
+        reading = np.full(len(balls), reference)
+        # the contact moves along the plunger as the reading does: a fixed point whose error shrinks by
+        # the surface's slope times the plunger's tilt to the normal (< 1e-4) a pass, so 3–4 passes
+        # settle it to the tolerance (2 leave up to ~1e-9 mm); NaN (off the surface) counts as settled
+        for _ in range(CONTACT_ITERATIONS):
+            contact = balls + (reading - reference)[:, None] * axis
+            settled, reading = reading, reference + (surface(contact) - start) / along
+            if not np.any(np.abs(reading - settled) > CONTACT_TOLERANCE):
+                break
         return reading
 
-    def read(self, balls: np.ndarray, axis_z: np.ndarray, table: TableSurface) -> tuple[np.ndarray, np.ndarray]:
-        """Readings (m,) and in-travel flags (m,): noisy, quantised, saturated."""
-        exact = self.true_readings(balls, axis_z, table)
+    def sense(self, exact: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Readings (m,) and in-travel flags (m,) from noise-free travel (m,): noisy, quantised, saturated."""
+        exact = np.asarray(exact, dtype=float)
         noisy = (
             exact + self.rng.normal(0.0, self.options.indicator_noise, exact.shape)
             if self.options.indicator_noise > 0.0
             else exact
         )
         travel = self.options.indicator_travel
-        off_table = ~np.isfinite(noisy)
-        values = quantise(np.where(off_table, 0.0, noisy), self.options.indicator_resolution)
-        in_travel = (~off_table) & (values >= 0.0) & (values <= travel)
+        off_surface = ~np.isfinite(noisy)
+        values = quantise(np.where(off_surface, 0.0, noisy), self.options.indicator_resolution)
+        in_travel = (~off_surface) & (values >= 0.0) & (values <= travel)
         return np.clip(values, 0.0, travel), in_travel
+
+    def read_surface(
+        self,
+        balls: np.ndarray,
+        axis: np.ndarray,
+        normal: np.ndarray,
+        surface: Callable[[np.ndarray], np.ndarray],
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Readings (m,) and in-travel flags (m,) on a surface (:meth:`contact_readings`, :meth:`sense`)."""
+        return self.sense(self.contact_readings(balls, axis, normal, surface))
+
+    def read(self, balls: np.ndarray, axis_z: np.ndarray, table: TableSurface) -> tuple[np.ndarray, np.ndarray]:
+        """Readings (m,) and in-travel flags (m,) on the table for ball points (m, 3) and Z_P (3,) in {W}.
+
+        Not in travel (and read 0) where a ball is not over the table.
+        """
+        return self.read_surface(balls, axis_z, UP, lambda contact: table.surface(contact[:, :2]))

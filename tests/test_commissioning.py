@@ -642,7 +642,7 @@ def test_two_runs_asking_for_one_design_at_once_search_it_once(tmp_path, monkeyp
     monkeypatch.setattr(cache, "_cached", first_check)
     monkeypatch.setattr(cache, "design_configurations", lambda *a, **k: searches.append(a) or searched)
     result = {}
-    with cache._searching(folder):  # the first run, searching
+    with cache.searching(folder):  # the first run, searching
         second = threading.Thread(target=lambda: result.setdefault("design", cache.cached_design(*settings)))
         second.start()
         assert checked.wait(60)

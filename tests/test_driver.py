@@ -168,6 +168,14 @@ def test_a_set_up_through_the_driver_measures_its_design_and_keeps_a_run_folder(
     main(argv)
     again = json.loads(capsys.readouterr().out)
     assert again["accuracy"]["predicted"]["max_um"] == pytest.approx(summary["accuracy"]["predicted"]["max_um"])
+    # resumed, the finished run keeps every row, visits nothing again and comes to the same fit
+    before = (out / "measurements.csv").read_bytes()
+    assert main(["commission", "--driver", server, "--out", str(out), "--resume", "--json"]) == code
+    captured = capsys.readouterr()
+    resumed = json.loads(captured.out)
+    assert f"resuming: {summary['configurations_measured']} accepted configuration(s) kept" in captured.err
+    assert (out / "measurements.csv").read_bytes() == before
+    assert resumed["values"] == summary["values"] and resumed["accuracy"] == summary["accuracy"]
     # the design names its set-up: another one is refused by name, before anything is touched
     for argv, message in (
         (["--setup", "plate+square"], "the design is for set-up 'small-square'"),

@@ -344,3 +344,16 @@ def test_the_readme_s_table_has_a_row_per_package_in_the_stages_order():
     assert sorted(rows) == packages
     stages = [row.split("/")[1] for row in rows if row.startswith("calib/") and row.count("/") == 2]
     assert [stage for stage in stages if stage in LAYERS] == list(LAYERS[1:])
+
+
+#: The longest a module of calib/ or testbed/ may be, lines: past it, a module holds more than one concept.
+MAX_MODULE_LINES = 700
+
+
+def test_no_module_is_longer_than_the_limit():
+    lengths = {
+        str(path.relative_to(ROOT)): len(path.read_text(encoding="utf-8").splitlines())
+        for top in ("calib", "testbed")
+        for path in (ROOT / top).rglob("*.py")
+    }
+    assert {name: n for name, n in lengths.items() if n > MAX_MODULE_LINES} == {}

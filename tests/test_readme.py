@@ -221,7 +221,7 @@ def test_conventions_19_names_the_files_a_set_up_run_writes(outcomes):
     summary = json.loads((folder / "summary.json").read_text(encoding="utf-8"))
     section = (ROOT / "docs" / "conventions.md").read_text(encoding="utf-8").split("## §19", 1)[1]
     text = " ".join(section.split("\n## ", 1)[0].split())
-    listing = text.split("The run folder:", 1)[1].split("A set-up run is not resumed", 1)[0]
+    listing = text.split("The run folder:", 1)[1].split("A stopped virtual set-up run resumes", 1)[0]
     named = {token.rstrip("/") for token in re.findall(r"`([^`]+)`", listing)}
     file_like = re.compile(r"[\w-]+(\.(json|csv|toml|md|png|rrd)|/)")
     listed = {name.rstrip("/") for name in re.findall(r"`([^`]+)`", listing) if file_like.fullmatch(name)}

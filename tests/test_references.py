@@ -29,7 +29,7 @@ from calib.estimation.reference_equations import (
 from calib.estimation.setup_fit import assess_setup, identify_setup
 from calib.machine.parameters import PARAMETER_NAMES
 from calib.machine.workspace import Workspace
-from calib.run.procedure import SETUP_BAND, run_setup_procedure
+from calib.run.setup_procedure import SETUP_BAND, run_setup_procedure
 from calib.setup.budget import ErrorBudget
 from calib.setup.references import SETUPS, Certificate, Mounting, Reference, ReferenceSetup
 from testbed import HardwareOptions, KinematicTwin, draw_true_machine
@@ -396,11 +396,20 @@ def test_a_set_up_measurement_file_round_trips_and_identify_takes_it(machine, tm
     _, data, _ = _measure(machine, truth, setup, 4, sensing=HardwareOptions())
     path = save_setup_measurements(tmp_path / "measurements.csv", setup, data, travel=25.0)
     header = path.read_text().splitlines()[0]
-    assert header.endswith(",ind1,reference,mounting")
+    assert header.endswith(",ind1," + ",".join(f"dir{i}" for i in range(1, 7)) + ",reference,mounting")
     again = read_setup_measurements(path, setup, travel=25.0)
     np.testing.assert_array_equal(again.touch, data.touch)
     np.testing.assert_array_equal(again.level, data.level)
     np.testing.assert_allclose(again.offsets, data.offsets, rtol=0, atol=1e-9)
+    # approached one way: every leg ends each configuration extending, its lost motion on one side
+    np.testing.assert_array_equal(again.directions, data.directions)
+    assert again.directions.shape == (len(data.dq), 6) and np.all(again.directions == 1)
+    # a file of the earlier format, without the directions, still reads
+    older = save_setup_measurements(
+        tmp_path / "older.csv", setup, dataclasses.replace(data, directions=None), travel=25.0
+    )
+    assert older.read_text().splitlines()[0].endswith(",ind1,reference,mounting")
+    assert read_setup_measurements(older, setup, travel=25.0).directions is None
     out = tmp_path / "calibrated.toml"
     argv = ["identify", "--setup", "plate+square", "--machine", "pmc-design", "--data", str(path), "--out", str(out)]
     code = main([*argv, "--tolerance-um", "1000", "--json"])
@@ -500,3 +509,27 @@ def test_commission_over_a_set_up_on_the_twin_states_its_accuracy_beside_the_tru
     (run / "report.md").unlink()
     assert main(["report", str(run)]) == EXIT_OK
     assert (run / "report.md").read_text() == written
+
+
+def test_a_set_up_design_is_searched_once_and_read_back_from_the_cache_to_the_bit(machine, tmp_path, monkeypatch):
+    import functools
+
+    from calib.design import mixed
+
+    # a key of this test's own (the plate's C1 design, which the set-up's search starts from, stays shared)
+    monkeypatch.setattr(mixed, "SETUP_CACHE_VERSION", f"{mixed.SETUP_CACHE_VERSION}-{tmp_path.name}")
+    monkeypatch.setattr(mixed, "design_setup", functools.partial(mixed.design_setup, candidates=4))  # a quick one
+    setup = SETUPS["plate"]
+    searched = mixed.cached_setup_design(machine, setup, "plate", seed=1)
+    searches = []
+    monkeypatch.setattr(mixed, "design_setup", lambda *args, **kwargs: searches.append(args))
+    cached = mixed.cached_setup_design(machine, setup, "plate", seed=1)
+    assert searches == []  # read back, not searched again
+    for field in ("touch", "level", "poses"):
+        np.testing.assert_array_equal(getattr(cached.rows, field), getattr(searched.rows, field))
+    assert cached.history == searched.history and cached.condition_number == searched.condition_number
+    # another seed or another machine is another design
+    assert mixed.setup_design_key(machine, "plate", 2) != mixed.setup_design_key(machine, "plate", 1)
+    assert mixed.setup_design_key(machine.turned_about_table_normal(0.1), "plate", 1) != mixed.setup_design_key(
+        machine, "plate", 1
+    )

@@ -288,3 +288,33 @@ def test_a_resumed_driver_run_keeps_its_recorded_settings_by_the_precedence_rule
 
 def test_the_exit_status_of_success_is_zero(capsys):
     assert main(["machine", "show", "pmc-design"]) == EXIT_OK
+
+
+SETUP_RUN = ["commission", "--twin", "--ideal", "--no-recording", "--setup", "plate+square", "--seed", "3"]
+
+
+@pytest.mark.slow
+def test_a_killed_set_up_run_resumes_keeping_its_rows_and_measures_what_an_unbroken_one_does(spawn, tmp_path):
+    unbroken = tmp_path / "unbroken"
+    assert main([*SETUP_RUN, "--out", str(unbroken)]) in (EXIT_OK, EXIT_REFUSED)
+    # killed outright after 20 configurations: no handler runs, the last row may be cut
+    status, _ = _interrupt(spawn, [*SETUP_RUN, "--out", "run"], "set-up plate+square: 20/", signal.SIGKILL, tmp_path)
+    assert status == -signal.SIGKILL
+    before = read_measurements(tmp_path / "run" / "measurements.csv")
+    assert len(before) >= 19
+    resumed = _resume(tmp_path)
+    assert resumed.returncode in (EXIT_OK, EXIT_REFUSED), resumed.stderr
+    assert "resuming:" in resumed.stderr
+    after, whole = (read_measurements(path / "measurements.csv") for path in (tmp_path / "run", unbroken))
+    keys = lambda m: list(zip(m.plane.tolist(), m.config.tolist(), strict=True))  # noqa: E731
+    assert keys(after)[: len(before)] == keys(before)  # the rows of the killed session, kept as they were
+    np.testing.assert_array_equal(after.dq[: len(before)], before.dq)
+    assert sorted(keys(after)) == sorted(keys(whole))  # the same configurations as the unbroken run
+    order = np.lexsort((after.config, after.plane)), np.lexsort((whole.config, whole.plane))
+    np.testing.assert_allclose(after.dq[order[0]], whole.dq[order[1]], rtol=0, atol=1e-9)  # --ideal: the same rows
+    np.testing.assert_allclose(after.readings[order[0]], whole.readings[order[1]], rtol=0, atol=1e-9)
+    assert np.all(after.directions == 1)  # approached one way, in both sessions
+    fit, again = (json.loads((path / "summary.json").read_text()) for path in (unbroken, tmp_path / "run"))
+    assert again["configurations_measured"] == fit["configurations_measured"] == len(whole)
+    for name, value in fit["values"].items():
+        assert abs(again["values"][name] - value) <= 1e-9, name

@@ -32,6 +32,9 @@ class SetupData:
         The indicator's reading less its reference reading, r − r_ref.
     time : (n,) ndarray, s, optional
         Machine time of each row, where the measuring kept it.
+    directions : (n, 6) ndarray of int, optional
+        Each leg's last direction of motion at the row (+1 extending, −1 retracting, 0 unmoved),
+        where the measuring recorded it (``dir1..dir6``).
     """
 
     touch: np.ndarray
@@ -39,6 +42,7 @@ class SetupData:
     dq: np.ndarray
     offsets: np.ndarray
     time: np.ndarray | None = None
+    directions: np.ndarray | None = None
 
 
 def setup_groups(setup: ReferenceSetup) -> list[tuple[int, int]]:
@@ -53,7 +57,8 @@ def save_setup_measurements(
     reading at mid-travel plus the offset, each row's ``reference`` and ``mounting``."""
     groups = setup_groups(setup)
     counters: dict[int, int] = {}
-    with MeasurementWriter(path, 1, directions=False, time=time is not None, setup=True) as writer:
+    directions = data.directions
+    with MeasurementWriter(path, 1, directions=directions is not None, time=time is not None, setup=True) as writer:
         for k, (t, lv) in enumerate(zip(data.touch.tolist(), data.level.tolist(), strict=True)):
             group = groups.index((t, lv))
             config = counters.get(group, 0)
@@ -64,6 +69,7 @@ def save_setup_measurements(
                 config,
                 data.dq[k],
                 [0.5 * travel + data.offsets[k]],
+                None if directions is None else directions[k],
                 time=None if time is None else float(time[k]),
                 reference=touch.reference,
                 mounting=touch.mounting,
@@ -99,4 +105,5 @@ def read_setup_measurements(path: str | Path, setup: ReferenceSetup, travel: flo
             )
         touch.append(t)
         level.append(lv)
-    return SetupData(np.array(touch), np.array(level), measured.dq, measured.readings[:, 0] - 0.5 * travel)
+    offsets = measured.readings[:, 0] - 0.5 * travel
+    return SetupData(np.array(touch), np.array(level), measured.dq, offsets, measured.time, measured.directions)

@@ -37,7 +37,6 @@ NOT_WITH_SETUP = (
     "per_plane",
     "approach",
     "compare_approaches",
-    "resume",
     "retry_skipped",
     "no_validation",
 )
@@ -95,29 +94,48 @@ def run_setup_driver(args: argparse.Namespace) -> int:
     from calib.design.mixed import load_setup_design
     from calib.estimation.setup_fit import SETUP_CAVEAT
     from calib.run.folder import RunFolder
-    from calib.run.layout import SUMMARY_FILE
-    from calib.run.session import run_setup_session
+    from calib.run.layout import DESIGN_FOLDER, SUMMARY_FILE
+    from calib.run.session import ResumeState, resume_hint, run_setup_session
     from calib.setup.references import ReferenceSetup
 
+    out = Path(args.out or "runs/commission-setup-driver")
+    recorded = out / DESIGN_FOLDER
+    if args.resume and not args.design and (recorded / "design.toml").is_file():
+        args.design = str(recorded)  # the run's own design
     if not args.design:
         raise HexcalError(
             "--driver with --setup needs --design DIR (hexcal design --setup NAME --out DIR): the configurations "
             "to visit"
         )
     design = load_setup_design(args.design)
+    if args.resume and (recorded / "design.toml").is_file():
+        kept = load_setup_design(recorded)
+        same = kept.setup.name == design.setup.name and all(
+            np.array_equal(getattr(kept.rows, field), getattr(design.rows, field))
+            for field in ("touch", "level", "poses")
+        )
+        if not same:
+            raise HexcalError(
+                f"--design {args.design}: is not the design the run in {out} measured ({recorded}); "
+                "resume without --design, or start a new run"
+            )
     if args.setup and ReferenceSetup.load(args.setup).name != design.setup.name:
         raise HexcalError(
             f"--setup {args.setup} with --design {args.design}: the design is for set-up {design.setup.name!r}"
         )
-    out = Path(args.out or "runs/commission-setup-driver")
-    run = RunFolder(out, force=args.force)
-    settings = driver_settings(args)
+    run = RunFolder(out, force=args.force, resume=args.resume)
+    settings = driver_settings(args, out if args.resume else None)
     settings.pop("approach")  # a set-up's procedure has its own
     record = {"driver": args.driver, "design": str(args.design), **settings, "setup": design.source}
-    # the set-up's procedure approaches each reference as the paper does: its lost motion stays in the data
+    # the budget counts the declared lost motion, as `identify --setup` does from the run's file (its statement)
     budget = _driver_budget(record, record["lost_motion_um"] * 1e-3)
     travel = defaults.sensing().indicator_travel
+    state = ResumeState.read(out, retry_skipped=args.retry_skipped) if args.resume else None
+    if state is not None:
+        warn(state.notes)
+        print(state.describe(), file=sys.stderr)
     machine = open_driver(args.driver, travel)  # connect before the folder is touched
+    command = f"hexcal commission --driver {shlex.quote(args.driver)}"
     try:
         with run:
             result = run_setup_session(
@@ -131,14 +149,13 @@ def run_setup_driver(args: argparse.Namespace) -> int:
                 travel=travel,
                 record=record,
                 progress=progress_printer(True),
+                resume=state,
             )
     except KeyboardInterrupt:
-        print(run.stop_message(None), file=sys.stderr)
+        print(run.stop_message(command), file=sys.stderr)
         raise
     except ConnectionLost as error:
-        raise HexcalError(
-            f"{error}; the rows measured so far are in {out / 'measurements.csv'} (identify --setup reads them)"
-        ) from None
+        raise HexcalError(f"{error}; {resume_hint(out, command)}") from None
     finally:
         machine.close()
     if args.json:
@@ -236,8 +253,7 @@ def run_commission(args: argparse.Namespace) -> int:
         if clashing:
             raise HexcalError(
                 f"--setup {args.setup} with {', '.join(clashing)}: a set-up names its references, indicators and "
-                "configurations itself (the plate with one indicator is --setup plate; a set-up run is not "
-                "resumed: identify --setup reads what it measured)"
+                "configurations itself (the plate with one indicator is --setup plate)"
             )
         if args.design and not args.driver:
             raise HexcalError(
@@ -247,7 +263,11 @@ def run_commission(args: argparse.Namespace) -> int:
     if args.driver:
         from calib.design.mixed import is_setup_design
 
-        if args.setup or (args.design and is_setup_design(args.design)):
+        # a resumed run without --design measures the design its folder holds
+        from calib.run.layout import DESIGN_FOLDER
+
+        design = args.design or (str(Path(args.out) / DESIGN_FOLDER) if args.resume and args.out else None)
+        if args.setup or (design and is_setup_design(design)):
             return run_setup_driver(args)
         return run_driver(args)
     from calib.cli.virtual import run_virtual_commission

@@ -56,7 +56,7 @@ def run_virtual_commission(args: argparse.Namespace) -> int:
         out = fresh_folder(Path("runs") / f"commission-{kind}-seed{settings.seed}")
     run = RunFolder(out, force=args.force, resume=args.resume)
     if settings.setup:
-        return _run_setup(settings, run, out, args.json)
+        return _run_setup(settings, run, out, args)
     try:
         with run:
             result = run_commissioning(
@@ -344,19 +344,25 @@ def add_parsers(commands) -> None:
     replay.set_defaults(handler=run_replay)
 
 
-def _run_setup(settings, run, out: Path, json_output: bool) -> int:
+def _run_setup(settings, run, out: Path, args: argparse.Namespace) -> int:
     """``commission --setup``: the set-up's virtual commissioning (:mod:`testbed.lab.setup_commission`)."""
     from calib.run.layout import SUMMARY_FILE
     from testbed.lab.setup_commission import run_setup_commissioning
 
     try:
         with run:
-            result = run_setup_commissioning(settings, out, progress=progress_printer(True))
-    except KeyboardInterrupt:  # a set-up run is not resumed yet: identify --setup reads what it measured
-        print(run.stop_message(None), file=sys.stderr)
+            result = run_setup_commissioning(
+                settings,
+                out,
+                progress=progress_printer(True),
+                resume=args.resume,
+                retry_skipped=args.retry_skipped,
+            )
+    except KeyboardInterrupt:
+        print(run.stop_message("hexcal commission"), file=sys.stderr)
         raise
     summary = result.summary
-    if json_output:
+    if args.json:
         print_json_file(out / SUMMARY_FILE)
     print(f"run written to {out}  ({summary['wall_s']:.1f} s)")
     print(f"  {summary['status']}: {summary['message']}")

@@ -2,7 +2,9 @@
 
 A design takes seconds to minutes; a study or a repeated run asks for the same
 one again and again. The cache key is a digest of everything the design
-depends on, so a cached design is the design those settings compute.
+depends on, so a cached design is the design those settings compute. A plate
+design is kept as a design folder; a set-up design
+(:func:`calib.design.mixed.cached_setup_design`) as the search's result.
 """
 
 from __future__ import annotations
@@ -55,7 +57,7 @@ def cached_design(
     design = _cached(folder)
     if design is not None:
         return design
-    with _searching(folder):
+    with searching(folder):
         design = _cached(folder)  # another run may have searched it while this one waited
         if design is not None:
             return design
@@ -81,7 +83,7 @@ def _cached(folder: Path) -> Design | None:
 
 
 @contextlib.contextmanager
-def _searching(folder: Path) -> Iterator[None]:
+def searching(folder: Path) -> Iterator[None]:
     """Held while the design for ``folder`` is searched, so that runs asking for it at once search it once.
 
     An advisory lock on ``{folder}.lock``; where there is none (no ``fcntl``, a read-only cache), each run

@@ -28,7 +28,10 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import hashlib
 import io
+import json
+import logging
 import os
 import time
 from collections.abc import Callable
@@ -43,12 +46,14 @@ from calib.errors import HexcalError
 from calib.estimation.observability import structural_gauge_of
 from calib.estimation.reference_equations import SetupRows, prior_rows, reference_jacobian, touching_poses
 from calib.estimation.setup_fit import SetupAssessment
-from calib.files import make_folder_atomic, write_text_atomic
+from calib.files import json_text, make_folder_atomic, write_text_atomic
 from calib.machine.geometry import Geometry
 from calib.machine.kinematics import inverse_kinematics
 from calib.machine.rotation import TWIST_COORDINATES
 from calib.setup.budget import ErrorBudget
-from calib.setup.references import PROBE, ReferenceSetup
+from calib.setup.references import PROBE, SETUPS, ReferenceSetup
+
+logger = logging.getLogger(__name__)
 
 #: Candidates drawn per planned configuration of each touch and level.
 CANDIDATES_PER_ROW = 4
@@ -103,7 +108,7 @@ def _plate_design(geometry: Geometry, setup: ReferenceSetup, t: int) -> dict[int
     reachable set; its configurations join the candidates, so a set-up's design
     is never worse on the plate than the plate's own.
     """
-    from calib.design.cache import cached_design
+    from calib.design.cache import cached_design  # the plate design search, loaded where a plate is planned
 
     block = setup.touches[t]
     reference = setup.reference(block.reference)
@@ -261,6 +266,88 @@ SETUP_CONFIGURATION_COLUMNS = (
 )
 
 
+#: The same for a set-up design's search.
+SETUP_CACHE_VERSION = "setup-design-v1"
+#: A cached set-up design's file in its cache folder.
+SETUP_DESIGN_FILE = "setup-design.json"
+
+
+def setup_design_key(model: Geometry, source: str, seed: int) -> str:
+    """A digest of everything a set-up design depends on: the design model, the set-up as given, the seed.
+
+    ``source`` is an embedded set-up's name, or a set-up file, which enters by its text.
+    """
+    setup_text = source if source in SETUPS else Path(source).read_text(encoding="utf-8")
+    text = json.dumps([model.to_toml(), setup_text, int(seed), SETUP_CACHE_VERSION])
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+def cached_setup_design(
+    model: Geometry,
+    setup: ReferenceSetup,
+    source: str,
+    seed: int = 0,
+    progress: Callable[[str], None] | None = None,
+) -> SetupDesign:
+    """The design over ``setup`` (given as ``source``) on ``model``: from the cache, or searched and cached.
+
+    The same as :func:`calib.design.mixed.design_setup` with ``rng=seed`` (its default budget), to the bit:
+    the poses are kept as JSON numbers, which read back as the same floats.
+    """
+    from calib.design.cache import cache_dir, searching  # the plate's cache (and its search: loaded on use)
+
+    folder = cache_dir() / f"setup-{setup_design_key(model, source, seed)}"
+    design = _cached_setup(folder, setup)
+    if design is not None:
+        return design
+    with searching(folder):
+        design = _cached_setup(folder, setup)
+        if design is not None:
+            return design
+        design = design_setup(model, setup, rng=seed, progress=progress)
+        data = {
+            "touch": design.rows.touch.tolist(),
+            "level": design.rows.level.tolist(),
+            "poses": design.rows.poses.tolist(),
+            "history": [[step.phase, step.touch, step.level, step.score] for step in design.history],
+            "rank": design.rank,
+            "unknowns": design.unknowns,
+            "condition_number": design.condition_number,
+            "wall_s": design.wall,
+        }
+        try:
+            folder.mkdir(parents=True, exist_ok=True)
+            write_text_atomic(folder / SETUP_DESIGN_FILE, json_text(data))
+        except OSError as error:  # a read-only cache is not a reason to fail the run
+            logger.warning("could not cache the set-up design in %s: %s", folder, error)
+    return design
+
+
+def _cached_setup(folder: Path, setup: ReferenceSetup) -> SetupDesign | None:
+    """The set-up design cached in ``folder``, or None (none there, or a broken one, which is searched again)."""
+    path = folder / SETUP_DESIGN_FILE
+    if not path.is_file():
+        return None
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+        rows = SetupRows(
+            np.array(data["touch"], dtype=int), np.array(data["level"], dtype=int), np.array(data["poses"], dtype=float)
+        )
+        history = tuple(SetupDesignStep(str(p), int(t), int(lv), float(v)) for p, t, lv, v in data["history"])
+        return SetupDesign(
+            setup,
+            rows,
+            history,
+            int(data["rank"]),
+            int(data["unknowns"]),
+            float(data["condition_number"]),
+            float(data["wall_s"]),
+        )
+    except (ValueError, KeyError, TypeError) as error:
+        logger.warning("ignoring a broken cached set-up design %s: %s", folder, error)
+        return None
+
+
 def setup_design_toml(
     design: SetupDesign, geometry: Geometry, source: str, seed: int | None, assessment: SetupAssessment
 ) -> str:
@@ -321,8 +408,6 @@ def save_setup_design(
 
     ``source``: the set-up as given (an embedded name, or a file, recorded by its absolute path so that the
     folder can be measured from anywhere: :func:`load_setup_design`)."""
-    from calib.setup.references import SETUPS
-
     if source not in SETUPS and Path(source).is_file():
         source = str(Path(source).resolve())
     references = [design.setup.touches[t] for t in design.rows.touch]

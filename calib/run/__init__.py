@@ -2,6 +2,7 @@
 
 - :mod:`~calib.run.layout` — the run folder's layout: the name of every file a run keeps, once;
 - :mod:`~calib.run.procedure` — the measuring procedure through the hardware protocol;
+- :mod:`~calib.run.setup_procedure` — a set-up's procedure: the operator's steps, touch-offs onto each reference;
 - :mod:`~calib.run.folder` — the run folder's lifecycle (created once checked, replaced once measured);
 - :mod:`~calib.run.record` — :class:`RunRecord`, written as ``summary.json``, and the files beside it;
 - :mod:`~calib.run.contents` — :class:`RunContents`, a run folder read back (what a report is made of);

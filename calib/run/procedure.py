@@ -31,7 +31,6 @@ import csv
 import dataclasses
 import io
 import logging
-import math
 import os
 import time
 from collections.abc import Callable, Collection
@@ -41,17 +40,14 @@ from typing import Literal
 import numpy as np
 
 from calib import defaults
-from calib.acquisition.hardware import DEFAULT_FEED_RATE, HardwareError, Machine, SetupMachine
+from calib.acquisition.hardware import DEFAULT_FEED_RATE, HardwareError, Machine
 from calib.acquisition.measurements import MeasurementError, MeasurementWriter, split_tail
-from calib.acquisition.setup_measurements import SetupData, setup_groups
 from calib.design import Design
 from calib.errors import HexcalError
-from calib.estimation.reference_equations import SetupRows
 from calib.machine.geometry import Geometry
 from calib.machine.kinematics import forward_kinematics, inverse_kinematics, point_positions
 from calib.machine.rotation import rotation_matrix
 from calib.setup.planes import frame_coordinates, poses_from_frame
-from calib.setup.references import Mounting, Reference, ReferenceSetup
 
 logger = logging.getLogger(__name__)
 
@@ -138,6 +134,40 @@ class ProcedureResult:
         return np.array([o.rounds for o in self.outcomes if o.accepted and o.config > 0], dtype=int)
 
 
+class LegMotion:
+    """What the controller commanded: each leg's last motor target and direction of motion (+1, −1; 0 unmoved).
+
+    The controller knows what it commanded, so it knows on which side each leg took up its lost
+    motion; every move of a procedure goes through here, the plate's and a set-up's alike.
+    """
+
+    def __init__(self, settings: ProcedureSettings) -> None:
+        self.settings = settings
+        self.motor = np.zeros(6)
+        self.direction = np.zeros(6, dtype=int)
+
+    def move(self, machine: Machine, path: np.ndarray) -> None:
+        """Command ``path`` (k, 6) and remember the motor targets and each leg's last direction."""
+        machine.move_legs(path, self.settings.feed_rate)
+        previous = self.motor
+        for waypoint in path:
+            step = waypoint - previous
+            self.direction = np.where(step > 0.0, 1, np.where(step < 0.0, -1, self.direction))
+            previous = waypoint
+        self.motor = np.array(path[-1])
+
+    def one_way(self, target: np.ndarray) -> np.ndarray:
+        """Waypoints (2, 6) to the encoder ``target``: every leg from below, overshooting, so each ends extending."""
+        return np.array([target - self.settings.overshoot, target])
+
+    def correction(self, target: np.ndarray) -> np.ndarray:
+        """Waypoints to a corrected target keeping every leg's last direction (overshoot where it reverses)."""
+        keep = np.where(self.direction == 0, 1, self.direction)
+        reverses = np.sign(target - self.motor) == -keep
+        before = np.where(reverses, target - keep * self.settings.overshoot, target)
+        return np.array([before, target]) if np.any(reverses) else target[None]
+
+
 class _Controller:
     """The procedure's model of the machine: commanded poses and the legs they need."""
 
@@ -146,8 +176,7 @@ class _Controller:
         self.operator = design.operator
         self.balls = self.operator.sensing_points(model)
         self.travel = design.setup.indicator_travel
-        self.motor = np.zeros(6)
-        self.direction = np.zeros(6, dtype=int)
+        self.motion = LegMotion(settings)
 
     def legs(self, pose: np.ndarray) -> np.ndarray:
         return inverse_kinematics(self.model, pose)
@@ -181,17 +210,6 @@ class _Controller:
         corrected[[0, 1, 5]] += change
         return corrected
 
-    # -- motion: the controller knows what it commanded, so it knows each leg's last direction
-    def move(self, machine: Machine, path: np.ndarray) -> None:
-        """Command ``path`` (k, 6) and remember the motor targets and each leg's last direction."""
-        machine.move_legs(path, self.settings.feed_rate)
-        previous = self.motor
-        for waypoint in path:
-            step = waypoint - previous
-            self.direction = np.where(step > 0.0, 1, np.where(step < 0.0, -1, self.direction))
-            previous = waypoint
-        self.motor = np.array(path[-1])
-
     def approach(self, target: np.ndarray, centre: np.ndarray) -> np.ndarray:
         """Waypoints (k, 6) to the encoder ``target`` from wherever the machine is.
 
@@ -201,18 +219,11 @@ class _Controller:
         from below, overshooting.
         """
         if self.settings.approach == "unidirectional":
-            return np.array([target - self.settings.overshoot, target])
+            return self.motion.one_way(target)
         middle = self.legs(centre)
         up = self.legs(self.raised(centre, self.settings.lift))
         short = np.abs(target - middle) < self.settings.overshoot
         return np.array([middle, up, middle, np.where(short, target - self.settings.overshoot, target), target])
-
-    def correction(self, target: np.ndarray) -> np.ndarray:
-        """Waypoints to a corrected target keeping every leg's last direction (overshoot where it reverses)."""
-        keep = np.where(self.direction == 0, 1, self.direction)
-        reverses = np.sign(target - self.motor) == -keep
-        before = np.where(reverses, target - keep * self.settings.overshoot, target)
-        return np.array([before, target]) if np.any(reverses) else target[None]
 
 
 OUTCOME_COLUMNS = ("plane", "config", "accepted", "rounds", "reason")
@@ -400,7 +411,7 @@ def run_procedure(
             if plane_index in touch_offs:
                 _check_set_readings(machine, controller, plane_index, touch_offs[plane_index], centre, readings)
         else:
-            writer.append(plane_index, 0, machine.read_encoders(), readings, controller.direction, clock())
+            writer.append(plane_index, 0, machine.read_encoders(), readings, controller.motion.direction, clock())
             record(ConfigurationOutcome(plane_index, 0, True, 0, "touch-off", readings))
         set_readings[plane_index] = readings
         machine.log_event(f"plane {plane_index} config 0: touch-off, set readings {np.round(readings, 4).tolist()} mm")
@@ -414,7 +425,7 @@ def run_procedure(
             count += 1
             if outcome.accepted:
                 writer.append(
-                    plane_index, config, machine.read_encoders(), outcome.readings, controller.direction, clock()
+                    plane_index, config, machine.read_encoders(), outcome.readings, controller.motion.direction, clock()
                 )
                 machine.log_event(f"plane {plane_index} config {config}: accepted after {outcome.rounds} round(s)")
             else:
@@ -440,7 +451,7 @@ def _check_set_readings(
     recorded: np.ndarray,
 ) -> None:
     """Return to a plane's recorded touch-off (encoder readings ``legs``) and compare the indicators with it."""
-    controller.move(machine, controller.approach(np.asarray(legs, dtype=float), centre))
+    controller.motion.move(machine, controller.approach(np.asarray(legs, dtype=float), centre))
     now = machine.read_indicators()
     difference = np.asarray(now.values, dtype=float) - recorded
     if not now.ok or np.max(np.abs(difference)) > controller.settings.resume_tolerance:
@@ -462,7 +473,7 @@ def _touch_off(
     for _ in range(12):
         pose = controller.raised(reference, shift)
         try:
-            controller.move(machine, controller.approach(controller.legs(pose), pose))
+            controller.motion.move(machine, controller.approach(controller.legs(pose), pose))
         except HardwareError as error:
             if getattr(error, "fatal", False):
                 raise
@@ -495,7 +506,7 @@ def _visit(
     """Approach one configuration and hold the indicators at their set values."""
     pose = target
     try:
-        controller.move(machine, controller.approach(controller.legs(pose), centre))
+        controller.motion.move(machine, controller.approach(controller.legs(pose), centre))
         for rounds in range(settings.max_rounds + 1):
             readings = machine.read_indicators()
             if not readings.ok:
@@ -514,7 +525,7 @@ def _visit(
             if estimate.success:
                 pose = estimate.poses
             pose = controller.corrected(pose, deviation)
-            controller.move(machine, controller.correction(controller.legs(pose)))
+            controller.motion.move(machine, controller.motion.correction(controller.legs(pose)))
     except HardwareError as error:
         if getattr(error, "fatal", False):
             raise
@@ -526,156 +537,3 @@ def _visit(
         settings.max_rounds,
         f"not within ±{settings.acceptance * 1e3:g} µm after {settings.max_rounds} rounds",
     )
-
-
-# ---------------------------------------------------------------------- a set-up of references
-#: Constraint-motion rounds on a set-up's reference, and the band about mid-travel a reading is taken in, mm:
-#: a set-up's fit uses each reading's offset (conventions §19), so it need not sit at a set value.
-SETUP_ROUNDS, SETUP_BAND = 3, 1.0
-#: Steps of the touch-off onto a reference while a reading is out of travel (each 0.45 of the travel).
-SETUP_TOUCH_OFF_STEPS = 12
-
-
-def run_setup_procedure(
-    machine: SetupMachine,
-    model: Geometry,
-    setup: ReferenceSetup,
-    rows: SetupRows,
-    writer: MeasurementWriter | None = None,
-    travel: float | None = None,
-    feed_rate: float = DEFAULT_FEED_RATE,
-    progress: Callable[[str], None] | None = None,
-) -> SetupData:
-    """Measure ``setup`` along ``rows`` on ``machine``: the operator steps, then each configuration.
-
-    Each (touch, level) group starts with what the operator does — put its reference in
-    place at its level (the plate on its blocks at a height, the square on the plate),
-    mount its indicator (the probe, a side stylus) — and each configuration is reached by
-    the constraint motion: commanded with ``model``, the platform moves along the
-    reference's normal by what the reading says until it is within ±:data:`SETUP_BAND` of
-    mid-travel (at most :data:`SETUP_ROUNDS` corrections), after a touch-off while the reading
-    is out of travel. Configurations beyond the stroke, or that no touch-off brings into
-    travel, are skipped (the machine's log says why).
-
-    Parameters
-    ----------
-    machine : SetupMachine
-        Real or virtual, driven only through the hardware protocol.
-    model : Geometry
-        The controller's model of the machine.
-    setup : ReferenceSetup
-        As the controller knows it (nominal normals and balls).
-    rows : SetupRows
-        The configurations (:func:`calib.design.mixed.design_rows`), in the order measured.
-    writer : MeasurementWriter, optional
-        Opened with ``setup=True``, one reading and the time column: each configuration is
-        appended as it is measured (``plane`` is its group, :func:`calib.acquisition.setup_measurements.setup_groups`).
-    travel : float, mm
-        The indicators' travel (default the default sensing's).
-
-    Returns
-    -------
-    SetupData
-        The measured rows (offsets from mid-travel).
-    """
-    if not isinstance(machine, SetupMachine):
-        raise HexcalError(
-            f"{type(machine).__name__}: this machine cannot be given a set-up's references (no place_reference "
-            "operator step); measure the plate with the plate's procedure"
-        )
-    travel = defaults.SENSING.indicator_travel if travel is None else float(travel)
-    clock = machine_clock(machine)
-    groups = setup_groups(setup)
-    placed: tuple[str, float] | None = None
-    mounted: str | None = None
-    counters: dict[int, int] = {}
-    touch_rows, level_rows, readings, offsets, times = [], [], [], [], []
-    for k, commanded in enumerate(np.asarray(rows.poses, dtype=float)):
-        t, lv = int(rows.touch[k]), int(rows.level[k])
-        touch = setup.touches[t]
-        reference, mounting = setup.reference(touch.reference), setup.mounting(touch.mounting)
-        if placed != (touch.reference, touch.levels[lv]):
-            placed = (touch.reference, touch.levels[lv])
-            machine.place_reference(*placed)
-        if mounted != touch.mounting:
-            mounted = touch.mounting
-            machine.mount_indicators(mounted)
-        reading = _touch_reference(machine, model, reference, mounting, commanded, travel, feed_rate)
-        if reading is None:
-            continue
-        group = groups.index((t, lv))
-        config = counters.get(group, 0)
-        counters[group] = config + 1
-        dq, now = machine.read_encoders(), clock()
-        if writer is not None:
-            writer.append(group, config, dq, [reading], time=now, reference=touch.reference, mounting=mounted)
-        times.append(now)
-        touch_rows.append(t)
-        level_rows.append(lv)
-        readings.append(dq)
-        offsets.append(reading - 0.5 * travel)
-        if progress is not None and (k + 1) % 20 == 0:
-            progress(f"set-up {setup.name}: {k + 1}/{len(rows.poses)} configurations, {len(offsets)} measured")
-    return SetupData(
-        np.array(touch_rows, dtype=int),
-        np.array(level_rows, dtype=int),
-        np.array(readings, dtype=float).reshape(-1, 6),
-        np.array(offsets, dtype=float),
-        np.array(times, dtype=float),
-    )
-
-
-def _touch_reference(
-    machine: SetupMachine,
-    model: Geometry,
-    reference: Reference,
-    mounting: Mounting,
-    commanded: np.ndarray,
-    travel: float,
-    feed_rate: float,
-) -> float | None:
-    """The constraint motion onto one configuration: its reading within the band, or None (skipped).
-
-    A reading out of travel says only which way the surface is (free: beyond the plunger; bottomed
-    out: closer than its travel): the platform then steps that way along the normal by 0.45 of the
-    travel, so the plunger never passes its end, for at most :data:`SETUP_TOUCH_OFF_STEPS` steps.
-    """
-    target = np.array(commanded, dtype=float)
-    # the plunger's direction as the model has it: a reading's offset is a move of this much along it
-    along = float(reference.normal @ (rotation_matrix(target[:3]) @ np.asarray(mounting.axis, dtype=float)))
-    normal = np.asarray(reference.normal, dtype=float)
-    corrections, steps, offset = 0, 0, math.nan
-    while True:
-        try:
-            machine.move_legs(inverse_kinematics(model, target)[None], feed_rate)
-        except HardwareError as error:
-            if getattr(error, "fatal", False):
-                raise
-            machine.log_event(f"configuration skipped: {error}", "WARNING")
-            return None
-        measured = machine.read_indicators()
-        if not measured.ok:  # free (0) or bottomed out (travel): step toward the surface, or back
-            if steps == SETUP_TOUCH_OFF_STEPS:
-                machine.log_event(
-                    f"configuration skipped: the {mounting.name} reading stayed out of travel over "
-                    f"{steps} steps of {0.45 * travel:g} mm",
-                    "WARNING",
-                )
-                return None
-            steps += 1
-            direction = -1.0 if measured.values[0] <= 0.5 * travel else 1.0
-            target[3:] += direction * 0.45 * travel * along * normal
-            continue
-        offset = float(measured.values[0]) - 0.5 * travel
-        if abs(offset) <= SETUP_BAND:
-            return float(measured.values[0])
-        if corrections == SETUP_ROUNDS:
-            break
-        corrections += 1
-        target[3:] += offset * along * normal
-    machine.log_event(
-        f"configuration skipped: the {mounting.name} reading is {offset:+.3f} mm from mid-travel after "
-        f"{SETUP_ROUNDS} corrections",
-        "WARNING",
-    )
-    return None

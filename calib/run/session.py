@@ -24,9 +24,10 @@ from pathlib import Path
 
 import numpy as np
 
+from calib import defaults
 from calib.acquisition.hardware import Machine, SetupMachine
 from calib.acquisition.measurements import MeasurementError, Measurements, MeasurementWriter, read_measurements
-from calib.acquisition.setup_measurements import SetupData
+from calib.acquisition.setup_measurements import SetupData, read_setup_measurements
 from calib.checks.validation import ValidationResult, validation_line
 from calib.design.folder import DESIGN_FILE, save_design
 from calib.design.mixed import SavedSetupDesign
@@ -51,7 +52,6 @@ from calib.run.procedure import (
     ProcedureSettings,
     read_skipped,
     run_procedure,
-    run_setup_procedure,
 )
 from calib.run.record import (
     IdentificationRecord,
@@ -63,6 +63,7 @@ from calib.run.record import (
     save_validation,
 )
 from calib.run.report import write_setup_report
+from calib.run.setup_procedure import run_setup_procedure
 from calib.setup.budget import ErrorBudget
 
 
@@ -289,7 +290,9 @@ class SetupSessionResult:
     accepted : bool
         Whether ``calibrated.toml`` was written.
     data : SetupData
-        What was measured.
+        What was measured, by every session of the run (the measurement file, read once).
+    kept : int
+        Rows of earlier sessions (a resumed run): ``data``'s first ``kept`` rows.
     summary : dict
         ``summary.json`` as written (strict JSON: null, not NaN).
     """
@@ -301,6 +304,7 @@ class SetupSessionResult:
     accepted: bool
     data: SetupData
     summary: dict[str, object]
+    kept: int = 0
 
 
 def setup_calibrated_text(fit: SetupFit, status: IdentificationStatus, message: str) -> str:
@@ -324,6 +328,7 @@ def run_setup_session(
     kind: str = "setup-driver",
     extra: dict[str, object] | None = None,
     started: float | None = None,
+    resume: ResumeState | None = None,
 ) -> SetupSessionResult:
     """Measure a set-up design on a machine behind the hardware protocol, identify, and fill the run folder.
 
@@ -332,7 +337,9 @@ def run_setup_session(
     measured is lost if the link goes), ``calibrated.toml`` when accepted,
     ``summary.json`` and ``report.md``. ``truth``, given by a virtual run, returns the
     true accuracy statistics of a solved fit (the summary's ``accuracy.true``); ``extra``
-    adds keys to the summary (what only a virtual run knows).
+    adds keys to the summary (what only a virtual run knows). ``resume``: what the run's earlier
+    sessions left (:meth:`ResumeState.read`): their rows are kept and their configurations, and
+    those they skipped, not visited again; the fit takes the rows of every session.
     """
     started = time.monotonic() if started is None else started
     folder = Path(out)
@@ -346,8 +353,27 @@ def run_setup_session(
     setup, model = design.setup, design.machine
     say = progress or (lambda line: None)
     say(f"measuring {len(design.rows.poses)} configurations over {len(setup.touches)} touches of set-up {setup.name}")
-    with MeasurementWriter(folder / MEASUREMENTS_FILE, 1, directions=False, time=True, setup=True) as writer:
-        data = run_setup_procedure(machine, model, setup, design.rows, writer, travel=travel, progress=say)
+    resume = resume or ResumeState.empty()
+    appending = bool(resume.done or resume.skipped)
+    with (
+        MeasurementWriter(folder / MEASUREMENTS_FILE, 1, time=True, setup=True, resume=appending) as writer,
+        OutcomeLog(folder / OUTCOMES_FILE, resume=appending) as log,
+    ):
+        run_setup_procedure(
+            machine,
+            model,
+            setup,
+            design.rows,
+            writer,
+            travel=travel,
+            progress=say,
+            done=resume.done,
+            skipped=resume.skipped,
+            log=log,
+            after=resume.last_time,
+        )
+    travel = defaults.SENSING.indicator_travel if travel is None else float(travel)
+    data = read_setup_measurements(folder / MEASUREMENTS_FILE, setup, travel)  # every session's rows, read once
     clock = machine.clock()  # None: a controller that keeps no machine time
     machine_time = None if clock is None else float(clock)
     say(f"identifying over {len(data.dq)} readings")
@@ -389,4 +415,4 @@ def run_setup_session(
     text = json_text(summary)
     write_text_atomic(folder / SUMMARY_FILE, text)
     write_setup_report(folder)
-    return SetupSessionResult(folder, fit, status, message, taken, data, json.loads(text))
+    return SetupSessionResult(folder, fit, status, message, taken, data, json.loads(text), len(resume.done))

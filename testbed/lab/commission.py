@@ -41,6 +41,7 @@ from calib.run.layout import (
     DESIGN_FOLDER,
     MEASUREMENTS_FILE,
     PROFILE_FILE,
+    RECORDING_FILE,
     SETTINGS_FILE,
     TRUTH_FILE,
 )
@@ -342,9 +343,9 @@ def compare_approaches(
     return rows
 
 
-def _recording_path(folder: Path) -> Path:
+def session_recording_path(folder: Path) -> Path:
     """``run.rrd``, or for a resumed session the next free ``run-N.rrd`` (earlier sessions' recordings stay)."""
-    path, count = folder / "run.rrd", 1
+    path, count = folder / RECORDING_FILE, 1
     while path.exists():
         count += 1
         path = folder / f"run-{count}.rrd"
@@ -451,7 +452,7 @@ def run_commissioning(
         write_text_atomic(folder / PROFILE_FILE, resolved_toml(imperfections, profile))
     write_text_atomic(folder / SETTINGS_FILE, json.dumps(settings.to_dict(), indent=2) + "\n")
     options = hardware_options(settings)
-    recording = _recording_path(folder) if settings.recording else None
+    recording = session_recording_path(folder) if settings.recording else None
     machine = virtual_machine(settings, model, recording, truth, imperfections)
     try:
         tick = time.perf_counter()

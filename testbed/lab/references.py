@@ -20,10 +20,10 @@ from calib.acquisition.hardware import IndicatorReadings
 from calib.acquisition.setup_measurements import SetupData
 from calib.errors import HexcalError
 from calib.estimation.reference_equations import SetupRows
-from calib.run.procedure import run_setup_procedure
+from calib.run.setup_procedure import run_setup_procedure
 from calib.setup.references import PROBE, Certificate, ReferenceSetup, with_unknowns
 
-from ..emulation import TableSurface
+from ..emulation import HardwareOptions, IndicatorModel, TableSurface
 from ..machine import VirtualMachine
 
 #: How far a square is turned when placed by hand (1σ, rad), and each stylus ball off its drawing (1σ, mm).
@@ -59,11 +59,11 @@ class TrueReferences:
     probe_ball: np.ndarray
     nominal: ReferenceSetup
 
-    def surface(self, reference: str, level: tuple[int, int], contact: np.ndarray) -> float:
-        """Where the true surface is along its normal under ``contact`` (3,) mm in {W}."""
+    def surface(self, reference: str, level: tuple[int, int], contacts: np.ndarray) -> np.ndarray:
+        """Where the true surface is along its normal under ``contacts`` (m, 3) mm in {W}: (m,), mm."""
         axes = self.setup.reference(reference).plane_axes()
-        local = (axes @ contact - self.centres[reference])[None]
-        return self.levels[level] + float(self.maps[reference].deviation(local)[0])
+        local = np.atleast_2d(contacts) @ axes.T - self.centres[reference]
+        return self.levels[level] + self.maps[reference].deviation(local)
 
 
 def draw_true_references(
@@ -110,7 +110,9 @@ class SetupBench:
     The operator's steps place the true references and mount the true indicators; a
     reading is the plunger's travel from mid-travel to where its tip meets the true
     surface (map included) along the true mounting's axis, with the indicator's noise
-    and resolution, saturated at the travel's ends. Motion, encoders, time and the log
+    and resolution, saturated at the travel's ends: the virtual machine's indicator
+    model (:class:`testbed.emulation.IndicatorModel`) on the reference's face, its noise
+    stream seeded by ``rng``. Motion, encoders, time and the log
     are the wrapped machine's (a virtual one: its ``pose()`` is the truth).
     """
 
@@ -125,8 +127,8 @@ class SetupBench:
     ) -> None:
         self.machine = machine
         self.references = references
-        self.noise, self.resolution, self.travel = float(noise), float(resolution), float(travel)
-        self.rng = np.random.default_rng(rng)
+        sensing = HardwareOptions(indicator_noise=noise, indicator_resolution=resolution, indicator_travel=travel)
+        self.indicator = IndicatorModel(sensing, rng)
         self._level: tuple[int, int] | None = None
         self._mounting: str | None = None
 
@@ -162,17 +164,13 @@ class SetupBench:
         ball = self.references.probe_ball if mounting.name == PROBE else mounting.ball
         pose = self.machine.pose()
         R = rotation_matrix(pose[:3])
-        axis = R @ np.asarray(mounting.axis, dtype=float)
-        along = float(reference.normal @ axis)
-        offset = 0.0
-        for _ in range(3):  # the map moves the contact a little along the face
-            contact = pose[3:] + R @ ball + offset * axis
-            offset += (self.references.surface(reference.name, (t, lv), contact) - reference.normal @ contact) / along
-        value = 0.5 * self.travel + offset + (self.rng.normal(0.0, self.noise) if self.noise > 0.0 else 0.0)
-        if self.resolution > 0.0:
-            value = float(np.round(value / self.resolution) * self.resolution)
-        in_travel = 0.0 <= value <= self.travel
-        return IndicatorReadings(np.array([min(max(value, 0.0), self.travel)]), np.array([in_travel]))
+        values, in_travel = self.indicator.read_surface(
+            pose[3:] + R @ ball,
+            R @ np.asarray(mounting.axis, dtype=float),
+            reference.normal,
+            lambda contacts: self.references.surface(reference.name, (t, lv), contacts),
+        )
+        return IndicatorReadings(values, in_travel)
 
     def __getattr__(self, name: str):
         return getattr(self.machine, name)
@@ -188,7 +186,7 @@ def measure_setup(
     travel: float,
     rng: np.random.Generator | int | None = None,
 ) -> SetupData:
-    """The set-up's procedure (:func:`calib.run.procedure.run_setup_procedure`) along ``rows``, commanded with
+    """The set-up's procedure (:func:`calib.run.setup_procedure.run_setup_procedure`) along ``rows``, commanded with
     ``model``, on ``machine`` (a virtual one) placed on ``true_references`` (:class:`SetupBench`)."""
     bench = SetupBench(machine, true_references, noise, resolution, travel, rng)
     return run_setup_procedure(bench, model, true_references.nominal, rows, travel=travel)

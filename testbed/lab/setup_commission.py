@@ -11,8 +11,10 @@ over every unknown with the plate's refusals, and the truth beside the statement
 The run folder: ``settings.json``, ``design/`` (a set-up design folder),
 ``measurements.csv`` (reference and mounting columns), ``calibrated.toml`` when
 accepted, ``truth.toml``, ``summary.json``, ``report.md``, ``run.rrd`` (unless
-``settings.recording`` is off) — the session of
+``settings.recording`` is off; a resumed session's ``run-N.rrd``) — the session of
 :func:`calib.run.session.run_setup_session`, which a real machine runs through ``--driver``.
+A stopped run resumes as the plate's does: its design, truth and references are the run's,
+its rows are kept, and only what it has not visited is measured.
 """
 
 from __future__ import annotations
@@ -25,18 +27,20 @@ from pathlib import Path
 import numpy as np
 
 from calib import Geometry
-from calib.design.mixed import design_setup, load_setup_design, save_setup_design
+from calib.design.mixed import cached_setup_design, load_setup_design, save_setup_design
+from calib.errors import HexcalError
 from calib.estimation.observability import structural_gauge_of
 from calib.estimation.setup_fit import SetupFit, assess_setup
 from calib.files import write_text_atomic
-from calib.run.layout import DESIGN_FOLDER, RECORDING_FILE, TRUTH_FILE
-from calib.run.session import run_setup_session
+from calib.run.layout import DESIGN_FOLDER, TRUTH_FILE
+from calib.run.session import ResumeState, run_setup_session
 from calib.setup.references import ReferenceSetup
 
 from .commission import (
     CommissionSettings,
     error_budget,
     hardware_options,
+    session_recording_path,
     true_machine,
     virtual_machine,
 )
@@ -56,8 +60,14 @@ def run_setup_commissioning(
     settings: CommissionSettings,
     out: str | Path,
     progress: Callable[[str], None] | None = None,
+    *,
+    resume: bool = False,
+    retry_skipped: bool = False,
 ) -> SetupCommissionResult:
     """Commission the run's virtual machine over ``settings.setup`` into the folder ``out``.
+
+    ``resume``: continue the stopped run in ``out`` (its design and true machine; its rows kept,
+    the configurations it skipped not tried again unless ``retry_skipped``).
 
     Raises
     ------
@@ -70,23 +80,36 @@ def run_setup_commissioning(
     setup = ReferenceSetup.load(str(settings.setup))
     model = Geometry.load(settings.machine)
     options = hardware_options(settings)
+    # the budget counts the declared lost motion, as `identify --setup` does from the run's file (its statement)
     budget = dataclasses.replace(error_budget(settings, options), lost_motion=settings.declared_lost_motion)
     workspace = settings.accuracy_workspace()
 
-    talk(f"designing over set-up {setup.name} on {model.name}")
-    design = design_setup(model, setup, rng=settings.design_seed, progress=talk)
     folder.mkdir(parents=True, exist_ok=True)
-    assessment = assess_setup(model, setup, design.rows, budget=budget, workspace=workspace)
-    save_setup_design(
-        design,
-        model,
-        folder / DESIGN_FOLDER,
-        source=str(settings.setup),
-        seed=settings.design_seed,
-        assessment=assessment,
-    )
     truth = true_machine(settings, model)
-    write_text_atomic(folder / TRUTH_FILE, truth.to_toml())
+    state = ResumeState.empty()
+    if resume:  # the run's own design and truth: only what it has not visited is measured
+        if Geometry.load(folder / TRUTH_FILE) != truth:
+            raise HexcalError(
+                f"--resume {folder}: its truth.toml is not the true machine of seed {settings.seed}; "
+                "the run cannot be continued with these settings"
+            )
+        state = ResumeState.read(folder, retry_skipped=retry_skipped)
+        for note in state.notes:
+            talk(f"warning: {note}")
+        talk(state.describe())
+    else:
+        talk(f"designing over set-up {setup.name} on {model.name}")
+        design = cached_setup_design(model, setup, str(settings.setup), settings.design_seed, progress=talk)
+        assessment = assess_setup(model, setup, design.rows, budget=budget, workspace=workspace)
+        save_setup_design(
+            design,
+            model,
+            folder / DESIGN_FOLDER,
+            source=str(settings.setup),
+            seed=settings.design_seed,
+            assessment=assessment,
+        )
+        write_text_atomic(folder / TRUTH_FILE, truth.to_toml())
     references = draw_true_references(setup, model, truth, settings.seed)
     imperfections = settings.imperfections()
 
@@ -101,7 +124,7 @@ def run_setup_commissioning(
             )
         return errors.accuracy()
 
-    recording = folder / RECORDING_FILE if settings.recording else None
+    recording = session_recording_path(folder) if settings.recording else None
     with virtual_machine(settings, model, recording, truth=truth, imperfections=imperfections) as machine:
         bench = SetupBench(
             machine,
@@ -127,10 +150,11 @@ def run_setup_commissioning(
             extra={
                 "testbed": "physics" if settings.physics else "twin",
                 "profile": settings.profile,
-                "recording": RECORDING_FILE if recording is not None else None,
+                "recording": recording.name if recording is not None else None,
             },
             started=started,
+            resume=state,
         )
-        if machine.recorder is not None:
-            machine.recorder.mark_configurations(result.data.time)
+        if machine.recorder is not None and result.data.time is not None:  # this session's rows
+            machine.recorder.mark_configurations(result.data.time[result.kept :], first=result.kept)
     return SetupCommissionResult(folder, result.summary)
