@@ -162,6 +162,23 @@ def test_the_physics_run_finds_what_e1cae5a_found(default_runs):
     assert_same_results(STORED_RUNS / "e1cae5a-physics-c1-seed21-today", default_runs["C1"].folder, 1e-9)
 
 
+@pytest.mark.slow
+def test_the_plate_set_up_is_the_c1_run(tmp_path, capsys):
+    """``--setup plate`` is ``--constraint C1``: the README's first run (stored from e1cae5a), file for file."""
+    out = tmp_path / "plate"
+    assert main(["commission", "--twin", "--no-recording", "--setup", "plate", "--out", str(out)]) == 0
+    assert_same_results(STORED_RUNS / "e1cae5a-twin-c1-seed0", out)
+    assert json.loads((out / "settings.json").read_text())["setup"] is None  # said one way: the plate's run
+    # the three-indicator plate is C3's run; a set-up name and a constraint that disagree are refused, naming both
+    assert CommissionSettings(setup="plate-3", physics=False) == CommissionSettings(constraint="C3", physics=False)
+    code = main(["commission", "--twin", "--setup", "plate", "--constraint", "C3", "--out", str(tmp_path / "x")])
+    assert code == EXIT_USER_ERROR
+    assert "--setup plate is --constraint C1, not --constraint C3" in capsys.readouterr().err
+    assert not (tmp_path / "x").exists()
+    assert main(["setup", "plate-3"]) == EXIT_USER_ERROR  # not a set-up of references: C3's run, said so
+    assert "hexcal observe --constraint C3" in capsys.readouterr().err
+
+
 def test_c1_and_c3_agree(default_runs):
     """The paper's Fig. 9b made statistical: same true machine, two sensing set-ups."""
     c1, c3 = default_runs["C1"].identification, default_runs["C3"].identification

@@ -186,8 +186,8 @@ mounting = "stylus"
     with pytest.raises(HexcalError, match="side of the platform"):
         SETUPS["plate"].check_on(machine)  # the plate under a standing platform, its probe above: no touch
     path = machine.save(tmp_path / "standing.toml")
-    err = _refused(capsys, ["observe", "--setup", "plate", "--machine", str(path)])
-    assert "plate" in err and "probe" in err
+    err = _refused(capsys, ["observe", "--setup", "plate", "--machine", str(path)])  # the plate's run: C1's
+    assert "not reachable" in err and "a plate above it" in err
 
 
 # ---------------------------------------------------------------------- options a set-up design has no use for

@@ -383,9 +383,11 @@ def test_design_and_observe_take_a_set_up(tmp_path, capsys):
     # --setup and --constraint exclude each other
     assert main(["observe", "--setup", "plate+square", "--constraint", "C1"]) == EXIT_USER_ERROR
     assert "give one of them" in capsys.readouterr().err
+    # the plate alone is the plate's own observability: --setup plate is --constraint C1
     assert main(["observe", "--setup", "plate", "--seed", "3", "--json"]) == EXIT_OK
     plate = json.loads(capsys.readouterr().out)
-    assert plate["rank"] == plate["unknowns"] == 38 and plate["condition_number"] > 1
+    assert main(["observe", "--constraint", "C1", "--seed", "3", "--json"]) == EXIT_OK
+    assert plate == json.loads(capsys.readouterr().out)
 
 
 def test_a_set_up_measurement_file_round_trips_and_identify_takes_it(machine, tmp_path, capsys):

@@ -22,6 +22,7 @@ from calib.cli.common import (
     Formatter,
     add_accuracy_options,
     add_json_option,
+    plate_alias,
     print_json_file,
     print_next_steps,
     progress_printer,
@@ -248,6 +249,7 @@ def run_driver(args: argparse.Namespace) -> int:
 
 
 def run_commission(args: argparse.Namespace) -> int:
+    plate_alias(args, constraint_option=not args.driver)
     if args.setup:
         clashing = [f"--{name.replace('_', '-')}" for name in NOT_WITH_SETUP if getattr(args, name, None)]
         if clashing:
@@ -289,7 +291,8 @@ def add_parsers(commands) -> None:
         metavar="NAME|FILE",
         help="a set-up of references (hexcal setup; e.g. plate+square), measured by its procedure on the virtual "
         "machine (one design over all its references, identified over every unknown), or with --driver on the "
-        "set-up design folder of --design (hexcal design --setup) (default: none: the plate of --constraint)",
+        "set-up design folder of --design (hexcal design --setup); plate is --constraint C1 and plate-3 "
+        "--constraint C3, the same run (default: none: the plate of --constraint)",
     )
     commission.add_argument("--planes", type=int, help="constraint planes (default 3)")
     commission.add_argument("--per-plane", type=int, help="configurations per plane (default C1 60, C3 20)")

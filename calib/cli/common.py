@@ -201,3 +201,25 @@ def require_extra(extra: str, command: str) -> None:
             f"{command} needs hexcal's {extra} ({', '.join(missing)} not installed): "
             f"pip install 'hexcal[{extra}]' (from a clone: pip install '.[{extra}]')"
         )
+
+
+def plate_alias(args: argparse.Namespace, *, constraint_option: bool = True) -> None:
+    """``--setup plate`` is ``--constraint C1`` and ``--setup plate-3`` is ``--constraint C3``: the plate's own run.
+
+    Rewrites ``args`` so the command runs the plate (``setup`` None, ``constraint`` set where the command takes
+    one and ``constraint_option``: a driver run's comes from its design); a ``--constraint`` that says otherwise
+    is refused naming both.
+    """
+    from calib.setup.references import PLATE_CONSTRAINTS
+
+    constraint = PLATE_CONSTRAINTS.get(getattr(args, "setup", None) or "")
+    if constraint is None:
+        return
+    given = getattr(args, "constraint", None)
+    if given is not None and given.upper() != constraint:
+        raise HexcalError(
+            f"--setup {args.setup} is --constraint {constraint}, not --constraint {given}: give one of them"
+        )
+    if constraint_option and hasattr(args, "constraint"):
+        args.constraint = constraint
+    args.setup = None

@@ -15,13 +15,14 @@ from calib.cli.common import (
     add_json_option,
     csv_list,
     float_list,
+    plate_alias,
     print_json,
     progress_printer,
     sensing_um,
 )
 from calib.errors import HexcalError
 from calib.machine.geometry import Geometry
-from calib.setup.constraints import ConstraintOperator
+from calib.setup.constraints import DEFAULT_CONSTRAINT, ConstraintOperator
 from calib.setup.planes import CalibrationSetup, ConstraintPlane, default_planes
 
 
@@ -57,6 +58,7 @@ def _load_for_design(args: argparse.Namespace):
 def run_observe(args: argparse.Namespace) -> int:
     from calib.design import design_configurations  # the design search (scipy.optimize): loaded by its commands only
 
+    plate_alias(args)
     if args.setup:
         return run_observe_setup(args)
     geometry, operator, free, fixed = _load_for_design(args)
@@ -111,6 +113,7 @@ def run_design(args: argparse.Namespace) -> int:
         raise HexcalError(f"--out {out}: exists and is not a folder")
     if out.exists() and any(out.iterdir()) and not args.force:
         raise HexcalError(f"--out {out}: the folder exists and is not empty (use --force to replace it)")
+    plate_alias(args)
     if args.setup:
         return run_design_setup(args, out)
     geometry, operator, free, fixed = _load_for_design(args)
@@ -204,7 +207,6 @@ def _accuracy_from_args(args: argparse.Namespace, setup: CalibrationSetup):
 
 
 #: The plate's sensing when neither --constraint nor --setup is given.
-DEFAULT_CONSTRAINT = "C1"
 
 
 class _Given(argparse.Action):
@@ -276,7 +278,7 @@ def _add_design_options(parser: argparse.ArgumentParser) -> None:
         "with the indicator's and screws' options and --workspace; the plate's options (--planes, --per-plane, "
         "--heights, --span, --tilt, --free, --fix, --table-size, --joint-limit, --flatness, --tolerance-um, "
         "--redefine-base) are refused: the set-up names its own levels and configurations "
-        "(default: none: the plate of --constraint)",
+        "(plate is --constraint C1, plate-3 --constraint C3; default: none: the plate of --constraint)",
     )
     parser.add_argument("--free", help="free vector F, comma-separated (e.g. px,py,wz); default all")
     parser.add_argument("--planes", type=int, default=3, action=_Given, help="number of constraint planes")
@@ -358,8 +360,14 @@ def run_setup(args: argparse.Namespace) -> int:
     """``hexcal setup NAME|FILE``: a set-up's references, mountings and touches, and what its data determine."""
     from calib.design.mixed import design_rows
     from calib.estimation.setup_fit import assess_setup
-    from calib.setup.references import ReferenceSetup
+    from calib.setup.references import PLATE_CONSTRAINTS, SETUPS, ReferenceSetup
 
+    if args.setup in PLATE_CONSTRAINTS and args.setup not in SETUPS:
+        constraint = PLATE_CONSTRAINTS[args.setup]
+        raise HexcalError(
+            f"{args.setup}: the plate read by three indicators at once is the run of --constraint {constraint}; "
+            f"hexcal observe --constraint {constraint} says what its data determine"
+        )
     setup = ReferenceSetup.load(args.setup)
     geometry = Geometry.load(args.machine)
     assessment = assess_setup(geometry, setup, design_rows(geometry, setup, args.seed))

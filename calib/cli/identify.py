@@ -17,6 +17,7 @@ from calib.cli.common import (
     Formatter,
     add_accuracy_options,
     add_json_option,
+    plate_alias,
     print_json,
     sensing_um,
     warn,
@@ -75,6 +76,21 @@ def run_identify_setup(args: argparse.Namespace, out: Path, budget) -> int:
     return EXIT_OK
 
 
+def _is_setup_file(path: str) -> bool:
+    """Whether the measurement file at ``path`` is a set-up's (its header ends ``reference,mounting``).
+
+    An unreadable file counts as one: the set-up's reading names what is wrong with it.
+    """
+    from calib.acquisition.measurements import SETUP_COLUMNS
+
+    try:
+        with open(path, encoding="utf-8") as stream:
+            header = tuple(stream.readline().strip().split(","))
+    except (OSError, UnicodeDecodeError):
+        return True
+    return header[-2:] == SETUP_COLUMNS
+
+
 def run_identify(args: argparse.Namespace) -> int:
     from calib.acquisition.measurements import read_measurements
     from calib.estimation.identification import identify
@@ -90,8 +106,14 @@ def run_identify(args: argparse.Namespace) -> int:
         **({"lead_periodic": args.lead_periodic_um * 1e-3} if args.lead_periodic_um is not None else {}),
         **({"thermal_drift": args.drift_um_per_hour * 1e-3} if args.drift_um_per_hour is not None else {}),
     )
-    if args.setup:  # its references carry their own flatness; the play its approach leaves stays in the budget
+    if args.setup and _is_setup_file(args.data):  # a plate's set-up name over a plate's file is the plate's run
         return run_identify_setup(args, out, budget)
+    plate_alias(args)
+    if args.setup:
+        raise HexcalError(
+            f"--data {args.data}: a plate's measurement file (no reference,mounting columns), but --setup "
+            f"{args.setup} measures references beyond the plate"
+        )
     model = Geometry.load(args.machine)
     data = read_measurements(args.data)
     from calib.files import write_text_atomic
@@ -278,7 +300,7 @@ def add_parsers(commands) -> None:
         "--setup",
         metavar="NAME|FILE",
         help="the set-up the data were measured on (rows name their reference and mounting; conventions §19) "
-        "(default: none: the plate)",
+        "(plate or plate-3 over a plate's file: the plate's identification; default: none: the plate)",
     )
     identify.add_argument("--out", required=True, help="calibrated machine file to write")
     identify.add_argument("--force", action="store_true", help="replace an existing --out file (never an input)")

@@ -19,6 +19,7 @@ from calib.cli.common import (
     EXIT_REFUSED,
     Formatter,
     add_json_option,
+    plate_alias,
     port_number,
     print_json,
     print_json_file,
@@ -132,6 +133,7 @@ def run_serve_virtual(args: argparse.Namespace) -> int:
 
     if args.ideal and args.profile:
         raise HexcalError("--ideal is the ideal profile with exact sensing: it excludes --profile")
+    plate_alias(args)  # the plate's set-ups are the plate's protocol
     backlash = 0.0 if args.no_backlash else (None if args.backlash is None else args.backlash * 1e-3)
     settings = CommissionSettings(
         machine=args.machine,
@@ -296,8 +298,8 @@ def add_parsers(commands) -> None:
     serve.add_argument(
         "--setup",
         metavar="NAME|FILE",
-        help="serve the machine on a set-up's true references (the operator's place_reference steps; default: "
-        "the plate of the plate's protocol)",
+        help="serve the machine on a set-up's true references (the operator's place_reference steps; plate and "
+        "plate-3, and by default: the plate of the plate's protocol)",
     )
     serve.set_defaults(handler=run_serve_virtual)
 

@@ -24,6 +24,8 @@ from calib.machine.geometry import Geometry, IndicatorMount, mounted_balls
 from calib.machine.parameters import KINEMATIC_PARAMETERS, PARAMETER_NAMES
 from calib.machine.rotation import TWIST_COORDINATES, rotation_matrix
 
+#: The plate read by one indicator, unless a run says otherwise.
+DEFAULT_CONSTRAINT = "C1"
 _UNITS = ("rad", "rad", "rad", "mm", "mm", "mm")
 _TILT_AND_HEIGHT = (True, True, False, False, False, True)
 

@@ -599,6 +599,10 @@ def _plate_square_and_gauge_blocks() -> ReferenceSetup:
     )
 
 
+#: The plate read by one indicator or by three at once: set-up names of the constraint operators' runs. On the
+#: command line ``--setup plate`` is ``--constraint C1`` and ``--setup plate-3`` is ``--constraint C3``: the same run.
+PLATE_CONSTRAINTS: dict[str, str] = {"plate": "C1", "plate-3": "C3"}
+
 #: Embedded set-ups by name.
 SETUPS: dict[str, ReferenceSetup] = {
     setup.name: setup

@@ -55,7 +55,8 @@ from calib.run.session import (
     write_results,
 )
 from calib.setup.budget import ErrorBudget
-from calib.setup.constraints import ConstraintOperator
+from calib.setup.constraints import DEFAULT_CONSTRAINT, ConstraintOperator
+from calib.setup.references import PLATE_CONSTRAINTS
 
 from ..emulation import HardwareOptions
 from ..imperfections import Imperfections
@@ -88,7 +89,7 @@ class CommissionSettings:
     """
 
     machine: str = "pmc-design"
-    constraint: str = "C1"
+    constraint: str = DEFAULT_CONSTRAINT
     planes: int = 3
     per_plane: int | None = None
     seed: int = 0
@@ -117,6 +118,12 @@ class CommissionSettings:
 
     def __post_init__(self) -> None:
         ConstraintOperator.from_name(self.constraint)
+        if self.setup in PLATE_CONSTRAINTS:  # the plate is its constraint's run: settings.json says it one way
+            constraint = PLATE_CONSTRAINTS[self.setup]
+            if self.constraint.upper() not in (constraint, DEFAULT_CONSTRAINT):
+                raise HexcalError(f"setup {self.setup!r} is constraint {constraint}, not {self.constraint}")
+            object.__setattr__(self, "constraint", constraint)
+            object.__setattr__(self, "setup", None)
         ProcedureSettings(approach=self.approach)
         if self.planes < 1:
             raise HexcalError(f"planes: expected at least 1, got {self.planes}")
