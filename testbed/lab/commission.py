@@ -359,6 +359,25 @@ def session_recording_path(folder: Path) -> Path:
     return path
 
 
+def resumed_state(
+    folder: Path, truth: Geometry, seed: int, retry_skipped: bool, say: Callable[[str], None]
+) -> ResumeState:
+    """What a stopped virtual run in ``folder`` left, once its ``truth.toml`` is shown to be ``truth`` (seed ``seed``).
+
+    Says the reading's notes and what is kept; a run made with another true machine cannot be continued.
+    """
+    if Geometry.load(folder / TRUTH_FILE) != truth:
+        raise HexcalError(
+            f"--resume {folder}: its truth.toml is not the true machine of seed {seed}; "
+            "the run cannot be continued with these settings"
+        )
+    state = ResumeState.read(folder, retry_skipped=retry_skipped)
+    for note in state.notes:
+        say(f"warning: {note}")
+    say(state.describe())
+    return state
+
+
 def run_commissioning(
     settings: CommissionSettings,
     out: str | Path,
@@ -443,18 +462,8 @@ def run_commissioning(
     # a resumed run keeps the very machine it measured: its resolved profile.toml
     profile = Profile.load(folder / PROFILE_FILE) if resume else settings.imperfection_profile()
     imperfections = profile.resolve(settings.seed)
-    state = ResumeState.empty()
-    if resume:
-        if Geometry.load(folder / TRUTH_FILE) != truth:
-            raise HexcalError(
-                f"--resume {folder}: its truth.toml is not the true machine of seed {settings.seed}; "
-                "the run cannot be continued with these settings"
-            )
-        state = ResumeState.read(folder, retry_skipped=retry_skipped)
-        for note in state.notes:
-            say(f"warning: {note}")
-        say(state.describe())
-    else:
+    state = resumed_state(folder, truth, settings.seed, retry_skipped, say) if resume else ResumeState.empty()
+    if not resume:
         truth.save(folder / TRUTH_FILE)
         write_text_atomic(folder / PROFILE_FILE, resolved_toml(imperfections, profile))
     write_text_atomic(folder / SETTINGS_FILE, json.dumps(settings.to_dict(), indent=2) + "\n")

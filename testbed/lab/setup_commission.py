@@ -28,7 +28,6 @@ import numpy as np
 
 from calib import Geometry
 from calib.design.mixed import cached_setup_design, load_setup_design, save_setup_design
-from calib.errors import HexcalError
 from calib.estimation.observability import structural_gauge_of
 from calib.estimation.setup_fit import SetupFit, assess_setup
 from calib.files import write_text_atomic
@@ -40,6 +39,7 @@ from .commission import (
     CommissionSettings,
     error_budget,
     hardware_options,
+    resumed_state,
     session_recording_path,
     true_machine,
     virtual_machine,
@@ -88,15 +88,7 @@ def run_setup_commissioning(
     truth = true_machine(settings, model)
     state = ResumeState.empty()
     if resume:  # the run's own design and truth: only what it has not visited is measured
-        if Geometry.load(folder / TRUTH_FILE) != truth:
-            raise HexcalError(
-                f"--resume {folder}: its truth.toml is not the true machine of seed {settings.seed}; "
-                "the run cannot be continued with these settings"
-            )
-        state = ResumeState.read(folder, retry_skipped=retry_skipped)
-        for note in state.notes:
-            talk(f"warning: {note}")
-        talk(state.describe())
+        state = resumed_state(folder, truth, settings.seed, retry_skipped, talk)
     else:
         talk(f"designing over set-up {setup.name} on {model.name}")
         design = cached_setup_design(model, setup, str(settings.setup), settings.design_seed, progress=talk)
