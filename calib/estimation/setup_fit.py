@@ -21,7 +21,13 @@ from calib.acquisition.setup_measurements import SetupData, setup_groups
 from calib.estimation.accuracy import LEAD_SCALES, MeasurementBias, PredictedAccuracy, fitted_shift, predict_accuracy
 from calib.estimation.adequacy import chi2_survival, error_columns
 from calib.estimation.equations import KinematicsError
-from calib.estimation.observability import RANK_TOLERANCE, NullDirection, numerical_rank, structural_gauge_of
+from calib.estimation.observability import (
+    RANK_TOLERANCE,
+    NullDirection,
+    numerical_rank,
+    parameter_covariance,
+    structural_gauge_of,
+)
 from calib.estimation.reference_equations import (
     SetupRows,
     certified_map,
@@ -109,7 +115,7 @@ def assess_setup(
     null = vt[rank:].T
     accuracy, full = None, None
     if rank == len(names):
-        full = np.linalg.inv(whitened.T @ whitened)
+        full = parameter_covariance(whitened)  # the one covariance, its rank guard included
         bias = _lead_bias(setup, names, parameters, whitened, whitener, legs, inverse_kinematics(geometry, rows.poses))
         accuracy = _statement(geometry, setup, names, parameters, full, budget, workspace, bias)
     return SetupAssessment(setup.name, len(rows.poses), len(names), rank, null, names, accuracy, full)
@@ -311,7 +317,7 @@ def identify_setup(
     if unobservable:  # determined at the start, not at the solution
         message = _rank_message(setup, gauge, rank, names, unobservable) + " (at the solution)"
         return SetupFit(False, message, names, solution.x, nothing, None, chi2, dof, None, rank, unobservable)
-    covariance = np.linalg.inv(final.T @ final)
+    covariance = parameter_covariance(final)
     geometry = dataclasses.replace(
         Geometry.from_parameters(solution.x[:p], model, parameters), name=f"{model.name}-calibrated"
     )
