@@ -33,7 +33,7 @@ pytest.importorskip("dask.distributed")
 from calib.cli import EXIT_USER_ERROR, main
 from calib.errors import HexcalError
 from calib.setup.references import ReferenceSetup
-from testbed.lab.study import THREAD_ENVIRONMENT, read_rows, run_study
+from testbed.lab.study import RESULT_COLUMNS, THREAD_ENVIRONMENT, read_rows, run_study
 from testbed.lab.study_factors import Study, parse_factor, run_seed
 from testbed.lab.study_summary import write_summary
 
@@ -108,6 +108,7 @@ def test_pool_and_local_cluster_give_identical_rows(pool_study, tmp_path):
     cluster = run_study(study, tmp_path / "dask", workers=2, scheduler="local")
     assert len(pool) == 2
     assert _strip(pool) == _strip(cluster)
+    assert all(set(RESULT_COLUMNS) <= set(row) for row in pool)  # the columns a set-up's row has too
     assert all(r["converged"] for r in pool)
     seeds = {(r["cell"], r["run"]): r["seed"] for r in pool}
     assert seeds == {(c, 0): run_seed(POOL_SEED, c, 0) for c in range(2)}
@@ -374,6 +375,8 @@ def test_a_set_up_is_a_study_factor_with_the_plate_s_columns(tmp_path, dask_clus
     study = Study({"setup": [str(setup)], "testbed": ["twin"], "per_plane": [20]}, runs=1, seed=2)
     (row,) = run_study(study, tmp_path / "setups", scheduler=dask_cluster.scheduler_address)
     assert row["setup"] == str(setup) and row["converged"] and row["error"] == "", row.get("error")
+    assert set(RESULT_COLUMNS) <= set(row)  # one row schema: the plate's columns, what it has no record of empty
+    assert row["validation_design_pv_um"] is None and row["parameter_errors_um"] is None
     assert row["predicted_max_um"] > 0.0 and row["true_max_um"] > 0.0
     # most of every touch's configurations (the plate's three heights, the square's two faces), not the plate's alone
     configurations = sum(20 * len(touch.levels) for touch in ReferenceSetup.load(str(setup)).touches)

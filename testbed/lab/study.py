@@ -28,6 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from calib import defaults
+from calib.checks.ballbar import PLANES
 from calib.errors import HexcalError
 from calib.files import json_text, write_text_atomic
 from calib.run.record import Evaluation, RunRecord
@@ -94,58 +95,103 @@ def _settings(task: Task):
     )
 
 
+#: A run's columns in a study's results, the plate's run and a set-up's alike: one row schema. A set-up's run
+#: leaves what it has no record of empty (None): its parameters' errors, the validation line, the ballbar, …
+RESULT_COLUMNS = (
+    "converged",
+    "status",
+    "rank",
+    "condition_number",
+    "q_off_error_um",
+    "max_param_error_um",
+    "max_param_error_sigma",
+    "validation_design_pv_um",
+    "validation_calibrated_pv_um",
+    "displacement_error_um",
+    "displacement_predicted_um",
+    "tool_error_um",
+    *(f"tool_error_{axis}_um" for axis in "xyz"),
+    "accepted",
+    "chi2_over_dof",
+    "predicted_max_um",
+    "true_max_um",
+    *(f"ballbar_{plane}_um" for plane in PLANES),
+    *(f"ballbar_{plane}_truth_um" for plane in PLANES),
+    "residual_rms_um",
+    "residual_over_budget",
+    "predicted_se_median_um",
+    "predicted_se_max_um",
+    "configurations_accepted",
+    "parameter_errors_um",
+    "standard_errors_um",
+    "error",
+)
+
+
+def _in_columns(values: dict[str, object]) -> dict[str, object]:
+    """``values`` as a row of :data:`RESULT_COLUMNS`, in their order (what a run has no record of: None)."""
+    unknown = sorted(set(values) - set(RESULT_COLUMNS))
+    if unknown:
+        raise ValueError(f"a study row has no columns {unknown}")
+    return {column: values.get(column) for column in RESULT_COLUMNS}
+
+
 def setup_row(summary: dict[str, object]) -> dict[str, object]:
     """A set-up run's row of a study's results (:mod:`testbed.lab.setup_commission`), in the plate's columns."""
     accuracy = summary["accuracy"]
-    return {
-        "converged": summary["converged"],
-        "status": summary["status"],
-        "accepted": summary["accepted"],
-        "chi2_over_dof": summary["chi2"] / summary["dof"] if summary["dof"] > 0 else None,
-        "predicted_max_um": (accuracy["predicted"] or {}).get("max_um"),
-        "true_max_um": (accuracy["true"] or {}).get("max_um"),
-        "configurations_accepted": summary["configurations_measured"],
-        "error": "",
-    }
+    return _in_columns(
+        {
+            "converged": summary["converged"],
+            "status": summary["status"],
+            "accepted": summary["accepted"],
+            "chi2_over_dof": summary["chi2"] / summary["dof"] if summary["dof"] > 0 else None,
+            "predicted_max_um": (accuracy["predicted"] or {}).get("max_um"),
+            "true_max_um": (accuracy["true"] or {}).get("max_um"),
+            "configurations_accepted": summary["configurations_measured"],
+            "error": "",
+        }
+    )
 
 
 def result_row(record: RunRecord) -> dict[str, object]:
     """A run's row of a study's results, from its record."""
     ident, evaluation = record.identification, record.evaluation or Evaluation()
     sigma = list(ident.predicted_standard_errors_um.values())
-    return {
-        "converged": ident.converged,
-        "status": ident.status,
-        "rank": ident.rank,
-        "condition_number": float(record.condition_number),
-        "q_off_error_um": float(np.max(np.abs(evaluation.q_off_error_um))) if evaluation.q_off_error_um else None,
-        "max_param_error_um": evaluation.max_param_error_um,
-        "max_param_error_sigma": evaluation.max_param_error_sigma,
-        "validation_design_pv_um": record.validation.design_pv_um,
-        "validation_calibrated_pv_um": record.validation.calibrated_pv_um,
-        "displacement_error_um": evaluation.displacement_error_um.get("calibrated"),
-        "displacement_predicted_um": evaluation.displacement_predicted_um,
-        # the calibrated machine on the virtual one over the working volume (conventions §16)
-        "tool_error_um": evaluation.tool_point_error_um.get("norm"),
-        **{f"tool_error_{axis}_um": evaluation.tool_point_error_um.get(axis) for axis in "xyz"},
-        "accepted": ident.accepted,
-        "chi2_over_dof": ident.chi2 / (ident.equations - ident.unknowns) if ident.chi2 is not None else None,
-        "predicted_max_um": (ident.accuracy.get("predicted") or {}).get("max_um"),
-        "true_max_um": evaluation.accuracy_true.get("max_um"),
-        **{f"ballbar_{plane}_um": circles.get("calibrated_um") for plane, circles in evaluation.ballbar.items()},
-        **{
-            f"ballbar_{plane}_truth_um": circles.get("calibrated_truth_um")
-            for plane, circles in evaluation.ballbar.items()
-        },
-        "residual_rms_um": ident.residual_rms_um,
-        "residual_over_budget": ident.residual_rms_um / ident.budget_rms_um if ident.budget_rms_um else None,
-        "predicted_se_median_um": float(np.median(sigma)) if sigma else None,
-        "predicted_se_max_um": float(np.max(sigma)) if sigma else None,
-        "configurations_accepted": record.procedure.accepted,
-        "parameter_errors_um": dict(evaluation.parameter_errors_um),
-        "standard_errors_um": dict(ident.predicted_standard_errors_um),
-        "error": "",
-    }
+    return _in_columns(
+        {
+            "converged": ident.converged,
+            "status": ident.status,
+            "rank": ident.rank,
+            "condition_number": float(record.condition_number),
+            "q_off_error_um": float(np.max(np.abs(evaluation.q_off_error_um))) if evaluation.q_off_error_um else None,
+            "max_param_error_um": evaluation.max_param_error_um,
+            "max_param_error_sigma": evaluation.max_param_error_sigma,
+            "validation_design_pv_um": record.validation.design_pv_um,
+            "validation_calibrated_pv_um": record.validation.calibrated_pv_um,
+            "displacement_error_um": evaluation.displacement_error_um.get("calibrated"),
+            "displacement_predicted_um": evaluation.displacement_predicted_um,
+            # the calibrated machine on the virtual one over the working volume (conventions §16)
+            "tool_error_um": evaluation.tool_point_error_um.get("norm"),
+            **{f"tool_error_{axis}_um": evaluation.tool_point_error_um.get(axis) for axis in "xyz"},
+            "accepted": ident.accepted,
+            "chi2_over_dof": ident.chi2 / (ident.equations - ident.unknowns) if ident.chi2 is not None else None,
+            "predicted_max_um": (ident.accuracy.get("predicted") or {}).get("max_um"),
+            "true_max_um": evaluation.accuracy_true.get("max_um"),
+            **{f"ballbar_{plane}_um": circles.get("calibrated_um") for plane, circles in evaluation.ballbar.items()},
+            **{
+                f"ballbar_{plane}_truth_um": circles.get("calibrated_truth_um")
+                for plane, circles in evaluation.ballbar.items()
+            },
+            "residual_rms_um": ident.residual_rms_um,
+            "residual_over_budget": ident.residual_rms_um / ident.budget_rms_um if ident.budget_rms_um else None,
+            "predicted_se_median_um": float(np.median(sigma)) if sigma else None,
+            "predicted_se_max_um": float(np.max(sigma)) if sigma else None,
+            "configurations_accepted": record.procedure.accepted,
+            "parameter_errors_um": dict(evaluation.parameter_errors_um),
+            "standard_errors_um": dict(ident.predicted_standard_errors_um),
+            "error": "",
+        }
+    )
 
 
 def _one_thread() -> None:

@@ -80,10 +80,10 @@ def summarize(folder: str | os.PathLike[str]) -> tuple[list[dict[str, object]], 
             values = np.array([r[metric] for r in ok if r.get(metric) is not None], dtype=float)
             entry[f"{metric}_median"] = float(np.median(values)) if values.size else None
             entry[f"{metric}_p95"] = float(np.percentile(values, 95)) if values.size else None
-        names = sorted({n for r in ok for n in r.get("parameter_errors_um", {})})
+        names = sorted({n for r in ok for n in r.get("parameter_errors_um") or {}})
         if len(ok) >= MIN_RUNS_FOR_SPREAD and names:
-            errors = np.array([[r["parameter_errors_um"].get(n, np.nan) for n in names] for r in ok])
-            sigma = np.array([[r["standard_errors_um"].get(n, np.nan) for n in names] for r in ok])
+            errors = np.array([[(r["parameter_errors_um"] or {}).get(n, np.nan) for n in names] for r in ok])
+            sigma = np.array([[(r["standard_errors_um"] or {}).get(n, np.nan) for n in names] for r in ok])
             spread = np.nanstd(errors, axis=0, ddof=1)
             predicted = np.nanmedian(sigma, axis=0)
             entry["spread_over_predicted_median"] = float(np.nanmedian(spread / predicted))
