@@ -176,7 +176,7 @@ def _setup(scratch: Path, current_default: Path) -> None:
     print(
         f"hexcal commission --setup plate+square (physics, its mixed design computed): {wall:.1f} s wall "
         f"(load {loadavg}; target ≤ 90 s; the default run above: {default['wall_s']:.1f} s in the run); "
-        f"{summary['status']}, {summary['configurations_measured']} of {summary['configurations_planned']} "
+        f"{summary['status']}, {summary['configurations_accepted']} of {summary['configurations_planned']} "
         f"configurations, predicted {accuracy['predicted']['max_um']:.1f} µm, true {accuracy['true']['max_um']:.1f} µm"
     )
 

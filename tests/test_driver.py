@@ -155,9 +155,9 @@ def test_a_set_up_through_the_driver_measures_its_design_and_keeps_a_run_folder(
     assert "true" not in summary["accuracy"] or summary["accuracy"]["true"] is None  # no truth behind a driver
     assert (code == 0) == (summary["status"] == "ok") and (out / "calibrated.toml").exists() == summary["accepted"]
     assert summary["configurations_planned"] == 110
-    assert summary["configurations_measured"] >= 0.9 * summary["configurations_planned"]
+    assert summary["configurations_accepted"] >= 0.9 * summary["configurations_planned"]
     rows = read_measurements(out / "measurements.csv")
-    assert len(rows.dq) == summary["configurations_measured"] and rows.time is not None
+    assert len(rows.dq) == summary["configurations_accepted"] and rows.time is not None
     for name in ("design/design.toml", "design/configurations.csv", "settings.json", "report.md", "accuracy.png"):
         assert (out / name).is_file(), name
     report = (out / "report.md").read_text()
@@ -173,7 +173,7 @@ def test_a_set_up_through_the_driver_measures_its_design_and_keeps_a_run_folder(
     assert main(["commission", "--driver", server, "--out", str(out), "--resume", "--json"]) == code
     captured = capsys.readouterr()
     resumed = json.loads(captured.out)
-    assert f"resuming: {summary['configurations_measured']} accepted configuration(s) kept" in captured.err
+    assert f"resuming: {summary['configurations_accepted']} accepted configuration(s) kept" in captured.err
     assert (out / "measurements.csv").read_bytes() == before
     assert resumed["values"] == summary["values"] and resumed["accuracy"] == summary["accuracy"]
     # the design names its set-up: another one is refused by name, before anything is touched

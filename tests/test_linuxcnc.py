@@ -223,7 +223,7 @@ def test_a_standing_machine_with_a_plate_above_is_observed_and_commissioned(tmp_
     argv += ["--tolerance-um", "1000"]  # the statement against the truth, whatever the machine supports
     main([*argv, "--out", str(run), "--json"])
     summary = json.loads(capsys.readouterr().out)
-    assert summary["converged"] and summary["configurations_measured"] >= 0.9 * summary["configurations_planned"]
+    assert summary["converged"] and summary["configurations_accepted"] >= 0.9 * summary["configurations_planned"]
     predicted, true = summary["accuracy"]["predicted"]["max_um"], summary["accuracy"]["true"]["max_um"]
     assert 0.0 < true <= 1.5 * predicted
 

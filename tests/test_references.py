@@ -485,7 +485,7 @@ def test_commission_over_a_set_up_on_the_twin_states_its_accuracy_beside_the_tru
     assert (code == EXIT_OK) == (summary["status"] == "ok") and (run / "calibrated.toml").exists() == summary[
         "accepted"
     ]
-    assert summary["configurations_measured"] >= 0.9 * summary["configurations_planned"]
+    assert summary["configurations_accepted"] >= 0.9 * summary["configurations_planned"]
     predicted, true = summary["accuracy"]["predicted"], summary["accuracy"]["true"]
     assert predicted["max_um"] > 0.0 and 0.0 < true["max_um"] < 1.5 * predicted["max_um"]
     assert summary["recording"] == "run.rrd"

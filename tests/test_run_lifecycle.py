@@ -315,6 +315,6 @@ def test_a_killed_set_up_run_resumes_keeping_its_rows_and_measures_what_an_unbro
     np.testing.assert_allclose(after.readings[order[0]], whole.readings[order[1]], rtol=0, atol=1e-9)
     assert np.all(after.directions == 1)  # approached one way, in both sessions
     fit, again = (json.loads((path / "summary.json").read_text()) for path in (unbroken, tmp_path / "run"))
-    assert again["configurations_measured"] == fit["configurations_measured"] == len(whole)
+    assert again["configurations_accepted"] == fit["configurations_accepted"] == len(whole)
     for name, value in fit["values"].items():
         assert abs(again["values"][name] - value) <= 1e-9, name

@@ -368,7 +368,7 @@ def _run_setup(settings, run, out: Path, args: argparse.Namespace) -> int:
         print_json_file(out / SUMMARY_FILE)
     print(f"run written to {out}  ({summary['wall_s']:.1f} s)")
     print(f"  {summary['status']}: {summary['message']}")
-    print(f"  configurations measured {summary['configurations_measured']} of {summary['configurations_planned']}")
+    print(f"  configurations measured {summary['configurations_accepted']} of {summary['configurations_planned']}")
     accuracy = summary["accuracy"]
     if accuracy["predicted"]:
         true = accuracy["true"]

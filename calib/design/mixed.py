@@ -451,6 +451,8 @@ class SavedSetupDesign:
         The configurations in the operator's order.
     source : str
         The set-up as the design was given it (an embedded name or a file).
+    condition_number : float or None
+        Of the design (its ``design.toml``), where it says.
     """
 
     folder: Path
@@ -458,6 +460,7 @@ class SavedSetupDesign:
     machine: Geometry
     rows: SetupRows
     source: str
+    condition_number: float | None = None
 
 
 def is_setup_design(folder: str | os.PathLike[str]) -> bool:
@@ -530,4 +533,5 @@ def load_setup_design(folder: str | os.PathLike[str]) -> SavedSetupDesign:
     if not poses:
         raise DesignError(f"{configurations}: no configurations")
     rows = SetupRows(np.array(touch), np.array(level), np.array(poses, dtype=float))
-    return SavedSetupDesign(folder, setup, machine, rows, source)
+    condition = (data.get("result") or {}).get("condition_number")
+    return SavedSetupDesign(folder, setup, machine, rows, source, None if condition is None else float(condition))

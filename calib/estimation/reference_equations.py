@@ -61,6 +61,14 @@ def unknown_names(setup: ReferenceSetup, parameters: Sequence[str]) -> tuple[str
     return (*parameters, *lead, *dict.fromkeys(balls), *squares, *dict.fromkeys(held))
 
 
+def unknown_unit(name: str) -> str:
+    """The unit of a set-up's unknown (:func:`unknown_names`): ``rad`` for a square's turn and squareness, ``1`` for
+    a lead scale, ``mm`` for every other (the machine's parameters, mounting balls, held values)."""
+    if name.endswith((".turn", ".squareness")):
+        return "rad"
+    return "1" if name in LEAD_SCALES else "mm"
+
+
 def contacts(geometry: Geometry, setup: ReferenceSetup, rows: SetupRows) -> tuple[np.ndarray, np.ndarray]:
     """Contact points in {P} (n, 3) (the balls, moved along the plunger by the offsets) and in {W} (n, 3)."""
     mountings = [setup.mounting(setup.touches[t].mounting) for t in rows.touch]

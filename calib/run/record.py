@@ -25,8 +25,10 @@ import numpy as np
 from calib.checks.validation import ValidationResult
 from calib.errors import HexcalError
 from calib.estimation.accuracy import PredictedAccuracy
-from calib.estimation.adequacy import SignatureTest
+from calib.estimation.adequacy import SignatureTest, chi2_survival
+from calib.estimation.reference_equations import unknown_unit
 from calib.estimation.result import IdentificationResult, IdentificationStatus
+from calib.estimation.setup_fit import SetupFit
 from calib.files import json_text, write_text_atomic
 from calib.machine.geometry import Geometry
 from calib.machine.workspace import Workspace
@@ -77,7 +79,7 @@ class IdentificationRecord:
     status: str
     message: str
     constraint: str
-    rank: int
+    rank: int | None  # None: a set-up fit that never reached its rank
     gauge: tuple[str, ...]
     residual_rms_um: float
     budget_rms_um: float
@@ -131,6 +133,81 @@ class IdentificationRecord:
             lost_motion_at_bound=tuple(result.at_bound),
             accuracy=result.to_dict()["accuracy"],
         )
+
+    @classmethod
+    def of_setup(
+        cls,
+        fit: SetupFit,
+        status: IdentificationStatus,
+        message: str,
+        *,
+        setup: str,
+        gauge: tuple[str, ...],
+        workspace: Workspace,
+        tolerance: float,
+        accepted: bool,
+    ) -> IdentificationRecord:
+        """The record of a set-up's fit, in the plate's names: ``constraint`` is the set-up's name, the standard
+        errors those of the unknowns in mm (:attr:`SetupRecord.standard_errors` has every one in its unit)."""
+        sigma = np.sqrt(np.clip(np.diag(fit.covariance), 0.0, None)) if fit.covariance.size else None
+        lengths = {}
+        if sigma is not None:
+            lengths = {n: float(e) * 1e3 for n, e in zip(fit.names, sigma, strict=True) if unknown_unit(n) == "mm"}
+        return cls(
+            converged=fit.converged,
+            status=status.label,
+            message=message,
+            constraint=setup,
+            rank=fit.rank,
+            gauge=tuple(gauge),
+            residual_rms_um=math.nan,
+            budget_rms_um=math.nan,
+            backlash_estimated_um={},
+            predicted_standard_errors_um=lengths,
+            values=dict(zip(fit.names, fit.values.tolist(), strict=True)) if fit.values.size else {},
+            unobservable=tuple(fit.unobservable),
+            accepted=accepted,
+            equations=fit.dof + len(fit.names),
+            unknowns=len(fit.names),
+            chi2=None if math.isnan(fit.chi2) else fit.chi2,
+            chi2_p=None if math.isnan(fit.chi2) or fit.dof <= 0 else chi2_survival(fit.chi2, fit.dof),
+            accuracy={
+                "workspace": workspace.to_dict(),
+                "tolerance_um": tolerance * 1e3,
+                "predicted": fit.accuracy.to_dict() if fit.accuracy is not None else None,
+            },
+        )
+
+
+@dataclasses.dataclass(frozen=True)
+class SetupRecord:
+    """What a set-up's run records beyond the plate's keys.
+
+    Attributes
+    ----------
+    setup : str
+        The set-up's name; ``setup_source`` the name or file it was given as.
+    machine : str
+        The design model's name.
+    caveat : str
+        What the set-up's statement leaves out (:data:`calib.estimation.setup_fit.SETUP_CAVEAT`).
+    standard_errors, units : dict
+        Every unknown's 1σ in its unit, and the unit (``mm``, ``rad``, ``1``).
+    machine_time_s : float or None
+        The machine's clock at the end of the measuring (None: a controller that keeps none).
+    testbed, recording : str or None
+        A virtual run's testbed (``twin``, ``physics``) and recording file.
+    """
+
+    setup: str
+    setup_source: str
+    machine: str
+    caveat: str
+    standard_errors: dict[str, float] = dataclasses.field(default_factory=dict)
+    units: dict[str, str] = dataclasses.field(default_factory=dict)
+    machine_time_s: float | None = None
+    testbed: str | None = None
+    recording: str | None = None
 
 
 @dataclasses.dataclass(frozen=True)
@@ -205,6 +282,8 @@ class Timings:
 
 
 # ---------------------------------------------------------------------- the record
+#: The kinds of run made on a virtual machine, whose record holds an evaluation against the truth.
+VIRTUAL_KINDS = ("virtual", "setup-commission")
 #: summary.json keys of the evaluation, in their order (today's keys).
 _EVALUATION_KEYS = (
     "q_off_error_um",
@@ -228,7 +307,7 @@ class RunRecord:
 
     Attributes
     ----------
-    kind : {"virtual", "driver"}
+    kind : {"virtual", "driver", "setup-commission", "setup-driver"}
     settings : dict
         What ran (``settings.json``).
     profile : str or None
@@ -237,6 +316,8 @@ class RunRecord:
         Of the design.
     procedure, identification, validation, evaluation, timings
         See their classes; ``evaluation`` only for virtual runs.
+    setup : SetupRecord or None
+        A set-up's run: what it records beyond the plate's keys (its summary has every key a plate's has).
     """
 
     kind: str
@@ -248,6 +329,7 @@ class RunRecord:
     evaluation: Evaluation | None = None
     timings: Timings = dataclasses.field(default_factory=Timings)
     profile: str | None = None
+    setup: SetupRecord | None = None
 
     def to_summary(self) -> dict[str, object]:
         """The flat ``summary.json`` object: the keys runs have always written."""
@@ -300,6 +382,8 @@ class RunRecord:
                     continue
                 summary[key] = list(value) if isinstance(value, tuple) else value
             summary["true_values_mm"] = evaluation["true_values_mm"]
+        if self.setup is not None:
+            summary.update(dataclasses.asdict(self.setup))
         summary["wall_s"] = self.timings.wall_s
         summary["wall_split_s"] = dict(self.timings.wall_split_s)
         return summary
@@ -308,7 +392,7 @@ class RunRecord:
     def from_summary(cls, summary: dict[str, object], settings: dict[str, object]) -> RunRecord:
         """The record of a ``summary.json`` object (and the run's ``settings.json``)."""
         evaluation = None
-        if summary.get("kind", "virtual") == "virtual":
+        if summary.get("kind", "virtual") in VIRTUAL_KINDS:
             values = {key: summary.get(key) for key in _EVALUATION_KEYS}
             values["parameter_errors_um"] = values["parameter_errors_um"] or {}
             values["standard_errors_um"] = values["standard_errors_um"] or {}
@@ -337,7 +421,7 @@ class RunRecord:
                 status=str(summary["status"]),
                 message=str(summary["message"]),
                 constraint=str(summary["constraint"]),
-                rank=int(summary["rank"]),
+                rank=None if summary["rank"] is None else int(summary["rank"]),
                 gauge=tuple(summary["gauge"]),
                 residual_rms_um=_number(summary["residual_rms_um"]),
                 budget_rms_um=_number(summary["budget_rms_um"]),
@@ -363,6 +447,9 @@ class RunRecord:
             evaluation=evaluation,
             timings=Timings(float(summary.get("wall_s", 0.0)), dict(summary.get("wall_split_s") or {})),
             profile=summary.get("profile"),
+            setup=SetupRecord(**{f.name: summary[f.name] for f in dataclasses.fields(SetupRecord)})
+            if "setup_source" in summary
+            else None,
         )
 
     def to_json(self) -> str:

@@ -563,7 +563,7 @@ def write_setup_report(folder: str | os.PathLike[str]) -> Path:
         f"**Status: {summary['status']}.** {summary['message']}",
         "",
         *_truth_callout(summary),
-        f"- set-up: `{summary['setup_source']}`; {summary['configurations_measured']} of "
+        f"- set-up: `{summary['setup_source']}`; {summary['configurations_accepted']} of "
         f"{summary['configurations_planned']} planned configurations measured (`measurements.csv`)",
         f"- χ²/ν = {_number(summary['chi2'])} / {summary['dof']}"
         + (f" = {_number(summary['chi2'] / summary['dof'])}" if summary["dof"] > 0 else ""),
@@ -595,11 +595,11 @@ def write_setup_report(folder: str | os.PathLike[str]) -> Path:
         for leg, name in enumerate(leads, start=1):
             lines.append(
                 f"| {leg} | {_number(summary['values'][name] * 1e6, '.1f')} | "
-                f"{_number(summary['sigmas'][name] * 1e6, '.1f')} |"
+                f"{_number(summary['standard_errors'][name] * 1e6, '.1f')} |"
             )
     lines += ["", "## Unknowns", "", "| unknown | value | 1σ |", "|---|---|---|"]
     for name, value in summary["values"].items():
-        lines.append(f"| {name} | {value:.6g} | {_number(summary['sigmas'][name], '.3g')} |")
+        lines.append(f"| {name} | {value:.6g} | {_number(summary['standard_errors'][name], '.3g')} |")
     lines += ["", *_next_steps_lines(folder)]
     path = folder / REPORT_FILE
     write_text_atomic(path, "\n".join(lines).rstrip("\n") + "\n")

@@ -33,6 +33,8 @@ from calib.design.folder import DESIGN_FILE, save_design
 from calib.design.mixed import SavedSetupDesign
 from calib.design.record import Design
 from calib.estimation.identification import identify
+from calib.estimation.observability import structural_gauge_of
+from calib.estimation.reference_equations import unknown_unit
 from calib.estimation.result import IdentificationResult, IdentificationStatus
 from calib.estimation.setup_fit import SETUP_CAVEAT, SetupFit, identify_setup, setup_verdict
 from calib.files import json_text, make_folder_atomic, write_text_atomic
@@ -54,9 +56,11 @@ from calib.run.procedure import (
     run_procedure,
 )
 from calib.run.record import (
+    Evaluation,
     IdentificationRecord,
     ProcedureRecord,
     RunRecord,
+    SetupRecord,
     Timings,
     ValidationRecord,
     save_identification,
@@ -293,6 +297,8 @@ class SetupSessionResult:
         What was measured, by every session of the run (the measurement file, read once).
     kept : int
         Rows of earlier sessions (a resumed run): ``data``'s first ``kept`` rows.
+    record : RunRecord
+        The run's record, as ``summary.json`` holds it.
     summary : dict
         ``summary.json`` as written (strict JSON: null, not NaN).
     """
@@ -305,6 +311,16 @@ class SetupSessionResult:
     data: SetupData
     summary: dict[str, object]
     kept: int = 0
+    record: RunRecord | None = None
+
+
+@dataclasses.dataclass(frozen=True)
+class VirtualSetupRun:
+    """What only a virtual set-up run knows: its testbed (``twin``, ``physics``), profile and recording file."""
+
+    testbed: str | None = None
+    profile: str | None = None
+    recording: str | None = None
 
 
 def setup_calibrated_text(fit: SetupFit, status: IdentificationStatus, message: str) -> str:
@@ -326,7 +342,7 @@ def run_setup_session(
     progress: Callable[[str], None] | None = None,
     truth: Callable[[SetupFit], dict[str, float] | None] | None = None,
     kind: str = "setup-driver",
-    extra: dict[str, object] | None = None,
+    virtual: VirtualSetupRun | None = None,
     started: float | None = None,
     resume: ResumeState | None = None,
 ) -> SetupSessionResult:
@@ -336,8 +352,8 @@ def run_setup_session(
     (``record``: what ran), ``measurements.csv`` (each row as it is measured: nothing
     measured is lost if the link goes), ``calibrated.toml`` when accepted,
     ``summary.json`` and ``report.md``. ``truth``, given by a virtual run, returns the
-    true accuracy statistics of a solved fit (the summary's ``accuracy.true``); ``extra``
-    adds keys to the summary (what only a virtual run knows). ``resume``: what the run's earlier
+    true accuracy statistics of a solved fit (the summary's ``accuracy.true``); ``virtual`` says what
+    only a virtual run knows (its testbed, profile and recording). ``resume``: what the run's earlier
     sessions left (:meth:`ResumeState.read`): their rows are kept and their configurations, and
     those they skipped, not visited again; the fit takes the rows of every session.
     """
@@ -386,33 +402,46 @@ def run_setup_session(
     sigma = (
         np.sqrt(np.clip(np.diag(fit.covariance), 0.0, None)) if fit.covariance.size else np.full(len(fit.names), np.nan)
     )
-    summary = {
-        "kind": kind,
-        "setup": setup.name,
-        "setup_source": design.source,
-        "machine": model.name,
-        "status": status.label,
-        "message": message,
-        "converged": fit.converged,
-        "accepted": taken,
-        "configurations_planned": len(design.rows.poses),
-        "configurations_measured": len(data.dq),
-        "chi2": fit.chi2,
-        "dof": fit.dof,
-        "accuracy": {
-            "workspace": workspace.to_dict(),
-            "tolerance_um": tolerance * 1e3,
-            "predicted": fit.accuracy.to_dict() if fit.accuracy is not None else None,
-            "true": true,
-        },
-        "values": dict(zip(fit.names, fit.values.tolist(), strict=True)),
-        "sigmas": dict(zip(fit.names, sigma.tolist(), strict=True)),
-        "caveat": SETUP_CAVEAT,
-        "machine_time_s": machine_time,
-        "wall_s": time.monotonic() - started,
-        **(extra or {}),
-    }
-    text = json_text(summary)
+    virtual = virtual or VirtualSetupRun()
+    run_record = RunRecord(
+        kind=kind,
+        settings=record,
+        condition_number=design.condition_number,
+        procedure=ProcedureRecord(
+            planned=len(design.rows.poses),
+            accepted=len(data.dq),
+            skipped=len(read_skipped(folder / OUTCOMES_FILE)),
+            approach="unidirectional",  # a set-up's configurations are approached one way
+            correction_rounds={},
+        ),
+        identification=IdentificationRecord.of_setup(
+            fit,
+            status,
+            message,
+            setup=setup.name,
+            gauge=structural_gauge_of(model),
+            workspace=workspace,
+            tolerance=tolerance,
+            accepted=taken,
+        ),
+        validation=ValidationRecord(),  # a set-up has no validation line yet
+        evaluation=Evaluation(accuracy_true=dict(true)) if true is not None else None,
+        timings=Timings(time.monotonic() - started),
+        profile=virtual.profile,
+        setup=SetupRecord(
+            setup=setup.name,
+            setup_source=design.source,
+            machine=model.name,
+            caveat=SETUP_CAVEAT,
+            standard_errors=dict(zip(fit.names, sigma.tolist(), strict=True)),
+            units={name: unknown_unit(name) for name in fit.names},
+            machine_time_s=machine_time,
+            testbed=virtual.testbed,
+            recording=virtual.recording,
+        ),
+    )
+    text = json_text(run_record.to_summary())
     write_text_atomic(folder / SUMMARY_FILE, text)
     write_setup_report(folder)
-    return SetupSessionResult(folder, fit, status, message, taken, data, json.loads(text), len(resume.done))
+    summary = json.loads(text)
+    return SetupSessionResult(folder, fit, status, message, taken, data, summary, len(resume.done), run_record)

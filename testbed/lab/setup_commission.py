@@ -32,7 +32,8 @@ from calib.estimation.observability import structural_gauge_of
 from calib.estimation.setup_fit import SetupFit, assess_setup
 from calib.files import write_text_atomic
 from calib.run.layout import DESIGN_FOLDER, TRUTH_FILE
-from calib.run.session import ResumeState, run_setup_session
+from calib.run.record import RunRecord
+from calib.run.session import ResumeState, VirtualSetupRun, run_setup_session
 from calib.setup.references import ReferenceSetup
 
 from .commission import (
@@ -50,10 +51,11 @@ from .references import LeadCompensated, SetupBench, draw_true_references
 
 @dataclasses.dataclass(frozen=True)
 class SetupCommissionResult:
-    """What a set-up run produced (its files are in ``folder``): the summary as written."""
+    """What a set-up run produced (its files are in ``folder``): the summary as written, and its record."""
 
     folder: Path
     summary: dict[str, object]
+    record: RunRecord
 
 
 def run_setup_commissioning(
@@ -139,14 +141,14 @@ def run_setup_commissioning(
             progress=talk,
             truth=true_accuracy,
             kind="setup-commission",
-            extra={
-                "testbed": "physics" if settings.physics else "twin",
-                "profile": settings.profile,
-                "recording": recording.name if recording is not None else None,
-            },
+            virtual=VirtualSetupRun(
+                testbed="physics" if settings.physics else "twin",
+                profile=settings.profile,
+                recording=recording.name if recording is not None else None,
+            ),
             started=started,
             resume=state,
         )
         if machine.recorder is not None and result.data.time is not None:  # this session's rows
             machine.recorder.mark_configurations(result.data.time[result.kept :], first=result.kept)
-    return SetupCommissionResult(folder, result.summary)
+    return SetupCommissionResult(folder, result.summary, result.record)

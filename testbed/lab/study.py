@@ -95,8 +95,8 @@ def _settings(task: Task):
     )
 
 
-#: A run's columns in a study's results, the plate's run and a set-up's alike: one row schema. A set-up's run
-#: leaves what it has no record of empty (None): its parameters' errors, the validation line, the ballbar, …
+#: A run's columns in a study's results, the plate's run and a set-up's alike (one record, :func:`result_row`):
+#: what a run has no record of is empty (None) — a set-up's parameters' errors, validation line, ballbar, …
 RESULT_COLUMNS = (
     "converged",
     "status",
@@ -136,23 +136,6 @@ def _in_columns(values: dict[str, object]) -> dict[str, object]:
     return {column: values.get(column) for column in RESULT_COLUMNS}
 
 
-def setup_row(summary: dict[str, object]) -> dict[str, object]:
-    """A set-up run's row of a study's results (:mod:`testbed.lab.setup_commission`), in the plate's columns."""
-    accuracy = summary["accuracy"]
-    return _in_columns(
-        {
-            "converged": summary["converged"],
-            "status": summary["status"],
-            "accepted": summary["accepted"],
-            "chi2_over_dof": summary["chi2"] / summary["dof"] if summary["dof"] > 0 else None,
-            "predicted_max_um": (accuracy["predicted"] or {}).get("max_um"),
-            "true_max_um": (accuracy["true"] or {}).get("max_um"),
-            "configurations_accepted": summary["configurations_measured"],
-            "error": "",
-        }
-    )
-
-
 def result_row(record: RunRecord) -> dict[str, object]:
     """A run's row of a study's results, from its record."""
     ident, evaluation = record.identification, record.evaluation or Evaluation()
@@ -162,7 +145,7 @@ def result_row(record: RunRecord) -> dict[str, object]:
             "converged": ident.converged,
             "status": ident.status,
             "rank": ident.rank,
-            "condition_number": float(record.condition_number),
+            "condition_number": None if record.condition_number is None else float(record.condition_number),
             "q_off_error_um": float(np.max(np.abs(evaluation.q_off_error_um))) if evaluation.q_off_error_um else None,
             "max_param_error_um": evaluation.max_param_error_um,
             "max_param_error_sigma": evaluation.max_param_error_sigma,
@@ -251,7 +234,7 @@ def execute(task: Task) -> dict[str, object]:
                     if time.monotonic() > deadline:
                         raise RunTimeout(line)
 
-                row.update(setup_row(run_setup_commissioning(settings, scratch, progress=check).summary))
+                row.update(result_row(run_setup_commissioning(settings, scratch, progress=check).record))
             else:
                 result = run_commissioning(settings, scratch, design=task.design, report=False, deadline=deadline)
                 row.update(result_row(result.record))
