@@ -10,6 +10,7 @@ Where a run's settings come from (options, then a design or a resumed run's
 from __future__ import annotations
 
 import argparse
+import json
 import shlex
 import sys
 from pathlib import Path
@@ -62,11 +63,18 @@ def open_driver(spec: str, travel: float):
 
 
 def _same_design(a, b) -> bool:
+    """Whether two design folders as read (a plate's ``Design`` or a set-up's ``SavedSetupDesign``) plan the same."""
+    if type(a) is not type(b) or not np.array_equal(a.machine.parameters(), b.machine.parameters()):
+        return False
+    if hasattr(a, "rows"):  # a set-up's
+        fields = ("touch", "level", "poses")
+        return a.setup.name == b.setup.name and all(
+            np.array_equal(getattr(a.rows, f), getattr(b.rows, f)) for f in fields
+        )
     return (
         a.operator.name == b.operator.name
         and np.array_equal(a.plane_of, b.plane_of)
         and np.array_equal(a.poses, b.poses)
-        and np.array_equal(a.machine.parameters(), b.machine.parameters())
     )
 
 
@@ -88,34 +96,39 @@ def _workspace(record: dict[str, object]):
     return Workspace(workspace[:3], workspace[3]) if workspace else Workspace()
 
 
-def run_setup_driver(args: argparse.Namespace) -> int:
-    """A set-up's design measured on a machine behind a driver: the operator's steps, the procedure, the fit."""
+def run_driver(args: argparse.Namespace) -> int:
+    """A real machine (or any machine behind a driver): the controller's session over a plate's or a set-up's
+    design folder, no truth."""
     from calib import defaults
     from calib.acquisition.driver import ConnectionLost
-    from calib.design.mixed import load_setup_design
-    from calib.estimation.setup_fit import SETUP_CAVEAT
+    from calib.design.folder import DESIGN_FILE, load_design
+    from calib.design.mixed import is_setup_design, load_setup_design
     from calib.run.folder import RunFolder
     from calib.run.layout import DESIGN_FOLDER, SUMMARY_FILE
-    from calib.run.session import ResumeState, resume_hint, run_setup_session
+    from calib.run.procedure import ProcedureSettings
+    from calib.run.session import ResumeState, resume_hint, run_setup_session, run_with_driver
     from calib.setup.references import ReferenceSetup
 
-    out = Path(args.out or "runs/commission-setup-driver")
+    out = Path(args.out or "runs/commission-driver")
     recorded = out / DESIGN_FOLDER
-    if args.resume and not args.design and (recorded / "design.toml").is_file():
+    if args.resume and not args.design and (recorded / DESIGN_FILE).is_file():
         args.design = str(recorded)  # the run's own design
     if not args.design:
         raise HexcalError(
-            "--driver with --setup needs --design DIR (hexcal design --setup NAME --out DIR): the configurations "
+            "--driver needs --design DIR (hexcal design …, or hexcal design --setup NAME …): the configurations "
             "to visit"
         )
-    design = load_setup_design(args.design)
-    if args.resume and (recorded / "design.toml").is_file():
-        kept = load_setup_design(recorded)
-        same = kept.setup.name == design.setup.name and all(
-            np.array_equal(getattr(kept.rows, field), getattr(design.rows, field))
-            for field in ("touch", "level", "poses")
-        )
-        if not same:
+    setup_design = bool(args.setup) or is_setup_design(args.design)
+    if not setup_design:
+        given_by_user = [f"--{name.replace('_', '-')}" for name in DESIGN_FIXES if getattr(args, name) is not None]
+        if given_by_user:
+            raise HexcalError(
+                f"--driver: {', '.join(given_by_user)} come from the design (--design DIR), not from options"
+            )
+    load = load_setup_design if setup_design else load_design
+    design = load(args.design)
+    if args.resume and str(args.design) != str(recorded) and (recorded / DESIGN_FILE).is_file():
+        if not _same_design(load(recorded), design):
             raise HexcalError(
                 f"--design {args.design}: is not the design the run in {out} measured ({recorded}); "
                 "resume without --design, or start a new run"
@@ -125,33 +138,57 @@ def run_setup_driver(args: argparse.Namespace) -> int:
             f"--setup {args.setup} with --design {args.design}: the design is for set-up {design.setup.name!r}"
         )
     run = RunFolder(out, force=args.force, resume=args.resume)
-    settings = driver_settings(args, out if args.resume else None)
-    settings.pop("approach")  # a set-up's procedure has its own
-    record = {"driver": args.driver, "design": str(args.design), **settings, "setup": design.source}
-    # the budget counts the declared lost motion, as `identify --setup` does from the run's file (its statement)
-    budget = _driver_budget(record, record["lost_motion_um"] * 1e-3)
-    travel = defaults.sensing().indicator_travel
+    record = {"driver": args.driver, "design": str(args.design), **driver_settings(args, out if args.resume else None)}
     state = ResumeState.read(out, retry_skipped=args.retry_skipped) if args.resume else None
     if state is not None:
         warn(state.notes)
         print(state.describe(), file=sys.stderr)
-    machine = open_driver(args.driver, travel)  # connect before the folder is touched
-    command = f"hexcal commission --driver {shlex.quote(args.driver)}"
-    try:
-        with run:
-            result = run_setup_session(
+    lost = record["lost_motion_um"] * 1e-3
+    common = {
+        "tolerance": record["tolerance_um"] * 1e-3,
+        "accept": record["accept"],
+        "progress": progress_printer(True),
+        "resume": state,
+    }
+    if setup_design:
+        record.pop("approach")  # a set-up's procedure approaches one way
+        record["setup"] = design.source
+        travel = defaults.sensing().indicator_travel
+
+        def session(machine):
+            # the budget counts the declared lost motion, as `identify --setup` does from the run's file
+            budget = _driver_budget(record, lost)
+            return run_setup_session(
                 machine,
                 design,
                 out,
                 budget=budget,
                 workspace=_workspace(record),
-                tolerance=record["tolerance_um"] * 1e-3,
-                accept=record["accept"],
                 travel=travel,
                 record=record,
-                progress=progress_printer(True),
-                resume=state,
+                **common,
             )
+    else:
+        approach, travel = record["approach"], design.setup.indicator_travel
+
+        def session(machine):
+            return run_with_driver(
+                machine,
+                design,
+                out,
+                settings=ProcedureSettings(approach=approach),
+                budget=_driver_budget(record, lost if approach == "paper" else 0.0),
+                workspace=_workspace(record) if record["workspace"] else None,
+                validate=record["validation"],
+                record=record,
+                **common,
+            )
+
+    machine = open_driver(args.driver, travel)  # connect before the folder is touched: a failed link writes nothing
+    command = f"hexcal commission --driver {shlex.quote(args.driver)}"
+    try:
+        with run:
+            session(machine)
     except KeyboardInterrupt:
         print(run.stop_message(command), file=sys.stderr)
         raise
@@ -159,93 +196,19 @@ def run_setup_driver(args: argparse.Namespace) -> int:
         raise HexcalError(f"{error}; {resume_hint(out, command)}") from None
     finally:
         machine.close()
+    summary = json.loads((out / SUMMARY_FILE).read_text(encoding="utf-8"))  # the run's record, either kind
+    warn(summary["warnings"])
     if args.json:
         print_json_file(out / SUMMARY_FILE)
-    print(f"{result.status.label}: {result.message}")
-    print(f"  the predicted accuracy is {SETUP_CAVEAT}")
+    print(f"{summary['status']}: {summary['message']}")
+    if summary.get("caveat"):
+        print(f"  the predicted accuracy is {summary['caveat']}")
     print(
         f"measurements: {out / 'measurements.csv'}; report: {out / 'report.md'}"
-        + (f"; calibrated machine: {out / 'calibrated.toml'}" if result.accepted else "; no calibrated machine")
+        + (f"; calibrated machine: {out / 'calibrated.toml'}" if summary["accepted"] else "; no calibrated machine")
     )
     print_next_steps(out)
-    return EXIT_OK if result.status.label == "ok" else EXIT_REFUSED
-
-
-def run_driver(args: argparse.Namespace) -> int:
-    """A real machine (or any machine behind a driver): the controller's session, no truth."""
-    from calib.acquisition.driver import ConnectionLost
-    from calib.design.folder import load_design
-    from calib.run.folder import RunFolder
-    from calib.run.layout import DESIGN_FOLDER, SUMMARY_FILE
-    from calib.run.procedure import ProcedureSettings
-    from calib.run.session import ResumeState, resume_hint, run_with_driver
-
-    given_by_user = [f"--{name.replace('_', '-')}" for name in DESIGN_FIXES if getattr(args, name) is not None]
-    if given_by_user:
-        raise HexcalError(f"--driver: {', '.join(given_by_user)} come from the design (--design DIR), not from options")
-    out = Path(args.out or "runs/commission-driver")
-    run = RunFolder(out, force=args.force, resume=args.resume)
-    recorded = out / DESIGN_FOLDER
-    if args.design:
-        design = load_design(args.design)
-        if args.resume and (recorded / "design.toml").is_file() and not _same_design(load_design(recorded), design):
-            raise HexcalError(
-                f"--design {args.design}: is not the design the run in {out} measured ({recorded}); "
-                "resume without --design, or start a new run"
-            )
-    elif args.resume and (recorded / "design.toml").is_file():
-        design = load_design(recorded)
-    else:
-        raise HexcalError("--driver needs --design DIR (hexcal design …): the configurations to visit")
-    record = {
-        "driver": args.driver,
-        "design": str(args.design or recorded),
-        **driver_settings(args, out if args.resume else None),
-    }
-    state = ResumeState.read(out, retry_skipped=args.retry_skipped) if args.resume else None
-    if state is not None:
-        warn(state.notes)
-        print(state.describe(), file=sys.stderr)
-    approach = record["approach"]
-    lost = record["lost_motion_um"] * 1e-3
-    # connect before the folder is touched: a link that fails writes nothing
-    machine = open_driver(args.driver, design.setup.indicator_travel)
-    command = f"hexcal commission --driver {shlex.quote(args.driver)}"
-    hint = resume_hint(out, command)
-    try:
-        with run:
-            result = run_with_driver(
-                machine,
-                design,
-                out,
-                resume=state,
-                settings=ProcedureSettings(approach=approach),
-                budget=_driver_budget(record, lost if approach == "paper" else 0.0),
-                workspace=_workspace(record) if record["workspace"] else None,
-                tolerance=record["tolerance_um"] * 1e-3,
-                accept=record["accept"],
-                validate=record["validation"],
-                progress=progress_printer(True),
-                record=record,
-            )
-    except KeyboardInterrupt:
-        print(run.stop_message(command), file=sys.stderr)
-        raise
-    except ConnectionLost as error:
-        raise HexcalError(f"{error}; {hint}") from None
-    finally:
-        machine.close()
-    ident = result.identification
-    warn(ident.warnings)
-    if args.json:
-        print_json_file(out / SUMMARY_FILE)
-    print(f"{ident.status}: {ident.message}")
-    print(
-        f"measurements: {out / 'measurements.csv'}"
-        + (f"; calibrated machine: {out / 'calibrated.toml'}" if ident.accepted else "; no calibrated machine")
-    )
-    print_next_steps(out)
-    return EXIT_OK if ident.status == "ok" else EXIT_REFUSED
+    return EXIT_OK if summary["status"] == "ok" else EXIT_REFUSED
 
 
 def run_commission(args: argparse.Namespace) -> int:
@@ -263,14 +226,6 @@ def run_commission(args: argparse.Namespace) -> int:
                 "--driver (a set-up design folder, hexcal design --setup)"
             )
     if args.driver:
-        from calib.design.mixed import is_setup_design
-
-        # a resumed run without --design measures the design its folder holds
-        from calib.run.layout import DESIGN_FOLDER
-
-        design = args.design or (str(Path(args.out) / DESIGN_FOLDER) if args.resume and args.out else None)
-        if args.setup or (design and is_setup_design(design)):
-            return run_setup_driver(args)
         return run_driver(args)
     from calib.cli.virtual import run_virtual_commission
 
