@@ -56,18 +56,15 @@ def run_virtual_commission(args: argparse.Namespace) -> int:
         kind = Path(settings.setup).stem if settings.setup else settings.constraint.lower()
         out = fresh_folder(Path("runs") / f"commission-{kind}-seed{settings.seed}")
     run = RunFolder(out, force=args.force, resume=args.resume)
-    if settings.setup:
-        return _run_setup(settings, run, out, args)
+    common = {"progress": progress_printer(True), "resume": args.resume, "retry_skipped": args.retry_skipped}
     try:
         with run:
-            result = run_commissioning(
-                settings,
-                out,
-                progress=progress_printer(True),
-                design=design,
-                resume=args.resume,
-                retry_skipped=args.retry_skipped,
-            )
+            if settings.setup:  # a set-up's run: its design, references and procedure (testbed.lab.setup_commission)
+                from testbed.lab.setup_commission import run_setup_commissioning
+
+                result = run_setup_commissioning(settings, out, **common)
+            else:
+                result = run_commissioning(settings, out, design=design, **common)
     except KeyboardInterrupt:
         print(run.stop_message("hexcal commission"), file=sys.stderr)
         raise
@@ -81,14 +78,15 @@ def run_virtual_commission(args: argparse.Namespace) -> int:
         f"  configurations accepted {record.procedure.accepted} of {record.procedure.planned}; "
         f"rank {ident.rank}, gauge {list(ident.gauge)}"
     )
-    print(
-        f"  validation line P-V: design model {record.validation.design_pv_um:.1f} µm"
-        + (
-            f", calibrated {record.validation.calibrated_pv_um:.2f} µm"
-            if record.validation.calibrated_pv_um is not None
-            else ""
+    if record.validation.design_pv_um is not None:  # a set-up has no validation line yet
+        print(
+            f"  validation line P-V: design model {record.validation.design_pv_um:.1f} µm"
+            + (
+                f", calibrated {record.validation.calibrated_pv_um:.2f} µm"
+                if record.validation.calibrated_pv_um is not None
+                else ""
+            )
         )
-    )
     statement = ident.accuracy.get("predicted") or {}
     if statement:
         true = evaluation.accuracy_true if evaluation is not None else {}
@@ -96,6 +94,8 @@ def run_virtual_commission(args: argparse.Namespace) -> int:
             f"  accuracy over the workspace: predicted {statement['max_um']:.1f} µm (95 %; tolerance "
             f"{ident.accuracy['tolerance_um']:g} µm)" + (f", true {true['max_um']:.1f} µm" if true else "")
         )
+    if record.setup is not None:
+        print(f"  the predicted accuracy is {record.setup.caveat}")
     if ident.status != "ok":
         print(
             "  calibrated.toml written (--accept)" if ident.accepted else "  no calibrated.toml (refused)",
@@ -344,43 +344,3 @@ def add_parsers(commands) -> None:
     replay = commands.add_parser("replay", help="open a run's recording in the rerun viewer", formatter_class=Formatter)
     replay.add_argument("run", metavar="RUN_DIR", help="a run folder (or a .rrd file)")
     replay.set_defaults(handler=run_replay)
-
-
-def _run_setup(settings, run, out: Path, args: argparse.Namespace) -> int:
-    """``commission --setup``: the set-up's virtual commissioning (:mod:`testbed.lab.setup_commission`)."""
-    from calib.run.layout import SUMMARY_FILE
-    from testbed.lab.setup_commission import run_setup_commissioning
-
-    try:
-        with run:
-            result = run_setup_commissioning(
-                settings,
-                out,
-                progress=progress_printer(True),
-                resume=args.resume,
-                retry_skipped=args.retry_skipped,
-            )
-    except KeyboardInterrupt:
-        print(run.stop_message("hexcal commission"), file=sys.stderr)
-        raise
-    summary = result.summary
-    if args.json:
-        print_json_file(out / SUMMARY_FILE)
-    print(f"run written to {out}  ({summary['wall_s']:.1f} s)")
-    print(f"  {summary['status']}: {summary['message']}")
-    print(f"  configurations measured {summary['configurations_accepted']} of {summary['configurations_planned']}")
-    accuracy = summary["accuracy"]
-    if accuracy["predicted"]:
-        true = accuracy["true"]
-        print(
-            f"  accuracy over the workspace: predicted {accuracy['predicted']['max_um']:.1f} µm (95 %; tolerance "
-            f"{accuracy['tolerance_um']:g} µm)" + (f", true {true['max_um']:.1f} µm" if true else "")
-        )
-        print(f"  the predicted accuracy is {summary['caveat']}")
-    if summary["status"] != "ok":
-        note = "calibrated.toml written (--accept)" if summary["accepted"] else "no calibrated.toml (refused)"
-        print(f"  {note}", file=sys.stderr)
-        print_next_steps(out)
-        return EXIT_REFUSED
-    print_next_steps(out)
-    return EXIT_OK
