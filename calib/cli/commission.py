@@ -10,7 +10,6 @@ Where a run's settings come from (options, then a design or a resumed run's
 from __future__ import annotations
 
 import argparse
-import json
 import shlex
 import sys
 from pathlib import Path
@@ -167,7 +166,7 @@ def run_driver(args: argparse.Namespace) -> int:
                 travel=travel,
                 record=record,
                 **common,
-            )
+            ).record
     else:
         approach, travel = record["approach"], design.setup.indicator_travel
 
@@ -188,7 +187,7 @@ def run_driver(args: argparse.Namespace) -> int:
     command = f"hexcal commission --driver {shlex.quote(args.driver)}"
     try:
         with run:
-            session(machine)
+            run_record = session(machine)
     except KeyboardInterrupt:
         print(run.stop_message(command), file=sys.stderr)
         raise
@@ -196,19 +195,19 @@ def run_driver(args: argparse.Namespace) -> int:
         raise HexcalError(f"{error}; {resume_hint(out, command)}") from None
     finally:
         machine.close()
-    summary = json.loads((out / SUMMARY_FILE).read_text(encoding="utf-8"))  # the run's record, either kind
-    warn(summary["warnings"])
+    ident = run_record.identification  # the run's record, either kind
+    warn(ident.warnings)
     if args.json:
         print_json_file(out / SUMMARY_FILE)
-    print(f"{summary['status']}: {summary['message']}")
-    if summary.get("caveat"):
-        print(f"  the predicted accuracy is {summary['caveat']}")
+    print(f"{ident.status}: {ident.message}")
+    if run_record.setup is not None:
+        print(f"  the predicted accuracy is {run_record.setup.caveat}")
     print(
         f"measurements: {out / 'measurements.csv'}; report: {out / 'report.md'}"
-        + (f"; calibrated machine: {out / 'calibrated.toml'}" if summary["accepted"] else "; no calibrated machine")
+        + (f"; calibrated machine: {out / 'calibrated.toml'}" if ident.accepted else "; no calibrated machine")
     )
     print_next_steps(out)
-    return EXIT_OK if summary["status"] == "ok" else EXIT_REFUSED
+    return EXIT_OK if ident.status == "ok" else EXIT_REFUSED
 
 
 def run_commission(args: argparse.Namespace) -> int:

@@ -46,7 +46,6 @@ from calib.run.layout import (
     MEASUREMENTS_FILE,
     OUTCOMES_FILE,
     SETTINGS_FILE,
-    SUMMARY_FILE,
 )
 from calib.run.procedure import (
     OutcomeLog,
@@ -299,8 +298,6 @@ class SetupSessionResult:
         Rows of earlier sessions (a resumed run): ``data``'s first ``kept`` rows.
     record : RunRecord
         The run's record, as ``summary.json`` holds it.
-    summary : dict
-        ``summary.json`` as written (strict JSON: null, not NaN).
     """
 
     folder: Path
@@ -309,9 +306,13 @@ class SetupSessionResult:
     message: str
     accepted: bool
     data: SetupData
-    summary: dict[str, object]
+    record: RunRecord
     kept: int = 0
-    record: RunRecord | None = None
+
+    @property
+    def summary(self) -> dict[str, object]:
+        """``summary.json`` as written (strict JSON: null, not NaN)."""
+        return json.loads(self.record.to_json())
 
 
 @dataclasses.dataclass(frozen=True)
@@ -440,8 +441,6 @@ def run_setup_session(
             recording=virtual.recording,
         ),
     )
-    text = json_text(run_record.to_summary())
-    write_text_atomic(folder / SUMMARY_FILE, text)
+    run_record.save(folder)
     write_setup_report(folder)
-    summary = json.loads(text)
-    return SetupSessionResult(folder, fit, status, message, taken, data, summary, len(resume.done), run_record)
+    return SetupSessionResult(folder, fit, status, message, taken, data, run_record, len(resume.done))

@@ -20,6 +20,7 @@ its rows are kept, and only what it has not visited is measured.
 from __future__ import annotations
 
 import dataclasses
+import json
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -51,11 +52,15 @@ from .references import LeadCompensated, SetupBench, draw_true_references
 
 @dataclasses.dataclass(frozen=True)
 class SetupCommissionResult:
-    """What a set-up run produced (its files are in ``folder``): the summary as written, and its record."""
+    """What a set-up run produced (its files are in ``folder``): its record."""
 
     folder: Path
-    summary: dict[str, object]
     record: RunRecord
+
+    @property
+    def summary(self) -> dict[str, object]:
+        """``summary.json`` as written (strict JSON: null, not NaN)."""
+        return json.loads(self.record.to_json())
 
 
 def run_setup_commissioning(
@@ -151,4 +156,4 @@ def run_setup_commissioning(
         )
         if machine.recorder is not None and result.data.time is not None:  # this session's rows
             machine.recorder.mark_configurations(result.data.time[result.kept :], first=result.kept)
-    return SetupCommissionResult(folder, result.summary, result.record)
+    return SetupCommissionResult(folder, result.record)
