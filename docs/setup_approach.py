@@ -33,7 +33,11 @@ COLUMNS = ("label", "machine", "setup", "seed", "status", "predicted_um", "true_
 
 def run(label: str) -> None:
     from testbed.lab.commission import CommissionSettings
-    from testbed.lab.setup_commission import run_setup_commissioning
+
+    try:  # the code before the one virtual run (43fee2d …) had a set-up's run apart
+        from testbed.lab.setup_commission import run_setup_commissioning
+    except ImportError:
+        from testbed.lab.commission import run_commissioning as run_setup_commissioning
 
     new = not ROWS.exists()
     with open(ROWS, "a", newline="", encoding="utf-8") as stream:

@@ -13,7 +13,7 @@ per axis. Then a Monte Carlo (``MC_SEEDS`` true machines, the kinematic twin wit
 and the paper's sensing, the screws declared exact): each set-up measured by its procedure
 (``calib.run.setup_procedure.run_setup_procedure``, through the hardware protocol) on the virtual lab's true
 references (``testbed/lab/references.py``: maps, a square placed by hand, mountings off their drawings,
-gauge blocks), identified by ``calib.estimation.setup_fit.identify_setup``, and the calibrated model commanded on
+gauge blocks), identified by ``calib.estimation.identification.identify``, and the calibrated model commanded on
 the twin over the working volume — the true ``max_um`` against the predicted, run by run.
 """
 
@@ -30,8 +30,9 @@ import numpy as np
 
 from calib import Geometry
 from calib.design.mixed import design_rows
+from calib.estimation.identification import identify
 from calib.estimation.observability import STRUCTURAL_GAUGE
-from calib.estimation.setup_fit import assess_setup, identify_setup
+from calib.estimation.setup_fit import assess_setup
 from calib.machine.workspace import Workspace
 from calib.setup.budget import ErrorBudget
 from calib.setup.references import SETUPS
@@ -106,7 +107,7 @@ def monte_carlo_run(machine: Geometry, case: str, seed: int, lab=None) -> dict[s
                 for r in setup.references
             },
         )
-    fit = identify_setup(machine, setup, data, budget=exact)
+    fit = identify(machine, data, setup=setup, budget=exact)
     if fit.geometry is None:
         return {"seed": seed, "predicted": float("nan"), "true": float("nan")}
     leads = fit.lead_ppm()

@@ -120,7 +120,7 @@ def test_the_statement_draws_the_lead_as_it_shifted_the_fit_and_as_it_acts_at_us
         twin = lambda imperfections=imperfections: KinematicTwin(  # noqa: E731
             truth, HardwareOptions(), rng=0, imperfections=imperfections
         )
-        errors[name] = volume_check(truth, plan, fit, 0.0, twin).errors
+        errors[name] = volume_check(truth, plan.machine, fit, 0.0, twin).errors
     clean, shifted = fits["clean"], fits["lead"]
     assert shifted.bias is not None and shifted.bias.lead.shape == (len(shifted.parameters), 6)
     # the fit's shift: θ̂(lead) − θ̂(clean) = ∂θ̂/∂s · s (first order)

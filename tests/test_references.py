@@ -18,6 +18,7 @@ from calib.design import cached_design
 from calib.design.mixed import design_rows
 from calib.errors import HexcalError
 from calib.estimation.accuracy import LEAD_SCALES
+from calib.estimation.identification import identify
 from calib.estimation.observability import STRUCTURAL_GAUGE
 from calib.estimation.reference_equations import (
     SetupRows,
@@ -26,7 +27,7 @@ from calib.estimation.reference_equations import (
     setup_rows,
     touching_poses,
 )
-from calib.estimation.setup_fit import assess_setup, identify_setup
+from calib.estimation.setup_fit import assess_setup
 from calib.machine.parameters import PARAMETER_NAMES
 from calib.machine.workspace import Workspace
 from calib.run.setup_procedure import SETUP_BAND, run_setup_procedure
@@ -245,15 +246,15 @@ def test_exact_data_on_a_square_give_the_true_machine_mountings_and_square(machi
     setup = _exact(SETUPS["plate+square"])
     truth = draw_true_machine(machine, 3)
     references, data, _ = _measure(machine, truth, setup, 3)
-    fit = identify_setup(machine, setup, data, budget=EXACT)
+    fit = identify(machine, data, setup=setup, budget=EXACT)
     assert fit.converged and fit.chi2 < 10.0  # against the model floor's σ of 1 nm: sub-nanometre residuals
     expected = express_in_gauge(truth, machine, STRUCTURAL_GAUGE)
-    names = [n for n in fit.names if n in PARAMETER_NAMES]
+    names = [n for n in fit.parameters if n in PARAMETER_NAMES]
     assert np.abs(fit.values[: len(names)] - expected.parameters(names)).max() < 1e-4
     # the square's turn is seen against the machine's frame (the gauge turns the truth by B2y's angle)
     for mounting in references.setup.mountings:
         for axis, name in enumerate(mounting.parameters):
-            assert fit.values[fit.names.index(name)] == pytest.approx(mounting.ball[axis], abs=1e-4)
+            assert fit.values[fit.parameters.index(name)] == pytest.approx(mounting.ball[axis], abs=1e-4)
 
 
 def test_the_lead_model_needs_a_length_standard_and_gauge_blocks_give_each_leg(machine, plate_rows):
@@ -269,7 +270,7 @@ def test_the_lead_model_needs_a_length_standard_and_gauge_blocks_give_each_leg(m
     truth = draw_true_machine(machine, 4)
     lead = np.array([50.0, -40.0, 30.0, -20.0, 10.0, -50.0])
     _, data, imperfections = _measure(machine, truth, _exact(blocks), 4, lead)
-    fit = identify_setup(machine, _exact(blocks), data, budget=EXACT)
+    fit = identify(machine, data, setup=_exact(blocks), budget=EXACT)
     estimated, _ = fit.lead_ppm()
     assert np.allclose(estimated, lead, atol=0.05)
 
@@ -298,7 +299,7 @@ def test_a_step_on_the_square_determines_each_leg_s_lead_to_5_ppm_where_heights_
     truth = draw_true_machine(machine, 6)
     lead = np.random.default_rng(6).uniform(-50.0, 50.0, 6)
     _, data, _ = _measure(machine, truth, setup, 6, lead, sensing=HardwareOptions())
-    fit = identify_setup(machine, setup, data, budget=screws_exact)
+    fit = identify(machine, data, setup=setup, budget=screws_exact)
     estimated, spread = fit.lead_ppm()
     assert spread.max() <= 5.0 and np.all(np.abs(estimated - lead) < 3.0 * spread)
 
@@ -309,16 +310,16 @@ def test_certificates_round_trip_and_take_the_map_out(machine, tmp_path):
     truth = draw_true_machine(machine, 5)
     sensing = dataclasses.replace(HardwareOptions.ideal(), indicator_travel=25.0)
     references, data, _ = _measure(machine, truth, setup, 5, sensing=sensing)
-    plain = identify_setup(machine, setup, data, budget=dataclasses.replace(EXACT, flatness=5e-3))
+    plain = identify(machine, data, setup=setup, budget=dataclasses.replace(EXACT, flatness=5e-3))
     certificates = {r.name: certify(references, r.name, uncertainty=0.0, spacing=5.0, rng=0) for r in setup.references}
     path = tmp_path / "plate.csv"
     path.write_text(certificates["plate"].to_csv())
     back = Certificate.read(path)
     probe = np.array([[10.0, -20.0], [100.0, 3.0]]) + certificates["plate"].origin
     assert np.allclose(back.at(probe), certificates["plate"].at(probe), atol=1e-9)
-    certified = identify_setup(machine, with_certificates(setup, certificates), data, budget=EXACT)
+    certified = identify(machine, data, setup=with_certificates(setup, certificates), budget=EXACT)
     expected = express_in_gauge(truth, machine, STRUCTURAL_GAUGE)
-    names = [n for n in plain.names if n in PARAMETER_NAMES]
+    names = [n for n in plain.parameters if n in PARAMETER_NAMES]
 
     def worst(fit):
         return np.abs(fit.values[: len(names)] - expected.parameters(names)).max()
@@ -511,6 +512,35 @@ def test_commission_over_a_set_up_on_the_twin_states_its_accuracy_beside_the_tru
     (run / "report.md").unlink()
     assert main(["report", str(run)]) == EXIT_OK
     assert (run / "report.md").read_text() == written
+
+
+def test_one_report_serves_a_set_up_run_with_the_plate_s_verdict(tmp_path, capsys):
+    """A set-up run's report is the plate's report (calib.run.report.write_report): the same verdict lines,
+    its worst rows named as the set-up's rows, the error model, the files; beside them the set-up's own tables."""
+    import calib.run.report
+
+    run = tmp_path / "run"
+    argv = ["commission", "--setup", "plate+square", "--twin", "--seed", "2", "--no-recording", "--out", str(run)]
+    main([*argv, "--json"])
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["converged"]
+    report = (run / "report.md").read_text()
+    verdict = report.split("\n## Verdict\n", 1)[1].split("\n## ", 1)[0]
+    said = [line for line in verdict.splitlines() if line.startswith("- ")]
+    assert said[0].startswith(f"- **{summary['status']}**; calibrated machine written: ")
+    assert said[1].startswith(f"- equations {summary['equations']} for {summary['unknowns']} unknowns (")
+    assert said[2].startswith(f"- model adequacy: χ² = {summary['chi2']:.4g} for ν = {summary['dof']} degrees")
+    assert said[3].startswith("- worst rows: largest normalised residuals: row ") and " on plate at " in said[3]
+    assert any(line.startswith("- signature of the legs' extensions: χ² = ") for line in said)
+    predicted = summary["accuracy"]["predicted"]["max_um"]
+    assert said[-1].startswith(f"- accuracy over the working volume: predicted {predicted:.3g} µm against the")
+    assert "![residuals](residuals.png)" in verdict and (run / "residuals.png").is_file()
+    for section in ("## Set-up", "## Rank and gauge", "## Accuracy over the working volume", "## Unknowns"):
+        assert f"\n{section}\n" in report, section
+    for section in ("## What limits the result", "## Files", "## Next steps"):
+        assert f"\n{section}\n" in report, section
+    assert "## Parameters (paper Table 2" not in report and "## Validation" not in report  # the plate's own
+    assert not hasattr(calib.run.report, "write_setup_report")  # one function, not two
 
 
 def test_a_set_up_design_is_searched_once_and_read_back_from_the_cache_to_the_bit(machine, tmp_path, monkeypatch):

@@ -25,8 +25,9 @@ from calib.cli import EXIT_INTERRUPTED, EXIT_OK, EXIT_REFUSED, EXIT_TERMINATED, 
 from calib.design.cache import cached_design
 from calib.design.folder import save_design
 from calib.run.folder import RunFolder
+from calib.run.plan import PlatePlan
 from calib.run.procedure import SetupMoved
-from calib.run.session import ResumeState, measure
+from calib.run.resume import ResumeState
 
 HEXCAL = str(Path(sys.executable).with_name("hexcal"))
 RUN = ["commission", "--twin", "--no-recording", "--seed", "0"]
@@ -217,7 +218,7 @@ def test_a_resumed_session_refuses_a_moved_indicator_and_continues_machine_time(
 
     machine = _twin()
     with pytest.raises(KeyboardInterrupt):
-        measure(machine, plan, tmp_path, progress=stop_at_row_4)
+        PlatePlan(plan).measure(machine, tmp_path, ResumeState.empty(), stop_at_row_4)
     machine.close()
     before = (tmp_path / "measurements.csv").read_bytes()
     recorded = read_measurements(tmp_path / "measurements.csv")
@@ -225,13 +226,13 @@ def test_a_resumed_session_refuses_a_moved_indicator_and_continues_machine_time(
     # the indicator reads 7.5 mm more than at the recorded touch-off (20.0 against 12.5): refused, nothing written
     machine = _Remounted(_twin(), 7.5)
     with pytest.raises(SetupMoved, match=r"plane 0: back at the recorded touch-off the indicators read"):
-        measure(machine, plan, tmp_path, resume=ResumeState.read(tmp_path))
+        PlatePlan(plan).measure(machine, tmp_path, ResumeState.read(tmp_path), lambda line: None)
     machine.close()
     assert (tmp_path / "measurements.csv").read_bytes() == before
 
     # the same set-up: the session goes on, and its machine time continues the first one's
     machine = _twin()
-    measure(machine, plan, tmp_path, resume=ResumeState.read(tmp_path))
+    PlatePlan(plan).measure(machine, tmp_path, ResumeState.read(tmp_path), lambda line: None)
     machine.close()
     final = read_measurements(tmp_path / "measurements.csv")
     assert len(final) == 12

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from calib.acquisition.measurements import MeasurementWriter, read_measurements
+from calib.acquisition.measurements import Measurements, MeasurementWriter, read_measurements
 from calib.errors import HexcalError
 from calib.setup.references import ReferenceSetup
 
@@ -50,6 +50,16 @@ def setup_groups(setup: ReferenceSetup) -> list[tuple[int, int]]:
     return [(t, lv) for t, touch in enumerate(setup.touches) for lv in range(len(touch.levels))]
 
 
+def setup_row_labels(setup: ReferenceSetup, touch: np.ndarray, level: np.ndarray) -> list[str]:
+    """Each set-up row (its touch and level, (n,) each) as a verdict names it: its mounting on its reference
+    at its level (:func:`calib.estimation.result.worst_rows`)."""
+    touches = setup.touches
+    return [
+        f"{touches[t].mounting} on {touches[t].reference} at {touches[t].levels[lv]:g} mm"
+        for t, lv in zip(np.asarray(touch).tolist(), np.asarray(level).tolist(), strict=True)
+    ]
+
+
 def save_setup_measurements(
     path: str | Path, setup: ReferenceSetup, data: SetupData, travel: float, time: np.ndarray | None = None
 ) -> Path:
@@ -79,7 +89,11 @@ def save_setup_measurements(
 
 def read_setup_measurements(path: str | Path, setup: ReferenceSetup, travel: float) -> SetupData:
     """A set-up measurement file's rows as :class:`SetupData` (offsets from mid-travel); errors name the row."""
-    measured = read_measurements(path)
+    return setup_data(read_measurements(path), setup, travel, path)
+
+
+def setup_data(measured: Measurements, setup: ReferenceSetup, travel: float, path: str | Path) -> SetupData:
+    """The rows of a set-up's measurement file already read (``measured``, from ``path``) as :class:`SetupData`."""
     if measured.reference is None:
         raise HexcalError(
             f"{path}: no reference,mounting columns: a plate's measurement file (identify it without --setup)"

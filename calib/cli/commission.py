@@ -104,8 +104,10 @@ def run_driver(args: argparse.Namespace) -> int:
     from calib.design.mixed import is_setup_design, load_setup_design
     from calib.run.folder import RunFolder
     from calib.run.layout import DESIGN_FOLDER, SUMMARY_FILE
+    from calib.run.plan import PlatePlan, SetupPlan
     from calib.run.procedure import ProcedureSettings
-    from calib.run.session import ResumeState, resume_hint, run_setup_session, run_with_driver
+    from calib.run.resume import ResumeState, resume_hint
+    from calib.run.session import run_session
     from calib.setup.references import ReferenceSetup
 
     out = Path(args.out or "runs/commission-driver")
@@ -143,47 +145,35 @@ def run_driver(args: argparse.Namespace) -> int:
         warn(state.notes)
         print(state.describe(), file=sys.stderr)
     lost = record["lost_motion_um"] * 1e-3
-    common = {
-        "tolerance": record["tolerance_um"] * 1e-3,
-        "accept": record["accept"],
-        "progress": progress_printer(True),
-        "resume": state,
-    }
     if setup_design:
         record.pop("approach")  # a set-up's procedure approaches one way
         record["setup"] = design.source
-        travel = defaults.sensing().indicator_travel
-
-        def session(machine):
-            # the budget counts the declared lost motion, as `identify --setup` does from the run's file
-            budget = _driver_budget(record, lost)
-            return run_setup_session(
-                machine,
-                design,
-                out,
-                budget=budget,
-                workspace=_workspace(record),
-                travel=travel,
-                record=record,
-                **common,
-            ).record
+        plan = SetupPlan(design, travel=defaults.sensing().indicator_travel)
+        # the budget counts the declared lost motion, as `identify --setup` does from the run's file
+        budget = _driver_budget(record, lost)
     else:
-        approach, travel = record["approach"], design.setup.indicator_travel
+        approach = record["approach"]
+        plan = PlatePlan(design, ProcedureSettings(approach=approach))
+        budget = _driver_budget(record, lost if approach == "paper" else 0.0)
 
-        def session(machine):
-            return run_with_driver(
-                machine,
-                design,
-                out,
-                settings=ProcedureSettings(approach=approach),
-                budget=_driver_budget(record, lost if approach == "paper" else 0.0),
-                workspace=_workspace(record) if record["workspace"] else None,
-                validate=record["validation"],
-                record=record,
-                **common,
-            )
+    def session(machine):
+        return run_session(
+            machine,
+            plan,
+            out,
+            budget=budget,
+            workspace=_workspace(record),
+            tolerance=record["tolerance_um"] * 1e-3,
+            accept=record["accept"],
+            validate=record.get("validation", False),
+            progress=progress_printer(True),
+            resume=state,
+            record=record,
+            kind="setup-driver" if setup_design else "driver",
+        ).record
 
-    machine = open_driver(args.driver, travel)  # connect before the folder is touched: a failed link writes nothing
+    # connect before the folder is touched: a failed link writes nothing
+    machine = open_driver(args.driver, plan.travel)
     command = f"hexcal commission --driver {shlex.quote(args.driver)}"
     try:
         with run:

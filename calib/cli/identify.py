@@ -27,55 +27,6 @@ from calib.files import check_output
 from calib.machine.geometry import Geometry
 
 
-def run_identify_setup(args: argparse.Namespace, out: Path, budget) -> int:
-    """``identify --setup``: a set-up's measurement file (reference and mounting columns), GLS over every unknown."""
-    from calib.acquisition.setup_measurements import read_setup_measurements
-    from calib.estimation.setup_fit import SETUP_CAVEAT, identify_setup, setup_verdict
-    from calib.files import write_text_atomic
-    from calib.machine.workspace import Workspace
-    from calib.run.session import setup_calibrated_text
-    from calib.setup.references import ReferenceSetup
-
-    setup = ReferenceSetup.load(args.setup)
-    model = Geometry.load(args.machine)
-    data = read_setup_measurements(args.data, setup, args.travel)
-    workspace = Workspace(args.workspace[:3], args.workspace[3]) if args.workspace else None
-    fit = identify_setup(model, setup, data, budget=budget, workspace=workspace)
-    tolerance = args.tolerance_um * 1e-3 if args.tolerance_um is not None else defaults.sensing().tolerance
-    status, message = setup_verdict(fit, tolerance)
-    written = fit.geometry is not None and (status.label == "ok" or args.accept)
-    if written:
-        write_text_atomic(out, setup_calibrated_text(fit, status, message))
-    report = {
-        "setup": setup.name,
-        "status": status.label,
-        "message": message,
-        "converged": fit.converged,
-        "accepted": written,
-        "chi2": fit.chi2,
-        "dof": fit.dof,
-        "equations": len(data.dq),
-        "values": dict(zip(fit.names, fit.values.tolist(), strict=True)),
-        "standard_errors": dict(zip(fit.names, np.sqrt(np.diag(fit.covariance)).tolist(), strict=True)),
-        "accuracy": {
-            "predicted": fit.accuracy.to_dict() if fit.accuracy is not None else None,
-            "tolerance_um": tolerance * 1e3,
-        },
-    }
-    report["caveat"] = SETUP_CAVEAT
-    if args.json:
-        print_json(report)
-    print(f"{status.label}: {message}")
-    print(f"  the predicted accuracy is {SETUP_CAVEAT}")
-    if written:
-        print(f"calibrated machine written to {out}" + ("" if status.label == "ok" else " (refused; --accept)"))
-    if status.label != "ok":
-        note = "written anyway (--accept)" if written else "no calibrated machine written (--accept writes it)"
-        print(f"hexcal: refused: {status.label}: {message}; {note}", file=sys.stderr)
-        return EXIT_REFUSED
-    return EXIT_OK
-
-
 def _is_setup_file(path: str) -> bool:
     """Whether the measurement file at ``path`` is a set-up's (its header ends ``reference,mounting``).
 
@@ -94,6 +45,7 @@ def _is_setup_file(path: str) -> bool:
 def run_identify(args: argparse.Namespace) -> int:
     from calib.acquisition.measurements import read_measurements
     from calib.estimation.identification import identify
+    from calib.estimation.setup_fit import SETUP_CAVEAT
     from calib.setup.budget import ErrorBudget
 
     out = check_output(args.out, inputs=[("--data", args.data), ("--machine", args.machine)], force=args.force)
@@ -106,16 +58,22 @@ def run_identify(args: argparse.Namespace) -> int:
         **({"lead_periodic": args.lead_periodic_um * 1e-3} if args.lead_periodic_um is not None else {}),
         **({"thermal_drift": args.drift_um_per_hour * 1e-3} if args.drift_um_per_hour is not None else {}),
     )
+    setup = None
     if args.setup and _is_setup_file(args.data):  # a plate's set-up name over a plate's file is the plate's run
-        return run_identify_setup(args, out, budget)
-    plate_alias(args)
-    if args.setup:
-        raise HexcalError(
-            f"--data {args.data}: a plate's measurement file (no reference,mounting columns), but --setup "
-            f"{args.setup} measures references beyond the plate"
-        )
+        from calib.acquisition.setup_measurements import read_setup_measurements
+        from calib.setup.references import ReferenceSetup
+
+        setup = ReferenceSetup.load(args.setup)
+        data = read_setup_measurements(args.data, setup, args.travel)
+    else:
+        plate_alias(args)
+        if args.setup:
+            raise HexcalError(
+                f"--data {args.data}: a plate's measurement file (no reference,mounting columns), but --setup "
+                f"{args.setup} measures references beyond the plate"
+            )
+        data = read_measurements(args.data)
     model = Geometry.load(args.machine)
-    data = read_measurements(args.data)
     from calib.files import write_text_atomic
     from calib.machine.workspace import Workspace
     from calib.run.session import accepted, calibrated_text
@@ -123,18 +81,27 @@ def run_identify(args: argparse.Namespace) -> int:
     workspace = Workspace(args.workspace[:3], args.workspace[3]) if args.workspace else None
     tolerance = args.tolerance_um * 1e-3 if args.tolerance_um is not None else None
     result = identify(
-        model, data, travel=args.travel, budget=budget, source=str(args.data), workspace=workspace, tolerance=tolerance
+        model,
+        data,
+        setup=setup,
+        travel=args.travel,
+        budget=budget,
+        source=None if setup is not None else str(args.data),
+        workspace=workspace,
+        tolerance=tolerance,
     )
     warn(result.warnings)
     written = accepted(result, args.accept)
     if written:
         write_text_atomic(out, calibrated_text(result))
     if args.json:
-        print_json(result.to_dict())
+        print_json({**result.to_dict(), **({"caveat": SETUP_CAVEAT} if setup is not None else {})})
     else:
         print(f"{result.status.label}: {result.message}")
         for line in result.unobservable:
             print(f"  unobservable: {line}")
+        if setup is not None:
+            print(f"  the predicted accuracy is {SETUP_CAVEAT}")
         if written:
             print(f"calibrated machine written to {out}" + ("" if result.success else " (refused; --accept)"))
     if not result.success:

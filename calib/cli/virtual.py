@@ -59,12 +59,7 @@ def run_virtual_commission(args: argparse.Namespace) -> int:
     common = {"progress": progress_printer(True), "resume": args.resume, "retry_skipped": args.retry_skipped}
     try:
         with run:
-            if settings.setup:  # a set-up's run: its design, references and procedure (testbed.lab.setup_commission)
-                from testbed.lab.setup_commission import run_setup_commissioning
-
-                result = run_setup_commissioning(settings, out, **common)
-            else:
-                result = run_commissioning(settings, out, design=design, **common)
+            result = run_commissioning(settings, out, design=design, **common)
     except KeyboardInterrupt:
         print(run.stop_message("hexcal commission"), file=sys.stderr)
         raise

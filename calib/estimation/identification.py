@@ -9,6 +9,11 @@ r − r_ref along the plunger from its ball point, so the held quantity is the
 table height under it). Started from the model, with the set-up's structural
 gauge fixed (ᵂB_1 and B2y, conventions §9); lost motions bounded at zero.
 
+It is the one identification of every calibration: a set-up's rows (``setup=``, conventions
+§19) go to :func:`calib.estimation.setup_fit.identify_setup`, which solves the set-up's
+reference equations into the same result under the same verdict
+(:func:`calib.estimation.result.verdict`).
+
 :func:`identify` takes its steps — check the data, count what it can support,
 solve, the covariance, the adequacy of the model, the accuracy over the working
 volume — and returns an :class:`~calib.estimation.result.IdentificationResult` whose
@@ -30,7 +35,9 @@ import scipy.optimize
 
 from calib import defaults
 from calib.acquisition.measurements import Measurements
-from calib.estimation.accuracy import MeasurementBias, PredictedAccuracy, fitted_shift, predict_accuracy
+from calib.acquisition.setup_measurements import SetupData
+from calib.errors import HexcalError
+from calib.estimation.accuracy import MeasurementBias, fitted_shift, predict_accuracy
 from calib.estimation.adequacy import SignatureTest, chi2_survival, error_columns, score_test, signature_columns
 from calib.estimation.equations import CalibrationEquations, KinematicsError, observable_jacobian
 from calib.estimation.observability import (
@@ -42,19 +49,22 @@ from calib.estimation.observability import (
     structural_gauge,
 )
 from calib.estimation.result import (
-    ADEQUACY_P,
-    EQUATIONS_PER_UNKNOWN,
-    SIGNATURE_CAUSES,
     IdentificationResult,
     IdentificationStatus,
+    fit_line,
+    row_labels,
+    too_few_equations,
+    verdict,
     worst_rows,
 )
+from calib.estimation.setup_fit import identify_setup
 from calib.machine.geometry import Geometry
 from calib.machine.kinematics import forward_kinematics, point_positions
 from calib.machine.parameters import parameter_index
 from calib.machine.workspace import Workspace
 from calib.setup.budget import ErrorBudget
 from calib.setup.constraints import ConstraintOperator
+from calib.setup.references import ReferenceSetup
 
 
 def _offsets(measurements: Measurements, travel: float) -> np.ndarray:
@@ -364,13 +374,14 @@ def _measurement_bias(problem: _Problem, jacobian: np.ndarray, whitened: np.ndar
 
 def identify(
     model: Geometry,
-    measurements: Measurements,
+    measurements: Measurements | SetupData,
     *,
+    setup: ReferenceSetup | None = None,
     travel: float | None = None,
     budget: ErrorBudget | None = None,
     gauge: Sequence[str] | None = None,
-    max_nfev: int = 200,
-    source: str = "measurements",
+    max_nfev: int | None = None,
+    source: str | None = None,
     estimate_backlash: bool = True,
     jacobian: str = "exact",
     workspace: Workspace | None = None,
@@ -382,17 +393,26 @@ def identify(
     ----------
     model : Geometry
         The starting model (the design machine); supplies the gauge's values.
-    measurements : Measurements
-        One indicator column: C1; three: C3.
+    measurements : Measurements or SetupData
+        The plate's measurement file (one indicator column: C1; three: C3), or a set-up's rows
+        (:func:`calib.acquisition.setup_measurements.read_setup_measurements`), with ``setup``.
+    setup : ReferenceSetup, optional
+        The set-up of references the rows are over (conventions §19): the fit is then over every
+        unknown of the set-up (:func:`calib.estimation.setup_fit.identify_setup`), held to the same
+        rules and returning the same result; ``travel``, ``estimate_backlash`` and ``jacobian`` are
+        the plate's.
     travel : float, mm, optional
         Indicator travel: readings are offsets from mid-travel, where the
         machine file's ball points are (default: the default sensing's).
     budget : ErrorBudget, optional
-        The error model (default: the paper's sensing, 5 µm backlash, P3 screws).
+        The error model (default: the paper's sensing, 5 µm backlash, P3 screws; over a set-up,
+        whose configurations are approached one way, without the backlash term).
     gauge : sequence of str, optional
         Parameters to fix; default the set-up's structural gauge.
-    max_nfev : int
-        Solver evaluations before "not converged".
+    max_nfev : int, optional
+        Solver evaluations before "not converged" (default 200; over a set-up 100).
+    source : str, optional
+        How messages name the data (default ``measurements``; over a set-up, the set-up).
     estimate_backlash : bool
         Where the file records each leg's last direction (``dir1..dir6``) and
         a leg was seen both ways, estimate its lost motion too (bounded at 0);
@@ -410,6 +430,22 @@ def identify(
     MeasurementError
         If the file's data cannot be used at all (see :meth:`Measurements.validate`).
     """
+    if isinstance(measurements, SetupData) or setup is not None:
+        if setup is None or not isinstance(measurements, SetupData):
+            raise HexcalError("identify: a set-up's rows (SetupData) and their set-up go together; give both")
+        return identify_setup(
+            model,
+            setup,
+            measurements,
+            budget=budget,
+            gauge=gauge,
+            workspace=workspace,
+            tolerance=tolerance,
+            source=source,
+            **({} if max_nfev is None else {"max_nfev": max_nfev}),
+        )
+    max_nfev = 200 if max_nfev is None else max_nfev
+    source = "measurements" if source is None else source
     travel = defaults.SENSING.indicator_travel if travel is None else travel
     workspace = workspace or Workspace()
     tolerance = defaults.SENSING.tolerance if tolerance is None else float(tolerance)
@@ -419,15 +455,16 @@ def identify(
     rank, refusal = _identifiability(problem)
     if refusal is not None:
         return refusal
-    if problem.n_equations < EQUATIONS_PER_UNKNOWN * problem.unknowns:
-        needed = math.ceil(EQUATIONS_PER_UNKNOWN * problem.unknowns)
-        message = (
-            f"{source}: {problem.n_equations} equations for {problem.unknowns} unknowns ({len(problem.free)} "
-            f"parameters, {problem.unknowns - len(problem.free) - len(problem.legs)} held values, "
-            f"{len(problem.legs)} lost motions): a calibration needs at least {EQUATIONS_PER_UNKNOWN:g} equations "
-            f"per unknown ({needed}); measure {needed - problem.n_equations} more, spread over the planes"
-        )
-        return problem.result(IdentificationStatus.TOO_FEW_EQUATIONS, message, rank=rank)
+    few = too_few_equations(
+        source,
+        problem.n_equations,
+        problem.unknowns,
+        f"{len(problem.free)} parameters, {problem.unknowns - len(problem.free) - len(problem.legs)} held values, "
+        f"{len(problem.legs)} lost motions",
+        "spread over the planes",
+    )
+    if few is not None:
+        return problem.result(IdentificationStatus.TOO_FEW_EQUATIONS, few, rank=rank)
     try:
         solution, cost_history, value_history = _solve(problem, max_nfev, jacobian)
         at_solution = problem.equations.jacobian(solution.x)  # σ-weighted, not whitened
@@ -464,12 +501,20 @@ def identify(
             lead_sigma=problem.budget.lead_sigma,
             bias=bias,
         )
-    fit = (
-        f"χ² = {chi2:.4g} for ν = {dof} (p = {chi2_p:.2g}); residual RMS {residual_rms * 1e3:.3g} µm "
-        f"against equations' σ of {budget_rms * 1e3:.3g} µm (RMS)"
-    )
+    fit = fit_line(chi2, dof, chi2_p, residual_rms, budget_rms)
     signatures = _signatures(problem, solution.x, at_solution, whitened) if converged else ()
-    status, message = _verdict(problem, solution, len(cost_history), accuracy, fit, chi2_p, normalised, signatures)
+    status, message = verdict(
+        source,
+        stopped=None if accuracy is not None else str(solution.message),
+        solved=f"converged in {len(cost_history)} iterations ({solution.nfev} evaluations)",
+        fit=fit,
+        chi2_p=chi2_p,
+        worst=lambda: worst_rows(row_labels(measurements.plane, measurements.config), normalised),
+        accuracy=accuracy,
+        tolerance=problem.tolerance,
+        remedy="add configurations or planes (a taller spread of heights, more of the table), or relax --tolerance-um",
+        signatures=signatures,
+    )
     if at_bound:
         problem.warnings.append(
             f"the lost motion of {', '.join(at_bound)} ended at its bound, 0: that leg shows no backlash "
@@ -523,53 +568,3 @@ def _signatures(
         per_leg = basis @ estimates * factor
         tests.append(SignatureTest(name, statistic, dof, p, tuple(per_leg.tolist()), unit))
     return tuple(tests)
-
-
-def _verdict(
-    problem: _Problem,
-    solution,
-    iterations: int,
-    accuracy: PredictedAccuracy | None,
-    fit: str,
-    chi2_p: float,
-    normalised: np.ndarray,
-    signatures: Sequence[SignatureTest] = (),
-) -> tuple[IdentificationStatus, str]:
-    """The first rule the solved fit breaks, and what to do about it; or ``ok`` and a summary."""
-    source = problem.source
-    if accuracy is None:  # no prediction without a converged solution
-        message = f"{source}: the solver stopped without converging ({solution.message})"
-        return IdentificationStatus.NOT_CONVERGED, message
-    fired = [test for test in signatures if test.p < ADEQUACY_P]
-    signs = "".join(
-        f" The residual follows {SIGNATURE_CAUSES[test.name][0]} (score test χ² = {test.statistic:.4g} for "
-        f"{test.dof}, p = {test.p:.2g}): per leg {', '.join(f'{v:+.3g}' for v in test.estimates)} {test.unit}. "
-        f"{SIGNATURE_CAUSES[test.name][1]}."
-        for test in fired
-    )
-    if chi2_p < ADEQUACY_P:
-        return IdentificationStatus.MODEL_INADEQUATE, (
-            f"{source}: the kinematic model does not explain the data: {fit}. Systematic errors beyond the error "
-            "model (lead, heat, joints, deflection, a table or fixture that moved) or a bad reading; "
-            + worst_rows(problem.measurements, normalised)
-            + f".{signs} Check the residual plots; a calibrated machine from these data would claim more than it has"
-        )
-    if fired:
-        return IdentificationStatus.MODEL_INADEQUATE, (
-            f"{source}: the residual is small ({fit}) but not of the error model's kind.{signs} "
-            + worst_rows(problem.measurements, normalised)
-            + ". A calibrated machine from these data would claim more than it has"
-        )
-    claim = (
-        f"predicted accuracy over the working volume {accuracy.max_um:.3g} µm (95th percentile of the largest "
-        f"tool-point error; X {accuracy.x_um:.3g}, Y {accuracy.y_um:.3g}, Z {accuracy.z_um:.3g} µm)"
-    )
-    if accuracy.max_um > problem.tolerance * 1e3:
-        return IdentificationStatus.OVER_TOLERANCE, (
-            f"{source}: {claim} exceeds the tolerance {problem.tolerance * 1e3:.3g} µm: the data cannot support "
-            "that accuracy; add configurations or planes (a taller spread of heights, more of the table), or "
-            "relax --tolerance-um"
-        )
-    return IdentificationStatus.OK, (
-        f"converged in {iterations} iterations ({solution.nfev} evaluations); {fit}; {claim}"
-    )

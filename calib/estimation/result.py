@@ -12,13 +12,13 @@ from __future__ import annotations
 import dataclasses
 import enum
 import math
+from collections.abc import Callable, Sequence
 
 import numpy as np
 
 from calib import defaults
-from calib.acquisition.measurements import Measurements
 from calib.errors import HexcalError
-from calib.estimation.accuracy import MeasurementBias, PredictedAccuracy
+from calib.estimation.accuracy import LEAD_SCALES, MeasurementBias, PredictedAccuracy
 from calib.estimation.adequacy import SignatureTest
 from calib.machine.geometry import Geometry
 from calib.machine.workspace import Workspace
@@ -81,9 +81,12 @@ class IdentificationResult:
         The solution (``None`` unless the solver converged; a calibrated machine only
         when ``success``). Its leg offsets are those of legs whose last move extended
         (with the backlash lag taken off where it was estimated): approach from below.
-    operator : ConstraintOperator
+    operator : ConstraintOperator or None
+        The plate's constraint (None for a fit over a set-up of references: ``setup`` names it).
     parameters : tuple of str
-        Estimated parameters (the operator's, minus the gauge).
+        Estimated parameters (the operator's, minus the gauge); over a set-up, every unknown of
+        its fit (the machine's parameters, the mountings' balls, the squares, the held values, the
+        lead scales), each in its unit (``units``).
     values : (p,) ndarray, mm
     standard_errors : (p,) ndarray, mm
         Predicted by the error model (whitened Jacobian at the solution), inflated by
@@ -134,12 +137,16 @@ class IdentificationResult:
         (drift) more than chance allows (:mod:`calib.estimation.adequacy`; converged fits only).
     bias : MeasurementBias or None
         How the legs' lead during the measurement shifted ``values`` (the statement draws it).
+    setup : str or None
+        The set-up of references the fit is over (None: the plate's ``operator``).
+    units : tuple of str
+        Each parameter's unit (``mm``, ``rad``, ``1``) where not every one is mm (a set-up's unknowns).
     """
 
     status: IdentificationStatus
     message: str
     geometry: Geometry | None
-    operator: ConstraintOperator
+    operator: ConstraintOperator | None
     parameters: tuple[str, ...]
     values: np.ndarray
     standard_errors: np.ndarray
@@ -170,6 +177,30 @@ class IdentificationResult:
     normalised: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros((0, 1)))
     signatures: tuple[SignatureTest, ...] = ()
     bias: MeasurementBias | None = None
+    setup: str | None = None
+    units: tuple[str, ...] = ()
+
+    @property
+    def constraint(self) -> str:
+        """What the fit is over: the plate's constraint (``C1``, ``C3``) or the set-up's name."""
+        return self.setup if self.setup is not None else self.operator.name
+
+    def unit(self, name: str) -> str:
+        """The unit of the estimated parameter ``name``."""
+        return self.units[self.parameters.index(name)] if self.units else "mm"
+
+    def lengths_um(self, values: np.ndarray) -> dict[str, float]:
+        """``values`` (p,) mm of the parameters in mm, in µm by name (an angle or a scale is not a length)."""
+        if not values.size:
+            return {}
+        return {n: float(v) * 1e3 for n, v in zip(self.parameters, values, strict=True) if self.unit(n) == "mm"}
+
+    def lead_ppm(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """Each leg's identified lead scale and its 1σ, ppm (a set-up fit with the lead model only)."""
+        if LEAD_SCALES[0] not in self.parameters or not self.values.size:
+            return None
+        columns = [self.parameters.index(name) for name in LEAD_SCALES]
+        return self.values[columns] * 1e6, self.standard_errors[columns] * 1e6
 
     @property
     def success(self) -> bool:
@@ -187,17 +218,13 @@ class IdentificationResult:
             "accepted": self.success,
             "status": self.status.label,
             "message": self.message,
-            "constraint": self.operator.name,
+            "constraint": self.constraint,
             "rank": self.rank,
             "gauge": list(self.gauge),
             "residual_rms_um": self.residual_rms * 1e3,
             "budget_rms_um": self.budget_rms * 1e3,
             "values": dict(zip(self.parameters, self.values.tolist(), strict=True)) if self.values.size else {},
-            "standard_errors_um": (
-                dict(zip(self.parameters, (self.standard_errors * 1e3).tolist(), strict=True))
-                if self.standard_errors.size
-                else {}
-            ),
+            "standard_errors_um": self.lengths_um(self.standard_errors),
             "unobservable": list(self.unobservable),
             "backlash_um": {
                 leg: {"lost_motion": v * 1e3, "standard_error": e * 1e3} for leg, (v, e) in self.backlash.items()
@@ -217,19 +244,108 @@ class IdentificationResult:
                 "tolerance_um": self.tolerance * 1e3,
                 "predicted": self.accuracy.to_dict() if self.accuracy is not None else None,
             },
+            **(self._setup_dict() if self.setup is not None else {}),
+        }
+
+    def _setup_dict(self) -> dict[str, object]:
+        """What a set-up's fit says beyond the plate's keys: every unknown's 1σ in its unit, and the unit."""
+        sigma = self.standard_errors if self.standard_errors.size else np.full(len(self.parameters), np.nan)
+        return {
+            "setup": self.setup,
+            "standard_errors": dict(zip(self.parameters, sigma.tolist(), strict=True)),
+            "units": {name: self.unit(name) for name in self.parameters},
         }
 
 
-def worst_rows(measurements: Measurements, normalised: np.ndarray, count: int = WORST_ROWS) -> str:
+def row_labels(plane: np.ndarray, config: np.ndarray) -> list[str]:
+    """How :func:`worst_rows` names each row of a measurement file: its plane (or group) and config columns."""
+    return [f"plane {p}, config {c}" for p, c in zip(plane, config, strict=True)]
+
+
+def worst_rows(labels: Sequence[str], normalised: np.ndarray, count: int = WORST_ROWS) -> str:
     """The rows with the largest normalised residuals (residual ÷ σ, (n, k)), as a phrase naming them.
 
-    A single bad reading stands out far above the rest; errors of the model
-    spread over many rows.
+    ``labels`` (n,): each row as the user finds it in the file (:func:`row_labels`). A single bad
+    reading stands out far above the rest; errors of the model spread over many rows.
     """
     worst = np.abs(normalised).max(axis=1)
     order = np.argsort(-worst)[:count]
-    rows = ", ".join(
-        f"row {r + 1} (plane {measurements.plane[r]}, config {measurements.config[r]}) {worst[r]:.1f}σ" for r in order
-    )
+    rows = ", ".join(f"row {r + 1} ({labels[r]}) {worst[r]:.1f}σ" for r in order)
     median = float(np.median(worst))
     return f"largest normalised residuals: {rows}; median {median:.2f}σ"
+
+
+def fit_line(chi2: float, dof: int, chi2_p: float, residual_rms: float, budget_rms: float) -> str:
+    """How well a solved fit explains its data, as every verdict says it (residual and budget RMS in mm)."""
+    return (
+        f"χ² = {chi2:.4g} for ν = {dof} (p = {chi2_p:.2g}); residual RMS {residual_rms * 1e3:.3g} µm "
+        f"against equations' σ of {budget_rms * 1e3:.3g} µm (RMS)"
+    )
+
+
+def too_few_equations(source: str, equations: int, unknowns: int, counted: str, where: str) -> str | None:
+    """The refusal of a fit with fewer than :data:`EQUATIONS_PER_UNKNOWN` equations per unknown, or None.
+
+    ``counted``: what the unknowns are (``35 parameters, 6 held values``); ``where``: where to measure more.
+    """
+    if equations >= EQUATIONS_PER_UNKNOWN * unknowns:
+        return None
+    needed = math.ceil(EQUATIONS_PER_UNKNOWN * unknowns)
+    return (
+        f"{source}: {equations} equations for {unknowns} unknowns ({counted}): a calibration needs at least "
+        f"{EQUATIONS_PER_UNKNOWN:g} equations per unknown ({needed}); measure {needed - equations} more, {where}"
+    )
+
+
+def verdict(
+    source: str,
+    *,
+    stopped: str | None,
+    solved: str,
+    fit: str,
+    chi2_p: float,
+    worst: Callable[[], str],
+    accuracy: PredictedAccuracy | None,
+    tolerance: float,
+    remedy: str,
+    signatures: Sequence[SignatureTest] = (),
+) -> tuple[IdentificationStatus, str]:
+    """The first rule a solved fit breaks, and what to do about it; or ``ok`` and a summary (conventions §17).
+
+    ``stopped``: the solver's message when it did not converge (None: it did); ``solved``: how it
+    converged; ``fit``: :func:`fit_line`; ``worst``: :func:`worst_rows` of the fit, asked for only when
+    a rule fails; ``tolerance``, mm: what ``accuracy.max_um`` is held to; ``remedy``: what to add when
+    it is over. One verdict for the plate's fit and a set-up's.
+    """
+    if stopped is not None or accuracy is None:  # no prediction without a converged solution
+        return IdentificationStatus.NOT_CONVERGED, f"{source}: the solver stopped without converging ({stopped})"
+    fired = [test for test in signatures if test.p < ADEQUACY_P]
+    signs = "".join(
+        f" The residual follows {SIGNATURE_CAUSES[test.name][0]} (score test χ² = {test.statistic:.4g} for "
+        f"{test.dof}, p = {test.p:.2g}): per leg {', '.join(f'{v:+.3g}' for v in test.estimates)} {test.unit}. "
+        f"{SIGNATURE_CAUSES[test.name][1]}."
+        for test in fired
+    )
+    if chi2_p < ADEQUACY_P:
+        return IdentificationStatus.MODEL_INADEQUATE, (
+            f"{source}: the kinematic model does not explain the data: {fit}. Systematic errors beyond the error "
+            "model (lead, heat, joints, deflection, a table or fixture that moved) or a bad reading; "
+            + worst()
+            + f".{signs} Check the residual plots; a calibrated machine from these data would claim more than it has"
+        )
+    if fired:
+        return IdentificationStatus.MODEL_INADEQUATE, (
+            f"{source}: the residual is small ({fit}) but not of the error model's kind.{signs} "
+            + worst()
+            + ". A calibrated machine from these data would claim more than it has"
+        )
+    claim = (
+        f"predicted accuracy over the working volume {accuracy.max_um:.3g} µm (95th percentile of the largest "
+        f"tool-point error; X {accuracy.x_um:.3g}, Y {accuracy.y_um:.3g}, Z {accuracy.z_um:.3g} µm)"
+    )
+    if accuracy.max_um > tolerance * 1e3:
+        return IdentificationStatus.OVER_TOLERANCE, (
+            f"{source}: {claim} exceeds the tolerance {tolerance * 1e3:.3g} µm: the data cannot support "
+            f"that accuracy; {remedy}"
+        )
+    return IdentificationStatus.OK, f"{solved}; {fit}; {claim}"

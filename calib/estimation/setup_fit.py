@@ -4,8 +4,9 @@
 statement of conventions §17) of a set-up's configurations under the error model,
 before anything is measured; :func:`identify_setup` identifies the machine, the
 mountings' balls, the squares and the held values from a set-up's measurements
-(generalised least squares, :class:`SetupFit`), with its rank guard
-(:func:`setup_identifiability`) and its verdict (:func:`setup_verdict`).
+(generalised least squares), with its rank guard (:func:`setup_identifiability`),
+into the plate's :class:`~calib.estimation.result.IdentificationResult` under the
+plate's verdict (:func:`calib.estimation.result.verdict`).
 The equations are :mod:`calib.estimation.reference_equations`'.
 """
 
@@ -13,13 +14,15 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import time
 from collections.abc import Sequence
 
 import numpy as np
 
-from calib.acquisition.setup_measurements import SetupData, setup_groups
+from calib import defaults
+from calib.acquisition.setup_measurements import SetupData, setup_groups, setup_row_labels
 from calib.estimation.accuracy import LEAD_SCALES, MeasurementBias, PredictedAccuracy, fitted_shift, predict_accuracy
-from calib.estimation.adequacy import chi2_survival, error_columns
+from calib.estimation.adequacy import SignatureTest, chi2_survival, error_columns, score_test, signature_columns
 from calib.estimation.equations import KinematicsError
 from calib.estimation.observability import (
     RANK_TOLERANCE,
@@ -37,6 +40,15 @@ from calib.estimation.reference_equations import (
     reference_jacobian,
     reference_values,
     unknown_names,
+    unknown_unit,
+)
+from calib.estimation.result import (
+    IdentificationResult,
+    IdentificationStatus,
+    fit_line,
+    too_few_equations,
+    verdict,
+    worst_rows,
 )
 from calib.machine.geometry import Geometry
 from calib.machine.kinematics import inverse_kinematics
@@ -167,50 +179,6 @@ def _lead_bias(
 
 
 # ---------------------------------------------------------------------- identification over a set-up
-@dataclasses.dataclass(frozen=True)
-class SetupFit:
-    """A set-up's identification (generalised least squares under the error model).
-
-    Attributes
-    ----------
-    converged : bool
-    message : str
-    names : tuple of str
-        The unknowns (:func:`calib.estimation.reference_equations.unknown_names`).
-    values : (u,) ndarray
-    covariance : (u, u) ndarray
-    geometry : Geometry or None
-        The calibrated machine (converged fits).
-    chi2 : float
-    dof : int
-    accuracy : PredictedAccuracy or None
-    rank : int or None
-        Of the whitened Jacobian with the priors, columns scaled (None: not reached).
-    unobservable : tuple of str
-        What the rows cannot determine (rank deficiency): touches and levels without rows, the
-        unknowns nothing moves, other undetermined combinations.
-    """
-
-    converged: bool
-    message: str
-    names: tuple[str, ...]
-    values: np.ndarray
-    covariance: np.ndarray
-    geometry: Geometry | None
-    chi2: float
-    dof: int
-    accuracy: PredictedAccuracy | None
-    rank: int | None = None
-    unobservable: tuple[str, ...] = ()
-
-    def lead_ppm(self) -> tuple[np.ndarray, np.ndarray] | None:
-        """Each leg's identified lead scale and its 1σ, ppm (the lead model only)."""
-        if LEAD_SCALES[0] not in self.names:
-            return None
-        columns = [self.names.index(name) for name in LEAD_SCALES]
-        return self.values[columns] * 1e6, np.sqrt(np.diag(self.covariance)[columns]) * 1e6
-
-
 #: What every set-up statement is, until docs/setups.md finds it honest in every case.
 SETUP_CAVEAT = (
     "a prediction of the error model, not a measured claim: docs/setups.md holds it against the virtual lab "
@@ -226,20 +194,30 @@ def identify_setup(
     gauge: Sequence[str] | None = None,
     workspace: Workspace | None = None,
     max_nfev: int = 100,
-) -> SetupFit:
+    *,
+    tolerance: float | None = None,
+    source: str | None = None,
+) -> IdentificationResult:
     """Identify the machine, the mountings' balls, the squares and the held values from a set-up's data.
 
     Started from ``model`` and the set-up's nominal values; the equations'
-    covariance is taken at the start (as :func:`calib.estimation.identification.identify`
-    does), the squares' squareness held to its certificate by a prior.
+    covariance is taken at the start (as the plate's fit does), the squares'
+    squareness held to its certificate by a prior. Held to the plate's rules
+    (:func:`calib.estimation.result.verdict`): every unknown determined, enough equations
+    per unknown, converged, χ² and the signature tests consistent with the error model,
+    the statement within ``tolerance`` (mm, default the sensing defaults'). Call it
+    through :func:`calib.estimation.identification.identify`.
     """
     import scipy.optimize
 
     from calib.machine.kinematics import forward_kinematics
 
+    started = time.perf_counter()
     setup.check_on(model)
     budget = budget or ErrorBudget(lost_motion=0.0)
     workspace = workspace or Workspace()
+    tolerance = defaults.SENSING.tolerance if tolerance is None else float(tolerance)
+    source = f"set-up {setup.name}" if source is None else source
     gauge = structural_gauge_of(model) if gauge is None else tuple(gauge)
     parameters = tuple(name for name in model.parameter_names if name not in set(gauge))
     names = unknown_names(setup, parameters)
@@ -278,14 +256,18 @@ def identify_setup(
     jacobian, _ = reference_jacobian(geometry, current, rows, parameters)
     legs = jacobian[:, [names.index(f"q_off{i}") for i in range(1, 7)]]
     _, world = contacts(geometry, current, rows)
-    whitener = np.linalg.cholesky(equation_covariance(current, rows, world, legs, budget))
+    covariance = equation_covariance(current, rows, world, legs, budget)
+    sigma = np.sqrt(np.diag(covariance))  # each equation's marginal σ, mm
+    whitener = np.linalg.cholesky(covariance)
     prior_matrix, prior_targets = prior_rows(setup, names)
 
-    def residuals(theta: np.ndarray) -> np.ndarray:
+    def misfit(theta: np.ndarray) -> np.ndarray:
         geometry, current, rows = unpack(theta)
         _, world = contacts(geometry, current, rows)
-        r = reference_values(geometry, current, rows) - certified_map(current, rows, world) - theta[held_column]
-        white = scipy.linalg.solve_triangular(whitener, r, lower=True)
+        return reference_values(geometry, current, rows) - certified_map(current, rows, world) - theta[held_column]
+
+    def residuals(theta: np.ndarray) -> np.ndarray:
+        white = scipy.linalg.solve_triangular(whitener, misfit(theta), lower=True)
         return np.concatenate([white, prior_matrix @ theta - prior_targets])
 
     def jac(theta: np.ndarray) -> np.ndarray:
@@ -296,42 +278,140 @@ def identify_setup(
         white = scipy.linalg.solve_triangular(whitener, j, lower=True)
         return np.vstack([white, prior_matrix])
 
-    nothing = np.full((len(names), len(names)), np.nan)
-    dof = len(data.dq) - len(names)
+    n = len(dq)
+    budget_rms = float(np.sqrt(np.mean(sigma**2))) if n else math.nan
+    nothing = np.zeros(0)
+
+    def result(status: IdentificationStatus, message: str, **fields) -> IdentificationResult:
+        empty = {
+            "geometry": None,
+            "values": nothing,
+            "standard_errors": nothing,
+            "covariance": np.zeros((0, 0)),
+            "rank": 0,
+            "unobservable": (),
+            "residuals": np.zeros((n, 1)),
+            "residual_rms": math.nan,
+            "normalised": np.zeros((n, 1)),
+            "nfev": 0,
+        }
+        return IdentificationResult(
+            status=status,
+            message=message,
+            operator=None,
+            parameters=names,
+            gauge=tuple(gauge),
+            cost_history=nothing,
+            value_history=np.zeros((0, len(names))),
+            held_values=np.zeros((0, 1)),
+            budget_rms=budget_rms,
+            budget=budget,
+            wall=time.perf_counter() - started,
+            equations=n,
+            unknowns=len(names),
+            workspace=workspace,
+            tolerance=tolerance,
+            setup=setup.name,
+            units=tuple(unknown_unit(name) for name in names),
+            **{**empty, **fields},
+        )
+
     # the rank guard, before the solve (as the plate's identification does): what no row can move stays named
     rank, unobservable = setup_identifiability(setup, data, names, jac(start))
     if unobservable:
         message = _rank_message(setup, gauge, rank, names, unobservable)
-        return SetupFit(False, message, names, start, nothing, None, math.nan, dof, None, rank, unobservable)
+        return result(IdentificationStatus.RANK_DEFICIENT, message, rank=rank, unobservable=unobservable)
+    few = too_few_equations(
+        source, n, len(names), f"{p} parameters and {len(names) - p} unknowns of the set-up", "over its references"
+    )
+    if few is not None:
+        return result(IdentificationStatus.TOO_FEW_EQUATIONS, few, rank=rank)
     try:
         solution = scipy.optimize.least_squares(
             residuals, start, jac=jac, method="lm", max_nfev=max_nfev, x_scale="jac"
         )
     except KinematicsError as error:
-        message = f"set-up {setup.name}: the solver left the workspace ({error})"
-        return SetupFit(False, message, names, start, nothing, None, math.nan, dof, None, rank)
+        return result(
+            IdentificationStatus.NOT_CONVERGED, f"{source}: the solver left the workspace ({error})", rank=rank
+        )
     converged = bool(solution.status > 0)
     final = jac(solution.x)
     chi2 = 2.0 * float(solution.cost)
     rank, unobservable = setup_identifiability(setup, data, names, final)
     if unobservable:  # determined at the start, not at the solution
         message = _rank_message(setup, gauge, rank, names, unobservable) + " (at the solution)"
-        return SetupFit(False, message, names, solution.x, nothing, None, chi2, dof, None, rank, unobservable)
+        return result(
+            IdentificationStatus.RANK_DEFICIENT, message, rank=rank, unobservable=unobservable, nfev=solution.nfev
+        )
     covariance = parameter_covariance(final)
     geometry = dataclasses.replace(
         Geometry.from_parameters(solution.x[:p], model, parameters), name=f"{model.name}-calibrated"
     )
-    accuracy = None
+    residual = misfit(solution.x)
+    normalised = (residual / sigma)[:, None]
+    residual_rms = float(np.sqrt(np.mean(residual**2)))
+    dof = n - len(names)
+    chi2_p = chi2_survival(chi2, dof)
+    accuracy, signatures = None, ()
     if converged:
         raw, _ = reference_jacobian(*unpack(solution.x), parameters)
         offsets = raw[:, [names.index(f"q_off{i}") for i in range(1, 7)]]
         bias = _lead_bias(setup, names, parameters, final, whitener, offsets, data.dq)
         accuracy = _statement(geometry, setup, names, parameters, covariance, budget, workspace, bias)
-    state = "converged" if converged else "not converged"
-    message = f"set-up {setup.name}: {state} ({solution.message}); χ² = {chi2:.4g} for ν = {dof}"
-    return SetupFit(
-        converged, message, names, solution.x, covariance, geometry if converged else None, chi2, dof, accuracy, rank
+        signatures = _signatures(final, residuals(solution.x), whitener, offsets, data, budget)
+    fit = fit_line(chi2, dof, chi2_p, residual_rms, budget_rms)
+
+    status, message = verdict(
+        source,
+        stopped=None if converged else str(solution.message),
+        solved=f"converged in {solution.nfev} evaluations",
+        fit=fit,
+        chi2_p=chi2_p,
+        worst=lambda: worst_rows(setup_row_labels(setup, data.touch, data.level), normalised),
+        accuracy=accuracy,
+        tolerance=tolerance,
+        remedy="add references or configurations (a length standard, a square), or relax --tolerance-um",
+        signatures=signatures,
     )
+    return result(
+        status,
+        message,
+        geometry=geometry if converged else None,
+        values=solution.x,
+        standard_errors=np.sqrt(np.clip(np.diag(covariance), 0.0, None)),
+        covariance=covariance,
+        rank=rank,
+        residuals=residual[:, None],
+        residual_rms=residual_rms,
+        nfev=int(solution.nfev),
+        converged=converged,
+        chi2=chi2,
+        chi2_p=chi2_p,
+        accuracy=accuracy,
+        normalised=normalised,
+        signatures=signatures,
+    )
+
+
+def _signatures(
+    whitened: np.ndarray,
+    residuals: np.ndarray,
+    whitener: np.ndarray,
+    offsets: np.ndarray,
+    data: SetupData,
+    budget: ErrorBudget,
+) -> tuple[SignatureTest, ...]:
+    """The plate's signature tests (:mod:`calib.estimation.adequacy`) on a set-up's solved fit: ``whitened``
+    Jacobian and ``residuals`` with the priors' rows below; ``offsets`` (n, 6) the readings' unwhitened
+    derivatives by the leg offsets. A lead model's estimated scales leave the lead signature nothing to find."""
+    n = len(offsets)
+    priors = {"lead": budget.lead_sigma, "drift": budget.thermal_drift}
+    tests = []
+    for name, (extra, basis, unit, factor) in signature_columns(offsets, data.dq, data.time, 1).items():
+        white = np.vstack([np.linalg.solve(whitener, extra), np.zeros((len(whitened) - n, extra.shape[1]))])
+        statistic, dof, p, estimates = score_test(whitened, residuals, white, priors.get(name, 0.0))
+        tests.append(SignatureTest(name, statistic, dof, p, tuple((basis @ estimates * factor).tolist()), unit))
+    return tuple(tests)
 
 
 def setup_identifiability(
@@ -374,38 +454,4 @@ def _rank_message(setup: ReferenceSetup, gauge: Sequence[str], rank: int, names,
         f"set-up {setup.name}: the rows cannot identify every unknown beyond the structural gauge {list(gauge)}: "
         f"rank {rank} of {len(names)}; " + "; ".join(unobservable) + "; add configurations (or a reference, a "
         "length standard) that determine them"
-    )
-
-
-def setup_verdict(fit: SetupFit, tolerance: float):
-    """The first rule a set-up's fit broke (an :class:`calib.estimation.result.IdentificationStatus`) and why.
-
-    The plate's rules (conventions §17): every unknown determined by the rows (rank, with the
-    fit's ``unobservable`` named), more equations than unknowns, the solver converged, χ²
-    consistent with the error budget (p ≥ ``ADEQUACY_P``), the predicted ``max_um`` within
-    ``tolerance`` (mm).
-    """
-    from calib.estimation.result import ADEQUACY_P, IdentificationStatus
-
-    if fit.unobservable:
-        return IdentificationStatus.RANK_DEFICIENT, fit.message
-    if fit.dof <= 0:
-        return IdentificationStatus.TOO_FEW_EQUATIONS, (
-            f"{fit.dof + len(fit.names)} equations for {len(fit.names)} unknowns: add configurations"
-        )
-    if not fit.converged or fit.geometry is None:
-        return IdentificationStatus.NOT_CONVERGED, fit.message
-    p = chi2_survival(fit.chi2, fit.dof)
-    if p < ADEQUACY_P:
-        return IdentificationStatus.MODEL_INADEQUATE, (
-            f"{fit.message}; p = {p:.2g}: the data do not fit the model within the error budget — check the "
-            "references (flatness, certificates), the mountings and the declared sensing"
-        )
-    if fit.accuracy is not None and fit.accuracy.max_um > tolerance * 1e3:
-        return IdentificationStatus.OVER_TOLERANCE, (
-            f"{fit.message}; predicted accuracy over the working volume {fit.accuracy.max_um:.3g} µm exceeds "
-            f"the tolerance {tolerance * 1e3:g} µm: add references or configurations"
-        )
-    return IdentificationStatus.OK, fit.message + (
-        f"; predicted accuracy over the working volume {fit.accuracy.max_um:.3g} µm" if fit.accuracy else ""
     )

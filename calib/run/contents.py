@@ -1,10 +1,10 @@
 """A run folder read back: what a run's files hold, each file read once, when first needed.
 
 :class:`RunContents` is what the report (:mod:`calib.run.report`) and its figures
-(:mod:`calib.run.figures`) are made of: the record, the design, the identification
-and the validation lines, then what a virtual run adds (the true errors over the
-working volume, the resolved profile, the ballbar traces), all named by
-:mod:`calib.run.layout`.
+(:mod:`calib.run.figures`) are made of: the record, the design (a plate's, or a
+set-up's design folder), the identification and the validation lines, then what a
+virtual run adds (the true errors over the working volume, the resolved profile,
+the ballbar traces), all named by :mod:`calib.run.layout`.
 """
 
 from __future__ import annotations
@@ -19,25 +19,38 @@ from pathlib import Path
 import numpy as np
 
 from calib.acquisition.measurements import Measurements, read_measurements
+from calib.acquisition.setup_measurements import setup_groups, setup_row_labels
 from calib.checks.ballbar import BallbarTrace, read_trace
 from calib.checks.validation import ValidationResult
 from calib.design.folder import load_design
+from calib.design.mixed import SavedSetupDesign, is_setup_design, load_setup_design
 from calib.design.record import Design
-from calib.estimation.result import IdentificationResult
-from calib.run.layout import ACCURACY_FILE, BALLBAR_FOLDER, DESIGN_FOLDER, MEASUREMENTS_FILE, PROFILE_FILE, SUMMARY_FILE
-from calib.run.record import RunRecord, load_identification, load_validation, read_summary
+from calib.estimation.result import IdentificationResult, row_labels
+from calib.run.layout import (
+    ACCURACY_FILE,
+    BALLBAR_FOLDER,
+    DESIGN_FOLDER,
+    MEASUREMENTS_FILE,
+    PROFILE_FILE,
+    RECORDING_FILE,
+    SUMMARY_FILE,
+)
+from calib.run.record import VIRTUAL_KINDS, RunRecord, load_identification, load_validation, read_summary
+from calib.setup.references import ReferenceSetup
 
 
 @dataclasses.dataclass(frozen=True)
 class RunContents:
     """A run folder read back: what its report is made of (each file read once, when first needed).
 
-    Not :class:`calib.run.folder.RunFolder`, which decides the folder's life while a run writes it.
+    A plate run's ``design`` is its :class:`~calib.design.record.Design`, a set-up run's its
+    :class:`~calib.design.mixed.SavedSetupDesign` (:attr:`setup` says which). Not
+    :class:`calib.run.folder.RunFolder`, which decides the folder's life while a run writes it.
     """
 
     folder: Path
     record: RunRecord
-    design: Design
+    design: Design | SavedSetupDesign
     identification: IdentificationResult
     validation: dict[str, ValidationResult]
     #: ``summary.json`` as its object (what :func:`calib.run.advice.next_steps` reads).
@@ -52,7 +65,7 @@ class RunContents:
         *,
         record: RunRecord | None = None,
         measurements: Measurements | None = None,
-        design: Design | None = None,
+        design: Design | SavedSetupDesign | None = None,
     ) -> RunContents:
         """The run in ``folder``; ``record``: its record before it is saved, read as ``summary.json`` will say it.
 
@@ -62,10 +75,13 @@ class RunContents:
         if record is None and not (folder / SUMMARY_FILE).is_file():
             raise FileNotFoundError(f"{folder}: not a run folder (no summary.json)")
         summary, settings = read_summary(folder) if record is None else record.as_saved()
+        if design is None:
+            saved = folder / DESIGN_FOLDER
+            design = load_setup_design(saved) if is_setup_design(saved) else load_design(saved)
         return cls(
             folder,
             RunRecord.from_summary(summary, settings),
-            load_design(folder / DESIGN_FOLDER) if design is None else design,
+            design,
             load_identification(folder),
             load_validation(folder),
             summary,
@@ -78,7 +94,33 @@ class RunContents:
 
     @property
     def virtual(self) -> bool:
-        return self.record.kind == "virtual"
+        """A run on the virtual machine (a plate's or a set-up's): its folder holds the truth."""
+        return self.record.kind in VIRTUAL_KINDS
+
+    @property
+    def setup(self) -> ReferenceSetup | None:
+        """A set-up run's references (None: a plate run, whose :attr:`design` is a plate design)."""
+        return self.design.setup if isinstance(self.design, SavedSetupDesign) else None
+
+    @property
+    def recording(self) -> str | None:
+        """The run's recording file, where it was recorded (a virtual run's; a set-up run's record names it)."""
+        if self.record.setup is not None:
+            return self.record.setup.recording
+        return RECORDING_FILE if self.virtual and self.settings.get("recording") else None
+
+    @functools.cached_property
+    def row_labels(self) -> list[str]:
+        """Each row of ``measurements.csv`` as the fit's verdict names it (:func:`calib.estimation.result.worst_rows`).
+
+        A plate's by its plane and config columns; a set-up's by its mounting, reference and level, as the
+        set-up fit names them (its ``plane`` column is the (touch, level) group).
+        """
+        data = self.measurements
+        if self.setup is None:
+            return row_labels(data.plane, data.config)
+        groups = np.array(setup_groups(self.setup), dtype=int).reshape(-1, 2)[data.plane]  # (n, 2): touch, level
+        return setup_row_labels(self.setup, groups[:, 0], groups[:, 1])
 
     @functools.cached_property
     def measurements(self) -> Measurements:

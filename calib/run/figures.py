@@ -1,7 +1,7 @@
 """The report's figures: each a PNG drawn from what a run folder holds (:mod:`calib.run.contents`).
 
 A plate run's (convergence, parameter errors, validation line, predicted accuracy
-map and volume, residuals, ballbar traces) and a set-up run's accuracy bars; each
+map and volume, ballbar traces), either's residuals, and a set-up run's accuracy bars; each
 sets its margins when made (:func:`calib.plots.fixed_margins`), so a figure is drawn
 once. The report (:mod:`calib.run.report`) says where each one is shown.
 """
@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
+from calib.acquisition.setup_measurements import setup_groups
 from calib.checks.ballbar import PLANES, BallbarTrace, evaluate_trace
 from calib.checks.validation import ValidationResult
 from calib.estimation.accuracy import per_axis_sigma
@@ -125,7 +126,7 @@ def plot_residuals(run: RunContents, path) -> None:
     """Normalised residuals against each leg's extension, machine time and the table: where a model error shows."""
     plt = _pyplot()
     ident, model = run.identification, run.design.machine
-    data = run.measurements
+    data = run.measurements  # a set-up's file reads as a plate's, its plane column the (touch, level) group
     normalised = ident.normalised
     figure, axes = plt.subplots(3, 3, figsize=(12, 9))
     fixed_margins(figure, left=0.8, right=0.25, bottom=0.6, top=0.5, wspace=0.3, hspace=0.4)
@@ -144,19 +145,31 @@ def plot_residuals(run: RunContents, path) -> None:
     ax.set_ylabel("residual / σ")
     ax.grid(True, alpha=0.3)
     ax = axes.flat[7]
-    poses = forward_kinematics(model, data.dq).poses
-    contacts = point_positions(poses, ident.operator.sensing_points(model)).reshape(-1, 3)
-    limit = max(3.0, float(np.abs(normalised).max()))
-    image = ax.scatter(contacts[:, 0], contacts[:, 1], c=normalised.ravel(), cmap="coolwarm", vmin=-limit, vmax=limit)
-    figure.colorbar(image, ax=ax, label="residual / σ")
-    ax.set_aspect("equal")
-    ax.set_xlabel("X_W (mm)")
-    ax.set_ylabel("Y_W (mm)")
+    if run.setup is not None:  # a set-up's rows by their (touch, level) group: a reference's own error shows
+        groups = setup_groups(run.setup)
+        ax.plot(data.plane, normalised.ravel(), ".", markersize=3)
+        names = [f"{run.setup.touches[t].reference}\n{run.setup.touches[t].levels[lv]:g}" for t, lv in groups]
+        ax.set_xticks(range(len(groups)), names, fontsize=7)
+        ax.set_xlabel("reference and level, mm (the plane column's group)")
+        ax.set_ylabel("residual / σ")
+        ax.grid(True, alpha=0.3)
+    else:
+        poses = forward_kinematics(model, data.dq).poses
+        contacts = point_positions(poses, ident.operator.sensing_points(model)).reshape(-1, 3)
+        limit = max(3.0, float(np.abs(normalised).max()))
+        image = ax.scatter(
+            contacts[:, 0], contacts[:, 1], c=normalised.ravel(), cmap="coolwarm", vmin=-limit, vmax=limit
+        )
+        figure.colorbar(image, ax=ax, label="residual / σ")
+        ax.set_aspect("equal")
+        ax.set_xlabel("X_W (mm)")
+        ax.set_ylabel("Y_W (mm)")
     ax = axes.flat[8]
     ax.hist(normalised.ravel(), bins=30)
     ax.set_xlabel("residual / σ")
     ax.set_title(f"χ² = {ident.chi2:.4g}, ν = {ident.dof}", y=TITLE_Y)
-    figure.suptitle("Residuals: against each leg, machine time and the table (structure means a model error)")
+    where = "the set-up's groups" if run.setup is not None else "the table"
+    figure.suptitle(f"Residuals: against each leg, machine time and {where} (structure means a model error)")
     _save(figure, path)
 
 

@@ -9,7 +9,7 @@
 | ``calibrated.toml`` | the calibrated machine (an accepted identification only) |
 | ``summary.json`` | the run's record (:mod:`calib.run.record`), written once, last |
 | ``identification.json``, ``validation.json`` | the whole identification, the validation lines |
-| ``report.md`` and :data:`PLOTS` | the report and its figures (a set-up run's: ``accuracy.png``) |
+| ``report.md`` and :data:`PLOTS` | the report and its figures (a set-up run's: ``accuracy.png`` too) |
 | ``ballbar/`` | a virtual run's ballbar traces, ``{model}-{plane}-{direction}.csv`` |
 | ``accuracy.json`` | a virtual run's true tool-point errors over the working volume |
 | ``truth.toml``, ``profile.toml`` | a virtual run's true machine and resolved profile of imperfections |

@@ -25,10 +25,8 @@ import numpy as np
 from calib.checks.validation import ValidationResult
 from calib.errors import HexcalError
 from calib.estimation.accuracy import PredictedAccuracy
-from calib.estimation.adequacy import SignatureTest, chi2_survival
-from calib.estimation.reference_equations import unknown_unit
+from calib.estimation.adequacy import SignatureTest
 from calib.estimation.result import IdentificationResult, IdentificationStatus
-from calib.estimation.setup_fit import SetupFit
 from calib.files import json_text, write_text_atomic
 from calib.machine.geometry import Geometry
 from calib.machine.workspace import Workspace
@@ -106,17 +104,13 @@ class IdentificationRecord:
             converged=result.converged,
             status=result.status.label,
             message=result.message,
-            constraint=result.operator.name,
+            constraint=result.constraint,
             rank=result.rank,
             gauge=tuple(result.gauge),
             residual_rms_um=result.residual_rms * 1e3,
             budget_rms_um=result.budget_rms * 1e3,
             backlash_estimated_um={k: v * 1e3 for k, (v, _) in result.backlash.items()},
-            predicted_standard_errors_um=(
-                dict(zip(result.parameters, (result.standard_errors * 1e3).tolist(), strict=True))
-                if result.converged
-                else {}
-            ),
+            predicted_standard_errors_um=result.lengths_um(result.standard_errors) if result.converged else {},
             warnings=tuple(result.warnings),
             values=dict(zip(result.parameters, result.values.tolist(), strict=True)) if result.values.size else {},
             backlash_um={
@@ -132,50 +126,6 @@ class IdentificationRecord:
             chi2_p=None if math.isnan(result.chi2_p) else result.chi2_p,
             lost_motion_at_bound=tuple(result.at_bound),
             accuracy=result.to_dict()["accuracy"],
-        )
-
-    @classmethod
-    def of_setup(
-        cls,
-        fit: SetupFit,
-        status: IdentificationStatus,
-        message: str,
-        *,
-        setup: str,
-        gauge: tuple[str, ...],
-        workspace: Workspace,
-        tolerance: float,
-        accepted: bool,
-    ) -> IdentificationRecord:
-        """The record of a set-up's fit, in the plate's names: ``constraint`` is the set-up's name, the standard
-        errors those of the unknowns in mm (:attr:`SetupRecord.standard_errors` has every one in its unit)."""
-        sigma = np.sqrt(np.clip(np.diag(fit.covariance), 0.0, None)) if fit.covariance.size else None
-        lengths = {}
-        if sigma is not None:
-            lengths = {n: float(e) * 1e3 for n, e in zip(fit.names, sigma, strict=True) if unknown_unit(n) == "mm"}
-        return cls(
-            converged=fit.converged,
-            status=status.label,
-            message=message,
-            constraint=setup,
-            rank=fit.rank,
-            gauge=tuple(gauge),
-            residual_rms_um=math.nan,
-            budget_rms_um=math.nan,
-            backlash_estimated_um={},
-            predicted_standard_errors_um=lengths,
-            values=dict(zip(fit.names, fit.values.tolist(), strict=True)) if fit.values.size else {},
-            unobservable=tuple(fit.unobservable),
-            accepted=accepted,
-            equations=fit.dof + len(fit.names),
-            unknowns=len(fit.names),
-            chi2=None if math.isnan(fit.chi2) else fit.chi2,
-            chi2_p=None if math.isnan(fit.chi2) or fit.dof <= 0 else chi2_survival(fit.chi2, fit.dof),
-            accuracy={
-                "workspace": workspace.to_dict(),
-                "tolerance_um": tolerance * 1e3,
-                "predicted": fit.accuracy.to_dict() if fit.accuracy is not None else None,
-            },
         )
 
 
@@ -492,7 +442,8 @@ def identification_to_dict(result: IdentificationResult) -> dict[str, object]:
     return {
         "status": result.status.label,
         "message": result.message,
-        "constraint": result.operator.name,
+        "constraint": result.constraint,
+        **({"setup": result.setup, "units": list(result.units)} if result.setup is not None else {}),
         "parameters": list(result.parameters),
         "values_mm": result.values.tolist(),
         "standard_errors_mm": result.standard_errors.tolist(),
@@ -532,15 +483,17 @@ def identification_from_dict(data: dict[str, object]) -> IdentificationResult:
     calibrated = data.get("calibrated")
     geometry = Geometry.from_toml(calibrated, source=IDENTIFICATION_FILE) if calibrated else None
     value_history = _array(data["value_history_mm"]).reshape(-1, len(parameters))
+    setup = data.get("setup")
+    operator = None if setup is not None else ConstraintOperator.from_name(data["constraint"])
     residuals = _array(data["residuals_mm"])
     if residuals.ndim == 1:
-        residuals = residuals.reshape(-1, ConstraintOperator.from_name(data["constraint"]).n_equations)
+        residuals = residuals.reshape(-1, 1 if operator is None else operator.n_equations)
     held = _array(data["held_values_mm"])
     return IdentificationResult(
         status=IdentificationStatus.from_label(data["status"]),
         message=str(data["message"]),
         geometry=geometry,
-        operator=ConstraintOperator.from_name(data["constraint"]),
+        operator=operator,
         parameters=parameters,
         values=_array(data["values_mm"]),
         standard_errors=_array(data["standard_errors_mm"]),
@@ -570,6 +523,8 @@ def identification_from_dict(data: dict[str, object]) -> IdentificationResult:
         at_bound=tuple(data.get("lost_motion_at_bound") or ()),
         normalised=_array(data.get("normalised") or np.zeros((0, residuals.shape[1]))).reshape(-1, residuals.shape[1]),
         signatures=tuple(SignatureTest.from_dict(test) for test in data.get("signatures") or ()),
+        setup=setup,
+        units=tuple(data.get("units") or ()),
     )
 
 

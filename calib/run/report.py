@@ -4,15 +4,15 @@ Everything the report shows is read from the folder (``summary.json``,
 ``settings.json``, ``identification.json``, ``validation.json``, ``design/``;
 :mod:`calib.run.contents`), so ``hexcal report RUN`` recreates it after the fact,
 and a commissioning run writes it the same way, after it has written those files.
-A virtual run's folder also holds its evaluation against the truth (in
-``summary.json``); the report shows it where it is there. The figures are drawn by
-:mod:`calib.run.figures`, the next steps said by :mod:`calib.run.advice`; a run over
-a set-up of references has its own, shorter report (:func:`write_setup_report`).
+One report serves every run (:func:`write_report`), a plate's or a set-up's: its
+sections are chosen by what the run holds. A virtual run's folder also holds its
+evaluation against the truth (in ``summary.json``); the report shows it where it is
+there. The figures are drawn by :mod:`calib.run.figures`, the next steps said by
+:mod:`calib.run.advice`.
 """
 
 from __future__ import annotations
 
-import json
 import math
 import os
 import shutil
@@ -23,8 +23,8 @@ import numpy as np
 from calib.acquisition.measurements import Measurements
 from calib.checks.ballbar import DIRECTIONS, PLANES, evaluate_trace
 from calib.design.folder import PLOT_FILE as DESIGN_PLOT
+from calib.design.mixed import SavedSetupDesign
 from calib.design.record import Design
-from calib.errors import HexcalError
 from calib.estimation.accuracy import uniform_lead_effect
 from calib.estimation.result import ADEQUACY_P, EQUATIONS_PER_UNKNOWN, SIGNATURE_CAUSES, worst_rows
 from calib.files import write_text_atomic
@@ -42,7 +42,7 @@ from calib.run.figures import (
     plot_setup_accuracy,
     plot_validation,
 )
-from calib.run.layout import DESIGN_FOLDER, REPORT_FILE, SUMMARY_FILE
+from calib.run.layout import DESIGN_FOLDER, REPORT_FILE, VALIDATION_FILE
 from calib.run.record import RunRecord
 
 
@@ -103,19 +103,21 @@ def _ballbar_lines(run: RunContents) -> list[str]:
 def _verdict_lines(run: RunContents) -> list[str]:
     """The rules the fit was held to, and what each found."""
     ident, record = run.identification, run.record.identification
+    plate = "parameters, held values, lost motions"
+    counted = plate if run.setup is None else "the machine's parameters and the set-up's own"
     lines = [
         "## Verdict",
         "",
         f"- **{ident.status.label}**; calibrated machine written: {'yes' if record.accepted else 'no'}"
         + (" (refused, written because --accept was given)" if record.accepted and not ident.success else ""),
-        f"- equations {ident.equations} for {ident.unknowns} unknowns (parameters, held values, lost motions): "
+        f"- equations {ident.equations} for {ident.unknowns} unknowns ({counted}): "
         f"the rule is at least {EQUATIONS_PER_UNKNOWN:g} per unknown",
     ]
     if ident.converged:
         lines += [
             f"- model adequacy: χ² = {ident.chi2:.4g} for ν = {ident.dof} degrees of freedom, p = {ident.chi2_p:.2g} "
             f"(refused below {ADEQUACY_P:g}): the residuals against the error model's covariance",
-            f"- worst rows: {worst_rows(run.measurements, ident.normalised)}",
+            f"- worst rows: {worst_rows(run.row_labels, ident.normalised)}",
         ]
         for test in ident.signatures:
             per_leg = ", ".join(f"{v:+.3g}" for v in test.estimates)
@@ -220,30 +222,55 @@ def _imperfections_line(profile: dict[str, object]) -> str:
 
 
 def _setup_lines(run: RunContents) -> list[str]:
+    """What ran: the machine (the virtual one's truth, testbed and imperfections), then the plate's constraint and
+    planes or the set-up's references, and the configurations measured."""
     s, design, proc = run.settings, run.design, run.record.procedure
     lines = []
     if run.virtual:
-        sensing = (
-            "ideal sensing (flat table, exact indicators and encoders)"
-            if s.get("ideal")
-            else f"the paper's sensing: {s['indicator_resolution'] * 1e3:g} µm indicators "
-            f"(σ {s['indicator_noise'] * 1e3:g} µm), {s['flatness'] * 1e3:g} µm table"
-        )
+        if run.setup is not None:  # each reference read by the indicator, where the seed placed it
+            sensing = (
+                "ideal sensing (exact indicators and encoders)"
+                if s.get("ideal")
+                else f"{s['indicator_resolution'] * 1e3:g} µm indicators (σ {s['indicator_noise'] * 1e3:g} µm) on the "
+                "set-up's references, mountings and levels as the seed placed them"
+            )
+        else:
+            sensing = (
+                "ideal sensing (flat table, exact indicators and encoders)"
+                if s.get("ideal")
+                else f"the paper's sensing: {s['indicator_resolution'] * 1e3:g} µm indicators "
+                f"(σ {s['indicator_noise'] * 1e3:g} µm), {s['flatness'] * 1e3:g} µm table"
+            )
         lines += [
             f"- machine model: `{design.machine.name}`; true machine drawn with ±{s['offset_error']:g} mm on "
             f"q_off and ±{s['other_error']:g} mm elsewhere (`truth.toml`)",
             f"- testbed: {'MuJoCo physics' if s['physics'] else 'kinematic twin'}; {sensing}",
-            f"- imperfections: profile `{run.record.profile}` (`profile.toml`): {_imperfections_line(run.profile)}",
         ]
+        if run.profile or run.setup is None:
+            lines.append(
+                f"- imperfections: profile `{run.record.profile}` (`profile.toml`): {_imperfections_line(run.profile)}"
+            )
     else:
         lines.append(f"- machine model: `{design.machine.name}`; machine driven through `{s.get('driver', '?')}`")
+    if run.setup is None:
+        return [
+            *lines,
+            f"- constraint {design.operator.name}, free vector {list(design.free)}, "
+            f"{len(design.planes)} planes at heights {[p.table_height for p in design.planes]} mm, "
+            f"{proc.planned} planned configurations, {proc.accepted} accepted, {proc.skipped} skipped",
+            f"- approach: {proc.approach}; constraint-motion generator rounds (accepted configurations): "
+            f"{proc.correction_rounds} (the paper needed one round under C1, two or three under C3)",
+        ]
+    ident = run.record.identification
+    dof = ident.equations - ident.unknowns
+    ratio = f" = {_number(ident.chi2 / dof)}" if dof > 0 and ident.chi2 is not None else ""
     lines += [
-        f"- constraint {design.operator.name}, free vector {list(design.free)}, "
-        f"{len(design.planes)} planes at heights {[p.table_height for p in design.planes]} mm, "
-        f"{proc.planned} planned configurations, {proc.accepted} accepted, {proc.skipped} skipped",
-        f"- approach: {proc.approach}; constraint-motion generator rounds (accepted configurations): "
-        f"{proc.correction_rounds} (the paper needed one round under C1, two or three under C3)",
+        f"- set-up: `{run.record.setup.setup_source}`; {proc.accepted} of {proc.planned} planned configurations "
+        f"measured, {proc.skipped} skipped (`measurements.csv`), each approached one way",
+        f"- χ²/ν = {_number(ident.chi2)} / {dof}{ratio}",
     ]
+    if run.recording:
+        lines.append(f"- recording: `{run.recording}` (`hexcal replay {run.folder}`)")
     return lines
 
 
@@ -318,160 +345,185 @@ def _truth_beside_statement(summary: dict) -> list[str]:
 
 
 def _next_steps_lines(folder: Path, summary: dict | None = None, design: Design | None = None) -> list[str]:
+    """What to do next (:func:`calib.run.advice.next_steps`); ``design``: a plate run's, when already read."""
     return ["## Next steps", "", *[f"- {step}" for step in next_steps(folder, summary, design)], ""]
 
 
-#: ``summary.json`` ``kind`` of a run over a set-up of references (its own report: :func:`write_setup_report`).
-SETUP_RUN_KINDS = ("setup-commission", "setup-driver")
+def _title(run: RunContents) -> str:
+    """A set-up run's title names its set-up and machine; a plate run's its machine and constraint."""
+    title, setup, design = "Virtual commissioning" if run.virtual else "Commissioning", run.record.setup, run.design
+    if setup is not None:
+        return f"# {title} over set-up {setup.setup} — {setup.machine}"
+    seed = f", seed {run.settings['seed']}" if run.virtual else ""
+    return f"# {title} — {design.machine.name}, {design.operator.name}{seed}"
 
 
-def _summary_kind(folder: Path) -> str | None:
-    """The ``kind`` a run folder's ``summary.json`` states; None where it cannot be read (the caller says why)."""
-    try:
-        return json.loads((folder / SUMMARY_FILE).read_text(encoding="utf-8")).get("kind")
-    except (OSError, ValueError, AttributeError):
-        return None
-
-
-def write_report(
-    folder: str | os.PathLike[str],
-    *,
-    record: RunRecord | None = None,
-    measurements: Measurements | None = None,
-    design: Design | None = None,
-) -> Path:
-    """``report.md`` and its plots, from the run folder's files; returns the report's path.
-
-    A run that writes its report before its ``summary.json`` (written once, last) passes its ``record``
-    (read as that file will say it), and the ``measurements`` and ``design`` it saved, so nothing is
-    read back.
-    """
-    if record is None and _summary_kind(Path(folder)) in SETUP_RUN_KINDS:
-        return write_setup_report(folder)
-    run = RunContents.load(folder, record=record, measurements=measurements, design=design)
-    folder, ident, design, record = run.folder, run.identification, run.design, run.record
-    s, evaluation = run.settings, record.evaluation
-    if any(step.phase == "augment" for step in design.history):
-        drawn = folder / DESIGN_FOLDER / DESIGN_PLOT
-        if drawn.is_file():  # the design folder's own plot is this one: drawn once, copied
-            shutil.copyfile(drawn, folder / "condition-number.png")
-        else:
-            plot_condition_numbers([design], [design.operator.name], folder / "condition-number.png")
-    if run.validation:
-        plot_validation(run.validation, folder / "validation.png")
-    title = (
-        f"# Virtual commissioning — {design.machine.name}, {design.operator.name}, seed {s['seed']}"
-        if run.virtual
-        else f"# Commissioning — {design.machine.name}, {design.operator.name}"
-    )
-    lines = [
-        title,
-        "",
-        f"**Status: {ident.status.label}.** {ident.message}",
-        "",
-        *_truth_callout(record.to_summary()),
-        *([f"> **Warning.** {warning}" for warning in ident.warnings] + [""] if ident.warnings else []),
-        "## Set-up",
-        "",
-        *_setup_lines(run),
-        "",
-        "## Rank and gauge",
-        "",
-        f"Rank {ident.rank} of {len(design.operator.parameters_for(design.machine))}; fixed (gauge): "
-        f"{list(ident.gauge)} "
-        "at the design's values — the set-up's structural gauge (conventions §9): the base's position on the table "
-        "and the machine's turn about the table normal cannot be seen by any plate-based constraint.",
-        "",
-    ]
+def _rank_lines(run: RunContents) -> list[str]:
+    """The fit's rank, its gauge, and what it could not determine beyond the gauge."""
+    ident = run.identification
+    if run.setup is None:
+        design = run.design
+        said = (
+            f"Rank {ident.rank} of {len(design.operator.parameters_for(design.machine))}; fixed (gauge): "
+            f"{list(ident.gauge)} "
+            "at the design's values — the set-up's structural gauge (conventions §9): the base's position on the "
+            "table and the machine's turn about the table normal cannot be seen by any plate-based constraint."
+        )
+    else:
+        said = (
+            f"Rank {ident.rank} of {ident.unknowns} unknowns (the machine's parameters and the set-up's own); fixed "
+            f"(gauge): {list(ident.gauge)} at the design's values — the machine's structural gauge (conventions §9)."
+        )
+    lines = ["## Rank and gauge", "", said, ""]
     if ident.unobservable:
         lines += ["Unobservable beyond the gauge:", "", *[f"- {d}" for d in ident.unobservable], ""]
-    lines += _verdict_lines(run)
-    if ident.converged:
-        plot_residuals(run, folder / "residuals.png")
-    if ident.geometry is not None:
-        plot_convergence(ident, folder / "convergence.png")
-        truth = evaluation.true_values_mm if evaluation is not None else {}
-        if truth:
-            errors = np.array([ident.values[k] - truth[n] for k, n in enumerate(ident.parameters)])
-            plot_parameter_errors(ident.parameters, errors, ident.standard_errors, folder / "parameter-errors.png")
-        plot_accuracy_map(ident, folder / "accuracy-map.png", run.volume_poses)
-        plot_accuracy_volume(run, folder / "accuracy-volume.png")
+    return lines
+
+
+def _setup_accuracy_lines(run: RunContents) -> list[str]:
+    """A set-up run's statement over the working volume beside the truth, its leads and every unknown."""
+    ident, summary = run.identification, run.record.to_summary()
+    accuracy = summary["accuracy"]
+    predicted, true = accuracy.get("predicted"), accuracy.get("true")
+    workspace = accuracy["workspace"]
+    lines = [
+        "## Accuracy over the working volume",
+        "",
+        f"Working volume: ±{' × ±'.join(f'{h:g}' for h in workspace['half_extent_mm'])} mm about home, level "
+        f"and tilted ±{workspace['tilt_rad']:g} rad; tolerance {accuracy['tolerance_um']:g} µm. The statement is "
+        f"{run.record.setup.caveat}.",
+        "",
+        "| statistic | predicted (95 %) |" + (" true |" if true else ""),
+        "|---|---|" + ("---|" if true else ""),
+    ]
+    for key, label, unit in SETUP_STATISTICS:
+        cells = [_number((predicted or {}).get(key), ".1f")] + ([_number(true.get(key), ".1f")] if true else [])
+        lines.append(f"| {label}, {unit} | " + " | ".join(cells) + " |")
+    truth = _truth_beside_statement(summary)
+    lines += ["", *([*truth, ""] if truth else [])]
+    if predicted:
+        plot_setup_accuracy(accuracy, run.folder / "accuracy.png")
+        lines += ["![accuracy](accuracy.png)", ""]
+    lines += _true_volume_lines(run)
+    leads = ident.lead_ppm()
+    if leads is not None:
+        lines += ["## Each leg's lead (identified with the set-up's length standards)", ""]
+        lines += ["| leg | lead, ppm | 1σ, ppm |", "|---|---|---|"]
+        for leg, (value, sigma) in enumerate(zip(*leads, strict=True), start=1):
+            lines.append(f"| {leg} | {_number(value, '.1f')} | {_number(sigma, '.1f')} |")
+        lines.append("")
+    if ident.values.size:
+        lines += ["## Unknowns", "", "| unknown | value | 1σ | unit |", "|---|---|---|---|"]
+        for name, value, sigma in zip(ident.parameters, ident.values, ident.standard_errors, strict=True):
+            lines.append(f"| {name} | {value:.6g} | {_number(sigma, '.3g')} | {ident.unit(name)} |")
+        lines.append("")
+    return lines
+
+
+def _plate_result_lines(run: RunContents) -> list[str]:
+    """A solved plate fit: its convergence, the parameters beside the truth, the accuracy statement (and figures)."""
+    folder, ident, record = run.folder, run.identification, run.record
+    evaluation = record.evaluation
+    plot_convergence(ident, folder / "convergence.png")
+    truth = evaluation.true_values_mm if evaluation is not None else {}
+    if truth:
+        errors = np.array([ident.values[k] - truth[n] for k, n in enumerate(ident.parameters)])
+        plot_parameter_errors(ident.parameters, errors, ident.standard_errors, folder / "parameter-errors.png")
+    plot_accuracy_map(ident, folder / "accuracy-map.png", run.volume_poses)
+    plot_accuracy_volume(run, folder / "accuracy-volume.png")
+    lines = [
+        "## Convergence",
+        "",
+        f"{len(ident.cost_history)} iterations, {ident.nfev} evaluations, {ident.wall:.2f} s. "
+        f"Residual RMS {record.identification.residual_rms_um:.3g} µm against the error budget's "
+        f"{record.identification.budget_rms_um:.3g} µm.",
+        "",
+        "![convergence](convergence.png)",
+        "",
+        "## Parameters (paper Table 2" + (", with the truth)" if truth else ")"),
+        "",
+        *(
+            [
+                "True values are the true machine expressed in the identification's gauge (same fixed "
+                "parameters, same frame definitions), its leg offsets as an extending approach sees them (half "
+                "the lost motion short); σ is the predicted standard error from the error budget.",
+                "",
+            ]
+            if truth
+            else ["σ is the predicted standard error from the error budget.", ""]
+        ),
+        *_parameter_table(run),
+        "",
+        *(["![parameter errors](parameter-errors.png)", ""] if truth else []),
+        "## Accuracy",
+        "",
+        *(_accuracy_statement(run) if ident.accuracy is not None else []),
+    ]
+    if evaluation is not None and evaluation.displacement_error_um.get("calibrated") is not None:
+        shown = evaluation.displacement_error_um
         lines += [
-            "## Convergence",
-            "",
-            f"{len(ident.cost_history)} iterations, {ident.nfev} evaluations, {ident.wall:.2f} s. "
-            f"Residual RMS {record.identification.residual_rms_um:.3g} µm against the error budget's "
-            f"{record.identification.budget_rms_um:.3g} µm.",
-            "",
-            "![convergence](convergence.png)",
-            "",
-            "## Parameters (paper Table 2" + (", with the truth)" if truth else ")"),
-            "",
-            *(
-                [
-                    "True values are the true machine expressed in the identification's gauge (same fixed "
-                    "parameters, same frame definitions), its leg offsets as an extending approach sees them (half "
-                    "the lost motion short); σ is the predicted standard error from the error budget.",
-                    "",
-                ]
-                if truth
-                else ["σ is the predicted standard error from the error budget.", ""]
+            f"- largest parameter error {evaluation.max_param_error_um:.3g} µm = "
+            f"{evaluation.max_param_error_sigma:.2f} predicted σ: individually the parameters of a plate "
+            "calibration are correlated and uncertain; what matters for machining is positioning:",
+            f"- tool-point displacement errors over the workspace (±100 mm along X, Y, Z from home and a grid "
+            f"over the table), true, largest: design model {shown['design']:.1f} µm, "
+            f"calibrated {shown['calibrated']:.2f} µm "
+            f"({evaluation.displacement_improvement:.0f}× better); predicted (1σ) ≤ "
+            f"{evaluation.displacement_predicted_um:.2f} µm; largest true ÷ predicted 1σ "
+            f"{evaluation.displacement_true_over_predicted:.2f}"
+            + (
+                " — beyond 3σ: here the prediction understates this run's errors, and the true figures are the "
+                "ones to believe (the verdict uses only what a real machine would know)."
+                if evaluation.displacement_true_over_predicted > 3.0
+                else " (within 3σ, as a prediction should be)."
             ),
-            *_parameter_table(run),
-            "",
-            *(["![parameter errors](parameter-errors.png)", ""] if truth else []),
-            "## Accuracy",
-            "",
-            *(_accuracy_statement(run) if ident.accuracy is not None else []),
-        ]
-        if evaluation is not None and evaluation.displacement_error_um.get("calibrated") is not None:
-            shown = evaluation.displacement_error_um
-            lines += [
-                f"- largest parameter error {evaluation.max_param_error_um:.3g} µm = "
-                f"{evaluation.max_param_error_sigma:.2f} predicted σ: individually the parameters of a plate "
-                "calibration are correlated and uncertain; what matters for machining is positioning:",
-                f"- tool-point displacement errors over the workspace (±100 mm along X, Y, Z from home and a grid "
-                f"over the table), true, largest: design model {shown['design']:.1f} µm, "
-                f"calibrated {shown['calibrated']:.2f} µm "
-                f"({evaluation.displacement_improvement:.0f}× better); predicted (1σ) ≤ "
-                f"{evaluation.displacement_predicted_um:.2f} µm; largest true ÷ predicted 1σ "
-                f"{evaluation.displacement_true_over_predicted:.2f}"
-                + (
-                    " — beyond 3σ: here the prediction understates this run's errors, and the true figures are the "
-                    "ones to believe (the verdict uses only what a real machine would know)."
-                    if evaluation.displacement_true_over_predicted > 3.0
-                    else " (within 3σ, as a prediction should be)."
-                ),
-                "",
-            ]
-        volume = evaluation.tool_point_error_um if evaluation is not None else {}
-        if volume:
-            lines += [
-                f"- on the virtual machine itself (its profile's imperfections at work), commanded with the "
-                f"calibrated model over the working volume ({volume['poses']:.0f} poses, level and tilted, "
-                f"relative to home): largest error X {volume['x']:.1f}, Y {volume['y']:.1f}, Z {volume['z']:.1f} µm, "
-                f"{volume['norm']:.1f} µm in 3-D, RMS {volume['rms']:.1f} µm.",
-                "",
-            ]
-        lines += ["![predicted accuracy per axis over the working volume](accuracy-map.png)", ""]
-    lines += _ballbar_lines(run)
-    if ident.backlash:
-        true = run.profile.get("backlash", {}).get("lost_motion_um")
-        known = f" (true: {', '.join(f'{v:.2f}' for v in true)} µm)" if true is not None else ""
-        lines += [
-            "## Backlash",
-            "",
-            "The procedure recorded each leg's last direction of motion; the identification estimated each leg's "
-            f"lost motion with the parameters{known}:",
-            "",
-            "| leg | lost motion (µm) | σ (µm) |",
-            "|---|---|---|",
-            *[f"| {leg} | {value * 1e3:.2f} | {error * 1e3:.2f} |" for leg, (value, error) in ident.backlash.items()],
             "",
         ]
+    lines += _true_volume_lines(run)
+    return [*lines, "![predicted accuracy per axis over the working volume](accuracy-map.png)", ""]
+
+
+def _true_volume_lines(run: RunContents) -> list[str]:
+    """A virtual run's calibrated machine measured on the virtual machine itself over the working volume."""
+    evaluation = run.record.evaluation
+    volume = evaluation.tool_point_error_um if evaluation is not None else {}
+    if not volume:
+        return []
+    return [
+        f"- on the virtual machine itself (its profile's imperfections at work), commanded with the "
+        f"calibrated model over the working volume ({volume['poses']:.0f} poses, level and tilted, "
+        f"relative to home): largest error X {volume['x']:.1f}, Y {volume['y']:.1f}, Z {volume['z']:.1f} µm, "
+        f"{volume['norm']:.1f} µm in 3-D, RMS {volume['rms']:.1f} µm.",
+        "",
+    ]
+
+
+def _backlash_lines(run: RunContents) -> list[str]:
+    """Each leg's lost motion, where the fit estimated it (beside the truth of a virtual run)."""
+    ident = run.identification
+    if not ident.backlash:
+        return []
+    true = run.profile.get("backlash", {}).get("lost_motion_um")
+    known = f" (true: {', '.join(f'{v:.2f}' for v in true)} µm)" if true is not None else ""
+    return [
+        "## Backlash",
+        "",
+        "The procedure recorded each leg's last direction of motion; the identification estimated each leg's "
+        f"lost motion with the parameters{known}:",
+        "",
+        "| leg | lost motion (µm) | σ (µm) |",
+        "|---|---|---|",
+        *[f"| {leg} | {value * 1e3:.2f} | {error * 1e3:.2f} |" for leg, (value, error) in ident.backlash.items()],
+        "",
+    ]
+
+
+def _approach_lines(run: RunContents) -> list[str]:
+    """The paper's approach against the unidirectional one, where the virtual plate run compared them."""
+    evaluation = run.record.evaluation
     comparison = evaluation.approach_comparison_twin if evaluation is not None else None
     if comparison:
-        lines += [
+        return [
             "## The two approaches (kinematic twin, same true machine and sensing)",
             "",
             "| approach | accepted | mean correction rounds | residual RMS (µm) | largest parameter error (σ) "
@@ -489,8 +541,9 @@ def write_report(
             "extending, so the lag is the same everywhere and the leg offsets absorb it.",
             "",
         ]
-    elif run.virtual and not s.get("ideal"):  # off by default: it measures the run twice more
-        lines += [
+    # off by default: it measures the run twice more (a set-up's configurations are approached one way)
+    if run.virtual and run.setup is None and not run.settings.get("ideal"):
+        return [
             "## The two approaches",
             "",
             "approach comparison: not run (--compare-approaches): it measures this true machine again on the "
@@ -498,109 +551,138 @@ def write_report(
             "backlash costs.",
             "",
         ]
-    valid = record.validation
-    if valid.design_pv_um is not None:
-        lines += [
-            "## Validation (paper Fig. 10)",
+    return []
+
+
+def _validation_lines(run: RunContents) -> list[str]:
+    """The validation line's height error with each model, where the run measured it."""
+    valid = run.record.validation
+    if valid.design_pv_um is None:
+        return []
+    return [
+        "## Validation (paper Fig. 10)",
+        "",
+        f"The probe at fixed X_W and Z_W moves 200 mm along Y_W. Height error peak-to-valley: design model "
+        f"{valid.design_pv_um:.1f} µm"
+        + (
+            f", calibrated model {valid.calibrated_pv_um:.2f} µm (paper: 2.5 mm → 0.12 mm)."
+            if valid.calibrated_pv_um is not None
+            else "; no calibrated model."
+        ),
+        "",
+        "![validation](validation.png)",
+        "",
+    ]
+
+
+def _limits_lines(run: RunContents) -> list[str]:
+    """The error model the fit was weighed with, and what in it does not average down."""
+    components = run.identification.budget.components()
+    if run.setup is None:
+        return [
+            "## What limits the result",
             "",
-            f"The probe at fixed X_W and Z_W moves 200 mm along Y_W. Height error peak-to-valley: design model "
-            f"{valid.design_pv_um:.1f} µm"
-            + (
-                f", calibrated model {valid.calibrated_pv_um:.2f} µm (paper: 2.5 mm → 0.12 mm)."
-                if valid.calibrated_pv_um is not None
-                else "; no calibrated model."
-            ),
+            "The error model of one height equation (1σ, µm):",
             "",
-            "![validation](validation.png)",
+            *[f"- {name}: {value:.3g}" for name, value in components.items()],
+            "",
+            "Beside these independent parts, the table's map and each leg's lead scale are correlated over the "
+            "readings (the identification is generalised least squares with that covariance; conventions §17): they "
+            "do not average down with more configurations. "
+            "The table's flatness dominates the paper's sensing; backlash enters through the legs when the approach "
+            "leaves each leg's last move in either direction (the paper's); the unidirectional approach "
+            "(`--approach unidirectional`) turns it into a constant lag the leg offsets absorb. On the validation "
+            "line the table's own height map is seen directly, which bounds what any kinematic calibration can show "
+            "on this table.",
             "",
         ]
-    lines += [
+    # a set-up's references carry their own maps in place of the table's
+    shown = {name: value for name, value in components.items() if not name.startswith("table map")}
+    return [
         "## What limits the result",
         "",
-        "The error model of one height equation (1σ, µm):",
+        "The error model of one reading (1σ, µm):",
         "",
-        *[f"- {name}: {value:.3g}" for name, value in ident.budget.components().items()],
+        *[f"- {name}: {value:.3g}" for name, value in shown.items()],
         "",
-        "Beside these independent parts, the table's map and each leg's lead scale are correlated over the "
-        "readings (the identification is generalised least squares with that covariance; conventions §17): they "
-        "do not average down with more configurations. "
-        "The table's flatness dominates the paper's sensing; backlash enters through the legs when the approach "
-        "leaves each leg's last move in either direction (the paper's); the unidirectional approach "
-        "(`--approach unidirectional`) turns it into a constant lag the leg offsets absorb. On the validation "
-        "line the table's own height map is seen directly, which bounds what any kinematic calibration can show "
-        "on this table.",
+        "Beside these independent parts, each reference's map (its flatness over its side, or what its certificate "
+        "leaves) is correlated over the readings that touch it (the identification is generalised least squares "
+        "with that covariance; conventions §17): it does not average down with more configurations.",
         "",
+    ]
+
+
+def _files_lines(run: RunContents) -> list[str]:
+    """The files of the run folder this report is rebuilt from."""
+    return [
         "## Files",
         "",
-        "`summary.json`, `identification.json`, `validation.json`, `measurements.csv`, `outcomes.csv`, "
+        "`summary.json`, `identification.json`, "
+        + ("`validation.json`, " if (run.folder / VALIDATION_FILE).is_file() else "")
+        + "`measurements.csv`, `outcomes.csv`, "
         + ("`calibrated.toml`, " if run.record.identification.accepted else "")
         + ("`accuracy.json`, " if run.true_volume is not None else "")
         + ("`truth.toml`, " if run.virtual else "")
         + "`design/`, `settings.json`"
-        + (", `run.rrd` (`hexcal replay` on this folder)" if run.virtual and s.get("recording") else "")
+        + (f", `{run.recording}` (`hexcal replay` on this folder)" if run.recording else "")
         + ". This report is rebuilt from them by `hexcal report` on this folder.",
         "",
-        *_next_steps_lines(folder, run.summary or None, design),
+    ]
+
+
+def write_report(
+    folder: str | os.PathLike[str],
+    *,
+    record: RunRecord | None = None,
+    measurements: Measurements | None = None,
+    design: Design | SavedSetupDesign | None = None,
+) -> Path:
+    """``report.md`` and its plots, from the run folder's files; returns the report's path.
+
+    One report for every run, its sections by what the run holds: a plate's design or a set-up's
+    (what ran, the rank, the results: the plate's parameters and statement, or the set-up's statement,
+    leads and unknowns), a truth (a virtual run's), ballbar traces, backlash, a validation line; the
+    verdict, the error model, the files and the next steps for all. A run that writes its report before
+    its ``summary.json`` (written once, last) passes its ``record`` (read as that file will say it), and
+    the ``measurements`` and ``design`` it saved, so nothing is read back.
+    """
+    run = RunContents.load(folder, record=record, measurements=measurements, design=design)
+    folder, ident, plate = run.folder, run.identification, run.setup is None
+    if plate and any(step.phase == "augment" for step in run.design.history):
+        drawn = folder / DESIGN_FOLDER / DESIGN_PLOT
+        if drawn.is_file():  # the design folder's own plot is this one: drawn once, copied
+            shutil.copyfile(drawn, folder / "condition-number.png")
+        else:
+            plot_condition_numbers([run.design], [run.design.operator.name], folder / "condition-number.png")
+    if run.validation:
+        plot_validation(run.validation, folder / "validation.png")
+    lines = [
+        _title(run),
+        "",
+        f"**Status: {ident.status.label}.** {ident.message}",
+        "",
+        *_truth_callout(run.record.to_summary()),
+        *([f"> **Warning.** {warning}" for warning in ident.warnings] + [""] if ident.warnings else []),
+        "## Set-up",
+        "",
+        *_setup_lines(run),
+        "",
+        *_rank_lines(run),
+        *_verdict_lines(run),
+    ]
+    if ident.converged:
+        plot_residuals(run, folder / "residuals.png")
+    if not plate:
+        lines += _setup_accuracy_lines(run)
+    elif ident.geometry is not None:
+        lines += _plate_result_lines(run)
+    lines += [
+        *_ballbar_lines(run),
+        *_backlash_lines(run),
+        *_approach_lines(run),
+        *_validation_lines(run),
+        *_limits_lines(run),
+        *_files_lines(run),
+        *_next_steps_lines(folder, run.summary or None, run.design if plate else None),
     ]
     return write_text_atomic(folder / REPORT_FILE, "\n".join(lines).rstrip("\n") + "\n")
-
-
-def write_setup_report(folder: str | os.PathLike[str]) -> Path:
-    """``report.md`` and ``accuracy.png`` of a set-up run, from its ``summary.json`` (and ``settings.json``)."""
-    folder = Path(folder)
-    try:
-        summary = json.loads((folder / SUMMARY_FILE).read_text(encoding="utf-8"))
-    except (OSError, json.JSONDecodeError) as error:
-        raise HexcalError(f"{folder}: not a set-up run folder ({error})") from None
-    accuracy = summary["accuracy"]
-    predicted, true = accuracy.get("predicted"), accuracy.get("true")
-    workspace = accuracy["workspace"]
-    virtual = summary["kind"] == "setup-commission"
-    title = "Virtual commissioning" if virtual else "Commissioning"
-    lines = [
-        f"# {title} over set-up {summary['setup']} — {summary['machine']}",
-        "",
-        f"**Status: {summary['status']}.** {summary['message']}",
-        "",
-        *_truth_callout(summary),
-        f"- set-up: `{summary['setup_source']}`; {summary['configurations_accepted']} of "
-        f"{summary['configurations_planned']} planned configurations measured (`measurements.csv`)",
-        f"- χ²/ν = {_number(summary['chi2'])} / {summary['dof']}"
-        + (f" = {_number(summary['chi2'] / summary['dof'])}" if summary["dof"] > 0 else ""),
-        f"- calibrated machine: {'`calibrated.toml`' if summary['accepted'] else 'none written'}",
-        *([f"- recording: `{summary['recording']}` (`hexcal replay {folder}`)"] if summary.get("recording") else []),
-        "",
-        "## Accuracy over the working volume",
-        "",
-        f"Working volume: ±{' × ±'.join(f'{h:g}' for h in workspace['half_extent_mm'])} mm about home, level "
-        f"and tilted ±{workspace['tilt_rad']:g} rad; tolerance {accuracy['tolerance_um']:g} µm. The statement is "
-        f"{summary['caveat']}.",
-        "",
-        "| statistic | predicted (95 %) |" + (" true |" if true else ""),
-        "|---|---|" + ("---|" if true else ""),
-    ]
-    for key, label, unit in SETUP_STATISTICS:
-        cells = [_number((predicted or {}).get(key), ".1f")] + ([_number(true.get(key), ".1f")] if true else [])
-        lines.append(f"| {label}, {unit} | " + " | ".join(cells) + " |")
-    truth = _truth_beside_statement(summary)
-    if truth:
-        lines += ["", *truth]
-    if predicted:
-        plot_setup_accuracy(accuracy, folder / "accuracy.png")
-        lines += ["", "![accuracy](accuracy.png)"]
-    leads = [name for name in summary["values"] if name.startswith("lead")]
-    if leads:
-        lines += ["", "## Each leg's lead (identified with the set-up's length standards)", ""]
-        lines += ["| leg | lead, ppm | 1σ, ppm |", "|---|---|---|"]
-        for leg, name in enumerate(leads, start=1):
-            lines.append(
-                f"| {leg} | {_number(summary['values'][name] * 1e6, '.1f')} | "
-                f"{_number(summary['standard_errors'][name] * 1e6, '.1f')} |"
-            )
-    lines += ["", "## Unknowns", "", "| unknown | value | 1σ |", "|---|---|---|"]
-    for name, value in summary["values"].items():
-        lines.append(f"| {name} | {value:.6g} | {_number(summary['standard_errors'][name], '.3g')} |")
-    lines += ["", *_next_steps_lines(folder)]
-    path = folder / REPORT_FILE
-    write_text_atomic(path, "\n".join(lines).rstrip("\n") + "\n")
-    return path

@@ -1,7 +1,7 @@
 """The virtual lab: what one does with the virtual machine that one cannot do with a real one.
 
-- :mod:`~testbed.lab.commission` — a virtual commissioning run (the controller's
-  session of :mod:`calib.run.session` on the virtual PMC, and its truth);
+- :mod:`~testbed.lab.commission` — a virtual commissioning run, over the plate or a set-up (the
+  controller's session of :mod:`calib.run.session` on the virtual PMC, and its truth);
 - :mod:`~testbed.lab.evaluation` — a calibration against the truth;
 - :mod:`~testbed.lab.study_factors` — what a Monte Carlo study is: its factors, cells and seeds;
 - :mod:`~testbed.lab.study` — a study's many seeded runs (process pool or Dask) and its folder;

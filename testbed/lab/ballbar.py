@@ -35,6 +35,7 @@ from calib.checks.ballbar import (
 from calib.run.layout import BALLBAR_FOLDER
 
 from .evaluation import commanding_model
+from .references import LeadCompensated
 
 
 @dataclasses.dataclass(frozen=True)
@@ -165,8 +166,12 @@ def ballbar_check(
     bar: VirtualBallbar | None = None,
     rng: np.random.Generator | int | None = None,
     points: int = DEFAULT_POINTS,
+    leads: np.ndarray | None = None,
 ) -> dict[str, dict[str, float | None]]:
     """Circles in every plane, both directions, commanded with each model on a fresh virtual machine each.
+
+    ``leads`` (6,): each leg's lead scale a calibration with the lead model estimated; the controller
+    compensates it when it commands the ``calibrated`` model (:class:`testbed.lab.references.LeadCompensated`).
 
     Writes each trace to ``folder/ballbar/{model}-{plane}-{direction}.csv``, the model
     that commanded it beside them (``{model}-model.toml``, the header's ``model``: a
@@ -181,7 +186,8 @@ def ballbar_check(
         # the model as it commanded, beside its traces: the run's calibrated.toml is not it under C3 (the tool
         # preset) nor written when the fit was refused, and a path out of the folder breaks when it is copied
         model_file = model.save(folder / BALLBAR_FOLDER / f"{label}{MODEL_SUFFIX}")
-        with machine() as fresh:  # one test session per model: circle after circle, as in a shop
+        with machine() as made:  # one test session per model: circle after circle, as in a shop
+            fresh = LeadCompensated(made, leads) if leads is not None and label == "calibrated" else made
             for plane in PLANES:
                 measured, true = [], []
                 for direction in DIRECTIONS:

@@ -25,14 +25,16 @@ from pathlib import Path
 import numpy as np
 
 from calib import defaults
-from calib.acquisition.measurements import MeasurementWriter, read_measurements
+from calib.acquisition.measurements import Measurements, MeasurementWriter, read_measurements
 from calib.checks.ballbar import DEFAULT_POINTS
-from calib.checks.validation import ValidationResult, validation_line, workspace_moves
+from calib.checks.validation import ValidationResult, workspace_moves
 from calib.design import Design, cached_design
 from calib.design.folder import load_design, save_design
+from calib.design.mixed import SavedSetupDesign, cached_setup_design, load_setup_design, save_setup_design
 from calib.errors import HexcalError
 from calib.estimation.identification import identify
 from calib.estimation.result import IdentificationResult
+from calib.estimation.setup_fit import assess_setup
 from calib.files import json_text, write_text_atomic
 from calib.machine.geometry import Geometry
 from calib.machine.workspace import Workspace
@@ -42,21 +44,16 @@ from calib.run.layout import (
     MEASUREMENTS_FILE,
     PROFILE_FILE,
     RECORDING_FILE,
-    SETTINGS_FILE,
     TRUTH_FILE,
 )
+from calib.run.plan import Plan, PlatePlan, SetupPlan
 from calib.run.procedure import ProcedureResult, ProcedureSettings, run_procedure
-from calib.run.record import IdentificationRecord, RunRecord, Timings, ValidationRecord
-from calib.run.session import (
-    ResumeState,
-    accepted,
-    measure,
-    procedure_record,
-    write_results,
-)
+from calib.run.record import Evaluation, RunRecord
+from calib.run.resume import ResumeState
+from calib.run.session import VirtualRun, run_session
 from calib.setup.budget import ErrorBudget
 from calib.setup.constraints import DEFAULT_CONSTRAINT, ConstraintOperator
-from calib.setup.references import PLATE_CONSTRAINTS
+from calib.setup.references import PLATE_CONSTRAINTS, ReferenceSetup
 
 from ..emulation import HardwareOptions
 from ..imperfections import Imperfections
@@ -65,6 +62,7 @@ from ..profiles import DEFAULT_PROFILE, Profile, resolved_toml
 from ..truth import draw_true_machine
 from .ballbar import PHYSICS_POINTS, VirtualBallbar, ballbar_check, commanding_models
 from .evaluation import evaluate, express_in_gauge, true_displacement_errors, volume_check, with_extending_lag
+from .references import SetupBench, draw_true_references
 
 logger = logging.getLogger(__name__)
 
@@ -141,6 +139,8 @@ class CommissionSettings:
         self.accuracy_workspace()  # a workspace that cannot be used is an error now
         if self.ideal and self.profile not in (DEFAULT_PROFILE, "ideal"):
             raise HexcalError(f"ideal: the ideal profile and sensing; it excludes the profile {self.profile!r}")
+        if self.setup and self.compare_approaches:
+            raise HexcalError("compare_approaches: it compares the plate's two approaches; a set-up approaches one way")
         if self.ideal and self.compare_approaches:
             raise HexcalError("compare_approaches: an ideal run has no backlash, so both approaches measure alike")
 
@@ -199,9 +199,9 @@ class CommissionResult:
 
     folder: Path
     settings: CommissionSettings
-    design: Design
+    design: Design | SavedSetupDesign
     truth: Geometry
-    procedure: ProcedureResult
+    procedure: ProcedureResult | None
     identification: IdentificationResult
     validation: dict[str, ValidationResult]
     record: RunRecord
@@ -229,7 +229,8 @@ def hardware_options(settings: CommissionSettings) -> HardwareOptions:
 
 def error_budget(settings: CommissionSettings, options: HardwareOptions) -> ErrorBudget:
     """What the controller believes: the sensing as specified, the lost motion as declared (not the truth's)."""
-    lost = settings.declared_lost_motion if settings.approach == "paper" else 0.0
+    # a set-up's statement counts the declared lost motion, as `identify --setup` does from the run's file
+    lost = settings.declared_lost_motion if settings.approach == "paper" or settings.setup else 0.0
     return ErrorBudget(
         indicator_noise=options.indicator_noise,
         indicator_resolution=options.indicator_resolution,
@@ -378,60 +379,38 @@ def resumed_state(
     return state
 
 
-def run_commissioning(
+def run_plan(
     settings: CommissionSettings,
-    out: str | Path,
-    progress: Callable[[str], None] | None = None,
-    *,
-    design: Design | None = None,
-    report: bool = True,
-    deadline: float | None = None,
-    resume: bool = False,
-    retry_skipped: bool = False,
-) -> CommissionResult:
-    """Commission a virtual machine with ``settings`` into the folder ``out``.
+    folder: Path,
+    design: Design | None,
+    resume: bool,
+    plot: bool,
+    say: Callable[[str], None],
+) -> tuple[Plan, CommissionSettings]:
+    """The run's plan, its design kept in ``folder/design`` (a resumed run's own), and the settings as they ran.
 
-    Parameters
-    ----------
-    settings : CommissionSettings
-        With a design, its constraint, planes and configurations per plane must be
-        the design's (:func:`design_settings`): ``settings.json`` records what ran.
-    out : path-like
-        The run folder.
-    progress : callable, optional
-        Receives one line per step.
-    design : Design, optional
-        A design already at hand (a study shares one per cell); default: the one
-        ``settings.design`` names, or the cached design for the settings.
-    report : bool
-        Write ``report.md`` and its plots (the approach comparison is ``settings.compare_approaches``).
-    deadline : float, optional
-        ``time.monotonic()`` after which the run stops with :class:`RunTimeout`.
-    resume : bool
-        Continue the run in ``out``: its design, the same true machine (same seed),
-        its accepted rows kept, configurations it skipped not tried again unless
-        ``retry_skipped``.
-
-    Raises
-    ------
-    HexcalError
-        For settings or a machine file that cannot be used (before anything runs).
-    RunTimeout
-        Past the deadline.
+    A plate's design: ``design``, or the one the settings name, or the cached one; its constraint,
+    planes and configurations per plane must be the settings' (``settings.json`` records what ran).
+    A set-up's: searched once per machine, set-up and seed (cached), with its assessment.
     """
-    talk = progress or (lambda line: logger.info(line))
-
-    def say(line: str) -> None:
-        if deadline is not None and time.monotonic() > deadline:
-            raise RunTimeout("the run went past its time limit")
-        talk(line)
-
-    folder = Path(out)
-    folder.mkdir(parents=True, exist_ok=True)
-    wall: dict[str, float] = {}
-    started = time.perf_counter()
-
-    tick = time.perf_counter()
+    options = hardware_options(settings)
+    if settings.setup:
+        if design is not None:
+            raise HexcalError("design: a set-up's run designs over its set-up; a plate's design cannot be given")
+        if not resume:
+            setup, model = ReferenceSetup.load(str(settings.setup)), Geometry.load(settings.machine)
+            say(f"designing over set-up {setup.name} on {model.name}")
+            found = cached_setup_design(model, setup, str(settings.setup), settings.design_seed, progress=say)
+            assessment = assess_setup(
+                model,
+                setup,
+                found.rows,
+                budget=error_budget(settings, options),
+                workspace=settings.accuracy_workspace(),
+            )
+            source, seed = str(settings.setup), settings.design_seed
+            save_setup_design(found, model, folder / DESIGN_FOLDER, source=source, seed=seed, assessment=assessment)
+        return SetupPlan(load_setup_design(folder / DESIGN_FOLDER), travel=options.indicator_travel), settings
     if resume:
         design = load_design(folder / DESIGN_FOLDER)
     elif design is None:
@@ -452,13 +431,76 @@ def run_commissioning(
             "settings and design disagree: "
             + ", ".join(f"{k} {given!r} against the design's {ran!r}" for k, (given, ran) in differing.items())
         )
-    settings = dataclasses.replace(settings, **recorded)  # settings.json says what ran
-    model = design.machine
     if not resume:
-        save_design(design, folder / DESIGN_FOLDER, plot=report)
+        save_design(design, folder / DESIGN_FOLDER, plot=plot)
+    settings = dataclasses.replace(settings, **recorded)  # settings.json says what ran
+    return PlatePlan(design, ProcedureSettings(approach=settings.approach)), settings
+
+
+def run_commissioning(
+    settings: CommissionSettings,
+    out: str | Path,
+    progress: Callable[[str], None] | None = None,
+    *,
+    design: Design | None = None,
+    report: bool = True,
+    deadline: float | None = None,
+    resume: bool = False,
+    retry_skipped: bool = False,
+) -> CommissionResult:
+    """Commission a virtual machine with ``settings`` into the folder ``out``: over the plate, or a set-up.
+
+    The controller's session (:func:`calib.run.session.run_session`) on the run's virtual
+    machine (a set-up's behind its true references, :class:`testbed.lab.references.SetupBench`),
+    then what only a virtual run knows: the calibrated machine over the working volume on the
+    same machine restarted cold (``accuracy.true``), and for the plate the ballbar circles and
+    the parameters against the truth.
+
+    Parameters
+    ----------
+    settings : CommissionSettings
+        With a design, its constraint, planes and configurations per plane must be
+        the design's (:func:`design_settings`): ``settings.json`` records what ran.
+    out : path-like
+        The run folder.
+    progress : callable, optional
+        Receives one line per step.
+    design : Design, optional
+        A plate's design already at hand (a study shares one per cell); default: the one
+        ``settings.design`` names, or the cached design for the settings.
+    report : bool
+        Write ``report.md`` and its plots (the approach comparison is ``settings.compare_approaches``).
+    deadline : float, optional
+        ``time.monotonic()`` after which the run stops with :class:`RunTimeout`.
+    resume : bool
+        Continue the run in ``out``: its design, the same true machine (same seed),
+        its accepted rows kept, configurations it skipped not tried again unless
+        ``retry_skipped``.
+
+    Raises
+    ------
+    HexcalError
+        For settings, a set-up or a machine file that cannot be used (before anything runs).
+    RunTimeout
+        Past the deadline.
+    """
+    talk = progress or (lambda line: logger.info(line))
+
+    def say(line: str) -> None:
+        if deadline is not None and time.monotonic() > deadline:
+            raise RunTimeout("the run went past its time limit")
+        talk(line)
+
+    folder = Path(out)
+    folder.mkdir(parents=True, exist_ok=True)
+    wall: dict[str, float] = {}
+    started = time.perf_counter()
+    tick = time.perf_counter()
+    plan, settings = run_plan(settings, folder, design, resume, report, say)
+    model = plan.model
     wall["design"] = time.perf_counter() - tick
 
-    truth = true_machine(settings, model, design.poses)
+    truth = true_machine(settings, model, plan.design.poses if isinstance(plan, PlatePlan) else None)
     # a resumed run keeps the very machine it measured: its resolved profile.toml
     profile = Profile.load(folder / PROFILE_FILE) if resume else settings.imperfection_profile()
     imperfections = profile.resolve(settings.seed)
@@ -466,108 +508,95 @@ def run_commissioning(
     if not resume:
         truth.save(folder / TRUTH_FILE)
         write_text_atomic(folder / PROFILE_FILE, resolved_toml(imperfections, profile))
-    write_text_atomic(folder / SETTINGS_FILE, json.dumps(settings.to_dict(), indent=2) + "\n")
     options = hardware_options(settings)
     recording = session_recording_path(folder) if settings.recording else None
     machine = virtual_machine(settings, model, recording, truth, imperfections)
-    try:
-        tick = time.perf_counter()
-        say(
-            f"procedure on the {'physics testbed' if settings.physics else 'kinematic twin'} "
-            f"({'ideal' if settings.ideal else 'paper sensing'}, profile {imperfections.name}, "
-            f"{settings.approach} approach)"
-        )
-        procedure = measure(
-            machine, design, folder, settings=ProcedureSettings(approach=settings.approach), resume=state, progress=say
-        )
-        wall["simulation"] = time.perf_counter() - tick
-
-        tick = time.perf_counter()
-        path = folder / MEASUREMENTS_FILE
-        measurements = read_measurements(path)  # read once: the identification, the record and the report use it
-        if machine.recorder is not None and measurements.time is not None:  # this session's rows
-            machine.recorder.mark_configurations(measurements.time[len(state.done) :], first=len(state.done))
-        say(f"identifying over {len(measurements)} accepted configurations")
-        identification = identify(
-            model,
-            measurements,
-            travel=options.indicator_travel,
-            budget=error_budget(settings, options),
-            source=str(path),
-            workspace=settings.accuracy_workspace(),
-            tolerance=settings.tolerance,
-        )
-        wall["identification"] = time.perf_counter() - tick
-        say(f"identification: {identification.status.label}: {identification.message}")
-
-        tick = time.perf_counter()
-        say(
-            "validation line (paper Fig. 10): commanded with the design model"
-            + (" and the calibrated one" if accepted(identification, settings.accept) else "")
-        )
-        validation = {"design": validation_line(machine, model, design.setup)}
-        if accepted(identification, settings.accept):
-            validation["calibrated"] = validation_line(machine, identification.geometry, design.setup)
-        wall["validation"] = time.perf_counter() - tick
-    finally:
-        machine.close()
+    lost = imperfections.backlash.lost_motion
 
     def cold() -> VirtualMachine:
         """The run's one machine, restarted for a check: what a new machine of the run would be, not rebuilt."""
         machine.restart()
         return machine
 
-    tick = time.perf_counter()
-    comparison = None
-    if settings.compare_approaches:
-        say("approach comparison on the kinematic twin (the paper's and the unidirectional)")
-        comparison = compare_approaches(settings, design, truth, imperfections)
-    if identification.geometry is not None:
-        say("accuracy over the working volume: the calibrated machine against the virtual truth")
-    lost = imperfections.backlash.lost_motion
-    volume = volume_check(truth, design, identification, lost, cold)
-    if volume is not None:
-        write_text_atomic(folder / ACCURACY_FILE, json_text(volume.to_dict(), indent=None))
-    wall["evaluation"] = time.perf_counter() - tick
-    tick = time.perf_counter()
-    say("ballbar circles (ISO 230-4) in XY, YZ and ZX, both directions")
-    ballbar = ballbar_check(
-        truth,
-        commanding_models(truth, model, identification),
-        cold,
-        folder,
-        VirtualBallbar.exact() if settings.ideal else VirtualBallbar(),
-        rng=settings.seed,
-        points=PHYSICS_POINTS if settings.physics else DEFAULT_POINTS,
-    )
-    wall["ballbar"] = time.perf_counter() - tick
-    tick = time.perf_counter()
-    evaluation = evaluate(truth, design, identification, lost, comparison, volume, ballbar)
-    wall["evaluation"] += time.perf_counter() - tick
-    record = RunRecord(
-        kind="virtual",
-        settings=settings.to_dict(),
-        profile=imperfections.name,
-        condition_number=design.indices().condition_number,
-        procedure=procedure_record(design, folder, procedure, measurements),
-        identification=IdentificationRecord.of(identification, accepted(identification, settings.accept)),
-        validation=ValidationRecord.of(validation),
-        evaluation=evaluation,
-        timings=Timings(wall_s=time.perf_counter() - started, wall_split_s=dict(wall)),
-    )
-    # summary.json is written once, last, with every phase's time: the report reads the record as it will say
-    write_results(folder, record, identification, validation, settings.accept, summary=False)
-    try:
-        if report:
-            from calib.run.report import write_report
-
-            tick = time.perf_counter()
-            say("report and plots")
-            write_report(folder, record=record, measurements=measurements, design=design)
-            wall["report"] = time.perf_counter() - tick
-    finally:  # a report that fails leaves the run's results whole
-        record = dataclasses.replace(
-            record, timings=Timings(wall_s=time.perf_counter() - started, wall_split_s=dict(wall))
+    def evaluate_run(identification: IdentificationResult, measurements: Measurements) -> Evaluation:
+        """What the truth says of the fit: the working volume, the ballbar (the plate's), the parameters."""
+        if machine.recorder is not None and measurements.time is not None:  # this session's rows
+            machine.recorder.mark_configurations(measurements.time[len(state.done) :], first=len(state.done))
+        tick = time.perf_counter()
+        comparison = None
+        if settings.compare_approaches:
+            say("approach comparison on the kinematic twin (the paper's and the unidirectional)")
+            comparison = compare_approaches(settings, plan.design, truth, imperfections)
+        if identification.geometry is not None:
+            say("accuracy over the working volume: the calibrated machine against the virtual truth")
+        volume = volume_check(truth, model, identification, lost, cold)
+        if volume is not None:
+            write_text_atomic(folder / ACCURACY_FILE, json_text(volume.to_dict(), indent=None))
+        wall["evaluation"] = time.perf_counter() - tick
+        tick = time.perf_counter()
+        say("ballbar circles (ISO 230-4) in XY, YZ and ZX, both directions")
+        leads = identification.lead_ppm()
+        ballbar = ballbar_check(
+            truth,
+            commanding_models(truth, model, identification),
+            cold,
+            folder,
+            VirtualBallbar.exact() if settings.ideal else VirtualBallbar(),
+            rng=settings.seed,
+            points=PHYSICS_POINTS if settings.physics else DEFAULT_POINTS,
+            leads=None if leads is None else leads[0] * 1e-6,
         )
-        record.save(folder)
-    return CommissionResult(folder, settings, design, truth, procedure, identification, validation, record)
+        wall["ballbar"] = time.perf_counter() - tick
+        if isinstance(plan, SetupPlan):  # its parameters are the set-up's unknowns: the truth holds the machine's
+            summary, accuracy = (volume.summary_um(), volume.accuracy()) if volume is not None else ({}, {})
+            return Evaluation(tool_point_error_um=summary, accuracy_true=accuracy, ballbar=ballbar)
+        tick = time.perf_counter()
+        evaluation = evaluate(truth, plan.design, identification, lost, comparison, volume, ballbar)
+        wall["evaluation"] += time.perf_counter() - tick
+        return evaluation
+
+    bench = machine
+    if isinstance(plan, SetupPlan):  # the set-up's true references, placed by the operator, read by the indicators
+        references = draw_true_references(plan.references, model, truth, settings.seed)
+        noise, resolution = options.indicator_noise, options.indicator_resolution
+        bench = SetupBench(machine, references, noise, resolution, options.indicator_travel, rng=settings.seed)
+    say(
+        f"procedure on the {'physics testbed' if settings.physics else 'kinematic twin'} "
+        f"({'ideal' if settings.ideal else 'paper sensing'}, profile {imperfections.name}, "
+        + (f"set-up {plan.references.name})" if isinstance(plan, SetupPlan) else f"{settings.approach} approach)")
+    )
+    try:
+        session = run_session(
+            bench,
+            plan,
+            folder,
+            resume=state,
+            budget=error_budget(settings, options),
+            workspace=settings.accuracy_workspace(),
+            tolerance=settings.tolerance,
+            accept=settings.accept,
+            progress=say,
+            record=settings.to_dict(),
+            kind="setup-commission" if isinstance(plan, SetupPlan) else "virtual",
+            evaluate=evaluate_run,
+            virtual=VirtualRun(
+                testbed="physics" if settings.physics else "twin",
+                profile=imperfections.name,
+                recording=recording.name if recording is not None else None,
+            ),
+            started=started,
+            wall=wall,
+            report=report,
+        )
+    finally:
+        machine.close()
+    return CommissionResult(
+        folder,
+        settings,
+        plan.design,
+        truth,
+        session.procedure,
+        session.identification,
+        session.validation,
+        session.record,
+    )

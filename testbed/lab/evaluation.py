@@ -231,22 +231,30 @@ def commanding_model(truth: Geometry, identification: IdentificationResult) -> G
 
 def volume_check(
     truth: Geometry,
-    design: Design,
+    model: Geometry,
     identification: IdentificationResult,
     lost_motion: float,
     machine: Callable[[], Machine],
 ) -> ToolPointErrors | None:
     """The solved model commanding a fresh virtual machine of the run over its working volume (None: not solved).
 
-    ``machine`` makes the virtual machine (the run's truth and imperfections, cold).
-    Under C3 the tool is preset: the model commands with the true probe ball.
+    ``model``: the design model (the identification's gauge takes its values); ``machine`` makes
+    the virtual machine (the run's truth and imperfections, cold). Under C3 the tool is preset:
+    the model commands with the true probe ball. A fit that estimated each leg's lead scale
+    commands through the controller's lead compensation (:class:`testbed.lab.references.LeadCompensated`).
     """
-    truth_in_gauge = express_in_gauge(with_extending_lag(truth, lost_motion), design.machine, identification.gauge)
+    from .references import LeadCompensated
+
+    truth_in_gauge = express_in_gauge(with_extending_lag(truth, lost_motion), model, identification.gauge)
     commanding = commanding_model(truth, identification)
     if commanding is None or truth_in_gauge is None:
         return None
+    leads = identification.lead_ppm()
     with machine() as fresh:
-        return tool_point_errors(fresh, truth, truth_in_gauge, commanding, identification.workspace.poses(commanding))
+        commanded = fresh if leads is None else LeadCompensated(fresh, leads[0] * 1e-6)
+        return tool_point_errors(
+            commanded, truth, truth_in_gauge, commanding, identification.workspace.poses(commanding)
+        )
 
 
 def evaluate(

@@ -60,7 +60,7 @@ class Task:
     seed: int
     factors: dict[str, object]
     machine: str
-    design: object  # calib.design.Design
+    design: object  # calib.design.Design, or None for a set-up's run (it designs over its set-up)
     timeout: float
 
 
@@ -227,17 +227,8 @@ def execute(task: Task) -> dict[str, object]:
     try:
         settings = _settings(task)
         with tempfile.TemporaryDirectory(prefix="hexcal-run-") as scratch:
-            if settings.setup:
-                from .setup_commission import run_setup_commissioning
-
-                def check(line: str) -> None:  # the set-up run's progress lines come between configurations
-                    if time.monotonic() > deadline:
-                        raise RunTimeout(line)
-
-                row.update(result_row(run_setup_commissioning(settings, scratch, progress=check).record))
-            else:
-                result = run_commissioning(settings, scratch, design=task.design, report=False, deadline=deadline)
-                row.update(result_row(result.record))
+            result = run_commissioning(settings, scratch, design=task.design, report=False, deadline=deadline)
+            row.update(result_row(result.record))
     except RunTimeout as error:
         row.update({"converged": False, "status": "timed out", "error": f"timed out after {task.timeout:g} s: {error}"})
     except Exception as error:
@@ -305,6 +296,8 @@ def _designs(study: Study, cells: list[dict[str, object]], say: Callable[[str], 
     model = Geometry.load(study.machine)
     designs = {}
     for cell in cells:
+        if cell.get("setup"):  # a set-up's run designs over its set-up (cached per machine, set-up and seed)
+            continue
         per_plane = int(cell["per_plane"]) or DEFAULT_PER_PLANE[str(cell["constraint"])]
         key = (cell["constraint"], int(cell["planes"]), per_plane)
         if key not in designs:
@@ -322,7 +315,7 @@ def pending_tasks(study: Study, folder: Path, say: Callable[[str], None]) -> tup
     tasks, total = [], 0
     for index, cell in enumerate(cells):
         per_plane = int(cell["per_plane"]) or DEFAULT_PER_PLANE[str(cell["constraint"])]
-        design = designs[(cell["constraint"], int(cell["planes"]), per_plane)]
+        design = None if cell.get("setup") else designs[(cell["constraint"], int(cell["planes"]), per_plane)]
         for run in range(study.runs):
             total += 1
             if not part_path(folder, index, run).exists():

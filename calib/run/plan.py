@@ -1,0 +1,201 @@
+"""What a session measures: a plate's design or a set-up's, behind one interface (conventions §13, §19).
+
+A session (:func:`calib.run.session.run_session`) takes the same steps for every
+calibration — keep the design in the run folder, measure it through the hardware
+protocol into ``measurements.csv``, read the file back once, identify, record — and
+asks its plan only what differs between the plate (the one-reference set-up, C1/C3)
+and a set-up of references: which procedure visits the configurations, how the
+file's rows are read, what the identification is over, and whether a validation line
+can be run on it. :func:`plan_of` gives the plan of a design folder as read back.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import shutil
+from collections.abc import Callable
+from pathlib import Path
+
+from calib import defaults
+from calib.acquisition.hardware import Machine
+from calib.acquisition.measurements import Measurements, MeasurementWriter
+from calib.acquisition.setup_measurements import SetupData, setup_data
+from calib.design.folder import save_design
+from calib.design.mixed import SavedSetupDesign
+from calib.design.record import Design
+from calib.files import make_folder_atomic
+from calib.machine.geometry import Geometry
+from calib.run.layout import MEASUREMENTS_FILE, OUTCOMES_FILE
+from calib.run.procedure import OutcomeLog, ProcedureResult, ProcedureSettings, run_procedure
+from calib.run.resume import ResumeState
+from calib.run.setup_procedure import run_setup_procedure
+from calib.setup.planes import CalibrationSetup
+from calib.setup.references import ReferenceSetup
+
+
+@dataclasses.dataclass(frozen=True)
+class PlatePlan:
+    """A plate design (C1, C3): the plate's procedure with its approach, and the validation line.
+
+    Attributes
+    ----------
+    design : Design
+    settings : ProcedureSettings
+        The procedure's approach, feed and overshoot.
+    """
+
+    design: Design
+    settings: ProcedureSettings = dataclasses.field(default_factory=ProcedureSettings)
+
+    references: ReferenceSetup | None = dataclasses.field(default=None, init=False)
+
+    @property
+    def model(self) -> Geometry:
+        return self.design.machine
+
+    @property
+    def travel(self) -> float:
+        return self.design.setup.indicator_travel
+
+    @property
+    def planned(self) -> int:
+        return int(self.design.plane_of.size)
+
+    @property
+    def condition_number(self) -> float:
+        return self.design.indices().condition_number
+
+    @property
+    def approach(self) -> str:
+        return self.settings.approach
+
+    @property
+    def line_setup(self) -> CalibrationSetup | None:
+        """The plate set-up the validation line runs on."""
+        return self.design.setup
+
+    def keep(self, folder: Path) -> None:
+        """Write the design into the run folder's ``design/``."""
+        save_design(self.design, folder)
+
+    def measure(
+        self, machine: Machine, folder: Path, resume: ResumeState, progress: Callable[[str], None]
+    ) -> ProcedureResult:
+        """The plate's procedure into ``folder``'s measurement file and outcome log (appending when resuming)."""
+        appending = bool(resume.done or resume.skipped)
+        with (
+            MeasurementWriter(
+                folder / MEASUREMENTS_FILE, self.design.operator.n_equations, resume=appending, time=True
+            ) as writer,
+            OutcomeLog(folder / OUTCOMES_FILE, resume=appending) as log,
+        ):
+            return run_procedure(
+                machine,
+                self.design,
+                writer,
+                self.settings,
+                progress=progress,
+                done=resume.done,
+                skipped=resume.skipped,
+                log=log,
+                touch_offs=resume.touch_offs,
+                after=resume.last_time,
+            )
+
+    def read(self, folder: Path, measurements: Measurements) -> Measurements:
+        """The data the identification takes from the run's measurement file (read once, ``measurements``)."""
+        return measurements
+
+    def source(self, path: Path) -> str:
+        """How the identification's messages name the data: the measurement file."""
+        return str(path)
+
+
+@dataclasses.dataclass(frozen=True)
+class SetupPlan:
+    """A set-up design (references beyond the plate): the set-up's procedure, approached one way.
+
+    Attributes
+    ----------
+    design : SavedSetupDesign
+    travel : float, mm
+        The indicators' travel (default the default sensing's).
+    settings : ProcedureSettings
+        Its feed rate and overshoot (a set-up always approaches one way).
+    """
+
+    design: SavedSetupDesign
+    travel: float = dataclasses.field(default_factory=lambda: defaults.SENSING.indicator_travel)
+    settings: ProcedureSettings = dataclasses.field(default_factory=ProcedureSettings)
+
+    #: A set-up has no validation line yet.
+    line_setup: CalibrationSetup | None = dataclasses.field(default=None, init=False)
+    #: A set-up's configurations are approached one way.
+    approach: str = dataclasses.field(default="unidirectional", init=False)
+
+    @property
+    def references(self) -> ReferenceSetup:
+        return self.design.setup
+
+    @property
+    def model(self) -> Geometry:
+        return self.design.machine
+
+    @property
+    def planned(self) -> int:
+        return len(self.design.rows.poses)
+
+    @property
+    def condition_number(self) -> float | None:
+        return self.design.condition_number
+
+    def keep(self, folder: Path) -> None:
+        """Copy the design folder into the run folder's ``design/``."""
+        make_folder_atomic(folder, lambda staging: shutil.copytree(self.design.folder, staging, dirs_exist_ok=True))
+
+    def measure(self, machine: Machine, folder: Path, resume: ResumeState, progress: Callable[[str], None]) -> None:
+        """The set-up's procedure into ``folder``'s measurement file and outcome log (appending when resuming)."""
+        setup = self.design.setup
+        progress(
+            f"measuring {len(self.design.rows.poses)} configurations over {len(setup.touches)} touches of set-up "
+            f"{setup.name}"
+        )
+        appending = bool(resume.done or resume.skipped)
+        with (
+            MeasurementWriter(folder / MEASUREMENTS_FILE, 1, time=True, setup=True, resume=appending) as writer,
+            OutcomeLog(folder / OUTCOMES_FILE, resume=appending) as log,
+        ):
+            run_setup_procedure(
+                machine,
+                self.model,
+                setup,
+                self.design.rows,
+                writer,
+                travel=self.travel,
+                settings=self.settings,
+                progress=progress,
+                done=resume.done,
+                skipped=resume.skipped,
+                log=log,
+                after=resume.last_time,
+            )
+
+    def read(self, folder: Path, measurements: Measurements) -> SetupData:
+        """The set-up's rows of the run's measurement file (every session's), offsets from mid-travel."""
+        return setup_data(measurements, self.design.setup, self.travel, folder / MEASUREMENTS_FILE)
+
+    def source(self, path: Path) -> None:
+        """How the identification's messages name the data: by the set-up (its default)."""
+        return None
+
+
+#: Either plan.
+Plan = PlatePlan | SetupPlan
+
+
+def plan_of(design: Design | SavedSetupDesign, settings: ProcedureSettings | None = None) -> Plan:
+    """The plan of a design as read back: a set-up design folder's, or a plate design's."""
+    settings = settings or ProcedureSettings()
+    if isinstance(design, SavedSetupDesign):
+        return SetupPlan(design, settings=settings)
+    return PlatePlan(design, settings)
