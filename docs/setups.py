@@ -11,10 +11,11 @@ plate's C1 design) and the error model of conventions §17 give the predicted
 accuracy statement over the working volume (±150 × ±150 × ±100 mm, level and tilted ±0.1 rad),
 per axis. Then a Monte Carlo (``MC_SEEDS`` true machines, the kinematic twin with the ``ideal`` profile
 and the paper's sensing, the screws declared exact): each set-up measured by its procedure
-(``calib.run.setup_procedure.run_setup_procedure``, through the hardware protocol) on the virtual lab's true
-references (``testbed/lab/references.py``: maps, a square placed by hand, mountings off their drawings,
-gauge blocks), identified by ``calib.estimation.identification.identify``, and the calibrated model commanded on
-the twin over the working volume — the true ``max_um`` against the predicted, run by run.
+(``calib.run.procedure.run_procedure`` with ``calib.run.setup_procedure.SetupVisits``, through the hardware
+protocol) on the virtual lab's true references (``testbed/lab/references.py``: maps, a square placed by hand,
+mountings off their drawings, gauge blocks), identified by ``calib.estimation.identification.identify``, and
+the calibrated model commanded on the twin over the working volume — the true ``max_um`` against the predicted,
+run by run.
 """
 
 from __future__ import annotations
@@ -119,7 +120,7 @@ def monte_carlo_run(machine: Geometry, case: str, seed: int, lab=None) -> dict[s
     row = {
         "seed": seed,
         "predicted": fit.accuracy.max_um,
-        "true": errors.accuracy()["max_um"],
+        "true": errors.accuracy().max_um,
         "chi2_dof": fit.chi2 / fit.dof,
     }
     if leads is not None:
@@ -297,7 +298,7 @@ def main() -> None:
         f"{MC_SEEDS} true machines each (seeds 0–{MC_SEEDS - 1}), the twin with the `ideal` profile (no lead, heat, "
         "joint or backlash errors unless said) and the paper's sensing; each set-up measured on its true "
         "references by the set-up's procedure through the hardware protocol "
-        "(`calib.run.setup_procedure.run_setup_procedure`: "
+        "(`calib.run.procedure.run_procedure` with `calib.run.setup_procedure.SetupVisits`: "
         "the operator's steps, a touch-off, the constraint motion along each reference's normal) and identified "
         "with the screws declared exact; the calibrated model (with its lead compensation where the lead model "
         "ran) commanded on the twin over the working volume. "

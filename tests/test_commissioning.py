@@ -86,9 +86,9 @@ def test_the_volume_check_sees_the_truth_exact_and_the_design_off(design):
     # the truth seen in the gauge's frame commands the true machine exactly: nothing left but rounding
     same = tool_point_errors(KinematicTwin(truth, exact, rng=0), truth, in_gauge, in_gauge)
     assert len(same.poses) > 50 and np.abs(same.errors).max() < 1e-8
-    summary = tool_point_errors(KinematicTwin(truth, exact, rng=0), truth, in_gauge, design).summary_um()
-    assert summary["norm"] > 1000.0 and summary["poses"] > 50  # the design is mm off
-    assert set(summary) == {"x", "y", "z", "norm", "rms", "poses"}
+    summary = tool_point_errors(KinematicTwin(truth, exact, rng=0), truth, in_gauge, design).summary()
+    assert summary.norm_um > 1000.0 and summary.poses > 50  # the design is mm off
+    assert set(summary.to_dict()) == {"x", "y", "z", "norm", "rms", "poses"}  # summary.json's keys
 
 
 @pytest.fixture(scope="module")

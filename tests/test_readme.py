@@ -242,14 +242,15 @@ def test_the_first_example_finds_what_e1cae5a_found(outcomes):
 @pytest.mark.slow
 def test_a_set_up_run_s_summary_has_every_key_of_a_plate_run_s(outcomes):
     """One record (``RunRecord``): a set-up's summary holds the plate's keys, and reads back as the record it was."""
-    from calib.run.record import _EVALUATION_KEYS, RunRecord
+    from calib.run.record import Evaluation, RunRecord
 
     results, work = outcomes
     (example,) = [e for e in EXAMPLES if e.argv[:1] == ["commission"] and "--setup" in e.argv]
     setup_run = work / _run_folder(results[example.line])
     plate, setup = (json.loads((folder / "summary.json").read_text()) for folder in (work / MAIN_RUN, setup_run))
     # the evaluation's keys are written where the run has them (a set-up's: the truth of its statement)
-    assert set(plate) - set(_EVALUATION_KEYS) <= set(setup)
+    evaluation_keys = {f.name for f in dataclasses.fields(Evaluation)}
+    assert set(plate) - evaluation_keys <= set(setup)
     assert setup["kind"] == "setup-commission" and setup["approach"] == "unidirectional"
     assert setup["configurations_accepted"] + setup["configurations_skipped"] == setup["configurations_planned"]
     settings = json.loads((setup_run / "settings.json").read_text())

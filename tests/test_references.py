@@ -30,7 +30,8 @@ from calib.estimation.reference_equations import (
 from calib.estimation.setup_fit import assess_setup
 from calib.machine.parameters import PARAMETER_NAMES
 from calib.machine.workspace import Workspace
-from calib.run.setup_procedure import SETUP_BAND, run_setup_procedure
+from calib.run.procedure import run_procedure
+from calib.run.setup_procedure import SETUP_BAND, SetupVisits
 from calib.setup.budget import ErrorBudget
 from calib.setup.references import SETUPS, Certificate, Mounting, Reference, ReferenceSetup
 from testbed import HardwareOptions, KinematicTwin, draw_true_machine
@@ -282,7 +283,7 @@ def test_the_lead_model_needs_a_length_standard_and_gauge_blocks_give_each_leg(m
             fit.geometry,
             Workspace().poses(fit.geometry),
         )
-    assert errors.accuracy()["max_um"] < 0.05  # the controller's lead compensation puts the tool where commanded
+    assert errors.accuracy().max_um < 0.05  # the controller's lead compensation puts the tool where commanded
 
 
 def test_a_step_on_the_square_determines_each_leg_s_lead_to_5_ppm_where_heights_alone_do_not(machine):
@@ -460,9 +461,11 @@ def test_the_set_up_procedure_drives_the_protocol_and_writes_what_it_measured(ma
         read, saturated = bench.read_indicators, []
         bench.read_indicators = lambda: saturated.append(not (r := read()).ok) or r
         with MeasurementWriter(path, 1, directions=False, time=True, setup=True) as writer:
-            data = run_setup_procedure(bench, machine, setup, rows, writer, travel=25.0)
+            visits = SetupVisits(machine, setup, rows, travel=25.0)
+            run_procedure(bench, visits, writer)
+            data = visits.data()
         with pytest.raises(HexcalError, match="cannot be given a set-up's references"):
-            run_setup_procedure(twin, machine, setup, rows)
+            run_procedure(twin, SetupVisits(machine, setup, rows))
     steps = [e for e in events if e.startswith("operator:")]
     assert len([e for e in steps if "placed" in e]) == len(setup_groups(setup))
     assert [e for e in steps if "mounted" in e] == [f"operator: mounted the {m.name}" for m in setup.mountings]

@@ -82,12 +82,12 @@ def run_virtual_commission(args: argparse.Namespace) -> int:
                 else ""
             )
         )
-    statement = ident.accuracy.get("predicted") or {}
-    if statement:
-        true = evaluation.accuracy_true if evaluation is not None else {}
+    statement = ident.accuracy.predicted
+    if statement is not None:
+        true = evaluation.accuracy_true if evaluation is not None else None
         print(
-            f"  accuracy over the workspace: predicted {statement['max_um']:.1f} µm (95 %; tolerance "
-            f"{ident.accuracy['tolerance_um']:g} µm)" + (f", true {true['max_um']:.1f} µm" if true else "")
+            f"  accuracy over the workspace: predicted {statement.max_um:.1f} µm (95 %; tolerance "
+            f"{ident.accuracy.tolerance_um:g} µm)" + (f", true {true.max_um:.1f} µm" if true is not None else "")
         )
     if record.setup is not None:
         print(f"  the predicted accuracy is {record.setup.caveat}")
@@ -103,7 +103,7 @@ def run_virtual_commission(args: argparse.Namespace) -> int:
         print(
             f"  parameters: largest error {evaluation.max_param_error_um:.3g} µm = "
             f"{evaluation.max_param_error_sigma:.2f} σ; displacement errors "
-            f"{moved['design']:.0f} → {moved['calibrated']:.2f} µm"
+            f"{moved.design_um:.0f} → {moved.calibrated_um:.2f} µm"
         )
     print(f"  report: {out / 'report.md'}")
     print_next_steps(out)

@@ -1,11 +1,13 @@
 """Calibration design (conventions §11): which configurations to visit, found off-line on the design model.
 
 - :mod:`~calib.design.record` — :class:`Design`, what a design is and what it predicts;
-- :mod:`~calib.design.search` — the paper's greedy QR design and condition-number
-  augmentation (:func:`design_configurations`), and a uniform baseline;
+- :mod:`~calib.design.selection` — the selection both design searches share: greedy QR, then
+  condition-number augmentation (:class:`~calib.design.selection.Selection`), among a pool or an optimiser's candidates;
+- :mod:`~calib.design.search` — the plate's design: the two phases over each plane's free vector
+  (:func:`design_configurations`), and a uniform baseline;
 - :mod:`~calib.design.folder` — the design folder a user keeps (:func:`save_design`, :func:`load_design`);
 - :mod:`~calib.design.cache` — designs computed once per set of settings, in the user's cache;
-- :mod:`~calib.design.mixed` — one design over a set-up of several references.
+- :mod:`~calib.design.mixed` — one design over a set-up of several references: the two phases among drawn candidates.
 
 Layer 5: may import :mod:`calib.estimation` and every layer below it, numpy and scipy (matplotlib for the
 folder's plot, when drawn).

@@ -4,7 +4,8 @@ conventions §19. The plate design of :mod:`calib.design.search` chooses each
 configuration by an optimiser over a plane's free vector; a set-up mixes
 references of any orientation touched by different mountings, each with its
 own unknowns (its held values, its mounting's ball, its square's turn and
-squareness), so its design chooses among drawn candidates instead:
+squareness), so its design chooses among drawn candidates instead, by the same
+two phases (:class:`calib.design.selection.Pool`):
 
 1. **Candidates**: for every touch and level, ``candidates`` × its planned count
    of poses that touch the reference within the stroke
@@ -12,9 +13,10 @@ squareness), so its design chooses among drawn candidates instead:
 2. **Greedy QR** (the paper's eqs. 8–10 over rows): the rows of the whitened,
    column-scaled Jacobian of every unknown are taken one at a time, each the
    candidate whose row is most independent of those so far (the largest new
-   diagonal entry of R, by Gram–Schmidt), from the touches not yet full, until
-   no candidate adds rank. The squares' squareness priors and the length
-   standards are rows from the start.
+   diagonal entry of R relative to the row's norm), from the touches and levels
+   not yet full, until no candidate adds rank. The squares' squareness priors
+   and the length standards are rows from the start; each touch's held values
+   are unknowns of their own, not eliminated.
 3. **Augmentation** (eq. 11): until every touch and level holds its planned
    count, the candidate that minimises the condition number of the stacked
    rows over the determined directions (exactly, among the few with the largest
@@ -42,6 +44,7 @@ import numpy as np
 from calib import _toml
 from calib.design.folder import CONFIGURATIONS_FILE, DESIGN_FILE, MACHINE_FILE, read_design_toml
 from calib.design.record import DesignError
+from calib.design.selection import Pool
 from calib.errors import HexcalError
 from calib.estimation.observability import structural_gauge_of
 from calib.estimation.reference_equations import SetupRows, prior_rows, reference_jacobian, touching_poses
@@ -61,6 +64,8 @@ CANDIDATES_PER_ROW = 4
 SHORTLIST = 8
 #: A candidate adds rank when its new diagonal entry is above this fraction of its row's norm.
 RANK_FRACTION = 1e-6
+#: A progress line every this many configurations.
+PROGRESS_EVERY = 20
 
 
 @dataclasses.dataclass(frozen=True)
@@ -153,12 +158,6 @@ def _whitened_rows(
     return whitened / scale, prior / scale
 
 
-def _condition(normal: np.ndarray, rank: int) -> float:
-    """σ_max/σ_min of the rows whose normal matrix is ``normal``, over its ``rank`` largest directions."""
-    eigenvalues = np.linalg.eigvalsh(normal)[::-1][:rank]
-    return float(np.sqrt(eigenvalues[0] / eigenvalues[-1])) if eigenvalues[-1] > 0 else float("inf")
-
-
 def design_setup(
     geometry: Geometry,
     setup: ReferenceSetup,
@@ -190,62 +189,34 @@ def design_setup(
     setup.check_on(geometry)  # a ball the platform cannot carry is refused before any candidate is drawn
     rng = np.random.default_rng(rng)
     budget = budget or ErrorBudget(lost_motion=0.0)
-    pool, quota = _candidates(geometry, setup, int(candidates), rng)
-    say(f"set-up {setup.name}: {len(pool.poses)} candidate configurations over {len(setup.touches)} touch(es)")
-    rows, prior = _whitened_rows(geometry, setup, pool, budget)
-    groups = list(zip(pool.touch.tolist(), pool.level.tolist(), strict=True))
-    group_of = np.array([list(quota).index(group) for group in groups])
-    taken = dict.fromkeys(quota, 0)
-    chosen: list[int] = []
-    history: list[SetupDesignStep] = []
-    available = np.ones(len(groups), dtype=bool)
-
-    def take(index: int, phase: str, score: float) -> None:
-        chosen.append(index)
-        available[index] = False
-        taken[groups[index]] += 1
-        if taken[groups[index]] >= quota[groups[index]]:
-            available[group_of == group_of[index]] = False
-        history.append(SetupDesignStep(phase, *groups[index], score))
-
-    # greedy QR: the row most independent of the rows so far (the priors among them)
-    basis = np.zeros((rows.shape[1], 0))
-    for row in prior:
-        residual = row - basis @ (basis.T @ row)
-        if np.linalg.norm(residual) > RANK_FRACTION * np.linalg.norm(row):
-            basis = np.column_stack([basis, residual / np.linalg.norm(residual)])
-    norms = np.linalg.norm(rows, axis=1)
-    while available.any():
-        residuals = np.linalg.norm(rows - (rows @ basis) @ basis.T, axis=1)
-        ratio = np.where(available, residuals / np.maximum(norms, 1e-300), -1.0)
-        best = int(np.argmax(ratio))
-        if ratio[best] <= RANK_FRACTION:
-            break
-        residual = rows[best] - basis @ (basis.T @ rows[best])
-        basis = np.column_stack([basis, residual / np.linalg.norm(residual)])
-        take(best, "greedy", float(residuals[best]))
-    rank = basis.shape[1]
-    say(f"greedy phase: rank {rank} of {rows.shape[1]} unknowns with {len(chosen)} configurations")
-
-    # augmentation: the smallest condition number over the determined directions
-    normal = prior.T @ prior + rows[chosen].T @ rows[chosen]
-    total = sum(quota.values())
-    while available.any():
-        inverse = np.linalg.pinv(normal, rcond=1e-12, hermitian=True)
-        leverage = np.where(available, np.sum((rows @ inverse) * rows, axis=1), -np.inf)  # weak directions
-        shortlist = np.argsort(leverage)[::-1][: min(SHORTLIST, int(available.sum()))]
-        scores = [_condition(normal + np.outer(rows[i], rows[i]), rank) for i in shortlist]
-        best = int(shortlist[int(np.argmin(scores))])
-        normal += np.outer(rows[best], rows[best])
-        take(best, "augment", float(min(scores)))
-        if len(chosen) % 20 == 0:
-            say(f"augment: configuration {len(chosen)}/{total}, condition number {min(scores):.4g}")
-    order = sorted(chosen, key=lambda i: groups[i])
-    designed = SetupRows(pool.touch[order], pool.level[order], pool.poses[order])
-    condition = _condition(normal, rank)
+    drawn, quota = _candidates(geometry, setup, int(candidates), rng)
+    say(f"set-up {setup.name}: {len(drawn.poses)} candidate configurations over {len(setup.touches)} touch(es)")
+    rows, prior = _whitened_rows(geometry, setup, drawn, budget)
+    groups = list(quota)
+    candidate_groups = list(zip(drawn.touch.tolist(), drawn.level.tolist(), strict=True))
+    selection = Pool(
+        rows[:, None, :],
+        np.array([groups.index(group) for group in candidate_groups]),
+        list(quota.values()),
+        step=lambda phase, group, score: SetupDesignStep(phase, *groups[group], score),
+        label=lambda group: "touch {}, level {}".format(*groups[group]),
+        shortlist=SHORTLIST,
+        priors=prior,
+        tolerance=RANK_FRACTION,
+        relative=True,  # a candidate is new by its direction, whatever the size of its row
+        every=PROGRESS_EVERY,
+        say=say,
+    )
+    rank = selection.greedy()
+    say(f"greedy phase: rank {rank} of {rows.shape[1]} unknowns with {len(selection.rows)} configurations")
+    columns = np.arange(rows.shape[1])
+    selection.augment(columns, rank)
+    order = sorted(selection.items, key=lambda i: candidate_groups[i])
+    designed = SetupRows(drawn.touch[order], drawn.level[order], drawn.poses[order])
+    condition = selection.condition_number(columns, rank)
     wall = time.perf_counter() - started
     say(f"set-up design: {len(order)} configurations, rank {rank}, condition number {condition:.4g} ({wall:.1f} s)")
-    return SetupDesign(setup, designed, tuple(history), rank, rows.shape[1], condition, wall)
+    return SetupDesign(setup, designed, tuple(selection.history), rank, rows.shape[1], condition, wall)
 
 
 def design_rows(geometry: Geometry, setup: ReferenceSetup, rng: np.random.Generator | int | None = 0) -> SetupRows:
@@ -267,7 +238,7 @@ SETUP_CONFIGURATION_COLUMNS = (
 
 
 #: The same for a set-up design's search.
-SETUP_CACHE_VERSION = "setup-design-v1"
+SETUP_CACHE_VERSION = "setup-design-v2"
 #: A cached set-up design's file in its cache folder.
 SETUP_DESIGN_FILE = "setup-design.json"
 

@@ -11,10 +11,13 @@ augmentation phase (eq. 11) adds configurations that minimise the condition
 number N(F) = σ_1/σ_min of the stacked matrix over the identifiable parameters,
 until every plane holds its planned number of configurations.
 
-The search over F is a real optimiser: differential evolution (scipy), whose
-population is evaluated in one batch and spans the plane's reachable set,
-with the plane itself an integer variable. Configurations are found off-line
-on the design model and visited in nearest-neighbour order (conventions §11).
+The two phases are :class:`calib.design.selection.Selection`'s, which a
+set-up's design shares; here the candidates are a plane's: each plane is a group
+whose held value is eliminated, its centre the reference, and the search over F
+is a real optimiser (:class:`Search`): differential evolution (scipy), whose
+population is evaluated in one batch and spans the plane's reachable set, with
+the plane itself an integer variable. Configurations are found off-line on the
+design model and visited in nearest-neighbour order (conventions §11).
 """
 
 from __future__ import annotations
@@ -24,12 +27,12 @@ import time
 from collections.abc import Callable, Sequence
 
 import numpy as np
-import scipy.linalg
 import scipy.optimize
 
 from calib.design.record import Design, DesignError, DesignStep
+from calib.design.selection import PENALTY, Score, Selection
 from calib.estimation.equations import observable_jacobian
-from calib.estimation.observability import RANK_TOLERANCE, analyse, centered_rows, numerical_rank, operator_sigma
+from calib.estimation.observability import RANK_TOLERANCE, analyse, operator_sigma
 from calib.machine.geometry import Geometry
 from calib.machine.kinematics import inverse_kinematics
 from calib.machine.rotation import TWIST_COORDINATES
@@ -49,7 +52,6 @@ from calib.setup.planes import (
 
 logger = logging.getLogger(__name__)
 
-_PENALTY = 1e30
 #: Differential evolution: population per variable and generations, per phase.
 GREEDY_POPULATION, GREEDY_GENERATIONS = 8, 30
 AUGMENT_POPULATION, AUGMENT_GENERATIONS = 5, 8
@@ -59,8 +61,12 @@ POOL_SIZE, POOL_BATCH, POOL_DRAWS = 400, 4096, 400_000
 _GREEDY_RETRIES = 2
 
 
-class Search:
-    """State of a design in progress: planes, configurations so far, their rows."""
+class Search(Selection):
+    """A plate design in progress: its planes (the groups, each centre the reference), the configurations so far.
+
+    Its candidates are a plane's poses (:meth:`candidates`), found by differential evolution over
+    (plane, F) (:meth:`optimise`); ``per_plane`` is every plane's quota (None: the greedy phase's own).
+    """
 
     def __init__(
         self,
@@ -70,6 +76,8 @@ class Search:
         setup: CalibrationSetup,
         free: Sequence[str] | None,
         rng: np.random.Generator,
+        per_plane: int | None = None,
+        say: Callable[[str], None] | None = None,
     ) -> None:
         self.machine, self.operator, self.setup, self.rng = machine, operator, setup, rng
         self.planes = list(planes)
@@ -79,22 +87,27 @@ class Search:
         self.reach = Reachability(machine, operator, setup)
         self.names = operator.parameters_for(machine)
         self.sigma = operator_sigma(operator, setup.measurement_sigma, SEPARATION_LEVER_MM)
-        self.k = operator.n_equations
-        self.references, self.boxes = [], []
+        super().__init__(
+            len(self.names),
+            operator.n_equations,
+            [per_plane] * len(self.planes),
+            eliminate=True,
+            tolerance=RANK_TOLERANCE,
+            retries=_GREEDY_RETRIES,
+            say=say,
+        )
+        self.reference_coordinates, self.boxes = [], []
         for index, plane in enumerate(self.planes):
             reference = reference_coordinates(machine, operator, plane, setup)
             pose = poses_from_frame(machine, operator, reference)
             self._check_reference(index, plane, pose)
-            self.references.append(reference)
+            self.reference_coordinates.append(reference)
             self.boxes.append(search_box(machine, operator, setup, self.free, reference))
         self.pools = [self._reachable_units(index) for index in range(len(self.planes))]
-        self.plane_of: list[int] = []
         self.coordinates: list[np.ndarray] = []
-        self.poses: list[np.ndarray] = []
-        self.rows: list[np.ndarray] = []  # (k, p) per configuration, σ-weighted
-        self.history: list[DesignStep] = []
         for index in range(len(self.planes)):
-            self.add(index, poses_from_frame(machine, operator, self.references[index]), "reference", np.nan)
+            reference = poses_from_frame(machine, operator, self.reference_coordinates[index])
+            self.add(index, reference, "reference", np.nan)
 
     def _check_reference(self, index: int, plane: ConstraintPlane, pose: np.ndarray) -> None:
         where = f"plane {index} (table at {plane.table_height:g} mm, held tilt {list(plane.held_tilt)} rad)"
@@ -138,28 +151,35 @@ class Search:
             )
         return pool
 
-    # -- bookkeeping
-    def count(self, plane: int) -> int:
-        return self.plane_of.count(plane)
-
-    def add(self, plane: int, pose: np.ndarray, phase: str, score: float) -> None:
-        self.plane_of.append(plane)
-        self.poses.append(pose)
+    # -- what the selection asks of its candidates (:class:`calib.design.selection.Selection`)
+    def add(self, plane: int, pose: np.ndarray, phase: str, score: float, rows: np.ndarray | None = None) -> None:
         self.coordinates.append(frame_coordinates(self.machine, self.operator, pose))
-        self.rows.append(self.jacobian(pose[None])[0])
-        rank = self.rank()
-        equations = self.k * (len(self.plane_of) - len(self.planes))
-        self.history.append(DesignStep(phase, plane, rank, float(score), max(equations, 0)))
+        super().add(plane, pose, phase, score, rows)
 
-    def rank(self) -> int:
-        return numerical_rank(self.centred(self.names_index()))[0] if self.rows else 0
+    def rows_of(self, pose: np.ndarray) -> np.ndarray:
+        return self.jacobian(pose[None])[0]
 
-    def names_index(self) -> np.ndarray:
-        return np.arange(len(self.names))
+    def step(self, phase: str, plane: int, score: float) -> DesignStep:
+        equations = self.k * (len(self.group_of) - len(self.planes))
+        return DesignStep(phase, plane, self.rank(), float(score), max(equations, 0))
 
-    def centred(self, columns: np.ndarray) -> np.ndarray:
-        jacobian = np.array(self.rows)[:, :, columns]
-        return centered_rows(jacobian, np.array(self.plane_of))
+    def label(self, plane: int) -> str:
+        return f"plane {plane}"
+
+    def best(self, score: Score, planes: list[int], phase: str) -> tuple[int, np.ndarray, float] | None:
+        population, generations = {
+            "greedy": (GREEDY_POPULATION, GREEDY_GENERATIONS),
+            "augment": (AUGMENT_POPULATION, AUGMENT_GENERATIONS),
+        }[phase]
+        return self.optimise(score, planes, population, generations)
+
+    def cannot_fill(self, planes: list[int]) -> DesignError:
+        counts = {p: self.count(p) for p in planes}
+        return DesignError(
+            f"planes {planes}: could not place another reachable configuration at least "
+            f"{self.setup.min_separation:g} mm from the others (configurations so far {counts}, "
+            f"asked for {self.quotas[0]} per plane); the reachable set is too small for this many"
+        )
 
     def jacobian(self, poses: np.ndarray) -> np.ndarray:
         return observable_jacobian(self.machine, self.operator, poses) / self.sigma[None, :, None]
@@ -168,7 +188,7 @@ class Search:
     def candidates(self, planes: np.ndarray, units: np.ndarray) -> np.ndarray:
         """Poses (S, 6) for unit coordinates (S, nf) in [−1, 1] of each plane's search box."""
         boxes = np.array(self.boxes)[planes]  # (S, nf, 2)
-        coordinates = np.array(self.references)[planes]
+        coordinates = np.array(self.reference_coordinates)[planes]
         coordinates[:, self.free] = boxes[:, :, 0] + 0.5 * (units + 1.0) * (boxes[:, :, 1] - boxes[:, :, 0])
         return poses_from_frame(self.machine, self.operator, coordinates)
 
@@ -180,18 +200,18 @@ class Search:
             coordinates = frame_coordinates(self.machine, self.operator, poses) * scale
             existing = np.array(self.coordinates) * scale
             distance = np.linalg.norm(coordinates[:, None, :] - existing[None], axis=-1)
-            same = planes[:, None] == np.array(self.plane_of)[None, :]
+            same = planes[:, None] == np.array(self.group_of)[None, :]
             ok &= np.where(same, distance, np.inf).min(axis=1) >= self.setup.min_separation
         return ok
 
     def optimise(
         self,
-        score: Callable[[np.ndarray, np.ndarray], np.ndarray],
+        score: Score,
         open_planes: list[int],
         population: int,
         generations: int,
     ) -> tuple[int, np.ndarray, float] | None:
-        """Minimise ``score(planes, poses)`` over (plane, F) by differential evolution."""
+        """Minimise ``score(planes, rows)`` over (plane, F) by differential evolution: (plane, pose, score) or None."""
         nf = self.free.size
         multi = len(open_planes) > 1
         bounds = [(-1.0, 1.0)] * nf
@@ -209,9 +229,9 @@ class Search:
             planes, units = decode(x)
             poses = self.candidates(planes, units)
             ok = self.feasible(planes, poses)
-            values = np.full(x.shape[1], _PENALTY)
+            values = np.full(x.shape[1], PENALTY)
             if np.any(ok):
-                values[ok] = score(planes[ok], poses[ok])
+                values[ok] = score(planes[ok], self.jacobian(poses[ok]))
             return values
 
         # the initial population: reachable samples of the open planes
@@ -236,61 +256,10 @@ class Search:
             integrality=[True] + [False] * nf if multi else None,
             init=init,
         )
-        if not result.fun < _PENALTY:
+        if not result.fun < PENALTY:
             return None
         planes, units = decode(np.asarray(result.x).reshape(len(bounds), 1))
         return int(planes[0]), self.candidates(planes, units)[0], float(result.fun)
-
-
-def _greedy_scores(search: Search, basis: np.ndarray, dropped: int):
-    """M_t(F) of paper eq. 10 for candidate poses: Σ 1/|r_jj| over the k − t largest diagonals."""
-    keep = search.k - dropped
-
-    references = np.array([search.rows[search.plane_of.index(p)] for p in range(len(search.planes))])
-
-    def score(planes: np.ndarray, poses: np.ndarray) -> np.ndarray:
-        rows = search.jacobian(poses) - references[planes]
-        projected = rows - (rows @ basis) @ basis.T if basis.size else rows
-        diagonal = np.abs(np.diagonal(np.linalg.qr(np.swapaxes(projected, 1, 2), mode="r"), axis1=1, axis2=2))
-        diagonal = -np.sort(-diagonal, axis=1)[:, :keep]
-        scale = np.linalg.norm(rows, axis=(1, 2))
-        vanishing = diagonal[:, -1] <= RANK_TOLERANCE * np.maximum(scale, 1e-300)
-        values = np.sum(1.0 / np.maximum(diagonal, 1e-300), axis=1)
-        values[vanishing] = _PENALTY
-        return values
-
-    return score
-
-
-def _extend_basis(basis: np.ndarray, rows: np.ndarray) -> np.ndarray:
-    """Orthonormal basis of span(basis) + span(rows), rows (k, p); QR with column pivoting."""
-    projected = rows - (rows @ basis) @ basis.T if basis.size else rows
-    q, r, _ = scipy.linalg.qr(projected.T, pivoting=True, mode="economic")
-    diagonal = np.abs(np.diag(r))
-    scale = max(np.linalg.norm(rows), 1e-300)
-    new = q[:, diagonal > RANK_TOLERANCE * scale]
-    return np.column_stack([basis, new]) if basis.size else new
-
-
-def _augment_scores(search: Search, columns: np.ndarray):
-    """N(F) of paper eq. 11: condition number after adding the candidate, held values eliminated."""
-    centred = search.centred(columns)
-    gram = centred.T @ centred
-    plane_of = np.array(search.plane_of)
-    rows = np.array(search.rows)[:, :, columns]
-    counts = np.array([np.sum(plane_of == p) for p in range(len(search.planes))])
-    means = np.array([rows[plane_of == p].mean(axis=0) for p in range(len(search.planes))])
-
-    def score(planes: np.ndarray, poses: np.ndarray) -> np.ndarray:
-        n = counts[planes]
-        deviation = search.jacobian(poses)[:, :, columns] - means[planes]  # (S, k, m)
-        update = np.einsum("ski,skj->sij", deviation, deviation) * (n / (n + 1.0))[:, None, None]
-        eigen = np.linalg.eigvalsh(gram[None] + update)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            values = np.sqrt(eigen[:, -1] / eigen[:, 0])
-        return np.where(np.isfinite(values) & (eigen[:, 0] > 0.0), values, _PENALTY)
-
-    return score
 
 
 def design_configurations(
@@ -341,60 +310,28 @@ def design_configurations(
     setup = setup or CalibrationSetup()
     if per_plane is not None and per_plane < 2:
         raise DesignError(f"per_plane: expected at least 2 configurations per plane, got {per_plane}")
+    say = progress or (lambda line: logger.info(line))
     try:
-        search = Search(machine, operator, planes, setup, free, rng)
+        search = Search(machine, operator, planes, setup, free, rng, per_plane, say)
     except DesignError:
         raise
     except ValueError as error:
         raise DesignError(str(error)) from None
-    say = progress or (lambda line: logger.info(line))
-    capacity = per_plane if per_plane is not None else 10**6
-    total = None if per_plane is None else per_plane * len(search.planes)
     started = time.perf_counter()
 
-    # greedy QR phase (eqs. 8-10)
-    basis = np.zeros((len(search.names), 0))  # the references add no difference rows
-    dropped, failures = 0, 0
-    while dropped < search.k and basis.shape[1] < len(search.names):
-        open_planes = [p for p in range(len(search.planes)) if search.count(p) < capacity]
-        if not open_planes:
-            break
-        found = search.optimise(
-            _greedy_scores(search, basis, dropped), open_planes, GREEDY_POPULATION, GREEDY_GENERATIONS
-        )
-        if found is None:
-            failures += 1
-            if failures > _GREEDY_RETRIES:
-                dropped, failures = dropped + 1, 0
-            continue
-        plane, pose, value = found
-        difference = search.jacobian(pose[None])[0] - search.rows[search.plane_of.index(plane)]
-        before = basis.shape[1]
-        basis = _extend_basis(basis, difference)
-        if basis.shape[1] == before:
-            failures += 1
-            if failures > _GREEDY_RETRIES:
-                dropped, failures = dropped + 1, 0
-            continue
-        failures = 0
-        search.add(plane, pose, "greedy", value)
-        say(f"greedy: configuration {len(search.plane_of)} on plane {plane}, M = {value:.4g}, rank {basis.shape[1]}")
-
-    centred = search.centred(search.names_index())
-    report = analyse(centred, search.names, machine, fixed=fixed)
+    rank = search.greedy()
+    report = analyse(search.matrix(), search.names, machine, fixed=fixed)
     say(
-        f"greedy phase: rank {report.rank} of {len(search.names)} with {len(search.plane_of)} "
+        f"greedy phase: rank {report.rank} of {len(search.names)} with {len(search.rows)} "
         f"configurations; gauge {list(report.gauge.fixed)}"
     )
-    if per_plane is not None and basis.shape[1] < len(search.names) and dropped < search.k:
-        logger.warning(
-            "the planes filled up (%d per plane) before the greedy design reached the set-up's rank; "
-            "the design's gauge fixes more than the structural one",
-            per_plane,
-        )
-
-    # condition-number augmentation (eq. 11)
     if per_plane is not None:
+        if rank < len(search.names) and not search.open_groups():
+            logger.warning(
+                "the planes filled up (%d per plane) before the greedy design reached the set-up's rank; "
+                "the design's gauge fixes more than the structural one",
+                per_plane,
+            )
         columns = np.array([search.names.index(n) for n in report.estimated], dtype=int)
         if columns.size == 0:
             raise DesignError(
@@ -402,27 +339,11 @@ def design_configurations(
                 f"(free vector {[TWIST_COORDINATES[i] for i in search.free]}, at least {setup.min_separation:g} mm "
                 "apart); enlarge the table, the free vector or the workspace"
             )
-        while True:
-            open_planes = [p for p in range(len(search.planes)) if search.count(p) < per_plane]
-            if not open_planes:
-                break
-            found = search.optimise(
-                _augment_scores(search, columns), open_planes, AUGMENT_POPULATION, AUGMENT_GENERATIONS
-            )
-            if found is None:
-                counts = {p: search.count(p) for p in open_planes}
-                raise DesignError(
-                    f"planes {open_planes}: could not place another reachable configuration at least "
-                    f"{setup.min_separation:g} mm from the others (configurations so far {counts}, "
-                    f"asked for {per_plane} per plane); the reachable set is too small for this many"
-                )
-            plane, pose, value = found
-            search.add(plane, pose, "augment", value)
-            say(f"augment: configuration {len(search.plane_of)}/{total} on plane {plane}, N = {value:.4g}")
+        search.augment(columns)
     logger.info("design finished in %.1f s", time.perf_counter() - started)
 
-    plane_of = np.array(search.plane_of)
-    poses = np.array(search.poses)
+    plane_of = np.array(search.group_of)
+    poses = np.array(search.items)
     order = _visiting_order(machine, plane_of, poses)
     return Design(
         machine=machine,
@@ -480,10 +401,9 @@ def uniform_design(
             drawn += 256
             if drawn > 200_000:
                 raise DesignError(f"plane {plane}: the reachable set is too small for {per_plane} configurations")
-    centred = search.centred(search.names_index())
-    report = analyse(centred, search.names, machine, fixed=fixed)
-    plane_of = np.array(search.plane_of)
-    poses = np.array(search.poses)
+    report = analyse(search.matrix(), search.names, machine, fixed=fixed)
+    plane_of = np.array(search.group_of)
+    poses = np.array(search.items)
     return Design(
         machine,
         operator,

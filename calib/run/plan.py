@@ -28,7 +28,7 @@ from calib.machine.geometry import Geometry
 from calib.run.layout import MEASUREMENTS_FILE, OUTCOMES_FILE
 from calib.run.procedure import OutcomeLog, ProcedureResult, ProcedureSettings, run_procedure
 from calib.run.resume import ResumeState
-from calib.run.setup_procedure import run_setup_procedure
+from calib.run.setup_procedure import SetupVisits
 from calib.setup.planes import CalibrationSetup
 from calib.setup.references import ReferenceSetup
 
@@ -153,7 +153,9 @@ class SetupPlan:
         """Copy the design folder into the run folder's ``design/``."""
         make_folder_atomic(folder, lambda staging: shutil.copytree(self.design.folder, staging, dirs_exist_ok=True))
 
-    def measure(self, machine: Machine, folder: Path, resume: ResumeState, progress: Callable[[str], None]) -> None:
+    def measure(
+        self, machine: Machine, folder: Path, resume: ResumeState, progress: Callable[[str], None]
+    ) -> ProcedureResult:
         """The set-up's procedure into ``folder``'s measurement file and outcome log (appending when resuming)."""
         setup = self.design.setup
         progress(
@@ -165,14 +167,11 @@ class SetupPlan:
             MeasurementWriter(folder / MEASUREMENTS_FILE, 1, time=True, setup=True, resume=appending) as writer,
             OutcomeLog(folder / OUTCOMES_FILE, resume=appending) as log,
         ):
-            run_setup_procedure(
+            return run_procedure(
                 machine,
-                self.model,
-                setup,
-                self.design.rows,
+                SetupVisits(self.model, setup, self.design.rows, self.travel),
                 writer,
-                travel=self.travel,
-                settings=self.settings,
+                self.settings,
                 progress=progress,
                 done=resume.done,
                 skipped=resume.skipped,

@@ -2,7 +2,12 @@
 
 It talks to the machine only through the hardware protocol
 (:class:`calib.acquisition.hardware.Machine`), so the same procedure runs on the virtual
-PMC and on a real controller. For each constraint plane:
+PMC and on a real controller. :func:`run_procedure` is the one procedure of every
+calibration: group by group, an operator's step, the group's start, then each
+configuration reached and its row written as it is accepted. What differs between the
+plate and a set-up of references is its :class:`Visits`: :class:`PlateVisits` here,
+:class:`calib.run.setup_procedure.SetupVisits` for a set-up. For the plate, per
+constraint plane:
 
 1. operator steps: mount the indicators of the set-up, put the table at the
    plane's height under them;
@@ -27,13 +32,14 @@ A configuration that cannot be reached or does not converge in
 
 from __future__ import annotations
 
+import abc
 import csv
 import dataclasses
 import io
 import logging
 import os
 import time
-from collections.abc import Callable, Collection
+from collections.abc import Callable, Collection, Mapping
 from pathlib import Path
 from typing import Literal
 
@@ -101,6 +107,10 @@ class SetupMoved(HexcalError):
     """A resumed session's indicators do not read what the run recorded at a plane's touch-off."""
 
 
+#: The reason of a plate's touch-off outcome (its plane's config 0): no correction rounds to count.
+TOUCH_OFF = "touch-off"
+
+
 @dataclasses.dataclass(frozen=True)
 class ConfigurationOutcome:
     """What happened at one planned configuration."""
@@ -110,7 +120,7 @@ class ConfigurationOutcome:
     accepted: bool
     rounds: int  # corrections commanded by the generator
     reason: str
-    readings: np.ndarray | None = None  # the accepted readings, mm
+    readings: np.ndarray | None = None  # the accepted readings, mm (the row's)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -130,8 +140,8 @@ class ProcedureResult:
         return [o for o in self.outcomes if not o.accepted]
 
     def rounds(self) -> np.ndarray:
-        """Correction rounds of the accepted configurations (touch-offs excluded)."""
-        return np.array([o.rounds for o in self.outcomes if o.accepted and o.config > 0], dtype=int)
+        """Correction rounds of the accepted configurations (the plate's touch-offs excluded)."""
+        return np.array([o.rounds for o in self.outcomes if o.accepted and o.reason != TOUCH_OFF], dtype=int)
 
 
 class LegMotion:
@@ -308,41 +318,119 @@ def machine_clock(machine: Machine, after: float | None = None) -> Callable[[], 
     return lambda: read() + offset
 
 
+#: A resumed run's rows, (plane, config) → readings (mm), and its touch-offs, plane → encoder readings (6,) mm.
+Done, TouchOffs = Mapping[tuple[int, int], np.ndarray], Mapping[int, np.ndarray]
+#: An accepted configuration's row: encoder readings (6,) mm and machine time, s.
+Row = tuple[np.ndarray, float]
+
+
+@dataclasses.dataclass(frozen=True)
+class Group:
+    """Configurations measured after one operator step: a plate's plane, a set-up's (touch, level) in turn."""
+
+    plane: int  # the rows' plane: the plate's plane, a set-up's (touch, level) group
+    configs: tuple[int, ...]  # its configurations in visiting order (the rows' config)
+    opening: bool = False  # the first is measured by the group's start (the plate's touch-off), not reached alone
+    columns: Mapping[str, str] = dataclasses.field(default_factory=dict)  # the rows' further (reference, mounting)
+
+
+@dataclasses.dataclass(frozen=True)
+class Started:
+    """A group's start: the outcome of the configuration it measured, to write, or why the group cannot go on."""
+
+    outcome: ConfigurationOutcome | None = None
+    failed: str | None = None
+
+
+class Visits(abc.ABC):
+    """What differs between the plate's procedure and a set-up's; :func:`run_procedure` does the rest, once.
+
+    How a group is prepared (the operator's step), how it starts, how one configuration is
+    reached and what the run keeps and says of it. :meth:`begin` starts a run: what a
+    strategy keeps is of its last run.
+    """
+
+    #: The approach the run records: ``"paper"`` or ``"unidirectional"``.
+    approach: str
+    #: Every move of the run: each row's leg directions (``dir1..dir6``) are its.
+    motion: LegMotion
+    #: Each group's set readings (the plate's planes), mm.
+    set_readings: dict[int, np.ndarray]
+
+    @abc.abstractmethod
+    def begin(self, machine: Machine, settings: ProcedureSettings, done: Done, touch_offs: TouchOffs) -> None:
+        """A new run on ``machine`` with ``settings``, a resumed run's rows ``done`` and its touch-offs."""
+
+    @abc.abstractmethod
+    def groups(self) -> list[Group]:
+        """The groups in the order measured."""
+
+    def passed_over(self, group: Group) -> str | None:
+        """A group an earlier session finished (no operator step): what the progress says of it."""
+        return None
+
+    @abc.abstractmethod
+    def prepare(self, machine: Machine, group: Group) -> None:
+        """The operator's step before a group."""
+
+    def start(self, machine: Machine, group: Group) -> Started:
+        """What the machine does before a group's configurations are reached one by one."""
+        return Started()
+
+    @abc.abstractmethod
+    def reach(self, machine: Machine, group: Group, config: int) -> ConfigurationOutcome:
+        """Reach one configuration and say whether it is accepted (its readings then the row's)."""
+
+    @abc.abstractmethod
+    def settled(self, machine: Machine, outcome: ConfigurationOutcome, row: Row | None) -> None:
+        """After an outcome (its ``row`` written if accepted): what the machine's log says, what the strategy keeps."""
+
+    @abc.abstractmethod
+    def progress(self, outcome: ConfigurationOutcome, count: int, total: int) -> str | None:
+        """The progress line after the ``count``-th of ``total`` configurations, if any."""
+
+
 def run_procedure(
     machine: Machine,
-    design: Design,
-    writer: MeasurementWriter,
+    design: Design | Visits,
+    writer: MeasurementWriter | None = None,
     settings: ProcedureSettings | None = None,
     model: Geometry | None = None,
     progress: Callable[[str], None] | None = None,
-    done: dict[tuple[int, int], np.ndarray] | None = None,
+    done: Done | None = None,
     *,
     skipped: Collection[tuple[int, int]] = (),
     log: OutcomeLog | None = None,
-    touch_offs: dict[int, np.ndarray] | None = None,
+    touch_offs: TouchOffs | None = None,
     after: float | None = None,
 ) -> ProcedureResult:
     """Commission ``machine`` along ``design``, appending every accepted configuration to ``writer``.
+
+    Group by group in order: the operator's step (once, unless an earlier session finished the
+    group), the group's start, then each configuration reached; an accepted one's row goes to
+    ``writer`` with its machine time and each leg's last direction, every outcome to ``log``.
 
     Parameters
     ----------
     machine : Machine
         Real or virtual, driven only through the hardware protocol.
-    design : Design
-        Planes and configurations (commanded poses on the design model).
-    writer : MeasurementWriter
+    design : Design or Visits
+        A plate's planes and configurations (commanded poses on the design model), measured by
+        :class:`PlateVisits`; or a set-up's (:class:`calib.run.setup_procedure.SetupVisits`).
+    writer : MeasurementWriter, optional
+        None: the rows are not written (a set-up's strategy keeps its own).
     settings : ProcedureSettings, optional
     model : Geometry, optional
-        The controller's model of the machine (default: the design's).
+        The controller's model of the machine (default: the design's; a plate's only).
     progress : callable, optional
-        Receives one line per configuration.
+        Receives the progress lines (a plate's: one per configuration).
     done : dict, optional
         Configurations already in the measurement file (a resumed run): (plane, config) →
         readings. They are not visited again; a plane whose touch-off is among them keeps
         its set readings.
     skipped : collection of (plane, config), optional
         Configurations an earlier session skipped (a resumed run): not tried again.
-        A plane whose every configuration is done or skipped gets no operator step
+        A group whose every configuration is done or skipped gets no operator step
         (no mounting, no table) and no touch-off.
     log : OutcomeLog, optional
         Receives the outcome of every configuration visited.
@@ -359,110 +447,171 @@ def run_procedure(
     SetupMoved
         A resumed plane's indicators read other set values than the run recorded.
     """
+    if isinstance(design, Visits):
+        if model is not None:
+            raise HexcalError("run_procedure: a model is a plate design's; a set-up's strategy has its own")
+        visits = design
+    else:
+        visits = PlateVisits(design, model)
     done = done or {}
-    touch_offs = touch_offs or {}
-    skipped = set(skipped)
+    passed = set(done) | set(skipped)
     settings = settings or ProcedureSettings()
-    model = model or design.machine
-    controller = _Controller(model, design, settings)
     say = progress or (lambda line: logger.info(line))
-    mount = design.operator.mount
-    centre_xy = tuple(design.setup.centre(model, design.operator))
-    outcomes: list[ConfigurationOutcome] = []
-    set_readings: dict[int, np.ndarray] = {}
-    total = len(design.plane_of)
-    count = 0
-    mounted = False
+    visits.begin(machine, settings, done, touch_offs or {})
     clock = machine_clock(machine, after)
+    groups = visits.groups()
+    total = sum(len(group.configs) for group in groups)
+    outcomes: list[ConfigurationOutcome] = []
+    count = 0
 
     def record(outcome: ConfigurationOutcome) -> None:
         outcomes.append(outcome)
         if log is not None:
             log.append(outcome)
 
-    for plane_index, plane in enumerate(design.planes):
-        members = np.flatnonzero(design.plane_of == plane_index)
-        if members.size == 0:
-            continue
-        remaining = [c for c in range(members.size) if (plane_index, c) not in done and (plane_index, c) not in skipped]
-        if not remaining:  # finished in an earlier session: no operator step, no touch-off
-            count += members.size
-            if (plane_index, 0) in done:
-                set_readings[plane_index] = np.asarray(done[(plane_index, 0)], dtype=float)
-            say(f"plane {plane_index}: done in an earlier session ({members.size} configurations)")
-            continue
-        if not mounted:
-            machine.mount_indicators(mount)
-            mounted = True
-        machine.set_table(plane.table_height, centre_xy)
-        machine.log_event(f"plane {plane_index}: table at {plane.table_height:g} mm")
-        reference = design.poses[members[0]]
-        touched = _touch_off(machine, controller, reference, settings)
-        if touched is None:
-            for config in remaining:
-                record(ConfigurationOutcome(plane_index, config, False, 0, "touch-off failed"))
-            say(f"plane {plane_index}: touch-off failed, plane skipped")
-            count += members.size
-            continue
-        shift, readings = touched
-        centre = controller.raised(reference, shift)
-        if (plane_index, 0) in done:  # resumed: the plane's set readings are those recorded, if they still hold
-            readings = np.asarray(done[(plane_index, 0)], dtype=float)
-            if plane_index in touch_offs:
-                _check_set_readings(machine, controller, plane_index, touch_offs[plane_index], centre, readings)
-        else:
-            writer.append(plane_index, 0, machine.read_encoders(), readings, controller.motion.direction, clock())
-            record(ConfigurationOutcome(plane_index, 0, True, 0, "touch-off", readings))
-        set_readings[plane_index] = readings
-        machine.log_event(f"plane {plane_index} config 0: touch-off, set readings {np.round(readings, 4).tolist()} mm")
-        count += 1
-        for config, member in enumerate(members[1:], start=1):
-            if (plane_index, config) in done or (plane_index, config) in skipped:
-                count += 1
-                continue
-            target = controller.raised(design.poses[member], shift)
-            outcome = _visit(machine, controller, plane_index, config, target, centre, readings, settings)
-            count += 1
-            if outcome.accepted:
+    def keep(group: Group, outcome: ConfigurationOutcome) -> None:
+        row = None
+        if outcome.accepted:
+            row = machine.read_encoders(), clock()
+            if writer is not None:
                 writer.append(
-                    plane_index, config, machine.read_encoders(), outcome.readings, controller.motion.direction, clock()
-                )
-                machine.log_event(f"plane {plane_index} config {config}: accepted after {outcome.rounds} round(s)")
-            else:
-                machine.log_event(f"plane {plane_index} config {config}: rejected: {outcome.reason}", "WARN")
-            record(outcome)
-            say(
-                f"configuration {count}/{total} (plane {plane_index}, config {config}): "
-                + (
-                    f"accepted, {outcome.rounds} correction round(s)"
-                    if outcome.accepted
-                    else f"skipped: {outcome.reason}"
-                )
-            )
-    return ProcedureResult(tuple(outcomes), set_readings, settings.approach)
+                    group.plane, outcome.config, row[0], outcome.readings, visits.motion.direction, row[1],
+                    **group.columns,
+                )  # fmt: skip
+        visits.settled(machine, outcome, row)
+        record(outcome)
+        line = visits.progress(outcome, count, total)
+        if line is not None:
+            say(line)
+
+    for group in groups:
+        left = [config for config in group.configs if (group.plane, config) not in passed]
+        if not left:  # finished in an earlier session: no operator step, no touch-off
+            count += len(group.configs)
+            if (line := visits.passed_over(group)) is not None:
+                say(line)
+            continue
+        visits.prepare(machine, group)
+        started = visits.start(machine, group)
+        if started.failed is not None:
+            for config in left:
+                record(ConfigurationOutcome(group.plane, config, False, 0, started.failed))
+            say(f"plane {group.plane}: {started.failed}, plane skipped")
+            count += len(group.configs)
+            continue
+        reached = group.configs
+        if group.opening:  # the start measured the first (the plate's touch-off)
+            count += 1
+            if started.outcome is not None:
+                keep(group, started.outcome)
+            reached = group.configs[1:]
+        for config in reached:
+            count += 1
+            if (group.plane, config) not in passed:
+                keep(group, visits.reach(machine, group, config))
+    return ProcedureResult(tuple(outcomes), dict(visits.set_readings), visits.approach)
 
 
-def _check_set_readings(
-    machine: Machine,
-    controller: _Controller,
-    plane: int,
-    legs: np.ndarray,
-    centre: np.ndarray,
-    recorded: np.ndarray,
-) -> None:
-    """Return to a plane's recorded touch-off (encoder readings ``legs``) and compare the indicators with it."""
-    controller.motion.move(machine, controller.approach(np.asarray(legs, dtype=float), centre))
-    now = machine.read_indicators()
-    difference = np.asarray(now.values, dtype=float) - recorded
-    if not now.ok or np.max(np.abs(difference)) > controller.settings.resume_tolerance:
-        shown = ", ".join(f"{v:.4f}" for v in now.values)
-        raise SetupMoved(
-            f"plane {plane}: back at the recorded touch-off the indicators read {shown} mm where the run "
-            f"recorded {', '.join(f'{v:.4f}' for v in recorded)} mm (more than "
-            f"{controller.settings.resume_tolerance * 1e3:g} µm apart): the indicator or the table moved between "
-            "the sessions, and this session's rows would not share the plane's held value. Nothing was written; "
-            "put the set-up back as it was and resume, or start a new run"
+class PlateVisits(Visits):
+    """The plate's procedure (C1/C3): per plane the table at its height, a touch-off, then each configuration.
+
+    The indicators are mounted once; each plane's touch-off at its centre (its config 0) gives
+    the plane's set readings (conventions §8), and every other configuration is approached (the
+    paper's approach or one way, :class:`ProcedureSettings`) and corrected until the indicators
+    read their set values. A resumed plane whose touch-off is recorded is first checked there
+    (:class:`SetupMoved`).
+    """
+
+    def __init__(self, design: Design, model: Geometry | None = None) -> None:
+        self.design, self.model = design, model or design.machine
+
+    def begin(self, machine: Machine, settings: ProcedureSettings, done: Done, touch_offs: TouchOffs) -> None:
+        self.settings, self.done, self.touch_offs = settings, done, touch_offs
+        self.controller = _Controller(self.model, self.design, settings)
+        self.motion, self.approach = self.controller.motion, settings.approach
+        self.centre_xy = tuple(self.design.setup.centre(self.model, self.design.operator))
+        self.members = {p: np.flatnonzero(self.design.plane_of == p) for p in range(len(self.design.planes))}
+        self.set_readings = {}
+        self.mounted = False
+
+    def groups(self) -> list[Group]:
+        return [Group(p, tuple(range(m.size)), opening=True) for p, m in self.members.items() if m.size]
+
+    def passed_over(self, group: Group) -> str | None:
+        if (group.plane, 0) in self.done:
+            self.set_readings[group.plane] = np.asarray(self.done[(group.plane, 0)], dtype=float)
+        return f"plane {group.plane}: done in an earlier session ({len(group.configs)} configurations)"
+
+    def prepare(self, machine: Machine, group: Group) -> None:
+        """Mount the indicators (once), put the table at the plane's height."""
+        if not self.mounted:
+            machine.mount_indicators(self.design.operator.mount)
+            self.mounted = True
+        height = self.design.planes[group.plane].table_height
+        machine.set_table(height, self.centre_xy)
+        machine.log_event(f"plane {group.plane}: table at {height:g} mm")
+
+    def start(self, machine: Machine, group: Group) -> Started:
+        """The touch-off: the plane's set readings (a resumed plane's as recorded, if they still hold)."""
+        plane = group.plane
+        reference = self.design.poses[self.members[plane][0]]
+        touched = _touch_off(machine, self.controller, reference, self.settings)
+        if touched is None:
+            return Started(failed="touch-off failed")
+        self.shift, readings = touched
+        self.centre = self.controller.raised(reference, self.shift)
+        if (plane, 0) in self.done:
+            readings = np.asarray(self.done[(plane, 0)], dtype=float)
+            if plane in self.touch_offs:
+                self._check_set_readings(machine, plane, readings)
+            self.set_readings[plane] = readings
+            self._touched_off(machine, plane)
+            return Started()
+        self.set_readings[plane] = readings
+        return Started(ConfigurationOutcome(plane, 0, True, 0, TOUCH_OFF, readings))
+
+    def reach(self, machine: Machine, group: Group, config: int) -> ConfigurationOutcome:
+        plane = group.plane
+        target = self.controller.raised(self.design.poses[self.members[plane][config]], self.shift)
+        readings = self.set_readings[plane]
+        return _visit(machine, self.controller, plane, config, target, self.centre, readings, self.settings)
+
+    def settled(self, machine: Machine, outcome: ConfigurationOutcome, row: Row | None) -> None:
+        plane, config = outcome.plane, outcome.config
+        if config == 0:
+            self._touched_off(machine, plane)
+        elif outcome.accepted:
+            machine.log_event(f"plane {plane} config {config}: accepted after {outcome.rounds} round(s)")
+        else:
+            machine.log_event(f"plane {plane} config {config}: rejected: {outcome.reason}", "WARN")
+
+    def progress(self, outcome: ConfigurationOutcome, count: int, total: int) -> str | None:
+        if outcome.config == 0:
+            return None
+        return f"configuration {count}/{total} (plane {outcome.plane}, config {outcome.config}): " + (
+            f"accepted, {outcome.rounds} correction round(s)" if outcome.accepted else f"skipped: {outcome.reason}"
         )
+
+    def _touched_off(self, machine: Machine, plane: int) -> None:
+        readings = self.set_readings[plane]
+        machine.log_event(f"plane {plane} config 0: touch-off, set readings {np.round(readings, 4).tolist()} mm")
+
+    def _check_set_readings(self, machine: Machine, plane: int, recorded: np.ndarray) -> None:
+        """Return to a plane's recorded touch-off (its encoder readings) and compare the indicators with it."""
+        controller, tolerance = self.controller, self.settings.resume_tolerance
+        legs = np.asarray(self.touch_offs[plane], dtype=float)
+        controller.motion.move(machine, controller.approach(legs, self.centre))
+        now = machine.read_indicators()
+        difference = np.asarray(now.values, dtype=float) - recorded
+        if not now.ok or np.max(np.abs(difference)) > tolerance:
+            shown = ", ".join(f"{v:.4f}" for v in now.values)
+            raise SetupMoved(
+                f"plane {plane}: back at the recorded touch-off the indicators read {shown} mm where the run "
+                f"recorded {', '.join(f'{v:.4f}' for v in recorded)} mm (more than {tolerance * 1e3:g} µm "
+                "apart): the indicator or the table moved between the sessions, and this session's rows would not "
+                "share the plane's held value. Nothing was written; put the set-up back as it was and resume, or "
+                "start a new run"
+            )
 
 
 def _touch_off(

@@ -31,6 +31,15 @@ from calib.files import json_text, write_text_atomic
 from calib.machine.geometry import Geometry
 from calib.machine.workspace import Workspace
 from calib.run.layout import IDENTIFICATION_FILE, SETTINGS_FILE, SUMMARY_FILE, VALIDATION_FILE
+from calib.run.statement import (
+    BallbarCircles,
+    DisplacementErrors,
+    StatementRecord,
+    ToolPointSummary,
+    TrueAccuracy,
+    ballbar_from_dict,
+    ballbar_to_dict,
+)
 from calib.setup.budget import ErrorBudget
 from calib.setup.constraints import ConstraintOperator
 
@@ -95,7 +104,7 @@ class IdentificationRecord:
     chi2: float | None = None
     chi2_p: float | None = None
     lost_motion_at_bound: tuple[str, ...] = ()
-    accuracy: dict[str, object] = dataclasses.field(default_factory=dict)
+    accuracy: StatementRecord = dataclasses.field(default_factory=StatementRecord)
 
     @classmethod
     def of(cls, result: IdentificationResult, accepted: bool | None = None) -> IdentificationRecord:
@@ -125,7 +134,7 @@ class IdentificationRecord:
             chi2=None if math.isnan(result.chi2) else result.chi2,
             chi2_p=None if math.isnan(result.chi2_p) else result.chi2_p,
             lost_motion_at_bound=tuple(result.at_bound),
-            accuracy=result.to_dict()["accuracy"],
+            accuracy=StatementRecord(result.workspace, result.tolerance * 1e3, result.accuracy),
         )
 
 
@@ -186,25 +195,17 @@ class Evaluation:
         gauge, legs approached extending (what the calibration should find).
     parameter_errors_um, standard_errors_um : dict
         Identified − true, and the predicted σ, per estimated parameter.
-    displacement_error_um : dict
+    displacement_error_um : DisplacementErrors or None
         Largest true tool-point displacement error over the workspace moves,
-        commanding with the ``design`` and the ``calibrated`` model.
-    tool_point_error_um : dict
+        commanding with the design and the calibrated model.
+    tool_point_error_um : ToolPointSummary or None
         The calibrated machine measured on the virtual machine itself (every
         imperfection of its profile at work) over the working volume, level and
-        tilted, relative to home: the largest error along ``x``, ``y``, ``z`` of
-        the identification's {W}, the largest ``norm`` and its ``rms``, and the
-        number of ``poses`` (conventions §16).
-    accuracy_true : dict
-        The same as the accuracy statement's prediction, true: ``max_um`` (largest
-        3-D tool-point error over the working volume), ``x_um``, ``y_um``, ``z_um``,
-        ``orientation_urad`` (largest turn of the platform), ``poses``.
-    ballbar : dict
-        Per plane (``xy``, ``yz``, ``zx``) the circular deviation G (ISO 230-4), µm, the
-        larger of the two directions, of the circle commanded with the ``design_um``
-        and the ``calibrated_um`` model (None where the bar left its range or the
-        model did not exist), and ``calibrated_truth_um``, the same from the true
-        tool points (no instrument errors). Traces in the run's ``ballbar/``.
+        tilted, relative to home (conventions §16).
+    accuracy_true : TrueAccuracy or None
+        The same as the accuracy statement's prediction, true.
+    ballbar : dict of str to BallbarCircles
+        Per plane (``xy``, ``yz``, ``zx``) the circular deviations (ISO 230-4). Traces in the run's ``ballbar/``.
     """
 
     true_values_mm: dict[str, float] = dataclasses.field(default_factory=dict)
@@ -213,14 +214,56 @@ class Evaluation:
     q_off_error_um: tuple[float, ...] | None = None
     max_param_error_um: float | None = None
     max_param_error_sigma: float | None = None
-    displacement_error_um: dict[str, float] = dataclasses.field(default_factory=dict)
+    displacement_error_um: DisplacementErrors | None = None
     displacement_predicted_um: float | None = None
     displacement_true_over_predicted: float | None = None
     displacement_improvement: float | None = None
     approach_comparison_twin: tuple[dict, ...] | None = None
-    tool_point_error_um: dict[str, float] = dataclasses.field(default_factory=dict)
-    accuracy_true: dict[str, float] = dataclasses.field(default_factory=dict)
-    ballbar: dict[str, dict[str, float | None]] = dataclasses.field(default_factory=dict)
+    tool_point_error_um: ToolPointSummary | None = None
+    accuracy_true: TrueAccuracy | None = None
+    ballbar: dict[str, BallbarCircles] = dataclasses.field(default_factory=dict)
+
+    def to_summary(self) -> dict[str, object]:
+        """The evaluation's ``summary.json`` keys, in their order; what it does not hold is left out."""
+        shown: dict[str, object] = {
+            "q_off_error_um": list(self.q_off_error_um) if self.q_off_error_um is not None else None,
+            "max_param_error_um": self.max_param_error_um,
+            "max_param_error_sigma": self.max_param_error_sigma,
+            "parameter_errors_um": dict(self.parameter_errors_um),
+            "standard_errors_um": dict(self.standard_errors_um),
+            "displacement_error_um": self.displacement_error_um.to_dict() if self.displacement_error_um else None,
+            "displacement_predicted_um": self.displacement_predicted_um,
+            "displacement_true_over_predicted": self.displacement_true_over_predicted,
+            "displacement_improvement": self.displacement_improvement,
+            "approach_comparison_twin": (
+                [dict(row) for row in self.approach_comparison_twin] if self.approach_comparison_twin else None
+            ),
+            "tool_point_error_um": self.tool_point_error_um.to_dict() if self.tool_point_error_um else None,
+            "ballbar": ballbar_to_dict(self.ballbar),
+        }
+        return {key: value for key, value in shown.items() if value is not None and value != {}}
+
+    @classmethod
+    def from_summary(cls, summary: dict[str, object]) -> Evaluation:
+        """The evaluation of a virtual run's ``summary.json`` object."""
+        q_off = summary.get("q_off_error_um")
+        comparison = summary.get("approach_comparison_twin")
+        return cls(
+            true_values_mm=dict(summary.get("true_values_mm") or {}),
+            parameter_errors_um=dict(summary.get("parameter_errors_um") or {}),
+            standard_errors_um=dict(summary.get("standard_errors_um") or {}),
+            q_off_error_um=tuple(q_off) if q_off is not None else None,
+            max_param_error_um=summary.get("max_param_error_um"),
+            max_param_error_sigma=summary.get("max_param_error_sigma"),
+            displacement_error_um=DisplacementErrors.from_dict(summary.get("displacement_error_um")),
+            displacement_predicted_um=summary.get("displacement_predicted_um"),
+            displacement_true_over_predicted=summary.get("displacement_true_over_predicted"),
+            displacement_improvement=summary.get("displacement_improvement"),
+            approach_comparison_twin=tuple(comparison) if comparison is not None else None,
+            tool_point_error_um=ToolPointSummary.from_dict(summary.get("tool_point_error_um")),
+            accuracy_true=TrueAccuracy.from_dict((summary.get("accuracy") or {}).get("true")),
+            ballbar=ballbar_from_dict(summary.get("ballbar")),
+        )
 
 
 @dataclasses.dataclass(frozen=True)
@@ -234,21 +277,6 @@ class Timings:
 # ---------------------------------------------------------------------- the record
 #: The kinds of run made on a virtual machine, whose record holds an evaluation against the truth.
 VIRTUAL_KINDS = ("virtual", "setup-commission")
-#: summary.json keys of the evaluation, in their order (today's keys).
-_EVALUATION_KEYS = (
-    "q_off_error_um",
-    "max_param_error_um",
-    "max_param_error_sigma",
-    "parameter_errors_um",
-    "standard_errors_um",
-    "displacement_error_um",
-    "displacement_predicted_um",
-    "displacement_true_over_predicted",
-    "displacement_improvement",
-    "approach_comparison_twin",
-    "tool_point_error_um",
-    "ballbar",
-)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -319,42 +347,26 @@ class RunRecord:
             "dof": ident.equations - ident.unknowns,
             "chi2_p": ident.chi2_p,
             "lost_motion_at_bound": list(ident.lost_motion_at_bound),
-            "accuracy": {
-                **ident.accuracy,
-                "true": dict(self.evaluation.accuracy_true) if self.evaluation is not None else None,
-            },
+            "accuracy": {**ident.accuracy.to_dict(), "true": self._true_accuracy()},
         }
         if self.evaluation is not None:
-            evaluation = dataclasses.asdict(self.evaluation)
-            for key in _EVALUATION_KEYS:
-                value = evaluation[key]
-                if value is None or value == {} or (key == "displacement_error_um" and not value):
-                    continue
-                summary[key] = list(value) if isinstance(value, tuple) else value
-            summary["true_values_mm"] = evaluation["true_values_mm"]
+            summary.update(self.evaluation.to_summary())
+            summary["true_values_mm"] = dict(self.evaluation.true_values_mm)
         if self.setup is not None:
             summary.update(dataclasses.asdict(self.setup))
         summary["wall_s"] = self.timings.wall_s
         summary["wall_split_s"] = dict(self.timings.wall_split_s)
         return summary
 
+    def _true_accuracy(self) -> dict[str, float] | None:
+        """``accuracy.true``: the evaluation's, or None (a driver run, or no calibrated machine to hold)."""
+        evaluation = self.evaluation
+        return evaluation.accuracy_true.to_dict() if evaluation is not None and evaluation.accuracy_true else None
+
     @classmethod
     def from_summary(cls, summary: dict[str, object], settings: dict[str, object]) -> RunRecord:
         """The record of a ``summary.json`` object (and the run's ``settings.json``)."""
-        evaluation = None
-        if summary.get("kind", "virtual") in VIRTUAL_KINDS:
-            values = {key: summary.get(key) for key in _EVALUATION_KEYS}
-            values["parameter_errors_um"] = values["parameter_errors_um"] or {}
-            values["standard_errors_um"] = values["standard_errors_um"] or {}
-            values["displacement_error_um"] = values["displacement_error_um"] or {}
-            values["tool_point_error_um"] = values["tool_point_error_um"] or {}
-            values["ballbar"] = values["ballbar"] or {}
-            values["accuracy_true"] = dict((summary.get("accuracy") or {}).get("true") or {})
-            if values["q_off_error_um"] is not None:
-                values["q_off_error_um"] = tuple(values["q_off_error_um"])
-            if values["approach_comparison_twin"] is not None:
-                values["approach_comparison_twin"] = tuple(values["approach_comparison_twin"])
-            evaluation = Evaluation(true_values_mm=dict(summary.get("true_values_mm") or {}), **values)
+        evaluation = Evaluation.from_summary(summary) if summary.get("kind", "virtual") in VIRTUAL_KINDS else None
         return cls(
             kind=str(summary.get("kind", "virtual")),
             settings=settings,
@@ -389,7 +401,7 @@ class RunRecord:
                 chi2=summary.get("chi2"),
                 chi2_p=summary.get("chi2_p"),
                 lost_motion_at_bound=tuple(summary.get("lost_motion_at_bound") or ()),
-                accuracy={k: v for k, v in (summary.get("accuracy") or {}).items() if k != "true"},
+                accuracy=StatementRecord.from_dict(summary.get("accuracy")),
             ),
             validation=ValidationRecord(
                 summary.get("validation_design_pv_um"), summary.get("validation_calibrated_pv_um")

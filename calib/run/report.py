@@ -82,14 +82,14 @@ def _ballbar_lines(run: RunContents) -> list[str]:
             )
             lines.append(f"| {model} | {plane.upper()} | {' | '.join(cells)} | {' | '.join(shape)} |")
     true = run.record.evaluation.ballbar if run.record.evaluation is not None else {}
-    if any(v.get("calibrated_truth_um") is not None for v in true.values()):
+    if any(v.calibrated_truth_um is not None for v in true.values()):
         lines += [
             "",
             "The truth's own G (the same circles from the true tool points, no instrument errors): "
             + ", ".join(
-                f"{plane.upper()} {v['calibrated_truth_um']:.2f} µm"
+                f"{plane.upper()} {v.calibrated_truth_um:.2f} µm"
                 for plane, v in true.items()
-                if v.get("calibrated_truth_um") is not None
+                if v.calibrated_truth_um is not None
             )
             + ".",
         ]
@@ -157,11 +157,11 @@ def _accuracy_statement(run: RunContents) -> list[str]:
         f"| predicted, 95 % of {statement.draws} draws | {statement.max_um:.3g} (median {statement.median_um:.3g}) | "
         f"{statement.x_um:.3g} | {statement.y_um:.3g} | {statement.z_um:.3g} | {statement.orientation_urad:.3g} |",
     ]
-    true = evaluation.accuracy_true if evaluation is not None else {}
-    if true:
+    true = evaluation.accuracy_true if evaluation is not None else None
+    if true is not None:
         lines.append(
-            f"| true (the virtual machine itself) | {true['max_um']:.3g} | {true['x_um']:.3g} | {true['y_um']:.3g} | "
-            f"{true['z_um']:.3g} | {true['orientation_urad']:.3g} |"
+            f"| true (the virtual machine itself) | {true.max_um:.3g} | {true.x_um:.3g} | {true.y_um:.3g} | "
+            f"{true.z_um:.3g} | {true.orientation_urad:.3g} |"
         )
         lines += ["", *_truth_beside_statement(run.record.to_summary())]
     lines += [
@@ -459,15 +459,15 @@ def _plate_result_lines(run: RunContents) -> list[str]:
         "",
         *(_accuracy_statement(run) if ident.accuracy is not None else []),
     ]
-    if evaluation is not None and evaluation.displacement_error_um.get("calibrated") is not None:
-        shown = evaluation.displacement_error_um
+    shown = evaluation.displacement_error_um if evaluation is not None else None
+    if shown is not None and shown.calibrated_um is not None:
         lines += [
             f"- largest parameter error {evaluation.max_param_error_um:.3g} µm = "
             f"{evaluation.max_param_error_sigma:.2f} predicted σ: individually the parameters of a plate "
             "calibration are correlated and uncertain; what matters for machining is positioning:",
             f"- tool-point displacement errors over the workspace (±100 mm along X, Y, Z from home and a grid "
-            f"over the table), true, largest: design model {shown['design']:.1f} µm, "
-            f"calibrated {shown['calibrated']:.2f} µm "
+            f"over the table), true, largest: design model {shown.design_um:.1f} µm, "
+            f"calibrated {shown.calibrated_um:.2f} µm "
             f"({evaluation.displacement_improvement:.0f}× better); predicted (1σ) ≤ "
             f"{evaluation.displacement_predicted_um:.2f} µm; largest true ÷ predicted 1σ "
             f"{evaluation.displacement_true_over_predicted:.2f}"
@@ -486,14 +486,14 @@ def _plate_result_lines(run: RunContents) -> list[str]:
 def _true_volume_lines(run: RunContents) -> list[str]:
     """A virtual run's calibrated machine measured on the virtual machine itself over the working volume."""
     evaluation = run.record.evaluation
-    volume = evaluation.tool_point_error_um if evaluation is not None else {}
-    if not volume:
+    volume = evaluation.tool_point_error_um if evaluation is not None else None
+    if volume is None:
         return []
     return [
         f"- on the virtual machine itself (its profile's imperfections at work), commanded with the "
-        f"calibrated model over the working volume ({volume['poses']:.0f} poses, level and tilted, "
-        f"relative to home): largest error X {volume['x']:.1f}, Y {volume['y']:.1f}, Z {volume['z']:.1f} µm, "
-        f"{volume['norm']:.1f} µm in 3-D, RMS {volume['rms']:.1f} µm.",
+        f"calibrated model over the working volume ({volume.poses:.0f} poses, level and tilted, "
+        f"relative to home): largest error X {volume.x_um:.1f}, Y {volume.y_um:.1f}, Z {volume.z_um:.1f} µm, "
+        f"{volume.norm_um:.1f} µm in 3-D, RMS {volume.rms_um:.1f} µm.",
         "",
     ]
 

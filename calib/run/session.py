@@ -127,7 +127,7 @@ class SessionResult:
     data : Measurements or SetupData
         What the identification took from it.
     procedure : ProcedureResult or None
-        This session's procedure (a plate's; None for a set-up's).
+        This session's procedure (None: a plan that returns none).
     validation : dict
         The validation lines run (``design``, ``calibrated``).
     record : RunRecord

@@ -33,6 +33,7 @@ from calib.checks.ballbar import (
     radial_deviations,
 )
 from calib.run.layout import BALLBAR_FOLDER
+from calib.run.statement import BallbarCircles
 
 from .evaluation import commanding_model
 from .references import LeadCompensated
@@ -167,11 +168,12 @@ def ballbar_check(
     rng: np.random.Generator | int | None = None,
     points: int = DEFAULT_POINTS,
     leads: np.ndarray | None = None,
-) -> dict[str, dict[str, float | None]]:
+) -> dict[str, BallbarCircles]:
     """Circles in every plane, both directions, commanded with each model on a fresh virtual machine each.
 
     ``leads`` (6,): each leg's lead scale a calibration with the lead model estimated; the controller
     compensates it when it commands the ``calibrated`` model (:class:`testbed.lab.references.LeadCompensated`).
+    Returns per plane its :class:`calib.run.statement.BallbarCircles`.
 
     Writes each trace to ``folder/ballbar/{model}-{plane}-{direction}.csv``, the model
     that commanded it beside them (``{model}-model.toml``, the header's ``model``: a
@@ -207,4 +209,4 @@ def ballbar_check(
                 if label == "calibrated":
                     complete = len(true) == len(DIRECTIONS) and None not in true
                     results[plane]["calibrated_truth_um"] = max(true) if complete else None
-    return results
+    return {plane: BallbarCircles.from_dict(circles) for plane, circles in results.items()}

@@ -548,7 +548,7 @@ def run_commissioning(
         )
         wall["ballbar"] = time.perf_counter() - tick
         if isinstance(plan, SetupPlan):  # its parameters are the set-up's unknowns: the truth holds the machine's
-            summary, accuracy = (volume.summary_um(), volume.accuracy()) if volume is not None else ({}, {})
+            summary, accuracy = (volume.summary(), volume.accuracy()) if volume is not None else (None, None)
             return Evaluation(tool_point_error_um=summary, accuracy_true=accuracy, ballbar=ballbar)
         tick = time.perf_counter()
         evaluation = evaluate(truth, plan.design, identification, lost, comparison, volume, ballbar)

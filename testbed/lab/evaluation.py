@@ -25,6 +25,7 @@ from calib.estimation.result import IdentificationResult
 from calib.machine.workspace import Workspace
 from calib.run.procedure import ProcedureSettings
 from calib.run.record import Evaluation
+from calib.run.statement import BallbarCircles, DisplacementErrors, ToolPointSummary, TrueAccuracy
 
 
 def with_extending_lag(truth: Geometry, lost_motion: float) -> Geometry:
@@ -128,21 +129,21 @@ class ToolPointErrors:
     def _reached(self) -> np.ndarray:
         return np.all(np.isfinite(self.errors), axis=1)
 
-    def summary_um(self) -> dict[str, float]:
-        """Largest |error| per axis and in norm, the RMS norm, µm, and the count of poses reached."""
+    def summary(self) -> ToolPointSummary | None:
+        """Largest |error| per axis and in norm, the RMS norm, µm, and the count of poses reached (None: none)."""
         reached = self.errors[self._reached()]
         if len(reached) == 0:
-            return {}
+            return None
         norm = np.linalg.norm(reached, axis=1)
         largest = np.abs(reached).max(axis=0) * 1e3
-        return {
-            "x": float(largest[0]),
-            "y": float(largest[1]),
-            "z": float(largest[2]),
-            "norm": float(norm.max() * 1e3),
-            "rms": float(np.sqrt(np.mean(norm**2)) * 1e3),
-            "poses": float(len(reached)),
-        }
+        return ToolPointSummary(
+            x_um=float(largest[0]),
+            y_um=float(largest[1]),
+            z_um=float(largest[2]),
+            norm_um=float(norm.max() * 1e3),
+            rms_um=float(np.sqrt(np.mean(norm**2)) * 1e3),
+            poses=float(len(reached)),
+        )
 
     def to_dict(self) -> dict[str, object]:
         """``accuracy.json`` of a virtual run: per pose, what the report plots against the prediction."""
@@ -152,20 +153,20 @@ class ToolPointErrors:
             "turns_rad": np.where(np.isfinite(self.turns), self.turns, None).tolist(),
         }
 
-    def accuracy(self) -> dict[str, float]:
-        """The statement's true counterpart: ``max_um``, ``x_um``, ``y_um``, ``z_um``, ``orientation_urad``."""
+    def accuracy(self) -> TrueAccuracy | None:
+        """The statement's true counterpart (None: no pose reached)."""
         reached = self._reached()
         if not reached.any():
-            return {}
+            return None
         largest = np.abs(self.errors[reached]).max(axis=0) * 1e3
-        return {
-            "max_um": float(np.linalg.norm(self.errors[reached], axis=1).max() * 1e3),
-            "x_um": float(largest[0]),
-            "y_um": float(largest[1]),
-            "z_um": float(largest[2]),
-            "orientation_urad": float(np.linalg.norm(self.turns[reached], axis=1).max() * 1e6),
-            "poses": float(reached.sum()),
-        }
+        return TrueAccuracy(
+            max_um=float(np.linalg.norm(self.errors[reached], axis=1).max() * 1e3),
+            x_um=float(largest[0]),
+            y_um=float(largest[1]),
+            z_um=float(largest[2]),
+            orientation_urad=float(np.linalg.norm(self.turns[reached], axis=1).max() * 1e6),
+            poses=float(reached.sum()),
+        )
 
 
 def tool_point_errors(
@@ -264,7 +265,7 @@ def evaluate(
     lost_motion: float,
     approach_comparison: Sequence[dict] | None = None,
     volume: ToolPointErrors | None = None,
-    ballbar: dict[str, dict[str, float | None]] | None = None,
+    ballbar: dict[str, BallbarCircles] | None = None,
 ) -> Evaluation:
     """A run's identification against its truth (the truth in its gauge, legs approached extending).
 
@@ -278,18 +279,20 @@ def evaluate(
     if truth_in_gauge is None:
         return Evaluation(approach_comparison_twin=comparison, ballbar=ballbar)
     moves = workspace_moves(model, design.setup)
-    displacement = {"design": float(true_displacement_errors(truth_in_gauge, model, moves).max() * 1e3)}
+    design_um = float(true_displacement_errors(truth_in_gauge, model, moves).max() * 1e3)
     if identification.geometry is None:  # not solved: nothing to hold against the truth
-        return Evaluation(displacement_error_um=displacement, approach_comparison_twin=comparison, ballbar=ballbar)
+        return Evaluation(
+            displacement_error_um=DisplacementErrors(design_um), approach_comparison_twin=comparison, ballbar=ballbar
+        )
     names = identification.parameters
     true_values = truth_in_gauge.parameters(names)
     errors = identification.values - true_values
     sigma = identification.standard_errors
     calibrated = true_displacement_errors(truth_in_gauge, identification.geometry, moves)
     predicted = predicted_displacement_errors(identification.geometry, identification.covariance, names, moves)
-    displacement["calibrated"] = float(calibrated.max() * 1e3)
-    summary = volume.summary_um() if volume is not None else {}
-    accuracy = volume.accuracy() if volume is not None else {}
+    displacement = DisplacementErrors(design_um, float(calibrated.max() * 1e3))
+    summary = volume.summary() if volume is not None else None
+    accuracy = volume.accuracy() if volume is not None else None
     return Evaluation(
         true_values_mm=dict(zip(names, true_values.tolist(), strict=True)),
         parameter_errors_um=dict(zip(names, (errors * 1e3).tolist(), strict=True)),
@@ -300,7 +303,7 @@ def evaluate(
         displacement_error_um=displacement,
         displacement_predicted_um=float(predicted.max() * 1e3),
         displacement_true_over_predicted=float(np.max(calibrated / np.maximum(predicted, 1e-12))),
-        displacement_improvement=float(displacement["design"] / max(displacement["calibrated"], 1e-9)),
+        displacement_improvement=float(design_um / max(displacement.calibrated_um, 1e-9)),
         approach_comparison_twin=comparison,
         tool_point_error_um=summary,
         accuracy_true=accuracy,

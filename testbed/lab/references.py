@@ -20,7 +20,8 @@ from calib.acquisition.hardware import IndicatorReadings
 from calib.acquisition.setup_measurements import SetupData
 from calib.errors import HexcalError
 from calib.estimation.reference_equations import SetupRows
-from calib.run.setup_procedure import run_setup_procedure
+from calib.run.procedure import run_procedure
+from calib.run.setup_procedure import SetupVisits
 from calib.setup.references import PROBE, Certificate, ReferenceSetup, with_unknowns
 
 from ..emulation import HardwareOptions, IndicatorModel, TableSurface
@@ -186,10 +187,13 @@ def measure_setup(
     travel: float,
     rng: np.random.Generator | int | None = None,
 ) -> SetupData:
-    """The set-up's procedure (:func:`calib.run.setup_procedure.run_setup_procedure`) along ``rows``, commanded with
-    ``model``, on ``machine`` (a virtual one) placed on ``true_references`` (:class:`SetupBench`)."""
+    """The set-up's procedure (:func:`calib.run.procedure.run_procedure`,
+    :class:`calib.run.setup_procedure.SetupVisits`) along ``rows``, commanded with ``model``, on ``machine``
+    (a virtual one) placed on ``true_references`` (:class:`SetupBench`): the rows it measured."""
     bench = SetupBench(machine, true_references, noise, resolution, travel, rng)
-    return run_setup_procedure(bench, model, true_references.nominal, rows, travel=travel)
+    visits = SetupVisits(model, true_references.nominal, rows, travel)
+    run_procedure(bench, visits)
+    return visits.data()
 
 
 def certify(

@@ -140,6 +140,8 @@ def result_row(record: RunRecord) -> dict[str, object]:
     """A run's row of a study's results, from its record."""
     ident, evaluation = record.identification, record.evaluation or Evaluation()
     sigma = list(ident.predicted_standard_errors_um.values())
+    moved, tool, true = evaluation.displacement_error_um, evaluation.tool_point_error_um, evaluation.accuracy_true
+    predicted = ident.accuracy.predicted
     return _in_columns(
         {
             "converged": ident.converged,
@@ -151,18 +153,18 @@ def result_row(record: RunRecord) -> dict[str, object]:
             "max_param_error_sigma": evaluation.max_param_error_sigma,
             "validation_design_pv_um": record.validation.design_pv_um,
             "validation_calibrated_pv_um": record.validation.calibrated_pv_um,
-            "displacement_error_um": evaluation.displacement_error_um.get("calibrated"),
+            "displacement_error_um": moved.calibrated_um if moved is not None else None,
             "displacement_predicted_um": evaluation.displacement_predicted_um,
             # the calibrated machine on the virtual one over the working volume (conventions §16)
-            "tool_error_um": evaluation.tool_point_error_um.get("norm"),
-            **{f"tool_error_{axis}_um": evaluation.tool_point_error_um.get(axis) for axis in "xyz"},
+            "tool_error_um": tool.norm_um if tool is not None else None,
+            **{f"tool_error_{axis}_um": getattr(tool, f"{axis}_um", None) for axis in "xyz"},
             "accepted": ident.accepted,
             "chi2_over_dof": ident.chi2 / (ident.equations - ident.unknowns) if ident.chi2 is not None else None,
-            "predicted_max_um": (ident.accuracy.get("predicted") or {}).get("max_um"),
-            "true_max_um": evaluation.accuracy_true.get("max_um"),
-            **{f"ballbar_{plane}_um": circles.get("calibrated_um") for plane, circles in evaluation.ballbar.items()},
+            "predicted_max_um": predicted.max_um if predicted is not None else None,
+            "true_max_um": true.max_um if true is not None else None,
+            **{f"ballbar_{plane}_um": circles.calibrated_um for plane, circles in evaluation.ballbar.items()},
             **{
-                f"ballbar_{plane}_truth_um": circles.get("calibrated_truth_um")
+                f"ballbar_{plane}_truth_um": circles.calibrated_truth_um
                 for plane, circles in evaluation.ballbar.items()
             },
             "residual_rms_um": ident.residual_rms_um,

@@ -1,0 +1,171 @@
+"""The accuracy statement as a run records it, and what a virtual run holds against it, typed.
+
+The leaves of :class:`calib.run.record.RunRecord` that ``summary.json`` writes as small
+objects: the statement (:class:`StatementRecord`: where it is claimed, what it is held to,
+what the error model predicts), and a virtual run's truth — the same statistics true
+(:class:`TrueAccuracy`), the tool-point errors over the working volume
+(:class:`ToolPointSummary`), the displacement errors of the workspace moves
+(:class:`DisplacementErrors`) and the ballbar's circular deviations per plane
+(:class:`BallbarCircles`). Each is read by attribute, its unit in its name, and written
+and read by its own ``to_dict``/``from_dict`` under the keys ``summary.json`` has always had.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+from calib.estimation.accuracy import PredictedAccuracy
+from calib.machine.workspace import Workspace
+
+
+@dataclasses.dataclass(frozen=True)
+class StatementRecord:
+    """The accuracy statement of a fit (conventions §17): ``summary.json``'s ``accuracy`` without ``true``.
+
+    Attributes
+    ----------
+    workspace : Workspace
+        Where it is claimed.
+    tolerance_um : float
+        What its ``max_um`` is held to.
+    predicted : PredictedAccuracy or None
+        The error model's prediction (None: no converged fit).
+    """
+
+    workspace: Workspace = dataclasses.field(default_factory=Workspace)
+    tolerance_um: float | None = None
+    predicted: PredictedAccuracy | None = None
+
+    def to_dict(self) -> dict[str, object]:
+        return {
+            "workspace": self.workspace.to_dict(),
+            "tolerance_um": self.tolerance_um,
+            "predicted": self.predicted.to_dict() if self.predicted is not None else None,
+        }
+
+    @classmethod
+    def from_dict(cls, data: dict[str, object] | None) -> StatementRecord:
+        data = data or {}
+        predicted = data.get("predicted")
+        return cls(
+            workspace=Workspace.from_dict(data["workspace"]) if data.get("workspace") else Workspace(),
+            tolerance_um=data.get("tolerance_um"),
+            predicted=PredictedAccuracy(**predicted) if predicted else None,
+        )
+
+
+@dataclasses.dataclass(frozen=True)
+class TrueAccuracy:
+    """The statement's statistics, true: the calibrated machine on the virtual machine over the working volume.
+
+    Attributes
+    ----------
+    max_um : float
+        Largest 3-D tool-point error.
+    x_um, y_um, z_um : float
+        Largest error along each axis of the identification's {W}.
+    orientation_urad : float
+        Largest turn of the platform.
+    poses : float
+        Poses reached.
+    """
+
+    max_um: float
+    x_um: float
+    y_um: float
+    z_um: float
+    orientation_urad: float
+    poses: float
+
+    def to_dict(self) -> dict[str, float]:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, float] | None) -> TrueAccuracy | None:
+        return cls(**{f.name: float(data[f.name]) for f in dataclasses.fields(cls)}) if data else None
+
+
+@dataclasses.dataclass(frozen=True)
+class ToolPointSummary:
+    """The calibrated machine measured on the virtual machine over the working volume, relative to home (§16).
+
+    ``summary.json``'s ``tool_point_error_um``: ``x``, ``y``, ``z`` (µm, the largest error along
+    each axis), ``norm`` (the largest in 3-D), ``rms`` and ``poses`` (reached).
+    """
+
+    x_um: float
+    y_um: float
+    z_um: float
+    norm_um: float
+    rms_um: float
+    poses: float
+
+    def to_dict(self) -> dict[str, float]:
+        return {"x": self.x_um, "y": self.y_um, "z": self.z_um, "norm": self.norm_um, "rms": self.rms_um,
+                "poses": self.poses}  # fmt: skip
+
+    @classmethod
+    def from_dict(cls, data: dict[str, float] | None) -> ToolPointSummary | None:
+        if not data:
+            return None
+        return cls(
+            float(data["x"]), float(data["y"]), float(data["z"]), float(data["norm"]), float(data["rms"]),
+            float(data["poses"]),
+        )  # fmt: skip
+
+
+@dataclasses.dataclass(frozen=True)
+class DisplacementErrors:
+    """Largest true tool-point displacement error over the workspace moves, commanding with each model, µm.
+
+    ``summary.json``'s ``displacement_error_um``: ``design`` and ``calibrated`` (None: no calibrated model).
+    """
+
+    design_um: float
+    calibrated_um: float | None = None
+
+    def to_dict(self) -> dict[str, float]:
+        shown = {"design": self.design_um}
+        if self.calibrated_um is not None:
+            shown["calibrated"] = self.calibrated_um
+        return shown
+
+    @classmethod
+    def from_dict(cls, data: dict[str, float] | None) -> DisplacementErrors | None:
+        if not data:
+            return None
+        return cls(float(data["design"]), None if data.get("calibrated") is None else float(data["calibrated"]))
+
+
+@dataclasses.dataclass(frozen=True)
+class BallbarCircles:
+    """One plane's circles (ISO 230-4): the circular deviation G, µm, the larger of the two directions.
+
+    Attributes
+    ----------
+    design_um, calibrated_um : float or None
+        Measured by the bar, commanded with the design and the calibrated model (None where the bar
+        left its range, a move was refused, or the model did not exist).
+    calibrated_truth_um : float or None
+        The calibrated circles' G from the true tool points (no instrument errors).
+    """
+
+    design_um: float | None = None
+    calibrated_um: float | None = None
+    calibrated_truth_um: float | None = None
+
+    def to_dict(self) -> dict[str, float | None]:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, float | None]) -> BallbarCircles:
+        return cls(**{f.name: data.get(f.name) for f in dataclasses.fields(cls)})
+
+
+def ballbar_to_dict(ballbar: dict[str, BallbarCircles]) -> dict[str, dict[str, float | None]]:
+    """``summary.json``'s ``ballbar``: plane → its circles."""
+    return {plane: circles.to_dict() for plane, circles in ballbar.items()}
+
+
+def ballbar_from_dict(data: dict[str, dict[str, float | None]] | None) -> dict[str, BallbarCircles]:
+    return {plane: BallbarCircles.from_dict(circles) for plane, circles in (data or {}).items()}
