@@ -495,6 +495,12 @@ def test_commission_over_a_set_up_on_the_twin_states_its_accuracy_beside_the_tru
     assert summary["recording"] == "run.rrd"
     for name in ("settings.json", "truth.toml", "measurements.csv", "design/design.toml", "run.rrd", "report.md"):
         assert (run / name).is_file(), name
+    # what a plate run checks, a set-up run checks too: the validation line on its plate and the ballbar
+    assert summary["validation_calibrated_pv_um"] < 0.2 * summary["validation_design_pv_um"]
+    assert set(json.loads((run / "validation.json").read_text())) == {"design", "calibrated"}
+    assert set(summary["ballbar"]) == {"xy", "yz", "zx"}
+    measured = [c for c in summary["ballbar"].values() if None not in (c["calibrated_um"], c["design_um"])]
+    assert measured and all(circles["calibrated_um"] < circles["design_um"] for circles in measured)
     # the run's measurements are a set-up's file: identify --setup gives the run's statement from it
     again = tmp_path / "again.toml"
     data = str(run / "measurements.csv")
@@ -542,7 +548,8 @@ def test_one_report_serves_a_set_up_run_with_the_plate_s_verdict(tmp_path, capsy
         assert f"\n{section}\n" in report, section
     for section in ("## What limits the result", "## Files", "## Next steps"):
         assert f"\n{section}\n" in report, section
-    assert "## Parameters (paper Table 2" not in report and "## Validation" not in report  # the plate's own
+    assert "## Parameters (paper Table 2" not in report  # the plate's own: a set-up's unknowns have their table
+    assert "\n## Validation (paper Fig. 10)\n" in report  # the plate's line, run on the set-up's plate
     assert not hasattr(calib.run.report, "write_setup_report")  # one function, not two
 
 

@@ -376,7 +376,8 @@ def test_a_set_up_is_a_study_factor_with_the_plate_s_columns(tmp_path, dask_clus
     (row,) = run_study(study, tmp_path / "setups", scheduler=dask_cluster.scheduler_address)
     assert row["setup"] == str(setup) and row["converged"] and row["error"] == "", row.get("error")
     assert set(RESULT_COLUMNS) <= set(row)  # one row schema: the plate's columns, what it has no record of empty
-    assert row["validation_design_pv_um"] is None and not row["parameter_errors_um"]  # no record of them
+    assert row["validation_design_pv_um"] > 100.0  # the plate's line, on its plate: the design model is mm off
+    assert not row["parameter_errors_um"]  # no record of them: its unknowns are the set-up's
     assert row["predicted_max_um"] > 0.0 and row["true_max_um"] > 0.0
     # most of every touch's configurations (the plate's three heights, the square's two faces), not the plate's alone
     configurations = sum(20 * len(touch.levels) for touch in ReferenceSetup.load(str(setup)).touches)

@@ -76,6 +76,7 @@ def validation_line(
     points: int = LINE_POINTS,
     feed_rate: float = DEFAULT_FEED_RATE,
     overshoot: float = 0.05,
+    reference: str | None = None,
 ) -> ValidationResult:
     """Run the paper's validation line on ``machine``, commanding with ``model``.
 
@@ -83,10 +84,17 @@ def validation_line(
     level; the ball moves from −length/2 to +length/2 along Y_W through the
     table centre. Every point is approached with each leg's last move
     extending (overshoot), so backlash acts alike along the line.
+    ``reference``: a set-up's face-up reference to run it on instead (the plate of a set-up of
+    references), placed at level ``height`` by the operator
+    (:meth:`calib.acquisition.hardware.SetupMachine.place_reference`).
     """
     centre = setup.centre(model, C1)
-    machine.mount_indicators("probe")
-    machine.set_table(height, tuple(centre))
+    if reference is not None:  # the operator places the reference, then mounts the probe
+        machine.place_reference(reference, height)
+        machine.mount_indicators("probe")
+    else:
+        machine.mount_indicators("probe")
+        machine.set_table(height, tuple(centre))
     offsets = np.linspace(-0.5 * length, 0.5 * length, points)
     balls = np.column_stack([np.full(points, centre[0]), centre[1] + offsets, np.full(points, height)])
     poses = np.column_stack([np.zeros((points, 3)), balls - model.probe_ball])

@@ -73,7 +73,7 @@ def run_virtual_commission(args: argparse.Namespace) -> int:
         f"  configurations accepted {record.procedure.accepted} of {record.procedure.planned}; "
         f"rank {ident.rank}, gauge {list(ident.gauge)}"
     )
-    if record.validation.design_pv_um is not None:  # a set-up has no validation line yet
+    if record.validation.design_pv_um is not None:  # a set-up without a face-up plate has none
         print(
             f"  validation line P-V: design model {record.validation.design_pv_um:.1f} µm"
             + (

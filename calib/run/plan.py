@@ -16,6 +16,8 @@ import shutil
 from collections.abc import Callable
 from pathlib import Path
 
+import numpy as np
+
 from calib import defaults
 from calib.acquisition.hardware import Machine
 from calib.acquisition.measurements import Measurements, MeasurementWriter
@@ -30,7 +32,7 @@ from calib.run.procedure import OutcomeLog, ProcedureResult, ProcedureSettings, 
 from calib.run.resume import ResumeState
 from calib.run.setup_procedure import SetupVisits
 from calib.setup.planes import CalibrationSetup
-from calib.setup.references import ReferenceSetup
+from calib.setup.references import PROBE, ReferenceSetup
 
 
 @dataclasses.dataclass(frozen=True)
@@ -74,6 +76,11 @@ class PlatePlan:
         """The plate set-up the validation line runs on."""
         return self.design.setup
 
+    @property
+    def line_reference(self) -> None:
+        """The validation line runs on the plate's table (``set_table``), not on a placed reference."""
+        return None
+
     def keep(self, folder: Path) -> None:
         """Write the design into the run folder's ``design/``."""
         save_design(self.design, folder)
@@ -82,25 +89,8 @@ class PlatePlan:
         self, machine: Machine, folder: Path, resume: ResumeState, progress: Callable[[str], None]
     ) -> ProcedureResult:
         """The plate's procedure into ``folder``'s measurement file and outcome log (appending when resuming)."""
-        appending = bool(resume.done or resume.skipped)
-        with (
-            MeasurementWriter(
-                folder / MEASUREMENTS_FILE, self.design.operator.n_equations, resume=appending, time=True
-            ) as writer,
-            OutcomeLog(folder / OUTCOMES_FILE, resume=appending) as log,
-        ):
-            return run_procedure(
-                machine,
-                self.design,
-                writer,
-                self.settings,
-                progress=progress,
-                done=resume.done,
-                skipped=resume.skipped,
-                log=log,
-                touch_offs=resume.touch_offs,
-                after=resume.last_time,
-            )
+        readings = self.design.operator.n_equations
+        return _measure(machine, folder, resume, progress, self.design, readings, self.settings, setup=False)
 
     def read(self, folder: Path, measurements: Measurements) -> Measurements:
         """The data the identification takes from the run's measurement file (read once, ``measurements``)."""
@@ -128,14 +118,26 @@ class SetupPlan:
     travel: float = dataclasses.field(default_factory=lambda: defaults.SENSING.indicator_travel)
     settings: ProcedureSettings = dataclasses.field(default_factory=ProcedureSettings)
 
-    #: A set-up has no validation line yet.
-    line_setup: CalibrationSetup | None = dataclasses.field(default=None, init=False)
     #: A set-up's configurations are approached one way.
     approach: str = dataclasses.field(default="unidirectional", init=False)
 
     @property
     def references(self) -> ReferenceSetup:
         return self.design.setup
+
+    @property
+    def line_reference(self) -> str | None:
+        """The reference the validation line runs on: one the probe touches face up at level 0 (the plate)."""
+        for touch in self.design.setup.touches:
+            normal = np.asarray(self.design.setup.reference(touch.reference).normal, dtype=float)
+            if touch.mounting == PROBE and 0.0 in touch.levels and normal[2] > 1.0 - 1e-9:
+                return touch.reference
+        return None
+
+    @property
+    def line_setup(self) -> CalibrationSetup | None:
+        """The sensing the validation line assumes (the default's, centred under the probe), where it can run."""
+        return CalibrationSetup(indicator_travel=self.travel) if self.line_reference is not None else None
 
     @property
     def model(self) -> Geometry:
@@ -162,22 +164,8 @@ class SetupPlan:
             f"measuring {len(self.design.rows.poses)} configurations over {len(setup.touches)} touches of set-up "
             f"{setup.name}"
         )
-        appending = bool(resume.done or resume.skipped)
-        with (
-            MeasurementWriter(folder / MEASUREMENTS_FILE, 1, time=True, setup=True, resume=appending) as writer,
-            OutcomeLog(folder / OUTCOMES_FILE, resume=appending) as log,
-        ):
-            return run_procedure(
-                machine,
-                SetupVisits(self.model, setup, self.design.rows, self.travel),
-                writer,
-                self.settings,
-                progress=progress,
-                done=resume.done,
-                skipped=resume.skipped,
-                log=log,
-                after=resume.last_time,
-            )
+        visits = SetupVisits(self.model, setup, self.design.rows, self.travel)
+        return _measure(machine, folder, resume, progress, visits, 1, self.settings, setup=True)
 
     def read(self, folder: Path, measurements: Measurements) -> SetupData:
         """The set-up's rows of the run's measurement file (every session's), offsets from mid-travel."""
@@ -190,6 +178,38 @@ class SetupPlan:
 
 #: Either plan.
 Plan = PlatePlan | SetupPlan
+
+
+def _measure(
+    machine: Machine,
+    folder: Path,
+    resume: ResumeState,
+    progress: Callable[[str], None],
+    visits: Design | SetupVisits,
+    readings: int,
+    settings: ProcedureSettings,
+    *,
+    setup: bool,
+) -> ProcedureResult:
+    """The one procedure into ``folder``'s measurement file (``readings`` indicator columns; ``setup``: the
+    reference and mounting columns) and outcome log, appending when resuming."""
+    appending = bool(resume.done or resume.skipped)
+    with (
+        MeasurementWriter(folder / MEASUREMENTS_FILE, readings, time=True, setup=setup, resume=appending) as writer,
+        OutcomeLog(folder / OUTCOMES_FILE, resume=appending) as log,
+    ):
+        return run_procedure(
+            machine,
+            visits,
+            writer,
+            settings,
+            progress=progress,
+            done=resume.done,
+            skipped=resume.skipped,
+            log=log,
+            touch_offs=resume.touch_offs,
+            after=resume.last_time,
+        )
 
 
 def plan_of(design: Design | SavedSetupDesign, settings: ProcedureSettings | None = None) -> Plan:

@@ -230,9 +230,10 @@ def run_session(
             "validation line (paper Fig. 10): commanded with the design model"
             + (" and the calibrated one" if taken else "")
         )
-        lines["design"] = validation_line(machine, plan.model, plan.line_setup)
+        on = {"reference": plan.line_reference}
+        lines["design"] = validation_line(machine, plan.model, plan.line_setup, **on)
         if taken:
-            lines["calibrated"] = validation_line(machine, identification.geometry, plan.line_setup)
+            lines["calibrated"] = validation_line(machine, identification.geometry, plan.line_setup, **on)
     wall["validation"] = time.perf_counter() - tick
     evaluation = evaluate(identification, measurements) if evaluate is not None else None
 

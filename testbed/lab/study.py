@@ -298,8 +298,6 @@ def _designs(study: Study, cells: list[dict[str, object]], say: Callable[[str], 
     model = Geometry.load(study.machine)
     designs = {}
     for cell in cells:
-        if cell.get("setup"):  # a set-up's run designs over its set-up (cached per machine, set-up and seed)
-            continue
         per_plane = int(cell["per_plane"]) or DEFAULT_PER_PLANE[str(cell["constraint"])]
         key = (cell["constraint"], int(cell["planes"]), per_plane)
         if key not in designs:
@@ -317,6 +315,7 @@ def pending_tasks(study: Study, folder: Path, say: Callable[[str], None]) -> tup
     tasks, total = [], 0
     for index, cell in enumerate(cells):
         per_plane = int(cell["per_plane"]) or DEFAULT_PER_PLANE[str(cell["constraint"])]
+        # a set-up's run designs over its set-up (its plate's design is the cell's, searched here once)
         design = None if cell.get("setup") else designs[(cell["constraint"], int(cell["planes"]), per_plane)]
         for run in range(study.runs):
             total += 1
