@@ -239,6 +239,32 @@ def test_a_set_up_fit_that_never_touched_a_face_is_rank_deficient_and_names_it(t
     assert "rank-deficient" in captured.err and "internal error" not in captured.err
 
 
+def test_a_set_up_file_without_rows_is_refused_and_a_cut_last_line_is_said(tmp_path, capsys):
+    """The set-up's fit reads its file as the plate's does: no rows is an error naming it, a cut line a warning."""
+    machine, setup = Geometry.load("pmc-design"), SETUPS["plate+square"]
+    groups = ((0, 0), (0, 1), (1, 0))
+    poses = np.vstack([touching_poses(machine, setup, t, lv, 12, rng=t * 3 + lv) for t, lv in groups])
+    dq = inverse_kinematics(machine, poses)
+    touch, level = (np.repeat([group[i] for group in groups], 12) for i in (0, 1))
+    path = save_setup_measurements(
+        tmp_path / "measurements.csv", setup, SetupData(touch, level, dq, np.zeros(len(dq))), travel=10.0
+    )
+    argv = ["identify", "--setup", "plate+square", "--machine", "pmc-design", "--travel", "10", "--json"]
+    empty = tmp_path / "empty.csv"
+    empty.write_text(path.read_text().splitlines()[0] + "\n")
+    assert main([*argv, "--data", str(empty), "--out", str(tmp_path / "a.toml")]) == EXIT_USER_ERROR
+    said = capsys.readouterr().err
+    assert "no rows" in said and "internal error" not in said
+    cut = tmp_path / "cut.csv"
+    cut.write_text(path.read_text()[:-20])  # the last line cut short, as by a stopped run
+    main([*argv, "--data", str(cut), "--out", str(tmp_path / "b.toml")])
+    captured = capsys.readouterr()
+    report = json.loads(captured.out[: captured.out.rindex("}") + 1])
+    assert report["dof"] == report["equations"] - report["unknowns"]
+    assert any("cut short" in warning for warning in report["warnings"]), report["warnings"]
+    assert "cut short" in captured.err and "internal error" not in captured.err
+
+
 # ---------------------------------------------------------------------- user errors, not internal ones
 @pytest.mark.parametrize(
     "options, name",

@@ -521,6 +521,11 @@ def test_commission_over_a_set_up_on_the_twin_states_its_accuracy_beside_the_tru
     (run / "report.md").unlink()
     assert main(["report", str(run)]) == EXIT_OK
     assert (run / "report.md").read_text() == written
+    # a set-up run folder from before set-up runs kept identification.json: said, with what to do, not a traceback
+    (run / "identification.json").unlink()
+    assert main(["report", str(run)]) == EXIT_USER_ERROR
+    said = capsys.readouterr().err
+    assert "identify --setup plate+square" in said and "internal error" not in said
 
 
 def test_one_report_serves_a_set_up_run_with_the_plate_s_verdict(tmp_path, capsys):

@@ -35,6 +35,8 @@ class SetupData:
     directions : (n, 6) ndarray of int, optional
         Each leg's last direction of motion at the row (+1 extending, −1 retracting, 0 unmoved),
         where the measuring recorded it (``dir1..dir6``).
+    notes : tuple of str
+        What reading the file noted (a last line cut short and dropped), for the fit's warnings.
     """
 
     touch: np.ndarray
@@ -43,6 +45,7 @@ class SetupData:
     offsets: np.ndarray
     time: np.ndarray | None = None
     directions: np.ndarray | None = None
+    notes: tuple[str, ...] = ()
 
 
 def setup_groups(setup: ReferenceSetup) -> list[tuple[int, int]]:
@@ -120,4 +123,12 @@ def setup_data(measured: Measurements, setup: ReferenceSetup, travel: float, pat
         touch.append(t)
         level.append(lv)
     offsets = measured.readings[:, 0] - 0.5 * travel
-    return SetupData(np.array(touch), np.array(level), measured.dq, offsets, measured.time, measured.directions)
+    return SetupData(
+        np.array(touch, dtype=int),
+        np.array(level, dtype=int),
+        measured.dq,
+        offsets,
+        measured.time,
+        measured.directions,
+        tuple(measured.notes),
+    )

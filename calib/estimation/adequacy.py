@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Callable
 
 import numpy as np
 import scipy.linalg
@@ -178,3 +179,30 @@ def signature_columns(
     if "drift" in columns:
         signatures["drift"] = (columns["drift"], np.eye(6), "µm/h", 1e3)
     return signatures
+
+
+def signature_tests(
+    whitened_jacobian: np.ndarray,
+    whitened_residuals: np.ndarray,
+    whiten: Callable[[np.ndarray], np.ndarray],
+    offset_columns: np.ndarray,
+    extensions: np.ndarray,
+    time_s: np.ndarray | None,
+    equations_per_row: int,
+    priors: dict[str, float],
+) -> tuple[SignatureTest, ...]:
+    """Every signature's score test at a solved fit, the plate's and a set-up's alike.
+
+    ``whitened_jacobian`` (m, u) and ``whitened_residuals`` (m,) at the solution; ``whiten`` makes
+    the unwhitened columns of :func:`signature_columns` (arguments as :func:`error_columns`) rows of
+    the whitened system (a set-up's: with zeros for its priors' rows); ``priors``: each signature's
+    declared spread (``lead``, ``drift``).
+    """
+    tests = []
+    columns = signature_columns(offset_columns, extensions, time_s, equations_per_row)
+    for name, (extra, basis, unit, factor) in columns.items():
+        statistic, dof, p, estimates = score_test(
+            whitened_jacobian, whitened_residuals, whiten(extra), priors.get(name, 0.0)
+        )
+        tests.append(SignatureTest(name, statistic, dof, p, tuple((basis @ estimates * factor).tolist()), unit))
+    return tuple(tests)

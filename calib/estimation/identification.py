@@ -38,7 +38,7 @@ from calib.acquisition.measurements import Measurements
 from calib.acquisition.setup_measurements import SetupData
 from calib.errors import HexcalError
 from calib.estimation.accuracy import MeasurementBias, fitted_shift, predict_accuracy
-from calib.estimation.adequacy import SignatureTest, chi2_survival, error_columns, score_test, signature_columns
+from calib.estimation.adequacy import SignatureTest, chi2_survival, error_columns, signature_tests
 from calib.estimation.equations import CalibrationEquations, KinematicsError, observable_jacobian
 from calib.estimation.observability import (
     RankDeficientError,
@@ -554,17 +554,14 @@ def _signatures(
     names = [f"q_off{leg}" for leg in range(1, 7)]
     if not set(names) <= set(problem.free):
         return ()
-    offsets = jacobian[:, [problem.free.index(name) for name in names]]
-    residuals = problem.whiten(problem.equations.residuals(theta))
-    columns = signature_columns(
-        offsets, problem.measurements.dq, problem.measurements.time, problem.operator.n_equations
+    m = problem.measurements
+    return signature_tests(
+        whitened_jacobian,
+        problem.whiten(problem.equations.residuals(theta)),
+        problem.whiten,
+        jacobian[:, [problem.free.index(name) for name in names]],
+        m.dq,
+        m.time,
+        problem.operator.n_equations,
+        {"lead": problem.budget.lead_sigma, "drift": problem.budget.thermal_drift},
     )
-    priors = {"lead": problem.budget.lead_sigma, "drift": problem.budget.thermal_drift}
-    tests = []
-    for name, (extra, basis, unit, factor) in columns.items():
-        statistic, dof, p, estimates = score_test(
-            whitened_jacobian, residuals, problem.whiten(extra), priors.get(name, 0.0)
-        )
-        per_leg = basis @ estimates * factor
-        tests.append(SignatureTest(name, statistic, dof, p, tuple(per_leg.tolist()), unit))
-    return tuple(tests)

@@ -87,15 +87,16 @@ class IdentificationResult:
         Estimated parameters (the operator's, minus the gauge); over a set-up, every unknown of
         its fit (the machine's parameters, the mountings' balls, the squares, the held values, the
         lead scales), each in its unit (``units``).
-    values : (p,) ndarray, mm
-    standard_errors : (p,) ndarray, mm
+    values : (p,) ndarray, mm (over a set-up, each parameter in its unit: ``units``)
+    standard_errors : (p,) ndarray, mm (likewise)
         Predicted by the error model (whitened Jacobian at the solution), inflated by
         χ²/ν where that exceeds 1.
     covariance : (p, p) ndarray, mm²
     gauge : tuple of str
         Fixed parameters (at the model's values).
     rank : int
-        Rank of the observation matrix at the start (held values eliminated).
+        Rank of the observation matrix at the start (held values eliminated); over a set-up, of its
+        whitened Jacobian with the priors at the solution (the held values among its unknowns).
     unobservable : tuple of str
         Descriptions of the unobservable directions beyond the gauge (rank deficiency).
     cost_history : (iterations,) ndarray
@@ -235,6 +236,7 @@ class IdentificationResult:
             "warnings": list(self.warnings),
             "equations": self.equations,
             "unknowns": self.unknowns,
+            "dof": self.dof,
             "chi2": self.chi2,
             "chi2_p": self.chi2_p,
             "lost_motion_at_bound": list(self.at_bound),
@@ -249,12 +251,16 @@ class IdentificationResult:
 
     def _setup_dict(self) -> dict[str, object]:
         """What a set-up's fit says beyond the plate's keys: every unknown's 1σ in its unit, and the unit."""
+        return {"setup": self.setup, "standard_errors": self.sigma_by_name(), "units": self.units_by_name()}
+
+    def sigma_by_name(self) -> dict[str, float]:
+        """Every parameter's 1σ in its unit (NaN where the fit did not get as far as a covariance)."""
         sigma = self.standard_errors if self.standard_errors.size else np.full(len(self.parameters), np.nan)
-        return {
-            "setup": self.setup,
-            "standard_errors": dict(zip(self.parameters, sigma.tolist(), strict=True)),
-            "units": {name: self.unit(name) for name in self.parameters},
-        }
+        return dict(zip(self.parameters, sigma.tolist(), strict=True))
+
+    def units_by_name(self) -> dict[str, str]:
+        """Every parameter's unit (``mm``, ``rad``, ``1``)."""
+        return {name: self.unit(name) for name in self.parameters}
 
 
 def row_labels(plane: np.ndarray, config: np.ndarray) -> list[str]:

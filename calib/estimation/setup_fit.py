@@ -20,9 +20,10 @@ from collections.abc import Sequence
 import numpy as np
 
 from calib import defaults
+from calib.acquisition.measurements import MeasurementError
 from calib.acquisition.setup_measurements import SetupData, setup_groups, setup_row_labels
 from calib.estimation.accuracy import LEAD_SCALES, MeasurementBias, PredictedAccuracy, fitted_shift, predict_accuracy
-from calib.estimation.adequacy import SignatureTest, chi2_survival, error_columns, score_test, signature_columns
+from calib.estimation.adequacy import SignatureTest, chi2_survival, error_columns, signature_tests
 from calib.estimation.equations import KinematicsError
 from calib.estimation.observability import (
     RANK_TOLERANCE,
@@ -213,11 +214,13 @@ def identify_setup(
     from calib.machine.kinematics import forward_kinematics
 
     started = time.perf_counter()
+    source = f"set-up {setup.name}" if source is None else source
+    if len(data.dq) == 0:
+        raise MeasurementError(f"{source}: no rows")
     setup.check_on(model)
     budget = budget or ErrorBudget(lost_motion=0.0)
     workspace = workspace or Workspace()
     tolerance = defaults.SENSING.tolerance if tolerance is None else float(tolerance)
-    source = f"set-up {setup.name}" if source is None else source
     gauge = structural_gauge_of(model) if gauge is None else tuple(gauge)
     parameters = tuple(name for name in model.parameter_names if name not in set(gauge))
     names = unknown_names(setup, parameters)
@@ -313,13 +316,14 @@ def identify_setup(
             tolerance=tolerance,
             setup=setup.name,
             units=tuple(unknown_unit(name) for name in names),
+            warnings=tuple(data.notes),
             **{**empty, **fields},
         )
 
     # the rank guard, before the solve (as the plate's identification does): what no row can move stays named
     rank, unobservable = setup_identifiability(setup, data, names, jac(start))
     if unobservable:
-        message = _rank_message(setup, gauge, rank, names, unobservable)
+        message = _rank_message(source, gauge, rank, names, unobservable)
         return result(IdentificationStatus.RANK_DEFICIENT, message, rank=rank, unobservable=unobservable)
     few = too_few_equations(
         source, n, len(names), f"{p} parameters and {len(names) - p} unknowns of the set-up", "over its references"
@@ -339,7 +343,7 @@ def identify_setup(
     chi2 = 2.0 * float(solution.cost)
     rank, unobservable = setup_identifiability(setup, data, names, final)
     if unobservable:  # determined at the start, not at the solution
-        message = _rank_message(setup, gauge, rank, names, unobservable) + " (at the solution)"
+        message = _rank_message(source, gauge, rank, names, unobservable) + " (at the solution)"
         return result(
             IdentificationStatus.RANK_DEFICIENT, message, rank=rank, unobservable=unobservable, nfev=solution.nfev
         )
@@ -401,17 +405,17 @@ def _signatures(
     data: SetupData,
     budget: ErrorBudget,
 ) -> tuple[SignatureTest, ...]:
-    """The plate's signature tests (:mod:`calib.estimation.adequacy`) on a set-up's solved fit: ``whitened``
-    Jacobian and ``residuals`` with the priors' rows below; ``offsets`` (n, 6) the readings' unwhitened
-    derivatives by the leg offsets. A lead model's estimated scales leave the lead signature nothing to find."""
+    """The plate's signature tests (:func:`calib.estimation.adequacy.signature_tests`) on a set-up's solved fit:
+    ``whitened`` Jacobian and ``residuals`` with the priors' rows below; ``offsets`` (n, 6) the readings'
+    unwhitened derivatives by the leg offsets. A lead model's estimated scales leave the lead signature nothing
+    to find."""
     n = len(offsets)
+
+    def whiten(extra: np.ndarray) -> np.ndarray:  # the priors see none of it
+        return np.vstack([np.linalg.solve(whitener, extra), np.zeros((len(whitened) - n, extra.shape[1]))])
+
     priors = {"lead": budget.lead_sigma, "drift": budget.thermal_drift}
-    tests = []
-    for name, (extra, basis, unit, factor) in signature_columns(offsets, data.dq, data.time, 1).items():
-        white = np.vstack([np.linalg.solve(whitener, extra), np.zeros((len(whitened) - n, extra.shape[1]))])
-        statistic, dof, p, estimates = score_test(whitened, residuals, white, priors.get(name, 0.0))
-        tests.append(SignatureTest(name, statistic, dof, p, tuple((basis @ estimates * factor).tolist()), unit))
-    return tuple(tests)
+    return signature_tests(whitened, residuals, whiten, offsets, data.dq, data.time, 1, priors)
 
 
 def setup_identifiability(
@@ -449,9 +453,9 @@ def setup_identifiability(
     return rank, tuple(said)
 
 
-def _rank_message(setup: ReferenceSetup, gauge: Sequence[str], rank: int, names, unobservable) -> str:
+def _rank_message(source: str, gauge: Sequence[str], rank: int, names, unobservable) -> str:
     return (
-        f"set-up {setup.name}: the rows cannot identify every unknown beyond the structural gauge {list(gauge)}: "
+        f"{source}: the rows cannot identify every unknown beyond the structural gauge {list(gauge)}: "
         f"rank {rank} of {len(names)}; " + "; ".join(unobservable) + "; add configurations (or a reference, a "
         "length standard) that determine them"
     )

@@ -25,11 +25,13 @@ from calib.checks.validation import ValidationResult
 from calib.design.folder import load_design
 from calib.design.mixed import SavedSetupDesign, is_setup_design, load_setup_design
 from calib.design.record import Design
+from calib.errors import HexcalError
 from calib.estimation.result import IdentificationResult, row_labels
 from calib.run.layout import (
     ACCURACY_FILE,
     BALLBAR_FOLDER,
     DESIGN_FOLDER,
+    IDENTIFICATION_FILE,
     MEASUREMENTS_FILE,
     PROFILE_FILE,
     RECORDING_FILE,
@@ -78,6 +80,13 @@ class RunContents:
         if design is None:
             saved = folder / DESIGN_FOLDER
             design = load_setup_design(saved) if is_setup_design(saved) else load_design(saved)
+        if record is None and "setup_source" in summary and not (folder / IDENTIFICATION_FILE).is_file():
+            raise HexcalError(
+                f"{folder}: a set-up run written before set-up runs kept {IDENTIFICATION_FILE}; its report cannot "
+                f"be rebuilt from the folder. Its measurements are all there: identify them again with "
+                f"`hexcal identify --setup {summary['setup_source']} --data {folder / MEASUREMENTS_FILE}`, or "
+                "run it again"
+            )
         return cls(
             folder,
             RunRecord.from_summary(summary, settings),

@@ -6,7 +6,7 @@ protocol into ``measurements.csv``, read the file back once, identify, record â€
 asks its plan only what differs between the plate (the one-reference set-up, C1/C3)
 and a set-up of references: which procedure visits the configurations, how the
 file's rows are read, what the identification is over, and whether a validation line
-can be run on it. :func:`plan_of` gives the plan of a design folder as read back.
+can be run on it.
 """
 
 from __future__ import annotations
@@ -210,11 +210,3 @@ def _measure(
             touch_offs=resume.touch_offs,
             after=resume.last_time,
         )
-
-
-def plan_of(design: Design | SavedSetupDesign, settings: ProcedureSettings | None = None) -> Plan:
-    """The plan of a design as read back: a set-up design folder's, or a plate design's."""
-    settings = settings or ProcedureSettings()
-    if isinstance(design, SavedSetupDesign):
-        return SetupPlan(design, settings=settings)
-    return PlatePlan(design, settings)

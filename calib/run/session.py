@@ -240,16 +240,13 @@ def run_session(
     virtual = virtual or VirtualRun()
     setup = None
     if isinstance(plan, SetupPlan):
-        sigma = identification.standard_errors
-        if not sigma.size:
-            sigma = np.full(len(identification.parameters), np.nan)
         setup = SetupRecord(
             setup=plan.references.name,
             setup_source=plan.design.source,
             machine=plan.model.name,
             caveat=SETUP_CAVEAT,
-            standard_errors=dict(zip(identification.parameters, sigma.tolist(), strict=True)),
-            units={name: identification.unit(name) for name in identification.parameters},
+            standard_errors=identification.sigma_by_name(),
+            units=identification.units_by_name(),
             machine_time_s=None if clock is None else float(clock),
             testbed=virtual.testbed,
             recording=virtual.recording,

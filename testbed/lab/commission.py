@@ -453,8 +453,8 @@ def run_commissioning(
     The controller's session (:func:`calib.run.session.run_session`) on the run's virtual
     machine (a set-up's behind its true references, :class:`testbed.lab.references.SetupBench`),
     then what only a virtual run knows: the calibrated machine over the working volume on the
-    same machine restarted cold (``accuracy.true``), and for the plate the ballbar circles and
-    the parameters against the truth.
+    same machine restarted cold (``accuracy.true``), the ballbar circles, and for the plate the
+    parameters against the truth.
 
     Parameters
     ----------
@@ -519,7 +519,7 @@ def run_commissioning(
         return machine
 
     def evaluate_run(identification: IdentificationResult, measurements: Measurements) -> Evaluation:
-        """What the truth says of the fit: the working volume, the ballbar (the plate's), the parameters."""
+        """What the truth says of the fit: the working volume, the ballbar, the plate's parameters."""
         if machine.recorder is not None and measurements.time is not None:  # this session's rows
             machine.recorder.mark_configurations(measurements.time[len(state.done) :], first=len(state.done))
         tick = time.perf_counter()
