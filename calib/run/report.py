@@ -382,27 +382,28 @@ def _rank_lines(run: RunContents) -> list[str]:
 
 def _setup_accuracy_lines(run: RunContents) -> list[str]:
     """A set-up run's statement over the working volume beside the truth, its leads and every unknown."""
-    ident, summary = run.identification, run.record.to_summary()
-    accuracy = summary["accuracy"]
-    predicted, true = accuracy.get("predicted"), accuracy.get("true")
-    workspace = accuracy["workspace"]
+    ident, record = run.identification, run.record
+    statement, evaluation = record.identification.accuracy, record.evaluation
+    predicted, true = statement.predicted, evaluation.accuracy_true if evaluation is not None else None
+    workspace = statement.workspace
     lines = [
         "## Accuracy over the working volume",
         "",
-        f"Working volume: ±{' × ±'.join(f'{h:g}' for h in workspace['half_extent_mm'])} mm about home, level "
-        f"and tilted ±{workspace['tilt_rad']:g} rad; tolerance {accuracy['tolerance_um']:g} µm. The statement is "
-        f"{run.record.setup.caveat}.",
+        f"Working volume: ±{' × ±'.join(f'{h:g}' for h in workspace.half_extent)} mm about home, level "
+        f"and tilted ±{workspace.tilt:g} rad; tolerance {statement.tolerance_um:g} µm. The statement is "
+        f"{record.setup.caveat}.",
         "",
         "| statistic | predicted (95 %) |" + (" true |" if true else ""),
         "|---|---|" + ("---|" if true else ""),
     ]
     for key, label, unit in SETUP_STATISTICS:
-        cells = [_number((predicted or {}).get(key), ".1f")] + ([_number(true.get(key), ".1f")] if true else [])
+        cells = [_number(getattr(predicted, key, None), ".1f")] + ([_number(getattr(true, key), ".1f")] if true else [])
         lines.append(f"| {label}, {unit} | " + " | ".join(cells) + " |")
+    summary = record.to_summary()
     truth = _truth_beside_statement(summary)
     lines += ["", *([*truth, ""] if truth else [])]
-    if predicted:
-        plot_setup_accuracy(accuracy, run.folder / "accuracy.png")
+    if predicted is not None:
+        plot_setup_accuracy(summary["accuracy"], run.folder / "accuracy.png")
         lines += ["![accuracy](accuracy.png)", ""]
     lines += _true_volume_lines(run)
     leads = ident.lead_ppm()
