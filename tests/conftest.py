@@ -109,7 +109,17 @@ def read_line(stream, timeout: float) -> str:
 
 #: Module- and session-scoped fixtures that run a whole commissioning (or the README's runs): a test that uses
 #: one is slow however quick its own body, since run alone it pays for the run.
-RUNS = {"default_runs", "twin_measurements", "template", "outcomes", "mixed", "pool_study", "killed", "dask_cluster"}
+RUNS = {
+    "default_runs",
+    "twin_measurements",
+    "template",
+    "outcomes",
+    "mixed",
+    "pool_study",
+    "killed",
+    "dask_cluster",
+    "setup_twin_run",
+}
 
 
 def pytest_collection_modifyitems(config, items) -> None:

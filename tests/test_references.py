@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import io
 import json
+import shutil
 
 import numpy as np
 import pytest
@@ -479,11 +482,25 @@ def test_the_set_up_procedure_drives_the_protocol_and_writes_what_it_measured(ma
     assert read_measurements(path).time is not None
 
 
-def test_commission_over_a_set_up_on_the_twin_states_its_accuracy_beside_the_truth(tmp_path, capsys):
+SETUP_RUN = ["commission", "--setup", "plate+square", "--twin", "--seed", "2"]
+
+
+@pytest.fixture(scope="module")
+def setup_twin_run(tmp_path_factory):
+    """One virtual set-up run (plate+square, twin, seed 2) that several tests read: its folder, exit status and
+    what ``--json`` printed."""
+    run = tmp_path_factory.mktemp("setup-run") / "run"
+    printed = io.StringIO()
+    with contextlib.redirect_stdout(printed):
+        code = main([*SETUP_RUN, "--out", str(run), "--json"])
+    return run, code, json.loads(printed.getvalue())
+
+
+def test_commission_over_a_set_up_on_the_twin_states_its_accuracy_beside_the_truth(setup_twin_run, tmp_path, capsys):
+    shared, code, summary = setup_twin_run
     run = tmp_path / "run"
-    argv = ["commission", "--setup", "plate+square", "--twin", "--seed", "2", "--out", str(run)]
-    code = main([*argv, "--json"])
-    summary = json.loads(capsys.readouterr().out)
+    shutil.copytree(shared, run)  # this test removes files: its own copy
+    argv = [*SETUP_RUN, "--out", str(run)]
     assert summary == json.loads((run / "summary.json").read_text())
     assert summary["kind"] == "setup-commission" and summary["setup"] == "plate+square" and summary["converged"]
     assert (code == EXIT_OK) == (summary["status"] == "ok") and (run / "calibrated.toml").exists() == summary[
@@ -516,11 +533,11 @@ def test_commission_over_a_set_up_on_the_twin_states_its_accuracy_beside_the_tru
     assert "accuracy.png" in (run / "report.md").read_text() and (run / "accuracy.png").is_file()
     assert "| true |" in (run / "report.md").read_text()  # the truth beside the statement
     assert not (tmp_path / "x").exists() and not (tmp_path / "y").exists()
-    # the report is rebuilt from the folder alone, as a plate run's is
-    written = (run / "report.md").read_text()
-    (run / "report.md").unlink()
-    assert main(["report", str(run)]) == EXIT_OK
-    assert (run / "report.md").read_text() == written
+    # the report is rebuilt from the folder alone, as a plate run's is (in the folder the run wrote it in)
+    written = (shared / "report.md").read_text()
+    (shared / "report.md").unlink()
+    assert main(["report", str(shared)]) == EXIT_OK
+    assert (shared / "report.md").read_text() == written
     # a set-up run folder from before set-up runs kept identification.json: said, with what to do, not a traceback
     (run / "identification.json").unlink()
     assert main(["report", str(run)]) == EXIT_USER_ERROR
@@ -528,15 +545,12 @@ def test_commission_over_a_set_up_on_the_twin_states_its_accuracy_beside_the_tru
     assert "identify --setup plate+square" in said and "internal error" not in said
 
 
-def test_one_report_serves_a_set_up_run_with_the_plate_s_verdict(tmp_path, capsys):
+def test_one_report_serves_a_set_up_run_with_the_plate_s_verdict(setup_twin_run):
     """A set-up run's report is the plate's report (calib.run.report.write_report): the same verdict lines,
     its worst rows named as the set-up's rows, the error model, the files; beside them the set-up's own tables."""
     import calib.run.report
 
-    run = tmp_path / "run"
-    argv = ["commission", "--setup", "plate+square", "--twin", "--seed", "2", "--no-recording", "--out", str(run)]
-    main([*argv, "--json"])
-    summary = json.loads(capsys.readouterr().out)
+    run, _, summary = setup_twin_run
     assert summary["converged"]
     report = (run / "report.md").read_text()
     verdict = report.split("\n## Verdict\n", 1)[1].split("\n## ", 1)[0]
