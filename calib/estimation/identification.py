@@ -25,7 +25,6 @@ but is never a calibrated machine by default.
 from __future__ import annotations
 
 import dataclasses
-import math
 import time
 from collections.abc import Sequence
 
@@ -44,8 +43,8 @@ from calib.estimation.observability import (
     RankDeficientError,
     analyse,
     centered_rows,
+    fit_covariance,
     numerical_rank,
-    parameter_covariance,
     structural_gauge,
 )
 from calib.estimation.result import (
@@ -54,6 +53,7 @@ from calib.estimation.result import (
     fit_line,
     row_labels,
     too_few_equations,
+    unsolved_fields,
     verdict,
     worst_rows,
 )
@@ -159,24 +159,7 @@ class _Problem:
 
     def result(self, status: IdentificationStatus, message: str, **fields) -> IdentificationResult:
         """An :class:`IdentificationResult` of this problem; what ``fields`` leaves out is empty."""
-        nothing = np.zeros(0)
-        empty = {
-            "geometry": None,
-            "parameters": self.free,
-            "values": nothing,
-            "standard_errors": nothing,
-            "covariance": np.zeros((0, 0)),
-            "rank": 0,
-            "unobservable": (),
-            "cost_history": nothing,
-            "value_history": np.zeros((0, len(self.free))),
-            "residuals": np.zeros((len(self.measurements), self.operator.n_equations)),
-            "residual_rms": math.nan,
-            "held_values": np.zeros((0, self.operator.n_equations)),
-            "nfev": 0,
-            "backlash": {},
-            "normalised": np.zeros((len(self.measurements), self.operator.n_equations)),
-        }
+        empty = unsolved_fields(self.free, len(self.measurements), self.operator.n_equations)
         return IdentificationResult(
             status=status,
             message=message,
@@ -339,9 +322,7 @@ def _estimates(
     directly, and what the calibrated machine file holds.
     """
     p, legs = len(problem.free), problem.legs
-    covariance = parameter_covariance(whitened)
-    dof = problem.n_equations - problem.unknowns
-    covariance *= max(1.0, 2.0 * float(solution.cost) / dof)  # χ²/ν > 1: the data scatter more than the model says
+    covariance = fit_covariance(whitened, 2.0 * float(solution.cost), problem.n_equations - problem.unknowns)
     backlash = {
         f"leg{leg + 1}": (2.0 * float(solution.x[p + j]), 2.0 * float(np.sqrt(covariance[p + j, p + j])))
         for j, leg in enumerate(legs)

@@ -510,6 +510,15 @@ def parameter_covariance(matrix: np.ndarray) -> np.ndarray:
     return (vt.T / singular**2) @ vt
 
 
+def fit_covariance(matrix: np.ndarray, chi2: float, dof: int) -> np.ndarray:
+    """The covariance of a solved fit's unknowns from its whitened Jacobian (n, m): :func:`parameter_covariance`,
+    inflated by χ²/ν where that exceeds 1 (the data scatter more than the error model says). One rule for the
+    plate's fit and a set-up's."""
+    covariance = parameter_covariance(matrix)
+    covariance *= max(1.0, chi2 / dof) if dof > 0 else 1.0
+    return covariance
+
+
 def prediction_standard_error(covariance: np.ndarray, sensitivities: np.ndarray) -> np.ndarray:
     """Standard error of quantities with sensitivities (…, m) to the parameters, in their unit."""
     return np.sqrt(np.einsum("...i,ij,...j->...", sensitivities, covariance, sensitivities))

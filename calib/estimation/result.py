@@ -263,6 +263,29 @@ class IdentificationResult:
         return {name: self.unit(name) for name in self.parameters}
 
 
+def unsolved_fields(parameters: tuple[str, ...], rows: int, readings: int) -> dict[str, object]:
+    """What an :class:`IdentificationResult` holds before (or without) a solution: nothing estimated, for
+    ``parameters``, ``rows`` rows of ``readings`` equations each. A fit's result is these, then what it found."""
+    nothing = np.zeros(0)
+    return {
+        "geometry": None,
+        "parameters": parameters,
+        "values": nothing,
+        "standard_errors": nothing,
+        "covariance": np.zeros((0, 0)),
+        "rank": 0,
+        "unobservable": (),
+        "cost_history": nothing,
+        "value_history": np.zeros((0, len(parameters))),
+        "residuals": np.zeros((rows, readings)),
+        "residual_rms": math.nan,
+        "held_values": np.zeros((0, readings)),
+        "nfev": 0,
+        "backlash": {},
+        "normalised": np.zeros((rows, readings)),
+    }
+
+
 def row_labels(plane: np.ndarray, config: np.ndarray) -> list[str]:
     """How :func:`worst_rows` names each row of a measurement file: its plane (or group) and config columns."""
     return [f"plane {p}, config {c}" for p, c in zip(plane, config, strict=True)]

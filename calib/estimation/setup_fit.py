@@ -28,6 +28,7 @@ from calib.estimation.equations import KinematicsError
 from calib.estimation.observability import (
     RANK_TOLERANCE,
     NullDirection,
+    fit_covariance,
     numerical_rank,
     parameter_covariance,
     structural_gauge_of,
@@ -48,6 +49,7 @@ from calib.estimation.result import (
     IdentificationStatus,
     fit_line,
     too_few_equations,
+    unsolved_fields,
     verdict,
     worst_rows,
 )
@@ -283,30 +285,13 @@ def identify_setup(
 
     n = len(dq)
     budget_rms = float(np.sqrt(np.mean(sigma**2))) if n else math.nan
-    nothing = np.zeros(0)
 
     def result(status: IdentificationStatus, message: str, **fields) -> IdentificationResult:
-        empty = {
-            "geometry": None,
-            "values": nothing,
-            "standard_errors": nothing,
-            "covariance": np.zeros((0, 0)),
-            "rank": 0,
-            "unobservable": (),
-            "residuals": np.zeros((n, 1)),
-            "residual_rms": math.nan,
-            "normalised": np.zeros((n, 1)),
-            "nfev": 0,
-        }
         return IdentificationResult(
             status=status,
             message=message,
             operator=None,
-            parameters=names,
             gauge=tuple(gauge),
-            cost_history=nothing,
-            value_history=np.zeros((0, len(names))),
-            held_values=np.zeros((0, 1)),
             budget_rms=budget_rms,
             budget=budget,
             wall=time.perf_counter() - started,
@@ -317,7 +302,7 @@ def identify_setup(
             setup=setup.name,
             units=tuple(unknown_unit(name) for name in names),
             warnings=tuple(data.notes),
-            **{**empty, **fields},
+            **{**unsolved_fields(names, n, 1), **fields},
         )
 
     # the rank guard, before the solve (as the plate's identification does): what no row can move stays named
@@ -347,7 +332,7 @@ def identify_setup(
         return result(
             IdentificationStatus.RANK_DEFICIENT, message, rank=rank, unobservable=unobservable, nfev=solution.nfev
         )
-    covariance = parameter_covariance(final)
+    covariance = fit_covariance(final, chi2, len(dq) - len(names))
     geometry = dataclasses.replace(
         Geometry.from_parameters(solution.x[:p], model, parameters), name=f"{model.name}-calibrated"
     )
