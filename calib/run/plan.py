@@ -25,10 +25,13 @@ from calib.acquisition.setup_measurements import SetupData, setup_data
 from calib.design.folder import save_design
 from calib.design.mixed import SavedSetupDesign
 from calib.design.record import Design
+from calib.estimation.result import IdentificationResult
+from calib.estimation.setup_fit import SETUP_CAVEAT
 from calib.files import make_folder_atomic
 from calib.machine.geometry import Geometry
 from calib.run.layout import MEASUREMENTS_FILE, OUTCOMES_FILE
 from calib.run.procedure import OutcomeLog, ProcedureResult, ProcedureSettings, run_procedure
+from calib.run.record import SetupRecord
 from calib.run.resume import ResumeState
 from calib.run.setup_procedure import SetupVisits
 from calib.setup.planes import CalibrationSetup
@@ -79,6 +82,12 @@ class PlatePlan:
     @property
     def line_reference(self) -> None:
         """The validation line runs on the plate's table (``set_table``), not on a placed reference."""
+        return None
+
+    def setup_record(
+        self, identification: IdentificationResult, clock: float | None, testbed: str | None, recording: str | None
+    ) -> None:
+        """What a plate's record holds beyond the plate's keys: nothing."""
         return None
 
     def keep(self, folder: Path) -> None:
@@ -138,6 +147,23 @@ class SetupPlan:
     def line_setup(self) -> CalibrationSetup | None:
         """The sensing the validation line assumes (the default's, centred under the probe), where it can run."""
         return CalibrationSetup(indicator_travel=self.travel) if self.line_reference is not None else None
+
+    def setup_record(
+        self, identification: IdentificationResult, clock: float | None, testbed: str | None, recording: str | None
+    ) -> SetupRecord:
+        """What a set-up's record holds beyond the plate's keys (``clock``: the machine's at the measuring's end, s;
+        ``testbed`` and ``recording``: a virtual run's)."""
+        return SetupRecord(
+            setup=self.references.name,
+            setup_source=self.design.source,
+            machine=self.model.name,
+            caveat=SETUP_CAVEAT,
+            standard_errors=identification.sigma_by_name(),
+            units=identification.units_by_name(),
+            machine_time_s=None if clock is None else float(clock),
+            testbed=testbed,
+            recording=recording,
+        )
 
     @property
     def model(self) -> Geometry:

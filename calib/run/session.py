@@ -18,7 +18,6 @@ plots, ``summary.json``.
 from __future__ import annotations
 
 import dataclasses
-import json
 import textwrap
 import time
 from collections.abc import Callable
@@ -28,24 +27,21 @@ import numpy as np
 
 from calib.acquisition.hardware import Machine
 from calib.acquisition.measurements import Measurements, read_measurements
-from calib.acquisition.setup_measurements import SetupData
 from calib.checks.validation import ValidationResult, validation_line
 from calib.design.folder import DESIGN_FILE
 from calib.estimation.identification import identify
 from calib.estimation.result import IdentificationResult, IdentificationStatus
-from calib.estimation.setup_fit import SETUP_CAVEAT
 from calib.files import json_text, write_text_atomic
 from calib.machine.geometry import Geometry
 from calib.machine.workspace import Workspace
 from calib.run.layout import CALIBRATED_FILE, DESIGN_FOLDER, MEASUREMENTS_FILE, OUTCOMES_FILE, SETTINGS_FILE
-from calib.run.plan import Plan, SetupPlan
+from calib.run.plan import Plan
 from calib.run.procedure import ProcedureResult, read_skipped
 from calib.run.record import (
     Evaluation,
     IdentificationRecord,
     ProcedureRecord,
     RunRecord,
-    SetupRecord,
     Timings,
     ValidationRecord,
     save_identification,
@@ -120,36 +116,19 @@ class SessionResult:
     folder : Path
     identification : IdentificationResult
         Its status the first rule the fit broke, or ``ok``.
-    accepted : bool
-        Whether ``calibrated.toml`` was written.
-    measurements : Measurements
-        The run's measurement file as read once (every session's rows).
-    data : Measurements or SetupData
-        What the identification took from it.
     procedure : ProcedureResult or None
         This session's procedure (None: a plan that returns none).
     validation : dict
         The validation lines run (``design``, ``calibrated``).
     record : RunRecord
         The run's record, as ``summary.json`` holds it.
-    kept : int
-        Rows of earlier sessions (a resumed run): the file's first ``kept`` rows.
     """
 
     folder: Path
     identification: IdentificationResult
-    accepted: bool
-    measurements: Measurements
-    data: Measurements | SetupData
     procedure: ProcedureResult | None
     validation: dict[str, ValidationResult]
     record: RunRecord
-    kept: int = 0
-
-    @property
-    def summary(self) -> dict[str, object]:
-        """``summary.json`` as written (strict JSON: null, not NaN)."""
-        return json.loads(self.record.to_json())
 
 
 def run_session(
@@ -238,19 +217,6 @@ def run_session(
     evaluation = evaluate(identification, measurements) if evaluate is not None else None
 
     virtual = virtual or VirtualRun()
-    setup = None
-    if isinstance(plan, SetupPlan):
-        setup = SetupRecord(
-            setup=plan.references.name,
-            setup_source=plan.design.source,
-            machine=plan.model.name,
-            caveat=SETUP_CAVEAT,
-            standard_errors=identification.sigma_by_name(),
-            units=identification.units_by_name(),
-            machine_time_s=None if clock is None else float(clock),
-            testbed=virtual.testbed,
-            recording=virtual.recording,
-        )
     run = RunRecord(
         kind=kind,
         settings=settings,
@@ -261,7 +227,7 @@ def run_session(
         validation=ValidationRecord.of(lines),
         evaluation=evaluation,
         timings=Timings(wall_s=time.perf_counter() - started, wall_split_s=dict(wall)),
-        setup=setup,
+        setup=plan.setup_record(identification, clock, virtual.testbed, virtual.recording),
     )
     write_results(folder, identification, lines, accept)
     try:
@@ -275,6 +241,4 @@ def run_session(
     finally:  # a report that fails leaves the run's results whole: summary.json is written once, last
         run = dataclasses.replace(run, timings=Timings(wall_s=time.perf_counter() - started, wall_split_s=dict(wall)))
         run.save(folder)
-    return SessionResult(
-        folder, identification, taken, measurements, data, procedure, lines, run, kept=len(resume.done)
-    )
+    return SessionResult(folder, identification, procedure, lines, run)
