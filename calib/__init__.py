@@ -33,106 +33,59 @@ import importlib.util
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:  # the names below are loaded on first use (:func:`__getattr__`); type checkers see them here
-    from calib.estimation.equations import (
-        CalibrationEquations,
-        KinematicsError,
-        ObservationMatrix,
-        observable_jacobian,
-        observation_matrix,
-        pose_parameter_jacobian,
-    )
-    from calib.machine.geometry import Geometry
-    from calib.machine.kinematics import (
-        ForwardKinematicsResult,
-        follow_path,
-        forward_kinematics,
-        home_pose,
-        indicator_positions,
-        inverse_kinematics,
-        leg_jacobian,
-        leg_lengths,
-        point_positions,
-        probe_position,
-        within_stroke,
-    )
-    from calib.machine.legs import FKStatus
-    from calib.machine.machine_file import MachineFileError, available_machines
-    from calib.machine.parameters import KINEMATIC_PARAMETERS, PARAMETER_NAMES, PROBE_PARAMETERS
-    from calib.machine.rotation import TWIST_COORDINATES, angles_from_matrix, rotation_matrix
-    from calib.setup.constraints import C1, C3, ConstraintOperator
+    from calib.estimation.equations import CalibrationEquations as CalibrationEquations
+    from calib.estimation.equations import KinematicsError as KinematicsError
+    from calib.estimation.equations import ObservationMatrix as ObservationMatrix
+    from calib.estimation.equations import observable_jacobian as observable_jacobian
+    from calib.estimation.equations import observation_matrix as observation_matrix
+    from calib.estimation.equations import pose_parameter_jacobian as pose_parameter_jacobian
+    from calib.machine.geometry import Geometry as Geometry
+    from calib.machine.kinematics import ForwardKinematicsResult as ForwardKinematicsResult
+    from calib.machine.kinematics import follow_path as follow_path
+    from calib.machine.kinematics import forward_kinematics as forward_kinematics
+    from calib.machine.kinematics import home_pose as home_pose
+    from calib.machine.kinematics import indicator_positions as indicator_positions
+    from calib.machine.kinematics import inverse_kinematics as inverse_kinematics
+    from calib.machine.kinematics import leg_jacobian as leg_jacobian
+    from calib.machine.kinematics import leg_lengths as leg_lengths
+    from calib.machine.kinematics import point_positions as point_positions
+    from calib.machine.kinematics import probe_position as probe_position
+    from calib.machine.kinematics import within_stroke as within_stroke
+    from calib.machine.legs import FKStatus as FKStatus
+    from calib.machine.machine_file import MachineFileError as MachineFileError
+    from calib.machine.machine_file import available_machines as available_machines
+    from calib.machine.parameters import KINEMATIC_PARAMETERS as KINEMATIC_PARAMETERS
+    from calib.machine.parameters import PARAMETER_NAMES as PARAMETER_NAMES
+    from calib.machine.parameters import PROBE_PARAMETERS as PROBE_PARAMETERS
+    from calib.machine.rotation import TWIST_COORDINATES as TWIST_COORDINATES
+    from calib.machine.rotation import angles_from_matrix as angles_from_matrix
+    from calib.machine.rotation import rotation_matrix as rotation_matrix
+    from calib.setup.constraints import C1 as C1
+    from calib.setup.constraints import C3 as C3
+    from calib.setup.constraints import ConstraintOperator as ConstraintOperator
 
 __version__ = "0.1.0"
 
-__all__ = [
-    "C1",
-    "C3",
-    "KINEMATIC_PARAMETERS",
-    "PARAMETER_NAMES",
-    "PROBE_PARAMETERS",
-    "TWIST_COORDINATES",
-    "CalibrationEquations",
-    "ConstraintOperator",
-    "FKStatus",
-    "ForwardKinematicsResult",
-    "Geometry",
-    "KinematicsError",
-    "MachineFileError",
-    "ObservationMatrix",
-    "angles_from_matrix",
-    "available_machines",
-    "follow_path",
-    "forward_kinematics",
-    "home_pose",
-    "indicator_positions",
-    "inverse_kinematics",
-    "leg_jacobian",
-    "leg_lengths",
-    "observable_jacobian",
-    "observation_matrix",
-    "point_positions",
-    "pose_parameter_jacobian",
-    "probe_position",
-    "rotation_matrix",
-    "within_stroke",
-]
 
 #: Where each public name lives: loaded on first use, so ``import calib`` (and every ``hexcal`` call) pays only
 #: for the modules a command uses — numba, scipy and matplotlib are not imported with the package.
 _EXPORTS = {
-    **dict.fromkeys(("C1", "C3", "ConstraintOperator"), "setup.constraints"),
-    **dict.fromkeys(
-        (
-            "CalibrationEquations",
-            "KinematicsError",
-            "ObservationMatrix",
-            "observable_jacobian",
-            "observation_matrix",
-            "pose_parameter_jacobian",
-        ),
-        "estimation.equations",
-    ),
-    **dict.fromkeys(("KINEMATIC_PARAMETERS", "PARAMETER_NAMES", "PROBE_PARAMETERS"), "machine.parameters"),
-    "Geometry": "machine.geometry",
-    **dict.fromkeys(("MachineFileError", "available_machines"), "machine.machine_file"),
-    "FKStatus": "machine.legs",
-    **dict.fromkeys(
-        (
-            "ForwardKinematicsResult",
-            "follow_path",
-            "forward_kinematics",
-            "home_pose",
-            "indicator_positions",
-            "inverse_kinematics",
-            "leg_jacobian",
-            "leg_lengths",
-            "point_positions",
-            "probe_position",
-            "within_stroke",
-        ),
-        "machine.kinematics",
-    ),
-    **dict.fromkeys(("TWIST_COORDINATES", "angles_from_matrix", "rotation_matrix"), "machine.rotation"),
+    name: module
+    for module, names in {
+        "setup.constraints": "C1 C3 ConstraintOperator",
+        "estimation.equations": "CalibrationEquations KinematicsError ObservationMatrix observable_jacobian "
+        "observation_matrix pose_parameter_jacobian",
+        "machine.parameters": "KINEMATIC_PARAMETERS PARAMETER_NAMES PROBE_PARAMETERS",
+        "machine.geometry": "Geometry",
+        "machine.machine_file": "MachineFileError available_machines",
+        "machine.legs": "FKStatus",
+        "machine.kinematics": "ForwardKinematicsResult follow_path forward_kinematics home_pose indicator_positions "
+        "inverse_kinematics leg_jacobian leg_lengths point_positions probe_position within_stroke",
+        "machine.rotation": "TWIST_COORDINATES angles_from_matrix rotation_matrix",
+    }.items()
+    for name in names.split()
 }
+__all__ = sorted(_EXPORTS)
 
 
 def __getattr__(name: str) -> object:

@@ -12,20 +12,17 @@ import os
 import sys
 
 
-def _quiet_interrupt(previous):
-    def hook(kind, value, traceback) -> None:
-        if issubclass(kind, KeyboardInterrupt):
-            print("hexcal: interrupted", file=sys.stderr)
-            return
-        previous(kind, value, traceback)
-
-    return hook
+def _quiet_interrupt(kind, value, traceback) -> None:
+    if issubclass(kind, KeyboardInterrupt):
+        print("hexcal: interrupted", file=sys.stderr)
+    else:
+        sys.__excepthook__(kind, value, traceback)
 
 
 def install() -> None:
-    """Install the hook when this process is the ``hexcal`` console script."""
+    """Install the hook when this process is the ``hexcal`` console script (and no other hook is installed)."""
     if sys.argv and os.path.basename(sys.argv[0]) == "hexcal" and sys.excepthook is sys.__excepthook__:
-        sys.excepthook = _quiet_interrupt(sys.excepthook)
+        sys.excepthook = _quiet_interrupt
 
 
 install()

@@ -8,7 +8,6 @@ floats in full (``repr``) so that reading back is exact.
 from __future__ import annotations
 
 import json
-import math
 from collections.abc import Mapping, Sequence
 
 import numpy as np
@@ -21,12 +20,7 @@ def value(item: object) -> str:
     if isinstance(item, int | np.integer):
         return str(int(item))
     if isinstance(item, float | np.floating):
-        number = float(item)
-        if math.isnan(number):
-            return "nan"
-        if math.isinf(number):
-            return "inf" if number > 0 else "-inf"
-        return repr(number)
+        return repr(float(item))  # TOML's nan, inf and -inf too
     if isinstance(item, str):
         return json.dumps(item, ensure_ascii=False)
     if isinstance(item, np.ndarray):

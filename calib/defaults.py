@@ -74,9 +74,7 @@ class Sensing:
                 raise HexcalError(f"Sensing.{field.name}: expected finite values ≥ 0, got {value}")
 
     def to_dict(self) -> dict[str, object]:
-        data = dataclasses.asdict(self)
-        data["table_size"] = list(self.table_size)
-        return data
+        return {**dataclasses.asdict(self), "table_size": list(self.table_size)}
 
 
 #: The default sensing: read it where it is used (``defaults.SENSING``), so that it has one home.

@@ -74,14 +74,6 @@ def current_umask() -> int:
     return mask
 
 
-def _new_file_mode() -> int:
-    return 0o666 & ~current_umask()
-
-
-def _new_folder_mode() -> int:
-    return 0o777 & ~current_umask()
-
-
 def write_text_atomic(path: str | os.PathLike[str], text: str) -> Path:
     """Write ``text`` to ``path`` through a temporary file and a rename (no partial file on failure)."""
     return write_bytes_atomic(path, text.encode("utf-8"))
@@ -96,7 +88,7 @@ def write_bytes_atomic(path: str | os.PathLike[str], data: bytes) -> Path:
         with os.fdopen(handle, "wb") as stream:
             stream.write(data)
             stream.flush()
-            os.fchmod(stream.fileno(), _new_file_mode())
+            os.fchmod(stream.fileno(), 0o666 & ~current_umask())  # a new file's mode, not mkstemp's 0600
             os.fsync(stream.fileno())
         os.replace(temporary, path)
     except BaseException:
@@ -115,7 +107,7 @@ def make_folder_atomic(folder: str | os.PathLike[str], fill: Callable[[Path], No
     folder.parent.mkdir(parents=True, exist_ok=True)
     staging = Path(tempfile.mkdtemp(dir=folder.parent, prefix=f".{folder.name}."))
     try:
-        os.chmod(staging, _new_folder_mode())
+        os.chmod(staging, 0o777 & ~current_umask())
         fill(staging)
         if folder.exists():
             retired = Path(tempfile.mkdtemp(dir=folder.parent, prefix=f".{folder.name}.old."))
@@ -157,12 +149,8 @@ def resolve_name(text: str | os.PathLike[str], embedded: Iterable[str], kind: st
         if str(text) in names and (kind, str(text)) not in _clashes_said:
             _clashes_said.add((kind, str(text)))
             logger.warning(
-                "%s: using the file %s, not the embedded %s of that name (write ./%s or another file name to "
-                "make it plain)",
-                text,
-                path.resolve(),
-                kind,
-                text,
+                f"{text}: using the file {path.resolve()}, not the embedded {kind} of that name (write ./{text} or "
+                "another file name to make it plain)"
             )
         return path
     if str(text) in names:

@@ -17,6 +17,7 @@ Equal values never conflict.
 from __future__ import annotations
 
 import dataclasses
+import itertools
 from collections.abc import Sequence
 
 from calib.errors import HexcalError
@@ -44,13 +45,11 @@ def resolve(name: str, default: object, option: Given | None = None, files: Sequ
         Naming the value and both sources.
     """
     files = [f for f in files if f is not None]
-    for k, first in enumerate(files):
-        for second in files[k + 1 :]:
-            if first.value != second.value:
-                raise ConflictError(
-                    f"{name}: {first.source} says {first.value!r}, {second.source} says {second.value!r}; "
-                    "make them agree"
-                )
+    for first, second in itertools.combinations(files, 2):
+        if first.value != second.value:
+            raise ConflictError(
+                f"{name}: {first.source} says {first.value!r}, {second.source} says {second.value!r}; make them agree"
+            )
     if option is not None:
         for file in files:
             if file.binding and file.value != option.value:
@@ -59,9 +58,7 @@ def resolve(name: str, default: object, option: Given | None = None, files: Sequ
                     f"{file.source} holds; drop the option or use another file"
                 )
         return option.value
-    if files:
-        return files[0].value
-    return default
+    return files[0].value if files else default
 
 
 def resolve_many(entries: dict[str, tuple[object, Given | None, Sequence[Given]]]) -> dict[str, object]:

@@ -19,17 +19,16 @@ from __future__ import annotations
 import importlib
 from typing import Any
 
-_EXPORTS = {
-    "HardwareOptions": "emulation",
-    "IndicatorModel": "emulation",
-    "LegDrive": "emulation",
-    "TableSurface": "emulation",
-    "VirtualMachine": "machine",
-    "PhysicsMachine": "physics",
-    "Recorder": "recording",
-    "draw_true_machine": "truth",
-    "KinematicTwin": "twin",
+#: Each name of the package's façade, by the module that holds it.
+_MODULES = {
+    "emulation": ("HardwareOptions", "IndicatorModel", "LegDrive", "TableSurface"),
+    "machine": ("VirtualMachine",),
+    "physics": ("PhysicsMachine",),
+    "recording": ("Recorder",),
+    "truth": ("draw_true_machine",),
+    "twin": ("KinematicTwin",),
 }
+_EXPORTS = {name: module for module, names in _MODULES.items() for name in names}
 
 __all__ = sorted(_EXPORTS)
 

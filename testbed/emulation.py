@@ -71,9 +71,7 @@ class HardwareOptions:
     def __post_init__(self) -> None:
         for field in dataclasses.fields(self):
             value = getattr(self, field.name)
-            if isinstance(value, bool) or field.name == "table_size":
-                continue
-            if not (np.isfinite(value) and value >= 0.0):
+            if field.name != "table_size" and not (np.isfinite(value) and value >= 0.0):
                 raise HexcalError(f"HardwareOptions.{field.name}: expected a number ≥ 0, got {value}")
         if not self.indicator_travel > 0.0:
             raise HexcalError("HardwareOptions.indicator_travel: expected a positive travel in mm")
@@ -81,17 +79,7 @@ class HardwareOptions:
     @classmethod
     def ideal(cls) -> HardwareOptions:
         """A flat table, exact indicators and encoders."""
-        return cls(
-            encoder_resolution=0.0,
-            flatness=0.0,
-            indicator_noise=0.0,
-            indicator_resolution=0.0,
-        )
-
-    def to_dict(self) -> dict[str, object]:
-        data = dataclasses.asdict(self)
-        data["table_size"] = list(self.table_size)
-        return data
+        return cls(encoder_resolution=0.0, flatness=0.0, indicator_noise=0.0, indicator_resolution=0.0)
 
 
 def quantise(values: np.ndarray, resolution: float) -> np.ndarray:
@@ -124,8 +112,7 @@ class LegDrive:
         self.lost_motion = np.broadcast_to(np.asarray(lost_motion, dtype=float), (6,)).copy()
         self.resolution = float(resolution)
         self.lead = lead or LeadError()
-        self.motor = np.zeros(6)
-        self.leg = np.zeros(6)
+        self.restore((np.zeros(6), np.zeros(6)))  # motor and leg at encoder zero, centred in the play
 
     def state(self) -> tuple[np.ndarray, np.ndarray]:
         """Motor and leg positions (6,) each, mm: what :meth:`restore` puts back."""
@@ -146,8 +133,7 @@ class LegDrive:
         half = 0.5 * self.lost_motion
         rising = motor_path[-1] >= self.motor
         nut = self.lead.nut(motor_path)  # monotone in the motor: the same direction on the stretch
-        bound = np.where(rising, nut - half, nut + half)
-        stacked = np.vstack([self.leg, bound])
+        stacked = np.vstack([self.leg, np.where(rising, nut - half, nut + half)])  # the leg, then its bounds
         legs = np.where(rising, np.maximum.accumulate(stacked, axis=0), np.minimum.accumulate(stacked, axis=0))[1:]
         self.motor = motor_path[-1].copy()
         self.leg = legs[-1].copy()
@@ -155,11 +141,8 @@ class LegDrive:
 
     def follow_path(self, motor_path: np.ndarray, segment_ends: np.ndarray) -> np.ndarray:
         """Leg extensions (n, 6) along a motor path made of monotone segments ending at ``segment_ends``."""
-        legs, start = [], 0
-        for end in segment_ends:
-            legs.append(self.follow(motor_path[start : end + 1]))
-            start = end + 1
-        return np.concatenate(legs) if legs else np.zeros((0, 6))
+        ends = np.asarray(segment_ends)  # a segment at least: a move has a waypoint
+        return np.concatenate([self.follow(part) for part in np.split(motor_path[: ends[-1] + 1], ends[:-1] + 1)])
 
     def encoders(self) -> np.ndarray:
         """Encoder readings (6,), mm: the motor side, quantised."""
@@ -191,9 +174,8 @@ class TableSurface:
         rng = np.random.default_rng(rng)
         self.size = (float(size[0]), float(size[1]))
         self.flatness = float(flatness)
-        self.height = 0.0
-        self.centre = np.zeros(2)
-        half = 0.5 * np.asarray(self.size)
+        self.place(0.0, np.zeros(2))
+        self._half = 0.5 * np.asarray(self.size)
         # every draw is made whatever the flatness: the same seed gives the same plate shape
         self._bow = rng.choice([-1.0, 1.0]) * PLATE_CONTENT["bow"]
         self._twist = rng.choice([-1.0, 1.0]) * PLATE_CONTENT["twist"]
@@ -201,12 +183,12 @@ class TableSurface:
         directions = rng.uniform(0.0, np.pi, 3)
         self._waves = np.column_stack([np.cos(directions), np.sin(directions)]) * (2.0 * np.pi / waves)[:, None]
         self._wave_phases = rng.uniform(0.0, 2.0 * np.pi, 3)
-        self._dip_centre = rng.uniform(-0.7, 0.7, 2) * half
+        self._dip_centre = rng.uniform(-0.7, 0.7, 2) * self._half
         self._dip_radius = rng.uniform(*DIP_RADIUS_MM)
-        self._half = half
         self._offset, self._scale = 0.0, 0.0
         if self.flatness > 0.0:
-            fine = self._shape(np.stack(np.meshgrid(*(np.linspace(-h, h, 201) for h in half)), axis=-1).reshape(-1, 2))
+            points = np.stack(np.meshgrid(*(np.linspace(-h, h, 201) for h in self._half)), axis=-1).reshape(-1, 2)
+            fine = self._shape(points)
             self._offset = float(0.5 * (fine.max() + fine.min()))
             self._scale = self.flatness / float(fine.max() - fine.min())
 
@@ -216,9 +198,8 @@ class TableSurface:
         bow = self._bow * (u[:, 0] ** 2 + u[:, 1] ** 2) / 2.0
         twist = self._twist * u[:, 0] * u[:, 1]
         waviness = PLATE_CONTENT["waviness"] * np.mean(np.sin(local @ self._waves.T + self._wave_phases), axis=1)
-        dip = -PLATE_CONTENT["dip"] * np.exp(
-            -0.5 * np.sum((local - self._dip_centre) ** 2, axis=1) / self._dip_radius**2
-        )
+        squared = np.sum((local - self._dip_centre) ** 2, axis=1)  # distance² to the dip's centre
+        dip = -PLATE_CONTENT["dip"] * np.exp(-0.5 * squared / self._dip_radius**2)
         return bow + twist + waviness + dip
 
     def place(self, height: float, centre: np.ndarray) -> None:
@@ -244,10 +225,9 @@ class TableSurface:
 
     def grid(self, n: int = 41) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Table-local x (n,), y (n,) and deviations (n, n), mm — for plots and recordings."""
-        half = 0.5 * np.asarray(self.size)
-        xs, ys = np.linspace(-half[0], half[0], n), np.linspace(-half[1], half[1], n)
-        X, Y = np.meshgrid(xs, ys, indexing="ij")
-        return xs, ys, self.deviation(np.column_stack([X.ravel(), Y.ravel()])).reshape(n, n)
+        xs, ys = (np.linspace(-h, h, n) for h in self._half)
+        points = np.stack(np.meshgrid(xs, ys, indexing="ij"), axis=-1).reshape(-1, 2)  # (x, y), x slowest
+        return xs, ys, self.deviation(points).reshape(n, n)
 
 
 #: The contact's fixed-point iteration stops once no reading moves by this much, mm, or after
@@ -255,6 +235,10 @@ class TableSurface:
 CONTACT_TOLERANCE, CONTACT_ITERATIONS = 1e-12, 8
 #: The plate's normal in {W}: its height map is a height along +Z.
 UP = np.array([0.0, 0.0, 1.0])
+#: A surface: under contact points (m, 3), where it is along its normal (m,), NaN where it is not under them.
+Surface = Callable[[np.ndarray], np.ndarray]
+#: Readings (m,) and in-travel flags (m,).
+Readings = tuple[np.ndarray, np.ndarray]
 
 
 class IndicatorModel:
@@ -281,17 +265,7 @@ class IndicatorModel:
         self.options = options
         self.rng = np.random.default_rng(rng)
 
-    @property
-    def reference_reading(self) -> float:
-        return 0.5 * self.options.indicator_travel
-
-    def contact_readings(
-        self,
-        balls: np.ndarray,
-        axis: np.ndarray,
-        normal: np.ndarray,
-        surface: Callable[[np.ndarray], np.ndarray],
-    ) -> np.ndarray:
+    def contact_readings(self, balls: np.ndarray, axis: np.ndarray, normal: np.ndarray, surface: Surface) -> np.ndarray:
         """Noise-free plunger travel (m,) for ball points (m, 3) and a plunger ``axis`` (3,) on a surface, mm.
 
         ``surface`` maps contact points (m, 3) to where the surface is along ``normal`` (3,) there;
@@ -300,7 +274,7 @@ class IndicatorModel:
         balls = np.atleast_2d(np.asarray(balls, dtype=float))
         axis, normal = np.asarray(axis, dtype=float), np.asarray(normal, dtype=float)
         along, start = float(normal @ axis), balls @ normal
-        reference = self.reference_reading
+        reference = 0.5 * self.options.indicator_travel  # r_ref
         reading = np.full(len(balls), reference)
         # the contact moves along the plunger as the reading does: a fixed point whose error shrinks by
         # the surface's slope times the plunger's tilt to the normal (< 1e-4) a pass, so 3–4 passes
@@ -312,31 +286,21 @@ class IndicatorModel:
                 break
         return reading
 
-    def sense(self, exact: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def sense(self, exact: np.ndarray) -> Readings:
         """Readings (m,) and in-travel flags (m,) from noise-free travel (m,): noisy, quantised, saturated."""
         exact = np.asarray(exact, dtype=float)
-        noisy = (
-            exact + self.rng.normal(0.0, self.options.indicator_noise, exact.shape)
-            if self.options.indicator_noise > 0.0
-            else exact
-        )
+        noise = self.options.indicator_noise
+        noisy = exact + self.rng.normal(0.0, noise, exact.shape) if noise > 0.0 else exact
         travel = self.options.indicator_travel
         off_surface = ~np.isfinite(noisy)
         values = quantise(np.where(off_surface, 0.0, noisy), self.options.indicator_resolution)
-        in_travel = (~off_surface) & (values >= 0.0) & (values <= travel)
-        return np.clip(values, 0.0, travel), in_travel
+        return np.clip(values, 0.0, travel), (~off_surface) & (values >= 0.0) & (values <= travel)
 
-    def read_surface(
-        self,
-        balls: np.ndarray,
-        axis: np.ndarray,
-        normal: np.ndarray,
-        surface: Callable[[np.ndarray], np.ndarray],
-    ) -> tuple[np.ndarray, np.ndarray]:
+    def read_surface(self, balls: np.ndarray, axis: np.ndarray, normal: np.ndarray, surface: Surface) -> Readings:
         """Readings (m,) and in-travel flags (m,) on a surface (:meth:`contact_readings`, :meth:`sense`)."""
         return self.sense(self.contact_readings(balls, axis, normal, surface))
 
-    def read(self, balls: np.ndarray, axis_z: np.ndarray, table: TableSurface) -> tuple[np.ndarray, np.ndarray]:
+    def read(self, balls: np.ndarray, axis_z: np.ndarray, table: TableSurface) -> Readings:
         """Readings (m,) and in-travel flags (m,) on the table for ball points (m, 3) and Z_P (3,) in {W}.
 
         Not in travel (and read 0) where a ball is not over the table.

@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Mapping
 
 import numpy as np
 
@@ -148,8 +149,7 @@ class ThermalGrowth:
         import scipy.signal  # loaded on a heated machine's first move: it brings scipy.stats (~0.4 s)
 
         # H_k = decay·H_{k-1} + drive_k, per leg: a one-pole filter
-        states, _ = scipy.signal.lfilter([1.0], [1.0, -decay], drive, axis=0, zi=(decay * heating)[None, :])
-        return states
+        return scipy.signal.lfilter([1.0], [1.0, -decay], drive, axis=0, zi=(decay * heating)[None, :])[0]
 
     def cool(self, heating: np.ndarray, seconds: float) -> np.ndarray:
         """The heating state after ``seconds`` at rest."""
@@ -190,8 +190,7 @@ class JointGeometry:
     @staticmethod
     def first_axes(truth: Geometry) -> np.ndarray:
         """The universal joints' first axes (6, 3), unit, in {P}: perpendicular to the leg at home and to Z_P."""
-        legs = leg_vectors(truth, truth.home_pose)
-        in_platform = legs @ rotation_matrix(truth.home_pose[:3])  # Rᵀ (B − P), row-wise
+        in_platform = leg_vectors(truth, truth.home_pose) @ rotation_matrix(truth.home_pose[:3])  # Rᵀ (B − P), row-wise
         axes = np.cross(in_platform, [0.0, 0.0, 1.0])
         return axes / np.linalg.norm(axes, axis=1, keepdims=True)
 
@@ -218,8 +217,7 @@ class JointGeometry:
 
     def correction(self, truth: Geometry, poses: np.ndarray, axes: np.ndarray | None = None) -> np.ndarray:
         """Point-joint length minus actuator length (..., 6), mm: what to add to an actuator length for point joints."""
-        point, actuator = self._lengths(truth, poses, axes)
-        return point - actuator
+        return np.subtract(*self._lengths(truth, poses, axes))  # point-joint minus actuator lengths
 
 
 # ---------------------------------------------------------------------- compliance (physics only)
@@ -300,20 +298,19 @@ class Imperfections:
         """Only a lost motion (mm) on every leg: what ``HardwareOptions.lost_motion`` asks of a machine."""
         return cls(name=name, backlash=Backlash(np.full(N_LEGS, lost_motion / MM_PER_UM)))
 
+    @classmethod
+    def from_tables(cls, name: str, tables: Mapping[str, Mapping[str, object]]) -> Imperfections:
+        """One machine's imperfections from its tables of values (table → key → value, as a profile resolves them)."""
+        # each part's class is its field's default factory: LeadError for "lead", …
+        return cls(
+            name, **{part.name: part.default_factory(**tables[part.name]) for part in dataclasses.fields(cls)[1:]}
+        )
+
     def to_dict(self) -> dict[str, object]:
         """The resolved values, per leg, as a profile file holds them (``profile.toml``)."""
 
-        def plain(value):
-            if isinstance(value, np.ndarray):
-                return value.tolist()  # an infinite stiffness is TOML's inf
-            return list(value) if isinstance(value, tuple) else value
-
-        tables = {
-            part: {
-                f.name: plain(getattr(getattr(self, part), f.name))
-                for f in dataclasses.fields(getattr(self, part))
-                if getattr(getattr(self, part), f.name) is not None
-            }
-            for part in ("lead", "thermal", "joints", "backlash", "timing", "compliance")
-        }
-        return {"name": self.name, **tables}
+        data: dict[str, object] = {"name": self.name}
+        for part in dataclasses.fields(self)[1:]:  # lead, thermal, …: a table each; arrays and tuples as lists
+            values = dataclasses.asdict(getattr(self, part.name))
+            data[part.name] = {key: np.asarray(value).tolist() for key, value in values.items() if value is not None}
+        return data  # an infinite stiffness is TOML's inf

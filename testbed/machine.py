@@ -4,7 +4,8 @@
 backlash and encoders, the table, the indicators, the time-parametrised paths
 and the recording — and a :class:`Platform`: how the platform actually moves
 along a path. The kinematic twin and the physics testbed are the same
-machine with another platform (composition, not inheritance of hooks).
+machine with another platform (composition: each names its
+:attr:`VirtualMachine.platform_type`, and the machine is otherwise theirs alike).
 What it asks of a recording is :class:`PathRecorder`, which
 :class:`testbed.recording.Recorder` implements (the recording imports the
 machine, never the other way).
@@ -12,8 +13,10 @@ machine, never the other way).
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import math
+from collections.abc import Callable
 from typing import Protocol
 
 import numpy as np
@@ -70,6 +73,16 @@ class PathSamples:
     legs: np.ndarray  # (n, 6) mm, leg extensions after backlash (servo set-points)
     segment_ends: np.ndarray  # indices into the samples where each waypoint is reached
 
+    def kept(self) -> np.ndarray:
+        """The samples kept for the recording and solved by the twin: every ``PATH_DECIMATION``-th, every waypoint."""
+        return np.unique(np.r_[np.arange(0, len(self.times), PATH_DECIMATION), self.segment_ends])
+
+    def at_kept(self, poses: np.ndarray) -> np.ndarray:
+        """Poses (n, 6) at every sample from ``poses`` at the :meth:`kept` ones; NaN at the others."""
+        spread = np.full((len(self.times), 6), np.nan)
+        spread[self.kept()] = poses
+        return spread
+
 
 class PathRecorder(Protocol):
     """What a virtual machine tells its recording (:class:`testbed.recording.Recorder`): every path, reading,
@@ -109,19 +122,18 @@ def motor_profile(
     feed rate) with a cosine velocity profile, so every leg starts and stops
     smoothly and moves monotonically within a segment.
     """
-    samples, ends = [], []
+    samples = []
     current = np.asarray(start, dtype=float)
     for target in waypoints:
         distance = float(np.max(np.abs(target - current)))
         count = max(1, math.ceil(distance / feed_rate / step))
         fraction = (1.0 - np.cos(np.pi * np.arange(1, count + 1) / count)) / 2.0
         samples.append(current + fraction[:, None] * (target - current))
-        ends.append(sum(len(s) for s in samples) - 1)
         current = np.asarray(target, dtype=float)
-    return np.concatenate(samples), np.array(ends)
+    return np.concatenate(samples), np.cumsum([len(s) for s in samples]) - 1
 
 
-class VirtualMachine:
+class VirtualMachine(contextlib.AbstractContextManager):
     """A virtual PMC implementing :class:`calib.acquisition.hardware.Machine`.
 
     Parameters
@@ -134,13 +146,15 @@ class VirtualMachine:
         Seeds the table's height map and the indicator noise (independent streams).
     recorder : PathRecorder, optional
         Receives every path, reading and event (a :class:`testbed.recording.Recorder`).
-    platform : Platform
-        How the platform moves (:class:`testbed.twin.KinematicPlatform`,
-        :class:`testbed.physics.PhysicsPlatform`).
-    imperfections : Imperfections
+    imperfections : Imperfections, optional
         The machine's mechanics beyond its geometry: lead error and backlash
-        (in the drives), thermal growth and timing (here), joints (in the platform).
+        (in the drives), thermal growth and timing (here), joints and compliance
+        (in the platform, :attr:`platform_type`: :class:`testbed.twin.KinematicPlatform`,
+        :class:`testbed.physics.PhysicsPlatform`). Default: none, the calibration model itself.
     """
+
+    #: How the platform moves, made from the truth and the imperfections (each kind of machine names its own).
+    platform_type: Callable[[Geometry, Imperfections], Platform]
 
     def __init__(
         self,
@@ -148,42 +162,34 @@ class VirtualMachine:
         options: HardwareOptions | None = None,
         rng: np.random.Generator | int | None = None,
         recorder: PathRecorder | None = None,
-        *,
-        platform: Platform,
-        imperfections: Imperfections,
+        imperfections: Imperfections | None = None,
     ) -> None:
+        imperfections = imperfections or Imperfections()  # none: the model itself
         self.truth = truth
-        self.platform = platform
         self.imperfections = imperfections
+        self.platform = self.platform_type(truth, imperfections)
+        self.kind = self.platform.kind  # "twin" or "physics"
         self.options = options or HardwareOptions()
-        table_seed, noise_seed = np.random.SeedSequence(
-            rng if isinstance(rng, int) or rng is None else int(rng.integers(2**63))
-        ).spawn(2)
+        seed = rng if isinstance(rng, int) or rng is None else int(rng.integers(2**63))
+        table_seed, noise_seed = np.random.SeedSequence(seed).spawn(2)
         self.drive = LegDrive(imperfections.backlash.lost_motion, self.options.encoder_resolution, imperfections.lead)
-        self.heating = np.zeros(6)  # the screws' heating state, µm (thermal growth)
-        self._placed = np.zeros(6)  # the actuator extensions the platform was last put at, mm
         self.table = TableSurface(self.options.table_size, self.options.flatness, np.random.default_rng(table_seed))
         self.indicators = IndicatorModel(self.options, np.random.default_rng(noise_seed))
-        self.mount: IndicatorMount = "probe"
-        self.time = 0.0
+        # the indicators' noise stream as made, for restart()
+        self._noise = self.indicators.rng.bit_generator.state
+        self._start()
         self.recorder = recorder
-        home = point_positions(truth.home_pose, truth.probe_ball)
-        self.table.place(0.0, home[:2])
-        self.platform.place_table(self.table)
-        # the state as made, for restart(): what the drives, the table and the indicators' noise stream start from
-        self._made = (
-            self.drive.state(),
-            self.table.height,
-            self.table.centre.copy(),
-            self.indicators.rng.bit_generator.state,
-        )
         if recorder is not None:
             recorder.start(self)
 
-    @property
-    def kind(self) -> str:
-        """``"twin"`` or ``"physics"``: the platform's."""
-        return self.platform.kind
+    def _start(self) -> None:
+        """The state the machine is made in: at zero time, cold, the probe mounted, the table at 0 under the probe."""
+        self.heating = np.zeros(6)  # the screws' heating state, µm (thermal growth)
+        self._placed = np.zeros(6)  # the actuator extensions the platform was last put at, mm
+        self.mount: IndicatorMount = "probe"
+        self.time = 0.0
+        self.table.place(0.0, point_positions(self.truth.home_pose, self.truth.probe_ball)[:2])
+        self.platform.place_table(self.table)
 
     # ------------------------------------------------------------------ operator steps
     def set_table(self, height: float, centre: tuple[float, float] | None = None) -> None:
@@ -193,17 +199,14 @@ class VirtualMachine:
         self.platform.place_table(self.table)
         if self.recorder is not None:
             self.recorder.log_table(self.time, self.table)
-            self.recorder.log_event(
-                self.time, f"operator: table at {height:g} mm, centre {np.round(centre, 3).tolist()} mm"
-            )
+        self.log_event(f"operator: table at {height:g} mm, centre {np.round(centre, 3).tolist()} mm")
 
     def mount_indicators(self, mount: IndicatorMount) -> None:
         if mount not in ("probe", "fixture"):
             raise HexcalError(f"mount: expected 'probe' or 'fixture', got {mount!r}")
         self.idle(self.imperfections.timing.mount_s)
         self.mount = mount
-        if self.recorder is not None:
-            self.recorder.log_event(self.time, f"operator: mounted the {mount}")
+        self.log_event(f"operator: mounted the {mount}")
 
     # ------------------------------------------------------------------ protocol
     def move_legs(self, path: np.ndarray, feed_rate: float = DEFAULT_FEED_RATE) -> MoveResult:
@@ -243,12 +246,8 @@ class VirtualMachine:
         self.idle(settle_time)
         if self.recorder is not None:
             self.recorder.log_path(samples, poses)
-        return MoveResult(
-            settled,
-            float(len(motor) * PATH_STEP + settle_time),
-            self.read_encoders(),
-            "settled" if settled else "did not settle within the settle time",
-        )
+        message = "settled" if settled else "did not settle within the settle time"
+        return MoveResult(settled, float(len(motor) * PATH_STEP + settle_time), self.read_encoders(), message)
 
     def read_encoders(self) -> np.ndarray:
         readings = self.drive.encoders()
@@ -259,11 +258,9 @@ class VirtualMachine:
 
     def read_indicators(self) -> IndicatorReadings:
         self.idle(self.imperfections.timing.dwell_s)  # let it settle before reading, as an operator does
-        balls = mounted_balls(self.truth, self.mount)
         pose = self.pose()
-        values, in_travel = self.indicators.read(
-            point_positions(pose, balls), rotation_matrix(pose[:3])[:, 2], self.table
-        )
+        balls = point_positions(pose, mounted_balls(self.truth, self.mount))
+        values, in_travel = self.indicators.read(balls, rotation_matrix(pose[:3])[:, 2], self.table)
         if self.recorder is not None:
             self.recorder.log_scalars(self.time, f"indicators/{self.mount}", values)
         return IndicatorReadings(values, in_travel)
@@ -320,27 +317,17 @@ class VirtualMachine:
         would be, none of the state the measuring left (its time, heat, last directions). A physics
         machine keeps its compiled model. The recording, if any, is finished first: it is the measuring's.
         """
-        if self.recorder is not None:
-            self.recorder.close()
-            self.recorder = None
-        drive, height, centre, noise = self._made
-        self.drive.restore(drive)
-        self.heating = np.zeros(6)
-        self._placed = np.zeros(6)
-        self.mount = "probe"
-        self.time = 0.0
-        self.indicators.rng.bit_generator.state = noise
+        self.close()
+        self.recorder = None
+        self.drive.restore((np.zeros(6), np.zeros(6)))  # at encoder zero, centred in the play
+        self.indicators.rng.bit_generator.state = self._noise
         self.platform.restart()
-        self.table.place(height, centre)
-        self.platform.place_table(self.table)
+        self._start()
 
     def close(self) -> None:
         """Finish the recording."""
         if self.recorder is not None:
             self.recorder.close()
-
-    def __enter__(self) -> VirtualMachine:
-        return self
 
     def __exit__(self, *exc: object) -> None:
         self.close()

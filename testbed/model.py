@@ -30,30 +30,27 @@ INDICATOR_BODIES = ("indicator1", "indicator2", "indicator3")
 def mjcf_dir() -> Path:
     """The folder of the MJCF files: ``testbed.mjcf`` after a normal install, ``mjcf/`` in a checkout."""
     installed = Path(str(resources.files("testbed"))) / "mjcf"  # testbed is a regular package
-    if (installed / SCENE_FILE).is_file():
-        return installed
     checkout = Path(__file__).resolve().parents[1] / "mjcf"
-    if (checkout / SCENE_FILE).is_file():
-        return checkout
+    for folder in (installed, checkout):
+        if (folder / SCENE_FILE).is_file():
+            return folder
     raise FileNotFoundError(f"the MJCF model ({SCENE_FILE}) is neither installed (testbed.mjcf) nor at {checkout}")
 
 
-def scene_path() -> Path:
-    return mjcf_dir() / SCENE_FILE
+def _mujoco(function, size: int, *inputs) -> np.ndarray:
+    """The result (size,) of a MuJoCo function that writes it into its first argument."""
+    result = np.empty(size)
+    function(result, *inputs)
+    return result
 
 
 def _quat_from_matrix(R: np.ndarray) -> np.ndarray:
-    quat = np.empty(4)
-    mujoco.mju_mat2Quat(quat, np.ascontiguousarray(R).reshape(-1))
-    return quat
+    return _mujoco(mujoco.mju_mat2Quat, 4, np.ascontiguousarray(R).reshape(-1))
 
 
 def _quat_z_to(direction: np.ndarray) -> np.ndarray:
     """Quaternion (w, x, y, z) turning the local z axis onto ``direction``."""
-    direction = direction / np.linalg.norm(direction)
-    quat = np.empty(4)
-    mujoco.mju_quatZ2Vec(quat, direction)
-    return quat
+    return _mujoco(mujoco.mju_quatZ2Vec, 4, direction / np.linalg.norm(direction))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -62,31 +59,30 @@ class ModelIndex:
 
     platform_qpos: int
     slide_qpos: np.ndarray
-    slide_dof: np.ndarray
-    probe_site: int
-    indicator_sites: np.ndarray
     loop_sites: np.ndarray  # each loop's two sides (6, 2): the piston tip and P_i, or the ball and B_i
     table_body: int
 
     @classmethod
     def of(cls, model: mujoco.MjModel) -> ModelIndex:
-        def joint(name: str) -> mujoco._structs._MjModelJointViews:
-            return model.joint(name)
-
         return cls(
-            platform_qpos=int(joint("platform").qposadr[0]),
-            slide_qpos=np.array([joint(f"leg{i}_slide").qposadr[0] for i in range(1, 7)]),
-            slide_dof=np.array([joint(f"leg{i}_slide").dofadr[0] for i in range(1, 7)]),
-            probe_site=model.site("probe_ball").id,
-            indicator_sites=np.array([model.site(f"{b}_ball").id for b in INDICATOR_BODIES]),
+            platform_qpos=int(model.joint("platform").qposadr[0]),
+            slide_qpos=_slide_qpos(model),
             loop_sites=np.array([_loop_sites(model, i) for i in range(1, 7)]),
             table_body=model.body("table").id,
         )
 
 
-#: The loop closures' constraint settings (mjcf/pmc.xml's "loop" class; mjcf/README.md).
-LOOP_SOLREF = [1e-4, 1.0]
-LOOP_SOLIMP = [0.9999, 0.9999, 0.001, 0.5, 2.0]
+#: A loop closure: a connect constraint between two sites, with the constraint settings of mjcf/pmc.xml's "loop"
+#: class (mjcf/README.md).
+LOOP = {
+    "type": mujoco.mjtEq.mjEQ_CONNECT,
+    "objtype": mujoco.mjtObj.mjOBJ_SITE,
+    "solref": [1e-4, 1.0],
+    "solimp": [0.9999, 0.9999, 0.001, 0.5, 2.0],
+}
+HINGE, SLIDE = mujoco.mjtJoint.mjJNT_HINGE, mujoco.mjtJoint.mjJNT_SLIDE
+#: A visual geom: no contacts, in the visual group.
+VISUAL = {"contype": 0, "conaffinity": 0, "group": 2}
 #: Mass of each moving part a real joint or a spring adds, kg (the cross, the yoke, the rod).
 JOINT_PART_MASS = 0.2
 #: Damping of the universal joints' hinges, N·m·s/rad (settles the joint modes like the ball joints').
@@ -96,9 +92,12 @@ SPRING_MASS = 30.0
 
 
 def _rotation(quat: np.ndarray) -> np.ndarray:
-    R = np.empty(9)
-    mujoco.mju_quat2Mat(R, quat)
-    return R.reshape(3, 3)
+    return _mujoco(mujoco.mju_quat2Mat, 9, quat).reshape(3, 3)
+
+
+def _slide_qpos(model: mujoco.MjModel) -> np.ndarray:
+    """The legs' actuator slides' addresses in qpos (6,), in leg order."""
+    return np.array([model.joint(f"leg{i}_slide").qposadr[0] for i in range(1, 7)])
 
 
 def _loop_sites(model: mujoco.MjModel, leg: int) -> tuple[int, int]:
@@ -126,7 +125,7 @@ def build_spec(geometry: Geometry, imperfections: Imperfections | None = None) -
     """
     imperfections = imperfections or Imperfections()
     joints, compliance = imperfections.joints, imperfections.compliance
-    spec = mujoco.MjSpec.from_file(str(scene_path()))
+    spec = mujoco.MjSpec.from_file(str(mjcf_dir() / SCENE_FILE))
     home = np.array(geometry.home_pose)
     R_home = rotation_matrix(home[:3])
     platform_world = point_positions(home, geometry.platform_joints)
@@ -134,14 +133,13 @@ def build_spec(geometry: Geometry, imperfections: Imperfections | None = None) -
     spec.body("base").pos = geometry.base_origin * MM
     offsets = joints.axis_offset_um * 1e-3  # mm
     eccentric = joints.eccentricity_um * 1e-3
-    first_axes = JointGeometry.first_axes(geometry)  # in {P}
     slides = np.zeros(6)
     for i in range(6):
         leg = i + 1
         stiffness = compliance.leg_stiffness_n_per_um[i] * 1e6  # N/m
         spec.site(f"platform_P{leg}").pos = geometry.platform_joints[i] * MM
         if offsets[i] != 0.0:
-            slides[i] = _universal_joint_leg(spec, geometry, i, offsets[i], eccentric[i], first_axes[i], stiffness)
+            slides[i] = _universal_joint_leg(spec, geometry, i, offsets[i], eccentric[i], stiffness)
             continue
         # the point-joint leg of the template: ball at B_i, the tip connected to P_i
         joint_point = platform_world[i]
@@ -170,8 +168,7 @@ def build_spec(geometry: Geometry, imperfections: Imperfections | None = None) -
     _servos(spec)
     model = spec.compile()
     key = model.qpos0.copy()  # identity ball joints, hinges and springs at 0, the platform at home
-    for i in range(6):
-        key[model.joint(f"leg{i + 1}_slide").qposadr[0]] = slides[i]
+    key[_slide_qpos(model)] = slides
     spec.key("home").qpos = key.tolist()
     return spec
 
@@ -179,46 +176,29 @@ def build_spec(geometry: Geometry, imperfections: Imperfections | None = None) -
 def _servos(spec: mujoco.MjSpec) -> None:
     """The six leg servos in leg order (ctrl i drives leg i+1), whether their legs were rebuilt or not."""
     for leg in range(1, 7):
-        if (servo := spec.actuator(f"leg{leg}")) is not None:
-            spec.delete(servo)
+        if (template := spec.actuator(f"leg{leg}")) is not None:
+            spec.delete(template)
+    servo = spec.find_default("servo")
     for leg in range(1, 7):
-        spec.add_actuator(
-            default=spec.find_default("servo"),
-            name=f"leg{leg}",
-            target=f"leg{leg}_slide",
-            trntype=mujoco.mjtTrn.mjTRN_JOINT,
-        )
+        spec.add_actuator(default=servo, name=f"leg{leg}", target=f"leg{leg}_slide", trntype=mujoco.mjtTrn.mjTRN_JOINT)
 
 
 def _spring(body: mujoco.MjsBody, leg: int, stiffness: float, axis: list[float]) -> None:
     """The leg's give: a slide of ``stiffness`` N/m between the nut and the piston rod, critically damped."""
-    body.add_joint(
-        name=f"leg{leg}_spring",
-        type=mujoco.mjtJoint.mjJNT_SLIDE,
-        axis=axis,
-        stiffness=stiffness,
-        damping=2.0 * np.sqrt(stiffness * SPRING_MASS),
-        armature=0.01,
-    )
+    damping = 2.0 * np.sqrt(stiffness * SPRING_MASS)
+    body.add_joint(name=f"leg{leg}_spring", type=SLIDE, axis=axis, stiffness=stiffness, damping=damping, armature=0.01)
     if body.mass == 0.0:
         body.mass, body.inertia, body.explicitinertial = JOINT_PART_MASS, [1e-4] * 3, True
 
 
 def _part(parent: mujoco.MjsBody, name: str, **attributes) -> mujoco.MjsBody:
-    body = parent.add_body(name=name, **attributes)
+    body = parent.add_body(name=name, gravcomp=1.0, **attributes)  # its weight on the base, as the template's legs'
     body.mass, body.inertia, body.explicitinertial = JOINT_PART_MASS, [1e-4] * 3, True
-    body.gravcomp = 1.0  # the legs' own weight stays on the base, as the template's
     return body
 
 
 def _universal_joint_leg(
-    spec: mujoco.MjSpec,
-    geometry: Geometry,
-    i: int,
-    offset: float,
-    eccentricity: float,
-    first_axis: np.ndarray,
-    stiffness: float,
+    spec: mujoco.MjSpec, geometry: Geometry, i: int, offset: float, eccentricity: float, stiffness: float
 ) -> float:
     """Leg ``i`` hung from the platform by a universal joint whose axes are ``offset`` mm apart.
 
@@ -236,6 +216,7 @@ def _universal_joint_leg(
     R_home = rotation_matrix(home[:3])
     P = point_positions(home, geometry.platform_joints)[i]
     B = geometry.base_joints_world[i]
+    first_axis = JointGeometry.first_axes(geometry)[i]  # in {P}
     a = R_home @ first_axis
     across = (B - P) - ((B - P) @ a) * a
     normal = across / np.linalg.norm(across)  # d̂
@@ -252,51 +233,29 @@ def _universal_joint_leg(
 
     spec.delete(spec.equality(f"loop{leg}"))
     spec.delete(spec.body(f"leg{leg}_cylinder"))  # the template's ball-rooted leg (and its servo: _servos)
-    platform = spec.body("platform")
-    cross = _part(platform, f"leg{leg}_cross", pos=geometry.platform_joints[i] * MM)
-    cross.add_joint(name=f"leg{leg}_hinge1", type=mujoco.mjtJoint.mjJNT_HINGE, axis=first_axis, damping=HINGE_DAMPING)
+    cross = _part(spec.body("platform"), f"leg{leg}_cross", pos=geometry.platform_joints[i] * MM)
+    cross.add_joint(name=f"leg{leg}_hinge1", type=HINGE, axis=first_axis, damping=HINGE_DAMPING)
     rod = _part(cross, f"leg{leg}_rod", pos=R_home.T @ (offset * normal) * MM, quat=_quat_from_matrix(R_home.T @ R_leg))
-    rod.add_joint(
-        name=f"leg{leg}_hinge2", type=mujoco.mjtJoint.mjJNT_HINGE, axis=[0.0, 1.0, 0.0], damping=HINGE_DAMPING
-    )
+    rod.add_joint(name=f"leg{leg}_hinge2", type=HINGE, axis=[0.0, 1.0, 0.0], damping=HINGE_DAMPING)
     rod.add_site(name=f"leg{leg}_tip", pos=[0.0, 0.0, 0.0], **_marker(spec))
-    piston = rod.add_body(name=f"leg{leg}_piston")
-    piston.gravcomp = 1.0
+    piston = rod.add_body(name=f"leg{leg}_piston", gravcomp=1.0)
     q_off = geometry.leg_offsets[i] * MM
     piston.add_geom(name=f"leg{leg}_piston", **_geom(spec, "piston", fromto=[0, 0, 0, 0, 0, q_off - CYLINDER_LENGTH]))
     if np.isfinite(stiffness):
         _spring(piston, leg, stiffness, [0.0, 0.0, 1.0])
-    cylinder = piston.add_body(name=f"leg{leg}_cylinder", pos=[0.0, 0.0, q_off])
-    cylinder.gravcomp = 1.0
-    cylinder.add_joint(name=f"leg{leg}_slide", type=mujoco.mjtJoint.mjJNT_SLIDE, axis=[0.0, 0.0, 1.0], armature=0.1)
+    cylinder = piston.add_body(name=f"leg{leg}_cylinder", pos=[0.0, 0.0, q_off], gravcomp=1.0)
+    cylinder.add_joint(name=f"leg{leg}_slide", type=SLIDE, axis=[0.0, 0.0, 1.0], armature=0.1)
     cylinder.add_geom(**_geom(spec, "cylinder", fromto=[0, 0, 0, 0, 0, -CYLINDER_LENGTH]))
     cylinder.add_site(name=f"leg{leg}_base", pos=[eccentricity * MM, 0.0, 0.0], **_marker(spec))
     spec.body("base").add_site(name=f"base_B{leg}", pos=geometry.base_joints[i] * MM, group=4)
-    loop = spec.add_equality(
-        name=f"loop{leg}",
-        type=mujoco.mjtEq.mjEQ_CONNECT,
-        objtype=mujoco.mjtObj.mjOBJ_SITE,
-        name1=f"leg{leg}_base",
-        name2=f"base_B{leg}",
-    )
-    loop.solref = LOOP_SOLREF
-    loop.solimp = LOOP_SOLIMP
+    spec.add_equality(name=f"loop{leg}", name1=f"leg{leg}_base", name2=f"base_B{leg}", **LOOP)
     return (along - geometry.leg_offsets[i]) * MM
 
 
 def _geom(spec: mujoco.MjSpec, default: str, **attributes) -> dict:
     """A geom's attributes as the template's default class ``default`` gives them."""
     geom = spec.find_default(default).geom
-    return {
-        "type": geom.type,
-        "size": geom.size,
-        "mass": geom.mass,
-        "rgba": geom.rgba,
-        "contype": 0,
-        "conaffinity": 0,
-        "group": 2,
-        **attributes,
-    }
+    return {**{key: getattr(geom, key) for key in ("type", "size", "mass", "rgba")}, **VISUAL, **attributes}
 
 
 def _marker(spec: mujoco.MjSpec) -> dict:
@@ -314,17 +273,10 @@ def _payload(spec: mujoco.MjSpec, geometry: Geometry, compliance: Compliance) ->
         com = compliance.spindle_com_mm
         if com is None:  # above the tool point, halfway to the platform
             com = (geometry.probe_ball[0], geometry.probe_ball[1], 0.5 * geometry.probe_ball[2])
-        spindle = spec.body("platform").add_body(name="spindle", pos=np.asarray(com) * MM)
-        spindle.gravcomp = 1.0  # as every moving body of the template: cancelled unless carried
-        spindle.add_geom(
-            type=mujoco.mjtGeom.mjGEOM_CYLINDER,
-            size=[0.06, 0.12, 0.0],
-            mass=compliance.spindle_mass_kg,
-            contype=0,
-            conaffinity=0,
-            group=2,
-            rgba=[0.6, 0.6, 0.65, 1.0],
-        )
+        # its weight cancelled unless carried, as every moving body of the template
+        spindle = spec.body("platform").add_body(name="spindle", pos=np.asarray(com) * MM, gravcomp=1.0)
+        cylinder = {"type": mujoco.mjtGeom.mjGEOM_CYLINDER, "size": [0.06, 0.12, 0.0], "rgba": [0.6, 0.6, 0.65, 1.0]}
+        spindle.add_geom(mass=compliance.spindle_mass_kg, **cylinder, **VISUAL)
     if compliance.gravity:  # the payload's weight on the servos; the legs' own weight stays on the base
         for name in ("platform", "probe", *INDICATOR_BODIES, *(["spindle"] if compliance.spindle_mass_kg > 0 else [])):
             spec.body(name).gravcomp = 0.0

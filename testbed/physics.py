@@ -9,6 +9,8 @@ path, then in short chunks until the machine has settled.
 
 from __future__ import annotations
 
+from collections import Counter
+
 import mujoco
 import numpy as np
 from mujoco import rollout
@@ -17,9 +19,9 @@ from calib import Geometry, angles_from_matrix
 from calib.acquisition.hardware import MoveRefused
 from calib.errors import HexcalError
 
-from .emulation import HardwareOptions, TableSurface
+from .emulation import TableSurface
 from .imperfections import Imperfections
-from .machine import PATH_DECIMATION, PATH_STEP, PathSamples, VirtualMachine
+from .machine import PATH_STEP, PathSamples, VirtualMachine
 from .model import MM, ModelIndex, build_model
 
 #: Settled: every slide within this of its set-point, m, …
@@ -40,8 +42,7 @@ def pose_from_state(model: mujoco.MjModel, index: ModelIndex, qpos: np.ndarray) 
     R = np.empty((len(qpos), 9))
     for k, quat in enumerate(qpos[:, address + 3 : address + 7]):
         mujoco.mju_quat2Mat(R[k], quat)
-    angles = angles_from_matrix(R.reshape(-1, 3, 3))
-    return np.column_stack([angles, qpos[:, address : address + 3] / MM])
+    return np.column_stack([angles_from_matrix(R.reshape(-1, 3, 3)), qpos[:, address : address + 3] / MM])
 
 
 class PhysicsPlatform:
@@ -49,14 +50,13 @@ class PhysicsPlatform:
 
     kind = "physics"
 
-    def __init__(self, truth: Geometry, options: HardwareOptions, imperfections: Imperfections | None = None) -> None:
+    def __init__(self, truth: Geometry, imperfections: Imperfections) -> None:
         self.truth = truth
-        imperfections = imperfections or Imperfections()
         # the servos hold their set-points with integral action when they carry the payload's weight
         self.integral = imperfections.compliance.gravity
         self.model = build_model(truth, imperfections)
         check_stable_settings(self.model)
-        self._warnings: dict[str, int] = {}
+        self._warnings: Counter[str] = Counter()
         self.index = ModelIndex.of(self.model)
         self.data = mujoco.MjData(self.model)
         self._roller = rollout.Rollout(nthread=0)  # one for the machine's life, on the calling thread
@@ -101,15 +101,13 @@ class PhysicsPlatform:
         states = states[0]
         # rollout clears data.warning on every call: keep the count, and stop at the first sign of
         # divergence (MuJoCo resets a diverged simulation to the model's default pose and time 0)
-        if self.data.warning.number.any():
-            for name, count in mujoco_warnings(self.data).items():
-                self._warnings[name] = self._warnings.get(name, 0) + count
+        self._warnings.update(mujoco_warnings(self.data))
         times = states[:, 0]
         expected = start[0] + PATH_STEP * np.arange(1, steps + 1)
         # not within half a step (NaN included): diverged
         if self._warnings or not np.max(np.abs(times - expected)) <= 0.5 * PATH_STEP:
             raise SimulationUnstable(
-                f"the physics simulation of '{self.truth.name}' went unstable (MuJoCo warnings {self._warnings}, "
+                f"the physics simulation of '{self.truth.name}' went unstable (MuJoCo warnings {dict(self._warnings)}, "
                 f"time {times[-1]:.4f} s where {expected[-1]:.4f} s was due); its results cannot be used"
             )
         mujoco.mj_setState(self.model, self.data, states[-1], _STATE)
@@ -117,13 +115,6 @@ class PhysicsPlatform:
         mujoco.mj_forward(self.model, self.data)
         self.steps += len(control)
         return states
-
-    def _settled(self, states: np.ndarray) -> bool:
-        slides = self._qpos(states[-1])[self.index.slide_qpos]
-        return bool(
-            np.max(np.abs(slides - self.target)) < SETTLE_POSITION
-            and np.max(np.abs(self._qvel(states[-1]))) < SETTLE_SPEED
-        )
 
     def settle(self) -> tuple[bool, float]:
         """Hold the set-points until the machine is at rest (or the longest settle passed).
@@ -134,37 +125,32 @@ class PhysicsPlatform:
         """
         elapsed = 0.0
         while elapsed < MAX_SETTLE_TIME:
-            hold = np.repeat(self.data.ctrl[None].copy(), SETTLE_CHUNK, axis=0)
-            states = self._rollout(hold)
+            last = self._rollout(np.repeat(self.data.ctrl[None], SETTLE_CHUNK, axis=0))[-1]
             elapsed += SETTLE_CHUNK * PATH_STEP
-            if self.integral:
-                error = self.target - self._qpos(states[-1])[self.index.slide_qpos]
-                if np.max(np.abs(self._qvel(states[-1]))) < SETTLE_SPEED and np.max(np.abs(error)) > SETTLE_POSITION:
-                    self.data.ctrl[:] += error
-                    continue
-            if self._settled(states):
+            error = self.target - self._qpos(last)[self.index.slide_qpos]
+            still = np.max(np.abs(self._qvel(last))) < SETTLE_SPEED
+            if self.integral and still and np.max(np.abs(error)) > SETTLE_POSITION:
+                self.data.ctrl[:] += error
+            elif still and np.max(np.abs(error)) < SETTLE_POSITION:
                 return True, elapsed
         return False, elapsed
 
     # ------------------------------------------------------------------ Platform
     def run(self, samples: PathSamples, recording: bool) -> tuple[bool, float, np.ndarray]:
         before, control, target, steps = self.state(), self.data.ctrl.copy(), self.target.copy(), self.steps
-        offset = self.data.ctrl - self.target  # the integral action's part of the command, carried along
-        states = self._rollout(samples.legs * MM + offset)
+        # the integral action's part of the command, carried along
+        states = self._rollout(samples.legs * MM + (self.data.ctrl - self.target))
         self.target = samples.legs[-1] * MM
         poses = np.zeros((0, 6))
         if recording:  # the recording keeps every PATH_DECIMATION-th sample and every waypoint: only those are posed
-            picks = np.unique(np.r_[np.arange(0, len(states), PATH_DECIMATION), samples.segment_ends])
-            poses = np.full((len(states), 6), np.nan)
-            poses[picks] = pose_from_state(self.model, self.index, self._qpos(states[picks]))
+            poses = samples.at_kept(pose_from_state(self.model, self.index, self._qpos(states[samples.kept()])))
         settled, elapsed = self.settle()
         gap = self.loop_error()
         if gap > LOOP_LIMIT_MM:  # the legs do not close on the platform there: a real machine would jam
             mujoco.mj_setState(self.model, self.data, before, _STATE)
             self.data.ctrl[:] = control
-            self.target = target
+            self.target, self.steps = target, steps
             mujoco.mj_forward(self.model, self.data)
-            self.steps = steps
             raise MoveRefused(
                 f"move refused: the machine cannot assemble at leg extensions {np.round(samples.legs[-1], 4).tolist()} "
                 f"mm (the leg loops stay open by {gap:.3g} mm)"
@@ -189,7 +175,7 @@ class PhysicsPlatform:
         made, target, self.steps = self._made
         mujoco.mj_copyData(self.data, self.model, made)  # every field: state, controls, warm start
         self.target = target.copy()
-        self._warnings = {}
+        self._warnings = Counter()
 
     def loop_error(self) -> float:
         """Largest gap in a leg's loop closure, mm: piston tip to platform joint, or ball to base joint."""
@@ -204,51 +190,14 @@ class PhysicsPlatform:
 class PhysicsMachine(VirtualMachine):
     """A :class:`VirtualMachine` simulated by MuJoCo (the true geometry built from the MJCF template)."""
 
-    def __init__(
-        self,
-        truth: Geometry,
-        options: HardwareOptions | None = None,
-        rng: np.random.Generator | int | None = None,
-        recorder=None,
-        imperfections: Imperfections | None = None,
-    ) -> None:
-        options = options or HardwareOptions()
-        imperfections = imperfections if imperfections is not None else Imperfections()  # none: the model itself
-        super().__init__(
-            truth,
-            options,
-            rng,
-            recorder,
-            platform=PhysicsPlatform(truth, options, imperfections),
-            imperfections=imperfections,
-        )
+    platform_type = PhysicsPlatform
+    #: The simulation, for tests and benchmarks: the platform's model, data, index, physics steps taken so far, …
+    SIMULATION = frozenset({"model", "data", "index", "steps", "state", "loop_error", "warnings"})
 
-    # the simulation, for tests and benchmarks
-    @property
-    def model(self) -> mujoco.MjModel:
-        return self.platform.model
-
-    @property
-    def data(self) -> mujoco.MjData:
-        return self.platform.data
-
-    @property
-    def index(self) -> ModelIndex:
-        return self.platform.index
-
-    @property
-    def steps(self) -> int:
-        """Physics steps taken so far."""
-        return self.platform.steps
-
-    def state(self) -> np.ndarray:
-        return self.platform.state()
-
-    def loop_error(self) -> float:
-        return self.platform.loop_error()
-
-    def warnings(self) -> dict[str, int]:
-        return self.platform.warnings()
+    def __getattr__(self, name: str):
+        if name in self.SIMULATION:
+            return getattr(self.platform, name)
+        raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
 
 
 class SimulationUnstable(RuntimeError):
@@ -275,8 +224,5 @@ def check_stable_settings(model: mujoco.MjModel) -> None:
 
 def mujoco_warnings(data: mujoco.MjData) -> dict[str, int]:
     """Warnings MuJoCo raised on ``data`` (name → count)."""
-    found = {}
-    for name, member in mujoco.mjtWarning.__members__.items():
-        if name != "mjNWARNING" and data.warning[int(member)].number:
-            found[name] = int(data.warning[int(member)].number)
-    return found
+    members = [(name, int(member)) for name, member in mujoco.mjtWarning.__members__.items() if name != "mjNWARNING"]
+    return {name: int(data.warning[member].number) for name, member in members if data.warning[member].number}

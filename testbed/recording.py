@@ -32,6 +32,9 @@ which every exit path calls.
 
 from __future__ import annotations
 
+import contextlib
+import functools
+import itertools
 import os
 import re
 import uuid
@@ -46,8 +49,6 @@ from scipy.spatial.transform import Rotation
 
 from calib import TWIST_COORDINATES, point_positions, rotation_matrix
 from calib.files import write_text_atomic
-
-from .machine import PATH_DECIMATION
 
 if TYPE_CHECKING:
     from .emulation import TableSurface
@@ -86,12 +87,9 @@ def run_recording_id(folder: str | os.PathLike[str]) -> str:
     a run that replaced this one (``--force`` starts a new folder) — draws its own.
     """
     path = Path(folder) / RECORDING_ID_FILE
-    try:
-        recorded = path.read_text(encoding="utf-8").strip()
-    except (FileNotFoundError, UnicodeDecodeError):
-        recorded = ""
-    if _RECORDING_ID.fullmatch(recorded):
-        return recorded
+    with contextlib.suppress(FileNotFoundError, UnicodeDecodeError):
+        if _RECORDING_ID.fullmatch(recorded := path.read_text(encoding="utf-8").strip()):
+            return recorded
     drawn = f"hexcal-{uuid.uuid4().hex}"  # a missing or damaged file: this run's sessions from now on
     write_text_atomic(path, drawn + "\n")
     return drawn
@@ -99,10 +97,8 @@ def run_recording_id(folder: str | os.PathLike[str]) -> str:
 
 def _legs_view(name: str, commanded: bool) -> rrb.TimeSeriesView:
     """The legs' commanded or actual extensions: one half of ``world/legs``' series."""
-    visible = [commanded] * 6 + [not commanded] * 6
-    return rrb.TimeSeriesView(
-        origin="world/legs", name=name, overrides={"world/legs": rr.SeriesLines.from_fields(visible_series=visible)}
-    )
+    half = rr.SeriesLines.from_fields(visible_series=[commanded] * 6 + [not commanded] * 6)
+    return rrb.TimeSeriesView(origin="world/legs", name=name, overrides={"world/legs": half})
 
 
 def blueprint() -> rrb.Blueprint:
@@ -140,23 +136,6 @@ def _quaternions(angles: np.ndarray) -> np.ndarray:
     return Rotation.from_matrix(rotation_matrix(np.atleast_2d(angles))).as_quat()
 
 
-class _Buffer:
-    """One entity's temporal rows, kept until the recording is written: times (s) and row values."""
-
-    def __init__(self) -> None:
-        self.times: list[np.ndarray] = []
-        self.rows: list[np.ndarray] = []
-
-    def add(self, times: np.ndarray, rows: np.ndarray) -> None:
-        self.times.append(np.atleast_1d(np.asarray(times, dtype=float)))
-        self.rows.append(np.asarray(rows))
-
-    def take(self) -> tuple[np.ndarray, np.ndarray]:
-        times, rows = np.concatenate(self.times), np.concatenate(self.rows)
-        self.times, self.rows = [], []
-        return times, rows
-
-
 class Recorder:
     """A rerun recording of one virtual machine's run, written to ``path``.
 
@@ -178,11 +157,9 @@ class Recorder:
         if name:
             self.stream.send_recording_name(name)
         self.samples_logged = 0
-        self._buffers: defaultdict[str, _Buffer] = defaultdict(_Buffer)
-        self._configuration_times = np.zeros(0)
-        self._first_configuration = 0
-        self._base = np.zeros((6, 3))
-        self._platform_joints = np.zeros((6, 3))
+        # each entity's temporal rows, kept until the recording is written: (times s, rows) at a time
+        self._buffers: defaultdict[str, list[tuple[np.ndarray, np.ndarray]]] = defaultdict(list)
+        self.mark_configurations(np.zeros(0))  # none yet
         self._closed = False
 
     # ------------------------------------------------------------------ scene
@@ -190,36 +167,19 @@ class Recorder:
         """The static scene: frames, base, platform points, table surface; the series' names."""
         truth = machine.truth
         self._base, self._platform_joints = truth.base_joints_world, truth.platform_joints
-        log = self.stream.log
-        log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
-        log(
-            "world/base",
-            rr.Points3D(
-                truth.base_joints_world, radii=8.0, colors=[220, 80, 60], labels=[f"B{i}" for i in range(1, 7)]
-            ),
-            static=True,
-        )
-        log(
-            "world/platform/joints",
-            rr.Points3D(truth.platform_joints, radii=8.0, colors=[220, 80, 60], labels=[f"P{i}" for i in range(1, 7)]),
-            static=True,
-        )
-        log(
-            "world/platform/disc",
-            rr.LineStrips3D([np.vstack([truth.platform_joints, truth.platform_joints[:1]])], colors=[60, 110, 180]),
-            static=True,
-        )
-        log("world/platform/probe", rr.Points3D(truth.probe_ball[None], radii=5.0, colors=[255, 200, 0]), static=True)
-        log("world/platform/fixture", rr.Points3D(truth.indicator_balls, radii=5.0, colors=[255, 140, 0]), static=True)
-        log(
-            "world/legs",
-            rr.Arrows3D.from_fields(
-                origins=truth.base_joints_world, colors=[170, 170, 175], radii=2.0, labels=LEG_NAMES
-            ),
-            static=True,
-        )
+        joints = truth.platform_joints
+        log = functools.partial(self.stream.log, static=True)
+        log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP)
+        for entity, points, name in (("world/base", self._base, "B"), ("world/platform/joints", joints, "P")):
+            labels = [f"{name}{i}" for i in range(1, 7)]
+            log(entity, rr.Points3D(points, radii=8.0, colors=[220, 80, 60], labels=labels))
+        log("world/platform/disc", rr.LineStrips3D([np.vstack([joints, joints[:1]])], colors=[60, 110, 180]))
+        log("world/platform/probe", rr.Points3D(truth.probe_ball[None], radii=5.0, colors=[255, 200, 0]))
+        log("world/platform/fixture", rr.Points3D(truth.indicator_balls, radii=5.0, colors=[255, 140, 0]))
+        legs = rr.Arrows3D.from_fields(origins=self._base, colors=[170, 170, 175], radii=2.0, labels=LEG_NAMES)
+        log("world/legs", legs)
         for entity, names in SERIES.items():
-            log(entity, rr.SeriesLines(names=names), static=True)
+            log(entity, rr.SeriesLines(names=names))
         xs, ys, deviation = machine.table.grid(41)
         X, Y = np.meshgrid(xs, ys, indexing="ij")
         vertices = np.column_stack([X.ravel(), Y.ravel(), SURFACE_EXAGGERATION * deviation.ravel()])
@@ -229,16 +189,15 @@ class Recorder:
         span = float(np.ptp(deviation)) or 1.0
         shade = ((deviation.ravel() - deviation.min()) / span * 155 + 60).astype(np.uint8)
         colors = np.column_stack([shade, shade, np.full_like(shade, 90)])
-        log(
-            "world/table/surface",
-            rr.Mesh3D(vertex_positions=vertices, triangle_indices=faces, vertex_colors=colors),
-            static=True,
-        )
+        log("world/table/surface", rr.Mesh3D(vertex_positions=vertices, triangle_indices=faces, vertex_colors=colors))
         self.log_table(machine.time, machine.table)
-        self._buffers["world/platform"].add(machine.time, np.array(truth.home_pose)[None])
+        self._add("world/platform", machine.time, np.array(truth.home_pose)[None])
+
+    def _add(self, entity: str, times: float | np.ndarray, rows: np.ndarray) -> None:
+        self._buffers[entity].append((np.atleast_1d(np.asarray(times, dtype=float)), np.asarray(rows)))
 
     def log_table(self, time: float, table: TableSurface) -> None:
-        self._buffers["world/table"].add(time, np.array([[*table.centre, table.height]]))
+        self._add("world/table", time, np.array([[*table.centre, table.height]]))
 
     # ------------------------------------------------------------------ time series
     def log_path(self, samples: PathSamples, poses: np.ndarray) -> None:
@@ -246,29 +205,25 @@ class Recorder:
 
         Every ``PATH_DECIMATION``-th sample is kept, and every waypoint.
         """
-        keep = np.zeros(len(samples.times), dtype=bool)
-        keep[::PATH_DECIMATION] = True
-        keep[samples.segment_ends] = True
-        platform = poses if len(poses) else np.full((len(keep), 6), np.nan)  # NaN rows: pose not known
+        picks = samples.kept()
+        platform = poses[picks] if len(poses) else np.full((len(picks), 6), np.nan)  # NaN rows: pose not known
         known = np.all(np.isfinite(platform), axis=1)
-        self._buffers["world/legs"].add(
-            samples.times[keep], np.hstack([samples.motor[keep], samples.legs[keep], platform[keep]])
-        )
-        self.samples_logged += int(keep.sum())
-        if np.any(keep & known):
-            self._buffers["world/platform"].add(samples.times[keep & known], platform[keep & known])
+        self._add("world/legs", samples.times[picks], np.hstack([samples.motor[picks], samples.legs[picks], platform]))
+        self.samples_logged += len(picks)
+        if np.any(known):
+            self._add("world/platform", samples.times[picks][known], platform[known])
 
     def log_pose(self, time: float, pose: np.ndarray) -> None:
         """The exact platform pose (6,) at ``time`` s (at every encoder reading)."""
-        self._buffers["pose/position"].add(time, np.asarray(pose, dtype=float)[None, 3:])
-        self._buffers["pose/orientation"].add(time, np.asarray(pose, dtype=float)[None, :3])
+        self._add("pose/position", time, np.asarray(pose, dtype=float)[None, 3:])
+        self._add("pose/orientation", time, np.asarray(pose, dtype=float)[None, :3])
 
     def log_scalars(self, time: float, entity: str, values: np.ndarray) -> None:
         """One reading (``encoders`` or ``indicators/{mount}``) at ``time`` s."""
-        self._buffers[entity].add(time, np.atleast_1d(np.asarray(values, dtype=float))[None])
+        self._add(entity, time, np.atleast_1d(np.asarray(values, dtype=float))[None])
 
     def log_event(self, time: float, text: str, level: str = "INFO") -> None:
-        self._buffers["events"].add(time, np.array([[text, level]], dtype=object))
+        self._add("events", time, np.array([[text, level]], dtype=object))
 
     def mark_configurations(self, times: np.ndarray, first: int = 0) -> None:
         """Times (n,) s of this session's measurement rows, in file order, the first of them row ``first``.
@@ -281,25 +236,29 @@ class Recorder:
         self._first_configuration = int(first)
 
     # ------------------------------------------------------------------ writing
-    def _send(self, entity: str, times: np.ndarray, rows: np.ndarray) -> None:
-        """Rows in time order, in chunks of at most ``CHUNK_ROWS``, on both timelines where they have both."""
-        order = np.argsort(times, kind="stable")
-        times, rows = times[order], rows[order]
-        # a row's own reading belongs to it: times match to the microsecond (the CSV's time_s has 12 digits)
-        configuration = np.searchsorted(self._configuration_times + 1e-6, times, side="left")
-        measured = configuration < len(self._configuration_times)
-        for on_configurations in (True, False):
-            mask = measured if on_configurations else ~measured
-            chosen_times, chosen_rows, chosen_configuration = times[mask], rows[mask], configuration[mask]
-            for low in range(0, len(chosen_times), CHUNK_ROWS):
-                part = slice(low, low + CHUNK_ROWS)
-                # whole nanoseconds, rounded: rerun truncates float seconds (3.242 s would be 3.241999999 s)
-                nanoseconds = np.round(chosen_times[part] * 1e9).astype("timedelta64[ns]")
-                indexes = [rr.TimeColumn(TIMELINE, duration=nanoseconds)]
-                if on_configurations:
-                    sequence = chosen_configuration[part] + self._first_configuration
-                    indexes.append(rr.TimeColumn(CONFIGURATION_TIMELINE, sequence=sequence))
-                self.stream.send_columns(entity, indexes=indexes, columns=self._columns(entity, chosen_rows[part]))
+    def _write(self) -> None:
+        """Each entity's rows in time order, in chunks of at most ``CHUNK_ROWS``, on both timelines where they have
+        both."""
+        for entity, buffer in self._buffers.items():
+            times, rows = (np.concatenate(part) for part in zip(*buffer, strict=True))
+            order = np.argsort(times, kind="stable")
+            times, rows = times[order], rows[order]
+            # a row's own reading belongs to it: times match to the microsecond (the CSV's time_s has 12 digits)
+            configuration = np.searchsorted(self._configuration_times + 1e-6, times, side="left")
+            measured = configuration < len(self._configuration_times)
+            # legs without a pose (none on today's platforms) go in chunks of their own, without arrows
+            posed = np.all(np.isfinite(rows[:, 12:]), axis=1) if entity == "world/legs" else np.ones(len(rows), bool)
+            for group, on_configurations in itertools.product((posed, ~posed), (True, False)):
+                chosen = np.flatnonzero(group & (measured if on_configurations else ~measured))
+                for low in range(0, len(chosen), CHUNK_ROWS):
+                    part = chosen[low : low + CHUNK_ROWS]
+                    # whole nanoseconds, rounded: rerun truncates float seconds (3.242 s would be 3.241999999 s)
+                    indexes = [rr.TimeColumn(TIMELINE, duration=np.round(times[part] * 1e9).astype("timedelta64[ns]"))]
+                    if on_configurations:
+                        sequence = configuration[part] + self._first_configuration
+                        indexes.append(rr.TimeColumn(CONFIGURATION_TIMELINE, sequence=sequence))
+                    self.stream.send_columns(entity, indexes=indexes, columns=self._columns(entity, rows[part]))
+        self._buffers.clear()
 
     def _columns(self, entity: str, rows: np.ndarray) -> list:
         if entity == "world/platform":
@@ -309,25 +268,12 @@ class Recorder:
         if entity == "world/legs":  # commanded (6), actual (6), platform pose (6) or NaN where not known
             scalars = [*rr.Scalars.columns(scalars=rows[:, :12])]
             if np.all(np.isfinite(rows[:, 12:])):
-                tips = point_positions(rows[:, 12:], self._platform_joints)  # (n, 6, 3)
-                vectors = (tips - self._base).reshape(-1, 3)
+                vectors = (point_positions(rows[:, 12:], self._platform_joints) - self._base).reshape(-1, 3)
                 return [*rr.Arrows3D.columns(vectors=vectors).partition(np.full(len(rows), 6)), *scalars]
             return scalars
         if entity == "events":
             return rr.TextLog.columns(text=rows[:, 0].tolist(), level=rows[:, 1].tolist())
         return rr.Scalars.columns(scalars=rows.astype(float))
-
-    def _write(self) -> None:
-        legs = self._buffers.get("world/legs")
-        if legs is not None and legs.times:  # rows without a pose (none on today's platforms) go without arrows
-            times, rows = legs.take()
-            posed = np.all(np.isfinite(rows[:, 12:]), axis=1)
-            for mask in (posed, ~posed):
-                if np.any(mask):
-                    self._send("world/legs", times[mask], rows[mask])
-        for entity, buffer in self._buffers.items():
-            if buffer.times:
-                self._send(entity, *buffer.take())
 
     def close(self) -> None:
         """Write the buffered rows, flush and finish the file (idempotent)."""
@@ -338,9 +284,3 @@ class Recorder:
             finally:
                 self.stream.flush()
                 self.stream.disconnect()
-
-    def __enter__(self) -> Recorder:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()

@@ -29,11 +29,6 @@ class TruthError(HexcalError):
     """No true machine that assembles over the workspace could be drawn."""
 
 
-def workspace_poses(design: Geometry) -> np.ndarray:
-    """The default poses (n, 6) a true machine must reach: seeded, within the design's stroke."""
-    return sample_poses(design, CHECK_POSES, rng=CHECK_SEED, margin=CHECK_MARGIN_MM)
-
-
 def assembles(truth: Geometry, design: Geometry, poses: np.ndarray) -> bool:
     """True if ``truth`` reaches every pose (n, 6) ``design`` commands, moving there as a machine does.
 
@@ -44,8 +39,7 @@ def assembles(truth: Geometry, design: Geometry, poses: np.ndarray) -> bool:
     """
     targets = inverse_kinematics(design, np.asarray(poses, dtype=float).reshape(-1, 6))
     fractions = np.linspace(0.0, 1.0, PATH_SAMPLES + 1)[1:, None]
-    reached_dq = [np.zeros(6)]
-    reached_pose = [np.array(truth.home_pose)]
+    reached_dq, reached_pose = [np.zeros(6)], [np.array(truth.home_pose)]
     for index in np.argsort(np.linalg.norm(targets, axis=1)):
         target = targets[index]
         origin = int(np.argmin(np.linalg.norm(np.array(reached_dq) - target, axis=1)))
@@ -77,8 +71,8 @@ def draw_true_machine(
     offset_error, other_error : float, mm
         Half-widths of the uniform errors on q_off,i and on every other parameter.
     workspace : (n, 6) array_like, optional
-        Poses of the design model (rad, mm) the truth must reach besides
-        :func:`workspace_poses`: a run's design configurations.
+        Poses of the design model (rad, mm) the truth must reach besides the design's workspace
+        (:data:`CHECK_POSES` seeded poses within its stroke): a run's design configurations.
 
     Raises
     ------
@@ -86,13 +80,12 @@ def draw_true_machine(
         If no draw in :data:`MAX_DRAWS` assembles over the workspace.
     """
     rng = np.random.default_rng(rng)
-    poses = workspace_poses(design)
+    poses = sample_poses(design, CHECK_POSES, rng=CHECK_SEED, margin=CHECK_MARGIN_MM)
     if workspace is not None:
         poses = np.vstack([poses, np.asarray(workspace, dtype=float).reshape(-1, 6)])
+    names, name = design.parameter_names, f"{design.name}-true"
     for _ in range(MAX_DRAWS):
-        truth = design.perturbed(
-            rng, offset_error, other_error, names=design.parameter_names, name=f"{design.name}-true"
-        )
+        truth = design.perturbed(rng, offset_error, other_error, names=names, name=name)
         try:
             if assembles(truth, design, poses):
                 return truth

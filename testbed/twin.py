@@ -14,9 +14,9 @@ import numpy as np
 from calib import Geometry, follow_path
 from calib.acquisition.hardware import MoveRefused
 
-from .emulation import HardwareOptions, TableSurface
+from .emulation import TableSurface
 from .imperfections import Imperfections, JointGeometry
-from .machine import PATH_DECIMATION, PathSamples, VirtualMachine
+from .machine import PathSamples, VirtualMachine
 
 #: Machine time the twin spends settling after a move, s (what the physics takes, roughly).
 TWIN_SETTLE_TIME = 0.03
@@ -36,9 +36,9 @@ class KinematicPlatform:
 
     kind = "twin"
 
-    def __init__(self, truth: Geometry, joints: JointGeometry | None = None) -> None:
+    def __init__(self, truth: Geometry, imperfections: Imperfections) -> None:
         self.truth = truth
-        self.joints = joints if joints is not None and joints.active else None
+        self.joints = imperfections.joints if imperfections.joints.active else None
         self.axes = JointGeometry.first_axes(truth) if self.joints is not None else None
         self._pose = np.array(truth.home_pose)
 
@@ -47,16 +47,13 @@ class KinematicPlatform:
 
     def _follow(self, legs: np.ndarray, start: np.ndarray) -> np.ndarray:
         """Poses along actuator extensions (n, 6) from ``start``; refused where the machine cannot assemble."""
-        targets = legs
-        if self.joints is not None:
-            targets = legs + self.joints.correction(self.truth, start, self.axes)
+        targets = legs if self.joints is None else legs + self.joints.correction(self.truth, start, self.axes)
         result = follow_path(self.truth, targets, start)
         if not result.converged[-1]:
             raise self._refused(legs, result)
-        poses = result.poses
         if self.joints is not None:
-            poses[-1] = self._stand(legs[-1], poses[-1], targets[-1])
-        return poses
+            result.poses[-1] = self._stand(legs[-1], result.poses[-1], targets[-1])
+        return result.poses
 
     def _stand(self, leg: np.ndarray, pose: np.ndarray, target: np.ndarray) -> np.ndarray:
         """Where the machine stands at actuator extensions ``leg``: the joints' correction at its own pose."""
@@ -84,14 +81,10 @@ class KinematicPlatform:
         # Follow the path as the machine does (continuation over its samples, every
         # PATH_DECIMATION-th and every waypoint), so the pose stays on the branch
         # it moves along however long the move.
-        picks = np.unique(np.r_[np.arange(0, len(samples.legs), PATH_DECIMATION), samples.segment_ends])
+        picks = samples.kept()
         found = self._follow(samples.legs[picks], self._pose)
         self._pose = found[-1].copy()
-        poses = np.zeros((0, 6))
-        if recording:
-            poses = np.full((len(samples.legs), 6), np.nan)
-            poses[picks] = found
-        return True, TWIN_SETTLE_TIME, poses
+        return True, TWIN_SETTLE_TIME, samples.at_kept(found) if recording else np.zeros((0, 6))
 
     def hold(self, legs: np.ndarray) -> None:
         self._pose = self._follow(np.asarray(legs, dtype=float)[None], self._pose)[-1].copy()
@@ -106,20 +99,4 @@ class KinematicPlatform:
 class KinematicTwin(VirtualMachine):
     """A :class:`VirtualMachine` whose platform follows the true geometry's forward kinematics."""
 
-    def __init__(
-        self,
-        truth: Geometry,
-        options: HardwareOptions | None = None,
-        rng: np.random.Generator | int | None = None,
-        recorder=None,
-        imperfections: Imperfections | None = None,
-    ) -> None:
-        imperfections = imperfections if imperfections is not None else Imperfections()  # none: the model itself
-        super().__init__(
-            truth,
-            options,
-            rng,
-            recorder,
-            platform=KinematicPlatform(truth, imperfections.joints),
-            imperfections=imperfections,
-        )
+    platform_type = KinematicPlatform

@@ -202,7 +202,7 @@ def test_the_core_s_stages_import_only_the_stages_before_them_and_nothing_import
     stages = {
         name.split(".")[1] for name in graph if name.count(".") >= 1 and (ROOT / "calib" / name.split(".")[1]).is_dir()
     }
-    assert stages - {"machines"} == set(LAYERS) - {"base"}  # every subpackage has its place in the order
+    assert stages - {"machines", "setups"} == set(LAYERS) - {"base"}  # every stage has its place; two data packages
     upward = sorted(
         f"{a} imports {b}"
         for a, targets in graph.items()

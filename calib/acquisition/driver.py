@@ -16,7 +16,9 @@ direct run's measurements bit for bit.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import errno
+import itertools
 import json
 import logging
 import queue
@@ -24,6 +26,7 @@ import socket
 import subprocess
 import threading
 from collections.abc import Sequence
+from subprocess import PIPE
 from typing import IO, Any
 
 import numpy as np
@@ -47,18 +50,6 @@ DEFAULT_HOST, DEFAULT_PORT = "127.0.0.1", 7411
 #: Seconds a request may take before the client gives up (a 200 mm move takes ~2 s).
 DEFAULT_TIMEOUT = 120.0
 
-OPERATIONS = (
-    "hello",
-    "set_table",
-    "mount_indicators",
-    "place_reference",
-    "move_legs",
-    "read_encoders",
-    "read_indicators",
-    "log_event",
-    "close",
-)
-
 
 class ProtocolError(HardwareError):
     """A reply that breaks the protocol, or an error the other side reported (``name`` says which)."""
@@ -75,11 +66,6 @@ class ConnectionLost(ProtocolError, _Lost):
         super().__init__("ConnectionLost", message)
 
 
-class RequestTimeout(ProtocolError):
-    def __init__(self, message: str) -> None:
-        super().__init__("Timeout", message)
-
-
 # ---------------------------------------------------------------------- client
 class _LineReader:
     """Lines of a stream, read by a daemon thread; :meth:`readline` waits at most ``timeout`` s."""
@@ -87,15 +73,12 @@ class _LineReader:
     def __init__(self, stream: IO[str], timeout: float) -> None:
         self.timeout = timeout
         self._lines: queue.Queue[str] = queue.Queue()
-        self._thread = threading.Thread(target=self._pump, args=(stream,), name="hexcal-driver-reader", daemon=True)
-        self._thread.start()
+        threading.Thread(target=self._pump, args=(stream,), name="hexcal-driver-reader", daemon=True).start()
 
     def _pump(self, stream: IO[str]) -> None:
-        try:
+        with contextlib.suppress(OSError, ValueError):  # closed under us
             for line in stream:
                 self._lines.put(line)
-        except (OSError, ValueError):  # closed under us
-            pass
         self._lines.put("")  # end of input
 
     def readline(self) -> str:
@@ -108,7 +91,7 @@ class _LineReader:
         return line
 
 
-class JsonMachine:
+class JsonMachine(contextlib.AbstractContextManager):
     """A :class:`calib.acquisition.hardware.Machine` on the far side of the JSON protocol.
 
     Parameters
@@ -121,13 +104,11 @@ class JsonMachine:
 
     def __init__(self, reader: IO[str], writer: IO[str], close=None, description: str = "driver") -> None:
         self._reader, self._writer, self._close = reader, writer, close
-        self._next = 1
+        self._ids = itertools.count(1)  # each request's id
         self.description = description
         hello = self._call("hello", version=PROTOCOL_VERSION)
-        if hello.get("version") != PROTOCOL_VERSION:
-            raise ProtocolError(
-                "VersionMismatch", f"the driver speaks version {hello.get('version')}, we speak {PROTOCOL_VERSION}"
-            )
+        if (version := hello.get("version")) != PROTOCOL_VERSION:
+            raise ProtocolError("VersionMismatch", f"the driver speaks version {version}, we speak {PROTOCOL_VERSION}")
         self.server = hello.get("machine", "unknown")
 
     @classmethod
@@ -139,7 +120,6 @@ class JsonMachine:
             sock = socket.create_connection((host, port), timeout=timeout)
         except OSError as error:
             raise ConnectionLost(f"cannot connect to {host}:{port} ({error})") from None
-        sock.settimeout(timeout)
         stream = sock.makefile("rw", encoding="utf-8", newline="\n")
 
         def close() -> None:
@@ -156,35 +136,30 @@ class JsonMachine:
         (hung, or its output held open by a child) is a timeout, not a wait forever.
         """
         try:
-            process = subprocess.Popen(
-                list(command), stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, bufsize=1
-            )
+            process = subprocess.Popen(list(command), stdin=PIPE, stdout=PIPE, text=True, bufsize=1)
         except OSError as error:
             raise ConnectionLost(f"cannot start the driver {' '.join(command)!r} ({error})") from None
-        lines = _LineReader(process.stdout, timeout)
 
         def close() -> None:
             for stream in (process.stdin, process.stdout):
-                if stream:
-                    with contextlib.suppress(OSError):
-                        stream.close()
+                with contextlib.suppress(OSError):
+                    stream.close()
             try:
                 process.wait(timeout=30)
             except subprocess.TimeoutExpired:  # a driver that does not end when its input does
                 process.kill()
                 process.wait(timeout=30)
 
-        return cls(lines, process.stdin, close, description=" ".join(command))
+        return cls(_LineReader(process.stdout, timeout), process.stdin, close, description=" ".join(command))
 
     def _call(self, op: str, **arguments: Any) -> dict[str, Any]:
-        request = {"id": self._next, "op": op, **arguments}
-        self._next += 1
+        request = {"id": next(self._ids), "op": op, **arguments}
         try:
             self._writer.write(json.dumps(request) + "\n")
             self._writer.flush()
             line = self._reader.readline()
         except TimeoutError:
-            raise RequestTimeout(f"no reply to {op} from {self.description}") from None
+            raise ProtocolError("Timeout", f"no reply to {op} from {self.description}") from None
         except (OSError, ValueError) as error:
             raise ConnectionLost(f"{self.description}: {error}") from None
         if not line:
@@ -198,9 +173,7 @@ class JsonMachine:
         if not reply.get("ok"):
             error = reply.get("error") or {}
             name, message = error.get("name", "HardwareError"), error.get("message", "")
-            if name == "MoveRefused":
-                raise MoveRefused(message)
-            raise ProtocolError(name, message)
+            raise MoveRefused(message) if name == "MoveRefused" else ProtocolError(name, message)
         return reply.get("result") or {}
 
     # -- the hardware protocol
@@ -216,12 +189,8 @@ class JsonMachine:
     def move_legs(self, path: np.ndarray, feed_rate: float = DEFAULT_FEED_RATE) -> MoveResult:
         path = np.atleast_2d(np.asarray(path, dtype=float))
         result = self._call("move_legs", path=path.tolist(), feed_rate=float(feed_rate))
-        return MoveResult(
-            bool(result["settled"]),
-            float(result["duration"]),
-            np.array(result["encoders"]),
-            str(result.get("message", "")),
-        )
+        settled, duration = bool(result["settled"]), float(result["duration"])
+        return MoveResult(settled, duration, np.array(result["encoders"]), str(result.get("message", "")))
 
     def read_encoders(self) -> np.ndarray:
         return np.array(self._call("read_encoders")["encoders"], dtype=float)
@@ -235,19 +204,13 @@ class JsonMachine:
 
     def clock(self) -> None:
         """None: the protocol's replies carry no machine time (the procedure records the wall clock)."""
-        return None
 
     def close(self) -> None:
-        try:
+        with contextlib.suppress(ProtocolError):
             self._call("close")
-        except ProtocolError:
-            pass
         if self._close is not None:
             self._close()
             self._close = None
-
-    def __enter__(self) -> JsonMachine:
-        return self
 
     def __exit__(self, *exc: object) -> None:
         self.close()
@@ -258,6 +221,40 @@ def _error(request_id: object, name: str, message: str) -> dict[str, Any]:
     return {"id": request_id, "ok": False, "error": {"name": name, "message": message}}
 
 
+def _set_table(machine: Machine, request: dict[str, Any]) -> None:
+    centre = request.get("centre")
+    machine.set_table(float(request["height"]), None if centre is None else tuple(centre))
+
+
+def _place_reference(machine: SetupMachine, request: dict[str, Any]) -> None:
+    machine.place_reference(str(request["name"]), float(request.get("level", 0.0)))
+
+
+def _move_legs(machine: Machine, request: dict[str, Any]) -> dict[str, Any]:
+    path = np.asarray(request["path"], dtype=float)
+    move = machine.move_legs(path, float(request.get("feed_rate", DEFAULT_FEED_RATE)))
+    return {**dataclasses.asdict(move), "encoders": move.encoders.tolist()}  # settled, duration, encoders, message
+
+
+def _read_indicators(machine: Machine, request: dict[str, Any]) -> dict[str, Any]:
+    readings = machine.read_indicators()
+    return {"values": readings.values.tolist(), "in_travel": readings.in_travel.tolist()}
+
+
+#: What the server does for each operation but ``hello``: its result (None: ``{}``).
+_SERVED = {
+    "set_table": _set_table,
+    "mount_indicators": lambda machine, request: machine.mount_indicators(request["mount"]),
+    "place_reference": _place_reference,
+    "move_legs": _move_legs,
+    "read_encoders": lambda machine, request: {"encoders": machine.read_encoders().tolist()},
+    "read_indicators": _read_indicators,
+    "log_event": lambda machine, request: machine.log_event(str(request["text"]), str(request.get("level", "INFO"))),
+    "close": lambda machine, request: None,  # the session ends after the reply
+}
+OPERATIONS = ("hello", *_SERVED)
+
+
 def handle(machine: Machine, line: str, name: str = "virtual PMC") -> tuple[dict[str, Any], bool]:
     """The reply to one request line, and whether the session should end."""
     try:
@@ -266,58 +263,33 @@ def handle(machine: Machine, line: str, name: str = "virtual PMC") -> tuple[dict
         return _error(None, "MalformedRequest", f"not JSON ({error})"), False
     if not isinstance(request, dict) or "op" not in request:
         return _error(None, "MalformedRequest", "expected an object with 'id' and 'op'"), False
+    return _reply(machine, request, name), request["op"] == "close"
+
+
+def _reply(machine: Machine, request: dict[str, Any], name: str) -> dict[str, Any]:
+    """The reply to a request: its operation's result, or the error it raised."""
     request_id, op = request.get("id"), request["op"]
+    if op != "hello" and not (isinstance(op, str) and op in _SERVED):
+        return _error(request_id, "UnknownOperation", f"{op!r}; expected one of {list(OPERATIONS)}")
+    if op == "place_reference" and not isinstance(machine, SetupMachine):
+        return _error(request_id, "NotSupported", f"{name} has no set-up references (only the plate's set_table)")
     try:
         if op == "hello":
-            result: dict[str, Any] = {"version": PROTOCOL_VERSION, "machine": name, "operations": list(OPERATIONS)}
-        elif op == "set_table":
-            centre = request.get("centre")
-            machine.set_table(float(request["height"]), None if centre is None else tuple(centre))
-            result = {}
-        elif op == "mount_indicators":
-            machine.mount_indicators(request["mount"])
-            result = {}
-        elif op == "place_reference":
-            if not isinstance(machine, SetupMachine):
-                message = f"{name} has no set-up references (only the plate's set_table)"
-                return _error(request_id, "NotSupported", message), False
-            machine.place_reference(str(request["name"]), float(request.get("level", 0.0)))
-            result = {}
-        elif op == "move_legs":
-            path = np.asarray(request["path"], dtype=float)
-            move = machine.move_legs(path, float(request.get("feed_rate", DEFAULT_FEED_RATE)))
-            result = {
-                "settled": move.settled,
-                "duration": move.duration,
-                "encoders": move.encoders.tolist(),
-                "message": move.message,
-            }
-        elif op == "read_encoders":
-            result = {"encoders": machine.read_encoders().tolist()}
-        elif op == "read_indicators":
-            readings = machine.read_indicators()
-            result = {"values": readings.values.tolist(), "in_travel": readings.in_travel.tolist()}
-        elif op == "log_event":
-            machine.log_event(str(request["text"]), str(request.get("level", "INFO")))
-            result = {}
-        elif op == "close":
-            return {"id": request_id, "ok": True, "result": {}}, True
+            result = {"version": PROTOCOL_VERSION, "machine": name, "operations": list(OPERATIONS)}
         else:
-            return _error(request_id, "UnknownOperation", f"{op!r}; expected one of {list(OPERATIONS)}"), False
+            result = _SERVED[op](machine, request) or {}
     except MoveRefused as error:
-        return _error(request_id, "MoveRefused", str(error)), False
+        return _error(request_id, "MoveRefused", str(error))
     except HardwareError as error:
-        return _error(request_id, type(error).__name__, str(error)), False
+        return _error(request_id, type(error).__name__, str(error))
     except (KeyError, TypeError, ValueError) as error:
-        return _error(request_id, "MalformedRequest", f"{op}: {type(error).__name__}: {error}"), False
-    return {"id": request_id, "ok": True, "result": result}, False
+        return _error(request_id, "MalformedRequest", f"{op}: {type(error).__name__}: {error}")
+    return {"id": request_id, "ok": True, "result": result}
 
 
 def serve_stream(machine: Machine, reader: IO[str], writer: IO[str], name: str = "virtual PMC") -> None:
     """Answer requests from ``reader`` on ``writer`` until ``close`` or the end of input."""
-    for line in reader:
-        if not line.strip():
-            continue
+    for line in filter(str.strip, reader):  # blank lines are no requests
         reply, done = handle(machine, line, name)
         writer.write(json.dumps(reply) + "\n")
         writer.flush()
@@ -348,18 +320,13 @@ def serve_tcp(
     try:
         server = socket.create_server((host, port))
     except OSError as error:
-        reason = error.strerror or str(error)
-        hint = (
-            "; is another server running there? choose another --port (0: any free one)"
-            if (error.errno == errno.EADDRINUSE)
-            else ""
-        )
-        raise HardwareError(f"cannot listen on tcp://{host}:{port}: {reason}{hint}") from None
+        busy = error.errno == errno.EADDRINUSE
+        hint = "; is another server running there? choose another --port (0: any free one)" if busy else ""
+        raise HardwareError(f"cannot listen on tcp://{host}:{port}: {error.strerror or error}{hint}") from None
     with server:
         if ready is not None:
             ready(server.getsockname()[1])
-        served = 0
-        while sessions is None or served < sessions:
+        for _ in itertools.count() if sessions is None else range(sessions):
             connection, peer = server.accept()
             logger.info("client %s connected", peer)
             with connection, connection.makefile("rw", encoding="utf-8", newline="\n") as stream:
@@ -367,4 +334,3 @@ def serve_tcp(
                     serve_stream(machine, stream, stream, name)
                 except (OSError, ValueError) as error:
                     logger.warning("client %s dropped: %s", peer, error)
-            served += 1

@@ -79,9 +79,8 @@ class ManualMachine:
         encoder_resolution: float | None = None,
     ) -> None:
         sensing = defaults.sensing()
-        travel = sensing.indicator_travel if travel is None else travel
+        self.travel = float(sensing.indicator_travel if travel is None else travel)
         encoder_resolution = sensing.encoder_resolution if encoder_resolution is None else encoder_resolution
-        self.travel = float(travel)
         self.stdin = stdin or sys.stdin
         self.stdout = stdout or sys.stdout
         self.mount = "probe"
@@ -96,12 +95,10 @@ class ManualMachine:
         return "[" + ", ".join(f"{float(v):.{self.decimals}f}" for v in values) + "]"
 
     def _say(self, text: str) -> None:
-        self.stdout.write(text + "\n")
-        self.stdout.flush()
+        print(text, file=self.stdout, flush=True)
 
     def _ask(self, prompt: str) -> str:
-        self.stdout.write(prompt)
-        self.stdout.flush()
+        print(prompt, end="", file=self.stdout, flush=True)
         line = self.stdin.readline()
         if not line:
             raise OperatorQuit("end of input")
@@ -123,18 +120,15 @@ class ManualMachine:
     def mount_indicators(self, mount: str) -> None:
         self.mount = mount
         names = {"probe": "the single indicator (probe)", "fixture": "the three-indicator fixture"}
-        what = names.get(mount, f"the {mount} indicator")
-        self._say(f"OPERATOR mount {what}")
+        self._say(f"OPERATOR mount {names.get(mount, f'the {mount} indicator')}")
         self._ask("press Enter when mounted: ")
 
     # -- the protocol
     def move_legs(self, path: np.ndarray, feed_rate: float = DEFAULT_FEED_RATE) -> MoveResult:
         path = np.atleast_2d(np.asarray(path, dtype=float))
         self._say(f"MOVE {len(path)} waypoint(s), feed {feed_rate:g} mm/s, in this order:")
-        for waypoint in path:
-            self._say("  TARGET dq = " + self._mm(waypoint))
-        answer = self._ask("confirm the move [Enter = done, s = skip this configuration, q = quit]: ")
-        if answer.lower() == "s":
+        self._say("\n".join("  TARGET dq = " + self._mm(waypoint) for waypoint in path))
+        if self._ask("confirm the move [Enter = done, s = skip this configuration, q = quit]: ").lower() == "s":
             raise MoveRefused("move refused: the operator skipped it")
         self.target = np.round(path[-1] / self.encoder_resolution) * self.encoder_resolution
         self.encoders = None
@@ -147,9 +141,8 @@ class ManualMachine:
         return self.encoders.copy()
 
     def _ask_encoders(self) -> np.ndarray:
-        default = self._mm(self.target)[1:-1]
         while True:
-            answer = self._ask(f"READ encoders dq1..dq6 (mm) [Enter = {default}]: ")
+            answer = self._ask(f"READ encoders dq1..dq6 (mm) [Enter = {self._mm(self.target)[1:-1]}]: ")
             if not answer:
                 return self.target.copy()
             parts = encoder_values(answer)
@@ -165,41 +158,38 @@ class ManualMachine:
             except ValueError:
                 self._say(f"  could not read {answer!r}: type six numbers in mm, or Enter for the targets")
                 continue
-            if values.shape != (6,) or not np.all(np.isfinite(values)):
-                self._say(f"  expected six finite numbers (dq1..dq6, mm), got {len(values)}: type them again")
-                continue
-            return values
+            if values.shape == (6,) and np.all(np.isfinite(values)):
+                return values
+            self._say(f"  expected six finite numbers (dq1..dq6, mm), got {len(values)}: type them again")
 
     def read_indicators(self) -> IndicatorReadings:
         count = 3 if self.mount == "fixture" else 1
-        values, flags = np.empty(count), np.ones(count, dtype=bool)
-        for k in range(count):
-            while True:
-                answer = self._ask(f"READ indicator {k + 1} of {count} (mm, 0–{self.travel:g}; x = saturated): ")
-                if answer.lower() == "x":
-                    values[k], flags[k] = 0.0, False
-                    break
-                try:
-                    value = float(answer.replace(",", "."))
-                except ValueError:
-                    self._say(f"  could not read {answer!r}: type the reading in mm, e.g. 12.503")
-                    continue
-                if not np.isfinite(value) or not 0.0 <= value <= self.travel:
-                    self._say(
-                        f"  {answer} mm is outside the travel [0, {self.travel:g}] mm: type it again, "
-                        "or x if the indicator is saturated"
-                    )
-                    continue
-                values[k] = value
-                break
-        return IndicatorReadings(values, flags)
+        values, flags = zip(*(self._ask_indicator(k, count) for k in range(count)), strict=True)
+        return IndicatorReadings(np.array(values), np.array(flags))
+
+    def _ask_indicator(self, k: int, count: int) -> tuple[float, bool]:
+        """Indicator ``k``'s reading, mm, and whether it is within the travel (``x``: saturated), asked until valid."""
+        while True:
+            answer = self._ask(f"READ indicator {k + 1} of {count} (mm, 0–{self.travel:g}; x = saturated): ")
+            if answer.lower() == "x":
+                return 0.0, False
+            try:
+                value = float(answer.replace(",", "."))
+            except ValueError:
+                self._say(f"  could not read {answer!r}: type the reading in mm, e.g. 12.503")
+                continue
+            if np.isfinite(value) and 0.0 <= value <= self.travel:
+                return value, True
+            self._say(
+                f"  {answer} mm is outside the travel [0, {self.travel:g}] mm: type it again, "
+                "or x if the indicator is saturated"
+            )
 
     def log_event(self, text: str, level: str = "INFO") -> None:
         self._say(f"{'NOTE' if level == 'INFO' else level} {text}")
 
     def clock(self) -> None:
         """None: the operator reads no machine time off the controller (the procedure records the wall clock)."""
-        return None
 
     def close(self) -> None:
         """Nothing to release: the terminal is the operator's."""

@@ -20,6 +20,7 @@ accepted, so an interrupted run keeps every accepted row.
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import dataclasses
 import io
@@ -34,7 +35,6 @@ from calib.files import csv_number
 from calib.machine.geometry import Geometry
 from calib.setup.constraints import C1, C3, ConstraintOperator
 
-ENCODER_COLUMNS = tuple(f"dq{i}" for i in range(1, 7))
 DIRECTION_COLUMNS = tuple(f"dir{i}" for i in range(1, 7))
 TIME_COLUMN = "time_s"
 #: A set-up's rows end with these (optional; a file without them is the plate's).
@@ -47,7 +47,7 @@ class MeasurementError(HexcalError):
 
 def columns_for(indicators: int, directions: bool = False, time: bool = False) -> tuple[str, ...]:
     """The header of a file: the directions last, so that a row ends in one (a cut row is then seen)."""
-    columns = ("plane", "config", *ENCODER_COLUMNS, *(f"ind{k}" for k in range(1, indicators + 1)))
+    columns = ("plane", "config", *(f"dq{i}" for i in range(1, 7)), *(f"ind{k}" for k in range(1, indicators + 1)))
     return columns + ((TIME_COLUMN,) if time else ()) + (DIRECTION_COLUMNS if directions else ())
 
 
@@ -105,21 +105,17 @@ class Measurements:
                 f"{source}: plane(s) {single.tolist()} have a single row; a plane needs at least two "
                 "configurations (the held value of each plane is unknown)"
             )
-        outside = (self.readings < 0.0) | (self.readings > travel)
-        if np.any(outside):
-            row, column = np.argwhere(outside)[0]
-            raise MeasurementError(
-                f"{source}: row {row + 1}, ind{column + 1} = {self.readings[row, column]:g} mm is outside the "
-                f"indicator travel [0, {travel:g}] mm"
-            )
         lower, upper = machine.stroke
-        beyond = (self.dq < lower) | (self.dq > upper)
-        if np.any(beyond):
-            row, column = np.argwhere(beyond)[0]
-            raise MeasurementError(
-                f"{source}: row {row + 1}, dq{column + 1} = {self.dq[row, column]:g} mm is outside the "
-                f"stroke [{lower:g}, {upper:g}] mm of machine '{machine.name}'"
-            )
+        for values, column, low, high, where in (
+            (self.readings, "ind", 0.0, travel, f"indicator travel [0, {travel:g}] mm"),
+            (self.dq, "dq", lower, upper, f"stroke [{lower:g}, {upper:g}] mm of machine '{machine.name}'"),
+        ):
+            outside = (values < low) | (values > high)
+            if np.any(outside):
+                row, c = np.argwhere(outside)[0]
+                raise MeasurementError(
+                    f"{source}: row {row + 1}, {column}{c + 1} = {values[row, c]:g} mm is outside the {where}"
+                )
 
 
 def read_measurements(path: str | os.PathLike[str]) -> Measurements:
@@ -142,11 +138,10 @@ def read_measurements(path: str | os.PathLike[str]) -> Measurements:
     except (OSError, UnicodeDecodeError) as error:
         raise MeasurementError(f"{path}: cannot read ({error})") from None
     body, tail = split_tail(text)
-    rows = list(csv.reader(io.StringIO(body)))
-    rows = [row for row in rows if row and not row[0].startswith("#")]
+    rows = [row for row in csv.reader(io.StringIO(body)) if row and not row[0].startswith("#")]
     notes = []
     if tail and rows:
-        if is_whole_row(tail, len(rows[0]), len(SETUP_COLUMNS) if tuple(rows[0][-2:]) == SETUP_COLUMNS else 0):
+        if is_whole_row(tail, rows[0]):
             rows.append(next(csv.reader([tail])))
         else:
             notes.append(
@@ -192,52 +187,42 @@ def read_measurements(path: str | os.PathLike[str]) -> Measurements:
     for c in (0, 1):
         if np.any(values[:, c] != np.round(values[:, c])):
             raise MeasurementError(f"{path}: column {header[c]} must hold whole numbers")
-    keys = [(int(p), int(c)) for p, c in values[:, :2]]
-    seen: dict[tuple[int, int], int] = {}
-    duplicates = []
-    for r, key in enumerate(keys):
-        if key in seen:
-            duplicates.append(f"rows {seen[key] + 1} and {r + 1} (plane {key[0]}, config {key[1]})")
-        else:
-            seen[key] = r
+    first: dict[tuple[int, int], int] = {}  # each (plane, config)'s first row
+    duplicates = [
+        f"rows {first[key] + 1} and {r + 1} (plane {key[0]}, config {key[1]})"
+        for r, key in enumerate((int(p), int(c)) for p, c in values[:, :2])
+        if first.setdefault(key, r) != r
+    ]
     if duplicates:
         raise MeasurementError(
             f"{path}: a configuration appears more than once: {'; '.join(duplicates[:5])}"
             + (f" and {len(duplicates) - 5} more" if len(duplicates) > 5 else "")
             + "; keep one row per (plane, config)"
         )
-    if timed:  # machine time only goes forward: a negative or earlier time is a mixed-up or edited file
-        times = values[:, 8 + indicators]
-        negative = np.flatnonzero(times < 0.0)
-        if negative.size:
-            raise MeasurementError(
-                f"{path}: row {negative[0] + 1}, column {TIME_COLUMN} = {times[negative[0]]:g} s: expected a machine "
-                "time ≥ 0"
-            )
-        back = np.flatnonzero(np.diff(times) < 0.0)
-        if back.size:
-            r = back[0] + 1
-            raise MeasurementError(
-                f"{path}: row {r + 1}, column {TIME_COLUMN} = {times[r]:g} s is earlier than row {r}'s "
-                f"{times[r - 1]:g} s: rows are written in the order measured, so machine time never goes back "
-                "(older hexcal versions restarted the clock at each resumed session: add the earlier sessions' "
-                f"last time to the later rows, or remove the {TIME_COLUMN} column)"
-            )
-    signs = None
-    if directions:
-        signs = values[:, -6:]
-        if not np.all(np.isin(signs, (-1.0, 0.0, 1.0))):
-            raise MeasurementError(f"{path}: columns dir1..dir6 must hold -1, 0 or 1")
-        signs = signs.astype(int)
+    # machine time only goes forward: a negative or earlier time is a mixed-up or edited file
+    times = values[:, 8 + indicators] if timed else np.zeros(0)
+    negative = np.flatnonzero(times < 0.0)
+    if negative.size:
+        raise MeasurementError(
+            f"{path}: row {negative[0] + 1}, column {TIME_COLUMN} = {times[negative[0]]:g} s: expected a machine "
+            "time ≥ 0"
+        )
+    back = np.flatnonzero(np.diff(times) < 0.0)
+    if back.size:
+        r = back[0] + 1
+        raise MeasurementError(
+            f"{path}: row {r + 1}, column {TIME_COLUMN} = {times[r]:g} s is earlier than row {r}'s "
+            f"{times[r - 1]:g} s: rows are written in the order measured, so machine time never goes back "
+            "(older hexcal versions restarted the clock at each resumed session: add the earlier sessions' "
+            f"last time to the later rows, or remove the {TIME_COLUMN} column)"
+        )
+    if directions and not np.all(np.isin(values[:, -6:], (-1.0, 0.0, 1.0))):
+        raise MeasurementError(f"{path}: columns dir1..dir6 must hold -1, 0 or 1")
+    plane, config = values[:, 0].astype(int), values[:, 1].astype(int)
+    dq, readings = values[:, 2:8], values[:, 8 : 8 + indicators]
+    signs = values[:, -6:].astype(int) if directions else None
     return Measurements(
-        values[:, 0].astype(int),
-        values[:, 1].astype(int),
-        values[:, 2:8],
-        values[:, 8 : 8 + indicators],
-        signs,
-        tuple(notes),
-        values[:, 8 + indicators] if timed else None,
-        *(names or (None, None)),
+        plane, config, dq, readings, signs, tuple(notes), times if timed else None, *(names or (None, None))
     )
 
 
@@ -249,28 +234,25 @@ def split_tail(text: str) -> tuple[str, str]:
     return text[:cut], text[cut:]
 
 
-def is_whole_row(line: str, columns: int, text: int = 0) -> bool:
-    """A line without its line end is a whole row if it has every value and each is a number
-    (but the last ``text`` ones, names).
+def is_whole_row(line: str, header: Sequence[str]) -> bool:
+    """A line without its line end is a whole row of a file with ``header`` if it has every value and each is a
+    number (but a set-up's ``reference,mounting``, names).
 
     A row cut short by a power cut lacks values, or ends in a cut number (hexcal's
     rows end with a direction, ±1, which a cut leaves as ``-`` or nothing).
     """
     values = next(csv.reader([line]), [])
-    if len(values) != columns:
+    numbers = len(values) - (len(SETUP_COLUMNS) if tuple(header[-2:]) == SETUP_COLUMNS else 0)
+    if len(values) != len(header) or not all(v.strip() for v in values[numbers:]):
         return False
-    if text > 0:  # a set-up's row ends with names: whole if they are there and the numbers before them are
-        if not all(v.strip() for v in values[-text:]):
-            return False
-        values = values[:-text]
     try:
-        [float(v) for v in values]
+        [float(v) for v in values[:numbers]]
     except ValueError:
         return False
     return True
 
 
-class MeasurementWriter:
+class MeasurementWriter(contextlib.AbstractContextManager):
     """Append accepted configurations to a measurement CSV, flushed row by row.
 
     Parameters
@@ -299,24 +281,23 @@ class MeasurementWriter:
         setup: bool = False,
     ) -> None:
         self.path = Path(path)
-        self.columns = columns_for(indicators, directions, time) + (SETUP_COLUMNS if setup else ())
+        names = SETUP_COLUMNS if setup else ()  # a set-up's rows name their reference and mounting
+        self.columns = columns_for(indicators, directions, time) + names
         self.path.parent.mkdir(parents=True, exist_ok=True)
         exists = resume and self.path.exists() and self.path.stat().st_size > 0
+        text = self.path.read_bytes().decode("utf-8") if exists else ""  # as stored: \r\n counts for the truncation
         # lines end in \n (a Unix text file); a file of an older hexcal (\r\n, csv's default) keeps its own
-        self._line_end = "\n"
+        self._line_end = "\r\n" if text.split("\n", 1)[0].endswith("\r") else "\n"
         if exists:
-            text = self.path.read_bytes().decode("utf-8")  # as stored: \r\n counts for the truncation below
-            self._line_end = "\r\n" if text.split("\n", 1)[0].endswith("\r") else "\n"
             first = tuple(next(csv.reader(io.StringIO(text)), []))
-            if first == columns_for(indicators, directions, not time) + (SETUP_COLUMNS if setup else ()):
-                self.columns = first  # a file from before (or after) the time column: keep its columns
-            if first != self.columns:
+            # a file from before (or after) the time column: keep its columns
+            if first not in (self.columns, columns_for(indicators, directions, not time) + names):
                 raise MeasurementError(f"{self.path}: cannot resume, its header is {','.join(first)}")
+            self.columns = first
             body, tail = split_tail(text)
-            if tail and not is_whole_row(tail, len(self.columns), len(SETUP_COLUMNS) if setup else 0):
+            if tail and not is_whole_row(tail, self.columns):
                 # a row cut short by a power cut: drop it (read_measurements does too)
-                with open(self.path, "r+", encoding="utf-8") as stream:
-                    stream.truncate(len(body.encode("utf-8")))
+                os.truncate(self.path, len(body.encode("utf-8")))
             elif tail:  # a whole last row without its line end: end it, or the next row would be glued to it
                 with open(self.path, "a", encoding="utf-8", newline="") as stream:
                     stream.write(self._line_end)
@@ -360,11 +341,7 @@ class MeasurementWriter:
         self._flush()
 
     def close(self) -> None:
-        if not self._stream.closed:
-            self._stream.close()
-
-    def __enter__(self) -> MeasurementWriter:
-        return self
+        self._stream.close()  # a second close does nothing
 
     def __exit__(self, *exc: object) -> None:
         self.close()

@@ -10,6 +10,7 @@ group (:func:`setup_groups`), with each row's ``reference`` and ``mounting``
 from __future__ import annotations
 
 import dataclasses
+from collections import Counter
 from pathlib import Path
 
 import numpy as np
@@ -56,11 +57,9 @@ def setup_groups(setup: ReferenceSetup) -> list[tuple[int, int]]:
 def setup_row_labels(setup: ReferenceSetup, touch: np.ndarray, level: np.ndarray) -> list[str]:
     """Each set-up row (its touch and level, (n,) each) as a verdict names it: its mounting on its reference
     at its level (:func:`calib.estimation.result.worst_rows`)."""
-    touches = setup.touches
-    return [
-        f"{touches[t].mounting} on {touches[t].reference} at {touches[t].levels[lv]:g} mm"
-        for t, lv in zip(np.asarray(touch).tolist(), np.asarray(level).tolist(), strict=True)
-    ]
+    touches = [setup.touches[t] for t in np.asarray(touch).tolist()]
+    levels = np.asarray(level).tolist()
+    return [f"{t.mounting} on {t.reference} at {t.levels[lv]:g} mm" for t, lv in zip(touches, levels, strict=True)]
 
 
 def save_setup_measurements(
@@ -69,17 +68,15 @@ def save_setup_measurements(
     """A set-up's data as a measurement file (conventions §19): ``plane`` its (touch, level) group, the
     reading at mid-travel plus the offset, each row's ``reference`` and ``mounting``."""
     groups = setup_groups(setup)
-    counters: dict[int, int] = {}
+    configs: Counter[int] = Counter()  # the rows of each group so far
     directions = data.directions
     with MeasurementWriter(path, 1, directions=directions is not None, time=time is not None, setup=True) as writer:
         for k, (t, lv) in enumerate(zip(data.touch.tolist(), data.level.tolist(), strict=True)):
             group = groups.index((t, lv))
-            config = counters.get(group, 0)
-            counters[group] = config + 1
             touch = setup.touches[t]
             writer.append(
                 group,
-                config,
+                configs[group],
                 data.dq[k],
                 [0.5 * travel + data.offsets[k]],
                 None if directions is None else directions[k],
@@ -87,6 +84,7 @@ def save_setup_measurements(
                 reference=touch.reference,
                 mounting=touch.mounting,
             )
+            configs[group] += 1
     return Path(path)
 
 
@@ -105,9 +103,8 @@ def setup_data(measured: Measurements, setup: ReferenceSetup, travel: float, pat
         raise HexcalError(f"{path}: a set-up's rows hold one reading each (ind1), got {measured.readings.shape[1]}")
     groups = setup_groups(setup)
     touch, level = [], []
-    for row, (group, reference, mounting) in enumerate(
-        zip(measured.plane.tolist(), measured.reference, measured.mounting, strict=True), start=1
-    ):
+    rows = zip(measured.plane.tolist(), measured.reference, measured.mounting, strict=True)
+    for row, (group, reference, mounting) in enumerate(rows, start=1):
         if not 0 <= group < len(groups):
             raise HexcalError(
                 f"{path}: row {row}: plane {group} is not a (touch, level) group of set-up {setup.name!r} "
@@ -123,12 +120,5 @@ def setup_data(measured: Measurements, setup: ReferenceSetup, travel: float, pat
         touch.append(t)
         level.append(lv)
     offsets = measured.readings[:, 0] - 0.5 * travel
-    return SetupData(
-        np.array(touch, dtype=int),
-        np.array(level, dtype=int),
-        measured.dq,
-        offsets,
-        measured.time,
-        measured.directions,
-        tuple(measured.notes),
-    )
+    touch, level = np.array(touch, dtype=int), np.array(level, dtype=int)
+    return SetupData(touch, level, measured.dq, offsets, measured.time, measured.directions, tuple(measured.notes))

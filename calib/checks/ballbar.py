@@ -134,9 +134,8 @@ class BallbarTrace:
             raise HexcalError(f"trace: expected ≥ 8 (angle, deviation) pairs, got {len(angles)}")
         if not np.all(np.isfinite(angles)):
             raise HexcalError("trace: every angle must be a finite number")
-        object.__setattr__(self, "centre", centre)
-        object.__setattr__(self, "angles", angles)
-        object.__setattr__(self, "deviations", deviations)
+        for name, value in (("centre", centre), ("angles", angles), ("deviations", deviations)):
+            object.__setattr__(self, name, value)
 
     @property
     def over_range(self) -> np.ndarray:
@@ -155,8 +154,7 @@ class BallbarTrace:
             "model": self.model,
             RANGE_KEY: f"{self.measuring_range:.6g}",
         }
-        for key in (*HEADER_KEYS, RANGE_KEY):
-            out.write(f"# {key}: {values[key]}\n")
+        out.writelines(f"# {key}: {values[key]}\n" for key in (*HEADER_KEYS, RANGE_KEY))
         writer = csv.writer(out, lineterminator="\n")
         writer.writerow(COLUMNS)
         for angle, deviation in zip(np.degrees(self.angles), self.deviations * 1e3, strict=True):
@@ -180,9 +178,7 @@ def read_trace(path: str | os.PathLike[str]) -> BallbarTrace:
         text = path.read_text()
     except OSError as error:
         raise HexcalError(f"{path}: cannot read the ballbar trace ({error.strerror})") from None
-    header: dict[str, str] = {}
-    where: dict[str, int] = {}  # header key → its line
-    rows: list[tuple[int, list[str]]] = []
+    header, where, rows = {}, {}, []  # header key → value, → its line; (line, cells) of each row
     for number, line in enumerate(text.splitlines(), start=1):
         if line.startswith("#"):
             key, colon, value = line[1:].partition(":")
@@ -215,7 +211,7 @@ def read_trace(path: str | os.PathLike[str]) -> BallbarTrace:
     except HexcalError as error:
         raise HexcalError(f"{path}:{where['radius_mm']}: {error}") from None
     try:
-        centre = [float(v) for v in header["centre_mm"].split()]
+        centre = np.array([float(v) for v in header["centre_mm"].split()])
     except ValueError:
         raise HexcalError(f"{path}:{where['centre_mm']}: centre_mm: expected 3 numbers (mm)") from None
     bar_range, stated = DEFAULT_RANGE, RANGE_KEY in header
@@ -239,17 +235,10 @@ def read_trace(path: str | os.PathLike[str]) -> BallbarTrace:
         if abs(deviation) * 1e-3 > bar_range:
             raise HexcalError(f"{path}:{number}: " + _beyond_range(row[1], abs(deviation) * 1e-3, bar_range, stated))
         deviations.append(deviation * 1e-3)
+    angles, deviations = np.array(angles), np.array(deviations)
     try:
         return BallbarTrace(
-            plane=header["plane"],
-            radius=radius,
-            centre=np.array(centre),
-            direction=header["direction"],
-            feed=feed,
-            model=header["model"],
-            angles=np.array(angles),
-            deviations=np.array(deviations),
-            measuring_range=bar_range,
+            header["plane"], radius, centre, header["direction"], feed, header["model"], angles, deviations, bar_range
         )
     except HexcalError as error:
         raise HexcalError(f"{path}: {error}") from None

@@ -97,8 +97,7 @@ def validation_line(
         machine.set_table(height, tuple(centre))
     offsets = np.linspace(-0.5 * length, 0.5 * length, points)
     balls = np.column_stack([np.full(points, centre[0]), centre[1] + offsets, np.full(points, height)])
-    poses = np.column_stack([np.zeros((points, 3)), balls - model.probe_ball])
-    targets = inverse_kinematics(model, poses)
+    targets = inverse_kinematics(model, np.column_stack([np.zeros((points, 3)), balls - model.probe_ball]))
     readings = np.empty(points)
     for k, target in enumerate(targets):
         machine.move_legs(np.array([target - overshoot, target]), feed_rate)
@@ -128,8 +127,4 @@ def workspace_moves(model: Geometry, setup: CalibrationSetup, grid: int = 5) -> 
             end = np.r_[0.0, 0.0, 0.0, ball - model.probe_ball]
             moves.append(Move(f"table ({x:+.0f}, {y:+.0f}) mm", home, end))
     lower, upper = model.stroke
-    return [
-        m
-        for m in moves
-        if np.all((inverse_kinematics(model, m.end) >= lower) & (inverse_kinematics(model, m.end) <= upper))
-    ]
+    return [m for m in moves if np.all((dq := inverse_kinematics(model, m.end)) >= lower) and np.all(dq <= upper)]

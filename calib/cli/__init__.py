@@ -32,7 +32,7 @@ import os
 import signal
 import sys
 import threading
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Iterator, Sequence
 
 import numpy as np
 
@@ -47,6 +47,7 @@ from calib.cli.common import (
     EXIT_TERMINATED,
     EXIT_USAGE,
     EXIT_USER_ERROR,
+    Parser,
     json_mode,
 )
 from calib.cli.ranges import check_ranges
@@ -65,15 +66,6 @@ __all__ = [
 ]
 
 
-def _version() -> str:
-    from importlib.metadata import PackageNotFoundError, version
-
-    try:
-        return version("hexcal")
-    except PackageNotFoundError:  # run from a source tree that was never installed
-        return "unknown (not installed)"
-
-
 class _Version(argparse.Action):
     """``--version``, the installed package's, looked up only when asked (importlib.metadata is slow to import)."""
 
@@ -81,24 +73,27 @@ class _Version(argparse.Action):
         super().__init__(option_strings, dest, nargs=0, default=argparse.SUPPRESS, **kwargs)
 
     def __call__(self, parser, namespace, values, option_string=None) -> None:
-        print(f"hexcal {_version()}")
+        from importlib.metadata import PackageNotFoundError, version
+
+        try:
+            print(f"hexcal {version('hexcal')}")
+        except PackageNotFoundError:  # run from a source tree that was never installed
+            print("hexcal unknown (not installed)")
         parser.exit()
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = Parser(
         prog="hexcal",
         description="Kinematic calibration of hexapod machine tools with a surface plate and indicators.",
+        formatter_class=argparse.HelpFormatter,  # the commands' parsers show every default (Formatter)
     )
     parser.add_argument("--version", action=_Version, help="show program's version number and exit")
     parser.add_argument("-v", "--verbose", action="store_true", help="log progress and details")
     parser.add_argument("--debug", action="store_true", help="show tracebacks of internal errors")
     commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    machine.add_parsers(commands)
-    design.add_parsers(commands)
-    commission.add_parsers(commands)
-    identify.add_parsers(commands)
-    virtual.add_parsers(commands)
+    for module in (machine, design, commission, identify, virtual):
+        module.add_parsers(commands)
     return parser
 
 
@@ -128,14 +123,6 @@ def main(argv: Sequence[str] | None = None) -> int:
     made (≈ 0.3 s of a ``hexcal machine show``) to free memory the process is about to give back. A caller
     that passes ``argv`` (a test, a program) keeps its collector as it was.
     """
-    try:
-        return _run(argv)
-    finally:
-        if argv is None:
-            gc.freeze()
-
-
-def _run(argv: Sequence[str] | None) -> int:
     debug = False
     try:
         with _sigterm_as_interrupt():
@@ -147,10 +134,9 @@ def _run(argv: Sequence[str] | None) -> int:
                 format="%(levelname)s %(name)s: %(message)s",
             )
             np.set_printoptions(suppress=True)
-            handler: Callable[[argparse.Namespace], int] = args.handler
             check_ranges(parser, args)
             with json_mode(bool(getattr(args, "json", False))):
-                return handler(args)
+                return args.handler(args)
     except SystemExit as exit_:  # argparse: --help (0) or a usage error (2)
         return exit_.code if isinstance(exit_.code, int) else EXIT_USAGE
     except Terminated:
@@ -175,6 +161,9 @@ def _run(argv: Sequence[str] | None) -> int:
             file=sys.stderr,
         )
         return EXIT_INTERNAL_ERROR
+    finally:
+        if argv is None:
+            gc.freeze()
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -16,32 +16,14 @@ from pathlib import Path
 
 import numpy as np
 
-from calib.cli.common import (
-    EXIT_OK,
-    EXIT_REFUSED,
-    Formatter,
-    add_accuracy_options,
-    add_json_option,
-    plate_alias,
-    print_json_file,
-    print_next_steps,
-    progress_printer,
-    warn,
-)
+from calib.cli import common
 from calib.cli.run_settings import driver_settings
 from calib.errors import HexcalError
 
-#: With --setup (a set-up names its own references and design), these options do not apply.
-NOT_WITH_SETUP = (
-    "constraint",
-    "planes",
-    "per_plane",
-    "approach",
-    "compare_approaches",
-    "retry_skipped",
-    "no_validation",
-)
+#: A driver run takes these from its design folder.
 DESIGN_FIXES = ("constraint", "planes", "per_plane")
+#: With --setup (a set-up names its own references and design), these options do not apply.
+NOT_WITH_SETUP = (*DESIGN_FIXES, "approach", "compare_approaches", "retry_skipped", "no_validation")
 
 
 def open_driver(spec: str, travel: float):
@@ -65,34 +47,13 @@ def _same_design(a, b) -> bool:
     """Whether two design folders as read (a plate's ``Design`` or a set-up's ``SavedSetupDesign``) plan the same."""
     if type(a) is not type(b) or not np.array_equal(a.machine.parameters(), b.machine.parameters()):
         return False
-    if hasattr(a, "rows"):  # a set-up's
-        fields = ("touch", "level", "poses")
-        return a.setup.name == b.setup.name and all(
-            np.array_equal(getattr(a.rows, f), getattr(b.rows, f)) for f in fields
-        )
-    return (
-        a.operator.name == b.operator.name
-        and np.array_equal(a.plane_of, b.plane_of)
-        and np.array_equal(a.poses, b.poses)
-    )
-
-
-def _driver_budget(record: dict[str, object], lost_motion: float):
-    from calib.setup.budget import ErrorBudget
-
-    return ErrorBudget(
-        lost_motion=lost_motion,
-        lead_ppm=record["lead_ppm"],
-        lead_periodic=record["lead_periodic_um"] * 1e-3,
-        thermal_drift=record["drift_um_per_hour"] * 1e-3,
-    )
-
-
-def _workspace(record: dict[str, object]):
-    from calib.machine.workspace import Workspace
-
-    workspace = record["workspace"]
-    return Workspace(workspace[:3], workspace[3]) if workspace else Workspace()
+    if hasattr(a, "rows"):  # a set-up's: the same set-up, touches, levels and poses
+        named = a.setup.name == b.setup.name
+        arrays = [(getattr(a.rows, f), getattr(b.rows, f)) for f in ("touch", "level", "poses")]
+    else:
+        named = a.operator.name == b.operator.name
+        arrays = [(a.plane_of, b.plane_of), (a.poses, b.poses)]
+    return named and all(np.array_equal(x, y) for x, y in arrays)
 
 
 def run_driver(args: argparse.Namespace) -> int:
@@ -102,6 +63,7 @@ def run_driver(args: argparse.Namespace) -> int:
     from calib.acquisition.driver import ConnectionLost
     from calib.design.folder import DESIGN_FILE, load_design
     from calib.design.mixed import is_setup_design, load_setup_design
+    from calib.machine.workspace import Workspace
     from calib.run.folder import RunFolder
     from calib.run.layout import DESIGN_FOLDER, SUMMARY_FILE
     from calib.run.plan import PlatePlan, SetupPlan
@@ -128,12 +90,12 @@ def run_driver(args: argparse.Namespace) -> int:
             )
     load = load_setup_design if setup_design else load_design
     design = load(args.design)
-    if args.resume and str(args.design) != str(recorded) and (recorded / DESIGN_FILE).is_file():
-        if not _same_design(load(recorded), design):
-            raise HexcalError(
-                f"--design {args.design}: is not the design the run in {out} measured ({recorded}); "
-                "resume without --design, or start a new run"
-            )
+    resumed_design = args.resume and str(args.design) != str(recorded) and (recorded / DESIGN_FILE).is_file()
+    if resumed_design and not _same_design(load(recorded), design):
+        raise HexcalError(
+            f"--design {args.design}: is not the design the run in {out} measured ({recorded}); "
+            "resume without --design, or start a new run"
+        )
     if args.setup and ReferenceSetup.load(args.setup).name != design.setup.name:
         raise HexcalError(
             f"--setup {args.setup} with --design {args.design}: the design is for set-up {design.setup.name!r}"
@@ -142,42 +104,37 @@ def run_driver(args: argparse.Namespace) -> int:
     record = {"driver": args.driver, "design": str(args.design), **driver_settings(args, out if args.resume else None)}
     state = ResumeState.read(out, retry_skipped=args.retry_skipped) if args.resume else None
     if state is not None:
-        warn(state.notes)
+        common.warn(state.notes)
         print(state.describe(), file=sys.stderr)
-    lost = record["lost_motion_um"] * 1e-3
+    # a set-up's budget counts the declared lost motion, as `identify --setup` does from the run's file; a plate's
+    # only where its approach leaves it
+    lost = record["lost_motion_um"] * 1e-3 if setup_design or record["approach"] == "paper" else 0.0
     if setup_design:
         record.pop("approach")  # a set-up's procedure approaches one way
         record["setup"] = design.source
         plan = SetupPlan(design, travel=defaults.sensing().indicator_travel)
-        # the budget counts the declared lost motion, as `identify --setup` does from the run's file
-        budget = _driver_budget(record, lost)
     else:
-        approach = record["approach"]
-        plan = PlatePlan(design, ProcedureSettings(approach=approach))
-        budget = _driver_budget(record, lost if approach == "paper" else 0.0)
-
-    def session(machine):
-        return run_session(
-            machine,
-            plan,
-            out,
-            budget=budget,
-            workspace=_workspace(record),
-            tolerance=record["tolerance_um"] * 1e-3,
-            accept=record["accept"],
-            validate=record.get("validation", False),
-            progress=progress_printer(True),
-            resume=state,
-            record=record,
-            kind="setup-driver" if setup_design else "driver",
-        ).record
-
+        plan = PlatePlan(design, ProcedureSettings(approach=record["approach"]))
+    budget = common.error_budget(record, ("lead_ppm", "lead_periodic_um", "drift_um_per_hour"), lost_motion=lost)
     # connect before the folder is touched: a failed link writes nothing
     machine = open_driver(args.driver, plan.travel)
     command = f"hexcal commission --driver {shlex.quote(args.driver)}"
     try:
         with run:
-            run_record = session(machine)
+            run_record = run_session(
+                machine,
+                plan,
+                out,
+                budget=budget,
+                workspace=common.workspace_of(record["workspace"]) or Workspace(),
+                tolerance=record["tolerance_um"] * 1e-3,
+                accept=record["accept"],
+                validate=record.get("validation", False),
+                progress=common.progress_printer(True),
+                resume=state,
+                record=record,
+                kind="setup-driver" if setup_design else "driver",
+            ).record
     except KeyboardInterrupt:
         print(run.stop_message(command), file=sys.stderr)
         raise
@@ -186,9 +143,8 @@ def run_driver(args: argparse.Namespace) -> int:
     finally:
         machine.close()
     ident = run_record.identification  # the run's record, either kind
-    warn(ident.warnings)
-    if args.json:
-        print_json_file(out / SUMMARY_FILE)
+    common.warn(ident.warnings)
+    common.print_json_file(out / SUMMARY_FILE)
     print(f"{ident.status}: {ident.message}")
     if run_record.setup is not None:
         print(f"  the predicted accuracy is {run_record.setup.caveat}")
@@ -196,12 +152,12 @@ def run_driver(args: argparse.Namespace) -> int:
         f"measurements: {out / 'measurements.csv'}; report: {out / 'report.md'}"
         + (f"; calibrated machine: {out / 'calibrated.toml'}" if ident.accepted else "; no calibrated machine")
     )
-    print_next_steps(out)
-    return EXIT_OK if ident.status == "ok" else EXIT_REFUSED
+    common.print_next_steps(out)
+    return common.EXIT_OK if ident.status == "ok" else common.EXIT_REFUSED
 
 
 def run_commission(args: argparse.Namespace) -> int:
-    plate_alias(args, constraint_option=not args.driver)
+    common.plate_alias(args, constraint_option=not args.driver)
     if args.setup:
         clashing = [f"--{name.replace('_', '-')}" for name in NOT_WITH_SETUP if getattr(args, name, None)]
         if clashing:
@@ -226,11 +182,12 @@ def add_parsers(commands) -> None:
         "commission",
         help="commissioning: design, measure (the virtual PMC, or a real machine with --driver), identify, "
         "validate, report",
-        formatter_class=Formatter,
+        handler=run_commission,
     )
-    commission.add_argument("--machine", help="design machine: embedded name or file (default pmc-design)")
-    commission.add_argument("--constraint", choices=["C1", "C3", "c1", "c3"], help="sensing set-up (default C1)")
-    commission.add_argument(
+    option = commission.add_argument
+    option("--machine", help="design machine: embedded name or file (default pmc-design)")
+    option("--constraint", choices=["C1", "C3", "c1", "c3"], help="sensing set-up (default C1)")
+    option(
         "--setup",
         metavar="NAME|FILE",
         help="a set-up of references (hexcal setup; e.g. plate+square), measured by its procedure on the virtual "
@@ -238,48 +195,45 @@ def add_parsers(commands) -> None:
         "set-up design folder of --design (hexcal design --setup); plate is --constraint C1 and plate-3 "
         "--constraint C3, the same run (default: none: the plate of --constraint)",
     )
-    commission.add_argument("--planes", type=int, help="constraint planes (default 3)")
-    commission.add_argument("--per-plane", type=int, help="configurations per plane (default C1 60, C3 20)")
-    commission.add_argument("--seed", type=int, help="seeds the true machine and every noise (default 0)")
-    commission.add_argument("--out", help="run folder (default runs/commission-<constraint>-seed<N>)")
-    commission.add_argument("--force", action="store_true", help="replace an existing run folder")
-    commission.add_argument("--twin", action="store_true", help="the kinematic twin instead of physics")
-    commission.add_argument("--backlash", type=float, help="lost motion per leg, µm (default: the default sensing's)")
-    commission.add_argument("--no-backlash", action="store_true", help="no backlash")
-    commission.add_argument(
-        "--ideal", action="store_true", help="flat table, exact indicators and encoders, no backlash"
-    )
-    commission.add_argument("--approach", choices=["paper", "unidirectional"], help="(default paper)")
-    commission.add_argument(
+    option("--planes", type=int, help="constraint planes (default 3)")
+    option("--per-plane", type=int, help="configurations per plane (default C1 60, C3 20)")
+    option("--seed", type=int, help="seeds the true machine and every noise (default 0)")
+    option("--out", help="run folder (default runs/commission-<constraint>-seed<N>)")
+    option("--force", action="store_true", help="replace an existing run folder")
+    option("--twin", action="store_true", help="the kinematic twin instead of physics")
+    option("--backlash", type=float, help="lost motion per leg, µm (default: the default sensing's)")
+    option("--no-backlash", action="store_true", help="no backlash")
+    option("--ideal", action="store_true", help="flat table, exact indicators and encoders, no backlash")
+    option("--approach", choices=["paper", "unidirectional"], help="(default paper)")
+    option(
         "--compare-approaches",
         action="store_true",
         help="also measure the paper's and the unidirectional approach on the kinematic twin, for a table of the "
         "report (default: not: it measures the run twice more)",
     )
-    commission.add_argument(
+    option(
         "--profile",
         metavar="NAME|FILE",
         help="the virtual machine's imperfections: ideal, precision (default), paper-hardware, worn, or a "
         "profile file (docs/conventions.md §15)",
     )
-    commission.add_argument(
+    option(
         "--design",
         help="reuse a design folder (hexcal design): its constraint, planes and configurations "
         "(default: none: designed for the run, or taken from the design cache)",
     )
-    commission.add_argument("--no-recording", action="store_true", help="do not write run.rrd")
-    add_json_option(commission, "the run's summary.json")
-    commission.add_argument(
+    option("--no-recording", action="store_true", help="do not write run.rrd")
+    common.add_json_option(commission, "the run's summary.json")
+    option(
         "--driver",
         help="a real machine: manual (operator at this terminal), "
         "tcp://HOST:PORT or stdio:COMMAND (JSON driver protocol) (default: none: the virtual PMC)",
     )
-    commission.add_argument(
+    option(
         "--resume",
         action="store_true",
         help="continue the run in --out: accepted rows kept, skipped configurations not tried again",
     )
-    commission.add_argument("--retry-skipped", action="store_true", help="with --resume: try skipped ones again")
-    commission.add_argument("--no-validation", action="store_true", help="with --driver: skip the validation line")
-    add_accuracy_options(commission)
-    commission.set_defaults(handler=run_commission)
+    option("--retry-skipped", action="store_true", help="with --resume: try skipped ones again")
+    option("--no-validation", action="store_true", help="with --driver: skip the validation line")
+    common.add_accuracy_options(commission)

@@ -1,4 +1,5 @@
-"""What every command shares: exit statuses, progress, parsing of list options, the default sensing in µm."""
+"""What every command shares: exit statuses, the parser and its help, ``--json``, progress, parsing of list options,
+the default sensing in µm, the error budget and workspace of the options."""
 
 from __future__ import annotations
 
@@ -6,7 +7,7 @@ import argparse
 import contextlib
 import json
 import sys
-from collections.abc import Callable, Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import TextIO
 
@@ -31,6 +32,27 @@ EXIT_STATUSES = {
     EXIT_INTERRUPTED: "interrupted (Ctrl-C); the message says what the run folder holds",
     EXIT_TERMINATED: "terminated (SIGTERM); the message says what the run folder holds",
 }
+
+
+class Formatter(argparse.ArgumentDefaultsHelpFormatter):
+    """Help text with every option's default: argparse's ``(default: …)``, or the help's own words where the
+    default is "none" (an option that is off, or taken from elsewhere, says so itself)."""
+
+    def _get_help_string(self, action: argparse.Action) -> str:
+        if action.default is None or "default" in (action.help or "").lower():
+            return action.help or ""
+        return super()._get_help_string(action)
+
+
+class Parser(argparse.ArgumentParser):
+    """A command's parser: help that shows every option's default (:class:`Formatter`), and the function that runs
+    the command (``handler``, stored as the parsed arguments' ``handler``). A subcommand's parser is one too."""
+
+    def __init__(self, *args, handler: Callable[[argparse.Namespace], int] | None = None, **kwargs) -> None:
+        kwargs.setdefault("formatter_class", Formatter)
+        super().__init__(*args, **kwargs)
+        if handler is not None:
+            self.set_defaults(handler=handler)
 
 
 #: Where ``--json`` output goes: the real standard output (text output is on standard error meanwhile).
@@ -59,10 +81,11 @@ def json_mode(enabled: bool) -> Iterator[None]:
 
 
 def print_json(data: object) -> None:
-    """A command's result as one JSON object on standard output."""
-    stream = _json_streams[-1] if _json_streams else sys.stdout
-    stream.write(json_text(data))
-    stream.flush()
+    """With ``--json`` (:func:`json_mode`): a command's result as one JSON object on standard output; without,
+    nothing (the command's text says it)."""
+    if _json_streams:
+        _json_streams[-1].write(json_text(data))
+        _json_streams[-1].flush()
 
 
 def print_json_file(path: Path) -> None:
@@ -131,6 +154,38 @@ def workspace_spec(text: str) -> tuple[float, ...]:
     return (*workspace.half_extent, workspace.tilt)
 
 
+def workspace_of(spec: Sequence[float] | None):
+    """The :class:`~calib.machine.workspace.Workspace` of a ``--workspace`` value (None: not given)."""
+    from calib.machine.workspace import Workspace
+
+    return Workspace(spec[:3], spec[3]) if spec else None
+
+
+#: The options of an error budget: option → (the :class:`~calib.setup.budget.ErrorBudget` field, µm → mm or None).
+BUDGET_OPTIONS = {
+    "indicator_noise": ("indicator_noise", 1e-3),
+    "indicator_resolution": ("indicator_resolution", 1e-3),
+    "flatness": ("flatness", 1e-3),
+    "lost_motion": ("lost_motion", 1e-3),
+    "lead_ppm": ("lead_ppm", None),
+    "lead_periodic_um": ("lead_periodic", 1e-3),
+    "drift_um_per_hour": ("thermal_drift", 1e-3),
+}
+
+
+def error_budget(given: Mapping[str, object], options: Iterable[str] = tuple(BUDGET_OPTIONS), **fields):
+    """The error budget of the ``options`` ``given`` holds (``vars(args)``, a run's settings; the others not None at
+    the budget's defaults), and ``fields``."""
+    from calib.setup.budget import ErrorBudget
+
+    for option in options:
+        field, scale = BUDGET_OPTIONS[option]
+        value = given.get(option)
+        if value is not None:
+            fields[field] = value if scale is None else value * scale
+    return ErrorBudget(**fields)
+
+
 def add_accuracy_options(parser: argparse.ArgumentParser, accept: bool = True) -> None:
     """The options of an accuracy statement and its verdict: tolerance, declared lead, workspace (and --accept)."""
     parser.add_argument(
@@ -170,16 +225,6 @@ def add_accuracy_options(parser: argparse.ArgumentParser, accept: bool = True) -
         )
 
 
-class Formatter(argparse.ArgumentDefaultsHelpFormatter):
-    """Help text with every option's default: argparse's ``(default: …)``, or the help's own words where the
-    default is "none" (an option that is off, or taken from elsewhere, says so itself)."""
-
-    def _get_help_string(self, action: argparse.Action) -> str:
-        if action.default is None or "default" in (action.help or "").lower():
-            return action.help or ""
-        return super()._get_help_string(action)
-
-
 #: What each extra of the package brings, by the modules a command needs from it.
 EXTRAS = {"testbed": ("mujoco", "rerun", "pyarrow"), "cluster": ("dask", "distributed")}
 
@@ -188,14 +233,13 @@ def require_extra(extra: str, command: str) -> None:
     """Raise a :class:`HexcalError` naming the extra to install when ``command`` needs one that is missing."""
     import importlib.util
 
-    missing = []
-    for module in EXTRAS[extra]:
+    def found(module: str) -> bool:
         try:
-            found = importlib.util.find_spec(module) is not None
+            return importlib.util.find_spec(module) is not None
         except (ImportError, ValueError):
-            found = False
-        if not found:
-            missing.append(module)
+            return False
+
+    missing = [module for module in EXTRAS[extra] if not found(module)]
     if missing:
         raise HexcalError(
             f"{command} needs hexcal's {extra} ({', '.join(missing)} not installed): "

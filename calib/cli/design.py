@@ -8,18 +8,7 @@ import tomllib
 from pathlib import Path
 
 from calib import defaults
-from calib.cli.common import (
-    EXIT_OK,
-    Formatter,
-    add_accuracy_options,
-    add_json_option,
-    csv_list,
-    float_list,
-    plate_alias,
-    print_json,
-    progress_printer,
-    sensing_um,
-)
+from calib.cli import common
 from calib.errors import HexcalError
 from calib.machine.geometry import Geometry
 from calib.setup.constraints import DEFAULT_CONSTRAINT, ConstraintOperator
@@ -44,52 +33,55 @@ def _setup_from_args(args: argparse.Namespace) -> CalibrationSetup:
     )
 
 
-def _load_for_design(args: argparse.Namespace):
+def _plate_inputs(args: argparse.Namespace):
+    """The plate's design inputs of the options: the machine, the operator, the planes and the set-up."""
     geometry = Geometry.load(args.machine)
     if args.redefine_base:
         geometry, angle = geometry.with_base_x_toward_b2()
         print(f"{{B}} re-defined (paper eq. 21): X_B toward b2, table frame turned by {angle:.6g} rad")
     operator = ConstraintOperator.from_name(args.constraint or DEFAULT_CONSTRAINT)
-    free = csv_list(args.free) if args.free is not None else None
-    fixed = csv_list(args.fix) if args.fix is not None else None
-    return geometry, operator, free, fixed
+    return geometry, operator, _planes_from_args(args, operator), _setup_from_args(args)
+
+
+def _search_options(args: argparse.Namespace, setup: CalibrationSetup, progress: bool) -> dict[str, object]:
+    """The design search's options: the free and the fixed parameters (None: all, proposed), the set-up, the seed,
+    the progress lines (or none)."""
+    free, fixed = (common.csv_list(text) if text is not None else None for text in (args.free, args.fix))
+    progress_lines = common.progress_printer(progress)
+    return {"free": free, "setup": setup, "fixed": fixed, "rng": args.seed, "progress": progress_lines}
+
+
+def _design_tables(out: Path) -> dict[str, object]:
+    """The design folder written and its design.toml's tables (``--json``)."""
+    from calib.design.folder import DESIGN_FILE
+
+    return {"folder": str(out), **tomllib.loads((out / DESIGN_FILE).read_text(encoding="utf-8"))}
 
 
 def run_observe(args: argparse.Namespace) -> int:
     from calib.design import design_configurations  # the design search (scipy.optimize): loaded by its commands only
 
-    plate_alias(args)
+    common.plate_alias(args)
     if args.setup:
         return run_observe_setup(args)
-    geometry, operator, free, fixed = _load_for_design(args)
-    design = design_configurations(
-        geometry,
-        operator,
-        _planes_from_args(args, operator),
-        None,
-        free=free,
-        setup=_setup_from_args(args),
-        fixed=fixed,
-        rng=args.seed,
-        progress=progress_printer(args.verbose),
-    )
+    geometry, operator, planes, setup = _plate_inputs(args)
+    design = design_configurations(geometry, operator, planes, None, **_search_options(args, setup, args.verbose))
     report = design.report
-    greedy = sum(1 for s in design.history if s.phase == "greedy")
+    greedy = [s.rank for s in design.history if s.phase == "greedy"]
     if args.json:
-        data = report.to_dict()
-        data.update(
+        common.print_json(
             {
+                **report.to_dict(),
                 "machine": geometry.name,
                 "constraint": operator.name,
                 "free": list(design.free),
                 "planes": [p.to_dict() for p in design.planes],
                 "configurations": int(design.plane_of.size),
-                "greedy_configurations": greedy,
+                "greedy_configurations": len(greedy),
                 "rank_history": [s.rank for s in design.history],
             }
         )
-        print_json(data)
-        return EXIT_OK
+        return common.EXIT_OK
     print(
         f"machine {geometry.name}, constraint {operator.name}, free vector F = {list(design.free)}, "
         f"{len(design.planes)} plane(s)"
@@ -97,48 +89,39 @@ def run_observe(args: argparse.Namespace) -> int:
     for index, plane in enumerate(design.planes):
         print(f"  plane {index}: table at {plane.table_height:g} mm, held tilt {list(plane.held_tilt)} rad")
     print(
-        f"greedy QR design: {greedy} configurations beyond the plane centres; rank after each: "
-        + " ".join(str(s.rank) for s in design.history if s.phase == "greedy")
+        f"greedy QR design: {len(greedy)} configurations beyond the plane centres; rank after each: "
+        + " ".join(str(rank) for rank in greedy)
     )
     print(report.format())
-    return EXIT_OK
+    return common.EXIT_OK
 
 
 def run_design(args: argparse.Namespace) -> int:
     from calib.design import design_configurations
-    from calib.design.folder import DESIGN_FILE, save_design
+    from calib.design.folder import save_design
 
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         raise HexcalError(f"--out {out}: exists and is not a folder")
     if out.exists() and any(out.iterdir()) and not args.force:
         raise HexcalError(f"--out {out}: the folder exists and is not empty (use --force to replace it)")
-    plate_alias(args)
+    common.plate_alias(args)
     if args.setup:
         return run_design_setup(args, out)
-    geometry, operator, free, fixed = _load_for_design(args)
-    planes = _planes_from_args(args, operator)
-    accuracy = _accuracy_from_args(args, _setup_from_args(args))  # its numbers checked before the design
+    geometry, operator, planes, setup = _plate_inputs(args)
+    # the assessment's numbers, checked before the design
+    budget = common.error_budget(vars(args), table_side=min(setup.table_size))
+    tolerance = args.tolerance_um * 1e-3 if args.tolerance_um is not None else None
     print(
         f"designing {args.per_plane} configurations on each of {len(planes)} plane(s) for "
         f"{operator.name} on {geometry.name} …",
         file=sys.stderr,
         flush=True,
     )
-    design = design_configurations(
-        geometry,
-        operator,
-        planes,
-        args.per_plane,
-        free=free,
-        setup=_setup_from_args(args),
-        fixed=fixed,
-        rng=args.seed,
-        progress=progress_printer(True),
-    )
+    design = design_configurations(geometry, operator, planes, args.per_plane, **_search_options(args, setup, True))
     save_design(design, out)  # replaces an existing folder only once the new one is complete
     extra = design.report.gauge.beyond_structural()
-    if extra and fixed is None:
+    if extra and args.fix is None:
         print(
             f"warning: this design leaves {list(extra)} unobservable beyond the set-up's structural gauge; "
             "they are fixed at their design values. Add configurations or planes.",
@@ -146,7 +129,6 @@ def run_design(args: argparse.Namespace) -> int:
         )
     indices = design.indices()
     errors = design.standard_errors()
-    heights = design.height_standard_errors()
     print(f"design written to {out}")
     print(
         f"  rank {design.report.rank} of {len(design.report.parameters)}; gauge "
@@ -160,53 +142,26 @@ def run_design(args: argparse.Namespace) -> int:
     print(
         f"  predicted standard errors (σ = {design.setup.measurement_sigma * 1e3:.3g} µm per reading, table and "
         f"screws aside): largest {worst} {errors[worst] * 1e3:.3g} µm; probe height over the table "
-        f"≤ {heights.max() * 1e3:.3g} µm"
+        f"≤ {design.height_standard_errors().max() * 1e3:.3g} µm"
     )
-    assessment = design.assessment(*accuracy)
+    assessment = design.assessment(budget, common.workspace_of(args.workspace), tolerance)
     if assessment.predicted is not None:
         print(
             f"  accuracy over the working volume, predicted under the full error model (table {args.flatness:g} µm "
-            f"P-V, screws {assessment_lead(args):g} ppm): {assessment.predicted.max_um:.3g} µm "
+            f"P-V, screws {budget.lead_ppm:g} ppm): {assessment.predicted.max_um:.3g} µm "
             f"(95 %; tolerance {assessment.tolerance * 1e3:g} µm)"
         )
     for problem in assessment.problems:
         print(f"hexcal: warning: this design cannot support a calibration: {problem}", file=sys.stderr)
-    if args.json:  # design.toml's tables, and what the design promises
-        print_json(
-            {
-                "folder": str(out),
-                **tomllib.loads((out / DESIGN_FILE).read_text(encoding="utf-8")),
-                "standard_errors_um": {name: value * 1e3 for name, value in errors.items()},
-                "accuracy": assessment.predicted.to_dict() if assessment.predicted is not None else None,
-                "problems": list(assessment.problems),
-            }
-        )
-    return EXIT_OK
-
-
-def assessment_lead(args: argparse.Namespace) -> float:
-    return args.lead_ppm if args.lead_ppm is not None else defaults.sensing().lead_ppm
-
-
-def _accuracy_from_args(args: argparse.Namespace, setup: CalibrationSetup):
-    """(budget, workspace, tolerance) of a design's assessment, from its options."""
-    from calib.machine.workspace import Workspace
-    from calib.setup.budget import ErrorBudget
-
-    budget = ErrorBudget(
-        indicator_noise=setup.indicator_noise,
-        indicator_resolution=setup.indicator_resolution,
-        flatness=args.flatness * 1e-3,
-        table_side=min(setup.table_size),
-        lead_ppm=assessment_lead(args),
-        **({"lead_periodic": args.lead_periodic_um * 1e-3} if args.lead_periodic_um is not None else {}),
+    common.print_json(  # design.toml's tables, and what the design promises
+        {
+            **_design_tables(out),
+            "standard_errors_um": {name: value * 1e3 for name, value in errors.items()},
+            "accuracy": assessment.predicted.to_dict() if assessment.predicted is not None else None,
+            "problems": list(assessment.problems),
+        }
     )
-    workspace = Workspace(args.workspace[:3], args.workspace[3]) if args.workspace else None
-    tolerance = args.tolerance_um * 1e-3 if args.tolerance_um is not None else None
-    return budget, workspace, tolerance
-
-
-#: The plate's sensing when neither --constraint nor --setup is given.
+    return common.EXIT_OK
 
 
 class _Given(argparse.Action):
@@ -265,13 +220,14 @@ def _refuse_plate_options(args: argparse.Namespace) -> None:
 
 def _add_design_options(parser: argparse.ArgumentParser) -> None:
     table = CalibrationSetup()
-    parser.add_argument("--machine", default="pmc-design", help="embedded name or machine file")
-    parser.add_argument(
+    option = parser.add_argument
+    option("--machine", default="pmc-design", help="embedded name or machine file")
+    option(
         "--constraint",
         choices=["C1", "C3", "c1", "c3"],
         help=f"the plate with 1 or 3 indicators (default {DEFAULT_CONSTRAINT})",
     )
-    parser.add_argument(
+    option(
         "--setup",
         metavar="NAME|FILE",
         help="a set-up of references (hexcal setup; e.g. plate+square): one design over all its references, "
@@ -280,33 +236,27 @@ def _add_design_options(parser: argparse.ArgumentParser) -> None:
         "--redefine-base) are refused: the set-up names its own levels and configurations "
         "(plate is --constraint C1, plate-3 --constraint C3; default: none: the plate of --constraint)",
     )
-    parser.add_argument("--free", help="free vector F, comma-separated (e.g. px,py,wz); default all")
-    parser.add_argument("--planes", type=int, default=3, action=_Given, help="number of constraint planes")
-    parser.add_argument(
+    option("--free", help="free vector F, comma-separated (e.g. px,py,wz); default all")
+    option("--planes", type=int, default=3, action=_Given, help="number of constraint planes")
+    option(
         "--heights",
-        type=float_list,
+        type=common.float_list,
         help="table heights in mm, instead of --planes (default: --planes heights spread over the stroke)",
     )
-    parser.add_argument("--span", type=float, default=100.0, action=_Given, help="planes spread over ±SPAN mm")
-    parser.add_argument("--tilt", type=float, default=0.03, action=_Given, help="held tilt of C3 planes, rad")
-    parser.add_argument("--table-size", type=float, default=table.table_size[0], action=_Given, help="table side, mm")
-    parser.add_argument(
-        "--joint-limit", type=float, default=table.joint_limit_deg, action=_Given, help="joint angle limit, degrees"
+    option("--span", type=float, default=100.0, action=_Given, help="planes spread over ±SPAN mm")
+    option("--tilt", type=float, default=0.03, action=_Given, help="held tilt of C3 planes, rad")
+    option("--table-size", type=float, default=table.table_size[0], action=_Given, help="table side, mm")
+    option("--joint-limit", type=float, default=table.joint_limit_deg, action=_Given, help="joint angle limit, degrees")
+    option("--indicator-noise", type=float, default=common.sensing_um("indicator_noise"), help="reading noise σ, µm")
+    option(
+        "--indicator-resolution",
+        type=float,
+        default=common.sensing_um("indicator_resolution"),
+        help="reading quantum, µm",
     )
-    parser.add_argument(
-        "--indicator-noise", type=float, default=sensing_um("indicator_noise"), help="reading noise σ, µm"
-    )
-    parser.add_argument(
-        "--indicator-resolution", type=float, default=sensing_um("indicator_resolution"), help="reading quantum, µm"
-    )
-    parser.add_argument("--fix", help="gauge: parameters to fix, comma-separated (default: proposed)")
-    parser.add_argument(
-        "--redefine-base", action="store_true", help="re-define {B} with X_B toward b2 first (paper eq. 21)"
-    )
-    parser.add_argument("--seed", type=int, default=0, help="seed of the optimiser")
-
-
-#: What a set-up's statement is, and is not yet.
+    option("--fix", help="gauge: parameters to fix, comma-separated (default: proposed)")
+    option("--redefine-base", action="store_true", help="re-define {B} with X_B toward b2 first (paper eq. 21)")
+    option("--seed", type=int, default=0, help="seed of the optimiser")
 
 
 def _setup_data(setup, geometry: Geometry, assessment) -> dict[str, object]:
@@ -373,10 +323,10 @@ def run_setup(args: argparse.Namespace) -> int:
     assessment = assess_setup(geometry, setup, design_rows(geometry, setup, args.seed))
     data = _setup_data(setup, geometry, assessment)
     if args.json:
-        print_json(data)
-        return EXIT_OK
+        common.print_json(data)
+        return common.EXIT_OK
     _print_setup(data, setup, assessment)
-    return EXIT_OK
+    return common.EXIT_OK
 
 
 def _designed_setup(args: argparse.Namespace):
@@ -396,7 +346,7 @@ def _designed_setup(args: argparse.Namespace):
     geometry = Geometry.load(args.machine)
     setup.check_on(geometry)  # refused before "designing" is said (design_setup checks it too)
     print(f"designing over set-up {setup.name} on {geometry.name} …", file=sys.stderr, flush=True)
-    design = design_setup(geometry, setup, rng=args.seed, budget=budget, progress=progress_printer(True))
+    design = design_setup(geometry, setup, rng=args.seed, budget=budget, progress=common.progress_printer(True))
     return setup, geometry, design, assess_setup(geometry, setup, design.rows, budget=budget, workspace=workspace)
 
 
@@ -404,22 +354,10 @@ def _setup_budget(args: argparse.Namespace):
     """A set-up design's error budget and workspace from the options it shares with the plate's (the sensing's
     defaults, the backlash estimated as the set-up fit does): the indicator's noise and resolution, the screws'
     declared lead (``design``), where accuracy is claimed (``design``)."""
-    from calib.machine.workspace import Workspace
-    from calib.setup.budget import ErrorBudget
-
-    given = {
-        "indicator_noise": args.indicator_noise,
-        "indicator_resolution": args.indicator_resolution,
-        "lead_ppm": getattr(args, "lead_ppm", None),
-        "lead_periodic": getattr(args, "lead_periodic_um", None),
-    }
-    micrometres = {"indicator_noise", "indicator_resolution", "lead_periodic"}
-    budget = ErrorBudget(
-        lost_motion=0.0,
-        **{name: value * 1e-3 if name in micrometres else value for name, value in given.items() if value is not None},
+    options = ("indicator_noise", "indicator_resolution", "lead_ppm", "lead_periodic_um")
+    return common.error_budget(vars(args), options, lost_motion=0.0), common.workspace_of(
+        getattr(args, "workspace", None)
     )
-    spec = getattr(args, "workspace", None)
-    return budget, Workspace(spec[:3], spec[3]) if spec else None
 
 
 def _tied_comparison(setup, geometry: Geometry, rows, budget=None) -> dict[str, object] | None:
@@ -446,8 +384,8 @@ def run_observe_setup(args: argparse.Namespace) -> int:
     if tied is not None:
         data["shared_joints_tied"] = tied
     if args.json:
-        print_json(data)
-        return EXIT_OK
+        common.print_json(data)
+        return common.EXIT_OK
     _print_setup(data, setup, assessment)
     if tied is not None:
         predicted = tied["predicted"]["max_um"] if tied["predicted"] else None
@@ -459,58 +397,51 @@ def run_observe_setup(args: argparse.Namespace) -> int:
             + (f", {assessment.accuracy.max_um:.3g} µm)" if assessment.accuracy is not None else ")")
         )
     print(f"mixed design: condition number {design.condition_number:.4g} ({design.wall:.1f} s)")
-    return EXIT_OK
+    return common.EXIT_OK
 
 
 def run_design_setup(args: argparse.Namespace, out: Path) -> int:
-    from calib.design.folder import DESIGN_FILE
     from calib.design.mixed import save_setup_design
 
     setup, geometry, design, assessment = _designed_setup(args)
     save_setup_design(design, geometry, out, source=str(args.setup), seed=args.seed, assessment=assessment)
     data = _setup_data(setup, geometry, assessment)
     if args.json:
-        print_json(
-            {"folder": str(out), **tomllib.loads((out / DESIGN_FILE).read_text(encoding="utf-8")), "assessment": data}
-        )
-        return EXIT_OK
+        common.print_json({**_design_tables(out), "assessment": data})
+        return common.EXIT_OK
     print(f"set-up design written to {out}: {len(design.rows.poses)} configurations")
     _print_setup(data, setup, assessment)
     print(f"  condition number {design.condition_number:.4g} ({design.wall:.1f} s)")
-    return EXIT_OK
+    return common.EXIT_OK
 
 
 def add_parsers(commands) -> None:
     observe = commands.add_parser(
         "observe",
         help="which parameters a set-up can identify (greedy QR design, rank, null space)",
-        formatter_class=Formatter,
+        handler=run_observe,
     )
     _add_design_options(observe)
-    add_json_option(observe, "the observability report")
-    observe.set_defaults(handler=run_observe)
+    common.add_json_option(observe, "the observability report")
 
     setup = commands.add_parser(
         "setup",
         help="a set-up of references (plate, square faces) and mountings: what its data determine",
-        formatter_class=Formatter,
+        handler=run_setup,
     )
     setup.add_argument(
         "setup", metavar="NAME|FILE", help=f"an embedded set-up ({', '.join(defaults.EMBEDDED_SETUPS)}) or a setup.toml"
     )
     setup.add_argument("--machine", default="pmc-design", help="machine file or embedded name")
     setup.add_argument("--seed", type=int, default=0, help="seed of the configurations drawn on faces")
-    add_json_option(setup, "what the set-up determines")
-    setup.set_defaults(handler=run_setup)
+    common.add_json_option(setup, "what the set-up determines")
 
-    design = commands.add_parser(
-        "design", help="design calibration configurations into a folder", formatter_class=Formatter
-    )
+    design = commands.add_parser("design", help="design calibration configurations into a folder", handler=run_design)
     _add_design_options(design)
-    design.add_argument("--per-plane", type=int, default=60, action=_Given, help="configurations per plane")
-    design.add_argument("--out", required=True, help="design folder to write")
-    design.add_argument("--force", action="store_true", help="replace an existing folder")
-    design.add_argument("--flatness", type=float, default=sensing_um("flatness"), action=_Given, help="table P-V, µm")
-    add_accuracy_options(design, accept=False)
-    add_json_option(design, "design.toml's tables, the predicted standard errors and accuracy, and the problems")
-    design.set_defaults(handler=run_design)
+    option = design.add_argument
+    option("--per-plane", type=int, default=60, action=_Given, help="configurations per plane")
+    option("--out", required=True, help="design folder to write")
+    option("--force", action="store_true", help="replace an existing folder")
+    option("--flatness", type=float, default=common.sensing_um("flatness"), action=_Given, help="table P-V, µm")
+    common.add_accuracy_options(design, accept=False)
+    common.add_json_option(design, "design.toml's tables, the predicted standard errors and accuracy, and the problems")

@@ -11,19 +11,10 @@ from pathlib import Path
 import numpy as np
 
 from calib import defaults
-from calib.cli.common import (
-    EXIT_OK,
-    EXIT_REFUSED,
-    Formatter,
-    add_accuracy_options,
-    add_json_option,
-    plate_alias,
-    print_json,
-    sensing_um,
-    warn,
-)
+from calib.acquisition.measurements import SETUP_COLUMNS, read_measurements
+from calib.cli import common
 from calib.errors import HexcalError
-from calib.files import check_output
+from calib.files import check_output, write_text_atomic
 from calib.machine.geometry import Geometry
 
 
@@ -32,8 +23,6 @@ def _is_setup_file(path: str) -> bool:
 
     An unreadable file counts as one: the set-up's reading names what is wrong with it.
     """
-    from calib.acquisition.measurements import SETUP_COLUMNS
-
     try:
         with open(path, encoding="utf-8") as stream:
             header = tuple(stream.readline().strip().split(","))
@@ -43,21 +32,12 @@ def _is_setup_file(path: str) -> bool:
 
 
 def run_identify(args: argparse.Namespace) -> int:
-    from calib.acquisition.measurements import read_measurements
     from calib.estimation.identification import identify
     from calib.estimation.setup_fit import SETUP_CAVEAT
-    from calib.setup.budget import ErrorBudget
+    from calib.run.session import accepted, calibrated_text
 
     out = check_output(args.out, inputs=[("--data", args.data), ("--machine", args.machine)], force=args.force)
-    budget = ErrorBudget(
-        indicator_noise=args.indicator_noise * 1e-3,
-        indicator_resolution=args.indicator_resolution * 1e-3,
-        flatness=args.flatness * 1e-3,
-        lost_motion=args.lost_motion * 1e-3,
-        **({"lead_ppm": args.lead_ppm} if args.lead_ppm is not None else {}),
-        **({"lead_periodic": args.lead_periodic_um * 1e-3} if args.lead_periodic_um is not None else {}),
-        **({"thermal_drift": args.drift_um_per_hour * 1e-3} if args.drift_um_per_hour is not None else {}),
-    )
+    budget = common.error_budget(vars(args))
     setup = None
     if args.setup and _is_setup_file(args.data):  # a plate's set-up name over a plate's file is the plate's run
         from calib.acquisition.setup_measurements import read_setup_measurements
@@ -66,36 +46,29 @@ def run_identify(args: argparse.Namespace) -> int:
         setup = ReferenceSetup.load(args.setup)
         data = read_setup_measurements(args.data, setup, args.travel)
     else:
-        plate_alias(args)
+        common.plate_alias(args)
         if args.setup:
             raise HexcalError(
                 f"--data {args.data}: a plate's measurement file (no reference,mounting columns), but --setup "
                 f"{args.setup} measures references beyond the plate"
             )
         data = read_measurements(args.data)
-    model = Geometry.load(args.machine)
-    from calib.files import write_text_atomic
-    from calib.machine.workspace import Workspace
-    from calib.run.session import accepted, calibrated_text
-
-    workspace = Workspace(args.workspace[:3], args.workspace[3]) if args.workspace else None
-    tolerance = args.tolerance_um * 1e-3 if args.tolerance_um is not None else None
     result = identify(
-        model,
+        Geometry.load(args.machine),
         data,
         setup=setup,
         travel=args.travel,
         budget=budget,
         source=None if setup is not None else str(args.data),
-        workspace=workspace,
-        tolerance=tolerance,
+        workspace=common.workspace_of(args.workspace),
+        tolerance=args.tolerance_um * 1e-3 if args.tolerance_um is not None else None,
     )
-    warn(result.warnings)
+    common.warn(result.warnings)
     written = accepted(result, args.accept)
     if written:
         write_text_atomic(out, calibrated_text(result))
     if args.json:
-        print_json({**result.to_dict(), **({"caveat": SETUP_CAVEAT} if setup is not None else {})})
+        common.print_json({**result.to_dict(), **({"caveat": SETUP_CAVEAT} if setup is not None else {})})
     else:
         print(f"{result.status.label}: {result.message}")
         for line in result.unobservable:
@@ -107,8 +80,8 @@ def run_identify(args: argparse.Namespace) -> int:
     if not result.success:
         note = "written anyway (--accept)" if written else "no calibrated machine written (--accept writes it)"
         print(f"hexcal: refused: {result.status.label}: {result.message}; {note}", file=sys.stderr)
-        return EXIT_REFUSED
-    return EXIT_OK
+        return common.EXIT_REFUSED
+    return common.EXIT_OK
 
 
 def read_line(path: Path) -> tuple[np.ndarray, np.ndarray]:
@@ -141,9 +114,8 @@ def _commanded_model(trace_path: Path, header: str, commanded: str | None) -> Ge
         named_file = header.endswith(".toml") or "/" in header or "\\" in header or Path(header).is_absolute()
         if not beside.is_file() and named_file:
             raise HexcalError(
-                f"{trace_path}: the header's model {header!r} is a machine file relative to the trace's folder, "
-                f"and {os.path.normpath(beside)} is not there (a trace copied without it?); give --commanded "
-                "MACHINE_FILE"
+                f"{trace_path}: the header's model {header!r} is a machine file relative to the trace's folder, and "
+                f"{os.path.normpath(beside)} is not there (a trace copied without it?); give --commanded MACHINE_FILE"
             )
         source, path = f"{header!r} (the header's model)", str(beside) if beside.is_file() else header
     try:
@@ -182,12 +154,11 @@ def run_ballbar(args: argparse.Namespace) -> int:
         "predicted": predicted.to_dict() if predicted is not None else None,
     }
     if args.json:
-        print_json(report)
+        common.print_json(report)
     else:
-        head = (
+        print(
             f"ballbar {trace.plane.upper()} {trace.direction}, R {trace.radius:g} mm, commanded with {commanded.name}"
         )
-        print(head)
         for label, result in (("measured", measured), (f"predicted by {calibrated.name}", predicted)):
             if result is None:
                 print(f"  {label}: over the bar's range at {over} of {len(trace.angles)} points")
@@ -207,17 +178,13 @@ def run_ballbar(args: argparse.Namespace) -> int:
         plot_ballbar({f"{trace.plane}-measured": trace, f"{trace.plane}-predicted": predicted_trace_}, args.out)
         if not args.json:
             print(f"plot: {args.out}")
-    return EXIT_OK
+    return common.EXIT_OK
 
 
 def run_validate(args: argparse.Namespace) -> int:
     from calib.checks.validation import ValidationResult
 
-    given = [
-        flag
-        for flag, value in (("--data", args.data), ("--virtual", args.virtual), ("--ballbar", args.ballbar))
-        if value
-    ]
+    given = [flag for flag in ("--data", "--virtual", "--ballbar") if getattr(args, flag.removeprefix("--"))]
     if len(given) > 1:
         raise HexcalError(f"validate: give one of --data, --virtual and --ballbar, not {' and '.join(given)}")
     if args.ballbar:
@@ -233,8 +200,7 @@ def run_validate(args: argparse.Namespace) -> int:
             raise HexcalError("validate: give --data line.csv (position,reading in mm) or --virtual")
         positions, readings = read_line(Path(args.data))
         line = ValidationResult(Geometry.load(args.machine).name, positions - positions[0], -(readings - readings[0]))
-    if args.json:  # the keys of a run's validation.json entries
-        print_json(line.to_dict())
+    common.print_json(line.to_dict())  # the keys of a run's validation.json entries
     print(
         f"validation line, model {line.model}: {len(line.positions)} points over "
         f"{line.positions[-1]:.0f} mm, height error P-V {line.peak_to_valley * 1e3:.2f} µm"
@@ -244,80 +210,77 @@ def run_validate(args: argparse.Namespace) -> int:
 
         plot_validation({line.model: line}, args.out)
         print(f"plot: {args.out}")
-    return EXIT_OK
+    return common.EXIT_OK
 
 
 def run_report(args: argparse.Namespace) -> int:
     from calib.run.report import write_report
 
     path = write_report(args.run)
-    if args.json:
-        print_json({"report": str(path), "files": sorted(p.name for p in Path(path).parent.iterdir() if p.is_file())})
+    files = sorted(p.name for p in Path(path).parent.iterdir() if p.is_file())
+    common.print_json({"report": str(path), "files": files})
     print(f"report written to {path}")
-    return EXIT_OK
+    return common.EXIT_OK
 
 
 def add_parsers(commands) -> None:
     identify = commands.add_parser(
-        "identify", help="identify the parameters from a measurement file", formatter_class=Formatter
+        "identify", help="identify the parameters from a measurement file", handler=run_identify
     )
-    identify.add_argument("--machine", required=True, help="the starting model (design machine file)")
-    identify.add_argument("--data", required=True, help="measurement CSV (plane,config,dq1..dq6,ind1[..3])")
-    identify.add_argument(
+    option = identify.add_argument
+    option("--machine", required=True, help="the starting model (design machine file)")
+    option("--data", required=True, help="measurement CSV (plane,config,dq1..dq6,ind1[..3])")
+    option(
         "--setup",
         metavar="NAME|FILE",
         help="the set-up the data were measured on (rows name their reference and mounting; conventions §19) "
         "(plate or plate-3 over a plate's file: the plate's identification; default: none: the plate)",
     )
-    identify.add_argument("--out", required=True, help="calibrated machine file to write")
-    identify.add_argument("--force", action="store_true", help="replace an existing --out file (never an input)")
-    add_json_option(identify, "the identification")
-    identify.add_argument(
-        "--travel", type=float, default=defaults.sensing().indicator_travel, help="indicator travel, mm"
-    )
-    identify.add_argument("--indicator-noise", type=float, default=sensing_um("indicator_noise"), help="µm")
-    identify.add_argument("--indicator-resolution", type=float, default=sensing_um("indicator_resolution"), help="µm")
-    identify.add_argument("--flatness", type=float, default=sensing_um("flatness"), help="table P-V, µm")
-    identify.add_argument(
+    option("--out", required=True, help="calibrated machine file to write")
+    option("--force", action="store_true", help="replace an existing --out file (never an input)")
+    common.add_json_option(identify, "the identification")
+    option("--travel", type=float, default=defaults.sensing().indicator_travel, help="indicator travel, mm")
+    option("--indicator-noise", type=float, default=common.sensing_um("indicator_noise"), help="µm")
+    option("--indicator-resolution", type=float, default=common.sensing_um("indicator_resolution"), help="µm")
+    option("--flatness", type=float, default=common.sensing_um("flatness"), help="table P-V, µm")
+    option(
         "--lost-motion",
         type=float,
-        default=sensing_um("lost_motion"),
+        default=common.sensing_um("lost_motion"),
         help="backlash left in the data by the approach, µm (0 if unidirectional; a set-up's procedure leaves it)",
     )
-    add_accuracy_options(identify)
-    identify.set_defaults(handler=run_identify)
+    common.add_accuracy_options(identify)
 
     validate = commands.add_parser(
-        "validate", help="the validation line (paper Fig. 10) of a machine file", formatter_class=Formatter
+        "validate", help="the validation line (paper Fig. 10) of a machine file", handler=run_validate
     )
-    validate.add_argument("--machine", required=True, help="the model that commanded (or commands) the line")
-    validate.add_argument(
+    option = validate.add_argument
+    option("--machine", required=True, help="the model that commanded (or commands) the line")
+    option(
         "--data", help="measured line: CSV position,reading (mm) (one of --data, --ballbar, --virtual: default none)"
     )
-    validate.add_argument(
+    option(
         "--ballbar",
         metavar="TRACE.csv",
         help="a ballbar circle (ISO 230-4; '# key: value' header, then angle_deg,deviation_um): evaluated and "
         "compared with what --machine predicts of it (default: none)",
     )
-    validate.add_argument(
+    option(
         "--commanded", metavar="MACHINE", help="--ballbar: the model the controller ran (default: the trace's header)"
     )
-    add_json_option(validate, "the line (the keys of validation.json) or, with --ballbar, the circle's evaluation")
-    validate.add_argument("--virtual", action="store_true", help="run the line on the virtual PMC")
-    validate.add_argument("--design-machine", default="pmc-design", help="--virtual: the true machine's design")
-    validate.add_argument("--seed", type=int, default=0, help="--virtual: the true machine's seed")
-    validate.add_argument("--twin", action="store_true", help="--virtual: the kinematic twin")
-    validate.add_argument(
-        "--profile", metavar="NAME|FILE", help="--virtual: the machine's imperfections (default precision)"
+    common.add_json_option(
+        validate, "the line (the keys of validation.json) or, with --ballbar, the circle's evaluation"
     )
-    validate.add_argument("--out", help="plot (PNG) (default: none: no plot)")
-    validate.add_argument("--force", action="store_true", help="replace an existing --out file")
-    validate.set_defaults(handler=run_validate)
+    option("--virtual", action="store_true", help="run the line on the virtual PMC")
+    option("--design-machine", default="pmc-design", help="--virtual: the true machine's design")
+    option("--seed", type=int, default=0, help="--virtual: the true machine's seed")
+    option("--twin", action="store_true", help="--virtual: the kinematic twin")
+    option("--profile", metavar="NAME|FILE", help="--virtual: the machine's imperfections (default precision)")
+    option("--out", help="plot (PNG) (default: none: no plot)")
+    option("--force", action="store_true", help="replace an existing --out file")
 
     report = commands.add_parser(
-        "report", help="rebuild a run's report.md and plots from its folder", formatter_class=Formatter
+        "report", help="rebuild a run's report.md and plots from its folder", handler=run_report
     )
     report.add_argument("run", metavar="RUN_DIR", help="a run folder (hexcal commission)")
-    add_json_option(report, "the report's path and the run folder's files")
-    report.set_defaults(handler=run_report)
+    common.add_json_option(report, "the report's path and the run folder's files")

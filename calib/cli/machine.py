@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-from calib.cli.common import EXIT_OK, Formatter, add_json_option, float_list, print_json, warn
+from calib.cli.common import EXIT_OK, add_json_option, float_list, print_json, warn
 from calib.errors import HexcalError
 from calib.files import check_output, write_text_atomic
 from calib.machine.geometry import Geometry, shared_joints
@@ -22,7 +22,6 @@ def _machine_report(geometry: Geometry, source: str) -> dict[str, object]:
     from calib.machine.linuxcnc import recorded_units
     from calib.machine.workspace import workspace_summary
 
-    summary = workspace_summary(geometry)
     return {
         "name": geometry.name,
         "source": source,
@@ -39,7 +38,7 @@ def _machine_report(geometry: Geometry, source: str) -> dict[str, object]:
         "shared_joints": "tied" if geometry.tied else shared_joints(geometry),
         "controller": dict(geometry.controller),
         "controller_units": recorded_units(geometry),
-        "workspace": summary.to_dict(),
+        "workspace": workspace_summary(geometry).to_dict(),
     }
 
 
@@ -64,13 +63,11 @@ def _print_machine(report: dict[str, object]) -> None:
     out(f"machine {report['name']}  ({report['source']})\n")
     for note in report["notes"]:
         out(f"  loader: {note}\n")
-    out("\n  i     B_ix      B_iy      B_iz  |    P_ix      P_iy      P_iz  |   q_off")
-    out("   (mm; B in {B}, P in {P})\n")
-    for i in range(6):
-        b, p = report["base_joints_mm"][i], report["platform_joints_mm"][i]
-        q = report["leg_offsets_mm"][i]
+    out("\n  i     B_ix      B_iy      B_iz  |    P_ix      P_iy      P_iz  |   q_off   (mm; B in {B}, P in {P})\n")
+    legs = zip(report["base_joints_mm"], report["platform_joints_mm"], report["leg_offsets_mm"], strict=True)
+    for i, (b, p, q) in enumerate(legs, 1):
         row = " ".join(f"{v:9.3f}" for v in b) + " | " + " ".join(f"{v:9.3f}" for v in p)
-        out(f"  {i + 1} {row} | {q:8.3f}\n")
+        out(f"  {i} {row} | {q:8.3f}\n")
     lower, upper = report["stroke_mm"]
     out(f"\n  stroke (encoder range)    [{lower:g}, {upper:g}] mm\n")
     out(f"  base origin W_B1          {_vec(report['base_origin_mm'])} mm in {{W}}\n")
@@ -103,8 +100,7 @@ def _print_machine(report: dict[str, object]) -> None:
     out(f"    probe ball at home:        {_vec(workspace['probe_home_mm'])} mm in {{W}}\n")
     out("    reach from home along one coordinate, within the stroke:\n")
     for name, (low, high) in workspace["reach_from_home"].items():
-        unit = "rad" if name.startswith("w") else "mm"
-        out(f"      {name}: [{low:+.4g}, {high:+.4g}] {unit}\n")
+        out(f"      {name}: [{low:+.4g}, {high:+.4g}] {'rad' if name.startswith('w') else 'mm'}\n")
 
 
 def run_machine_show(args: argparse.Namespace) -> int:
@@ -124,8 +120,7 @@ def run_machine_tie(args: argparse.Namespace) -> int:
     tied = geometry.with_shared_joints_tied()
     tied.save(out)
     dropped = len(geometry.parameter_names) - len(tied.parameter_names)
-    if args.json:
-        print_json({"written": str(out), "shared_joints": shared_joints(geometry), "parameters": tied.parameter_names})
+    print_json({"written": str(out), "shared_joints": shared_joints(geometry), "parameters": tied.parameter_names})
     print(
         f"machine file written to {out}: shared joints {shared_joints(geometry)} tied, {len(tied.parameter_names)} "
         f"parameters ({dropped} fewer); hexcal observe --setup on the untied machine says what that changes"
@@ -148,9 +143,8 @@ def run_machine_check(args: argparse.Namespace) -> int:
     if args.json:
         print_json({"path": str(args.path), "ok": True, **_machine_report(geometry, str(args.path))})
     print(
-        f"{args.path}: ok: machine '{geometry.name}', home pose "
-        f"[{', '.join(f'{v:.6g}' for v in home)}], platform height reach "
-        f"[{z_low:+.1f}, {z_high:+.1f}] mm from home"
+        f"{args.path}: ok: machine '{geometry.name}', home pose [{', '.join(f'{v:.6g}' for v in home)}], "
+        f"platform height reach [{z_low:+.1f}, {z_high:+.1f}] mm from home"
     )
     return EXIT_OK
 
@@ -161,11 +155,8 @@ def run_import_linuxcnc(args: argparse.Namespace) -> int:
     probe = tuple(float_list(args.probe)) if args.probe else (0.0, 0.0, 0.0)
     if len(probe) != 3:
         raise HexcalError("--probe: expected x,y,z in mm (the tool point in the platform frame)")
-    out = check_output(
-        Path(args.out or Path(args.file).with_suffix(".toml").name),
-        inputs=[("FILE", args.file), ("--ini", args.ini)],
-        force=args.force,
-    )
+    default = Path(args.file).with_suffix(".toml").name  # FILE's name, in the working directory
+    out = check_output(Path(args.out or default), inputs=[("FILE", args.file), ("--ini", args.ini)], force=args.force)
     imported = read_configuration(args.file, args.ini, probe=probe, units=args.units)
     warn(imported.warnings)
     geometry = imported.machine  # the configuration's units recorded: the export writes them again
@@ -188,63 +179,50 @@ def run_import_linuxcnc(args: argparse.Namespace) -> int:
 
 def _setp_values(hal: str) -> dict[str, float]:
     """The ``setp`` pins and values of an exported HAL snippet (what genhexkins reads)."""
-    values = {}
-    for line in hal.splitlines():
-        words = line.split("#", 1)[0].split()
-        if len(words) == 3 and words[0] == "setp":
-            values[words[1]] = float(words[2])
-    return values
+    lines = (line.split("#", 1)[0].split() for line in hal.splitlines())
+    return {words[1]: float(words[2]) for words in lines if len(words) == 3 and words[0] == "setp"}
 
 
 def run_export_linuxcnc(args: argparse.Namespace) -> int:
-    from calib.machine.linuxcnc import (
-        ON_AXIS,
-        UNITS_KEY,
-        controlled_at_probe,
-        export_hal,
-        home_moved_note,
-        recorded_units,
-        user_point,
-    )
+    from calib.machine import linuxcnc
 
     out = Path(args.out or ".")
-    for name in ("genhexkins.hal", "genhexkins-joints.ini"):
-        check_output(out / name, inputs=[("MACHINE", args.machine)], force=args.force)
+    hal_file, ini_file = out / "genhexkins.hal", out / "genhexkins-joints.ini"
+    for path in (hal_file, ini_file):
+        check_output(path, inputs=[("MACHINE", args.machine)], force=args.force)
     geometry = Geometry.load(args.machine)
-    recorded = recorded_units(geometry)
+    recorded = linuxcnc.recorded_units(geometry)
     units = args.units or recorded or "mm"
     if recorded is not None and units != recorded:
         warn(
             [
-                f"{args.machine} came from a configuration in {recorded} ([controller] {UNITS_KEY}); writing "
-                f"{units} as --units asks: the INI's [TRAJ] LINEAR_UNITS must then be {units}"
+                f"{args.machine} came from a configuration in {recorded} ([controller] {linuxcnc.UNITS_KEY}); "
+                f"writing {units} as --units asks: the INI's [TRAJ] LINEAR_UNITS must then be {units}"
             ]
         )
-    hal, ini = export_hal(
+    hal, ini = linuxcnc.export_hal(
         geometry, source=str(args.machine), run=args.run or "", units=units, controlled_point=args.controlled_point
     )
     if args.controlled_point == "probe":
-        geometry = controlled_at_probe(geometry)
+        geometry = linuxcnc.controlled_at_probe(geometry)
     out.mkdir(parents=True, exist_ok=True)
-    write_text_atomic(out / "genhexkins.hal", hal)
-    write_text_atomic(out / "genhexkins-joints.ini", ini + "\n")
-    if args.json:
-        print_json(
-            {
-                "written": [str(out / "genhexkins.hal"), str(out / "genhexkins-joints.ini")],
-                "units": units,
-                "controlled_point": args.controlled_point,
-                "setp": _setp_values(hal),
-            }
-        )
-    print(
-        f"written: {out / 'genhexkins.hal'} (setp lines to include), {out / 'genhexkins-joints.ini'} "
-        "([TRAJ] HOME; HOME_OFFSET, HOME and limits per joint)"
+    write_text_atomic(hal_file, hal)
+    write_text_atomic(ini_file, ini + "\n")
+    print_json(
+        {
+            "written": [str(hal_file), str(ini_file)],
+            "units": units,
+            "controlled_point": args.controlled_point,
+            "setp": _setp_values(hal),
+        }
     )
-    for note in home_moved_note(geometry, units):
+    print(
+        f"written: {hal_file} (setp lines to include), {ini_file} ([TRAJ] HOME; HOME_OFFSET, HOME and limits per joint)"
+    )
+    for note in linuxcnc.home_moved_note(geometry, units):
         print(f"  {note.removeprefix('# NOTE: ')}: copy the new one into your INI file")
-    tool = user_point(geometry, geometry.probe_ball)
-    if float(np.hypot(tool[0], tool[1])) > ON_AXIS:  # no tool offset reaches it: say what does
+    tool = linuxcnc.user_point(geometry, geometry.probe_ball)
+    if float(np.hypot(tool[0], tool[1])) > linuxcnc.ON_AXIS:  # no tool offset reaches it: say what does
         print(
             f"  the probe/tool point is off the platform frame's Z axis ({_vec(tool)} mm): genhexkins' tool-offset "
             "acts along Z only; --controlled-point probe makes it LinuxCNC's controlled point"
@@ -253,10 +231,10 @@ def run_export_linuxcnc(args: argparse.Namespace) -> int:
 
 
 def add_parsers(commands) -> None:
-    machine = commands.add_parser("machine", help="inspect and validate machine files", formatter_class=Formatter)
+    machine = commands.add_parser("machine", help="inspect and validate machine files")
     machine_commands = machine.add_subparsers(dest="machine_command", required=True, metavar="ACTION")
     show = machine_commands.add_parser(
-        "show", help="geometry, parameter vector and workspace summary of a machine", formatter_class=Formatter
+        "show", help="geometry, parameter vector and workspace summary of a machine", handler=run_machine_show
     )
     show.add_argument(
         "machine",
@@ -264,27 +242,22 @@ def add_parsers(commands) -> None:
         help=f"an embedded machine ({', '.join(available_machines())}) or a machine file",
     )
     add_json_option(show, "the machine's report")
-    show.set_defaults(handler=run_machine_show)
     tie = machine_commands.add_parser(
         "tie",
         help="tie a machine's shared joints: legs sharing a joint end on one point (fewer parameters)",
-        formatter_class=Formatter,
+        handler=run_machine_tie,
     )
     tie.add_argument("file", help="machine file (or embedded name)")
     tie.add_argument("--out", required=True, help="the tied machine file")
     tie.add_argument("--force", action="store_true", help="replace an existing file")
     add_json_option(tie, "the machine file written and its parameters")
-    tie.set_defaults(handler=run_machine_tie)
-    check = machine_commands.add_parser("check", help="validate a machine file", formatter_class=Formatter)
+    check = machine_commands.add_parser("check", help="validate a machine file", handler=run_machine_check)
     check.add_argument("path", metavar="PATH", help="machine file (TOML)")
     add_json_option(check, "the verdict and the machine's report (machine show's keys)")
-    check.set_defaults(handler=run_machine_check)
 
-    importer = commands.add_parser("import", help="import a machine from another format", formatter_class=Formatter)
-    importer_kinds = importer.add_subparsers(dest="import_kind", required=True, metavar="FORMAT")
-    import_cnc = importer_kinds.add_parser(
-        "linuxcnc", help="genhexkins setp lines of a HAL file", formatter_class=Formatter
-    )
+    importer = commands.add_parser("import", help="import a machine from another format")
+    formats = importer.add_subparsers(dest="import_kind", required=True, metavar="FORMAT")
+    import_cnc = formats.add_parser("linuxcnc", help="genhexkins setp lines of a HAL file", handler=run_import_linuxcnc)
     import_cnc.add_argument("file", help="HAL file")
     import_cnc.add_argument(
         "--ini",
@@ -304,12 +277,11 @@ def add_parsers(commands) -> None:
     import_cnc.add_argument("--out", help="machine file to write (default: FILE's name with .toml)")
     import_cnc.add_argument("--force", action="store_true", help="replace an existing --out file")
     add_json_option(import_cnc, "the machine file written (its tables) and the import's notes")
-    import_cnc.set_defaults(handler=run_import_linuxcnc)
 
-    exporter = commands.add_parser("export", help="export a machine to another format", formatter_class=Formatter)
-    exporter_kinds = exporter.add_subparsers(dest="export_kind", required=True, metavar="FORMAT")
-    export_cnc = exporter_kinds.add_parser(
-        "linuxcnc", help="genhexkins HAL snippet and INI joint offsets", formatter_class=Formatter
+    exporter = commands.add_parser("export", help="export a machine to another format")
+    formats = exporter.add_subparsers(dest="export_kind", required=True, metavar="FORMAT")
+    export_cnc = formats.add_parser(
+        "linuxcnc", help="genhexkins HAL snippet and INI joint offsets", handler=run_export_linuxcnc
     )
     export_cnc.add_argument("machine", help="machine file (e.g. a run's calibrated.toml)")
     export_cnc.add_argument("--out", help="folder for genhexkins.hal and genhexkins-joints.ini (default: .)")
@@ -329,4 +301,3 @@ def add_parsers(commands) -> None:
     )
     export_cnc.add_argument("--force", action="store_true", help="replace existing files in --out")
     add_json_option(export_cnc, "the files written and the genhexkins pins' values")
-    export_cnc.set_defaults(handler=run_export_linuxcnc)

@@ -47,12 +47,8 @@ class Range:
     why: str = ""
 
     def holds(self, value: float) -> bool:
-        if not math.isfinite(value):
-            return False
-        if self.integer and value != int(value):
-            return False
         above = value > self.low if self.low_open else value >= self.low
-        return above and value <= self.high
+        return math.isfinite(value) and not (self.integer and value != int(value)) and above and value <= self.high
 
     def text(self) -> str:
         """``> 0 µm``, ``0 … 1000 µm``, ``whole number ≥ 1``."""
@@ -103,24 +99,18 @@ def _numbers(value: object) -> Iterable[float]:
     if isinstance(value, (list, tuple)):
         for item in value:
             yield from _numbers(item)
-    elif isinstance(value, bool):
-        return
-    elif isinstance(value, (int, float)):
+    elif isinstance(value, (int, float)) and not isinstance(value, bool):
         yield value
 
 
-def numeric_actions(parser: argparse.ArgumentParser) -> Iterable[tuple[str, argparse.Action]]:
-    """(command path, action) of every option with a ``type`` in ``parser`` and its subcommands."""
-
-    def walk(current: argparse.ArgumentParser, path: str):
-        for action in current._actions:
-            if isinstance(action, argparse._SubParsersAction):
-                for name, sub in action.choices.items():
-                    yield from walk(sub, f"{path} {name}".strip())
-            elif action.option_strings and action.type is not None:
-                yield path, action
-
-    yield from walk(parser, "")
+def numeric_actions(parser: argparse.ArgumentParser, path: str = "") -> Iterable[tuple[str, argparse.Action]]:
+    """(command path, action) of every option with a ``type`` in ``parser`` (at ``path``) and its subcommands."""
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for name, sub in action.choices.items():
+                yield from numeric_actions(sub, f"{path} {name}".strip())
+        elif action.option_strings and action.type is not None:
+            yield path, action
 
 
 def check_value(option: str, value: object) -> None:
@@ -136,24 +126,16 @@ def check_value(option: str, value: object) -> None:
 
 
 def check_ranges(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
-    """Check every numeric option ``args`` holds (a value the user gave, or a default) against :data:`RANGES`."""
-    for action in _command_actions(parser, args):
-        option = action.option_strings[-1]
-        value = getattr(args, action.dest, None)
-        if value is not None:
-            check_value(option, value)
-
-
-def _command_actions(parser: argparse.ArgumentParser, args: argparse.Namespace) -> Iterable[argparse.Action]:
-    """The numeric options of the subcommand ``args`` was parsed for (the chain of chosen subparsers)."""
+    """Check every numeric option ``args`` holds (a value the user gave, or a default) against :data:`RANGES`: the
+    options of the subcommand ``args`` was parsed for (the chain of chosen subparsers)."""
     current: argparse.ArgumentParser | None = parser
     while current is not None:
         following = None
         for action in current._actions:
             if isinstance(action, argparse._SubParsersAction):
                 following = action.choices.get(getattr(args, action.dest, None) or "")
-            elif action.option_strings and action.type is not None:
-                yield action
+            elif action.option_strings and action.type is not None and getattr(args, action.dest, None) is not None:
+                check_value(action.option_strings[-1], getattr(args, action.dest))
         current = following
 
 

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import json
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -41,31 +42,41 @@ VIRTUAL_OPTIONS = {
     "setup": ("setup", str),
     "compare_approaches": ("compare_approaches", bool),
 }
-#: Settings a resumed virtual run may change: they do not change what is measured.
-VIRTUAL_RESUMABLE = {
-    "recording",
-    "tolerance",
-    "lead_ppm",
-    "lead_periodic",
-    "thermal_drift",
-    "workspace",
-    "accept",
-    "compare_approaches",
-}
+#: The options of an accuracy statement (:func:`~calib.cli.common.add_accuracy_options`): what a resumed run may
+#: change, with the recording and what is only compared (they do not change what is measured).
+ACCURACY_OPTIONS = ("tolerance_um", "lead_ppm", "lead_periodic_um", "drift_um_per_hour", "workspace", "accept")
+#: Settings a resumed virtual run may change.
+VIRTUAL_RESUMABLE = {"recording", "compare_approaches", *(VIRTUAL_OPTIONS[option][0] for option in ACCURACY_OPTIONS)}
 
 
-def given_options(args: argparse.Namespace) -> dict[str, Given]:
-    """Settings fields the user set on the command line, with the option that set them."""
+def given_options(
+    args: argparse.Namespace, options: dict[str, tuple[str, Callable]] = VIRTUAL_OPTIONS, said: dict | None = None
+) -> dict[str, Given]:
+    """Settings fields the user set on the command line (``options``: option → (field, conversion)), with the
+    option that set them; ``said``: how a field is named where two options set it."""
     given: dict[str, Given] = {}
-    for option, (field, convert) in VIRTUAL_OPTIONS.items():
+    for option, (field, convert) in options.items():
         value = getattr(args, option)
         if value is None or value is False:
             continue
         flag = f"--{option.replace('_', '-')}"
         if field in given:
-            raise HexcalError(f"{given[field].source} and {flag} both set {field}; give one")
+            raise HexcalError(f"{given[field].source} and {flag} both set {(said or {}).get(field, field)}; give one")
         given[field] = Given(convert(value), flag)
     return given
+
+
+def _recorded(folder: Path) -> tuple[Path, dict[str, object]]:
+    """A resumed run's ``settings.json``: its path and what it holds."""
+    path = folder / "settings.json"
+    try:
+        return path, json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError) as error:
+        raise HexcalError(f"--resume {folder}: cannot read its settings ({path}: {error})") from None
+
+
+def _resolved(defaults: dict[str, object], given: dict[str, Given], files: dict[str, list[Given]]) -> dict[str, object]:
+    return resolve_many({name: (default, given.get(name), files.get(name, ())) for name, default in defaults.items()})
 
 
 def virtual_settings(args: argparse.Namespace, out: Path | None, fields: dict[str, object]):
@@ -81,22 +92,17 @@ def virtual_settings(args: argparse.Namespace, out: Path | None, fields: dict[st
     files: dict[str, list[Given]] = {}
     design = None
     if args.resume:
-        path = out / "settings.json"
-        try:
-            recorded = json.loads(path.read_text(encoding="utf-8"))
-        except (OSError, ValueError) as error:
-            raise HexcalError(f"--resume {out}: cannot read its settings ({path}: {error})") from None
+        path, recorded = _recorded(out)
         unknown = set(recorded) - set(fields)
         if unknown:
             raise HexcalError(f"--resume {out}: {path} holds unknown settings {sorted(unknown)}")
         for field, value in recorded.items():
-            files.setdefault(field, []).append(Given(value, str(path), binding=field not in VIRTUAL_RESUMABLE))
+            files[field] = [Given(value, str(path), binding=field not in VIRTUAL_RESUMABLE)]
     elif args.design:
         design = load_design(args.design)
         counts = np.bincount(design.plane_of, minlength=len(design.planes))
         fixed = {"constraint": design.operator.name, "planes": len(design.planes), "per_plane": int(counts.max())}
-        for field, value in fixed.items():
-            files.setdefault(field, []).append(Given(value, f"the design {args.design}", binding=True))
+        files = {field: [Given(value, f"the design {args.design}", binding=True)] for field, value in fixed.items()}
         if "machine" in given:
             from calib.machine.geometry import Geometry
 
@@ -106,33 +112,25 @@ def virtual_settings(args: argparse.Namespace, out: Path | None, fields: dict[st
                     f"--machine {given['machine'].value} is not the machine the design {args.design} was computed "
                     "on (its machine.toml); drop --machine"
                 )
-    entries = {name: (default, given.get(name), files.get(name, ())) for name, default in fields.items()}
-    return resolve_many(entries), design
+    return _resolved(fields, given, files), design
 
 
-#: A driver run's settings (its ``settings.json``): field → (option, conversion of the option's value).
+#: A driver run's settings (its ``settings.json``) by option: option → (field, conversion of the option's value).
 DRIVER_OPTIONS = {
     "approach": ("approach", str),
-    "lost_motion_um": ("backlash", float),
+    "backlash": ("lost_motion_um", float),
+    "no_backlash": ("lost_motion_um", lambda given: 0.0),
     "tolerance_um": ("tolerance_um", float),
     "lead_ppm": ("lead_ppm", float),
     "lead_periodic_um": ("lead_periodic_um", float),
     "drift_um_per_hour": ("drift_um_per_hour", float),
     "workspace": ("workspace", list),
     "accept": ("accept", bool),
-    "validation": ("no_validation", lambda given: not given),
+    "no_validation": ("validation", lambda given: not given),
 }
 #: Settings a resumed driver run may change: they do not change what is measured (the approach and the lost
 #: motion it leaves do).
-DRIVER_RESUMABLE = {
-    "tolerance_um",
-    "lead_ppm",
-    "lead_periodic_um",
-    "drift_um_per_hour",
-    "workspace",
-    "accept",
-    "validation",
-}
+DRIVER_RESUMABLE = {*ACCURACY_OPTIONS, "validation"}
 
 
 def driver_defaults() -> dict[str, object]:
@@ -156,24 +154,10 @@ def driver_defaults() -> dict[str, object]:
 def driver_settings(args: argparse.Namespace, resumed: Path | None = None) -> dict[str, object]:
     """A driver run's settings by :mod:`calib.sources`' rule: options, then the resumed run's ``settings.json``
     (binding where it records what was measured), then :func:`driver_defaults`."""
-    given: dict[str, Given] = {}
-    for field, (option, convert) in DRIVER_OPTIONS.items():
-        value = getattr(args, option, None)
-        if value is not None and value is not False:
-            given[field] = Given(convert(value), f"--{option.replace('_', '-')}")
-    if getattr(args, "no_backlash", False):
-        if "lost_motion_um" in given:
-            raise HexcalError("--backlash and --no-backlash both set the lost motion; give one")
-        given["lost_motion_um"] = Given(0.0, "--no-backlash")
-    files: dict[str, list[Given]] = {}
+    given = given_options(args, DRIVER_OPTIONS, {"lost_motion_um": "the lost motion"})
+    defaults, files = driver_defaults(), {}
     if resumed is not None:
-        path = resumed / "settings.json"
-        try:
-            recorded = json.loads(path.read_text(encoding="utf-8"))
-        except (OSError, ValueError) as error:
-            raise HexcalError(f"--resume {resumed}: cannot read its settings ({path}: {error})") from None
-        for field in DRIVER_OPTIONS:
-            if field in recorded:
-                files[field] = [Given(recorded[field], str(path), binding=field not in DRIVER_RESUMABLE)]
-    entries = {name: (default, given.get(name), files.get(name, ())) for name, default in driver_defaults().items()}
-    return resolve_many(entries)
+        path, recorded = _recorded(resumed)
+        for field in defaults.keys() & recorded.keys():
+            files[field] = [Given(recorded[field], str(path), binding=field not in DRIVER_RESUMABLE)]
+    return _resolved(defaults, given, files)

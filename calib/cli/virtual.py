@@ -14,19 +14,7 @@ import sys
 from pathlib import Path
 
 from calib import defaults
-from calib.cli.common import (
-    EXIT_OK,
-    EXIT_REFUSED,
-    Formatter,
-    add_json_option,
-    plate_alias,
-    port_number,
-    print_json,
-    print_json_file,
-    print_next_steps,
-    progress_printer,
-    require_extra,
-)
+from calib.cli import common
 from calib.cli.run_settings import virtual_settings
 from calib.errors import HexcalError
 from calib.files import check_output
@@ -35,7 +23,7 @@ from calib.machine.geometry import Geometry
 
 def run_virtual_commission(args: argparse.Namespace) -> int:
     """``hexcal commission`` without a driver: a virtual commissioning run on the testbed."""
-    require_extra("testbed", "hexcal commission without --driver (a virtual run)")
+    common.require_extra("testbed", "hexcal commission without --driver (a virtual run)")
     from calib.run.folder import RunFolder
     from calib.run.layout import SUMMARY_FILE
     from testbed.lab.commission import CommissionSettings, run_commissioning
@@ -56,31 +44,28 @@ def run_virtual_commission(args: argparse.Namespace) -> int:
         kind = Path(settings.setup).stem if settings.setup else settings.constraint.lower()
         out = fresh_folder(Path("runs") / f"commission-{kind}-seed{settings.seed}")
     run = RunFolder(out, force=args.force, resume=args.resume)
-    common = {"progress": progress_printer(True), "resume": args.resume, "retry_skipped": args.retry_skipped}
+    resume = {"resume": args.resume, "retry_skipped": args.retry_skipped}
     try:
         with run:
-            result = run_commissioning(settings, out, design=design, **common)
+            result = run_commissioning(settings, out, design=design, progress=common.progress_printer(True), **resume)
     except KeyboardInterrupt:
         print(run.stop_message("hexcal commission"), file=sys.stderr)
         raise
     record = result.record
     ident, evaluation = record.identification, record.evaluation
-    if args.json:
-        print_json_file(out / SUMMARY_FILE)
+    common.print_json_file(out / SUMMARY_FILE)
     print(f"run written to {out}  ({record.timings.wall_s:.1f} s)")
     print(f"  {ident.status}: {ident.message}")
     print(
         f"  configurations accepted {record.procedure.accepted} of {record.procedure.planned}; "
         f"rank {ident.rank}, gauge {list(ident.gauge)}"
     )
-    if record.validation.design_pv_um is not None:  # a set-up without a face-up plate has none
+    validation = record.validation
+    if validation.design_pv_um is not None:  # a set-up without a face-up plate has none
+        calibrated = validation.calibrated_pv_um
         print(
-            f"  validation line P-V: design model {record.validation.design_pv_um:.1f} µm"
-            + (
-                f", calibrated {record.validation.calibrated_pv_um:.2f} µm"
-                if record.validation.calibrated_pv_um is not None
-                else ""
-            )
+            f"  validation line P-V: design model {validation.design_pv_um:.1f} µm"
+            + (f", calibrated {calibrated:.2f} µm" if calibrated is not None else "")
         )
     statement = ident.accuracy.predicted
     if statement is not None:
@@ -96,8 +81,8 @@ def run_virtual_commission(args: argparse.Namespace) -> int:
             "  calibrated.toml written (--accept)" if ident.accepted else "  no calibrated.toml (refused)",
             file=sys.stderr,
         )
-        print_next_steps(out)
-        return EXIT_REFUSED
+        common.print_next_steps(out)
+        return common.EXIT_REFUSED
     if evaluation is not None and evaluation.max_param_error_um is not None:
         moved = evaluation.displacement_error_um
         print(
@@ -106,8 +91,8 @@ def run_virtual_commission(args: argparse.Namespace) -> int:
             f"{moved.design_um:.0f} → {moved.calibrated_um:.2f} µm"
         )
     print(f"  report: {out / 'report.md'}")
-    print_next_steps(out)
-    return EXIT_OK
+    common.print_next_steps(out)
+    return common.EXIT_OK
 
 
 def fresh_folder(base: Path) -> Path:
@@ -121,52 +106,44 @@ def fresh_folder(base: Path) -> Path:
     return out
 
 
+def _lab_settings(args: argparse.Namespace, machine: str, **fields):
+    """The settings of a virtual PMC (not recorded) drawn around ``machine`` by ``--seed``, ``--twin`` and
+    ``--profile``, and ``fields``."""
+    from testbed.lab.commission import CommissionSettings
+
+    if args.profile:
+        fields["profile"] = args.profile
+    return CommissionSettings(machine=machine, seed=args.seed, physics=not args.twin, recording=False, **fields)
+
+
 def run_serve_virtual(args: argparse.Namespace) -> int:
-    require_extra("testbed", "hexcal serve-virtual")
+    common.require_extra("testbed", "hexcal serve-virtual")
     from calib.acquisition.driver import serve_stream, serve_tcp
-    from testbed.lab.commission import CommissionSettings, virtual_machine
+    from calib.setup.references import ReferenceSetup
+    from testbed.lab.commission import hardware_options, virtual_machine
 
     if args.ideal and args.profile:
         raise HexcalError("--ideal is the ideal profile with exact sensing: it excludes --profile")
-    plate_alias(args)  # the plate's set-ups are the plate's protocol
+    common.plate_alias(args)  # the plate's set-ups are the plate's protocol
     backlash = 0.0 if args.no_backlash else (None if args.backlash is None else args.backlash * 1e-3)
-    settings = CommissionSettings(
-        machine=args.machine,
-        seed=args.seed,
-        physics=not args.twin,
-        backlash=backlash,
-        ideal=args.ideal,
-        recording=False,
-        **({"profile": args.profile} if args.profile else {}),
-    )
+    settings = _lab_settings(args, args.machine, backlash=backlash, ideal=args.ideal)
     truth_out = None
     if args.truth_out:
         truth_out = check_output(args.truth_out, option="--truth-out", inputs=[("--machine", args.machine)])
     model = Geometry.load(args.machine)
-    setup = None
-    if args.setup:
-        from calib.setup.references import ReferenceSetup
-
-        setup = ReferenceSetup.load(args.setup)
+    setup = ReferenceSetup.load(args.setup) if args.setup else None
     machine = virtual_machine(settings, model)
     if truth_out is not None:
         machine.truth.save(truth_out)
     name = f"virtual PMC ({'twin' if args.twin else 'physics'}, seed {args.seed})"
     served = machine
     if setup is not None:  # the virtual lab's true references of the set-up, placed by the operator's steps
-        from testbed.lab.commission import hardware_options
         from testbed.lab.references import SetupBench, draw_true_references
 
         options = hardware_options(settings)
+        sensing = options.indicator_noise, options.indicator_resolution, options.indicator_travel
         references = draw_true_references(setup, model, machine.truth, args.seed)
-        served = SetupBench(
-            machine,
-            references,
-            options.indicator_noise,
-            options.indicator_resolution,
-            options.indicator_travel,
-            rng=args.seed,
-        )
+        served = SetupBench(machine, references, *sensing, rng=args.seed)
         name += f" on set-up {setup.name}"
 
     def announce(port: int) -> None:  # called once the socket is bound and listening
@@ -179,26 +156,19 @@ def run_serve_virtual(args: argparse.Namespace) -> int:
             serve_tcp(served, args.host, args.port, name, sessions=args.sessions, ready=announce)
     finally:
         machine.close()
-    return EXIT_OK
+    return common.EXIT_OK
 
 
 def validation_on_the_testbed(args: argparse.Namespace):
     """``hexcal validate --virtual``: the line run on a virtual PMC, commanded with ``--machine``."""
-    require_extra("testbed", "hexcal validate --virtual")
+    common.require_extra("testbed", "hexcal validate --virtual")
     from calib.checks.validation import validation_line
     from calib.setup.planes import CalibrationSetup
-    from testbed.lab.commission import CommissionSettings, virtual_machine
+    from testbed.lab.commission import virtual_machine
 
     design = Geometry.load(args.design_machine)
     model = Geometry.load(args.machine)
-    settings = CommissionSettings(
-        machine=args.design_machine,
-        seed=args.seed,
-        physics=not args.twin,
-        recording=False,
-        **({"profile": args.profile} if args.profile else {}),
-    )
-    machine = virtual_machine(settings, design)
+    machine = virtual_machine(_lab_settings(args, args.design_machine), design)
     try:
         return validation_line(machine, model, CalibrationSetup())
     finally:
@@ -206,16 +176,16 @@ def validation_on_the_testbed(args: argparse.Namespace):
 
 
 def run_replay(args: argparse.Namespace) -> int:
-    require_extra("testbed", "hexcal replay")
+    common.require_extra("testbed", "hexcal replay")
     from testbed.lab.replay import replay
 
     return replay(Path(args.run))
 
 
 def run_study(args: argparse.Namespace) -> int:
-    require_extra("testbed", "hexcal study run")
+    common.require_extra("testbed", "hexcal study run")
     if args.scheduler is not None:
-        require_extra("cluster", "hexcal study run --scheduler")
+        common.require_extra("cluster", "hexcal study run --scheduler")
     from testbed.lab.study import run_study
     from testbed.lab.study_factors import Study, parse_factor
 
@@ -228,27 +198,27 @@ def run_study(args: argparse.Namespace) -> int:
         args.out,
         workers=args.workers,
         scheduler=args.scheduler,
-        progress=progress_printer(True),
+        progress=common.progress_printer(True),
         worker_timeout=args.worker_timeout,
     )
     failed = sum(1 for r in rows if not r.get("converged"))
     if args.json:  # a run's row as results.csv holds it, with its per-parameter columns
         from testbed.lab.study_summary import flat_row
 
-        print_json({"folder": str(args.out), "runs": [flat_row(row) for row in rows]})
+        common.print_json({"folder": str(args.out), "runs": [flat_row(row) for row in rows]})
     print(
         f"study in {args.out}: {len(rows)} runs in {len(study.cells())} cell(s), {failed} failed "
         f"(hexcal study summarize {args.out})"
     )
-    return EXIT_OK
+    return common.EXIT_OK
 
 
 def run_study_summary(args: argparse.Namespace) -> int:
     from testbed.lab.study_summary import write_summary
 
     table = write_summary(args.folder)
-    if args.json:  # the rows of summary.csv, with each cell's covariance check
-        print_json({"folder": str(args.folder), "cells": table})
+    # the rows of summary.csv, with each cell's covariance check
+    common.print_json({"folder": str(args.folder), "cells": table})
     print(
         f"{'cell':<48} {'runs':>5} {'fail':>5} {'q_off err µm':>14} {'max err µm':>14} "
         f"{'valid. P-V µm':>15} {'spread/pred':>11}"
@@ -267,75 +237,67 @@ def run_study_summary(args: argparse.Namespace) -> int:
             f"{'—' if ratio is None else f'{ratio:.2f}':>11}"
         )
     print(f"written: {Path(args.folder) / 'summary.csv'}, results.csv, distributions.png, predicted-vs-empirical.png")
-    return EXIT_OK
+    return common.EXIT_OK
 
 
 def add_parsers(commands) -> None:
     serve = commands.add_parser(
-        "serve-virtual", help="serve the virtual PMC over the JSON driver protocol", formatter_class=Formatter
+        "serve-virtual", help="serve the virtual PMC over the JSON driver protocol", handler=run_serve_virtual
     )
-    serve.add_argument("--machine", default="pmc-design", help="design machine the truth is drawn around")
-    serve.add_argument("--seed", type=int, default=0, help="seeds the true machine and every noise")
-    serve.add_argument("--twin", action="store_true", help="the kinematic twin instead of physics")
-    serve.add_argument("--ideal", action="store_true", help="flat table, exact indicators and encoders, no backlash")
-    serve.add_argument("--backlash", type=float, help="lost motion per leg, µm (default: the profile's)")
-    serve.add_argument(
-        "--profile", metavar="NAME|FILE", help="the machine's imperfections (default precision; conventions §15)"
-    )
-    serve.add_argument("--no-backlash", action="store_true", help="no backlash")
-    serve.add_argument("--stdio", action="store_true", help="talk on standard input/output instead of TCP")
-    serve.add_argument("--host", default="127.0.0.1", help="TCP address (loopback by default)")
-    serve.add_argument(
-        "--port", type=port_number, default=7411, help="TCP port (0: any free port, printed when listening)"
-    )
-    serve.add_argument("--sessions", type=int, help="exit after this many clients (default: serve until stopped)")
-    serve.add_argument("--truth-out", help="write the true machine here, for evaluation (default: not written)")
-    serve.add_argument(
+    option = serve.add_argument
+    option("--machine", default="pmc-design", help="design machine the truth is drawn around")
+    option("--seed", type=int, default=0, help="seeds the true machine and every noise")
+    option("--twin", action="store_true", help="the kinematic twin instead of physics")
+    option("--ideal", action="store_true", help="flat table, exact indicators and encoders, no backlash")
+    option("--backlash", type=float, help="lost motion per leg, µm (default: the profile's)")
+    option("--profile", metavar="NAME|FILE", help="the machine's imperfections (default precision; conventions §15)")
+    option("--no-backlash", action="store_true", help="no backlash")
+    option("--stdio", action="store_true", help="talk on standard input/output instead of TCP")
+    option("--host", default="127.0.0.1", help="TCP address (loopback by default)")
+    option("--port", type=common.port_number, default=7411, help="TCP port (0: any free port, printed when listening)")
+    option("--sessions", type=int, help="exit after this many clients (default: serve until stopped)")
+    option("--truth-out", help="write the true machine here, for evaluation (default: not written)")
+    option(
         "--setup",
         metavar="NAME|FILE",
         help="serve the machine on a set-up's true references (the operator's place_reference steps; plate and "
         "plate-3, and by default: the plate of the plate's protocol)",
     )
-    serve.set_defaults(handler=run_serve_virtual)
 
-    study = commands.add_parser(
-        "study", help="Monte Carlo robustness studies (process pool or Dask)", formatter_class=Formatter
-    )
+    study = commands.add_parser("study", help="Monte Carlo robustness studies (process pool or Dask)")
     study_commands = study.add_subparsers(dest="study_command", required=True, metavar="ACTION")
-    study_run = study_commands.add_parser("run", help="run or resume a study", formatter_class=Formatter)
-    study_run.add_argument("--runs", type=int, required=True, help="seeded runs per cell")
-    study_run.add_argument(
+    study_run = study_commands.add_parser("run", help="run or resume a study", handler=run_study)
+    option = study_run.add_argument
+    option("--runs", type=int, required=True, help="seeded runs per cell")
+    option(
         "--factor",
         action="append",
         metavar="NAME=V1,V2",
         help="a factor and its values (repeat); e.g. constraint=C1,C3 backlash_um=0,5,20 (default: none: a single "
         "cell, every factor at its default)",
     )
-    study_run.add_argument("--workers", type=int, help="local processes (default: all cores)")
-    study_run.add_argument(
+    option("--workers", type=int, help="local processes (default: all cores)")
+    option(
         "--scheduler",
         help="'local' (a Dask LocalCluster) or a Dask scheduler address (default: none: a local process pool)",
     )
-    study_run.add_argument(
+    option(
         "--worker-timeout",
         type=float,
         default=defaults.WORKER_TIMEOUT_S,
         metavar="S",
         help="--scheduler ADDRESS: give up when no worker has joined within S seconds",
     )
-    study_run.add_argument("--out", required=True, help="study folder (re-run the same command to resume)")
-    study_run.add_argument("--seed", type=int, default=0, help="the study's seed")
-    study_run.add_argument("--machine", default="pmc-design", help="design machine of every run")
-    study_run.add_argument("--timeout", type=float, default=600.0, help="time limit of one run, s")
-    add_json_option(study_run, "every run's row (the columns of results.csv)")
-    study_run.set_defaults(handler=run_study)
+    option("--out", required=True, help="study folder (re-run the same command to resume)")
+    option("--seed", type=int, default=0, help="the study's seed")
+    option("--machine", default="pmc-design", help="design machine of every run")
+    option("--timeout", type=float, default=600.0, help="time limit of one run, s")
+    common.add_json_option(study_run, "every run's row (the columns of results.csv)")
     study_summary = study_commands.add_parser(
-        "summarize", help="per-cell statistics and plots of a study", formatter_class=Formatter
+        "summarize", help="per-cell statistics and plots of a study", handler=run_study_summary
     )
     study_summary.add_argument("folder", metavar="DIR", help="a study folder (hexcal study run --out)")
-    add_json_option(study_summary, "the per-cell table (the columns of summary.csv)")
-    study_summary.set_defaults(handler=run_study_summary)
+    common.add_json_option(study_summary, "the per-cell table (the columns of summary.csv)")
 
-    replay = commands.add_parser("replay", help="open a run's recording in the rerun viewer", formatter_class=Formatter)
+    replay = commands.add_parser("replay", help="open a run's recording in the rerun viewer", handler=run_replay)
     replay.add_argument("run", metavar="RUN_DIR", help="a run folder (or a .rrd file)")
-    replay.set_defaults(handler=run_replay)

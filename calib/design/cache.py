@@ -10,12 +10,14 @@ design is kept as a design folder; a set-up design
 from __future__ import annotations
 
 import contextlib
+import functools
 import hashlib
 import json
 import logging
 import os
 from collections.abc import Callable, Iterator
 from pathlib import Path
+from typing import TypeVar
 
 from calib.design.folder import DESIGN_FILE, load_design, save_design
 from calib.design.record import Design
@@ -28,6 +30,8 @@ logger = logging.getLogger(__name__)
 
 #: Changes whenever a design, or its folder, would come out differently for the same settings.
 CACHE_VERSION = "design-v2"
+
+T = TypeVar("T")
 
 
 def cache_dir() -> Path:
@@ -53,33 +57,52 @@ def cached_design(
     progress: Callable[[str], None] | None = None,
 ) -> Design:
     """The design for these settings: from the cache, or computed and cached."""
+    operator = ConstraintOperator.from_name(constraint)
+    search = functools.partial(
+        design_configurations, model, operator, default_planes(operator, planes), per_plane, rng=seed, progress=progress
+    )
     folder = cache_dir() / design_key(model, constraint, planes, per_plane, seed)
-    design = _cached(folder)
-    if design is not None:
-        return design
-    with searching(folder):
-        design = _cached(folder)  # another run may have searched it while this one waited
-        if design is not None:
-            return design
-        operator = ConstraintOperator.from_name(constraint)
-        design = design_configurations(
-            model, operator, default_planes(operator, planes), per_plane, rng=seed, progress=progress
-        )
-        try:
-            save_design(design, folder, plot=False)  # a run folder's copy draws its plot from the history
-        except OSError as error:  # a read-only cache is not a reason to fail the run
-            logger.warning("could not cache the design in %s: %s", folder, error)
-    return design
+    # a run folder's copy of the design draws its plot from the history
+    return cached_search(folder, _cached, search, functools.partial(save_design, plot=False), "design")
 
 
 def _cached(folder: Path) -> Design | None:
     """The design cached in ``folder``, or None (none there, or a broken one, which is searched again)."""
-    if (folder / DESIGN_FILE).is_file():
+    return read_cached(folder, DESIGN_FILE, load_design, "design")
+
+
+def read_cached(
+    folder: Path, file: str, load: Callable[[Path], T], what: str, broken: tuple[type[Exception], ...] = (ValueError,)
+) -> T | None:
+    """``load(folder)`` where ``folder`` holds ``file``; None where it does not, or is ``broken`` (searched again)."""
+    if (folder / file).is_file():
         try:
-            return load_design(folder)
-        except ValueError as error:
-            logger.warning("ignoring a broken cached design %s: %s", folder, error)
+            return load(folder)
+        except broken as error:
+            logger.warning("ignoring a broken cached %s %s: %s", what, folder, error)
     return None
+
+
+def cached_search(
+    folder: Path, read: Callable[[Path], T | None], search: Callable[[], T], write: Callable[[T, Path], None], what: str
+) -> T:
+    """What ``read`` finds in ``folder``, or else what ``search`` finds, which ``write`` caches there.
+
+    Searched under :func:`searching`, and read again once its lock is held: another run may have searched
+    it while this one waited. A cache that cannot be written is not a reason to fail the run.
+    """
+    found = read(folder)
+    if found is not None:
+        return found
+    with searching(folder):
+        found = read(folder)
+        if found is None:
+            found = search()
+            try:
+                write(found, folder)
+            except OSError as error:
+                logger.warning("could not cache the %s in %s: %s", what, folder, error)
+    return found
 
 
 @contextlib.contextmanager

@@ -26,13 +26,12 @@ import numpy as np
 
 from calib import _toml
 from calib.design.record import Design, DesignError, DesignStep
-from calib.estimation.equations import observable_jacobian
-from calib.estimation.observability import Gauge, analyse, centered_rows, operator_sigma
+from calib.estimation.observability import Gauge, analyse
 from calib.files import make_folder_atomic, write_text_atomic
 from calib.machine.geometry import Geometry
 from calib.machine.rotation import TWIST_COORDINATES
 from calib.setup.constraints import ConstraintOperator
-from calib.setup.planes import SEPARATION_LEVER_MM, CalibrationSetup, ConstraintPlane, frame_coordinates, set_readings
+from calib.setup.planes import CalibrationSetup, ConstraintPlane, frame_coordinates, set_readings
 
 DESIGN_FILE = "design.toml"
 CONFIGURATIONS_FILE = "configurations.csv"
@@ -56,19 +55,18 @@ def _fill_folder(design: Design, staging: Path, plot: bool) -> None:
     design.machine.save(staging / MACHINE_FILE)
     write_text_atomic(staging / DESIGN_FILE, design_toml(design))
     rows = [CONFIGURATION_COLUMNS]
-    counter: dict[int, int] = {}
+    last: dict[int, int] = {}  # each plane's last configuration so far
     for plane, pose, dq in zip(design.plane_of, design.poses, design.dq, strict=True):
-        config = counter.get(int(plane), 0)
-        counter[int(plane)] = config + 1
+        config = last[int(plane)] = last.get(int(plane), -1) + 1
         rows.append([int(plane), config, *map(repr, pose.tolist()), *map(repr, dq.tolist())])
-    write_text_atomic(staging / CONFIGURATIONS_FILE, _csv_text(rows))
+    write_text_atomic(staging / CONFIGURATIONS_FILE, csv_text(rows))
     if design.history:
         rows = [["step", "phase", "plane", "rank", "score", "equations"]]
         rows += [
             [step, entry.phase, entry.plane, entry.rank, repr(entry.score), entry.equations]
             for step, entry in enumerate(design.history)
         ]
-        write_text_atomic(staging / HISTORY_FILE, _csv_text(rows))
+        write_text_atomic(staging / HISTORY_FILE, csv_text(rows))
     if plot and any(step.phase == "augment" for step in design.history):
         from calib.plots import plot_condition_numbers
 
@@ -78,7 +76,6 @@ def _fill_folder(design: Design, staging: Path, plot: bool) -> None:
 def design_toml(design: Design) -> str:
     """The text of ``design.toml``."""
     indices = design.indices()
-    k = design.operator.n_equations
     planes = []
     for index, plane in enumerate(design.planes):
         reference = design.poses[design.plane_of == index][0]
@@ -111,7 +108,7 @@ def design_toml(design: Design) -> str:
             "identifiable": list(design.report.identifiable),
             "estimated": list(design.report.estimated),
             "greedy_configurations": sum(1 for s in design.history if s.phase != "augment"),
-            "equations": k * (design.plane_of.size - len(design.planes)),
+            "equations": design.operator.n_equations * (design.plane_of.size - len(design.planes)),
             "sigma_mm": design.sigma.tolist(),
             "condition_number": indices.condition_number,
             "observability": {key: v for key, v in indices.to_dict().items() if key.startswith("O")},
@@ -162,11 +159,8 @@ def load_design(folder: str | os.PathLike[str]) -> Design:
     try:
         machine = Geometry.load(folder / data["machine"])
         operator = ConstraintOperator.from_name(data["constraint"])
-        setup_data = dict(data["setup"])
-        for key in ("table_size", "table_centre"):
-            if key in setup_data:
-                setup_data[key] = tuple(setup_data[key])
-        setup = CalibrationSetup(**setup_data)
+        pairs = ("table_size", "table_centre")  # TOML's arrays, the set-up's tuples
+        setup = CalibrationSetup(**{key: tuple(v) if key in pairs else v for key, v in dict(data["setup"]).items()})
         planes = tuple(ConstraintPlane(float(p["table_height"]), tuple(p["held_tilt"])) for p in data["planes"])
         free = tuple(data["free"])
         gauge = Gauge.from_dict(data["gauge"])
@@ -176,28 +170,13 @@ def load_design(folder: str | os.PathLike[str]) -> Design:
     plane_of, poses, dq = read_configurations(folder / CONFIGURATIONS_FILE)
     if plane_of.max(initial=-1) >= len(planes):
         raise DesignError(f"{folder / CONFIGURATIONS_FILE}: plane {plane_of.max()} is not in {path}")
-    jacobian = observable_jacobian(machine, operator, poses)
-    sigma = operator_sigma(operator, setup.measurement_sigma, SEPARATION_LEVER_MM)
-    matrix = centered_rows(jacobian / sigma[None, :, None], plane_of)
-    report = analyse(matrix, operator.parameters_for(machine), machine, fixed=gauge.fixed)
+    design = Design(machine, operator, setup, planes, free, plane_of, poses, dq, None, (), None if seed < 0 else seed)
+    report = analyse(design.matrix(), operator.parameters_for(machine), machine, fixed=gauge.fixed)
     report = dataclasses.replace(report, gauge=gauge)  # why each is fixed: as the design said, not "by the user"
-    history = read_history(folder / HISTORY_FILE)
-    return Design(
-        machine,
-        operator,
-        setup,
-        planes,
-        free,
-        plane_of,
-        poses,
-        dq,
-        report,
-        history,
-        None if seed < 0 else seed,
-    )
+    return dataclasses.replace(design, report=report, history=read_history(folder / HISTORY_FILE))
 
 
-def _csv_text(rows: Sequence[Sequence[object]]) -> str:
+def csv_text(rows: Sequence[Sequence[object]]) -> str:
     buffer = io.StringIO()
     csv.writer(buffer, lineterminator="\n").writerows(rows)
     return buffer.getvalue()
@@ -220,17 +199,23 @@ def read_history(path: Path) -> tuple[DesignStep, ...]:
 
 def read_configurations(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``configurations.csv``: plane (n,), poses (n, 6), encoder targets (n, 6)."""
+    rows = read_table(path, CONFIGURATION_COLUMNS)
     try:
-        with open(path, newline="", encoding="utf-8") as stream:
-            rows = list(csv.reader(stream))
-    except FileNotFoundError:
-        raise DesignError(f"{path}: missing") from None
-    if not rows or tuple(rows[0]) != CONFIGURATION_COLUMNS:
-        raise DesignError(f"{path}: expected the header {','.join(CONFIGURATION_COLUMNS)}")
-    try:
-        values = np.array([[float(v) for v in row] for row in rows[1:]], dtype=float)
+        values = np.array([[float(v) for v in row] for row in rows], dtype=float)
     except ValueError as error:
         raise DesignError(f"{path}: non-numeric value ({error})") from None
     if values.ndim != 2 or values.shape[1] != len(CONFIGURATION_COLUMNS) or not np.all(np.isfinite(values)):
         raise DesignError(f"{path}: expected {len(CONFIGURATION_COLUMNS)} finite numbers per row")
     return values[:, 0].astype(int), values[:, 2:8], values[:, 8:14]
+
+
+def read_table(path: Path, columns: tuple[str, ...]) -> list[list[str]]:
+    """The rows of a CSV file below its header, which must be ``columns``."""
+    try:
+        with open(path, newline="", encoding="utf-8") as stream:
+            rows = list(csv.reader(stream))
+    except FileNotFoundError:
+        raise DesignError(f"{path}: missing") from None
+    if not rows or tuple(rows[0]) != columns:
+        raise DesignError(f"{path}: expected the header {','.join(columns)}")
+    return rows[1:]

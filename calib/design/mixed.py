@@ -28,12 +28,9 @@ correlation is left to the assessment, :func:`calib.estimation.setup_fit.assess_
 
 from __future__ import annotations
 
-import csv
 import dataclasses
 import hashlib
-import io
 import json
-import logging
 import os
 import time
 from collections.abc import Callable
@@ -42,7 +39,7 @@ from pathlib import Path
 import numpy as np
 
 from calib import _toml
-from calib.design.folder import CONFIGURATIONS_FILE, DESIGN_FILE, MACHINE_FILE, read_design_toml
+from calib.design.folder import CONFIGURATIONS_FILE, DESIGN_FILE, MACHINE_FILE, csv_text, read_design_toml, read_table
 from calib.design.record import DesignError
 from calib.design.selection import Pool
 from calib.errors import HexcalError
@@ -55,8 +52,6 @@ from calib.machine.kinematics import inverse_kinematics
 from calib.machine.rotation import TWIST_COORDINATES
 from calib.setup.budget import ErrorBudget
 from calib.setup.references import PROBE, SETUPS, ReferenceSetup
-
-logger = logging.getLogger(__name__)
 
 #: Candidates drawn per planned configuration of each touch and level.
 CANDIDATES_PER_ROW = 4
@@ -116,31 +111,31 @@ def _plate_design(geometry: Geometry, setup: ReferenceSetup, t: int) -> dict[int
     from calib.design.cache import cached_design  # the plate design search, loaded where a plate is planned
 
     block = setup.touches[t]
-    reference = setup.reference(block.reference)
-    if block.mounting != PROBE or not np.allclose(reference.normal, (0.0, 0.0, 1.0)):
+    if block.mounting != PROBE or not np.allclose(setup.reference(block.reference).normal, (0.0, 0.0, 1.0)):
         return {}
     design = cached_design(geometry, "C1", len(block.levels), block.per_level)
-    heights = [plane.table_height for plane in design.planes]
-    if not np.allclose(heights, block.levels):
+    if not np.allclose([plane.table_height for plane in design.planes], block.levels):
         return {}
     return {lv: design.poses[design.plane_of == lv] for lv in range(len(block.levels))}
 
 
 def _candidates(
     geometry: Geometry, setup: ReferenceSetup, per_row: int, rng: np.random.Generator
-) -> tuple[SetupRows, dict[tuple[int, int], int]]:
-    touch, level, poses, quota = [], [], [], {}
+) -> tuple[SetupRows, np.ndarray, dict[tuple[int, int], int]]:
+    """Every touch's and level's candidates, in the operator's order; each one's group (its index in the quotas
+    by (touch, level)); the quotas."""
+    group_of, poses, quota = [], [], {}
     for t, block in enumerate(setup.touches):
         planned = _plate_design(geometry, setup, t)
         for lv in range(len(block.levels)):
             drawn = touching_poses(geometry, setup, t, lv, per_row * block.per_level, rng)
             if lv in planned:
                 drawn = np.vstack([planned[lv], drawn])
-            touch += [t] * len(drawn)
-            level += [lv] * len(drawn)
+            group_of += [len(quota)] * len(drawn)
             poses.append(drawn)
             quota[(t, lv)] = block.per_level
-    return SetupRows(np.array(touch), np.array(level), np.vstack(poses)), quota
+    touch, level = np.array(list(quota), dtype=int).reshape(-1, 2)[group_of].T.copy()
+    return SetupRows(touch, level, np.vstack(poses)), np.array(group_of, dtype=int), quota
 
 
 def _whitened_rows(
@@ -189,14 +184,13 @@ def design_setup(
     setup.check_on(geometry)  # a ball the platform cannot carry is refused before any candidate is drawn
     rng = np.random.default_rng(rng)
     budget = budget or ErrorBudget(lost_motion=0.0)
-    drawn, quota = _candidates(geometry, setup, int(candidates), rng)
+    drawn, group_of, quota = _candidates(geometry, setup, int(candidates), rng)
     say(f"set-up {setup.name}: {len(drawn.poses)} candidate configurations over {len(setup.touches)} touch(es)")
     rows, prior = _whitened_rows(geometry, setup, drawn, budget)
     groups = list(quota)
-    candidate_groups = list(zip(drawn.touch.tolist(), drawn.level.tolist(), strict=True))
     selection = Pool(
         rows[:, None, :],
-        np.array([groups.index(group) for group in candidate_groups]),
+        group_of,
         list(quota.values()),
         step=lambda phase, group, score: SetupDesignStep(phase, *groups[group], score),
         label=lambda group: "touch {}, level {}".format(*groups[group]),
@@ -211,7 +205,7 @@ def design_setup(
     say(f"greedy phase: rank {rank} of {rows.shape[1]} unknowns with {len(selection.rows)} configurations")
     columns = np.arange(rows.shape[1])
     selection.augment(columns, rank)
-    order = sorted(selection.items, key=lambda i: candidate_groups[i])
+    order = sorted(selection.items, key=lambda i: group_of[i])
     designed = SetupRows(drawn.touch[order], drawn.level[order], drawn.poses[order])
     condition = selection.condition_number(columns, rank)
     wall = time.perf_counter() - started
@@ -241,6 +235,8 @@ SETUP_CONFIGURATION_COLUMNS = (
 SETUP_CACHE_VERSION = "setup-design-v2"
 #: A cached set-up design's file in its cache folder.
 SETUP_DESIGN_FILE = "setup-design.json"
+#: What makes a cached set-up design broken (it is searched again).
+BROKEN = (ValueError, KeyError, TypeError)
 
 
 def setup_design_key(model: Geometry, source: str, seed: int) -> str:
@@ -254,69 +250,38 @@ def setup_design_key(model: Geometry, source: str, seed: int) -> str:
 
 
 def cached_setup_design(
-    model: Geometry,
-    setup: ReferenceSetup,
-    source: str,
-    seed: int = 0,
-    progress: Callable[[str], None] | None = None,
+    model: Geometry, setup: ReferenceSetup, source: str, seed: int = 0, progress: Callable[[str], None] | None = None
 ) -> SetupDesign:
     """The design over ``setup`` (given as ``source``) on ``model``: from the cache, or searched and cached.
 
     The same as :func:`calib.design.mixed.design_setup` with ``rng=seed`` (its default budget), to the bit:
     the poses are kept as JSON numbers, which read back as the same floats.
     """
-    from calib.design.cache import cache_dir, searching  # the plate's cache (and its search: loaded on use)
+    from calib.design.cache import cache_dir, cached_search, read_cached  # the plate's cache (its search: on use)
+
+    def read(folder: Path) -> SetupDesign | None:
+        return read_cached(folder, SETUP_DESIGN_FILE, lambda path: _cached_setup(path, setup), "set-up design", BROKEN)
+
+    def write(design: SetupDesign, folder: Path) -> None:
+        rows, history = design.rows, [dataclasses.astuple(step) for step in design.history]
+        data = {"touch": rows.touch.tolist(), "level": rows.level.tolist(), "poses": rows.poses.tolist()}
+        data |= {"history": history, "rank": design.rank, "unknowns": design.unknowns}
+        data |= {"condition_number": design.condition_number, "wall_s": design.wall}
+        write_text_atomic(folder / SETUP_DESIGN_FILE, json_text(data))
 
     folder = cache_dir() / f"setup-{setup_design_key(model, source, seed)}"
-    design = _cached_setup(folder, setup)
-    if design is not None:
-        return design
-    with searching(folder):
-        design = _cached_setup(folder, setup)
-        if design is not None:
-            return design
-        design = design_setup(model, setup, rng=seed, progress=progress)
-        data = {
-            "touch": design.rows.touch.tolist(),
-            "level": design.rows.level.tolist(),
-            "poses": design.rows.poses.tolist(),
-            "history": [[step.phase, step.touch, step.level, step.score] for step in design.history],
-            "rank": design.rank,
-            "unknowns": design.unknowns,
-            "condition_number": design.condition_number,
-            "wall_s": design.wall,
-        }
-        try:
-            folder.mkdir(parents=True, exist_ok=True)
-            write_text_atomic(folder / SETUP_DESIGN_FILE, json_text(data))
-        except OSError as error:  # a read-only cache is not a reason to fail the run
-            logger.warning("could not cache the set-up design in %s: %s", folder, error)
-    return design
+    return cached_search(
+        folder, read, lambda: design_setup(model, setup, rng=seed, progress=progress), write, "set-up design"
+    )
 
 
-def _cached_setup(folder: Path, setup: ReferenceSetup) -> SetupDesign | None:
-    """The set-up design cached in ``folder``, or None (none there, or a broken one, which is searched again)."""
-    path = folder / SETUP_DESIGN_FILE
-    if not path.is_file():
-        return None
-    try:
-        data = json.loads(path.read_text(encoding="utf-8"))
-        rows = SetupRows(
-            np.array(data["touch"], dtype=int), np.array(data["level"], dtype=int), np.array(data["poses"], dtype=float)
-        )
-        history = tuple(SetupDesignStep(str(p), int(t), int(lv), float(v)) for p, t, lv, v in data["history"])
-        return SetupDesign(
-            setup,
-            rows,
-            history,
-            int(data["rank"]),
-            int(data["unknowns"]),
-            float(data["condition_number"]),
-            float(data["wall_s"]),
-        )
-    except (ValueError, KeyError, TypeError) as error:
-        logger.warning("ignoring a broken cached set-up design %s: %s", folder, error)
-        return None
+def _cached_setup(folder: Path, setup: ReferenceSetup) -> SetupDesign:
+    """The set-up design cached in ``folder`` (:func:`cached_setup_design`)."""
+    data = json.loads((folder / SETUP_DESIGN_FILE).read_text(encoding="utf-8"))
+    touch, level = np.array(data["touch"], dtype=int), np.array(data["level"], dtype=int)
+    history = tuple(SetupDesignStep(str(p), int(t), int(lv), float(v)) for p, t, lv, v in data["history"])
+    numbers = int(data["rank"]), int(data["unknowns"]), float(data["condition_number"]), float(data["wall_s"])
+    return SetupDesign(setup, SetupRows(touch, level, np.array(data["poses"], dtype=float)), history, *numbers)
 
 
 def setup_design_toml(
@@ -351,13 +316,10 @@ def setup_design_toml(
             "greedy_configurations": sum(1 for step in design.history if step.phase == "greedy"),
             "condition_number": design.condition_number,
             "unknown_names": list(assessment.names),
-            **(
-                {"predicted_max_um": assessment.accuracy.max_um, "predicted_median_um": assessment.accuracy.median_um}
-                if assessment.accuracy is not None
-                else {}
-            ),
         },
     }
+    if (accuracy := assessment.accuracy) is not None:
+        data["result"] |= {"predicted_max_um": accuracy.max_um, "predicted_median_um": accuracy.median_um}
     header = (
         f"# hexcal set-up design: {setup.name} ({setup.description}), {len(design.rows.poses)} configurations.\n"
         "# Configurations (poses touching each reference, encoder targets): configurations.csv, grouped by\n"
@@ -381,28 +343,17 @@ def save_setup_design(
     folder can be measured from anywhere: :func:`load_setup_design`)."""
     if source not in SETUPS and Path(source).is_file():
         source = str(Path(source).resolve())
-    references = [design.setup.touches[t] for t in design.rows.touch]
+    rows = [SETUP_CONFIGURATION_COLUMNS]
     dq = inverse_kinematics(geometry, design.rows.poses)
+    for t, level, pose, legs in zip(design.rows.touch, design.rows.level, design.rows.poses, dq, strict=True):
+        touch = design.setup.touches[t]
+        numbers = (repr(float(v)) for v in (*pose, *legs))
+        rows.append([int(t), touch.reference, touch.mounting, touch.levels[int(level)], *numbers])
 
     def fill(staging: Path) -> None:
         geometry.save(staging / MACHINE_FILE)
         write_text_atomic(staging / DESIGN_FILE, setup_design_toml(design, geometry, source, seed, assessment))
-        buffer = io.StringIO()
-        writer = csv.writer(buffer, lineterminator="\n")
-        writer.writerow(SETUP_CONFIGURATION_COLUMNS)
-        for t, touch, level, pose, legs in zip(
-            design.rows.touch, references, design.rows.level, design.rows.poses, dq, strict=True
-        ):
-            writer.writerow(
-                [
-                    int(t),
-                    touch.reference,
-                    touch.mounting,
-                    touch.levels[int(level)],
-                    *(repr(float(v)) for v in (*pose, *legs)),
-                ]
-            )
-        write_text_atomic(staging / CONFIGURATIONS_FILE, buffer.getvalue())
+        write_text_atomic(staging / CONFIGURATIONS_FILE, csv_text(rows))
 
     return make_folder_atomic(folder, fill)
 
@@ -473,15 +424,8 @@ def load_setup_design(folder: str | os.PathLike[str]) -> SavedSetupDesign:
     except HexcalError as error:
         raise DesignError(f"{path}: {error}") from None
     configurations = folder / CONFIGURATIONS_FILE
-    try:
-        with configurations.open(newline="", encoding="utf-8") as handle:
-            table = list(csv.reader(handle))
-    except FileNotFoundError:
-        raise DesignError(f"{configurations}: missing") from None
-    if not table or tuple(table[0]) != SETUP_CONFIGURATION_COLUMNS:
-        raise DesignError(f"{configurations}: expected the header {','.join(SETUP_CONFIGURATION_COLUMNS)}")
-    touch, level, poses = [], [], []
-    for number, row in enumerate(table[1:], start=2):
+    entries = []
+    for number, row in enumerate(read_table(configurations, SETUP_CONFIGURATION_COLUMNS), start=2):
         try:
             t = int(row[0])
             planned = setup.touches[t]
@@ -490,7 +434,6 @@ def load_setup_design(folder: str | os.PathLike[str]) -> SavedSetupDesign:
             at = float(row[3])
             if at not in planned.levels:
                 raise ValueError(f"level {at:g} mm is not one of touch {t}'s levels {list(planned.levels)}")
-            lv = planned.levels.index(at)
             pose = [float(v) for v in row[4:10]]
         except IndexError:
             raise DesignError(f"{configurations}, line {number}: not a touch of set-up {setup.name!r}") from None
@@ -498,11 +441,10 @@ def load_setup_design(folder: str | os.PathLike[str]) -> SavedSetupDesign:
             raise DesignError(f"{configurations}, line {number}: {error}") from None
         if not np.all(np.isfinite(pose)):
             raise DesignError(f"{configurations}, line {number}: expected finite numbers for the pose")
-        touch.append(t)
-        level.append(lv)
-        poses.append(pose)
-    if not poses:
+        entries.append((t, planned.levels.index(at), pose))
+    if not entries:
         raise DesignError(f"{configurations}: no configurations")
+    touch, level, poses = zip(*entries, strict=True)
     rows = SetupRows(np.array(touch), np.array(level), np.array(poses, dtype=float))
     condition = (data.get("result") or {}).get("condition_number")
     return SavedSetupDesign(folder, setup, machine, rows, source, None if condition is None else float(condition))

@@ -109,8 +109,7 @@ class Design:
 
     def matrix(self, parameters: Sequence[str] | None = None) -> np.ndarray:
         """σ-weighted, plane-centred observation matrix of the design (held values eliminated)."""
-        names = self.operator.parameters_for(self.machine) if parameters is None else tuple(parameters)
-        jacobian = observable_jacobian(self.machine, self.operator, self.poses, names)
+        jacobian = observable_jacobian(self.machine, self.operator, self.poses, parameters)
         return centered_rows(jacobian / self.sigma[None, :, None], self.plane_of)
 
     def indices(self) -> ObservabilityIndices:
@@ -123,8 +122,7 @@ class Design:
 
     def standard_errors(self) -> dict[str, float]:
         """Predicted standard error of every estimated parameter, mm."""
-        errors = np.sqrt(np.diag(self.covariance()))
-        return dict(zip(self.report.estimated, errors.tolist(), strict=True))
+        return dict(zip(self.report.estimated, np.sqrt(np.diag(self.covariance())).tolist(), strict=True))
 
     def assessment(
         self,
@@ -178,20 +176,18 @@ class Design:
         """Predicted covariance (m, m), mm², of the estimated parameters under the full error model, and how
         the legs' lead during the measurement would shift them (:class:`calib.estimation.accuracy.MeasurementBias`)."""
         names = tuple(self.report.estimated)
-        k = self.operator.n_equations
+        n, k = len(self.poses), self.operator.n_equations
         all_names = self.operator.parameters_for(self.machine)
         jacobian = observable_jacobian(self.machine, self.operator, self.poses, all_names)  # (n, k, p)
         offsets = jacobian[:, :, [all_names.index(f"q_off{i}") for i in range(1, 7)]]
         contacts = point_positions(self.poses, self.operator.sensing_points(self.machine))[..., :2]
-        covariance = budget.covariance(-offsets, contacts)
-        whitener = np.linalg.cholesky(covariance)
+        whitener = np.linalg.cholesky(budget.covariance(-offsets, contacts))
         plane_index = np.unique(self.plane_of, return_inverse=True)[1]
-        held = np.zeros((len(self.poses), k, plane_index.max() + 1, k))
+        held = np.zeros((n, k, plane_index.max() + 1, k))
         for j in range(k):
-            held[np.arange(len(self.poses)), j, plane_index, j] = -1.0
-        rows = np.concatenate(
-            [jacobian[:, :, [all_names.index(name) for name in names]], held.reshape(len(self.poses), k, -1)], axis=2
-        ).reshape(len(self.poses) * k, -1)
+            held[np.arange(n), j, plane_index, j] = -1.0
+        estimated = jacobian[:, :, [all_names.index(name) for name in names]]
+        rows = np.concatenate([estimated, held.reshape(n, k, -1)], axis=2).reshape(n * k, -1)
         whitened = np.linalg.solve(whitener, rows)
         lead = error_columns(offsets.reshape(-1, 6), inverse_kinematics(self.machine, self.poses), None, k)["lead"]
         shift = fitted_shift(whitened, np.linalg.solve(whitener, lead))[: len(names)]
@@ -204,15 +200,13 @@ class Design:
         operator: it is where work sits.
         """
         setup = dataclasses.replace(self.setup, table_centre=None)
-        reach = Reachability(self.machine, C1, setup)
         centre = setup.centre(self.machine, C1)
         half = setup.usable_half_extent()
         xs = np.linspace(-half[0], half[0], ACCURACY_GRID) + centre[0]
         ys = np.linspace(-half[1], half[1], ACCURACY_GRID) + centre[1]
-        heights = [plane.table_height for plane in self.planes]
-        grid = np.array([[x, y, h] for h in heights for x in xs for y in ys])
+        grid = np.array([[x, y, plane.table_height] for plane in self.planes for x in xs for y in ys])
         poses = np.column_stack([np.zeros((len(grid), 3)), grid - self.machine.probe_ball])
-        return poses[reach.reachable(poses)]
+        return poses[Reachability(self.machine, C1, setup).reachable(poses)]
 
     def height_standard_errors(self, poses: np.ndarray | None = None) -> np.ndarray:
         """Predicted standard error (n,), mm, of the probe ball's height at poses, relative to home.

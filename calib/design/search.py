@@ -32,7 +32,7 @@ import scipy.optimize
 from calib.design.record import Design, DesignError, DesignStep
 from calib.design.selection import PENALTY, Score, Selection
 from calib.estimation.equations import observable_jacobian
-from calib.estimation.observability import RANK_TOLERANCE, analyse, operator_sigma
+from calib.estimation.observability import IdentifiabilityReport, analyse, operator_sigma
 from calib.machine.geometry import Geometry
 from calib.machine.kinematics import inverse_kinematics
 from calib.machine.rotation import TWIST_COORDINATES
@@ -53,12 +53,13 @@ from calib.setup.planes import (
 logger = logging.getLogger(__name__)
 
 #: Differential evolution: population per variable and generations, per phase.
-GREEDY_POPULATION, GREEDY_GENERATIONS = 8, 30
-AUGMENT_POPULATION, AUGMENT_GENERATIONS = 5, 8
+EVOLUTION = {"greedy": (8, 30), "augment": (5, 8)}
+#: Its other settings: one batch of the population per generation, no polishing.
+DE_OPTIONS = dict(tol=1e-3, mutation=(0.5, 1.0), recombination=0.7, polish=False, vectorized=True, updating="deferred")
 #: Reachable samples kept per plane to seed the optimiser's population, drawn in batches.
 POOL_SIZE, POOL_BATCH, POOL_DRAWS = 400, 4096, 400_000
 #: Greedy phase gives up on a rank step after this many failed searches.
-_GREEDY_RETRIES = 2
+GREEDY_RETRIES = 2
 
 
 class Search(Selection):
@@ -83,55 +84,40 @@ class Search(Selection):
         self.planes = list(planes)
         if not self.planes:
             raise DesignError("planes: expected at least one constraint plane")
-        self.free = free_indices(operator, free)
-        self.reach = Reachability(machine, operator, setup)
+        self.free, self.reach = free_indices(operator, free), Reachability(machine, operator, setup)
         self.names = operator.parameters_for(machine)
         self.sigma = operator_sigma(operator, setup.measurement_sigma, SEPARATION_LEVER_MM)
-        super().__init__(
-            len(self.names),
-            operator.n_equations,
-            [per_plane] * len(self.planes),
-            eliminate=True,
-            tolerance=RANK_TOLERANCE,
-            retries=_GREEDY_RETRIES,
-            say=say,
-        )
-        self.reference_coordinates, self.boxes = [], []
+        quotas = [per_plane] * len(self.planes)
+        super().__init__(len(self.names), operator.n_equations, quotas, eliminate=True, retries=GREEDY_RETRIES, say=say)
+        self.reference_coordinates, self.boxes, self.coordinates = [], [], []
         for index, plane in enumerate(self.planes):
             reference = reference_coordinates(machine, operator, plane, setup)
             pose = poses_from_frame(machine, operator, reference)
             self._check_reference(index, plane, pose)
             self.reference_coordinates.append(reference)
             self.boxes.append(search_box(machine, operator, setup, self.free, reference))
+            self.add(index, pose, "reference", np.nan)
         self.pools = [self._reachable_units(index) for index in range(len(self.planes))]
-        self.coordinates: list[np.ndarray] = []
-        for index in range(len(self.planes)):
-            reference = poses_from_frame(machine, operator, self.reference_coordinates[index])
-            self.add(index, reference, "reference", np.nan)
 
     def _check_reference(self, index: int, plane: ConstraintPlane, pose: np.ndarray) -> None:
         where = f"plane {index} (table at {plane.table_height:g} mm, held tilt {list(plane.held_tilt)} rad)"
-        if not self.reach.readings_within_travel(plane, pose):
-            readings = set_readings(self.machine, self.operator, plane, self.setup, pose)
+        readings = set_readings(self.machine, self.operator, plane, self.setup, pose)
+        if not np.all((readings >= 0.0) & (readings <= self.setup.indicator_travel)):  # conventions §8
             raise DesignError(
                 f"{where}: the set readings {np.round(readings, 3).tolist()} mm fall outside the "
                 f"indicator travel [0, {self.setup.indicator_travel:g}] mm; reduce the held tilt"
             )
         reasons = self.reach.explain(pose)
         if reasons:
-            standing = (
-                f"; machine '{self.machine.name}' is {self.machine.assembly} (conventions §2): the plate of "
-                "--constraint lies under a hanging platform, so give a set-up with a plate above it "
-                "(--setup FILE, a reference with normal [0, 0, -1]: docs/linuxcnc.md)"
-                if self.machine.assembly != "hanging"
-                else ""
-            )
-            raise DesignError(
-                f"{where}: the configuration at the table centre is not reachable: "
-                + "; ".join(reasons)
-                + ". Choose a table height inside the workspace, or change the set-up"
-                + standing
-            )
+            message = f"{where}: the configuration at the table centre is not reachable: " + "; ".join(reasons)
+            message += ". Choose a table height inside the workspace, or change the set-up"
+            if self.machine.assembly != "hanging":
+                message += (
+                    f"; machine '{self.machine.name}' is {self.machine.assembly} (conventions §2): the plate of "
+                    "--constraint lies under a hanging platform, so give a set-up with a plate above it "
+                    "(--setup FILE, a reference with normal [0, 0, -1]: docs/linuxcnc.md)"
+                )
+            raise DesignError(message)
 
     def _reachable_units(self, plane: int) -> np.ndarray:
         """Reachable unit coordinates of a plane's search box (a pool that seeds the optimiser)."""
@@ -143,9 +129,8 @@ class Search(Selection):
             drawn += POOL_BATCH
         pool = np.concatenate(kept)[:POOL_SIZE]
         if len(pool) == 0:
-            plane_spec = self.planes[plane]
             raise DesignError(
-                f"plane {plane} (table at {plane_spec.table_height:g} mm): no reachable configuration "
+                f"plane {plane} (table at {self.planes[plane].table_height:g} mm): no reachable configuration "
                 f"moves the free coordinates {[TWIST_COORDINATES[i] for i in self.free]} away from the "
                 "centre; the free vector or the workspace at this height is empty"
             )
@@ -160,18 +145,14 @@ class Search(Selection):
         return self.jacobian(pose[None])[0]
 
     def step(self, phase: str, plane: int, score: float) -> DesignStep:
-        equations = self.k * (len(self.group_of) - len(self.planes))
-        return DesignStep(phase, plane, self.rank(), float(score), max(equations, 0))
+        equations = max(self.k * (len(self.group_of) - len(self.planes)), 0)
+        return DesignStep(phase, plane, self.rank(), float(score), equations)
 
     def label(self, plane: int) -> str:
         return f"plane {plane}"
 
     def best(self, score: Score, planes: list[int], phase: str) -> tuple[int, np.ndarray, float] | None:
-        population, generations = {
-            "greedy": (GREEDY_POPULATION, GREEDY_GENERATIONS),
-            "augment": (AUGMENT_POPULATION, AUGMENT_GENERATIONS),
-        }[phase]
-        return self.optimise(score, planes, population, generations)
+        return self.optimise(score, planes, *EVOLUTION[phase])
 
     def cannot_fill(self, planes: list[int]) -> DesignError:
         counts = {p: self.count(p) for p in planes}
@@ -205,11 +186,7 @@ class Search(Selection):
         return ok
 
     def optimise(
-        self,
-        score: Score,
-        open_planes: list[int],
-        population: int,
-        generations: int,
+        self, score: Score, open_planes: list[int], population: int, generations: int
     ) -> tuple[int, np.ndarray, float] | None:
         """Minimise ``score(planes, rows)`` over (plane, F) by differential evolution: (plane, pose, score) or None."""
         nf = self.free.size
@@ -235,26 +212,18 @@ class Search(Selection):
             return values
 
         # the initial population: reachable samples of the open planes
-        size = population * len(bounds)
-        slots = self.rng.integers(0, len(open_planes), size)
-        units = np.array(
-            [self.pools[open_planes[s]][self.rng.integers(len(self.pools[open_planes[s]]))] for s in slots]
-        )
-        init = np.column_stack([slots.astype(float), units]) if multi else units
+        slots = self.rng.integers(0, len(open_planes), population * len(bounds))
+        pools = [self.pools[plane] for plane in open_planes]
+        units = np.array([pools[s][self.rng.integers(len(pools[s]))] for s in slots])
         result = scipy.optimize.differential_evolution(
             objective,
             bounds,
             popsize=population,
             maxiter=generations,
-            tol=1e-3,
-            mutation=(0.5, 1.0),
-            recombination=0.7,
             rng=self.rng,
-            polish=False,
-            vectorized=True,
-            updating="deferred",
             integrality=[True] + [False] * nf if multi else None,
-            init=init,
+            init=np.column_stack([slots.astype(float), units]) if multi else units,
+            **DE_OPTIONS,
         )
         if not result.fun < PENALTY:
             return None
@@ -342,36 +311,28 @@ def design_configurations(
         search.augment(columns)
     logger.info("design finished in %.1f s", time.perf_counter() - started)
 
-    plane_of = np.array(search.group_of)
-    poses = np.array(search.items)
-    order = _visiting_order(machine, plane_of, poses)
-    return Design(
-        machine=machine,
-        operator=operator,
-        setup=setup,
-        planes=tuple(search.planes),
-        free=tuple(TWIST_COORDINATES[i] for i in search.free),
-        plane_of=plane_of[order],
-        poses=poses[order],
-        dq=inverse_kinematics(machine, poses[order]),
-        report=report,
-        history=tuple(search.history),
-        seed=seed,
-    )
+    return _design(search, report, _visiting_order(search), seed)
 
 
-def _visiting_order(machine: Geometry, plane_of: np.ndarray, poses: np.ndarray) -> np.ndarray:
+def _design(search: Search, report: IdentifiabilityReport, order: np.ndarray, seed: int | None = None) -> Design:
+    """The design ``search`` chose, its configurations in ``order``."""
+    plane_of, poses = np.array(search.group_of)[order], np.array(search.items)[order]
+    machine, planes, free = search.machine, tuple(search.planes), tuple(TWIST_COORDINATES[i] for i in search.free)
+    dq, history = inverse_kinematics(machine, poses), tuple(search.history)
+    return Design(machine, search.operator, search.setup, planes, free, plane_of, poses, dq, report, history, seed)
+
+
+def _visiting_order(search: Search) -> np.ndarray:
     """Per plane, nearest neighbour in encoder space starting at the plane centre (its reference)."""
     order = []
-    dq = inverse_kinematics(machine, poses)
+    plane_of = np.array(search.group_of)
+    dq = inverse_kinematics(search.machine, np.array(search.items))
     for plane in np.unique(plane_of):
         members = list(np.flatnonzero(plane_of == plane))
-        current = members.pop(0)  # the reference was added first
-        order.append(current)
-        while members:
-            distance = np.linalg.norm(dq[members] - dq[current], axis=1)
-            current = members.pop(int(np.argmin(distance)))
-            order.append(current)
+        order.append(members.pop(0))  # the reference was added first
+        while members:  # then the nearest of the rest to the last visited
+            distance = np.linalg.norm(dq[members] - dq[order[-1]], axis=1)
+            order.append(members.pop(int(np.argmin(distance))))
     return np.array(order, dtype=int)
 
 
@@ -401,18 +362,4 @@ def uniform_design(
             drawn += 256
             if drawn > 200_000:
                 raise DesignError(f"plane {plane}: the reachable set is too small for {per_plane} configurations")
-    report = analyse(search.matrix(), search.names, machine, fixed=fixed)
-    plane_of = np.array(search.group_of)
-    poses = np.array(search.items)
-    return Design(
-        machine,
-        operator,
-        setup,
-        tuple(search.planes),
-        tuple(TWIST_COORDINATES[i] for i in search.free),
-        plane_of,
-        poses,
-        inverse_kinematics(machine, poses),
-        report,
-        tuple(search.history),
-    )
+    return _design(search, analyse(search.matrix(), search.names, machine, fixed=fixed), np.arange(len(search.items)))

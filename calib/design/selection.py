@@ -92,8 +92,7 @@ class Selection:
         self.unknowns, self.k, self.quotas = unknowns, k, list(quotas)
         self.priors = np.zeros((0, unknowns)) if priors is None else np.asarray(priors, dtype=float)
         self.eliminate, self.tolerance, self.relative = eliminate, tolerance, relative
-        self.retries, self.every = retries, every
-        self.say = say or (lambda line: None)
+        self.retries, self.every, self.say = retries, every, say or (lambda line: None)
         self.group_of: list[int] = []
         self.items: list[Any] = []  # what each chosen configuration is to its subclass: a pose, a pool index
         self.rows: list[np.ndarray] = []  # (k, unknowns) per configuration, whitened
@@ -171,10 +170,7 @@ class Selection:
         for row in self.priors:
             basis = extend_basis(basis, row[None], self.tolerance)
         dropped, failures = 0, 0
-        while dropped < self.k and basis.shape[1] < self.unknowns:
-            groups = self.open_groups()
-            if not groups:
-                break
+        while dropped < self.k and basis.shape[1] < self.unknowns and (groups := self.open_groups()):
             found = self.best(GreedyScore(self, basis, dropped), groups, "greedy")
             if found is not None:
                 group, item, value = found
@@ -198,10 +194,7 @@ class Selection:
         Every quota must be a number.
         """
         total = sum(self.quotas)
-        while True:
-            groups = self.open_groups()
-            if not groups:
-                break
+        while groups := self.open_groups():
             found = self.best(ConditionScore(self, columns, rank), groups, "augment")
             if found is None:
                 raise self.cannot_fill(groups)
@@ -223,8 +216,7 @@ class GreedyScore:
     def __call__(self, groups: np.ndarray, rows: np.ndarray) -> np.ndarray:
         if self.references is not None:
             rows = rows - self.references[groups]
-        basis = self.basis
-        projected = rows - (rows @ basis) @ basis.T if basis.size else rows
+        projected = rows - (rows @ self.basis) @ self.basis.T if self.basis.size else rows
         diagonal = np.abs(np.diagonal(np.linalg.qr(np.swapaxes(projected, 1, 2), mode="r"), axis1=1, axis2=2))
         diagonal = -np.sort(-diagonal, axis=1)[:, : self.keep]
         scale = np.maximum(np.linalg.norm(rows, axis=(1, 2)), 1e-300)
@@ -240,10 +232,8 @@ class ConditionScore:
     """N of paper eq. 11 for candidates: the condition number once the candidate is added (held values eliminated)."""
 
     def __init__(self, selection: Selection, columns: np.ndarray, rank: int | None = None) -> None:
-        self.columns = columns
+        self.columns, self.gram, self.eliminate = columns, selection.gram(columns), selection.eliminate
         self.rank = len(columns) if rank is None else rank
-        self.gram = selection.gram(columns)
-        self.eliminate = selection.eliminate
         if self.eliminate:  # a candidate's deviation from its group's mean, weighted n/(n+1), updates the gram
             group_of = np.array(selection.group_of)
             rows = np.array(selection.rows)[:, :, columns]
@@ -339,7 +329,7 @@ class Pool(Selection):
         super().__init__(rows.shape[2], rows.shape[1], quotas, **options)
         self.pool, self.pool_group = rows, np.asarray(group_of)
         self.available = np.ones(len(rows), dtype=bool)
-        self._step, self._label, self.shortlist = step, label, shortlist
+        self.step, self.label, self.shortlist = step, label, shortlist  # the caller's, in place of the methods
 
     def best(self, score: Score, groups: list[int], phase: str) -> tuple[int, int, float] | None:
         candidates = np.flatnonzero(self.available & np.isin(self.pool_group, groups))
@@ -358,12 +348,6 @@ class Pool(Selection):
 
     def rows_of(self, item: int) -> np.ndarray:
         return self.pool[item]
-
-    def step(self, phase: str, group: int, score: float) -> Any:
-        return self._step(phase, group, score)
-
-    def label(self, group: int) -> str:
-        return self._label(group)
 
     def add(self, group: int, item: int, phase: str, score: float, rows: np.ndarray | None = None) -> None:
         self.available[item] = False

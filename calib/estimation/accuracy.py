@@ -32,13 +32,10 @@ def tool_sensitivity(model: Geometry, poses: np.ndarray, names: Sequence[str]) -
     """∂(tool point in {W})/∂ρ (n, 3, p) with the encoder readings held; the tool point is the probe ball."""
     poses = np.asarray(poses, dtype=float).reshape(-1, 6)
     names = tuple(names)
-    dx = pose_parameter_jacobian(model, poses, names)
-    result = point_jacobian(poses, dx, model.probe_ball)
+    result = point_jacobian(poses, pose_parameter_jacobian(model, poses, names), model.probe_ball)
     probe = [k for k, name in enumerate(names) if name.startswith("PE")]
-    if probe:
-        R = rotation_matrix(poses[:, :3])
-        for k in probe:
-            result[:, :, k] += R[:, :, "xyz".index(names[k][-1])]
+    if probe:  # the probe ball's offset in {P} turns with the platform
+        result[:, :, probe] += rotation_matrix(poses[:, :3])[:, :, ["xyz".index(names[k][-1]) for k in probe]]
     return result
 
 
@@ -49,17 +46,15 @@ def predicted_displacement_errors(
     starts = np.array([m.start for m in moves])
     ends = np.array([m.end for m in moves])
     difference = tool_sensitivity(model, ends, names) - tool_sensitivity(model, starts, names)
-    variance = np.einsum("nap,pq,naq->n", difference, covariance, difference)
-    return np.sqrt(variance)
+    return np.sqrt(np.einsum("nap,pq,naq->n", difference, covariance, difference))
 
 
 def probe_height_standard_errors(
     model: Geometry, covariance: np.ndarray, names: Sequence[str], poses: np.ndarray
 ) -> np.ndarray:
     """Predicted standard error (n,), mm, of the tool point's height at poses (n, 6), relative to home."""
-    sensitivity = tool_sensitivity(model, poses, names)[:, 2, :]
     home = tool_sensitivity(model, np.array(model.home_pose)[None], names)[0, 2, :]
-    difference = sensitivity - home
+    difference = tool_sensitivity(model, poses, names)[:, 2, :] - home
     return np.sqrt(np.einsum("np,pq,nq->n", difference, covariance, difference))
 
 
@@ -100,24 +95,18 @@ def volume_sensitivities(model: Geometry, poses: np.ndarray, names: Sequence[str
     poses = np.asarray(poses, dtype=float)
     tool = np.zeros((len(poses), 3, len(names)))
     turn = np.zeros_like(tool)
-    chosen = [names[k] for k in geometric]
-    tool[:, :, geometric] = tool_sensitivity(model, poses, chosen)
-    turn[:, :, geometric] = np.einsum(
-        "nij,njp->nip", angular_velocity_map(poses[:, :3]), pose_parameter_jacobian(model, poses, chosen)[:, :3]
-    )
+    turn_map = angular_velocity_map(poses[:, :3])
+
+    def sensitivities(chosen: list[str]) -> tuple[np.ndarray, np.ndarray]:
+        turning = np.einsum("nij,njp->nip", turn_map, pose_parameter_jacobian(model, poses, chosen)[:, :3])
+        return tool_sensitivity(model, poses, chosen), turning
+
+    tool[:, :, geometric], turn[:, :, geometric] = sensitivities([names[k] for k in geometric])
     if leads:
-        extension = inverse_kinematics(model, poses)
         legs = [int(names[k][4:]) - 1 for k in leads]
-        offsets = [f"q_off{leg + 1}" for leg in legs]
-        tool[:, :, leads] = tool_sensitivity(model, poses, offsets) * extension[:, None, legs]
-        turn[:, :, leads] = (
-            np.einsum(
-                "nij,njp->nip",
-                angular_velocity_map(poses[:, :3]),
-                pose_parameter_jacobian(model, poses, offsets)[:, :3],
-            )
-            * extension[:, None, legs]
-        )
+        extension = inverse_kinematics(model, poses)[:, None, legs]
+        lead_tool, lead_turn = sensitivities([f"q_off{leg + 1}" for leg in legs])
+        tool[:, :, leads], turn[:, :, leads] = lead_tool * extension, lead_turn * extension
     return tool - tool[:1], turn - turn[:1]
 
 
@@ -249,19 +238,11 @@ def predict_accuracy(
     variance = sum(np.einsum("naq,naq->n", m, m) for m in tool_maps)
     largest = np.linalg.norm(errors, axis=2).max(axis=1)
     per_axis = np.abs(errors).max(axis=1)  # (draws, 3)
-    turned = np.linalg.norm(turns, axis=2).max(axis=1)
     q = PREDICTION_PERCENTILE
-    return PredictedAccuracy(
-        max_um=float(np.percentile(largest, q) * 1e3),
-        median_um=float(np.median(largest) * 1e3),
-        sigma_max_um=float(np.sqrt(variance.max()) * 1e3),
-        x_um=float(np.percentile(per_axis[:, 0], q) * 1e3),
-        y_um=float(np.percentile(per_axis[:, 1], q) * 1e3),
-        z_um=float(np.percentile(per_axis[:, 2], q) * 1e3),
-        orientation_urad=float(np.percentile(turned, q) * 1e6),
-        poses=len(poses),
-        draws=draws,
-    )
+    largest_um = [np.percentile(largest, q) * 1e3, np.median(largest) * 1e3, np.sqrt(variance.max()) * 1e3]
+    per_axis_um = [np.percentile(per_axis[:, axis], q) * 1e3 for axis in range(3)]
+    turned_urad = np.percentile(np.linalg.norm(turns, axis=2).max(axis=1), q) * 1e6
+    return PredictedAccuracy(*map(float, [*largest_um, *per_axis_um, turned_urad]), len(poses), draws)
 
 
 def per_axis_sigma(model: Geometry, covariance: np.ndarray, names: Sequence[str], poses: np.ndarray) -> np.ndarray:
@@ -280,5 +261,4 @@ def uniform_lead_effect(model: Geometry, poses: np.ndarray, scale: float) -> flo
 
     poses = np.asarray(poses, dtype=float)
     tool, _ = volume_sensitivities(model, poses, LEG_OFFSETS)
-    moved = np.einsum("nai,ni->na", tool, inverse_kinematics(model, poses) * scale)
-    return float(np.linalg.norm(moved, axis=1).max())
+    return float(np.linalg.norm(np.einsum("nai,ni->na", tool, inverse_kinematics(model, poses) * scale), axis=1).max())

@@ -28,6 +28,9 @@ import numpy as np
 import scipy.linalg
 import scipy.special
 
+from calib.estimation.accuracy import fitted_shift
+from calib.setup.budget import ErrorBudget
+
 #: Singular values of Z⊥ below this fraction of the largest are directions the model already has.
 DIRECTION_TOLERANCE = 1e-6
 
@@ -73,25 +76,12 @@ class SignatureTest:
     unit: str
 
     def to_dict(self) -> dict[str, object]:
-        return {
-            "name": self.name,
-            "statistic": self.statistic,
-            "dof": self.dof,
-            "p": self.p,
-            "estimates": list(self.estimates),
-            "unit": self.unit,
-        }
+        return dataclasses.asdict(self) | {"estimates": list(self.estimates)}
 
     @classmethod
     def from_dict(cls, data: dict[str, object]) -> SignatureTest:
-        return cls(
-            name=str(data["name"]),
-            statistic=float(data["statistic"]),
-            dof=int(data["dof"]),
-            p=float(data["p"]),
-            estimates=tuple(float(v) for v in data["estimates"]),
-            unit=str(data["unit"]),
-        )
+        statistic, dof, p = float(data["statistic"]), int(data["dof"]), float(data["p"])
+        return cls(str(data["name"]), statistic, dof, p, tuple(float(v) for v in data["estimates"]), str(data["unit"]))
 
 
 def score_test(
@@ -149,8 +139,7 @@ def error_columns(
         ``lead``: a leg longer than read by its scale × its extension (per unit scale);
         ``drift``: longer by its rate × the time from the rows' mean (per mm/h).
     """
-    rows = np.repeat(np.asarray(extensions, dtype=float), equations_per_row, axis=0)
-    columns = {"lead": offset_columns * rows}
+    columns = {"lead": offset_columns * np.repeat(np.asarray(extensions, dtype=float), equations_per_row, axis=0)}
     if time_s is not None:
         hours = np.repeat(np.asarray(time_s, dtype=float) / 3600.0, equations_per_row)[:, None]
         if np.ptp(hours) > 0.0:
@@ -158,30 +147,7 @@ def error_columns(
     return columns
 
 
-def signature_columns(
-    offset_columns: np.ndarray, extensions: np.ndarray, time_s: np.ndarray | None, equations_per_row: int
-) -> dict[str, tuple[np.ndarray, np.ndarray, str, float]]:
-    """The extra columns of each signature, unwhitened, and how their parameters map to per-leg values.
-
-    Arguments as :func:`error_columns`.
-
-    Returns
-    -------
-    dict of name to (columns (m, e), basis (6, e), unit, factor)
-        Per-leg values are ``basis @ parameters × factor`` in ``unit``. ``lead``: a
-        leg's length error proportional to its extension, a scale (ppm), its five
-        differences between legs (``basis`` ⊥ the common scale, which is no error
-        a plate can see); ``drift``: proportional to machine time (µm/h).
-    """
-    columns = error_columns(offset_columns, extensions, time_s, equations_per_row)
-    differences = scipy.linalg.null_space(np.ones((1, 6)))  # (6, 5), orthonormal
-    signatures = {"lead": (columns["lead"] @ differences, differences, "ppm", 1e6)}
-    if "drift" in columns:
-        signatures["drift"] = (columns["drift"], np.eye(6), "µm/h", 1e3)
-    return signatures
-
-
-def signature_tests(
+def diagnose(
     whitened_jacobian: np.ndarray,
     whitened_residuals: np.ndarray,
     whiten: Callable[[np.ndarray], np.ndarray],
@@ -189,20 +155,31 @@ def signature_tests(
     extensions: np.ndarray,
     time_s: np.ndarray | None,
     equations_per_row: int,
-    priors: dict[str, float],
-) -> tuple[SignatureTest, ...]:
-    """Every signature's score test at a solved fit, the plate's and a set-up's alike.
+    budget: ErrorBudget,
+) -> tuple[np.ndarray, tuple[SignatureTest, ...]]:
+    """Every signature's score test at a solved fit, and how the legs' lead during the measurement shifted its
+    unknowns, the plate's fit and a set-up's alike.
 
     ``whitened_jacobian`` (m, u) and ``whitened_residuals`` (m,) at the solution; ``whiten`` makes
-    the unwhitened columns of :func:`signature_columns` (arguments as :func:`error_columns`) rows of
-    the whitened system (a set-up's: with zeros for its priors' rows); ``priors``: each signature's
-    declared spread (``lead``, ``drift``).
+    unwhitened columns (arguments as :func:`error_columns`) rows of the whitened system (a set-up's:
+    with zeros for its priors' rows); ``budget``: each signature's declared spread (lead, thermal drift).
+    The extra parameters: ``lead``, a leg's length error proportional to its extension, a scale (ppm),
+    in its five differences between legs (⊥ the common scale, which is no error a plate can see);
+    ``drift``, proportional to machine time (µm/h).
+
+    Returns
+    -------
+    shift, tests : (u, 6) ndarray, tuple of SignatureTest
+        ∂θ̂/∂s of each leg's lead scale (:func:`calib.estimation.accuracy.fitted_shift`), and the tests.
     """
+    columns = error_columns(offset_columns, extensions, time_s, equations_per_row)
+    differences = scipy.linalg.null_space(np.ones((1, 6)))  # (6, 5), orthonormal
+    signatures = {"lead": (columns["lead"] @ differences, differences, "ppm", 1e6)}
+    if "drift" in columns:
+        signatures["drift"] = (columns["drift"], np.eye(6), "µm/h", 1e3)
+    priors = {"lead": budget.lead_sigma, "drift": budget.thermal_drift}
     tests = []
-    columns = signature_columns(offset_columns, extensions, time_s, equations_per_row)
-    for name, (extra, basis, unit, factor) in columns.items():
-        statistic, dof, p, estimates = score_test(
-            whitened_jacobian, whitened_residuals, whiten(extra), priors.get(name, 0.0)
-        )
+    for name, (extra, basis, unit, factor) in signatures.items():  # per-leg values: basis @ parameters × factor
+        statistic, dof, p, estimates = score_test(whitened_jacobian, whitened_residuals, whiten(extra), priors[name])
         tests.append(SignatureTest(name, statistic, dof, p, tuple((basis @ estimates * factor).tolist()), unit))
-    return tuple(tests)
+    return fitted_shift(whitened_jacobian, whiten(columns["lead"])), tuple(tests)

@@ -50,18 +50,15 @@ def _parameter_layout() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     kind: q_off, base joint, platform joint, base origin (all legs) or probe ball
     (not in the loops); see :func:`calib.machine._kernels.pose_parameter_jacobian_batch`.
     """
-    leg, kind, axis = [], [], []
-    for name in ALL_PARAMETER_NAMES:
+
+    def layout(name: str) -> tuple[int, int, int]:
         if name.startswith("q_off"):
-            leg.append(int(name[5:]) - 1), kind.append(_kernels.KIND_OFFSET), axis.append(0)
-        elif name.startswith("W_B1"):
-            leg.append(0), kind.append(_kernels.KIND_ORIGIN), axis.append("xyz".index(name[-1]))
-        elif name.startswith("PE"):
-            leg.append(0), kind.append(_kernels.KIND_PROBE), axis.append("xyz".index(name[-1]))
-        else:
-            leg.append(int(name[1]) - 1)
-            kind.append(_kernels.KIND_BASE if name[0] == "B" else _kernels.KIND_PLATFORM)
-            axis.append("xyz".index(name[2]))
+            return int(name[5:]) - 1, _kernels.KIND_OFFSET, 0
+        if name.startswith(("W_B1", "PE")):
+            return 0, _kernels.KIND_ORIGIN if name[0] == "W" else _kernels.KIND_PROBE, "xyz".index(name[-1])
+        return int(name[1]) - 1, _kernels.KIND_BASE if name[0] == "B" else _kernels.KIND_PLATFORM, "xyz".index(name[2])
+
+    leg, kind, axis = zip(*(layout(name) for name in ALL_PARAMETER_NAMES), strict=True)
     return np.array(leg), np.array(kind), np.array(axis)
 
 
@@ -100,19 +97,11 @@ def pose_parameter_jacobian(
     ]
     columns = parameter_index([*names, *(follower for _, follower in followers)])
     out = np.empty((flat.shape[0], 6, columns.size))
-    _kernels.pose_parameter_jacobian_batch(
-        _kernels.arg(geometry.base_joints_world),
-        _kernels.arg(geometry.platform_joints),
-        flat,
-        _LEG[columns],
-        _KIND[columns],
-        _AXIS[columns],
-        out,
-    )
+    joints = _kernels.arg(geometry.base_joints_world), _kernels.arg(geometry.platform_joints)
+    _kernels.pose_parameter_jacobian_batch(*joints, flat, _LEG[columns], _KIND[columns], _AXIS[columns], out)
     for k, (j, _) in enumerate(followers):
         out[:, :, j] += out[:, :, len(names) + k]
-    out = out[:, :, : len(names)]
-    return out.reshape((*poses.shape[:-1], 6, len(names)))
+    return out[:, :, : len(names)].reshape((*poses.shape[:-1], 6, len(names)))
 
 
 def point_jacobian(poses: np.ndarray, pose_jacobian: np.ndarray, points: np.ndarray) -> np.ndarray:
@@ -160,12 +149,9 @@ def observable_jacobian(
         return dx[:, operator.held_indices, :]
     ball = point_jacobian(poses, dx, points[:, 0])
     probe_columns = columns >= _PROBE_START
-    if np.any(probe_columns):
-        R = rotation_matrix(poses[:, :3])
-        axis = _AXIS[columns[probe_columns]]
-        ball[:, :, probe_columns] += R[:, :, axis]
-    coordinates = np.concatenate([dx[:, :3, :], ball], axis=1)
-    return coordinates[:, operator.held_indices, :]
+    if np.any(probe_columns):  # the probe ball's offset in {P} turns with the platform
+        ball[:, :, probe_columns] += rotation_matrix(poses[:, :3])[:, :, _AXIS[columns[probe_columns]]]
+    return np.concatenate([dx[:, :3, :], ball], axis=1)[:, operator.held_indices, :]
 
 
 def contact_points(geometry: Geometry, operator: ConstraintOperator, n: int, offsets: np.ndarray | None) -> np.ndarray:
@@ -173,8 +159,7 @@ def contact_points(geometry: Geometry, operator: ConstraintOperator, n: int, off
     balls = operator.sensing_points(geometry)
     points = np.broadcast_to(balls, (n, *balls.shape)).copy()
     if offsets is not None:
-        offsets = np.asarray(offsets, dtype=float).reshape(n, len(balls))
-        points[:, :, 2] += offsets
+        points[:, :, 2] += np.asarray(offsets, dtype=float).reshape(n, len(balls))
     return points
 
 
@@ -310,14 +295,7 @@ def observation_matrix(
         label = f"{method} differences, step {step:g} mm"
     else:
         raise HexcalError(f"method: expected 'exact', 'central' or 'forward', got {method!r}")
-    return ObservationMatrix(
-        jacobian=jacobian * weights[None, :, None],
-        parameters=names,
-        equations=operator.equation_names,
-        poses=poses,
-        values=values,
-        method=label,
-    )
+    return ObservationMatrix(jacobian * weights[None, :, None], names, operator.equation_names, poses, values, label)
 
 
 class CalibrationEquations:
@@ -370,20 +348,16 @@ class CalibrationEquations:
         parameters: Sequence[str] | None = None,
         offsets: np.ndarray | None = None,
     ) -> None:
-        self.model = model
-        self.operator = operator
+        self.model, self.operator = model, operator
         self.dq = check_encoder_readings(dq).reshape(-1, 6)
         n, k = self.dq.shape[0], operator.n_equations
         planes = np.asarray(planes).reshape(-1)
         if planes.shape != (n,):
             raise HexcalError(f"planes: expected one label per configuration ({n},), got {planes.shape}")
         self.plane_labels, self.plane_of = np.unique(planes, return_inverse=True)
-        if deviations is None:
-            deviations = np.zeros((n, k))
-        deviations = check_array(deviations, "deviations", (k,))
-        if deviations.shape != (n, k):
-            raise HexcalError(f"deviations: expected shape ({n}, {k}), got {deviations.shape}")
-        self.deviations = deviations
+        self.deviations = check_array(np.zeros((n, k)) if deviations is None else deviations, "deviations", (k,))
+        if self.deviations.shape != (n, k):
+            raise HexcalError(f"deviations: expected shape ({n}, {k}), got {self.deviations.shape}")
         self.offsets = None if offsets is None else np.asarray(offsets, dtype=float).reshape(n, -1)
         sigma = np.asarray(1.0 if sigma is None else sigma, dtype=float)
         if sigma.ndim == 2:  # one σ per equation
@@ -415,8 +389,7 @@ class CalibrationEquations:
     def initial_unknowns(self, rho: np.ndarray | None = None) -> np.ndarray:
         """θ_0: the model's parameters and each plane's mean held value under them."""
         rho = self.model.parameters(self.parameters) if rho is None else np.asarray(rho, float)
-        geometry = Geometry.from_parameters(rho, self.model, self.parameters)
-        values = self.values(geometry) - self.deviations
+        values = self.values(Geometry.from_parameters(rho, self.model, self.parameters)) - self.deviations
         held = np.array([values[self.plane_of == p].mean(axis=0) for p in range(self.n_planes)])
         return np.concatenate([rho, held.reshape(-1)])
 
@@ -431,10 +404,8 @@ class CalibrationEquations:
 
     def residuals(self, theta: np.ndarray) -> np.ndarray:
         """g(θ) (n·k,): weighted residuals, configuration-major."""
-        geometry = self.geometry(theta)
-        values = self.values(geometry)
-        held = self.held_values(theta)[self.plane_of]
-        return ((values - held - self.deviations) / self.sigma).reshape(-1)
+        values = self.values(self.geometry(theta))
+        return ((values - self.held_values(theta)[self.plane_of] - self.deviations) / self.sigma).reshape(-1)
 
     def jacobian(self, theta: np.ndarray) -> np.ndarray:
         """∂g/∂θ (n·k, p + n_planes·k), exact."""

@@ -12,7 +12,8 @@ gauge fixed (ᵂB_1 and B2y, conventions §9); lost motions bounded at zero.
 It is the one identification of every calibration: a set-up's rows (``setup=``, conventions
 §19) go to :func:`calib.estimation.setup_fit.identify_setup`, which solves the set-up's
 reference equations into the same result under the same verdict
-(:func:`calib.estimation.result.verdict`).
+(:func:`calib.estimation.result.verdict`): both conclude through
+:class:`calib.estimation.result.FitContext`.
 
 :func:`identify` takes its steps — check the data, count what it can support,
 solve, the covariance, the adequacy of the model, the accuracy over the working
@@ -36,8 +37,8 @@ from calib import defaults
 from calib.acquisition.measurements import Measurements
 from calib.acquisition.setup_measurements import SetupData
 from calib.errors import HexcalError
-from calib.estimation.accuracy import MeasurementBias, fitted_shift, predict_accuracy
-from calib.estimation.adequacy import SignatureTest, chi2_survival, error_columns, signature_tests
+from calib.estimation.accuracy import LEG_OFFSETS, MeasurementBias, predict_accuracy
+from calib.estimation.adequacy import SignatureTest, diagnose
 from calib.estimation.equations import CalibrationEquations, KinematicsError, observable_jacobian
 from calib.estimation.observability import (
     RankDeficientError,
@@ -47,28 +48,14 @@ from calib.estimation.observability import (
     numerical_rank,
     structural_gauge,
 )
-from calib.estimation.result import (
-    IdentificationResult,
-    IdentificationStatus,
-    fit_line,
-    row_labels,
-    too_few_equations,
-    unsolved_fields,
-    verdict,
-    worst_rows,
-)
+from calib.estimation.result import FitContext, IdentificationResult, IdentificationStatus, row_labels
 from calib.estimation.setup_fit import identify_setup
 from calib.machine.geometry import Geometry
 from calib.machine.kinematics import forward_kinematics, point_positions
 from calib.machine.parameters import parameter_index
 from calib.machine.workspace import Workspace
 from calib.setup.budget import ErrorBudget
-from calib.setup.constraints import ConstraintOperator
 from calib.setup.references import ReferenceSetup
-
-
-def _offsets(measurements: Measurements, travel: float) -> np.ndarray:
-    return measurements.readings - 0.5 * travel
 
 
 class _BacklashEquations:
@@ -87,9 +74,8 @@ class _BacklashEquations:
         self.offset_columns = [base.parameters.index(f"q_off{leg + 1}") for leg in legs]
 
     def _split(self, theta: np.ndarray) -> np.ndarray:
-        beta = theta[self.p : self.p + len(self.legs)]
         dq = self.measured.copy()
-        dq[:, self.legs] -= self.signs * beta
+        dq[:, self.legs] -= self.signs * theta[self.p : self.p + len(self.legs)]  # β
         self.base.dq = dq
         return np.concatenate([theta[: self.p], theta[self.p + len(self.legs) :]])
 
@@ -102,13 +88,9 @@ class _BacklashEquations:
 
     def jacobian(self, theta: np.ndarray) -> np.ndarray:
         full = self.base.jacobian(self._split(theta))
-        k = self.base.operator.n_equations
-        rows = np.repeat(self.signs, k, axis=0)  # (n·k, legs)
-        backlash = -full[:, self.offset_columns] * rows  # ∂q/∂β = −s, as ∂q/∂q_off = 1
-        return np.concatenate([full[:, : self.p], backlash, full[:, self.p :]], axis=1)
-
-    def geometry(self, theta: np.ndarray) -> Geometry:
-        return self.base.geometry(self._split(theta))
+        rows = np.repeat(self.signs, self.base.operator.n_equations, axis=0)  # (n·k, legs)
+        # ∂q/∂β = −s, as ∂q/∂q_off = 1
+        return np.concatenate([full[:, : self.p], -full[:, self.offset_columns] * rows, full[:, self.p :]], axis=1)
 
     def held_values(self, theta: np.ndarray) -> np.ndarray:
         return self.base.held_values(self._split(theta))
@@ -122,59 +104,18 @@ def backlash_legs(measurements: Measurements, minimum: int = 3) -> list[int]:
     return [leg for leg in range(6) if min(np.sum(signs[:, leg] > 0), np.sum(signs[:, leg] < 0)) >= minimum]
 
 
-@dataclasses.dataclass
-class _Problem:
-    """The checked inputs of an identification, ready for the solver."""
+@dataclasses.dataclass(kw_only=True)
+class _Problem(FitContext):
+    """The checked inputs of a plate identification, ready for the solver."""
 
-    model: Geometry
     measurements: Measurements
-    operator: ConstraintOperator
-    source: str
-    names: tuple[str, ...]
-    fixed: tuple[str, ...]
-    free: tuple[str, ...]
     legs: list[int]
-    budget: ErrorBudget
-    sigma: np.ndarray  # (n, k) mm, each equation's marginal σ
     whitener: np.ndarray  # (n·k, n·k) lower Cholesky factor of the equations' correlation
-    start_jacobian: np.ndarray  # (n, k, p)
-    equations: CalibrationEquations | _BacklashEquations
-    warnings: list[str]
-    started: float
-    workspace: Workspace
-    tolerance: float
-
-    @property
-    def unknowns(self) -> int:
-        """Free parameters, held values and lost motions the data must determine."""
-        return len(self.free) + len(np.unique(self.measurements.plane)) * self.operator.n_equations + len(self.legs)
-
-    @property
-    def n_equations(self) -> int:
-        return len(self.measurements) * self.operator.n_equations
+    system: CalibrationEquations | _BacklashEquations
 
     def whiten(self, values: np.ndarray) -> np.ndarray:
         """σ-weighted residuals (n·k,) or Jacobian rows (n·k, m) made independent and of unit variance."""
         return scipy.linalg.solve_triangular(self.whitener, values, lower=True, check_finite=False)
-
-    def result(self, status: IdentificationStatus, message: str, **fields) -> IdentificationResult:
-        """An :class:`IdentificationResult` of this problem; what ``fields`` leaves out is empty."""
-        empty = unsolved_fields(self.free, len(self.measurements), self.operator.n_equations)
-        return IdentificationResult(
-            status=status,
-            message=message,
-            operator=self.operator,
-            gauge=self.fixed,
-            budget_rms=float(np.sqrt(np.mean(self.sigma**2))),
-            budget=self.budget,
-            wall=time.perf_counter() - self.started,
-            warnings=tuple(self.warnings),
-            equations=self.n_equations,
-            unknowns=self.unknowns,
-            workspace=self.workspace,
-            tolerance=self.tolerance,
-            **{**empty, **fields},
-        )
 
 
 def _check(
@@ -187,8 +128,10 @@ def _check(
     estimate_backlash: bool,
     workspace: Workspace,
     tolerance: float,
-) -> _Problem:
-    """Validate the data and build the weighted equations (raises on data that cannot be used at all)."""
+) -> tuple[_Problem, int, IdentificationResult | None]:
+    """Validate the data and build the weighted equations (raises on data that cannot be used at all); the rank
+    with the held values eliminated, and a refusal if the free parameters are not all identifiable or too few
+    equations are there for the unknowns."""
     started = time.perf_counter()
     operator = measurements.operator
     measurements.validate(model, travel, source)
@@ -196,7 +139,7 @@ def _check(
     fixed = tuple(gauge) if gauge is not None else tuple(n for n, _ in structural_gauge(model, names))
     parameter_index(list(fixed))
     free = tuple(n for n in names if n not in fixed)
-    offsets = _offsets(measurements, travel)
+    offsets = measurements.readings - 0.5 * travel
     legs = backlash_legs(measurements) if estimate_backlash else []
     if len(legs) == 6:
         budget = dataclasses.replace(budget, lost_motion=0.0)
@@ -207,105 +150,94 @@ def _check(
             f"modelled: the error budget counts ±{budget.lost_motion * 1e3 / 2:g} µm per leg for it instead"
         )
     elif estimate_backlash and len(legs) < 6:
-        unseen = [f"leg{leg + 1}" for leg in range(6) if leg not in legs]
         warnings.append(
-            f"{source}: {', '.join(unseen)} approached from one side only (fewer than 3 rows each way): "
-            "their backlash is not estimated; the error budget counts it instead"
+            f"{source}: {', '.join(f'leg{leg + 1}' for leg in range(6) if leg not in legs)} approached from one side "
+            "only (fewer than 3 rows each way): their backlash is not estimated; the error budget counts it instead"
         )
     start = forward_kinematics(model, measurements.dq)
     if not start.success:
         raise KinematicsError(f"{source}: the model's forward kinematics fails for some rows ({start.message})")
     start_jacobian = observable_jacobian(model, operator, start.poses, names, offsets)  # (n, k, p)
-    leg_sensitivity = -start_jacobian[:, :, [names.index(f"q_off{i}") for i in range(1, 7)]]
+    leg_sensitivity = -start_jacobian[:, :, [names.index(name) for name in LEG_OFFSETS]]
     contacts = point_positions(start.poses, operator.sensing_points(model))[..., :2]  # (n, k, 2) in {W}
     covariance = budget.covariance(leg_sensitivity, contacts)
     sigma = np.sqrt(np.diag(covariance)).reshape(len(measurements), -1)
-    correlation = covariance / np.outer(sigma.reshape(-1), sigma.reshape(-1))
-    whitener = np.linalg.cholesky(correlation)
-    equations = CalibrationEquations(
+    system = CalibrationEquations(
         model, operator, measurements.dq, measurements.plane, sigma=sigma, parameters=free, offsets=offsets
     )
-    if legs:
-        equations = _BacklashEquations(equations, measurements.directions, legs)
-    return _Problem(
-        model=model,
-        measurements=measurements,
-        operator=operator,
+    held = len(np.unique(measurements.plane)) * operator.n_equations
+    problem = _Problem(
         source=source,
-        names=names,
-        fixed=fixed,
+        parameters=free,
         free=free,
-        legs=legs,
+        gauge=fixed,
+        unknowns=len(free) + held + len(legs),
         budget=budget,
         sigma=sigma,
-        whitener=whitener,
-        start_jacobian=start_jacobian,
-        equations=equations,
-        warnings=warnings,
-        started=started,
         workspace=workspace,
         tolerance=tolerance,
+        warnings=warnings,
+        started=started,
+        model=model,
+        labels=lambda: row_labels(measurements.plane, measurements.config),
+        remedy="add configurations or planes (a taller spread of heights, more of the table), or relax --tolerance-um",
+        operator=operator,
+        measurements=measurements,
+        legs=legs,
+        whitener=np.linalg.cholesky(covariance / np.outer(sigma.reshape(-1), sigma.reshape(-1))),  # of the correlation
+        system=_BacklashEquations(system, measurements.directions, legs) if legs else system,
     )
-
-
-def _identifiability(problem: _Problem) -> tuple[int, IdentificationResult | None]:
-    """The rank with the held values eliminated, and a refusal if the free parameters are not all identifiable."""
-    names, free = problem.names, problem.free
-    weighted = problem.start_jacobian / problem.sigma[:, :, None]
-    centred = centered_rows(weighted, problem.measurements.plane, weights=1.0 / problem.sigma)
+    centred = centered_rows(start_jacobian / sigma[:, :, None], measurements.plane, weights=1.0 / sigma)
     rank = numerical_rank(centred)[0]
     free_rank = numerical_rank(centred[:, [names.index(n) for n in free]])[0]
     if free_rank == len(free):
-        return rank, None
-    report = analyse(centred, names, problem.model)
-    beyond = tuple(d.describe() for d in report.unobservable if d.kind is None or not d.kind.structural)
+        counted = f"{len(free)} parameters, {held} held values, {len(legs)} lost motions"
+        return problem, rank, problem.too_few(counted, "spread over the planes", rank)
+    beyond = tuple(d.describe() for d in analyse(centred, names, model).unobservable if d.kind is None)  # not gauge
     message = (
-        f"{problem.source}: the configurations cannot identify every parameter outside the gauge "
-        f"{list(problem.fixed)}: rank {rank} of {len(names)}, {len(free) - free_rank} more direction(s) unobservable"
+        f"{source}: the configurations cannot identify every parameter outside the gauge "
+        f"{list(fixed)}: rank {rank} of {len(names)}, {len(free) - free_rank} more direction(s) unobservable"
     )
-    return rank, problem.result(IdentificationStatus.RANK_DEFICIENT, message, rank=rank, unobservable=beyond)
+    return problem, rank, problem.result(IdentificationStatus.RANK_DEFICIENT, message, rank=rank, unobservable=beyond)
+
+
+#: ``least_squares``' settings for the plate's fit: trust-region reflective, scaled by the Jacobian, to the last bit.
+_SOLVER = {"method": "trf", "x_scale": "jac", **dict.fromkeys(("ftol", "xtol", "gtol"), 1e-15)}
 
 
 def _solve(problem: _Problem, max_nfev: int, jacobian: str):
     """``least_squares`` from the model, with each iteration's cost and parameters recorded."""
-    history_cost: list[float] = []
-    history_values: list[np.ndarray] = []
+    history_cost, history_values = [], []
     p = len(problem.free)
 
     def record(intermediate_result: scipy.optimize.OptimizeResult) -> None:  # scipy passes by this name
         history_cost.append(float(intermediate_result.cost))
         history_values.append(np.array(intermediate_result.x[:p]))
 
-    equations = problem.equations
+    equations = problem.system
     lost = slice(p, p + len(problem.legs))
 
     def jac(theta: np.ndarray) -> np.ndarray:
         return problem.whiten(equations.jacobian(theta))
 
-    def solve(start: np.ndarray, lower: np.ndarray, budget: int):
-        return scipy.optimize.least_squares(
-            lambda theta: problem.whiten(equations.residuals(theta)),
-            start,
-            jac=jac if jacobian == "exact" else jacobian,
-            bounds=(lower, np.inf),
-            method="trf",
-            x_scale="jac",
-            ftol=1e-15,
-            xtol=1e-15,
-            gtol=1e-15,
-            max_nfev=budget,
-            callback=record,
-        )
+    def residuals(theta: np.ndarray) -> np.ndarray:
+        return problem.whiten(equations.residuals(theta))
+
+    derivative = jac if jacobian == "exact" else jacobian
+    options = {**_SOLVER, "max_nfev": max_nfev, "callback": record}
+
+    def solve(start: np.ndarray, lower: np.ndarray):
+        return scipy.optimize.least_squares(residuals, start, derivative, (lower, np.inf), **options)
 
     # unbounded first (fast); a lost motion that came out negative is then held at its bound, 0
     free = np.full(equations.initial_unknowns().shape, -np.inf)
-    solution = solve(equations.initial_unknowns(), free, max_nfev)
+    solution = solve(equations.initial_unknowns(), free)
     if solution.status > 0 and np.any(solution.x[lost] < 0.0):
         start, lower = solution.x.copy(), free.copy()
         lower[lost] = 0.0
         start[lost] = np.maximum(start[lost], 1e-9)  # strictly inside the bound
         nfev = solution.nfev
-        solution = solve(start, lower, max_nfev)
+        solution = solve(start, lower)
         solution.nfev += nfev
     else:
         solution.active_mask = np.zeros(solution.x.shape, dtype=int)
@@ -314,43 +246,47 @@ def _solve(problem: _Problem, max_nfev: int, jacobian: str):
 
 def _estimates(
     problem: _Problem, solution, whitened: np.ndarray
-) -> tuple[np.ndarray, np.ndarray, dict[str, tuple[float, float]]]:
-    """Parameter values and covariance at the solution, the legs' offsets as an extending approach sees them.
+) -> tuple[np.ndarray, np.ndarray, dict[str, tuple[float, float]], tuple[str, ...]]:
+    """Parameter values and covariance at the solution, the legs' offsets as an extending approach sees them;
+    each estimated leg's lost motion and its standard error, and the legs whose lost motion ended at its bound.
 
     The leg offsets reported are q_off − β (the lag β taken off): what an
     extending approach reaches, what the unidirectional approach identifies
     directly, and what the calibrated machine file holds.
     """
     p, legs = len(problem.free), problem.legs
-    covariance = fit_covariance(whitened, 2.0 * float(solution.cost), problem.n_equations - problem.unknowns)
+    covariance = fit_covariance(whitened, 2.0 * float(solution.cost), problem.dof)
     backlash = {
         f"leg{leg + 1}": (2.0 * float(solution.x[p + j]), 2.0 * float(np.sqrt(covariance[p + j, p + j])))
         for j, leg in enumerate(legs)
     }
+    at_bound = tuple(f"leg{leg + 1}" for j, leg in enumerate(legs) if solution.active_mask[p + j])
     transform = _to_parameters(problem, covariance.shape[0])
-    return transform @ solution.x, transform @ covariance @ transform.T, backlash
+    return transform @ solution.x, transform @ covariance @ transform.T, backlash, at_bound
 
 
 def _to_parameters(problem: _Problem, unknowns: int) -> np.ndarray:
     """(p, u): the unknowns (parameters, held values, lost motions) to the parameters as reported (q_off − β)."""
     p = len(problem.free)
-    transform = np.zeros((p, unknowns))
-    transform[:, :p] = np.eye(p)
+    transform = np.eye(p, unknowns)  # the parameters themselves
     for j, leg in enumerate(problem.legs):
         transform[problem.free.index(f"q_off{leg + 1}"), p + j] = -1.0
     return transform
 
 
-def _measurement_bias(problem: _Problem, jacobian: np.ndarray, whitened: np.ndarray) -> MeasurementBias | None:
-    """How the legs' lead during the measurement shifts the solved fit (``jacobian`` σ-weighted at it, and
-    whitened); none if a leg offset is held fixed."""
-    names = [f"q_off{leg}" for leg in range(1, 7)]
-    if not set(names) <= set(problem.free):
-        return None
-    offsets = jacobian[:, [problem.free.index(name) for name in names]]
-    lead = error_columns(offsets, problem.measurements.dq, None, problem.operator.n_equations)["lead"]
-    shift = fitted_shift(whitened, problem.whiten(lead))
-    return MeasurementBias(lead=_to_parameters(problem, jacobian.shape[1]) @ shift)
+def _diagnostics(
+    problem: _Problem, theta: np.ndarray, jacobian: np.ndarray, whitened: np.ndarray
+) -> tuple[MeasurementBias | None, tuple[SignatureTest, ...]]:
+    """How the legs' lead during the measurement shifts the solved fit, and its signature tests
+    (:func:`calib.estimation.adequacy.diagnose`; ``jacobian`` σ-weighted at ``theta``, and whitened); neither
+    if a leg offset is held fixed."""
+    if not set(LEG_OFFSETS) <= set(problem.free):
+        return None, ()
+    offsets = jacobian[:, [problem.free.index(name) for name in LEG_OFFSETS]]
+    residuals = problem.whiten(problem.system.residuals(theta))
+    m, k = problem.measurements, problem.operator.n_equations
+    shift, signatures = diagnose(whitened, residuals, problem.whiten, offsets, m.dq, m.time, k, problem.budget)
+    return MeasurementBias(lead=_to_parameters(problem, jacobian.shape[1]) @ shift), signatures
 
 
 def identify(
@@ -411,138 +347,56 @@ def identify(
     MeasurementError
         If the file's data cannot be used at all (see :meth:`Measurements.validate`).
     """
-    if isinstance(measurements, SetupData) or setup is not None:
-        if setup is None or not isinstance(measurements, SetupData):
-            raise HexcalError("identify: a set-up's rows (SetupData) and their set-up go together; give both")
-        return identify_setup(
-            model,
-            setup,
-            measurements,
-            budget=budget,
-            gauge=gauge,
-            workspace=workspace,
-            tolerance=tolerance,
-            source=source,
-            **({} if max_nfev is None else {"max_nfev": max_nfev}),
-        )
-    max_nfev = 200 if max_nfev is None else max_nfev
-    source = "measurements" if source is None else source
-    travel = defaults.SENSING.indicator_travel if travel is None else travel
+    if isinstance(measurements, SetupData) != (setup is not None):
+        raise HexcalError("identify: a set-up's rows (SetupData) and their set-up go together; give both")
     workspace = workspace or Workspace()
     tolerance = defaults.SENSING.tolerance if tolerance is None else float(tolerance)
-    problem = _check(
+    if setup is not None:
+        nfev = 100 if max_nfev is None else max_nfev
+        return identify_setup(model, setup, measurements, budget, gauge, workspace, nfev, tolerance, source)
+    source = "measurements" if source is None else source
+    travel = defaults.SENSING.indicator_travel if travel is None else travel
+    problem, rank, refusal = _check(
         model, measurements, travel, budget or ErrorBudget(), gauge, source, estimate_backlash, workspace, tolerance
     )
-    rank, refusal = _identifiability(problem)
     if refusal is not None:
         return refusal
-    few = too_few_equations(
-        source,
-        problem.n_equations,
-        problem.unknowns,
-        f"{len(problem.free)} parameters, {problem.unknowns - len(problem.free) - len(problem.legs)} held values, "
-        f"{len(problem.legs)} lost motions",
-        "spread over the planes",
-    )
-    if few is not None:
-        return problem.result(IdentificationStatus.TOO_FEW_EQUATIONS, few, rank=rank)
     try:
-        solution, cost_history, value_history = _solve(problem, max_nfev, jacobian)
-        at_solution = problem.equations.jacobian(solution.x)  # σ-weighted, not whitened
+        solution, cost_history, value_history = _solve(problem, 200 if max_nfev is None else max_nfev, jacobian)
+        at_solution = problem.system.jacobian(solution.x)  # σ-weighted, not whitened
         whitened = problem.whiten(at_solution)
-        values, covariance, backlash = _estimates(problem, solution, whitened)
+        values, covariance, backlash, at_bound = _estimates(problem, solution, whitened)
     except KinematicsError as error:
         message = f"{source}: the solver left the workspace ({error})"
         return problem.result(IdentificationStatus.NOT_CONVERGED, message, rank=rank)
     except RankDeficientError:
         message = f"{source}: the Jacobian at the solution does not determine every unknown"
         return problem.result(IdentificationStatus.RANK_DEFICIENT, message, rank=rank)
-    k = problem.operator.n_equations
-    normalised = problem.equations.residuals(solution.x).reshape(-1, k)
-    residuals = normalised * problem.sigma
-    residual_rms = float(np.sqrt(np.mean(residuals**2)))
-    budget_rms = float(np.sqrt(np.mean(problem.sigma**2)))
-    chi2, dof = 2.0 * float(solution.cost), problem.n_equations - problem.unknowns
-    chi2_p = chi2_survival(chi2, dof)
-    converged = solution.status > 0
-    geometry = dataclasses.replace(
-        Geometry.from_parameters(values, model, problem.free), name=f"{model.name}-calibrated"
-    )
-    at_bound = tuple(
-        f"leg{leg + 1}" for j, leg in enumerate(problem.legs) if solution.active_mask[len(problem.free) + j]
-    )
-    accuracy, bias = None, None
-    if converged:
-        bias = _measurement_bias(problem, at_solution, whitened)
-        accuracy = predict_accuracy(
-            geometry,
-            covariance,
-            problem.free,
-            workspace.poses(geometry),
-            lead_sigma=problem.budget.lead_sigma,
-            bias=bias,
-        )
-    fit = fit_line(chi2, dof, chi2_p, residual_rms, budget_rms)
-    signatures = _signatures(problem, solution.x, at_solution, whitened) if converged else ()
-    status, message = verdict(
-        source,
-        stopped=None if accuracy is not None else str(solution.message),
-        solved=f"converged in {len(cost_history)} iterations ({solution.nfev} evaluations)",
-        fit=fit,
-        chi2_p=chi2_p,
-        worst=lambda: worst_rows(row_labels(measurements.plane, measurements.config), normalised),
-        accuracy=accuracy,
-        tolerance=problem.tolerance,
-        remedy="add configurations or planes (a taller spread of heights, more of the table), or relax --tolerance-um",
-        signatures=signatures,
-    )
+    normalised = problem.system.residuals(solution.x).reshape(-1, problem.operator.n_equations)
     if at_bound:
         problem.warnings.append(
             f"the lost motion of {', '.join(at_bound)} ended at its bound, 0: that leg shows no backlash "
             "(or the data hold an error that looks like negative play)"
         )
-    return problem.result(
-        status,
-        message,
-        geometry=geometry if converged else None,
+
+    def assess(geometry: Geometry) -> dict[str, object]:
+        bias, signatures = _diagnostics(problem, solution.x, at_solution, whitened)
+        poses = workspace.poses(geometry)
+        accuracy = predict_accuracy(geometry, covariance, problem.free, poses, problem.budget.lead_sigma, bias=bias)
+        return {"accuracy": accuracy, "signatures": signatures, "bias": bias}
+
+    return problem.conclude(
+        solution,
+        solved=f"converged in {len(cost_history)} iterations ({solution.nfev} evaluations)",
+        assess=assess,
         values=values,
-        standard_errors=np.sqrt(np.diag(covariance)),
         covariance=covariance,
+        residuals=normalised * problem.sigma,
+        normalised=normalised,
         rank=rank,
         cost_history=cost_history,
         value_history=value_history,
-        residuals=residuals,
-        residual_rms=residual_rms,
-        held_values=problem.equations.held_values(solution.x),
-        nfev=int(solution.nfev),
+        held_values=problem.system.held_values(solution.x),
         backlash=backlash,
-        converged=bool(converged),
-        chi2=chi2,
-        chi2_p=chi2_p,
-        accuracy=accuracy,
         at_bound=at_bound,
-        normalised=normalised,
-        signatures=signatures,
-        bias=bias,
-    )
-
-
-def _signatures(
-    problem: _Problem, theta: np.ndarray, jacobian: np.ndarray, whitened_jacobian: np.ndarray
-) -> tuple[SignatureTest, ...]:
-    """The signature tests of the solved fit (:mod:`calib.estimation.adequacy`; ``jacobian`` σ-weighted at ``theta``,
-    and whitened); none if a leg offset is held fixed."""
-    names = [f"q_off{leg}" for leg in range(1, 7)]
-    if not set(names) <= set(problem.free):
-        return ()
-    m = problem.measurements
-    return signature_tests(
-        whitened_jacobian,
-        problem.whiten(problem.equations.residuals(theta)),
-        problem.whiten,
-        jacobian[:, [problem.free.index(name) for name in names]],
-        m.dq,
-        m.time,
-        problem.operator.n_equations,
-        {"lead": problem.budget.lead_sigma, "drift": problem.budget.thermal_drift},
     )

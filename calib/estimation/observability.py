@@ -53,9 +53,7 @@ def centered_rows(jacobian: np.ndarray, planes: np.ndarray, weights: np.ndarray 
     """
     planes = np.asarray(planes)
     centred = np.array(jacobian, dtype=float)
-    if weights is None:
-        weights = np.ones(centred.shape[:2])
-    weights = np.asarray(weights, dtype=float)
+    weights = np.ones(centred.shape[:2]) if weights is None else np.asarray(weights, dtype=float)
     for plane in np.unique(planes):
         mask = planes == plane
         w = weights[mask]  # (m, k)
@@ -83,19 +81,12 @@ class MotionKind(enum.Enum):
     BASE_TRANSLATION_Z = "base translation Z_W"
     TURN_ABOUT_TABLE_NORMAL = "turn about the table normal"
 
-    @property
-    def structural(self) -> bool:
-        """Part of every plate-based set-up's gauge: not a defect of the data."""
-        return True
 
-
+_ALONG = "translation of the base relative to the table along"
 _MOTION_READING = {
-    MotionKind.BASE_TRANSLATION_X: "translation of the base relative to the table along X_W (sideways); "
-    "a flat table looks the same everywhere",
-    MotionKind.BASE_TRANSLATION_Y: "translation of the base relative to the table along Y_W (sideways); "
-    "a flat table looks the same everywhere",
-    MotionKind.BASE_TRANSLATION_Z: "translation of the base relative to the table along Z_W (vertical); "
-    "absorbed by the unknown held height of each plane",
+    MotionKind.BASE_TRANSLATION_X: f"{_ALONG} X_W (sideways); a flat table looks the same everywhere",
+    MotionKind.BASE_TRANSLATION_Y: f"{_ALONG} Y_W (sideways); a flat table looks the same everywhere",
+    MotionKind.BASE_TRANSLATION_Z: f"{_ALONG} Z_W (vertical); absorbed by the unknown held height of each plane",
     MotionKind.TURN_ABOUT_TABLE_NORMAL: "rotation of the whole machine about the table normal Z_W (through B1): "
     "heights on the table do not change",
 }
@@ -109,21 +100,15 @@ class GaugeKind(enum.Enum):
     USER = "user"  # the user fixed it
 
 
-_GAUGE_REASON = {
-    (GaugeKind.STRUCTURAL, MotionKind.BASE_TRANSLATION_X): "base position relative to the table: structural "
-    "(conventions §9)",
-    (GaugeKind.STRUCTURAL, MotionKind.TURN_ABOUT_TABLE_NORMAL): "turn about the table normal: structural "
-    "(conventions §9; paper eq. 21)",
-    (GaugeKind.DESIGN, None): "left unobservable by this design (QR with column pivoting)",
-    (GaugeKind.USER, None): "fixed by the user",
-}
-
-
 def gauge_reason(kind: GaugeKind, motion: MotionKind | None = None) -> str:
-    """The sentence that says why a parameter of this kind is fixed."""
-    if motion in (MotionKind.BASE_TRANSLATION_Y, MotionKind.BASE_TRANSLATION_Z):
-        motion = MotionKind.BASE_TRANSLATION_X  # one sentence for the base position
-    return _GAUGE_REASON[(kind, motion if kind is GaugeKind.STRUCTURAL else None)]
+    """The sentence that says why a parameter of this kind (and, structural, for this motion) is fixed."""
+    if kind is GaugeKind.DESIGN:
+        return "left unobservable by this design (QR with column pivoting)"
+    if kind is GaugeKind.USER:
+        return "fixed by the user"
+    if motion is MotionKind.TURN_ABOUT_TABLE_NORMAL:
+        return "turn about the table normal: structural (conventions §9; paper eq. 21)"
+    return "base position relative to the table: structural (conventions §9)"  # one sentence for X, Y and Z
 
 
 @dataclasses.dataclass(frozen=True)
@@ -132,14 +117,6 @@ class KnownMotion:
 
     kind: MotionKind
     direction: np.ndarray
-
-    @property
-    def name(self) -> str:
-        return self.kind.value
-
-    @property
-    def reading(self) -> str:
-        return _MOTION_READING[self.kind]
 
 
 def known_motions(geometry: Geometry, names: Sequence[str]) -> list[KnownMotion]:
@@ -151,13 +128,9 @@ def known_motions(geometry: Geometry, names: Sequence[str]) -> list[KnownMotion]
     """
     names = tuple(names)
     index = {n: k for k, n in enumerate(names)}
-    motions = []
-    kinds = (MotionKind.BASE_TRANSLATION_X, MotionKind.BASE_TRANSLATION_Y, MotionKind.BASE_TRANSLATION_Z)
-    for kind, name in zip(kinds, BASE_ORIGIN, strict=True):
-        if name in index:
-            direction = np.zeros(len(names))
-            direction[index[name]] = 1.0
-            motions.append(KnownMotion(kind, direction))
+    translations = (MotionKind.BASE_TRANSLATION_X, MotionKind.BASE_TRANSLATION_Y, MotionKind.BASE_TRANSLATION_Z)
+    unit = np.eye(len(names))
+    motions = [KnownMotion(k, unit[index[n]]) for k, n in zip(translations, BASE_ORIGIN, strict=True) if n in index]
     turn = np.zeros(len(names))
     for i in range(1, 6):
         bx, by, _ = geometry.base_joints[i]
@@ -220,21 +193,14 @@ class Gauge:
         return tuple(n for n, k in zip(self.fixed, self.kinds, strict=True) if k is not GaugeKind.STRUCTURAL)
 
     def to_dict(self) -> dict[str, object]:
-        return {
-            "fixed": list(self.fixed),
-            "values": list(self.values),
-            "kinds": [k.value for k in self.kinds],
-            "reasons": list(self.reasons),
-        }
+        data = {field.name: list(getattr(self, field.name)) for field in dataclasses.fields(self)}
+        return data | {"kinds": [k.value for k in self.kinds]}
 
     @classmethod
     def from_dict(cls, data: dict[str, object]) -> Gauge:
-        fixed = tuple(str(n) for n in data["fixed"])
+        kinds = tuple(GaugeKind(k) for k in data["kinds"])
         return cls(
-            fixed,
-            tuple(float(v) for v in data["values"]),
-            tuple(GaugeKind(k) for k in data["kinds"]),
-            tuple(str(r) for r in data["reasons"]),
+            tuple(map(str, data["fixed"])), tuple(map(float, data["values"])), kinds, tuple(map(str, data["reasons"]))
         )
 
 
@@ -261,16 +227,9 @@ class ObservabilityIndices:
         return 1.0 / self.O2 if self.O2 > 0.0 else np.inf
 
     def to_dict(self) -> dict[str, float]:
-        return {
-            "equations": self.n_equations,
-            "parameters": self.n_parameters,
-            "condition_number": self.condition_number,
-            "O1": self.O1,
-            "O2": self.O2,
-            "O3": self.O3,
-            "O4": self.O4,
-            "O5": self.O5,
-        }
+        indices = {name: getattr(self, name) for name in ("O1", "O2", "O3", "O4", "O5")}
+        sizes = {"equations": self.n_equations, "parameters": self.n_parameters}
+        return {**sizes, "condition_number": self.condition_number, **indices}
 
 
 def observability_indices(matrix: np.ndarray) -> ObservabilityIndices:
@@ -280,16 +239,10 @@ def observability_indices(matrix: np.ndarray) -> ObservabilityIndices:
     if singular.size < m or singular[-1] <= 0.0:
         singular = np.r_[singular, np.zeros(m - singular.size)]
         return ObservabilityIndices(n, m, singular, 0.0, 0.0, 0.0, 0.0, 0.0)
-    return ObservabilityIndices(
-        n_equations=n,
-        n_parameters=m,
-        singular_values=singular,
-        O1=float(np.exp(np.mean(np.log(singular))) / np.sqrt(n)),
-        O2=float(singular[-1] / singular[0]),
-        O3=float(singular[-1]),
-        O4=float(singular[-1] ** 2 / singular[0]),
-        O5=float(1.0 / np.sum(1.0 / singular)),
-    )
+    first, last = singular[0], singular[-1]
+    o1 = np.exp(np.mean(np.log(singular))) / np.sqrt(n)
+    indices = (o1, last / first, last, last**2 / first, 1.0 / np.sum(1.0 / singular))  # O1 … O5
+    return ObservabilityIndices(n, m, singular, *(float(value) for value in indices))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -353,18 +306,11 @@ class IdentifiabilityReport:
         return "\n".join(lines)
 
 
-def _null_space(matrix: np.ndarray, rank: int) -> np.ndarray:
-    _, _, vt = np.linalg.svd(matrix, full_matrices=True)
-    return vt[rank:].T  # (p, p − rank)
-
-
 def _named_null_basis(null: np.ndarray, names: Sequence[str], motions: Sequence[KnownMotion]) -> list[NullDirection]:
     """Orthonormal null-space basis: known motions it contains first, then the rest."""
-    basis: list[np.ndarray] = []
-    kinds: list[MotionKind | None] = []
+    basis, kinds = [], []  # unit vectors, and the known motion (or None) each is
     for motion in motions:
-        inside = null @ (null.T @ motion.direction)
-        if np.linalg.norm(inside - motion.direction) > 1e-6:
+        if np.linalg.norm(null @ (null.T @ motion.direction) - motion.direction) > 1e-6:
             continue  # not (entirely) unobservable
         vector = motion.direction.copy()
         for b in basis:
@@ -374,17 +320,12 @@ def _named_null_basis(null: np.ndarray, names: Sequence[str], motions: Sequence[
             kinds.append(motion.kind)
     if len(basis) < null.shape[1]:
         known = np.array(basis).T if basis else np.zeros((null.shape[0], 0))
-        rest = null - known @ (known.T @ null)
-        u = np.linalg.svd(rest, full_matrices=False)[0]
+        u = np.linalg.svd(null - known @ (known.T @ null), full_matrices=False)[0]  # of what the known leave
         for k in range(null.shape[1] - len(basis)):
-            vector = u[:, k]
-            vector = vector * np.sign(vector[np.argmax(np.abs(vector))])
-            basis.append(vector)
+            basis.append(u[:, k] * np.sign(u[np.argmax(np.abs(u[:, k])), k]))  # its largest entry positive
             kinds.append(None)
-    return [
-        NullDirection({n: float(w) for n, w in zip(names, vector, strict=True)}, kind)
-        for vector, kind in zip(basis, kinds, strict=True)
-    ]
+    named = zip(basis, kinds, strict=True)
+    return [NullDirection(dict(zip(names, vector.tolist(), strict=True)), kind) for vector, kind in named]
 
 
 def structural_gauge(geometry: Geometry, names: Sequence[str]) -> list[tuple[str, MotionKind]]:
@@ -395,12 +336,9 @@ def structural_gauge(geometry: Geometry, names: Sequence[str]) -> list[tuple[str
     names = tuple(names)
     gauge = []
     for motion in known_motions(geometry, names):
-        if motion.kind is MotionKind.TURN_ABOUT_TABLE_NORMAL:
-            choice = "B2y" if "B2y" in names and abs(motion.direction[names.index("B2y")]) > 0.1 else None
-            if choice is None:
-                choice = names[int(np.argmax(np.abs(motion.direction)))]
-        else:
-            choice = names[int(np.argmax(np.abs(motion.direction)))]
+        choice = names[int(np.argmax(np.abs(motion.direction)))]
+        if motion.kind is MotionKind.TURN_ABOUT_TABLE_NORMAL and "B2y" in names:
+            choice = "B2y" if abs(motion.direction[names.index("B2y")]) > 0.1 else choice
         gauge.append((choice, motion.kind))
     return gauge
 
@@ -453,21 +391,19 @@ def analyse(
     """
     names = tuple(names)
     rank, singular = numerical_rank(matrix)
-    null = _null_space(matrix, rank)
-    motions = known_motions(geometry, names)
-    directions = _named_null_basis(null, names, motions)
+    null = np.linalg.svd(matrix, full_matrices=True)[2][rank:].T  # (p, p − rank)
+    directions = _named_null_basis(null, names, known_motions(geometry, names))
     identifiable = tuple(n for k, n in enumerate(names) if np.linalg.norm(null[k]) < 1e-6)
 
     if fixed is None:
-        structural = structural_gauge(geometry, names)
-        chosen = [(n, GaugeKind.STRUCTURAL, gauge_reason(GaugeKind.STRUCTURAL, m)) for n, m in structural]
+        structural = GaugeKind.STRUCTURAL
+        chosen = [(n, structural, gauge_reason(structural, m)) for n, m in structural_gauge(geometry, names)]
         free = [k for k, n in enumerate(names) if n not in {c for c, _, _ in chosen}]
         sub = matrix[:, free]
         sub_rank, _ = numerical_rank(sub)
         if sub_rank < len(free):
             _, _, pivots = scipy.linalg.qr(sub, pivoting=True, mode="economic")
-            for k in pivots[sub_rank:]:
-                chosen.append((names[free[k]], GaugeKind.DESIGN, gauge_reason(GaugeKind.DESIGN)))
+            chosen += [(names[free[k]], GaugeKind.DESIGN, gauge_reason(GaugeKind.DESIGN)) for k in pivots[sub_rank:]]
     else:
         parameter_index(list(fixed))
         unknown = [n for n in fixed if n not in names]
@@ -478,9 +414,8 @@ def analyse(
     free = [k for k, n in enumerate(names) if n not in fixed_names]
     free_rank, _ = numerical_rank(matrix[:, free])
     if free_rank < len(free):
-        missing = len(free) - free_rank
         raise HexcalError(
-            f"gauge: fixing {fixed_names} leaves {missing} direction(s) unobservable; "
+            f"gauge: fixing {fixed_names} leaves {len(free) - free_rank} direction(s) unobservable; "
             f"the design has rank {rank} of {len(names)}, so {len(names) - rank} parameters must be fixed"
         )
     values = tuple(float(v) for v in geometry.parameters(fixed_names)) if fixed_names else ()
@@ -514,17 +449,9 @@ def fit_covariance(matrix: np.ndarray, chi2: float, dof: int) -> np.ndarray:
     """The covariance of a solved fit's unknowns from its whitened Jacobian (n, m): :func:`parameter_covariance`,
     inflated by χ²/ν where that exceeds 1 (the data scatter more than the error model says). One rule for the
     plate's fit and a set-up's."""
-    covariance = parameter_covariance(matrix)
-    covariance *= max(1.0, chi2 / dof) if dof > 0 else 1.0
-    return covariance
-
-
-def prediction_standard_error(covariance: np.ndarray, sensitivities: np.ndarray) -> np.ndarray:
-    """Standard error of quantities with sensitivities (…, m) to the parameters, in their unit."""
-    return np.sqrt(np.einsum("...i,ij,...j->...", sensitivities, covariance, sensitivities))
+    return parameter_covariance(matrix) * (max(1.0, chi2 / dof) if dof > 0 else 1.0)
 
 
 def operator_sigma(operator: ConstraintOperator, height_sigma: float, lever: float) -> np.ndarray:
     """σ (k,) of each equation: ``height_sigma`` mm for heights, height_sigma/lever rad for angles."""
-    units = operator.equation_units
-    return np.array([height_sigma if u == "mm" else height_sigma / lever for u in units])
+    return np.array([height_sigma if u == "mm" else height_sigma / lever for u in operator.equation_units])

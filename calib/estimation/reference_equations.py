@@ -75,8 +75,7 @@ def contacts(geometry: Geometry, setup: ReferenceSetup, rows: SetupRows) -> tupl
     balls = np.array([m.ball_in(geometry) for m in mountings])
     if rows.offsets is not None:
         balls = balls + np.asarray(rows.offsets, dtype=float)[:, None] * np.array([m.axis for m in mountings])
-    R = rotation_matrix(rows.poses[:, :3])
-    return balls, rows.poses[:, 3:] + np.einsum("nij,nj->ni", R, balls)
+    return balls, rows.poses[:, 3:] + np.einsum("nij,nj->ni", rotation_matrix(rows.poses[:, :3]), balls)
 
 
 def reference_jacobian(
@@ -90,13 +89,11 @@ def reference_jacobian(
     parameters = geometry.parameter_names if parameters is None else tuple(parameters)
     names = unknown_names(setup, parameters)
     column = {name: j for j, name in enumerate(names)}
-    n = len(rows.poses)
     normals = np.array([setup.reference(setup.touches[t].reference).normal for t in rows.touch])
     balls, world = contacts(geometry, setup, rows)
-    dx = pose_parameter_jacobian(geometry, rows.poses, parameters)
-    ball_jacobian = point_jacobian(rows.poses, dx, balls)  # one contact point per row
+    ball_jacobian = point_jacobian(rows.poses, pose_parameter_jacobian(geometry, rows.poses, parameters), balls)
     R = rotation_matrix(rows.poses[:, :3])
-    out = np.zeros((n, len(names)))
+    out = np.zeros((len(rows.poses), len(names)))
     out[:, : len(parameters)] = np.einsum("ni,nip->np", normals, ball_jacobian)
     for k, t in enumerate(rows.touch):
         touch = setup.touches[t]
@@ -118,8 +115,7 @@ def reference_jacobian(
     if setup.lead_model:  # a leg's length error s·Δq moves h as its offset does, times its extension
         offsets = pose_parameter_jacobian(geometry, rows.poses, [f"q_off{leg}" for leg in range(1, 7)])
         legs = np.einsum("ni,nip->np", normals, point_jacobian(rows.poses, offsets, balls))
-        extension = inverse_kinematics(geometry, rows.poses)
-        out[:, [column[name] for name in LEAD_SCALES]] = legs * extension
+        out[:, [column[name] for name in LEAD_SCALES]] = legs * inverse_kinematics(geometry, rows.poses)
     return out, names
 
 
@@ -152,20 +148,15 @@ def touching_poses(
     home = np.asarray(geometry.home_pose, dtype=float)
     home_contact = home[3:] + rotation_matrix(home[:3]) @ ball
     target = reference.normal @ home_contact + touch.levels[level_index]
-    axes = reference.plane_axes()
     found: list[np.ndarray] = []
     for _ in range(200):
         poses = np.tile(home, (4 * count, 1))
         poses[:, :3] += rng.uniform(-tilt, tilt, (4 * count, 3))
-        spread = rng.uniform(-0.5, 0.5, (4 * count, 2)) * reference.side
-        contacts = home_contact + spread @ axes
-        R = rotation_matrix(poses[:, :3])
-        poses[:, 3:] = contacts - np.einsum("nij,j->ni", R, ball)
+        contacts = home_contact + rng.uniform(-0.5, 0.5, (4 * count, 2)) * reference.side @ reference.plane_axes()
+        poses[:, 3:] = contacts - np.einsum("nij,j->ni", rotation_matrix(poses[:, :3]), ball)
         # onto the reference: move along its normal until n·contact is the level's
         poses[:, 3:] += (target - contacts @ reference.normal)[:, None] * reference.normal
-        legs = inverse_kinematics(geometry, poses)
-        inside = within_stroke(geometry, legs, margin)
-        found += list(poses[inside])
+        found += list(poses[within_stroke(geometry, inverse_kinematics(geometry, poses), margin)])
         if len(found) >= count:
             return np.array(found[:count])
     raise HexcalError(
@@ -196,8 +187,7 @@ def equation_covariance(
     for reference in setup.references:  # a reference's map is the same under all its touches and levels
         touches = [t for t, touch in enumerate(setup.touches) if touch.reference == reference.name]
         mine = np.flatnonzero(np.isin(rows.touch, touches))
-        points = world[mine] @ reference.plane_axes().T
-        covariance[np.ix_(mine, mine)] += reference_field(reference, points)
+        covariance[np.ix_(mine, mine)] += reference_field(reference, world[mine] @ reference.plane_axes().T)
     return covariance
 
 
@@ -226,16 +216,12 @@ def certified_map(setup: ReferenceSetup, rows: SetupRows, world: np.ndarray) -> 
 
 def prior_rows(setup: ReferenceSetup, names: Sequence[str]) -> tuple[np.ndarray, np.ndarray]:
     """Whitened prior equations A·θ = b (rows, u) and (rows,): squares' squareness, length standards."""
-    rows, targets = [], []
-    for square in setup.squares:
-        row = np.zeros(len(names))
-        row[names.index(f"{square.name}.squareness")] = 2.0 / square.squareness_rad  # certified value as 2σ
-        rows.append(row)
-        targets.append(0.0)
-    for standard in setup.standards:
+    matrix = np.zeros((len(setup.squares) + len(setup.standards), len(names)))
+    targets = np.zeros(len(matrix))
+    for k, square in enumerate(setup.squares):
+        matrix[k, names.index(f"{square.name}.squareness")] = 2.0 / square.squareness_rad  # certified value as 2σ
+    for k, standard in enumerate(setup.standards, start=len(setup.squares)):
         lower, upper = (names.index(name) for name in standard.held_names())
-        row = np.zeros(len(names))
-        row[upper], row[lower] = 1.0 / standard.uncertainty, -1.0 / standard.uncertainty
-        rows.append(row)
-        targets.append(standard.separation / standard.uncertainty)
-    return np.array(rows).reshape(-1, len(names)), np.array(targets)
+        matrix[k, upper], matrix[k, lower] = 1.0 / standard.uncertainty, -1.0 / standard.uncertainty
+        targets[k] = standard.separation / standard.uncertainty
+    return matrix, targets

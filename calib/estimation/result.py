@@ -4,7 +4,9 @@
 its :class:`IdentificationStatus` is ``ok`` or the first rule the fit broke: too few
 equations per unknown (:data:`EQUATIONS_PER_UNKNOWN`), a χ² or a signature test
 improbable under the error model (:data:`ADEQUACY_P`, :data:`SIGNATURE_CAUSES`), … The
-report and the run's files read both back (:mod:`calib.run.record`).
+report and the run's files read both back (:mod:`calib.run.record`). The plate's fit and a set-up's
+make their results, refused or solved, through one :class:`FitContext` (:meth:`FitContext.conclude`:
+χ², the calibrated machine, the verdict).
 """
 
 from __future__ import annotations
@@ -12,6 +14,7 @@ from __future__ import annotations
 import dataclasses
 import enum
 import math
+import time
 from collections.abc import Callable, Sequence
 
 import numpy as np
@@ -19,7 +22,7 @@ import numpy as np
 from calib import defaults
 from calib.errors import HexcalError
 from calib.estimation.accuracy import LEAD_SCALES, MeasurementBias, PredictedAccuracy
-from calib.estimation.adequacy import SignatureTest
+from calib.estimation.adequacy import SignatureTest, chi2_survival
 from calib.machine.geometry import Geometry
 from calib.machine.workspace import Workspace
 from calib.setup.budget import ErrorBudget
@@ -214,6 +217,9 @@ class IdentificationResult:
         return self.equations - self.unknowns
 
     def to_dict(self) -> dict[str, object]:
+        backlash = {leg: {"lost_motion": v * 1e3, "standard_error": e * 1e3} for leg, (v, e) in self.backlash.items()}
+        predicted = self.accuracy.to_dict() if self.accuracy is not None else None
+        accuracy = {"workspace": self.workspace.to_dict(), "tolerance_um": self.tolerance * 1e3, "predicted": predicted}
         return {
             "converged": self.converged,
             "accepted": self.success,
@@ -227,25 +233,15 @@ class IdentificationResult:
             "values": dict(zip(self.parameters, self.values.tolist(), strict=True)) if self.values.size else {},
             "standard_errors_um": self.lengths_um(self.standard_errors),
             "unobservable": list(self.unobservable),
-            "backlash_um": {
-                leg: {"lost_motion": v * 1e3, "standard_error": e * 1e3} for leg, (v, e) in self.backlash.items()
-            },
+            "backlash_um": backlash,
             "iterations": len(self.cost_history),
             "nfev": self.nfev,
             "wall_s": self.wall,
             "warnings": list(self.warnings),
-            "equations": self.equations,
-            "unknowns": self.unknowns,
-            "dof": self.dof,
-            "chi2": self.chi2,
-            "chi2_p": self.chi2_p,
+            **{key: getattr(self, key) for key in ("equations", "unknowns", "dof", "chi2", "chi2_p")},
             "lost_motion_at_bound": list(self.at_bound),
             "signatures": [test.to_dict() for test in self.signatures],
-            "accuracy": {
-                "workspace": self.workspace.to_dict(),
-                "tolerance_um": self.tolerance * 1e3,
-                "predicted": self.accuracy.to_dict() if self.accuracy is not None else None,
-            },
+            "accuracy": accuracy,
             **(self._setup_dict() if self.setup is not None else {}),
         }
 
@@ -263,29 +259,6 @@ class IdentificationResult:
         return {name: self.unit(name) for name in self.parameters}
 
 
-def unsolved_fields(parameters: tuple[str, ...], rows: int, readings: int) -> dict[str, object]:
-    """What an :class:`IdentificationResult` holds before (or without) a solution: nothing estimated, for
-    ``parameters``, ``rows`` rows of ``readings`` equations each. A fit's result is these, then what it found."""
-    nothing = np.zeros(0)
-    return {
-        "geometry": None,
-        "parameters": parameters,
-        "values": nothing,
-        "standard_errors": nothing,
-        "covariance": np.zeros((0, 0)),
-        "rank": 0,
-        "unobservable": (),
-        "cost_history": nothing,
-        "value_history": np.zeros((0, len(parameters))),
-        "residuals": np.zeros((rows, readings)),
-        "residual_rms": math.nan,
-        "held_values": np.zeros((0, readings)),
-        "nfev": 0,
-        "backlash": {},
-        "normalised": np.zeros((rows, readings)),
-    }
-
-
 def row_labels(plane: np.ndarray, config: np.ndarray) -> list[str]:
     """How :func:`worst_rows` names each row of a measurement file: its plane (or group) and config columns."""
     return [f"plane {p}, config {c}" for p, c in zip(plane, config, strict=True)]
@@ -298,36 +271,12 @@ def worst_rows(labels: Sequence[str], normalised: np.ndarray, count: int = WORST
     reading stands out far above the rest; errors of the model spread over many rows.
     """
     worst = np.abs(normalised).max(axis=1)
-    order = np.argsort(-worst)[:count]
-    rows = ", ".join(f"row {r + 1} ({labels[r]}) {worst[r]:.1f}σ" for r in order)
-    median = float(np.median(worst))
-    return f"largest normalised residuals: {rows}; median {median:.2f}σ"
-
-
-def fit_line(chi2: float, dof: int, chi2_p: float, residual_rms: float, budget_rms: float) -> str:
-    """How well a solved fit explains its data, as every verdict says it (residual and budget RMS in mm)."""
-    return (
-        f"χ² = {chi2:.4g} for ν = {dof} (p = {chi2_p:.2g}); residual RMS {residual_rms * 1e3:.3g} µm "
-        f"against equations' σ of {budget_rms * 1e3:.3g} µm (RMS)"
-    )
-
-
-def too_few_equations(source: str, equations: int, unknowns: int, counted: str, where: str) -> str | None:
-    """The refusal of a fit with fewer than :data:`EQUATIONS_PER_UNKNOWN` equations per unknown, or None.
-
-    ``counted``: what the unknowns are (``35 parameters, 6 held values``); ``where``: where to measure more.
-    """
-    if equations >= EQUATIONS_PER_UNKNOWN * unknowns:
-        return None
-    needed = math.ceil(EQUATIONS_PER_UNKNOWN * unknowns)
-    return (
-        f"{source}: {equations} equations for {unknowns} unknowns ({counted}): a calibration needs at least "
-        f"{EQUATIONS_PER_UNKNOWN:g} equations per unknown ({needed}); measure {needed - equations} more, {where}"
-    )
+    rows = ", ".join(f"row {r + 1} ({labels[r]}) {worst[r]:.1f}σ" for r in np.argsort(-worst)[:count])
+    return f"largest normalised residuals: {rows}; median {float(np.median(worst)):.2f}σ"
 
 
 def verdict(
-    source: str,
+    context: FitContext,
     *,
     stopped: str | None,
     solved: str,
@@ -335,17 +284,17 @@ def verdict(
     chi2_p: float,
     worst: Callable[[], str],
     accuracy: PredictedAccuracy | None,
-    tolerance: float,
-    remedy: str,
     signatures: Sequence[SignatureTest] = (),
 ) -> tuple[IdentificationStatus, str]:
     """The first rule a solved fit breaks, and what to do about it; or ``ok`` and a summary (conventions §17).
 
-    ``stopped``: the solver's message when it did not converge (None: it did); ``solved``: how it
-    converged; ``fit``: :func:`fit_line`; ``worst``: :func:`worst_rows` of the fit, asked for only when
-    a rule fails; ``tolerance``, mm: what ``accuracy.max_um`` is held to; ``remedy``: what to add when
-    it is over. One verdict for the plate's fit and a set-up's.
+    ``context``: the fit's (its ``source``, its ``tolerance`` in mm that ``accuracy.max_um`` is held to,
+    its ``remedy`` when it is over); ``stopped``: the solver's message when it did not converge (None: it
+    did); ``solved``: how it converged; ``fit``: how well it explains its data (χ², residual and σ RMS);
+    ``worst``: :func:`worst_rows` of the fit, asked for only when a rule fails. One verdict for the plate's
+    fit and a set-up's.
     """
+    source, tolerance = context.source, context.tolerance
     if stopped is not None or accuracy is None:  # no prediction without a converged solution
         return IdentificationStatus.NOT_CONVERGED, f"{source}: the solver stopped without converging ({stopped})"
     fired = [test for test in signatures if test.p < ADEQUACY_P]
@@ -358,15 +307,13 @@ def verdict(
     if chi2_p < ADEQUACY_P:
         return IdentificationStatus.MODEL_INADEQUATE, (
             f"{source}: the kinematic model does not explain the data: {fit}. Systematic errors beyond the error "
-            "model (lead, heat, joints, deflection, a table or fixture that moved) or a bad reading; "
-            + worst()
-            + f".{signs} Check the residual plots; a calibrated machine from these data would claim more than it has"
+            f"model (lead, heat, joints, deflection, a table or fixture that moved) or a bad reading; {worst()}."
+            f"{signs} Check the residual plots; a calibrated machine from these data would claim more than it has"
         )
     if fired:
         return IdentificationStatus.MODEL_INADEQUATE, (
-            f"{source}: the residual is small ({fit}) but not of the error model's kind.{signs} "
-            + worst()
-            + ". A calibrated machine from these data would claim more than it has"
+            f"{source}: the residual is small ({fit}) but not of the error model's kind.{signs} {worst()}. "
+            "A calibrated machine from these data would claim more than it has"
         )
     claim = (
         f"predicted accuracy over the working volume {accuracy.max_um:.3g} µm (95th percentile of the largest "
@@ -375,6 +322,132 @@ def verdict(
     if accuracy.max_um > tolerance * 1e3:
         return IdentificationStatus.OVER_TOLERANCE, (
             f"{source}: {claim} exceeds the tolerance {tolerance * 1e3:.3g} µm: the data cannot support "
-            f"that accuracy; {remedy}"
+            f"that accuracy; {context.remedy}"
         )
     return IdentificationStatus.OK, f"{solved}; {fit}; {claim}"
+
+
+#: What a :class:`FitContext` gives each of its results as it holds it.
+_SHARED = "parameters operator gauge budget budget_rms equations unknowns workspace tolerance setup units".split()
+
+
+@dataclasses.dataclass(kw_only=True)
+class FitContext:
+    """What every result of one fit shares: its data's size, its error model and the rules' inputs.
+
+    The plate's fit (:mod:`calib.estimation.identification`) and a set-up's
+    (:mod:`calib.estimation.setup_fit`) make their results through it, refused or solved.
+    ``parameters``: the result's columns, the machine's ``free`` parameters first; ``sigma`` (n, k): the
+    marginal σ (mm) of each of the n rows' k equations; ``started``: :func:`time.perf_counter` at the start;
+    ``model``: the starting machine; ``labels``: each row's name (:func:`worst_rows`); ``remedy``: what to
+    add when a solved fit is over the tolerance.
+    """
+
+    source: str
+    parameters: tuple[str, ...]
+    free: tuple[str, ...]
+    gauge: tuple[str, ...]
+    unknowns: int
+    budget: ErrorBudget
+    sigma: np.ndarray
+    workspace: Workspace
+    tolerance: float
+    warnings: list[str]
+    started: float
+    model: Geometry
+    labels: Callable[[], Sequence[str]]
+    remedy: str
+    operator: ConstraintOperator | None = None
+    setup: str | None = None
+    units: tuple[str, ...] = ()
+
+    @property
+    def equations(self) -> int:
+        return self.sigma.size
+
+    @property
+    def dof(self) -> int:
+        return self.equations - self.unknowns
+
+    @property
+    def budget_rms(self) -> float:
+        """RMS of the equations' σ, mm."""
+        return float(np.sqrt(np.mean(self.sigma**2)))
+
+    def result(self, status: IdentificationStatus, message: str, **fields) -> IdentificationResult:
+        """An :class:`IdentificationResult` of this fit: nothing estimated, but what ``fields`` holds."""
+        unsolved = {
+            **dict.fromkeys(("values", "standard_errors", "cost_history"), np.zeros(0)),
+            **dict(geometry=None, rank=0, unobservable=(), residual_rms=math.nan, nfev=0, backlash={}),
+            "covariance": np.zeros((0, 0)),
+            "value_history": np.zeros((0, len(self.parameters))),
+            "held_values": np.zeros((0, self.sigma.shape[1])),
+            "residuals": np.zeros(self.sigma.shape),
+            "normalised": np.zeros(self.sigma.shape),
+        }
+        return IdentificationResult(
+            status=status,
+            message=message,
+            wall=time.perf_counter() - self.started,
+            warnings=tuple(self.warnings),
+            **{name: getattr(self, name) for name in _SHARED},
+            **{**unsolved, **fields},
+        )
+
+    def too_few(self, counted: str, where: str, rank: int) -> IdentificationResult | None:
+        """The refusal of a fit with fewer than :data:`EQUATIONS_PER_UNKNOWN` equations per unknown, or None.
+
+        ``counted``: what the unknowns are (``35 parameters, 6 held values``); ``where``: where to measure more.
+        """
+        if self.equations >= EQUATIONS_PER_UNKNOWN * self.unknowns:
+            return None
+        needed = math.ceil(EQUATIONS_PER_UNKNOWN * self.unknowns)
+        message = (
+            f"{self.source}: {self.equations} equations for {self.unknowns} unknowns ({counted}): a calibration "
+            f"needs at least {EQUATIONS_PER_UNKNOWN:g} equations per unknown ({needed}); measure "
+            f"{needed - self.equations} more, {where}"
+        )
+        return self.result(IdentificationStatus.TOO_FEW_EQUATIONS, message, rank=rank)
+
+    def conclude(
+        self, solution, *, solved: str, assess: Callable[[Geometry], dict[str, object]], **fields
+    ) -> IdentificationResult:
+        """A solved fit's result under :func:`verdict`, the plate's and a set-up's alike.
+
+        ``solution``: what ``scipy.optimize.least_squares`` returned; ``solved``: how it converged; ``assess``:
+        a converged fit's ``accuracy``, ``signatures`` (and ``bias``) from its calibrated machine; ``fields``:
+        the result's at the solution, among them (needed here) ``values`` as reported and their
+        ``covariance``, ``residuals`` (n, k) mm and ``normalised`` (residual ÷ σ).
+        """
+        chi2, converged = 2.0 * float(solution.cost), bool(solution.status > 0)
+        chi2_p = chi2_survival(chi2, self.dof)
+        residual_rms = float(np.sqrt(np.mean(fields["residuals"] ** 2)))
+        calibrated = Geometry.from_parameters(fields["values"][: len(self.free)], self.model, self.free)
+        geometry = dataclasses.replace(calibrated, name=f"{self.model.name}-calibrated")
+        found = assess(geometry) if converged else {}
+        status, message = verdict(
+            self,
+            stopped=None if converged else str(solution.message),
+            solved=solved,
+            fit=(
+                f"χ² = {chi2:.4g} for ν = {self.dof} (p = {chi2_p:.2g}); residual RMS {residual_rms * 1e3:.3g} µm "
+                f"against equations' σ of {self.budget_rms * 1e3:.3g} µm (RMS)"
+            ),
+            chi2_p=chi2_p,
+            worst=lambda: worst_rows(self.labels(), fields["normalised"]),
+            accuracy=found.get("accuracy"),
+            signatures=found.get("signatures", ()),
+        )
+        return self.result(
+            status,
+            message,
+            geometry=geometry if converged else None,
+            standard_errors=np.sqrt(np.diag(fields["covariance"])),
+            residual_rms=residual_rms,
+            nfev=int(solution.nfev),
+            converged=converged,
+            chi2=chi2,
+            chi2_p=chi2_p,
+            **found,
+            **fields,
+        )

@@ -15,15 +15,14 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import numpy as np
 
-from calib import defaults
 from calib.acquisition.measurements import MeasurementError
 from calib.acquisition.setup_measurements import SetupData, setup_groups, setup_row_labels
 from calib.estimation.accuracy import LEAD_SCALES, MeasurementBias, PredictedAccuracy, fitted_shift, predict_accuracy
-from calib.estimation.adequacy import SignatureTest, chi2_survival, error_columns, signature_tests
+from calib.estimation.adequacy import diagnose, error_columns
 from calib.estimation.equations import KinematicsError
 from calib.estimation.observability import (
     RANK_TOLERANCE,
@@ -44,15 +43,7 @@ from calib.estimation.reference_equations import (
     unknown_names,
     unknown_unit,
 )
-from calib.estimation.result import (
-    IdentificationResult,
-    IdentificationStatus,
-    fit_line,
-    too_few_equations,
-    unsolved_fields,
-    verdict,
-    worst_rows,
-)
+from calib.estimation.result import FitContext, IdentificationResult, IdentificationStatus
 from calib.machine.geometry import Geometry
 from calib.machine.kinematics import inverse_kinematics
 from calib.machine.workspace import Workspace
@@ -121,19 +112,24 @@ def assess_setup(
     jacobian, names = reference_jacobian(geometry, setup, rows, parameters)
     legs = jacobian[:, [names.index(f"q_off{i}") for i in range(1, 7)]]
     _, world = contacts(geometry, setup, rows)
-    covariance = equation_covariance(setup, rows, world, legs, budget)
-    whitener = np.linalg.cholesky(covariance)
-    whitened = np.linalg.solve(whitener, jacobian)
-    whitened = np.vstack([whitened, prior_rows(setup, names)[0]])
+    whitener = np.linalg.cholesky(equation_covariance(setup, rows, world, legs, budget))
+    whitened = np.vstack([np.linalg.solve(whitener, jacobian), prior_rows(setup, names)[0]])
     rank, _ = numerical_rank(whitened)
     _, _, vt = np.linalg.svd(whitened, full_matrices=True)
-    null = vt[rank:].T
     accuracy, full = None, None
     if rank == len(names):
         full = parameter_covariance(whitened)  # the one covariance, its rank guard included
-        bias = _lead_bias(setup, names, parameters, whitened, whitener, legs, inverse_kinematics(geometry, rows.poses))
-        accuracy = _statement(geometry, setup, names, parameters, full, budget, workspace, bias)
-    return SetupAssessment(setup.name, len(rows.poses), len(names), rank, null, names, accuracy, full)
+        whiten = _whitening(whitener, len(whitened) - len(jacobian))
+        lead = error_columns(legs, inverse_kinematics(geometry, rows.poses), None, 1)["lead"]
+        shift = fitted_shift(whitened, whiten(lead))
+        accuracy = _statement(geometry, setup, names, parameters, full, budget, workspace, shift)
+    return SetupAssessment(setup.name, len(rows.poses), len(names), rank, vt[rank:].T, names, accuracy, full)
+
+
+def _whitening(whitener: np.ndarray, priors: int) -> Callable[[np.ndarray], np.ndarray]:
+    """Columns (n, e) of the readings, unwhitened, to rows of a set-up's whitened system: the priors' ``priors``
+    rows below see none of them."""
+    return lambda extra: np.vstack([np.linalg.solve(whitener, extra), np.zeros((priors, extra.shape[1]))])
 
 
 def _statement(
@@ -144,41 +140,17 @@ def _statement(
     covariance: np.ndarray,
     budget: ErrorBudget,
     workspace: Workspace,
-    bias: MeasurementBias | None = None,
+    shift: np.ndarray,
 ) -> PredictedAccuracy:
     """The statement of §17 from a set-up's covariance: the machine's parameters, and with the lead
     model the estimated lead scales (jointly, as the controller compensates them) instead of the declared lead
-    (without it, the declared lead at use and as it shifted the fit, ``bias``)."""
+    (without it, the declared lead at use and as it shifted the fit: ``shift`` (u, 6), ∂θ̂/∂s)."""
+    bias = None if setup.lead_model else MeasurementBias(shift[[names.index(name) for name in parameters]])
     chosen = [*parameters, *(LEAD_SCALES if setup.lead_model else ())]
     keep = [names.index(name) for name in chosen]
-    return predict_accuracy(
-        geometry,
-        covariance[np.ix_(keep, keep)],
-        chosen,
-        workspace.poses(geometry),
-        lead_sigma=0.0 if setup.lead_model else budget.lead_sigma,
-        bias=bias,
-    )
-
-
-def _lead_bias(
-    setup: ReferenceSetup,
-    names: Sequence[str],
-    parameters: Sequence[str],
-    whitened: np.ndarray,
-    whitener: np.ndarray,
-    offsets: np.ndarray,
-    extensions: np.ndarray,
-) -> MeasurementBias | None:
-    """How the legs' lead during the measurement shifts a set-up's fit (none with the lead model, which
-    estimates it). ``whitened``: the fit's whitened Jacobian with its prior rows below; ``offsets`` (n, 6):
-    the readings' unwhitened derivatives by the leg offsets; ``extensions`` (n, 6), mm: the encoder readings."""
-    if setup.lead_model:
-        return None
-    lead = np.linalg.solve(whitener, error_columns(offsets, extensions, None, 1)["lead"])
-    lead = np.vstack([lead, np.zeros((len(whitened) - len(lead), lead.shape[1]))])  # the priors see no lead
-    shift = fitted_shift(whitened, lead)
-    return MeasurementBias(shift[[list(names).index(name) for name in parameters]])
+    lead_sigma = 0.0 if setup.lead_model else budget.lead_sigma
+    poses = workspace.poses(geometry)
+    return predict_accuracy(geometry, covariance[np.ix_(keep, keep)], chosen, poses, lead_sigma, bias=bias)
 
 
 # ---------------------------------------------------------------------- identification over a set-up
@@ -193,13 +165,12 @@ def identify_setup(
     model: Geometry,
     setup: ReferenceSetup,
     data: SetupData,
-    budget: ErrorBudget | None = None,
-    gauge: Sequence[str] | None = None,
-    workspace: Workspace | None = None,
-    max_nfev: int = 100,
-    *,
-    tolerance: float | None = None,
-    source: str | None = None,
+    budget: ErrorBudget | None,
+    gauge: Sequence[str] | None,
+    workspace: Workspace,
+    max_nfev: int,
+    tolerance: float,
+    source: str | None,
 ) -> IdentificationResult:
     """Identify the machine, the mountings' balls, the squares and the held values from a set-up's data.
 
@@ -208,10 +179,11 @@ def identify_setup(
     squareness held to its certificate by a prior. Held to the plate's rules
     (:func:`calib.estimation.result.verdict`): every unknown determined, enough equations
     per unknown, converged, χ² and the signature tests consistent with the error model,
-    the statement within ``tolerance`` (mm, default the sensing defaults'). Call it
-    through :func:`calib.estimation.identification.identify`.
+    the statement over ``workspace`` within ``tolerance`` (mm). Call it
+    through :func:`calib.estimation.identification.identify`, which gives the defaults.
     """
-    import scipy.optimize
+    from scipy.linalg import solve_triangular
+    from scipy.optimize import least_squares
 
     from calib.machine.kinematics import forward_kinematics
 
@@ -221,8 +193,6 @@ def identify_setup(
         raise MeasurementError(f"{source}: no rows")
     setup.check_on(model)
     budget = budget or ErrorBudget(lost_motion=0.0)
-    workspace = workspace or Workspace()
-    tolerance = defaults.SENSING.tolerance if tolerance is None else float(tolerance)
     gauge = structural_gauge_of(model) if gauge is None else tuple(gauge)
     parameters = tuple(name for name in model.parameter_names if name not in set(gauge))
     names = unknown_names(setup, parameters)
@@ -243,12 +213,8 @@ def identify_setup(
         last[0] = result.poses
         return geometry, current, SetupRows(data.touch, data.level, result.poses, data.offsets)
 
-    held_column = np.array(
-        [
-            names.index(f"{setup.touches[t].reference}@{setup.touches[t].levels[lv]:g}")
-            for t, lv in zip(data.touch, data.level, strict=True)
-        ]
-    )
+    touches = [setup.touches[t] for t in data.touch]  # each row's, and the column of its held value:
+    held = np.array([names.index(f"{t.reference}@{t.levels[lv]:g}") for t, lv in zip(touches, data.level, strict=True)])
     start = np.zeros(len(names))
     start[:p] = model.parameters(parameters)
     for mounting in setup.mountings:
@@ -256,10 +222,10 @@ def identify_setup(
             start[names.index(name)] = mounting.ball[axis]
     geometry, current, rows = unpack(start)
     values = reference_values(geometry, current, rows)
-    for column in np.unique(held_column):
-        start[column] = values[held_column == column].mean()
-    jacobian, _ = reference_jacobian(geometry, current, rows, parameters)
-    legs = jacobian[:, [names.index(f"q_off{i}") for i in range(1, 7)]]
+    for column in np.unique(held):
+        start[column] = values[held == column].mean()
+    offset_columns = [names.index(f"q_off{i}") for i in range(1, 7)]
+    legs = reference_jacobian(geometry, current, rows, parameters)[0][:, offset_columns]
     _, world = contacts(geometry, current, rows)
     covariance = equation_covariance(current, rows, world, legs, budget)
     sigma = np.sqrt(np.diag(covariance))  # each equation's marginal σ, mm
@@ -269,10 +235,10 @@ def identify_setup(
     def misfit(theta: np.ndarray) -> np.ndarray:
         geometry, current, rows = unpack(theta)
         _, world = contacts(geometry, current, rows)
-        return reference_values(geometry, current, rows) - certified_map(current, rows, world) - theta[held_column]
+        return reference_values(geometry, current, rows) - certified_map(current, rows, world) - theta[held]
 
     def residuals(theta: np.ndarray) -> np.ndarray:
-        white = scipy.linalg.solve_triangular(whitener, misfit(theta), lower=True)
+        white = solve_triangular(whitener, misfit(theta), lower=True)
         return np.concatenate([white, prior_matrix @ theta - prior_targets])
 
     def jac(theta: np.ndarray) -> np.ndarray:
@@ -280,127 +246,63 @@ def identify_setup(
         j, _ = reference_jacobian(geometry, current, rows, parameters)
         if lead_columns:  # at the nut's travel: the extension seen by the lead columns is the motor's
             j[:, lead_columns] /= 1.0 + theta[lead_columns]
-        white = scipy.linalg.solve_triangular(whitener, j, lower=True)
-        return np.vstack([white, prior_matrix])
+        return np.vstack([solve_triangular(whitener, j, lower=True), prior_matrix])
 
-    n = len(dq)
-    budget_rms = float(np.sqrt(np.mean(sigma**2))) if n else math.nan
-
-    def result(status: IdentificationStatus, message: str, **fields) -> IdentificationResult:
-        return IdentificationResult(
-            status=status,
-            message=message,
-            operator=None,
-            gauge=tuple(gauge),
-            budget_rms=budget_rms,
-            budget=budget,
-            wall=time.perf_counter() - started,
-            equations=n,
-            unknowns=len(names),
-            workspace=workspace,
-            tolerance=tolerance,
-            setup=setup.name,
-            units=tuple(unknown_unit(name) for name in names),
-            warnings=tuple(data.notes),
-            **{**unsolved_fields(names, n, 1), **fields},
-        )
+    fit = FitContext(
+        source=source,
+        parameters=names,
+        free=parameters,
+        gauge=gauge,
+        unknowns=len(names),
+        budget=budget,
+        sigma=sigma[:, None],
+        workspace=workspace,
+        tolerance=tolerance,
+        warnings=list(data.notes),
+        started=started,
+        model=model,
+        labels=lambda: setup_row_labels(setup, data.touch, data.level),
+        remedy="add references or configurations (a length standard, a square), or relax --tolerance-um",
+        setup=setup.name,
+        units=tuple(unknown_unit(name) for name in names),
+    )
 
     # the rank guard, before the solve (as the plate's identification does): what no row can move stays named
     rank, unobservable = setup_identifiability(setup, data, names, jac(start))
     if unobservable:
-        message = _rank_message(source, gauge, rank, names, unobservable)
-        return result(IdentificationStatus.RANK_DEFICIENT, message, rank=rank, unobservable=unobservable)
-    few = too_few_equations(
-        source, n, len(names), f"{p} parameters and {len(names) - p} unknowns of the set-up", "over its references"
-    )
+        return _rank_refusal(fit, rank, unobservable)
+    few = fit.too_few(f"{p} parameters and {len(names) - p} unknowns of the set-up", "over its references", rank)
     if few is not None:
-        return result(IdentificationStatus.TOO_FEW_EQUATIONS, few, rank=rank)
+        return few
     try:
-        solution = scipy.optimize.least_squares(
-            residuals, start, jac=jac, method="lm", max_nfev=max_nfev, x_scale="jac"
-        )
+        solution = least_squares(residuals, start, jac=jac, method="lm", max_nfev=max_nfev, x_scale="jac")
     except KinematicsError as error:
-        return result(
-            IdentificationStatus.NOT_CONVERGED, f"{source}: the solver left the workspace ({error})", rank=rank
-        )
-    converged = bool(solution.status > 0)
+        message = f"{source}: the solver left the workspace ({error})"
+        return fit.result(IdentificationStatus.NOT_CONVERGED, message, rank=rank)
     final = jac(solution.x)
-    chi2 = 2.0 * float(solution.cost)
     rank, unobservable = setup_identifiability(setup, data, names, final)
     if unobservable:  # determined at the start, not at the solution
-        message = _rank_message(source, gauge, rank, names, unobservable) + " (at the solution)"
-        return result(
-            IdentificationStatus.RANK_DEFICIENT, message, rank=rank, unobservable=unobservable, nfev=solution.nfev
-        )
-    covariance = fit_covariance(final, chi2, len(dq) - len(names))
-    geometry = dataclasses.replace(
-        Geometry.from_parameters(solution.x[:p], model, parameters), name=f"{model.name}-calibrated"
-    )
+        return _rank_refusal(fit, rank, unobservable, " (at the solution)", nfev=solution.nfev)
+    covariance = fit_covariance(final, 2.0 * float(solution.cost), fit.dof)
     residual = misfit(solution.x)
-    normalised = (residual / sigma)[:, None]
-    residual_rms = float(np.sqrt(np.mean(residual**2)))
-    dof = n - len(names)
-    chi2_p = chi2_survival(chi2, dof)
-    accuracy, signatures = None, ()
-    if converged:
-        raw, _ = reference_jacobian(*unpack(solution.x), parameters)
-        offsets = raw[:, [names.index(f"q_off{i}") for i in range(1, 7)]]
-        bias = _lead_bias(setup, names, parameters, final, whitener, offsets, data.dq)
-        accuracy = _statement(geometry, setup, names, parameters, covariance, budget, workspace, bias)
-        signatures = _signatures(final, residuals(solution.x), whitener, offsets, data, budget)
-    fit = fit_line(chi2, dof, chi2_p, residual_rms, budget_rms)
 
-    status, message = verdict(
-        source,
-        stopped=None if converged else str(solution.message),
+    def assess(geometry: Geometry) -> dict[str, object]:
+        offsets = reference_jacobian(*unpack(solution.x), parameters)[0][:, offset_columns]
+        whiten = _whitening(whitener, len(final) - len(offsets))
+        shift, signatures = diagnose(final, residuals(solution.x), whiten, offsets, data.dq, data.time, 1, budget)
+        accuracy = _statement(geometry, setup, names, parameters, covariance, budget, workspace, shift)
+        return {"accuracy": accuracy, "signatures": signatures}
+
+    return fit.conclude(
+        solution,
         solved=f"converged in {solution.nfev} evaluations",
-        fit=fit,
-        chi2_p=chi2_p,
-        worst=lambda: worst_rows(setup_row_labels(setup, data.touch, data.level), normalised),
-        accuracy=accuracy,
-        tolerance=tolerance,
-        remedy="add references or configurations (a length standard, a square), or relax --tolerance-um",
-        signatures=signatures,
-    )
-    return result(
-        status,
-        message,
-        geometry=geometry if converged else None,
+        assess=assess,
         values=solution.x,
-        standard_errors=np.sqrt(np.clip(np.diag(covariance), 0.0, None)),
         covariance=covariance,
-        rank=rank,
         residuals=residual[:, None],
-        residual_rms=residual_rms,
-        nfev=int(solution.nfev),
-        converged=converged,
-        chi2=chi2,
-        chi2_p=chi2_p,
-        accuracy=accuracy,
-        normalised=normalised,
-        signatures=signatures,
+        normalised=(residual / sigma)[:, None],
+        rank=rank,
     )
-
-
-def _signatures(
-    whitened: np.ndarray,
-    residuals: np.ndarray,
-    whitener: np.ndarray,
-    offsets: np.ndarray,
-    data: SetupData,
-    budget: ErrorBudget,
-) -> tuple[SignatureTest, ...]:
-    """The plate's signature tests (:func:`calib.estimation.adequacy.signature_tests`) on a set-up's solved fit:
-    ``whitened`` Jacobian and ``residuals`` with the priors' rows below; ``offsets`` (n, 6) the readings'
-    unwhitened derivatives by the leg offsets. A lead model's estimated scales leave the lead signature nothing
-    to find."""
-    n = len(offsets)
-
-    def whiten(extra: np.ndarray) -> np.ndarray:  # the priors see none of it
-        return np.vstack([np.linalg.solve(whitener, extra), np.zeros((len(whitened) - n, extra.shape[1]))])
-
-    priors = {"lead": budget.lead_sigma, "drift": budget.thermal_drift}
-    return signature_tests(whitened, residuals, whiten, offsets, data.dq, data.time, 1, priors)
 
 
 def setup_identifiability(
@@ -418,17 +320,13 @@ def setup_identifiability(
     rank, _ = numerical_rank(scaled)
     if rank == len(names):
         return rank, ()
-    said = []
     present = set(zip(np.asarray(data.touch).tolist(), np.asarray(data.level).tolist(), strict=True))
-    for t, lv in setup_groups(setup):
-        if (t, lv) not in present:
-            touch = setup.touches[t]
-            said.append(f"no rows of {touch.mounting} on {touch.reference} at {touch.levels[lv]:g} mm")
+    missing = [(setup.touches[t], lv) for t, lv in setup_groups(setup) if (t, lv) not in present]
+    said = [f"no rows of {touch.mounting} on {touch.reference} at {touch.levels[lv]:g} mm" for touch, lv in missing]
     still = scale <= RANK_TOLERANCE * scale.max()
     if still.any():
         said.append(f"no row moves {', '.join(name for name, zero in zip(names, still, strict=True) if zero)}")
-    _, _, vt = np.linalg.svd(scaled, full_matrices=True)
-    rest = vt[rank:].T
+    rest = np.linalg.svd(scaled, full_matrices=True)[2][rank:].T
     rest[still] = 0.0  # the unknowns named above: what is left are combinations of the others
     vectors, sizes, _ = np.linalg.svd(rest, full_matrices=False)
     for k in range(int(np.sum(sizes > 1e-6))):
@@ -438,9 +336,13 @@ def setup_identifiability(
     return rank, tuple(said)
 
 
-def _rank_message(source: str, gauge: Sequence[str], rank: int, names, unobservable) -> str:
-    return (
-        f"{source}: the rows cannot identify every unknown beyond the structural gauge {list(gauge)}: "
-        f"rank {rank} of {len(names)}; " + "; ".join(unobservable) + "; add configurations (or a reference, a "
-        "length standard) that determine them"
+def _rank_refusal(
+    fit: FitContext, rank: int, unobservable: tuple[str, ...], where: str = "", **fields
+) -> IdentificationResult:
+    """A set-up fit's refusal for the unknowns its rows do not determine (:func:`setup_identifiability`)."""
+    message = (
+        f"{fit.source}: the rows cannot identify every unknown beyond the structural gauge {list(fit.gauge)}: "
+        f"rank {rank} of {len(fit.parameters)}; " + "; ".join(unobservable) + "; add configurations (or a reference, "
+        "a length standard) that determine them" + where
     )
+    return fit.result(IdentificationStatus.RANK_DEFICIENT, message, rank=rank, unobservable=unobservable, **fields)

@@ -15,29 +15,18 @@ import importlib.util
 import types
 
 
-class _NumbaAsPython(types.ModuleType):
-    """What the kernels' source uses of numba, doing nothing: ``njit`` leaves a function as it is."""
-
-    def __init__(self) -> None:
-        super().__init__("numba")
-        self.prange = range
-
-    @staticmethod
-    def njit(*args, **options):
-        if args and callable(args[0]):
-            return args[0]
-        return lambda function: function
-
-    @staticmethod
-    def get_num_threads() -> int:
-        return 1
+def _njit(*args, **options):
+    """numba's ``njit`` as the identity: a function, decorated with options or without, is left as it is."""
+    if args and callable(args[0]):
+        return args[0]
+    return lambda function: function
 
 
 @functools.cache
 def _namespace() -> dict:
     spec = importlib.util.find_spec("calib.machine._kernels")
-    source = spec.loader.get_source(spec.name)
-    stub = _NumbaAsPython()
+    # what the kernels' source uses of numba, doing nothing
+    stub = types.SimpleNamespace(njit=_njit, prange=range, get_num_threads=lambda: 1)
 
     def importing(name, *args, **kwargs):
         return stub if name == "numba" else builtins.__import__(name, *args, **kwargs)
@@ -47,7 +36,7 @@ def _namespace() -> dict:
         "__file__": spec.origin,
         "__builtins__": {**vars(builtins), "__import__": importing},
     }
-    exec(compile(source, spec.origin, "exec"), namespace)
+    exec(compile(spec.loader.get_source(spec.name), spec.origin, "exec"), namespace)
     return namespace
 
 

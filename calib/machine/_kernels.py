@@ -54,22 +54,10 @@ def rotation_terms(wx, wy, wz):  # pragma: no cover - compiled
     cx, sx = math.cos(wx), math.sin(wx)
     cy, sy = math.cos(wy), math.sin(wy)
     cz, sz = math.cos(wz), math.sin(wz)
-    return (
-        cz * cy,
-        cz * sy * sx - sz * cx,
-        cz * sy * cx + sz * sx,
-        sz * cy,
-        sz * sy * sx + cz * cx,
-        sz * sy * cx - cz * sx,
-        -sy,
-        cy * sx,
-        cy * cx,
-        cz * cy,
-        sz * cy,
-        -sy,
-        -sz,
-        cz,
-    )
+    row_x = (cz * cy, cz * sy * sx - sz * cx, cz * sy * cx + sz * sx)
+    row_y = (sz * cy, sz * sy * sx + cz * cx, sz * sy * cx - cz * sx)
+    row_z = (-sy, cy * sx, cy * cx)
+    return row_x + row_y + row_z + (cz * cy, sz * cy, -sy, -sz, cz)
 
 
 @nb.njit(cache=True, error_model="numpy")
@@ -97,34 +85,31 @@ def leg(rotation, position, joint, base):  # pragma: no cover - compiled
     return axx * cxp + axy * cyp + axz * czp, ayx * cxp + ayy * cyp, czp, ux, uy, uz, length
 
 
+# leg_at, newton_row, step_scale and newton_one are inlined where they are called: a call counts references on
+# each of its array arguments (atomic operations), per iteration and per configuration.
+@nb.njit(cache=True, error_model="numpy", inline="always")
+def leg_at(rotation, x, platform, base_world, i):  # pragma: no cover - compiled
+    """:func:`leg` i at pose x, its scalars taken from the arrays of poses and joints."""
+    position, joint = (x[3], x[4], x[5]), (platform[i, 0], platform[i, 1], platform[i, 2])
+    return leg(rotation, position, joint, (base_world[i, 0], base_world[i, 1], base_world[i, 2]))
+
+
 @nb.njit(cache=True, error_model="numpy")
 def legs_and_jacobian(x, platform, base_world, lengths, jacobian):  # pragma: no cover - compiled
     """Leg lengths (6,) and ∂q/∂x (6, 6) at pose x (rows: :func:`leg`); writes into the output arrays."""
     rotation = rotation_terms(x[0], x[1], x[2])
     for i in range(6):
-        row = leg(
-            rotation,
-            (x[3], x[4], x[5]),
-            (platform[i, 0], platform[i, 1], platform[i, 2]),
-            (base_world[i, 0], base_world[i, 1], base_world[i, 2]),
-        )
+        row = leg_at(rotation, x, platform, base_world, i)
         for k in range(6):
             jacobian[i, k] = row[k]
         lengths[i] = row[6]
 
 
-# newton_row, step_scale and newton_one are inlined where they are called: a call counts references on each of
-# its array arguments (atomic operations), per iteration and per configuration.
 @nb.njit(cache=True, error_model="numpy", inline="always")
 def newton_row(rotation, x, platform, base_world, target, i):  # pragma: no cover - compiled
     """Row i of the Newton step's system, as :func:`solve6_rows` takes it: ∂q_i/∂x, angle columns scaled by
     _ANGLE_SCALE_MM as :func:`solve6` scales them, then the residual target_i − q_i (mm)."""
-    row = leg(
-        rotation,
-        (x[3], x[4], x[5]),
-        (platform[i, 0], platform[i, 1], platform[i, 2]),
-        (base_world[i, 0], base_world[i, 1], base_world[i, 2]),
-    )
+    row = leg_at(rotation, x, platform, base_world, i)
     s = _ANGLE_SCALE_MM
     return (row[0] * s, row[1] * s, row[2] * s, row[3], row[4], row[5], target[i] - row[6])
 
@@ -148,23 +133,18 @@ def solve6(matrix, rhs, out, work):  # pragma: no cover - compiled
             work[i, j] = matrix[i, j]
         for j in range(m):
             work[i, 6 + j] = rhs[i, j]
-    largest = 0.0
-    smallest = np.inf
+    largest, smallest = 0.0, np.inf
     for k in range(6):
         pivot_row = k
         best = abs(work[k, k])
         for i in range(k + 1, 6):
             value = abs(work[i, k])
             if value > best:
-                best = value
-                pivot_row = i
+                best, pivot_row = value, i
         if pivot_row != k:
             for j in range(k, width):
-                swap = work[k, j]
-                work[k, j] = work[pivot_row, j]
-                work[pivot_row, j] = swap
-        largest = max(largest, best)
-        smallest = min(smallest, best)
+                work[k, j], work[pivot_row, j] = work[pivot_row, j], work[k, j]
+        largest, smallest = max(largest, best), min(smallest, best)
         if best == 0.0:
             return 0.0
         inverse_pivot = 1.0 / work[k, k]
@@ -189,15 +169,61 @@ def _eliminated(row, pivot_row, factor):  # pragma: no cover - compiled
     """row − factor · pivot_row, all 7 entries (those left of the pivot column are never read again)."""
     if factor == 0.0:
         return row
-    return (
-        row[0] - factor * pivot_row[0],
-        row[1] - factor * pivot_row[1],
-        row[2] - factor * pivot_row[2],
-        row[3] - factor * pivot_row[3],
-        row[4] - factor * pivot_row[4],
-        row[5] - factor * pivot_row[5],
-        row[6] - factor * pivot_row[6],
+    head = (row[0] - factor * pivot_row[0], row[1] - factor * pivot_row[1], row[2] - factor * pivot_row[2])
+    tail = (row[3] - factor * pivot_row[3], row[4] - factor * pivot_row[4], row[5] - factor * pivot_row[5])
+    return head + tail + (row[6] - factor * pivot_row[6],)
+
+
+@nb.njit(cache=True, error_model="numpy", inline="always")
+def _pivot_column(k, state):  # pragma: no cover - compiled
+    """Column k of :func:`solve6_rows`'s elimination: the first of rows k … 5 with the largest |entry k| swapped
+    into row k, its multiples taken from the rows below. ``state``: (singular, largest and smallest pivot so
+    far, the 6 rows); a zero pivot makes it singular, and a singular state passes unchanged.
+
+    Inlined with k a constant, so every test of k folds away: what is left is the written-out elimination.
+    """
+    singular, largest, smallest, rows = state
+    if singular:
+        return state
+    pivot, best, top = k, abs(rows[k][k]), rows[k]
+    pivot, best, top = _larger(1, k, pivot, best, top, rows)
+    pivot, best, top = _larger(2, k, pivot, best, top, rows)
+    pivot, best, top = _larger(3, k, pivot, best, top, rows)
+    pivot, best, top = _larger(4, k, pivot, best, top, rows)
+    pivot, best, top = _larger(5, k, pivot, best, top, rows)
+    largest, smallest = max(largest, best), min(smallest, best)
+    if best == 0.0:
+        return True, largest, smallest, rows
+    inverse_pivot = 1.0 / top[k]
+    rows = (
+        _swapped_row(0, k, pivot, rows, top, inverse_pivot),
+        _swapped_row(1, k, pivot, rows, top, inverse_pivot),
+        _swapped_row(2, k, pivot, rows, top, inverse_pivot),
+        _swapped_row(3, k, pivot, rows, top, inverse_pivot),
+        _swapped_row(4, k, pivot, rows, top, inverse_pivot),
+        _swapped_row(5, k, pivot, rows, top, inverse_pivot),
     )
+    return False, largest, smallest, rows
+
+
+@nb.njit(cache=True, error_model="numpy", inline="always")
+def _larger(i, k, pivot, best, top, rows):  # pragma: no cover - compiled
+    """The pivot search's step at row i of column k: row i if below k and larger (the first of equals stays)."""
+    if i > k and abs(rows[i][k]) > best:
+        return i, abs(rows[i][k]), rows[i]
+    return pivot, best, top
+
+
+@nb.njit(cache=True, error_model="numpy", inline="always")
+def _swapped_row(i, k, pivot, rows, top, inverse_pivot):  # pragma: no cover - compiled
+    """Row i after column k's step: the pivot row ``top`` at k, the row it left at ``pivot``, rows below k
+    eliminated."""
+    if i < k:
+        return rows[i]
+    if i == k:
+        return top
+    row = rows[k] if i == pivot else rows[i]
+    return _eliminated(row, top, row[k] * inverse_pivot)
 
 
 @nb.njit(cache=True, error_model="numpy")
@@ -206,118 +232,19 @@ def solve6_rows(r0, r1, r2, r3, r4, r5):  # pragma: no cover - compiled
     already scaled, right-hand side i) -> (pivot ratio, solution 6-tuple); a singular matrix gives (0.0, zeros).
 
     The same operations in the same order as :func:`solve6`, so every result is bit for bit the same; but
-    written out on tuples, so that the 42 entries stay in registers instead of a scratch array and no array
-    crosses a call (the solve was over half of the forward kinematics' time).
+    on tuples, each column's step inlined, so that the 42 entries stay in registers instead of a scratch array
+    and no array crosses a call (the solve was over half of the forward kinematics' time).
     """
     s = _ANGLE_SCALE_MM
-    # column 0
-    pivot, best = 0, abs(r0[0])
-    if abs(r1[0]) > best:
-        pivot, best = 1, abs(r1[0])
-    if abs(r2[0]) > best:
-        pivot, best = 2, abs(r2[0])
-    if abs(r3[0]) > best:
-        pivot, best = 3, abs(r3[0])
-    if abs(r4[0]) > best:
-        pivot, best = 4, abs(r4[0])
-    if abs(r5[0]) > best:
-        pivot, best = 5, abs(r5[0])
-    if pivot == 1:
-        r0, r1 = r1, r0
-    if pivot == 2:
-        r0, r2 = r2, r0
-    if pivot == 3:
-        r0, r3 = r3, r0
-    if pivot == 4:
-        r0, r4 = r4, r0
-    if pivot == 5:
-        r0, r5 = r5, r0
-    largest, smallest = max(0.0, best), min(np.inf, best)
-    if best == 0.0:
-        return 0.0, (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
-    inverse_pivot = 1.0 / r0[0]
-    r1 = _eliminated(r1, r0, r1[0] * inverse_pivot)
-    r2 = _eliminated(r2, r0, r2[0] * inverse_pivot)
-    r3 = _eliminated(r3, r0, r3[0] * inverse_pivot)
-    r4 = _eliminated(r4, r0, r4[0] * inverse_pivot)
-    r5 = _eliminated(r5, r0, r5[0] * inverse_pivot)
-    # column 1
-    pivot, best = 1, abs(r1[1])
-    if abs(r2[1]) > best:
-        pivot, best = 2, abs(r2[1])
-    if abs(r3[1]) > best:
-        pivot, best = 3, abs(r3[1])
-    if abs(r4[1]) > best:
-        pivot, best = 4, abs(r4[1])
-    if abs(r5[1]) > best:
-        pivot, best = 5, abs(r5[1])
-    if pivot == 2:
-        r1, r2 = r2, r1
-    if pivot == 3:
-        r1, r3 = r3, r1
-    if pivot == 4:
-        r1, r4 = r4, r1
-    if pivot == 5:
-        r1, r5 = r5, r1
-    largest, smallest = max(largest, best), min(smallest, best)
-    if best == 0.0:
-        return 0.0, (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
-    inverse_pivot = 1.0 / r1[1]
-    r2 = _eliminated(r2, r1, r2[1] * inverse_pivot)
-    r3 = _eliminated(r3, r1, r3[1] * inverse_pivot)
-    r4 = _eliminated(r4, r1, r4[1] * inverse_pivot)
-    r5 = _eliminated(r5, r1, r5[1] * inverse_pivot)
-    # column 2
-    pivot, best = 2, abs(r2[2])
-    if abs(r3[2]) > best:
-        pivot, best = 3, abs(r3[2])
-    if abs(r4[2]) > best:
-        pivot, best = 4, abs(r4[2])
-    if abs(r5[2]) > best:
-        pivot, best = 5, abs(r5[2])
-    if pivot == 3:
-        r2, r3 = r3, r2
-    if pivot == 4:
-        r2, r4 = r4, r2
-    if pivot == 5:
-        r2, r5 = r5, r2
-    largest, smallest = max(largest, best), min(smallest, best)
-    if best == 0.0:
-        return 0.0, (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
-    inverse_pivot = 1.0 / r2[2]
-    r3 = _eliminated(r3, r2, r3[2] * inverse_pivot)
-    r4 = _eliminated(r4, r2, r4[2] * inverse_pivot)
-    r5 = _eliminated(r5, r2, r5[2] * inverse_pivot)
-    # column 3
-    pivot, best = 3, abs(r3[3])
-    if abs(r4[3]) > best:
-        pivot, best = 4, abs(r4[3])
-    if abs(r5[3]) > best:
-        pivot, best = 5, abs(r5[3])
-    if pivot == 4:
-        r3, r4 = r4, r3
-    if pivot == 5:
-        r3, r5 = r5, r3
-    largest, smallest = max(largest, best), min(smallest, best)
-    if best == 0.0:
-        return 0.0, (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
-    inverse_pivot = 1.0 / r3[3]
-    r4 = _eliminated(r4, r3, r4[3] * inverse_pivot)
-    r5 = _eliminated(r5, r3, r5[3] * inverse_pivot)
-    # column 4
-    pivot, best = 4, abs(r4[4])
-    if abs(r5[4]) > best:
-        pivot, best = 5, abs(r5[4])
-    if pivot == 5:
-        r4, r5 = r5, r4
-    largest, smallest = max(largest, best), min(smallest, best)
-    if best == 0.0:
-        return 0.0, (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
-    r5 = _eliminated(r5, r4, r5[4] * (1.0 / r4[4]))
-    # column 5
-    best = abs(r5[5])
-    largest, smallest = max(largest, best), min(smallest, best)
-    if best == 0.0:
+    state = (False, 0.0, np.inf, (r0, r1, r2, r3, r4, r5))
+    state = _pivot_column(0, state)
+    state = _pivot_column(1, state)
+    state = _pivot_column(2, state)
+    state = _pivot_column(3, state)
+    state = _pivot_column(4, state)
+    state = _pivot_column(5, state)
+    singular, largest, smallest, (r0, r1, r2, r3, r4, r5) = state
+    if singular:
         return 0.0, (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
     x5 = r5[6] / r5[5]
     x4 = (r4[6] - r4[5] * x5) / r4[4]
@@ -391,30 +318,16 @@ SERIAL_BELOW = 64
 
 
 @nb.njit(cache=True, error_model="numpy")
-def _forward_range(
-    first,
-    last,
-    base_world,
-    platform,
-    offsets,
-    dq,
-    guesses,
-    home,
-    home_inverse,
-    stroke,
-    tolerance,
-    max_iterations,
-    max_step_rad,
-    max_step_mm,
-    singular_ratio,
-    leg_signs,
-    poses,
-    iterations,
-    residuals,
-    status,
-):  # pragma: no cover - compiled
-    """:func:`forward_batch` for configurations first … last − 1, on one thread, with one set of scratch arrays."""
-    limits = (tolerance, max_iterations, max_step_rad, max_step_mm, singular_ratio)
+def _forward_range(first, last, *arguments):  # pragma: no cover - compiled
+    """:func:`forward_batch` for configurations first … last − 1, on one thread, with one set of scratch arrays.
+
+    ``arguments``: (base_world, platform, offsets, dq, guesses, home, home_inverse, stroke, then the
+    ``limits`` of :func:`newton_one`, leg_signs, poses, iterations, residuals, status).
+    """
+    base_world, platform, offsets, dq, guesses, home, home_inverse, stroke = arguments[:8]
+    limits, leg_signs = arguments[8:13], arguments[13]
+    poses, iterations, residuals, status = arguments[14:]
+    max_step_rad, max_step_mm = limits[2], limits[3]
     x = np.empty(6)
     start = np.empty(6)
     target = np.empty(6)
@@ -426,8 +339,7 @@ def _forward_range(
             if dq[c, i] < stroke[0] or dq[c, i] > stroke[1]:
                 inside = False
         if not inside:
-            for k in range(6):
-                poses[c, k] = np.nan
+            poses[c] = np.nan
             iterations[c] = 0
             residuals[c] = np.nan
             status[c] = OUTSIDE_STROKE
@@ -453,85 +365,23 @@ def _forward_range(
 
 
 @nb.njit(cache=True, parallel=True, error_model="numpy")
-def forward_batch(
-    base_world,
-    platform,
-    offsets,
-    dq,
-    guesses,
-    home,
-    home_inverse,
-    stroke,
-    tolerance,
-    max_iterations,
-    max_step_rad,
-    max_step_mm,
-    singular_ratio,
-    leg_signs,
-    n_chunks,
-    poses,
-    iterations,
-    residuals,
-    status,
-):  # pragma: no cover - compiled
+def forward_batch(n_chunks, *arguments):  # pragma: no cover - compiled
     """Newton–Raphson forward kinematics for a batch of encoder readings dq (n, 6).
 
-    ``guesses`` (n, 6) are the starting poses, or an empty (0, 6) array to start
-    from the home pose plus the linearised step ``home_inverse · dq`` (Newton's
-    first step from home, the same Jacobian for every configuration), limited
-    like every other step. Readings outside ``stroke`` (lower, upper) are
-    flagged OUTSIDE_STROKE and not solved. The configurations are cut into
-    ``n_chunks`` chunks shared among the threads (fewer than SERIAL_BELOW: one,
-    on this thread).
+    ``arguments`` are :func:`_forward_range`'s: (base_world, platform, offsets, dq, guesses, home,
+    home_inverse, stroke, tolerance, max_iterations, max_step_rad, max_step_mm, singular_ratio, leg_signs,
+    poses, iterations, residuals, status). ``guesses`` (n, 6) are the starting poses, or an empty
+    (0, 6) array to start from the home pose plus the linearised step ``home_inverse · dq`` (Newton's first
+    step from home, the same Jacobian for every configuration), limited like every other step. Readings
+    outside ``stroke`` (lower, upper) are flagged OUTSIDE_STROKE and not solved. The configurations are cut
+    into ``n_chunks`` chunks shared among the threads (fewer than SERIAL_BELOW: one, on this thread).
     """
-    n = dq.shape[0]
+    n = arguments[3].shape[0]
     if n < SERIAL_BELOW or n_chunks < 2:
-        _forward_range(
-            0,
-            n,
-            base_world,
-            platform,
-            offsets,
-            dq,
-            guesses,
-            home,
-            home_inverse,
-            stroke,
-            tolerance,
-            max_iterations,
-            max_step_rad,
-            max_step_mm,
-            singular_ratio,
-            leg_signs,
-            poses,
-            iterations,
-            residuals,
-            status,
-        )
+        _forward_range(0, n, *arguments)
         return
     for chunk in nb.prange(n_chunks):
-        _forward_range(
-            chunk * n // n_chunks,
-            (chunk + 1) * n // n_chunks,
-            base_world,
-            platform,
-            offsets,
-            dq,
-            guesses,
-            home,
-            home_inverse,
-            stroke,
-            tolerance,
-            max_iterations,
-            max_step_rad,
-            max_step_mm,
-            singular_ratio,
-            leg_signs,
-            poses,
-            iterations,
-            residuals,
-            status,
-        )
+        _forward_range(chunk * n // n_chunks, (chunk + 1) * n // n_chunks, *arguments)
 
 
 @nb.njit(cache=True, parallel=True, error_model="numpy")
@@ -609,57 +459,34 @@ def point_jacobian_batch(poses, pose_jacobian, points, out):  # pragma: no cover
 
 @nb.njit(cache=True, error_model="numpy")
 def follow_path(
-    base_world,
-    platform,
-    offsets,
-    dq,
-    start,
-    tolerance,
-    max_iterations,
-    max_step_rad,
-    max_step_mm,
-    singular_ratio,
-    leg_signs,
-    max_halvings,
-    poses,
-    iterations,
-    residuals,
-    status,
+    base_world, platform, offsets, dq, start, limits, leg_signs, max_halvings, poses, iterations, residuals, status
 ):  # pragma: no cover - compiled
     """Forward kinematics along a path of encoder readings dq (n, 6), each from the last.
 
     Continuation: configuration c starts from the pose found for c − 1, the
     first from ``start`` (where the machine is; the readings there are those
-    that close its loops). Where Newton fails from
+    that close its loops; ``limits`` as :func:`newton_one` takes them). Where Newton fails from
     there, the step is split into 2, 4, … 2**max_halvings equal steps in
     encoder space, so the solution stays on the branch the machine moves
     along. After a configuration that cannot be reached the rest of the path
     is NaN with that configuration's status. Serial: a path is one machine.
     """
     n = dq.shape[0]
-    limits = (tolerance, max_iterations, max_step_rad, max_step_mm, singular_ratio)
     x = np.empty(6)
-    previous = np.empty(6)
-    previous_dq = np.empty(6)
     trial = np.empty(6)
     target = np.empty(6)
     lengths = np.empty(6)
     jacobian = np.empty((6, 6))
     step = np.empty((6, 1))
-    for k in range(6):
-        previous[k] = start[k]
+    previous = start.copy()
     # the readings at the start: whatever closes the loops at ``start``
     legs_and_jacobian(previous, platform, base_world, lengths, jacobian)
-    for i in range(6):
-        previous_dq[i] = lengths[i] - offsets[i]
-    failed = -1
+    previous_dq = lengths - offsets
     for c in range(n):
         state, count, largest = MAX_ITERATIONS, 0, np.inf
         pieces = 1
         for _ in range(max_halvings + 1):
-            for k in range(6):
-                trial[k] = previous[k]
-            ok = True
+            trial[:] = previous
             total = 0
             for piece in range(1, pieces + 1):
                 fraction = piece / pieces
@@ -668,29 +495,20 @@ def follow_path(
                 state, count, largest = newton_one(base_world, platform, target, trial, limits, leg_signs, x, step)
                 total += count
                 if state != CONVERGED:
-                    ok = False
                     break
-                for k in range(6):
-                    trial[k] = x[k]
-            if ok:
+                trial[:] = x
+            if state == CONVERGED:
                 break
             pieces *= 2
         iterations[c] = total
         residuals[c] = largest
         status[c] = state
-        if state != CONVERGED:
-            failed = c
+        if state != CONVERGED:  # the rest of the path is not reached
+            poses[c:] = np.nan
+            iterations[c + 1 :] = 0
+            residuals[c + 1 :] = np.nan
+            status[c + 1 :] = state
             break
-        for k in range(6):
-            previous[k] = trial[k]
-            poses[c, k] = trial[k]
-        for i in range(6):
-            previous_dq[i] = dq[c, i]
-    if failed >= 0:
-        for c in range(failed, n):
-            for k in range(6):
-                poses[c, k] = np.nan
-            if c > failed:
-                iterations[c] = 0
-                residuals[c] = np.nan
-                status[c] = status[failed]
+        previous[:] = trial
+        poses[c] = trial
+        previous_dq[:] = dq[c]

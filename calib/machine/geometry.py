@@ -75,6 +75,20 @@ _ASSEMBLY_TEXT = {
 }
 
 
+#: The shape of each array a Geometry must have.
+_SHAPES = {"base_joints": (N_LEGS, 3), "platform_joints": (N_LEGS, 3), "leg_offsets": (N_LEGS,), "stroke": (2,)}
+_SHAPES |= {"base_origin": (3,), "probe_ball": (3,), "indicator_balls": (3, 3)}
+#: The fields the parameters live in.
+_PARAMETER_FIELDS = tuple(dict.fromkeys(field for field, _ in PARAMETER_SLOTS.values()))
+#: A Geometry's array fields (the optional ones may be None), as :meth:`Geometry.__eq__` compares them.
+_ARRAY_FIELDS = (*_SHAPES, "reference_pose", "user_frame")
+
+
+def _same(mine: np.ndarray | None, theirs: np.ndarray | None) -> bool:
+    """Both None, or equal arrays."""
+    return (mine is None) == (theirs is None) and (mine is None or np.array_equal(mine, theirs))
+
+
 def _readonly(array: np.ndarray) -> np.ndarray:
     array = np.array(array, dtype=float)
     array.setflags(write=False)
@@ -157,18 +171,8 @@ class Geometry:
     def __post_init__(self) -> None:
         if self.indicator_balls is None:
             object.__setattr__(self, "indicator_balls", _default_indicator_balls(self))
-        shapes = {
-            "base_joints": (N_LEGS, 3),
-            "platform_joints": (N_LEGS, 3),
-            "leg_offsets": (N_LEGS,),
-            "stroke": (2,),
-            "base_origin": (3,),
-            "probe_ball": (3,),
-            "indicator_balls": (3, 3),
-        }
-        for field, shape in shapes.items():
-            value = getattr(self, field)
-            array = np.asarray(value, dtype=float)
+        for field, shape in _SHAPES.items():
+            array = np.asarray(getattr(self, field), dtype=float)
             if array.shape != shape:
                 raise HexcalError(f"Geometry.{field}: expected shape {shape}, got {array.shape}")
             if not np.all(np.isfinite(array)):
@@ -240,10 +244,7 @@ class Geometry:
         names = template.parameter_names[: values.size] if names is None else tuple(names)
         if len(names) != values.size:
             raise HexcalError(f"values: expected {len(names)} values for {len(names)} names, got {values.size}")
-        fields = {
-            field: np.array(getattr(template, field), dtype=float)
-            for field in ("leg_offsets", "base_joints", "platform_joints", "base_origin", "probe_ball")
-        }
+        fields = {field: np.array(getattr(template, field), dtype=float) for field in _PARAMETER_FIELDS}
         frame_zeros = set(ALL_PARAMETER_NAMES) - set(template.parameter_names)  # and, tied, the followers'
         for name, value in zip(names, values, strict=True):
             if name not in PARAMETER_SLOTS:
@@ -398,8 +399,7 @@ class Geometry:
         HexcalError
             If no legs share a joint.
         """
-        shared = shared_joints(self)
-        if not shared["base"] and not shared["platform"]:
+        if not any(shared_joints(self).values()):
             raise HexcalError(f"machine '{self.name}': no legs share a joint, so there is nothing to tie")
         base, platform = np.array(self.base_joints), np.array(self.platform_joints)
         free = set(self.parameter_names)
@@ -434,8 +434,7 @@ class Geometry:
                     "(platform above or below each base joint) cannot be told; give a pose with every leg inclined"
                 )
             signs = np.sign(vertical)
-        signs.setflags(write=False)
-        return signs
+        return _readonly(signs)
 
     @property
     def assembly(self) -> str:
@@ -462,35 +461,25 @@ class Geometry:
                 f"platform {_ASSEMBLY_TEXT[self.assembly]} ({STATUS_TEXT[status]}, residual "
                 f"{residual:.3g} mm); check legs.offset against the joint positions"
             )
-        pose.setflags(write=False)
-        return pose
+        return _readonly(pose)
 
     @functools.cached_property
     def home_inverse_jacobian(self) -> np.ndarray:
         """(∂q/∂x)⁻¹ at the home pose, (6, 6): rad/mm and unitless."""
-        inverse = np.linalg.inv(leg_jacobian_from_joints(self.base_joints_world, self.platform_joints, self.home_pose))
-        inverse.setflags(write=False)
-        return inverse
+        jacobian = leg_jacobian_from_joints(self.base_joints_world, self.platform_joints, self.home_pose)
+        return _readonly(np.linalg.inv(jacobian))
 
     # ------------------------------------------------------------------ comparison
     def __eq__(self, other: object) -> bool:
         if not isinstance(other, Geometry):
             return NotImplemented
-        if self.name != other.name:
+        if any(
+            getattr(self, field) != getattr(other, field) for field in ("name", "controller", "frame_joints", "tied")
+        ):
             return False
-        fields = ["base_joints", "platform_joints", "leg_offsets", "stroke", "base_origin"]
-        fields += ["probe_ball", "indicator_balls"]
-        if self.controller != other.controller or self.frame_joints != other.frame_joints or self.tied != other.tied:
-            return False
-        for optional in ("reference_pose", "user_frame"):
-            mine, theirs = getattr(self, optional), getattr(other, optional)
-            if (mine is None) != (theirs is None) or (mine is not None and not np.array_equal(mine, theirs)):
-                return False
-        return all(np.array_equal(getattr(self, f), getattr(other, f)) for f in fields)
+        return all(_same(getattr(self, field), getattr(other, field)) for field in _ARRAY_FIELDS)
 
     __hash__ = None  # type: ignore[assignment]
-
-    # ------------------------------------------------------------------ files
 
     # ------------------------------------------------------------------ files
     @classmethod
@@ -530,18 +519,8 @@ class Geometry:
     def _from_fields(cls, fields: MachineFields) -> Geometry:
         """The machine a file's fields describe; a problem only the whole machine shows is a MachineFileError."""
         try:
-            geometry = cls.from_joints(
-                fields.name,
-                fields.base_joints,
-                fields.platform_joints,
-                fields.leg_offsets,
-                fields.stroke,
-                fields.base_origin,
-                fields.probe_ball,
-                fields.indicator_balls,
-                fields.reference_pose,
-                fields.frame_joints,
-            )
+            # the fields start with from_joints' arguments, in its order
+            geometry = cls.from_joints(*(getattr(fields, field.name) for field in dataclasses.fields(fields)[:10]))
             if fields.user_frame is not None:
                 if geometry.user_frame is not None:
                     raise MachineFileError(
@@ -579,23 +558,17 @@ def _default_indicator_balls(geometry: Geometry) -> np.ndarray:
         return np.full((3, 3), np.nan)  # the shape checks report the real problem
     angles = np.deg2rad([0.0, 120.0, 240.0])
     centre = platform.mean(axis=0)
-    return np.column_stack(
-        [
-            centre[0] + DEFAULT_INDICATOR_RADIUS * np.cos(angles),
-            centre[1] + DEFAULT_INDICATOR_RADIUS * np.sin(angles),
-            np.full(3, probe[2]),
-        ]
-    )
+    x = centre[0] + DEFAULT_INDICATOR_RADIUS * np.cos(angles)
+    y = centre[1] + DEFAULT_INDICATOR_RADIUS * np.sin(angles)
+    return np.column_stack([x, y, np.full(3, probe[2])])
 
 
 def _check_tied(geometry: Geometry) -> None:
     """A tied machine's followers sit exactly on their leaders (as :meth:`Geometry.with_shared_joints_tied` puts
     them, and :meth:`Geometry.from_parameters` keeps them)."""
-    for label, points, follows in (
-        ("base", geometry.base_joints, joint_followers(geometry.base_joints)),
-        ("platform", geometry.platform_joints, joint_followers(geometry.platform_joints)),
-    ):
-        for follower, leader in follows.items():
+    for label in ("base", "platform"):
+        points = getattr(geometry, f"{label}_joints")
+        for follower, leader in joint_followers(points).items():
             if not np.array_equal(points[follower], points[leader]):
                 raise HexcalError(
                     f"Geometry.{label}_joints: with shared joints tied, joint {follower + 1} must sit on joint "
@@ -605,10 +578,8 @@ def _check_tied(geometry: Geometry) -> None:
 
 def shared_joints(geometry: Geometry) -> dict[str, list[tuple[int, int]]]:
     """Legs that share a base or a platform joint (1-based leg pairs): a 3-3 or 6-3 machine's pairs."""
-    return {
-        "base": [(a + 1, b + 1) for a, b in coincident_pairs(geometry.base_joints)],
-        "platform": [(a + 1, b + 1) for a, b in coincident_pairs(geometry.platform_joints)],
-    }
+    pairs = {"base": coincident_pairs(geometry.base_joints), "platform": coincident_pairs(geometry.platform_joints)}
+    return {part: [(a + 1, b + 1) for a, b in found] for part, found in pairs.items()}
 
 
 def _check_layout(geometry: Geometry) -> None:
@@ -624,12 +595,7 @@ def _check_layout(geometry: Geometry) -> None:
         )
     try:
         check_joint_layout(
-            geometry.base_joints,
-            p,
-            geometry.leg_offsets,
-            geometry.stroke,
-            geometry.indicator_balls,
-            geometry.frame_joints,
+            geometry.base_joints, p, geometry.leg_offsets, geometry.stroke, geometry.indicator_balls, (t, k)
         )
     except MachineFileError as error:
         raise HexcalError(f"Geometry: {error}") from None
@@ -652,8 +618,7 @@ def _initial_home_guess(geometry: Geometry) -> np.ndarray:
     """The reference pose, or a level pose with the platform centred under the base, legs near q_off."""
     if geometry.reference_pose is not None:
         return np.array(geometry.reference_pose, dtype=float)
-    base = geometry.base_joints_world
-    platform = geometry.platform_joints
+    base, platform = geometry.base_joints_world, geometry.platform_joints
     position = base.mean(axis=0) - platform.mean(axis=0)
     horizontal = np.linalg.norm((position[:2] + platform[:, :2]) - base[:, :2], axis=-1)
     drop = np.sqrt(np.maximum(geometry.leg_offsets**2 - horizontal**2, 1.0))

@@ -17,12 +17,11 @@ from calib.errors import HexcalError
 from calib.machine.geometry import Geometry
 from calib.machine.legs import (
     FK_MAX_ITERATIONS,
-    FK_MAX_STEP_MM,
-    FK_MAX_STEP_RAD,
-    FK_SINGULAR_RATIO,
     FK_TOLERANCE_MM,
     STATUS_TEXT,
     FKStatus,
+    fk_limits,
+    fk_outputs,
     leg_jacobian_from_joints,
     leg_vectors_from_joints,
 )
@@ -154,42 +153,25 @@ def _newton(
     """Run the compiled Newton kernel on flat (n, 6) readings; ``guesses=None``: from home."""
     from calib.machine import _kernels  # numba is loaded where a kernel is first called, not with the module
 
-    n = dq.shape[0]
     if guesses is None:
         guesses = np.empty((0, 6))
         home, home_inverse = geometry.home_pose, geometry.home_inverse_jacobian
     else:
         home, home_inverse = np.zeros(6), np.zeros((6, 6))
-    lower, upper = geometry.stroke
+    lower, upper = geometry.stroke if check_stroke else (-np.inf, np.inf)
     stroke = np.array([lower - STROKE_TOLERANCE_MM, upper + STROKE_TOLERANCE_MM])
-    if not check_stroke:
-        stroke = np.array([-np.inf, np.inf])
-    poses = np.empty((n, 6))
-    iterations = np.empty(n, dtype=np.int64)
-    residuals = np.empty(n)
-    status = np.empty(n, dtype=np.int64)
-    _kernels.forward_batch(
-        _kernels.arg(geometry.base_joints_world),
-        _kernels.arg(geometry.platform_joints),
-        _kernels.arg(geometry.leg_offsets),
-        _kernels.arg(dq),
-        _kernels.arg(guesses),
-        _kernels.arg(home),
-        _kernels.arg(home_inverse),
-        stroke,
-        float(tolerance),
-        int(max_iterations),
-        FK_MAX_STEP_RAD,
-        FK_MAX_STEP_MM,
-        FK_SINGULAR_RATIO,
-        _kernels.arg(geometry.leg_signs),
-        max(1, min(n, 64 * _kernels.nb.get_num_threads())),
-        poses,
-        iterations,
-        residuals,
-        status,
-    )
-    return poses, iterations, residuals, status
+    arg, outputs = _kernels.arg, fk_outputs(dq.shape[0])
+    joints = (geometry.base_joints_world, geometry.platform_joints, geometry.leg_offsets)
+    arrays = (*joints, dq, guesses, home, home_inverse)
+    limits = fk_limits(tolerance, max_iterations)
+    n_chunks = max(1, min(dq.shape[0], 64 * _kernels.nb.get_num_threads()))
+    _kernels.forward_batch(n_chunks, *map(arg, arrays), stroke, *limits, arg(geometry.leg_signs), *outputs)
+    return outputs
+
+
+def _result(poses: np.ndarray, iterations: np.ndarray, residuals: np.ndarray, status: np.ndarray):
+    """The :class:`ForwardKinematicsResult` of a Newton kernel's outputs."""
+    return ForwardKinematicsResult(poses, status == FKStatus.CONVERGED, status, iterations, residuals)
 
 
 def home_pose(geometry: Geometry) -> np.ndarray:
@@ -255,14 +237,7 @@ def forward_kinematics(
         except ValueError:
             raise HexcalError(f"guess: expected shape (6,) or {dq.shape} to match dq, got {guess.shape}") from None
     poses, iterations, residuals, status = _newton(geometry, flat, guesses, tolerance, max_iterations, check_stroke)
-    converged = status == FKStatus.CONVERGED
-    return ForwardKinematicsResult(
-        poses=poses.reshape((*batch_shape, 6)),
-        converged=converged.reshape(batch_shape),
-        status=status.reshape(batch_shape),
-        iterations=iterations.reshape(batch_shape),
-        residual=residuals.reshape(batch_shape),
-    )
+    return _result(poses.reshape((*batch_shape, 6)), *(a.reshape(batch_shape) for a in (iterations, residuals, status)))
 
 
 #: Halvings of a path step before :func:`follow_path` gives up on a configuration.
@@ -308,30 +283,11 @@ def follow_path(
 
     dq = check_encoder_readings(dq).reshape(-1, 6)
     start = check_poses(start, "start").reshape(6)
-    n = dq.shape[0]
-    poses = np.empty((n, 6))
-    iterations = np.empty(n, dtype=np.int64)
-    residuals = np.empty(n)
-    status = np.empty(n, dtype=np.int64)
-    _kernels.follow_path(
-        _kernels.arg(geometry.base_joints_world),
-        _kernels.arg(geometry.platform_joints),
-        _kernels.arg(geometry.leg_offsets),
-        _kernels.arg(dq),
-        _kernels.arg(start),
-        float(tolerance),
-        int(max_iterations),
-        FK_MAX_STEP_RAD,
-        FK_MAX_STEP_MM,
-        FK_SINGULAR_RATIO,
-        _kernels.arg(geometry.leg_signs),
-        int(max_halvings),
-        poses,
-        iterations,
-        residuals,
-        status,
-    )
-    return ForwardKinematicsResult(poses, status == FKStatus.CONVERGED, status, iterations, residuals)
+    arg, outputs = _kernels.arg, fk_outputs(dq.shape[0])
+    arrays = (geometry.base_joints_world, geometry.platform_joints, geometry.leg_offsets, dq, start)
+    limits = fk_limits(tolerance, max_iterations)
+    _kernels.follow_path(*map(arg, arrays), limits, arg(geometry.leg_signs), int(max_halvings), *outputs)
+    return _result(*outputs)
 
 
 def point_positions(poses: np.ndarray, points: np.ndarray) -> np.ndarray:

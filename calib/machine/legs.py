@@ -74,6 +74,17 @@ def leg_jacobian_from_joints(base_world: np.ndarray, platform: np.ndarray, poses
     return jacobians.reshape((*poses.shape[:-1], 6, 6))
 
 
+def fk_limits(tolerance: float = FK_TOLERANCE_MM, max_iterations: int = FK_MAX_ITERATIONS) -> tuple:
+    """The Newton settings as the kernels take them: (tolerance, max_iterations, max_step_rad, max_step_mm,
+    singular_ratio)."""
+    return float(tolerance), int(max_iterations), FK_MAX_STEP_RAD, FK_MAX_STEP_MM, FK_SINGULAR_RATIO
+
+
+def fk_outputs(n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The arrays a Newton kernel fills for n configurations: poses (n, 6), iterations, residuals, status (n,)."""
+    return np.empty((n, 6)), np.empty(n, dtype=np.int64), np.empty(n), np.empty(n, dtype=np.int64)
+
+
 def home_pose_from_joints(
     base_world: np.ndarray, platform: np.ndarray, offsets: np.ndarray, guess: np.ndarray, leg_signs: np.ndarray
 ) -> tuple[np.ndarray, FKStatus, float]:
@@ -85,28 +96,9 @@ def home_pose_from_joints(
     """
     from calib.machine._interpreted import kernel
 
-    poses, iterations, residual, status = np.empty((1, 6)), np.empty(1, dtype=np.int64), np.empty(1), np.empty(1, int)
     arg = kernel("arg")
-    kernel("_forward_range")(
-        0,
-        1,
-        arg(base_world),
-        arg(platform),
-        arg(offsets),
-        np.zeros((1, 6)),
-        arg(guess[None]),
-        np.zeros(6),
-        np.zeros((6, 6)),
-        np.array([-np.inf, np.inf]),
-        FK_TOLERANCE_MM,
-        FK_MAX_ITERATIONS,
-        FK_MAX_STEP_RAD,
-        FK_MAX_STEP_MM,
-        FK_SINGULAR_RATIO,
-        arg(leg_signs),
-        poses,
-        iterations,
-        residual,
-        status,
-    )
+    poses, _, residual, status = outputs = fk_outputs(1)
+    joints = (arg(base_world), arg(platform), arg(offsets))
+    start = (np.zeros((1, 6)), arg(guess[None]), np.zeros(6), np.zeros((6, 6)), np.array([-np.inf, np.inf]))
+    kernel("_forward_range")(0, 1, *joints, *start, *fk_limits(), arg(leg_signs), *outputs)
     return poses[0], FKStatus(status[0]), float(residual[0])

@@ -96,11 +96,10 @@ def _repeated_setp(lines: list[str], source: str) -> list[str]:
         match = _OTHER.match(line)
         if not match:
             continue
-        pin, value = match.group(1), match.group(2)
-        if pin not in seen:
-            seen[pin] = (number, value)
+        pin, value = match.groups()
+        first, before = seen.setdefault(pin, (number, value))
+        if first == number:
             continue
-        first, before = seen[pin]
         try:
             same = float(before) == float(value)
         except ValueError:
@@ -160,20 +159,14 @@ def parse_hal(text: str, source: str = "<hal>") -> HalJoints:
             "alone would calibrate a different machine than the controller runs. Set them to 0 for the "
             "calibration (and back afterwards), or leave them out"
         )
-    joints = {}
-    for part in ("base", "platform"):
-        values = np.empty((6, 3))
-        for n in range(6):
-            for k, axis in enumerate("xyz"):
-                key = f"genhexkins.{part}.{n}.{axis}"
-                if key not in found:
-                    raise MachineFileError(
-                        f"{source}: {key} is missing (expected setp lines for "
-                        f"genhexkins.{{base,platform}}.0..5.{{x,y,z}})"
-                    )
-                values[n, k] = found[key]
-        joints[part] = values
-    return HalJoints(joints["base"], joints["platform"], offsets, tuple(warnings))
+    keys = [f"genhexkins.{part}.{n}.{axis}" for part in ("base", "platform") for n in range(6) for axis in "xyz"]
+    for key in keys:
+        if key not in found:
+            raise MachineFileError(
+                f"{source}: {key} is missing (expected setp lines for genhexkins.{{base,platform}}.0..5.{{x,y,z}})"
+            )
+    base, platform = np.array([found[key] for key in keys]).reshape(2, 6, 3)
+    return HalJoints(base, platform, offsets, tuple(warnings))
 
 
 #: Joint limits further than this fraction of the strut length at HOME_OFFSET from it make no physical
@@ -244,10 +237,8 @@ def parse_ini(text: str, source: str = "<ini>", units: str | None = None) -> Ini
                 raise MachineFileError(f"{source}: [JOINT_{n}] {key} = {raw!r}: expected a number") from None
         return np.array(values)
 
-    home = None
     raw_home = sections.get("TRAJ", {}).get("HOME")
-    if raw_home is not None:
-        home = _home_pose(raw_home, source)
+    home = None if raw_home is None else _home_pose(raw_home, source)
     return IniJoints(
         UNITS_MM[unit_name],
         joint_values("HOME_OFFSET", True),
@@ -267,12 +258,6 @@ def _home_pose(raw: str, source: str) -> np.ndarray:
     if values.shape != (6,) or not np.all(np.isfinite(values)):
         raise MachineFileError(f"{source}: [TRAJ] HOME = {raw!r}: expected six numbers X Y Z A B C")
     return values
-
-
-def parse_home_offsets(text: str, source: str = "<ini>") -> np.ndarray:
-    """``HOME_OFFSET`` of ``[JOINT_0]`` … ``[JOINT_5]`` (the strut lengths at encoder zero), mm."""
-    joints = parse_ini(text, source)
-    return joints.home_offsets * joints.units
 
 
 def stroke_from_limits(joints: IniJoints, source: str) -> tuple[tuple[float, float], list[str]]:
@@ -331,13 +316,9 @@ class LinuxcncImport:
 
     @property
     def machine(self) -> Geometry:
-        return with_units(self.geometry, self.units)
-
-
-def with_units(geometry: Geometry, units: str) -> Geometry:
-    """``geometry`` with the controller's length unit (mm or inch) recorded in its ``[controller]`` table."""
-    settings = [(key, value) for key, value in geometry.controller if key != UNITS_KEY]
-    return dataclasses.replace(geometry, controller=(*settings, (UNITS_KEY, UNITS_MM[units])))
+        """The geometry with the configuration's length unit recorded in its ``[controller]`` table."""
+        settings = [(key, value) for key, value in self.geometry.controller if key != UNITS_KEY]
+        return dataclasses.replace(self.geometry, controller=(*settings, (UNITS_KEY, UNITS_MM[self.units])))
 
 
 def recorded_units(geometry: Geometry) -> str | None:
@@ -434,16 +415,8 @@ def read_configuration(
             "the joints and the offsets apart again"
         )
     try:
-        geometry = Geometry.from_joints(
-            name or hal.stem,
-            base,
-            platform,
-            offsets,
-            stroke,
-            np.zeros(3),
-            np.asarray(probe, dtype=float),
-            reference_pose=reference,
-        )
+        arrays = (base, platform, offsets, stroke, np.zeros(3), np.asarray(probe, dtype=float))
+        geometry = Geometry.from_joints(name or hal.stem, *arrays, reference_pose=reference)
     except MachineFileError:
         raise
     except HexcalError as error:  # the joints or the home pose as the configuration gives them
@@ -478,6 +451,15 @@ def _check_size(base: np.ndarray, hal: Path, ini: str | Path | None, units: str,
 ON_AXIS = 1e-6
 #: Where LinuxCNC's controlled point is in an export: the platform frame's origin, or the probe ball.
 CONTROLLED_POINTS = ("frame", "probe")
+#: What an export's platform joints are given in, by (controlled point, the machine has a user frame).
+_FRAME_TEXT = {
+    ("probe", True): (
+        "the configuration's platform frame, its origin moved to the probe ball (--controlled-point probe)"
+    ),
+    ("probe", False): "hexcal's platform axes {P}, the origin at the probe ball (--controlled-point probe)",
+    ("frame", True): "the configuration's own platform frame (kept from its import)",
+    ("frame", False): "hexcal's platform frame {P} (origin P1, X toward P2, P6 in the X-Y plane)",
+}
 
 
 def controlled_at_probe(geometry: Geometry) -> Geometry:
@@ -527,24 +509,13 @@ def export_hal(
         raise MachineFileError(f"units: expected mm or inch (the configuration's [TRAJ] LINEAR_UNITS), got {units!r}")
     if controlled_point not in CONTROLLED_POINTS:
         raise MachineFileError(f"controlled point: expected frame or probe, got {controlled_point!r}")
+    frame = _FRAME_TEXT[controlled_point, geometry.user_frame is not None]
     if controlled_point == "probe":
-        frame = (
-            "the configuration's platform frame, its origin moved to the probe ball (--controlled-point probe)"
-            if geometry.user_frame is not None
-            else "hexcal's platform axes {P}, the origin at the probe ball (--controlled-point probe)"
-        )
         geometry = controlled_at_probe(geometry)
-    else:
-        frame = (
-            "the configuration's own platform frame (kept from its import)"
-            if geometry.user_frame is not None
-            else ("hexcal's platform frame {P} (origin P1, X toward P2, P6 in the X-Y plane)")
-        )
     scale = 1.0 / UNITS_MM[units]
-    home = geometry.home_pose
     advice = textwrap.wrap(tool_point_advice(geometry, units), 110)
     stamp = datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%d %H:%M UTC")
-    header = [
+    lines = [
         f"# genhexkins parameters written by hexcal from machine '{geometry.name}'",
         f"# machine file: {source or '(in memory)'}" + (f"; run: {run}" if run else ""),
         f"# written {stamp}. Units: {units} (the INI's [TRAJ] LINEAR_UNITS must be {units}). "
@@ -555,10 +526,10 @@ def export_hal(
         "# R = Rz(C)*Ry(B)*Rx(A) (hexcal's angles in rad).",
         *(f"# {line}" for line in advice),
     ]
-    lines = list(header)
     z_offsets = {key: value for key, value in geometry.controller if key in Z_OFFSETS}
     shift = np.array([0.0, 0.0, sum(z_offsets.values())])
-    for part, joints in (("base", geometry.base_joints_world), ("platform", user_platform_joints(geometry))):
+    platform = user_point(geometry, geometry.platform_joints)  # in the user's platform frame
+    for part, joints in (("base", geometry.base_joints_world), ("platform", platform)):
         for n, joint in enumerate(joints - shift):
             for axis, value in zip("xyz", joint, strict=True):
                 lines.append(f"setp genhexkins.{part}.{n}.{axis} {float(value) * scale!r}")
@@ -574,7 +545,7 @@ def export_hal(
         "# HOME: this machine's pose with every joint at its HOME (= HOME_OFFSET, the encoders' zero): X Y Z of",
         "# the platform frame's origin and A B C in degrees; recomputed for this calibration (it moves with it).",
         *home_moved_note(geometry, units),
-        "HOME = " + " ".join(repr(float(v)) for v in linuxcnc_pose(geometry, home, units)),
+        "HOME = " + " ".join(repr(float(v)) for v in linuxcnc_pose(geometry, geometry.home_pose, units)),
         "",
     ]
     for n, offset in enumerate(geometry.leg_offsets):
@@ -610,11 +581,6 @@ def home_moved_note(geometry: Geometry, units: str = "mm") -> list[str]:
         f"# NOTE: [TRAJ] HOME moved from the configuration's ({' '.join(f'{v:.6g}' for v in before)}): by "
         f"{' '.join(f'{v:+.6g}' for v in shift)} {units} and {' '.join(f'{v:+.6g}' for v in turn)} deg",
     ]
-
-
-def user_platform_joints(geometry: Geometry) -> np.ndarray:
-    """The platform joints (6, 3), mm, in the user's platform frame (:attr:`Geometry.user_frame`; {P} without)."""
-    return user_point(geometry, geometry.platform_joints)
 
 
 def user_point(geometry: Geometry, points: np.ndarray) -> np.ndarray:
@@ -653,22 +619,3 @@ def hexcal_pose_to_linuxcnc(pose: np.ndarray) -> np.ndarray:
     """(Ω_x, Ω_y, Ω_z rad, P_x, P_y, P_z mm) → (X, Y, Z mm, A, B, C degrees)."""
     pose = np.asarray(pose, dtype=float)
     return np.concatenate([pose[..., 3:], np.degrees(pose[..., :3])], axis=-1)
-
-
-__all__ = [
-    "HalJoints",
-    "LinuxcncImport",
-    "controlled_at_probe",
-    "export_hal",
-    "genhexkins_inverse",
-    "hexcal_pose_to_linuxcnc",
-    "import_hal",
-    "linuxcnc_pose",
-    "parse_hal",
-    "read_configuration",
-    "recorded_units",
-    "tool_point_advice",
-    "user_platform_joints",
-    "user_point",
-    "with_units",
-]

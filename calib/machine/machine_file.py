@@ -47,11 +47,11 @@ class MachineFileError(HexcalError):
         return MachineFileError(*(f"{source}: {problem}" for problem in self.problems))
 
 
+@dataclasses.dataclass
 class _Problems:
     """Collects every problem of a machine file, so that one reading reports them all."""
 
-    def __init__(self) -> None:
-        self.found: list[str] = []
+    found: list[str] = dataclasses.field(default_factory=list)
 
     def check(self, function, *args):
         """``function(*args)``, or ``None`` with its problems noted."""
@@ -153,10 +153,9 @@ def canonical_joints(
     """Joints given in any platform frame and any base origin, re-expressed in the canonical frames as
     :meth:`Geometry.from_joints <calib.machine.geometry.Geometry.from_joints>` says: its fields by name (the
     arguments', then ``user_frame``, the input's platform frame in {P} or ``None``, and ``notes``, what changed)."""
-    base = np.array(base_joints, dtype=float)
-    platform = np.array(platform_joints, dtype=float)
-    origin = np.array(base_origin, dtype=float)
-    probe = np.array(probe_ball, dtype=float)
+    base, platform, origin, probe = (
+        np.array(a, dtype=float) for a in (base_joints, platform_joints, base_origin, probe_ball)
+    )
     balls = None if indicator_balls is None else np.array(indicator_balls, dtype=float)
     notes: list[str] = []
     user_frame = None
@@ -282,8 +281,7 @@ def check_controller(settings: object) -> tuple[tuple[str, float], ...]:
     """(key, value) pairs with string keys and finite values, in the given order."""
     pairs = tuple(settings.items()) if isinstance(settings, Mapping) else tuple(settings)
     checked = []
-    for pair in pairs:
-        key, value = pair
+    for key, value in pairs:
         if not isinstance(key, str) or not isinstance(value, int | float) or not math.isfinite(value):
             raise HexcalError(f"controller.{key}: expected a finite number (mm), got {value!r}")
         checked.append((key, float(value)))
@@ -304,18 +302,6 @@ def check_user_frame(frame: object) -> np.ndarray:
 
 
 # ---------------------------------------------------------------------- reading
-_TOP_LEVEL = {
-    "name",
-    "description",
-    "base",
-    "platform",
-    "legs",
-    "world",
-    "probe",
-    "indicators",
-    "assembly",
-    "controller",
-}
 #: The keys of each table of a machine file.
 _TABLE_KEYS = {
     "base": {"joints"},
@@ -326,6 +312,8 @@ _TABLE_KEYS = {
     "indicators": {"balls"},
     "assembly": {"reference_pose"},
 }
+_TOP_LEVEL = {"name", "description", *_TABLE_KEYS, "controller"}
+_OPTIONAL_TABLES = ("indicators", "assembly")
 
 
 def _number(value: object, field: str) -> float:
@@ -408,9 +396,7 @@ def _fields_from_mapping(data: Mapping[str, object], default_name: str) -> Machi
     name = data.get("name", default_name)
     if not isinstance(name, str) or not name:
         problems.found.append(f"name: expected a non-empty string, got {name!r}")
-    tables = {key: problems.check(_table, data, key) for key in ("base", "platform", "legs", "world", "probe")}
-    tables["indicators"] = problems.check(_table, data, "indicators", False)
-    tables["assembly"] = problems.check(_table, data, "assembly", False)
+    tables = {key: problems.check(_table, data, key, key not in _OPTIONAL_TABLES) for key in _TABLE_KEYS}
     controller = problems.check(_controller_table, data)
     for table_name, table in tables.items():
         if table is not None:
@@ -422,51 +408,38 @@ def _fields_from_mapping(data: Mapping[str, object], default_name: str) -> Machi
         value = problems.check(_entry, tables[table], table, key)
         return None if value is None else problems.check(parse, value, f"{table}.{key}", rows)
 
-    base_joints = field("base", "joints", _matrix, N_LEGS)
-    platform_joints = field("platform", "joints", _matrix, N_LEGS)
+    base = field("base", "joints", _matrix, N_LEGS)
+    platform = field("platform", "joints", _matrix, N_LEGS)
     offsets = field("legs", "offset", _vector, N_LEGS)
     stroke = field("legs", "stroke", _vector, 2)
     origin = field("world", "base_origin", _vector, 3)
     ball = field("probe", "ball", _vector, 3)
     balls = field("indicators", "balls", _matrix, 3)
-    reference = field("assembly", "reference_pose", _vector, 6)
+    pose = field("assembly", "reference_pose", _vector, 6)
+    legs_table, platform_table = tables["legs"] or {}, tables["platform"] or {}
     tied = False
-    if tables["legs"] is not None and "shared_joints" in tables["legs"]:
-        mode = tables["legs"]["shared_joints"]
+    if "shared_joints" in legs_table:
+        mode = legs_table["shared_joints"]
         if mode not in ("tied", "separate"):
             problems.found.append(f'legs.shared_joints: expected "tied" or "separate", got {mode!r}')
         tied = mode == "tied"
     frame_joints = None
-    if tables["platform"] is not None and "frame_joints" in tables["platform"]:
-        frame_joints = problems.check(_frame_joints, tables["platform"]["frame_joints"])
+    if "frame_joints" in platform_table:
+        frame_joints = problems.check(_frame_joints, platform_table["frame_joints"])
     user_frame = None
-    if tables["platform"] is not None and ("user_frame_origin" in tables["platform"]) != (
-        "user_frame_axes" in tables["platform"]
-    ):
+    if ("user_frame_origin" in platform_table) != ("user_frame_axes" in platform_table):
         problems.found.append("[platform]: user_frame_origin and user_frame_axes go together")
-    elif tables["platform"] is not None and "user_frame_origin" in tables["platform"]:
+    elif "user_frame_origin" in platform_table:
         origin_u = field("platform", "user_frame_origin", _vector, 3)
         axes_u = field("platform", "user_frame_axes", _matrix, 3)
         if origin_u is not None and axes_u is not None:
             user_frame = np.eye(4)
             user_frame[:3, :3], user_frame[:3, 3] = np.asarray(axes_u).T, origin_u
-    if base_joints is not None and platform_joints is not None and offsets is not None and stroke is not None:
-        problems.check(check_joint_layout, base_joints, platform_joints, offsets, stroke, balls, frame_joints)
+    if all(value is not None for value in (base, platform, offsets, stroke)):
+        problems.check(check_joint_layout, base, platform, offsets, stroke, balls, frame_joints)
     problems.raise_any()
     return MachineFields(
-        name=name,
-        base_joints=base_joints,
-        platform_joints=platform_joints,
-        leg_offsets=offsets,
-        stroke=stroke,
-        base_origin=origin,
-        probe_ball=ball,
-        indicator_balls=balls,
-        reference_pose=reference,
-        frame_joints=frame_joints,
-        user_frame=user_frame,
-        controller=controller,
-        tied=tied,
+        name, base, platform, offsets, stroke, origin, ball, balls, pose, frame_joints, user_frame, controller, tied
     )
 
 
@@ -495,57 +468,50 @@ def _toml_matrix(rows: np.ndarray) -> str:
 def machine_toml(fields: MachineFields, assembly: str) -> str:
     """The machine file's text of ``fields`` (joints in the canonical frames; ``assembly`` names the reference pose's
     assembly mode in a comment); floats are written in full, so reading it back is exact."""
-    matrix = _toml_matrix
-    return (
+    matrix, vector = _toml_matrix, _toml_vector
+    text = (
         "# hexcal machine file: mm; frames as in conventions §2.\n"
         f"name = {_toml.value(fields.name)}\n\n"
         "[base]      # joint centres B_i in {B} (B1 at the origin, orientation of {W})\n"
         f"joints = {matrix(fields.base_joints)}\n\n"
         "[platform]  # joint centres P_i in the canonical {P}\n"
         f"joints = {matrix(fields.platform_joints)}\n"
-        + (
-            ""
-            if fields.frame_joints == DEFAULT_FRAME_JOINTS
-            else f"frame_joints = [{fields.frame_joints[0] + 1}, {fields.frame_joints[1] + 1}]   "
+    )
+    if fields.frame_joints != DEFAULT_FRAME_JOINTS:
+        text += (
+            f"frame_joints = [{fields.frame_joints[0] + 1}, {fields.frame_joints[1] + 1}]   "
             "# {P}: X_P from P1 toward the first, the second in the X_P-Y_P plane\n"
         )
-        + ""
-        + (
-            ""
-            if fields.user_frame is None
-            else "# the platform frame the user gave {U}, in {P}: its origin (the controlled point) and axes\n"
-            f"user_frame_origin = {_toml_vector(fields.user_frame[:3, 3])}\n"
+    if fields.user_frame is not None:
+        text += (
+            "# the platform frame the user gave {U}, in {P}: its origin (the controlled point) and axes\n"
+            f"user_frame_origin = {vector(fields.user_frame[:3, 3])}\n"
             f"user_frame_axes = {matrix(fields.user_frame[:3, :3].T)}   # rows X_U, Y_U, Z_U\n"
         )
-        + "\n"
-        "[legs]\n"
-        f"offset = {_toml_vector(fields.leg_offsets)}   # q_off,i: length at encoder zero\n"
-        f"stroke = {_toml_vector(fields.stroke)}   # encoder range [lower, upper]\n"
-        + (
-            'shared_joints = "tied"   # legs sharing a joint end on one point (fewer parameters)\n'
-            if fields.tied
-            else ""
-        )
-        + "\n"
-        "[world]\n"
-        f"base_origin = {_toml_vector(fields.base_origin)}   # B1 in {{W}}, the table frame\n\n"
+    text += (
+        "\n[legs]\n"
+        f"offset = {vector(fields.leg_offsets)}   # q_off,i: length at encoder zero\n"
+        f"stroke = {vector(fields.stroke)}   # encoder range [lower, upper]\n"
+    )
+    if fields.tied:
+        text += 'shared_joints = "tied"   # legs sharing a joint end on one point (fewer parameters)\n'
+    text += (
+        "\n[world]\n"
+        f"base_origin = {vector(fields.base_origin)}   # B1 in {{W}}, the table frame\n\n"
         "[probe]\n"
-        f"ball = {_toml_vector(fields.probe_ball)}   # single-indicator contact ball in {{P}}\n\n"
+        f"ball = {vector(fields.probe_ball)}   # single-indicator contact ball in {{P}}\n\n"
         "[indicators]  # three-indicator set-up (C3), balls in {P}\n"
         f"balls = {matrix(fields.indicator_balls)}\n"
-        + (
-            ""
-            if fields.reference_pose is None
-            else "\n[assembly]  # a pose of {P} in {W} on the machine's assembly mode (the controller's home)\n"
-            f"reference_pose = {_toml_vector(fields.reference_pose)}   # rad, mm ({assembly})\n"
-        )
-        + (
-            ""
-            if not fields.controller
-            else "\n[controller]  # the controller's settings folded into the joints, mm (kept to write it back)\n"
-            + "".join(f"{_toml.value(key)} = {value!r}\n" for key, value in fields.controller)
-        )
     )
+    if fields.reference_pose is not None:
+        text += (
+            "\n[assembly]  # a pose of {P} in {W} on the machine's assembly mode (the controller's home)\n"
+            f"reference_pose = {vector(fields.reference_pose)}   # rad, mm ({assembly})\n"
+        )
+    if fields.controller:
+        text += "\n[controller]  # the controller's settings folded into the joints, mm (kept to write it back)\n"
+        text += "".join(f"{_toml.value(key)} = {value!r}\n" for key, value in fields.controller)
+    return text
 
 
 # ---------------------------------------------------------------------- where machine files are

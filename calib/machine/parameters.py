@@ -43,17 +43,8 @@ def parameter_names_for(frame_joints: tuple[int, int] = DEFAULT_FRAME_JOINTS) ->
     """The 39 parameter names of a machine whose {P} is defined by P1 and the joints ``frame_joints``
     (0-based: X_P toward the first, the second in the X_P–Y_P plane): their zeros left out."""
     toward, plane = frame_joints
-    platform = []
-    for i in range(1, N_LEGS):
-        axes = "x" if i == toward else "xy" if i == plane else "xyz"
-        platform += [f"P{i + 1}{a}" for a in axes]
-    return (
-        *(f"q_off{i + 1}" for i in range(N_LEGS)),
-        *(f"B{i + 1}{a}" for i in range(1, 6) for a in "xyz"),
-        *platform,
-        *(f"W_B1{a}" for a in "xyz"),
-        *(f"PE{a}" for a in "xyz"),
-    )
+    zeros = {"P1x", "P1y", "P1z", f"P{toward + 1}y", f"P{toward + 1}z", f"P{plane + 1}z"}
+    return tuple(name for name in ALL_PARAMETER_NAMES if name not in zeros)
 
 
 #: Names of the 39 parameters of a machine with the default frame joints, in the order of ρ (the first 36 are

@@ -9,7 +9,7 @@ import numpy as np
 from calib.errors import HexcalError
 from calib.machine.geometry import Geometry, mounted_balls
 from calib.machine.kinematics import inverse_kinematics, point_positions, probe_position, within_stroke
-from calib.machine.rotation import TWIST_COORDINATES
+from calib.machine.rotation import TWIST_COORDINATES, angles_from_matrix, rotation_matrix
 
 #: Search limits of the single-axis reach from home: rad for rotations, mm for positions.
 _REACH_LIMITS = np.array([1.0, 1.0, 1.0, 2000.0, 2000.0, 2000.0])
@@ -73,11 +73,7 @@ def workspace_summary(geometry: Geometry) -> WorkspaceSummary:
     True
     """
     reach = np.array([[-_reach_along(geometry, axis, -1.0), _reach_along(geometry, axis, 1.0)] for axis in range(6)])
-    return WorkspaceSummary(
-        home_pose=np.array(geometry.home_pose),
-        probe_home=probe_position(geometry, geometry.home_pose),
-        reach=reach,
-    )
+    return WorkspaceSummary(np.array(geometry.home_pose), probe_position(geometry, geometry.home_pose), reach)
 
 
 #: Default half-widths of :func:`sample_poses` around home: rad, rad, rad, mm, mm, mm.
@@ -257,8 +253,6 @@ def volume_poses(
     """
     half_extent = np.asarray(half_extent, dtype=float)
     volume_poses_checks(per_axis, half_extent, tilt)
-    from calib.machine.rotation import angles_from_matrix, rotation_matrix
-
     home = np.array(geometry.home_pose)
     reach = workspace_summary(geometry).reach[3:]
     low, high = np.maximum(reach[:, 0], -half_extent), np.minimum(reach[:, 1], half_extent)

@@ -22,11 +22,6 @@ from calib.estimation.result import EQUATIONS_PER_UNKNOWN
 from calib.run.layout import CALIBRATED_FILE, DESIGN_FOLDER, MEASUREMENTS_FILE, SUMMARY_FILE
 
 
-def _recordings(folder: Path) -> list[Path]:
-    """The run's recordings: ``run.rrd`` and a resumed run's ``run-N.rrd``."""
-    return sorted(folder.glob("run*.rrd"))
-
-
 def next_steps(folder: str | os.PathLike[str], summary: dict | None = None, design: Design | None = None) -> list[str]:
     """What to do after the run in ``folder``, most important first, each with the exact command for this folder.
 
@@ -42,13 +37,10 @@ def next_steps(folder: str | os.PathLike[str], summary: dict | None = None, desi
             summary = json.loads((folder / SUMMARY_FILE).read_text(encoding="utf-8"))
         except (OSError, json.JSONDecodeError) as error:
             raise HexcalError(f"{folder}: not a finished run folder ({error})") from None
-    run = shlex.quote(str(folder))
-    model = shlex.quote(str(folder / DESIGN_FOLDER / MACHINE_FILE))
-    data = shlex.quote(str(folder / MEASUREMENTS_FILE))
-    calibrated = shlex.quote(str(folder / CALIBRATED_FILE))
+    paths = (folder, folder / DESIGN_FOLDER / MACHINE_FILE, folder / MEASUREMENTS_FILE, folder / CALIBRATED_FILE)
+    run, model, data, calibrated = (shlex.quote(str(path)) for path in paths)
     kind, status = str(summary.get("kind", "")), str(summary.get("status", ""))
     setup = summary.get("setup_source") if kind.startswith("setup") else None
-    virtual = kind in ("virtual", "setup-commission")
     setup_option = f" --setup {shlex.quote(str(setup))}" if setup else ""
     again = f"hexcal identify --machine {model} --data {data}{setup_option} --out calibrated.toml"
     steps: list[str] = []
@@ -65,17 +57,14 @@ def next_steps(folder: str | os.PathLike[str], summary: dict | None = None, desi
             f"--out {shlex.quote(str(folder / 'linuxcnc'))}` (LinuxCNC's genhexkins; `--units inch` for an inch "
             "configuration; docs/linuxcnc.md)"
         )
-        where = (
-            "this was a virtual machine, checked against its truth in report.md; on a real machine, check"
-            if virtual
-            else "check"
-        )
+        virtual = "this was a virtual machine, checked against its truth in report.md; on a real machine, check"
+        where = virtual if kind in ("virtual", "setup-commission") else "check"
         steps.append(
             f"{where} the calibration with the calibrated model in the controller: measure the validation line and "
             f"run `hexcal validate --machine {calibrated} --data LINE.csv` (position,reading in mm), or a ballbar "
             f"circle: `hexcal validate --machine {calibrated} --ballbar TRACE.csv` (ISO 230-4)"
         )
-    if _recordings(folder):
+    if any(folder.glob("run*.rrd")):  # a recording: run.rrd, a resumed run's run-N.rrd
         steps.append(f"watch the run in the rerun viewer: `hexcal replay {run}`")
     return steps
 
@@ -108,25 +97,6 @@ def _refusal_step(
     accuracy = summary.get("accuracy") or {}
     predicted = (accuracy.get("predicted") or {}).get("max_um")
     head = f"the calibration was refused ({status}): "
-    if status == "too-few-equations":
-        return head + f"measure more configurations — a design with enough of them: {design}, then measure it"
-    if status == "rank-deficient":
-        return (
-            head + "the data leave directions of the machine undetermined (report.md names them): measure more planes "
-            f"or references, e.g. {design}, then measure it"
-        )
-    if status == "not-converged":
-        return (
-            head + "check the measurement file (the worst rows in report.md's Verdict: a bad reading, a wrong machine "
-            f"model), then identify again: `{again}`"
-        )
-    if status == "model-inadequate":
-        return (
-            head + "the data hold an error the model does not (report.md's Verdict names the signatures and what to "
-            "check, residuals.png shows them): fix the cause and measure again; only if the screws' class or the "
-            f"shop's stability was declared wrongly, identify again declaring them: `{again} --lead-ppm PPM "
-            "--drift-um-per-hour UM_PER_HOUR`"
-        )
     if status == "over-tolerance" and predicted is not None:
         return (
             head + f"these data support {predicted:.3g} µm over the working volume, not the tolerance "
@@ -134,4 +104,15 @@ def _refusal_step(
             f"claim a smaller working volume (`--workspace`), or, if {predicted:.3g} µm is good enough for the work, "
             f"identify again with that tolerance: `{again} --tolerance-um {math.floor(predicted) + 1}`"
         )
-    return head + f"see report.md's Verdict, then identify again: `{again}`"
+    what = {  # by the rule the fit broke
+        "too-few-equations": f"measure more configurations — a design with enough of them: {design}, then measure it",
+        "rank-deficient": "the data leave directions of the machine undetermined (report.md names them): measure more "
+        f"planes or references, e.g. {design}, then measure it",
+        "not-converged": "check the measurement file (the worst rows in report.md's Verdict: a bad reading, a wrong "
+        f"machine model), then identify again: `{again}`",
+        "model-inadequate": "the data hold an error the model does not (report.md's Verdict names the signatures and "
+        "what to check, residuals.png shows them): fix the cause and measure again; only if the screws' class or the "
+        f"shop's stability was declared wrongly, identify again declaring them: `{again} --lead-ppm PPM "
+        "--drift-um-per-hour UM_PER_HOUR`",
+    }
+    return head + what.get(status, f"see report.md's Verdict, then identify again: `{again}`")

@@ -27,17 +27,8 @@ from calib.design.mixed import SavedSetupDesign, is_setup_design, load_setup_des
 from calib.design.record import Design
 from calib.errors import HexcalError
 from calib.estimation.result import IdentificationResult, row_labels
-from calib.run.layout import (
-    ACCURACY_FILE,
-    BALLBAR_FOLDER,
-    DESIGN_FOLDER,
-    IDENTIFICATION_FILE,
-    MEASUREMENTS_FILE,
-    PROFILE_FILE,
-    RECORDING_FILE,
-    SUMMARY_FILE,
-)
-from calib.run.record import VIRTUAL_KINDS, RunRecord, load_identification, load_validation, read_summary
+from calib.run import layout
+from calib.run.record import VIRTUAL_KINDS, Evaluation, RunRecord, load_identification, load_validation, read_summary
 from calib.setup.references import ReferenceSetup
 
 
@@ -74,28 +65,21 @@ class RunContents:
         ``measurements`` and ``design``: the run's ``measurements.csv`` and ``design/``, when already at hand.
         """
         folder = Path(folder)
-        if record is None and not (folder / SUMMARY_FILE).is_file():
+        if record is None and not (folder / layout.SUMMARY_FILE).is_file():
             raise FileNotFoundError(f"{folder}: not a run folder (no summary.json)")
         summary, settings = read_summary(folder) if record is None else record.as_saved()
         if design is None:
-            saved = folder / DESIGN_FOLDER
+            saved = folder / layout.DESIGN_FOLDER
             design = load_setup_design(saved) if is_setup_design(saved) else load_design(saved)
-        if record is None and "setup_source" in summary and not (folder / IDENTIFICATION_FILE).is_file():
+        if record is None and "setup_source" in summary and not (folder / layout.IDENTIFICATION_FILE).is_file():
             raise HexcalError(
-                f"{folder}: a set-up run written before set-up runs kept {IDENTIFICATION_FILE}; its report cannot "
-                f"be rebuilt from the folder. Its measurements are all there: identify them again with "
-                f"`hexcal identify --setup {summary['setup_source']} --data {folder / MEASUREMENTS_FILE}`, or "
+                f"{folder}: a set-up run written before set-up runs kept {layout.IDENTIFICATION_FILE}; its report "
+                f"cannot be rebuilt from the folder. Its measurements are all there: identify them again with "
+                f"`hexcal identify --setup {summary['setup_source']} --data {folder / layout.MEASUREMENTS_FILE}`, or "
                 "run it again"
             )
-        return cls(
-            folder,
-            RunRecord.from_summary(summary, settings),
-            design,
-            load_identification(folder),
-            load_validation(folder),
-            summary,
-            measurements,
-        )
+        read = RunRecord.from_summary(summary, settings)
+        return cls(folder, read, design, load_identification(folder), load_validation(folder), summary, measurements)
 
     @property
     def settings(self) -> dict[str, object]:
@@ -107,6 +91,11 @@ class RunContents:
         return self.record.kind in VIRTUAL_KINDS
 
     @property
+    def evaluation(self) -> Evaluation:
+        """A virtual run's evaluation against its truth; an empty one (nothing known) for a driver run's."""
+        return self.record.evaluation or Evaluation()
+
+    @property
     def setup(self) -> ReferenceSetup | None:
         """A set-up run's references (None: a plate run, whose :attr:`design` is a plate design)."""
         return self.design.setup if isinstance(self.design, SavedSetupDesign) else None
@@ -116,7 +105,7 @@ class RunContents:
         """The run's recording file, where it was recorded (a virtual run's; a set-up run's record names it)."""
         if self.record.setup is not None:
             return self.record.setup.recording
-        return RECORDING_FILE if self.virtual and self.settings.get("recording") else None
+        return layout.RECORDING_FILE if self.virtual and self.settings.get("recording") else None
 
     @functools.cached_property
     def row_labels(self) -> list[str]:
@@ -136,12 +125,12 @@ class RunContents:
         """The run's ``measurements.csv``."""
         if self.given_measurements is not None:
             return self.given_measurements
-        return read_measurements(self.folder / MEASUREMENTS_FILE)
+        return read_measurements(self.folder / layout.MEASUREMENTS_FILE)
 
     @functools.cached_property
     def true_volume(self) -> dict[str, np.ndarray] | None:
         """A virtual run's true errors per pose of the working volume (``accuracy.json``), or None."""
-        path = self.folder / ACCURACY_FILE
+        path = self.folder / layout.ACCURACY_FILE
         if not path.is_file():
             return None
         data = json.loads(path.read_text(encoding="utf-8"))
@@ -155,14 +144,14 @@ class RunContents:
     @functools.cached_property
     def profile(self) -> dict[str, object]:
         """A virtual run's resolved profile of imperfections (``profile.toml``), as data; empty otherwise."""
-        path = self.folder / PROFILE_FILE
+        path = self.folder / layout.PROFILE_FILE
         return tomllib.loads(path.read_text(encoding="utf-8")) if path.is_file() else {}
 
 
 def ballbar_traces(folder: Path) -> dict[str, dict[str, BallbarTrace]]:
     """A run's ballbar traces by model, then ``{plane}-{direction}``."""
     traces: dict[str, dict[str, BallbarTrace]] = {}
-    for path in sorted((folder / BALLBAR_FOLDER).glob("*.csv")):
+    for path in sorted((folder / layout.BALLBAR_FOLDER).glob("*.csv")):
         model, _, circle = path.stem.partition("-")
         traces.setdefault(model, {})[circle] = read_trace(path)
     return traces

@@ -30,26 +30,19 @@ def _save(figure, path) -> None:
 
 
 def plot_convergence(ident: IdentificationResult, path) -> None:
-    plt = _pyplot()
-    figure, (left, right) = plt.subplots(1, 2, figsize=(10, 3.8))
+    figure, (left, right) = _pyplot().subplots(1, 2, figsize=(10, 3.8))
     fixed_margins(figure, left=0.85, right=0.15, bottom=0.6, top=0.4, wspace=0.25)
     left.semilogy(np.arange(1, len(ident.cost_history) + 1), ident.cost_history, marker="o")
-    left.set_xlabel("iteration")
-    left.set_ylabel("cost ½Σ(g/σ)²")
+    left.set(xlabel="iteration", ylabel="cost ½Σ(g/σ)²")
     left.set_title("Convergence (paper Fig. 6 / 9a)", y=TITLE_Y)
     left.grid(True, alpha=0.3)
     if len(ident.value_history):
-        names = ident.parameters
+        iterations = np.arange(1, len(ident.value_history) + 1)
         for i in range(1, 7):
-            k = names.index(f"q_off{i}")
-            right.plot(
-                np.arange(1, len(ident.value_history) + 1),
-                (ident.value_history[:, k] - ident.values[k]) * 1e3,
-                label=f"q_off{i}",
-            )
+            k = ident.parameters.index(f"q_off{i}")
+            right.plot(iterations, (ident.value_history[:, k] - ident.values[k]) * 1e3, label=f"q_off{i}")
         right.set_yscale("symlog", linthresh=1.0)
-        right.set_xlabel("iteration")
-        right.set_ylabel("q_off − final (µm)")
+        right.set(xlabel="iteration", ylabel="q_off − final (µm)")
         right.set_title("Leg offsets per iteration (Fig. 7 / 9b)", y=TITLE_Y)
         right.legend(fontsize=7, ncol=2)
         right.grid(True, alpha=0.3)
@@ -57,20 +50,12 @@ def plot_convergence(ident: IdentificationResult, path) -> None:
 
 
 def plot_parameter_errors(names, errors, sigma, path) -> None:
-    plt = _pyplot()
-    figure, axes = plt.subplots(figsize=(11, 3.8))
+    figure, axes = _pyplot().subplots(figsize=(11, 3.8))
     fixed_margins(figure, left=0.85, right=0.15, bottom=0.7, top=0.4)
     x = np.arange(len(names))
     axes.bar(x, errors * 1e3, color="#4a7ab5", label="identified − true")
-    axes.errorbar(
-        x,
-        np.zeros_like(x, dtype=float),
-        yerr=3 * sigma * 1e3,
-        fmt="none",
-        ecolor="#c0392b",
-        capsize=2,
-        label="±3 predicted σ",
-    )
+    zero = np.zeros_like(x, dtype=float)
+    axes.errorbar(x, zero, yerr=3 * sigma * 1e3, fmt="none", ecolor="#c0392b", capsize=2, label="±3 predicted σ")
     axes.set_xticks(x, names, rotation=90, fontsize=7)
     axes.set_ylabel("µm")
     axes.set_title("Parameter errors in the identification's gauge", y=TITLE_Y)
@@ -80,14 +65,12 @@ def plot_parameter_errors(names, errors, sigma, path) -> None:
 
 
 def plot_validation(validation: dict[str, ValidationResult], path) -> None:
-    plt = _pyplot()
-    figure, axes = plt.subplots(1, len(validation), figsize=(5 * len(validation), 3.5), squeeze=False)
+    figure, axes = _pyplot().subplots(1, len(validation), figsize=(5 * len(validation), 3.5), squeeze=False)
     fixed_margins(figure, left=0.9, right=0.15, bottom=0.6, top=0.7, wspace=0.25)
     for ax, (label, line) in zip(axes[0], validation.items(), strict=True):
         ax.plot(line.positions, line.heights * 1e3, marker=".")
         ax.set_title(f"{label} model: P-V {line.peak_to_valley * 1e3:.1f} µm", y=TITLE_Y)
-        ax.set_xlabel("position along Y_W (mm)")
-        ax.set_ylabel("height error (µm)")
+        ax.set(xlabel="position along Y_W (mm)", ylabel="height error (µm)")
         ax.grid(True, alpha=0.3)
     figure.suptitle("Validation line (paper Fig. 10)")
     _save(figure, path)
@@ -98,7 +81,6 @@ def plot_accuracy_map(ident: IdentificationResult, path, volume: np.ndarray | No
 
     ``volume``: the working volume's poses for the calibrated model, when already at hand.
     """
-    plt = _pyplot()
     model = ident.geometry
     home = np.asarray(model.home_pose, dtype=float)
     volume = ident.workspace.poses(model) if volume is None else volume
@@ -109,13 +91,12 @@ def plot_accuracy_map(ident: IdentificationResult, path, volume: np.ndarray | No
     grid = np.tile(home, (X.size, 1))
     grid[:, 3], grid[:, 4] = X.ravel(), Y.ravel()
     sigma = per_axis_sigma(model, ident.covariance, ident.parameters, np.vstack([home, grid]))[1:] * 1e3
-    figure, axes = plt.subplots(1, 3, figsize=(13, 4.2), sharey=True)
+    figure, axes = _pyplot().subplots(1, 3, figsize=(13, 4.2), sharey=True)
     fixed_margins(figure, left=0.85, right=0.4, bottom=0.5, top=0.55, wspace=0.08)
     for axis, ax in enumerate(axes):
         image = ax.pcolormesh(X - home[3], Y - home[4], sigma[:, axis].reshape(X.shape), shading="auto", cmap="viridis")
         figure.colorbar(image, ax=ax, label=f"predicted 1σ of the tool point's {'XYZ'[axis]} (µm)")
-        ax.set_aspect("equal")
-        ax.set_xlabel("tool point X_W − home (mm)")
+        ax.set(aspect="equal", xlabel="tool point X_W − home (mm)")
         ax.set_title(f"{'XYZ'[axis]} error", y=TITLE_Y)
     axes[0].set_ylabel("tool point Y_W − home (mm)")
     figure.suptitle("Predicted accuracy over the working volume (level platform at home height), relative to home")
@@ -124,46 +105,38 @@ def plot_accuracy_map(ident: IdentificationResult, path, volume: np.ndarray | No
 
 def plot_residuals(run: RunContents, path) -> None:
     """Normalised residuals against each leg's extension, machine time and the table: where a model error shows."""
-    plt = _pyplot()
     ident, model = run.identification, run.design.machine
     data = run.measurements  # a set-up's file reads as a plate's, its plane column the (touch, level) group
     normalised = ident.normalised
-    figure, axes = plt.subplots(3, 3, figsize=(12, 9))
+    figure, axes = _pyplot().subplots(3, 3, figsize=(12, 9))
     fixed_margins(figure, left=0.8, right=0.25, bottom=0.6, top=0.5, wspace=0.3, hspace=0.4)
-    for leg in range(6):
-        ax = axes.flat[leg]
-        ax.plot(np.repeat(data.dq[:, leg], normalised.shape[1]), normalised.ravel(), ".", markersize=3)
-        ax.set_xlabel(f"leg {leg + 1} extension (mm)")
+
+    def against(ax, values: np.ndarray | None, label: str) -> None:  # each row's residuals against its value
+        if values is not None:
+            ax.plot(np.repeat(values, normalised.shape[1]), normalised.ravel(), ".", markersize=3)
+            ax.set_xlabel(label)
         ax.set_ylabel("residual / σ")
         ax.grid(True, alpha=0.3)
-    ax = axes.flat[6]
-    if data.time is not None:
-        ax.plot(np.repeat(data.time / 3600.0, normalised.shape[1]), normalised.ravel(), ".", markersize=3)
-        ax.set_xlabel("machine time (h)")
-    else:
-        ax.text(0.5, 0.5, "no time_s column", ha="center", transform=ax.transAxes)
-    ax.set_ylabel("residual / σ")
-    ax.grid(True, alpha=0.3)
+
+    for leg, ax in enumerate(axes.flat[:6]):
+        against(ax, data.dq[:, leg], f"leg {leg + 1} extension (mm)")
+    against(axes.flat[6], None if data.time is None else data.time / 3600.0, "machine time (h)")
+    if data.time is None:
+        axes.flat[6].text(0.5, 0.5, "no time_s column", ha="center", transform=axes.flat[6].transAxes)
     ax = axes.flat[7]
     if run.setup is not None:  # a set-up's rows by their (touch, level) group: a reference's own error shows
         groups = setup_groups(run.setup)
-        ax.plot(data.plane, normalised.ravel(), ".", markersize=3)
         names = [f"{run.setup.touches[t].reference}\n{run.setup.touches[t].levels[lv]:g}" for t, lv in groups]
+        against(ax, data.plane, "reference and level, mm (the plane column's group)")
         ax.set_xticks(range(len(groups)), names, fontsize=7)
-        ax.set_xlabel("reference and level, mm (the plane column's group)")
-        ax.set_ylabel("residual / σ")
-        ax.grid(True, alpha=0.3)
     else:
         poses = forward_kinematics(model, data.dq).poses
         contacts = point_positions(poses, ident.operator.sensing_points(model)).reshape(-1, 3)
         limit = max(3.0, float(np.abs(normalised).max()))
-        image = ax.scatter(
-            contacts[:, 0], contacts[:, 1], c=normalised.ravel(), cmap="coolwarm", vmin=-limit, vmax=limit
-        )
+        x, y = contacts[:, 0], contacts[:, 1]
+        image = ax.scatter(x, y, c=normalised.ravel(), cmap="coolwarm", vmin=-limit, vmax=limit)
         figure.colorbar(image, ax=ax, label="residual / σ")
-        ax.set_aspect("equal")
-        ax.set_xlabel("X_W (mm)")
-        ax.set_ylabel("Y_W (mm)")
+        ax.set(aspect="equal", xlabel="X_W (mm)", ylabel="Y_W (mm)")
     ax = axes.flat[8]
     ax.hist(normalised.ravel(), bins=30)
     ax.set_xlabel("residual / σ")
@@ -175,11 +148,10 @@ def plot_residuals(run: RunContents, path) -> None:
 
 def plot_accuracy_volume(run: RunContents, path) -> None:
     """Per axis, the predicted 95 % band of the tool point over the working volume, and the truth where known."""
-    plt = _pyplot()
     ident, poses = run.identification, run.volume_poses
     band = 2.0 * per_axis_sigma(ident.geometry, ident.covariance, ident.parameters, poses) * 1e3
     true = run.true_volume
-    figure, axes = plt.subplots(3, 1, figsize=(11, 7.5), sharex=True)
+    figure, axes = _pyplot().subplots(3, 1, figsize=(11, 7.5), sharex=True)
     fixed_margins(figure, left=0.8, right=0.15, bottom=0.6, top=0.5, hspace=0.12)
     index = np.arange(len(poses))
     for axis, ax in enumerate(axes):
@@ -202,19 +174,17 @@ def plot_ballbar(
 
     ``results``: each trace's :func:`calib.checks.ballbar.evaluate_trace`, by the same keys, when already at hand.
     """
-    plt = _pyplot()
     results = {key: evaluate_trace(trace) for key, trace in traces.items()} if results is None else results
     planes = sorted({key.split("-")[0] for key in traces}, key=list(PLANES).index)
+    plt = _pyplot()
     figure, axes = plt.subplots(1, len(planes), figsize=(4.6 * len(planes), 4.8), subplot_kw={"projection": "polar"})
     # The polar axes' angle labels lie outside them: room for those, the titles and the suptitle.
     fixed_margins(figure, left=0.55, right=0.45, bottom=0.35, top=0.8, wspace=0.25)
     axes = np.atleast_1d(axes)
     for ax, plane in zip(axes, planes, strict=True):
-        shown = {key: t for key, t in traces.items() if key.startswith(plane)}
         spans = []
-        for key, trace in shown.items():
-            result = results[key]
-            if result is None:
+        for key, trace in traces.items():
+            if not key.startswith(plane) or (result := results[key]) is None:
                 continue
             basis = np.column_stack([np.cos(trace.angles), np.sin(trace.angles)])
             centred = (trace.deviations - basis @ (np.array(result.centre_offset_um) * 1e-3)) * 1e3
@@ -223,12 +193,8 @@ def plot_ballbar(
         ring = 2.0 * scale  # the nominal circle, drawn at twice the largest deviation
         ax.plot(np.linspace(0, 2 * np.pi, 361), np.full(361, ring), color="0.6", linewidth=0.8)
         for key, trace, centred, result in spans:
-            ax.plot(
-                trace.angles,
-                ring + centred,
-                linewidth=1.0,
-                label=f"{key.split('-')[1]}: G {result.circular_deviation_um:.2f} µm",
-            )
+            label = f"{key.split('-')[1]}: G {result.circular_deviation_um:.2f} µm"
+            ax.plot(trace.angles, ring + centred, linewidth=1.0, label=label)
         ax.set_rlim(0.0, ring + 1.2 * scale)
         ax.set_yticklabels([])
         # Above the 90° label, which lies outside the polar axes (a fixed place: no measuring draw).
@@ -254,9 +220,8 @@ SETUP_STATISTICS = (
 
 def plot_setup_accuracy(accuracy: dict, path: str | os.PathLike[str]) -> Path:
     """Per-axis bars of a set-up run's statement (95th percentiles), beside the truth when it is known."""
-    plt = _pyplot()
     keys = [key for key, _, unit in SETUP_STATISTICS if unit == "µm"]
-    figure, axes = plt.subplots(figsize=(6.4, 3.6))
+    figure, axes = _pyplot().subplots(figsize=(6.4, 3.6))
     fixed_margins(figure, left=0.7, right=0.15, bottom=0.4, top=0.15)
     position = np.arange(len(keys))
     predicted = accuracy.get("predicted") or {}

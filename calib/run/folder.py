@@ -57,8 +57,7 @@ def measured_rows(folder: Path) -> int:
     except OSError:
         return 0
     lines = [line for line in text.splitlines(keepends=True) if line.strip() and not line.startswith("#")]
-    whole = [line for line in lines[1:] if line.endswith("\n")]
-    return len(whole)
+    return sum(line.endswith("\n") for line in lines[1:])
 
 
 def left_aside(path: Path) -> list[Path]:
@@ -111,11 +110,8 @@ class RunFolder:
                 )
 
     def _orphan_note(self) -> str:
-        if not self.orphans:
-            return ""
-        return "; an earlier replacement of this run was killed and left the old run aside in " + ", ".join(
-            str(p) for p in self.orphans
-        )
+        aside = ", ".join(str(p) for p in self.orphans)
+        return f"; an earlier replacement of this run was killed and left the old run aside in {aside}" if aside else ""
 
     def __enter__(self) -> RunFolder:
         if self.resume:
@@ -131,15 +127,10 @@ class RunFolder:
         return self
 
     def __exit__(self, kind, error, traceback) -> None:
-        if self.resume or measured_rows(self.path) > 0:
+        # measured, or ended without measuring anything (e.g. nothing left to measure): keep what it wrote
+        if self.resume or measured_rows(self.path) > 0 or kind is None:
             self.outcome = Outcome.MEASURED
-            if self.aside is not None:  # the new run has measured: the old one goes
-                shutil.rmtree(self.aside.parent, ignore_errors=True)
-                self.aside = None
-            return
-        if kind is None:  # ended without measuring anything (e.g. nothing left to measure): keep what it wrote
-            self.outcome = Outcome.MEASURED
-            if self.aside is not None:
+            if self.aside is not None:  # the new run stands: the old one goes
                 shutil.rmtree(self.aside.parent, ignore_errors=True)
                 self.aside = None
             return
@@ -166,14 +157,8 @@ class RunFolder:
             text = f"stopped before the first measurement: nothing was measured and no folder {self.path} was left"
         elif resume_command is None:
             text = f"stopped: {rows} row(s) are in {self.path / MEASUREMENTS_FILE} (hexcal identify reads them)"
-        elif rows:
-            text = (
-                f"stopped: {rows} accepted row(s) are in {self.path / MEASUREMENTS_FILE}; continue with: "
-                f"{resume_command} --out {self.path} --resume"
-            )
         else:
-            text = (
-                f"stopped: {self.path} holds no measured row yet; continue with: {resume_command} --out "
-                f"{self.path} --resume"
-            )
+            file = self.path / MEASUREMENTS_FILE
+            held = f"{rows} accepted row(s) are in {file}" if rows else f"{self.path} holds no measured row yet"
+            text = f"stopped: {held}; continue with: {resume_command} --out {self.path} --resume"
         return text + self._orphan_note()

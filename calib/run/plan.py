@@ -38,8 +38,29 @@ from calib.setup.planes import CalibrationSetup
 from calib.setup.references import PROBE, ReferenceSetup
 
 
+class _Plan:
+    """What both plans share: the model they command, and the one procedure into the run folder's files."""
+
+    @property
+    def model(self) -> Geometry:
+        return self.design.machine
+
+    def measure(
+        self, machine: Machine, folder: Path, resume: ResumeState, progress: Callable[[str], None]
+    ) -> ProcedureResult:
+        """The plan's procedure into ``folder``'s measurement file and outcome log (appending when resuming)."""
+        visits, readings = self._visits(progress)
+        setup, appending = isinstance(visits, SetupVisits), bool(resume.done or resume.skipped)
+        earlier = dict(done=resume.done, skipped=resume.skipped, touch_offs=resume.touch_offs, after=resume.last_time)
+        with (
+            MeasurementWriter(folder / MEASUREMENTS_FILE, readings, time=True, setup=setup, resume=appending) as writer,
+            OutcomeLog(folder / OUTCOMES_FILE, resume=appending) as log,
+        ):
+            return run_procedure(machine, visits, writer, self.settings, progress=progress, log=log, **earlier)
+
+
 @dataclasses.dataclass(frozen=True)
-class PlatePlan:
+class PlatePlan(_Plan):
     """A plate design (C1, C3): the plate's procedure with its approach, and the validation line.
 
     Attributes
@@ -53,10 +74,8 @@ class PlatePlan:
     settings: ProcedureSettings = dataclasses.field(default_factory=ProcedureSettings)
 
     references: ReferenceSetup | None = dataclasses.field(default=None, init=False)
-
-    @property
-    def model(self) -> Geometry:
-        return self.design.machine
+    #: The validation line runs on the plate's table (``set_table``), not on a placed reference.
+    line_reference: str | None = dataclasses.field(default=None, init=False)
 
     @property
     def travel(self) -> float:
@@ -79,11 +98,6 @@ class PlatePlan:
         """The plate set-up the validation line runs on."""
         return self.design.setup
 
-    @property
-    def line_reference(self) -> None:
-        """The validation line runs on the plate's table (``set_table``), not on a placed reference."""
-        return None
-
     def setup_record(
         self, identification: IdentificationResult, clock: float | None, testbed: str | None, recording: str | None
     ) -> None:
@@ -94,12 +108,10 @@ class PlatePlan:
         """Write the design into the run folder's ``design/``."""
         save_design(self.design, folder)
 
-    def measure(
-        self, machine: Machine, folder: Path, resume: ResumeState, progress: Callable[[str], None]
-    ) -> ProcedureResult:
-        """The plate's procedure into ``folder``'s measurement file and outcome log (appending when resuming)."""
-        readings = self.design.operator.n_equations
-        return _measure(machine, folder, resume, progress, self.design, readings, self.settings, setup=False)
+    def _visits(self, progress: Callable[[str], None]) -> tuple[Design, int]:
+        """What the procedure visits (the plate's design: :class:`calib.run.procedure.PlateVisits`), and its
+        readings per row."""
+        return self.design, self.design.operator.n_equations
 
     def read(self, folder: Path, measurements: Measurements) -> Measurements:
         """The data the identification takes from the run's measurement file (read once, ``measurements``)."""
@@ -111,7 +123,7 @@ class PlatePlan:
 
 
 @dataclasses.dataclass(frozen=True)
-class SetupPlan:
+class SetupPlan(_Plan):
     """A set-up design (references beyond the plate): the set-up's procedure, approached one way.
 
     Attributes
@@ -166,10 +178,6 @@ class SetupPlan:
         )
 
     @property
-    def model(self) -> Geometry:
-        return self.design.machine
-
-    @property
     def planned(self) -> int:
         return len(self.design.rows.poses)
 
@@ -181,17 +189,14 @@ class SetupPlan:
         """Copy the design folder into the run folder's ``design/``."""
         make_folder_atomic(folder, lambda staging: shutil.copytree(self.design.folder, staging, dirs_exist_ok=True))
 
-    def measure(
-        self, machine: Machine, folder: Path, resume: ResumeState, progress: Callable[[str], None]
-    ) -> ProcedureResult:
-        """The set-up's procedure into ``folder``'s measurement file and outcome log (appending when resuming)."""
+    def _visits(self, progress: Callable[[str], None]) -> tuple[SetupVisits, int]:
+        """The set-up's procedure (:class:`calib.run.setup_procedure.SetupVisits`), one reading per row."""
         setup = self.design.setup
         progress(
             f"measuring {len(self.design.rows.poses)} configurations over {len(setup.touches)} touches of set-up "
             f"{setup.name}"
         )
-        visits = SetupVisits(self.model, setup, self.design.rows, self.travel)
-        return _measure(machine, folder, resume, progress, visits, 1, self.settings, setup=True)
+        return SetupVisits(self.model, setup, self.design.rows, self.travel), 1
 
     def read(self, folder: Path, measurements: Measurements) -> SetupData:
         """The set-up's rows of the run's measurement file (every session's), offsets from mid-travel."""
@@ -204,35 +209,3 @@ class SetupPlan:
 
 #: Either plan.
 Plan = PlatePlan | SetupPlan
-
-
-def _measure(
-    machine: Machine,
-    folder: Path,
-    resume: ResumeState,
-    progress: Callable[[str], None],
-    visits: Design | SetupVisits,
-    readings: int,
-    settings: ProcedureSettings,
-    *,
-    setup: bool,
-) -> ProcedureResult:
-    """The one procedure into ``folder``'s measurement file (``readings`` indicator columns; ``setup``: the
-    reference and mounting columns) and outcome log, appending when resuming."""
-    appending = bool(resume.done or resume.skipped)
-    with (
-        MeasurementWriter(folder / MEASUREMENTS_FILE, readings, time=True, setup=setup, resume=appending) as writer,
-        OutcomeLog(folder / OUTCOMES_FILE, resume=appending) as log,
-    ):
-        return run_procedure(
-            machine,
-            visits,
-            writer,
-            settings,
-            progress=progress,
-            done=resume.done,
-            skipped=resume.skipped,
-            log=log,
-            touch_offs=resume.touch_offs,
-            after=resume.last_time,
-        )

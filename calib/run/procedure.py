@@ -159,11 +159,8 @@ class LegMotion:
     def move(self, machine: Machine, path: np.ndarray) -> None:
         """Command ``path`` (k, 6) and remember the motor targets and each leg's last direction."""
         machine.move_legs(path, self.settings.feed_rate)
-        previous = self.motor
-        for waypoint in path:
-            step = waypoint - previous
+        for step in np.diff(np.vstack([self.motor, path]), axis=0):
             self.direction = np.where(step > 0.0, 1, np.where(step < 0.0, -1, self.direction))
-            previous = waypoint
         self.motor = np.array(path[-1])
 
     def one_way(self, target: np.ndarray) -> np.ndarray:
@@ -176,64 +173,6 @@ class LegMotion:
         reverses = np.sign(target - self.motor) == -keep
         before = np.where(reverses, target - keep * self.settings.overshoot, target)
         return np.array([before, target]) if np.any(reverses) else target[None]
-
-
-class _Controller:
-    """The procedure's model of the machine: commanded poses and the legs they need."""
-
-    def __init__(self, model: Geometry, design: Design, settings: ProcedureSettings) -> None:
-        self.model, self.design, self.settings = model, design, settings
-        self.operator = design.operator
-        self.balls = self.operator.sensing_points(model)
-        self.travel = design.setup.indicator_travel
-        self.motion = LegMotion(settings)
-
-    def legs(self, pose: np.ndarray) -> np.ndarray:
-        return inverse_kinematics(self.model, pose)
-
-    def raised(self, pose: np.ndarray, dz: float) -> np.ndarray:
-        """The pose with the operator's frame moved ``dz`` mm along Z_W."""
-        coordinates = frame_coordinates(self.model, self.operator, pose)
-        coordinates[5] += dz
-        return poses_from_frame(self.model, self.operator, coordinates)
-
-    def corrected(self, pose: np.ndarray, deviation: np.ndarray) -> np.ndarray:
-        """The pose that cancels reading deviations (m,) mm, from the model.
-
-        A reading above its set value means the ball is low: raise it by the
-        deviation along the plunger. One ball (C1): move the probe frame
-        straight up. Three balls (C3): solve for the change of Ω_x, Ω_y, P_z
-        that moves each ball's height by its own amount.
-        """
-        lift = deviation * rotation_matrix(pose[:3])[2, 2]
-        if len(self.balls) == 1:
-            return self.raised(pose, float(lift[0]))
-        step = 1e-6
-        base = point_positions(pose, self.balls)[:, 2]
-        jacobian = np.empty((3, 3))
-        for column, coordinate in enumerate((0, 1, 5)):
-            shifted = pose.copy()
-            shifted[coordinate] += step
-            jacobian[:, column] = (point_positions(shifted, self.balls)[:, 2] - base) / step
-        change = np.linalg.solve(jacobian, lift)
-        corrected = pose.copy()
-        corrected[[0, 1, 5]] += change
-        return corrected
-
-    def approach(self, target: np.ndarray, centre: np.ndarray) -> np.ndarray:
-        """Waypoints (k, 6) to the encoder ``target`` from wherever the machine is.
-
-        Paper: to the plane ``centre`` (a pose), up by ``lift`` and back down, then out to the
-        target; a leg that would move less than the overshoot from the centre comes from below,
-        so that every leg's last move takes up the lost motion. Unidirectional: every leg
-        from below, overshooting.
-        """
-        if self.settings.approach == "unidirectional":
-            return self.motion.one_way(target)
-        middle = self.legs(centre)
-        up = self.legs(self.raised(centre, self.settings.lift))
-        short = np.abs(target - middle) < self.settings.overshoot
-        return np.array([middle, up, middle, np.where(short, target - self.settings.overshoot, target), target])
 
 
 OUTCOME_COLUMNS = ("plane", "config", "accepted", "rounds", "reason")
@@ -470,18 +409,14 @@ def run_procedure(
             log.append(outcome)
 
     def keep(group: Group, outcome: ConfigurationOutcome) -> None:
-        row = None
-        if outcome.accepted:
-            row = machine.read_encoders(), clock()
-            if writer is not None:
-                writer.append(
-                    group.plane, outcome.config, row[0], outcome.readings, visits.motion.direction, row[1],
-                    **group.columns,
-                )  # fmt: skip
+        row = (machine.read_encoders(), clock()) if outcome.accepted else None
+        if row is not None and writer is not None:
+            writer.append(
+                group.plane, outcome.config, row[0], outcome.readings, visits.motion.direction, row[1], **group.columns
+            )
         visits.settled(machine, outcome, row)
         record(outcome)
-        line = visits.progress(outcome, count, total)
-        if line is not None:
+        if (line := visits.progress(outcome, count, total)) is not None:
             say(line)
 
     for group in groups:
@@ -519,7 +454,8 @@ class PlateVisits(Visits):
     the plane's set readings (conventions §8), and every other configuration is approached (the
     paper's approach or one way, :class:`ProcedureSettings`) and corrected until the indicators
     read their set values. A resumed plane whose touch-off is recorded is first checked there
-    (:class:`SetupMoved`).
+    (:class:`SetupMoved`). Its model of the machine (``model``, the controller's) gives the poses it
+    commands and the legs they need.
     """
 
     def __init__(self, design: Design, model: Geometry | None = None) -> None:
@@ -527,9 +463,10 @@ class PlateVisits(Visits):
 
     def begin(self, machine: Machine, settings: ProcedureSettings, done: Done, touch_offs: TouchOffs) -> None:
         self.settings, self.done, self.touch_offs = settings, done, touch_offs
-        self.controller = _Controller(self.model, self.design, settings)
-        self.motion, self.approach = self.controller.motion, settings.approach
-        self.centre_xy = tuple(self.design.setup.centre(self.model, self.design.operator))
+        self.operator = self.design.operator
+        self.balls = self.operator.sensing_points(self.model)
+        self.motion, self.approach = LegMotion(settings), settings.approach
+        self.centre_xy = tuple(self.design.setup.centre(self.model, self.operator))
         self.members = {p: np.flatnonzero(self.design.plane_of == p) for p in range(len(self.design.planes))}
         self.set_readings = {}
         self.mounted = False
@@ -545,7 +482,7 @@ class PlateVisits(Visits):
     def prepare(self, machine: Machine, group: Group) -> None:
         """Mount the indicators (once), put the table at the plane's height."""
         if not self.mounted:
-            machine.mount_indicators(self.design.operator.mount)
+            machine.mount_indicators(self.operator.mount)
             self.mounted = True
         height = self.design.planes[group.plane].table_height
         machine.set_table(height, self.centre_xy)
@@ -555,11 +492,11 @@ class PlateVisits(Visits):
         """The touch-off: the plane's set readings (a resumed plane's as recorded, if they still hold)."""
         plane = group.plane
         reference = self.design.poses[self.members[plane][0]]
-        touched = _touch_off(machine, self.controller, reference, self.settings)
+        touched = self._touch_off(machine, reference)
         if touched is None:
             return Started(failed="touch-off failed")
         self.shift, readings = touched
-        self.centre = self.controller.raised(reference, self.shift)
+        self.centre = self.raised(reference, self.shift)
         if (plane, 0) in self.done:
             readings = np.asarray(self.done[(plane, 0)], dtype=float)
             if plane in self.touch_offs:
@@ -571,10 +508,39 @@ class PlateVisits(Visits):
         return Started(ConfigurationOutcome(plane, 0, True, 0, TOUCH_OFF, readings))
 
     def reach(self, machine: Machine, group: Group, config: int) -> ConfigurationOutcome:
-        plane = group.plane
-        target = self.controller.raised(self.design.poses[self.members[plane][config]], self.shift)
-        readings = self.set_readings[plane]
-        return _visit(machine, self.controller, plane, config, target, self.centre, readings, self.settings)
+        """Approach one configuration and hold the indicators at their set values."""
+        plane, settings = group.plane, self.settings
+        pose = self.raised(self.design.poses[self.members[plane][config]], self.shift)
+        set_values = self.set_readings[plane]
+        try:
+            self.motion.move(machine, self.route(self.legs(pose), self.centre))
+            for rounds in range(settings.max_rounds + 1):
+                readings = machine.read_indicators()
+                if not readings.ok:
+                    return ConfigurationOutcome(plane, config, False, rounds, "indicator out of travel")
+                deviation = readings.values - set_values
+                if np.all(np.abs(deviation) <= settings.acceptance):
+                    return ConfigurationOutcome(
+                        plane, config, True, rounds, "within the acceptance band", readings.values
+                    )
+                if rounds == settings.max_rounds:
+                    break
+                machine.log_event(
+                    f"readings deviate by {np.round(deviation * 1e3, 1).tolist()} µm from the set "
+                    f"values: correcting the legs (round {rounds + 1})"
+                )
+                # what the model says the machine did, from its encoders
+                estimate = forward_kinematics(self.model, machine.read_encoders(), guess=pose)
+                if estimate.success:
+                    pose = estimate.poses
+                pose = self.corrected(pose, deviation)
+                self.motion.move(machine, self.motion.correction(self.legs(pose)))
+        except HardwareError as error:
+            if getattr(error, "fatal", False):
+                raise
+            return ConfigurationOutcome(plane, config, False, 0, str(error))
+        reason = f"not within ±{settings.acceptance * 1e3:g} µm after {settings.max_rounds} rounds"
+        return ConfigurationOutcome(plane, config, False, settings.max_rounds, reason)
 
     def settled(self, machine: Machine, outcome: ConfigurationOutcome, row: Row | None) -> None:
         plane, config = outcome.plane, outcome.config
@@ -592,15 +558,87 @@ class PlateVisits(Visits):
             f"accepted, {outcome.rounds} correction round(s)" if outcome.accepted else f"skipped: {outcome.reason}"
         )
 
+    def legs(self, pose: np.ndarray) -> np.ndarray:
+        return inverse_kinematics(self.model, pose)
+
+    def raised(self, pose: np.ndarray, dz: float) -> np.ndarray:
+        """The pose with the operator's frame moved ``dz`` mm along Z_W."""
+        coordinates = frame_coordinates(self.model, self.operator, pose)
+        coordinates[5] += dz
+        return poses_from_frame(self.model, self.operator, coordinates)
+
+    def corrected(self, pose: np.ndarray, deviation: np.ndarray) -> np.ndarray:
+        """The pose that cancels reading deviations (m,) mm, from the model.
+
+        A reading above its set value means the ball is low: raise it by the
+        deviation along the plunger. One ball (C1): move the probe frame
+        straight up. Three balls (C3): solve for the change of Ω_x, Ω_y, P_z
+        that moves each ball's height by its own amount.
+        """
+        lift = deviation * rotation_matrix(pose[:3])[2, 2]
+        if len(self.balls) == 1:
+            return self.raised(pose, float(lift[0]))
+        step = 1e-6
+        base = point_positions(pose, self.balls)[:, 2]
+        jacobian = np.empty((3, 3))
+        for column, coordinate in enumerate((0, 1, 5)):
+            shifted = pose.copy()
+            shifted[coordinate] += step
+            jacobian[:, column] = (point_positions(shifted, self.balls)[:, 2] - base) / step
+        change = np.linalg.solve(jacobian, lift)
+        corrected = pose.copy()
+        corrected[[0, 1, 5]] += change
+        return corrected
+
+    def route(self, target: np.ndarray, centre: np.ndarray) -> np.ndarray:
+        """Waypoints (k, 6) to the encoder ``target`` from wherever the machine is.
+
+        Paper: to the plane ``centre`` (a pose), up by ``lift`` and back down, then out to the
+        target; a leg that would move less than the overshoot from the centre comes from below,
+        so that every leg's last move takes up the lost motion. Unidirectional: every leg
+        from below, overshooting.
+        """
+        if self.settings.approach == "unidirectional":
+            return self.motion.one_way(target)
+        middle = self.legs(centre)
+        up = self.legs(self.raised(centre, self.settings.lift))
+        short = np.abs(target - middle) < self.settings.overshoot
+        return np.array([middle, up, middle, np.where(short, target - self.settings.overshoot, target), target])
+
+    def _touch_off(self, machine: Machine, reference: np.ndarray) -> tuple[float, np.ndarray] | None:
+        """Approach the plane centre and step vertically until every indicator reads within its travel."""
+        step, shift = self.settings.touch_off_step, 0.0
+        for _ in range(12):
+            pose = self.raised(reference, shift)
+            try:
+                self.motion.move(machine, self.route(self.legs(pose), pose))
+            except HardwareError as error:
+                if getattr(error, "fatal", False):
+                    raise
+                logger.warning("touch-off: %s", error)
+                return None
+            readings = machine.read_indicators()
+            if readings.ok:
+                # centre the readings in the travel, so the plane's configurations have room either way
+                centring = float(np.mean(readings.values) - 0.5 * self.design.setup.indicator_travel)
+                if abs(centring) <= step / 5.0:
+                    return shift, readings.values
+                shift += centring * float(rotation_matrix(pose[:3])[2, 2])
+                continue
+            # all free (reading 0): the ball is above the table, go down; pushed in fully: go up
+            free = np.all(readings.values <= 0.0)
+            shift += -step if free else step
+        return None
+
     def _touched_off(self, machine: Machine, plane: int) -> None:
         readings = self.set_readings[plane]
         machine.log_event(f"plane {plane} config 0: touch-off, set readings {np.round(readings, 4).tolist()} mm")
 
     def _check_set_readings(self, machine: Machine, plane: int, recorded: np.ndarray) -> None:
         """Return to a plane's recorded touch-off (its encoder readings) and compare the indicators with it."""
-        controller, tolerance = self.controller, self.settings.resume_tolerance
+        tolerance = self.settings.resume_tolerance
         legs = np.asarray(self.touch_offs[plane], dtype=float)
-        controller.motion.move(machine, controller.approach(legs, self.centre))
+        self.motion.move(machine, self.route(legs, self.centre))
         now = machine.read_indicators()
         difference = np.asarray(now.values, dtype=float) - recorded
         if not now.ok or np.max(np.abs(difference)) > tolerance:
@@ -612,77 +650,3 @@ class PlateVisits(Visits):
                 "share the plane's held value. Nothing was written; put the set-up back as it was and resume, or "
                 "start a new run"
             )
-
-
-def _touch_off(
-    machine: Machine, controller: _Controller, reference: np.ndarray, settings: ProcedureSettings
-) -> tuple[float, np.ndarray] | None:
-    """Approach the plane centre and step vertically until every indicator reads within its travel."""
-    shift = 0.0
-    for _ in range(12):
-        pose = controller.raised(reference, shift)
-        try:
-            controller.motion.move(machine, controller.approach(controller.legs(pose), pose))
-        except HardwareError as error:
-            if getattr(error, "fatal", False):
-                raise
-            logger.warning("touch-off: %s", error)
-            return None
-        readings = machine.read_indicators()
-        if readings.ok:
-            # centre the readings in the travel, so the plane's configurations have room either way
-            centring = float(np.mean(readings.values) - 0.5 * controller.travel)
-            if abs(centring) <= settings.touch_off_step / 5.0:
-                return shift, readings.values
-            shift += centring * float(rotation_matrix(pose[:3])[2, 2])
-            continue
-        # all free (reading 0): the ball is above the table, go down; pushed in fully: go up
-        free = np.all(readings.values <= 0.0)
-        shift += -settings.touch_off_step if free else settings.touch_off_step
-    return None
-
-
-def _visit(
-    machine: Machine,
-    controller: _Controller,
-    plane: int,
-    config: int,
-    target: np.ndarray,
-    centre: np.ndarray,
-    set_values: np.ndarray,
-    settings: ProcedureSettings,
-) -> ConfigurationOutcome:
-    """Approach one configuration and hold the indicators at their set values."""
-    pose = target
-    try:
-        controller.motion.move(machine, controller.approach(controller.legs(pose), centre))
-        for rounds in range(settings.max_rounds + 1):
-            readings = machine.read_indicators()
-            if not readings.ok:
-                return ConfigurationOutcome(plane, config, False, rounds, "indicator out of travel")
-            deviation = readings.values - set_values
-            if np.all(np.abs(deviation) <= settings.acceptance):
-                return ConfigurationOutcome(plane, config, True, rounds, "within the acceptance band", readings.values)
-            if rounds == settings.max_rounds:
-                break
-            machine.log_event(
-                f"readings deviate by {np.round(deviation * 1e3, 1).tolist()} µm from the set "
-                f"values: correcting the legs (round {rounds + 1})"
-            )
-            # what the model says the machine did, from its encoders
-            estimate = forward_kinematics(controller.model, machine.read_encoders(), guess=pose)
-            if estimate.success:
-                pose = estimate.poses
-            pose = controller.corrected(pose, deviation)
-            controller.motion.move(machine, controller.motion.correction(controller.legs(pose)))
-    except HardwareError as error:
-        if getattr(error, "fatal", False):
-            raise
-        return ConfigurationOutcome(plane, config, False, 0, str(error))
-    return ConfigurationOutcome(
-        plane,
-        config,
-        False,
-        settings.max_rounds,
-        f"not within ±{settings.acceptance * 1e3:g} µm after {settings.max_rounds} rounds",
-    )

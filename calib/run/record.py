@@ -31,15 +31,7 @@ from calib.files import json_text, write_text_atomic
 from calib.machine.geometry import Geometry
 from calib.machine.workspace import Workspace
 from calib.run.layout import IDENTIFICATION_FILE, SETTINGS_FILE, SUMMARY_FILE, VALIDATION_FILE
-from calib.run.statement import (
-    BallbarCircles,
-    DisplacementErrors,
-    StatementRecord,
-    ToolPointSummary,
-    TrueAccuracy,
-    ballbar_from_dict,
-    ballbar_to_dict,
-)
+from calib.run.statement import BallbarCircles, DisplacementErrors, StatementRecord, ToolPointSummary, TrueAccuracy
 from calib.setup.budget import ErrorBudget
 from calib.setup.constraints import ConstraintOperator
 
@@ -49,8 +41,43 @@ def _number(value: object) -> float:
     return math.nan if value is None else float(value)
 
 
-def _json(data: object) -> str:
-    return json_text(data)
+def _plain(value: object) -> object:
+    """A record's value in JSON types: arrays and tuples as lists, typed leaves by their ``to_dict``."""
+    if hasattr(value, "tolist"):
+        return value.tolist()
+    if isinstance(value, tuple):
+        return [_plain(item) for item in value]
+    if isinstance(value, dict):
+        return {key: _plain(item) for key, item in value.items()}
+    return value.to_dict() if hasattr(value, "to_dict") else value
+
+
+#: How :func:`_read_fields` reads a ``summary.json`` value by its field's type (a ``| None`` one: None stays None).
+_READERS = {
+    "bool": bool,
+    "str": str,
+    "int": int,
+    "float": _number,
+    "dict": lambda value: dict(value or {}),
+    "tuple": lambda value: tuple(value or ()),
+    "DisplacementErrors": DisplacementErrors.from_dict,
+    "ToolPointSummary": ToolPointSummary.from_dict,
+}
+
+
+def _read_fields(cls: type, summary: dict[str, object], **given: object) -> object:
+    """A part of a record from the ``summary.json`` keys named as its fields (but those ``given``), each by its type.
+
+    A field without a default must have its key; one with a default keeps it where its key is missing.
+    """
+    values = dict(given)
+    for field in dataclasses.fields(cls):
+        required = field.default is dataclasses.MISSING and field.default_factory is dataclasses.MISSING
+        if field.name in values or not (required or field.name in summary):
+            continue
+        kind, value = field.type.split("[")[0].removesuffix(" | None"), summary[field.name]
+        values[field.name] = None if value is None and field.type.endswith("| None") else _READERS[kind](value)
+    return cls(**values)
 
 
 def _read_json(path: Path) -> dict:
@@ -90,8 +117,8 @@ class IdentificationRecord:
     gauge: tuple[str, ...]
     residual_rms_um: float
     budget_rms_um: float
-    backlash_estimated_um: dict[str, float]
-    predicted_standard_errors_um: dict[str, float]
+    backlash_estimated_um: dict[str, float] = dataclasses.field(default_factory=dict)
+    predicted_standard_errors_um: dict[str, float] = dataclasses.field(default_factory=dict)
     warnings: tuple[str, ...] = ()
     values: dict[str, float] = dataclasses.field(default_factory=dict)
     backlash_um: dict[str, dict[str, float]] = dataclasses.field(default_factory=dict)
@@ -109,28 +136,21 @@ class IdentificationRecord:
     @classmethod
     def of(cls, result: IdentificationResult, accepted: bool | None = None) -> IdentificationRecord:
         """The record of ``result``; ``accepted``: whether its machine was written (default: it is ``ok``)."""
+        named = "converged message constraint rank nfev equations unknowns".split()  # the result's own, by name
         return cls(
-            converged=result.converged,
+            **{name: getattr(result, name) for name in named},
+            **{name: tuple(getattr(result, name)) for name in ("gauge", "warnings", "unobservable")},
             status=result.status.label,
-            message=result.message,
-            constraint=result.constraint,
-            rank=result.rank,
-            gauge=tuple(result.gauge),
             residual_rms_um=result.residual_rms * 1e3,
             budget_rms_um=result.budget_rms * 1e3,
             backlash_estimated_um={k: v * 1e3 for k, (v, _) in result.backlash.items()},
             predicted_standard_errors_um=result.lengths_um(result.standard_errors) if result.converged else {},
-            warnings=tuple(result.warnings),
             values=dict(zip(result.parameters, result.values.tolist(), strict=True)) if result.values.size else {},
             backlash_um={
                 leg: {"lost_motion": v * 1e3, "standard_error": e * 1e3} for leg, (v, e) in result.backlash.items()
             },
-            unobservable=tuple(result.unobservable),
             iterations=len(result.cost_history),
-            nfev=result.nfev,
             accepted=result.success if accepted is None else accepted,
-            equations=result.equations,
-            unknowns=result.unknowns,
             chi2=None if math.isnan(result.chi2) else result.chi2,
             chi2_p=None if math.isnan(result.chi2_p) else result.chi2_p,
             lost_motion_at_bound=tuple(result.at_bound),
@@ -208,62 +228,36 @@ class Evaluation:
         Per plane (``xy``, ``yz``, ``zx``) the circular deviations (ISO 230-4). Traces in the run's ``ballbar/``.
     """
 
-    true_values_mm: dict[str, float] = dataclasses.field(default_factory=dict)
-    parameter_errors_um: dict[str, float] = dataclasses.field(default_factory=dict)
-    standard_errors_um: dict[str, float] = dataclasses.field(default_factory=dict)
+    # in the order summary.json has them, but the two the record writes elsewhere (true_values_mm, accuracy.true)
     q_off_error_um: tuple[float, ...] | None = None
     max_param_error_um: float | None = None
     max_param_error_sigma: float | None = None
+    parameter_errors_um: dict[str, float] = dataclasses.field(default_factory=dict)
+    standard_errors_um: dict[str, float] = dataclasses.field(default_factory=dict)
     displacement_error_um: DisplacementErrors | None = None
     displacement_predicted_um: float | None = None
     displacement_true_over_predicted: float | None = None
     displacement_improvement: float | None = None
     approach_comparison_twin: tuple[dict, ...] | None = None
     tool_point_error_um: ToolPointSummary | None = None
-    accuracy_true: TrueAccuracy | None = None
     ballbar: dict[str, BallbarCircles] = dataclasses.field(default_factory=dict)
+    true_values_mm: dict[str, float] = dataclasses.field(default_factory=dict)
+    accuracy_true: TrueAccuracy | None = None
 
     def to_summary(self) -> dict[str, object]:
         """The evaluation's ``summary.json`` keys, in their order; what it does not hold is left out."""
-        shown: dict[str, object] = {
-            "q_off_error_um": list(self.q_off_error_um) if self.q_off_error_um is not None else None,
-            "max_param_error_um": self.max_param_error_um,
-            "max_param_error_sigma": self.max_param_error_sigma,
-            "parameter_errors_um": dict(self.parameter_errors_um),
-            "standard_errors_um": dict(self.standard_errors_um),
-            "displacement_error_um": self.displacement_error_um.to_dict() if self.displacement_error_um else None,
-            "displacement_predicted_um": self.displacement_predicted_um,
-            "displacement_true_over_predicted": self.displacement_true_over_predicted,
-            "displacement_improvement": self.displacement_improvement,
-            "approach_comparison_twin": (
-                [dict(row) for row in self.approach_comparison_twin] if self.approach_comparison_twin else None
-            ),
-            "tool_point_error_um": self.tool_point_error_um.to_dict() if self.tool_point_error_um else None,
-            "ballbar": ballbar_to_dict(self.ballbar),
-        }
+        shown = {f.name: _plain(getattr(self, f.name)) for f in dataclasses.fields(self)}
+        del shown["true_values_mm"], shown["accuracy_true"]
         return {key: value for key, value in shown.items() if value is not None and value != {}}
 
     @classmethod
     def from_summary(cls, summary: dict[str, object]) -> Evaluation:
         """The evaluation of a virtual run's ``summary.json`` object."""
-        q_off = summary.get("q_off_error_um")
-        comparison = summary.get("approach_comparison_twin")
-        return cls(
-            true_values_mm=dict(summary.get("true_values_mm") or {}),
-            parameter_errors_um=dict(summary.get("parameter_errors_um") or {}),
-            standard_errors_um=dict(summary.get("standard_errors_um") or {}),
-            q_off_error_um=tuple(q_off) if q_off is not None else None,
-            max_param_error_um=summary.get("max_param_error_um"),
-            max_param_error_sigma=summary.get("max_param_error_sigma"),
-            displacement_error_um=DisplacementErrors.from_dict(summary.get("displacement_error_um")),
-            displacement_predicted_um=summary.get("displacement_predicted_um"),
-            displacement_true_over_predicted=summary.get("displacement_true_over_predicted"),
-            displacement_improvement=summary.get("displacement_improvement"),
-            approach_comparison_twin=tuple(comparison) if comparison is not None else None,
-            tool_point_error_um=ToolPointSummary.from_dict(summary.get("tool_point_error_um")),
-            accuracy_true=TrueAccuracy.from_dict((summary.get("accuracy") or {}).get("true")),
-            ballbar=ballbar_from_dict(summary.get("ballbar")),
-        )
+        ballbar = {
+            plane: BallbarCircles.from_dict(circles) for plane, circles in (summary.get("ballbar") or {}).items()
+        }
+        true = TrueAccuracy.from_dict((summary.get("accuracy") or {}).get("true"))
+        return _read_fields(cls, summary, ballbar=ballbar, accuracy_true=true)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -277,6 +271,15 @@ class Timings:
 # ---------------------------------------------------------------------- the record
 #: The kinds of run made on a virtual machine, whose record holds an evaluation against the truth.
 VIRTUAL_KINDS = ("virtual", "setup-commission")
+#: ``summary.json``'s keys before a virtual run's evaluation and a set-up's keys, in the order runs have always
+#: written them: the identification's by its fields' names.
+_SUMMARY_KEYS = (
+    "kind profile converged accepted status message constraint rank gauge configurations_planned"
+    " configurations_accepted configurations_skipped correction_rounds approach residual_rms_um budget_rms_um"
+    " backlash_estimated_um condition_number predicted_standard_errors_um standard_errors_um values backlash_um"
+    " unobservable iterations nfev warnings validation_design_pv_um validation_calibrated_pv_um equations unknowns"
+    " chi2 dof chi2_p lost_motion_at_bound accuracy"
+).split()
 
 
 @dataclasses.dataclass(frozen=True)
@@ -311,64 +314,39 @@ class RunRecord:
 
     def to_summary(self) -> dict[str, object]:
         """The flat ``summary.json`` object: the keys runs have always written."""
-        ident, proc = self.identification, self.procedure
-        summary: dict[str, object] = {
+        ident, proc, evaluation = self.identification, self.procedure, self.evaluation
+        values = {
+            **{f.name: _plain(getattr(ident, f.name)) for f in dataclasses.fields(ident)},
             "kind": self.kind,
             "profile": self.profile,
-            "converged": ident.converged,
-            "accepted": ident.accepted,
-            "status": ident.status,
-            "message": ident.message,
-            "constraint": ident.constraint,
-            "rank": ident.rank,
-            "gauge": list(ident.gauge),
             "configurations_planned": proc.planned,
             "configurations_accepted": proc.accepted,
             "configurations_skipped": proc.skipped,
             "correction_rounds": dict(proc.correction_rounds),
             "approach": proc.approach,
-            "residual_rms_um": ident.residual_rms_um,
-            "budget_rms_um": ident.budget_rms_um,
-            "backlash_estimated_um": dict(ident.backlash_estimated_um),
             "condition_number": self.condition_number,
-            "predicted_standard_errors_um": dict(ident.predicted_standard_errors_um),
             "standard_errors_um": dict(ident.predicted_standard_errors_um),
-            "values": dict(ident.values),
-            "backlash_um": dict(ident.backlash_um),
-            "unobservable": list(ident.unobservable),
-            "iterations": ident.iterations,
-            "nfev": ident.nfev,
-            "warnings": list(ident.warnings),
             "validation_design_pv_um": self.validation.design_pv_um,
             "validation_calibrated_pv_um": self.validation.calibrated_pv_um,
-            "equations": ident.equations,
-            "unknowns": ident.unknowns,
-            "chi2": ident.chi2,
             "dof": ident.equations - ident.unknowns,
-            "chi2_p": ident.chi2_p,
-            "lost_motion_at_bound": list(ident.lost_motion_at_bound),
-            "accuracy": {**ident.accuracy.to_dict(), "true": self._true_accuracy()},
+            # the truth of the statement: a virtual run's (None: a driver run, or no calibrated machine to hold)
+            "accuracy": {**ident.accuracy.to_dict(), "true": _plain(evaluation.accuracy_true) if evaluation else None},
         }
-        if self.evaluation is not None:
-            summary.update(self.evaluation.to_summary())
-            summary["true_values_mm"] = dict(self.evaluation.true_values_mm)
+        summary = {key: values[key] for key in _SUMMARY_KEYS}
+        if evaluation is not None:
+            summary.update(evaluation.to_summary())
+            summary["true_values_mm"] = dict(evaluation.true_values_mm)
         if self.setup is not None:
             summary.update(dataclasses.asdict(self.setup))
-        summary["wall_s"] = self.timings.wall_s
-        summary["wall_split_s"] = dict(self.timings.wall_split_s)
+        summary.update(wall_s=self.timings.wall_s, wall_split_s=dict(self.timings.wall_split_s))
         return summary
-
-    def _true_accuracy(self) -> dict[str, float] | None:
-        """``accuracy.true``: the evaluation's, or None (a driver run, or no calibrated machine to hold)."""
-        evaluation = self.evaluation
-        return evaluation.accuracy_true.to_dict() if evaluation is not None and evaluation.accuracy_true else None
 
     @classmethod
     def from_summary(cls, summary: dict[str, object], settings: dict[str, object]) -> RunRecord:
         """The record of a ``summary.json`` object (and the run's ``settings.json``)."""
-        evaluation = Evaluation.from_summary(summary) if summary.get("kind", "virtual") in VIRTUAL_KINDS else None
+        kind = str(summary.get("kind", "virtual"))
         return cls(
-            kind=str(summary.get("kind", "virtual")),
+            kind=kind,
             settings=settings,
             condition_number=summary.get("condition_number"),
             procedure=ProcedureRecord(
@@ -378,35 +356,16 @@ class RunRecord:
                 approach=str(summary.get("approach", "")),
                 correction_rounds=dict(summary.get("correction_rounds") or {}),
             ),
-            identification=IdentificationRecord(
-                converged=bool(summary["converged"]),
-                status=str(summary["status"]),
-                message=str(summary["message"]),
-                constraint=str(summary["constraint"]),
-                rank=None if summary["rank"] is None else int(summary["rank"]),
-                gauge=tuple(summary["gauge"]),
-                residual_rms_um=_number(summary["residual_rms_um"]),
-                budget_rms_um=_number(summary["budget_rms_um"]),
-                backlash_estimated_um=dict(summary.get("backlash_estimated_um") or {}),
-                predicted_standard_errors_um=dict(summary.get("predicted_standard_errors_um") or {}),
-                warnings=tuple(summary.get("warnings") or ()),
-                values=dict(summary.get("values") or {}),
-                backlash_um=dict(summary.get("backlash_um") or {}),
-                unobservable=tuple(summary.get("unobservable") or ()),
-                iterations=int(summary.get("iterations", 0)),
-                nfev=int(summary.get("nfev", 0)),
+            identification=_read_fields(
+                IdentificationRecord,
+                summary,
                 accepted=bool(summary.get("accepted", summary["converged"])),
-                equations=int(summary.get("equations", 0)),
-                unknowns=int(summary.get("unknowns", 0)),
-                chi2=summary.get("chi2"),
-                chi2_p=summary.get("chi2_p"),
-                lost_motion_at_bound=tuple(summary.get("lost_motion_at_bound") or ()),
                 accuracy=StatementRecord.from_dict(summary.get("accuracy")),
             ),
             validation=ValidationRecord(
                 summary.get("validation_design_pv_um"), summary.get("validation_calibrated_pv_um")
             ),
-            evaluation=evaluation,
+            evaluation=Evaluation.from_summary(summary) if kind in VIRTUAL_KINDS else None,
             timings=Timings(float(summary.get("wall_s", 0.0)), dict(summary.get("wall_split_s") or {})),
             profile=summary.get("profile"),
             setup=SetupRecord(**{f.name: summary[f.name] for f in dataclasses.fields(SetupRecord)})
@@ -415,15 +374,7 @@ class RunRecord:
         )
 
     def to_json(self) -> str:
-        return _json(self.to_summary())
-
-    @classmethod
-    def from_json(cls, text: str, settings: dict[str, object] | None = None) -> RunRecord:
-        return cls.from_summary(json.loads(text), settings or {})
-
-    @classmethod
-    def load(cls, folder: str | os.PathLike[str]) -> RunRecord:
-        return cls.from_summary(*read_summary(folder))
+        return json_text(self.to_summary())
 
     def save(self, folder: str | os.PathLike[str]) -> Path:
         return write_text_atomic(Path(folder) / SUMMARY_FILE, self.to_json())
@@ -449,58 +400,39 @@ def _array(value: object) -> np.ndarray:
     return np.array(value, dtype=float)
 
 
+#: ``identification.json``'s keys, in the file's order: each holds the result's attribute of its name, a unit suffix
+#: aside (``values_mm`` holds ``values``, ``wall_s`` ``wall``), but those :func:`identification_to_dict` names.
+_IDENTIFICATION_KEYS = (
+    "status message constraint setup units parameters values_mm standard_errors_mm covariance_mm2 gauge rank"
+    " unobservable cost_history value_history_mm residuals_mm residual_rms_mm budget_rms_mm held_values_mm budget_mm"
+    " nfev wall_s backlash_mm warnings calibrated converged equations unknowns chi2 chi2_p accuracy workspace"
+    " tolerance_mm lost_motion_at_bound normalised signatures"
+).split()
+
+
 def identification_to_dict(result: IdentificationResult) -> dict[str, object]:
     """Everything of an identification, in JSON types (``identification.json``): the report's input."""
-    return {
+    named = {
         "status": result.status.label,
-        "message": result.message,
-        "constraint": result.constraint,
-        **({"setup": result.setup, "units": list(result.units)} if result.setup is not None else {}),
-        "parameters": list(result.parameters),
-        "values_mm": result.values.tolist(),
-        "standard_errors_mm": result.standard_errors.tolist(),
-        "covariance_mm2": result.covariance.tolist(),
-        "gauge": list(result.gauge),
-        "rank": result.rank,
-        "unobservable": list(result.unobservable),
-        "cost_history": result.cost_history.tolist(),
-        "value_history_mm": result.value_history.tolist(),
-        "residuals_mm": result.residuals.tolist(),
-        "residual_rms_mm": result.residual_rms,
-        "budget_rms_mm": result.budget_rms,
-        "held_values_mm": result.held_values.tolist(),
-        "budget_mm": result.budget.to_dict(),
-        "nfev": result.nfev,
-        "wall_s": result.wall,
-        "backlash_mm": {leg: list(pair) for leg, pair in result.backlash.items()},
-        "warnings": list(result.warnings),
         "calibrated": result.geometry.to_toml() if result.geometry is not None else None,
-        "converged": result.converged,
-        "equations": result.equations,
-        "unknowns": result.unknowns,
         "chi2": None if math.isnan(result.chi2) else result.chi2,
         "chi2_p": None if math.isnan(result.chi2_p) else result.chi2_p,
-        "accuracy": result.accuracy.to_dict() if result.accuracy is not None else None,
-        "workspace": result.workspace.to_dict(),
-        "tolerance_mm": result.tolerance,
         "lost_motion_at_bound": list(result.at_bound),
-        "normalised": result.normalised.tolist(),
-        "signatures": [test.to_dict() for test in result.signatures],
     }
+    keys = [key for key in _IDENTIFICATION_KEYS if result.setup is not None or key not in ("setup", "units")]
+    attribute = {key: key.removesuffix("_mm2").removesuffix("_mm").removesuffix("_s") for key in keys}
+    return {key: named[key] if key in named else _plain(getattr(result, attribute[key])) for key in keys}
 
 
 def identification_from_dict(data: dict[str, object]) -> IdentificationResult:
     """The :class:`IdentificationResult` of :func:`identification_to_dict`, exactly."""
-    parameters = tuple(data["parameters"])
-    calibrated = data.get("calibrated")
+    parameters, calibrated, setup = tuple(data["parameters"]), data.get("calibrated"), data.get("setup")
     geometry = Geometry.from_toml(calibrated, source=IDENTIFICATION_FILE) if calibrated else None
-    value_history = _array(data["value_history_mm"]).reshape(-1, len(parameters))
-    setup = data.get("setup")
     operator = None if setup is not None else ConstraintOperator.from_name(data["constraint"])
     residuals = _array(data["residuals_mm"])
     if residuals.ndim == 1:
         residuals = residuals.reshape(-1, 1 if operator is None else operator.n_equations)
-    held = _array(data["held_values_mm"])
+    readings = residuals.shape[1]  # per row: the held values' and the normalised residuals' too
     return IdentificationResult(
         status=IdentificationStatus.from_label(data["status"]),
         message=str(data["message"]),
@@ -514,11 +446,11 @@ def identification_from_dict(data: dict[str, object]) -> IdentificationResult:
         rank=int(data["rank"]),
         unobservable=tuple(data["unobservable"]),
         cost_history=_array(data["cost_history"]),
-        value_history=value_history,
+        value_history=_array(data["value_history_mm"]).reshape(-1, len(parameters)),
         residuals=residuals,
-        residual_rms=float(data["residual_rms_mm"]) if data["residual_rms_mm"] is not None else math.nan,
+        residual_rms=_number(data["residual_rms_mm"]),
         budget_rms=float(data["budget_rms_mm"]),
-        held_values=held.reshape(-1, residuals.shape[1]) if held.size else np.zeros((0, residuals.shape[1])),
+        held_values=_array(data["held_values_mm"]).reshape(-1, readings),
         budget=ErrorBudget(**data["budget_mm"]),
         nfev=int(data["nfev"]),
         wall=float(data["wall_s"]),
@@ -527,13 +459,13 @@ def identification_from_dict(data: dict[str, object]) -> IdentificationResult:
         converged=bool(data.get("converged", geometry is not None)),
         equations=int(data.get("equations", 0)),
         unknowns=int(data.get("unknowns", 0)),
-        chi2=math.nan if data.get("chi2") is None else float(data["chi2"]),
-        chi2_p=math.nan if data.get("chi2_p") is None else float(data["chi2_p"]),
+        chi2=_number(data.get("chi2")),
+        chi2_p=_number(data.get("chi2_p")),
         accuracy=PredictedAccuracy(**data["accuracy"]) if data.get("accuracy") else None,
         workspace=Workspace.from_dict(data["workspace"]) if data.get("workspace") else Workspace(),
         tolerance=float(data["tolerance_mm"]),  # what the verdict was held to: never guessed
         at_bound=tuple(data.get("lost_motion_at_bound") or ()),
-        normalised=_array(data.get("normalised") or np.zeros((0, residuals.shape[1]))).reshape(-1, residuals.shape[1]),
+        normalised=_array(data.get("normalised") or []).reshape(-1, readings),
         signatures=tuple(SignatureTest.from_dict(test) for test in data.get("signatures") or ()),
         setup=setup,
         units=tuple(data.get("units") or ()),
@@ -541,7 +473,7 @@ def identification_from_dict(data: dict[str, object]) -> IdentificationResult:
 
 
 def save_identification(folder: str | os.PathLike[str], result: IdentificationResult) -> Path:
-    return write_text_atomic(Path(folder) / IDENTIFICATION_FILE, _json(identification_to_dict(result)))
+    return write_text_atomic(Path(folder) / IDENTIFICATION_FILE, json_text(identification_to_dict(result)))
 
 
 def load_identification(folder: str | os.PathLike[str]) -> IdentificationResult:
@@ -558,7 +490,7 @@ def load_identification(folder: str | os.PathLike[str]) -> IdentificationResult:
 
 def save_validation(folder: str | os.PathLike[str], lines: dict[str, ValidationResult]) -> Path:
     return write_text_atomic(
-        Path(folder) / VALIDATION_FILE, _json({label: line.to_dict() for label, line in lines.items()})
+        Path(folder) / VALIDATION_FILE, json_text({label: line.to_dict() for label, line in lines.items()})
     )
 
 

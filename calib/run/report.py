@@ -29,21 +29,17 @@ from calib.estimation.accuracy import uniform_lead_effect
 from calib.estimation.result import ADEQUACY_P, EQUATIONS_PER_UNKNOWN, SIGNATURE_CAUSES, worst_rows
 from calib.files import write_text_atomic
 from calib.plots import plot_condition_numbers
+from calib.run import figures
 from calib.run.advice import next_steps
 from calib.run.contents import RunContents, ballbar_traces
-from calib.run.figures import (
-    SETUP_STATISTICS,
-    plot_accuracy_map,
-    plot_accuracy_volume,
-    plot_ballbar,
-    plot_convergence,
-    plot_parameter_errors,
-    plot_residuals,
-    plot_setup_accuracy,
-    plot_validation,
-)
 from calib.run.layout import DESIGN_FOLDER, REPORT_FILE, VALIDATION_FILE
 from calib.run.record import RunRecord
+
+
+def _blocks(*blocks: str | list[str] | None) -> list[str]:
+    """Markdown blocks, each followed by a blank line: a heading or a paragraph, or the lines of a list or a table
+    (an empty or None one is left out)."""
+    return [line for block in blocks if block for line in [*([block] if isinstance(block, str) else block), ""]]
 
 
 def _ballbar_lines(run: RunContents) -> list[str]:
@@ -57,47 +53,42 @@ def _ballbar_lines(run: RunContents) -> list[str]:
         if run.virtual
         else ""
     )
-    lines = [
-        "## Ballbar (ISO 230-4)",
-        "",
-        f"Circles of radius {radius:.0f} mm about the tool's home position, both directions, commanded with each "
-        "model; G is the circular deviation about the least-squares centre, the diagnostics from the trace's shape "
-        f"(conventions §18).{instrument}",
-        "",
+    table = [
         "| model | plane | G ccw (µm) | G cw (µm) | scale mismatch (ppm) | squareness (µrad) | local (µm) |",
         "|---|---|---|---|---|---|---|",
     ]
     evaluated = {model: {key: evaluate_trace(t) for key, t in circles.items()} for model, circles in traces.items()}
     for model, circles in evaluated.items():
         for plane in PLANES:
-            results = {d: circles[f"{plane}-{d}"] for d in DIRECTIONS if f"{plane}-{d}" in circles}
+            results = [circles[f"{plane}-{d}"] for d in DIRECTIONS if f"{plane}-{d}" in circles]
             if not results:
                 continue
-            cells = [f"{r.circular_deviation_um:.2f}" if r else "over range" for r in results.values()]
-            first = next((r for r in results.values() if r is not None), None)
+            cells = [f"{r.circular_deviation_um:.2f}" if r else "over range" for r in results]
+            first = next((r for r in results if r is not None), None)
             shape = (
                 [f"{first.scale_mismatch_ppm:+.1f}", f"{first.squareness_urad:+.1f}", f"{first.local_um:.2f}"]
                 if first
                 else ["—"] * 3
             )
-            lines.append(f"| {model} | {plane.upper()} | {' | '.join(cells)} | {' | '.join(shape)} |")
-    true = run.record.evaluation.ballbar if run.record.evaluation is not None else {}
-    if any(v.calibrated_truth_um is not None for v in true.values()):
-        lines += [
-            "",
-            "The truth's own G (the same circles from the true tool points, no instrument errors): "
-            + ", ".join(
-                f"{plane.upper()} {v.calibrated_truth_um:.2f} µm"
-                for plane, v in true.items()
-                if v.calibrated_truth_um is not None
-            )
-            + ".",
-        ]
+            table.append(f"| {model} | {plane.upper()} | {' | '.join(cells)} | {' | '.join(shape)} |")
+    true = {
+        plane: v.calibrated_truth_um for plane, v in run.evaluation.ballbar.items() if v.calibrated_truth_um is not None
+    }
+    shown = ", ".join(f"{plane.upper()} {g:.2f} µm" for plane, g in true.items())
     if "calibrated" in traces:
         title = "Ballbar, the calibrated model (ISO 230-4)"
-        plot_ballbar(traces["calibrated"], run.folder / "ballbar.png", title, evaluated["calibrated"])
-        lines += ["", "![ballbar](ballbar.png)"]
-    return [*lines, ""]
+        figures.plot_ballbar(traces["calibrated"], run.folder / "ballbar.png", title, evaluated["calibrated"])
+    return _blocks(
+        "## Ballbar (ISO 230-4)",
+        f"Circles of radius {radius:.0f} mm about the tool's home position, both directions, commanded with each "
+        "model; G is the circular deviation about the least-squares centre, the diagnostics from the trace's shape "
+        f"(conventions §18).{instrument}",
+        table,
+        f"The truth's own G (the same circles from the true tool points, no instrument errors): {shown}."
+        if true
+        else None,
+        "![ballbar](ballbar.png)" if "calibrated" in traces else None,
+    )
 
 
 def _verdict_lines(run: RunContents) -> list[str]:
@@ -106,8 +97,6 @@ def _verdict_lines(run: RunContents) -> list[str]:
     plate = "parameters, held values, lost motions"
     counted = plate if run.setup is None else "the machine's parameters and the set-up's own"
     lines = [
-        "## Verdict",
-        "",
         f"- **{ident.status.label}**; calibrated machine written: {'yes' if record.accepted else 'no'}"
         + (" (refused, written because --accept was given)" if record.accepted and not ident.success else ""),
         f"- equations {ident.equations} for {ident.unknowns} unknowns ({counted}): "
@@ -132,59 +121,53 @@ def _verdict_lines(run: RunContents) -> list[str]:
             f"- accuracy over the working volume: predicted {ident.accuracy.max_um:.3g} µm against the tolerance "
             f"{ident.tolerance * 1e3:.3g} µm"
         )
-    lines.append("")
-    if ident.converged:
-        lines += ["![residuals](residuals.png)", ""]
-    return lines
+    return _blocks("## Verdict", lines, "![residuals](residuals.png)" if ident.converged else None)
 
 
 def _accuracy_statement(run: RunContents) -> list[str]:
     """The accuracy statement over the working volume, its assumptions, and the truth of a virtual run."""
-    ident, evaluation = run.identification, run.record.evaluation
+    ident = run.identification
     statement, workspace = ident.accuracy, ident.workspace
-    poses = run.volume_poses
-    lead = uniform_lead_effect(ident.geometry, poses, ident.budget.lead_ppm * 1e-6) * 1e3
-    preset = not any(name.startswith("PE") for name in ident.parameters)
-    lines = [
+    lead = uniform_lead_effect(ident.geometry, run.volume_poses, ident.budget.lead_ppm * 1e-6) * 1e3
+    paragraph = (
         f"Working volume: the tool point (the probe ball) over ±{workspace.half_extent[0]:g} × "
         f"±{workspace.half_extent[1]:g} × ±{workspace.half_extent[2]:g} mm about home (cut to the reach), level and "
         f"tilted ±{workspace.tilt:g} rad about X_W and Y_W: {statement.poses} poses. Errors are displacements "
         "relative to home, in the identification's frame (the turn about the table normal no plate can see is its "
-        "gauge).",
-        "",
+        "gauge)."
+    )
+    table = [
         "| | largest 3-D (µm) | X (µm) | Y (µm) | Z (µm) | platform turn (µrad) |",
         "|---|---|---|---|---|---|",
         f"| predicted, 95 % of {statement.draws} draws | {statement.max_um:.3g} (median {statement.median_um:.3g}) | "
         f"{statement.x_um:.3g} | {statement.y_um:.3g} | {statement.z_um:.3g} | {statement.orientation_urad:.3g} |",
     ]
-    true = evaluation.accuracy_true if evaluation is not None else None
+    true = run.evaluation.accuracy_true
     if true is not None:
-        lines.append(
+        table += [
             f"| true (the virtual machine itself) | {true.max_um:.3g} | {true.x_um:.3g} | {true.y_um:.3g} | "
-            f"{true.z_um:.3g} | {true.orientation_urad:.3g} |"
-        )
-        lines += ["", *_truth_beside_statement(run.record.to_summary())]
-    lines += [
-        "",
-        "Assumptions no residual can test:",
-        "",
+            f"{true.z_um:.3g} | {true.orientation_urad:.3g} |",
+            "",
+            *_truth_beside_statement(run.record.to_summary()),
+        ]
+    assumptions = [
         f"- a lead error common to every leg (the screws' class, declared {ident.budget.lead_ppm:g} ppm at 2σ) "
         f"scales every extension alike and no plate sees it: at that size it moves the tool by up to {lead:.3g} µm "
         "over the volume (each leg's lead, at use and as it shifted the fit, is in the draws);",
         "- the machine is rigid: deflection under its own weight or a cutting load is not modelled;",
     ]
-    if preset:
-        lines.append(
+    if not any(name.startswith("PE") for name in ident.parameters):  # a preset tool
+        assumptions.append(
             "- C3 does not identify the tool point: it is a preset tool (measured elsewhere; a virtual run uses "
             "its true position), and its own error adds to these figures."
         )
-    lines += ["", "![accuracy over the working volume](accuracy-volume.png)", ""]
-    return lines
+    image = "![accuracy over the working volume](accuracy-volume.png)"
+    return _blocks(paragraph, table, "Assumptions no residual can test:", assumptions, image)
 
 
 def _parameter_table(run: RunContents) -> list[str]:
     ident, model = run.identification, run.design.machine
-    truth = run.record.evaluation.true_values_mm if run.record.evaluation is not None else {}
+    truth = run.evaluation.true_values_mm
     columns = ["parameter", "design (mm)", "identified (mm)"]
     columns += ["true (mm)", "error (µm)", "σ (µm)", "error / σ"] if truth else ["σ (µm)"]
     lines = ["| " + " | ".join(columns) + " |", "|---" * len(columns) + "|"]
@@ -208,8 +191,7 @@ def _imperfections_line(profile: dict[str, object]) -> str:
     """The resolved profile in a phrase: each source's size, µm and ppm (largest over the legs)."""
 
     def largest(table: str, key: str) -> float:
-        values = profile.get(table, {}).get(key, 0.0)
-        return float(np.max(np.abs(values)))
+        return float(np.max(np.abs(profile.get(table, {}).get(key, 0.0))))
 
     return (
         f"lead {largest('lead', 'scale_ppm'):.3g} ppm and {largest('lead', 'periodic_um'):.3g} µm periodic; "
@@ -227,18 +209,16 @@ def _setup_lines(run: RunContents) -> list[str]:
     s, design, proc = run.settings, run.design, run.record.procedure
     lines = []
     if run.virtual:
-        if run.setup is not None:  # each reference read by the indicator, where the seed placed it
+        if s.get("ideal"):
+            sensing = f"ideal sensing ({'' if run.setup is not None else 'flat table, '}exact indicators and encoders)"
+        elif run.setup is not None:  # each reference read by the indicator, where the seed placed it
             sensing = (
-                "ideal sensing (exact indicators and encoders)"
-                if s.get("ideal")
-                else f"{s['indicator_resolution'] * 1e3:g} µm indicators (σ {s['indicator_noise'] * 1e3:g} µm) on the "
+                f"{s['indicator_resolution'] * 1e3:g} µm indicators (σ {s['indicator_noise'] * 1e3:g} µm) on the "
                 "set-up's references, mountings and levels as the seed placed them"
             )
         else:
             sensing = (
-                "ideal sensing (flat table, exact indicators and encoders)"
-                if s.get("ideal")
-                else f"the paper's sensing: {s['indicator_resolution'] * 1e3:g} µm indicators "
+                f"the paper's sensing: {s['indicator_resolution'] * 1e3:g} µm indicators "
                 f"(σ {s['indicator_noise'] * 1e3:g} µm), {s['flatness'] * 1e3:g} µm table"
             )
         lines += [
@@ -297,10 +277,10 @@ def truth_against_statement(summary: dict) -> list[str]:
     predicted one, the statement did not hold on this run: the true figure is the one to believe, and
     the verdict can still be ``ok`` because it is made only of what a real machine would know.
     """
-    figures = _predicted_and_true(summary)
-    if figures is None:
+    numbers = _predicted_and_true(summary)
+    if numbers is None:
         return []
-    (predicted, true), status = figures, summary.get("status", "?")
+    (predicted, true), status = numbers, summary.get("status", "?")
     if true <= predicted:
         return [
             f"The statement held on this run: on the virtual machine itself the largest tool-point error over the "
@@ -323,30 +303,19 @@ def truth_against_statement(summary: dict) -> list[str]:
 
 def _held(summary: dict) -> bool | None:
     """Whether a virtual run's statement held (true ≤ predicted); None without a truth."""
-    figures = _predicted_and_true(summary)
-    return None if figures is None else figures[1] <= figures[0]
+    numbers = _predicted_and_true(summary)
+    return None if numbers is None else numbers[1] <= numbers[0]
 
 
 def _truth_callout(summary: dict) -> list[str]:
     """Beside the status: the truth's word on the statement, where it did not hold (virtual runs only)."""
-    return [f"> {line}" for line in truth_against_statement(summary)] + [""] if _held(summary) is False else []
+    return [f"> {line}" for line in truth_against_statement(summary)] if _held(summary) is False else []
 
 
 def _truth_beside_statement(summary: dict) -> list[str]:
-    """Under the statement's table: that it held, or where to read that it did not."""
-    held = _held(summary)
-    if held is None:
-        return []
-    return (
-        truth_against_statement(summary)
-        if held
-        else ["The statement did not hold on this run: see the note under the status."]
-    )
-
-
-def _next_steps_lines(folder: Path, summary: dict | None = None, design: Design | None = None) -> list[str]:
-    """What to do next (:func:`calib.run.advice.next_steps`); ``design``: a plate run's, when already read."""
-    return ["## Next steps", "", *[f"- {step}" for step in next_steps(folder, summary, design)], ""]
+    """Under the statement's table: that it held, or where to read that it did not (none without a truth)."""
+    held, elsewhere = _held(summary), "The statement did not hold on this run: see the note under the status."
+    return [] if held is None else truth_against_statement(summary) if held else [elsewhere]
 
 
 def _title(run: RunContents) -> str:
@@ -374,95 +343,82 @@ def _rank_lines(run: RunContents) -> list[str]:
             f"Rank {ident.rank} of {ident.unknowns} unknowns (the machine's parameters and the set-up's own); fixed "
             f"(gauge): {list(ident.gauge)} at the design's values — the machine's structural gauge (conventions §9)."
         )
-    lines = ["## Rank and gauge", "", said, ""]
-    if ident.unobservable:
-        lines += ["Unobservable beyond the gauge:", "", *[f"- {d}" for d in ident.unobservable], ""]
-    return lines
+    unobservable = [f"- {d}" for d in ident.unobservable]
+    return _blocks("## Rank and gauge", said, "Unobservable beyond the gauge:" if unobservable else None, unobservable)
 
 
 def _setup_accuracy_lines(run: RunContents) -> list[str]:
     """A set-up run's statement over the working volume beside the truth, its leads and every unknown."""
-    ident, record = run.identification, run.record
-    statement, evaluation = record.identification.accuracy, record.evaluation
-    predicted, true = statement.predicted, evaluation.accuracy_true if evaluation is not None else None
-    workspace = statement.workspace
-    lines = [
+    ident, record, true = run.identification, run.record, run.evaluation.accuracy_true
+    statement = record.identification.accuracy
+    predicted, workspace = statement.predicted, statement.workspace
+    table = ["| statistic | predicted (95 %) |" + (" true |" if true else ""), "|---|---|" + ("---|" if true else "")]
+    for key, label, unit in figures.SETUP_STATISTICS:
+        cells = [_number(getattr(predicted, key, None), ".1f")] + ([_number(getattr(true, key), ".1f")] if true else [])
+        table.append(f"| {label}, {unit} | " + " | ".join(cells) + " |")
+    summary = record.to_summary()
+    if predicted is not None:
+        figures.plot_setup_accuracy(summary["accuracy"], run.folder / "accuracy.png")
+    lines = _blocks(
         "## Accuracy over the working volume",
-        "",
         f"Working volume: ±{' × ±'.join(f'{h:g}' for h in workspace.half_extent)} mm about home, level "
         f"and tilted ±{workspace.tilt:g} rad; tolerance {statement.tolerance_um:g} µm. The statement is "
         f"{record.setup.caveat}.",
-        "",
-        "| statistic | predicted (95 %) |" + (" true |" if true else ""),
-        "|---|---|" + ("---|" if true else ""),
-    ]
-    for key, label, unit in SETUP_STATISTICS:
-        cells = [_number(getattr(predicted, key, None), ".1f")] + ([_number(getattr(true, key), ".1f")] if true else [])
-        lines.append(f"| {label}, {unit} | " + " | ".join(cells) + " |")
-    summary = record.to_summary()
-    truth = _truth_beside_statement(summary)
-    lines += ["", *([*truth, ""] if truth else [])]
-    if predicted is not None:
-        plot_setup_accuracy(summary["accuracy"], run.folder / "accuracy.png")
-        lines += ["![accuracy](accuracy.png)", ""]
-    lines += _true_volume_lines(run)
+        table,
+        _truth_beside_statement(summary),
+        "![accuracy](accuracy.png)" if predicted is not None else None,
+        _true_volume(run),
+    )
     leads = ident.lead_ppm()
     if leads is not None:
-        lines += ["## Each leg's lead (identified with the set-up's length standards)", ""]
-        lines += ["| leg | lead, ppm | 1σ, ppm |", "|---|---|---|"]
-        for leg, (value, sigma) in enumerate(zip(*leads, strict=True), start=1):
-            lines.append(f"| {leg} | {_number(value, '.1f')} | {_number(sigma, '.1f')} |")
-        lines.append("")
+        rows = [
+            f"| {leg} | {_number(value, '.1f')} | {_number(sigma, '.1f')} |"
+            for leg, (value, sigma) in enumerate(zip(*leads, strict=True), start=1)
+        ]
+        lines += _blocks(
+            "## Each leg's lead (identified with the set-up's length standards)",
+            ["| leg | lead, ppm | 1σ, ppm |", "|---|---|---|", *rows],
+        )
     if ident.values.size:
-        lines += ["## Unknowns", "", "| unknown | value | 1σ | unit |", "|---|---|---|---|"]
-        for name, value, sigma in zip(ident.parameters, ident.values, ident.standard_errors, strict=True):
-            lines.append(f"| {name} | {value:.6g} | {_number(sigma, '.3g')} | {ident.unit(name)} |")
-        lines.append("")
+        rows = [
+            f"| {name} | {value:.6g} | {_number(sigma, '.3g')} | {ident.unit(name)} |"
+            for name, value, sigma in zip(ident.parameters, ident.values, ident.standard_errors, strict=True)
+        ]
+        lines += _blocks("## Unknowns", ["| unknown | value | 1σ | unit |", "|---|---|---|---|", *rows])
     return lines
 
 
 def _plate_result_lines(run: RunContents) -> list[str]:
     """A solved plate fit: its convergence, the parameters beside the truth, the accuracy statement (and figures)."""
-    folder, ident, record = run.folder, run.identification, run.record
-    evaluation = record.evaluation
-    plot_convergence(ident, folder / "convergence.png")
-    truth = evaluation.true_values_mm if evaluation is not None else {}
+    folder, ident, record, evaluation = run.folder, run.identification, run.record, run.evaluation
+    figures.plot_convergence(ident, folder / "convergence.png")
+    truth = evaluation.true_values_mm
     if truth:
         errors = np.array([ident.values[k] - truth[n] for k, n in enumerate(ident.parameters)])
-        plot_parameter_errors(ident.parameters, errors, ident.standard_errors, folder / "parameter-errors.png")
-    plot_accuracy_map(ident, folder / "accuracy-map.png", run.volume_poses)
-    plot_accuracy_volume(run, folder / "accuracy-volume.png")
-    lines = [
+        figures.plot_parameter_errors(ident.parameters, errors, ident.standard_errors, folder / "parameter-errors.png")
+    figures.plot_accuracy_map(ident, folder / "accuracy-map.png", run.volume_poses)
+    figures.plot_accuracy_volume(run, folder / "accuracy-volume.png")
+    lines = _blocks(
         "## Convergence",
-        "",
         f"{len(ident.cost_history)} iterations, {ident.nfev} evaluations, {ident.wall:.2f} s. "
         f"Residual RMS {record.identification.residual_rms_um:.3g} µm against the error budget's "
         f"{record.identification.budget_rms_um:.3g} µm.",
-        "",
         "![convergence](convergence.png)",
-        "",
         "## Parameters (paper Table 2" + (", with the truth)" if truth else ")"),
-        "",
-        *(
-            [
-                "True values are the true machine expressed in the identification's gauge (same fixed "
-                "parameters, same frame definitions), its leg offsets as an extending approach sees them (half "
-                "the lost motion short); σ is the predicted standard error from the error budget.",
-                "",
-            ]
-            if truth
-            else ["σ is the predicted standard error from the error budget.", ""]
-        ),
-        *_parameter_table(run),
-        "",
-        *(["![parameter errors](parameter-errors.png)", ""] if truth else []),
+        "True values are the true machine expressed in the identification's gauge (same fixed "
+        "parameters, same frame definitions), its leg offsets as an extending approach sees them (half "
+        "the lost motion short); σ is the predicted standard error from the error budget."
+        if truth
+        else "σ is the predicted standard error from the error budget.",
+        _parameter_table(run),
+        "![parameter errors](parameter-errors.png)" if truth else None,
         "## Accuracy",
-        "",
-        *(_accuracy_statement(run) if ident.accuracy is not None else []),
-    ]
-    shown = evaluation.displacement_error_um if evaluation is not None else None
+    )
+    if ident.accuracy is not None:
+        lines += _accuracy_statement(run)
+    shown, displacement = evaluation.displacement_error_um, None
     if shown is not None and shown.calibrated_um is not None:
-        lines += [
+        displacement = [
             f"- largest parameter error {evaluation.max_param_error_um:.3g} µm = "
             f"{evaluation.max_param_error_sigma:.2f} predicted σ: individually the parameters of a plate "
             "calibration are correlated and uncertain; what matters for machining is positioning:",
@@ -478,25 +434,22 @@ def _plate_result_lines(run: RunContents) -> list[str]:
                 if evaluation.displacement_true_over_predicted > 3.0
                 else " (within 3σ, as a prediction should be)."
             ),
-            "",
         ]
-    lines += _true_volume_lines(run)
-    return [*lines, "![predicted accuracy per axis over the working volume](accuracy-map.png)", ""]
+    image = "![predicted accuracy per axis over the working volume](accuracy-map.png)"
+    return lines + _blocks(displacement, _true_volume(run), image)
 
 
-def _true_volume_lines(run: RunContents) -> list[str]:
+def _true_volume(run: RunContents) -> str | None:
     """A virtual run's calibrated machine measured on the virtual machine itself over the working volume."""
-    evaluation = run.record.evaluation
-    volume = evaluation.tool_point_error_um if evaluation is not None else None
+    volume = run.evaluation.tool_point_error_um
     if volume is None:
-        return []
-    return [
+        return None
+    return (
         f"- on the virtual machine itself (its profile's imperfections at work), commanded with the "
         f"calibrated model over the working volume ({volume.poses:.0f} poses, level and tilted, "
         f"relative to home): largest error X {volume.x_um:.1f}, Y {volume.y_um:.1f}, Z {volume.z_um:.1f} µm, "
-        f"{volume.norm_um:.1f} µm in 3-D, RMS {volume.rms_um:.1f} µm.",
-        "",
-    ]
+        f"{volume.norm_um:.1f} µm in 3-D, RMS {volume.rms_um:.1f} µm."
+    )
 
 
 def _backlash_lines(run: RunContents) -> list[str]:
@@ -506,52 +459,48 @@ def _backlash_lines(run: RunContents) -> list[str]:
         return []
     true = run.profile.get("backlash", {}).get("lost_motion_um")
     known = f" (true: {', '.join(f'{v:.2f}' for v in true)} µm)" if true is not None else ""
-    return [
+    return _blocks(
         "## Backlash",
-        "",
         "The procedure recorded each leg's last direction of motion; the identification estimated each leg's "
         f"lost motion with the parameters{known}:",
-        "",
-        "| leg | lost motion (µm) | σ (µm) |",
-        "|---|---|---|",
-        *[f"| {leg} | {value * 1e3:.2f} | {error * 1e3:.2f} |" for leg, (value, error) in ident.backlash.items()],
-        "",
-    ]
+        [
+            "| leg | lost motion (µm) | σ (µm) |",
+            "|---|---|---|",
+            *[f"| {leg} | {value * 1e3:.2f} | {error * 1e3:.2f} |" for leg, (value, error) in ident.backlash.items()],
+        ],
+    )
 
 
 def _approach_lines(run: RunContents) -> list[str]:
     """The paper's approach against the unidirectional one, where the virtual plate run compared them."""
-    evaluation = run.record.evaluation
-    comparison = evaluation.approach_comparison_twin if evaluation is not None else None
+    comparison = run.evaluation.approach_comparison_twin
     if comparison:
-        return [
+        rows = [
+            f"| {row['approach']} | {row['accepted']} | {_number(row.get('mean_rounds'))} | "
+            f"{_number(row.get('residual_rms_um'))} | {_number(row.get('max_param_error_sigma'))} | "
+            f"{_number(row.get('displacement_error_um'))} |"
+            for row in comparison
+        ]
+        return _blocks(
             "## The two approaches (kinematic twin, same true machine and sensing)",
-            "",
-            "| approach | accepted | mean correction rounds | residual RMS (µm) | largest parameter error (σ) "
-            "| displacement error (µm) |",
-            "|---|---|---|---|---|---|",
-            *[
-                f"| {row['approach']} | {row['accepted']} | {_number(row.get('mean_rounds'))} | "
-                f"{_number(row.get('residual_rms_um'))} | {_number(row.get('max_param_error_sigma'))} | "
-                f"{_number(row.get('displacement_error_um'))} |"
-                for row in comparison
+            [
+                "| approach | accepted | mean correction rounds | residual RMS (µm) | largest parameter error (σ) "
+                "| displacement error (µm) |",
+                "|---|---|---|---|---|---|",
+                *rows,
             ],
-            "",
             "The paper's approach leaves each leg's lost motion on the side of its last move; with the recorded "
             "directions the identification estimates it. The unidirectional approach makes every leg's last move "
             "extending, so the lag is the same everywhere and the leg offsets absorb it.",
-            "",
-        ]
+        )
     # off by default: it measures the run twice more (a set-up's configurations are approached one way)
     if run.virtual and run.setup is None and not run.settings.get("ideal"):
-        return [
+        return _blocks(
             "## The two approaches",
-            "",
             "approach comparison: not run (--compare-approaches): it measures this true machine again on the "
             "kinematic twin with the paper's and the unidirectional approach, to show what each one's handling of "
             "backlash costs.",
-            "",
-        ]
+        )
     return []
 
 
@@ -560,9 +509,8 @@ def _validation_lines(run: RunContents) -> list[str]:
     valid = run.record.validation
     if valid.design_pv_um is None:
         return []
-    return [
+    return _blocks(
         "## Validation (paper Fig. 10)",
-        "",
         f"The probe at fixed X_W and Z_W moves 200 mm along Y_W. Height error peak-to-valley: design model "
         f"{valid.design_pv_um:.1f} µm"
         + (
@@ -570,54 +518,41 @@ def _validation_lines(run: RunContents) -> list[str]:
             if valid.calibrated_pv_um is not None
             else "; no calibrated model."
         ),
-        "",
         "![validation](validation.png)",
-        "",
-    ]
+    )
 
 
 def _limits_lines(run: RunContents) -> list[str]:
     """The error model the fit was weighed with, and what in it does not average down."""
-    components = run.identification.budget.components()
-    if run.setup is None:
-        return [
-            "## What limits the result",
-            "",
-            "The error model of one height equation (1σ, µm):",
-            "",
-            *[f"- {name}: {value:.3g}" for name, value in components.items()],
-            "",
-            "Beside these independent parts, the table's map and each leg's lead scale are correlated over the "
-            "readings (the identification is generalised least squares with that covariance; conventions §17): they "
-            "do not average down with more configurations. "
-            "The table's flatness dominates the paper's sensing; backlash enters through the legs when the approach "
-            "leaves each leg's last move in either direction (the paper's); the unidirectional approach "
-            "(`--approach unidirectional`) turns it into a constant lag the leg offsets absorb. On the validation "
-            "line the table's own height map is seen directly, which bounds what any kinematic calibration can show "
-            "on this table.",
-            "",
-        ]
+    plate = run.setup is None
     # a set-up's references carry their own maps in place of the table's
-    shown = {name: value for name, value in components.items() if not name.startswith("table map")}
-    return [
+    shown = {k: v for k, v in run.identification.budget.components().items() if plate or not k.startswith("table map")}
+    beside = (
+        "Beside these independent parts, the table's map and each leg's lead scale are correlated over the "
+        "readings (the identification is generalised least squares with that covariance; conventions §17): they "
+        "do not average down with more configurations. "
+        "The table's flatness dominates the paper's sensing; backlash enters through the legs when the approach "
+        "leaves each leg's last move in either direction (the paper's); the unidirectional approach "
+        "(`--approach unidirectional`) turns it into a constant lag the leg offsets absorb. On the validation "
+        "line the table's own height map is seen directly, which bounds what any kinematic calibration can show "
+        "on this table."
+        if plate
+        else "Beside these independent parts, each reference's map (its flatness over its side, or what its "
+        "certificate leaves) is correlated over the readings that touch it (the identification is generalised least "
+        "squares with that covariance; conventions §17): it does not average down with more configurations."
+    )
+    return _blocks(
         "## What limits the result",
-        "",
-        "The error model of one reading (1σ, µm):",
-        "",
-        *[f"- {name}: {value:.3g}" for name, value in shown.items()],
-        "",
-        "Beside these independent parts, each reference's map (its flatness over its side, or what its certificate "
-        "leaves) is correlated over the readings that touch it (the identification is generalised least squares "
-        "with that covariance; conventions §17): it does not average down with more configurations.",
-        "",
-    ]
+        f"The error model of one {'height equation' if plate else 'reading'} (1σ, µm):",
+        [f"- {name}: {value:.3g}" for name, value in shown.items()],
+        beside,
+    )
 
 
 def _files_lines(run: RunContents) -> list[str]:
     """The files of the run folder this report is rebuilt from."""
-    return [
+    return _blocks(
         "## Files",
-        "",
         "`summary.json`, `identification.json`, "
         + ("`validation.json`, " if (run.folder / VALIDATION_FILE).is_file() else "")
         + "`measurements.csv`, `outcomes.csv`, "
@@ -627,8 +562,7 @@ def _files_lines(run: RunContents) -> list[str]:
         + "`design/`, `settings.json`"
         + (f", `{run.recording}` (`hexcal replay` on this folder)" if run.recording else "")
         + ". This report is rebuilt from them by `hexcal report` on this folder.",
-        "",
-    ]
+    )
 
 
 def write_report(
@@ -656,23 +590,21 @@ def write_report(
         else:
             plot_condition_numbers([run.design], [run.design.operator.name], folder / "condition-number.png")
     if run.validation:
-        plot_validation(run.validation, folder / "validation.png")
+        figures.plot_validation(run.validation, folder / "validation.png")
     lines = [
-        _title(run),
-        "",
-        f"**Status: {ident.status.label}.** {ident.message}",
-        "",
-        *_truth_callout(run.record.to_summary()),
-        *([f"> **Warning.** {warning}" for warning in ident.warnings] + [""] if ident.warnings else []),
-        "## Set-up",
-        "",
-        *_setup_lines(run),
-        "",
+        *_blocks(
+            _title(run),
+            f"**Status: {ident.status.label}.** {ident.message}",
+            _truth_callout(run.record.to_summary()),
+            [f"> **Warning.** {warning}" for warning in ident.warnings],
+            "## Set-up",
+            _setup_lines(run),
+        ),
         *_rank_lines(run),
         *_verdict_lines(run),
     ]
     if ident.converged:
-        plot_residuals(run, folder / "residuals.png")
+        figures.plot_residuals(run, folder / "residuals.png")
     if not plate:
         lines += _setup_accuracy_lines(run)
     elif ident.geometry is not None:
@@ -684,6 +616,9 @@ def write_report(
         *_validation_lines(run),
         *_limits_lines(run),
         *_files_lines(run),
-        *_next_steps_lines(folder, run.summary or None, run.design if plate else None),
+        *_blocks(
+            "## Next steps",
+            [f"- {step}" for step in next_steps(folder, run.summary or None, run.design if plate else None)],
+        ),
     ]
     return write_text_atomic(folder / REPORT_FILE, "\n".join(lines).rstrip("\n") + "\n")

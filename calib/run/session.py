@@ -32,7 +32,6 @@ from calib.design.folder import DESIGN_FILE
 from calib.estimation.identification import identify
 from calib.estimation.result import IdentificationResult, IdentificationStatus
 from calib.files import json_text, write_text_atomic
-from calib.machine.geometry import Geometry
 from calib.machine.workspace import Workspace
 from calib.run.layout import CALIBRATED_FILE, DESIGN_FOLDER, MEASUREMENTS_FILE, OUTCOMES_FILE, SETTINGS_FILE
 from calib.run.plan import Plan
@@ -56,34 +55,15 @@ def accepted(identification: IdentificationResult, accept: bool = False) -> bool
     return identification.success or (accept and identification.geometry is not None)
 
 
-def machine_file_with_verdict(geometry: Geometry, status: IdentificationStatus, message: str) -> str:
+def calibrated_text(identification: IdentificationResult) -> str:
     """``calibrated.toml``: the machine file, headed by the verdict when the fit was refused (``--accept``)."""
-    text = geometry.to_toml()
+    text, status = identification.geometry.to_toml(), identification.status
     if status is IdentificationStatus.OK:
         return text
     header = f"# REFUSED: {status.label} — written because --accept was given.\n" + "".join(
-        f"# {line}\n" for line in textwrap.wrap(message, 100)
+        f"# {line}\n" for line in textwrap.wrap(identification.message, 100)
     )
     return header + text
-
-
-def calibrated_text(identification: IdentificationResult) -> str:
-    """``calibrated.toml`` of an identification (:func:`machine_file_with_verdict`)."""
-    return machine_file_with_verdict(identification.geometry, identification.status, identification.message)
-
-
-def write_results(
-    folder: Path,
-    identification: IdentificationResult,
-    validation: dict[str, ValidationResult],
-    accept: bool = False,
-) -> None:
-    """The run's results beside its record: ``calibrated.toml`` (if accepted), ``identification.json``,
-    ``validation.json`` (``summary.json`` is written last, once every phase is timed)."""
-    if accepted(identification, accept):
-        write_text_atomic(folder / CALIBRATED_FILE, calibrated_text(identification))
-    save_identification(folder, identification)
-    save_validation(folder, validation)
 
 
 def procedure_record(plan: Plan, folder: Path, procedure: ProcedureResult | None, rows: int) -> ProcedureRecord:
@@ -205,10 +185,8 @@ def run_session(
     tick = time.perf_counter()
     lines: dict[str, ValidationResult] = {}
     if validate and plan.line_setup is not None:
-        say(
-            "validation line (paper Fig. 10): commanded with the design model"
-            + (" and the calibrated one" if taken else "")
-        )
+        calibrated = " and the calibrated one" if taken else ""
+        say(f"validation line (paper Fig. 10): commanded with the design model{calibrated}")
         on = {"reference": plan.line_reference}
         lines["design"] = validation_line(machine, plan.model, plan.line_setup, **on)
         if taken:
@@ -226,10 +204,13 @@ def run_session(
         identification=IdentificationRecord.of(identification, taken),
         validation=ValidationRecord.of(lines),
         evaluation=evaluation,
-        timings=Timings(wall_s=time.perf_counter() - started, wall_split_s=dict(wall)),
         setup=plan.setup_record(identification, clock, virtual.testbed, virtual.recording),
     )
-    write_results(folder, identification, lines, accept)
+    # the results beside the record (summary.json is written last, once every phase is timed)
+    if taken:
+        write_text_atomic(folder / CALIBRATED_FILE, calibrated_text(identification))
+    save_identification(folder, identification)
+    save_validation(folder, lines)
     try:
         if report:
             from calib.run.report import write_report
@@ -238,7 +219,7 @@ def run_session(
             say("report and plots")
             write_report(folder, record=run, measurements=measurements, design=plan.design)
             wall["report"] = time.perf_counter() - tick
-    finally:  # a report that fails leaves the run's results whole: summary.json is written once, last
+    finally:  # a report that fails leaves the run's results whole: summary.json is written once, last, timed
         run = dataclasses.replace(run, timings=Timings(wall_s=time.perf_counter() - started, wall_split_s=dict(wall)))
         run.save(folder)
     return SessionResult(folder, identification, procedure, lines, run)

@@ -9,6 +9,7 @@ then the constraint motion along the reference's normal; every move through the 
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
@@ -94,22 +95,16 @@ class SetupVisits(Visits):
     def groups(self) -> list[Group]:
         """Each run of consecutive rows on one (touch, level), its rows numbered on from the group's earlier ones."""
         counters: dict[int, int] = {}
-        self.row_of: dict[tuple[int, int], int] = {}
-        runs: list[tuple[int, list[int]]] = []
+        self.row_of: dict[tuple[int, int], int] = {}  # (group, config) → its row, in the rows' order
         for k, (t, lv) in enumerate(zip(self.rows.touch.tolist(), self.rows.level.tolist(), strict=True)):
             group = self.touch_level.index((int(t), int(lv)))
             config = counters.get(group, 0)  # the row's place in its group, measured or not: a resumed run's key
             counters[group] = config + 1
             self.row_of[(group, config)] = k
-            if runs and runs[-1][0] == group:
-                runs[-1][1].append(config)
-            else:
-                runs.append((group, [config]))
-        touches = [self.setup.touches[self.touch_level[group][0]] for group, _ in runs]
-        return [
-            Group(group, tuple(configs), columns={"reference": touch.reference, "mounting": touch.mounting})
-            for (group, configs), touch in zip(runs, touches, strict=True)
-        ]
+        touches = [self.setup.touches[t] for t, _ in self.touch_level]
+        columns = [{"reference": touch.reference, "mounting": touch.mounting} for touch in touches]
+        runs = itertools.groupby(self.row_of, key=lambda key: key[0])  # each run of consecutive rows on one group
+        return [Group(group, tuple(config for _, config in run), columns=columns[group]) for group, run in runs]
 
     def prepare(self, machine: Machine, group: Group) -> None:
         """Put the group's reference at its level, mount its indicator: each when it changes."""
@@ -126,12 +121,9 @@ class SetupVisits(Visits):
         touch = self.setup.touches[self.touch_level[group.plane][0]]
         reference, mounting = self.setup.reference(touch.reference), self.setup.mounting(touch.mounting)
         commanded = np.asarray(self.rows.poses[self.row_of[(group.plane, config)]], dtype=float)
-        reading, rounds, reason = _touch_reference(
-            machine, self.motion, self.model, reference, mounting, commanded, self.travel
-        )
-        if reading is None:
-            return ConfigurationOutcome(group.plane, config, False, rounds, reason)
-        return ConfigurationOutcome(group.plane, config, True, rounds, reason, np.array([reading]))
+        reading, rounds, reason = self._touch_reference(machine, reference, mounting, commanded)
+        readings = None if reading is None else np.array([reading])
+        return ConfigurationOutcome(group.plane, config, reading is not None, rounds, reason, readings)
 
     def settled(self, machine: Machine, outcome: ConfigurationOutcome, row: Row | None) -> None:
         """Keep an accepted row (:meth:`data`); a skipped one's reason is in the machine's log already."""
@@ -148,64 +140,57 @@ class SetupVisits(Visits):
 
     def data(self) -> SetupData:
         """The last run's rows (offsets from mid-travel) and each leg's last direction."""
-        touch, level, dq, offsets, times, directions = zip(*self.kept, strict=True) if self.kept else ([],) * 6
-        return SetupData(
-            np.array(touch, dtype=int),
-            np.array(level, dtype=int),
-            np.array(dq, dtype=float).reshape(-1, 6),
-            np.array(offsets, dtype=float),
-            np.array(times, dtype=float),
-            np.array(directions, dtype=int).reshape(-1, 6),
-        )
+        kinds = (int, int, float, float, float, int)  # touch, level, dq, offset, time, directions
+        columns = zip(*self.kept, strict=True) if self.kept else ([],) * 6
+        arrays = (np.array(column, dtype=kind) for column, kind in zip(columns, kinds, strict=True))
+        touch, level, dq, offsets, times, directions = arrays
+        return SetupData(touch, level, dq.reshape(-1, 6), offsets, times, directions.reshape(-1, 6))
 
+    def _touch_reference(
+        self, machine: SetupMachine, reference: Reference, mounting: Mounting, commanded: np.ndarray
+    ) -> tuple[float | None, int, str]:
+        """The constraint motion onto one configuration: its reading within the band, or None (skipped), the
+        corrections it took and why (a touch-off's steps are no corrections; a refused move counts none, as the
+        plate's).
 
-def _touch_reference(
-    machine: SetupMachine,
-    motion: LegMotion,
-    model: Geometry,
-    reference: Reference,
-    mounting: Mounting,
-    commanded: np.ndarray,
-    travel: float,
-) -> tuple[float | None, int, str]:
-    """The constraint motion onto one configuration: its reading within the band, or None (skipped), the
-    corrections it took and why (a touch-off's steps are no corrections; a refused move counts none, as the plate's).
-
-    A reading out of travel says only which way the surface is (free: beyond the plunger; bottomed
-    out: closer than its travel): the platform then steps that way along the normal by 0.45 of the
-    travel, so the plunger never passes its end, for at most :data:`SETUP_TOUCH_OFF_STEPS` steps.
-    """
-    target = np.array(commanded, dtype=float)
-    # the plunger's direction as the model has it: a reading's offset is a move of this much along it
-    along = float(reference.normal @ (rotation_matrix(target[:3]) @ np.asarray(mounting.axis, dtype=float)))
-    normal = np.asarray(reference.normal, dtype=float)
-    corrections, steps, offset = 0, 0, math.nan
-    while True:
-        legs = inverse_kinematics(model, target)
-        try:  # one way onto the configuration, then every step keeps each leg's direction
-            motion.move(machine, motion.one_way(legs) if steps == corrections == 0 else motion.correction(legs))
-        except HardwareError as error:
-            if getattr(error, "fatal", False):
-                raise
-            machine.log_event(f"configuration skipped: {error}", "WARNING")
-            return None, 0, str(error)
-        measured = machine.read_indicators()
-        if not measured.ok:  # free (0) or bottomed out (travel): step toward the surface, or back
-            if steps == SETUP_TOUCH_OFF_STEPS:
-                reason = f"the {mounting.name} reading stayed out of travel over {steps} steps of {0.45 * travel:g} mm"
-                machine.log_event(f"configuration skipped: {reason}", "WARNING")
-                return None, corrections, reason
-            steps += 1
-            direction = -1.0 if measured.values[0] <= 0.5 * travel else 1.0
-            target[3:] += direction * 0.45 * travel * along * normal
-            continue
-        offset = float(measured.values[0]) - 0.5 * travel
-        if abs(offset) <= SETUP_BAND:
-            return float(measured.values[0]), corrections, f"within ±{SETUP_BAND:g} mm of mid-travel"
-        if corrections == SETUP_ROUNDS:
-            break
-        corrections += 1
-        target[3:] += offset * along * normal
-    reason = f"the {mounting.name} reading is {offset:+.3f} mm from mid-travel after {SETUP_ROUNDS} corrections"
-    machine.log_event(f"configuration skipped: {reason}", "WARNING")
-    return None, corrections, reason
+        A reading out of travel says only which way the surface is (free: beyond the plunger; bottomed
+        out: closer than its travel): the platform then steps that way along the normal by 0.45 of the
+        travel, so the plunger never passes its end, for at most :data:`SETUP_TOUCH_OFF_STEPS` steps.
+        """
+        motion, travel = self.motion, self.travel
+        target = np.array(commanded, dtype=float)
+        # the plunger's direction as the model has it: a reading's offset is a move of this much along it
+        along = float(reference.normal @ (rotation_matrix(target[:3]) @ np.asarray(mounting.axis, dtype=float)))
+        normal = np.asarray(reference.normal, dtype=float)
+        corrections, steps, offset = 0, 0, math.nan
+        while True:
+            legs = inverse_kinematics(self.model, target)
+            try:  # one way onto the configuration, then every step keeps each leg's direction
+                motion.move(machine, motion.one_way(legs) if steps == corrections == 0 else motion.correction(legs))
+            except HardwareError as error:
+                if getattr(error, "fatal", False):
+                    raise
+                machine.log_event(f"configuration skipped: {error}", "WARNING")
+                return None, 0, str(error)
+            measured = machine.read_indicators()
+            if not measured.ok:  # free (0) or bottomed out (travel): step toward the surface, or back
+                if steps == SETUP_TOUCH_OFF_STEPS:
+                    reason = (
+                        f"the {mounting.name} reading stayed out of travel over {steps} steps of {0.45 * travel:g} mm"
+                    )
+                    machine.log_event(f"configuration skipped: {reason}", "WARNING")
+                    return None, corrections, reason
+                steps += 1
+                direction = -1.0 if measured.values[0] <= 0.5 * travel else 1.0
+                target[3:] += direction * 0.45 * travel * along * normal
+                continue
+            offset = float(measured.values[0]) - 0.5 * travel
+            if abs(offset) <= SETUP_BAND:
+                return float(measured.values[0]), corrections, f"within ±{SETUP_BAND:g} mm of mid-travel"
+            if corrections == SETUP_ROUNDS:
+                break
+            corrections += 1
+            target[3:] += offset * along * normal
+        reason = f"the {mounting.name} reading is {offset:+.3f} mm from mid-travel after {SETUP_ROUNDS} corrections"
+        machine.log_event(f"configuration skipped: {reason}", "WARNING")
+        return None, corrections, reason

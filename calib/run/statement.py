@@ -37,11 +37,8 @@ class StatementRecord:
     predicted: PredictedAccuracy | None = None
 
     def to_dict(self) -> dict[str, object]:
-        return {
-            "workspace": self.workspace.to_dict(),
-            "tolerance_um": self.tolerance_um,
-            "predicted": self.predicted.to_dict() if self.predicted is not None else None,
-        }
+        predicted = self.predicted.to_dict() if self.predicted is not None else None
+        return {"workspace": self.workspace.to_dict(), "tolerance_um": self.tolerance_um, "predicted": predicted}
 
     @classmethod
     def from_dict(cls, data: dict[str, object] | None) -> StatementRecord:
@@ -101,17 +98,15 @@ class ToolPointSummary:
     poses: float
 
     def to_dict(self) -> dict[str, float]:
-        return {"x": self.x_um, "y": self.y_um, "z": self.z_um, "norm": self.norm_um, "rms": self.rms_um,
-                "poses": self.poses}  # fmt: skip
+        return dict(zip(_TOOL_POINT_KEYS, dataclasses.astuple(self), strict=True))
 
     @classmethod
     def from_dict(cls, data: dict[str, float] | None) -> ToolPointSummary | None:
-        if not data:
-            return None
-        return cls(
-            float(data["x"]), float(data["y"]), float(data["z"]), float(data["norm"]), float(data["rms"]),
-            float(data["poses"]),
-        )  # fmt: skip
+        return cls(*(float(data[key]) for key in _TOOL_POINT_KEYS)) if data else None
+
+
+#: ``summary.json``'s keys of a :class:`ToolPointSummary`, its fields in order.
+_TOOL_POINT_KEYS = ("x", "y", "z", "norm", "rms", "poses")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -125,10 +120,7 @@ class DisplacementErrors:
     calibrated_um: float | None = None
 
     def to_dict(self) -> dict[str, float]:
-        shown = {"design": self.design_um}
-        if self.calibrated_um is not None:
-            shown["calibrated"] = self.calibrated_um
-        return shown
+        return {"design": self.design_um} | ({} if self.calibrated_um is None else {"calibrated": self.calibrated_um})
 
     @classmethod
     def from_dict(cls, data: dict[str, float] | None) -> DisplacementErrors | None:
@@ -160,12 +152,3 @@ class BallbarCircles:
     @classmethod
     def from_dict(cls, data: dict[str, float | None]) -> BallbarCircles:
         return cls(**{f.name: data.get(f.name) for f in dataclasses.fields(cls)})
-
-
-def ballbar_to_dict(ballbar: dict[str, BallbarCircles]) -> dict[str, dict[str, float | None]]:
-    """``summary.json``'s ``ballbar``: plane → its circles."""
-    return {plane: circles.to_dict() for plane, circles in ballbar.items()}
-
-
-def ballbar_from_dict(data: dict[str, dict[str, float | None]] | None) -> dict[str, BallbarCircles]:
-    return {plane: BallbarCircles.from_dict(circles) for plane, circles in (data or {}).items()}

@@ -153,11 +153,8 @@ class ErrorBudget:
             (the table stays put over the planes: conventions §7).
         """
         n, k = leg_sensitivity.shape[:2]
-        independent = self.independent_sigmas(leg_sensitivity).reshape(-1) ** 2
-        covariance = surface_covariance(
-            np.asarray(contacts, dtype=float).reshape(n * k, 2), self.flatness, self.table_side
-        )
-        covariance[np.diag_indices_from(covariance)] += independent
+        covariance = surface_covariance(np.reshape(contacts, (n * k, 2)), self.flatness, self.table_side)
+        covariance[np.diag_indices_from(covariance)] += self.independent_sigmas(leg_sensitivity).reshape(-1) ** 2
         return covariance
 
     def sigmas(self, leg_sensitivity: np.ndarray) -> np.ndarray:

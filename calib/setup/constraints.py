@@ -79,10 +79,9 @@ class ConstraintOperator:
     def from_name(cls, name: str) -> ConstraintOperator:
         """A preset by name: ``"C1"`` or ``"C3"``."""
         presets = {"C1": C1, "C3": C3}
-        try:
-            return presets[name.upper()]
-        except KeyError:
-            raise HexcalError(f"constraint: expected one of {sorted(presets)}, got {name!r}") from None
+        if name.upper() not in presets:
+            raise HexcalError(f"constraint: expected one of {sorted(presets)}, got {name!r}")
+        return presets[name.upper()]
 
     @property
     def held_indices(self) -> np.ndarray:
@@ -114,8 +113,7 @@ class ConstraintOperator:
         """Names of the k equations of one configuration."""
         if self.via_indicators:
             return ("z_ball1", "z_ball2", "z_ball3")
-        prefix = "E_" if self.frame == "probe" else ""
-        return tuple(prefix + c for c in self.held_coordinates)
+        return tuple(("E_" if self.frame == "probe" else "") + c for c in self.held_coordinates)
 
     @property
     def equation_units(self) -> tuple[str, ...]:
@@ -163,18 +161,15 @@ class ConstraintOperator:
         """
         poses = check_poses(poses)
         balls = self.sensing_points(geometry)
-        R = rotation_matrix(poses[..., :3])
         points = np.broadcast_to(balls, (*poses.shape[:-1], *balls.shape)).copy()
         if offsets is not None:
             if self.frame == "platform" and not self.via_indicators:
                 raise HexcalError("offsets: contact offsets apply to the probe and the indicators only")
             points[..., 2] += np.asarray(offsets, dtype=float).reshape(points.shape[:-1])
-        world = poses[..., None, 3:] + np.einsum("...jk,...mk->...mj", R, points)
+        world = poses[..., None, 3:] + np.einsum("...jk,...mk->...mj", rotation_matrix(poses[..., :3]), points)
         if self.via_indicators:
             return world[..., 2]
-        coordinates = poses
-        if self.frame == "probe":
-            coordinates = np.concatenate([poses[..., :3], world[..., 0, :]], axis=-1)
+        coordinates = np.concatenate([poses[..., :3], world[..., 0, :]], axis=-1) if self.frame == "probe" else poses
         return coordinates[..., self.held_indices]
 
 

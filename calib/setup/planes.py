@@ -78,21 +78,11 @@ class CalibrationSetup:
     min_separation: float = 2.0
 
     def __post_init__(self) -> None:
-        positive = {
-            "table_size": min(self.table_size),
-            "indicator_travel": self.indicator_travel,
-            "joint_limit_deg": self.joint_limit_deg,
-        }
-        for name, value in positive.items():
+        for name in ("table_size", "indicator_travel", "joint_limit_deg"):
+            value = min(self.table_size) if name == "table_size" else getattr(self, name)
             if not value > 0.0:
                 raise HexcalError(f"CalibrationSetup.{name}: expected a positive value, got {value}")
-        for name in (
-            "table_margin",
-            "indicator_noise",
-            "indicator_resolution",
-            "stroke_margin",
-            "min_separation",
-        ):
+        for name in ("table_margin", "indicator_noise", "indicator_resolution", "stroke_margin", "min_separation"):
             if not getattr(self, name) >= 0.0:
                 raise HexcalError(f"CalibrationSetup.{name}: expected ≥ 0, got {getattr(self, name)}")
 
@@ -114,8 +104,7 @@ class CalibrationSetup:
         """Table centre (2,) in {W}, mm."""
         if self.table_centre is not None:
             return np.asarray(self.table_centre, dtype=float)
-        balls = point_positions(geometry.home_pose, operator.sensing_points(geometry))
-        return balls.mean(axis=0)[:2]
+        return point_positions(geometry.home_pose, operator.sensing_points(geometry)).mean(axis=0)[:2]
 
     def to_dict(self) -> dict[str, object]:
         data = dataclasses.asdict(self)
@@ -149,9 +138,7 @@ def default_planes(
     if count < 1:
         raise HexcalError(f"planes: expected at least one constraint plane, got {count}")
     spacing = span / max(1, count // 2)
-    heights = [0.0]
-    for k in range(1, count):
-        heights.append(spacing * ((k + 1) // 2) * (1 if k % 2 else -1))
+    heights = [0.0] + [spacing * ((k + 1) // 2) * (1 if k % 2 else -1) for k in range(1, count)]
     tilts = [(0.0, 0.0), (tilt, 0.0), (0.0, tilt), (-tilt, 0.0), (0.0, -tilt)]
     holds_tilt = operator.held[0] or operator.held[1]
     return [ConstraintPlane(h, tilts[k % len(tilts)] if holds_tilt else (0.0, 0.0)) for k, h in enumerate(heights)]
@@ -163,8 +150,7 @@ def frame_coordinates(geometry: Geometry, operator: ConstraintOperator, poses: n
     poses = check_poses(poses)
     if operator.frame == "platform":
         return poses.copy()
-    ball = point_positions(poses, geometry.probe_ball)
-    return np.concatenate([poses[..., :3], ball], axis=-1)
+    return np.concatenate([poses[..., :3], point_positions(poses, geometry.probe_ball)], axis=-1)
 
 
 def poses_from_frame(geometry: Geometry, operator: ConstraintOperator, coordinates: np.ndarray) -> np.ndarray:
@@ -187,19 +173,13 @@ def reference_coordinates(
     """
     tilt = plane.held_tilt if (operator.held[0] or operator.held[1]) else (0.0, 0.0)
     angles = np.array([tilt[0], tilt[1], 0.0])
-    R = rotation_matrix(angles)
-    balls = operator.sensing_points(geometry) @ R.T
+    balls = operator.sensing_points(geometry) @ rotation_matrix(angles).T
     target = np.r_[setup.centre(geometry, operator), plane.table_height]
-    pose = np.r_[angles, target - balls.mean(axis=0)]
-    return frame_coordinates(geometry, operator, pose)
+    return frame_coordinates(geometry, operator, np.r_[angles, target - balls.mean(axis=0)])
 
 
 def set_readings(
-    geometry: Geometry,
-    operator: ConstraintOperator,
-    plane: ConstraintPlane,
-    setup: CalibrationSetup,
-    poses: np.ndarray,
+    geometry: Geometry, operator: ConstraintOperator, plane: ConstraintPlane, setup: CalibrationSetup, poses: np.ndarray
 ) -> np.ndarray:
     """Indicator readings (…, m) at poses on a flat table at the plane's height, mm."""
     heights = point_positions(poses, operator.sensing_points(geometry))[..., 2]
@@ -209,7 +189,7 @@ def set_readings(
 # ---------------------------------------------------------------------- reachability
 @dataclasses.dataclass(frozen=True)
 class Reachability:
-    """Which poses a set-up can visit: stroke, joint angles, table and indicator travel."""
+    """Which poses a set-up can visit: stroke, joint angles and table."""
 
     geometry: Geometry
     operator: ConstraintOperator
@@ -223,22 +203,18 @@ class Reachability:
         object.__setattr__(self, "_home_platform", home_units @ R)  # Rᵀ u, row-wise
         object.__setattr__(self, "_table_centre", self.setup.centre(self.geometry, self.operator))
 
-    def _legs_and_rotation(self, poses: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Leg unit vectors (…, 6, 3), lengths (…, 6) and R (…, 3, 3) at poses (…, 6)."""
+    def _legs(self, poses: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """At poses (…, 6): the encoder targets (…, 6), each leg's turn (…, 6) from its home direction, seen from
+        the base and from the platform, degrees, and R (…, 3, 3)."""
         R = rotation_matrix(poses[..., :3])
         legs = poses[..., None, 3:] + np.einsum("...jk,ik->...ij", R, self.geometry.platform_joints)
         legs -= self.geometry.base_joints_world
         lengths = np.linalg.norm(legs, axis=-1)
-        return legs / lengths[..., None], lengths, R
-
-    def _angles(self, units: np.ndarray, R: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        units = legs / lengths[..., None]
         in_platform = np.einsum("...ij,...ki->...kj", R, units)  # Rᵀ u_k
-        base = np.einsum("...kj,kj->...k", units, self._home_base)
+        base = np.degrees(np.arccos(np.clip(np.einsum("...kj,kj->...k", units, self._home_base), -1.0, 1.0)))
         platform = np.einsum("...kj,kj->...k", in_platform, self._home_platform)
-        return (
-            np.degrees(np.arccos(np.clip(base, -1.0, 1.0))),
-            np.degrees(np.arccos(np.clip(platform, -1.0, 1.0))),
-        )
+        return lengths - self.geometry.leg_offsets, base, np.degrees(np.arccos(np.clip(platform, -1.0, 1.0))), R
 
     def _on_table(self, poses: np.ndarray, R: np.ndarray) -> np.ndarray:
         points = self.operator.sensing_points(self.geometry)
@@ -248,10 +224,8 @@ class Reachability:
     def reachable(self, poses: np.ndarray) -> np.ndarray:
         """True where a pose (…, 6) is within stroke and joint limits with its balls on the table."""
         poses = check_poses(poses)
-        units, lengths, R = self._legs_and_rotation(poses)
-        dq = lengths - self.geometry.leg_offsets
+        dq, base, platform, R = self._legs(poses)
         inside = within_stroke(self.geometry, dq, margin=self.setup.stroke_margin)
-        base, platform = self._angles(units, R)
         limit = self.setup.joint_limit_deg
         angles_ok = np.all((base <= limit) & (platform <= limit), axis=-1)
         return inside & angles_ok & self._on_table(poses, R)
@@ -259,30 +233,22 @@ class Reachability:
     def explain(self, pose: np.ndarray) -> list[str]:
         """Why a pose (6,) is not reachable: one phrase per violated limit (empty if reachable)."""
         pose = check_poses(pose).reshape(6)
-        units, lengths, R = self._legs_and_rotation(pose)
-        dq = lengths - self.geometry.leg_offsets
+        dq, base, platform, R = self._legs(pose)
         reasons = []
         if not within_stroke(self.geometry, dq, margin=self.setup.stroke_margin):
             reasons.append(
                 f"encoder targets {np.round(dq, 1).tolist()} mm outside the stroke "
                 f"{self.geometry.stroke.tolist()} mm (margin {self.setup.stroke_margin:g} mm)"
             )
-        base, platform = self._angles(units, R)
         worst = max(base.max(), platform.max())
         if worst > self.setup.joint_limit_deg:
             reasons.append(f"a joint turns {worst:.1f}° for a limit of {self.setup.joint_limit_deg:g}°")
         if not self._on_table(pose, R):
             reasons.append(
-                "a contact ball falls off the "
-                f"{self.setup.table_size[0]:g} × {self.setup.table_size[1]:g} mm "
+                f"a contact ball falls off the {self.setup.table_size[0]:g} × {self.setup.table_size[1]:g} mm "
                 f"table (margin {self.setup.table_margin:g} mm)"
             )
         return reasons
-
-    def readings_within_travel(self, plane: ConstraintPlane, poses: np.ndarray) -> np.ndarray:
-        """Set readings of the plane's reference within the indicator travel (conventions §8)."""
-        readings = set_readings(self.geometry, self.operator, plane, self.setup, poses)
-        return np.all((readings >= 0.0) & (readings <= self.setup.indicator_travel), axis=-1)
 
 
 def free_indices(operator: ConstraintOperator, free: Sequence[str] | None) -> np.ndarray:
@@ -302,11 +268,7 @@ def free_indices(operator: ConstraintOperator, free: Sequence[str] | None) -> np
 
 
 def search_box(
-    geometry: Geometry,
-    operator: ConstraintOperator,
-    setup: CalibrationSetup,
-    free: np.ndarray,
-    reference: np.ndarray,
+    geometry: Geometry, operator: ConstraintOperator, setup: CalibrationSetup, free: np.ndarray, reference: np.ndarray
 ) -> np.ndarray:
     """Bounds (len(free), 2) of the free coordinates around the reference, rad and mm."""
     half = 0.5 * np.asarray(setup.table_size)

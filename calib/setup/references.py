@@ -31,6 +31,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import tomllib
+from importlib import resources
 from pathlib import Path
 
 import numpy as np
@@ -117,21 +118,19 @@ class Certificate:
         import scipy.interpolate
 
         local = np.atleast_2d(np.asarray(local, dtype=float)) - self.origin
-        points = np.column_stack(
-            [np.clip(local[:, 0], self.x[0], self.x[-1]), np.clip(local[:, 1], self.y[0], self.y[-1])]
-        )
+        points = np.clip(local, [self.x[0], self.y[0]], [self.x[-1], self.y[-1]])
         return scipy.interpolate.RegularGridInterpolator((self.x, self.y), self.deviations)(points)
 
     def to_csv(self) -> str:
         lines = [
             f"# uncertainty_um: {self.uncertainty * 1e3:.6g}",
             f"# origin_mm: {self.origin[0]:.6f} {self.origin[1]:.6f}",
+            "x_mm,y_mm,deviation_um",
         ]
-        lines.append("x_mm,y_mm,deviation_um")
         lines += [
             f"{x:.6g},{y:.6g},{d * 1e3:.6f}"
-            for i, x in enumerate(self.x)
-            for j, (y, d) in enumerate(zip(self.y, self.deviations[i], strict=True))
+            for x, row in zip(self.x, self.deviations, strict=True)
+            for y, d in zip(self.y, row, strict=True)
         ]
         return "\n".join(lines) + "\n"
 
@@ -391,9 +390,8 @@ class ReferenceSetup:
         centre = joints.mean(axis=0)
         radius = float(np.linalg.norm(joints - centre, axis=1).max())
         leg = float(np.max(geometry.leg_offsets) + np.max(geometry.stroke))
-        for mounting in self.mountings:
-            if mounting.ball is None:
-                continue
+        carried = [mounting for mounting in self.mountings if mounting.ball is not None]  # the probe: the machine's
+        for mounting in carried:
             distance = float(np.linalg.norm(mounting.ball - centre))
             if distance > radius + leg:
                 raise HexcalError(
@@ -423,9 +421,7 @@ class ReferenceSetup:
         if abs(height) < 1.0:
             return  # a probe in the joints' plane: the machine says nothing of its tool side
         side = "−Z_P, below" if height < 0.0 else "+Z_P, above"
-        for mounting in self.mountings:
-            if mounting.ball is None:
-                continue
+        for mounting in carried:
             along = float(mounting.ball[2] - centre[2])
             if along * height <= 0.0:
                 raise HexcalError(
@@ -460,22 +456,17 @@ class ReferenceSetup:
                 f"{source}: unknown key(s) {', '.join(repr(k) for k in unknown)} at the top level; expected some of "
                 f"{', '.join(SETUP_FILE_KEYS)}"
             )
+
+        def entry(table: str, item: dict) -> object:
+            if "certificate" in item:  # a reference's surveyed map: a file beside the set-up file
+                item = {**item, "certificate": Certificate.read(Path(source).parent / item["certificate"])}
+            return SETUP_TABLES[table](**item)
+
         try:
-            return cls(
-                name=str(data.get("name", Path(source).stem)),
-                description=str(data.get("description", "")),
-                references=tuple(
-                    Reference(**{**item, "certificate": Certificate.read(Path(source).parent / item["certificate"])})
-                    if "certificate" in item
-                    else Reference(**item)
-                    for item in _file_tables(data, "reference")
-                ),
-                mountings=tuple(Mounting(**item) for item in _file_tables(data, "mounting")),
-                touches=tuple(Touch(**item) for item in _file_tables(data, "touch")),
-                squares=tuple(Square(**item) for item in _file_tables(data, "square")),
-                standards=tuple(LengthStandard(**item) for item in _file_tables(data, "standard")),
-                lead_model=_flag(data.get("lead_model", False), "lead_model"),
-            )
+            name, description = str(data.get("name", Path(source).stem)), str(data.get("description", ""))
+            # the tables in the order of the set-up's fields
+            tables = [tuple(entry(table, item) for item in _file_tables(data, table)) for table in SETUP_TABLES]
+            return cls(name, description, *tables, _flag(data.get("lead_model", False), "lead_model"))
         except HexcalError as error:
             raise HexcalError(f"{source}: {error}") from None
 
@@ -524,89 +515,14 @@ def _file_tables(data: dict, table: str) -> list[dict]:
     return entries
 
 
-def _plate() -> ReferenceSetup:
-    return ReferenceSetup(
-        name="plate",
-        description="the paper's: a granite plate (5 µm P-V) under the probe, 3 heights × 60",
-        references=(Reference("plate", _Z),),
-        mountings=(Mounting(PROBE, _Z),),
-        touches=(Touch("plate", PROBE, (0.0, 100.0, -100.0), 60),),
-    )
-
-
-def _plate_and_square() -> ReferenceSetup:
-    plate = _plate()
-    # a granite cube square on the plate: faces ⊥X and ⊥Y, 300 mm, 2 µm P-V, squareness 2 µm / 300 mm;
-    # a horizontal side stylus 150 mm off the spindle axis, re-mounted for each face
-    return dataclasses.replace(
-        plate,
-        name="plate+square",
-        description="the plate, and the two vertical faces of a granite square touched by a side stylus, 60 each",
-        references=(
-            *plate.references,
-            Reference("square-x", (-1.0, 0.0, 0.0), flatness=2e-3, side=300.0, square="square"),
-            Reference("square-y", (0.0, -1.0, 0.0), flatness=2e-3, side=300.0, square="square", second_face=True),
-        ),
-        mountings=(
-            *plate.mountings,
-            Mounting("stylus-x", (1.0, 0.0, 0.0), ball=(278.18, 53.49, -551.11)),
-            Mounting("stylus-y", (0.0, 1.0, 0.0), ball=(128.18, 203.49, -551.11)),
-        ),
-        touches=(*plate.touches, Touch("square-x", "stylus-x", (0.0,), 60), Touch("square-y", "stylus-y", (0.0,), 60)),
-        squares=(Square("square"),),
-    )
-
-
-#: 1σ of a 100 mm gauge-block stack as set up: ISO 3650 grade 0 (±0.30 µm limit deviation at 75–100 mm,
-#: 0.17 µm as a uniform 1σ) and its seating under a plate or against a square (≈ 0.25 µm), in quadrature.
-GAUGE_STACK_SD = 0.3e-3
-
-
-def _plate_and_gauge_blocks() -> ReferenceSetup:
-    plate = _plate()
-    # the plate set at its heights on gauge-block stacks: the separations known to 0.3 µm fix the
-    # machine's scale, and each leg's lead scale is an unknown
-    return dataclasses.replace(
-        plate,
-        name="plate+gauge-blocks",
-        description="the plate at 0, +100 and −100 mm set on gauge-block stacks (separations known to 0.3 µm), "
-        "each leg's lead scale identified",
-        standards=(
-            LengthStandard("plate", 0.0, 100.0, GAUGE_STACK_SD),
-            LengthStandard("plate", -100.0, 0.0, GAUGE_STACK_SD),
-        ),
-        lead_model=True,
-    )
-
-
-def _plate_square_and_gauge_blocks() -> ReferenceSetup:
-    square, blocks = _plate_and_square(), _plate_and_gauge_blocks()
-    # the plate on its stacks, and the square set against a stop (an angle plate clamped to the plate),
-    # then moved 100 mm along each face's normal by a stack between the stop and the square: a length
-    # standard in X and in Y, which a leg's lead needs (heights alone see it mostly through the geometry)
-    faces = tuple(dataclasses.replace(touch, levels=(0.0, 100.0), per_level=40) for touch in square.touches[1:])
-    return dataclasses.replace(
-        square,
-        name="plate+square+gauge-blocks",
-        description="the plate on gauge-block stacks at 0, +100 and −100 mm, and the square's two faces, each at "
-        "0 and moved 100 mm along its normal on a stack (separations known to 0.3 µm), each leg's lead identified",
-        touches=(square.touches[0], *faces),
-        standards=(
-            *blocks.standards,
-            *(LengthStandard(touch.reference, 0.0, 100.0, GAUGE_STACK_SD) for touch in faces),
-        ),
-        lead_model=True,
-    )
-
-
 #: The plate read by one indicator or by three at once: set-up names of the constraint operators' runs. On the
 #: command line ``--setup plate`` is ``--constraint C1`` and ``--setup plate-3`` is ``--constraint C3``: the same run.
 PLATE_CONSTRAINTS: dict[str, str] = {"plate": "C1", "plate-3": "C3"}
 
-#: Embedded set-ups by name.
+#: Embedded set-ups by name: the set-up files of :mod:`calib.setups`, in :data:`calib.defaults.EMBEDDED_SETUPS`' order.
 SETUPS: dict[str, ReferenceSetup] = {
-    setup.name: setup
-    for setup in (_plate(), _plate_and_square(), _plate_and_gauge_blocks(), _plate_square_and_gauge_blocks())
+    name: ReferenceSetup.from_toml(resources.files("calib.setups").joinpath(f"{name}.toml").read_text(), f"{name}.toml")
+    for name in defaults.EMBEDDED_SETUPS
 }
 
 

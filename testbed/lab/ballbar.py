@@ -20,18 +20,7 @@ import numpy as np
 
 from calib import Geometry, inverse_kinematics, point_positions
 from calib.acquisition.hardware import Machine, MoveRefused
-from calib.checks.ballbar import (
-    DEFAULT_FEED,
-    DEFAULT_POINTS,
-    DEFAULT_RADIUS,
-    DIRECTIONS,
-    PLANES,
-    BallbarTrace,
-    circle_angles,
-    circle_poses,
-    evaluate_trace,
-    radial_deviations,
-)
+from calib.checks import ballbar as iso
 from calib.run.layout import BALLBAR_FOLDER
 from calib.run.statement import BallbarCircles
 
@@ -90,8 +79,8 @@ class BallbarRun:
     ``tool_points`` (n, 3) and ``ball`` (3,) are those true positions, mm in the true {W}.
     """
 
-    trace: BallbarTrace
-    truth: BallbarTrace
+    trace: iso.BallbarTrace
+    truth: iso.BallbarTrace
     tool_points: np.ndarray
     ball: np.ndarray
 
@@ -104,9 +93,9 @@ def run_circle(
     direction: str,
     bar: VirtualBallbar | None = None,
     rng: np.random.Generator | int | None = None,
-    radius: float = DEFAULT_RADIUS,
-    points: int = DEFAULT_POINTS,
-    feed: float = DEFAULT_FEED,
+    radius: float = iso.DEFAULT_RADIUS,
+    points: int = iso.DEFAULT_POINTS,
+    feed: float = iso.DEFAULT_FEED,
     label: str | None = None,
 ) -> BallbarRun:
     """Command one circle with ``model`` on ``machine`` (a virtual one, whose ``pose()`` is the truth).
@@ -118,9 +107,9 @@ def run_circle(
     """
     bar = bar or VirtualBallbar()
     rng = np.random.default_rng(rng)
-    angles = circle_angles(direction, points)
-    poses, centre = circle_poses(model, plane, radius, angles)
-    centre_pose, _ = circle_poses(model, plane, 0.0, np.zeros(1), centre)
+    angles = iso.circle_angles(direction, points)
+    poses, centre = iso.circle_poses(model, plane, radius, angles)
+    centre_pose, _ = iso.circle_poses(model, plane, 0.0, np.zeros(1), centre)
     feed_rate = feed / 60.0  # mm/s of the tool; the legs move at most as fast
     machine.move_legs(inverse_kinematics(model, centre_pose), feed_rate=max(feed_rate, 1.0))
     ball = point_positions(machine.pose()[None], truth.probe_ball)[0] + rng.normal(0.0, bar.placement, 3)
@@ -130,12 +119,10 @@ def run_circle(
         tools[k] = point_positions(machine.pose()[None], truth.probe_ball)[0]
         if abs(np.linalg.norm(tools[k] - ball) - radius) > bar.measuring_range:
             break  # as a ballbar program does: the test stops where the bar leaves its range
-    lengths = np.linalg.norm(tools - ball, axis=1)
     label = label or model.name
-    readings = bar.read(lengths, radius, rng)
-    trace = BallbarTrace(plane, radius, centre, direction, feed, label, angles, readings, bar.measuring_range)
-    true = radial_deviations(tools, ball, radius)
-    ideal = BallbarTrace(plane, radius, centre, direction, feed, label, angles, true, math.inf)
+    readings = bar.read(np.linalg.norm(tools - ball, axis=1), radius, rng)
+    trace = iso.BallbarTrace(plane, radius, centre, direction, feed, label, angles, readings, bar.measuring_range)
+    ideal = dataclasses.replace(trace, deviations=iso.radial_deviations(tools, ball, radius), measuring_range=math.inf)
     return BallbarRun(trace, ideal, tools, ball)
 
 
@@ -152,11 +139,14 @@ def commanding_models(truth: Geometry, design: Geometry, identification) -> dict
     Under C3, which does not identify the tool point, the calibrated model commands
     with the true probe ball (a preset tool), as in the accuracy check.
     """
-    models = {"design": design}
     calibrated = commanding_model(truth, identification)
-    if calibrated is not None:
-        models["calibrated"] = calibrated
-    return models
+    return {"design": design} if calibrated is None else {"design": design, "calibrated": calibrated}
+
+
+def _circular_deviation(trace: iso.BallbarTrace) -> float | None:
+    """G of ``trace``, µm (None: it cannot be evaluated)."""
+    result = iso.evaluate_trace(trace)
+    return None if result is None else result.circular_deviation_um
 
 
 def ballbar_check(
@@ -166,7 +156,7 @@ def ballbar_check(
     folder: Path,
     bar: VirtualBallbar | None = None,
     rng: np.random.Generator | int | None = None,
-    points: int = DEFAULT_POINTS,
+    points: int = iso.DEFAULT_POINTS,
     leads: np.ndarray | None = None,
 ) -> dict[str, BallbarCircles]:
     """Circles in every plane, both directions, commanded with each model on a fresh virtual machine each.
@@ -183,30 +173,26 @@ def ballbar_check(
     """
     rng = np.random.default_rng(rng)
     (folder / BALLBAR_FOLDER).mkdir(parents=True, exist_ok=True)
-    results: dict[str, dict[str, float | None]] = {plane: {} for plane in PLANES}
+    results: dict[str, dict[str, float | None]] = {plane: {} for plane in iso.PLANES}
     for label, model in models.items():
         # the model as it commanded, beside its traces: the run's calibrated.toml is not it under C3 (the tool
         # preset) nor written when the fit was refused, and a path out of the folder breaks when it is copied
-        model_file = model.save(folder / BALLBAR_FOLDER / f"{label}{MODEL_SUFFIX}")
+        header = model.save(folder / BALLBAR_FOLDER / f"{label}{MODEL_SUFFIX}").name
         with machine() as made:  # one test session per model: circle after circle, as in a shop
             fresh = LeadCompensated(made, leads) if leads is not None and label == "calibrated" else made
-            for plane in PLANES:
+            for plane in iso.PLANES:
                 measured, true = [], []
-                for direction in DIRECTIONS:
+                for direction in iso.DIRECTIONS:
                     try:
-                        run = run_circle(
-                            fresh, truth, model, plane, direction, bar, rng, points=points, label=model_file.name
-                        )
+                        run = run_circle(fresh, truth, model, plane, direction, bar, rng, points=points, label=header)
                     except MoveRefused:
                         measured.append(None)
                         continue
                     run.trace.save(folder / BALLBAR_FOLDER / f"{label}-{plane}-{direction}.csv")
-                    result = evaluate_trace(run.trace)
-                    measured.append(None if result is None else result.circular_deviation_um)
-                    truth_result = evaluate_trace(run.truth)  # None where the circle stopped early
-                    true.append(None if truth_result is None else truth_result.circular_deviation_um)
+                    measured.append(_circular_deviation(run.trace))
+                    true.append(_circular_deviation(run.truth))  # None where the circle stopped early
                 results[plane][f"{label}_um"] = None if None in measured else max(measured)
                 if label == "calibrated":
-                    complete = len(true) == len(DIRECTIONS) and None not in true
+                    complete = len(true) == len(iso.DIRECTIONS) and None not in true
                     results[plane]["calibrated_truth_um"] = max(true) if complete else None
     return {plane: BallbarCircles.from_dict(circles) for plane, circles in results.items()}

@@ -14,8 +14,7 @@ writes a folder a user can keep and re-run from (conventions §13): ``design/``,
 from __future__ import annotations
 
 import dataclasses
-import hashlib
-import json
+import itertools
 import logging
 import tempfile
 import time
@@ -27,7 +26,7 @@ import numpy as np
 from calib import defaults
 from calib.acquisition.measurements import Measurements, MeasurementWriter, read_measurements
 from calib.checks.ballbar import DEFAULT_POINTS
-from calib.checks.validation import ValidationResult, workspace_moves
+from calib.checks.validation import ValidationResult
 from calib.design import Design, cached_design
 from calib.design.folder import load_design, save_design
 from calib.design.mixed import SavedSetupDesign, cached_setup_design, load_setup_design, save_setup_design
@@ -38,14 +37,7 @@ from calib.estimation.setup_fit import assess_setup
 from calib.files import json_text, write_text_atomic
 from calib.machine.geometry import Geometry
 from calib.machine.workspace import Workspace
-from calib.run.layout import (
-    ACCURACY_FILE,
-    DESIGN_FOLDER,
-    MEASUREMENTS_FILE,
-    PROFILE_FILE,
-    RECORDING_FILE,
-    TRUTH_FILE,
-)
+from calib.run.layout import ACCURACY_FILE, DESIGN_FOLDER, MEASUREMENTS_FILE, PROFILE_FILE, RECORDING_FILE, TRUTH_FILE
 from calib.run.plan import Plan, PlatePlan, SetupPlan
 from calib.run.procedure import ProcedureResult, ProcedureSettings, run_procedure
 from calib.run.record import Evaluation, RunRecord
@@ -61,7 +53,7 @@ from ..machine import VirtualMachine
 from ..profiles import DEFAULT_PROFILE, Profile, resolved_toml
 from ..truth import draw_true_machine
 from .ballbar import PHYSICS_POINTS, VirtualBallbar, ballbar_check, commanding_models
-from .evaluation import evaluate, express_in_gauge, true_displacement_errors, volume_check, with_extending_lag
+from .evaluation import evaluate, volume_check
 from .references import SetupBench, draw_true_references
 
 logger = logging.getLogger(__name__)
@@ -131,11 +123,9 @@ class CommissionSettings:
             raise HexcalError(f"backlash: expected ≥ 0 mm, got {self.backlash}")
         if not self.tolerance > 0.0:
             raise HexcalError(f"tolerance: expected > 0 mm, got {self.tolerance}")
-        if not (self.lead_ppm >= 0.0 and self.lead_periodic >= 0.0 and self.thermal_drift >= 0.0):
-            raise HexcalError(
-                f"lead_ppm, lead_periodic, thermal_drift: expected ≥ 0, got {self.lead_ppm}, {self.lead_periodic}, "
-                f"{self.thermal_drift}"
-            )
+        leads = (self.lead_ppm, self.lead_periodic, self.thermal_drift)
+        if not all(value >= 0.0 for value in leads):
+            raise HexcalError(f"lead_ppm, lead_periodic, thermal_drift: expected ≥ 0, got {', '.join(map(str, leads))}")
         self.accuracy_workspace()  # a workspace that cannot be used is an error now
         if self.ideal and self.profile not in (DEFAULT_PROFILE, "ideal"):
             raise HexcalError(f"ideal: the ideal profile and sensing; it excludes the profile {self.profile!r}")
@@ -163,7 +153,7 @@ class CommissionSettings:
         values = tuple(float(v) for v in self.workspace)
         if len(values) not in (3, 4):
             raise HexcalError(f"workspace: expected HX, HY, HZ[, TILT], got {list(values)}")
-        return Workspace(values[:3], values[3]) if len(values) == 4 else Workspace(values)
+        return Workspace(values[:3], *values[3:])
 
     @property
     def declared_lost_motion(self) -> float:
@@ -176,21 +166,11 @@ class CommissionSettings:
     def configurations_per_plane(self) -> int:
         return self.per_plane or DEFAULT_PER_PLANE[self.constraint.upper()]
 
-    def to_dict(self) -> dict[str, object]:
-        return dataclasses.asdict(self)
-
-    def digest(self) -> str:
-        """A short digest of the settings: runs that differ in anything have different digests."""
-        text = json.dumps(self.to_dict(), sort_keys=True, default=str)
-        return hashlib.sha256(text.encode()).hexdigest()[:16]
-
     def describe(self) -> str:
         """A one-line name of the run: seed, testbed, set-up and design."""
-        testbed = "physics" if self.physics else "twin"
-        design = f"{self.constraint} {self.planes} × {self.configurations_per_plane}"
-        if self.setup:
-            design = f"set-up {self.setup}"
-        return f"seed {self.seed} · {testbed} · {design} · {self.profile}"
+        per_plane = self.configurations_per_plane
+        design = f"set-up {self.setup}" if self.setup else f"{self.constraint} {self.planes} × {per_plane}"
+        return f"seed {self.seed} · {'physics' if self.physics else 'twin'} · {design} · {self.profile}"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -220,11 +200,8 @@ def hardware_options(settings: CommissionSettings) -> HardwareOptions:
     """The virtual sensing hardware of ``settings``."""
     if settings.ideal:
         return HardwareOptions.ideal()
-    return HardwareOptions(
-        indicator_noise=settings.indicator_noise,
-        indicator_resolution=settings.indicator_resolution,
-        flatness=settings.flatness,
-    )
+    noise, resolution = settings.indicator_noise, settings.indicator_resolution
+    return HardwareOptions(indicator_noise=noise, indicator_resolution=resolution, flatness=settings.flatness)
 
 
 def error_budget(settings: CommissionSettings, options: HardwareOptions) -> ErrorBudget:
@@ -275,33 +252,13 @@ def virtual_machine(
     if recording is not None:
         from ..recording import Recorder
 
-        recorder = Recorder(
-            recording,
-            recording_id=recording_id(settings, recording),
-            name=f"hexcal commission {settings.describe()} ({recording.name})",
-        )
+        name = f"hexcal commission {settings.describe()} ({recording.name})"
+        recorder = Recorder(recording, recording_id=recording_id(settings, recording), name=name)
     if settings.physics:
         from ..physics import PhysicsMachine as kind
     else:
         from ..twin import KinematicTwin as kind
     return kind(truth, hardware_options(settings), rng=settings.seed, recorder=recorder, imperfections=imperfections)
-
-
-def resolve_design(settings: CommissionSettings, progress: Callable[[str], None] | None = None) -> Design:
-    """The run's design: the folder ``settings.design`` names, or the cached one for its settings."""
-    if settings.design:
-        return load_design(settings.design)
-    model = Geometry.load(settings.machine)
-    operator = ConstraintOperator.from_name(settings.constraint)
-    return cached_design(
-        model, operator.name, settings.planes, settings.configurations_per_plane, settings.design_seed, progress
-    )
-
-
-def design_settings(design: Design) -> dict[str, object]:
-    """The settings a design fixes: its constraint, planes and configurations per plane."""
-    counts = np.bincount(design.plane_of, minlength=len(design.planes))
-    return {"constraint": design.operator.name, "planes": len(design.planes), "per_plane": int(counts.max())}
 
 
 def compare_approaches(
@@ -317,18 +274,14 @@ def compare_approaches(
     options = hardware_options(settings)
     rows = []
     for approach in ("paper", "unidirectional"):
-        variant = dataclasses.replace(settings, approach=approach)
+        budget = error_budget(dataclasses.replace(settings, approach=approach), options)
         machine = KinematicTwin(truth, options, rng=settings.seed, imperfections=imperfections)
         with tempfile.TemporaryDirectory() as scratch:
             path = Path(scratch) / MEASUREMENTS_FILE
             with MeasurementWriter(path, design.operator.n_equations) as writer:
                 procedure = run_procedure(machine, design, writer, ProcedureSettings(approach=approach))
-            identification = identify(
-                design.machine,
-                read_measurements(path),
-                travel=options.indicator_travel,
-                budget=error_budget(variant, options),
-            )
+            data = read_measurements(path)
+            identification = identify(design.machine, data, travel=options.indicator_travel, budget=budget)
         row: dict[str, object] = {
             "approach": approach,
             "accepted": procedure.accepted,
@@ -336,16 +289,11 @@ def compare_approaches(
             "status": identification.status.label,
             "residual_rms_um": identification.residual_rms * 1e3,
         }
-        truth_g = express_in_gauge(
-            with_extending_lag(truth, imperfections.backlash.lost_motion), design.machine, identification.gauge
-        )
-        if identification.success and truth_g is not None:
-            errors = identification.values - truth_g.parameters(identification.parameters)
-            moves = workspace_moves(design.machine, design.setup)
-            row["max_param_error_sigma"] = float(np.abs(errors / identification.standard_errors).max())
-            row["displacement_error_um"] = float(
-                true_displacement_errors(truth_g, identification.geometry, moves).max() * 1e3
-            )
+        lost = imperfections.backlash.lost_motion
+        against = evaluate(truth, design, identification, lost) if identification.success else Evaluation()
+        if against.max_param_error_sigma is not None:  # None: not solved, or no gauge to compare in
+            row["max_param_error_sigma"] = against.max_param_error_sigma
+            row["displacement_error_um"] = against.displacement_error_um.calibrated_um
             row["backlash_estimated_um"] = {k: v * 1e3 for k, (v, _) in identification.backlash.items()}
         rows.append(row)
     return rows
@@ -353,30 +301,8 @@ def compare_approaches(
 
 def session_recording_path(folder: Path) -> Path:
     """``run.rrd``, or for a resumed session the next free ``run-N.rrd`` (earlier sessions' recordings stay)."""
-    path, count = folder / RECORDING_FILE, 1
-    while path.exists():
-        count += 1
-        path = folder / f"run-{count}.rrd"
-    return path
-
-
-def resumed_state(
-    folder: Path, truth: Geometry, seed: int, retry_skipped: bool, say: Callable[[str], None]
-) -> ResumeState:
-    """What a stopped virtual run in ``folder`` left, once its ``truth.toml`` is shown to be ``truth`` (seed ``seed``).
-
-    Says the reading's notes and what is kept; a run made with another true machine cannot be continued.
-    """
-    if Geometry.load(folder / TRUTH_FILE) != truth:
-        raise HexcalError(
-            f"--resume {folder}: its truth.toml is not the true machine of seed {seed}; "
-            "the run cannot be continued with these settings"
-        )
-    state = ResumeState.read(folder, retry_skipped=retry_skipped)
-    for note in state.notes:
-        say(f"warning: {note}")
-    say(state.describe())
-    return state
+    names = itertools.chain([RECORDING_FILE], (f"run-{count}.rrd" for count in itertools.count(2)))
+    return next(folder / name for name in names if not (folder / name).exists())
 
 
 def run_plan(
@@ -393,48 +319,39 @@ def run_plan(
     planes and configurations per plane must be the settings' (``settings.json`` records what ran).
     A set-up's: searched once per machine, set-up and seed (cached), with its assessment.
     """
-    options = hardware_options(settings)
+    options, per_plane = hardware_options(settings), settings.configurations_per_plane
     if settings.setup:
         if design is not None:
             raise HexcalError("design: a set-up's run designs over its set-up; a plate's design cannot be given")
         if not resume:
-            setup, model = ReferenceSetup.load(str(settings.setup)), Geometry.load(settings.machine)
-            say(f"designing over set-up {setup.name} on {model.name}")
-            found = cached_setup_design(model, setup, str(settings.setup), settings.design_seed, progress=say)
-            assessment = assess_setup(
-                model,
-                setup,
-                found.rows,
-                budget=error_budget(settings, options),
-                workspace=settings.accuracy_workspace(),
-            )
             source, seed = str(settings.setup), settings.design_seed
+            setup, model = ReferenceSetup.load(source), Geometry.load(settings.machine)
+            say(f"designing over set-up {setup.name} on {model.name}")
+            found = cached_setup_design(model, setup, source, seed, progress=say)
+            budget, workspace = error_budget(settings, options), settings.accuracy_workspace()
+            assessment = assess_setup(model, setup, found.rows, budget=budget, workspace=workspace)
             save_setup_design(found, model, folder / DESIGN_FOLDER, source=source, seed=seed, assessment=assessment)
         return SetupPlan(load_setup_design(folder / DESIGN_FOLDER), travel=options.indicator_travel), settings
     if resume:
         design = load_design(folder / DESIGN_FOLDER)
     elif design is None:
-        say(
-            f"design: {settings.constraint}, {settings.planes} planes × {settings.configurations_per_plane} "
-            f"configurations on {settings.machine}"
-        )
-        design = resolve_design(settings, say)
-    recorded = design_settings(design)
-    asked = {
-        "constraint": settings.constraint.upper(),
-        "planes": settings.planes,
-        "per_plane": settings.configurations_per_plane,
-    }
-    differing = {k: (asked[k], v) for k, v in recorded.items() if asked[k] != v}
+        planes = f"{settings.constraint}, {settings.planes} planes × {per_plane}"
+        say(f"design: {planes} configurations on {settings.machine}")
+        if settings.design:
+            design = load_design(settings.design)
+        else:
+            model, constraint = Geometry.load(settings.machine), ConstraintOperator.from_name(settings.constraint).name
+            design = cached_design(model, constraint, settings.planes, per_plane, settings.design_seed, say)
+    # the settings a design fixes: settings.json says what ran
+    counts = np.bincount(design.plane_of, minlength=len(design.planes))
+    recorded = {"constraint": design.operator.name, "planes": len(design.planes), "per_plane": int(counts.max())}
+    asked = {"constraint": settings.constraint.upper(), "planes": settings.planes, "per_plane": per_plane}
+    differing = [f"{k} {asked[k]!r} against the design's {v!r}" for k, v in recorded.items() if asked[k] != v]
     if differing:
-        raise HexcalError(
-            "settings and design disagree: "
-            + ", ".join(f"{k} {given!r} against the design's {ran!r}" for k, (given, ran) in differing.items())
-        )
+        raise HexcalError("settings and design disagree: " + ", ".join(differing))
     if not resume:
         save_design(design, folder / DESIGN_FOLDER, plot=plot)
-    settings = dataclasses.replace(settings, **recorded)  # settings.json says what ran
-    return PlatePlan(design, ProcedureSettings(approach=settings.approach)), settings
+    return PlatePlan(design, ProcedureSettings(approach=settings.approach)), dataclasses.replace(settings, **recorded)
 
 
 def run_commissioning(
@@ -460,7 +377,7 @@ def run_commissioning(
     ----------
     settings : CommissionSettings
         With a design, its constraint, planes and configurations per plane must be
-        the design's (:func:`design_settings`): ``settings.json`` records what ran.
+        the design's (:func:`run_plan` checks them): ``settings.json`` records what ran.
     out : path-like
         The run folder.
     progress : callable, optional
@@ -495,17 +412,26 @@ def run_commissioning(
     folder.mkdir(parents=True, exist_ok=True)
     wall: dict[str, float] = {}
     started = time.perf_counter()
-    tick = time.perf_counter()
     plan, settings = run_plan(settings, folder, design, resume, report, say)
-    model = plan.model
-    wall["design"] = time.perf_counter() - tick
+    model, setup = plan.model, isinstance(plan, SetupPlan)
+    wall["design"] = time.perf_counter() - started
 
-    truth = true_machine(settings, model, plan.design.poses if isinstance(plan, PlatePlan) else None)
+    truth = true_machine(settings, model, None if setup else plan.design.poses)
     # a resumed run keeps the very machine it measured: its resolved profile.toml
     profile = Profile.load(folder / PROFILE_FILE) if resume else settings.imperfection_profile()
     imperfections = profile.resolve(settings.seed)
-    state = resumed_state(folder, truth, settings.seed, retry_skipped, say) if resume else ResumeState.empty()
-    if not resume:
+    state = ResumeState.empty()
+    if resume:  # what the stopped run left, once its truth.toml is shown to be this seed's true machine
+        if Geometry.load(folder / TRUTH_FILE) != truth:
+            raise HexcalError(
+                f"--resume {folder}: its truth.toml is not the true machine of seed {settings.seed}; "
+                "the run cannot be continued with these settings"
+            )
+        state = ResumeState.read(folder, retry_skipped=retry_skipped)
+        for note in state.notes:
+            say(f"warning: {note}")
+        say(state.describe())
+    else:
         truth.save(folder / TRUTH_FILE)
         write_text_atomic(folder / PROFILE_FILE, resolved_toml(imperfections, profile))
     options = hardware_options(settings)
@@ -536,37 +462,30 @@ def run_commissioning(
         tick = time.perf_counter()
         say("ballbar circles (ISO 230-4) in XY, YZ and ZX, both directions")
         leads = identification.lead_ppm()
-        ballbar = ballbar_check(
-            truth,
-            commanding_models(truth, model, identification),
-            cold,
-            folder,
-            VirtualBallbar.exact() if settings.ideal else VirtualBallbar(),
-            rng=settings.seed,
-            points=PHYSICS_POINTS if settings.physics else DEFAULT_POINTS,
-            leads=None if leads is None else leads[0] * 1e-6,
-        )
+        scales = None if leads is None else leads[0] * 1e-6
+        bar = VirtualBallbar.exact() if settings.ideal else VirtualBallbar()
+        points = PHYSICS_POINTS if settings.physics else DEFAULT_POINTS
+        models = commanding_models(truth, model, identification)
+        ballbar = ballbar_check(truth, models, cold, folder, bar, rng=settings.seed, points=points, leads=scales)
         wall["ballbar"] = time.perf_counter() - tick
-        if isinstance(plan, SetupPlan):  # its parameters are the set-up's unknowns: the truth holds the machine's
-            summary, accuracy = (volume.summary(), volume.accuracy()) if volume is not None else (None, None)
-            return Evaluation(tool_point_error_um=summary, accuracy_true=accuracy, ballbar=ballbar)
         tick = time.perf_counter()
-        evaluation = evaluate(truth, plan.design, identification, lost, comparison, volume, ballbar)
+        evaluation = evaluate(truth, None if setup else plan.design, identification, lost, comparison, volume, ballbar)
         wall["evaluation"] += time.perf_counter() - tick
         return evaluation
 
     bench = machine
-    if isinstance(plan, SetupPlan):  # the set-up's true references, placed by the operator, read by the indicators
+    if setup:  # the set-up's true references, placed by the operator, read by the indicators
         references = draw_true_references(plan.references, model, truth, settings.seed)
         noise, resolution = options.indicator_noise, options.indicator_resolution
         bench = SetupBench(machine, references, noise, resolution, options.indicator_travel, rng=settings.seed)
-    say(
-        f"procedure on the {'physics testbed' if settings.physics else 'kinematic twin'} "
-        f"({'ideal' if settings.ideal else 'paper sensing'}, profile {imperfections.name}, "
-        + (f"set-up {plan.references.name})" if isinstance(plan, SetupPlan) else f"{settings.approach} approach)")
-    )
+    where = "physics testbed" if settings.physics else "kinematic twin"
+    sensing = "ideal" if settings.ideal else "paper sensing"
+    measured = f"set-up {plan.references.name}" if setup else f"{settings.approach} approach"
+    say(f"procedure on the {where} ({sensing}, profile {imperfections.name}, {measured})")
+    testbed = "physics" if settings.physics else "twin"
+    virtual = VirtualRun(testbed, imperfections.name, getattr(recording, "name", None))
     try:
-        session = run_session(
+        run = run_session(
             bench,
             plan,
             folder,
@@ -576,14 +495,10 @@ def run_commissioning(
             tolerance=settings.tolerance,
             accept=settings.accept,
             progress=say,
-            record=settings.to_dict(),
-            kind="setup-commission" if isinstance(plan, SetupPlan) else "virtual",
+            record=dataclasses.asdict(settings),
+            kind="setup-commission" if setup else "virtual",
             evaluate=evaluate_run,
-            virtual=VirtualRun(
-                testbed="physics" if settings.physics else "twin",
-                profile=imperfections.name,
-                recording=recording.name if recording is not None else None,
-            ),
+            virtual=virtual,
             started=started,
             wall=wall,
             report=report,
@@ -591,12 +506,5 @@ def run_commissioning(
     finally:
         machine.close()
     return CommissionResult(
-        folder,
-        settings,
-        plan.design,
-        truth,
-        session.procedure,
-        session.identification,
-        session.validation,
-        session.record,
+        folder, settings, plan.design, truth, run.procedure, run.identification, run.validation, run.record
     )

@@ -50,33 +50,21 @@ def express_in_gauge(truth: Geometry, model: Geometry, gauge: Sequence[str]) -> 
         joint, axis = int(turns[0][1]) - 1, "xy".index(turns[0][2])
         bx, by = truth.base_joints[joint, :2]
         target = float(model.base_joints[joint, axis])
-        radius = math.hypot(bx, by)
         # turned by θ the joint's angle is φ − θ; of the two angles whose coordinate is the target, the one
         # nearest the model's joint (the truth is near the model: θ is small)
-        if axis == 1:
-            first = math.asin(np.clip(target / radius, -1.0, 1.0))
-            candidates = (first, math.pi - first)
-        else:
-            first = math.acos(np.clip(target / radius, -1.0, 1.0))
-            candidates = (first, -first)
+        ratio = np.clip(target / math.hypot(bx, by), -1.0, 1.0)
+        first = math.asin(ratio) if axis == 1 else math.acos(ratio)
+        candidates = (first, math.pi - first) if axis == 1 else (first, -first)
         model_angle = math.atan2(model.base_joints[joint, 1], model.base_joints[joint, 0])
         chosen = min(candidates, key=lambda c: abs(math.remainder(c - model_angle, 2.0 * math.pi)))
-        angle = math.atan2(by, bx) - chosen
-        turned = truth.turned_about_table_normal(angle)
+        turned = truth.turned_about_table_normal(math.atan2(by, bx) - chosen)
         base = np.array(turned.base_joints)
         base[joint, axis] = target
         for follower, leader in turned.tied_base.items():  # a tied machine's shared joints stay one point
             base[follower] = base[leader]
         turned = dataclasses.replace(turned, base_joints=base)
-    origin = np.array(turned.base_origin)
-    for axis, name in enumerate(BASE_ORIGIN):
-        if name in gauge:
-            origin[axis] = model.base_origin[axis]
+    origin = np.where([name in gauge for name in BASE_ORIGIN], model.base_origin, turned.base_origin)
     return dataclasses.replace(turned, base_origin=origin, name=f"{truth.name}-in-gauge")
-
-
-def _tool_points(machine: Geometry, poses: np.ndarray) -> np.ndarray:
-    return point_positions(poses, machine.probe_ball)
 
 
 def true_displacement_errors(truth: Geometry, model: Geometry, moves: Sequence[Move]) -> np.ndarray:
@@ -88,8 +76,8 @@ def true_displacement_errors(truth: Geometry, model: Geometry, moves: Sequence[M
     ends = np.array([m.end for m in moves])
     actual_start = forward_kinematics(truth, inverse_kinematics(model, starts), check_stroke=False).poses
     actual_end = forward_kinematics(truth, inverse_kinematics(model, ends), check_stroke=False).poses
-    commanded = _tool_points(model, ends) - _tool_points(model, starts)
-    actual = _tool_points(truth, actual_end) - _tool_points(truth, actual_start)
+    commanded = point_positions(ends, model.probe_ball) - point_positions(starts, model.probe_ball)
+    actual = point_positions(actual_end, truth.probe_ball) - point_positions(actual_start, truth.probe_ball)
     return np.linalg.norm(actual - commanded, axis=1)
 
 
@@ -135,15 +123,9 @@ class ToolPointErrors:
         if len(reached) == 0:
             return None
         norm = np.linalg.norm(reached, axis=1)
-        largest = np.abs(reached).max(axis=0) * 1e3
-        return ToolPointSummary(
-            x_um=float(largest[0]),
-            y_um=float(largest[1]),
-            z_um=float(largest[2]),
-            norm_um=float(norm.max() * 1e3),
-            rms_um=float(np.sqrt(np.mean(norm**2)) * 1e3),
-            poses=float(len(reached)),
-        )
+        x, y, z = (np.abs(reached).max(axis=0) * 1e3).tolist()
+        rms = float(np.sqrt(np.mean(norm**2)) * 1e3)
+        return ToolPointSummary(x, y, z, float(norm.max() * 1e3), rms, float(len(reached)))
 
     def to_dict(self) -> dict[str, object]:
         """``accuracy.json`` of a virtual run: per pose, what the report plots against the prediction."""
@@ -154,19 +136,12 @@ class ToolPointErrors:
         }
 
     def accuracy(self) -> TrueAccuracy | None:
-        """The statement's true counterpart (None: no pose reached)."""
-        reached = self._reached()
-        if not reached.any():
+        """The statement's true counterpart (None: no pose reached): the summary's largest errors, and the turn."""
+        summary = self.summary()
+        if summary is None:
             return None
-        largest = np.abs(self.errors[reached]).max(axis=0) * 1e3
-        return TrueAccuracy(
-            max_um=float(np.linalg.norm(self.errors[reached], axis=1).max() * 1e3),
-            x_um=float(largest[0]),
-            y_um=float(largest[1]),
-            z_um=float(largest[2]),
-            orientation_urad=float(np.linalg.norm(self.turns[reached], axis=1).max() * 1e6),
-            poses=float(reached.sum()),
-        )
+        turn = float(np.linalg.norm(self.turns[self._reached()], axis=1).max() * 1e6)
+        return TrueAccuracy(summary.norm_um, summary.x_um, summary.y_um, summary.z_um, turn, summary.poses)
 
 
 def tool_point_errors(
@@ -199,8 +174,7 @@ def tool_point_errors(
     R, t = frame_map(truth, truth_in_gauge)
     overshoot = ProcedureSettings().overshoot
     commanded = point_positions(poses, model.probe_ball)
-    actual = np.full_like(commanded, np.nan)
-    turns = np.full_like(commanded, np.nan)
+    actual, turns = np.full_like(commanded, np.nan), np.full_like(commanded, np.nan)
     for k, legs in enumerate(inverse_kinematics(model, poses)):
         try:
             machine.move_legs(np.array([legs - overshoot, legs]))
@@ -251,16 +225,15 @@ def volume_check(
     if commanding is None or truth_in_gauge is None:
         return None
     leads = identification.lead_ppm()
+    poses = identification.workspace.poses(commanding)
     with machine() as fresh:
         commanded = fresh if leads is None else LeadCompensated(fresh, leads[0] * 1e-6)
-        return tool_point_errors(
-            commanded, truth, truth_in_gauge, commanding, identification.workspace.poses(commanding)
-        )
+        return tool_point_errors(commanded, truth, truth_in_gauge, commanding, poses)
 
 
 def evaluate(
     truth: Geometry,
-    design: Design,
+    design: Design | None,
     identification: IdentificationResult,
     lost_motion: float,
     approach_comparison: Sequence[dict] | None = None,
@@ -270,20 +243,26 @@ def evaluate(
     """A run's identification against its truth (the truth in its gauge, legs approached extending).
 
     ``volume``: the run's :func:`volume_check`, summarised into the evaluation;
-    ``ballbar``: its circular tests (:func:`testbed.lab.ballbar.ballbar_check`).
+    ``ballbar``: its circular tests (:func:`testbed.lab.ballbar.ballbar_check`). ``design`` None: a
+    set-up's run, whose parameters are the set-up's unknowns (the truth holds the machine's): the
+    volume and the ballbar alone.
     """
-    ballbar = dict(ballbar or {})
+    known = {
+        "approach_comparison_twin": tuple(approach_comparison) if approach_comparison else None,
+        "tool_point_error_um": volume.summary() if volume is not None else None,
+        "accuracy_true": volume.accuracy() if volume is not None else None,
+        "ballbar": dict(ballbar or {}),
+    }
+    if design is None:
+        return Evaluation(**known)
     model = design.machine
     truth_in_gauge = express_in_gauge(with_extending_lag(truth, lost_motion), model, identification.gauge)
-    comparison = tuple(approach_comparison) if approach_comparison else None
-    if truth_in_gauge is None:
-        return Evaluation(approach_comparison_twin=comparison, ballbar=ballbar)
+    if truth_in_gauge is None:  # no volume either: it is commanded in the gauge
+        return Evaluation(**known)
     moves = workspace_moves(model, design.setup)
     design_um = float(true_displacement_errors(truth_in_gauge, model, moves).max() * 1e3)
-    if identification.geometry is None:  # not solved: nothing to hold against the truth
-        return Evaluation(
-            displacement_error_um=DisplacementErrors(design_um), approach_comparison_twin=comparison, ballbar=ballbar
-        )
+    if identification.geometry is None:  # not solved: nothing to hold against the truth, nor a volume
+        return Evaluation(displacement_error_um=DisplacementErrors(design_um), **known)
     names = identification.parameters
     true_values = truth_in_gauge.parameters(names)
     errors = identification.values - true_values
@@ -291,8 +270,6 @@ def evaluate(
     calibrated = true_displacement_errors(truth_in_gauge, identification.geometry, moves)
     predicted = predicted_displacement_errors(identification.geometry, identification.covariance, names, moves)
     displacement = DisplacementErrors(design_um, float(calibrated.max() * 1e3))
-    summary = volume.summary() if volume is not None else None
-    accuracy = volume.accuracy() if volume is not None else None
     return Evaluation(
         true_values_mm=dict(zip(names, true_values.tolist(), strict=True)),
         parameter_errors_um=dict(zip(names, (errors * 1e3).tolist(), strict=True)),
@@ -304,8 +281,5 @@ def evaluate(
         displacement_predicted_um=float(predicted.max() * 1e3),
         displacement_true_over_predicted=float(np.max(calibrated / np.maximum(predicted, 1e-12))),
         displacement_improvement=float(design_um / max(displacement.calibrated_um, 1e-9)),
-        approach_comparison_twin=comparison,
-        tool_point_error_um=summary,
-        accuracy_true=accuracy,
-        ballbar=ballbar,
+        **known,
     )

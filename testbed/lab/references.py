@@ -11,6 +11,7 @@ protocol; the readings come from the true contact on the true surface.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 
 import numpy as np
@@ -126,8 +127,7 @@ class SetupBench:
         travel: float,
         rng: np.random.Generator | int | None = None,
     ) -> None:
-        self.machine = machine
-        self.references = references
+        self.machine, self.references = machine, references
         sensing = HardwareOptions(indicator_noise=noise, indicator_resolution=resolution, indicator_travel=travel)
         self.indicator = IndicatorModel(sensing, rng)
         self._level: tuple[int, int] | None = None
@@ -165,35 +165,13 @@ class SetupBench:
         ball = self.references.probe_ball if mounting.name == PROBE else mounting.ball
         pose = self.machine.pose()
         R = rotation_matrix(pose[:3])
-        values, in_travel = self.indicator.read_surface(
-            pose[3:] + R @ ball,
-            R @ np.asarray(mounting.axis, dtype=float),
-            reference.normal,
-            lambda contacts: self.references.surface(reference.name, (t, lv), contacts),
-        )
+        surface = functools.partial(self.references.surface, reference.name, (t, lv))
+        tip, axis = pose[3:] + R @ ball, R @ np.asarray(mounting.axis, dtype=float)
+        values, in_travel = self.indicator.read_surface(tip, axis, reference.normal, surface)
         return IndicatorReadings(values, in_travel)
 
     def __getattr__(self, name: str):
         return getattr(self.machine, name)
-
-
-def measure_setup(
-    machine: VirtualMachine,
-    model: Geometry,
-    true_references: TrueReferences,
-    rows: SetupRows,
-    noise: float,
-    resolution: float,
-    travel: float,
-    rng: np.random.Generator | int | None = None,
-) -> SetupData:
-    """The set-up's procedure (:func:`calib.run.procedure.run_procedure`,
-    :class:`calib.run.setup_procedure.SetupVisits`) along ``rows``, commanded with ``model``, on ``machine``
-    (a virtual one) placed on ``true_references`` (:class:`SetupBench`): the rows it measured."""
-    bench = SetupBench(machine, true_references, noise, resolution, travel, rng)
-    visits = SetupVisits(model, true_references.nominal, rows, travel)
-    run_procedure(bench, visits)
-    return visits.data()
 
 
 def certify(
@@ -209,20 +187,16 @@ def certify(
     nodes = np.arange(-0.5 * side, 0.5 * side + 1e-9, spacing)
     grid = np.stack(np.meshgrid(nodes, nodes, indexing="ij"), axis=-1).reshape(-1, 2)
     surveyed = true_references.maps[reference].deviation(grid) + rng.normal(0.0, uncertainty, len(grid))
-    return Certificate(
-        nodes, nodes, surveyed.reshape(len(nodes), len(nodes)), uncertainty, true_references.centres[reference]
-    )
+    return Certificate(nodes, nodes, surveyed.reshape(len(nodes), -1), uncertainty, true_references.centres[reference])
 
 
 def with_certificates(setup: ReferenceSetup, certificates: dict[str, Certificate]) -> ReferenceSetup:
     """``setup`` with each named reference's certificate."""
-    return dataclasses.replace(
-        setup,
-        references=tuple(
-            dataclasses.replace(r, certificate=certificates[r.name]) if r.name in certificates else r
-            for r in setup.references
-        ),
+    references = tuple(
+        dataclasses.replace(r, certificate=certificates[r.name]) if r.name in certificates else r
+        for r in setup.references
     )
+    return dataclasses.replace(setup, references=references)
 
 
 class LeadCompensated:
@@ -255,17 +229,14 @@ def measure_on_twin(
     imperfections,
     seed: int,
 ) -> SetupData:
-    """:func:`measure_setup` on a fresh kinematic twin of ``truth`` (HardwareOptions ``options``, imperfections)."""
+    """The set-up's procedure (:func:`calib.run.procedure.run_procedure`,
+    :class:`calib.run.setup_procedure.SetupVisits`) along ``rows``, commanded with ``model``, on a fresh
+    kinematic twin of ``truth`` (HardwareOptions ``options``, imperfections, seeded) placed on
+    ``true_references`` (:class:`SetupBench`): the rows it measured."""
     from ..twin import KinematicTwin
 
+    noise, resolution, travel = options.indicator_noise, options.indicator_resolution, options.indicator_travel
     with KinematicTwin(truth, options, rng=seed, imperfections=imperfections) as twin:
-        return measure_setup(
-            twin,
-            model,
-            true_references,
-            rows,
-            options.indicator_noise,
-            options.indicator_resolution,
-            options.indicator_travel,
-            seed,
-        )
+        visits = SetupVisits(model, true_references.nominal, rows, travel)
+        run_procedure(SetupBench(twin, true_references, noise, resolution, travel, seed), visits)
+        return visits.data()

@@ -16,11 +16,12 @@ from calib.errors import HexcalError
 from ..recording import CONFIGURATION_TIMELINE, TIMELINE
 
 
-def recording_path(run: Path) -> Path:
-    path = run / "run.rrd" if run.is_dir() else run
-    if not path.is_file():
-        raise HexcalError(f"{run}: no recording (expected a run folder with run.rrd, or a .rrd file)")
-    return path
+def _batches(path: Path):
+    """Each chunk of the recording ``path``: its entity path and its record batch."""
+    from rerun.chunk import RrdReader
+
+    for chunk in RrdReader(path).stream().to_chunks():
+        yield chunk.entity_path, chunk.to_record_batch()
 
 
 @dataclasses.dataclass(frozen=True)
@@ -39,13 +40,11 @@ class EntityRows:
 def entity_rows(path: Path, entity: str, component: str) -> EntityRows:
     """The temporal rows of ``component`` (e.g. ``"Scalars:scalars"``) of ``entity`` in the recording ``path``."""
     import pyarrow as pa
-    from rerun.chunk import RrdReader
 
     name = "/" + entity.strip("/")
     times, values, configurations = [], [], []
-    for chunk in RrdReader(path).stream().to_chunks():
-        batch = chunk.to_record_batch()
-        if chunk.entity_path != name or TIMELINE not in batch.schema.names or component not in batch.schema.names:
+    for entity_path, batch in _batches(path):
+        if entity_path != name or TIMELINE not in batch.schema.names or component not in batch.schema.names:
             continue
         times.append(batch.column(TIMELINE).cast(pa.int64()).to_numpy(zero_copy_only=False) / 1e9)
         values += batch.column(component).to_pylist()
@@ -56,41 +55,28 @@ def entity_rows(path: Path, entity: str, component: str) -> EntityRows:
         )
     if not times:
         raise HexcalError(f"{path}: no {component} on {entity}")
-    order = np.argsort(np.concatenate(times), kind="stable")
-    return EntityRows(
-        np.concatenate(times)[order], np.array(values, dtype=float)[order], np.concatenate(configurations)[order]
-    )
+    seconds = np.concatenate(times)
+    order = np.argsort(seconds, kind="stable")
+    return EntityRows(seconds[order], np.array(values, dtype=float)[order], np.concatenate(configurations)[order])
 
 
 def static_rows(path: Path, entity: str, component: str) -> np.ndarray:
     """The static value of ``component`` of ``entity`` in the recording ``path``."""
-    from rerun.chunk import RrdReader
-
     name = "/" + entity.strip("/")
-    for chunk in RrdReader(path).stream().to_chunks():
-        batch = chunk.to_record_batch()
-        if chunk.entity_path == name and TIMELINE not in batch.schema.names and component in batch.schema.names:
+    for entity_path, batch in _batches(path):
+        if entity_path == name and TIMELINE not in batch.schema.names and component in batch.schema.names:
             return np.array(batch.column(component).to_pylist()[-1], dtype=float)
     raise HexcalError(f"{path}: no static {component} on {entity}")
-
-
-def has_display() -> bool:
-    return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")) or sys.platform in (
-        "darwin",
-        "win32",
-    )
 
 
 def summary(path: Path) -> str:
     """Entities, samples per entity and the time span of a recording."""
     import pyarrow as pa
-    from rerun.chunk import RrdReader
 
     rows: dict[str, int] = {}
     low, high = float("inf"), float("-inf")
-    for chunk in RrdReader(path).stream().to_chunks():
-        batch = chunk.to_record_batch()
-        rows[chunk.entity_path] = rows.get(chunk.entity_path, 0) + batch.num_rows
+    for entity_path, batch in _batches(path):
+        rows[entity_path] = rows.get(entity_path, 0) + batch.num_rows
         if TIMELINE in batch.schema.names:
             column = batch.column(TIMELINE).drop_null()
             if len(column):
@@ -99,8 +85,7 @@ def summary(path: Path) -> str:
     lines = [f"recording {path} ({path.stat().st_size / 1e6:.1f} MB)"]
     if high >= low:
         lines.append(f"  time span ({TIMELINE}): {low:.3f} s … {high:.3f} s")
-    lines.append(f"  {len(rows)} entities:")
-    lines += [f"    {name}: {count} samples" for name, count in sorted(rows.items())]
+    lines += [f"  {len(rows)} entities:", *(f"    {name}: {count} samples" for name, count in sorted(rows.items()))]
     return "\n".join(lines)
 
 
@@ -114,11 +99,16 @@ def viewer() -> str | None:
 
 
 def replay(run: Path) -> int:
-    path = recording_path(run)
+    """Open the recording of ``run`` (a run folder or a ``.rrd`` file) in the viewer, or print its summary."""
+    path = run / "run.rrd" if run.is_dir() else run
+    if not path.is_file():
+        raise HexcalError(f"{run}: no recording (expected a run folder with run.rrd, or a .rrd file)")
     program = viewer()
-    if has_display() and program:
+    graphical = os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")
+    display = bool(graphical) or sys.platform in ("darwin", "win32")
+    if display and program:
         return subprocess.call([program, str(path)])
-    reason = "no display" if not has_display() else "the rerun viewer is neither beside hexcal's Python nor on PATH"
+    reason = "no display" if not display else "the rerun viewer is neither beside hexcal's Python nor on PATH"
     print(f"{reason}: cannot open the viewer; the recording holds:")
     print(summary(path))
     print(f"open it where there is a display with: rerun {path}")

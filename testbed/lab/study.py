@@ -22,7 +22,6 @@ import threading
 import time
 import traceback
 from collections.abc import Callable, Iterable, Sequence
-from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from pathlib import Path
 
 import numpy as np
@@ -42,12 +41,7 @@ PARTS = "results"
 
 
 #: Pin numerical libraries to one thread per worker (set before they load).
-THREAD_ENVIRONMENT = {
-    "OMP_NUM_THREADS": "1",
-    "OPENBLAS_NUM_THREADS": "1",
-    "MKL_NUM_THREADS": "1",
-    "NUMBA_NUM_THREADS": "1",
-}
+THREAD_ENVIRONMENT = {f"{library}_NUM_THREADS": "1" for library in ("OMP", "OPENBLAS", "MKL", "NUMBA")}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -68,6 +62,7 @@ def _settings(task: Task):
     from .commission import CommissionSettings
 
     f = task.factors
+    overrides = [name for name, value in f.items() if is_profile_key(name) and value is not None]
     return CommissionSettings(
         machine=task.machine,
         constraint=str(f["constraint"]),
@@ -77,11 +72,7 @@ def _settings(task: Task):
         physics=f["testbed"] == "physics",
         backlash=None if f["backlash_um"] is None else float(f["backlash_um"]) * 1e-3,
         profile=str(f["profile"]),
-        profile_overrides={
-            name: value if isinstance(value, bool) else float(value)
-            for name, value in f.items()
-            if is_profile_key(name) and value is not None
-        },
+        profile_overrides={name: f[name] if isinstance(f[name], bool) else float(f[name]) for name in overrides},
         approach=str(f["approach"]),
         recording=False,
         offset_error=float(f["offset_error_mm"]),
@@ -98,33 +89,15 @@ def _settings(task: Task):
 #: A run's columns in a study's results, the plate's run and a set-up's alike (one record, :func:`result_row`):
 #: what a run has no record of is empty (None) — a set-up's parameters' errors, validation line, ballbar, …
 RESULT_COLUMNS = (
-    "converged",
-    "status",
-    "rank",
-    "condition_number",
-    "q_off_error_um",
-    "max_param_error_um",
-    "max_param_error_sigma",
-    "validation_design_pv_um",
-    "validation_calibrated_pv_um",
-    "displacement_error_um",
-    "displacement_predicted_um",
-    "tool_error_um",
-    *(f"tool_error_{axis}_um" for axis in "xyz"),
-    "accepted",
-    "chi2_over_dof",
-    "predicted_max_um",
-    "true_max_um",
+    *("converged", "status", "rank", "condition_number"),
+    *("q_off_error_um", "max_param_error_um", "max_param_error_sigma"),
+    *("validation_design_pv_um", "validation_calibrated_pv_um", "displacement_error_um", "displacement_predicted_um"),
+    *("tool_error_um", *(f"tool_error_{axis}_um" for axis in "xyz")),
+    *("accepted", "chi2_over_dof", "predicted_max_um", "true_max_um"),
     *(f"ballbar_{plane}_um" for plane in PLANES),
     *(f"ballbar_{plane}_truth_um" for plane in PLANES),
-    "residual_rms_um",
-    "residual_over_budget",
-    "predicted_se_median_um",
-    "predicted_se_max_um",
-    "configurations_accepted",
-    "parameter_errors_um",
-    "standard_errors_um",
-    "error",
+    *("residual_rms_um", "residual_over_budget", "predicted_se_median_um", "predicted_se_max_um"),
+    *("configurations_accepted", "parameter_errors_um", "standard_errors_um", "error"),
 )
 
 
@@ -137,46 +110,31 @@ def _in_columns(values: dict[str, object]) -> dict[str, object]:
 
 
 def result_row(record: RunRecord) -> dict[str, object]:
-    """A run's row of a study's results, from its record."""
+    """A run's row of a study's results, from its record: the columns ``summary.json`` has by name, and the rest."""
     ident, evaluation = record.identification, record.evaluation or Evaluation()
     sigma = list(ident.predicted_standard_errors_um.values())
     moved, tool, true = evaluation.displacement_error_um, evaluation.tool_point_error_um, evaluation.accuracy_true
-    predicted = ident.accuracy.predicted
-    return _in_columns(
-        {
-            "converged": ident.converged,
-            "status": ident.status,
-            "rank": ident.rank,
-            "condition_number": None if record.condition_number is None else float(record.condition_number),
-            "q_off_error_um": float(np.max(np.abs(evaluation.q_off_error_um))) if evaluation.q_off_error_um else None,
-            "max_param_error_um": evaluation.max_param_error_um,
-            "max_param_error_sigma": evaluation.max_param_error_sigma,
-            "validation_design_pv_um": record.validation.design_pv_um,
-            "validation_calibrated_pv_um": record.validation.calibrated_pv_um,
-            "displacement_error_um": moved.calibrated_um if moved is not None else None,
-            "displacement_predicted_um": evaluation.displacement_predicted_um,
-            # the calibrated machine on the virtual one over the working volume (conventions §16)
-            "tool_error_um": tool.norm_um if tool is not None else None,
-            **{f"tool_error_{axis}_um": getattr(tool, f"{axis}_um", None) for axis in "xyz"},
-            "accepted": ident.accepted,
-            "chi2_over_dof": ident.chi2 / (ident.equations - ident.unknowns) if ident.chi2 is not None else None,
-            "predicted_max_um": predicted.max_um if predicted is not None else None,
-            "true_max_um": true.max_um if true is not None else None,
-            **{f"ballbar_{plane}_um": circles.calibrated_um for plane, circles in evaluation.ballbar.items()},
-            **{
-                f"ballbar_{plane}_truth_um": circles.calibrated_truth_um
-                for plane, circles in evaluation.ballbar.items()
-            },
-            "residual_rms_um": ident.residual_rms_um,
-            "residual_over_budget": ident.residual_rms_um / ident.budget_rms_um if ident.budget_rms_um else None,
-            "predicted_se_median_um": float(np.median(sigma)) if sigma else None,
-            "predicted_se_max_um": float(np.max(sigma)) if sigma else None,
-            "configurations_accepted": record.procedure.accepted,
-            "parameter_errors_um": dict(evaluation.parameter_errors_um),
-            "standard_errors_um": dict(ident.predicted_standard_errors_um),
-            "error": "",
-        }
-    )
+    predicted, ballbar = ident.accuracy.predicted, evaluation.ballbar.items()
+    named = {key: value for key, value in record.to_summary().items() if key in RESULT_COLUMNS}
+    row = {
+        **named,
+        "q_off_error_um": float(np.max(np.abs(evaluation.q_off_error_um))) if evaluation.q_off_error_um else None,
+        "displacement_error_um": moved.calibrated_um if moved is not None else None,
+        # the calibrated machine on the virtual one over the working volume (conventions §16)
+        "tool_error_um": tool.norm_um if tool is not None else None,
+        **{f"tool_error_{axis}_um": getattr(tool, f"{axis}_um", None) for axis in "xyz"},
+        "chi2_over_dof": ident.chi2 / (ident.equations - ident.unknowns) if ident.chi2 is not None else None,
+        "predicted_max_um": predicted.max_um if predicted is not None else None,
+        "true_max_um": true.max_um if true is not None else None,
+        **{f"ballbar_{plane}_um": circles.calibrated_um for plane, circles in ballbar},
+        **{f"ballbar_{plane}_truth_um": circles.calibrated_truth_um for plane, circles in ballbar},
+        "residual_over_budget": ident.residual_rms_um / ident.budget_rms_um if ident.budget_rms_um else None,
+        "predicted_se_median_um": float(np.median(sigma)) if sigma else None,
+        "predicted_se_max_um": float(np.max(sigma)) if sigma else None,
+        "parameter_errors_um": dict(evaluation.parameter_errors_um),
+        "error": "",
+    }
+    return _in_columns(row)
 
 
 def _one_thread() -> None:
@@ -191,13 +149,12 @@ def _one_thread() -> None:
         pass
 
 
-def warm_up(machine: str = "pmc-design") -> float:
+def warm_up(machine: str = "pmc-design") -> None:
     """Make a worker warm before its first run: imports, numba's compiled kernels, the MuJoCo model of ``machine``.
 
     A worker pays this once (≈ 3 s cold) instead of in its first run; workers warm up
-    side by side. Returns the seconds it took.
+    side by side.
     """
-    started = time.perf_counter()
     _one_thread()
     from calib import Geometry, forward_kinematics, inverse_kinematics
 
@@ -209,22 +166,17 @@ def warm_up(machine: str = "pmc-design") -> float:
     home = np.asarray(model.home_pose, dtype=float)[None]
     forward_kinematics(model, inverse_kinematics(model, home), guess=home)
     build_model(model)
-    return time.perf_counter() - started
 
 
 def execute(task: Task) -> dict[str, object]:
     """Run one task and return its result row (never raises: failures are rows)."""
     _one_thread()
+    import resource
+
     from .commission import RunTimeout, run_commissioning
 
     started = time.perf_counter()
-    row: dict[str, object] = {
-        "study": task.study,
-        "cell": task.cell,
-        "run": task.run,
-        "seed": task.seed,
-        **task.factors,
-    }
+    row: dict[str, object] = dict(study=task.study, cell=task.cell, run=task.run, seed=task.seed, **task.factors)
     deadline = time.monotonic() + task.timeout
     try:
         settings = _settings(task)
@@ -234,34 +186,17 @@ def execute(task: Task) -> dict[str, object]:
     except RunTimeout as error:
         row.update({"converged": False, "status": "timed out", "error": f"timed out after {task.timeout:g} s: {error}"})
     except Exception as error:
-        row.update(
-            {
-                "converged": False,
-                "status": "failed",
-                "error": f"{type(error).__name__}: {error}\n{traceback.format_exc(limit=3)}",
-            }
-        )
+        failure = f"{type(error).__name__}: {error}\n{traceback.format_exc(limit=3)}"
+        row.update({"converged": False, "status": "failed", "error": failure})
     row["wall_s"] = time.perf_counter() - started
-    row["worker_peak_mb"] = _peak_memory_mb()
+    row["worker_peak_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
     row["worker"] = f"{socket.gethostname()}:{os.getpid()}"  # which process ran it (host:pid)
     return row
-
-
-def _peak_memory_mb() -> float:
-    import resource
-
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
 # ---------------------------------------------------------------------- storage
 def part_path(folder: Path, cell: int, run: int) -> Path:
     return folder / PARTS / f"cell{cell:03d}-run{run:05d}.json"
-
-
-def write_part(folder: Path, row: dict[str, object]) -> Path:
-    path = part_path(folder, int(row["cell"]), int(row["run"]))
-    write_text_atomic(path, json_text(row, indent=None))
-    return path
 
 
 def read_rows(folder: str | os.PathLike[str]) -> list[dict[str, object]]:
@@ -276,71 +211,43 @@ def read_rows(folder: str | os.PathLike[str]) -> list[dict[str, object]]:
 
 
 def _check_folder(folder: Path, study: Study) -> None:
+    """Write the study's ``study.json`` into ``folder`` (made if need be), or check that the one there is it."""
     spec = folder / STUDY_FILE
-    if spec.exists():
-        existing = json.loads(spec.read_text(encoding="utf-8"))
-        if existing != json.loads(json.dumps(study.to_dict())):
-            raise HexcalError(
-                f"--out {folder}: holds a different study ({spec}); use another folder or the same settings to resume"
-            )
-    else:
-        folder.mkdir(parents=True, exist_ok=True)
+    if not spec.exists():
         write_text_atomic(spec, json.dumps(study.to_dict(), indent=2) + "\n")
+    elif json.loads(spec.read_text(encoding="utf-8")) != json.loads(json.dumps(study.to_dict())):
+        raise HexcalError(
+            f"--out {folder}: holds a different study ({spec}); use another folder or the same settings to resume"
+        )
 
 
 # ---------------------------------------------------------------------- execution
-def _designs(study: Study, cells: list[dict[str, object]], say: Callable[[str], None]) -> dict[tuple, object]:
+def pending_tasks(study: Study, folder: Path, say: Callable[[str], None]) -> tuple[list[Task], int]:
+    """Tasks not finished yet, and the total number of runs.
+
+    Each cell's design is searched once, first to last cell, and shared by the cells of the same one.
+    """
     from calib.design import cached_design
     from calib.machine.geometry import Geometry
 
     from .commission import DEFAULT_PER_PLANE
 
-    model = Geometry.load(study.machine)
-    designs = {}
-    for cell in cells:
+    model, cells = Geometry.load(study.machine), study.cells()
+    designs, tasks = {}, []  # designs by (constraint, planes, per plane)
+    for index, cell in enumerate(cells):
         per_plane = int(cell["per_plane"]) or DEFAULT_PER_PLANE[str(cell["constraint"])]
         key = (cell["constraint"], int(cell["planes"]), per_plane)
         if key not in designs:
             say(f"design for {key[0]}, {key[1]} planes × {key[2]} (once per cell, shared)")
-            designs[key] = cached_design(model, key[0], key[1], key[2])
-    return designs
-
-
-def pending_tasks(study: Study, folder: Path, say: Callable[[str], None]) -> tuple[list[Task], int]:
-    """Tasks not finished yet, and the total number of runs."""
-    cells = study.cells()
-    designs = _designs(study, cells, say)
-    from .commission import DEFAULT_PER_PLANE
-
-    tasks, total = [], 0
-    for index, cell in enumerate(cells):
-        per_plane = int(cell["per_plane"]) or DEFAULT_PER_PLANE[str(cell["constraint"])]
+            designs[key] = cached_design(model, *key)
         # a set-up's run designs over its set-up (its plate's design is the cell's, searched here once)
-        design = None if cell.get("setup") else designs[(cell["constraint"], int(cell["planes"]), per_plane)]
-        for run in range(study.runs):
-            total += 1
-            if not part_path(folder, index, run).exists():
-                tasks.append(
-                    Task(
-                        study.digest,
-                        index,
-                        run,
-                        study.seed_of(index, run),
-                        cell,
-                        study.machine,
-                        design,
-                        study.timeout,
-                    )
-                )
-    return tasks, total
-
-
-def _progress(done: int, total: int, started: float, already: int, say: Callable[[str], None]) -> None:
-    elapsed = time.perf_counter() - started
-    finished_now = done - already
-    rate = finished_now / elapsed if elapsed > 0 and finished_now else 0.0
-    eta = (total - done) / rate if rate else float("nan")
-    say(f"{done}/{total} runs done, {rate * 60:.1f} runs/min, ETA {eta:.0f} s")
+        design = None if cell.get("setup") else designs[key]
+        tasks += [
+            Task(study.digest, index, run, study.seed_of(index, run), cell, study.machine, design, study.timeout)
+            for run in range(study.runs)
+            if not part_path(folder, index, run).exists()
+        ]
+    return tasks, len(cells) * study.runs
 
 
 def run_study(
@@ -371,33 +278,31 @@ def run_study(
     for key, value in THREAD_ENVIRONMENT.items():
         os.environ.setdefault(key, value)  # inherited by the workers, before numpy loads there
     # connect before the designs are computed: a cluster that is not there fails within its timeout
-    connection = _dask_connect(scheduler, workers, worker_timeout) if scheduler else None
+    client, cluster = _dask_connect(scheduler, workers, worker_timeout) if scheduler else (None, None)
     try:
         tasks, total = pending_tasks(study, folder, say)
         already = total - len(tasks)
         if already:
             say(f"resuming: {already} of {total} runs already done")
         started = time.perf_counter()
-        done = already
         if tasks:
-            rows = (
-                _run_dask(tasks, connection[0], scheduler, worker_timeout) if connection else _run_pool(tasks, workers)
-            )
-            for row in rows:
+            rows = _run_dask(tasks, client, scheduler, worker_timeout) if client else _run_pool(tasks, workers)
+            for done, row in enumerate(rows, start=already + 1):
                 if row.get("study") != study.digest:  # never file another study's result under this one
                     raise RuntimeError(
                         f"a worker returned a row of study {row.get('study')!r} for study {study.digest!r} "
                         f"(cell {row.get('cell')}, run {row.get('run')}); nothing of it was written"
                     )
-                write_part(folder, row)
-                done += 1
-                _progress(done, total, started, already, say)
+                write_text_atomic(part_path(folder, int(row["cell"]), int(row["run"])), json_text(row, indent=None))
+                elapsed, finished_now = time.perf_counter() - started, done - already
+                rate = finished_now / elapsed if elapsed > 0 and finished_now else 0.0
+                eta = (total - done) / rate if rate else float("nan")
+                say(f"{done}/{total} runs done, {rate * 60:.1f} runs/min, ETA {eta:.0f} s")
     finally:
-        if connection:
-            client, cluster = connection
+        if client is not None:
             client.close()
-            if cluster is not None:
-                cluster.close()
+        if cluster is not None:
+            cluster.close()
     return read_rows(folder)
 
 
@@ -405,8 +310,8 @@ def run_study(
 PARENT_CHECK_INTERVAL = 0.5
 
 
-def end_with_parent(parent: int) -> None:
-    """Pool-worker initialiser: exit as soon as the process ``parent`` is gone.
+def _pool_worker(parent: int, machine: str) -> None:
+    """Pool-worker initialiser: exit as soon as the process ``parent`` (the study) is gone, and start warm.
 
     A study killed with SIGKILL cannot shut its pool down; without this its
     workers would go on computing runs nobody collects. A daemon thread
@@ -419,26 +324,19 @@ def end_with_parent(parent: int) -> None:
         os._exit(1)
 
     threading.Thread(target=watch, name="hexcal-parent-watch", daemon=True).start()
-
-
-def _pool_worker(parent: int, machine: str) -> None:
-    """Pool-worker initialiser: end with the study, and start warm."""
-    end_with_parent(parent)
     warm_up(machine)
 
 
 def _run_pool(tasks: Sequence[Task], workers: int) -> Iterable[dict[str, object]]:
     import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor, as_completed
 
-    context = multiprocessing.get_context("spawn")  # a fresh interpreter per worker: no inherited state
-    with ProcessPoolExecutor(
-        max_workers=workers, mp_context=context, initializer=_pool_worker, initargs=(os.getpid(), tasks[0].machine)
-    ) as pool:
-        pending = {pool.submit(execute, task) for task in tasks}
-        while pending:
-            finished, pending = wait(pending, return_when=FIRST_COMPLETED)
-            for future in finished:
-                yield future.result()
+    spawn = multiprocessing.get_context("spawn")  # a fresh interpreter per worker: no inherited state
+    initargs = (os.getpid(), tasks[0].machine)
+    pool = ProcessPoolExecutor(max_workers=workers, mp_context=spawn, initializer=_pool_worker, initargs=initargs)
+    with pool:
+        for future in as_completed([pool.submit(execute, task) for task in tasks]):
+            yield future.result()
 
 
 def task_key(task: Task) -> str:
@@ -448,8 +346,6 @@ def task_key(task: Task) -> str:
 
 def _dask_connect(scheduler: str, workers: int, worker_timeout: float = defaults.WORKER_TIMEOUT_S):
     """A Dask client (and the LocalCluster it started, or None), with at least one worker to run on."""
-    import logging
-
     from dask.distributed import Client, LocalCluster
 
     if scheduler == "local":
@@ -510,9 +406,8 @@ def _run_dask(
 
     client.register_plugin(_warm_up_plugin(tasks[0].machine))
     finished: queue.Queue = queue.Queue()
-    futures = as_completed(
-        [client.submit(execute, task, pure=False, key=task_key(task)) for task in tasks], loop=client.loop
-    )
+    submitted = [client.submit(execute, task, pure=False, key=task_key(task)) for task in tasks]
+    futures = as_completed(submitted, loop=client.loop)
     # this client's loop, not the default client's: another study's client in this process may be the default
     # (dask/distributed#4357: as_completed on another client's loop hangs at random)
 
@@ -533,10 +428,8 @@ def _run_dask(
             continue
         if isinstance(future, Exception):
             raise future
-        without_workers = None
-        row = future.result()
-        remaining -= 1
-        yield row  # the driver writes it before asking for the next
+        without_workers, remaining = None, remaining - 1
+        yield future.result()  # the driver writes it before asking for the next
         future.release()
 
 
@@ -549,12 +442,10 @@ def _check_workers(client, scheduler: str, worker_timeout: float, since: float |
     if workers:
         return None
     now = time.monotonic()
-    if since is None:
-        return now
-    if now - since > worker_timeout:
+    if since is not None and now - since > worker_timeout:
         raise HexcalError(
             f"--scheduler {scheduler}: every worker is gone and none joined within {worker_timeout:g} s "
             f"(--worker-timeout); the runs written so far are kept — start workers with `dask worker {scheduler}` "
             "and run the study again to resume"
         )
-    return since
+    return now if since is None else since

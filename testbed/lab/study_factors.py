@@ -51,6 +51,10 @@ def factors() -> dict[str, tuple[type, object, str]]:
     }
 
 
+#: The factors that name something, and the names each takes.
+CHOICES = {"constraint": ("C1", "C3"), "testbed": ("twin", "physics"), "approach": ("paper", "unidirectional")}
+
+
 def parse_factor(text: str) -> tuple[str, list[object]]:
     """``name=v1,v2,…`` → (name, values), typed; a clear error for anything else."""
     table = factors()
@@ -70,18 +74,14 @@ def parse_factor(text: str) -> tuple[str, list[object]]:
     if not items:
         raise HexcalError(f"--factor {text!r}: no values")
     try:
-        typed = [kind(v) if kind is not str else v for v in items]
+        typed = [kind(v) for v in items]
     except ValueError:
-        expected = "true or false" if kind is _boolean else f"{kind.__name__}"
+        expected = "true or false" if kind is _boolean else kind.__name__
         raise HexcalError(f"--factor {text!r}: expected {expected} values") from None
     if name == "constraint":
-        typed = [str(v).upper() for v in typed]
-        if set(typed) - {"C1", "C3"}:
-            raise HexcalError(f"--factor {text!r}: constraint is C1 or C3")
-    if name == "testbed" and set(typed) - {"twin", "physics"}:
-        raise HexcalError(f"--factor {text!r}: testbed is twin or physics")
-    if name == "approach" and set(typed) - {"paper", "unidirectional"}:
-        raise HexcalError(f"--factor {text!r}: approach is paper or unidirectional")
+        typed = [v.upper() for v in typed]
+    if name in CHOICES and set(typed) - set(CHOICES[name]):
+        raise HexcalError(f"--factor {text!r}: {name} is {' or '.join(CHOICES[name])}")
     if name == "profile":
         for value in typed:
             Profile.load(value)  # a profile that cannot be read is an error now, not in every run

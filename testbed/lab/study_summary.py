@@ -21,30 +21,15 @@ from .study import STUDY_FILE, read_rows
 from .study_factors import Study, factors, is_profile_key
 
 SUMMARY_METRICS = (
-    "q_off_error_um",
-    "max_param_error_um",
-    "max_param_error_sigma",
-    "validation_calibrated_pv_um",
-    "validation_design_pv_um",
-    "displacement_error_um",
-    "displacement_predicted_um",
-    "tool_error_um",
-    "tool_error_x_um",
-    "tool_error_y_um",
-    "tool_error_z_um",
-    "residual_rms_um",
-    "residual_over_budget",
-    "predicted_se_max_um",
-    "wall_s",
+    *("q_off_error_um", "max_param_error_um", "max_param_error_sigma"),
+    *("validation_calibrated_pv_um", "validation_design_pv_um", "displacement_error_um", "displacement_predicted_um"),
+    *("tool_error_um", "tool_error_x_um", "tool_error_y_um", "tool_error_z_um"),
+    *("residual_rms_um", "residual_over_budget", "predicted_se_max_um", "wall_s"),
 )
 
 
 #: Converged runs a cell needs for the covariance check (an empirical spread).
 MIN_RUNS_FOR_SPREAD = 3
-
-
-def _cell_label(row: dict[str, object], varied: Sequence[str]) -> str:
-    return ", ".join(f"{name}={row[name]}" for name in varied) or "all"
 
 
 def summarize(folder: str | os.PathLike[str]) -> tuple[list[dict[str, object]], Study]:
@@ -63,15 +48,13 @@ def summarize(folder: str | os.PathLike[str]) -> tuple[list[dict[str, object]], 
     if not rows:
         raise HexcalError(f"{folder}: no finished runs yet")
     varied = [name for name, values in study.factors.items() if len(values) > 1]
-    cells: dict[int, list[dict[str, object]]] = {}
-    for row in rows:
-        cells.setdefault(int(row["cell"]), []).append(row)
+    cells = {cell: [row for row in rows if int(row["cell"]) == cell] for cell in sorted({int(r["cell"]) for r in rows})}
     table = []
-    for cell, members in sorted(cells.items()):
+    for cell, members in cells.items():
         ok = [r for r in members if r.get("converged")]
         entry: dict[str, object] = {
             "cell": cell,
-            "label": _cell_label(members[0], varied),
+            "label": ", ".join(f"{name}={members[0][name]}" for name in varied) or "all",
             **{name: value for name, value in members[0].items() if name in factors() or is_profile_key(name)},
             "runs": len(members),
             "failure_rate": 1.0 - len(ok) / len(members),
@@ -87,15 +70,9 @@ def summarize(folder: str | os.PathLike[str]) -> tuple[list[dict[str, object]], 
             spread = np.nanstd(errors, axis=0, ddof=1)
             predicted = np.nanmedian(sigma, axis=0)
             entry["spread_over_predicted_median"] = float(np.nanmedian(spread / predicted))
-            entry["covariance_check"] = {
-                n: [float(p), float(s)] for n, p, s in zip(names, predicted, spread, strict=True)
-            }
+            entry["covariance_check"] = dict(zip(names, np.column_stack([predicted, spread]).tolist(), strict=True))
         table.append(entry)
     return table, study
-
-
-RESULTS_CSV = "results.csv"
-RESULTS_PARQUET = "results.parquet"
 
 
 def flat_row(row: dict[str, object]) -> dict[str, object]:
@@ -107,16 +84,10 @@ def flat_row(row: dict[str, object]) -> dict[str, object]:
 
 
 def _csv_text(rows: Sequence[dict[str, object]], columns: Sequence[str]) -> str:
-    import csv
-    import io
-
+    from calib.design.folder import csv_text
     from calib.files import csv_number
 
-    buffer = io.StringIO()
-    writer = csv.DictWriter(buffer, fieldnames=list(columns), extrasaction="ignore", lineterminator="\n")
-    writer.writeheader()
-    writer.writerows({key: csv_number(value) for key, value in row.items()} for row in rows)
-    return buffer.getvalue()
+    return csv_text([columns, *([csv_number(row.get(column, "")) for column in columns] for row in rows)])
 
 
 def _write_parquet(path: Path, rows: Sequence[dict[str, object]], columns: Sequence[str]) -> None:
@@ -141,10 +112,9 @@ def write_summary(folder: str | os.PathLike[str]) -> list[dict[str, object]]:
     rows = read_rows(folder)
     flat = [flat_row(row) for row in sorted(rows, key=lambda r: (r["cell"], r["run"]))]
     columns = list(dict.fromkeys(key for row in flat for key in row))  # every run's columns, first seen first
-    write_text_atomic(folder / RESULTS_CSV, _csv_text(flat, columns))
-    _write_parquet(folder / RESULTS_PARQUET, flat, columns)
-    summary_columns = [k for k in table[0] if k != "covariance_check"]
-    write_text_atomic(folder / "summary.csv", _csv_text(table, summary_columns))
+    write_text_atomic(folder / "results.csv", _csv_text(flat, columns))
+    _write_parquet(folder / "results.parquet", flat, columns)
+    write_text_atomic(folder / "summary.csv", _csv_text(table, [k for k in table[0] if k != "covariance_check"]))
 
     plt = _pyplot()
     labels = [entry["label"] for entry in table]
@@ -158,9 +128,8 @@ def write_summary(folder: str | os.PathLike[str]) -> list[dict[str, object]]:
     ):
         data = [[r[metric] for r in by_cell[e["cell"]] if r.get(metric) is not None] or [np.nan] for e in table]
         ax.boxplot(data, orientation="horizontal", tick_labels=labels if ax is axes[0] else [""] * len(labels))
-        ax.set_xscale("log")
+        ax.set(xscale="log", title=title)
         ax.xaxis.set_minor_formatter(NullFormatter())  # decade labels only: minor labels overlap
-        ax.set_title(title)
         ax.grid(True, axis="x", alpha=0.3)
     figure.suptitle(f"{study.runs} runs per cell")
     figure.tight_layout()
@@ -178,15 +147,9 @@ def write_summary(folder: str | os.PathLike[str]) -> list[dict[str, object]]:
         for axis in (ax.xaxis, ax.yaxis):
             axis.set_minor_formatter(NullFormatter())
     else:
-        ax.text(
-            0.5,
-            0.5,
-            f"no cell has the {MIN_RUNS_FOR_SPREAD} converged runs\na spread needs "
-            f"(most: {max(len(by_cell[e['cell']]) for e in table)})",
-            ha="center",
-            va="center",
-            transform=ax.transAxes,
-        )
+        most = max(len(by_cell[e["cell"]]) for e in table)
+        message = f"no cell has the {MIN_RUNS_FOR_SPREAD} converged runs\na spread needs (most: {most})"
+        ax.text(0.5, 0.5, message, ha="center", va="center", transform=ax.transAxes)
     ax.set_xlabel("predicted standard error (µm, median over runs)")
     ax.set_ylabel("empirical spread of the error (µm)")
     ax.set_title("Does the covariance tell the truth?")

@@ -28,16 +28,7 @@ from calib import _toml
 from calib.errors import HexcalError
 from calib.files import resolve_name
 
-from ..imperfections import (
-    N_LEGS,
-    Backlash,
-    Compliance,
-    Imperfections,
-    JointGeometry,
-    LeadError,
-    ThermalGrowth,
-    Timing,
-)
+from ..imperfections import N_LEGS, Imperfections
 
 #: Every key a profile may hold: table → key → (kind, non-negative). kind: "legs" (list or scalar), "stiffness"
 #: (legs, where inf is a rigid leg), "scalar", "bool" or "vector3".
@@ -65,15 +56,8 @@ KEYS: dict[str, dict[str, tuple[str, bool]]] = {
         "eccentricity_um": ("legs", True),
         "eccentricity_sd_um": ("scalar", True),
     },
-    "backlash": {
-        "lost_motion_um": ("legs", True),
-        "lost_motion_sd_um": ("scalar", True),
-    },
-    "timing": {
-        "dwell_s": ("scalar", True),
-        "table_change_s": ("scalar", True),
-        "mount_s": ("scalar", True),
-    },
+    "backlash": {"lost_motion_um": ("legs", True), "lost_motion_sd_um": ("scalar", True)},
+    "timing": {"dwell_s": ("scalar", True), "table_change_s": ("scalar", True), "mount_s": ("scalar", True)},
     "compliance": {
         "gravity": ("bool", False),
         "leg_stiffness_n_per_um": ("stiffness", True),
@@ -86,19 +70,8 @@ KEYS: dict[str, dict[str, tuple[str, bool]]] = {
 }
 #: Keys whose value must be above 0, not only ≥ 0: a screw's lead, a time constant, a leg's stiffness.
 POSITIVE = {("lead", "period_mm"), ("thermal", "time_constant_s"), ("compliance", "leg_stiffness_n_per_um")}
-#: Drawn keys: value key → its standard deviation's key.
-DRAWS = {
-    ("lead", "scale_ppm"): "scale_sd_ppm",
-    ("lead", "periodic_um"): "periodic_sd_um",
-    ("thermal", "drift_um_per_hour"): "drift_sd_um_per_hour",
-    ("thermal", "heating_um_per_mm_s"): "heating_sd_um_per_mm_s",
-    ("joints", "axis_offset_um"): "axis_offset_sd_um",
-    ("joints", "eccentricity_um"): "eccentricity_sd_um",
-    ("backlash", "lost_motion_um"): "lost_motion_sd_um",
-    ("compliance", "leg_stiffness_n_per_um"): "leg_stiffness_sd_n_per_um",
-}
-#: Keys that are a drawn key's spread, not a value of their own.
-SPREADS = {(table, spread) for (table, _), spread in DRAWS.items()}
+#: Drawn keys: value key → its standard deviation's key (``<name>_sd_<unit>`` for ``<name>_<unit>``).
+DRAWS = {(table, key.replace("_sd_", "_", 1)): key for table, keys in KEYS.items() for key in keys if "_sd_" in key}
 #: The profile virtual runs use unless told otherwise.
 DEFAULT_PROFILE = "precision"
 #: A stream of the run's seed of its own: imperfections do not shift when other draws change.
@@ -224,9 +197,9 @@ class Profile:
         rng = np.random.default_rng(np.random.SeedSequence([0 if seed is None else int(seed), PROFILE_STREAM]))
         values: dict[str, dict[str, object]] = {}
         for table, keys in KEYS.items():
-            given, resolved = self.tables.get(table, {}), {}
+            given, resolved = self.tables.get(table, {}), values.setdefault(table, {})
             for key, (kind, non_negative) in keys.items():
-                if (table, key) in SPREADS:
+                if "_sd_" in key:  # a drawn key's spread, not a value of its own
                     continue
                 if (table, key) in DRAWS:
                     unset = math.inf if kind == "stiffness" else 0.0  # a leg of unstated stiffness is rigid
@@ -238,17 +211,8 @@ class Profile:
                     resolved[key] = np.broadcast_to(np.asarray(given.get(key, drawn), dtype=float), (N_LEGS,))
                 elif key in given:
                     resolved[key] = np.asarray(given[key], dtype=float) if kind in ("legs", "stiffness") else given[key]
-            values[table] = resolved
         try:
-            return Imperfections(
-                name=self.name,
-                lead=LeadError(**values["lead"]),
-                thermal=ThermalGrowth(**values["thermal"]),
-                joints=JointGeometry(**values["joints"]),
-                backlash=Backlash(**values["backlash"]),
-                timing=Timing(**values["timing"]),
-                compliance=Compliance(**values["compliance"]),
-            )
+            return Imperfections.from_tables(self.name, values)
         except HexcalError as error:  # a drawn value the machine cannot have: the profile's, by its key
             raise ProfileError(f"{self.source}: {error}") from None
 
