@@ -76,16 +76,22 @@ def rng() -> np.random.Generator:
     return np.random.default_rng(20030303)
 
 
+def _default_sigint() -> None:
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 @pytest.fixture
 def spawn():
     """Start processes for a test and kill whatever of them is left when it ends, pass or fail.
 
-    Each process gets its own session (process group), so that its children go too.
+    Each process gets its own session (process group), so that its children go too, and SIGINT's default
+    disposition: a suite started as a background job ignores SIGINT, and a child would inherit that, so a test
+    that stops it with SIGINT (Ctrl-C) would wait on it for ever.
     """
     started: list[subprocess.Popen] = []
 
     def start(command: list[str], **options) -> subprocess.Popen:
-        process = subprocess.Popen(command, start_new_session=True, **options)
+        process = subprocess.Popen(command, start_new_session=True, preexec_fn=_default_sigint, **options)
         started.append(process)
         return process
 

@@ -255,3 +255,17 @@ def test_a_set_up_run_s_summary_has_every_key_of_a_plate_run_s(outcomes):
     assert setup["configurations_accepted"] + setup["configurations_skipped"] == setup["configurations_planned"]
     settings = json.loads((setup_run / "settings.json").read_text())
     assert json.loads(RunRecord.from_summary(setup, settings).to_json()) == setup  # strict JSON: NaN is null
+
+
+def test_a_run_s_settings_are_read_by_attribute_and_written_back_as_they_were():
+    """``RunRecord.settings`` is typed (``RunSettings``): a stored run's and a driver run's ``settings.json``."""
+    from calib.run.record import RunSettings
+
+    stored = json.loads((STORED_RUNS / "e1cae5a-physics-c1-seed21-today" / "settings.json").read_text())
+    settings = RunSettings.from_json(stored)
+    assert (settings.seed, settings.physics, settings.ideal, settings.recording) == (21, True, False, True)
+    assert (settings.flatness_mm, settings.indicator_noise_mm, settings.offset_error_mm) == (0.005, 0.0003, 5.0)
+    assert settings.driver is None and settings.to_json() == stored
+    driver = RunSettings.from_json({"driver": "json:./machine.py", "approach": "paper", "accept": False})
+    assert driver.driver == "json:./machine.py" and driver.seed is None and driver.flatness_mm is None
+    assert driver.to_json() == {"driver": "json:./machine.py", "approach": "paper", "accept": False}

@@ -10,7 +10,7 @@ from pathlib import Path
 from calib import defaults
 from calib.cli import common
 from calib.errors import HexcalError
-from calib.machine.geometry import Geometry
+from calib.machine.geometry import Geometry, shared_joints
 from calib.setup.constraints import DEFAULT_CONSTRAINT, ConstraintOperator
 from calib.setup.planes import CalibrationSetup, ConstraintPlane, default_planes
 
@@ -66,12 +66,11 @@ def run_observe(args: argparse.Namespace) -> int:
         return run_observe_setup(args)
     geometry, operator, planes, setup = _plate_inputs(args)
     design = design_configurations(geometry, operator, planes, None, **_search_options(args, setup, args.verbose))
-    report = design.report
     greedy = [s.rank for s in design.history if s.phase == "greedy"]
     if args.json:
         common.print_json(
             {
-                **report.to_dict(),
+                **design.report.to_dict(),
                 "machine": geometry.name,
                 "constraint": operator.name,
                 "free": list(design.free),
@@ -92,7 +91,7 @@ def run_observe(args: argparse.Namespace) -> int:
         f"greedy QR design: {len(greedy)} configurations beyond the plane centres; rank after each: "
         + " ".join(str(rank) for rank in greedy)
     )
-    print(report.format())
+    print(design.report.format())
     return common.EXIT_OK
 
 
@@ -218,6 +217,11 @@ def _refuse_plate_options(args: argparse.Namespace) -> None:
         )
 
 
+def _sensing_option(parser: argparse.ArgumentParser, name: str, help: str, **kwargs) -> None:
+    """A sensing option ``--NAME`` in µm, its default the sensing's."""
+    parser.add_argument(f"--{name.replace('_', '-')}", type=float, default=common.sensing_um(name), help=help, **kwargs)
+
+
 def _add_design_options(parser: argparse.ArgumentParser) -> None:
     table = CalibrationSetup()
     option = parser.add_argument
@@ -247,13 +251,8 @@ def _add_design_options(parser: argparse.ArgumentParser) -> None:
     option("--tilt", type=float, default=0.03, action=_Given, help="held tilt of C3 planes, rad")
     option("--table-size", type=float, default=table.table_size[0], action=_Given, help="table side, mm")
     option("--joint-limit", type=float, default=table.joint_limit_deg, action=_Given, help="joint angle limit, degrees")
-    option("--indicator-noise", type=float, default=common.sensing_um("indicator_noise"), help="reading noise σ, µm")
-    option(
-        "--indicator-resolution",
-        type=float,
-        default=common.sensing_um("indicator_resolution"),
-        help="reading quantum, µm",
-    )
+    _sensing_option(parser, "indicator_noise", "reading noise σ, µm")
+    _sensing_option(parser, "indicator_resolution", "reading quantum, µm")
     option("--fix", help="gauge: parameters to fix, comma-separated (default: proposed)")
     option("--redefine-base", action="store_true", help="re-define {B} with X_B toward b2 first (paper eq. 21)")
     option("--seed", type=int, default=0, help="seed of the optimiser")
@@ -282,8 +281,6 @@ def _setup_data(setup, geometry: Geometry, assessment) -> dict[str, object]:
 
 
 def _print_setup(data: dict[str, object], setup, assessment) -> None:
-    from calib.estimation.setup_fit import SETUP_CAVEAT
-
     print(f"set-up {setup.name}: {setup.description}")
     for touch in setup.touches:
         print(
@@ -303,7 +300,7 @@ def _print_setup(data: dict[str, object], setup, assessment) -> None:
             f"tool-point error; X {accuracy.x_um:.3g}, Y {accuracy.y_um:.3g}, Z {accuracy.z_um:.3g} µm; largest 1σ "
             f"{accuracy.sigma_max_um:.3g} µm)"
         )
-        print(f"  {SETUP_CAVEAT}")
+        print(f"  {data['caveat']}")
 
 
 def run_setup(args: argparse.Namespace) -> int:
@@ -330,7 +327,8 @@ def run_setup(args: argparse.Namespace) -> int:
 
 
 def _designed_setup(args: argparse.Namespace):
-    """``--setup``: the set-up, the design model, its mixed design and what that design determines."""
+    """``--setup``: the set-up, the design model, its mixed design, what that design determines and the error
+    budget it was assessed under."""
     from calib.design.mixed import design_setup
     from calib.estimation.setup_fit import assess_setup
     from calib.setup.references import ReferenceSetup
@@ -341,29 +339,24 @@ def _designed_setup(args: argparse.Namespace):
             "indicators itself (the plate with one indicator is --setup plate); give one of them"
         )
     _refuse_plate_options(args)
-    budget, workspace = _setup_budget(args)
+    # the error budget from the options a set-up design shares with the plate's (the sensing's defaults, the
+    # backlash estimated as the set-up fit does): the indicator's noise and resolution, the screws' declared lead
+    # (design); where accuracy is claimed (design)
+    options = ("indicator_noise", "indicator_resolution", "lead_ppm", "lead_periodic_um")
+    budget = common.error_budget(vars(args), options, lost_motion=0.0)
+    workspace = common.workspace_of(getattr(args, "workspace", None))
     setup = ReferenceSetup.load(args.setup)
     geometry = Geometry.load(args.machine)
     setup.check_on(geometry)  # refused before "designing" is said (design_setup checks it too)
     print(f"designing over set-up {setup.name} on {geometry.name} …", file=sys.stderr, flush=True)
     design = design_setup(geometry, setup, rng=args.seed, budget=budget, progress=common.progress_printer(True))
-    return setup, geometry, design, assess_setup(geometry, setup, design.rows, budget=budget, workspace=workspace)
-
-
-def _setup_budget(args: argparse.Namespace):
-    """A set-up design's error budget and workspace from the options it shares with the plate's (the sensing's
-    defaults, the backlash estimated as the set-up fit does): the indicator's noise and resolution, the screws'
-    declared lead (``design``), where accuracy is claimed (``design``)."""
-    options = ("indicator_noise", "indicator_resolution", "lead_ppm", "lead_periodic_um")
-    return common.error_budget(vars(args), options, lost_motion=0.0), common.workspace_of(
-        getattr(args, "workspace", None)
-    )
+    assessment = assess_setup(geometry, setup, design.rows, budget=budget, workspace=workspace)
+    return setup, geometry, design, assessment, budget
 
 
 def _tied_comparison(setup, geometry: Geometry, rows, budget=None) -> dict[str, object] | None:
     """What tying a machine's shared joints (one point each, fewer parameters) changes over the same rows."""
     from calib.estimation.setup_fit import assess_setup
-    from calib.machine.geometry import shared_joints
 
     shared = shared_joints(geometry)
     if geometry.tied or not (shared["base"] or shared["platform"]):
@@ -378,9 +371,9 @@ def _tied_comparison(setup, geometry: Geometry, rows, budget=None) -> dict[str, 
 
 
 def run_observe_setup(args: argparse.Namespace) -> int:
-    setup, geometry, design, assessment = _designed_setup(args)
+    setup, geometry, design, assessment, budget = _designed_setup(args)
     data = {**_setup_data(setup, geometry, assessment), "condition_number": design.condition_number}
-    tied = _tied_comparison(setup, geometry, design.rows, _setup_budget(args)[0])
+    tied = _tied_comparison(setup, geometry, design.rows, budget)
     if tied is not None:
         data["shared_joints_tied"] = tied
     if args.json:
@@ -403,7 +396,7 @@ def run_observe_setup(args: argparse.Namespace) -> int:
 def run_design_setup(args: argparse.Namespace, out: Path) -> int:
     from calib.design.mixed import save_setup_design
 
-    setup, geometry, design, assessment = _designed_setup(args)
+    setup, geometry, design, assessment, _ = _designed_setup(args)
     save_setup_design(design, geometry, out, source=str(args.setup), seed=args.seed, assessment=assessment)
     data = _setup_data(setup, geometry, assessment)
     if args.json:
@@ -442,6 +435,6 @@ def add_parsers(commands) -> None:
     option("--per-plane", type=int, default=60, action=_Given, help="configurations per plane")
     option("--out", required=True, help="design folder to write")
     option("--force", action="store_true", help="replace an existing folder")
-    option("--flatness", type=float, default=common.sensing_um("flatness"), action=_Given, help="table P-V, µm")
+    _sensing_option(design, "flatness", "table P-V, µm", action=_Given)
     common.add_accuracy_options(design, accept=False)
     common.add_json_option(design, "design.toml's tables, the predicted standard errors and accuracy, and the problems")

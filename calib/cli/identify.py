@@ -107,9 +107,7 @@ def _commanded_model(trace_path: Path, header: str, commanded: str | None) -> Ge
     the trace's header ``model`` — a machine file relative to the trace's own folder (so that a copied run folder
     keeps working; never looked for in the working directory, where another run's file would predict silently
     wrong), or an embedded machine's name."""
-    if commanded:
-        source, path = commanded, commanded
-    else:
+    if not commanded:
         beside = trace_path.parent / header
         named_file = header.endswith(".toml") or "/" in header or "\\" in header or Path(header).is_absolute()
         if not beside.is_file() and named_file:
@@ -117,11 +115,12 @@ def _commanded_model(trace_path: Path, header: str, commanded: str | None) -> Ge
                 f"{trace_path}: the header's model {header!r} is a machine file relative to the trace's folder, and "
                 f"{os.path.normpath(beside)} is not there (a trace copied without it?); give --commanded MACHINE_FILE"
             )
-        source, path = f"{header!r} (the header's model)", str(beside) if beside.is_file() else header
+    source = commanded or f"{header!r} (the header's model)"
     try:
-        if not commanded and not beside.is_file():  # an embedded name: never a file of the working directory
-            return Geometry.embedded(header)
-        return Geometry.load(path)
+        if commanded:
+            return Geometry.load(commanded)
+        # not a file beside the trace: an embedded name, never a file of the working directory
+        return Geometry.load(str(beside)) if beside.is_file() else Geometry.embedded(header)
     except HexcalError as error:
         raise HexcalError(
             f"{trace_path}: the controller's model {source} cannot be loaded ({error}); give --commanded MACHINE_FILE"

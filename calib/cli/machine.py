@@ -17,6 +17,9 @@ from calib.machine.geometry import Geometry, shared_joints
 from calib.machine.machine_file import available_machines
 from calib.machine.rotation import TWIST_COORDINATES
 
+#: The geometry's arrays in the machine's report, each as ``NAME_mm``.
+_ARRAYS = ("base_joints", "platform_joints", "leg_offsets", "stroke", "base_origin", "probe_ball", "indicator_balls")
+
 
 def _machine_report(geometry: Geometry, source: str) -> dict[str, object]:
     from calib.machine.linuxcnc import recorded_units
@@ -26,13 +29,7 @@ def _machine_report(geometry: Geometry, source: str) -> dict[str, object]:
         "name": geometry.name,
         "source": source,
         "notes": list(geometry.notes),
-        "base_joints_mm": geometry.base_joints.tolist(),
-        "platform_joints_mm": geometry.platform_joints.tolist(),
-        "leg_offsets_mm": geometry.leg_offsets.tolist(),
-        "stroke_mm": geometry.stroke.tolist(),
-        "base_origin_mm": geometry.base_origin.tolist(),
-        "probe_ball_mm": geometry.probe_ball.tolist(),
-        "indicator_balls_mm": geometry.indicator_balls.tolist(),
+        **{f"{name}_mm": getattr(geometry, name).tolist() for name in _ARRAYS},
         "parameters": dict(zip(geometry.parameter_names, geometry.parameters().tolist(), strict=True)),
         "assembly": geometry.assembly,
         "shared_joints": "tied" if geometry.tied else shared_joints(geometry),
@@ -104,8 +101,7 @@ def _print_machine(report: dict[str, object]) -> None:
 
 
 def run_machine_show(args: argparse.Namespace) -> int:
-    geometry = Geometry.load(args.machine)
-    report = _machine_report(geometry, str(args.machine))
+    report = _machine_report(Geometry.load(args.machine), str(args.machine))
     if args.json:
         print_json(report)
     else:
@@ -208,13 +204,9 @@ def run_export_linuxcnc(args: argparse.Namespace) -> int:
     out.mkdir(parents=True, exist_ok=True)
     write_text_atomic(hal_file, hal)
     write_text_atomic(ini_file, ini + "\n")
+    written = [str(hal_file), str(ini_file)]
     print_json(
-        {
-            "written": [str(hal_file), str(ini_file)],
-            "units": units,
-            "controlled_point": args.controlled_point,
-            "setp": _setp_values(hal),
-        }
+        {"written": written, "units": units, "controlled_point": args.controlled_point, "setp": _setp_values(hal)}
     )
     print(
         f"written: {hal_file} (setp lines to include), {ini_file} ([TRAJ] HOME; HOME_OFFSET, HOME and limits per joint)"

@@ -93,8 +93,7 @@ def _repeated_setp(lines: list[str], source: str) -> list[str]:
     seen: dict[str, tuple[int, str]] = {}
     warnings = []
     for number, line in enumerate(lines, start=1):
-        match = _OTHER.match(line)
-        if not match:
+        if not (match := _OTHER.match(line)):
             continue
         pin, value = match.groups()
         first, before = seen.setdefault(pin, (number, value))
@@ -128,29 +127,23 @@ def parse_hal(text: str, source: str = "<hal>") -> HalJoints:
     joint_axes: list[str] = []
     warnings = _repeated_setp(text.splitlines(), source)
     for number, line in enumerate(text.splitlines(), start=1):
-        match = _SETP.match(line)
-        if not match:
-            other = _OTHER.match(line)
-            if other and other.group(1) not in FORWARD_CONTROLS:
-                try:
-                    value = float(other.group(2))
-                except ValueError:
-                    value = math.nan
-                setting = f"{other.group(1)} = {other.group(2)} (line {number})"
-                key = other.group(1).removeprefix("genhexkins.")
-                if key in Z_OFFSETS and math.isfinite(value):
-                    offsets[key] = value
-                elif _JOINT_AXIS.match(other.group(1)):
-                    joint_axes.append(setting)  # used by the strut length correction only
-                elif value != 0.0:
-                    unmodelled.append(setting)
-            continue
-        try:
-            found[match.group(1)] = float(match.group(5))
-        except ValueError:
-            raise MachineFileError(
-                f"{source}:{number}: {match.group(1)}: expected a number, got {match.group(5)!r}"
-            ) from None
+        if match := _SETP.match(line):
+            try:
+                found[match.group(1)] = float(match.group(5))
+            except ValueError:
+                raise MachineFileError(
+                    f"{source}:{number}: {match.group(1)}: expected a number, got {match.group(5)!r}"
+                ) from None
+        elif (other := _OTHER.match(line)) and other.group(1) not in FORWARD_CONTROLS:
+            value = _number_or_nan(other.group(2))
+            setting = f"{other.group(1)} = {other.group(2)} (line {number})"
+            key = other.group(1).removeprefix("genhexkins.")
+            if key in Z_OFFSETS and math.isfinite(value):
+                offsets[key] = value
+            elif _JOINT_AXIS.match(other.group(1)):
+                joint_axes.append(setting)  # used by the strut length correction only
+            elif value != 0.0:
+                unmodelled.append(setting)
     if unmodelled and joint_axes:
         unmodelled.append(f"the joint axes it uses ({len(joint_axes)} genhexkins.base-n/platform-n settings)")
     if unmodelled:
@@ -160,11 +153,10 @@ def parse_hal(text: str, source: str = "<hal>") -> HalJoints:
             "calibration (and back afterwards), or leave them out"
         )
     keys = [f"genhexkins.{part}.{n}.{axis}" for part in ("base", "platform") for n in range(6) for axis in "xyz"]
-    for key in keys:
-        if key not in found:
-            raise MachineFileError(
-                f"{source}: {key} is missing (expected setp lines for genhexkins.{{base,platform}}.0..5.{{x,y,z}})"
-            )
+    if missing := [key for key in keys if key not in found]:
+        raise MachineFileError(
+            f"{source}: {missing[0]} is missing (expected setp lines for genhexkins.{{base,platform}}.0..5.{{x,y,z}})"
+        )
     base, platform = np.array([found[key] for key in keys]).reshape(2, 6, 3)
     return HalJoints(base, platform, offsets, tuple(warnings))
 
@@ -198,12 +190,9 @@ def parse_ini(text: str, source: str = "<ini>", units: str | None = None) -> Ini
     sections: dict[str, dict[str, str]] = {}
     section = None
     for line in text.splitlines():
-        heading = _SECTION.match(line)
-        if heading:
+        if heading := _SECTION.match(line):
             section = sections.setdefault(heading.group(1), {})
-            continue
-        match = _KEY.match(line)
-        if match and section is not None:
+        elif (match := _KEY.match(line)) and section is not None:
             section[match.group(1)] = match.group(2)
     if units is not None and units not in UNITS_MM:
         raise MachineFileError(f"--units {units!r}: expected mm or inch")
@@ -225,12 +214,9 @@ def parse_ini(text: str, source: str = "<ini>", units: str | None = None) -> Ini
     def joint_values(key: str, required: bool) -> np.ndarray:
         values = []
         for n in range(6):
-            raw = sections.get(f"JOINT_{n}", {}).get(key)
+            raw = sections.get(f"JOINT_{n}", {}).get(key, None if required else math.nan)  # float(nan): not given
             if raw is None:
-                if required:
-                    raise MachineFileError(f"{source}: {key} missing for [JOINT_{n}]")
-                values.append(math.nan)
-                continue
+                raise MachineFileError(f"{source}: {key} missing for [JOINT_{n}]")
             try:
                 values.append(float(raw))
             except ValueError:
@@ -249,12 +235,16 @@ def parse_ini(text: str, source: str = "<ini>", units: str | None = None) -> Ini
     )
 
 
+def _number_or_nan(text: str) -> float:
+    try:
+        return float(text)
+    except ValueError:
+        return math.nan
+
+
 def _home_pose(raw: str, source: str) -> np.ndarray:
     """``[TRAJ] HOME = X Y Z A B C`` → (6,) in machine units and degrees."""
-    try:
-        values = np.array([float(v) for v in raw.split()])
-    except ValueError:
-        values = np.array([])
+    values = np.array([_number_or_nan(v) for v in raw.split()])
     if values.shape != (6,) or not np.all(np.isfinite(values)):
         raise MachineFileError(f"{source}: [TRAJ] HOME = {raw!r}: expected six numbers X Y Z A B C")
     return values
@@ -324,11 +314,9 @@ class LinuxcncImport:
 def recorded_units(geometry: Geometry) -> str | None:
     """The configuration's length unit the machine file recorded at import (mm or inch), or None."""
     recorded = dict(geometry.controller).get(UNITS_KEY)
-    if recorded is None:
-        return None
-    for name in ("mm", "inch"):
-        if recorded == UNITS_MM[name]:
-            return name
+    names = {UNITS_MM[name]: name for name in ("mm", "inch")}
+    if recorded is None or recorded in names:
+        return names.get(recorded)
     raise MachineFileError(
         f"[controller] {UNITS_KEY} = {recorded!r}: expected 1.0 (mm) or 25.4 (inch), the configuration's length unit"
     )
@@ -379,7 +367,6 @@ def read_configuration(
     """
     hal = Path(hal)
     parsed = parse_hal(hal.read_text(encoding="utf-8"), str(hal))
-    base, platform = parsed.base, parsed.platform
     notes: list[str] = []
     reference = None
     if offsets is None:
@@ -395,7 +382,7 @@ def read_configuration(
             raise MachineFileError(f"--units {units!r}: expected mm or inch")
         scale, said = UNITS_MM[units or "mm"], f"--units {units or 'mm'}"
     unit_name = "inch" if scale != 1.0 else "mm"
-    _check_size(base * scale, hal, ini, unit_name, said)
+    _check_size(parsed.base * scale, hal, ini, unit_name, said)
     if offsets is None:
         if scale != 1.0:  # the HAL's joint coordinates are in the same machine units
             notes.append(f"{ini}: LINEAR_UNITS inch: every length converted to mm (× 25.4)")
@@ -404,7 +391,7 @@ def read_configuration(
         notes += assumed
         if joints.home is not None:  # the controller's home: the assembly mode the machine runs in
             reference = np.r_[np.deg2rad(joints.home[3:]), joints.home[:3] * scale]
-    base, platform = base * scale, platform * scale
+    base, platform = parsed.base * scale, parsed.platform * scale
     z_offsets = {key: value * scale for key, value in parsed.z_offsets.items() if value != 0.0}
     if z_offsets:  # as genhexkins does: added to the Z coordinate of every joint, base and platform
         shift = np.array([0.0, 0.0, sum(z_offsets.values())])
@@ -425,10 +412,10 @@ def read_configuration(
         ) from None
     if reference is not None:
         notes.append(f"{ini}: [TRAJ] HOME is the reference pose: the platform is {geometry.assembly}")
-    if z_offsets:
-        geometry = dataclasses.replace(geometry, controller=tuple(z_offsets.items()))
-    if notes:
-        geometry = dataclasses.replace(geometry, notes=(*geometry.notes, *notes))
+    if z_offsets or notes:
+        geometry = dataclasses.replace(
+            geometry, controller=tuple(z_offsets.items()) or geometry.controller, notes=(*geometry.notes, *notes)
+        )
     return LinuxcncImport(geometry, unit_name, parsed.warnings)
 
 
@@ -513,18 +500,16 @@ def export_hal(
     if controlled_point == "probe":
         geometry = controlled_at_probe(geometry)
     scale = 1.0 / UNITS_MM[units]
-    advice = textwrap.wrap(tool_point_advice(geometry, units), 110)
-    stamp = datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%d %H:%M UTC")
     lines = [
         f"# genhexkins parameters written by hexcal from machine '{geometry.name}'",
         f"# machine file: {source or '(in memory)'}" + (f"; run: {run}" if run else ""),
-        f"# written {stamp}. Units: {units} (the INI's [TRAJ] LINEAR_UNITS must be {units}). "
-        "Include this file from your HAL configuration.",
+        f"# written {datetime.datetime.now(datetime.UTC):%Y-%m-%d %H:%M UTC}. Units: {units} "
+        f"(the INI's [TRAJ] LINEAR_UNITS must be {units}). Include this file from your HAL configuration.",
         "# Base joints: hexcal's table frame {W} (LinuxCNC's world = the table frame).",
         f"# Platform joints: {frame}.",
         "# Poses: X Y Z of that frame's origin (the controlled point), A B C roll-pitch-yaw in degrees,",
         "# R = Rz(C)*Ry(B)*Rx(A) (hexcal's angles in rad).",
-        *(f"# {line}" for line in advice),
+        *(f"# {line}" for line in textwrap.wrap(tool_point_advice(geometry, units), 110)),
     ]
     z_offsets = {key: value for key, value in geometry.controller if key in Z_OFFSETS}
     shift = np.array([0.0, 0.0, sum(z_offsets.values())])
@@ -533,8 +518,7 @@ def export_hal(
         for n, joint in enumerate(joints - shift):
             for axis, value in zip("xyz", joint, strict=True):
                 lines.append(f"setp genhexkins.{part}.{n}.{axis} {float(value) * scale!r}")
-    for key, value in z_offsets.items():
-        lines.append(f"setp genhexkins.{key} {float(value) * scale!r}")
+    lines += [f"setp genhexkins.{key} {float(value) * scale!r}" for key, value in z_offsets.items()]
     ini = [
         f"# Leg offsets of '{geometry.name}' (hexcal q_off): strut length at encoder zero, {units}.",
         "# genhexkins joints are absolute strut lengths: with the home switch at encoder zero,",
@@ -588,8 +572,7 @@ def user_point(geometry: Geometry, points: np.ndarray) -> np.ndarray:
     points = np.asarray(points, dtype=float)
     if geometry.user_frame is None:
         return points
-    rotation, origin = geometry.user_frame[:3, :3], geometry.user_frame[:3, 3]
-    return (points - origin) @ rotation
+    return (points - geometry.user_frame[:3, 3]) @ geometry.user_frame[:3, :3]
 
 
 def linuxcnc_pose(geometry: Geometry, poses: np.ndarray, units: str = "mm") -> np.ndarray:
@@ -611,8 +594,7 @@ def genhexkins_inverse(base: np.ndarray, platform: np.ndarray, pose: np.ndarray,
     shift = np.array([0.0, 0.0, float(z_offset)])
     base, platform = np.asarray(base, dtype=float) + shift, np.asarray(platform, dtype=float) + shift
     R = rotation_matrix(np.deg2rad(pose[..., 3:]))
-    legs = pose[..., None, :3] + np.einsum("...jk,ik->...ij", R, platform) - base
-    return np.linalg.norm(legs, axis=-1)
+    return np.linalg.norm(pose[..., None, :3] + np.einsum("...jk,ik->...ij", R, platform) - base, axis=-1)
 
 
 def hexcal_pose_to_linuxcnc(pose: np.ndarray) -> np.ndarray:

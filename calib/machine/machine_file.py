@@ -99,8 +99,7 @@ def canonical_platform_frame(platform: np.ndarray, frame_joints: tuple[int, int]
     x_axis = platform[toward] - platform[0]
     x_axis /= np.linalg.norm(x_axis)
     normal = np.cross(x_axis, platform[plane] - platform[0])
-    length = np.linalg.norm(normal)
-    if length < COINCIDENT_JOINT_DISTANCE:
+    if (length := np.linalg.norm(normal)) < COINCIDENT_JOINT_DISTANCE:
         raise MachineFileError(
             f"platform.joints: P1, P{toward + 1} and P{plane + 1} are collinear, so the platform frame {{P}} is "
             "undefined"
@@ -125,16 +124,12 @@ def choose_frame_joints(platform: np.ndarray) -> tuple[int, int]:
 
     def spread(toward: int, plane: int) -> float:
         axis = platform[toward] - platform[0]
-        length = np.linalg.norm(axis)
-        if length < COINCIDENT_JOINT_DISTANCE:
+        if (length := np.linalg.norm(axis)) < COINCIDENT_JOINT_DISTANCE:
             return 0.0
         return float(np.linalg.norm(np.cross(axis / length, platform[plane] - platform[0])))
 
-    if spread(*DEFAULT_FRAME_JOINTS) >= COINCIDENT_JOINT_DISTANCE:
-        return DEFAULT_FRAME_JOINTS
+    # the first pair tried is DEFAULT_FRAME_JOINTS (P2, P6); spread() is 0 for a joint on P1: it is passed over
     for toward in range(1, N_LEGS):
-        if np.linalg.norm(platform[toward] - platform[0]) < COINCIDENT_JOINT_DISTANCE:
-            continue
         for plane in range(N_LEGS - 1, 0, -1):
             if plane != toward and spread(toward, plane) >= COINCIDENT_JOINT_DISTANCE:
                 return toward, plane
@@ -162,8 +157,7 @@ def canonical_joints(
 
     if np.any(np.abs(base[0]) > CANONICAL_TOLERANCE):
         shift = base[0].copy()
-        base = base - shift
-        origin = origin + shift
+        base, origin = base - shift, origin + shift
         notes.append(
             f"base joints shifted by {_fmt(-shift)} mm so that B1 is the origin of {{B}}; "
             f"base_origin became {_fmt(origin)} mm"
@@ -182,8 +176,7 @@ def canonical_joints(
     if off_canonical > CANONICAL_TOLERANCE or platform[toward, 0] <= 0.0:
         frame = canonical_platform_frame(platform, frame_joints)
         offset = platform[0].copy()
-        platform = (platform - offset) @ frame
-        probe = (probe - offset) @ frame
+        platform, probe = (platform - offset) @ frame, (probe - offset) @ frame
         if balls is not None:
             balls = (balls - offset) @ frame
         if reference_pose is not None:
@@ -225,10 +218,9 @@ def coincident_pairs(points: np.ndarray) -> list[tuple[int, int]]:
 
 
 def _coincident(points: np.ndarray, field: str, label: str) -> list[str]:
-    distance = np.linalg.norm(points[:, None, :] - points[None, :, :], axis=-1)
     return [
         f"{field}: {label}{a + 1} and {label}{b + 1} coincide (distance "
-        f"{distance[a, b]:.3g} mm, expected at least {COINCIDENT_JOINT_DISTANCE} mm)"
+        f"{np.linalg.norm(points[a] - points[b]):.3g} mm, expected at least {COINCIDENT_JOINT_DISTANCE} mm)"
         for a, b in coincident_pairs(points)
     ]
 
@@ -237,8 +229,7 @@ def joint_followers(points: np.ndarray) -> dict[int, int]:
     """Each point (0-based) that coincides with an earlier one, and the first of its group."""
     leaders: dict[int, int] = {}
     for a, b in coincident_pairs(np.asarray(points, dtype=float)):
-        if b not in leaders:
-            leaders[b] = leaders.get(a, a)
+        leaders.setdefault(b, leaders.get(a, a))
     return leaders
 
 
@@ -258,13 +249,11 @@ def check_joint_layout(
         f"legs {a + 1} and {b + 1}: join the same base joint and the same platform joint (one leg twice)"
         for a, b in sorted(both)
     ]
-    try:
-        if frame_joints is None:
-            choose_frame_joints(platform)
-        else:
-            canonical_platform_frame(platform, frame_joints)
-    except MachineFileError as error:
-        found += list(error.problems)
+    problems = _Problems(found)  # the list it fills
+    if frame_joints is None:
+        problems.check(choose_frame_joints, platform)
+    else:
+        problems.check(canonical_platform_frame, platform, frame_joints)
     if balls is not None:
         found += _coincident(balls, "indicators.balls", "ball ")
     for k in np.flatnonzero(offsets <= 0.0):
@@ -273,19 +262,16 @@ def check_joint_layout(
         found.append(f"legs.stroke: expected [lower, upper] with lower < upper, got {stroke.tolist()}")
     elif np.any(offsets > 0.0) and np.any(offsets + stroke[0] <= 0.0):
         found.append(f"legs.stroke: the lower end {stroke[0]} mm makes a leg length ≤ 0 (offsets {offsets.tolist()})")
-    if found:
-        raise MachineFileError(*found)
+    problems.raise_any()
 
 
 def check_controller(settings: object) -> tuple[tuple[str, float], ...]:
     """(key, value) pairs with string keys and finite values, in the given order."""
     pairs = tuple(settings.items()) if isinstance(settings, Mapping) else tuple(settings)
-    checked = []
     for key, value in pairs:
         if not isinstance(key, str) or not isinstance(value, int | float) or not math.isfinite(value):
             raise HexcalError(f"controller.{key}: expected a finite number (mm), got {value!r}")
-        checked.append((key, float(value)))
-    return tuple(checked)
+    return tuple((key, float(value)) for key, value in pairs)
 
 
 def check_user_frame(frame: object) -> np.ndarray:
@@ -319,10 +305,9 @@ _OPTIONAL_TABLES = ("indicators", "assembly")
 def _number(value: object, field: str) -> float:
     if isinstance(value, bool) or not isinstance(value, int | float):
         raise MachineFileError(f"{field}: expected a number, got {value!r}")
-    number = float(value)
-    if not math.isfinite(number):
+    if not math.isfinite(value):
         raise MachineFileError(f"{field}: expected a finite number, got {value!r}")
-    return number
+    return float(value)
 
 
 def _vector(value: object, field: str, length: int) -> np.ndarray:
@@ -352,8 +337,7 @@ def _table(data: Mapping[str, object], key: str, required: bool = True) -> Mappi
 
 def _unknown_keys(table: Mapping[str, object], table_name: str) -> None:
     allowed = _TABLE_KEYS[table_name]
-    unknown = sorted(set(table) - allowed)
-    if unknown:
+    if unknown := sorted(set(table) - allowed):
         raise MachineFileError(f"[{table_name}]: unknown key(s) {unknown}; expected {sorted(allowed)}")
 
 
@@ -390,8 +374,7 @@ def _controller_table(data: Mapping[str, object]) -> tuple[tuple[str, float], ..
 
 def _fields_from_mapping(data: Mapping[str, object], default_name: str) -> MachineFields:
     problems = _Problems()
-    unknown = sorted(set(data) - _TOP_LEVEL)
-    if unknown:
+    if unknown := sorted(set(data) - _TOP_LEVEL):
         problems.found.append(f"unknown table(s) or key(s) {unknown}; expected {sorted(_TOP_LEVEL)}")
     name = data.get("name", default_name)
     if not isinstance(name, str) or not name:
@@ -417,15 +400,13 @@ def _fields_from_mapping(data: Mapping[str, object], default_name: str) -> Machi
     balls = field("indicators", "balls", _matrix, 3)
     pose = field("assembly", "reference_pose", _vector, 6)
     legs_table, platform_table = tables["legs"] or {}, tables["platform"] or {}
-    tied = False
-    if "shared_joints" in legs_table:
-        mode = legs_table["shared_joints"]
-        if mode not in ("tied", "separate"):
-            problems.found.append(f'legs.shared_joints: expected "tied" or "separate", got {mode!r}')
-        tied = mode == "tied"
-    frame_joints = None
-    if "frame_joints" in platform_table:
-        frame_joints = problems.check(_frame_joints, platform_table["frame_joints"])
+    mode = legs_table.get("shared_joints", "separate")
+    if mode not in ("tied", "separate"):
+        problems.found.append(f'legs.shared_joints: expected "tied" or "separate", got {mode!r}')
+    tied = mode == "tied"
+    frame_joints = (
+        problems.check(_frame_joints, platform_table["frame_joints"]) if "frame_joints" in platform_table else None
+    )
     user_frame = None
     if ("user_frame_origin" in platform_table) != ("user_frame_axes" in platform_table):
         problems.found.append("[platform]: user_frame_origin and user_frame_axes go together")
@@ -468,14 +449,13 @@ def _toml_matrix(rows: np.ndarray) -> str:
 def machine_toml(fields: MachineFields, assembly: str) -> str:
     """The machine file's text of ``fields`` (joints in the canonical frames; ``assembly`` names the reference pose's
     assembly mode in a comment); floats are written in full, so reading it back is exact."""
-    matrix, vector = _toml_matrix, _toml_vector
     text = (
         "# hexcal machine file: mm; frames as in conventions §2.\n"
         f"name = {_toml.value(fields.name)}\n\n"
         "[base]      # joint centres B_i in {B} (B1 at the origin, orientation of {W})\n"
-        f"joints = {matrix(fields.base_joints)}\n\n"
+        f"joints = {_toml_matrix(fields.base_joints)}\n\n"
         "[platform]  # joint centres P_i in the canonical {P}\n"
-        f"joints = {matrix(fields.platform_joints)}\n"
+        f"joints = {_toml_matrix(fields.platform_joints)}\n"
     )
     if fields.frame_joints != DEFAULT_FRAME_JOINTS:
         text += (
@@ -485,28 +465,28 @@ def machine_toml(fields: MachineFields, assembly: str) -> str:
     if fields.user_frame is not None:
         text += (
             "# the platform frame the user gave {U}, in {P}: its origin (the controlled point) and axes\n"
-            f"user_frame_origin = {vector(fields.user_frame[:3, 3])}\n"
-            f"user_frame_axes = {matrix(fields.user_frame[:3, :3].T)}   # rows X_U, Y_U, Z_U\n"
+            f"user_frame_origin = {_toml_vector(fields.user_frame[:3, 3])}\n"
+            f"user_frame_axes = {_toml_matrix(fields.user_frame[:3, :3].T)}   # rows X_U, Y_U, Z_U\n"
         )
     text += (
         "\n[legs]\n"
-        f"offset = {vector(fields.leg_offsets)}   # q_off,i: length at encoder zero\n"
-        f"stroke = {vector(fields.stroke)}   # encoder range [lower, upper]\n"
+        f"offset = {_toml_vector(fields.leg_offsets)}   # q_off,i: length at encoder zero\n"
+        f"stroke = {_toml_vector(fields.stroke)}   # encoder range [lower, upper]\n"
     )
     if fields.tied:
         text += 'shared_joints = "tied"   # legs sharing a joint end on one point (fewer parameters)\n'
     text += (
         "\n[world]\n"
-        f"base_origin = {vector(fields.base_origin)}   # B1 in {{W}}, the table frame\n\n"
+        f"base_origin = {_toml_vector(fields.base_origin)}   # B1 in {{W}}, the table frame\n\n"
         "[probe]\n"
-        f"ball = {vector(fields.probe_ball)}   # single-indicator contact ball in {{P}}\n\n"
+        f"ball = {_toml_vector(fields.probe_ball)}   # single-indicator contact ball in {{P}}\n\n"
         "[indicators]  # three-indicator set-up (C3), balls in {P}\n"
-        f"balls = {matrix(fields.indicator_balls)}\n"
+        f"balls = {_toml_matrix(fields.indicator_balls)}\n"
     )
     if fields.reference_pose is not None:
         text += (
             "\n[assembly]  # a pose of {P} in {W} on the machine's assembly mode (the controller's home)\n"
-            f"reference_pose = {vector(fields.reference_pose)}   # rad, mm ({assembly})\n"
+            f"reference_pose = {_toml_vector(fields.reference_pose)}   # rad, mm ({assembly})\n"
         )
     if fields.controller:
         text += "\n[controller]  # the controller's settings folded into the joints, mm (kept to write it back)\n"

@@ -28,7 +28,15 @@ from calib.design.record import Design
 from calib.errors import HexcalError
 from calib.estimation.result import IdentificationResult, row_labels
 from calib.run import layout
-from calib.run.record import VIRTUAL_KINDS, Evaluation, RunRecord, load_identification, load_validation, read_summary
+from calib.run.record import (
+    VIRTUAL_KINDS,
+    Evaluation,
+    RunRecord,
+    RunSettings,
+    load_identification,
+    load_validation,
+    read_summary,
+)
 from calib.setup.references import ReferenceSetup
 
 
@@ -82,7 +90,7 @@ class RunContents:
         return cls(folder, read, design, load_identification(folder), load_validation(folder), summary, measurements)
 
     @property
-    def settings(self) -> dict[str, object]:
+    def settings(self) -> RunSettings:
         return self.record.settings
 
     @property
@@ -105,7 +113,7 @@ class RunContents:
         """The run's recording file, where it was recorded (a virtual run's; a set-up run's record names it)."""
         if self.record.setup is not None:
             return self.record.setup.recording
-        return layout.RECORDING_FILE if self.virtual and self.settings.get("recording") else None
+        return layout.RECORDING_FILE if self.virtual and self.settings.recording else None
 
     @functools.cached_property
     def row_labels(self) -> list[str]:

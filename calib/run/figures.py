@@ -86,8 +86,7 @@ def plot_accuracy_map(ident: IdentificationResult, path, volume: np.ndarray | No
     volume = ident.workspace.poses(model) if volume is None else volume
     level = volume[np.all(np.isclose(volume[:, :3], home[:3]), axis=1) & np.isclose(volume[:, 5], home[5])]
     low, high = level[:, 3:5].min(axis=0), level[:, 3:5].max(axis=0)
-    xs, ys = np.linspace(low[0], high[0], 21), np.linspace(low[1], high[1], 21)
-    X, Y = np.meshgrid(xs, ys, indexing="ij")
+    X, Y = np.meshgrid(np.linspace(low[0], high[0], 21), np.linspace(low[1], high[1], 21), indexing="ij")
     grid = np.tile(home, (X.size, 1))
     grid[:, 3], grid[:, 4] = X.ravel(), Y.ravel()
     sigma = per_axis_sigma(model, ident.covariance, ident.parameters, np.vstack([home, grid]))[1:] * 1e3
@@ -180,8 +179,7 @@ def plot_ballbar(
     figure, axes = plt.subplots(1, len(planes), figsize=(4.6 * len(planes), 4.8), subplot_kw={"projection": "polar"})
     # The polar axes' angle labels lie outside them: room for those, the titles and the suptitle.
     fixed_margins(figure, left=0.55, right=0.45, bottom=0.35, top=0.8, wspace=0.25)
-    axes = np.atleast_1d(axes)
-    for ax, plane in zip(axes, planes, strict=True):
+    for ax, plane in zip(np.atleast_1d(axes), planes, strict=True):
         spans = []
         for key, trace in traces.items():
             if not key.startswith(plane) or (result := results[key]) is None:

@@ -283,13 +283,45 @@ _SUMMARY_KEYS = (
 
 
 @dataclasses.dataclass(frozen=True)
+class RunSettings:
+    """What ran (``settings.json``), read by attribute: lengths in mm, None where the run's kind has no such setting.
+
+    A virtual run's file is the lab's settings, a driver run's the options it ran with (``driver`` names the
+    driver); :attr:`values` keeps the file's object whole, so it is written back as it was read.
+    """
+
+    values: dict[str, object] = dataclasses.field(default_factory=dict)
+    seed: int | None = None
+    physics: bool = False
+    ideal: bool = False
+    recording: bool = False
+    driver: str | None = None
+    indicator_noise_mm: float | None = None
+    indicator_resolution_mm: float | None = None
+    flatness_mm: float | None = None
+    offset_error_mm: float | None = None
+    other_error_mm: float | None = None
+
+    @classmethod
+    def from_json(cls, values: dict[str, object]) -> RunSettings:
+        """The settings of a ``settings.json`` object (its keys carry no unit: every length in it is in mm)."""
+        keys = {field.name: field.name.removesuffix("_mm") for field in dataclasses.fields(cls)[1:]}
+        given = {name: values[key] for name, key in keys.items() if values.get(key) is not None}
+        return cls(dict(values), **given)
+
+    def to_json(self) -> dict[str, object]:
+        """The ``settings.json`` object."""
+        return json.loads(json.dumps(self.values))
+
+
+@dataclasses.dataclass(frozen=True)
 class RunRecord:
     """Everything a run reports, typed (``summary.json``).
 
     Attributes
     ----------
     kind : {"virtual", "driver", "setup-commission", "setup-driver"}
-    settings : dict
+    settings : RunSettings
         What ran (``settings.json``).
     profile : str or None
         The virtual machine's profile of imperfections (``profile.toml``); None for a real machine.
@@ -302,7 +334,7 @@ class RunRecord:
     """
 
     kind: str
-    settings: dict[str, object]
+    settings: RunSettings
     condition_number: float | None
     procedure: ProcedureRecord
     identification: IdentificationRecord
@@ -347,7 +379,7 @@ class RunRecord:
         kind = str(summary.get("kind", "virtual"))
         return cls(
             kind=kind,
-            settings=settings,
+            settings=RunSettings.from_json(settings),
             condition_number=summary.get("condition_number"),
             procedure=ProcedureRecord(
                 planned=int(summary["configurations_planned"]),
@@ -385,7 +417,7 @@ class RunRecord:
         A run's report, made before its ``summary.json`` is written (once, when every phase is timed),
         so reads exactly what ``hexcal report`` on the folder reads later.
         """
-        return json.loads(self.to_json()), json.loads(json.dumps(self.settings))
+        return json.loads(self.to_json()), self.settings.to_json()
 
 
 def read_summary(folder: str | os.PathLike[str]) -> tuple[dict[str, object], dict[str, object]]:

@@ -44,15 +44,10 @@ def _blocks(*blocks: str | list[str] | None) -> list[str]:
 
 def _ballbar_lines(run: RunContents) -> list[str]:
     """The circular tests of the run's ballbar traces, with the plot."""
-    traces = ballbar_traces(run.folder)
-    if not traces:
+    if not (traces := ballbar_traces(run.folder)):
         return []
     radius = next(iter(next(iter(traces.values())).values())).radius
-    instrument = (
-        " The virtual bar has its own noise, resolution, ±1 mm range and a centre ball placed by hand."
-        if run.virtual
-        else ""
-    )
+    instrument = " The virtual bar has its own noise, resolution, ±1 mm range and a centre ball placed by hand."
     table = [
         "| model | plane | G ccw (µm) | G cw (µm) | scale mismatch (ppm) | squareness (µrad) | local (µm) |",
         "|---|---|---|---|---|---|---|",
@@ -64,12 +59,9 @@ def _ballbar_lines(run: RunContents) -> list[str]:
             if not results:
                 continue
             cells = [f"{r.circular_deviation_um:.2f}" if r else "over range" for r in results]
-            first = next((r for r in results if r is not None), None)
-            shape = (
-                [f"{first.scale_mismatch_ppm:+.1f}", f"{first.squareness_urad:+.1f}", f"{first.local_um:.2f}"]
-                if first
-                else ["—"] * 3
-            )
+            shape = ["—"] * 3
+            if first := next((r for r in results if r is not None), None):
+                shape = [f"{first.scale_mismatch_ppm:+.1f}", f"{first.squareness_urad:+.1f}", f"{first.local_um:.2f}"]
             table.append(f"| {model} | {plane.upper()} | {' | '.join(cells)} | {' | '.join(shape)} |")
     true = {
         plane: v.calibrated_truth_um for plane, v in run.evaluation.ballbar.items() if v.calibrated_truth_um is not None
@@ -82,7 +74,7 @@ def _ballbar_lines(run: RunContents) -> list[str]:
         "## Ballbar (ISO 230-4)",
         f"Circles of radius {radius:.0f} mm about the tool's home position, both directions, commanded with each "
         "model; G is the circular deviation about the least-squares centre, the diagnostics from the trace's shape "
-        f"(conventions §18).{instrument}",
+        f"(conventions §18).{instrument if run.virtual else ''}",
         table,
         f"The truth's own G (the same circles from the true tool points, no instrument errors): {shown}."
         if true
@@ -142,8 +134,7 @@ def _accuracy_statement(run: RunContents) -> list[str]:
         f"| predicted, 95 % of {statement.draws} draws | {statement.max_um:.3g} (median {statement.median_um:.3g}) | "
         f"{statement.x_um:.3g} | {statement.y_um:.3g} | {statement.z_um:.3g} | {statement.orientation_urad:.3g} |",
     ]
-    true = run.evaluation.accuracy_true
-    if true is not None:
+    if (true := run.evaluation.accuracy_true) is not None:
         table += [
             f"| true (the virtual machine itself) | {true.max_um:.3g} | {true.x_um:.3g} | {true.y_um:.3g} | "
             f"{true.z_um:.3g} | {true.orientation_urad:.3g} |",
@@ -207,31 +198,30 @@ def _setup_lines(run: RunContents) -> list[str]:
     """What ran: the machine (the virtual one's truth, testbed and imperfections), then the plate's constraint and
     planes or the set-up's references, and the configurations measured."""
     s, design, proc = run.settings, run.design, run.record.procedure
-    lines = []
     if run.virtual:
-        if s.get("ideal"):
+        if s.ideal:
             sensing = f"ideal sensing ({'' if run.setup is not None else 'flat table, '}exact indicators and encoders)"
         elif run.setup is not None:  # each reference read by the indicator, where the seed placed it
             sensing = (
-                f"{s['indicator_resolution'] * 1e3:g} µm indicators (σ {s['indicator_noise'] * 1e3:g} µm) on the "
+                f"{s.indicator_resolution_mm * 1e3:g} µm indicators (σ {s.indicator_noise_mm * 1e3:g} µm) on the "
                 "set-up's references, mountings and levels as the seed placed them"
             )
         else:
             sensing = (
-                f"the paper's sensing: {s['indicator_resolution'] * 1e3:g} µm indicators "
-                f"(σ {s['indicator_noise'] * 1e3:g} µm), {s['flatness'] * 1e3:g} µm table"
+                f"the paper's sensing: {s.indicator_resolution_mm * 1e3:g} µm indicators "
+                f"(σ {s.indicator_noise_mm * 1e3:g} µm), {s.flatness_mm * 1e3:g} µm table"
             )
-        lines += [
-            f"- machine model: `{design.machine.name}`; true machine drawn with ±{s['offset_error']:g} mm on "
-            f"q_off and ±{s['other_error']:g} mm elsewhere (`truth.toml`)",
-            f"- testbed: {'MuJoCo physics' if s['physics'] else 'kinematic twin'}; {sensing}",
+        lines = [
+            f"- machine model: `{design.machine.name}`; true machine drawn with ±{s.offset_error_mm:g} mm on "
+            f"q_off and ±{s.other_error_mm:g} mm elsewhere (`truth.toml`)",
+            f"- testbed: {'MuJoCo physics' if s.physics else 'kinematic twin'}; {sensing}",
         ]
         if run.profile or run.setup is None:
             lines.append(
                 f"- imperfections: profile `{run.record.profile}` (`profile.toml`): {_imperfections_line(run.profile)}"
             )
     else:
-        lines.append(f"- machine model: `{design.machine.name}`; machine driven through `{s.get('driver', '?')}`")
+        lines = [f"- machine model: `{design.machine.name}`; machine driven through `{s.driver or '?'}`"]
     if run.setup is None:
         return [
             *lines,
@@ -256,9 +246,7 @@ def _setup_lines(run: RunContents) -> list[str]:
 
 def _number(value: object, spec: str = ".2f") -> str:
     """A number of a run's files for a table: "—" where it is not known (null, NaN)."""
-    if value is None or not math.isfinite(float(value)):
-        return "—"
-    return format(float(value), spec)
+    return "—" if value is None or not math.isfinite(float(value)) else format(float(value), spec)
 
 
 def _predicted_and_true(summary: dict) -> tuple[float, float] | None:
@@ -277,8 +265,7 @@ def truth_against_statement(summary: dict) -> list[str]:
     predicted one, the statement did not hold on this run: the true figure is the one to believe, and
     the verdict can still be ``ok`` because it is made only of what a real machine would know.
     """
-    numbers = _predicted_and_true(summary)
-    if numbers is None:
+    if (numbers := _predicted_and_true(summary)) is None:
         return []
     (predicted, true), status = numbers, summary.get("status", "?")
     if true <= predicted:
@@ -323,7 +310,7 @@ def _title(run: RunContents) -> str:
     title, setup, design = "Virtual commissioning" if run.virtual else "Commissioning", run.record.setup, run.design
     if setup is not None:
         return f"# {title} over set-up {setup.setup} — {setup.machine}"
-    seed = f", seed {run.settings['seed']}" if run.virtual else ""
+    seed = f", seed {run.settings.seed}" if run.virtual else ""
     return f"# {title} — {design.machine.name}, {design.operator.name}{seed}"
 
 
@@ -331,9 +318,8 @@ def _rank_lines(run: RunContents) -> list[str]:
     """The fit's rank, its gauge, and what it could not determine beyond the gauge."""
     ident = run.identification
     if run.setup is None:
-        design = run.design
         said = (
-            f"Rank {ident.rank} of {len(design.operator.parameters_for(design.machine))}; fixed (gauge): "
+            f"Rank {ident.rank} of {len(run.design.operator.parameters_for(run.design.machine))}; fixed (gauge): "
             f"{list(ident.gauge)} "
             "at the design's values — the set-up's structural gauge (conventions §9): the base's position on the "
             "table and the machine's turn about the table normal cannot be seen by any plate-based constraint."
@@ -369,8 +355,7 @@ def _setup_accuracy_lines(run: RunContents) -> list[str]:
         "![accuracy](accuracy.png)" if predicted is not None else None,
         _true_volume(run),
     )
-    leads = ident.lead_ppm()
-    if leads is not None:
+    if (leads := ident.lead_ppm()) is not None:
         rows = [
             f"| {leg} | {_number(value, '.1f')} | {_number(sigma, '.1f')} |"
             for leg, (value, sigma) in enumerate(zip(*leads, strict=True), start=1)
@@ -392,8 +377,7 @@ def _plate_result_lines(run: RunContents) -> list[str]:
     """A solved plate fit: its convergence, the parameters beside the truth, the accuracy statement (and figures)."""
     folder, ident, record, evaluation = run.folder, run.identification, run.record, run.evaluation
     figures.plot_convergence(ident, folder / "convergence.png")
-    truth = evaluation.true_values_mm
-    if truth:
+    if truth := evaluation.true_values_mm:
         errors = np.array([ident.values[k] - truth[n] for k, n in enumerate(ident.parameters)])
         figures.plot_parameter_errors(ident.parameters, errors, ident.standard_errors, folder / "parameter-errors.png")
     figures.plot_accuracy_map(ident, folder / "accuracy-map.png", run.volume_poses)
@@ -441,8 +425,7 @@ def _plate_result_lines(run: RunContents) -> list[str]:
 
 def _true_volume(run: RunContents) -> str | None:
     """A virtual run's calibrated machine measured on the virtual machine itself over the working volume."""
-    volume = run.evaluation.tool_point_error_um
-    if volume is None:
+    if (volume := run.evaluation.tool_point_error_um) is None:
         return None
     return (
         f"- on the virtual machine itself (its profile's imperfections at work), commanded with the "
@@ -473,8 +456,7 @@ def _backlash_lines(run: RunContents) -> list[str]:
 
 def _approach_lines(run: RunContents) -> list[str]:
     """The paper's approach against the unidirectional one, where the virtual plate run compared them."""
-    comparison = run.evaluation.approach_comparison_twin
-    if comparison:
+    if comparison := run.evaluation.approach_comparison_twin:
         rows = [
             f"| {row['approach']} | {row['accepted']} | {_number(row.get('mean_rounds'))} | "
             f"{_number(row.get('residual_rms_um'))} | {_number(row.get('max_param_error_sigma'))} | "
@@ -494,7 +476,7 @@ def _approach_lines(run: RunContents) -> list[str]:
             "extending, so the lag is the same everywhere and the leg offsets absorb it.",
         )
     # off by default: it measures the run twice more (a set-up's configurations are approached one way)
-    if run.virtual and run.setup is None and not run.settings.get("ideal"):
+    if run.virtual and run.setup is None and not run.settings.ideal:
         return _blocks(
             "## The two approaches",
             "approach comparison: not run (--compare-approaches): it measures this true machine again on the "

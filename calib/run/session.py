@@ -41,6 +41,7 @@ from calib.run.record import (
     IdentificationRecord,
     ProcedureRecord,
     RunRecord,
+    RunSettings,
     Timings,
     ValidationRecord,
     save_identification,
@@ -197,7 +198,7 @@ def run_session(
     virtual = virtual or VirtualRun()
     run = RunRecord(
         kind=kind,
-        settings=settings,
+        settings=RunSettings.from_json(settings),
         profile=virtual.profile,
         condition_number=plan.condition_number,
         procedure=procedure_record(plan, folder, procedure, len(measurements)),
