@@ -1,15 +1,19 @@
-"""Regenerate docs/accuracy.md: is the accuracy statement honest, and does a bad fit get refused?
+"""Regenerate docs/accuracy.md: is the accuracy statement honest at use, and does a bad fit get refused?
 
 Run from the repository root with the project installed::
 
-    .venv/bin/python docs/accuracy.py            # about 20 minutes on 2 cores; resumable
+    .venv/bin/python docs/accuracy.py            # about an hour on 2 cores; resumable
 
-Each case commissions seeds 0–19 (``plain_seeds``: the same true machines in every
-case) with the ``precision`` profile unless it says otherwise, and compares, run by
+Each case commissions seeds 200–219 (``plain_seeds`` from 200: the same true machines in
+every case, none the suite uses) with the ``precision`` profile unless it says otherwise,
+the run declaring its profile's class (testbed/lab/declaration.py), and compares, run by
 run, the statement the identification makes over the working volume (predicted
-``max_um``, 95th percentile of the largest 3-D tool-point error over the draws)
-with the truth measured on the virtual machine itself (conventions §16, §17).
-Runs go to ``runs/accuracy/`` (re-running resumes); tables and plots come here.
+``max_um``: the 95th percentile of the largest 3-D error at the probe ball and a 100 mm
+tool, legs from either direction, over a 1 h working period; conventions §17) with the
+truth on the virtual machine itself, taken under at least the same conditions on a
+5 × 5 × 5 grid (conventions §16). Seeds 100–104 of the default run and of the best
+set-up are held to the same bound. Runs go to ``runs/accuracy/`` (re-running resumes);
+tables and plots come here.
 """
 
 from __future__ import annotations
@@ -34,18 +38,28 @@ from testbed.profiles import Profile
 
 DOCS = Path(__file__).resolve().parent
 RUNS = Path("runs") / "accuracy"
-SEEDS = 20
-PHYSICS_SEEDS = 5
+#: The seeds of every case: 200–219 (the suite uses none of them); and 100–104 besides for the two headline cases.
+FIRST_SEED, SEEDS = 200, 20
+EXTRA_SEED, EXTRA_SEEDS = 100, 5
+#: The set-up that the statement's honesty is held to beside the plate.
+BEST = "plate+square+gauge-blocks"
 #: A profile of its own for the uneven heat: three legs growing 50 µm over the run's hour, on the ideal machine.
 UNEVEN_THERMAL = DOCS / "profiles" / "uneven-thermal.toml"
 
-#: Honest-statement cases: label → (factors, runs). The acceptance: at most one refused; of the others, true ≤
-#: predicted in ≥ 17 of 20 and ≤ 1.5× in every one.
+#: Honest-statement cases: label → (factors, runs, first seed). The acceptance: at most one refused; of the
+#: others, true ≤ predicted in ≥ 17 of 20 and ≤ 1.5× in every one (and over every solved run, the same bound).
 HONEST = {
-    "C1, 3 × 60 (default)": ({"testbed": ["twin"]}, SEEDS),
-    "C1, 5 × 120": ({"testbed": ["twin"], "planes": [5], "per_plane": [120]}, SEEDS),
-    "C3, 3 × 20 (tolerance 1 mm)": ({"testbed": ["twin"], "constraint": ["C3"], "tolerance_um": [1000.0]}, SEEDS),
-    "C3, 3 × 20 (tolerance 50 µm)": ({"testbed": ["twin"], "constraint": ["C3"]}, SEEDS),
+    "C1, the default (physics)": ({"testbed": ["physics"]}, SEEDS, FIRST_SEED),
+    f"{BEST} (physics)": ({"testbed": ["physics"], "setup": [BEST]}, SEEDS, FIRST_SEED),
+    "C1, the default (twin)": ({"testbed": ["twin"]}, SEEDS, FIRST_SEED),
+    f"{BEST} (twin)": ({"testbed": ["twin"], "setup": [BEST]}, SEEDS, FIRST_SEED),
+    "C1, the default (physics, seeds 100–104)": ({"testbed": ["physics"]}, EXTRA_SEEDS, EXTRA_SEED),
+    f"{BEST} (physics, seeds 100–104)": ({"testbed": ["physics"], "setup": [BEST]}, EXTRA_SEEDS, EXTRA_SEED),
+}
+#: The other embedded set-ups on the physics: how much larger than the truth the statement is (≤ 1.6 asked).
+TIGHT = {
+    f"{name} (physics)": ({"testbed": ["physics"], "setup": [name]}, SEEDS, FIRST_SEED)
+    for name in ("plate+square", "plate+gauge-blocks")
 }
 #: Harmful sources: every run either refused as model-inadequate or true ≤ 1.5× predicted.
 HARMFUL = {
@@ -60,8 +74,7 @@ HARMFUL = {
         },
         SEEDS,
     ),
-    "paper-hardware (physics)": ({"testbed": ["physics"], "profile": ["paper-hardware"]}, PHYSICS_SEEDS),
-    "precision (physics: the default commission)": ({"testbed": ["physics"]}, PHYSICS_SEEDS),
+    "paper-hardware (physics)": ({"testbed": ["physics"], "profile": ["paper-hardware"]}, 5),
 }
 
 
@@ -69,33 +82,39 @@ def _slug(text: str) -> str:
     return "".join(c if c.isalnum() else "-" for c in text).strip("-")[:60]
 
 
-def _run(label: str, factors: dict[str, list[object]], runs: int) -> list[dict[str, object]]:
+def _run(label: str, factors: dict[str, list[object]], runs: int, seed: int = FIRST_SEED) -> list[dict[str, object]]:
     folder = RUNS / _slug(label)
     print(f"{label} → {folder}", file=sys.stderr)
-    study = Study(factors, runs=runs, plain_seeds=True)
+    study = Study(factors, runs=runs, seed=seed, plain_seeds=True)
     run_study(study, folder, progress=lambda line: print(f"  {line}", file=sys.stderr))
     return sorted(read_rows(folder), key=lambda row: row["run"])
 
 
-def _ratios(rows) -> np.ndarray:
+def _ratios(rows, accepted: bool = True) -> np.ndarray:
+    """true ÷ predicted of the accepted runs (``accepted``), or of every solved run."""
     return np.array(
-        [r["true_max_um"] / r["predicted_max_um"] for r in rows if r.get("accepted") and r.get("true_max_um")]
+        [
+            r["true_max_um"] / r["predicted_max_um"]
+            for r in rows
+            if (r.get("accepted") or not accepted) and r.get("true_max_um") and r.get("predicted_max_um")
+        ]
     )
 
 
 def honest_row(label: str, rows) -> tuple[str, bool]:
     refused = [r for r in rows if not r.get("accepted")]
-    ratios = _ratios(rows)
-    within, bounded = int(np.sum(ratios <= 1.0)), bool(ratios.size and ratios.max() <= 1.5)
-    holds = len(refused) <= 1 and within >= len(ratios) - 3 and bounded
+    ratios, solved = _ratios(rows), _ratios(rows, accepted=False)
+    within, bounded = int(np.sum(ratios <= 1.0)), bool(ratios.size == 0 or ratios.max() <= 1.5)
+    holds = len(refused) <= 1 and within >= len(ratios) - 3 * len(rows) // 20 and bounded
     statuses = ", ".join(sorted({str(r["status"]) for r in refused})) or "—"
-    predicted = np.array([r["predicted_max_um"] for r in rows if r.get("accepted")])
-    true = np.array([r["true_max_um"] for r in rows if r.get("accepted")])
+    predicted = np.array([r["predicted_max_um"] for r in rows if r.get("predicted_max_um")])
+    true = np.array([r["true_max_um"] for r in rows if r.get("true_max_um")])
     text = (
         f"| {label} | {len(rows)} | {len(refused)} ({statuses}) | "
         + (f"{np.median(predicted):.3g} | {np.median(true):.3g} | " if predicted.size else "— | — | ")
         + f"{within} of {ratios.size} | {ratios.max() if ratios.size else float('nan'):.2f} | "
-        f"{'yes' if holds else '**no**'} |"
+        f"{int(np.sum(solved <= 1.0))} of {solved.size} | {solved.max() if solved.size else float('nan'):.2f} | "
+        f"{np.median(1.0 / solved) if solved.size else float('nan'):.2f} | {'yes' if holds else '**no**'} |"
     )
     return text, holds
 
@@ -115,6 +134,15 @@ def harmful_row(label: str, rows) -> tuple[str, bool]:
         f"{'yes' if holds else '**no**'} |"
     )
     return text, holds
+
+
+def default_rows(honest: dict[str, list[dict[str, object]]]) -> list[dict[str, object]]:
+    """The default commission's rows (physics, seeds 200–219)."""
+    return honest["C1, the default (physics)"]
+
+
+def _median(rows, key: str) -> float:
+    return float(np.median([r[key] for r in rows if r.get(key) is not None]))
 
 
 def plot(results: dict[str, list[dict[str, object]]]) -> None:
@@ -171,40 +199,62 @@ def refusals() -> list[str]:
 def main() -> None:
     started = time.perf_counter()
     Profile.load(UNEVEN_THERMAL)  # a profile that cannot be read is an error now
-    honest = {label: _run(label, factors, runs) for label, (factors, runs) in HONEST.items()}
-    harmful = {label: _run(label, factors, runs) for label, (factors, runs) in HARMFUL.items()}
-    plot({**honest, **harmful})
+    honest = {label: _run(label, *case) for label, case in HONEST.items()}
+    tight = {label: _run(label, *case) for label, case in TIGHT.items()}
+    harmful = {label: _run(label, *case) for label, case in HARMFUL.items()}
+    plot({**honest, **tight})
     honest_lines, honest_holds = zip(*(honest_row(label, rows) for label, rows in honest.items()), strict=True)
+    tight_lines, _ = zip(*(honest_row(label, rows) for label, rows in tight.items()), strict=True)
     harmful_lines, harmful_holds = zip(*(harmful_row(label, rows) for label, rows in harmful.items()), strict=True)
+    everything = {**honest, **tight, **harmful}
+    default = default_rows(honest)
     lines = [
-        "# Accuracy you can trust: the statement against the truth",
+        "# Accuracy you can trust: the statement against the truth, at use",
         "",
-        "Generated by `docs/accuracy.py` (seeds 0–19 in every case, the same true machines; "
-        f"{PHYSICS_SEEDS} seeds on the physics). Every run is a default commissioning (C1 on 3 planes × 60 unless "
-        "said, the paper's sensing and approach, `precision` profile unless said), identified by generalised least "
-        "squares under the error model of conventions §17 and held to its rules: enough equations per unknown, a "
-        "χ² test and signature tests of model adequacy (p ≥ 0.001), the predicted accuracy over the working volume "
-        "within the "
-        "tolerance (50 µm unless said). The statement (*predicted*) is the 95th percentile over 400 draws from the "
-        "identification's covariance (and each leg's declared lead at use) of the largest 3-D tool-point error over "
-        "the working volume (±150 × ±150 × ±100 mm about home, level and tilted ±0.1 rad); the *true* figure is "
-        "the same statistic measured on the virtual machine itself, every imperfection at work (conventions §16).",
+        f"Generated by `docs/accuracy.py` (seeds {FIRST_SEED}–{FIRST_SEED + SEEDS - 1} in every case, the same "
+        f"true machines; {EXTRA_SEED}–{EXTRA_SEED + EXTRA_SEEDS - 1} besides where said). Every run is a default "
+        "commissioning (C1 on 3 planes × 60, or the set-up said; the paper's sensing and approach; the `precision` "
+        "profile unless said), its machine declared as its profile's class — screws of ISO 3408-3 class P1 "
+        "(20 ppm, v2πp 4 µm, a 10 mm lead), joints to ±10 µm, a shop's 0.2 K/h with the screws' warming "
+        "(≈ 4 µm/h), the nuts' 5 µm of play and, on the physics, the 141 kg payload on 100 N/µm legs "
+        "(testbed/lab/declaration.py) — identified by generalised least squares under the error model of "
+        "conventions §17 and held to its rules (enough equations per unknown, χ² and signature tests, the "
+        "statement within the tolerance, 50 µm unless said).",
+        "",
+        "The statement (*predicted*) is the 95th percentile over 400 draws of the largest 3-D error over the working "
+        "volume (±150 × ±150 × ±100 mm about home, level and tilted ±0.1 rad, 5 × 5 × 5), at the probe ball and "
+        "at a tool 100 mm beyond it, relative to home, with every leg arriving from either direction (the worst of "
+        "the 64 combinations at every pose), over the hour after the calibration (its thermal drift), with the "
+        "screws' periodic error, the joints' pose-dependent part and what the exported machine cannot take up of "
+        "the payload's sag (conventions §17). The *true* figure is the same statistic on the virtual machine "
+        "itself under the same conditions (conventions §16): its kinematic truth — lead, play, heat, joints — and, "
+        "on the physics, the payload's static deflection, with every direction combination at the start, middle "
+        "and end of the hour.",
         "",
         "## Is the statement honest?",
         "",
         "Acceptance: at most one run refused; of the others, true ≤ predicted in at least 17 of 20 and ≤ 1.5× in "
-        "every one.",
+        "every one. Beside it, the same over every solved run, refused or not (a refused run's statement is what "
+        "the data support: it must be honest too).",
         "",
-        "| case | runs | refused (status) | predicted, median (µm) | true, median (µm) | true ≤ predicted | "
-        "largest true ÷ predicted | holds |",
-        "|---|---|---|---|---|---|---|---|",
+        "| case | runs | refused (status) | predicted, median (µm) | true, median (µm) | accepted: true ≤ "
+        "predicted | accepted: largest true ÷ predicted | solved: true ≤ predicted | solved: largest true ÷ "
+        "predicted | predicted ÷ true, median | holds |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
         *honest_lines,
         "",
-        "C3 does not identify the tool point (a preset tool, its true position used) and determines the machine "
-        "much less well over a tilted volume: its honest statement (the predicted median of the 1 mm row) is "
-        "several times the default 50 µm tolerance, so at that tolerance every C3 run is refused as "
-        "over-tolerance — rightly: its true errors (same row) reach the tolerance too. Its statement's honesty is "
-        "tested with the tolerance relaxed to 1 mm.",
+        "## How much larger than the truth is it?",
+        "",
+        "The median of predicted ÷ true over the solved runs (last column but one) is asked to be at most 1.6 for "
+        "C1 and every embedded set-up on the physics; the two set-ups not above:",
+        "",
+        "| case | runs | refused (status) | predicted, median (µm) | true, median (µm) | accepted: true ≤ "
+        "predicted | accepted: largest true ÷ predicted | solved: true ≤ predicted | solved: largest true ÷ "
+        "predicted | predicted ÷ true, median | holds |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
+        *tight_lines,
+        "",
+        "![predicted against true](accuracy-predicted-vs-true.png)",
         "",
         "## Harmful sources: refused, or still honest?",
         "",
@@ -217,8 +267,6 @@ def main() -> None:
         "|---|---|---|---|---|---|---|---|",
         *harmful_lines,
         "",
-        "![predicted against true](accuracy-predicted-vs-true.png)",
-        "",
         "## Data that cannot support a calibration",
         "",
         *refusals(),
@@ -227,13 +275,23 @@ def main() -> None:
         "",
         f"- Honest-statement cases that hold: {sum(honest_holds)} of {len(honest_holds)}; harmful-source cases "
         f"that hold: {sum(harmful_holds)} of {len(harmful_holds)}. Where a case does not hold, the table says by "
-        "how much: that is the size of a claim hexcal would make wrongly, and what the error model lacks.",
-        "- The physics' `precision` machine (the default `hexcal commission`) sags under its payload: the "
-        "deflection is smooth in the pose, the kinematic fit absorbs it, and neither the χ² test nor any "
-        "plate-based residual sees it (`docs/error-sources.md`). Its row is the honest measure of that blind spot.",
+        "how much.",
+        "- The statement now holds at use: a contour's legs arrive from either direction (the nuts' play, which "
+        "the calibration's one-way approach hides, is met at every pose), the hour after the calibration adds the "
+        "shop's and the screws' heat, the tool adds its lever on every turn of the platform. On this machine that "
+        f"puts the honest statement of a default run at a median {_median(default, 'predicted_max_um'):.3g} µm "
+        f"on the physics (true {_median(default, 'true_max_um'):.3g} µm): at the default 50 µm tolerance "
+        f"{sum(not r.get('accepted') for r in default)} of {len(default)} runs are refused "
+        "as over-tolerance — rightly where their true error at use reaches the tolerance. What makes them "
+        "acceptable is compensating what the controller can (the play through LinuxCNC's `[JOINT_n] BACKLASH`, "
+        "the screws through their compensation tables: issue 28), not a kinder statement.",
+        "- The physics' payload is declared (its masses and the legs' stiffness): the fit takes the declared sag "
+        "off the readings and estimates the rigid geometry, and the machine exported is the point-joint machine "
+        "that best commands the loaded one at the tool (conventions §17). What it cannot take up stays in the "
+        "statement.",
         "",
-        f"_Runs: {sum(len(rows) for rows in {**honest, **harmful}.values())}, "
-        f"{sum(float(r.get('wall_s') or 0.0) for rows in {**honest, **harmful}.values() for r in rows) / 60:.0f} "
+        f"_Runs: {sum(len(rows) for rows in everything.values())}, "
+        f"{sum(float(r.get('wall_s') or 0.0) for rows in everything.values() for r in rows) / 60:.0f} "
         f"worker-minutes in all; this regeneration took {time.perf_counter() - started:.0f} s (finished runs are "
         "read back, not rerun)._",
     ]

@@ -17,6 +17,8 @@ import mujoco
 import numpy as np
 
 from calib import Geometry, point_positions, rotation_matrix
+from calib.errors import HexcalError
+from calib.machine.statics import GRAVITY, Payload
 
 from .imperfections import Compliance, Imperfections, JointGeometry
 
@@ -285,3 +287,37 @@ def _payload(spec: mujoco.MjSpec, geometry: Geometry, compliance: Compliance) ->
 def build_model(geometry: Geometry, imperfections: Imperfections | None = None) -> mujoco.MjModel:
     """Compiled MjModel of the scene for ``geometry`` (see :func:`build_spec`)."""
     return build_spec(geometry, imperfections).compile()
+
+
+def carried_payload(truth: Geometry, imperfections: Imperfections) -> Payload | None:
+    """The payload the physics testbed's platform carries for ``truth`` with ``imperfections``' compliance.
+
+    Every body rigid with the platform whose weight is not cancelled (gravcomp < 1):
+    the platform's disc, the spindle, the probe's and the indicators' bodies. Their
+    masses and centres of mass are read from the compiled model, so they are what
+    the physics carries. The mass returned weighs at the statics' standard gravity
+    what the bodies weigh at the model's (MuJoCo's 9.81 m/s²): the physics' own load.
+    """
+    if not (imperfections.compliance.gravity and imperfections.compliance.compliant):
+        return None  # nothing weighs on the legs, or nothing gives
+    model = build_model(truth, imperfections)
+    data = mujoco.MjData(model)
+    mujoco.mj_resetDataKeyframe(model, data, model.key("home").id)
+    mujoco.mj_kinematics(model, data)
+    platform = model.body("platform").id
+    R, origin = data.xmat[platform].reshape(3, 3), data.xpos[platform]
+    mass, moment = 0.0, np.zeros(3)
+    for body in range(1, model.nbody):
+        chain = [body]
+        while chain[-1] not in (0, platform):
+            chain.append(model.body_parentid[chain[-1]])
+        carried = model.body_mass[body] * (1.0 - model.body_gravcomp[body])
+        if chain[-1] != platform or carried == 0.0:
+            continue
+        if any(model.body_jntnum[b] for b in chain[:-1]):  # its centre of mass would move in {P}
+            raise HexcalError(f"body {model.body(body).name!r} carries weight on a joint of its own")
+        mass += carried
+        moment += carried * (R.T @ (data.xipos[body] - origin)) / 1e-3  # mm in {P}
+    stiffness = tuple(float(k) for k in imperfections.compliance.leg_stiffness_n_per_um)
+    centre = tuple(moment / mass) if mass else (0.0, 0.0, 0.0)
+    return Payload(mass * np.linalg.norm(model.opt.gravity) / GRAVITY, centre, stiffness)

@@ -148,25 +148,37 @@ STORED_RUNS = Path(__file__).resolve().parent / "stored-runs"
 #: What a stored run's files hold that is not a result: how long it took, and what later commits added or made
 #: optional (the approach comparison, off by default since issue 25).
 NOT_RESULTS = {"wall_s", "wall_split_s", "approach_comparison_twin", "compare_approaches", "recording"}
+#: What issue 27 changed by design: the statement holds at use (either direction, a working period, a tool, on a
+#: 5 × 5 × 5 grid) and the truth is taken at least as strictly — its keys and ``accuracy.json``; the measuring, the
+#: fit and every other check are compared as before.
+AT_USE = {
+    *("accuracy", "use", "tool_point_error_um", "accuracy_true", "accuracy.json", "working_period_h", "tool_length"),
+    *("grid_per_axis", "message"),  # the statement's grid, and the verdict's words that quote it (its status is kept)
+}
+#: What a run measured, and the machine it measured: what issue 27 left as it was whatever the declaration.
+MEASURED = {"measurements.csv", "outcomes.csv"}
 
 
-def _same(stored, now, tolerance: float, where: str) -> list[str]:
-    """Where ``now`` differs from ``stored`` (parsed JSON or CSV cells): numbers within ``tolerance``."""
+def _same(stored, now, tolerance: float, where: str, ignore: frozenset[str] = frozenset()) -> list[str]:
+    """Where ``now`` differs from ``stored`` (parsed JSON or CSV cells): numbers within ``tolerance``; keys in
+    ``ignore`` (and :data:`NOT_RESULTS`) left out."""
     if isinstance(stored, dict) and isinstance(now, dict):
         differences = []
         for key in sorted(set(stored) | set(now)):
-            if key in NOT_RESULTS:
+            if key in NOT_RESULTS or key in ignore:
                 continue
             if key not in stored or key not in now:
                 differences.append(f"{where}.{key}: only in the {'new' if key in now else 'stored'} run")
             else:
-                differences += _same(stored[key], now[key], tolerance, f"{where}.{key}")
+                differences += _same(stored[key], now[key], tolerance, f"{where}.{key}", ignore)
         return differences
     if isinstance(stored, list) and isinstance(now, list):
         if len(stored) != len(now):
             return [f"{where}: {len(now)} items, stored {len(stored)}"]
         return [
-            d for k, (a, b) in enumerate(zip(stored, now, strict=True)) for d in _same(a, b, tolerance, f"{where}[{k}]")
+            d
+            for k, (a, b) in enumerate(zip(stored, now, strict=True))
+            for d in _same(a, b, tolerance, f"{where}[{k}]", ignore)
         ]
     if isinstance(stored, str) and isinstance(now, str) and stored != now:
         try:  # a CSV cell: a number read back from text
@@ -180,12 +192,15 @@ def _same(stored, now, tolerance: float, where: str) -> list[str]:
     return [] if stored == now else [f"{where}: {now!r}, stored {stored!r}"]
 
 
-def assert_same_results(stored: Path, folder: Path, tolerance: float = 0.0) -> None:
+def assert_same_results(
+    stored: Path, folder: Path, tolerance: float = 0.0, ignore: frozenset[str] = frozenset(), only: set | None = None
+) -> None:
     """Every file of the stored run ``stored`` equals the run folder ``folder``'s, cell for cell.
 
     JSON files leaf for leaf, CSV files cell for cell (a trace's header line by line, but its ``model`` line,
     which names a file, and lines added since), TOML files line for line; numbers within ``tolerance`` (0: the
-    same float). A message naming the run folder names it ``{run}`` in the stored files.
+    same float). A message naming the run folder names it ``{run}`` in the stored files. ``ignore``: keys and file
+    names left out (:data:`AT_USE`); ``only``: the files compared (:data:`MEASURED`), by name.
     """
     import csv
     import json
@@ -193,6 +208,8 @@ def assert_same_results(stored: Path, folder: Path, tolerance: float = 0.0) -> N
     differences = []
     for path in sorted(p for p in stored.rglob("*") if p.is_file() and p.name != "README.md"):
         name = path.relative_to(stored).as_posix()
+        if name in ignore or (only is not None and name not in only):
+            continue
         new = folder / name
         if not new.is_file():
             differences.append(f"{name}: not written")
@@ -212,5 +229,5 @@ def assert_same_results(stored: Path, folder: Path, tolerance: float = 0.0) -> N
             new_data[0] = [line for line in new_data[0] if line not in added]  # a header line added since
         else:
             old_data, new_data = (p.read_text(encoding="utf-8").splitlines() for p in (path, new))
-        differences += _same(old_data, new_data, tolerance, name)
+        differences += _same(old_data, new_data, tolerance, name, frozenset(ignore))
     assert not differences, f"{len(differences)} results differ from {stored.name}:\n" + "\n".join(differences[:40])

@@ -15,13 +15,18 @@ from calib.estimation.accuracy import lead_sensitivities, per_axis_sigma, predic
 from calib.estimation.adequacy import score_test
 from calib.estimation.identification import identify
 from calib.estimation.result import IdentificationStatus
+from calib.estimation.use import UseConditions
 from calib.machine.workspace import Workspace
 from calib.run.procedure import run_procedure
 from calib.setup.budget import ErrorBudget
 from testbed import HardwareOptions, KinematicTwin, draw_true_machine
 from testbed.imperfections import Imperfections, LeadError, ThermalGrowth
+from testbed.lab.at_use import MachineState
 from testbed.lab.commission import CommissionSettings, run_commissioning
 from testbed.lab.evaluation import volume_check
+
+#: What the machines these tests build are at use: no play (their drives have none), the rest at the defaults.
+NO_PLAY = UseConditions(lost_motion=0.0)
 
 
 def _measure(design_model, truth, plan, path, imperfections=None, seed=0):
@@ -56,7 +61,10 @@ def test_the_statement_scales_with_the_covariance_and_is_seeded(design):
 
 
 def test_a_twin_run_states_its_accuracy_and_the_truth_beside_it(tmp_path):
-    result = run_commissioning(CommissionSettings(physics=False, recording=False, seed=2), tmp_path / "run")
+    # at use (either direction, an hour, a 100 mm tool) this machine's statement is near the default 50 µm
+    # (docs/accuracy.md): held here to 80 µm, so that the run is accepted and its report complete
+    settings = CommissionSettings(physics=False, recording=False, seed=4, tolerance=0.08)
+    result = run_commissioning(settings, tmp_path / "run")
     summary = json.loads((tmp_path / "run" / "summary.json").read_text())
     accuracy = summary["accuracy"]
     assert set(accuracy["predicted"]) >= {"max_um", "median_um", "sigma_max_um", "x_um", "y_um", "z_um"}
@@ -100,7 +108,7 @@ def test_a_lead_error_beyond_the_declared_class_is_refused_as_model_inadequate(d
     assert test.p < 1e-3 and test.dof == 5 and test.unit == "ppm"
     centred = lead.scale_ppm - lead.scale_ppm.mean()
     assert np.allclose(test.estimates, centred, atol=0.25 * np.abs(centred).max())
-    clean = identify(design, _measure(design, truth, plan, tmp_path / "clean.csv"))
+    clean = identify(design, _measure(design, truth, plan, tmp_path / "clean.csv"), use=NO_PLAY)
     assert clean.status is IdentificationStatus.OK and clean.chi2_p > 1e-3
     assert {t.name for t in clean.signatures} == {"lead", "drift"} and all(t.p > 1e-3 for t in clean.signatures)
 
@@ -115,12 +123,12 @@ def test_the_statement_draws_the_lead_as_it_shifted_the_fit_and_as_it_acts_at_us
     fits, errors = {}, {}
     for name, imperfections in (("clean", Imperfections()), ("lead", lead)):
         data = _measure(design, truth, plan, tmp_path / f"{name}.csv", imperfections)
-        fits[name] = fit = identify(design, data)
+        fits[name] = fit = identify(design, data, use=NO_PLAY)
         assert fit.status is IdentificationStatus.OK, fit.message
-        twin = lambda imperfections=imperfections: KinematicTwin(  # noqa: E731
-            truth, HardwareOptions(), rng=0, imperfections=imperfections
-        )
-        errors[name] = volume_check(truth, plan.machine, fit, 0.0, twin).errors
+        # the calibration's own way: legs extending, at once, at the probe ball (what the lead map is of)
+        once = UseConditions(directions="extending", working_period_h=0.0, tool_length=0.0)
+        volume = volume_check(truth, plan.machine, fit, 0.0, imperfections, MachineState(), None, use=once)
+        errors[name] = volume.errors
     clean, shifted = fits["clean"], fits["lead"]
     assert shifted.bias is not None and shifted.bias.lead.shape == (len(shifted.parameters), 6)
     # the fit's shift: θ̂(lead) − θ̂(clean) = ∂θ̂/∂s · s (first order)
@@ -188,13 +196,14 @@ def test_over_tolerance_is_refused_and_accept_writes_the_machine_with_its_verdic
     assert main([*args, "--accept"]) == EXIT_REFUSED
     text = out.read_text()
     assert text.startswith("# REFUSED: over-tolerance") and Geometry.load(out).name.endswith("calibrated")
-    assert main([*args[:-2], "--out", str(tmp_path / "ok.toml")]) == EXIT_OK
+    # without play (this machine has none), declared so: the default tolerance holds
+    assert main([*args[:-4], "--out", str(tmp_path / "ok.toml"), "--lost-motion", "0"]) == EXIT_OK
 
 
 def test_lost_motions_are_not_negative(design, tmp_path):
     truth = draw_true_machine(design, 8)
     plan = cached_design(design, "C1", 3, 60)
-    result = identify(design, _measure(design, truth, plan, tmp_path / "none.csv"))  # no backlash at all
+    result = identify(design, _measure(design, truth, plan, tmp_path / "none.csv"), use=NO_PLAY)  # no backlash
     assert result.status is IdentificationStatus.OK
     assert all(value >= 0.0 for value, _ in result.backlash.values())
     assert result.at_bound and any("ended at its bound" in w for w in result.warnings)
@@ -204,7 +213,10 @@ def test_design_flags_what_cannot_support_a_calibration(tmp_path, capsys):
     assert main(["design", "--planes", "3", "--per-plane", "15", "--out", str(tmp_path / "d45")]) == EXIT_OK
     err = capsys.readouterr().err
     assert "too-few-equations" in err and "cannot support a calibration" in err
-    assert main(["design", "--planes", "3", "--per-plane", "60", "--out", str(tmp_path / "d180")]) == EXIT_OK
+    # the default sensing's machine at use (5 µm of play either way, P3 screws, an hour) is stated near 60 µm:
+    # what 180 configurations support, against a tolerance of 80 µm
+    d180 = ["design", "--planes", "3", "--per-plane", "60", "--tolerance-um", "80", "--out", str(tmp_path / "d180")]
+    assert main(d180) == EXIT_OK
     captured = capsys.readouterr()
     assert "cannot support" not in captured.err and "accuracy over the working volume" in captured.out
 

@@ -13,7 +13,7 @@ import pytest
 
 pytest.importorskip("mujoco")
 
-from conftest import STORED_RUNS, assert_same_results
+from conftest import AT_USE, MEASURED, STORED_RUNS, assert_same_results
 from rerun.chunk import RrdReader
 from scipy.spatial.transform import Rotation
 
@@ -31,7 +31,9 @@ from testbed.lab.evaluation import express_in_gauge, frame_map, tool_point_error
 from testbed.lab.replay import entity_rows, static_rows, viewer
 
 #: Today's virtual machine before profiles: point joints, exact screws, 5 µm of backlash (the ideal profile + it).
-TODAY = {"profile": "ideal", "backlash": 5e-3}
+#: The paper's machine as e1cae5a's runs declared it: its sensing's P3 screws and ±0.5 K/h shop (a virtual run now
+#: declares its profile's class: the ideal one's exact screws, no heat).
+TODAY = {"profile": "ideal", "backlash": 5e-3, "lead_ppm": 40.0, "lead_periodic": 6e-3, "thermal_drift": 5e-3}
 
 
 def _commission(tmp_path_factory, name, **settings):
@@ -98,8 +100,9 @@ def default_runs(tmp_path_factory):
     Both on the same true machine.
     """
     # C3's honest statement over the tilted working volume is ~150 µm (its refusal at 50 µm: docs/accuracy.md);
-    # here its calibration is held to the paper's own checks, so its tolerance is relaxed
-    tolerance = {"C1": 50e-3, "C3": 1.0}
+    # C1's, at use with the paper's sensing declared (P3 screws, 5 µm of play either way, an hour), ≈ 64 µm: here
+    # each calibration is held to the paper's own checks, so their tolerances are relaxed
+    tolerance = {"C1": 100e-3, "C3": 1.0}
     return {
         constraint: _commission(
             tmp_path_factory,
@@ -158,16 +161,20 @@ def test_default_run_meets_the_paper_and_its_own_predictions(default_runs, const
 
 
 def test_the_physics_run_finds_what_e1cae5a_found(default_runs):
-    """The default physics run, made faster since (issue 25), against the same run stored from e1cae5a."""
-    assert_same_results(STORED_RUNS / "e1cae5a-physics-c1-seed21-today", default_runs["C1"].folder, 1e-9)
+    """The default physics run, made faster since (issue 25), against the same run stored from e1cae5a: the same
+    measuring and fit within 1e-9; the statement and its truth are at use since issue 27 (:data:`AT_USE`)."""
+    stored, folder = STORED_RUNS / "e1cae5a-physics-c1-seed21-today", default_runs["C1"].folder
+    assert_same_results(stored, folder, 1e-9, ignore=AT_USE | {"settings.json", "tolerance_mm", "tolerance_um"})
 
 
 @pytest.mark.slow
 def test_the_plate_set_up_is_the_c1_run(tmp_path, capsys):
-    """``--setup plate`` is ``--constraint C1``: the README's first run (stored from e1cae5a), file for file."""
+    """``--setup plate`` is ``--constraint C1``: the README's first run (stored from e1cae5a), its measuring cell for
+    cell (its fit and statement follow the declaration, changed by issue 27)."""
     out = tmp_path / "plate"
-    assert main(["commission", "--twin", "--no-recording", "--setup", "plate", "--out", str(out)]) == 0
-    assert_same_results(STORED_RUNS / "e1cae5a-twin-c1-seed0", out)
+    run = ["commission", "--twin", "--no-recording", "--setup", "plate", "--tolerance-um", "80", "--out", str(out)]
+    assert main(run) == 0
+    assert_same_results(STORED_RUNS / "e1cae5a-twin-c1-seed0", out, only=MEASURED)
     assert json.loads((out / "settings.json").read_text())["setup"] is None  # said one way: the plate's run
     # the three-indicator plate is C3's run; a set-up name and a constraint that disagree are refused, naming both
     assert CommissionSettings(setup="plate-3", physics=False) == CommissionSettings(constraint="C3", physics=False)
@@ -444,6 +451,7 @@ def test_the_unidirectional_approach_turns_backlash_into_an_offset(tmp_path):
             approach="unidirectional",
             recording=False,
             seed=6,
+            tolerance=1.0,  # the 40 µm of play met at use from either direction is stated: the offsets are the test
             **exact_sensing,
         ),
         tmp_path,

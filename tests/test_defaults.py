@@ -62,7 +62,8 @@ def test_the_hardware_options_and_the_study_factors_follow(other_sensing):
     assert (options.indicator_noise, options.indicator_resolution, options.indicator_travel) == (0.7e-3, 0.5e-3, 12.0)
     assert options.table_size == (630.0, 630.0)
     settings = CommissionSettings()
-    assert (settings.declared_lost_motion, settings.indicator_noise, settings.flatness) == (9e-3, 0.7e-3, 2e-3)
+    assert (settings.indicator_noise, settings.flatness) == (0.7e-3, 2e-3)
+    assert settings.declared_lost_motion == 5e-3  # a virtual run declares its profile's class, not the sensing's
     table = factors()
     assert table["noise_um"][1] == pytest.approx(0.7)
     assert table["flatness_um"][1] == pytest.approx(2.0) and table["resolution_um"][1] == pytest.approx(0.5)

@@ -22,7 +22,7 @@ import shutil
 from pathlib import Path
 
 import pytest
-from conftest import STORED_RUNS, assert_same_results
+from conftest import MEASURED, STORED_RUNS, assert_same_results
 
 from calib import Geometry
 from calib.cli import build_parser, main
@@ -127,8 +127,10 @@ def _measured_run(path: Path) -> None:
 
 
 def _measured_line(path: Path) -> None:
-    """A measured validation line (position,reading, mm): the calibrated line of the README's first run."""
-    line = json.loads((MAIN_RUN / "validation.json").read_text(encoding="utf-8"))["calibrated"]
+    """A measured validation line (position,reading, mm): a line of the README's first run (the calibrated one where
+    it was accepted)."""
+    lines = json.loads((MAIN_RUN / "validation.json").read_text(encoding="utf-8"))
+    line = lines.get("calibrated") or lines["design"]
     rows = zip(line["positions_mm"], line["heights_mm"], strict=True)
     path.write_text("position,reading\n" + "".join(f"{p:.4f},{h:.5f}\n" for p, h in rows), encoding="utf-8")
 
@@ -234,9 +236,10 @@ def test_conventions_19_names_the_files_a_set_up_run_writes(outcomes):
 
 @pytest.mark.slow
 def test_the_first_example_finds_what_e1cae5a_found(outcomes):
-    """The README's first run, made faster since (issue 25), against the same run stored from e1cae5a."""
+    """The README's first run, made faster since (issue 25), against the same run stored from e1cae5a: its measuring,
+    cell for cell (its fit and statement follow the machine's declaration since issue 27)."""
     _, work = outcomes
-    assert_same_results(STORED_RUNS / "e1cae5a-twin-c1-seed0", work / MAIN_RUN)
+    assert_same_results(STORED_RUNS / "e1cae5a-twin-c1-seed0", work / MAIN_RUN, only=MEASURED)
 
 
 @pytest.mark.slow

@@ -31,6 +31,7 @@ from calib.estimation.reference_equations import (
     touching_poses,
 )
 from calib.estimation.setup_fit import assess_setup
+from calib.estimation.use import UseConditions
 from calib.machine.parameters import PARAMETER_NAMES
 from calib.machine.workspace import Workspace
 from calib.run.procedure import run_procedure
@@ -160,8 +161,9 @@ def test_a_square_sharpens_the_in_plane_statement(machine, plate_rows):
     square_rows = _square_rows(machine, plate_rows, 60)
     # exact screws: the references, not the lead, set the floor, and the faces see X and Y
     exact = ErrorBudget(lost_motion=0.0, lead_ppm=0.0, lead_periodic=0.0)
-    plate = assess_setup(machine, SETUPS["plate"], plate_rows, budget=exact).accuracy
-    square = assess_setup(machine, SETUPS["plate+square"], square_rows, budget=exact).accuracy
+    once = UseConditions(lost_motion=0.0, working_period_h=0.0, tool_length=0.0)  # as measured: nothing at use
+    plate = assess_setup(machine, SETUPS["plate"], plate_rows, budget=exact, use=once).accuracy
+    square = assess_setup(machine, SETUPS["plate+square"], square_rows, budget=exact, use=once).accuracy
     assert square.x_um < 0.8 * plate.x_um and square.y_um < 0.8 * plate.y_um
     assert square.max_um < 0.6 * plate.max_um
     # declared P3 screws: their lead, at use and as it shifts the fit, is most of what is left, the square
@@ -482,7 +484,9 @@ def test_the_set_up_procedure_drives_the_protocol_and_writes_what_it_measured(ma
     assert read_measurements(path).time is not None
 
 
-SETUP_RUN = ["commission", "--setup", "plate+square", "--twin", "--seed", "2"]
+#: A set-up run on the twin; its statement at use is ≈ 55 µm (docs/accuracy.md), held to 80 µm so that the checks of
+#: an accepted calibration run.
+SETUP_RUN = ["commission", "--setup", "plate+square", "--twin", "--seed", "2", "--tolerance-um", "80"]
 
 
 @pytest.fixture(scope="module")
@@ -522,7 +526,13 @@ def test_commission_over_a_set_up_on_the_twin_states_its_accuracy_beside_the_tru
     again = tmp_path / "again.toml"
     data = str(run / "measurements.csv")
     identify = ["identify", "--setup", "plate+square", "--machine", "pmc-design", "--data", data, "--json"]
-    assert main([*identify, "--out", str(again)]) in (EXIT_OK, EXIT_REFUSED)  # the defaults are the run's
+    # declared as the run declared its machine (its profile's class: identification.json says it)
+    declared = json.loads((run / "identification.json").read_text())
+    budget, use = declared["budget_mm"], declared["use"]
+    identify += ["--lead-ppm", repr(budget["lead_ppm"]), "--lead-periodic-um", repr(budget["lead_periodic"] * 1e3)]
+    identify += ["--drift-um-per-hour", repr(budget["thermal_drift"] * 1e3)]
+    identify += ["--joint-offset-um", repr(use["joint_offset"] * 1e3), "--lost-motion", repr(use["lost_motion"] * 1e3)]
+    assert main([*identify, "--out", str(again)]) in (EXIT_OK, EXIT_REFUSED)
     report = json.loads(capsys.readouterr().out)
     assert report["accuracy"]["predicted"]["max_um"] == pytest.approx(predicted["max_um"], rel=1e-6)
     # a set-up names its own references and design, and is virtual only for now

@@ -11,7 +11,7 @@ import sys
 
 import numpy as np
 import pytest
-from conftest import STORED_RUNS, assert_same_results
+from conftest import AT_USE, STORED_RUNS, assert_same_results
 
 pytest.importorskip("mujoco")
 
@@ -28,6 +28,8 @@ from testbed.profiles import Profile
 NOISY = HardwareOptions(indicator_noise=1e-3, indicator_resolution=0.0)
 #: A small twin run (C3, 3 planes × 12, the design other tests share, solved): every phase, the report included.
 SMALL = {"physics": False, "constraint": "C3", "per_plane": 12, "recording": False, "seed": 5}
+#: What 43fee2d's runs declared of the machine (its sensing's P3 screws and shop), as the stored run was made.
+DECLARED_THEN = {"lead_ppm": 40.0, "lead_periodic": 6e-3, "thermal_drift": 5e-3}
 
 
 def _session(machine, targets) -> list[np.ndarray]:
@@ -95,7 +97,7 @@ def counted(monkeypatch):
 
 @pytest.mark.slow
 def test_a_run_builds_one_machine_reads_its_measurements_once_and_writes_its_summary_once(tmp_path, counted):
-    result = run_commissioning(CommissionSettings(**SMALL), tmp_path / "run")
+    result = run_commissioning(CommissionSettings(**SMALL, **DECLARED_THEN), tmp_path / "run")
     assert result.identification.geometry is not None  # the volume check and both ballbar sessions ran
     assert (tmp_path / "run" / "accuracy.json").is_file() and result.record.evaluation.ballbar["xy"]
     assert counted == {"machines": 1, "reads": 1, "summaries": 1}
@@ -103,8 +105,9 @@ def test_a_run_builds_one_machine_reads_its_measurements_once_and_writes_its_sum
     assert "report" in summary["wall_split_s"]  # written once, after the report was timed
     assert "approach_comparison_twin" not in summary
     assert "approach comparison: not run (--compare-approaches)" in (tmp_path / "run" / "report.md").read_text()
-    # and it finds what the commit before issue 26's new layout found, cell for cell
-    assert_same_results(STORED_RUNS / "43fee2d-twin-c3-seed5", tmp_path / "run")
+    # and it finds what the commit before issue 26's new layout found, cell for cell (the statement and its truth
+    # are at use since issue 27)
+    assert_same_results(STORED_RUNS / "43fee2d-twin-c3-seed5", tmp_path / "run", ignore=AT_USE | {"settings.json"})
 
 
 @pytest.mark.slow

@@ -128,6 +128,7 @@ def run_driver(args: argparse.Namespace) -> int:
                 budget=budget,
                 workspace=common.workspace_of(record["workspace"]) or Workspace(),
                 tolerance=record["tolerance_um"] * 1e-3,
+                use=common.use_conditions(record, lost_motion=record["lost_motion_um"] * 1e-3),
                 accept=record["accept"],
                 validate=record.get("validation", False),
                 progress=common.progress_printer(True),

@@ -186,8 +186,51 @@ def error_budget(given: Mapping[str, object], options: Iterable[str] = tuple(BUD
     return ErrorBudget(**fields)
 
 
-def add_accuracy_options(parser: argparse.ArgumentParser, accept: bool = True) -> None:
-    """The options of an accuracy statement and its verdict: tolerance, declared lead, workspace (and --accept)."""
+#: The options of the machine at use (:class:`~calib.estimation.use.UseConditions`): option → (field, scale to mm/h).
+USE_OPTIONS = {
+    "working_period_h": ("working_period_h", 1.0),
+    "tool_length_mm": ("tool_length", 1.0),
+    "joint_offset_um": ("joint_offset", 1e-3),
+    "lead_pitch_mm": ("lead_pitch", 1.0),
+}
+
+
+def use_conditions(given: Mapping[str, object], lost_motion: float | None = None):
+    """The machine at use the options ``given`` holds (``vars(args)``, a run's settings; the rest at their defaults):
+    the working period, the tool, the joints, the screws' lead, the payload (``--payload-kg`` with its centre and the
+    legs' stiffness), and ``lost_motion`` (mm) where the run says it."""
+    from calib.estimation.use import UseConditions
+    from calib.machine.statics import Payload
+
+    fields = {
+        field: given[option] * scale for option, (field, scale) in USE_OPTIONS.items() if given.get(option) is not None
+    }
+    if lost_motion is not None:
+        fields["lost_motion"] = lost_motion
+    mass, centre, stiffness = (given.get(k) for k in ("payload_kg", "payload_com_mm", "leg_stiffness_n_per_um"))
+    if (mass, centre, stiffness) != (None, None, None):
+        if None in (mass, centre, stiffness):
+            raise HexcalError(
+                "--payload-kg, --payload-com-mm and --leg-stiffness-n-per-um: a payload is declared by all three "
+                f"(given: mass {mass}, centre {centre}, stiffness {stiffness})"
+            )
+        fields["payload"] = Payload(float(mass), tuple(centre), float(stiffness))
+    return UseConditions(**fields)
+
+
+def _vector3(text: str) -> tuple[float, float, float]:
+    try:
+        values = tuple(float(v) for v in text.split(","))
+    except ValueError:
+        values = ()
+    if len(values) != 3 or not all(abs(v) <= 1e4 for v in values):
+        raise argparse.ArgumentTypeError(f"expected X,Y,Z in mm (three numbers within ±10000), got {text!r}")
+    return values
+
+
+def add_accuracy_options(parser: argparse.ArgumentParser, accept: bool = True, declare: bool = True) -> None:
+    """The options of an accuracy statement and its verdict: tolerance, declared lead, workspace, the machine at use
+    (``declare``: its joints, screws' lead and payload too) and --accept."""
     parser.add_argument(
         "--tolerance-um",
         type=float,
@@ -205,6 +248,31 @@ def add_accuracy_options(parser: argparse.ArgumentParser, accept: bool = True) -
         help=f"declared travel tolerance of the screws within one revolution (v2πp), µm (default "
         f"{sensing_um('lead_periodic'):g}: class P3)",
     )
+    parser.add_argument(
+        "--working-period-h",
+        type=float,
+        help="how long after the calibration the statement holds, h: its thermal state over that period (default 1)",
+    )
+    parser.add_argument(
+        "--tool-length-mm",
+        type=float,
+        help="the tool's tip beyond the probe ball along the spindle: the statement holds there too (default 100)",
+    )
+    if declare:  # what is declared of a real machine (a virtual run declares its profile's)
+        parser.add_argument(
+            "--joint-offset-um",
+            type=float,
+            help="1σ of each universal joint's axis offset, µm (default 0: point joints)",
+        )
+        parser.add_argument(
+            "--lead-pitch-mm", type=float, help="the screws' lead, mm: their periodic error's period (default 10)"
+        )
+        none = "(default: none, rigid legs)"
+        parser.add_argument("--payload-kg", type=float, help=f"the mass on the legs (platform, spindle, tool) {none}")
+        parser.add_argument(
+            "--payload-com-mm", type=_vector3, metavar="X,Y,Z", help=f"its centre of mass in {{P}}, mm {none}"
+        )
+        parser.add_argument("--leg-stiffness-n-per-um", type=float, help=f"each leg's axial stiffness, N/µm {none}")
     parser.add_argument(
         "--workspace",
         type=workspace_spec,

@@ -143,7 +143,8 @@ def run_design(args: argparse.Namespace) -> int:
         f"screws aside): largest {worst} {errors[worst] * 1e3:.3g} µm; probe height over the table "
         f"≤ {design.height_standard_errors().max() * 1e3:.3g} µm"
     )
-    assessment = design.assessment(budget, common.workspace_of(args.workspace), tolerance)
+    use = common.use_conditions(vars(args), lost_motion=budget.lost_motion)
+    assessment = design.assessment(budget, common.workspace_of(args.workspace), tolerance, use=use)
     if assessment.predicted is not None:
         print(
             f"  accuracy over the working volume, predicted under the full error model (table {args.flatness:g} µm "
@@ -350,7 +351,8 @@ def _designed_setup(args: argparse.Namespace):
     setup.check_on(geometry)  # refused before "designing" is said (design_setup checks it too)
     print(f"designing over set-up {setup.name} on {geometry.name} …", file=sys.stderr, flush=True)
     design = design_setup(geometry, setup, rng=args.seed, budget=budget, progress=common.progress_printer(True))
-    assessment = assess_setup(geometry, setup, design.rows, budget=budget, workspace=workspace)
+    use = common.use_conditions(vars(args))  # the play the set-up's fit estimates is still met at use
+    assessment = assess_setup(geometry, setup, design.rows, budget=budget, workspace=workspace, use=use)
     return setup, geometry, design, assessment, budget
 
 

@@ -62,6 +62,7 @@ def run_identify(args: argparse.Namespace) -> int:
         source=None if setup is not None else str(args.data),
         workspace=common.workspace_of(args.workspace),
         tolerance=args.tolerance_um * 1e-3 if args.tolerance_um is not None else None,
+        use=common.use_conditions(vars(args), lost_motion=budget.lost_motion),
     )
     common.warn(result.warnings)
     written = accepted(result, args.accept)

@@ -70,6 +70,11 @@ RANGES: dict[str, Range] = {
     "--indicator-noise": Range(0.0, 1000.0, "µm", why="a reading's noise σ"),
     "--indicator-resolution": Range(0.0, 1000.0, "µm", why="a reading's quantum"),
     "--joint-limit": Range(0.0, 90.0, "degrees", low_open=True, why="a joint's half cone angle"),
+    "--joint-offset-um": Range(0.0, 1000.0, "µm", why="a universal joint's axis offset, 1σ"),
+    "--lead-pitch-mm": Range(0.0, 1000.0, "mm", low_open=True, why="a screw's lead"),
+    "--leg-stiffness-n-per-um": Range(0.0, 1e6, "N/µm", low_open=True, why="a leg's axial stiffness"),
+    "--payload-com-mm": Range(-1e4, 1e4, "mm", why="each coordinate of the payload's centre of mass in {P}"),
+    "--payload-kg": Range(0.0, 1e5, "kg", why="the mass the legs carry"),
     "--lead-periodic-um": Range(0.0, 1000.0, "µm", why="a screw's travel tolerance within one revolution"),
     "--lead-ppm": Range(0.0, 10000.0, "ppm", why="a screw's lead accuracy"),
     "--lost-motion": Range(0.0, 1000.0, "µm", why="the backlash left in the data"),
@@ -85,14 +90,16 @@ RANGES: dict[str, Range] = {
     "--tilt": Range(0.0, 0.5, "rad", why="C3's held tilt (0.5 rad is beyond any hexapod's joints)"),
     "--timeout": Range(0.0, math.inf, "s", low_open=True, why="a run's time limit"),
     "--tolerance-um": Range(0.0, 1e6, "µm", low_open=True, why="the accuracy a calibration must reach"),
+    "--tool-length-mm": Range(0.0, 2000.0, "mm", why="the tool beyond the probe ball"),
     "--travel": Range(0.0, 1000.0, "mm", low_open=True, why="the indicator's plunger travel"),
     "--worker-timeout": Range(0.0, math.inf, "s", low_open=True, why="the wait for a worker"),
     "--workers": Range(1, 100000, integer=True, why="local processes"),
+    "--working-period-h": Range(0.0, 1000.0, "h", why="the working period the statement holds over"),
     # checked by its own parser (Workspace.parse) as it is read; listed for the table
     "--workspace": Range(0.0, math.inf, "mm (TILT in rad, ≥ 0)", low_open=True, why="each half extent HX, HY, HZ"),
 }
 #: Options whose own argparse type already checks the range (the table documents them all the same).
-CHECKED_BY_TYPE = ("--port", "--workspace")
+CHECKED_BY_TYPE = ("--port", "--workspace", "--payload-com-mm")
 
 
 def _numbers(value: object) -> Iterable[float]:

@@ -38,13 +38,20 @@ VIRTUAL_OPTIONS = {
     "lead_periodic_um": ("lead_periodic", lambda um: um * 1e-3),
     "drift_um_per_hour": ("thermal_drift", lambda um: um * 1e-3),
     "workspace": ("workspace", tuple),
+    "working_period_h": ("working_period_h", float),
+    "tool_length_mm": ("tool_length", float),
     "accept": ("accept", bool),
     "setup": ("setup", str),
     "compare_approaches": ("compare_approaches", bool),
 }
 #: The options of an accuracy statement (:func:`~calib.cli.common.add_accuracy_options`): what a resumed run may
 #: change, with the recording and what is only compared (they do not change what is measured).
-ACCURACY_OPTIONS = ("tolerance_um", "lead_ppm", "lead_periodic_um", "drift_um_per_hour", "workspace", "accept")
+ACCURACY_OPTIONS = (
+    *("tolerance_um", "lead_ppm", "lead_periodic_um", "drift_um_per_hour", "workspace", "accept"),
+    *("working_period_h", "tool_length_mm"),
+)
+#: What is declared of a real machine beyond its sensing (a virtual run declares its profile's class instead).
+DECLARED_OPTIONS = ("joint_offset_um", "lead_pitch_mm", "payload_kg", "payload_com_mm", "leg_stiffness_n_per_um")
 #: Settings a resumed virtual run may change.
 VIRTUAL_RESUMABLE = {"recording", "compare_approaches", *(VIRTUAL_OPTIONS[option][0] for option in ACCURACY_OPTIONS)}
 
@@ -87,6 +94,13 @@ def virtual_settings(args: argparse.Namespace, out: Path | None, fields: dict[st
     from calib.design.folder import load_design
 
     given = given_options(args)
+    for option in DECLARED_OPTIONS:
+        if getattr(args, option, None) is not None:
+            flag = f"--{option.replace('_', '-')}"
+            raise HexcalError(
+                f"{flag}: a virtual run declares its profile's class (joints, screws, payload); {flag} declares a "
+                "real machine (hexcal commission --driver, hexcal identify)"
+            )
     if "ideal" in given and "profile" in given:
         raise HexcalError("--ideal is the ideal profile with exact sensing: it excludes --profile")
     files: dict[str, list[Given]] = {}
@@ -125,12 +139,15 @@ DRIVER_OPTIONS = {
     "lead_periodic_um": ("lead_periodic_um", float),
     "drift_um_per_hour": ("drift_um_per_hour", float),
     "workspace": ("workspace", list),
+    "working_period_h": ("working_period_h", float),
+    "tool_length_mm": ("tool_length_mm", float),
+    **{option: (option, list if option == "payload_com_mm" else float) for option in DECLARED_OPTIONS},
     "accept": ("accept", bool),
     "no_validation": ("validation", lambda given: not given),
 }
 #: Settings a resumed driver run may change: they do not change what is measured (the approach and the lost
 #: motion it leaves do).
-DRIVER_RESUMABLE = {*ACCURACY_OPTIONS, "validation"}
+DRIVER_RESUMABLE = {*ACCURACY_OPTIONS, *DECLARED_OPTIONS, "validation"}
 
 
 def driver_defaults() -> dict[str, object]:
@@ -146,6 +163,9 @@ def driver_defaults() -> dict[str, object]:
         "lead_periodic_um": sensing.lead_periodic * 1e3,
         "drift_um_per_hour": sensing.thermal_drift * 1e3,
         "workspace": None,
+        "working_period_h": None,
+        "tool_length_mm": None,
+        **dict.fromkeys(DECLARED_OPTIONS),
         "accept": False,
         "validation": True,
     }

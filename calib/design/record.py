@@ -28,6 +28,7 @@ from calib.estimation.observability import (
     parameter_covariance,
 )
 from calib.estimation.result import EQUATIONS_PER_UNKNOWN
+from calib.estimation.use import UseConditions, systematic_leg_errors
 from calib.machine.geometry import Geometry
 from calib.machine.kinematics import inverse_kinematics, point_positions
 from calib.machine.workspace import Workspace
@@ -130,6 +131,7 @@ class Design:
         workspace: Workspace | None = None,
         tolerance: float | None = None,
         lost_motions: int = 6,
+        use: UseConditions | None = None,
     ) -> DesignAssessment:
         """What an identification from this design can support, before anything is measured.
 
@@ -157,13 +159,21 @@ class Design:
             )
         predicted = None
         try:
-            covariance, bias = self._generalised_least_squares(budget)
+            covariance, bias = self._generalised_least_squares(budget, use or UseConditions())
         except RankDeficientError:
             problems.append("the design does not determine every parameter outside the gauge")
         else:
             poses = workspace.poses(self.machine)
             predicted = predict_accuracy(
-                self.machine, covariance, names, poses, lead_sigma=budget.lead_sigma, bias=bias
+                self.machine,
+                covariance,
+                names,
+                poses,
+                lead_sigma=budget.lead_sigma,
+                bias=bias,
+                use=use or UseConditions(),
+                budget=budget,
+                grid_per_axis=workspace.per_axis,
             )
             if predicted.max_um > tolerance * 1e3:
                 problems.append(
@@ -172,7 +182,7 @@ class Design:
                 )
         return DesignAssessment(n * k, unknowns, predicted, tolerance, tuple(problems))
 
-    def _generalised_least_squares(self, budget: ErrorBudget) -> tuple[np.ndarray, MeasurementBias]:
+    def _generalised_least_squares(self, budget: ErrorBudget, use: UseConditions) -> tuple[np.ndarray, MeasurementBias]:
         """Predicted covariance (m, m), mm², of the estimated parameters under the full error model, and how
         the legs' lead during the measurement would shift them (:class:`calib.estimation.accuracy.MeasurementBias`)."""
         names = tuple(self.report.estimated)
@@ -191,7 +201,10 @@ class Design:
         whitened = np.linalg.solve(whitener, rows)
         lead = error_columns(offsets.reshape(-1, 6), inverse_kinematics(self.machine, self.poses), None, k)["lead"]
         shift = fitted_shift(whitened, np.linalg.solve(whitener, lead))[: len(names)]
-        return parameter_covariance(whitened)[: len(names), : len(names)], MeasurementBias(shift)
+        systematic = systematic_leg_errors(self.machine, self.poses)  # (n, 6, 6)
+        columns = np.einsum("mi,mie->me", offsets.reshape(-1, 6), np.repeat(systematic, k, axis=0))
+        at_use = fitted_shift(whitened, np.linalg.solve(whitener, columns))[: len(names)]
+        return parameter_covariance(whitened)[: len(names), : len(names)], MeasurementBias(shift, at_use)
 
     def accuracy_poses(self) -> np.ndarray:
         """Level poses putting the probe ball on a grid over the table at each plane's height.

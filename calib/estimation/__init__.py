@@ -5,6 +5,7 @@
 - :mod:`~calib.estimation.result` — an identification's result, its status and the rules a fit is held to;
 - :mod:`~calib.estimation.identification` — the weighted least-squares identification;
 - :mod:`~calib.estimation.adequacy` — signature tests of the residuals (conventions §17);
+- :mod:`~calib.estimation.use` — the calibrated machine at use: the sources a statement holds beyond the covariance;
 - :mod:`~calib.estimation.accuracy` — the accuracy a covariance predicts at the tool point;
 - :mod:`~calib.estimation.reference_equations` — a set-up's rows, their exact Jacobian, held values and
   covariance, and poses that touch its references;

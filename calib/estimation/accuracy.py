@@ -15,8 +15,10 @@ import numpy as np
 import scipy.linalg
 
 from calib.estimation.equations import point_jacobian, pose_parameter_jacobian
+from calib.estimation.use import UseConditions, leg_error_maps, use_errors, worst_directions
 from calib.machine.geometry import Geometry
-from calib.machine.rotation import rotation_matrix
+from calib.machine.rotation import angular_velocity_map, rotation_matrix
+from calib.setup.budget import ErrorBudget
 
 
 @dataclasses.dataclass(frozen=True)
@@ -28,11 +30,15 @@ class Move:
     end: np.ndarray
 
 
-def tool_sensitivity(model: Geometry, poses: np.ndarray, names: Sequence[str]) -> np.ndarray:
-    """∂(tool point in {W})/∂ρ (n, 3, p) with the encoder readings held; the tool point is the probe ball."""
+def tool_sensitivity(
+    model: Geometry, poses: np.ndarray, names: Sequence[str], point: np.ndarray | None = None
+) -> np.ndarray:
+    """∂(tool point in {W})/∂ρ (n, 3, p) with the encoder readings held; the tool point ``point`` (3,) in {P}
+    (default the probe ball) is held to the probe ball, so the probe ball's offset moves it alike."""
     poses = np.asarray(poses, dtype=float).reshape(-1, 6)
     names = tuple(names)
-    result = point_jacobian(poses, pose_parameter_jacobian(model, poses, names), model.probe_ball)
+    point = model.probe_ball if point is None else point
+    result = point_jacobian(poses, pose_parameter_jacobian(model, poses, names), point)
     probe = [k for k, name in enumerate(names) if name.startswith("PE")]
     if probe:  # the probe ball's offset in {P} turns with the platform
         result[:, :, probe] += rotation_matrix(poses[:, :3])[:, :, ["xyz".index(names[k][-1]) for k in probe]]
@@ -68,20 +74,11 @@ LEG_OFFSETS = tuple(f"q_off{i}" for i in range(1, 7))
 LEAD_SCALES = tuple(f"lead{i}" for i in range(1, 7))
 
 
-def angular_velocity_map(angles: np.ndarray) -> np.ndarray:
-    """E (n, 3, 3): a small change dΩ of fixed X-Y-Z angles turns the platform by ω = E·dΩ (rad)."""
-    angles = np.atleast_2d(angles)
-    _, b, c = angles[:, 0], angles[:, 1], angles[:, 2]
-    E = np.zeros((len(angles), 3, 3))
-    # R = Rz(c)·Ry(b)·Rx(a): ω = Rz Ry e_x ȧ + Rz e_y ḃ + e_z ċ
-    E[:, 0, 0], E[:, 1, 0], E[:, 2, 0] = np.cos(c) * np.cos(b), np.sin(c) * np.cos(b), -np.sin(b)
-    E[:, 0, 1], E[:, 1, 1] = -np.sin(c), np.cos(c)
-    E[:, 2, 2] = 1.0
-    return E
-
-
-def volume_sensitivities(model: Geometry, poses: np.ndarray, names: Sequence[str]) -> tuple[np.ndarray, np.ndarray]:
-    """∂(tool point)/∂ρ (n, 3, p) mm/mm and ∂(platform turn)/∂ρ (n, 3, p) rad/mm at poses, relative to the first.
+def volume_sensitivities(
+    model: Geometry, poses: np.ndarray, names: Sequence[str], point: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """∂(tool point)/∂ρ (n, 3, p) mm/mm and ∂(platform turn)/∂ρ (n, 3, p) rad/mm at poses, relative to the first
+    (the tool point ``point`` in {P}, default the probe ball).
 
     Besides the machine's parameters, ``names`` may hold the lead scales ``lead1..6``
     (:mod:`calib.setup.references`' lead model; per unit scale): a leg's length error is its
@@ -99,7 +96,7 @@ def volume_sensitivities(model: Geometry, poses: np.ndarray, names: Sequence[str
 
     def sensitivities(chosen: list[str]) -> tuple[np.ndarray, np.ndarray]:
         turning = np.einsum("nij,njp->nip", turn_map, pose_parameter_jacobian(model, poses, chosen)[:, :3])
-        return tool_sensitivity(model, poses, chosen), turning
+        return tool_sensitivity(model, poses, chosen, point), turning
 
     tool[:, :, geometric], turn[:, :, geometric] = sensitivities([names[k] for k in geometric])
     if leads:
@@ -132,6 +129,18 @@ class PredictedAccuracy:
     orientation_urad : float
         95th percentile of the largest turn of the platform.
     poses, draws : int
+    grid_per_axis : int
+        The working volume's grid points per axis (0: not recorded, a run made before issue 27).
+    directions : str
+        How the legs arrive: ``"either"`` (every combination, a contour's) or ``"extending"`` (the
+        calibration's approach alone).
+    working_period_h : float
+        The working period after the calibration the statement holds over.
+    tool_length_mm : float
+        The tool beyond the probe ball it holds at, besides the probe ball.
+    one_way_max_um : float or None
+        ``max_um`` were every leg to arrive extending, as the calibration approached (None: not stated apart):
+        what compensating the play would leave.
     """
 
     max_um: float
@@ -143,6 +152,11 @@ class PredictedAccuracy:
     orientation_urad: float
     poses: int
     draws: int
+    grid_per_axis: int = 0
+    directions: str = "extending"
+    working_period_h: float = 0.0
+    tool_length_mm: float = 0.0
+    one_way_max_um: float | None = None
 
     def to_dict(self) -> dict[str, float]:
         return dataclasses.asdict(self)
@@ -162,9 +176,12 @@ class MeasurementBias:
     ----------
     lead : (p, 6) ndarray, mm per unit scale
         ∂θ̂/∂s_i of the statement's parameters.
+    at_use : (p, 6) ndarray, optional
+        ∂θ̂/∂ of each universal joint's axis offset (:func:`calib.estimation.use.systematic_leg_errors`).
     """
 
     lead: np.ndarray
+    at_use: np.ndarray | None = None
 
 
 def fitted_shift(whitened_jacobian: np.ndarray, whitened_columns: np.ndarray) -> np.ndarray:
@@ -174,7 +191,11 @@ def fitted_shift(whitened_jacobian: np.ndarray, whitened_columns: np.ndarray) ->
 
 
 def lead_sensitivities(
-    model: Geometry, poses: np.ndarray, names: Sequence[str], bias: MeasurementBias | None = None
+    model: Geometry,
+    poses: np.ndarray,
+    names: Sequence[str],
+    bias: MeasurementBias | None = None,
+    point: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """∂(tool-point error)/∂s_i (n, 3, 6), mm, and ∂(platform turn)/∂s_i (n, 3, 6), rad, of each leg's lead scale.
 
@@ -182,10 +203,10 @@ def lead_sensitivities(
     with ``bias`` the fit also took some of the same lead into the parameters ``names``.
     Relative to poses[0], as :func:`volume_sensitivities`.
     """
-    lead_tool, lead_turn = volume_sensitivities(model, poses, LEAD_SCALES)
+    lead_tool, lead_turn = volume_sensitivities(model, poses, LEAD_SCALES, point)
     lead_tool, lead_turn = -lead_tool, -lead_turn  # the truth's leg is the longer one
     if bias is not None:
-        tool, turn = volume_sensitivities(model, poses, names)
+        tool, turn = volume_sensitivities(model, poses, names, point)
         lead_tool, lead_turn = lead_tool + tool @ bias.lead, lead_turn + turn @ bias.lead
     return lead_tool, lead_turn
 
@@ -200,6 +221,9 @@ def predict_accuracy(
     rng: np.random.Generator | int | None = 0,
     *,
     bias: MeasurementBias | None = None,
+    use: UseConditions | None = None,
+    budget: ErrorBudget | None = None,
+    grid_per_axis: int = 0,
 ) -> PredictedAccuracy:
     """The accuracy statement of a calibrated ``model`` over ``poses`` (the first is the reference, home).
 
@@ -217,32 +241,68 @@ def predict_accuracy(
     rng : numpy.random.Generator, int or None
         The draws' randomness (seeded by default: the same statement for the same inputs).
     bias : MeasurementBias, optional
-        How the lead during the measurement shifted the fit: each draw's lead scales
-        then shift its parameters too, and the same scales act at use.
+        How the lead (and the systematic sources at use) during the measurement shifted the fit:
+        each draw's lead scales then shift its parameters too, and the same scales act at use.
+    use : UseConditions, optional
+        The machine at use (:mod:`calib.estimation.use`): with it the statement holds at the probe
+        ball and the tool, with every declared source at use (``budget``: the screws' periodic
+        error and the thermal drift); without it, at the probe ball for the calibration's approach.
+    grid_per_axis : int
+        The working volume's grid, as recorded with the statement.
     """
     rng = np.random.default_rng(rng)
     poses = np.asarray(poses, dtype=float)
-    tool, turn = volume_sensitivities(model, poses, names)
+    points = [model.probe_ball] if use is None else list(use.tool_points(model))
+    maps = [volume_sensitivities(model, poses, names, point) for point in points]
+    tool, turn = np.stack([m[0] for m in maps]), maps[0][1]  # (P, n, 3, p), (n, 3, p)
     factor = np.linalg.cholesky(covariance + 1e-30 * np.eye(len(covariance)))
     samples = rng.standard_normal((draws, len(covariance))) @ factor.T  # (draws, p)
     # every error as a linear map of independent unit normals: the covariance's and each leg's lead
-    tool_maps = [np.einsum("nap,pq->naq", tool, factor)]
-    errors = np.einsum("nap,dp->dna", tool, samples)
+    tool_maps = [np.einsum("Pnap,pq->Pnaq", tool, factor)]
+    errors = np.einsum("Pnap,dp->dPna", tool, samples)
     turns = np.einsum("nap,dp->dna", turn, samples)
     if lead_sigma > 0.0:
-        lead_tool, lead_turn = lead_sensitivities(model, poses, names, bias)
+        leads = [lead_sensitivities(model, poses, names, bias, point) for point in points]
+        lead_tool, lead_turn = np.stack([m[0] for m in leads]), leads[0][1]
         scales = rng.standard_normal((draws, 6)) * lead_sigma
-        errors += np.einsum("nai,di->dna", lead_tool, scales)
+        errors += np.einsum("Pnai,di->dPna", lead_tool, scales)
         turns += np.einsum("nai,di->dna", lead_turn, scales)
         tool_maps.append(lead_tool * lead_sigma)
-    variance = sum(np.einsum("naq,naq->n", m, m) for m in tool_maps)
-    largest = np.linalg.norm(errors, axis=2).max(axis=1)
-    per_axis = np.abs(errors).max(axis=1)  # (draws, 3)
+    variance = sum(np.einsum("Pnaq,Pnaq->Pn", m, m) for m in tool_maps)
+    if use is None:
+        largest = np.linalg.norm(errors, axis=-1).max(axis=(1, 2))
+    else:  # the errors above as actual − commanded (their sign is a draw's), with the sources at use
+        budget = budget or ErrorBudget()
+        shift = None if bias is None else bias.at_use
+        extra, extra_turns = use_errors(
+            model,
+            poses,
+            np.array(points),
+            use,
+            budget.lead_periodic,
+            budget.thermal_drift,
+            tuple(names),
+            (tool, turn),
+            shift,
+            draws,
+            rng,
+        )
+        errors, turns = extra - errors, extra_turns - turns
+        lost = use.lost_motion if use.directions == "either" else 0.0
+        play = leg_error_maps(model, poses, np.array(points))[0].reshape(-1, 3, 6)
+        largest = worst_directions(errors.reshape(draws, -1, 3), play, lost).max(axis=1)
+        one_way = float(np.percentile(np.linalg.norm(errors, axis=-1).max(axis=(1, 2)), PREDICTION_PERCENTILE) * 1e3)
+    per_axis = np.abs(errors).max(axis=(1, 2))  # (draws, 3)
     q = PREDICTION_PERCENTILE
     largest_um = [np.percentile(largest, q) * 1e3, np.median(largest) * 1e3, np.sqrt(variance.max()) * 1e3]
     per_axis_um = [np.percentile(per_axis[:, axis], q) * 1e3 for axis in range(3)]
     turned_urad = np.percentile(np.linalg.norm(turns, axis=2).max(axis=1), q) * 1e6
-    return PredictedAccuracy(*map(float, [*largest_um, *per_axis_um, turned_urad]), len(poses), draws)
+    conditions = (
+        (grid_per_axis, "extending", 0.0, 0.0, None)
+        if use is None
+        else (grid_per_axis, use.directions, use.working_period_h, use.tool_length, one_way)
+    )
+    return PredictedAccuracy(*map(float, [*largest_um, *per_axis_um, turned_urad]), len(poses), draws, *conditions)
 
 
 def per_axis_sigma(model: Geometry, covariance: np.ndarray, names: Sequence[str], poses: np.ndarray) -> np.ndarray:

@@ -156,7 +156,8 @@ def diagnose(
     time_s: np.ndarray | None,
     equations_per_row: int,
     budget: ErrorBudget,
-) -> tuple[np.ndarray, tuple[SignatureTest, ...]]:
+    systematic: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray | None, tuple[SignatureTest, ...]]:
     """Every signature's score test at a solved fit, and how the legs' lead during the measurement shifted its
     unknowns, the plate's fit and a set-up's alike.
 
@@ -167,10 +168,14 @@ def diagnose(
     in its five differences between legs (⊥ the common scale, which is no error a plate can see);
     ``drift``, proportional to machine time (µm/h).
 
+    ``systematic`` (n, 6, e): each row's leg-length errors per unit of the sources the statement holds at
+    use (:func:`calib.estimation.use.systematic_leg_errors`).
+
     Returns
     -------
-    shift, tests : (u, 6) ndarray, tuple of SignatureTest
-        ∂θ̂/∂s of each leg's lead scale (:func:`calib.estimation.accuracy.fitted_shift`), and the tests.
+    shift, at_use, tests : (u, 6) ndarray, (u, e) ndarray or None, tuple of SignatureTest
+        ∂θ̂/∂s of each leg's lead scale (:func:`calib.estimation.accuracy.fitted_shift`), ∂θ̂/∂ of each
+        systematic source (None without ``systematic``), and the tests.
     """
     columns = error_columns(offset_columns, extensions, time_s, equations_per_row)
     differences = scipy.linalg.null_space(np.ones((1, 6)))  # (6, 5), orthonormal
@@ -182,4 +187,8 @@ def diagnose(
     for name, (extra, basis, unit, factor) in signatures.items():  # per-leg values: basis @ parameters × factor
         statistic, dof, p, estimates = score_test(whitened_jacobian, whitened_residuals, whiten(extra), priors[name])
         tests.append(SignatureTest(name, statistic, dof, p, tuple((basis @ estimates * factor).tolist()), unit))
-    return fitted_shift(whitened_jacobian, whiten(columns["lead"])), tuple(tests)
+    at_use = None
+    if systematic is not None:
+        rows = np.repeat(np.asarray(systematic, dtype=float), equations_per_row, axis=0)  # (m, 6, e)
+        at_use = fitted_shift(whitened_jacobian, whiten(np.einsum("mi,mie->me", offset_columns, rows)))
+    return fitted_shift(whitened_jacobian, whiten(columns["lead"])), at_use, tuple(tests)

@@ -50,6 +50,7 @@ from calib.estimation.observability import (
 )
 from calib.estimation.result import FitContext, IdentificationResult, IdentificationStatus, row_labels
 from calib.estimation.setup_fit import identify_setup
+from calib.estimation.use import UseConditions, rigid_readings, systematic_leg_errors
 from calib.machine.geometry import Geometry
 from calib.machine.kinematics import forward_kinematics, point_positions
 from calib.machine.parameters import parameter_index
@@ -109,6 +110,7 @@ class _Problem(FitContext):
     """The checked inputs of a plate identification, ready for the solver."""
 
     measurements: Measurements
+    row_poses: np.ndarray  # (n, 6) the rows' poses by the starting model
     legs: list[int]
     whitener: np.ndarray  # (n·k, n·k) lower Cholesky factor of the equations' correlation
     system: CalibrationEquations | _BacklashEquations
@@ -128,6 +130,7 @@ def _check(
     estimate_backlash: bool,
     workspace: Workspace,
     tolerance: float,
+    use: UseConditions,
 ) -> tuple[_Problem, int, IdentificationResult | None]:
     """Validate the data and build the weighted equations (raises on data that cannot be used at all); the rank
     with the held values eliminated, and a refusal if the free parameters are not all identifiable or too few
@@ -135,6 +138,14 @@ def _check(
     started = time.perf_counter()
     operator = measurements.operator
     measurements.validate(model, travel, source)
+    load = []
+    if use.payload is not None:  # the declared load taken off the legs: the geometry is estimated rigid
+        rigid = rigid_readings(model, measurements.dq, use.payload)
+        load = [
+            f"{source}: each row's legs taken as a rigid machine's: the declared payload's deflection "
+            f"({np.abs(rigid - measurements.dq).max() * 1e3:.3g} µm at most) taken off the readings"
+        ]
+        measurements = dataclasses.replace(measurements, dq=rigid)
     names = operator.parameters_for(model)
     fixed = tuple(gauge) if gauge is not None else tuple(n for n, _ in structural_gauge(model, names))
     parameter_index(list(fixed))
@@ -143,7 +154,7 @@ def _check(
     legs = backlash_legs(measurements) if estimate_backlash else []
     if len(legs) == 6:
         budget = dataclasses.replace(budget, lost_motion=0.0)
-    warnings = list(measurements.notes)
+    warnings = [*measurements.notes, *load]
     if measurements.directions is None:
         warnings.append(
             f"{source}: no dir1..dir6 columns (each leg's last direction of motion), so backlash is not "
@@ -183,6 +194,8 @@ def _check(
         remedy="add configurations or planes (a taller spread of heights, more of the table), or relax --tolerance-um",
         operator=operator,
         measurements=measurements,
+        row_poses=start.poses,
+        use=use.after(measurements.time),
         legs=legs,
         whitener=np.linalg.cholesky(covariance / np.outer(sigma.reshape(-1), sigma.reshape(-1))),  # of the correlation
         system=_BacklashEquations(system, measurements.directions, legs) if legs else system,
@@ -285,8 +298,12 @@ def _diagnostics(
     offsets = jacobian[:, [problem.free.index(name) for name in LEG_OFFSETS]]
     residuals = problem.whiten(problem.system.residuals(theta))
     m, k = problem.measurements, problem.operator.n_equations
-    shift, signatures = diagnose(whitened, residuals, problem.whiten, offsets, m.dq, m.time, k, problem.budget)
-    return MeasurementBias(lead=_to_parameters(problem, jacobian.shape[1]) @ shift), signatures
+    systematic = systematic_leg_errors(problem.model, problem.row_poses)
+    shift, at_use, signatures = diagnose(
+        whitened, residuals, problem.whiten, offsets, m.dq, m.time, k, problem.budget, systematic
+    )
+    transform = _to_parameters(problem, jacobian.shape[1])
+    return MeasurementBias(lead=transform @ shift, at_use=transform @ at_use), signatures
 
 
 def identify(
@@ -303,6 +320,7 @@ def identify(
     jacobian: str = "exact",
     workspace: Workspace | None = None,
     tolerance: float | None = None,
+    use: UseConditions | None = None,
 ) -> IdentificationResult:
     """Identify the parameters of a machine from its measurement file, and say whether they can be used.
 
@@ -341,6 +359,10 @@ def identify(
     tolerance : float, mm, optional
         The predicted accuracy over the workspace (95th percentile of the largest
         error) a fit must meet (default the sensing defaults' 50 µm).
+    use : UseConditions, optional
+        The machine at use the statement holds for (:mod:`calib.estimation.use`: the working
+        period, the tool, the legs from either direction and what is declared of the screws'
+        lead, the joints and the payload); default :class:`UseConditions`' defaults.
 
     Raises
     ------
@@ -353,11 +375,20 @@ def identify(
     tolerance = defaults.SENSING.tolerance if tolerance is None else float(tolerance)
     if setup is not None:
         nfev = 100 if max_nfev is None else max_nfev
-        return identify_setup(model, setup, measurements, budget, gauge, workspace, nfev, tolerance, source)
+        return identify_setup(model, setup, measurements, budget, gauge, workspace, nfev, tolerance, source, use)
     source = "measurements" if source is None else source
     travel = defaults.SENSING.indicator_travel if travel is None else travel
     problem, rank, refusal = _check(
-        model, measurements, travel, budget or ErrorBudget(), gauge, source, estimate_backlash, workspace, tolerance
+        model,
+        measurements,
+        travel,
+        budget or ErrorBudget(),
+        gauge,
+        source,
+        estimate_backlash,
+        workspace,
+        tolerance,
+        use or UseConditions(),
     )
     if refusal is not None:
         return refusal
@@ -382,7 +413,17 @@ def identify(
     def assess(geometry: Geometry) -> dict[str, object]:
         bias, signatures = _diagnostics(problem, solution.x, at_solution, whitened)
         poses = workspace.poses(geometry)
-        accuracy = predict_accuracy(geometry, covariance, problem.free, poses, problem.budget.lead_sigma, bias=bias)
+        accuracy = predict_accuracy(
+            geometry,
+            covariance,
+            problem.free,
+            poses,
+            problem.budget.lead_sigma,
+            bias=bias,
+            use=problem.use,
+            budget=problem.budget,
+            grid_per_axis=workspace.per_axis,
+        )
         return {"accuracy": accuracy, "signatures": signatures, "bias": bias}
 
     return problem.conclude(

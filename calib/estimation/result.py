@@ -23,6 +23,7 @@ from calib import defaults
 from calib.errors import HexcalError
 from calib.estimation.accuracy import LEAD_SCALES, MeasurementBias, PredictedAccuracy
 from calib.estimation.adequacy import SignatureTest, chi2_survival
+from calib.estimation.use import UseConditions, compliant_equivalent
 from calib.machine.geometry import Geometry
 from calib.machine.workspace import Workspace
 from calib.setup.budget import ErrorBudget
@@ -145,6 +146,8 @@ class IdentificationResult:
         The set-up of references the fit is over (None: the plate's ``operator``).
     units : tuple of str
         Each parameter's unit (``mm``, ``rad``, ``1``) where not every one is mm (a set-up's unknowns).
+    use : UseConditions
+        The machine at use the statement holds for (:mod:`calib.estimation.use`).
     """
 
     status: IdentificationStatus
@@ -183,6 +186,7 @@ class IdentificationResult:
     bias: MeasurementBias | None = None
     setup: str | None = None
     units: tuple[str, ...] = ()
+    use: UseConditions = dataclasses.field(default_factory=UseConditions)
 
     @property
     def constraint(self) -> str:
@@ -320,15 +324,23 @@ def verdict(
         f"tool-point error; X {accuracy.x_um:.3g}, Y {accuracy.y_um:.3g}, Z {accuracy.z_um:.3g} µm)"
     )
     if accuracy.max_um > tolerance * 1e3:
+        one_way = accuracy.one_way_max_um
+        remedy = (
+            f"the legs' lost motion met from either direction takes it over (arriving one way, as the calibration "
+            f"did, it would be {one_way:.3g} µm): compensate each leg's play in the controller, or approach every "
+            "target one way"
+            if one_way is not None and one_way <= tolerance * 1e3
+            else context.remedy
+        )
         return IdentificationStatus.OVER_TOLERANCE, (
             f"{source}: {claim} exceeds the tolerance {tolerance * 1e3:.3g} µm: the data cannot support "
-            f"that accuracy; {context.remedy}"
+            f"that accuracy; {remedy}"
         )
     return IdentificationStatus.OK, f"{solved}; {fit}; {claim}"
 
 
 #: What a :class:`FitContext` gives each of its results as it holds it.
-_SHARED = "parameters operator gauge budget budget_rms equations unknowns workspace tolerance setup units".split()
+_SHARED = "parameters operator gauge budget budget_rms equations unknowns workspace tolerance setup units use".split()
 
 
 @dataclasses.dataclass(kw_only=True)
@@ -360,6 +372,7 @@ class FitContext:
     operator: ConstraintOperator | None = None
     setup: str | None = None
     units: tuple[str, ...] = ()
+    use: UseConditions = dataclasses.field(default_factory=UseConditions)
 
     @property
     def equations(self) -> int:
@@ -425,6 +438,11 @@ class FitContext:
         calibrated = Geometry.from_parameters(fields["values"][: len(self.free)], self.model, self.free)
         geometry = dataclasses.replace(calibrated, name=f"{self.model.name}-calibrated")
         found = assess(geometry) if converged else {}
+        if self.use.payload is not None:  # the controller commands the loaded machine: its best point-joint equivalent
+            poses, points = self.workspace.poses(geometry), self.use.tool_points(geometry)
+            equivalent = compliant_equivalent(geometry, self.free, self.use.payload, poses, points)
+            note = "the rigid estimate's point-joint equivalent under the declared payload (conventions §17)"
+            geometry = dataclasses.replace(equivalent, name=geometry.name, notes=(*geometry.notes, note))
         status, message = verdict(
             self,
             stopped=None if converged else str(solution.message),

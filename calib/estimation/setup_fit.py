@@ -44,6 +44,7 @@ from calib.estimation.reference_equations import (
     unknown_unit,
 )
 from calib.estimation.result import FitContext, IdentificationResult, IdentificationStatus
+from calib.estimation.use import UseConditions, rigid_readings, systematic_leg_errors
 from calib.machine.geometry import Geometry
 from calib.machine.kinematics import inverse_kinematics
 from calib.machine.workspace import Workspace
@@ -94,6 +95,7 @@ def assess_setup(
     gauge: Sequence[str] | None = None,
     budget: ErrorBudget | None = None,
     workspace: Workspace | None = None,
+    use: UseConditions | None = None,
 ) -> SetupAssessment:
     """Rank, null space and the predicted accuracy of a set-up's data (generalised least squares).
 
@@ -120,9 +122,11 @@ def assess_setup(
     if rank == len(names):
         full = parameter_covariance(whitened)  # the one covariance, its rank guard included
         whiten = _whitening(whitener, len(whitened) - len(jacobian))
+        use = use or UseConditions()
         lead = error_columns(legs, inverse_kinematics(geometry, rows.poses), None, 1)["lead"]
-        shift = fitted_shift(whitened, whiten(lead))
-        accuracy = _statement(geometry, setup, names, parameters, full, budget, workspace, shift)
+        systematic = np.einsum("mi,mie->me", legs, systematic_leg_errors(geometry, rows.poses))
+        shift, at_use = fitted_shift(whitened, whiten(lead)), fitted_shift(whitened, whiten(systematic))
+        accuracy = _statement(geometry, setup, names, parameters, full, budget, workspace, shift, use, at_use)
     return SetupAssessment(setup.name, len(rows.poses), len(names), rank, vt[rank:].T, names, accuracy, full)
 
 
@@ -141,16 +145,30 @@ def _statement(
     budget: ErrorBudget,
     workspace: Workspace,
     shift: np.ndarray,
+    use: UseConditions,
+    at_use: np.ndarray | None,
 ) -> PredictedAccuracy:
     """The statement of §17 from a set-up's covariance: the machine's parameters, and with the lead
     model the estimated lead scales (jointly, as the controller compensates them) instead of the declared lead
-    (without it, the declared lead at use and as it shifted the fit: ``shift`` (u, 6), ∂θ̂/∂s)."""
-    bias = None if setup.lead_model else MeasurementBias(shift[[names.index(name) for name in parameters]])
+    (without it, the declared lead at use and as it shifted the fit: ``shift`` (u, 6), ∂θ̂/∂s); at ``use``, with
+    ``at_use`` (u, 7) how the systematic sources shifted the fit (:func:`calib.estimation.adequacy.diagnose`)."""
     chosen = [*parameters, *(LEAD_SCALES if setup.lead_model else ())]
     keep = [names.index(name) for name in chosen]
+    lead = np.zeros((len(keep), 6)) if setup.lead_model else shift[keep]
+    bias = MeasurementBias(lead, None if at_use is None else at_use[keep])
     lead_sigma = 0.0 if setup.lead_model else budget.lead_sigma
     poses = workspace.poses(geometry)
-    return predict_accuracy(geometry, covariance[np.ix_(keep, keep)], chosen, poses, lead_sigma, bias=bias)
+    return predict_accuracy(
+        geometry,
+        covariance[np.ix_(keep, keep)],
+        chosen,
+        poses,
+        lead_sigma,
+        bias=bias,
+        use=use,
+        budget=budget,
+        grid_per_axis=workspace.per_axis,
+    )
 
 
 # ---------------------------------------------------------------------- identification over a set-up
@@ -171,6 +189,7 @@ def identify_setup(
     max_nfev: int,
     tolerance: float,
     source: str | None,
+    use: UseConditions | None = None,
 ) -> IdentificationResult:
     """Identify the machine, the mountings' balls, the squares and the held values from a set-up's data.
 
@@ -197,7 +216,8 @@ def identify_setup(
     parameters = tuple(name for name in model.parameter_names if name not in set(gauge))
     names = unknown_names(setup, parameters)
     p = len(parameters)
-    dq = np.asarray(data.dq, dtype=float)
+    use = (use or UseConditions()).after(data.time)
+    dq = rigid_readings(model, data.dq, use.payload)  # the declared load taken off: the geometry is estimated rigid
 
     lead_columns = [names.index(name) for name in LEAD_SCALES] if setup.lead_model else []
 
@@ -265,6 +285,7 @@ def identify_setup(
         remedy="add references or configurations (a length standard, a square), or relax --tolerance-um",
         setup=setup.name,
         units=tuple(unknown_unit(name) for name in names),
+        use=use,
     )
 
     # the rank guard, before the solve (as the plate's identification does): what no row can move stays named
@@ -289,8 +310,11 @@ def identify_setup(
     def assess(geometry: Geometry) -> dict[str, object]:
         offsets = reference_jacobian(*unpack(solution.x), parameters)[0][:, offset_columns]
         whiten = _whitening(whitener, len(final) - len(offsets))
-        shift, signatures = diagnose(final, residuals(solution.x), whiten, offsets, data.dq, data.time, 1, budget)
-        accuracy = _statement(geometry, setup, names, parameters, covariance, budget, workspace, shift)
+        systematic = systematic_leg_errors(model, rows.poses)
+        shift, at_use, signatures = diagnose(
+            final, residuals(solution.x), whiten, offsets, data.dq, data.time, 1, budget, systematic
+        )
+        accuracy = _statement(geometry, setup, names, parameters, covariance, budget, workspace, shift, fit.use, at_use)
         return {"accuracy": accuracy, "signatures": signatures}
 
     return fit.conclude(

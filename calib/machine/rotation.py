@@ -70,3 +70,15 @@ def pose_of_attached_frame(poses: np.ndarray, rotation: np.ndarray, origin: np.n
     """
     R = rotation_matrix(poses[..., :3])
     return np.concatenate([angles_from_matrix(R @ rotation), poses[..., 3:] + R @ origin], axis=-1)
+
+
+def angular_velocity_map(angles: np.ndarray) -> np.ndarray:
+    """E (n, 3, 3): a small change dΩ of fixed X-Y-Z angles turns the platform by ω = E·dΩ (rad)."""
+    angles = np.atleast_2d(angles)
+    _, b, c = angles[:, 0], angles[:, 1], angles[:, 2]
+    E = np.zeros((len(angles), 3, 3))
+    # R = Rz(c)·Ry(b)·Rx(a): ω = Rz Ry e_x ȧ + Rz e_y ḃ + e_z ċ
+    E[:, 0, 0], E[:, 1, 0], E[:, 2, 0] = np.cos(c) * np.cos(b), np.sin(c) * np.cos(b), -np.sin(b)
+    E[:, 0, 1], E[:, 1, 1] = -np.sin(c), np.cos(c)
+    E[:, 2, 2] = 1.0
+    return E

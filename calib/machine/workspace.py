@@ -159,7 +159,7 @@ def reach_problems(geometry: Geometry, summary: WorkspaceSummary | None = None) 
 #: The working volume's defaults: grid points per axis; half-extents of the tool point's box about
 #: its home position along X_W, Y_W, Z_W, mm (cut to the reach); the platform's tilt about X_W and
 #: Y_W, rad (5-axis work); the margin kept inside the stroke, mm.
-VOLUME_GRID, VOLUME_HALF_EXTENT, VOLUME_TILT, VOLUME_MARGIN = 3, (150.0, 150.0, 100.0), 0.1, 1.0
+VOLUME_GRID, VOLUME_HALF_EXTENT, VOLUME_TILT, VOLUME_MARGIN = 5, (150.0, 150.0, 100.0), 0.1, 1.0
 
 
 @dataclasses.dataclass(frozen=True)

@@ -27,6 +27,7 @@ from calib.errors import HexcalError
 from calib.estimation.accuracy import PredictedAccuracy
 from calib.estimation.adequacy import SignatureTest
 from calib.estimation.result import IdentificationResult, IdentificationStatus
+from calib.estimation.use import UseConditions
 from calib.files import json_text, write_text_atomic
 from calib.machine.geometry import Geometry
 from calib.machine.workspace import Workspace
@@ -438,7 +439,7 @@ _IDENTIFICATION_KEYS = (
     "status message constraint setup units parameters values_mm standard_errors_mm covariance_mm2 gauge rank"
     " unobservable cost_history value_history_mm residuals_mm residual_rms_mm budget_rms_mm held_values_mm budget_mm"
     " nfev wall_s backlash_mm warnings calibrated converged equations unknowns chi2 chi2_p accuracy workspace"
-    " tolerance_mm lost_motion_at_bound normalised signatures"
+    " tolerance_mm lost_motion_at_bound normalised signatures use"
 ).split()
 
 
@@ -501,6 +502,7 @@ def identification_from_dict(data: dict[str, object]) -> IdentificationResult:
         signatures=tuple(SignatureTest.from_dict(test) for test in data.get("signatures") or ()),
         setup=setup,
         units=tuple(data.get("units") or ()),
+        use=UseConditions.from_dict(data.get("use")) if data.get("use") else UseConditions(directions="extending"),
     )
 
 

@@ -121,12 +121,20 @@ def _accuracy_statement(run: RunContents) -> list[str]:
     ident = run.identification
     statement, workspace = ident.accuracy, ident.workspace
     lead = uniform_lead_effect(ident.geometry, run.volume_poses, ident.budget.lead_ppm * 1e-6) * 1e3
+    use = ident.use
     paragraph = (
         f"Working volume: the tool point (the probe ball) over ±{workspace.half_extent[0]:g} × "
         f"±{workspace.half_extent[1]:g} × ±{workspace.half_extent[2]:g} mm about home (cut to the reach), level and "
-        f"tilted ±{workspace.tilt:g} rad about X_W and Y_W: {statement.poses} poses. Errors are displacements "
-        "relative to home, in the identification's frame (the turn about the table normal no plate can see is its "
-        "gauge)."
+        f"tilted ±{workspace.tilt:g} rad about X_W and Y_W: {statement.poses} poses, {workspace.per_axis} per axis. "
+        "Errors are displacements relative to home, in the identification's frame (the turn about the table normal "
+        "no plate can see is its gauge). "
+        + (
+            f"The statement holds at use (conventions §17): at the probe ball and at a tool {use.tool_length:g} mm "
+            f"beyond it, every leg arriving from {'either direction' if use.directions == 'either' else 'below'}, "
+            f"over {use.working_period_h:g} h after the calibration."
+            if statement.directions == "either" or statement.working_period_h > 0.0
+            else "The statement holds at the probe ball as the calibration approached it (a run made before issue 27)."
+        )
     )
     table = [
         "| | largest 3-D (µm) | X (µm) | Y (µm) | Z (µm) | platform turn (µrad) |",
@@ -145,7 +153,7 @@ def _accuracy_statement(run: RunContents) -> list[str]:
         f"- a lead error common to every leg (the screws' class, declared {ident.budget.lead_ppm:g} ppm at 2σ) "
         f"scales every extension alike and no plate sees it: at that size it moves the tool by up to {lead:.3g} µm "
         "over the volume (each leg's lead, at use and as it shifted the fit, is in the draws);",
-        "- the machine is rigid: deflection under its own weight or a cutting load is not modelled;",
+        *_declared_lines(ident),
     ]
     if not any(name.startswith("PE") for name in ident.parameters):  # a preset tool
         assumptions.append(
@@ -154,6 +162,28 @@ def _accuracy_statement(run: RunContents) -> list[str]:
         )
     image = "![accuracy over the working volume](accuracy-volume.png)"
     return _blocks(paragraph, table, "Assumptions no residual can test:", assumptions, image)
+
+
+def _declared_lines(ident) -> list[str]:
+    """What the statement holds at use, as declared (the report says it: conventions §17)."""
+    use, budget = ident.use, ident.budget
+    payload = use.payload
+    carried = (
+        f"a payload of {payload.mass_kg:.4g} kg at {tuple(round(c, 1) for c in payload.com_mm)} mm in {{P}} on legs "
+        f"of {payload.leg_stiffness_n_per_um} N/µm: its sag taken off the readings, the machine written the "
+        "point-joint machine that best commands it loaded; what that leaves is in the draws"
+        if payload is not None
+        else "no payload: the legs are rigid (the sag under a spindle's weight is not in the statement; declare it "
+        "with --payload-kg, --payload-com-mm and --leg-stiffness-n-per-um)"
+    )
+    return [
+        f"- declared of the machine: screws of {budget.lead_ppm:g} ppm at 2σ with v2πp {budget.lead_periodic * 1e3:g} "
+        f"µm on a {use.lead_pitch:g} mm lead, joints to ±{use.joint_offset * 1e3:g} µm (1σ), a thermal drift of "
+        f"{budget.thermal_drift * 1e3:.3g} µm/h (1σ) over {use.working_period_h + use.elapsed_h:.3g} h (the period "
+        f"and {use.elapsed_h:.2g} h since the middle of the measuring), {use.lost_motion * 1e3:g} µm of lost motion "
+        "met from either direction;",
+        f"- {carried}.",
+    ]
 
 
 def _parameter_table(run: RunContents) -> list[str]:

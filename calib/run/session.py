@@ -31,6 +31,7 @@ from calib.checks.validation import ValidationResult, validation_line
 from calib.design.folder import DESIGN_FILE
 from calib.estimation.identification import identify
 from calib.estimation.result import IdentificationResult, IdentificationStatus
+from calib.estimation.use import UseConditions
 from calib.files import json_text, write_text_atomic
 from calib.machine.workspace import Workspace
 from calib.run.layout import CALIBRATED_FILE, DESIGN_FOLDER, MEASUREMENTS_FILE, OUTCOMES_FILE, SETTINGS_FILE
@@ -121,6 +122,7 @@ def run_session(
     budget: ErrorBudget | None = None,
     workspace: Workspace | None = None,
     tolerance: float | None = None,
+    use: UseConditions | None = None,
     accept: bool = False,
     validate: bool = True,
     progress: Callable[[str], None] | None = None,
@@ -178,6 +180,7 @@ def run_session(
         source=plan.source(path),
         workspace=workspace,
         tolerance=tolerance,
+        use=use,
     )
     wall["identification"] = time.perf_counter() - tick
     say(f"identification: {identification.status.label}: {identification.message}")

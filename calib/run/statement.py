@@ -65,6 +65,9 @@ class TrueAccuracy:
         Largest turn of the platform.
     poses : float
         Poses reached.
+    grid_per_axis, directions, working_period_h, tool_length_mm
+        What it was taken under, as :class:`~calib.estimation.accuracy.PredictedAccuracy` names them
+        (a run made before issue 27: 0, ``"extending"``, 0, 0).
     """
 
     max_um: float
@@ -73,13 +76,21 @@ class TrueAccuracy:
     z_um: float
     orientation_urad: float
     poses: float
+    grid_per_axis: int = 0
+    directions: str = "extending"
+    working_period_h: float = 0.0
+    tool_length_mm: float = 0.0
 
     def to_dict(self) -> dict[str, float]:
         return dataclasses.asdict(self)
 
     @classmethod
     def from_dict(cls, data: dict[str, float] | None) -> TrueAccuracy | None:
-        return cls(**{f.name: float(data[f.name]) for f in dataclasses.fields(cls)}) if data else None
+        if not data:
+            return None
+        kinds = {"grid_per_axis": int, "directions": str}
+        fields = [f.name for f in dataclasses.fields(cls)]
+        return cls(**{name: kinds.get(name, float)(data[name]) for name in fields if name in data})
 
 
 @dataclasses.dataclass(frozen=True)

@@ -2,6 +2,8 @@
 
 - :mod:`~testbed.lab.commission` — a virtual commissioning run, over the plate or a set-up (the
   controller's session of :mod:`calib.run.session` on the virtual PMC, and its truth);
+- :mod:`~testbed.lab.declaration` — what a virtual run declares of its machine: its profile's class;
+- :mod:`~testbed.lab.at_use` — the truth at use: the calibrated model commanding the true machine as a part meets it;
 - :mod:`~testbed.lab.evaluation` — a calibration against the truth;
 - :mod:`~testbed.lab.study_factors` — what a Monte Carlo study is: its factors, cells and seeds;
 - :mod:`~testbed.lab.study` — a study's many seeded runs (process pool or Dask) and its folder;

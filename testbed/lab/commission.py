@@ -34,6 +34,7 @@ from calib.errors import HexcalError
 from calib.estimation.identification import identify
 from calib.estimation.result import IdentificationResult
 from calib.estimation.setup_fit import assess_setup
+from calib.estimation.use import TOOL_LENGTH, WORKING_PERIOD_H, UseConditions
 from calib.files import json_text, write_text_atomic
 from calib.machine.geometry import Geometry
 from calib.machine.workspace import Workspace
@@ -50,9 +51,12 @@ from calib.setup.references import PLATE_CONSTRAINTS, ReferenceSetup
 from ..emulation import HardwareOptions
 from ..imperfections import Imperfections
 from ..machine import VirtualMachine
+from ..model import carried_payload
 from ..profiles import DEFAULT_PROFILE, Profile, resolved_toml
 from ..truth import draw_true_machine
+from .at_use import MachineState
 from .ballbar import PHYSICS_POINTS, VirtualBallbar, ballbar_check, commanding_models
+from .declaration import Declaration, declare, declared_play
 from .evaluation import evaluate, volume_check
 from .references import SetupBench, draw_true_references
 
@@ -98,9 +102,11 @@ class CommissionSettings:
     indicator_resolution: float = defaults.default("indicator_resolution")
     flatness: float = defaults.default("flatness")
     tolerance: float = defaults.default("tolerance")
-    lead_ppm: float = defaults.default("lead_ppm")
-    lead_periodic: float = defaults.default("lead_periodic")
-    thermal_drift: float = defaults.default("thermal_drift")
+    lead_ppm: float | None = None
+    lead_periodic: float | None = None
+    thermal_drift: float | None = None
+    working_period_h: float = WORKING_PERIOD_H
+    tool_length: float = TOOL_LENGTH
     workspace: tuple[float, ...] | None = None
     accept: bool = False
     setup: str | None = None
@@ -124,8 +130,9 @@ class CommissionSettings:
         if not self.tolerance > 0.0:
             raise HexcalError(f"tolerance: expected > 0 mm, got {self.tolerance}")
         leads = (self.lead_ppm, self.lead_periodic, self.thermal_drift)
-        if not all(value >= 0.0 for value in leads):
+        if not all(value is None or value >= 0.0 for value in leads):
             raise HexcalError(f"lead_ppm, lead_periodic, thermal_drift: expected ≥ 0, got {', '.join(map(str, leads))}")
+        UseConditions(working_period_h=self.working_period_h, tool_length=self.tool_length)  # checked now
         self.accuracy_workspace()  # a workspace that cannot be used is an error now
         if self.ideal and self.profile not in (DEFAULT_PROFILE, "ideal"):
             raise HexcalError(f"ideal: the ideal profile and sensing; it excludes the profile {self.profile!r}")
@@ -157,10 +164,22 @@ class CommissionSettings:
 
     @property
     def declared_lost_motion(self) -> float:
-        """The lost motion the controller is told, mm: the option's, or the default sensing's (none when ideal)."""
+        """The lost motion the controller is told, mm: the option's, or the profile's class (none when ideal)."""
         if self.ideal:
             return 0.0
-        return defaults.sensing().lost_motion if self.backlash is None else self.backlash
+        return declared_play(self.imperfection_profile()) if self.backlash is None else self.backlash
+
+    def declaration(self, model: Geometry) -> Declaration:
+        """What the run declares of its machine (designed as ``model``): its profile's class, what the settings say
+        beyond it (the lead, its periodic error, the thermal drift, the lost motion), nothing when ideal."""
+        declared = declare(self.imperfection_profile(), model, self.physics)
+        given = {"lead_ppm": self.lead_ppm, "lead_periodic": self.lead_periodic, "thermal_drift": self.thermal_drift}
+        given = {name: value for name, value in given.items() if value is not None}
+        return dataclasses.replace(declared, lost_motion=self.declared_lost_motion, **given)
+
+    def use(self, declaration: Declaration) -> UseConditions:
+        """The machine at use the run's statement holds for."""
+        return declaration.use(self.working_period_h, self.tool_length)
 
     @property
     def configurations_per_plane(self) -> int:
@@ -204,19 +223,19 @@ def hardware_options(settings: CommissionSettings) -> HardwareOptions:
     return HardwareOptions(indicator_noise=noise, indicator_resolution=resolution, flatness=settings.flatness)
 
 
-def error_budget(settings: CommissionSettings, options: HardwareOptions) -> ErrorBudget:
-    """What the controller believes: the sensing as specified, the lost motion as declared (not the truth's)."""
+def error_budget(settings: CommissionSettings, options: HardwareOptions, declared: Declaration) -> ErrorBudget:
+    """What the controller believes: the sensing as specified, the machine as declared (not the truth's)."""
     # a set-up's statement counts the declared lost motion, as `identify --setup` does from the run's file
-    lost = settings.declared_lost_motion if settings.approach == "paper" or settings.setup else 0.0
+    lost = declared.lost_motion if settings.approach == "paper" or settings.setup else 0.0
     return ErrorBudget(
         indicator_noise=options.indicator_noise,
         indicator_resolution=options.indicator_resolution,
         flatness=options.flatness,
         encoder_resolution=options.encoder_resolution,
         lost_motion=lost,
-        lead_ppm=0.0 if settings.ideal else settings.lead_ppm,
-        lead_periodic=0.0 if settings.ideal else settings.lead_periodic,  # ideal: exact screws
-        thermal_drift=0.0 if settings.ideal else settings.thermal_drift,  # ideal: no heat
+        lead_ppm=0.0 if settings.ideal else declared.lead_ppm,
+        lead_periodic=0.0 if settings.ideal else declared.lead_periodic,  # ideal: exact screws
+        thermal_drift=0.0 if settings.ideal else declared.thermal_drift,  # ideal: no heat
     )
 
 
@@ -274,14 +293,16 @@ def compare_approaches(
     options = hardware_options(settings)
     rows = []
     for approach in ("paper", "unidirectional"):
-        budget = error_budget(dataclasses.replace(settings, approach=approach), options)
+        declared = settings.declaration(design.machine)
+        budget = error_budget(dataclasses.replace(settings, approach=approach), options, declared)
         machine = KinematicTwin(truth, options, rng=settings.seed, imperfections=imperfections)
         with tempfile.TemporaryDirectory() as scratch:
             path = Path(scratch) / MEASUREMENTS_FILE
             with MeasurementWriter(path, design.operator.n_equations) as writer:
                 procedure = run_procedure(machine, design, writer, ProcedureSettings(approach=approach))
             data = read_measurements(path)
-            identification = identify(design.machine, data, travel=options.indicator_travel, budget=budget)
+            travel, use = options.indicator_travel, settings.use(declared)
+            identification = identify(design.machine, data, travel=travel, budget=budget, use=use)
         row: dict[str, object] = {
             "approach": approach,
             "accepted": procedure.accepted,
@@ -328,8 +349,11 @@ def run_plan(
             setup, model = ReferenceSetup.load(source), Geometry.load(settings.machine)
             say(f"designing over set-up {setup.name} on {model.name}")
             found = cached_setup_design(model, setup, source, seed, progress=say)
-            budget, workspace = error_budget(settings, options), settings.accuracy_workspace()
-            assessment = assess_setup(model, setup, found.rows, budget=budget, workspace=workspace)
+            declared, workspace = settings.declaration(model), settings.accuracy_workspace()
+            budget = error_budget(settings, options, declared)
+            assessment = assess_setup(
+                model, setup, found.rows, budget=budget, workspace=workspace, use=settings.use(declared)
+            )
             save_setup_design(found, model, folder / DESIGN_FOLDER, source=source, seed=seed, assessment=assessment)
         return SetupPlan(load_setup_design(folder / DESIGN_FOLDER), travel=options.indicator_travel), settings
     if resume:
@@ -435,6 +459,7 @@ def run_commissioning(
         truth.save(folder / TRUTH_FILE)
         write_text_atomic(folder / PROFILE_FILE, resolved_toml(imperfections, profile))
     options = hardware_options(settings)
+    declared = settings.declaration(model)
     recording = session_recording_path(folder) if settings.recording else None
     machine = virtual_machine(settings, model, recording, truth, imperfections)
     lost = imperfections.backlash.lost_motion
@@ -446,6 +471,7 @@ def run_commissioning(
 
     def evaluate_run(identification: IdentificationResult, measurements: Measurements) -> Evaluation:
         """What the truth says of the fit: the working volume, the ballbar, the plate's parameters."""
+        left = MachineState(machine.clock(), machine.heating.copy())  # what the calibration left, before a restart
         if machine.recorder is not None and measurements.time is not None:  # this session's rows
             machine.recorder.mark_configurations(measurements.time[len(state.done) :], first=len(state.done))
         tick = time.perf_counter()
@@ -455,7 +481,8 @@ def run_commissioning(
             comparison = compare_approaches(settings, plan.design, truth, imperfections)
         if identification.geometry is not None:
             say("accuracy over the working volume: the calibrated machine against the virtual truth")
-        volume = volume_check(truth, model, identification, lost, cold)
+        payload = carried_payload(truth, imperfections) if settings.physics else None
+        volume = volume_check(truth, model, identification, lost, imperfections, left, payload)
         if volume is not None:
             write_text_atomic(folder / ACCURACY_FILE, json_text(volume.to_dict(), indent=None))
         wall["evaluation"] = time.perf_counter() - tick
@@ -490,7 +517,8 @@ def run_commissioning(
             plan,
             folder,
             resume=state,
-            budget=error_budget(settings, options),
+            budget=error_budget(settings, options, declared),
+            use=settings.use(declared),
             workspace=settings.accuracy_workspace(),
             tolerance=settings.tolerance,
             accept=settings.accept,

@@ -11,7 +11,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import re
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 
 import numpy as np
 
@@ -22,10 +22,18 @@ from calib.design import Design
 from calib.estimation.accuracy import Move, predicted_displacement_errors
 from calib.estimation.observability import BASE_ORIGIN
 from calib.estimation.result import IdentificationResult
+from calib.estimation.use import UseConditions
+from calib.machine.statics import Payload
 from calib.machine.workspace import Workspace
 from calib.run.procedure import ProcedureSettings
 from calib.run.record import Evaluation
 from calib.run.statement import BallbarCircles, DisplacementErrors, ToolPointSummary, TrueAccuracy
+
+from ..imperfections import Imperfections
+from .at_use import MachineState
+
+#: The truth's grid at least, per axis (a coarser one misses what a part meets: issue 27).
+TRUTH_GRID = 5
 
 
 def with_extending_lag(truth: Geometry, lost_motion: float) -> Geometry:
@@ -108,11 +116,18 @@ class ToolPointErrors:
     turns : (n, 3) ndarray, rad
         The platform's actual orientation against the commanded, as a rotation
         vector in the identification's {W}, relative to home's.
+    axis_maxima : (n, 3) ndarray, mm, optional
+        The largest |error| along each axis at each pose, where ``errors`` is the worst of several
+        (directions, instants, points: :func:`testbed.lab.at_use.errors_at_use`).
+    conditions : tuple, optional
+        (grid per axis, directions, working period h, tool length mm) the truth was taken under.
     """
 
     poses: np.ndarray
     errors: np.ndarray
     turns: np.ndarray
+    axis_maxima: np.ndarray | None = None
+    conditions: tuple[int, str, float, float] = (0, "extending", 0.0, 0.0)
 
     def _reached(self) -> np.ndarray:
         return np.all(np.isfinite(self.errors), axis=1)
@@ -123,7 +138,8 @@ class ToolPointErrors:
         if len(reached) == 0:
             return None
         norm = np.linalg.norm(reached, axis=1)
-        x, y, z = (np.abs(reached).max(axis=0) * 1e3).tolist()
+        along = reached if self.axis_maxima is None else self.axis_maxima[self._reached()]
+        x, y, z = (np.abs(along).max(axis=0) * 1e3).tolist()
         rms = float(np.sqrt(np.mean(norm**2)) * 1e3)
         return ToolPointSummary(x, y, z, float(norm.max() * 1e3), rms, float(len(reached)))
 
@@ -141,7 +157,19 @@ class ToolPointErrors:
         if summary is None:
             return None
         turn = float(np.linalg.norm(self.turns[self._reached()], axis=1).max() * 1e6)
-        return TrueAccuracy(summary.norm_um, summary.x_um, summary.y_um, summary.z_um, turn, summary.poses)
+        grid, directions, period, tool = self.conditions
+        return TrueAccuracy(
+            summary.norm_um,
+            summary.x_um,
+            summary.y_um,
+            summary.z_um,
+            turn,
+            summary.poses,
+            grid,
+            directions,
+            period,
+            tool,
+        )
 
 
 def tool_point_errors(
@@ -209,26 +237,38 @@ def volume_check(
     model: Geometry,
     identification: IdentificationResult,
     lost_motion: float,
-    machine: Callable[[], Machine],
+    imperfections: Imperfections,
+    state: MachineState,
+    payload: Payload | None,
+    use: UseConditions | None = None,
 ) -> ToolPointErrors | None:
-    """The solved model commanding a fresh virtual machine of the run over its working volume (None: not solved).
+    """The solved model commanding the true machine over its working volume, as a part meets it (None: not solved).
 
-    ``model``: the design model (the identification's gauge takes its values); ``machine`` makes
-    the virtual machine (the run's truth and imperfections, cold). Under C3 the tool is preset:
-    the model commands with the true probe ball. A fit that estimated each leg's lead scale
-    commands through the controller's lead compensation (:class:`testbed.lab.references.LeadCompensated`).
+    ``model``: the design model (the identification's gauge takes its values); ``imperfections``: the run's
+    machine's, ``state``: the thermal state its measuring left, ``payload``: what its legs carry (physics; None
+    on the twin). On a grid at least as fine as the statement's and at least :data:`TRUTH_GRID` per axis, legs
+    from either direction, over the statement's working period, at the probe ball and its tool
+    (:func:`testbed.lab.at_use.errors_at_use`). Under C3 the tool is preset: the model commands with the true
+    probe ball. A fit that estimated each leg's lead scale commands through the controller's lead compensation.
+    ``use``: other conditions than the statement's (a study of one source: the calibration's own way, say).
     """
-    from .references import LeadCompensated
+    from .at_use import errors_at_use
 
     truth_in_gauge = express_in_gauge(with_extending_lag(truth, lost_motion), model, identification.gauge)
     commanding = commanding_model(truth, identification)
     if commanding is None or truth_in_gauge is None:
         return None
     leads = identification.lead_ppm()
-    poses = identification.workspace.poses(commanding)
-    with machine() as fresh:
-        commanded = fresh if leads is None else LeadCompensated(fresh, leads[0] * 1e-6)
-        return tool_point_errors(commanded, truth, truth_in_gauge, commanding, poses)
+    stated = identification.workspace
+    workspace = dataclasses.replace(stated, per_axis=max(TRUTH_GRID, stated.per_axis))
+    poses = workspace.poses(commanding)
+    use = dataclasses.replace(identification.use, directions="either") if use is None else use
+    scales = None if leads is None else leads[0] * 1e-6
+    worst, maxima, turns = errors_at_use(
+        truth, frame_map(truth, truth_in_gauge), imperfections, commanding, poses, use, state, payload, scales
+    )
+    conditions = (workspace.per_axis, use.directions, use.working_period_h, use.tool_length)
+    return ToolPointErrors(poses=poses, errors=worst, turns=turns, axis_maxima=maxima, conditions=conditions)
 
 
 def evaluate(

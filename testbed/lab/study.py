@@ -81,7 +81,7 @@ def _settings(task: Task):
         indicator_resolution=float(f["resolution_um"]) * 1e-3,
         flatness=float(f["flatness_um"]) * 1e-3,
         tolerance=float(f["tolerance_um"]) * 1e-3,
-        lead_ppm=float(f["lead_ppm"]),
+        lead_ppm=None if f["lead_ppm"] is None else float(f["lead_ppm"]),
         setup=str(f["setup"]) or None,
     )
 

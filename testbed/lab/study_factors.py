@@ -46,7 +46,7 @@ def factors() -> dict[str, tuple[type, object, str]]:
         "testbed": (str, "twin", "twin or physics"),
         "approach": (str, "paper", "paper or unidirectional"),
         "tolerance_um": (float, sensing.tolerance * 1e3, "µm: the accuracy a calibration must reach"),
-        "lead_ppm": (float, sensing.lead_ppm, "ppm: the declared lead accuracy of the screws"),
+        "lead_ppm": (float, None, "ppm: the declared lead accuracy of the screws; default: the profile's class"),
         "setup": (str, "", "a set-up (hexcal setup: name or file), measured by its procedure; empty: the plate"),
     }
 
@@ -111,8 +111,8 @@ def is_profile_key(name: str) -> bool:
 class Study:
     """The factors, their values, runs per cell, seed, machine and time limit of a study.
 
-    ``plain_seeds``: run k of every cell has seed k (0 … runs − 1: the same true
-    machines in every cell, numbered as a user would); otherwise seeds are derived
+    ``plain_seeds``: run k of every cell has seed ``seed`` + k (by default 0 … runs − 1: the
+    same true machines in every cell, numbered as a user would); otherwise seeds are derived
     from ``seed``, the cell and the run (:func:`run_seed`).
     """
 
@@ -125,7 +125,7 @@ class Study:
 
     def seed_of(self, cell: int, run: int) -> int:
         """The seed of run ``run`` of cell ``cell``."""
-        return run if self.plain_seeds else run_seed(self.seed, cell, run)
+        return self.seed + run if self.plain_seeds else run_seed(self.seed, cell, run)
 
     def __post_init__(self) -> None:
         if self.runs < 1:

@@ -1,0 +1,191 @@
+"""The machine at use (issue 27): the statement holds every declared source, the truth is at least as strict.
+
+- the analytic truth (:mod:`testbed.lab.at_use`) is the virtual machine itself: commanded the calibration's way
+  (legs extending, at once, at the probe ball) it equals the stepped twin's tour to 1e-5 µm;
+- each source at use only adds to the statement, and what it adds is the size the declaration says;
+- the compliant equivalent takes up most of a payload's sag at the tool;
+- a virtual run declares its profile's class (ISO 3408-3 P1 for ``precision``);
+- ``accuracy.true`` is never coarser, fewer or shorter than ``accuracy.predicted`` (a shared run's summary).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+
+import numpy as np
+import pytest
+
+pytest.importorskip("mujoco")
+
+from calib.design import cached_design
+from calib.errors import HexcalError
+from calib.estimation.accuracy import predict_accuracy
+from calib.estimation.use import UseConditions, compliant_equivalent, deflection_left, leg_error_maps
+from calib.machine.statics import Payload, leg_deflections
+from calib.machine.workspace import Workspace
+from calib.setup.budget import ErrorBudget
+from testbed import HardwareOptions, KinematicTwin, draw_true_machine
+from testbed.imperfections import ThermalGrowth
+from testbed.lab.at_use import MachineState, errors_at_use
+from testbed.lab.declaration import declare
+from testbed.lab.evaluation import express_in_gauge, frame_map, tool_point_errors, with_extending_lag
+from testbed.profiles import Profile
+
+#: The calibration's own way of arriving: legs extending, at once, at the probe ball.
+CALIBRATION_WAY = UseConditions(directions="extending", working_period_h=0.0, tool_length=0.0)
+#: The structural gauge of the pmc-design.
+GAUGE = ("W_B1x", "W_B1y", "W_B1z", "B2y")
+#: The precision profile's payload, as its physics carries it on the design (141.2 kg, 100 N/µm legs).
+PAYLOAD = Payload(141.2, (84.67, -164.2, -82.23), 100.0)
+
+
+def test_the_analytic_truth_is_the_stepped_twin(design):
+    """Lead, backlash and joints of the precision profile (no heat: the stepped tour takes machine time), a model
+    off the truth by the paper's errors: the same errors pose for pose, and the same turns."""
+    truth = draw_true_machine(design, 3)
+    imperfections = dataclasses.replace(Profile.load("precision").resolve(3), thermal=ThermalGrowth())
+    lost = imperfections.backlash.lost_motion
+    in_gauge = express_in_gauge(with_extending_lag(truth, lost), design, GAUGE)
+    poses = Workspace(per_axis=3).poses(design)
+    twin = KinematicTwin(truth, HardwareOptions.ideal(), rng=0, imperfections=imperfections)
+    stepped = tool_point_errors(twin, truth, in_gauge, design, poses)
+    worst, maxima, turns = errors_at_use(
+        truth, frame_map(truth, in_gauge), imperfections, design, poses, CALIBRATION_WAY, MachineState(), None
+    )
+    assert np.nanmax(np.linalg.norm(stepped.errors, axis=1)) > 100e-3  # the design model is far off: a real test
+    np.testing.assert_allclose(worst, stepped.errors, rtol=0, atol=1e-8)  # 1e-5 µm: the FK tolerances
+    np.testing.assert_allclose(np.abs(worst), maxima, rtol=0, atol=1e-15)  # one case per pose: its own maxima
+    np.testing.assert_allclose(turns, stepped.turns, rtol=0, atol=1e-9)
+
+
+def test_either_direction_the_period_and_the_tool_never_make_the_truth_kinder(design):
+    truth = draw_true_machine(design, 3)
+    imperfections = Profile.load("precision").resolve(3)
+    in_gauge = express_in_gauge(with_extending_lag(truth, 5e-3), design, GAUGE)
+    poses = Workspace(per_axis=3).poses(design)
+    state = MachineState(3600.0, np.full(6, 1.0))
+
+    def largest(use: UseConditions) -> float:
+        worst = errors_at_use(truth, frame_map(truth, in_gauge), imperfections, design, poses, use, state, None)[0]
+        return float(np.nanmax(np.linalg.norm(worst, axis=1)))
+
+    base = largest(CALIBRATION_WAY)
+    for stricter in ({"directions": "either"}, {"working_period_h": 2.0}, {"tool_length": 200.0}):
+        assert largest(dataclasses.replace(CALIBRATION_WAY, **stricter)) >= base, stricter  # the period holds t = 0
+    assert largest(dataclasses.replace(CALIBRATION_WAY, directions="either")) > base + 5e-3  # the 5 µm of play
+
+
+@pytest.fixture(scope="module")
+def statement_inputs(design):
+    """A design's covariance under the default budget: the statement's inputs without a measurement."""
+    plan = cached_design(design, "C1", 3, 60)
+    budget = dataclasses.replace(ErrorBudget(), lost_motion=0.0)
+    covariance, bias = plan._generalised_least_squares(budget, UseConditions())
+    return plan, budget, covariance, bias
+
+
+def test_every_source_at_use_adds_to_the_statement_by_its_declared_size(statement_inputs):
+    plan, _, covariance, bias = statement_inputs
+    names, poses = plan.report.estimated, Workspace(per_axis=3).poses(plan.machine)
+    quiet = ErrorBudget(lead_ppm=0.0, lead_periodic=0.0, thermal_drift=0.0)
+    alone = UseConditions(lost_motion=0.0, working_period_h=0.0, tool_length=0.0)
+
+    def stated(use: UseConditions, budget: ErrorBudget = quiet) -> float:
+        return predict_accuracy(plan.machine, covariance, names, poses, use=use, budget=budget, bias=bias).max_um
+
+    base = stated(alone)
+    assert base == pytest.approx(predict_accuracy(plan.machine, covariance, names, poses).max_um, rel=0.3)
+    # the lost motion: every leg arriving retracting moves the tool by up to the legs' lever on 5 µm
+    played = stated(dataclasses.replace(alone, lost_motion=5e-3))
+    # the same draws arriving one way: what compensating the play would leave, which the over-tolerance verdict names
+    full = predict_accuracy(
+        plan.machine,
+        covariance,
+        names,
+        poses,
+        use=dataclasses.replace(alone, lost_motion=5e-3),
+        budget=quiet,
+        bias=bias,
+    )
+    assert full.max_um == played and full.one_way_max_um == pytest.approx(base, rel=1e-12)
+    lever = np.abs(leg_error_maps(plan.machine, poses, alone.tool_points(plan.machine))[0]).sum(axis=-1).max()
+    assert base + 2.0 < played < base + 5.0 * lever + 1.0
+    assert stated(dataclasses.replace(alone, working_period_h=1.0), dataclasses.replace(quiet, thermal_drift=5e-3)) > (
+        base + 2.0
+    )
+    assert stated(dataclasses.replace(alone, tool_length=300.0)) > base
+    assert stated(alone, dataclasses.replace(quiet, lead_periodic=6e-3)) > base
+    assert stated(dataclasses.replace(alone, joint_offset=30e-3)) > base
+    assert stated(dataclasses.replace(alone, payload=PAYLOAD)) > base
+    recorded = predict_accuracy(plan.machine, covariance, names, poses, use=UseConditions(), grid_per_axis=3)
+    assert (recorded.grid_per_axis, recorded.directions, recorded.working_period_h, recorded.tool_length_mm) == (
+        3,
+        "either",
+        1.0,
+        100.0,
+    )
+
+
+def test_the_compliant_equivalent_takes_up_most_of_the_sag_at_the_tool(design):
+    """The sag of the precision payload over the default volume is tens of µm at the tool; the point-joint
+    machine fitted at the tool leaves a fraction of it (what genhexkins cannot hold stays in the statement)."""
+    poses = Workspace().poses(design)
+    points = UseConditions().tool_points(design)
+    maps = leg_error_maps(design, poses, points)[0]
+
+    def at_tool(legs: np.ndarray) -> float:
+        errors = np.einsum("Pnai,ni->Pna", maps, legs)
+        return float(np.linalg.norm(errors - errors[:, :1], axis=-1).max() * 1e3)
+
+    sag = at_tool(-leg_deflections(design, poses, PAYLOAD))  # a rigid model commanding the loaded machine
+    free = tuple(name for name in design.parameter_names if name not in GAUGE)
+    left = at_tool(deflection_left(design, free, PAYLOAD, poses, points))
+    assert sag > 20.0 and left < 0.35 * sag
+    equivalent = compliant_equivalent(design, free, PAYLOAD, poses, points)
+    moved = np.abs(equivalent.parameters() - design.parameters())
+    assert 1e-3 < moved.max() < 0.5 and moved[[design.parameter_names.index(name) for name in GAUGE]].max() == 0.0
+
+
+def test_a_virtual_run_declares_its_profile_s_class(design):
+    """``precision``: ISO 3408-3 class P1 (v300p 6 µm over 300 mm = 20 ppm at 2σ, v2πp 4 µm), joints to ±10 µm,
+    the nuts' 5 µm; its physics carries 141.2 kg on 100 N/µm legs; the twin carries nothing; ``ideal`` nothing."""
+    declared = declare(Profile.load("precision"), design, physics=True)
+    assert (declared.lead_ppm, declared.lead_periodic, declared.joint_offset, declared.lost_motion) == pytest.approx(
+        (20.0, 4e-3, 10e-3, 5e-3)
+    )
+    assert declared.lead_pitch == 10.0 and 1e-3 < declared.thermal_drift < 3e-3
+    assert declared.payload.mass_kg == pytest.approx(141.2, rel=1e-3)
+    assert declared.payload.leg_stiffness_n_per_um == 100.0
+    assert declare(Profile.load("precision"), design, physics=False).payload is None
+    ideal = declare(Profile.load("ideal"), design, physics=True)
+    assert (ideal.lead_ppm, ideal.lead_periodic, ideal.lost_motion, ideal.payload) == (0.0, 0.0, 0.0, None)
+    worn = declare(Profile.load("worn"), design, physics=True)  # drawn spreads: declared at 2σ beyond the mean
+    assert worn.lost_motion == pytest.approx((20.0 + 2 * 5.0) * 1e-3)
+
+
+def test_use_conditions_name_what_is_wrong_and_read_back():
+    with pytest.raises(HexcalError, match="working_period_h"):
+        UseConditions(working_period_h=-1.0)
+    with pytest.raises(HexcalError, match="directions"):
+        UseConditions(directions="sideways")
+    with pytest.raises(HexcalError, match="leg_stiffness"):
+        Payload(10.0, (0.0, 0.0, 0.0), 0.0)
+    use = UseConditions(joint_offset=1e-2, payload=PAYLOAD, elapsed_h=0.5)
+    assert UseConditions.from_dict(json.loads(json.dumps(use.to_dict()))) == use
+    assert use.after(np.array([0.0, 3600.0])).elapsed_h == pytest.approx(0.5)
+
+
+def test_the_truth_is_never_coarser_fewer_or_shorter_than_the_statement(tmp_path):
+    """A twin run's ``summary.json`` (a small C3 one, its tool preset): every condition the statement names is
+    met or exceeded by the truth's."""
+    from testbed.lab.commission import CommissionSettings, run_commissioning
+
+    settings = CommissionSettings(physics=False, constraint="C3", per_plane=12, recording=False, seed=5)
+    accuracy = run_commissioning(settings, tmp_path / "run", report=False).summary["accuracy"]
+    predicted, true = accuracy["predicted"], accuracy["true"]
+    assert true["grid_per_axis"] >= max(predicted["grid_per_axis"], 5)
+    assert true["working_period_h"] >= predicted["working_period_h"] > 0.0
+    assert true["tool_length_mm"] >= predicted["tool_length_mm"] > 0.0
+    assert true["directions"] == "either" and predicted["directions"] in ("either", "extending")
+    assert true["poses"] >= predicted["poses"]

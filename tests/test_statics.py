@@ -1,0 +1,96 @@
+"""The payload's weight on the legs (calib.machine.statics): equilibrium written from scratch, and the physics.
+
+:func:`testbed.model.carried_payload` reads what the physics testbed's platform actually carries from
+its compiled MuJoCo model; the physics machine, legs given as springs, is then the
+outside check: it settles where the truth's forward kinematics puts legs shortened
+by the statics' deflections.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from calib import forward_kinematics, inverse_kinematics, point_positions
+from calib.machine.statics import GRAVITY, leg_deflections, leg_forces
+from calib.machine.workspace import Workspace
+from testbed import HardwareOptions, PhysicsMachine, draw_true_machine
+from testbed.imperfections import Imperfections
+from testbed.model import carried_payload
+from testbed.profiles import Profile
+
+
+@pytest.fixture(scope="module")
+def precision() -> Imperfections:
+    """The "precision" profile's compliance alone: gravity on, 100 N/µm legs, 100 kg platform, 40 kg spindle."""
+    return Imperfections(name="compliance only", compliance=Profile.load("precision").resolve(0).compliance)
+
+
+@pytest.fixture(scope="module")
+def truth(design):
+    return draw_true_machine(design, 2024)
+
+
+def test_the_payload_is_the_platform_the_spindle_and_the_indicator_bodies(truth, precision):
+    """Against mjcf/pmc.xml and testbed.model._payload read by hand: the disc at the template's place (the
+    design's platform centroid, for any truth), the spindle over the tool point halfway up, four 0.3 kg
+    indicator bodies (probe and fixture) with their centres 60 mm above their balls."""
+    payload = carried_payload(truth, precision)
+    disc = np.array([67.29, -251.14, 0.0])
+    spindle = np.array([truth.probe_ball[0], truth.probe_ball[1], 0.5 * truth.probe_ball[2]])
+    balls = np.vstack([truth.probe_ball, truth.indicator_balls]) + np.array([0.0, 0.0, 60.0])
+    com = (100.0 * disc + 40.0 * spindle + 0.3 * balls.sum(axis=0)) / 141.2
+    assert payload.mass_kg == pytest.approx(141.2 * 9.81 / GRAVITY, abs=1e-12)  # its weight at MuJoCo's 9.81 m/s²
+    np.testing.assert_allclose(payload.com_mm, com, rtol=0, atol=1e-9)
+    assert payload.leg_stiffness_n_per_um == (100.0,) * 6
+    assert carried_payload(truth, Imperfections()) is None  # no gravity: every weight cancelled
+
+
+def test_the_leg_forces_hold_the_weight(design, precision):
+    """At poses over the working volume: the forces' resultant is the weight, lifted; their moment about the
+    centre of mass is nil; each leg gives by its force over its stiffness. Written from the joints' positions."""
+    payload = carried_payload(design, precision)
+    poses = Workspace().poses(design)[::8]
+    forces = leg_forces(design, poses, payload)
+    weight = payload.mass_kg * GRAVITY
+    for pose, force in zip(poses, forces, strict=True):
+        joints = point_positions(pose, design.platform_joints)  # P_i in {W}, mm
+        along = joints - design.base_joints_world
+        on_platform = force[:, None] * along / np.linalg.norm(along, axis=1, keepdims=True)  # N, B_i → P_i if pushed
+        centre = point_positions(pose, np.array(payload.com_mm))
+        np.testing.assert_allclose(on_platform.sum(axis=0), [0.0, 0.0, weight], rtol=0, atol=1e-9 * weight)
+        moment = np.cross((joints - centre) * 1e-3, on_platform).sum(axis=0)  # N·m
+        np.testing.assert_allclose(moment, 0.0, rtol=0, atol=1e-9 * weight)
+    assert np.all(forces[0] < 0.0)  # at home the hanging platform pulls every leg
+    np.testing.assert_allclose(leg_deflections(design, poses, payload) * 1e3, forces / 100.0, rtol=1e-14)  # µm
+
+
+def test_the_physics_settles_where_the_legs_give_by_the_statics(truth, precision):
+    """Poses over the working volume, each commanded by its inverse kinematics: the settled platform is where
+    the truth's forward kinematics puts the legs shortened by the statics' deflections.
+
+    Measured (seed 2024): the tool point within 0.06 µm of it, where the sag itself is 8–21 µm; the rest is
+    the leg loops' own give (they open by ~0.02 µm under the load; a leg's length between its joints is its
+    encoder's less the spring's give plus that). Asserted to 0.1 µm: a payload 1 % heavier is 0.15 µm off.
+    The springs' own extension is the statics' deflection at the settled pose to 5 ppm (asserted to 20: the
+    physics' gravity, 9.81 against 9.80665 m/s², is 340 ppm).
+    """
+    machine = PhysicsMachine(truth, HardwareOptions.ideal(), rng=0, imperfections=precision)
+    payload = carried_payload(truth, precision)
+    springs = [machine.model.joint(f"leg{leg}_spring").qposadr[0] for leg in range(1, 7)]
+    poses = Workspace().poses(truth)
+    poses = poses[[0, 5, 33, 37, len(poses) - 1]]  # home; level, 150 mm off in Y; tilted, low, high, at a corner
+    for pose in poses:
+        legs = inverse_kinematics(truth, pose)
+        assert machine.move_legs(legs[None]).settled
+        actual = machine.pose()
+        rigid, loaded = (
+            forward_kinematics(truth, dq, guess=pose).poses
+            for dq in (legs, legs - leg_deflections(truth, pose, payload)[0])
+        )
+        tool = [point_positions(p, truth.probe_ball) for p in (actual, loaded, rigid)]
+        assert np.linalg.norm(tool[0] - tool[1]) <= 1e-4  # mm
+        assert np.linalg.norm(tool[0] - tool[2]) >= 5e-3  # the sag, µm: far beyond the tolerance
+        give = -machine.data.qpos[springs]  # m, shorter: the spring slide extends the leg
+        expected = leg_deflections(truth, actual, payload)[0] * 1e-3
+        np.testing.assert_allclose(give, expected, rtol=0, atol=2e-5 * np.abs(expected).max())
