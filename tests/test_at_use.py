@@ -189,3 +189,21 @@ def test_the_truth_is_never_coarser_fewer_or_shorter_than_the_statement(tmp_path
     assert true["tool_length_mm"] >= predicted["tool_length_mm"] > 0.0
     assert true["directions"] == "either" and predicted["directions"] in ("either", "extending")
     assert true["poses"] >= predicted["poses"]
+
+
+def test_a_refusal_the_play_takes_over_says_to_compensate_it_not_to_measure_more(tmp_path):
+    """The advice of an over-tolerance refusal follows the statement: where arriving one way would pass, more
+    configurations cannot help (the play is met at use whatever the data); otherwise more data can."""
+    from calib.run.advice import next_steps
+
+    def advice(one_way: float) -> str:
+        predicted = {"max_um": 53.4, "one_way_max_um": one_way}
+        summary = {
+            "status": "over-tolerance",
+            "kind": "virtual",
+            "accuracy": {"tolerance_um": 50.0, "predicted": predicted},
+        }
+        return next_steps(tmp_path, summary)[0]
+
+    assert "compensate each leg's lost motion" in advice(34.9) and "measure more" not in advice(34.9)
+    assert "measure more" in advice(51.0) and "--tolerance-um 54" in advice(51.0)

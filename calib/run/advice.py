@@ -98,9 +98,18 @@ def _refusal_step(
     predicted = (accuracy.get("predicted") or {}).get("max_um")
     head = f"the calibration was refused ({status}): "
     if status == "over-tolerance" and predicted is not None:
+        tolerance = accuracy.get("tolerance_um", float("nan"))
+        one_way = (accuracy.get("predicted") or {}).get("one_way_max_um")
+        # where the play met from either direction is what takes it over, more data do not help
+        remedy = (
+            f"the legs' play met from either direction takes it over ({one_way:.3g} µm arriving one way): compensate "
+            "each leg's lost motion in the controller or approach every target one way, "
+            if one_way is not None and one_way <= tolerance
+            else f"measure more (e.g. {design}, then measure it), "
+        )
         return (
-            head + f"these data support {predicted:.3g} µm over the working volume, not the tolerance "
-            f"{accuracy.get('tolerance_um', float('nan')):g} µm: measure more (e.g. {design}, then measure it), "
+            head + f"these data support {predicted:.3g} µm over the working volume at use, not the tolerance "
+            f"{tolerance:g} µm: {remedy}"
             f"claim a smaller working volume (`--workspace`), or, if {predicted:.3g} µm is good enough for the work, "
             f"identify again with that tolerance: `{again} --tolerance-um {math.floor(predicted) + 1}`"
         )
