@@ -56,6 +56,13 @@ HONEST = {
     "C1, the default (physics, seeds 100–104)": ({"testbed": ["physics"]}, EXTRA_SEEDS, EXTRA_SEED),
     f"{BEST} (physics, seeds 100–104)": ({"testbed": ["physics"], "setup": [BEST]}, EXTRA_SEEDS, EXTRA_SEED),
 }
+#: The head of an honest-statement table (:func:`honest_row`'s columns).
+HONEST_HEADER = (
+    "| case | runs | refused (status) | predicted, median (µm) | true, median (µm) | accepted: true ≤ predicted | "
+    "accepted: largest true ÷ predicted | solved: true ≤ predicted | solved: largest true ÷ predicted | "
+    "predicted ÷ true, median | holds |",
+    "|---|---|---|---|---|---|---|---|---|---|---|",
+)
 #: The other embedded set-ups on the physics: how much larger than the truth the statement is (≤ 1.6 asked).
 TIGHT = {
     f"{name} (physics)": ({"testbed": ["physics"], "setup": [name]}, SEEDS, FIRST_SEED)
@@ -237,10 +244,7 @@ def main() -> None:
         "every one. Beside it, the same over every solved run, refused or not (a refused run's statement is what "
         "the data support: it must be honest too).",
         "",
-        "| case | runs | refused (status) | predicted, median (µm) | true, median (µm) | accepted: true ≤ "
-        "predicted | accepted: largest true ÷ predicted | solved: true ≤ predicted | solved: largest true ÷ "
-        "predicted | predicted ÷ true, median | holds |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        *HONEST_HEADER,
         *honest_lines,
         "",
         "## How much larger than the truth is it?",
@@ -248,10 +252,7 @@ def main() -> None:
         "The median of predicted ÷ true over the solved runs (last column but one) is asked to be at most 1.6 for "
         "C1 and every embedded set-up on the physics; the two set-ups not above:",
         "",
-        "| case | runs | refused (status) | predicted, median (µm) | true, median (µm) | accepted: true ≤ "
-        "predicted | accepted: largest true ÷ predicted | solved: true ≤ predicted | solved: largest true ÷ "
-        "predicted | predicted ÷ true, median | holds |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        *HONEST_HEADER,
         *tight_lines,
         "",
         "![predicted against true](accuracy-predicted-vs-true.png)",
