@@ -151,7 +151,7 @@ def _statement(
     """The statement of §17 from a set-up's covariance: the machine's parameters, and with the lead
     model the estimated lead scales (jointly, as the controller compensates them) instead of the declared lead
     (without it, the declared lead at use and as it shifted the fit: ``shift`` (u, 6), ∂θ̂/∂s); at ``use``, with
-    ``at_use`` (u, 7) how the systematic sources shifted the fit (:func:`calib.estimation.adequacy.diagnose`)."""
+    ``at_use`` (u, 6) how the joints' axis offsets shifted the fit (:func:`calib.estimation.adequacy.diagnose`)."""
     chosen = [*parameters, *(LEAD_SCALES if setup.lead_model else ())]
     keep = [names.index(name) for name in chosen]
     lead = np.zeros((len(keep), 6)) if setup.lead_model else shift[keep]

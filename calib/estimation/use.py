@@ -252,7 +252,8 @@ def use_errors(
     errors = np.einsum("pnai,dni->dpna", tool, legs)
     turns = np.einsum("nai,dni->dna", turn, legs)
     errors, turns = errors - errors[:, :, :1], turns - turns[:, :1]  # the datum: a part is cut from home's
-    # the legs' drift from the datum on (taken at the period's start, when it had none of it)
+    # the legs' drift since the middle of the measuring (the fitted geometry's state), to the period's end, none
+    # of it taken off at home: at least what the truth's datum at the period's start leaves (conventions §17)
     errors += np.einsum("pnai,di->dpna", tool, thermal)
     turns += np.einsum("nai,di->dna", turn, thermal)
     if shift is not None:  # the fit, measuring the same sources, moved the geometry: it commands with that
