@@ -32,7 +32,7 @@ import numpy as np
 
 from calib import Geometry, rotation_matrix
 from calib.errors import HexcalError
-from calib.machine.kinematics import leg_vectors
+from calib.estimation.use import first_axes
 
 N_LEGS = 6
 MM_PER_UM = 1e-3
@@ -189,10 +189,9 @@ class JointGeometry:
 
     @staticmethod
     def first_axes(truth: Geometry) -> np.ndarray:
-        """The universal joints' first axes (6, 3), unit, in {P}: perpendicular to the leg at home and to Z_P."""
-        in_platform = leg_vectors(truth, truth.home_pose) @ rotation_matrix(truth.home_pose[:3])  # Rᵀ (B − P), row-wise
-        axes = np.cross(in_platform, [0.0, 0.0, 1.0])
-        return axes / np.linalg.norm(axes, axis=1, keepdims=True)
+        """The universal joints' first axes (6, 3), unit, in {P}: perpendicular to the leg at home and to Z_P (the
+        statement's, :func:`calib.estimation.use.first_axes`)."""
+        return first_axes(truth)
 
     def _lengths(self, truth: Geometry, poses: np.ndarray, axes: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
         """Point-joint and actuator lengths (..., 6) mm at poses (..., 6)."""

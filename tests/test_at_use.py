@@ -207,3 +207,17 @@ def test_a_refusal_the_play_takes_over_says_to_compensate_it_not_to_measure_more
 
     assert "compensate each leg's lost motion" in advice(34.9) and "measure more" not in advice(34.9)
     assert "measure more" in advice(51.0) and "--tolerance-um 54" in advice(51.0)
+
+
+def test_a_payload_half_declared_is_named_and_nothing_is_written(tmp_path, capsys):
+    from calib.cli import main
+
+    data = tmp_path / "measurements.csv"
+    data.write_text("plane,config,dq1,dq2,dq3,dq4,dq5,dq6,ind1\n", encoding="utf-8")
+    out = tmp_path / "calibrated.toml"
+    argv = ["identify", "--machine", "pmc-design", "--data", str(data), "--out", str(out), "--payload-kg", "140"]
+    assert main(argv) != 0 and not out.exists()
+    err = capsys.readouterr().err
+    assert "a payload is declared by all three" in err and "Traceback" not in err
+    assert main(["identify", "--data", str(data), "--out", str(out), "--payload-com-mm", "1,2"]) != 0
+    assert "expected X,Y,Z in mm" in capsys.readouterr().err and not out.exists()

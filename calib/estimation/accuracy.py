@@ -15,7 +15,7 @@ import numpy as np
 import scipy.linalg
 
 from calib.estimation.equations import point_jacobian, pose_parameter_jacobian
-from calib.estimation.use import UseConditions, leg_error_maps, use_errors, worst_directions
+from calib.estimation.use import LEG_OFFSETS, UseConditions, leg_error_maps, use_errors, worst_directions
 from calib.machine.geometry import Geometry
 from calib.machine.rotation import angular_velocity_map, rotation_matrix
 from calib.setup.budget import ErrorBudget
@@ -69,7 +69,6 @@ def probe_height_standard_errors(
 PREDICTION_DRAWS = 400
 #: The statement's percentile of the largest error over the volume.
 PREDICTION_PERCENTILE = 95.0
-LEG_OFFSETS = tuple(f"q_off{i}" for i in range(1, 7))
 #: The lead model's per-leg scales (:func:`volume_sensitivities`).
 LEAD_SCALES = tuple(f"lead{i}" for i in range(1, 7))
 
@@ -283,13 +282,14 @@ def predict_accuracy(
             budget.thermal_drift,
             tuple(names),
             (tool, turn),
+            legs := leg_error_maps(model, poses, np.array(points)),
             shift,
             draws,
             rng,
         )
         errors, turns = extra - errors, extra_turns - turns
         lost = use.lost_motion if use.directions == "either" else 0.0
-        play = leg_error_maps(model, poses, np.array(points))[0].reshape(-1, 3, 6)
+        play = legs[0].reshape(-1, 3, 6)
         largest = worst_directions(errors.reshape(draws, -1, 3), play, lost).max(axis=1)
         one_way = float(np.percentile(np.linalg.norm(errors, axis=-1).max(axis=(1, 2)), PREDICTION_PERCENTILE) * 1e3)
     per_axis = np.abs(errors).max(axis=(1, 2))  # (draws, 3)

@@ -225,6 +225,7 @@ def use_errors(
     drift: float,
     names: tuple[str, ...],
     parameter_maps: tuple[np.ndarray, np.ndarray],
+    leg_maps: tuple[np.ndarray, np.ndarray],
     shift: np.ndarray | None,
     draws: int,
     rng: np.random.Generator,
@@ -233,10 +234,11 @@ def use_errors(
 
     ``periodic``: the screws' v2πp, mm; ``drift``: σ of each leg's thermal drift, mm/h;
     ``parameter_maps``: ∂(point)/∂ρ (P, n, 3, p) and ∂(turn)/∂ρ (n, 3, p), relative to home, of the
-    statement's parameters ``names``; ``shift`` (p, 6): ∂θ̂/∂ of each joint's axis offset while measuring
+    statement's parameters ``names``; ``leg_maps``: :func:`leg_error_maps` at ``poses`` and ``points``;
+    ``shift`` (p, 6): ∂θ̂/∂ of each joint's axis offset while measuring
     (:func:`systematic_leg_errors`), None where the fit did not give it (the joints then at use alone).
     """
-    tool, turn = leg_error_maps(model, poses, points)
+    tool, turn = leg_maps
     extensions = inverse_kinematics(model, poses)  # (n, 6) encoder travel, mm
     # the joints: per draw an axis offset per leg, at use and as it moved the fit
     factors = rng.standard_normal((draws, 6)) * use.joint_offset
