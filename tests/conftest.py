@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import re
 import select
 import signal
 import subprocess
@@ -154,9 +155,18 @@ NOT_RESULTS = {"wall_s", "wall_split_s", "approach_comparison_twin", "compare_ap
 AT_USE = {
     *("accuracy", "use", "tool_point_error_um", "accuracy_true", "accuracy.json", "working_period_h", "tool_length"),
     *("grid_per_axis", "message"),  # the statement's grid, and the verdict's words that quote it (its status is kept)
+    "bias",  # identification.json's record of the fit's shifts, kept since the ballbar check draws the statement again
 }
+#: A calibrated machine file's line that says the controller compensates the play (issue 27: ``[controller]``).
+MACHINE_FILE_HEAD = "# hexcal machine file"
+PLAY_LINE = re.compile(r'^(\[controller\]|"backlash[1-6]" = )')
 #: What a run measured, and the machine it measured: what issue 27 left as it was whatever the declaration.
 MEASURED = {"measurements.csv", "outcomes.csv"}
+
+
+def machine_lines(text: str) -> list[str]:
+    """A machine file's lines, but blank ones and the play compensation issue 27 added (:data:`PLAY_LINE`)."""
+    return [line for line in text.splitlines() if line and not PLAY_LINE.match(line)]
 
 
 def _same(stored, now, tolerance: float, where: str, ignore: frozenset[str] = frozenset()) -> list[str]:
@@ -181,6 +191,8 @@ def _same(stored, now, tolerance: float, where: str, ignore: frozenset[str] = fr
             for d in _same(a, b, tolerance, f"{where}[{k}]", ignore)
         ]
     if isinstance(stored, str) and isinstance(now, str) and stored != now:
+        if stored.startswith(MACHINE_FILE_HEAD):  # a calibrated machine file inside a JSON file
+            return _same(machine_lines(stored), machine_lines(now), tolerance, where, ignore)
         try:  # a CSV cell: a number read back from text
             stored, now = float(stored), float(now)
         except ValueError:
@@ -228,6 +240,6 @@ def assert_same_results(
             added = [line for line in new_data[0] if line not in old_data[0]]
             new_data[0] = [line for line in new_data[0] if line not in added]  # a header line added since
         else:
-            old_data, new_data = (p.read_text(encoding="utf-8").splitlines() for p in (path, new))
+            old_data, new_data = (machine_lines(p.read_text(encoding="utf-8")) for p in (path, new))
         differences += _same(old_data, new_data, tolerance, name, frozenset(ignore))
     assert not differences, f"{len(differences)} results differ from {stored.name}:\n" + "\n".join(differences[:40])

@@ -5,7 +5,9 @@
 - each source at use only adds to the statement, and what it adds is the size the declaration says;
 - the compliant equivalent takes up most of a payload's sag at the tool;
 - a virtual run declares its profile's class (ISO 3408-3 P1 for ``precision``);
-- ``accuracy.true`` is never coarser, fewer or shorter than ``accuracy.predicted`` (a shared run's summary).
+- ``accuracy.true`` is never coarser, fewer or shorter than ``accuracy.predicted`` (a shared run's summary);
+- a controller compensating each leg's play as calibrated meets the estimate's error from either direction, in the
+  statement and in the truth.
 """
 
 from __future__ import annotations
@@ -76,12 +78,34 @@ def test_either_direction_the_period_and_the_tool_never_make_the_truth_kinder(de
     assert largest(dataclasses.replace(CALIBRATION_WAY, directions="either")) > base + 5e-3  # the 5 µm of play
 
 
+def test_a_controller_compensating_the_true_play_meets_it_from_neither_side(design):
+    """The truth of a compensated machine: each leg's true lost motion in ``[controller] backlash1…6`` takes the
+    play out of either direction (to the FK's tolerance); a compensation off by δ leaves δ's lever."""
+    truth = draw_true_machine(design, 3)
+    imperfections = dataclasses.replace(Profile.load("precision").resolve(3), thermal=ThermalGrowth())
+    lost = imperfections.backlash.lost_motion
+    in_gauge = express_in_gauge(with_extending_lag(truth, lost), design, GAUGE)
+    poses = Workspace(per_axis=3).poses(design)
+    either = dataclasses.replace(CALIBRATION_WAY, directions="either")
+
+    def largest(model, use: UseConditions) -> float:
+        worst = errors_at_use(truth, frame_map(truth, in_gauge), imperfections, model, poses, use, MachineState(), None)
+        return float(np.nanmax(np.linalg.norm(worst[0], axis=1)))
+
+    one_way = largest(design, CALIBRATION_WAY)
+    assert largest(design, either) > one_way + 5e-3  # uncompensated: the play is met
+    # to 0.01 µm: a retracting leg's nut stands the play lower on its screw, whose periodic error has a slope
+    assert largest(design.with_play_compensation(np.full(6, lost)), either) == pytest.approx(one_way, abs=1e-5)
+    off = largest(design.with_play_compensation(np.full(6, lost + 2e-3)), either)
+    assert one_way + 1e-3 < off < largest(design, either)
+
+
 @pytest.fixture(scope="module")
 def statement_inputs(design):
     """A design's covariance under the default budget: the statement's inputs without a measurement."""
     plan = cached_design(design, "C1", 3, 60)
     budget = dataclasses.replace(ErrorBudget(), lost_motion=0.0)
-    covariance, bias = plan._generalised_least_squares(budget, UseConditions())
+    covariance, bias, _ = plan._generalised_least_squares(budget, UseConditions())
     return plan, budget, covariance, bias
 
 
@@ -118,6 +142,12 @@ def test_every_source_at_use_adds_to_the_statement_by_its_declared_size(statemen
     assert stated(alone, dataclasses.replace(quiet, lead_periodic=6e-3)) > base
     assert stated(dataclasses.replace(alone, joint_offset=30e-3)) > base
     assert stated(dataclasses.replace(alone, payload=PAYLOAD)) > base
+    # the play compensated by the controller: what a retracting leg meets is the estimate's error, not the play
+    compensated = dataclasses.replace(alone, lost_motion=5e-3, play_error=(0.5e-3,) * 6)
+    stated_compensated = predict_accuracy(plan.machine, covariance, names, poses, use=compensated, budget=quiet)
+    assert stated_compensated.play_compensated and not full.play_compensated
+    assert base < stated_compensated.max_um < base + 0.5 * (played - base)
+    assert stated(dataclasses.replace(compensated, compensate_play=False)) == played  # the user says it does not
     recorded = predict_accuracy(plan.machine, covariance, names, poses, use=UseConditions(), grid_per_axis=3)
     assert (recorded.grid_per_axis, recorded.directions, recorded.working_period_h, recorded.tool_length_mm) == (
         3,
@@ -171,9 +201,17 @@ def test_use_conditions_name_what_is_wrong_and_read_back():
         UseConditions(directions="sideways")
     with pytest.raises(HexcalError, match="leg_stiffness"):
         Payload(10.0, (0.0, 0.0, 0.0), 0.0)
-    use = UseConditions(joint_offset=1e-2, payload=PAYLOAD, elapsed_h=0.5)
+    with pytest.raises(HexcalError, match="play_error"):
+        UseConditions(play_error=(1e-3,) * 5)
+    use = UseConditions(joint_offset=1e-2, payload=PAYLOAD, elapsed_h=0.5, play_error=(1e-3,) * 6)
     assert UseConditions.from_dict(json.loads(json.dumps(use.to_dict()))) == use
     assert use.after(np.array([0.0, 3600.0])).elapsed_h == pytest.approx(0.5)
+    # the fit's lost motions: compensated where every leg's was estimated and the user did not say otherwise
+    backlash = {f"leg{leg}": (5e-3, 1e-3 * leg) for leg in range(1, 7)}
+    assert UseConditions().with_play(backlash).play_error == tuple(1e-3 * leg for leg in range(1, 7))
+    assert not UseConditions().with_play({"leg1": (5e-3, 1e-3)}).play_compensated
+    assert not UseConditions(compensate_play=False).with_play(backlash).play_compensated
+    assert not UseConditions(lost_motion=0.0).with_play(backlash).play_compensated  # no play declared: none to take
 
 
 def test_the_truth_is_never_coarser_fewer_or_shorter_than_the_statement(tmp_path):
@@ -189,6 +227,7 @@ def test_the_truth_is_never_coarser_fewer_or_shorter_than_the_statement(tmp_path
     assert true["tool_length_mm"] >= predicted["tool_length_mm"] > 0.0
     assert true["directions"] == "either" and predicted["directions"] in ("either", "extending")
     assert true["poses"] >= predicted["poses"]
+    assert true["play_compensated"] == predicted["play_compensated"]  # the controller the statement holds for
 
 
 def test_a_refusal_the_play_takes_over_says_to_compensate_it_not_to_measure_more(tmp_path):
@@ -207,6 +246,9 @@ def test_a_refusal_the_play_takes_over_says_to_compensate_it_not_to_measure_more
 
     assert "compensate each leg's lost motion" in advice(34.9) and "measure more" not in advice(34.9)
     assert "measure more" in advice(51.0) and "--tolerance-um 54" in advice(51.0)
+    compensated = {"status": "over-tolerance", "kind": "virtual", "accuracy": {"tolerance_um": 50.0}}
+    compensated["accuracy"]["predicted"] = {"max_um": 53.4, "one_way_max_um": 34.9, "play_compensated": True}
+    assert "compensate" not in next_steps(tmp_path, compensated)[0]  # it is compensated already: measure more
 
 
 def test_a_payload_half_declared_is_named_and_nothing_is_written(tmp_path, capsys):
@@ -221,3 +263,22 @@ def test_a_payload_half_declared_is_named_and_nothing_is_written(tmp_path, capsy
     assert "a payload is declared by all three" in err and "Traceback" not in err
     assert main(["identify", "--data", str(data), "--out", str(out), "--payload-com-mm", "1,2"]) != 0
     assert "expected X,Y,Z in mm" in capsys.readouterr().err and not out.exists()
+
+
+def test_a_design_predicts_the_directions_its_run_records_and_states_the_play_compensated(statement_inputs):
+    """The design's statement is the run's: the paper's approach records each leg's last move from its plane's first
+    configuration (the stored run of e1cae5a, measured on this design, agrees in ≥ 95 % of its rows), so the design
+    estimates each leg's lost motion as the fit will and states the play compensated, below the play met in full."""
+    from conftest import STORED_RUNS
+
+    from calib.acquisition.measurements import read_measurements
+
+    plan = statement_inputs[0]
+    measured = read_measurements(STORED_RUNS / "e1cae5a-twin-c1-seed0" / "measurements.csv")
+    rows = [np.flatnonzero(plan.plane_of == p)[c] for p, c in zip(measured.plane, measured.config, strict=True)]
+    assert np.mean(plan.approach_directions()[rows] == measured.directions) >= 0.95
+    use = UseConditions()
+    compensated = plan.assessment(use=use).predicted
+    full = plan.assessment(use=dataclasses.replace(use, compensate_play=False)).predicted
+    assert compensated.play_compensated and not full.play_compensated
+    assert compensated.one_way_max_um < compensated.max_um < full.max_um - 5.0

@@ -126,7 +126,7 @@ name = "square"
 reference = "plate"
 mounting = "probe"
 levels = [0, 100, -100]
-per_level = 20
+per_level = 26
 [[touch]]
 reference = "square-x"
 mounting = "stylus-x"
@@ -154,7 +154,7 @@ def test_a_set_up_through_the_driver_measures_its_design_and_keeps_a_run_folder(
     assert summary["kind"] == "setup-driver" and summary["setup"] == "small-square" and summary["converged"]
     assert "true" not in summary["accuracy"] or summary["accuracy"]["true"] is None  # no truth behind a driver
     assert (code == 0) == (summary["status"] == "ok") and (out / "calibrated.toml").exists() == summary["accepted"]
-    assert summary["configurations_planned"] == 110
+    assert summary["configurations_planned"] == 128  # enough for 6 lost motions more: approached both ways
     assert summary["configurations_accepted"] >= 0.9 * summary["configurations_planned"]
     rows = read_measurements(out / "measurements.csv")
     assert len(rows.dq) == summary["configurations_accepted"] and rows.time is not None

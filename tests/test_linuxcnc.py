@@ -216,8 +216,9 @@ def test_a_standing_machine_with_a_plate_above_is_observed_and_commissioned(tmp_
     assert "is standing" in capsys.readouterr().err
     assert main(["observe", "--setup", str(setup), "--machine", str(machine), "--json"]) == EXIT_OK
     observed = json.loads(capsys.readouterr().out)
-    # 36 kinematic parameters and the probe ball, less the structural gauge (4), and three held values
-    assert observed["rank"] == observed["unknowns"] == 36 + 3 - 4 + 3
+    # 36 kinematic parameters and the probe ball, less the structural gauge (4), three held values and the six legs'
+    # lost motions (approached both ways)
+    assert observed["rank"] == observed["unknowns"] == 36 + 3 - 4 + 3 + 6
     run = tmp_path / "run"
     argv = ["commission", "--setup", str(setup), "--machine", str(machine), "--twin", "--seed", "1"]
     argv += ["--tolerance-um", "1000"]  # the statement against the truth, whatever the machine supports
@@ -356,3 +357,29 @@ def test_an_export_of_a_changed_machine_says_that_traj_home_moved(tmp_path, caps
     assert main(["export", "linuxcnc", str(path), "--out", str(tmp_path / "out")]) == EXIT_OK
     assert "[TRAJ] HOME moved from the configuration's" in capsys.readouterr().out
     assert "# NOTE: [TRAJ] HOME moved" in (tmp_path / "out" / "genhexkins-joints.ini").read_text()
+
+
+def test_the_calibrated_play_reaches_each_joint_s_backlash_and_reads_back(tmp_path, design):
+    """A calibration that compensates the play writes each leg's lost motion in ``[controller] backlash1…6``: the
+    machine file reads it back, and the export gives every ``[JOINT_n]`` its ``BACKLASH`` in the configuration's
+    units (LinuxCNC's INI, read as an INI file is), with the homing it assumes; half a compensation is refused."""
+    import configparser
+
+    play = np.array([5.1, 6.3, 5.0, 4.9, 7.1, 5.0]) * 1e-3
+    machine = design.with_play_compensation(play)
+    path = tmp_path / "calibrated.toml"
+    machine.save(path)
+    np.testing.assert_array_equal(Geometry.load(path).play_compensation, play)
+    assert Geometry.load(path) == machine and design.play_compensation is None
+    for units, scale in (("mm", 1.0), ("inch", INCH)):
+        _, ini = export_hal(machine, units=units)
+        parser = configparser.ConfigParser(inline_comment_prefixes=("#",))
+        parser.read_string(ini)
+        backlash = [float(parser[f"JOINT_{n}"]["BACKLASH"]) for n in range(6)]
+        np.testing.assert_allclose(backlash, play / scale, rtol=1e-12)
+        assert "HOME_LATCH_VEL > 0" in ini and "COMP_FILE ignores BACKLASH" in ini
+    assert "BACKLASH" not in export_hal(design)[1]
+    text = path.read_text(encoding="utf-8")
+    path.write_text(re.sub(r'"backlash6" = .*\n', "", text), encoding="utf-8")
+    with pytest.raises(HexcalError, match="backlash6 missing"):
+        Geometry.load(path)

@@ -254,7 +254,7 @@ def test_a_set_up_run_s_summary_has_every_key_of_a_plate_run_s(outcomes):
     # the evaluation's keys are written where the run has them (a set-up's: the truth of its statement)
     evaluation_keys = {f.name for f in dataclasses.fields(Evaluation)}
     assert set(plate) - evaluation_keys <= set(setup)
-    assert setup["kind"] == "setup-commission" and setup["approach"] == "unidirectional"
+    assert setup["kind"] == "setup-commission" and setup["approach"] == "paper"  # both ways, its play estimated
     assert setup["configurations_accepted"] + setup["configurations_skipped"] == setup["configurations_planned"]
     settings = json.loads((setup_run / "settings.json").read_text())
     assert json.loads(RunRecord.from_summary(setup, settings).to_json()) == setup  # strict JSON: NaN is null

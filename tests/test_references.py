@@ -116,11 +116,19 @@ def _finite_difference_jacobian(machine, setup, rows, names, step=1e-5):
 
 
 def test_the_plate_set_up_reproduces_the_c1_design_assessment(machine, plate_rows):
-    """The generalised equations on the plate are C1's: the same statement from an independent code path."""
+    """The generalised equations on the plate are C1's: the same statement from an independent code path (one way,
+    the play met in full: the plate's design for a controller that does not compensate it, without lag unknowns)."""
     design = cached_design(machine, "C1", 3, 60)
-    assessment = assess_setup(machine, SETUPS["plate"], plate_rows)
-    assert assessment.rank == assessment.unknowns == 38
-    assert assessment.accuracy.max_um == pytest.approx(design.assessment().predicted.max_um, rel=1e-6)
+    assessment = assess_setup(machine, SETUPS["plate"], plate_rows, both_ways=False)
+    assert assessment.rank == assessment.unknowns == 38 and assessment.lost_motions == 0
+    uncompensated = design.assessment(use=UseConditions(compensate_play=False)).predicted
+    assert assessment.accuracy.max_um == pytest.approx(uncompensated.max_um, rel=1e-6)
+    # approached both ways (a set-up's default), each leg's lag is an unknown the alternation determines, and the
+    # play compensated as estimated: the plate's design, whose directions are the paper approach's, within 5 %
+    both = assess_setup(machine, SETUPS["plate"], plate_rows)
+    assert both.rank == both.unknowns == 44 and both.lost_motions == 6 and both.accuracy.play_compensated
+    assert both.accuracy.max_um == pytest.approx(design.assessment().predicted.max_um, rel=0.05)
+    assert both.accuracy.max_um < assessment.accuracy.max_um - 5.0
 
 
 def test_the_jacobian_is_the_derivative_of_the_held_quantities(machine, plate_rows):
@@ -138,7 +146,7 @@ def test_the_jacobian_is_the_derivative_of_the_held_quantities(machine, plate_ro
 def test_ranks_and_null_spaces_agree_with_an_independent_svd(machine, plate_rows, name):
     setup = SETUPS[name]
     rows = plate_rows if name == "plate" else _square_rows(machine, plate_rows)
-    assessment = assess_setup(machine, setup, rows, gauge=())
+    assessment = assess_setup(machine, setup, rows, gauge=(), both_ways=False)  # the set-up's own unknowns
     numeric = _finite_difference_jacobian(machine, setup, rows, assessment.names)
     if name == "plate+square":  # the certified squareness is a prior, as in the assessment
         prior = np.zeros(len(assessment.names))
@@ -355,7 +363,8 @@ def test_a_mixed_design_fills_every_touch_and_reaches_the_pools_rank(machine, mi
     assert len({(step.touch, step.level) for step in mixed.history if step.phase == "greedy"}) >= 3  # across all
     # the rank an independent SVD finds in the chosen rows (gauge removed, the squareness prior added)
     assessment = assess_setup(machine, setup, mixed.rows)
-    assert mixed.rank == assessment.rank == assessment.unknowns
+    # approached both ways: the lost motions are unknowns the approach determines, not the poses
+    assert mixed.rank + 6 == assessment.rank == assessment.unknowns and assessment.lost_motions == 6
     # chosen, not drawn: better conditioned and a sharper statement than the same counts drawn at random
     drawn = setup_rows(machine, setup, rng=3)  # every touch drawn at random
     faces = drawn.touch > 0
@@ -410,9 +419,10 @@ def test_a_set_up_measurement_file_round_trips_and_identify_takes_it(machine, tm
     np.testing.assert_array_equal(again.touch, data.touch)
     np.testing.assert_array_equal(again.level, data.level)
     np.testing.assert_allclose(again.offsets, data.offsets, rtol=0, atol=1e-9)
-    # approached one way: every leg ends each configuration extending, its lost motion on one side
+    # approached both ways: every leg ends each configuration extending or, every other one, retracting
     np.testing.assert_array_equal(again.directions, data.directions)
-    assert again.directions.shape == (len(data.dq), 6) and np.all(again.directions == 1)
+    assert again.directions.shape == (len(data.dq), 6) and set(np.unique(again.directions)) == {-1, 1}
+    assert np.all(again.directions == again.directions[:, :1])  # every leg alike: the approach's side
     # a file of the earlier format, without the directions, still reads
     older = save_setup_measurements(
         tmp_path / "older.csv", setup, dataclasses.replace(data, directions=None), travel=25.0
@@ -580,6 +590,53 @@ def test_one_report_serves_a_set_up_run_with_the_plate_s_verdict(setup_twin_run)
     assert "## Parameters (paper Table 2" not in report  # the plate's own: a set-up's unknowns have their table
     assert "\n## Validation (paper Fig. 10)\n" in report  # the plate's line, run on the set-up's plate
     assert not hasattr(calib.run.report, "write_setup_report")  # one function, not two
+
+
+def _directions(run):
+    """Each row's recorded last direction per leg (n, 6) in a run's measurement file."""
+    return read_measurements(run / "measurements.csv").directions
+
+
+def test_a_set_up_run_approached_both_ways_estimates_each_leg_s_lost_motion(setup_twin_run):
+    """The set-up's default approach alternates from below and from above: every leg's lost motion is estimated,
+    near the twin's, and the controller compensates it (the statement, and the calibrated machine's backlash)."""
+    from testbed.profiles import Profile
+
+    run, _, summary = setup_twin_run
+    directions = _directions(run)
+    assert all(set(np.unique(directions[:, leg])) == {-1, 1} for leg in range(6))
+    assert summary["approach"] == "paper"
+    true = Profile.load(run / "profile.toml").resolve(2).backlash.lost_motion * 1e3  # µm, the run's seed
+    estimated = summary["backlash_um"]
+    assert sorted(estimated) == [f"leg{leg}" for leg in range(1, 7)]
+    for leg, truth in zip(sorted(estimated), true, strict=True):
+        lost, error = estimated[leg]["lost_motion"], estimated[leg]["standard_error"]
+        assert 0.0 < error < 2.0 and abs(lost - truth) <= 3.0 * error, (leg, lost, error, truth)
+    assert summary["accuracy"]["predicted"]["play_compensated"] is True
+    assert summary["accepted"]
+    play = Geometry.load(run / "calibrated.toml").play_compensation
+    assert play is not None
+    np.testing.assert_allclose(play * 1e3, [estimated[f"leg{leg}"]["lost_motion"] for leg in range(1, 7)])
+
+
+def test_a_set_up_run_approached_one_way_estimates_no_lost_motion(setup_twin_run, tmp_path, capsys):
+    """The unidirectional approach over a set-up: every leg from below, no lost motion estimated, the play met in
+    full (the design is the shared run's, from the cache)."""
+    from testbed.lab.commission import CommissionSettings, run_commissioning
+
+    settings = CommissionSettings(physics=False, setup="plate+square", seed=2, recording=False, tolerance=0.08)
+    result = run_commissioning(dataclasses.replace(settings, approach="unidirectional"), tmp_path / "run", report=False)
+    summary = result.summary
+    assert summary["approach"] == "unidirectional" and summary["converged"]
+    assert np.all(_directions(tmp_path / "run") == 1)
+    assert summary["backlash_um"] == {} and summary["accuracy"]["predicted"]["play_compensated"] is False
+    if result.identification.geometry is not None:
+        assert result.identification.geometry.play_compensation is None
+    # the command line takes the approach with a set-up (what it refuses is the plate's comparison of both)
+    argv = [*SETUP_RUN, "--approach", "unidirectional", "--compare-approaches", "--out", str(tmp_path / "x")]
+    assert main(argv) == EXIT_USER_ERROR
+    said = capsys.readouterr().err
+    assert "--compare-approaches" in said and "--approach" not in said.replace("--compare-approaches", "")
 
 
 def test_a_set_up_design_is_searched_once_and_read_back_from_the_cache_to_the_bit(machine, tmp_path, monkeypatch):

@@ -314,8 +314,10 @@ def test_a_killed_set_up_run_resumes_keeping_its_rows_and_measures_what_an_unbro
     order = np.lexsort((after.config, after.plane)), np.lexsort((whole.config, whole.plane))
     np.testing.assert_allclose(after.dq[order[0]], whole.dq[order[1]], rtol=0, atol=1e-9)  # --ideal: the same rows
     np.testing.assert_allclose(after.readings[order[0]], whole.readings[order[1]], rtol=0, atol=1e-9)
-    assert np.all(after.directions == 1)  # approached one way, in both sessions
+    # approached both ways by planned place, in both sessions alike
+    assert set(np.unique(after.directions)) == {-1, 1}
+    np.testing.assert_array_equal(after.directions[order[0]], whole.directions[order[1]])
     fit, again = (json.loads((path / "summary.json").read_text()) for path in (unbroken, tmp_path / "run"))
     assert again["configurations_accepted"] == fit["configurations_accepted"] == len(whole)
     for name, value in fit["values"].items():
-        assert abs(again["values"][name] - value) <= 1e-9, name
+        assert abs(again["values"][name] - value) <= 1e-8, name  # rows in another order: sums rounded apart

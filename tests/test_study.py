@@ -369,10 +369,11 @@ def _smaller_set_up(name: str, per_level: int, path: Path) -> Path:
 
 
 def test_a_set_up_is_a_study_factor_with_the_plate_s_columns(tmp_path, dask_cluster):
-    # plate+square with a third of its configurations: a shorter run, and a smaller design of its plate to search
-    # (C1, 3 heights × 20: made the cell's, so the driver searches it and the run reads it from the cache)
-    setup = _smaller_set_up("plate+square", 20, tmp_path / "setup.toml")
-    study = Study({"setup": [str(setup)], "testbed": ["twin"], "per_plane": [20]}, runs=1, seed=2)
+    # plate+square with a third of its configurations (enough for the six lost motions it estimates, approached both
+    # ways): a shorter run, and a smaller design of its plate to search (C1, 3 heights × 25: made the cell's, so the
+    # driver searches it and the run reads it from the cache)
+    setup = _smaller_set_up("plate+square", 25, tmp_path / "setup.toml")
+    study = Study({"setup": [str(setup)], "testbed": ["twin"], "per_plane": [25]}, runs=1, seed=2)
     (row,) = run_study(study, tmp_path / "setups", scheduler=dask_cluster.scheduler_address)
     assert row["setup"] == str(setup) and row["converged"] and row["error"] == "", row.get("error")
     assert set(RESULT_COLUMNS) <= set(row)  # one row schema: the plate's columns, what it has no record of empty
@@ -380,8 +381,8 @@ def test_a_set_up_is_a_study_factor_with_the_plate_s_columns(tmp_path, dask_clus
     assert not row["parameter_errors_um"]  # no record of them: its unknowns are the set-up's
     assert row["predicted_max_um"] > 0.0 and row["true_max_um"] > 0.0
     # most of every touch's configurations (the plate's three heights, the square's two faces), not the plate's alone
-    configurations = sum(20 * len(touch.levels) for touch in ReferenceSetup.load(str(setup)).touches)
-    assert configurations == 100 and 0.8 * configurations < row["configurations_accepted"] <= configurations
+    configurations = sum(25 * len(touch.levels) for touch in ReferenceSetup.load(str(setup)).touches)
+    assert configurations == 125 and 0.8 * configurations < row["configurations_accepted"] <= configurations
 
 
 def test_two_studies_on_one_cluster_keep_their_own_results(tmp_path, dask_cluster):

@@ -10,7 +10,8 @@ machine model would give when another model commands it (:func:`predicted_trace`
 
 Planes and angles: ``xy`` runs from +X_W toward +Y_W, ``yz`` from +Y_W toward
 +Z_W, ``zx`` from +Z_W toward +X_W; θ = 0 on the first axis. ``ccw`` is θ
-increasing, ``cw`` decreasing. The platform stays at its home orientation.
+increasing, ``cw`` decreasing. The platform stays at one orientation along a circle: home's, or
+a tilt (:func:`circle_poses`' ``orientation``; ISO 230-4 allows any plane and position).
 
 Evaluation (ISO 230-4): the least-squares circle (centre and radius, fitted to
 the deviations linearised about the nominal circle, exact to (offset²/R)); the
@@ -346,11 +347,17 @@ def circle_angles(direction: str, points: int = DEFAULT_POINTS) -> np.ndarray:
 
 
 def circle_poses(
-    model: Geometry, plane: str, radius: float, angles: np.ndarray, centre: np.ndarray | None = None
+    model: Geometry,
+    plane: str,
+    radius: float,
+    angles: np.ndarray,
+    centre: np.ndarray | None = None,
+    orientation: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Poses (n, 6) whose tool point (the probe ball) runs the circle, level, and the centre used (3,) mm.
+    """Poses (n, 6) whose tool point (the probe ball) runs the circle, and the centre used (3,) mm.
 
-    ``centre`` defaults to the tool point at the model's home pose.
+    ``centre`` defaults to the tool point at the model's home pose; ``orientation`` (3,) rad, the
+    platform's (a pose's first three coordinates) held along the whole circle, to home's (level).
     """
     first, second = check_plane(plane)
     home = np.asarray(model.home_pose, dtype=float)
@@ -359,9 +366,72 @@ def circle_poses(
     points = np.tile(centre, (len(angles), 1))
     points[:, first] += radius * np.cos(angles)
     points[:, second] += radius * np.sin(angles)
-    poses = np.tile(home, (len(angles), 1))
-    poses[:, 3:] += points - tool_home
+    if orientation is None:
+        poses = np.tile(home, (len(angles), 1))
+        poses[:, 3:] += points - tool_home
+        return poses, centre
+    orientation = np.asarray(orientation, dtype=float)
+    if orientation.shape != (3,) or not np.all(np.isfinite(orientation)):
+        raise HexcalError(f"orientation: expected 3 finite angles in rad, got {orientation!r}")
+    held = point_positions(np.r_[orientation, 0.0, 0.0, 0.0][None], model.probe_ball)[0]  # R · probe ball
+    poses = np.column_stack([np.tile(orientation, (len(angles), 1)), points - held])
     return poses, centre
+
+
+#: The plane's G-code select and the arc words of its two axes (LinuxCNC: G2/G3 by the right hand about the
+#: plane's normal, +Z for G17, +Y for G18 (Z→X), +X for G19 (Y→Z): ccw, θ increasing, is G3 in each).
+GCODE_PLANES = {"xy": ("G17", "IJ"), "zx": ("G18", "KI"), "yz": ("G19", "JK")}
+
+
+def circle_gcode(
+    model: Geometry,
+    plane: str,
+    centre: np.ndarray,
+    radius: float,
+    direction: str,
+    orientation: np.ndarray | None,
+    feed: float,
+    comments: tuple[str, ...] | list[str] = (),
+) -> str:
+    """LinuxCNC G-code (mm) of a circle commanded with ``model``: to its centre (where the centre ball is set),
+    to its start (θ = 0) with the platform's orientation as genhexkins' A B C (degrees), the full circle at
+    ``feed`` mm/min. The controlled point is the probe ball (the machine exported with ``--controlled-point
+    probe``): X Y Z are the probe ball's in the table frame {W}."""
+    from calib.machine.linuxcnc import controlled_at_probe, linuxcnc_pose
+
+    select, words = GCODE_PLANES[plane]
+    angles = circle_angles(direction, 8)[:1]
+    (start,), centre = circle_poses(model, plane, radius, angles, centre, orientation)
+    (at_centre,), _ = circle_poses(model, plane, 0.0, angles, centre, orientation)
+    at_centre, at_start = linuxcnc_pose(controlled_at_probe(model), np.vstack([at_centre, start]))
+    offset = dict(zip("IJK", at_centre[:3] - at_start[:3], strict=True))  # the arc's centre from its start
+
+    def words_of(values: np.ndarray, letters: str) -> str:
+        return " ".join(f"{letter}{value:.4f}" for letter, value in zip(letters, values, strict=True))
+
+    header = [
+        *comments,
+        f"plane {plane}, radius {radius:g} mm, {direction}",
+        "the controlled point is the probe ball: export the machine with",
+        "hexcal export linuxcnc --controlled-point probe (X Y Z: the probe ball in the table frame)",
+        f"trace header: plane {plane}, radius_mm {radius:g}, centre_mm {' '.join(f'{v:.6f}' for v in centre)}, "
+        f"direction {direction}",
+    ]
+    arc = "G3" if direction == "ccw" else "G2"
+    lines = [f"({line.replace('(', '[').replace(')', ']')})" for line in header]  # G-code comments do not nest
+    return "\n".join(
+        [
+            *lines,
+            f"G21 G90 {select}",
+            f"G0 {words_of(at_centre, 'XYZABC')} (the circle's centre)",
+            "M0 (set the centre ball where the tool point is, then remove the setting tool)",
+            f"G0 {words_of(at_start, 'XYZABC')} (the start point, theta 0)",
+            "M0 (mount the bar, start its capture)",
+            f"{arc} {words_of(at_start[:3], 'XYZ')} {' '.join(f'{w}{offset[w]:.4f}' for w in words)} F{feed:g}",
+            "M2",
+            "",
+        ]
+    )
 
 
 def radial_deviations(tool_points: np.ndarray, centre_ball: np.ndarray, radius: float) -> np.ndarray:

@@ -4,8 +4,8 @@ Every user error (a bad file, an out-of-range number, an unreachable request)
 is printed as one message per problem naming the input, without a traceback.
 Exit statuses (:data:`~calib.cli.common.EXIT_STATUSES`, the README's table): 0
 success, 1 bad input, 2 usage, 3 internal error (``--debug`` for the traceback),
-4 refused (the data cannot support the calibration asked for), 130 Ctrl-C, 143
-SIGTERM.
+4 refused (the data cannot support the calibration asked for; for ``validate --ballbar … --plan``, a
+circle outside its band or not measured), 130 Ctrl-C, 143 SIGTERM.
 
 - :mod:`~calib.cli.common` — shared options, settings and the exit statuses;
 - :mod:`~calib.cli.ranges` — the one table of every numeric option's range;

@@ -10,6 +10,7 @@ Where a run's settings come from (options, then a design or a resumed run's
 from __future__ import annotations
 
 import argparse
+import json
 import shlex
 import sys
 from pathlib import Path
@@ -23,7 +24,7 @@ from calib.errors import HexcalError
 #: A driver run takes these from its design folder.
 DESIGN_FIXES = ("constraint", "planes", "per_plane")
 #: With --setup (a set-up names its own references and design), these options do not apply.
-NOT_WITH_SETUP = (*DESIGN_FIXES, "approach", "compare_approaches", "retry_skipped", "no_validation")
+NOT_WITH_SETUP = (*DESIGN_FIXES, "compare_approaches", "retry_skipped", "no_validation")
 
 
 def open_driver(spec: str, travel: float):
@@ -65,7 +66,7 @@ def run_driver(args: argparse.Namespace) -> int:
     from calib.design.mixed import is_setup_design, load_setup_design
     from calib.machine.workspace import Workspace
     from calib.run.folder import RunFolder
-    from calib.run.layout import DESIGN_FOLDER, SUMMARY_FILE
+    from calib.run.layout import DESIGN_FOLDER, SETTINGS_FILE, SUMMARY_FILE
     from calib.run.plan import PlatePlan, SetupPlan
     from calib.run.procedure import ProcedureSettings
     from calib.run.resume import ResumeState, resume_hint
@@ -106,15 +107,17 @@ def run_driver(args: argparse.Namespace) -> int:
     if state is not None:
         common.warn(state.notes)
         print(state.describe(), file=sys.stderr)
-    # a set-up's budget counts the declared lost motion, as `identify --setup` does from the run's file; a plate's
-    # only where its approach leaves it
-    lost = record["lost_motion_um"] * 1e-3 if setup_design or record["approach"] == "paper" else 0.0
     if setup_design:
-        record.pop("approach")  # a set-up's procedure approaches one way
+        if state is not None and "approach" not in json.loads((out / SETTINGS_FILE).read_text(encoding="utf-8")):
+            record["approach"] = "unidirectional"  # a run from before a set-up approached both ways: as it measured
         record["setup"] = design.source
-        plan = SetupPlan(design, travel=defaults.sensing().indicator_travel)
+        travel = defaults.sensing().indicator_travel
+        plan = SetupPlan(design, travel=travel, settings=ProcedureSettings(approach=record["approach"]))
     else:
         plan = PlatePlan(design, ProcedureSettings(approach=record["approach"]))
+    # the declared lost motion where the approach leaves it in the data (the paper's, a set-up's both ways: the fit
+    # drops it where it estimates every leg's); approached one way, each leg's lag is constant and the offsets hold it
+    lost = record["lost_motion_um"] * 1e-3 if record["approach"] == "paper" else 0.0
     budget = common.error_budget(record, ("lead_ppm", "lead_periodic_um", "drift_um_per_hour"), lost_motion=lost)
     # connect before the folder is touched: a failed link writes nothing
     machine = open_driver(args.driver, plan.travel)
@@ -205,7 +208,13 @@ def add_parsers(commands) -> None:
     option("--backlash", type=float, help="lost motion per leg, µm (default: the default sensing's)")
     option("--no-backlash", action="store_true", help="no backlash")
     option("--ideal", action="store_true", help="flat table, exact indicators and encoders, no backlash")
-    option("--approach", choices=["paper", "unidirectional"], help="(default paper)")
+    option(
+        "--approach",
+        choices=["paper", "unidirectional"],
+        help="how each configuration is approached; with --setup, paper approaches them both ways (alternately from "
+        "below and from above, so the fit estimates each leg's lost motion) and unidirectional from below "
+        "(default paper)",
+    )
     option(
         "--compare-approaches",
         action="store_true",

@@ -28,7 +28,8 @@ EXIT_STATUSES = {
     EXIT_USER_ERROR: "bad input: a file, an option's value or a request that cannot be used (the message names it)",
     EXIT_USAGE: "usage: an unknown option or a missing argument (argparse's message)",
     EXIT_INTERNAL_ERROR: "internal error: a bug in hexcal (--debug shows the traceback)",
-    EXIT_REFUSED: "refused: the calibration ran, but the data cannot support it (the verdict says why)",
+    EXIT_REFUSED: "refused: the calibration ran, but the data cannot support it (the verdict says why); a ballbar "
+    "check (`validate --ballbar … --plan`) found a circle outside its band",
     EXIT_INTERRUPTED: "interrupted (Ctrl-C); the message says what the run folder holds",
     EXIT_TERMINATED: "terminated (SIGTERM); the message says what the run folder holds",
 }
@@ -198,7 +199,7 @@ USE_OPTIONS = {
 def use_conditions(given: Mapping[str, object], lost_motion: float | None = None):
     """The machine at use the options ``given`` holds (``vars(args)``, a run's settings; the rest at their defaults):
     the working period, the tool, the joints, the screws' lead, the payload (``--payload-kg`` with its centre and the
-    legs' stiffness), and ``lost_motion`` (mm) where the run says it."""
+    legs' stiffness), whether the controller compensates the play, and ``lost_motion`` (mm) where the run says it."""
     from calib.estimation.use import UseConditions
     from calib.machine.statics import Payload
 
@@ -207,6 +208,8 @@ def use_conditions(given: Mapping[str, object], lost_motion: float | None = None
     }
     if lost_motion is not None:
         fields["lost_motion"] = lost_motion
+    if given.get("no_play_compensation"):
+        fields["compensate_play"] = False
     mass, centre, stiffness = (given.get(k) for k in ("payload_kg", "payload_com_mm", "leg_stiffness_n_per_um"))
     if (mass, centre, stiffness) != (None, None, None):
         if None in (mass, centre, stiffness):
@@ -257,6 +260,13 @@ def add_accuracy_options(parser: argparse.ArgumentParser, accept: bool = True, d
         "--tool-length-mm",
         type=float,
         help="the tool's tip beyond the probe ball along the spindle: the statement holds there too (default 100)",
+    )
+    parser.add_argument(
+        "--no-play-compensation",
+        action="store_true",
+        default=None,
+        help="the controller does not compensate the legs' play (default: it does, by each leg's lost motion as "
+        "calibrated where every leg's was estimated: the machine file's [controller] backlash1…6, LinuxCNC BACKLASH)",
     )
     if declare:  # what is declared of a real machine (a virtual run declares its profile's)
         parser.add_argument(

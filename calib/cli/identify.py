@@ -1,9 +1,15 @@
-"""``hexcal identify``, ``hexcal validate --data`` and ``hexcal report``: from measurement files to results."""
+"""``hexcal identify``, ``hexcal validate`` and ``hexcal report``: from measurement files to results.
+
+``validate`` checks a calibrated machine: a validation line (``--data``, ``--virtual``), a ballbar circle
+against the model's prediction (``--ballbar``), a ballbar plan written (``--plan-ballbar``) and its traces
+held to their bands (``--ballbar … --plan``, :mod:`calib.checks.ballbar_plan`).
+"""
 
 from __future__ import annotations
 
 import argparse
 import csv
+import json
 import os
 import sys
 from pathlib import Path
@@ -132,11 +138,14 @@ def run_ballbar(args: argparse.Namespace) -> int:
     """``validate --ballbar``: a measured circle against what the calibrated model predicts of it."""
     from calib.checks.ballbar import evaluate_trace, predicted_trace, read_trace
 
+    if len(args.ballbar) > 1:
+        raise HexcalError("validate --ballbar: several traces are checked against a plan: give --plan DIR")
+    (given,) = args.ballbar
     if args.out:
-        check_output(args.out, inputs=[("--ballbar", args.ballbar), ("--machine", args.machine)], force=args.force)
-    trace = read_trace(args.ballbar)
+        check_output(args.out, inputs=[("--ballbar", given), ("--machine", args.machine)], force=args.force)
+    trace = read_trace(given)
     calibrated = Geometry.load(args.machine)
-    commanded = _commanded_model(Path(args.ballbar), trace.model, args.commanded)
+    commanded = _commanded_model(Path(given), trace.model, args.commanded)
     measured = evaluate_trace(trace)
     predicted_trace_ = predicted_trace(
         commanded, calibrated, trace.plane, trace.direction, trace.radius, trace.centre, trace.angles, trace.feed
@@ -181,12 +190,126 @@ def run_ballbar(args: argparse.Namespace) -> int:
     return common.EXIT_OK
 
 
+def _load_identification(path: Path):
+    """An identification file: a run folder's ``identification.json`` or any file of its form."""
+    from calib.run.record import IDENTIFICATION_FILE, identification_from_dict, load_identification
+
+    if path.name == IDENTIFICATION_FILE:
+        return load_identification(path.parent)
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+        return identification_from_dict(data)
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as error:
+        raise HexcalError(f"{path}: cannot read the identification ({error})") from None
+    except (KeyError, TypeError, AttributeError) as error:
+        raise HexcalError(f"{path}: not an identification file ({type(error).__name__}: {error})") from None
+    except HexcalError as error:
+        raise HexcalError(f"{path}: {error}") from None
+
+
+def run_plan_ballbar(args: argparse.Namespace) -> int:
+    """``validate --plan-ballbar CALIBRATED --out DIR``: circles where the statement is least sure, their bands."""
+    from calib.checks.ballbar_plan import PLAN_FILE, BallbarPlan, Statement, plan_ballbar, plan_files, write_plan
+    from calib.run.record import IDENTIFICATION_FILE
+
+    if not args.out:
+        raise HexcalError("validate --plan-ballbar: give --out DIR, the folder the plan is written to")
+    count, radius, feed = args.circles, args.radius_mm, args.feed_mm_per_min  # in their ranges (calib.cli.ranges)
+    calibrated, out = Path(args.plan_ballbar), Path(args.out)
+    identification = Path(args.identification) if args.identification else calibrated.parent / IDENTIFICATION_FILE
+    if out.exists() and not out.is_dir():
+        raise HexcalError(f"--out {out}: is a file; expected the plan's folder")
+    inputs = [("--plan-ballbar", calibrated), ("--identification", identification)]
+    old = sorted(out.glob("circle-*.ngc")) if out.is_dir() else []
+    for path in [out / PLAN_FILE, out / "README.md", *old]:
+        check_output(path, inputs=inputs, force=args.force)
+    if not calibrated.is_file():
+        raise HexcalError(f"--plan-ballbar {calibrated}: no such machine file (the calibrated machine)")
+    if not identification.is_file():
+        raise HexcalError(
+            f"{identification}: no identification "
+            + (f"beside {calibrated}" if not args.identification else "file")
+            + ": the plan needs the calibration's covariance and statement — a run folder's identification.json "
+            "(hexcal commission writes it beside calibrated.toml), or give --identification FILE"
+        )
+    model, result = Geometry.load(calibrated), _load_identification(identification)
+    solved = result.geometry
+    if solved is None or not (
+        np.allclose(solved.parameters(), model.parameters(), rtol=0.0, atol=1e-9)
+        and np.allclose(solved.probe_ball, model.probe_ball, rtol=0.0, atol=1e-9)
+    ):
+        raise HexcalError(
+            f"{identification}: its calibrated machine is not {calibrated} "
+            "(another run's identification?): give the identification of this calibration with --identification"
+        )
+    plan = plan_ballbar(Statement.of(result, model), count, radius, feed)
+    written = {path.name for path in write_plan(plan, model, out)}
+    for path in old:  # a replaced plan's circles that the new one does not have
+        if path.name not in written:
+            path.unlink(missing_ok=True)
+    if args.json:
+        common.print_json({**plan.to_dict(), "written": [str(out / name) for name in plan_files(plan)]})
+        return common.EXIT_OK
+    stated = "not recorded" if plan.statement_max_um is None else f"{plan.statement_max_um:.1f} µm"
+    print(f"ballbar plan for {plan.machine} (statement {stated}): {len(plan.circles)} circles, R {radius:g} mm")
+    for planned in plan.circles:
+        c = planned.circle
+        print(
+            f"  {planned.name}: {c.plane} at {' '.join(f'{v:.1f}' for v in c.centre)} mm, {c.tilt}: G median "
+            f"{planned.g_median_um:.2f} µm, band G ≤ {planned.g_band_um:.2f} µm, radius error "
+            f"±{planned.radius_band_um:.2f} µm"
+        )
+    for note in plan.notes:
+        print(f"  note: {note}")
+    print(f"written to {out}: {', '.join(plan_files(plan))}")
+    BallbarPlan.load(out)  # what validate --ballbar --plan reads back
+    return common.EXIT_OK
+
+
+def run_ballbar_plan(args: argparse.Namespace) -> int:
+    """``validate --ballbar TRACE … --plan DIR``: the traces against the plan's bands; exit 4 when they fail."""
+    from calib.checks.ballbar import read_trace
+    from calib.checks.ballbar_plan import BallbarPlan, check_traces
+
+    if args.out:
+        raise HexcalError("validate --ballbar --plan: --out is not used (the verdict is printed; --json for a file)")
+    plan = BallbarPlan.load(args.plan)
+    verdict = check_traces(plan, {str(path): read_trace(path) for path in args.ballbar})
+    if args.json:
+        common.print_json(verdict.to_dict())
+    else:
+        print(f"ballbar check of {plan.machine}: {verdict.status.label}")
+        for circle in verdict.circles:
+            print(f"  {circle.describe()}")
+        for name in verdict.missing:
+            print(f"  {name}: not measured")
+        for note in verdict.notes:
+            print(f"  note: {note}")
+    if verdict.passed:
+        return common.EXIT_OK
+    print(f"hexcal: refused: ballbar check {verdict.status.label}: {verdict.message}", file=sys.stderr)
+    return common.EXIT_REFUSED
+
+
 def run_validate(args: argparse.Namespace) -> int:
     from calib.checks.validation import ValidationResult
 
-    given = [flag for flag in ("--data", "--virtual", "--ballbar") if getattr(args, flag.removeprefix("--"))]
+    flags = ("--data", "--virtual", "--ballbar", "--plan-ballbar")
+    given = [flag for flag in flags if getattr(args, flag.removeprefix("--").replace("-", "_"))]
     if len(given) > 1:
-        raise HexcalError(f"validate: give one of --data, --virtual and --ballbar, not {' and '.join(given)}")
+        raise HexcalError(
+            f"validate: give one of --data, --virtual, --ballbar and --plan-ballbar, not {' and '.join(given)}"
+        )
+    if args.plan and not args.ballbar:
+        raise HexcalError("validate --plan DIR: give the traces to check against it with --ballbar TRACE.csv …")
+    if args.plan_ballbar:
+        return run_plan_ballbar(args)
+    if args.ballbar and args.plan:
+        return run_ballbar_plan(args)
+    if not args.machine:
+        raise HexcalError(
+            f"validate {given[0] if given else '--data'}: give --machine MACHINE (the model it validates)"
+        )
     if args.ballbar:
         return run_ballbar(args)
     if args.out:
@@ -247,7 +370,8 @@ def add_parsers(commands) -> None:
         "--lost-motion",
         type=float,
         default=common.sensing_um("lost_motion"),
-        help="backlash left in the data by the approach, µm (0 if unidirectional; a set-up's procedure leaves it)",
+        help="each leg's lost motion, µm: where the data show it (the paper's approach, a set-up's both ways) the "
+        "fit estimates it and the controller compensates it; approached one way, give 0",
     )
     common.add_accuracy_options(identify)
 
@@ -255,16 +379,34 @@ def add_parsers(commands) -> None:
         "validate", help="the validation line (paper Fig. 10) of a machine file", handler=run_validate
     )
     option = validate.add_argument
-    option("--machine", required=True, help="the model that commanded (or commands) the line")
+    option(
+        "--machine",
+        help="the model that commanded (or commands) the line or the circle (default: none; needed with --data and "
+        "with --ballbar without --plan)",
+    )
     option(
         "--data", help="measured line: CSV position,reading (mm) (one of --data, --ballbar, --virtual: default none)"
     )
     option(
         "--ballbar",
         metavar="TRACE.csv",
+        nargs="+",
         help="a ballbar circle (ISO 230-4; '# key: value' header, then angle_deg,deviation_um): evaluated and "
-        "compared with what --machine predicts of it (default: none)",
+        "compared with what --machine predicts of it; with --plan, the plan's traces against their bands "
+        "(exit 4 when a circle is outside its band or not measured) (default: none)",
     )
+    option("--plan", metavar="DIR", help="--ballbar: the plan's folder (--plan-ballbar wrote it) (default: none)")
+    option(
+        "--plan-ballbar",
+        metavar="CALIBRATED.toml",
+        help="write a ballbar plan to --out DIR: circles where the calibration's statement is least sure, as G-code "
+        "with each one's predicted deviation and band; reads identification.json beside CALIBRATED (a run folder: "
+        "hexcal commission writes it; hexcal identify does not) (default: none)",
+    )
+    option("--identification", metavar="FILE", help="--plan-ballbar: the identification (default: beside it)")
+    option("--circles", type=int, default=6, help="--plan-ballbar: circles in the plan")
+    option("--radius-mm", type=float, default=100.0, help="--plan-ballbar: the bar's length, mm")
+    option("--feed-mm-per-min", type=float, default=1000.0, help="--plan-ballbar: the circles' feed, mm/min")
     option(
         "--commanded", metavar="MACHINE", help="--ballbar: the model the controller ran (default: the trace's header)"
     )
@@ -276,8 +418,8 @@ def add_parsers(commands) -> None:
     option("--seed", type=int, default=0, help="--virtual: the true machine's seed")
     option("--twin", action="store_true", help="--virtual: the kinematic twin")
     option("--profile", metavar="NAME|FILE", help="--virtual: the machine's imperfections (default precision)")
-    option("--out", help="plot (PNG) (default: none: no plot)")
-    option("--force", action="store_true", help="replace an existing --out file")
+    option("--out", help="plot (PNG); with --plan-ballbar, the plan's folder (default: none: no plot)")
+    option("--force", action="store_true", help="replace an existing --out file (or plan)")
 
     report = commands.add_parser(
         "report", help="rebuild a run's report.md and plots from its folder", handler=run_report

@@ -64,6 +64,9 @@ class Range:
 #: Option → its range. Every option of a ``type`` that is a number (or a list of them) is here.
 RANGES: dict[str, Range] = {
     "--backlash": Range(0.0, 1000.0, "µm", why="lost motion per leg"),
+    "--circles": Range(1, 100, integer=True, why="circles a ballbar plan holds"),
+    "--radius-mm": Range(25.0, 1000.0, "mm", why="a ballbar's length (ISO 230-4's bars: 50–600 mm)"),
+    "--feed-mm-per-min": Range(0.0, 1e5, "mm/min", low_open=True, why="the ballbar circles' feed"),
     "--drift-um-per-hour": Range(0.0, 1000.0, "µm/h", why="a leg's declared thermal stability"),
     "--flatness": Range(0.0, 1000.0, "µm", why="the table's flatness P-V"),
     "--heights": Range(-1000.0, 1000.0, "mm", why="each table height about home, within any leg's reach"),

@@ -40,6 +40,7 @@ VIRTUAL_OPTIONS = {
     "workspace": ("workspace", tuple),
     "working_period_h": ("working_period_h", float),
     "tool_length_mm": ("tool_length", float),
+    "no_play_compensation": ("compensate_play", lambda given: not given),
     "accept": ("accept", bool),
     "setup": ("setup", str),
     "compare_approaches": ("compare_approaches", bool),
@@ -48,7 +49,7 @@ VIRTUAL_OPTIONS = {
 #: change, with the recording and what is only compared (they do not change what is measured).
 ACCURACY_OPTIONS = (
     *("tolerance_um", "lead_ppm", "lead_periodic_um", "drift_um_per_hour", "workspace", "accept"),
-    *("working_period_h", "tool_length_mm"),
+    *("working_period_h", "tool_length_mm", "no_play_compensation"),
 )
 #: What is declared of a real machine beyond its sensing (a virtual run declares its profile's class instead).
 DECLARED_OPTIONS = ("joint_offset_um", "lead_pitch_mm", "payload_kg", "payload_com_mm", "leg_stiffness_n_per_um")
@@ -141,6 +142,7 @@ DRIVER_OPTIONS = {
     "workspace": ("workspace", list),
     "working_period_h": ("working_period_h", float),
     "tool_length_mm": ("tool_length_mm", float),
+    "no_play_compensation": ("no_play_compensation", bool),
     **{option: (option, list if option == "payload_com_mm" else float) for option in DECLARED_OPTIONS},
     "accept": ("accept", bool),
     "no_validation": ("validation", lambda given: not given),
@@ -165,6 +167,7 @@ def driver_defaults() -> dict[str, object]:
         "workspace": None,
         "working_period_h": None,
         "tool_length_mm": None,
+        "no_play_compensation": False,
         **dict.fromkeys(DECLARED_OPTIONS),
         "accept": False,
         "validation": True,

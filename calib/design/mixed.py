@@ -23,7 +23,12 @@ two phases (:class:`calib.design.selection.Pool`):
    leverage on the weakest directions).
 
 Rows are whitened by each equation's independent σ (the reference maps'
-correlation is left to the assessment, :func:`calib.estimation.setup_fit.assess_setup`).
+correlation is left to the assessment, :func:`calib.estimation.setup_fit.assess_setup`), the
+backlash term out: a set-up approached both ways (its procedure's paper approach) has each leg's
+lost motion estimated. Those lost motions are unknowns the poses do not choose — the approach's
+alternation from below and from above determines them — so the search leaves them out and the
+assessment counts them, as the plate's design does (``design.toml``'s ``unknowns``, ``rank``,
+``unknown_names`` and ``lost_motions``).
 """
 
 from __future__ import annotations
@@ -87,6 +92,8 @@ class SetupDesign:
     rank : int
         Of the chosen rows over every unknown (``unknowns`` when the set-up determines them all).
     unknowns : int
+        The set-up's unknowns the poses determine (its assessment adds each leg's lost motion where the
+        rows are approached both ways: :func:`calib.estimation.setup_fit.assess_setup`).
     condition_number : float
         Of the whitened, column-scaled rows over the determined directions.
     wall : float, s
@@ -316,6 +323,7 @@ def setup_design_toml(
             "greedy_configurations": sum(1 for step in design.history if step.phase == "greedy"),
             "condition_number": design.condition_number,
             "unknown_names": list(assessment.names),
+            "lost_motions": assessment.lost_motions,
         },
     }
     if (accuracy := assessment.accuracy) is not None:

@@ -17,6 +17,7 @@ from calib.estimation.accuracy import (
     probe_height_standard_errors,
 )
 from calib.estimation.adequacy import error_columns
+from calib.estimation.backlash import LostMotions, to_reported
 from calib.estimation.equations import observable_jacobian
 from calib.estimation.observability import (
     IdentifiabilityReport,
@@ -28,7 +29,7 @@ from calib.estimation.observability import (
     parameter_covariance,
 )
 from calib.estimation.result import EQUATIONS_PER_UNKNOWN
-from calib.estimation.use import UseConditions, systematic_leg_errors
+from calib.estimation.use import UseConditions, predicted_play, systematic_leg_errors
 from calib.machine.geometry import Geometry
 from calib.machine.kinematics import inverse_kinematics, point_positions
 from calib.machine.workspace import Workspace
@@ -159,7 +160,7 @@ class Design:
             )
         predicted = None
         try:
-            covariance, bias = self._generalised_least_squares(budget, use or UseConditions())
+            covariance, bias, use = self._generalised_least_squares(budget, use or UseConditions(), lost_motions == 6)
         except RankDeficientError:
             problems.append("the design does not determine every parameter outside the gauge")
         else:
@@ -182,9 +183,17 @@ class Design:
                 )
         return DesignAssessment(n * k, unknowns, predicted, tolerance, tuple(problems))
 
-    def _generalised_least_squares(self, budget: ErrorBudget, use: UseConditions) -> tuple[np.ndarray, MeasurementBias]:
-        """Predicted covariance (m, m), mm², of the estimated parameters under the full error model, and how
-        the legs' lead during the measurement would shift them (:class:`calib.estimation.accuracy.MeasurementBias`)."""
+    def _generalised_least_squares(
+        self, budget: ErrorBudget, use: UseConditions, lost_motions: bool = False
+    ) -> tuple[np.ndarray, MeasurementBias, UseConditions]:
+        """Predicted covariance (m, m), mm², of the estimated parameters under the full error model, how the
+        legs' lead during the measurement would shift them (:class:`calib.estimation.accuracy.MeasurementBias`), and
+        ``use`` with the play compensated as the fit would estimate it.
+
+        ``lost_motions``: every leg's lost motion is an unknown, as the paper's approach has the fit estimate it
+        from the directions it records — each leg's last move runs from its plane's first configuration to the
+        row's (:func:`approach_directions`); the leg offsets then as the fit reports them, q_off − β.
+        """
         names = tuple(self.report.estimated)
         n, k = len(self.poses), self.operator.n_equations
         all_names = self.operator.parameters_for(self.machine)
@@ -197,14 +206,28 @@ class Design:
         for j in range(k):
             held[np.arange(n), j, plane_index, j] = -1.0
         estimated = jacobian[:, :, [all_names.index(name) for name in names]]
-        rows = np.concatenate([estimated, held.reshape(n, k, -1)], axis=2).reshape(n * k, -1)
+        legs = list(range(6)) if lost_motions and use.compensate_play and use.lost_motion > 0.0 else []
+        lags = LostMotions(self.approach_directions(), legs).columns(offsets.reshape(-1, 6)[:, legs], k)
+        rows = np.concatenate([estimated.reshape(n * k, -1), lags, held.reshape(n * k, -1)], axis=1)
         whitened = np.linalg.solve(whitener, rows)
         lead = error_columns(offsets.reshape(-1, 6), inverse_kinematics(self.machine, self.poses), None, k)["lead"]
-        shift = fitted_shift(whitened, np.linalg.solve(whitener, lead))[: len(names)]
         systematic = systematic_leg_errors(self.machine, self.poses)  # (n, 6, 6)
         columns = np.einsum("mi,mie->me", offsets.reshape(-1, 6), np.repeat(systematic, k, axis=0))
-        at_use = fitted_shift(whitened, np.linalg.solve(whitener, columns))[: len(names)]
-        return parameter_covariance(whitened)[: len(names), : len(names)], MeasurementBias(shift, at_use)
+        p, reported = len(names), len(names) + len(legs)
+        covariance = parameter_covariance(whitened)[:reported, :reported]
+        use = use.with_play(predicted_play(legs, covariance, p, use))
+        transform = to_reported(p, reported, [names.index(f"q_off{leg + 1}") for leg in legs], p)
+        shift = transform @ fitted_shift(whitened, np.linalg.solve(whitener, lead))[:reported]
+        at_use = transform @ fitted_shift(whitened, np.linalg.solve(whitener, columns))[:reported]
+        return transform @ covariance @ transform.T, MeasurementBias(shift, at_use), use
+
+    def approach_directions(self) -> np.ndarray:
+        """Each leg's last direction (n, 6), ±1, as the paper's approach will record it at this design's poses: from
+        its plane's first configuration to the row's (98 % of a default run's recorded directions agree)."""
+        legs = inverse_kinematics(self.machine, self.poses)
+        first = {plane: legs[np.flatnonzero(self.plane_of == plane)[0]] for plane in np.unique(self.plane_of)}
+        moved = legs - np.array([first[plane] for plane in self.plane_of])
+        return np.where(moved < 0.0, -1, 1)
 
     def accuracy_poses(self) -> np.ndarray:
         """Level poses putting the probe ball on a grid over the table at each plane's height.

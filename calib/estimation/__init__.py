@@ -3,6 +3,7 @@
 - :mod:`~calib.estimation.equations` — the loop-closure equations and the observation matrix;
 - :mod:`~calib.estimation.observability` — rank, null directions and the gauge (conventions §11);
 - :mod:`~calib.estimation.result` — an identification's result, its status and the rules a fit is held to;
+- :mod:`~calib.estimation.backlash` — each leg's lost motion as a fit's unknown, the plate's and a set-up's;
 - :mod:`~calib.estimation.identification` — the weighted least-squares identification;
 - :mod:`~calib.estimation.adequacy` — signature tests of the residuals (conventions §17);
 - :mod:`~calib.estimation.use` — the calibrated machine at use: the sources a statement holds beyond the covariance;

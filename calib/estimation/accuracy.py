@@ -140,6 +140,9 @@ class PredictedAccuracy:
     one_way_max_um : float or None
         ``max_um`` were every leg to arrive extending, as the calibration approached (None: not stated apart):
         what compensating the play would leave.
+    play_compensated : bool
+        The controller compensates each leg's play by the calibrated lost motion: a retracting leg meets
+        that estimate's error, not the lost motion.
     """
 
     max_um: float
@@ -156,6 +159,7 @@ class PredictedAccuracy:
     working_period_h: float = 0.0
     tool_length_mm: float = 0.0
     one_way_max_um: float | None = None
+    play_compensated: bool = False
 
     def to_dict(self) -> dict[str, float]:
         return dataclasses.asdict(self)
@@ -210,6 +214,90 @@ def lead_sensitivities(
     return lead_tool, lead_turn
 
 
+@dataclasses.dataclass(frozen=True)
+class StatementDraws:
+    """The statement's draws of the calibrated machine's errors at poses, before any statistic is taken of them.
+
+    Attributes
+    ----------
+    errors : (draws, P, n, 3) ndarray, mm
+        At each point P (the probe ball; with use conditions, the tool too) and pose, relative to poses[0]:
+        the commanded minus the actual without use conditions (its sign is a draw's), the actual minus the
+        commanded with them — every leg arriving extending.
+    turns : (draws, n, 3) ndarray, rad
+        The platform's turn, likewise.
+    variance : (P, n) ndarray, mm²
+        The covariance's and the lead's share of each point's 3-D variance.
+    lost : (draws, 6) ndarray or None, mm
+        What a leg arriving retracting meets (:meth:`UseConditions.lost_at_use`; None without use conditions).
+    play_maps : (P, n, 3, 6) ndarray or None, mm/mm
+        ∂(point)/∂(leg length) (:func:`calib.estimation.use.leg_error_maps`): a leg's lost motion moves a point so.
+    """
+
+    errors: np.ndarray
+    turns: np.ndarray
+    variance: np.ndarray
+    lost: np.ndarray | None = None
+    play_maps: np.ndarray | None = None
+
+
+def statement_draws(
+    model: Geometry,
+    covariance: np.ndarray,
+    names: Sequence[str],
+    poses: np.ndarray,
+    lead_sigma: float = 0.0,
+    draws: int = PREDICTION_DRAWS,
+    rng: np.random.Generator | int | None = 0,
+    *,
+    bias: MeasurementBias | None = None,
+    use: UseConditions | None = None,
+    budget: ErrorBudget | None = None,
+) -> StatementDraws:
+    """The draws the accuracy statement is taken of (:func:`predict_accuracy`, which documents the arguments),
+    at any poses (n, 6) — a working volume's grid, a circular test's path —, poses[0] the reference."""
+    rng = np.random.default_rng(rng)
+    poses = np.asarray(poses, dtype=float)
+    points = [model.probe_ball] if use is None else list(use.tool_points(model))
+    maps = [volume_sensitivities(model, poses, names, point) for point in points]
+    tool, turn = np.stack([m[0] for m in maps]), maps[0][1]  # (P, n, 3, p), (n, 3, p)
+    factor = np.linalg.cholesky(covariance + 1e-30 * np.eye(len(covariance)))
+    samples = rng.standard_normal((draws, len(covariance))) @ factor.T  # (draws, p)
+    # every error as a linear map of independent unit normals: the covariance's and each leg's lead
+    tool_maps = [np.einsum("Pnap,pq->Pnaq", tool, factor)]
+    errors = np.einsum("Pnap,dp->dPna", tool, samples)
+    turns = np.einsum("nap,dp->dna", turn, samples)
+    if lead_sigma > 0.0:
+        leads = [lead_sensitivities(model, poses, names, bias, point) for point in points]
+        lead_tool, lead_turn = np.stack([m[0] for m in leads]), leads[0][1]
+        scales = rng.standard_normal((draws, 6)) * lead_sigma
+        errors += np.einsum("Pnai,di->dPna", lead_tool, scales)
+        turns += np.einsum("nai,di->dna", lead_turn, scales)
+        tool_maps.append(lead_tool * lead_sigma)
+    variance = sum(np.einsum("Pnaq,Pnaq->Pn", m, m) for m in tool_maps)
+    if use is None:
+        return StatementDraws(errors, turns, variance)
+    # the errors above as actual − commanded (their sign is a draw's), with the sources at use
+    budget = budget or ErrorBudget()
+    shift = None if bias is None else bias.at_use
+    legs = leg_error_maps(model, poses, np.array(points))
+    extra, extra_turns = use_errors(
+        model,
+        poses,
+        np.array(points),
+        use,
+        budget.lead_periodic,
+        budget.thermal_drift,
+        tuple(names),
+        (tool, turn),
+        legs,
+        shift,
+        draws,
+        rng,
+    )
+    return StatementDraws(extra - errors, extra_turns - turns, variance, use.lost_at_use(draws, rng), legs[0])
+
+
 def predict_accuracy(
     model: Geometry,
     covariance: np.ndarray,
@@ -249,58 +337,23 @@ def predict_accuracy(
     grid_per_axis : int
         The working volume's grid, as recorded with the statement.
     """
-    rng = np.random.default_rng(rng)
-    poses = np.asarray(poses, dtype=float)
-    points = [model.probe_ball] if use is None else list(use.tool_points(model))
-    maps = [volume_sensitivities(model, poses, names, point) for point in points]
-    tool, turn = np.stack([m[0] for m in maps]), maps[0][1]  # (P, n, 3, p), (n, 3, p)
-    factor = np.linalg.cholesky(covariance + 1e-30 * np.eye(len(covariance)))
-    samples = rng.standard_normal((draws, len(covariance))) @ factor.T  # (draws, p)
-    # every error as a linear map of independent unit normals: the covariance's and each leg's lead
-    tool_maps = [np.einsum("Pnap,pq->Pnaq", tool, factor)]
-    errors = np.einsum("Pnap,dp->dPna", tool, samples)
-    turns = np.einsum("nap,dp->dna", turn, samples)
-    if lead_sigma > 0.0:
-        leads = [lead_sensitivities(model, poses, names, bias, point) for point in points]
-        lead_tool, lead_turn = np.stack([m[0] for m in leads]), leads[0][1]
-        scales = rng.standard_normal((draws, 6)) * lead_sigma
-        errors += np.einsum("Pnai,di->dPna", lead_tool, scales)
-        turns += np.einsum("nai,di->dna", lead_turn, scales)
-        tool_maps.append(lead_tool * lead_sigma)
-    variance = sum(np.einsum("Pnaq,Pnaq->Pn", m, m) for m in tool_maps)
+    drawn = statement_draws(model, covariance, names, poses, lead_sigma, draws, rng, bias=bias, use=use, budget=budget)
+    errors, turns = drawn.errors, drawn.turns
     if use is None:
         largest = np.linalg.norm(errors, axis=-1).max(axis=(1, 2))
-    else:  # the errors above as actual − commanded (their sign is a draw's), with the sources at use
-        budget = budget or ErrorBudget()
-        shift = None if bias is None else bias.at_use
-        extra, extra_turns = use_errors(
-            model,
-            poses,
-            np.array(points),
-            use,
-            budget.lead_periodic,
-            budget.thermal_drift,
-            tuple(names),
-            (tool, turn),
-            legs := leg_error_maps(model, poses, np.array(points)),
-            shift,
-            draws,
-            rng,
-        )
-        errors, turns = extra - errors, extra_turns - turns
-        lost = use.lost_motion if use.directions == "either" else 0.0
-        play = legs[0].reshape(-1, 3, 6)
-        largest = worst_directions(errors.reshape(draws, -1, 3), play, lost).max(axis=1)
+    else:  # every combination of the legs' directions at every pose
+        play = drawn.play_maps.reshape(-1, 3, 6)
+        largest = worst_directions(errors.reshape(draws, -1, 3), play, drawn.lost).max(axis=1)
         one_way = float(np.percentile(np.linalg.norm(errors, axis=-1).max(axis=(1, 2)), PREDICTION_PERCENTILE) * 1e3)
     per_axis = np.abs(errors).max(axis=(1, 2))  # (draws, 3)
     q = PREDICTION_PERCENTILE
-    largest_um = [np.percentile(largest, q) * 1e3, np.median(largest) * 1e3, np.sqrt(variance.max()) * 1e3]
+    largest_um = [np.percentile(largest, q) * 1e3, np.median(largest) * 1e3, np.sqrt(drawn.variance.max()) * 1e3]
     per_axis_um = [np.percentile(per_axis[:, axis], q) * 1e3 for axis in range(3)]
     turned_urad = np.percentile(np.linalg.norm(turns, axis=2).max(axis=1), q) * 1e6
     conditions = (
-        (grid_per_axis, "extending", 0.0, 0.0, None)
+        (grid_per_axis, "extending", 0.0, 0.0, None, False)
         if use is None
-        else (grid_per_axis, use.directions, use.working_period_h, use.tool_length, one_way)
+        else (grid_per_axis, use.directions, use.working_period_h, use.tool_length, one_way, use.play_compensated)
     )
     return PredictedAccuracy(*map(float, [*largest_um, *per_axis_um, turned_urad]), len(poses), draws, *conditions)
 

@@ -39,6 +39,15 @@ from calib.acquisition.setup_measurements import SetupData
 from calib.errors import HexcalError
 from calib.estimation.accuracy import LEG_OFFSETS, MeasurementBias, predict_accuracy
 from calib.estimation.adequacy import SignatureTest, diagnose
+from calib.estimation.backlash import (
+    LostMotions,
+    at_bound_note,
+    backlash_legs,
+    lost_motions,
+    one_sided,
+    solve_at_bound,
+    to_reported,
+)
 from calib.estimation.equations import CalibrationEquations, KinematicsError, observable_jacobian
 from calib.estimation.observability import (
     RankDeficientError,
@@ -60,24 +69,20 @@ from calib.setup.references import ReferenceSetup
 
 
 class _BacklashEquations:
-    """Calibration equations with each leg's lost motion as an unknown.
+    """Calibration equations with each leg's lost motion as an unknown (:class:`calib.estimation.backlash.LostMotions`).
 
-    A leg lags its encoder by β_i = lost_i / 2 against its last direction s_i
-    (±1, recorded by the procedure): true extension = Δq_i − s_i·β_i. The
-    unknowns are (ρ_free, β of the estimated legs, held values).
+    The unknowns are (ρ_free, β of the estimated legs, held values).
     """
 
     def __init__(self, base: CalibrationEquations, signs: np.ndarray, legs: list[int]) -> None:
         self.base, self.legs = base, legs
         self.measured = base.dq.copy()
-        self.signs = signs[:, legs].astype(float)
+        self.lag = LostMotions(signs, legs)
         self.p = len(base.parameters)
         self.offset_columns = [base.parameters.index(f"q_off{leg + 1}") for leg in legs]
 
     def _split(self, theta: np.ndarray) -> np.ndarray:
-        dq = self.measured.copy()
-        dq[:, self.legs] -= self.signs * theta[self.p : self.p + len(self.legs)]  # β
-        self.base.dq = dq
+        self.base.dq = self.lag.extensions(self.measured, theta[self.p : self.p + len(self.legs)])  # β
         return np.concatenate([theta[: self.p], theta[self.p + len(self.legs) :]])
 
     def initial_unknowns(self) -> np.ndarray:
@@ -89,20 +94,11 @@ class _BacklashEquations:
 
     def jacobian(self, theta: np.ndarray) -> np.ndarray:
         full = self.base.jacobian(self._split(theta))
-        rows = np.repeat(self.signs, self.base.operator.n_equations, axis=0)  # (n·k, legs)
-        # ∂q/∂β = −s, as ∂q/∂q_off = 1
-        return np.concatenate([full[:, : self.p], -full[:, self.offset_columns] * rows, full[:, self.p :]], axis=1)
+        lags = self.lag.columns(full[:, self.offset_columns], self.base.operator.n_equations)
+        return np.concatenate([full[:, : self.p], lags, full[:, self.p :]], axis=1)
 
     def held_values(self, theta: np.ndarray) -> np.ndarray:
         return self.base.held_values(self._split(theta))
-
-
-def backlash_legs(measurements: Measurements, minimum: int = 3) -> list[int]:
-    """Legs whose recorded last direction takes both signs at least ``minimum`` times each."""
-    if measurements.directions is None:
-        return []
-    signs = measurements.directions
-    return [leg for leg in range(6) if min(np.sum(signs[:, leg] > 0), np.sum(signs[:, leg] < 0)) >= minimum]
 
 
 @dataclasses.dataclass(kw_only=True)
@@ -151,7 +147,7 @@ def _check(
     parameter_index(list(fixed))
     free = tuple(n for n in names if n not in fixed)
     offsets = measurements.readings - 0.5 * travel
-    legs = backlash_legs(measurements) if estimate_backlash else []
+    legs = backlash_legs(measurements.directions) if estimate_backlash else []
     if len(legs) == 6:
         budget = dataclasses.replace(budget, lost_motion=0.0)
     warnings = [*measurements.notes, *load]
@@ -161,10 +157,7 @@ def _check(
             f"modelled: the error budget counts ±{budget.lost_motion * 1e3 / 2:g} µm per leg for it instead"
         )
     elif estimate_backlash and len(legs) < 6:
-        warnings.append(
-            f"{source}: {', '.join(f'leg{leg + 1}' for leg in range(6) if leg not in legs)} approached from one side "
-            "only (fewer than 3 rows each way): their backlash is not estimated; the error budget counts it instead"
-        )
+        warnings.append(one_sided(source, legs))
     start = forward_kinematics(model, measurements.dq)
     if not start.success:
         raise KinematicsError(f"{source}: the model's forward kinematics fails for some rows ({start.message})")
@@ -242,18 +235,7 @@ def _solve(problem: _Problem, max_nfev: int, jacobian: str):
     def solve(start: np.ndarray, lower: np.ndarray):
         return scipy.optimize.least_squares(residuals, start, derivative, (lower, np.inf), **options)
 
-    # unbounded first (fast); a lost motion that came out negative is then held at its bound, 0
-    free = np.full(equations.initial_unknowns().shape, -np.inf)
-    solution = solve(equations.initial_unknowns(), free)
-    if solution.status > 0 and np.any(solution.x[lost] < 0.0):
-        start, lower = solution.x.copy(), free.copy()
-        lower[lost] = 0.0
-        start[lost] = np.maximum(start[lost], 1e-9)  # strictly inside the bound
-        nfev = solution.nfev
-        solution = solve(start, lower)
-        solution.nfev += nfev
-    else:
-        solution.active_mask = np.zeros(solution.x.shape, dtype=int)
+    solution = solve_at_bound(solve, equations.initial_unknowns(), lost)
     return solution, np.array(history_cost), np.array(history_values).reshape(-1, p)
 
 
@@ -267,13 +249,9 @@ def _estimates(
     extending approach reaches, what the unidirectional approach identifies
     directly, and what the calibrated machine file holds.
     """
-    p, legs = len(problem.free), problem.legs
+    p = len(problem.free)
     covariance = fit_covariance(whitened, 2.0 * float(solution.cost), problem.dof)
-    backlash = {
-        f"leg{leg + 1}": (2.0 * float(solution.x[p + j]), 2.0 * float(np.sqrt(covariance[p + j, p + j])))
-        for j, leg in enumerate(legs)
-    }
-    at_bound = tuple(f"leg{leg + 1}" for j, leg in enumerate(legs) if solution.active_mask[p + j])
+    backlash, at_bound = lost_motions(problem.legs, solution, covariance, p)
     transform = _to_parameters(problem, covariance.shape[0])
     return transform @ solution.x, transform @ covariance @ transform.T, backlash, at_bound
 
@@ -281,10 +259,8 @@ def _estimates(
 def _to_parameters(problem: _Problem, unknowns: int) -> np.ndarray:
     """(p, u): the unknowns (parameters, held values, lost motions) to the parameters as reported (q_off − β)."""
     p = len(problem.free)
-    transform = np.eye(p, unknowns)  # the parameters themselves
-    for j, leg in enumerate(problem.legs):
-        transform[problem.free.index(f"q_off{leg + 1}"), p + j] = -1.0
-    return transform
+    offsets = [problem.free.index(f"q_off{leg + 1}") for leg in problem.legs]
+    return to_reported(p, unknowns, offsets, p)
 
 
 def _diagnostics(
@@ -341,7 +317,8 @@ def identify(
         machine file's ball points are (default: the default sensing's).
     budget : ErrorBudget, optional
         The error model (default: the paper's sensing, 5 µm backlash, P3 screws; over a set-up,
-        whose configurations are approached one way, without the backlash term).
+        without the backlash term). Over a set-up too, each leg's lost motion is estimated where its
+        rows show the leg both ways (``dir1..dir6``), the budget's backlash term out where every leg's is.
     gauge : sequence of str, optional
         Parameters to fix; default the set-up's structural gauge.
     max_nfev : int, optional
@@ -405,10 +382,7 @@ def identify(
         return problem.result(IdentificationStatus.RANK_DEFICIENT, message, rank=rank)
     normalised = problem.system.residuals(solution.x).reshape(-1, problem.operator.n_equations)
     if at_bound:
-        problem.warnings.append(
-            f"the lost motion of {', '.join(at_bound)} ended at its bound, 0: that leg shows no backlash "
-            "(or the data hold an error that looks like negative play)"
-        )
+        problem.warnings.append(at_bound_note(at_bound))
 
     def assess(geometry: Geometry) -> dict[str, object]:
         bias, signatures = _diagnostics(problem, solution.x, at_solution, whitened)

@@ -6,7 +6,8 @@ This module computes, for any such set-up, the held quantities
 (:func:`reference_values`), their exact Jacobian in every unknown — the machine's
 parameters, the leads, the mountings' balls, the squares, the held values
 (:func:`reference_jacobian`, :func:`unknown_names`) — candidate configurations that
-touch a reference (:func:`touching_poses`, :func:`setup_rows`), and what the error
+touch a reference (:func:`touching_poses`, :func:`setup_rows`) and the side each is approached
+from (:func:`approach_sides`), and what the error
 model makes of the equations: their covariance (:func:`equation_covariance`, each
 reference's map :func:`reference_field`), the certificates' map under the contacts
 (:func:`certified_map`) and the priors' rows (:func:`prior_rows`).
@@ -176,6 +177,23 @@ def setup_rows(geometry: Geometry, setup: ReferenceSetup, rng: np.random.Generat
             level += [lv] * len(drawn)
             poses.append(drawn)
     return SetupRows(np.array(touch), np.array(level), np.vstack(poses))
+
+
+def approach_sides(rows: SetupRows, both_ways: bool = True) -> np.ndarray:
+    """The side (n,) each row is approached from: +1 from below (every leg ends extending), −1 from above.
+
+    Approached both ways (a set-up's procedure with the paper's approach, conventions §19), the
+    rows alternate within each (touch, level) group by their place among its rows: even from
+    below, odd from above; one way, every row from below.
+    """
+    sides = np.ones(len(rows.touch), dtype=int)
+    if both_ways:
+        places: dict[tuple[int, int], int] = {}
+        for k, group in enumerate(zip(np.asarray(rows.touch).tolist(), np.asarray(rows.level).tolist(), strict=True)):
+            place = places.get(group, 0)
+            places[group] = place + 1
+            sides[k] = -1 if place % 2 else 1
+    return sides
 
 
 # ---------------------------------------------------------------------- the error model over the rows

@@ -329,7 +329,7 @@ def verdict(
             f"the legs' lost motion met from either direction takes it over (arriving one way, as the calibration "
             f"did, it would be {one_way:.3g} µm): compensate each leg's play in the controller, or approach every "
             "target one way"
-            if one_way is not None and one_way <= tolerance * 1e3
+            if one_way is not None and one_way <= tolerance * 1e3 and not accuracy.play_compensated
             else context.remedy
         )
         return IdentificationStatus.OVER_TOLERANCE, (
@@ -435,8 +435,11 @@ class FitContext:
         chi2, converged = 2.0 * float(solution.cost), bool(solution.status > 0)
         chi2_p = chi2_survival(chi2, self.dof)
         residual_rms = float(np.sqrt(np.mean(fields["residuals"] ** 2)))
+        backlash = fields.get("backlash") or {}
+        self.use = self.use.with_play(backlash)  # the statement and the machine: the play compensated, or met in full
         calibrated = Geometry.from_parameters(fields["values"][: len(self.free)], self.model, self.free)
-        geometry = dataclasses.replace(calibrated, name=f"{self.model.name}-calibrated")
+        play = [backlash[f"leg{leg}"][0] for leg in range(1, 7)] if self.use.play_compensated else None
+        geometry = dataclasses.replace(calibrated, name=f"{self.model.name}-calibrated").with_play_compensation(play)
         found = assess(geometry) if converged else {}
         if self.use.payload is not None:  # the controller commands the loaded machine: its best point-joint equivalent
             poses, points = self.workspace.poses(geometry), self.use.tool_points(geometry)

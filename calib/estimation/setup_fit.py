@@ -23,6 +23,16 @@ from calib.acquisition.measurements import MeasurementError
 from calib.acquisition.setup_measurements import SetupData, setup_groups, setup_row_labels
 from calib.estimation.accuracy import LEAD_SCALES, MeasurementBias, PredictedAccuracy, fitted_shift, predict_accuracy
 from calib.estimation.adequacy import diagnose, error_columns
+from calib.estimation.backlash import (
+    LostMotions,
+    at_bound_note,
+    backlash_legs,
+    lag_names,
+    lost_motions,
+    one_sided,
+    solve_at_bound,
+    to_reported,
+)
 from calib.estimation.equations import KinematicsError
 from calib.estimation.observability import (
     RANK_TOLERANCE,
@@ -34,6 +44,7 @@ from calib.estimation.observability import (
 )
 from calib.estimation.reference_equations import (
     SetupRows,
+    approach_sides,
     certified_map,
     contacts,
     equation_covariance,
@@ -44,7 +55,7 @@ from calib.estimation.reference_equations import (
     unknown_unit,
 )
 from calib.estimation.result import FitContext, IdentificationResult, IdentificationStatus
-from calib.estimation.use import UseConditions, rigid_readings, systematic_leg_errors
+from calib.estimation.use import UseConditions, predicted_play, rigid_readings, systematic_leg_errors
 from calib.machine.geometry import Geometry
 from calib.machine.kinematics import inverse_kinematics
 from calib.machine.workspace import Workspace
@@ -61,15 +72,18 @@ class SetupAssessment:
     ----------
     setup : str
     equations, unknowns, rank : int
-        Rows, columns (gauge removed) and the numerical rank of the whitened Jacobian.
+        Rows, columns (gauge removed; approached both ways, each leg's lag among them) and the numerical
+        rank of the whitened Jacobian.
     null_space : (u, d) ndarray
         Orthonormal basis of the undetermined directions (d = unknowns − rank).
     names : tuple of str
-        The columns.
+        The columns: the set-up's unknowns (:func:`calib.estimation.reference_equations.unknown_names`), then
+        approached both ways each leg's lag β, half its lost motion (:func:`calib.estimation.backlash.lag_names`).
     accuracy : PredictedAccuracy or None
         The statement over the working volume (full rank only).
     covariance : (u, u) ndarray or None
-        Of the unknowns (full rank only), in their units (mm, rad, lead scales).
+        Of the unknowns (full rank only), in their units (mm, rad, lead scales), the leg offsets as the fit
+        reports them (q_off − β where the lags are estimated).
     """
 
     setup: str
@@ -80,6 +94,11 @@ class SetupAssessment:
     names: tuple[str, ...]
     accuracy: PredictedAccuracy | None
     covariance: np.ndarray | None = None
+
+    @property
+    def lost_motions(self) -> int:
+        """The legs whose lost motion the identification will estimate (their lags among the unknowns)."""
+        return sum(name in lag_names(range(6)) for name in self.names)
 
     def sigma(self, name: str) -> float:
         """Predicted 1σ of one unknown (NaN if the data do not determine it)."""
@@ -96,6 +115,7 @@ def assess_setup(
     budget: ErrorBudget | None = None,
     workspace: Workspace | None = None,
     use: UseConditions | None = None,
+    both_ways: bool = True,
 ) -> SetupAssessment:
     """Rank, null space and the predicted accuracy of a set-up's data (generalised least squares).
 
@@ -103,8 +123,11 @@ def assess_setup(
     backlash, periodic lead, through ∂h/∂q) and each reference's map as its own
     correlated field over its plane (flatness, side); the squares' squareness as a
     prior of its certified size. The accuracy is the statement of conventions §17.
-    The default budget is the default sensing's with the backlash term out (the
-    identification estimates each leg's lost motion where the data show both directions).
+    ``both_ways``: the rows are approached both ways, as a set-up's procedure does with the paper's
+    approach (:func:`calib.estimation.reference_equations.approach_sides`), so the identification
+    estimates each leg's lost motion where a leg is seen both ways: its lag is an unknown of its
+    own, and where every leg's is, the budget's backlash term drops out (the plate's design counts them
+    so). The default budget is the default sensing's with the backlash term out.
     """
     setup.check_on(geometry)
     budget = budget or ErrorBudget(lost_motion=0.0)  # lost motions estimated, as the identification does
@@ -112,22 +135,35 @@ def assess_setup(
     gauge = structural_gauge_of(geometry) if gauge is None else tuple(gauge)
     parameters = tuple(name for name in geometry.parameter_names if name not in set(gauge))
     jacobian, names = reference_jacobian(geometry, setup, rows, parameters)
-    legs = jacobian[:, [names.index(f"q_off{i}") for i in range(1, 7)]]
+    offset_columns = [names.index(f"q_off{i}") for i in range(1, 7)]
+    legs = jacobian[:, offset_columns]
+    directions = np.repeat(approach_sides(rows, both_ways)[:, None], 6, axis=1)  # what the rows will record
+    estimated = backlash_legs(directions)  # the identification's rule
+    if len(estimated) == 6:
+        budget = dataclasses.replace(budget, lost_motion=0.0)
+    columns = (*names, *lag_names(estimated))
+    if estimated:
+        jacobian = np.hstack([jacobian, LostMotions(directions, estimated).columns(legs[:, estimated])])
     _, world = contacts(geometry, setup, rows)
     whitener = np.linalg.cholesky(equation_covariance(setup, rows, world, legs, budget))
-    whitened = np.vstack([np.linalg.solve(whitener, jacobian), prior_rows(setup, names)[0]])
+    prior = prior_rows(setup, names)[0]
+    prior = np.hstack([prior, np.zeros((len(prior), len(estimated)))]) if estimated else prior
+    whitened = np.vstack([np.linalg.solve(whitener, jacobian), prior])
     rank, _ = numerical_rank(whitened)
     _, _, vt = np.linalg.svd(whitened, full_matrices=True)
     accuracy, full = None, None
-    if rank == len(names):
+    if rank == len(columns):
         full = parameter_covariance(whitened)  # the one covariance, its rank guard included
         whiten = _whitening(whitener, len(whitened) - len(jacobian))
-        use = use or UseConditions()
+        use = (use or UseConditions()).with_play(predicted_play(estimated, full, len(names), use))
         lead = error_columns(legs, inverse_kinematics(geometry, rows.poses), None, 1)["lead"]
         systematic = np.einsum("mi,mie->me", legs, systematic_leg_errors(geometry, rows.poses))
         shift, at_use = fitted_shift(whitened, whiten(lead)), fitted_shift(whitened, whiten(systematic))
+        if estimated:  # the leg offsets as the fit reports them, q_off − β
+            transform = to_reported(len(columns), len(columns), [offset_columns[leg] for leg in estimated], len(names))
+            full, shift, at_use = transform @ full @ transform.T, transform @ shift, transform @ at_use
         accuracy = _statement(geometry, setup, names, parameters, full, budget, workspace, shift, use, at_use)
-    return SetupAssessment(setup.name, len(rows.poses), len(names), rank, vt[rank:].T, names, accuracy, full)
+    return SetupAssessment(setup.name, len(rows.poses), len(columns), rank, vt[rank:].T, columns, accuracy, full)
 
 
 def _whitening(whitener: np.ndarray, priors: int) -> Callable[[np.ndarray], np.ndarray]:
@@ -195,7 +231,10 @@ def identify_setup(
 
     Started from ``model`` and the set-up's nominal values; the equations'
     covariance is taken at the start (as the plate's fit does), the squares'
-    squareness held to its certificate by a prior. Held to the plate's rules
+    squareness held to its certificate by a prior. Where the rows record each leg's last
+    direction and a leg was approached both ways (:func:`calib.estimation.backlash.backlash_legs`),
+    its lost motion is estimated as the plate's is: its lag an unknown bounded at 0, the leg offsets
+    reported as q_off − β, the budget's backlash term out where every leg's is. Held to the plate's rules
     (:func:`calib.estimation.result.verdict`): every unknown determined, enough equations
     per unknown, converged, χ² and the signature tests consistent with the error model,
     the statement over ``workspace`` within ``tolerance`` (mm). Call it
@@ -215,9 +254,18 @@ def identify_setup(
     gauge = structural_gauge_of(model) if gauge is None else tuple(gauge)
     parameters = tuple(name for name in model.parameter_names if name not in set(gauge))
     names = unknown_names(setup, parameters)
-    p = len(parameters)
+    p, u = len(parameters), len(names)
     use = (use or UseConditions()).after(data.time)
     dq = rigid_readings(model, data.dq, use.payload)  # the declared load taken off: the geometry is estimated rigid
+    estimated = backlash_legs(data.directions)  # the lags β follow the set-up's unknowns
+    lag = LostMotions(data.directions, estimated) if estimated else None
+    if len(estimated) == 6:
+        budget = dataclasses.replace(budget, lost_motion=0.0)
+    columns = (*names, *lag_names(estimated))
+    warnings = list(data.notes)
+    both = data.directions is not None and np.any(data.directions > 0) and np.any(data.directions < 0)
+    if both and len(estimated) < 6:  # approached both ways, but not every leg seen both ways enough
+        warnings.append(one_sided(source, estimated))
 
     lead_columns = [names.index(name) for name in LEAD_SCALES] if setup.lead_model else []
 
@@ -225,8 +273,9 @@ def identify_setup(
 
     def unpack(theta: np.ndarray) -> tuple[Geometry, ReferenceSetup, SetupRows]:
         geometry = Geometry.from_parameters(theta[:p], model, parameters)
-        current = with_unknowns(setup, dict(zip(names, theta, strict=True)))
-        extension = dq * (1.0 + theta[lead_columns]) if lead_columns else dq  # the nut's travel for the motor's
+        current = with_unknowns(setup, dict(zip(names, theta[:u], strict=True)))
+        measured = dq if lag is None else lag.extensions(dq, theta[u:])  # each leg's lag off its reading
+        extension = measured * (1.0 + theta[lead_columns]) if lead_columns else measured  # the nut's for the motor's
         result = forward_kinematics(geometry, extension, last[0], check_stroke=False)
         if not result.success:
             raise KinematicsError(f"forward kinematics of {geometry.name}: {result.message}")
@@ -235,7 +284,7 @@ def identify_setup(
 
     touches = [setup.touches[t] for t in data.touch]  # each row's, and the column of its held value:
     held = np.array([names.index(f"{t.reference}@{t.levels[lv]:g}") for t, lv in zip(touches, data.level, strict=True)])
-    start = np.zeros(len(names))
+    start = np.zeros(len(columns))
     start[:p] = model.parameters(parameters)
     for mounting in setup.mountings:
         for axis, name in enumerate(mounting.parameters):
@@ -251,6 +300,8 @@ def identify_setup(
     sigma = np.sqrt(np.diag(covariance))  # each equation's marginal σ, mm
     whitener = np.linalg.cholesky(covariance)
     prior_matrix, prior_targets = prior_rows(setup, names)
+    if lag is not None:  # the priors see no lag
+        prior_matrix = np.hstack([prior_matrix, np.zeros((len(prior_matrix), len(estimated)))])
 
     def misfit(theta: np.ndarray) -> np.ndarray:
         geometry, current, rows = unpack(theta)
@@ -266,6 +317,11 @@ def identify_setup(
         j, _ = reference_jacobian(geometry, current, rows, parameters)
         if lead_columns:  # at the nut's travel: the extension seen by the lead columns is the motor's
             j[:, lead_columns] /= 1.0 + theta[lead_columns]
+        if lag is not None:  # ∂h/∂β = −s·∂h/∂(the nut's travel), (1 + lead) of the motor's
+            offsets = j[:, [offset_columns[leg] for leg in estimated]]
+            j = np.hstack(
+                [j, lag.columns(offsets * (1.0 + theta[lead_columns])[estimated] if lead_columns else offsets)]
+            )
         return np.vstack([solve_triangular(whitener, j, lower=True), prior_matrix])
 
     fit = FitContext(
@@ -273,12 +329,12 @@ def identify_setup(
         parameters=names,
         free=parameters,
         gauge=gauge,
-        unknowns=len(names),
+        unknowns=len(columns),
         budget=budget,
         sigma=sigma[:, None],
         workspace=workspace,
         tolerance=tolerance,
-        warnings=list(data.notes),
+        warnings=warnings,
         started=started,
         model=model,
         labels=lambda: setup_row_labels(setup, data.touch, data.level),
@@ -289,22 +345,39 @@ def identify_setup(
     )
 
     # the rank guard, before the solve (as the plate's identification does): what no row can move stays named
-    rank, unobservable = setup_identifiability(setup, data, names, jac(start))
+    rank, unobservable = setup_identifiability(setup, data, columns, jac(start))
     if unobservable:
         return _rank_refusal(fit, rank, unobservable)
-    few = fit.too_few(f"{p} parameters and {len(names) - p} unknowns of the set-up", "over its references", rank)
+    counted = f"{p} parameters and {u - p} unknowns of the set-up"
+    if estimated:
+        counted = f"{p} parameters, {u - p} unknowns of the set-up and {len(estimated)} lost motions"
+    few = fit.too_few(counted, "over its references", rank)
     if few is not None:
         return few
+
+    def solve(begin: np.ndarray, lower: np.ndarray):
+        if np.all(np.isneginf(lower)):  # unbounded: Levenberg–Marquardt
+            return least_squares(residuals, begin, jac=jac, method="lm", max_nfev=max_nfev, x_scale="jac")
+        bounds = (lower, np.inf)  # a lag held at its bound, 0: trust-region reflective
+        return least_squares(residuals, begin, jac=jac, bounds=bounds, method="trf", max_nfev=max_nfev, x_scale="jac")
+
     try:
-        solution = least_squares(residuals, start, jac=jac, method="lm", max_nfev=max_nfev, x_scale="jac")
+        solution = solve_at_bound(solve, start, slice(u, None))
     except KinematicsError as error:
         message = f"{source}: the solver left the workspace ({error})"
         return fit.result(IdentificationStatus.NOT_CONVERGED, message, rank=rank)
     final = jac(solution.x)
-    rank, unobservable = setup_identifiability(setup, data, names, final)
+    rank, unobservable = setup_identifiability(setup, data, columns, final)
     if unobservable:  # determined at the start, not at the solution
         return _rank_refusal(fit, rank, unobservable, " (at the solution)", nfev=solution.nfev)
     covariance = fit_covariance(final, 2.0 * float(solution.cost), fit.dof)
+    values, backlash, at_bound, transform = solution.x, {}, (), None
+    if lag is not None:  # each leg's lost motion, and the leg offsets as an extending approach reaches them
+        backlash, at_bound = lost_motions(estimated, solution, covariance, u)
+        transform = to_reported(u, len(columns), [offset_columns[leg] for leg in estimated], u)
+        values, covariance = transform @ solution.x, transform @ covariance @ transform.T
+        if at_bound:
+            fit.warnings.append(at_bound_note(at_bound))
     residual = misfit(solution.x)
 
     def assess(geometry: Geometry) -> dict[str, object]:
@@ -314,6 +387,8 @@ def identify_setup(
         shift, at_use, signatures = diagnose(
             final, residuals(solution.x), whiten, offsets, data.dq, data.time, 1, budget, systematic
         )
+        if transform is not None:
+            shift, at_use = transform @ shift, None if at_use is None else transform @ at_use
         accuracy = _statement(geometry, setup, names, parameters, covariance, budget, workspace, shift, fit.use, at_use)
         return {"accuracy": accuracy, "signatures": signatures}
 
@@ -321,11 +396,13 @@ def identify_setup(
         solution,
         solved=f"converged in {solution.nfev} evaluations",
         assess=assess,
-        values=solution.x,
+        values=values,
         covariance=covariance,
         residuals=residual[:, None],
         normalised=(residual / sigma)[:, None],
         rank=rank,
+        backlash=backlash,
+        at_bound=at_bound,
     )
 
 
@@ -366,7 +443,7 @@ def _rank_refusal(
     """A set-up fit's refusal for the unknowns its rows do not determine (:func:`setup_identifiability`)."""
     message = (
         f"{fit.source}: the rows cannot identify every unknown beyond the structural gauge {list(fit.gauge)}: "
-        f"rank {rank} of {len(fit.parameters)}; " + "; ".join(unobservable) + "; add configurations (or a reference, "
+        f"rank {rank} of {fit.unknowns}; " + "; ".join(unobservable) + "; add configurations (or a reference, "
         "a length standard) that determine them" + where
     )
     return fit.result(IdentificationStatus.RANK_DEFICIENT, message, rank=rank, unobservable=unobservable, **fields)

@@ -15,7 +15,10 @@ each declared source the controller cannot compensate (conventions §17):
   absorbed into the geometry is taken off (:class:`MeasurementBias` ``at_use``);
 - **the lost motion as a contour meets it**: a leg arriving retracting is the lost
   motion longer than the extending approach the calibration's offsets hold; every
-  combination of the six directions is taken at every pose, the worst kept;
+  combination of the six directions is taken at every pose, the worst kept. Where the
+  controller compensates each leg's play by the calibrated lost motion
+  (``compensate_play``, LinuxCNC's ``[JOINT_n] BACKLASH``), what a retracting leg
+  meets is that estimate's error, drawn per leg from its standard error;
 - **the thermal state over the working period**: the legs drift at the declared
   rate (σ, mm/h) from the middle of the measuring to the end of the period, the
   datum taken at its start — mostly alike (the shop's air and the screws' warming
@@ -85,6 +88,13 @@ class UseConditions:
     directions : str
         ``"either"`` (a contour's legs, the statement's rule) or ``"extending"`` (the
         approach of the calibration only: what the statement held before issue 27).
+    compensate_play : bool
+        The controller compensates each leg's play by the lost motion the calibration
+        estimated (the calibrated machine's ``[controller] backlash1…6``), where it estimated
+        every leg's and ``lost_motion`` is declared; otherwise a retracting leg meets ``lost_motion`` in full.
+    play_error : (6,) tuple of float or None, mm
+        1σ of each leg's estimated lost motion, set by the identification when the play is
+        compensated (None: not compensated).
     """
 
     working_period_h: float = WORKING_PERIOD_H
@@ -95,6 +105,8 @@ class UseConditions:
     payload: Payload | None = None
     elapsed_h: float = 0.0
     directions: str = "either"
+    compensate_play: bool = True
+    play_error: tuple[float, ...] | None = None
 
     def __post_init__(self) -> None:
         for name in ("working_period_h", "tool_length", "lost_motion", "joint_offset", "elapsed_h"):
@@ -105,6 +117,35 @@ class UseConditions:
             raise HexcalError(f"UseConditions.lead_pitch: expected a screw lead > 0 mm, got {self.lead_pitch!r}")
         if self.directions not in ("either", "extending"):
             raise HexcalError(f"UseConditions.directions: expected 'either' or 'extending', got {self.directions!r}")
+        if self.play_error is not None:
+            error = tuple(float(v) for v in self.play_error)
+            if len(error) != 6 or not all(math.isfinite(v) and v >= 0.0 for v in error):
+                raise HexcalError(f"UseConditions.play_error: expected 6 finite σ ≥ 0 mm, got {self.play_error!r}")
+            object.__setattr__(self, "play_error", error)
+
+    @property
+    def play_compensated(self) -> bool:
+        """Whether the controller compensates each leg's play (its estimate's error is what is left)."""
+        return self.compensate_play and self.play_error is not None
+
+    def lost_at_use(self, draws: int, rng: np.random.Generator) -> np.ndarray:
+        """What a retracting leg meets (draws, 6), mm, beside the extending approach the offsets hold: the
+        compensation's error per draw where the play is compensated, the lost motion in full otherwise, none
+        for the calibration's own approach."""
+        if self.directions == "extending":
+            return np.zeros((draws, 6))
+        if self.play_compensated:
+            return rng.standard_normal((draws, 6)) * np.array(self.play_error)
+        return np.full((draws, 6), self.lost_motion)
+
+    def with_play(self, backlash: dict[str, tuple[float, float]]) -> UseConditions:
+        """These conditions with the fit's lost motions (``leg1``…: (value, standard error), mm): the play
+        compensated where every leg's was estimated, ``compensate_play`` asks for it and play is declared (with
+        none, a compensation would only add its estimate's error)."""
+        names = [f"leg{leg}" for leg in range(1, 7)]
+        if not (self.compensate_play and self.lost_motion > 0.0 and all(name in backlash for name in names)):
+            return dataclasses.replace(self, play_error=None)
+        return dataclasses.replace(self, play_error=tuple(backlash[name][1] for name in names))
 
     def tool_points(self, model: Geometry) -> np.ndarray:
         """The points (2, 3) in {P}, mm, where the statement holds: the probe ball and the tool's tip."""
@@ -129,6 +170,17 @@ class UseConditions:
         if data is None:
             return cls()
         return cls(**{**data, "payload": Payload.from_dict(data.get("payload"))})
+
+
+def predicted_play(
+    legs: list[int], covariance: np.ndarray, first: int, use: UseConditions | None
+) -> dict[str, tuple[float, float]]:
+    """A design's lost motions as its fit would estimate them (``leg1``…: the declared lost motion, and twice the
+    predicted σ of the lag β of each leg in ``legs``, columns ``first`` on of ``covariance``): what the statement
+    takes as the controller's compensation (:meth:`UseConditions.with_play`)."""
+    declared = (use or UseConditions()).lost_motion
+    sigma = np.sqrt(np.diag(covariance)[first : first + len(legs)])
+    return {f"leg{leg + 1}": (declared, 2.0 * float(s)) for leg, s in zip(legs, sigma, strict=True)}
 
 
 def first_axes(geometry: Geometry) -> np.ndarray:
@@ -265,15 +317,17 @@ def use_errors(
     return errors, turns
 
 
-def worst_directions(errors: np.ndarray, play_maps: np.ndarray, lost_motion: float) -> np.ndarray:
+def worst_directions(errors: np.ndarray, play_maps: np.ndarray, lost: np.ndarray) -> np.ndarray:
     """The largest error norm (draws, rows) over every combination of the legs' arriving directions.
 
     ``errors`` (draws, rows, 3) mm; ``play_maps`` (rows, 3, 6): ∂(point)/∂(leg length) at each row (home's
-    row: the datum, taken extending, has none).
+    row: the datum, taken extending, has none); ``lost`` (draws, 6) mm: what a retracting leg meets
+    (:meth:`UseConditions.lost_at_use`).
     """
-    offsets = np.einsum("rai,ki->rka", play_maps, DIRECTION_PATTERNS * lost_motion)  # (rows, 64, 3)
     largest = np.empty(errors.shape[:2])
     for start in range(0, len(errors), CHUNK):
-        chunk = errors[start : start + CHUNK, :, None, :] + offsets[None]
+        patterns = DIRECTION_PATTERNS[None] * lost[start : start + CHUNK, None, :]  # (chunk, 64, 6)
+        offsets = np.einsum("rai,dki->drka", play_maps, patterns)  # (chunk, rows, 64, 3)
+        chunk = errors[start : start + CHUNK, :, None, :] + offsets
         largest[start : start + CHUNK] = np.linalg.norm(chunk, axis=-1).max(axis=-1)
     return largest

@@ -34,6 +34,7 @@ from calib.machine.legs import (
     leg_vectors_from_joints,
 )
 from calib.machine.machine_file import (
+    PLAY_KEYS,
     MachineFields,
     MachineFileError,
     canonical_joints,
@@ -134,7 +135,8 @@ class Geometry:
     controller : tuple of (str, float)
         Settings of the controller's kinematics already folded into the joints, mm (a LinuxCNC
         configuration's ``spindle-offset``, ``tool-offset``), kept to write the configuration
-        back; hexcal's kinematics do not use them.
+        back; hexcal's kinematics do not use them. ``backlash1`` … ``backlash6``: each leg's
+        lost motion the controller compensates, as calibrated (:attr:`play_compensation`).
     frame_joints : (int, int)
         The platform joints (0-based) that define {P} with P1: X_P toward the first, the
         second in the X_P–Y_P plane — P2 and P6 unless a 3-3 machine's pairs forbid them
@@ -360,6 +362,22 @@ class Geometry:
         return dataclasses.replace(turned, base_joints=base), angle
 
     # ------------------------------------------------------------------ derived
+    @property
+    def play_compensation(self) -> np.ndarray | None:
+        """Each leg's lost motion (6,) mm the controller compensates (``[controller] backlash1…6``), or None.
+
+        The leg offsets stay the extending approach's: the controller commands a leg arriving retracting
+        this much shorter (LinuxCNC's ``[JOINT_n] BACKLASH``, homed with a positive latch, conventions §17).
+        """
+        settings = dict(self.controller)  # every key or none (check_controller)
+        return np.array([settings[key] for key in PLAY_KEYS]) if PLAY_KEYS[0] in settings else None
+
+    def with_play_compensation(self, lost_motion: np.ndarray | None) -> Geometry:
+        """This machine with the controller compensating each leg's ``lost_motion`` (6,) mm (None: no compensation)."""
+        kept = tuple((key, value) for key, value in self.controller if key not in PLAY_KEYS)
+        added = () if lost_motion is None else tuple(zip(PLAY_KEYS, map(float, lost_motion), strict=True))
+        return dataclasses.replace(self, controller=(*kept, *added))
+
     @property
     def base_joints_world(self) -> np.ndarray:
         """B_i in {W}, (6, 3) mm."""

@@ -532,6 +532,9 @@ def export_hal(
         "HOME = " + " ".join(repr(float(v)) for v in linuxcnc_pose(geometry, geometry.home_pose, units)),
         "",
     ]
+    play = geometry.play_compensation
+    if play is not None:
+        ini[-1:-1] = PLAY_NOTE
     for n, offset in enumerate(geometry.leg_offsets):
         ini += [
             f"[JOINT_{n}]",
@@ -539,9 +542,20 @@ def export_hal(
             f"HOME = {float(offset) * scale!r}",
             f"MIN_LIMIT = {float(offset + geometry.stroke[0]) * scale!r}",
             f"MAX_LIMIT = {float(offset + geometry.stroke[1]) * scale!r}",
+            *([] if play is None else [f"BACKLASH = {float(play[n]) * scale!r}"]),
             "",
         ]
     return "\n".join(lines) + "\n", "\n".join(ini)
+
+
+#: What the INI snippet says of the play compensation (LinuxCNC 2.9 control.c and homing.c, conventions §17).
+PLAY_NOTE = [
+    "# BACKLASH: each leg's lost motion as calibrated (measured with BACKLASH = 0). LinuxCNC adds half of it",
+    "# moving up and takes half off moving down; the HOME_OFFSETs hold the extending approach when the home",
+    "# switch latches moving positive (HOME_LATCH_VEL > 0). With HOME_LATCH_VEL < 0 add each joint's",
+    "# BACKLASH to its HOME_OFFSET and HOME; with index homing (HOME_USE_INDEX) add half of it.",
+    "# A joint with a COMP_FILE ignores BACKLASH: put the play in the table's forward and reverse trims.",
+]
 
 
 #: [TRAJ] HOME counts as moved beyond this (mm, and deg for the angles).

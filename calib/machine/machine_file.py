@@ -265,12 +265,21 @@ def check_joint_layout(
     problems.raise_any()
 
 
+#: The controller's play compensation per leg, mm (:attr:`calib.machine.geometry.Geometry.play_compensation`).
+PLAY_KEYS = tuple(f"backlash{leg}" for leg in range(1, 7))
+
+
 def check_controller(settings: object) -> tuple[tuple[str, float], ...]:
     """(key, value) pairs with string keys and finite values, in the given order."""
     pairs = tuple(settings.items()) if isinstance(settings, Mapping) else tuple(settings)
     for key, value in pairs:
         if not isinstance(key, str) or not isinstance(value, int | float) or not math.isfinite(value):
             raise HexcalError(f"controller.{key}: expected a finite number (mm), got {value!r}")
+        if key in PLAY_KEYS and not 0.0 <= value < 1.0:
+            raise HexcalError(f"controller.{key}: expected a leg's lost motion, 0 ≤ mm < 1, got {value!r}")
+    missing = [key for key in PLAY_KEYS if key not in dict(pairs)]
+    if 0 < len(missing) < len(PLAY_KEYS):
+        raise HexcalError(f"controller: {', '.join(missing)} missing: the play is compensated on every leg or on none")
     return tuple((key, float(value)) for key, value in pairs)
 
 
@@ -489,7 +498,10 @@ def machine_toml(fields: MachineFields, assembly: str) -> str:
             f"reference_pose = {_toml_vector(fields.reference_pose)}   # rad, mm ({assembly})\n"
         )
     if fields.controller:
-        text += "\n[controller]  # the controller's settings folded into the joints, mm (kept to write it back)\n"
+        text += (
+            "\n[controller]  # the controller's settings folded into the joints, and the play it compensates "
+            "per leg (backlash1…6), mm\n"
+        )
         text += "".join(f"{_toml.value(key)} = {value!r}\n" for key, value in fields.controller)
     return text
 

@@ -99,7 +99,8 @@ def _refusal_step(
     head = f"the calibration was refused ({status}): "
     if status == "over-tolerance" and predicted is not None:
         tolerance = accuracy.get("tolerance_um", float("nan"))
-        one_way = (accuracy.get("predicted") or {}).get("one_way_max_um")
+        stated = accuracy.get("predicted") or {}
+        one_way = None if stated.get("play_compensated") else stated.get("one_way_max_um")
         # where the play met from either direction is what takes it over, more data do not help
         remedy = (
             f"the legs' play met from either direction takes it over ({one_way:.3g} µm arriving one way): compensate "

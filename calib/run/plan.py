@@ -124,7 +124,7 @@ class PlatePlan(_Plan):
 
 @dataclasses.dataclass(frozen=True)
 class SetupPlan(_Plan):
-    """A set-up design (references beyond the plate): the set-up's procedure, approached one way.
+    """A set-up design (references beyond the plate): the set-up's procedure, with its approach.
 
     Attributes
     ----------
@@ -132,15 +132,18 @@ class SetupPlan(_Plan):
     travel : float, mm
         The indicators' travel (default the default sensing's).
     settings : ProcedureSettings
-        Its feed rate and overshoot (a set-up always approaches one way).
+        Its approach (``"paper"``: both ways, alternately from below and from above, so the fit
+        estimates each leg's lost motion; ``"unidirectional"``: one way), feed rate and overshoot
+        (:class:`calib.run.setup_procedure.SetupVisits`).
     """
 
     design: SavedSetupDesign
     travel: float = dataclasses.field(default_factory=lambda: defaults.SENSING.indicator_travel)
     settings: ProcedureSettings = dataclasses.field(default_factory=ProcedureSettings)
 
-    #: A set-up's configurations are approached one way.
-    approach: str = dataclasses.field(default="unidirectional", init=False)
+    @property
+    def approach(self) -> str:
+        return self.settings.approach
 
     @property
     def references(self) -> ReferenceSetup:

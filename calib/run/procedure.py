@@ -163,8 +163,11 @@ class LegMotion:
             self.direction = np.where(step > 0.0, 1, np.where(step < 0.0, -1, self.direction))
         self.motor = np.array(path[-1])
 
-    def one_way(self, target: np.ndarray) -> np.ndarray:
-        """Waypoints (2, 6) to the encoder ``target``: every leg from below, overshooting, so each ends extending."""
+    def one_way(self, target: np.ndarray, from_above: bool = False) -> np.ndarray:
+        """Waypoints (2, 6) to the encoder ``target``: every leg from below, overshooting, so each ends extending
+        (``from_above``: from above, so each ends retracting)."""
+        if from_above:
+            return np.array([target + self.settings.overshoot, target])
         return np.array([target - self.settings.overshoot, target])
 
     def correction(self, target: np.ndarray) -> np.ndarray:

@@ -24,7 +24,7 @@ import numpy as np
 
 from calib.checks.validation import ValidationResult
 from calib.errors import HexcalError
-from calib.estimation.accuracy import PredictedAccuracy
+from calib.estimation.accuracy import MeasurementBias, PredictedAccuracy
 from calib.estimation.adequacy import SignatureTest
 from calib.estimation.result import IdentificationResult, IdentificationStatus
 from calib.estimation.use import UseConditions
@@ -439,7 +439,7 @@ _IDENTIFICATION_KEYS = (
     "status message constraint setup units parameters values_mm standard_errors_mm covariance_mm2 gauge rank"
     " unobservable cost_history value_history_mm residuals_mm residual_rms_mm budget_rms_mm held_values_mm budget_mm"
     " nfev wall_s backlash_mm warnings calibrated converged equations unknowns chi2 chi2_p accuracy workspace"
-    " tolerance_mm lost_motion_at_bound normalised signatures use"
+    " tolerance_mm lost_motion_at_bound normalised signatures use bias"
 ).split()
 
 
@@ -451,10 +451,23 @@ def identification_to_dict(result: IdentificationResult) -> dict[str, object]:
         "chi2": None if math.isnan(result.chi2) else result.chi2,
         "chi2_p": None if math.isnan(result.chi2_p) else result.chi2_p,
         "lost_motion_at_bound": list(result.at_bound),
+        "bias": None if result.bias is None else _bias_dict(result.bias),
     }
     keys = [key for key in _IDENTIFICATION_KEYS if result.setup is not None or key not in ("setup", "units")]
     attribute = {key: key.removesuffix("_mm2").removesuffix("_mm").removesuffix("_s") for key in keys}
     return {key: named[key] if key in named else _plain(getattr(result, attribute[key])) for key in keys}
+
+
+def _bias_dict(bias: MeasurementBias) -> dict[str, object]:
+    """How the fit's systematic sources shifted it (∂θ̂/∂s per leg's lead scale, ∂θ̂/∂ per joint's offset)."""
+    return {"lead": bias.lead.tolist(), "at_use": None if bias.at_use is None else bias.at_use.tolist()}
+
+
+def _bias(data: dict[str, object] | None) -> MeasurementBias | None:
+    if not data:
+        return None
+    at_use = data.get("at_use")
+    return MeasurementBias(_array(data["lead"]), None if at_use is None else _array(at_use))
 
 
 def identification_from_dict(data: dict[str, object]) -> IdentificationResult:
@@ -503,6 +516,7 @@ def identification_from_dict(data: dict[str, object]) -> IdentificationResult:
         setup=setup,
         units=tuple(data.get("units") or ()),
         use=UseConditions.from_dict(data.get("use")) if data.get("use") else UseConditions(directions="extending"),
+        bias=_bias(data.get("bias")),
     )
 
 

@@ -176,12 +176,18 @@ def _declared_lines(ident) -> list[str]:
         else "no payload: the legs are rigid (the sag under a spindle's weight is not in the statement; declare it "
         "with --payload-kg, --payload-com-mm and --leg-stiffness-n-per-um)"
     )
+    play = (
+        "each leg's play compensated by the controller as calibrated (the machine's [controller] backlash1…6, "
+        f"LinuxCNC's BACKLASH), its estimate's error (σ up to {max(use.play_error) * 1e3:.2g} µm) met from either "
+        "direction"
+        if use.play_compensated
+        else f"{use.lost_motion * 1e3:g} µm of lost motion met from either direction, not compensated"
+    )
     return [
         f"- declared of the machine: screws of {budget.lead_ppm:g} ppm at 2σ with v2πp {budget.lead_periodic * 1e3:g} "
         f"µm on a {use.lead_pitch:g} mm lead, joints to ±{use.joint_offset * 1e3:g} µm (1σ), a thermal drift of "
         f"{budget.thermal_drift * 1e3:.3g} µm/h (1σ) over {use.working_period_h + use.elapsed_h:.3g} h (the period "
-        f"and {use.elapsed_h:.2g} h since the middle of the measuring), {use.lost_motion * 1e3:g} µm of lost motion "
-        "met from either direction;",
+        f"and {use.elapsed_h:.2g} h since the middle of the measuring), {play};",
         f"- {carried}.",
     ]
 

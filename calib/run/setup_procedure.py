@@ -4,7 +4,9 @@
 the operator's steps (:meth:`calib.acquisition.hardware.SetupMachine.place_reference`, the
 mountings), a touch-off onto each configuration's reference while its reading is out of travel,
 then the constraint motion along the reference's normal; every move through the plate's
-:class:`calib.run.procedure.LegMotion`, each configuration approached one way (conventions §19).
+:class:`calib.run.procedure.LegMotion`, each configuration approached one way, alternately from
+below and from above with the paper's approach so that the fit estimates each leg's lost motion
+(conventions §19).
 """
 
 from __future__ import annotations
@@ -18,7 +20,7 @@ from calib import defaults
 from calib.acquisition.hardware import HardwareError, Machine, SetupMachine
 from calib.acquisition.setup_measurements import SetupData, setup_groups
 from calib.errors import HexcalError
-from calib.estimation.reference_equations import SetupRows
+from calib.estimation.reference_equations import SetupRows, approach_sides
 from calib.machine.geometry import Geometry
 from calib.machine.kinematics import inverse_kinematics
 from calib.machine.rotation import rotation_matrix
@@ -53,13 +55,18 @@ class SetupVisits(Visits):
     touch-off while the reading is out of travel. Configurations beyond the stroke, or that no
     touch-off brings into travel, are skipped (the machine's log says why).
 
-    Every configuration is approached one way, as the plate's unidirectional approach: each
-    leg comes from below by ``settings.overshoot``, and every touch-off step and correction
-    keeps each leg's last direction (:class:`LegMotion`), so each leg ends extending, its lost
-    motion taken up on one known side; each row records that side (``dir1..dir6``). The rows'
-    ``plane`` is their (touch, level) group (:func:`calib.acquisition.setup_measurements.setup_groups`),
-    ``config`` their place among the group's rows in ``rows`` (a resumed run's ``done`` and ``skipped``
-    name them so); the settings give the feed rate and overshoot (``approach`` is the plate's).
+    Every configuration is approached one way: each leg comes by ``settings.overshoot`` from below
+    (it ends extending) or from above (it ends retracting), and every touch-off step and correction
+    keeps each leg's last direction (:class:`LegMotion`), so each leg's lost motion is taken up on
+    one known side; each row records that side (``dir1..dir6``). With ``settings.approach``
+    ``"paper"`` (the default: both ways) the configurations alternate within each (touch, level)
+    group, the even-placed from below and the odd-placed from above
+    (:func:`calib.estimation.reference_equations.approach_sides`), so the fit estimates each leg's
+    lost motion; with ``"unidirectional"`` every one comes from below, as the plate's unidirectional
+    approach. The rows' ``plane`` is their (touch, level) group
+    (:func:`calib.acquisition.setup_measurements.setup_groups`), ``config`` their place among the
+    group's rows in ``rows`` (a resumed run's ``done`` and ``skipped`` name them so); the settings
+    also give the feed rate.
 
     Parameters
     ----------
@@ -73,7 +80,7 @@ class SetupVisits(Visits):
         The indicators' travel (default the default sensing's).
     """
 
-    approach = "unidirectional"
+    approach = "paper"
 
     def __init__(self, model: Geometry, setup: ReferenceSetup, rows: SetupRows, travel: float | None = None) -> None:
         self.model, self.setup, self.rows = model, setup, rows
@@ -86,7 +93,9 @@ class SetupVisits(Visits):
                 f"{type(machine).__name__}: this machine cannot be given a set-up's references (no place_reference "
                 "operator step); measure the plate with the plate's procedure"
             )
-        self.motion = LegMotion(settings)
+        self.motion, self.approach = LegMotion(settings), settings.approach
+        # each row's side, by its place in its group: the key a resumed run's rows keep
+        self.sides = approach_sides(self.rows, settings.approach == "paper")
         self.set_readings = {}  # none: a set-up's fit takes each reading's offset (conventions §19)
         self.placed: tuple[str, float] | None = None
         self.mounted: str | None = None
@@ -120,8 +129,9 @@ class SetupVisits(Visits):
     def reach(self, machine: Machine, group: Group, config: int) -> ConfigurationOutcome:
         touch = self.setup.touches[self.touch_level[group.plane][0]]
         reference, mounting = self.setup.reference(touch.reference), self.setup.mounting(touch.mounting)
-        commanded = np.asarray(self.rows.poses[self.row_of[(group.plane, config)]], dtype=float)
-        reading, rounds, reason = self._touch_reference(machine, reference, mounting, commanded)
+        row = self.row_of[(group.plane, config)]
+        commanded = np.asarray(self.rows.poses[row], dtype=float)
+        reading, rounds, reason = self._touch_reference(machine, reference, mounting, commanded, self.sides[row] < 0)
         readings = None if reading is None else np.array([reading])
         return ConfigurationOutcome(group.plane, config, reading is not None, rounds, reason, readings)
 
@@ -147,11 +157,11 @@ class SetupVisits(Visits):
         return SetupData(touch, level, dq.reshape(-1, 6), offsets, times, directions.reshape(-1, 6))
 
     def _touch_reference(
-        self, machine: SetupMachine, reference: Reference, mounting: Mounting, commanded: np.ndarray
+        self, machine: SetupMachine, reference: Reference, mounting: Mounting, commanded: np.ndarray, above: bool
     ) -> tuple[float | None, int, str]:
-        """The constraint motion onto one configuration: its reading within the band, or None (skipped), the
-        corrections it took and why (a touch-off's steps are no corrections; a refused move counts none, as the
-        plate's).
+        """The constraint motion onto one configuration, approached from below (or from ``above``): its reading
+        within the band, or None (skipped), the corrections it took and why (a touch-off's steps are no
+        corrections; a refused move counts none, as the plate's).
 
         A reading out of travel says only which way the surface is (free: beyond the plunger; bottomed
         out: closer than its travel): the platform then steps that way along the normal by 0.45 of the
@@ -166,7 +176,8 @@ class SetupVisits(Visits):
         while True:
             legs = inverse_kinematics(self.model, target)
             try:  # one way onto the configuration, then every step keeps each leg's direction
-                motion.move(machine, motion.one_way(legs) if steps == corrections == 0 else motion.correction(legs))
+                first = steps == corrections == 0
+                motion.move(machine, motion.one_way(legs, above) if first else motion.correction(legs))
             except HardwareError as error:
                 if getattr(error, "fatal", False):
                     raise

@@ -65,9 +65,9 @@ class TrueAccuracy:
         Largest turn of the platform.
     poses : float
         Poses reached.
-    grid_per_axis, directions, working_period_h, tool_length_mm
+    grid_per_axis, directions, working_period_h, tool_length_mm, play_compensated
         What it was taken under, as :class:`~calib.estimation.accuracy.PredictedAccuracy` names them
-        (a run made before issue 27: 0, ``"extending"``, 0, 0).
+        (a run made before issue 27: 0, ``"extending"``, 0, 0, False).
     """
 
     max_um: float
@@ -80,6 +80,7 @@ class TrueAccuracy:
     directions: str = "extending"
     working_period_h: float = 0.0
     tool_length_mm: float = 0.0
+    play_compensated: bool = False
 
     def to_dict(self) -> dict[str, float]:
         return dataclasses.asdict(self)
@@ -88,7 +89,7 @@ class TrueAccuracy:
     def from_dict(cls, data: dict[str, float] | None) -> TrueAccuracy | None:
         if not data:
             return None
-        kinds = {"grid_per_axis": int, "directions": str}
+        kinds = {"grid_per_axis": int, "directions": str, "play_compensated": bool}
         fields = [f.name for f in dataclasses.fields(cls)]
         return cls(**{name: kinds.get(name, float)(data[name]) for name in fields if name in data})
 

@@ -104,14 +104,17 @@ def errors_at_use(
     n = len(poses)
     patterns = DIRECTION_PATTERNS if use.directions == "either" else DIRECTION_PATTERNS[:1]
     shares = PERIOD_SHARES if use.working_period_h > 0.0 else (0.0,)
-    encoders = inverse_kinematics(model, poses)
-    motor = encoders if lead_scales is None else encoders / (1.0 + np.asarray(lead_scales))
     # every (pose, directions, instant): home, all extending, at the start first — the datum
     grid = np.array([(k, d, s) for k in range(n) for d in range(len(patterns)) for s in range(len(shares))])
     hours = np.array(shares)[grid[:, 2]] * use.working_period_h
     commanded = poses[grid[:, 0]]
+    encoders = inverse_kinematics(model, poses)[grid[:, 0]]
+    play = model.play_compensation
+    if play is not None:  # the controller's compensation (LinuxCNC BACKLASH, positive latch): retracting, that shorter
+        encoders = encoders - patterns[grid[:, 1]] * play
+    motor = encoders if lead_scales is None else encoders / (1.0 + np.asarray(lead_scales))
     reached, converged = reached_poses(
-        truth, imperfections, motor[grid[:, 0]], patterns[grid[:, 1]], hours, state, payload, commanded
+        truth, imperfections, motor, patterns[grid[:, 1]], hours, state, payload, commanded
     )
     points = use.tool_points(model)
     true_points = use.tool_points(truth)

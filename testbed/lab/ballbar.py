@@ -6,7 +6,9 @@ reading is flagged, not taken), and a centre ball placed by hand — set where
 the machine puts its tool when commanded to the centre, off by a placement
 error the controller does not know. The spindle ball is the tool point (the
 true probe ball). The machine is driven only through the hardware protocol,
-the circle commanded with any machine model (:mod:`calib.checks.ballbar`).
+the circle commanded with any machine model (:mod:`calib.checks.ballbar`), or a
+plan's circles (:mod:`calib.checks.ballbar_plan`) through the controller's compensations
+(:func:`run_plan`).
 """
 
 from __future__ import annotations
@@ -21,6 +23,7 @@ import numpy as np
 from calib import Geometry, inverse_kinematics, point_positions
 from calib.acquisition.hardware import Machine, MoveRefused
 from calib.checks import ballbar as iso
+from calib.checks.ballbar_plan import BallbarPlan
 from calib.run.layout import BALLBAR_FOLDER
 from calib.run.statement import BallbarCircles
 
@@ -97,19 +100,23 @@ def run_circle(
     points: int = iso.DEFAULT_POINTS,
     feed: float = iso.DEFAULT_FEED,
     label: str | None = None,
+    centre: np.ndarray | None = None,
+    orientation: np.ndarray | None = None,
 ) -> BallbarRun:
     """Command one circle with ``model`` on ``machine`` (a virtual one, whose ``pose()`` is the truth).
 
     The machine goes to the centre first (where the ball is set, off by the bar's
     placement error), then round the circle point by point at ``feed``, stopping
     where the bar leaves its range (the points not reached read over range).
-    ``label`` names the commanding model in the trace's header (default its name).
+    ``label`` names the commanding model in the trace's header (default its name);
+    ``centre`` (3,) mm and ``orientation`` (3,) rad place the circle (default: about
+    the tool at home, level: :func:`calib.checks.ballbar.circle_poses`).
     """
     bar = bar or VirtualBallbar()
     rng = np.random.default_rng(rng)
     angles = iso.circle_angles(direction, points)
-    poses, centre = iso.circle_poses(model, plane, radius, angles)
-    centre_pose, _ = iso.circle_poses(model, plane, 0.0, np.zeros(1), centre)
+    poses, centre = iso.circle_poses(model, plane, radius, angles, centre, orientation)
+    centre_pose, _ = iso.circle_poses(model, plane, 0.0, np.zeros(1), centre, orientation)
     feed_rate = feed / 60.0  # mm/s of the tool; the legs move at most as fast
     machine.move_legs(inverse_kinematics(model, centre_pose), feed_rate=max(feed_rate, 1.0))
     ball = point_positions(machine.pose()[None], truth.probe_ball)[0] + rng.normal(0.0, bar.placement, 3)
@@ -124,6 +131,68 @@ def run_circle(
     trace = iso.BallbarTrace(plane, radius, centre, direction, feed, label, angles, readings, bar.measuring_range)
     ideal = dataclasses.replace(trace, deviations=iso.radial_deviations(tools, ball, radius), measuring_range=math.inf)
     return BallbarRun(trace, ideal, tools, ball)
+
+
+class PlayCompensated:
+    """A machine commanded through a controller's play compensation (LinuxCNC's ``[JOINT_n] BACKLASH``): a leg
+    whose target is below its last one is commanded its calibrated lost motion shorter until it extends again
+    (:mod:`testbed.lab.at_use`'s rule). Wraps any :class:`calib.acquisition.hardware.Machine`; the legs are
+    taken to arrive extending before the first move (the calibration's approach, the statement's datum).
+    """
+
+    #: A target this close to the last one (mm) keeps the leg's direction.
+    STILL = 1e-9
+
+    def __init__(self, machine, play: np.ndarray) -> None:
+        self.machine, self.play = machine, np.asarray(play, dtype=float)
+        self.last: np.ndarray | None = None
+        self.retracting = np.zeros(6)
+
+    def move_legs(self, path: np.ndarray, feed_rate: float | None = None):
+        path = np.atleast_2d(np.asarray(path, dtype=float))
+        last = self.machine.read_encoders() if self.last is None else self.last
+        commanded = np.empty_like(path)
+        for k, target in enumerate(path):
+            step = target - last
+            self.retracting = np.where(step < -self.STILL, 1.0, np.where(step > self.STILL, 0.0, self.retracting))
+            commanded[k], last = target - self.play * self.retracting, target
+        self.last = last
+        return self.machine.move_legs(commanded) if feed_rate is None else self.machine.move_legs(commanded, feed_rate)
+
+    def __getattr__(self, name: str):
+        return getattr(self.machine, name)
+
+
+def run_plan(
+    plan: BallbarPlan,
+    machine: Machine,
+    truth: Geometry,
+    model: Geometry,
+    bar: VirtualBallbar | None = None,
+    rng: np.random.Generator | int | None = None,
+    points: int = iso.DEFAULT_POINTS,
+    leads: np.ndarray | None = None,
+) -> dict[str, BallbarRun]:
+    """A plan's circles (:mod:`calib.checks.ballbar_plan`) on ``machine``, one after the other as in a shop,
+    commanded with the calibrated ``model`` through the controller's compensations: the play the model holds
+    (:class:`PlayCompensated`) and ``leads`` (6,), each leg's estimated lead scale (:class:`LeadCompensated`).
+
+    Returns each circle's run by its plan name (a circle the machine refused is left out: the verdict names it
+    as not measured); ``run.trace`` is what a real bar writes (``trace.save``), read back the same way.
+    """
+    rng = np.random.default_rng(rng)
+    controlled = machine if leads is None else LeadCompensated(machine, leads)
+    if model.play_compensation is not None:
+        controlled = PlayCompensated(controlled, model.play_compensation)
+    runs = {}
+    for planned in plan.circles:
+        c, feed = planned.circle, plan.feed_mm_per_min
+        where = {"radius": c.radius, "points": points, "feed": feed, "centre": c.centre, "orientation": c.orientation}
+        try:
+            runs[planned.name] = run_circle(controlled, truth, model, c.plane, c.direction, bar, rng, **where)
+        except MoveRefused:
+            continue
+    return runs
 
 
 #: Points per circle on the physics testbed (each is a simulated move; the twin takes the default).

@@ -107,6 +107,8 @@ class CommissionSettings:
     thermal_drift: float | None = None
     working_period_h: float = WORKING_PERIOD_H
     tool_length: float = TOOL_LENGTH
+    compensate_play: bool = True
+    declare_payload: bool = True
     workspace: tuple[float, ...] | None = None
     accept: bool = False
     setup: str | None = None
@@ -137,7 +139,10 @@ class CommissionSettings:
         if self.ideal and self.profile not in (DEFAULT_PROFILE, "ideal"):
             raise HexcalError(f"ideal: the ideal profile and sensing; it excludes the profile {self.profile!r}")
         if self.setup and self.compare_approaches:
-            raise HexcalError("compare_approaches: it compares the plate's two approaches; a set-up approaches one way")
+            raise HexcalError(
+                "compare_approaches: it compares the plate's two approaches; a set-up run measures the one it is "
+                "given (approach)"
+            )
         if self.ideal and self.compare_approaches:
             raise HexcalError("compare_approaches: an ideal run has no backlash, so both approaches measure alike")
 
@@ -171,15 +176,18 @@ class CommissionSettings:
 
     def declaration(self, model: Geometry) -> Declaration:
         """What the run declares of its machine (designed as ``model``): its profile's class, what the settings say
-        beyond it (the lead, its periodic error, the thermal drift, the lost motion), nothing when ideal."""
+        beyond it (the lead, its periodic error, the thermal drift, the lost motion), nothing when ideal; without
+        ``declare_payload`` the legs declared rigid (a study's fault: the deflection left out of the model)."""
         declared = declare(self.imperfection_profile(), model, self.physics)
         given = {"lead_ppm": self.lead_ppm, "lead_periodic": self.lead_periodic, "thermal_drift": self.thermal_drift}
         given = {name: value for name, value in given.items() if value is not None}
+        if not self.declare_payload:
+            given["payload"] = None
         return dataclasses.replace(declared, lost_motion=self.declared_lost_motion, **given)
 
     def use(self, declaration: Declaration) -> UseConditions:
         """The machine at use the run's statement holds for."""
-        return declaration.use(self.working_period_h, self.tool_length)
+        return declaration.use(self.working_period_h, self.tool_length, self.compensate_play)
 
     @property
     def configurations_per_plane(self) -> int:
@@ -225,8 +233,9 @@ def hardware_options(settings: CommissionSettings) -> HardwareOptions:
 
 def error_budget(settings: CommissionSettings, options: HardwareOptions, declared: Declaration) -> ErrorBudget:
     """What the controller believes: the sensing as specified, the machine as declared (not the truth's)."""
-    # a set-up's statement counts the declared lost motion, as `identify --setup` does from the run's file
-    lost = declared.lost_motion if settings.approach == "paper" or settings.setup else 0.0
+    # the declared lost motion where the approach leaves it in the data (the paper's, a set-up's both ways: the fit
+    # drops it where it estimates every leg's); approached one way, each leg's lag is constant and the offsets hold it
+    lost = declared.lost_motion if settings.approach == "paper" else 0.0
     return ErrorBudget(
         indicator_noise=options.indicator_noise,
         indicator_resolution=options.indicator_resolution,
@@ -351,11 +360,14 @@ def run_plan(
             found = cached_setup_design(model, setup, source, seed, progress=say)
             declared, workspace = settings.declaration(model), settings.accuracy_workspace()
             budget = error_budget(settings, options, declared)
+            use, both_ways = settings.use(declared), settings.approach == "paper"
             assessment = assess_setup(
-                model, setup, found.rows, budget=budget, workspace=workspace, use=settings.use(declared)
+                model, setup, found.rows, budget=budget, workspace=workspace, use=use, both_ways=both_ways
             )
             save_setup_design(found, model, folder / DESIGN_FOLDER, source=source, seed=seed, assessment=assessment)
-        return SetupPlan(load_setup_design(folder / DESIGN_FOLDER), travel=options.indicator_travel), settings
+        procedure = ProcedureSettings(approach=settings.approach)  # a set-up's paper approach: both ways
+        design = load_setup_design(folder / DESIGN_FOLDER)
+        return SetupPlan(design, travel=options.indicator_travel, settings=procedure), settings
     if resume:
         design = load_design(folder / DESIGN_FOLDER)
     elif design is None:

@@ -46,11 +46,13 @@ class Declaration:
     lost_motion: float
     payload: Payload | None
 
-    def use(self, working_period_h: float, tool_length: float) -> UseConditions:
-        """The conditions at use of this declaration over ``working_period_h`` with a tool ``tool_length`` mm."""
+    def use(self, working_period_h: float, tool_length: float, compensate_play: bool = True) -> UseConditions:
+        """The conditions at use of this declaration over ``working_period_h`` with a tool ``tool_length`` mm, the
+        controller compensating the legs' play as calibrated unless ``compensate_play`` is False."""
         return UseConditions(
             working_period_h=working_period_h,
             tool_length=tool_length,
+            compensate_play=compensate_play,
             lost_motion=self.lost_motion,
             lead_pitch=self.lead_pitch,
             joint_offset=self.joint_offset,

@@ -120,14 +120,14 @@ class ToolPointErrors:
         The largest |error| along each axis at each pose, where ``errors`` is the worst of several
         (directions, instants, points: :func:`testbed.lab.at_use.errors_at_use`).
     conditions : tuple, optional
-        (grid per axis, directions, working period h, tool length mm) the truth was taken under.
+        (grid per axis, directions, working period h, tool length mm, play compensated) the truth was taken under.
     """
 
     poses: np.ndarray
     errors: np.ndarray
     turns: np.ndarray
     axis_maxima: np.ndarray | None = None
-    conditions: tuple[int, str, float, float] = (0, "extending", 0.0, 0.0)
+    conditions: tuple[int, str, float, float, bool] = (0, "extending", 0.0, 0.0, False)
 
     def _reached(self) -> np.ndarray:
         return np.all(np.isfinite(self.errors), axis=1)
@@ -157,18 +157,8 @@ class ToolPointErrors:
         if summary is None:
             return None
         turn = float(np.linalg.norm(self.turns[self._reached()], axis=1).max() * 1e6)
-        grid, directions, period, tool = self.conditions
         return TrueAccuracy(
-            summary.norm_um,
-            summary.x_um,
-            summary.y_um,
-            summary.z_um,
-            turn,
-            summary.poses,
-            grid,
-            directions,
-            period,
-            tool,
+            summary.norm_um, summary.x_um, summary.y_um, summary.z_um, turn, summary.poses, *self.conditions
         )
 
 
@@ -267,7 +257,8 @@ def volume_check(
     worst, maxima, turns = errors_at_use(
         truth, frame_map(truth, truth_in_gauge), imperfections, commanding, poses, use, state, payload, scales
     )
-    conditions = (workspace.per_axis, use.directions, use.working_period_h, use.tool_length)
+    played = commanding.play_compensation is not None
+    conditions = (workspace.per_axis, use.directions, use.working_period_h, use.tool_length, played)
     return ToolPointErrors(poses=poses, errors=worst, turns=turns, axis_maxima=maxima, conditions=conditions)
 
 
