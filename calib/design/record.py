@@ -207,7 +207,11 @@ class Design:
             held[np.arange(n), j, plane_index, j] = -1.0
         estimated = jacobian[:, :, [all_names.index(name) for name in names]]
         legs = list(range(6)) if lost_motions and use.compensate_play and use.lost_motion > 0.0 else []
-        lags = LostMotions(self.approach_directions(), legs).columns(offsets.reshape(-1, 6)[:, legs], k)
+        lags = (
+            LostMotions(self.approach_directions(), legs).columns(offsets.reshape(-1, 6)[:, legs], k)
+            if legs
+            else np.zeros((n * k, 0))  # no lag unknowns: no directions to predict
+        )
         rows = np.concatenate([estimated.reshape(n * k, -1), lags, held.reshape(n * k, -1)], axis=1)
         whitened = np.linalg.solve(whitener, rows)
         lead = error_columns(offsets.reshape(-1, 6), inverse_kinematics(self.machine, self.poses), None, k)["lead"]
