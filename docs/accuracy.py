@@ -138,9 +138,10 @@ def harmful_row(label: str, rows) -> tuple[str, bool]:
     inadequate = [r for r in rows if r.get("status") == "model-inadequate"]
     other_refusals = [r for r in rows if not r.get("accepted") and r.get("status") != "model-inadequate"]
     accepted = [r for r in rows if r.get("accepted")]
-    ratios = _ratios(rows)
-    holds = all(
-        r in inadequate or (r.get("accepted") and r["true_max_um"] <= 1.5 * r["predicted_max_um"]) for r in rows
+    ratios = _ratios([r for r in rows if r not in inadequate], accepted=False)
+    holds = all(  # the rule as stated: refused as model-inadequate, or its statement within 1.5× (refused or not)
+        r in inadequate or (r.get("predicted_max_um") is not None and r["true_max_um"] <= 1.5 * r["predicted_max_um"])
+        for r in rows
     )
     text = (
         f"| {label} | {len(rows)} | {len(inadequate)} | {len(other_refusals)} | {len(accepted)} | "
@@ -271,8 +272,8 @@ def main() -> None:
         "model-inadequate when χ² is improbable or when a signature test fires: its residual follows the legs' "
         "extensions (lead) or machine time (drift) beyond what is declared (conventions §17).",
         "",
-        "| source | runs | model-inadequate | other refusals | accepted | largest true ÷ predicted (accepted) | "
-        "χ²/ν, median | holds |",
+        "| source | runs | model-inadequate | other refusals | accepted | largest true ÷ predicted (not "
+        "model-inadequate) | χ²/ν, median | holds |",
         "|---|---|---|---|---|---|---|---|",
         *harmful_lines,
         "",
@@ -292,10 +293,12 @@ def main() -> None:
         "not the play. On this machine that puts the honest statement of a default run at a median "
         f"{_median(default, 'predicted_max_um'):.3g} µm on the physics (true {_median(default, 'true_max_um'):.3g} "
         f"µm): at the default 50 µm tolerance {sum(not r.get('accepted') for r in default)} of {len(default)} runs "
-        "are refused. The set-ups approach both ways and estimate the play too. Their refusals are χ² refusals "
-        "(model-inadequate) of machines built as declared: the χ² test does not yet expect what the declared "
-        "systematic sources the fit leaves unmodelled (the screws' lead within its class, the joints, the heat) "
-        "leave in the residual (χ²/ν ≈ 1.1 in the median, 1.3–1.4 where refused).",
+        "are refused. The set-ups approach both ways and estimate the play too. The χ² test expects what the "
+        "declared systematic sources the fit leaves unmodelled (each leg's lead within its class, its drift, its "
+        "joints' offsets) leave in the residual (conventions §17): without them the white-noise χ² refused 3–4 of "
+        "20 set-up runs of machines built as declared (χ²/ν 1.3–1.6). A source beyond its declaration still "
+        "fails it: joints worn to 5× the declared are refused as model-inadequate in half the runs, and the runs "
+        "accepted hold their statement.",
         "- The physics' payload is declared (its masses and the legs' stiffness): the fit takes the declared sag "
         "off the readings and estimates the rigid geometry, and the machine exported is the point-joint machine "
         "that best commands the loaded one at the tool (conventions §17). What it cannot take up stays in the "

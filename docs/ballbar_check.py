@@ -2,13 +2,17 @@
 
 Run from the repository root with the project installed::
 
-    .venv/bin/python docs/ballbar_check.py --workers 1     # 17 minutes on one core, about half with 2; resumable
+    .venv/bin/python docs/ballbar_check.py --workers 1     # 25 minutes on one core, about half with 2; resumable
+    .venv/bin/python docs/ballbar_check.py --faults lead4x --seeds 200   # one run, printed; the page not written
 
-Seeds 200–209 (fixed here; the suite uses none of them) × two faults, each run accepted whatever its
-verdict so that a calibrated machine exists:
+Seeds 200–209 (fixed here; the suite uses none of them) × three faults, each run accepted whatever its
+verdict so that a calibrated machine exists. "A lead declared 4× too small" is read both ways:
 
-- **lead 4× too small (twin)**: the screws declared 5 ppm and 1 µm per revolution, built to the
+- **screws declared 4× better (twin)**: the screws declared 5 ppm and 1 µm per revolution, built to the
   ``precision`` profile's class (20 ppm, 4 µm);
+- **screws built 4× worse (twin)**: the screws built 4× worse than the ``precision`` profile's class (the lead
+  scale's σ 40 ppm for 10, a periodic amplitude of 4 µm for 1: 80 ppm and 16 µm per revolution at 2σ), declared
+  as its class (20 ppm, 4 µm) as every virtual run declares its profile — so the declaration is 4× too small;
 - **deflection left out (physics)**: the legs declared rigid under the payload they carry.
 
 Each run commissions the virtual machine (``hexcal commission``'s run, no report), plans the default
@@ -22,15 +26,17 @@ play compensation — with the virtual bar, saves the traces and reads them back
 (:func:`calib.checks.ballbar_plan.check_traces`): the calibrated model, its covariance and the traces, never
 the truth. The truth enters only this page's columns (``accuracy.true``).
 
-Runs go to ``runs/ballbar-check/<fault>-<seed>/`` (a run whose ``ballbar-check.json`` exists is read, not run
-again; a folder whose ``identification.json`` lacks the ``bias`` key is made again); the table and plot come
-here.
+Runs go to ``runs/ballbar-check/<fault>-<seed>/`` (``lead4x-…``, ``sag-…``; a run whose ``ballbar-check.json``
+exists is read, not run again; a folder whose ``identification.json`` lacks the ``bias`` key is made again); the
+table and plot come here — only when every run of the study was asked for (``--faults`` or ``--seeds`` print
+their runs alone).
 """
 
 from __future__ import annotations
 
 import argparse
 import concurrent.futures
+import dataclasses
 import json
 import math
 import shutil
@@ -42,9 +48,16 @@ DOCS = Path(__file__).resolve().parent
 RUNS = Path("runs") / "ballbar-check"
 RESULT = "ballbar-check.json"
 SEEDS = tuple(range(200, 210))
-#: Fault → (short key, the commission settings beyond the seed).
+#: Fault → (short key, the commission settings beyond the seed). The second screws' fault builds the twin's screws
+#: 4× worse than the ``precision`` profile's class — its keys that set the class (``lead.scale_sd_ppm`` 10,
+#: ``lead.periodic_um`` 1; ``scale_ppm`` and ``periodic_sd_um`` it leaves 0) each × 4 — and declares the class
+#: (:func:`settings_of`).
 FAULTS = {
-    "lead 4× too small (twin)": ("lead", {"physics": False, "lead_ppm": 5.0, "lead_periodic": 1e-3}),
+    "screws declared 4× better (twin)": ("lead", {"physics": False, "lead_ppm": 5.0, "lead_periodic": 1e-3}),
+    "screws built 4× worse (twin)": (
+        "lead4x",
+        {"physics": False, "profile_overrides": {"lead.scale_sd_ppm": 40.0, "lead.periodic_um": 4.0}},
+    ),
     "deflection left out (physics)": ("sag", {"physics": True, "declare_payload": False}),
 }
 #: The plan's folder in a run folder (as ``hexcal validate --plan-ballbar --out`` writes it) and its traces.
@@ -55,13 +68,27 @@ AGREE = 1e-6
 ABOVE = 1.5
 
 
+def settings_of(fault: str, seed: int):
+    """The run's commission settings. A fault that overrides the profile builds the machine so but declares the
+    unmodified profile's class: :meth:`~testbed.lab.commission.CommissionSettings.declaration` derives the
+    declared screws from the overridden profile, so the class's lead and periodic error are given explicitly."""
+    from calib import Geometry
+    from testbed.lab.commission import CommissionSettings
+
+    settings = CommissionSettings(seed=seed, recording=False, accept=True, **FAULTS[fault][1])
+    if not settings.profile_overrides:
+        return settings
+    declared = dataclasses.replace(settings, profile_overrides={}).declaration(Geometry.load(settings.machine))
+    return dataclasses.replace(settings, lead_ppm=declared.lead_ppm, lead_periodic=declared.lead_periodic)
+
+
 def commissioned(fault: str, seed: int, folder: Path):
     """The run's settings: the run is made unless its folder holds it already (its ``summary.json``, and an
     ``identification.json`` that records the fit's ``bias``; a folder without them is made again from the start)."""
     from calib.run.record import IDENTIFICATION_FILE
-    from testbed.lab.commission import CommissionSettings, run_commissioning
+    from testbed.lab.commission import run_commissioning
 
-    settings = CommissionSettings(seed=seed, recording=False, accept=True, **FAULTS[fault][1])
+    settings = settings_of(fault, seed)
     identification = folder / IDENTIFICATION_FILE
     made = (folder / "summary.json").is_file() and identification.is_file()
     if not (made and "bias" in json.loads(identification.read_text(encoding="utf-8"))):
@@ -85,8 +112,8 @@ def check_run(fault: str, seed: int) -> dict[str, object]:
     from testbed.profiles import Profile
 
     folder = RUNS / f"{FAULTS[fault][0]}-{seed}"
-    if (folder / RESULT).is_file():
-        return json.loads((folder / RESULT).read_text(encoding="utf-8"))
+    if (folder / RESULT).is_file():  # the fault as this script names it (its folder is its key)
+        return json.loads((folder / RESULT).read_text(encoding="utf-8")) | {"fault": fault}
     started = time.perf_counter()
     settings = commissioned(fault, seed, folder)
     accuracy = json.loads((folder / "summary.json").read_text(encoding="utf-8"))["accuracy"]
@@ -169,7 +196,7 @@ def plot(rows: list[dict[str, object]], path: Path) -> None:
     import matplotlib.ticker
 
     figure, axes = plt.subplots(figsize=(7.0, 4.8))
-    for fault, marker in zip(FAULTS, ("o", "s"), strict=True):
+    for fault, marker in zip(FAULTS, ("o", "^", "s"), strict=True):
         mine = [r for r in rows if r["fault"] == fault]
         x = [_ratio(r) for r in mine]
         y = [min(_worst(r) or 10.0, 10.0) for r in mine]  # over range: drawn at 10
@@ -193,9 +220,12 @@ def page(rows: list[dict[str, object]], wall: float) -> str:
     lines = [
         "# The ballbar check: does it see a wrong calibration?",
         "",
-        "Regenerated by `docs/ballbar_check.py` (its docstring says how each run is made). Seeds 200–209 × two "
-        "faults: the screws declared 4× better than built (5 ppm and 1 µm per revolution for the `precision` "
-        "profile's 20 ppm and 4 µm; twin), and the payload's deflection left out of the model (physics). Each run "
+        "Regenerated by `docs/ballbar_check.py` (its docstring says how each run is made). Seeds 200–209 × three "
+        "faults: a lead declared 4× too small, read both ways on the twin — the screws declared 4× better than "
+        "built (5 ppm and 1 µm per revolution for the `precision` profile's class, 20 ppm and 4 µm), and the "
+        "screws built 4× worse than the class they are declared as (the lead scale's σ 40 ppm and a periodic "
+        "amplitude of 4 µm for the profile's 10 ppm and 1 µm) — and the payload's deflection left out of the "
+        "model (physics). Each run "
         "is accepted whatever its verdict; the default plan's 6 circles (`hexcal validate --plan-ballbar`) run on "
         "its own virtual machine with the virtual bar, and `check_traces` gives the verdict from the calibrated "
         "model, its covariance and the traces alone. *Predicted* and *true* are the run's `accuracy.predicted` "
@@ -227,11 +257,11 @@ def page(rows: list[dict[str, object]], wall: float) -> str:
     for fault in [*FAULTS, None]:
         mine = [r for r in rows if fault is None or r["fault"] == fault]
         failed, passed, above = _shares(mine)
-        lines.append(f"| {fault or 'both faults'} | {len(mine)} | {above} | {failed} | {passed} |")
+        lines.append(f"| {fault or 'all faults'} | {len(mine)} | {above} | {failed} | {passed} |")
     over = [r for r in rows if _ratio(r) > 1.0]
     caught = sum(r["verdict"]["status"] == "failed" for r in over)
     above = sum(_ratio(r) > ABOVE for r in rows)
-    twin = [r for r in rows if r["fault"] == next(iter(FAULTS))]
+    twin = [r for r in rows if "(twin)" in r["fault"]]
     refused = sum(r["status"] == "model-inadequate" for r in twin)
     agree = sum(_agrees(r) for r in rows)
     drawn = [r for r in rows if r["statement_um"] and r["recomputed_um"] is not None]
@@ -244,11 +274,12 @@ def page(rows: list[dict[str, object]], wall: float) -> str:
         f"{apart:.1e} relative)" + (f"; not in {', '.join(differ)}." if differ else "."),
         "",
         f"Of the runs whose true error exceeds their statement at all, the check fails {caught} of {len(over)}. "
-        f"The two faults as fixed here put {above} runs above {ABOVE}× their statement"
+        f"The faults as fixed here put {above} runs above {ABOVE}× their statement"
         + (", fewer than the 8 the acceptance asks for" if above < 8 else "")
-        + f": the screws' fault on the twin stays within {max(_ratio(r) for r in twin):.2f}×, the "
-        f"identification's signature tests already refusing {refused} of its {len(twin)} runs as "
-        "`model-inadequate` (accepted here all the same).",
+        + f": the screws' faults on the twin stay within {max(_ratio(r) for r in twin):.2f}×, the "
+        f"identification already refusing {refused} of their {len(twin)} runs as `model-inadequate` (accepted "
+        "here all the same); where the screws are built worse than declared, the fit's χ²/ν inflates its "
+        "covariance and the statement grows with the fault.",
         "",
         "How the check is made (`calib/checks/ballbar_plan.py`): each circle's G is the span of the trace's "
         "harmonics 2–4 about the least-squares circle (ISO 230-4's G of every reading is reported beside it: "
@@ -256,8 +287,10 @@ def page(rows: list[dict[str, object]], wall: float) -> str:
         "harmonic), and its radius error (bars are length-calibrated); the bands are one joint 95th percentile "
         "over the plan's circles, all drawn from the statement's same draws, so that a calibration as its "
         "statement says passes the whole plan 95 % of the time. The order 4 was chosen on seeds 300–305 of the "
-        "same faults and of machines as declared; seeds 200 and 201 had been looked at before with ISO's G "
-        "(the twin's seed 201 then failed on the screws' ripple alone, true ÷ predicted 0.54).",
+        "first two faults (the screws declared 4× better, the deflection left out) and of machines as declared, "
+        "before the screws built 4× worse were added; seeds 200 and 201 had been looked at before with ISO's G "
+        "(the screws declared 4× better, seed 201, then failed on the screws' ripple alone, true ÷ predicted "
+        "0.54).",
         "",
         "![measured ÷ band against true ÷ predicted](ballbar-check.png)",
         "",
@@ -270,8 +303,16 @@ def page(rows: list[dict[str, object]], wall: float) -> str:
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--workers", type=int, default=2, help="processes (default 2)")
+    keys = {key: fault for fault, (key, _) in FAULTS.items()}
+    parser.add_argument("--faults", nargs="+", choices=list(keys), help="only these faults (the page is not written)")
+    parser.add_argument(
+        "--seeds", nargs="+", type=int, choices=SEEDS, help="only these seeds (the page is not written)"
+    )
     args = parser.parse_args()
-    tasks = [(fault, seed) for fault in FAULTS for seed in SEEDS]
+    faults = [keys[key] for key in args.faults] if args.faults else list(FAULTS)
+    seeds = args.seeds or list(SEEDS)
+    tasks = [(fault, seed) for fault in FAULTS if fault in faults for seed in SEEDS if seed in seeds]
+    whole = len(tasks) == len(FAULTS) * len(SEEDS)
     rows: dict[tuple[str, int], dict[str, object]] = {}
     started = time.perf_counter()
     with concurrent.futures.ProcessPoolExecutor(max_workers=args.workers) as pool:
@@ -286,8 +327,16 @@ def main() -> int:
                 flush=True,
             )
     ordered = [rows[task] for task in tasks]
-    plot(ordered, DOCS / "ballbar-check.png")
-    (DOCS / "ballbar_check.md").write_text(page(ordered, sum(r.get("wall_s", 0.0) for r in ordered)))
+    if not whole:  # a part of the study: its runs, never the page
+        for r in ordered:
+            print(
+                f"{r['fault']} seed {r['seed']}: {r['status']}, predicted {r['predicted_um']:.1f} µm, true "
+                f"{r['true_um']:.1f} µm, true ÷ predicted {_ratio(r):.2f}, verdict {r['verdict']['status']} (worst "
+                f"{_worst(r)}), {r.get('wall_s', float('nan')):.0f} s"
+            )
+    else:
+        plot(ordered, DOCS / "ballbar-check.png")
+        (DOCS / "ballbar_check.md").write_text(page(ordered, sum(r.get("wall_s", 0.0) for r in ordered)))
     failed, passed, above = _shares(ordered)
     print(f"{above} runs above {ABOVE}×, failed {failed}; true ≤ predicted: passed {passed}")
     apart = [f"{r['fault']} seed {r['seed']}" for r in ordered if not _agrees(r)]

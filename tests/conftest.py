@@ -156,6 +156,7 @@ AT_USE = {
     *("accuracy", "use", "tool_point_error_um", "accuracy_true", "accuracy.json", "working_period_h", "tool_length"),
     *("grid_per_axis", "message"),  # the statement's grid, and the verdict's words that quote it (its status is kept)
     "bias",  # identification.json's record of the fit's shifts, kept since the ballbar check draws the statement again
+    *("chi2_null", "chi2_p"),  # χ² held to the declared sources the equations leave out (its χ² and status are kept)
 }
 #: A calibrated machine file's line that says the controller compensates the play (issue 27: ``[controller]``).
 MACHINE_FILE_HEAD = "# hexcal machine file"

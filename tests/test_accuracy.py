@@ -12,7 +12,7 @@ from calib.acquisition.measurements import MeasurementWriter, read_measurements
 from calib.cli import EXIT_OK, EXIT_REFUSED, main
 from calib.design import cached_design
 from calib.estimation.accuracy import lead_sensitivities, per_axis_sigma, predict_accuracy, uniform_lead_effect
-from calib.estimation.adequacy import score_test
+from calib.estimation.adequacy import chi2_survival, residual_null, score_test
 from calib.estimation.identification import identify
 from calib.estimation.result import IdentificationStatus
 from calib.estimation.use import UseConditions
@@ -183,6 +183,25 @@ def test_the_score_test_finds_an_omitted_parameter_and_not_one_the_model_has():
     assert p < 1e-12 and np.allclose(estimates[:2], beta[:2], atol=0.1)
     # a declared spread of the extra parameters as large as β makes them no inadequacy
     assert score_test(jacobian, residual, extra, prior_sd=10.0)[2] > 1e-3
+
+
+def test_chi2_is_held_to_the_declared_sources_the_equations_covariance_leaves_out():
+    # a fit's residual: white noise and sources at their declared σ (heat, a lead) the whitening does not hold
+    rng = np.random.default_rng(11)
+    jacobian, declared = rng.normal(size=(300, 20)), rng.normal(size=(300, 6)) * 0.1
+    null = residual_null(jacobian, 280, {"heat": declared})
+    assert null.sources == ("heat",) and null.mean > 280 + 10 and "expected with the declared heat" in null.expected()
+    q = np.linalg.qr(jacobian)[0]
+    residuals = rng.normal(size=(4000, 300)) + rng.normal(size=(4000, 6)) @ declared.T
+    residuals -= (residuals @ q) @ q.T
+    chi2 = np.sum(residuals**2, axis=1)
+    p = np.array([null.survival(value) for value in chi2])
+    # the test refuses as often as it says it does; the white-noise χ² alone refuses far more
+    assert 0.035 < np.mean(p < 0.05) < 0.065 and 0.005 < np.mean(p < 0.01) < 0.02
+    assert np.mean([chi2_survival(value, 280) < 0.01 for value in chi2]) > 0.05
+    # nothing declared (or nothing the fit cannot take): the plain χ²_ν
+    taken = residual_null(jacobian, 280, {"lead": jacobian[:, :3] * 0.1})
+    assert taken.survival(300.0) == pytest.approx(chi2_survival(300.0, 280), rel=1e-9)
 
 
 def test_over_tolerance_is_refused_and_accept_writes_the_machine_with_its_verdict(design, tmp_path, capsys):

@@ -16,6 +16,11 @@ variance under the error model), P_J the projection onto J's columns, and
 (their declared size is no inadequacy). Under the model, T ~ χ² with as many
 degrees of freedom as Z⊥ has directions the fit cannot already take
 (a uniform lead error, an exact scale of the machine, is one it can).
+
+The χ² test itself is held to the same declaration (:class:`ResidualNull`): the lead,
+the heat and the joints' offsets the error model declares are not in the equations'
+covariance, and what of them the fit cannot take stays in its residual, χ² expected
+larger than ν by their share.
 """
 
 from __future__ import annotations
@@ -35,7 +40,7 @@ from calib.setup.budget import ErrorBudget
 DIRECTION_TOLERANCE = 1e-6
 
 
-def chi2_survival(statistic: float, dof: int) -> float:
+def chi2_survival(statistic: float, dof: float) -> float:
     """P(χ²_dof ≥ ``statistic``): ``scipy.stats.chi2.sf(statistic, dof)``, the same float, without ``scipy.stats``.
 
     ``chi2.sf`` is ``scipy.special.chdtrc`` behind argument checks; importing ``scipy.stats`` for it alone costs
@@ -46,6 +51,75 @@ def chi2_survival(statistic: float, dof: int) -> float:
     if statistic <= 0:
         return 1.0
     return float(scipy.special.chdtrc(dof, statistic))
+
+
+@dataclasses.dataclass(frozen=True)
+class ResidualNull:
+    """How large χ² of a fit's whitened residuals is under its error model, the declared sources the equations'
+    covariance leaves out included (conventions §17).
+
+    Those sources (each leg's lead scale, thermal drift rate and joint offset, at their declared σ) move the
+    whitened residual by Z b, b ~ N(0, I); what of Z the fit cannot take, Z⊥ = (I − P_J) Z with singular
+    values s_j, stays. The residual's covariance is then I on ν − k directions and 1 + s_j² on k: χ² is a sum
+    of weighted χ²₁, taken as g·χ²_h with its mean and variance (Welch–Satterthwaite).
+
+    Attributes
+    ----------
+    dof : int
+        ν, the fit's degrees of freedom.
+    declared : float
+        Σ s_j²: what the declared sources add to χ²'s mean.
+    declared_sq : float
+        Σ s_j⁴.
+    sources : tuple of str
+        The sources held, as the report names them.
+    """
+
+    dof: int
+    declared: float = 0.0
+    declared_sq: float = 0.0
+    sources: tuple[str, ...] = ()
+
+    @property
+    def mean(self) -> float:
+        return self.dof + self.declared
+
+    @property
+    def sd(self) -> float:
+        return math.sqrt(2.0 * (self.dof + 2.0 * self.declared + self.declared_sq))
+
+    def survival(self, chi2: float) -> float:
+        """P(χ² ≥ ``chi2``) under the model: :func:`chi2_survival` of χ²/g for h degrees of freedom."""
+        if not self.dof > 0:
+            return math.nan
+        scale = self.sd**2 / (2.0 * self.mean)
+        return chi2_survival(chi2 / scale, self.mean / scale)
+
+    def expected(self) -> str:
+        """What χ² is expected to be, as the verdict and the report say it (empty without declared sources)."""
+        if not self.sources:
+            return ""
+        return f", {self.mean:.4g} ± {self.sd:.2g} expected with the declared {', '.join(self.sources)}"
+
+    def to_dict(self) -> dict[str, object]:
+        return dataclasses.asdict(self) | {"sources": list(self.sources)}
+
+    @classmethod
+    def from_dict(cls, data: dict[str, object]) -> ResidualNull:
+        sources = tuple(str(name) for name in data.get("sources", ()))
+        return cls(int(data["dof"]), float(data["declared"]), float(data["declared_sq"]), sources)
+
+
+def residual_null(whitened_jacobian: np.ndarray, dof: int, sources: dict[str, np.ndarray]) -> ResidualNull:
+    """:class:`ResidualNull` of a fit whose whitened Jacobian is ``whitened_jacobian`` (m, u), with ``sources``:
+    each declared source's whitened columns (m, e) at 1σ of its parameters."""
+    held = {name: columns for name, columns in sources.items() if columns.size and np.any(columns)}
+    if not held:
+        return ResidualNull(dof)
+    columns = np.hstack(list(held.values()))
+    q, _ = scipy.linalg.qr(whitened_jacobian, mode="economic", check_finite=False)
+    squares = scipy.linalg.svdvals(columns - q @ (q.T @ columns), check_finite=False) ** 2
+    return ResidualNull(dof, float(squares.sum()), float(np.sum(squares**2)), tuple(held))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -157,7 +231,10 @@ def diagnose(
     equations_per_row: int,
     budget: ErrorBudget,
     systematic: np.ndarray | None = None,
-) -> tuple[np.ndarray, np.ndarray | None, tuple[SignatureTest, ...]]:
+    *,
+    dof: int,
+    joint_offset: float = 0.0,
+) -> tuple[np.ndarray, np.ndarray | None, tuple[SignatureTest, ...], ResidualNull]:
     """Every signature's score test at a solved fit, and how the legs' lead during the measurement shifted its
     unknowns, the plate's fit and a set-up's alike.
 
@@ -185,10 +262,18 @@ def diagnose(
     priors = {"lead": budget.lead_sigma, "drift": budget.thermal_drift}
     tests = []
     for name, (extra, basis, unit, factor) in signatures.items():  # per-leg values: basis @ parameters × factor
-        statistic, dof, p, estimates = score_test(whitened_jacobian, whitened_residuals, whiten(extra), priors[name])
-        tests.append(SignatureTest(name, statistic, dof, p, tuple((basis @ estimates * factor).tolist()), unit))
+        statistic, directions, p, estimates = score_test(
+            whitened_jacobian, whitened_residuals, whiten(extra), priors[name]
+        )
+        tests.append(SignatureTest(name, statistic, directions, p, tuple((basis @ estimates * factor).tolist()), unit))
+    declared = {"lead": whiten(columns["lead"]) * budget.lead_sigma}
+    if "drift" in columns:
+        declared["heat"] = whiten(columns["drift"]) * budget.thermal_drift
     at_use = None
     if systematic is not None:
         rows = np.repeat(np.asarray(systematic, dtype=float), equations_per_row, axis=0)  # (m, 6, e)
-        at_use = fitted_shift(whitened_jacobian, whiten(np.einsum("mi,mie->me", offset_columns, rows)))
-    return fitted_shift(whitened_jacobian, whiten(columns["lead"])), at_use, tuple(tests)
+        joints = whiten(np.einsum("mi,mie->me", offset_columns, rows))
+        at_use = fitted_shift(whitened_jacobian, joints)
+        declared["joints"] = joints * joint_offset
+    null = residual_null(whitened_jacobian, dof, declared)
+    return fitted_shift(whitened_jacobian, whiten(columns["lead"])), at_use, tuple(tests), null

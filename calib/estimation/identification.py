@@ -38,7 +38,7 @@ from calib.acquisition.measurements import Measurements
 from calib.acquisition.setup_measurements import SetupData
 from calib.errors import HexcalError
 from calib.estimation.accuracy import LEG_OFFSETS, MeasurementBias, predict_accuracy
-from calib.estimation.adequacy import SignatureTest, diagnose
+from calib.estimation.adequacy import ResidualNull, SignatureTest, diagnose
 from calib.estimation.backlash import (
     LostMotions,
     at_bound_note,
@@ -265,21 +265,32 @@ def _to_parameters(problem: _Problem, unknowns: int) -> np.ndarray:
 
 def _diagnostics(
     problem: _Problem, theta: np.ndarray, jacobian: np.ndarray, whitened: np.ndarray
-) -> tuple[MeasurementBias | None, tuple[SignatureTest, ...]]:
-    """How the legs' lead during the measurement shifts the solved fit, and its signature tests
-    (:func:`calib.estimation.adequacy.diagnose`; ``jacobian`` σ-weighted at ``theta``, and whitened); neither
-    if a leg offset is held fixed."""
+) -> tuple[MeasurementBias | None, tuple[SignatureTest, ...], ResidualNull]:
+    """How the legs' lead during the measurement shifts the solved fit, its signature tests and χ²'s
+    distribution (:func:`calib.estimation.adequacy.diagnose`; ``jacobian`` σ-weighted at ``theta``, and
+    whitened); if a leg offset is held fixed, no shift and no tests, and χ²'s distribution without the
+    declared sources."""
     if not set(LEG_OFFSETS) <= set(problem.free):
-        return None, ()
+        return None, (), ResidualNull(problem.dof)
     offsets = jacobian[:, [problem.free.index(name) for name in LEG_OFFSETS]]
     residuals = problem.whiten(problem.system.residuals(theta))
     m, k = problem.measurements, problem.operator.n_equations
     systematic = systematic_leg_errors(problem.model, problem.row_poses)
-    shift, at_use, signatures = diagnose(
-        whitened, residuals, problem.whiten, offsets, m.dq, m.time, k, problem.budget, systematic
+    shift, at_use, signatures, null = diagnose(
+        whitened,
+        residuals,
+        problem.whiten,
+        offsets,
+        m.dq,
+        m.time,
+        k,
+        problem.budget,
+        systematic,
+        dof=problem.dof,
+        joint_offset=problem.use.joint_offset,
     )
     transform = _to_parameters(problem, jacobian.shape[1])
-    return MeasurementBias(lead=transform @ shift, at_use=transform @ at_use), signatures
+    return MeasurementBias(lead=transform @ shift, at_use=transform @ at_use), signatures, null
 
 
 def identify(
@@ -385,7 +396,7 @@ def identify(
         problem.warnings.append(at_bound_note(at_bound))
 
     def assess(geometry: Geometry) -> dict[str, object]:
-        bias, signatures = _diagnostics(problem, solution.x, at_solution, whitened)
+        bias, signatures, null = _diagnostics(problem, solution.x, at_solution, whitened)
         poses = workspace.poses(geometry)
         accuracy = predict_accuracy(
             geometry,
@@ -398,7 +409,7 @@ def identify(
             budget=problem.budget,
             grid_per_axis=workspace.per_axis,
         )
-        return {"accuracy": accuracy, "signatures": signatures, "bias": bias}
+        return {"accuracy": accuracy, "signatures": signatures, "bias": bias, "chi2_null": null}
 
     return problem.conclude(
         solution,

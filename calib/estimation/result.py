@@ -22,7 +22,7 @@ import numpy as np
 from calib import defaults
 from calib.errors import HexcalError
 from calib.estimation.accuracy import LEAD_SCALES, MeasurementBias, PredictedAccuracy
-from calib.estimation.adequacy import SignatureTest, chi2_survival
+from calib.estimation.adequacy import ResidualNull, SignatureTest
 from calib.estimation.use import UseConditions, compliant_equivalent
 from calib.machine.geometry import Geometry
 from calib.machine.workspace import Workspace
@@ -127,7 +127,10 @@ class IdentificationResult:
     chi2 : float
         Σ of the whitened residuals² at the solution; ν = equations − unknowns.
     chi2_p : float
-        P(χ²_ν ≥ chi2) under the error model: small means the model does not fit.
+        P(χ² ≥ chi2) under the error model, its declared lead, heat and joints included (``chi2_null``):
+        small means the model does not fit.
+    chi2_null : ResidualNull or None
+        χ²'s distribution the test holds ``chi2`` to (converged fits only).
     accuracy : PredictedAccuracy or None
         The statement over ``workspace`` (converged fits only).
     workspace : Workspace
@@ -177,6 +180,7 @@ class IdentificationResult:
     unknowns: int = 0
     chi2: float = math.nan
     chi2_p: float = math.nan
+    chi2_null: ResidualNull | None = None
     accuracy: PredictedAccuracy | None = None
     workspace: Workspace = dataclasses.field(default_factory=Workspace)
     tolerance: float = defaults.default("tolerance")
@@ -243,6 +247,7 @@ class IdentificationResult:
             "wall_s": self.wall,
             "warnings": list(self.warnings),
             **{key: getattr(self, key) for key in ("equations", "unknowns", "dof", "chi2", "chi2_p")},
+            "chi2_null": None if self.chi2_null is None else self.chi2_null.to_dict(),
             "lost_motion_at_bound": list(self.at_bound),
             "signatures": [test.to_dict() for test in self.signatures],
             "accuracy": accuracy,
@@ -433,7 +438,6 @@ class FitContext:
         ``covariance``, ``residuals`` (n, k) mm and ``normalised`` (residual ÷ σ).
         """
         chi2, converged = 2.0 * float(solution.cost), bool(solution.status > 0)
-        chi2_p = chi2_survival(chi2, self.dof)
         residual_rms = float(np.sqrt(np.mean(fields["residuals"] ** 2)))
         backlash = fields.get("backlash") or {}
         self.use = self.use.with_play(backlash)  # the statement and the machine: the play compensated, or met in full
@@ -441,6 +445,8 @@ class FitContext:
         play = [backlash[f"leg{leg}"][0] for leg in range(1, 7)] if self.use.play_compensated else None
         geometry = dataclasses.replace(calibrated, name=f"{self.model.name}-calibrated").with_play_compensation(play)
         found = assess(geometry) if converged else {}
+        null = found.setdefault("chi2_null", ResidualNull(self.dof))
+        chi2_p = null.survival(chi2)
         if self.use.payload is not None:  # the controller commands the loaded machine: its best point-joint equivalent
             poses, points = self.workspace.poses(geometry), self.use.tool_points(geometry)
             equivalent = compliant_equivalent(geometry, self.free, self.use.payload, poses, points)
@@ -451,7 +457,8 @@ class FitContext:
             stopped=None if converged else str(solution.message),
             solved=solved,
             fit=(
-                f"χ² = {chi2:.4g} for ν = {self.dof} (p = {chi2_p:.2g}); residual RMS {residual_rms * 1e3:.3g} µm "
+                f"χ² = {chi2:.4g} for ν = {self.dof}{null.expected()} (p = {chi2_p:.2g}); "
+                f"residual RMS {residual_rms * 1e3:.3g} µm "
                 f"against equations' σ of {self.budget_rms * 1e3:.3g} µm (RMS)"
             ),
             chi2_p=chi2_p,

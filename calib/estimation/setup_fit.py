@@ -208,10 +208,10 @@ def _statement(
 
 
 # ---------------------------------------------------------------------- identification over a set-up
-#: What every set-up statement is, until docs/setups.md finds it honest in every case.
+#: What a set-up's statement is: measured for the embedded set-ups, a prediction for any other.
 SETUP_CAVEAT = (
-    "a prediction of the error model, not a measured claim: docs/setups.md holds it against the virtual lab "
-    "per set-up (beyond the plate it is not yet honest in every run)"
+    "a prediction of the error model: docs/accuracy.md holds it against the virtual machine (physics, the "
+    "precision profile, 20 seeds) for each embedded set-up; a set-up file of your own is not measured there"
 )
 
 
@@ -384,13 +384,23 @@ def identify_setup(
         offsets = reference_jacobian(*unpack(solution.x), parameters)[0][:, offset_columns]
         whiten = _whitening(whitener, len(final) - len(offsets))
         systematic = systematic_leg_errors(model, rows.poses)
-        shift, at_use, signatures = diagnose(
-            final, residuals(solution.x), whiten, offsets, data.dq, data.time, 1, budget, systematic
+        shift, at_use, signatures, null = diagnose(
+            final,
+            residuals(solution.x),
+            whiten,
+            offsets,
+            data.dq,
+            data.time,
+            1,
+            budget,
+            systematic,
+            dof=fit.dof,
+            joint_offset=fit.use.joint_offset,
         )
         if transform is not None:
             shift, at_use = transform @ shift, None if at_use is None else transform @ at_use
         accuracy = _statement(geometry, setup, names, parameters, covariance, budget, workspace, shift, fit.use, at_use)
-        return {"accuracy": accuracy, "signatures": signatures}
+        return {"accuracy": accuracy, "signatures": signatures, "chi2_null": null}
 
     return fit.conclude(
         solution,

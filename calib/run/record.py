@@ -25,7 +25,7 @@ import numpy as np
 from calib.checks.validation import ValidationResult
 from calib.errors import HexcalError
 from calib.estimation.accuracy import MeasurementBias, PredictedAccuracy
-from calib.estimation.adequacy import SignatureTest
+from calib.estimation.adequacy import ResidualNull, SignatureTest
 from calib.estimation.result import IdentificationResult, IdentificationStatus
 from calib.estimation.use import UseConditions
 from calib.files import json_text, write_text_atomic
@@ -438,7 +438,7 @@ def _array(value: object) -> np.ndarray:
 _IDENTIFICATION_KEYS = (
     "status message constraint setup units parameters values_mm standard_errors_mm covariance_mm2 gauge rank"
     " unobservable cost_history value_history_mm residuals_mm residual_rms_mm budget_rms_mm held_values_mm budget_mm"
-    " nfev wall_s backlash_mm warnings calibrated converged equations unknowns chi2 chi2_p accuracy workspace"
+    " nfev wall_s backlash_mm warnings calibrated converged equations unknowns chi2 chi2_p chi2_null accuracy workspace"
     " tolerance_mm lost_motion_at_bound normalised signatures use bias"
 ).split()
 
@@ -450,6 +450,7 @@ def identification_to_dict(result: IdentificationResult) -> dict[str, object]:
         "calibrated": result.geometry.to_toml() if result.geometry is not None else None,
         "chi2": None if math.isnan(result.chi2) else result.chi2,
         "chi2_p": None if math.isnan(result.chi2_p) else result.chi2_p,
+        "chi2_null": None if result.chi2_null is None else result.chi2_null.to_dict(),
         "lost_motion_at_bound": list(result.at_bound),
         "bias": None if result.bias is None else _bias_dict(result.bias),
     }
@@ -507,6 +508,7 @@ def identification_from_dict(data: dict[str, object]) -> IdentificationResult:
         unknowns=int(data.get("unknowns", 0)),
         chi2=_number(data.get("chi2")),
         chi2_p=_number(data.get("chi2_p")),
+        chi2_null=ResidualNull.from_dict(data["chi2_null"]) if data.get("chi2_null") else None,
         accuracy=PredictedAccuracy(**data["accuracy"]) if data.get("accuracy") else None,
         workspace=Workspace.from_dict(data["workspace"]) if data.get("workspace") else Workspace(),
         tolerance=float(data["tolerance_mm"]),  # what the verdict was held to: never guessed

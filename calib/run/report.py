@@ -96,8 +96,10 @@ def _verdict_lines(run: RunContents) -> list[str]:
     ]
     if ident.converged:
         lines += [
-            f"- model adequacy: χ² = {ident.chi2:.4g} for ν = {ident.dof} degrees of freedom, p = {ident.chi2_p:.2g} "
-            f"(refused below {ADEQUACY_P:g}): the residuals against the error model's covariance",
+            f"- model adequacy: χ² = {ident.chi2:.4g} for ν = {ident.dof} degrees of freedom"
+            f"{ident.chi2_null.expected() if ident.chi2_null else ''}, "
+            f"p = {ident.chi2_p:.2g} (refused below {ADEQUACY_P:g}): the residuals against the error model's "
+            "covariance",
             f"- worst rows: {worst_rows(run.row_labels, ident.normalised)}",
         ]
         for test in ident.signatures:
