@@ -34,6 +34,7 @@ from calib.design.mixed import design_rows
 from calib.estimation.identification import identify
 from calib.estimation.observability import STRUCTURAL_GAUGE
 from calib.estimation.setup_fit import assess_setup
+from calib.estimation.use import UseConditions
 from calib.machine.workspace import Workspace
 from calib.setup.budget import ErrorBudget
 from calib.setup.references import SETUPS
@@ -46,8 +47,16 @@ DOCS = Path(__file__).resolve().parent
 RUNS = Path("runs") / "setups"
 SEEDS = range(5)
 MC_SEEDS = 50
-#: Changes whenever a Monte Carlo run would come out differently (v2: measured by the set-up's procedure).
-MC_VERSION = "v2"
+#: Changes whenever a Monte Carlo run would come out differently (v2: measured by the set-up's procedure; v3: the
+#: statement declared for the machine measured, :data:`IDEAL_USE`).
+MC_VERSION = "v3"
+#: The predicted table's machine at use (conventions §17): the declared screws, the declared heat over a 1 h working
+#: period and a 100 mm tool, no play declared (its budgets have none).
+USE = UseConditions(lost_motion=0.0)
+#: The Monte Carlo's machine as it is and as its truth is taken: the ideal twin (no play, no heat) at the probe ball,
+#: the legs extending; its screws declared exact (:data:`EXACT`). The statement is declared so.
+IDEAL_USE = UseConditions(lost_motion=0.0, working_period_h=0.0, tool_length=0.0, directions="extending")
+EXACT = ErrorBudget(lost_motion=0.0, lead_ppm=0.0, lead_periodic=0.0, thermal_drift=0.0)
 #: The Monte Carlo's per-leg lead errors on the gauge-block set-ups: uniform within ± this, ppm.
 LEAD_PPM = 50.0
 #: The target for each leg's identified lead (1σ), ppm.
@@ -89,7 +98,6 @@ def monte_carlo_run(machine: Geometry, case: str, seed: int, lab=None) -> dict[s
     ``lab``: the set-up the virtual lab draws its true references from (default the case's own).
     """
     options = HardwareOptions()
-    exact = ErrorBudget(lost_motion=0.0, lead_ppm=0.0, lead_periodic=0.0)
     setup = SETUPS[base_setup(case)]
     truth = draw_true_machine(machine, seed)
     truth_in_gauge = express_in_gauge(truth, machine, STRUCTURAL_GAUGE)
@@ -108,7 +116,7 @@ def monte_carlo_run(machine: Geometry, case: str, seed: int, lab=None) -> dict[s
                 for r in setup.references
             },
         )
-    fit = identify(machine, data, setup=setup, budget=exact)
+    fit = identify(machine, data, setup=setup, budget=EXACT, use=IDEAL_USE)
     if fit.geometry is None:
         return {"seed": seed, "predicted": float("nan"), "true": float("nan")}
     leads = fit.lead_ppm()
@@ -258,7 +266,9 @@ def main() -> None:
     diagnosis = diagnose(machine, mc["plate+square"])
     lines, medians = [], {}
     for name, setup, budget, label in variants():
-        results = [assess_setup(machine, setup, design_rows(machine, setup, seed), budget=budget) for seed in SEEDS]
+        results = [
+            assess_setup(machine, setup, design_rows(machine, setup, seed), budget=budget, use=USE) for seed in SEEDS
+        ]
         if any(r.accuracy is None for r in results):
             lines.append(f"| {name} | {label} | rank {results[0].rank} of {results[0].unknowns} | — | — | — | — |")
             continue
@@ -283,7 +293,9 @@ def main() -> None:
         "of conventions §17 — the 95th percentile of the largest tool-point error over the working volume "
         "(±150 × ±150 × ±100 mm, level and tilted ±0.1 rad), and the largest single-pose 1σ — predicted by the "
         "covariance of each set-up's data under the error model, each reference's map its own correlated field "
-        "(conventions §19); then the Monte Carlo against the virtual machine.",
+        "(conventions §19), at use: the declared screws, the declared heat (5 µm/h) over a 1 h working period, a "
+        "100 mm tool, no play; then the Monte Carlo against the virtual machine, its statement declared for the "
+        "machine it measures.",
         "",
         "| set-up | variant | equations / unknowns | max_um (95 %) | largest 1σ | X | Y | Z |",
         "|---|---|---|---|---|---|---|---|",
@@ -300,7 +312,8 @@ def main() -> None:
         "references by the set-up's procedure through the hardware protocol "
         "(`calib.run.procedure.run_procedure` with `calib.run.setup_procedure.SetupVisits`: "
         "the operator's steps, a touch-off, the constraint motion along each reference's normal) and identified "
-        "with the screws declared exact; the calibrated model (with its lead compensation where the lead model "
+        "with the screws declared exact, no heat and no play, its statement at the probe ball with the legs "
+        "extending as the truth is taken; the calibrated model (with its lead compensation where the lead model "
         "ran) commanded on the twin over the working volume. "
         f"The gauge-block set-ups: true per-leg lead errors uniform within ±{LEAD_PPM:g} ppm; certificates: "
         f"each reference's map surveyed every {CERTIFICATE_SPACING:g} mm to {CERTIFICATE_UNCERTAINTY * 1e3:g} µm (1σ).",

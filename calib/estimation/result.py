@@ -445,7 +445,7 @@ class FitContext:
         play = [backlash[f"leg{leg}"][0] for leg in range(1, 7)] if self.use.play_compensated else None
         geometry = dataclasses.replace(calibrated, name=f"{self.model.name}-calibrated").with_play_compensation(play)
         found = assess(geometry) if converged else {}
-        null = found.setdefault("chi2_null", ResidualNull(self.dof))
+        null = found.get("chi2_null") or ResidualNull(self.dof)  # unconverged: χ²_ν, and none recorded
         chi2_p = null.survival(chi2)
         if self.use.payload is not None:  # the controller commands the loaded machine: its best point-joint equivalent
             poses, points = self.workspace.poses(geometry), self.use.tool_points(geometry)
