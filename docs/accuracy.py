@@ -295,10 +295,11 @@ def main() -> None:
         f"µm): at the default 50 µm tolerance {sum(not r.get('accepted') for r in default)} of {len(default)} runs "
         "are refused. The set-ups approach both ways and estimate the play too. The χ² test expects what the "
         "declared systematic sources the fit leaves unmodelled (each leg's lead within its class, its drift, its "
-        "joints' offsets) leave in the residual (conventions §17): without them the white-noise χ² refused 3–4 of "
-        "20 set-up runs of machines built as declared (χ²/ν 1.3–1.6). A source beyond its declaration still "
-        "fails it: joints worn to 5× the declared are refused as model-inadequate in half the runs, and the runs "
-        "accepted hold their statement.",
+        "joints' offsets) leave in the residual (conventions §17): without them the white-noise χ² refused 2–3 of "
+        "20 set-up runs of machines built as declared (χ²/ν 1.3–1.6). The harmful cases declare their profile "
+        "as built (the lead's ±200 ppm, the joints' 50 µm axis offsets), except what the profile does not "
+        "declare (the heat's unevenness, the joints' eccentricity); which test refused each run (χ², lead or drift, "
+        "the drift test's prior 0 on the ideal profile) is not counted here.",
         "- The physics' payload is declared (its masses and the legs' stiffness): the fit takes the declared sag "
         "off the readings and estimates the rigid geometry, and the machine exported is the point-joint machine "
         "that best commands the loaded one at the tool (conventions §17). What it cannot take up stays in the "

@@ -259,6 +259,8 @@ def page(rows: list[dict[str, object]], wall: float) -> str:
         failed, passed, above = _shares(mine)
         lines.append(f"| {fault or 'all faults'} | {len(mine)} | {above} | {failed} | {passed} |")
     over = [r for r in rows if _ratio(r) > 1.0]
+    within = [r for r in rows if _ratio(r) <= 1.0]
+    kept = sum(r["verdict"]["status"] == "passed" for r in within)
     caught = sum(r["verdict"]["status"] == "failed" for r in over)
     above = sum(_ratio(r) > ABOVE for r in rows)
     twin = [r for r in rows if "(twin)" in r["fault"]]
@@ -273,13 +275,16 @@ def page(rows: list[dict[str, object]], wall: float) -> str:
         f"(`statement_max_um`, within {AGREE:g} relative) in {agree} of {len(rows)} runs (largest difference "
         f"{apart:.1e} relative)" + (f"; not in {', '.join(differ)}." if differ else "."),
         "",
-        f"Of the runs whose true error exceeds their statement at all, the check fails {caught} of {len(over)}. "
+        f"Of the runs whose true error exceeds their statement at all, the check fails {caught} of {len(over)}; of "
+        f"those within it, it passes {kept} of {len(within)}"
+        + (" (fewer than the 90 % asked)" if kept < 0.9 * len(within) else "")
+        + ". "
         f"The faults as fixed here put {above} runs above {ABOVE}× their statement"
         + (", fewer than the 8 the acceptance asks for" if above < 8 else "")
         + f": the screws' faults on the twin stay within {max(_ratio(r) for r in twin):.2f}×, the "
         f"identification already refusing {refused} of their {len(twin)} runs as `model-inadequate` (accepted "
-        "here all the same); where the screws are built worse than declared, the fit's χ²/ν inflates its "
-        "covariance and the statement grows with the fault.",
+        "here all the same); where the screws are built worse than declared, the fit's χ²/ν (10–15) inflates "
+        "its covariance and the statement grows with the fault.",
         "",
         "How the check is made (`calib/checks/ballbar_plan.py`): each circle's G is the span of the trace's "
         "harmonics 2–4 about the least-squares circle (ISO 230-4's G of every reading is reported beside it: "

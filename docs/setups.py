@@ -286,6 +286,9 @@ def main() -> None:
             + " |"
         )
         print(f"{name}, {label}: {median[0]:.1f} µm", file=sys.stderr)
+    exact_label = "default references, exact screws (lead known)"
+    better = [medians[(name, "default")][0] / medians[(name, exact_label)][0] for name in SETUPS]
+    exact_z = [medians[(name, exact_label)][4] for name in SETUPS]
     text = [
         "# Set-ups: what each can support, predicted and measured",
         "",
@@ -351,11 +354,13 @@ def main() -> None:
         "reference identifies it — at use, and as the same screws shifted the fit while it was measured (the "
         "statement draws both from one lead per draw, conventions §17; the square's faces, which the fit bends "
         "its geometry to meet, take more of it in than the plate does): with the lead known, the same references "
-        f"predict several times better. The steps on the square identify it: `plate+square+gauge-blocks` with P3 "
-        f"screws predicts {medians[('plate+square+gauge-blocks', 'default')][0]:.1f} µm against "
+        f"predict {min(better):.1f}–{max(better):.1f}× better. The steps on the square identify it: "
+        f"`plate+square+gauge-blocks` with P3 screws predicts "
+        f"{medians[('plate+square+gauge-blocks', 'default')][0]:.1f} µm against "
         f"{medians[('plate', 'default')][0]:.1f} µm for the plate and "
-        f"{medians[('plate+square', 'default')][0]:.1f} µm for the square without steps; what is left is the "
-        "screws' periodic lead error, which no set-up here identifies.",
+        f"{medians[('plate+square', 'default')][0]:.1f} µm for the square without steps. What is left with the "
+        f"screws exact is mostly the declared heat over the working hour and the tool's lever on it (Z "
+        f"{min(exact_z):.1f}–{max(exact_z):.1f} µm), which no set-up here identifies.",
         "",
     ]
     (DOCS / "setups.md").write_text("\n".join(text))

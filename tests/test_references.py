@@ -223,7 +223,8 @@ def test_the_setup_command_reports_rank_and_statement(capsys):
     assert main(["setup", "plate+square", "--json"]) == EXIT_OK
     data = json.loads(capsys.readouterr().out)
     assert data["rank"] == data["unknowns"] and data["predicted"]["max_um"] > 0
-    assert "docs/accuracy.md holds it" in data["caveat"] and "of your own is not measured" in data["caveat"]
+    assert "docs/accuracy.md holds plate+square+gauge-blocks" in data["caveat"]
+    assert "of your own is not measured" in data["caveat"]
     assert set(data["mountings"]) == {"probe", "stylus-x", "stylus-y"}
     assert main(["setup", "granite-cube"]) == EXIT_USER_ERROR
     assert "embedded: plate, plate+square" in capsys.readouterr().err

@@ -208,10 +208,11 @@ def _statement(
 
 
 # ---------------------------------------------------------------------- identification over a set-up
-#: What a set-up's statement is: measured for the embedded set-ups, a prediction for any other.
+#: What a set-up's statement is: measured for one embedded set-up, a prediction for any other.
 SETUP_CAVEAT = (
-    "a prediction of the error model: docs/accuracy.md holds it against the virtual machine (physics, the "
-    "precision profile, 20 seeds) for each embedded set-up; a set-up file of your own is not measured there"
+    "a prediction of the error model: docs/accuracy.md holds plate+square+gauge-blocks to it against the virtual "
+    "machine (physics, the precision profile, 20 seeds) and gives plate+square's and plate+gauge-blocks' median "
+    "ratio to the truth; a set-up file of your own is not measured there"
 )
 
 
