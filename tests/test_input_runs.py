@@ -178,3 +178,26 @@ def test_next_steps_of_a_refused_run_say_what_to_change(tmp_path, design, status
     assert commands and all(str(folder) in " ".join(c) for c in commands if c[0] == "identify")
     for command in commands:
         build_parser().parse_args(command)
+
+
+# ---------------------------------------------------------------------- an edited identification.json
+def test_an_edited_identification_file_is_refused_naming_it_without_a_traceback(tmp_path, capsys):
+    from calib.cli import EXIT_USER_ERROR, main
+    from calib.errors import HexcalError
+    from calib.run.record import IDENTIFICATION_FILE, load_identification
+
+    run = tmp_path / "run"
+    shutil.copytree(ROOT / "tests" / "stored-runs" / "e1cae5a-twin-c1-seed0", run)
+    assert load_identification(run).chi2_null is None  # a file written before the χ² distribution was recorded
+    path = run / IDENTIFICATION_FILE
+    data = json.loads(path.read_text(encoding="utf-8"))
+    data["chi2_null"] = {"dof": "many", "declared": 1.0, "declared_sq": 1.0}  # a word where a count belongs
+    path.write_text(json.dumps(data), encoding="utf-8")
+    with pytest.raises(HexcalError, match=r"identification\.json: a value is not what this hexcal writes"):
+        load_identification(run)
+    plan = tmp_path / "plan"
+    command = ["validate", "--plan-ballbar", str(run / "calibrated.toml"), "--identification", str(path)]
+    assert main([*command, "--out", str(plan)]) == EXIT_USER_ERROR
+    err = capsys.readouterr().err
+    assert "identification.json" in err and "Traceback" not in err and "internal error" not in err
+    assert not plan.exists()  # nothing half-written

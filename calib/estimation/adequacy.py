@@ -53,6 +53,12 @@ def chi2_survival(statistic: float, dof: float) -> float:
     return float(scipy.special.chdtrc(dof, statistic))
 
 
+def off_jacobian(jacobian: np.ndarray, columns: np.ndarray) -> np.ndarray:
+    """``columns`` (m, e) projected off the span of ``jacobian`` (m, u): (I − P_J) Z, what a fit cannot take."""
+    q, _ = scipy.linalg.qr(jacobian, mode="economic", check_finite=False)
+    return columns - q @ (q.T @ columns)
+
+
 @dataclasses.dataclass(frozen=True)
 class ResidualNull:
     """How large χ² of a fit's whitened residuals is under its error model, the declared sources the equations'
@@ -117,8 +123,7 @@ def residual_null(whitened_jacobian: np.ndarray, dof: int, sources: dict[str, np
     if not held:
         return ResidualNull(dof)
     columns = np.hstack(list(held.values()))
-    q, _ = scipy.linalg.qr(whitened_jacobian, mode="economic", check_finite=False)
-    squares = scipy.linalg.svdvals(columns - q @ (q.T @ columns), check_finite=False) ** 2
+    squares = scipy.linalg.svdvals(off_jacobian(whitened_jacobian, columns), check_finite=False) ** 2
     return ResidualNull(dof, float(squares.sum()), float(np.sum(squares**2)), tuple(held))
 
 
@@ -178,8 +183,7 @@ def score_test(
     -------
     statistic, dof, p, estimates : float, int, float, (e,) ndarray
     """
-    q, _ = scipy.linalg.qr(jacobian, mode="economic", check_finite=False)
-    orthogonal = extra - q @ (q.T @ extra)
+    orthogonal = off_jacobian(jacobian, extra)
     u, s, vt = scipy.linalg.svd(orthogonal, full_matrices=False, check_finite=False)
     keep = s > DIRECTION_TOLERANCE * max(float(s.max(initial=0.0)), np.finfo(float).tiny)
     if not keep.any():

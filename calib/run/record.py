@@ -536,6 +536,8 @@ def load_identification(folder: str | os.PathLike[str]) -> IdentificationResult:
         raise HexcalError(f"{path}: missing key {error} (not written by this hexcal, or edited)") from None
     except HexcalError as error:  # a value the file holds that its class refuses (a negative budget term)
         raise HexcalError(f"{path}: {error}") from None
+    except (TypeError, ValueError) as error:  # a value of the wrong kind (a word where a number belongs)
+        raise HexcalError(f"{path}: a value is not what this hexcal writes ({error}); was it edited?") from None
 
 
 def save_validation(folder: str | os.PathLike[str], lines: dict[str, ValidationResult]) -> Path:
