@@ -60,13 +60,16 @@ HONEST = {
 HONEST_HEADER = (
     "| case | runs | refused (status) | predicted, median (µm) | true, median (µm) | accepted: true ≤ predicted | "
     "accepted: largest true ÷ predicted | solved: true ≤ predicted | solved: largest true ÷ predicted | "
-    "predicted ÷ true, median | holds |",
-    "|---|---|---|---|---|---|---|---|---|---|---|",
+    "predicted ÷ true, median | the statement's own spread | holds |",
+    "|---|---|---|---|---|---|---|---|---|---|---|---|",
 )
-#: The other embedded set-ups on the physics: how much larger than the truth the statement is (≤ 1.6 asked).
+#: C3 and the other embedded set-ups on the physics: how much larger than the truth the statement is (≤ 1.6 asked).
 TIGHT = {
-    f"{name} (physics)": ({"testbed": ["physics"], "setup": [name]}, SEEDS, FIRST_SEED)
-    for name in ("plate+square", "plate+gauge-blocks")
+    "C3, the plate's three indicators (physics)": ({"testbed": ["physics"], "constraint": ["C3"]}, SEEDS, FIRST_SEED),
+    **{
+        f"{name} (physics)": ({"testbed": ["physics"], "setup": [name]}, SEEDS, FIRST_SEED)
+        for name in ("plate+square", "plate+gauge-blocks")
+    },
 }
 #: Harmful sources: every run either refused as model-inadequate or true ≤ 1.5× predicted.
 HARMFUL = {
@@ -112,6 +115,13 @@ def _ratios(rows, accepted: bool = True) -> np.ndarray:
 TIGHTEST = 1.6
 
 
+def _spread(rows) -> float:
+    """The median over the runs of the statement's 95th percentile ÷ its draws' median: what an honest statement's
+    predicted ÷ true is on median when the truth is drawn as the statement says."""
+    spreads = [r["predicted_max_um"] / r["predicted_median_um"] for r in rows if r.get("predicted_median_um")]
+    return float(np.median(spreads)) if spreads else float("nan")
+
+
 def honest_row(label: str, rows, tight: bool = False) -> tuple[str, bool]:
     """A case's line; ``tight``: held to :data:`TIGHTEST` alone (a statement not too large), not the honesty rule."""
     refused = [r for r in rows if not r.get("accepted")]
@@ -129,7 +139,8 @@ def honest_row(label: str, rows, tight: bool = False) -> tuple[str, bool]:
         + (f"{np.median(predicted):.3g} | {np.median(true):.3g} | " if predicted.size else "— | — | ")
         + f"{within} of {ratios.size} | {ratios.max() if ratios.size else float('nan'):.2f} | "
         f"{int(np.sum(solved <= 1.0))} of {solved.size} | {solved.max() if solved.size else float('nan'):.2f} | "
-        f"{np.median(1.0 / solved) if solved.size else float('nan'):.2f} | {'yes' if holds else '**no**'} |"
+        f"{np.median(1.0 / solved) if solved.size else float('nan'):.2f} | {_spread(rows):.2f} | "
+        f"{'yes' if holds else '**no**'} |"
     )
     return text, holds
 
@@ -258,8 +269,12 @@ def main() -> None:
         "",
         "## How much larger than the truth is it?",
         "",
-        "The median of predicted ÷ true over the solved runs (last column but one) is asked to be at most 1.6 for "
-        "C1 and every embedded set-up on the physics; the two set-ups not above (*holds*: that median alone):",
+        "The median of predicted ÷ true over the solved runs is asked to be at most 1.6 for C1 and every embedded "
+        "set-up on the physics; the three not above (*holds*: that median alone). *The statement's own spread* is "
+        "the median over the runs of the statement's 95th percentile ÷ the median of its own draws: where the truth "
+        "is drawn as the statement says, that is predicted ÷ true on median. A statement at a 95th percentile can "
+        "come nearer the truth than its spread only by being dishonest; it comes nearer by a fit that leaves less "
+        "spread (the design, the set-up).",
         "",
         *HONEST_HEADER,
         *tight_lines,
@@ -270,7 +285,8 @@ def main() -> None:
         "",
         "Acceptance: every run is refused as model-inadequate or has true ≤ 1.5× predicted. A run is "
         "model-inadequate when χ² is improbable or when a signature test fires: its residual follows the legs' "
-        "extensions (lead) or machine time (drift) beyond what is declared (conventions §17).",
+        "extensions (lead), machine time (drift) or the joints' pose-dependent error (joints) beyond what is "
+        "declared (conventions §17).",
         "",
         "| source | runs | model-inadequate | other refusals | accepted | largest true ÷ predicted (not "
         "model-inadequate) | χ²/ν, median | holds |",
@@ -296,10 +312,11 @@ def main() -> None:
         "are refused. The set-ups approach both ways and estimate the play too. The χ² test expects what the "
         "declared systematic sources the fit leaves unmodelled (each leg's lead within its class, its drift, its "
         "joints' offsets) leave in the residual (conventions §17): without them the white-noise χ² refused 2–3 of "
-        "20 set-up runs of machines built as declared (χ²/ν 1.3–1.6). The harmful cases declare their profile "
-        "as built (the lead's ±200 ppm, the joints' 50 µm axis offsets), except what the profile does not "
-        "declare (the heat's unevenness, the joints' eccentricity); which test refused each run (χ², lead or drift, "
-        "the drift test's prior 0 on the ideal profile) is not counted here.",
+        "20 set-up runs of machines built as declared (χ²/ν 1.3–1.6). The harmful cases declare their profile's "
+        "class, not the source they are built with (the lead's ±200 ppm and the joints' 50 µm on an `ideal` "
+        "class: exact screws and joints; the uneven heat's class declares the legs' drift, mostly shared, not that "
+        "half of them stand still), as a user who does not know of it would; which test refused each run (χ², "
+        "lead, drift or joints, their priors 0 on the ideal profile) is not counted here.",
         "- The physics' payload is declared (its masses and the legs' stiffness): the fit takes the declared sag "
         "off the readings and estimates the rigid geometry, and the machine exported is the point-joint machine "
         "that best commands the loaded one at the tool (conventions §17). What it cannot take up stays in the "

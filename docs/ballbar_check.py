@@ -36,7 +36,6 @@ from __future__ import annotations
 
 import argparse
 import concurrent.futures
-import dataclasses
 import json
 import math
 import shutil
@@ -69,17 +68,11 @@ ABOVE = 1.5
 
 
 def settings_of(fault: str, seed: int):
-    """The run's commission settings. A fault that overrides the profile builds the machine so but declares the
-    unmodified profile's class: :meth:`~testbed.lab.commission.CommissionSettings.declaration` derives the
-    declared screws from the overridden profile, so the class's lead and periodic error are given explicitly."""
-    from calib import Geometry
+    """The run's commission settings. A fault that overrides the profile builds the machine so; the run declares
+    the profile's class (:meth:`~testbed.lab.commission.CommissionSettings.declaration`)."""
     from testbed.lab.commission import CommissionSettings
 
-    settings = CommissionSettings(seed=seed, recording=False, accept=True, **FAULTS[fault][1])
-    if not settings.profile_overrides:
-        return settings
-    declared = dataclasses.replace(settings, profile_overrides={}).declaration(Geometry.load(settings.machine))
-    return dataclasses.replace(settings, lead_ppm=declared.lead_ppm, lead_periodic=declared.lead_periodic)
+    return CommissionSettings(seed=seed, recording=False, accept=True, **FAULTS[fault][1])
 
 
 def commissioned(fault: str, seed: int, folder: Path):
@@ -91,7 +84,7 @@ def commissioned(fault: str, seed: int, folder: Path):
     settings = settings_of(fault, seed)
     identification = folder / IDENTIFICATION_FILE
     made = (folder / "summary.json").is_file() and identification.is_file()
-    if not (made and "bias" in json.loads(identification.read_text(encoding="utf-8"))):
+    if not (made and "heat" in (json.loads(identification.read_text(encoding="utf-8")).get("bias") or {})):
         if folder.exists():
             shutil.rmtree(folder)
         run_commissioning(settings, folder, report=False)
@@ -283,8 +276,9 @@ def page(rows: list[dict[str, object]], wall: float) -> str:
         + (", fewer than the 8 the acceptance asks for" if above < 8 else "")
         + f": the screws' faults on the twin stay within {max(_ratio(r) for r in twin):.2f}×, the "
         f"identification already refusing {refused} of their {len(twin)} runs as `model-inadequate` (accepted "
-        "here all the same); where the screws are built worse than declared, the fit's χ²/ν (10–15) inflates "
-        "its covariance and the statement grows with the fault.",
+        "here all the same); where the screws are built worse than declared, the fit's χ², far above what the "
+        "declared sources add to it, inflates its covariance (conventions §17) and the statement grows with the "
+        "fault.",
         "",
         "How the check is made (`calib/checks/ballbar_plan.py`): each circle's G is the span of the trace's "
         "harmonics 2–4 about the least-squares circle (ISO 230-4's G of every reading is reported beside it: "

@@ -48,8 +48,8 @@ RUNS = Path("runs") / "setups"
 SEEDS = range(5)
 MC_SEEDS = 50
 #: Changes whenever a Monte Carlo run would come out differently (v2: measured by the set-up's procedure; v3: the
-#: statement declared for the machine measured, :data:`IDEAL_USE`).
-MC_VERSION = "v3"
+#: statement declared for the machine measured, :data:`IDEAL_USE`; v4: the fit's heat, joints' test, χ²'s expectation).
+MC_VERSION = "v4"
 #: The predicted table's machine at use (conventions §17): the declared screws, the declared heat over a 1 h working
 #: period and a 100 mm tool, no play declared (its budgets have none).
 USE = UseConditions(lost_motion=0.0)

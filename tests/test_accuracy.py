@@ -12,15 +12,15 @@ from calib.acquisition.measurements import MeasurementWriter, read_measurements
 from calib.cli import EXIT_OK, EXIT_REFUSED, main
 from calib.design import cached_design
 from calib.estimation.accuracy import lead_sensitivities, per_axis_sigma, predict_accuracy, uniform_lead_effect
-from calib.estimation.adequacy import chi2_survival, residual_null, score_test
+from calib.estimation.adequacy import chi2_survival, diagnose, residual_null, score_test
 from calib.estimation.identification import identify
 from calib.estimation.result import IdentificationStatus
 from calib.estimation.use import UseConditions
 from calib.machine.workspace import Workspace
 from calib.run.procedure import run_procedure
-from calib.setup.budget import ErrorBudget
+from calib.setup.budget import ErrorBudget, thermal_factor
 from testbed import HardwareOptions, KinematicTwin, draw_true_machine
-from testbed.imperfections import Imperfections, LeadError, ThermalGrowth
+from testbed.imperfections import Imperfections, JointGeometry, LeadError, ThermalGrowth
 from testbed.lab.at_use import MachineState
 from testbed.lab.commission import CommissionSettings, run_commissioning
 from testbed.lab.evaluation import volume_check
@@ -110,7 +110,8 @@ def test_a_lead_error_beyond_the_declared_class_is_refused_as_model_inadequate(d
     assert np.allclose(test.estimates, centred, atol=0.25 * np.abs(centred).max())
     clean = identify(design, _measure(design, truth, plan, tmp_path / "clean.csv"), use=NO_PLAY)
     assert clean.status is IdentificationStatus.OK and clean.chi2_p > 1e-3
-    assert {t.name for t in clean.signatures} == {"lead", "drift"} and all(t.p > 1e-3 for t in clean.signatures)
+    assert {t.name for t in clean.signatures} == {"lead", "drift", "joints"}
+    assert all(t.p > 1e-3 for t in clean.signatures)
 
 
 def test_the_statement_draws_the_lead_as_it_shifted_the_fit_and_as_it_acts_at_use(design, tmp_path):
@@ -146,6 +147,28 @@ def test_the_statement_draws_the_lead_as_it_shifted_the_fit_and_as_it_acts_at_us
     assert not np.allclose(at_use_only, lead_tool, atol=0.1 * np.abs(lead_tool).max())  # the shift matters
 
 
+def test_the_fit_records_how_the_heat_while_measuring_moved_it(design, tmp_path):
+    # legs drifting within the declared stability during the run: the fit moves by ∂θ̂/∂(rate) · rate (the rows'
+    # times about their mean; each leg offset takes its growth to the mean time besides), which the statement draws
+    # with the same rates as drift the legs at use (large rates: the twin's short run and its noise, which alone
+    # moves this fit by ~0.3 mm between seeds, are ~30 % of the shift)
+    truth, plan = draw_true_machine(design, 5), cached_design(design, "C1", 3, 60)
+    rates = np.array([400.0, -200.0, 300.0, -400.0, 100.0, 200.0]) * 1e-3  # mm/h
+    budget, fits = ErrorBudget(thermal_drift=0.4), {}
+    for name, imperfections in (
+        ("clean", Imperfections()),
+        ("heat", Imperfections(thermal=ThermalGrowth(drift_um_per_hour=rates * 1e3))),
+    ):
+        data = _measure(design, truth, plan, tmp_path / f"{name}.csv", imperfections)
+        fits[name] = identify(design, data, budget=budget, use=NO_PLAY)
+    heated = fits["heat"]  # (the lead's test takes such heat for screws: the verdict is not what is tested here)
+    assert heated.bias.heat.shape == (len(heated.parameters), 6)
+    expected = heated.bias.heat @ rates
+    expected[[heated.parameters.index(f"q_off{leg}") for leg in range(1, 7)]] += rates * np.mean(data.time) / 3600.0
+    moved = heated.values - fits["clean"].values
+    assert np.linalg.norm(moved - expected) < 0.4 * np.linalg.norm(expected)  # none: 1×, the other sign: 2×
+
+
 def test_legs_that_drift_during_the_run_are_refused_unless_the_drift_is_declared(design, tmp_path):
     truth = draw_true_machine(design, 6)
     plan = cached_design(design, "C1", 3, 60)
@@ -160,6 +183,22 @@ def test_legs_that_drift_during_the_run_are_refused_unless_the_drift_is_declared
     # declared as the shop's stability, the same drift is no signature (χ² alone then judges the fit)
     declared = identify(design, data, budget=ErrorBudget(thermal_drift=0.2))
     (test,) = [t for t in declared.signatures if t.name == "drift"]
+    assert test.p > 1e-3
+
+
+def test_joints_worn_beyond_their_declaration_are_refused_by_their_signature(design, tmp_path):
+    # universal joints whose axes miss each other by 60 µm, on a machine declared with point joints: the leg
+    # length error that follows the pose is named, and declared at that size it is no signature
+    truth, plan = draw_true_machine(design, 6), cached_design(design, "C1", 3, 60)
+    offsets = np.array([60.0, -60.0, 60.0, -60.0, 60.0, -60.0])  # µm
+    worn = Imperfections(joints=JointGeometry(axis_offset_um=offsets))
+    data = _measure(design, truth, plan, tmp_path / "worn.csv", worn)
+    refused = identify(design, data, use=UseConditions(lost_motion=0.0, joint_offset=0.0))
+    (test,) = [t for t in refused.signatures if t.name == "joints"]
+    assert test.p < 1e-3 and test.unit == "µm" and refused.status is IdentificationStatus.MODEL_INADEQUATE
+    assert "joints' pose" in refused.message and "--joint-offset-um" in refused.message
+    declared = identify(design, data, use=UseConditions(lost_motion=0.0, joint_offset=0.06))
+    (test,) = [t for t in declared.signatures if t.name == "joints"]
     assert test.p > 1e-3
 
 
@@ -202,6 +241,41 @@ def test_chi2_is_held_to_the_declared_sources_the_equations_covariance_leaves_ou
     # nothing declared (or nothing the fit cannot take): the plain χ²_ν
     taken = residual_null(jacobian, 280, {"lead": jacobian[:, :3] * 0.1})
     assert taken.survival(300.0) == pytest.approx(chi2_survival(300.0, 280), rel=1e-9)
+
+
+def test_the_chi2_test_holds_the_heat_the_statement_draws_mostly_shared_between_the_legs():
+    # a fit's residual under heat: legs drifting alike (as the statement draws) pass at the stated rate; legs
+    # drifting each on its own at the declared σ are more than the declaration carries, and refused
+    rng = np.random.default_rng(12)
+    rows, unknowns = 120, 20
+    offsets = rng.normal(size=(2 * rows, 6))
+    offsets -= 0.9 * offsets.mean(axis=1, keepdims=True)  # the rows see the legs' differences more than their sum
+    jacobian = np.column_stack([rng.normal(size=(2 * rows, unknowns - 6)), offsets])  # the leg offsets are unknowns
+    hours = np.linspace(0.0, 2.0, rows)
+    budget = ErrorBudget(lead_ppm=0.0, thermal_drift=0.0005)  # 0.5 µm/h
+    null = diagnose(
+        jacobian,
+        np.zeros(2 * rows),
+        lambda x: x / 1e-3,
+        offsets,
+        np.zeros((rows, 6)),
+        hours * 3600.0,
+        2,
+        budget,
+        dof=2 * rows - unknowns,
+    ).null
+    assert null.sources == ("heat",)
+    q = np.linalg.qr(jacobian)[0]
+    drift = np.repeat(hours - hours.mean(), 2)[:, None] * offsets / 1e-3  # (m, 6) whitened, per mm/h
+
+    def refused(rates: np.ndarray) -> float:  # (draws, 6) mm/h
+        residuals = rng.normal(size=(len(rates), 2 * rows)) + rates @ drift.T
+        residuals -= (residuals @ q) @ q.T
+        return float(np.mean([null.survival(value) < 0.01 for value in np.sum(residuals**2, axis=1)]))
+
+    alike = rng.normal(size=(2000, 6)) @ thermal_factor().T * budget.thermal_drift
+    assert refused(alike) < 0.02
+    assert refused(rng.normal(size=(2000, 6)) * budget.thermal_drift) > 0.2
 
 
 def test_over_tolerance_is_refused_and_accept_writes_the_machine_with_its_verdict(design, tmp_path, capsys):

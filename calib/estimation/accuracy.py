@@ -167,7 +167,8 @@ class PredictedAccuracy:
 
 @dataclasses.dataclass(frozen=True)
 class MeasurementBias:
-    """How a lead error during the measurement shifts the fitted parameters (first order).
+    """How the systematic sources during the measurement — the lead, the joints, the heat — shift the fitted
+    parameters (first order).
 
     A leg whose screw lead is off by a scale s_i is longer than read by s_i × its
     extension at every reading. The fit absorbs what of that it can into the
@@ -181,10 +182,14 @@ class MeasurementBias:
         ∂θ̂/∂s_i of the statement's parameters.
     at_use : (p, 6) ndarray, optional
         ∂θ̂/∂ of each universal joint's axis offset (:func:`calib.estimation.use.systematic_leg_errors`).
+    heat : (p, 6) ndarray, optional, mm per mm/h
+        ∂θ̂/∂ of each leg's thermal drift rate while measuring (the rows' times about their mean): the same
+        rates drift the legs at use (:func:`calib.estimation.use.use_errors`).
     """
 
     lead: np.ndarray
     at_use: np.ndarray | None = None
+    heat: np.ndarray | None = None
 
 
 def fitted_shift(whitened_jacobian: np.ndarray, whitened_columns: np.ndarray) -> np.ndarray:
@@ -279,7 +284,7 @@ def statement_draws(
         return StatementDraws(errors, turns, variance)
     # the errors above as actual − commanded (their sign is a draw's), with the sources at use
     budget = budget or ErrorBudget()
-    shift = None if bias is None else bias.at_use
+    shift, heat = (None, None) if bias is None else (bias.at_use, bias.heat)
     legs = leg_error_maps(model, poses, np.array(points))
     extra, extra_turns = use_errors(
         model,
@@ -294,6 +299,7 @@ def statement_draws(
         shift,
         draws,
         rng,
+        heat,
     )
     return StatementDraws(extra - errors, extra_turns - turns, variance, use.lost_at_use(draws, rng), legs[0])
 

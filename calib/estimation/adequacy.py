@@ -34,7 +34,7 @@ import scipy.linalg
 import scipy.special
 
 from calib.estimation.accuracy import fitted_shift
-from calib.setup.budget import ErrorBudget
+from calib.setup.budget import ErrorBudget, thermal_factor
 
 #: Singular values of Z⊥ below this fraction of the largest are directions the model already has.
 DIRECTION_TOLERANCE = 1e-6
@@ -64,7 +64,8 @@ class ResidualNull:
     """How large χ² of a fit's whitened residuals is under its error model, the declared sources the equations'
     covariance leaves out included (conventions §17).
 
-    Those sources (each leg's lead scale, thermal drift rate and joint offset, at their declared σ) move the
+    Those sources (each leg's lead scale, thermal drift rate and joint offset, at their declared σ, the drift
+    rates correlated as :func:`calib.setup.budget.thermal_factor` says) move the
     whitened residual by Z b, b ~ N(0, I); what of Z the fit cannot take, Z⊥ = (I − P_J) Z with singular
     values s_j, stays. The residual's covariance is then I on ν − k directions and 1 + s_j² on k: χ² is a sum
     of weighted χ²₁, taken as g·χ²_h with its mean and variance (Welch–Satterthwaite).
@@ -134,7 +135,8 @@ class SignatureTest:
     Attributes
     ----------
     name : str
-        ``"lead"`` (residual against each leg's extension) or ``"drift"`` (against machine time).
+        ``"lead"`` (residual against each leg's extension), ``"drift"`` (against machine time) or ``"joints"``
+        (against each joint's pose-dependent error).
     statistic : float
         T, χ²-distributed with ``dof`` under the error model.
     dof : int
@@ -225,6 +227,30 @@ def error_columns(
     return columns
 
 
+@dataclasses.dataclass(frozen=True)
+class Diagnosis:
+    """What :func:`diagnose` finds of a solved fit, in its unknowns (u).
+
+    Attributes
+    ----------
+    lead : (u, 6) ndarray
+        ∂θ̂/∂s of each leg's lead scale (:func:`calib.estimation.accuracy.fitted_shift`).
+    at_use : (u, e) ndarray or None
+        ∂θ̂/∂ of each systematic source the statement holds at use (None without ``systematic``).
+    heat : (u, 6) ndarray or None, mm per mm/h
+        ∂θ̂/∂ of each leg's drift rate (None without machine time).
+    tests : tuple of SignatureTest
+    null : ResidualNull
+        χ²'s distribution under the declared sources.
+    """
+
+    lead: np.ndarray
+    at_use: np.ndarray | None
+    heat: np.ndarray | None
+    tests: tuple[SignatureTest, ...]
+    null: ResidualNull
+
+
 def diagnose(
     whitened_jacobian: np.ndarray,
     whitened_residuals: np.ndarray,
@@ -238,46 +264,51 @@ def diagnose(
     *,
     dof: int,
     joint_offset: float = 0.0,
-) -> tuple[np.ndarray, np.ndarray | None, tuple[SignatureTest, ...], ResidualNull]:
-    """Every signature's score test at a solved fit, and how the legs' lead during the measurement shifted its
-    unknowns, the plate's fit and a set-up's alike.
+) -> Diagnosis:
+    """Every signature's score test at a solved fit, χ²'s distribution, and how the legs' lead, the joints and the
+    heat during the measurement shifted its unknowns, the plate's fit and a set-up's alike.
 
     ``whitened_jacobian`` (m, u) and ``whitened_residuals`` (m,) at the solution; ``whiten`` makes
     unwhitened columns (arguments as :func:`error_columns`) rows of the whitened system (a set-up's:
     with zeros for its priors' rows); ``budget``: each signature's declared spread (lead, thermal drift).
     The extra parameters: ``lead``, a leg's length error proportional to its extension, a scale (ppm),
     in its five differences between legs (⊥ the common scale, which is no error a plate can see);
-    ``drift``, proportional to machine time (µm/h).
+    ``drift``, proportional to machine time (µm/h); ``joints``, each universal joint's axis offset, the
+    leg-length error that changes with pose (µm, prior ``joint_offset``).
 
     ``systematic`` (n, 6, e): each row's leg-length errors per unit of the sources the statement holds at
     use (:func:`calib.estimation.use.systematic_leg_errors`).
 
     Returns
     -------
-    shift, at_use, tests : (u, 6) ndarray, (u, e) ndarray or None, tuple of SignatureTest
-        ∂θ̂/∂s of each leg's lead scale (:func:`calib.estimation.accuracy.fitted_shift`), ∂θ̂/∂ of each
-        systematic source (None without ``systematic``), and the tests.
+    Diagnosis
+        How the lead, the systematic sources and the heat shifted the unknowns, the tests, χ²'s distribution.
     """
     columns = error_columns(offset_columns, extensions, time_s, equations_per_row)
+    if systematic is not None:
+        rows = np.repeat(np.asarray(systematic, dtype=float), equations_per_row, axis=0)  # (m, 6, e)
+        columns["joints"] = np.einsum("mi,mie->me", offset_columns, rows)
     differences = scipy.linalg.null_space(np.ones((1, 6)))  # (6, 5), orthonormal
     signatures = {"lead": (columns["lead"] @ differences, differences, "ppm", 1e6)}
     if "drift" in columns:
         signatures["drift"] = (columns["drift"], np.eye(6), "µm/h", 1e3)
-    priors = {"lead": budget.lead_sigma, "drift": budget.thermal_drift}
+    if "joints" in columns:
+        signatures["joints"] = (columns["joints"], np.eye(columns["joints"].shape[1]), "µm", 1e3)
+    priors = {"lead": budget.lead_sigma, "drift": budget.thermal_drift, "joints": joint_offset}
     tests = []
     for name, (extra, basis, unit, factor) in signatures.items():  # per-leg values: basis @ parameters × factor
         statistic, directions, p, estimates = score_test(
             whitened_jacobian, whitened_residuals, whiten(extra), priors[name]
         )
         tests.append(SignatureTest(name, statistic, directions, p, tuple((basis @ estimates * factor).tolist()), unit))
-    declared = {"lead": whiten(columns["lead"]) * budget.lead_sigma}
+    declared, heat, at_use = {"lead": whiten(columns["lead"]) * budget.lead_sigma}, None, None
     if "drift" in columns:
-        declared["heat"] = whiten(columns["drift"]) * budget.thermal_drift
-    at_use = None
-    if systematic is not None:
-        rows = np.repeat(np.asarray(systematic, dtype=float), equations_per_row, axis=0)  # (m, 6, e)
-        joints = whiten(np.einsum("mi,mie->me", offset_columns, rows))
+        drift = whiten(columns["drift"])
+        declared["heat"] = drift @ thermal_factor() * budget.thermal_drift  # correlated as the statement draws it
+        heat = fitted_shift(whitened_jacobian, drift)
+    if "joints" in columns:
+        joints = whiten(columns["joints"])
         at_use = fitted_shift(whitened_jacobian, joints)
         declared["joints"] = joints * joint_offset
     null = residual_null(whitened_jacobian, dof, declared)
-    return fitted_shift(whitened_jacobian, whiten(columns["lead"])), at_use, tuple(tests), null
+    return Diagnosis(fitted_shift(whitened_jacobian, whiten(columns["lead"])), at_use, heat, tuple(tests), null)

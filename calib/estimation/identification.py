@@ -240,17 +240,17 @@ def _solve(problem: _Problem, max_nfev: int, jacobian: str):
 
 
 def _estimates(
-    problem: _Problem, solution, whitened: np.ndarray
+    problem: _Problem, solution, whitened: np.ndarray, expected: float
 ) -> tuple[np.ndarray, np.ndarray, dict[str, tuple[float, float]], tuple[str, ...]]:
     """Parameter values and covariance at the solution, the legs' offsets as an extending approach sees them;
     each estimated leg's lost motion and its standard error, and the legs whose lost motion ended at its bound.
 
     The leg offsets reported are q_off − β (the lag β taken off): what an
     extending approach reaches, what the unidirectional approach identifies
-    directly, and what the calibrated machine file holds.
+    directly, and what the calibrated machine file holds. ``expected``: χ²'s mean under the error model.
     """
     p = len(problem.free)
-    covariance = fit_covariance(whitened, 2.0 * float(solution.cost), problem.dof)
+    covariance = fit_covariance(whitened, 2.0 * float(solution.cost), expected)
     backlash, at_bound = lost_motions(problem.legs, solution, covariance, p)
     transform = _to_parameters(problem, covariance.shape[0])
     return transform @ solution.x, transform @ covariance @ transform.T, backlash, at_bound
@@ -266,7 +266,8 @@ def _to_parameters(problem: _Problem, unknowns: int) -> np.ndarray:
 def _diagnostics(
     problem: _Problem, theta: np.ndarray, jacobian: np.ndarray, whitened: np.ndarray
 ) -> tuple[MeasurementBias | None, tuple[SignatureTest, ...], ResidualNull]:
-    """How the legs' lead during the measurement shifts the solved fit, its signature tests and χ²'s
+    """How the legs' lead, the joints and the heat during the measurement shift the solved fit, its signature tests
+    and χ²'s
     distribution (:func:`calib.estimation.adequacy.diagnose`; ``jacobian`` σ-weighted at ``theta``, and
     whitened); if a leg offset is held fixed, no shift and no tests, and χ²'s distribution without the
     declared sources."""
@@ -276,7 +277,7 @@ def _diagnostics(
     residuals = problem.whiten(problem.system.residuals(theta))
     m, k = problem.measurements, problem.operator.n_equations
     systematic = systematic_leg_errors(problem.model, problem.row_poses)
-    shift, at_use, signatures, null = diagnose(
+    found = diagnose(
         whitened,
         residuals,
         problem.whiten,
@@ -290,7 +291,8 @@ def _diagnostics(
         joint_offset=problem.use.joint_offset,
     )
     transform = _to_parameters(problem, jacobian.shape[1])
-    return MeasurementBias(lead=transform @ shift, at_use=transform @ at_use), signatures, null
+    heat = None if found.heat is None else transform @ found.heat
+    return MeasurementBias(transform @ found.lead, transform @ found.at_use, heat), found.tests, found.null
 
 
 def identify(
@@ -384,7 +386,8 @@ def identify(
         solution, cost_history, value_history = _solve(problem, 200 if max_nfev is None else max_nfev, jacobian)
         at_solution = problem.system.jacobian(solution.x)  # σ-weighted, not whitened
         whitened = problem.whiten(at_solution)
-        values, covariance, backlash, at_bound = _estimates(problem, solution, whitened)
+        bias, signatures, null = _diagnostics(problem, solution.x, at_solution, whitened)
+        values, covariance, backlash, at_bound = _estimates(problem, solution, whitened, null.mean)
     except KinematicsError as error:
         message = f"{source}: the solver left the workspace ({error})"
         return problem.result(IdentificationStatus.NOT_CONVERGED, message, rank=rank)
@@ -396,7 +399,6 @@ def identify(
         problem.warnings.append(at_bound_note(at_bound))
 
     def assess(geometry: Geometry) -> dict[str, object]:
-        bias, signatures, null = _diagnostics(problem, solution.x, at_solution, whitened)
         poses = workspace.poses(geometry)
         accuracy = predict_accuracy(
             geometry,

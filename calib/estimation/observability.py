@@ -445,11 +445,12 @@ def parameter_covariance(matrix: np.ndarray) -> np.ndarray:
     return (vt.T / singular**2) @ vt
 
 
-def fit_covariance(matrix: np.ndarray, chi2: float, dof: int) -> np.ndarray:
+def fit_covariance(matrix: np.ndarray, chi2: float, expected: float) -> np.ndarray:
     """The covariance of a solved fit's unknowns from its whitened Jacobian (n, m): :func:`parameter_covariance`,
-    inflated by χ²/ν where that exceeds 1 (the data scatter more than the error model says). One rule for the
-    plate's fit and a set-up's."""
-    return parameter_covariance(matrix) * (max(1.0, chi2 / dof) if dof > 0 else 1.0)
+    inflated by χ² over its ``expected`` value where that exceeds 1 (the data scatter more than the error model
+    says). ``expected``: ν and what the declared sources the statement holds add (``ResidualNull.mean``), so
+    those are not counted twice. One rule for the plate's fit and a set-up's."""
+    return parameter_covariance(matrix) * (max(1.0, chi2 / expected) if expected > 0 else 1.0)
 
 
 def operator_sigma(operator: ConstraintOperator, height_sigma: float, lever: float) -> np.ndarray:

@@ -43,6 +43,12 @@ SIGNATURE_CAUSES = {
         "machine time: the legs grow or shrink during the run",
         "Warm the machine up first, keep the shop's temperature steady, or measure in a shorter run",
     ),
+    "joints": (
+        "the joints' pose: universal-joint axis offsets beyond the declared joint accuracy, or another leg "
+        "error that follows the pose (an undeclared payload's deflection shows so too)",
+        "Check the joints for wear and that the payload is declared (--payload-kg, --leg-stiffness-n-per-um), "
+        "or declare the joint accuracy they have (--joint-offset-um)",
+    ),
 }
 #: Rows named by :func:`worst_rows`.
 WORST_ROWS = 5
@@ -141,10 +147,12 @@ class IdentificationResult:
     normalised : (n, k) ndarray
         Residual ÷ σ of each equation (its marginal σ; rows are named by it).
     signatures : tuple of SignatureTest
-        Whether the residual follows the legs' extensions (lead) or machine time
-        (drift) more than chance allows (:mod:`calib.estimation.adequacy`; converged fits only).
+        Whether the residual follows the legs' extensions (lead), machine time (drift) or the joints'
+        pose-dependent error (joints) more than chance allows (:mod:`calib.estimation.adequacy`; converged
+        fits only).
     bias : MeasurementBias or None
-        How the legs' lead during the measurement shifted ``values`` (the statement draws it).
+        How the legs' lead, the joints and the heat during the measurement shifted ``values`` (the statement
+        draws it).
     setup : str or None
         The set-up of references the fit is over (None: the plate's ``operator``).
     units : tuple of str

@@ -162,7 +162,7 @@ def assess_setup(
         if estimated:  # the leg offsets as the fit reports them, q_off − β
             transform = to_reported(len(columns), len(columns), [offset_columns[leg] for leg in estimated], len(names))
             full, shift, at_use = transform @ full @ transform.T, transform @ shift, transform @ at_use
-        accuracy = _statement(geometry, setup, names, parameters, full, budget, workspace, shift, use, at_use)
+        accuracy = _statement(geometry, setup, names, parameters, full, budget, workspace, use, shift, at_use, None)
     return SetupAssessment(setup.name, len(rows.poses), len(columns), rank, vt[rank:].T, columns, accuracy, full)
 
 
@@ -180,18 +180,20 @@ def _statement(
     covariance: np.ndarray,
     budget: ErrorBudget,
     workspace: Workspace,
-    shift: np.ndarray,
     use: UseConditions,
+    shift: np.ndarray,
     at_use: np.ndarray | None,
+    heat: np.ndarray | None,
 ) -> PredictedAccuracy:
     """The statement of §17 from a set-up's covariance: the machine's parameters, and with the lead
     model the estimated lead scales (jointly, as the controller compensates them) instead of the declared lead
     (without it, the declared lead at use and as it shifted the fit: ``shift`` (u, 6), ∂θ̂/∂s); at ``use``, with
-    ``at_use`` (u, 6) how the joints' axis offsets shifted the fit (:func:`calib.estimation.adequacy.diagnose`)."""
+    ``at_use`` (u, 6) and ``heat`` (u, 6) how the joints' axis offsets and the legs' drift shifted the fit
+    (:func:`calib.estimation.adequacy.diagnose`)."""
     chosen = [*parameters, *(LEAD_SCALES if setup.lead_model else ())]
     keep = [names.index(name) for name in chosen]
     lead = np.zeros((len(keep), 6)) if setup.lead_model else shift[keep]
-    bias = MeasurementBias(lead, None if at_use is None else at_use[keep])
+    bias = MeasurementBias(lead, *(None if extra is None else extra[keep] for extra in (at_use, heat)))
     lead_sigma = 0.0 if setup.lead_model else budget.lead_sigma
     poses = workspace.poses(geometry)
     return predict_accuracy(
@@ -371,7 +373,21 @@ def identify_setup(
     rank, unobservable = setup_identifiability(setup, data, columns, final)
     if unobservable:  # determined at the start, not at the solution
         return _rank_refusal(fit, rank, unobservable, " (at the solution)", nfev=solution.nfev)
-    covariance = fit_covariance(final, 2.0 * float(solution.cost), fit.dof)
+    offsets = reference_jacobian(*unpack(solution.x), parameters)[0][:, offset_columns]
+    found = diagnose(
+        final,
+        residuals(solution.x),
+        _whitening(whitener, len(final) - len(offsets)),
+        offsets,
+        data.dq,
+        data.time,
+        1,
+        budget,
+        systematic_leg_errors(model, rows.poses),
+        dof=fit.dof,
+        joint_offset=fit.use.joint_offset,
+    )
+    covariance = fit_covariance(final, 2.0 * float(solution.cost), found.null.mean)
     values, backlash, at_bound, transform = solution.x, {}, (), None
     if lag is not None:  # each leg's lost motion, and the leg offsets as an extending approach reaches them
         backlash, at_bound = lost_motions(estimated, solution, covariance, u)
@@ -382,26 +398,11 @@ def identify_setup(
     residual = misfit(solution.x)
 
     def assess(geometry: Geometry) -> dict[str, object]:
-        offsets = reference_jacobian(*unpack(solution.x), parameters)[0][:, offset_columns]
-        whiten = _whitening(whitener, len(final) - len(offsets))
-        systematic = systematic_leg_errors(model, rows.poses)
-        shift, at_use, signatures, null = diagnose(
-            final,
-            residuals(solution.x),
-            whiten,
-            offsets,
-            data.dq,
-            data.time,
-            1,
-            budget,
-            systematic,
-            dof=fit.dof,
-            joint_offset=fit.use.joint_offset,
-        )
+        shifts = [found.lead, found.at_use, found.heat]
         if transform is not None:
-            shift, at_use = transform @ shift, None if at_use is None else transform @ at_use
-        accuracy = _statement(geometry, setup, names, parameters, covariance, budget, workspace, shift, fit.use, at_use)
-        return {"accuracy": accuracy, "signatures": signatures, "chi2_null": null}
+            shifts = [None if shift is None else transform @ shift for shift in shifts]
+        accuracy = _statement(geometry, setup, names, parameters, covariance, budget, workspace, fit.use, *shifts)
+        return {"accuracy": accuracy, "signatures": found.tests, "chi2_null": found.null}
 
     return fit.conclude(
         solution,

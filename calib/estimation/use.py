@@ -23,7 +23,9 @@ each declared source the controller cannot compensate (conventions §17):
   rate (σ, mm/h) from the middle of the measuring to the end of the period, the
   datum taken at its start — mostly alike (the shop's air and the screws' warming
   at a working speed reach every leg), each leg on its own by
-  :data:`THERMAL_OWN_SHARE` of it (their lengths and speeds differ);
+  :data:`calib.setup.budget.THERMAL_OWN_SHARE` of it (their lengths and speeds differ);
+  the same rates drifted the legs while measuring, and what of that the fit took into
+  the geometry is taken off (:class:`MeasurementBias` ``heat``);
 - **the payload's deflection**: each leg's force from the statics of the declared
   payload (:mod:`calib.machine.statics`) over its stiffness, at use, less what of
   it the fit absorbed while measuring under the same load.
@@ -48,6 +50,7 @@ from calib.machine.geometry import Geometry
 from calib.machine.kinematics import inverse_kinematics, leg_vectors
 from calib.machine.rotation import angular_velocity_map, rotation_matrix
 from calib.machine.statics import Payload, leg_deflections
+from calib.setup.budget import THERMAL_OWN_SHARE
 
 LEG_OFFSETS = tuple(f"q_off{i}" for i in range(1, 7))
 #: The directions a contour's legs arrive from: every one of the 2⁶ combinations (1: retracting).
@@ -58,8 +61,6 @@ WORKING_PERIOD_H = 1.0
 TOOL_LENGTH = 100.0
 #: Default screw lead (the periodic error's period), mm.
 LEAD_PITCH = 10.0
-#: The share of the declared thermal drift each leg has on its own, beside the part every leg shares.
-THERMAL_OWN_SHARE = 0.25
 #: Draws at a time when the directions are searched (memory: draws × rows × 64 × 3).
 CHUNK = 25
 
@@ -281,6 +282,7 @@ def use_errors(
     shift: np.ndarray | None,
     draws: int,
     rng: np.random.Generator,
+    heat_shift: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """The errors at use (draws, P, n, 3), mm, and turns (draws, n, 3), rad, of every source but the directions.
 
@@ -288,7 +290,8 @@ def use_errors(
     ``parameter_maps``: ∂(point)/∂ρ (P, n, 3, p) and ∂(turn)/∂ρ (n, 3, p), relative to home, of the
     statement's parameters ``names``; ``leg_maps``: :func:`leg_error_maps` at ``poses`` and ``points``;
     ``shift`` (p, 6): ∂θ̂/∂ of each joint's axis offset while measuring
-    (:func:`systematic_leg_errors`), None where the fit did not give it (the joints then at use alone).
+    (:func:`systematic_leg_errors`), None where the fit did not give it (the joints then at use alone);
+    ``heat_shift`` (p, 6): ∂θ̂/∂ of each leg's drift rate while measuring (mm per mm/h), likewise for the heat.
     """
     tool, turn = leg_maps
     extensions = inverse_kinematics(model, poses)  # (n, 6) encoder travel, mm
@@ -301,8 +304,8 @@ def use_errors(
     phase = rng.uniform(0.0, 2.0 * np.pi, (draws, 6))
     legs += amplitude[:, None] * np.sin(2.0 * np.pi * extensions[None] / use.lead_pitch + phase[:, None])
     hours = use.working_period_h + use.elapsed_h
-    shared = rng.standard_normal((draws, 1)) * drift * hours
-    thermal = shared + rng.standard_normal((draws, 6)) * THERMAL_OWN_SHARE * drift * hours
+    rates = (rng.standard_normal((draws, 1)) + rng.standard_normal((draws, 6)) * THERMAL_OWN_SHARE) * drift  # mm/h
+    thermal = rates * hours
     errors = np.einsum("pnai,dni->dpna", tool, legs)
     turns = np.einsum("nai,dni->dna", turn, legs)
     errors, turns = errors - errors[:, :, :1], turns - turns[:, :1]  # the datum: a part is cut from home's
@@ -310,8 +313,9 @@ def use_errors(
     # of it taken off at home: at least what the truth's datum at the period's start leaves (conventions §17)
     errors += np.einsum("pnai,di->dpna", tool, thermal)
     turns += np.einsum("nai,di->dna", turn, thermal)
-    if shift is not None:  # the fit, measuring the same sources, moved the geometry: it commands with that
-        moved = factors @ shift.T  # (draws, p)
+    # the fit, measuring the same joints and heat, moved the geometry: it commands with that
+    moved = (0.0 if shift is None else factors @ shift.T) + (0.0 if heat_shift is None else rates @ heat_shift.T)
+    if shift is not None or heat_shift is not None:  # (draws, p)
         errors -= np.einsum("pnaq,dq->dpna", parameter_maps[0], moved)
         turns -= np.einsum("naq,dq->dna", parameter_maps[1], moved)
     return errors, turns

@@ -460,15 +460,17 @@ def identification_to_dict(result: IdentificationResult) -> dict[str, object]:
 
 
 def _bias_dict(bias: MeasurementBias) -> dict[str, object]:
-    """How the fit's systematic sources shifted it (∂θ̂/∂s per leg's lead scale, ∂θ̂/∂ per joint's offset)."""
-    return {"lead": bias.lead.tolist(), "at_use": None if bias.at_use is None else bias.at_use.tolist()}
+    """How the fit's systematic sources shifted it (∂θ̂/∂s per leg's lead scale, ∂θ̂/∂ per joint's offset and per
+    leg's drift rate)."""
+    extra = {name: None if getattr(bias, name) is None else getattr(bias, name).tolist() for name in ("at_use", "heat")}
+    return {"lead": bias.lead.tolist(), **extra}
 
 
 def _bias(data: dict[str, object] | None) -> MeasurementBias | None:
     if not data:
         return None
-    at_use = data.get("at_use")
-    return MeasurementBias(_array(data["lead"]), None if at_use is None else _array(at_use))
+    extra = [data.get(name) for name in ("at_use", "heat")]  # files before the heat's: none
+    return MeasurementBias(_array(data["lead"]), *(None if value is None else _array(value) for value in extra))
 
 
 def identification_from_dict(data: dict[str, object]) -> IdentificationResult:

@@ -45,6 +45,16 @@ BUDGET_UNITS = {"lead_ppm": "ppm", "thermal_drift": "mm/h"}
 TABLE_PV_SIGMAS = 4.1
 #: The table field's long and short correlation lengths as shares of the table's smaller side.
 TABLE_CORRELATION_SHARES = (0.5, 0.12)
+#: The share of the declared thermal drift each leg has on its own, beside the part every leg shares
+#: (the shop's air and the screws' warming at a working speed reach every leg; their lengths and speeds differ).
+THERMAL_OWN_SHARE = 0.25
+
+
+def thermal_factor() -> np.ndarray:
+    """(6, 6) F with F Fᵀ the legs' drift rates' covariance in units of the declared σ²: a shared part of 1, each
+    leg's own of :data:`THERMAL_OWN_SHARE` (what the statement draws and the χ² test holds; a leg's marginal σ is
+    1.03 × the declared)."""
+    return np.linalg.cholesky(np.ones((6, 6)) + THERMAL_OWN_SHARE**2 * np.eye(6))
 
 
 def surface_covariance(points: np.ndarray, flatness: float, side: float) -> np.ndarray:
@@ -91,7 +101,8 @@ class ErrorBudget:
         The class's tolerance of the travel within one revolution, v2πp (default P3's 6 µm).
     thermal_drift : float, mm/h
         Declared thermal stability of each leg during a run (1σ of its drift rate): not in
-        the equations' covariance, but the prior of the fit's drift test (:mod:`calib.estimation.adequacy`).
+        the equations' covariance, but the prior of the fit's drift test (:mod:`calib.estimation.adequacy`);
+        mostly shared between the legs (:func:`thermal_factor`).
     table_side : float, mm
         The table's smaller side, which sets the field's correlation lengths (default the default table's).
     """

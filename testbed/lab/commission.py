@@ -75,8 +75,10 @@ class CommissionSettings:
     planes, the physics testbed, the default sensing (:mod:`calib.defaults`:
     5 µm table, 1 µm indicators, ±2 µm acceptance), the paper's approach.
     ``ideal``: the ``ideal`` profile and exact sensing. ``backlash`` (mm), when
-    given, overrides the profile's lost motion on every leg, as a
-    ``profile_overrides`` entry ``"table.key": value`` overrides that key.
+    given, overrides the profile's lost motion on every leg (built and declared so); a
+    ``profile_overrides`` entry ``"table.key": value`` builds this machine with that key
+    overridden, while the run still declares the profile's class (a machine that departs
+    from its class, which its checks are there to see).
     ``compare_approaches``: also measure the paper's and the unidirectional
     approach on the kinematic twin for the report (:func:`compare_approaches`;
     off by default: it measures the run twice more).
@@ -172,13 +174,14 @@ class CommissionSettings:
         """The lost motion the controller is told, mm: the option's, or the profile's class (none when ideal)."""
         if self.ideal:
             return 0.0
-        return declared_play(self.imperfection_profile()) if self.backlash is None else self.backlash
+        return declared_play(Profile.load(self.profile)) if self.backlash is None else self.backlash
 
     def declaration(self, model: Geometry) -> Declaration:
-        """What the run declares of its machine (designed as ``model``): its profile's class, what the settings say
-        beyond it (the lead, its periodic error, the thermal drift, the lost motion), nothing when ideal; without
-        ``declare_payload`` the legs declared rigid (a study's fault: the deflection left out of the model)."""
-        declared = declare(self.imperfection_profile(), model, self.physics)
+        """What the run declares of its machine (designed as ``model``): its profile's class (not the overrides it
+        is built with), what the settings say beyond it (the lead, its periodic error, the thermal drift, the lost
+        motion), nothing when ideal; without ``declare_payload`` the legs declared rigid (a study's fault: the
+        deflection left out of the model)."""
+        declared = declare(Profile.load("ideal" if self.ideal else self.profile), model, self.physics)
         given = {"lead_ppm": self.lead_ppm, "lead_periodic": self.lead_periodic, "thermal_drift": self.thermal_drift}
         given = {name: value for name, value in given.items() if value is not None}
         if not self.declare_payload:

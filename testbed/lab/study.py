@@ -93,7 +93,7 @@ RESULT_COLUMNS = (
     *("q_off_error_um", "max_param_error_um", "max_param_error_sigma"),
     *("validation_design_pv_um", "validation_calibrated_pv_um", "displacement_error_um", "displacement_predicted_um"),
     *("tool_error_um", *(f"tool_error_{axis}_um" for axis in "xyz")),
-    *("accepted", "chi2_over_dof", "predicted_max_um", "true_max_um"),
+    *("accepted", "chi2_over_dof", "predicted_max_um", "predicted_median_um", "true_max_um"),
     *(f"ballbar_{plane}_um" for plane in PLANES),
     *(f"ballbar_{plane}_truth_um" for plane in PLANES),
     *("residual_rms_um", "residual_over_budget", "predicted_se_median_um", "predicted_se_max_um"),
@@ -125,6 +125,7 @@ def result_row(record: RunRecord) -> dict[str, object]:
         **{f"tool_error_{axis}_um": getattr(tool, f"{axis}_um", None) for axis in "xyz"},
         "chi2_over_dof": ident.chi2 / (ident.equations - ident.unknowns) if ident.chi2 is not None else None,
         "predicted_max_um": predicted.max_um if predicted is not None else None,
+        "predicted_median_um": predicted.median_um if predicted is not None else None,  # the statement's draws'
         "true_max_um": true.max_um if true is not None else None,
         **{f"ballbar_{plane}_um": circles.calibrated_um for plane, circles in ballbar},
         **{f"ballbar_{plane}_truth_um": circles.calibrated_truth_um for plane, circles in ballbar},
