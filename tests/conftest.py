@@ -210,10 +210,11 @@ def assert_same_results(
 ) -> None:
     """Every file of the stored run ``stored`` equals the run folder ``folder``'s, cell for cell.
 
-    JSON files leaf for leaf, CSV files cell for cell (a trace's header line by line, but its ``model`` line,
-    which names a file, and lines added since), TOML files line for line; numbers within ``tolerance`` (0: the
-    same float). A message naming the run folder names it ``{run}`` in the stored files. ``ignore``: keys and file
-    names left out (:data:`AT_USE`); ``only``: the files compared (:data:`MEASURED`), by name.
+    JSON files leaf for leaf (but the signature tests added since), CSV files cell for cell (a trace's header line
+    by line, but its ``model`` line, which names a file, and lines added since), TOML files line for line; numbers
+    within ``tolerance`` (0: the same float). A message naming the run folder names it ``{run}`` in the stored
+    files. ``ignore``: keys and file names left out (:data:`AT_USE`); ``only``: the files compared
+    (:data:`MEASURED`), by name.
     """
     import csv
     import json
@@ -230,6 +231,9 @@ def assert_same_results(
         if path.suffix == ".json":
             old_data = json.loads(path.read_text(encoding="utf-8"))
             new_data = json.loads(new.read_text(encoding="utf-8").replace(json.dumps(str(folder))[1:-1], "{run}"))
+            if isinstance(old_data, dict) and isinstance(old_data.get("signatures"), list):  # a test added since
+                known = {test["name"] for test in old_data["signatures"]}
+                new_data["signatures"] = [test for test in new_data.get("signatures", []) if test["name"] in known]
         elif path.suffix == ".csv":
 
             def cells(p: Path) -> list[list[str]]:
