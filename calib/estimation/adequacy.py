@@ -288,27 +288,24 @@ def diagnose(
     if systematic is not None:
         rows = np.repeat(np.asarray(systematic, dtype=float), equations_per_row, axis=0)  # (m, 6, e)
         columns["joints"] = np.einsum("mi,mie->me", offset_columns, rows)
+    white = {name: whiten(extra) for name, extra in columns.items() if name != "lead"}  # each whitened once
     differences = scipy.linalg.null_space(np.ones((1, 6)))  # (6, 5), orthonormal
-    signatures = {"lead": (columns["lead"] @ differences, differences, "ppm", 1e6)}
-    if "drift" in columns:
-        signatures["drift"] = (columns["drift"], np.eye(6), "µm/h", 1e3)
-    if "joints" in columns:
-        signatures["joints"] = (columns["joints"], np.eye(columns["joints"].shape[1]), "µm", 1e3)
+    signatures = {"lead": (whiten(columns["lead"] @ differences), differences, "ppm", 1e6)}
+    if "drift" in white:
+        signatures["drift"] = (white["drift"], np.eye(6), "µm/h", 1e3)
+    if "joints" in white:
+        signatures["joints"] = (white["joints"], np.eye(white["joints"].shape[1]), "µm", 1e3)
     priors = {"lead": budget.lead_sigma, "drift": budget.thermal_drift, "joints": joint_offset}
     tests = []
     for name, (extra, basis, unit, factor) in signatures.items():  # per-leg values: basis @ parameters × factor
-        statistic, directions, p, estimates = score_test(
-            whitened_jacobian, whitened_residuals, whiten(extra), priors[name]
-        )
+        statistic, directions, p, estimates = score_test(whitened_jacobian, whitened_residuals, extra, priors[name])
         tests.append(SignatureTest(name, statistic, directions, p, tuple((basis @ estimates * factor).tolist()), unit))
     declared, heat, at_use = {"lead": whiten(columns["lead"]) * budget.lead_sigma}, None, None
-    if "drift" in columns:
-        drift = whiten(columns["drift"])
-        declared["heat"] = drift @ thermal_factor() * budget.thermal_drift  # correlated as the statement draws it
-        heat = fitted_shift(whitened_jacobian, drift)
-    if "joints" in columns:
-        joints = whiten(columns["joints"])
-        at_use = fitted_shift(whitened_jacobian, joints)
-        declared["joints"] = joints * joint_offset
+    if "drift" in white:  # correlated as the statement draws it
+        declared["heat"] = white["drift"] @ thermal_factor() * budget.thermal_drift
+        heat = fitted_shift(whitened_jacobian, white["drift"])
+    if "joints" in white:
+        at_use = fitted_shift(whitened_jacobian, white["joints"])
+        declared["joints"] = white["joints"] * joint_offset
     null = residual_null(whitened_jacobian, dof, declared)
     return Diagnosis(fitted_shift(whitened_jacobian, whiten(columns["lead"])), at_use, heat, tuple(tests), null)

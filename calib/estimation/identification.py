@@ -267,8 +267,7 @@ def _diagnostics(
     problem: _Problem, theta: np.ndarray, jacobian: np.ndarray, whitened: np.ndarray
 ) -> tuple[MeasurementBias | None, tuple[SignatureTest, ...], ResidualNull]:
     """How the legs' lead, the joints and the heat during the measurement shift the solved fit, its signature tests
-    and χ²'s
-    distribution (:func:`calib.estimation.adequacy.diagnose`; ``jacobian`` σ-weighted at ``theta``, and
+    and χ²'s distribution (:func:`calib.estimation.adequacy.diagnose`; ``jacobian`` σ-weighted at ``theta``, and
     whitened); if a leg offset is held fixed, no shift and no tests, and χ²'s distribution without the
     declared sources."""
     if not set(LEG_OFFSETS) <= set(problem.free):
