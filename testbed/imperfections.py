@@ -28,6 +28,7 @@ import dataclasses
 import math
 from collections.abc import Mapping
 
+import numba as nb
 import numpy as np
 
 from calib import Geometry, rotation_matrix
@@ -146,14 +147,27 @@ class ThermalGrowth:
         """The heating state (n, 6) µm along samples of leg speed (n, 6) mm/s, every ``step`` s, from ``heating``."""
         decay = math.exp(-step / self.time_constant_s)
         drive = np.abs(speeds) * self.heating_um_per_mm_s * (1.0 - decay)
-        import scipy.signal  # loaded on a heated machine's first move: it brings scipy.stats (~0.4 s)
-
-        # H_k = decay·H_{k-1} + drive_k, per leg: a one-pole filter
-        return scipy.signal.lfilter([1.0], [1.0, -decay], drive, axis=0, zi=(decay * heating)[None, :])[0]
+        return one_pole(drive, np.asarray(heating, dtype=float), decay)
 
     def cool(self, heating: np.ndarray, seconds: float) -> np.ndarray:
         """The heating state after ``seconds`` at rest."""
         return heating * math.exp(-seconds / self.time_constant_s)
+
+
+@nb.njit(cache=True, error_model="numpy")
+def one_pole(drive: np.ndarray, start: np.ndarray, decay: float) -> np.ndarray:
+    """H_k = decay·H_{k−1} + drive_k per leg from H_{−1} = ``start`` (drive (n, 6), start (6,)): the states (n, 6).
+
+    ``scipy.signal.lfilter([1], [1, −decay], drive, axis=0, zi=decay·start)`` to the bit (a test holds it), without
+    importing scipy.signal and scipy.stats (≈ 0.5 s) in every process that heats a machine.
+    """
+    states = np.empty_like(drive)
+    state = start.copy()
+    for k in range(drive.shape[0]):
+        for leg in range(drive.shape[1]):
+            state[leg] = drive[k, leg] + decay * state[leg]
+            states[k, leg] = state[leg]
+    return states
 
 
 # ---------------------------------------------------------------------- joints

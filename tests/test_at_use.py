@@ -23,7 +23,14 @@ pytest.importorskip("mujoco")
 from calib.design import cached_design
 from calib.errors import HexcalError
 from calib.estimation.accuracy import predict_accuracy
-from calib.estimation.use import UseConditions, compliant_equivalent, deflection_left, leg_error_maps
+from calib.estimation.use import (
+    DIRECTION_PATTERNS,
+    UseConditions,
+    compliant_equivalent,
+    deflection_left,
+    leg_error_maps,
+    worst_directions,
+)
 from calib.machine.statics import Payload, leg_deflections
 from calib.machine.workspace import Workspace
 from calib.setup.budget import ErrorBudget
@@ -192,6 +199,24 @@ def test_a_virtual_run_declares_its_profile_s_class(design):
     assert (ideal.lead_ppm, ideal.lead_periodic, ideal.lost_motion, ideal.payload) == (0.0, 0.0, 0.0, None)
     worn = declare(Profile.load("worn"), design, physics=True)  # drawn spreads: declared at 2σ beyond the mean
     assert worn.lost_motion == pytest.approx((20.0 + 2 * 5.0) * 1e-3)
+
+
+def test_the_worst_directions_are_the_largest_over_every_leg_combination():
+    """One draw, one row at a time, every one of the 64 combinations of retracting legs in a plain loop."""
+    rng = np.random.default_rng(7)
+    draws, rows = 30, 11  # more draws than a chunk: the chunks' seams are crossed
+    errors, play, lost = rng.normal(size=(draws, rows, 3)), rng.normal(size=(rows, 3, 6)), rng.normal(size=(draws, 6))
+    expected = np.array(
+        [
+            [
+                max(np.linalg.norm(errors[d, r] + play[r] @ (pattern * lost[d])) for pattern in DIRECTION_PATTERNS)
+                for r in range(rows)
+            ]
+            for d in range(draws)
+        ]
+    )
+    np.testing.assert_allclose(worst_directions(errors, play, lost), expected, rtol=1e-13)
+    assert len(DIRECTION_PATTERNS) == 64 and not np.allclose(expected, np.linalg.norm(errors, axis=-1))
 
 
 def test_use_conditions_name_what_is_wrong_and_read_back():

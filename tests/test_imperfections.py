@@ -24,6 +24,7 @@ from testbed.imperfections import (
     LeadError,
     ThermalGrowth,
     Timing,
+    one_pole,
 )
 from testbed.lab.commission import CommissionSettings, run_commissioning
 from testbed.lab.study_factors import Study, parse_factor
@@ -89,6 +90,17 @@ def test_screw_heating_follows_the_leg_s_speed_with_its_time_constant(truth):
     before = twin.heating.copy()
     twin.idle(60.0)  # one time constant at rest: it cools by e
     np.testing.assert_allclose(twin.heating, before * math.exp(-1.0), rtol=1e-9)
+
+
+def test_the_heating_filter_is_scipy_s_one_pole_filter_to_the_bit():
+    import scipy.signal
+
+    rng = np.random.default_rng(3)
+    for samples in (1, 2, 9, 400):
+        drive, start = np.abs(rng.normal(size=(samples, 6))) * 1e-3, rng.uniform(0.0, 5.0, 6)
+        decay = math.exp(-rng.uniform(1e-3, 1.0) / 1800.0)
+        expected = scipy.signal.lfilter([1.0], [1.0, -decay], drive, axis=0, zi=(decay * start)[None, :])[0]
+        assert np.array_equal(one_pole(drive, start, decay), expected)
 
 
 # ---------------------------------------------------------------------- joints

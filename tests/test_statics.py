@@ -94,3 +94,18 @@ def test_the_physics_settles_where_the_legs_give_by_the_statics(truth, precision
         give = -machine.data.qpos[springs]  # m, shorter: the spring slide extends the leg
         expected = leg_deflections(truth, actual, payload)[0] * 1e-3
         np.testing.assert_allclose(give, expected, rtol=0, atol=2e-5 * np.abs(expected).max())
+
+
+def test_a_pose_where_the_legs_cannot_hold_a_load_is_named(design, precision):
+    """Every platform joint on one line: the legs give no moment about it, and no load is held (a geometry
+    :class:`Geometry` itself refuses, its joints set past its checks)."""
+    import copy
+
+    from calib.errors import HexcalError
+
+    on_a_line = copy.copy(design)
+    object.__setattr__(on_a_line, "platform_joints", np.outer(np.arange(6) * 50.0, [1.0, 0.0, 0.0]))
+    home = np.asarray(design.home_pose, dtype=float)[None]
+    leg_forces(design, home, carried_payload(design, precision))  # the design holds it
+    with pytest.raises(HexcalError, match="cannot hold a load"):
+        leg_forces(on_a_line, home, carried_payload(design, precision))

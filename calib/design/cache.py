@@ -62,8 +62,8 @@ def cached_design(
         design_configurations, model, operator, default_planes(operator, planes), per_plane, rng=seed, progress=progress
     )
     folder = cache_dir() / design_key(model, constraint, planes, per_plane, seed)
-    # a run folder's copy of the design draws its plot from the history
-    return cached_search(folder, _cached, search, functools.partial(save_design, plot=False), "design")
+    # drawn once, here: a run folder's copy of the design takes the plot from the cache (Design.folder)
+    return cached_search(folder, _cached, search, save_design, "design")
 
 
 def _cached(folder: Path) -> Design | None:

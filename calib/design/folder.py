@@ -18,6 +18,7 @@ import csv
 import dataclasses
 import io
 import os
+import shutil
 import tomllib
 from collections.abc import Sequence
 from pathlib import Path
@@ -67,7 +68,10 @@ def _fill_folder(design: Design, staging: Path, plot: bool) -> None:
             for step, entry in enumerate(design.history)
         ]
         write_text_atomic(staging / HISTORY_FILE, csv_text(rows))
-    if plot and any(step.phase == "augment" for step in design.history):
+    drawn = None if design.folder is None else design.folder / PLOT_FILE
+    if plot and drawn is not None and drawn.is_file():  # the folder it was read from drew it from the same history
+        shutil.copyfile(drawn, staging / PLOT_FILE)
+    elif plot and any(step.phase == "augment" for step in design.history):
         from calib.plots import plot_condition_numbers
 
         plot_condition_numbers([design], [design.operator.name], staging / PLOT_FILE)
@@ -173,7 +177,7 @@ def load_design(folder: str | os.PathLike[str]) -> Design:
     design = Design(machine, operator, setup, planes, free, plane_of, poses, dq, None, (), None if seed < 0 else seed)
     report = analyse(design.matrix(), operator.parameters_for(machine), machine, fixed=gauge.fixed)
     report = dataclasses.replace(report, gauge=gauge)  # why each is fixed: as the design said, not "by the user"
-    return dataclasses.replace(design, report=report, history=read_history(folder / HISTORY_FILE))
+    return dataclasses.replace(design, report=report, history=read_history(folder / HISTORY_FILE), folder=folder)
 
 
 def csv_text(rows: Sequence[Sequence[object]]) -> str:

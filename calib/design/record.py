@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 from collections.abc import Sequence
+from pathlib import Path
 
 import numpy as np
 
@@ -90,6 +91,9 @@ class Design:
     report : IdentifiabilityReport
     history : tuple of DesignStep
         In the order the configurations were chosen.
+    folder : Path or None
+        The design folder it was read from (:func:`calib.design.folder.load_design`): a copy of it takes the
+        folder's plot, not a new drawing.
     """
 
     machine: Geometry
@@ -103,6 +107,7 @@ class Design:
     report: IdentifiabilityReport
     history: tuple[DesignStep, ...]
     seed: int | None = None
+    folder: Path | None = dataclasses.field(default=None, compare=False)
 
     @property
     def sigma(self) -> np.ndarray:

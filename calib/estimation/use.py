@@ -328,10 +328,14 @@ def worst_directions(errors: np.ndarray, play_maps: np.ndarray, lost: np.ndarray
     row: the datum, taken extending, has none); ``lost`` (draws, 6) mm: what a retracting leg meets
     (:meth:`UseConditions.lost_at_use`).
     """
+    rows = len(play_maps)
+    columns = play_maps.reshape(rows * 3, 6).T  # (6, rows·3): one matrix product per chunk (BLAS)
     largest = np.empty(errors.shape[:2])
     for start in range(0, len(errors), CHUNK):
-        patterns = DIRECTION_PATTERNS[None] * lost[start : start + CHUNK, None, :]  # (chunk, 64, 6)
-        offsets = np.einsum("rai,dki->drka", play_maps, patterns)  # (chunk, rows, 64, 3)
-        chunk = errors[start : start + CHUNK, :, None, :] + offsets
-        largest[start : start + CHUNK] = np.linalg.norm(chunk, axis=-1).max(axis=-1)
+        stop = min(start + CHUNK, len(errors))
+        patterns = DIRECTION_PATTERNS[None] * lost[start:stop, None, :]  # (chunk, 64, 6)
+        total = (patterns @ columns).reshape(stop - start, len(DIRECTION_PATTERNS), rows, 3)
+        total += errors[start:stop, None]
+        # the largest norm is the root of the largest square: one root per (draw, row)
+        largest[start:stop] = np.sqrt(np.einsum("dkra,dkra->dkr", total, total).max(axis=1))
     return largest

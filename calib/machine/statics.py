@@ -27,6 +27,8 @@ from calib.machine.rotation import rotation_matrix
 
 #: Standard gravity, m/s².
 GRAVITY = 9.80665
+#: The legs' statics matrix's condition number (1-norm) beyond which a pose is taken as singular: no load is held.
+SINGULAR = 1e12
 
 
 @dataclasses.dataclass(frozen=True)
@@ -105,7 +107,11 @@ def leg_forces(geometry: Geometry, poses: np.ndarray, payload: Payload) -> np.nd
     weight = np.array([0.0, 0.0, -payload.mass_kg * GRAVITY])
     wrench = np.concatenate([np.broadcast_to(weight, centre.shape), np.cross(centre, weight)], axis=-1)
     matrix = np.concatenate([directions, np.cross(joints, directions)], axis=-1).transpose(0, 2, 1)  # (n, 6, 6)
-    if np.any(np.linalg.cond(matrix) > 1e12):
+    try:  # the 1-norm condition number from the inverse: a batch of 6 × 6 LU is a fraction of their SVD's cost
+        inverse = np.linalg.inv(matrix)
+    except np.linalg.LinAlgError:
+        inverse = np.full_like(matrix, np.inf)
+    if np.any(np.abs(matrix).sum(axis=-2).max(axis=-1) * np.abs(inverse).sum(axis=-2).max(axis=-1) > SINGULAR):
         raise HexcalError("leg_forces: a pose where the legs cannot hold a load (singular)")
     return np.linalg.solve(matrix, -wrench[..., None])[..., 0]
 
