@@ -163,6 +163,9 @@ MACHINE_FILE_HEAD = "# hexcal machine file"
 PLAY_LINE = re.compile(r'^(\[controller\]|"backlash[1-6]" = )')
 #: What a run measured, and the machine it measured: what issue 27 left as it was whatever the declaration.
 MEASURED = {"measurements.csv", "outcomes.csv"}
+#: A signature test's figures the rule sets, not the fit: its statistic and p (since issue 27, under every declared
+#: source); its name, directions, estimates and unit are compared.
+RULE = frozenset({"statistic", "p"})
 
 
 def machine_lines(text: str) -> list[str]:
@@ -210,7 +213,8 @@ def assert_same_results(
 ) -> None:
     """Every file of the stored run ``stored`` equals the run folder ``folder``'s, cell for cell.
 
-    JSON files leaf for leaf (but the signature tests added since), CSV files cell for cell (a trace's header line
+    JSON files leaf for leaf (but the signature tests added since, and every test's statistic and p, which the
+    rule sets: :data:`RULE`), CSV files cell for cell (a trace's header line
     by line, but its ``model`` line, which names a file, and lines added since), TOML files line for line; numbers
     within ``tolerance`` (0: the same float). A message naming the run folder names it ``{run}`` in the stored
     files. ``ignore``: keys and file names left out (:data:`AT_USE`); ``only``: the files compared
@@ -234,6 +238,8 @@ def assert_same_results(
             if isinstance(old_data, dict) and isinstance(old_data.get("signatures"), list):  # a test added since
                 known = {test["name"] for test in old_data["signatures"]}
                 new_data["signatures"] = [test for test in new_data.get("signatures", []) if test["name"] in known]
+                for data in (old_data, new_data):  # T and p follow the rule (every declared source, issue 27)
+                    data["signatures"] = [{k: v for k, v in t.items() if k not in RULE} for t in data["signatures"]]
         elif path.suffix == ".csv":
 
             def cells(p: Path) -> list[list[str]]:

@@ -222,6 +222,39 @@ def test_the_score_test_finds_an_omitted_parameter_and_not_one_the_model_has():
     assert p < 1e-12 and np.allclose(estimates[:2], beta[:2], atol=0.1)
     # a declared spread of the extra parameters as large as β makes them no inadequacy
     assert score_test(jacobian, residual, extra, prior_sd=10.0)[2] > 1e-3
+    # the same spread given as the sources' declared columns: the same statistic
+    as_declared = score_test(jacobian, residual, extra, declared=extra * 10.0)[0]
+    assert as_declared == pytest.approx(score_test(jacobian, residual, extra, prior_sd=10.0)[0], rel=1e-9)
+
+
+def test_the_signature_tests_hold_every_declared_source_as_the_statement_draws_it():
+    # a fit's residual under each leg's lead at its declared σ and heat mostly shared between the legs: the lead and
+    # drift tests refuse at their stated rate; a drift test that took each leg's drift on its own at σ, and the
+    # lead no part of its residual, refuses many times more
+    rng = np.random.default_rng(13)
+    rows, unknowns = 120, 20
+    offsets = rng.normal(size=(2 * rows, 6))
+    offsets -= 0.9 * offsets.mean(axis=1, keepdims=True)  # the rows see the legs' differences more than their sum
+    jacobian = np.column_stack([rng.normal(size=(2 * rows, unknowns - 6)), offsets])
+    hours, extensions = np.linspace(0.0, 2.0, rows), rng.uniform(-50.0, 50.0, size=(rows, 6))
+    budget = ErrorBudget(lead_ppm=100.0, thermal_drift=0.002)  # 100 ppm for 2σ, 2 µm/h
+    q = np.linalg.qr(jacobian)[0]
+    lead = np.repeat(extensions, 2, axis=0) * offsets / 1e-3  # whitened, per unit scale
+    drift = np.repeat(hours - hours.mean(), 2)[:, None] * offsets / 1e-3  # per mm/h
+    refused = {"lead": 0, "drift": 0, "drift on its own": 0}
+    draws = 400
+    for _ in range(draws):
+        heat = thermal_factor() @ rng.normal(size=6) * budget.thermal_drift
+        residual = rng.normal(size=2 * rows) + lead @ rng.normal(size=6) * budget.lead_sigma + drift @ heat
+        residual -= q @ (q.T @ residual)
+        found = diagnose(
+            jacobian, residual, lambda x: x / 1e-3, offsets, extensions, hours * 3600.0, 2, budget, dof=2 * rows - 20
+        )
+        for test in found.tests:
+            refused[test.name] += test.p < 0.01
+        refused["drift on its own"] += score_test(jacobian, residual, drift, budget.thermal_drift)[2] < 0.01
+    assert refused["lead"] / draws < 0.025 and refused["drift"] / draws < 0.025
+    assert refused["drift on its own"] / draws > 0.08
 
 
 def test_chi2_is_held_to_the_declared_sources_the_equations_covariance_leaves_out():

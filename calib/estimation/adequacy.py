@@ -8,14 +8,18 @@ asks the sharper question: would adding that error's parameters to the model
 explain significantly more of the residual than chance? It is the score
 (Lagrange-multiplier) test of the extra parameters at the solved fit:
 
-    Z⊥ = (I − P_J) Z,   Z⊥ = U S Vᵀ,   T = Σ_j (u_jᵀ r)² / (1 + σ_prior² s_j²)
+    Z⊥ = (I − P_J) Z,   Z⊥ = U S Vᵀ,   p = Uᵀ r,   T = pᵀ (I + Uᵀ D Dᵀ U)⁻¹ p
 
 with r, J and Z the whitened residuals, Jacobian and extra columns (unit
-variance under the error model), P_J the projection onto J's columns, and
-σ_prior the spread the error model already declares for the extra parameters
-(their declared size is no inadequacy). Under the model, T ~ χ² with as many
-degrees of freedom as Z⊥ has directions the fit cannot already take
-(a uniform lead error, an exact scale of the machine, is one it can).
+variance under the equations' covariance), P_J the projection onto J's columns, and
+D the whitened columns, at 1σ, of every systematic source the error model declares
+but the equations leave out (each leg's lead, the heat as the statement draws it, the
+joints' offsets): their declared size is no inadequacy, whether it is the test's own
+source or another that leaves a residual along the same directions. Under the model
+p ~ N(0, I + Uᵀ D Dᵀ U), so T ~ χ² with as many degrees of freedom as Z⊥ has directions
+the fit cannot already take (a uniform lead error, an exact scale of the machine, is one
+it can). With D the test's own columns alone, each parameter independent at σ_prior,
+Uᵀ D = σ_prior S and T = Σ_j (u_jᵀ r)² / (1 + σ_prior² s_j²).
 
 The χ² test itself is held to the same declaration (:class:`ResidualNull`): the lead,
 the heat and the joints' offsets the error model declares are not in the equations'
@@ -166,7 +170,11 @@ class SignatureTest:
 
 
 def score_test(
-    jacobian: np.ndarray, residuals: np.ndarray, extra: np.ndarray, prior_sd: float = 0.0
+    jacobian: np.ndarray,
+    residuals: np.ndarray,
+    extra: np.ndarray,
+    prior_sd: float = 0.0,
+    declared: np.ndarray | None = None,
 ) -> tuple[float, int, float, np.ndarray]:
     """The score test of ``extra`` parameters at a least-squares solution (module docstring).
 
@@ -179,7 +187,11 @@ def score_test(
     extra : (m, e) ndarray
         Whitened derivatives of the residuals with respect to the extra parameters.
     prior_sd : float
-        The spread the error model declares for each extra parameter (units of ``extra``'s parameters).
+        The spread the error model declares for each extra parameter, independently (units of ``extra``'s
+        parameters).
+    declared : (m, k) ndarray, optional
+        Whitened columns at 1σ of the declared sources the residual carries beyond the equations' covariance
+        (the test's own among them, correlated as declared; in place of ``prior_sd``).
 
     Returns
     -------
@@ -192,7 +204,11 @@ def score_test(
         return 0.0, 0, 1.0, np.zeros(extra.shape[1])
     u, s, vt = u[:, keep], s[keep], vt[keep]
     projections = u.T @ residuals
-    statistic = float(np.sum(projections**2 / (1.0 + (prior_sd * s) ** 2)))
+    covariance = np.diag(1.0 + (prior_sd * s) ** 2)  # of the projections under the model
+    if declared is not None and declared.size:
+        spread = u.T @ declared  # U ⊥ J: the fit takes none of the sources along these directions
+        covariance += spread @ spread.T
+    statistic = float(projections @ scipy.linalg.cho_solve(scipy.linalg.cho_factor(covariance), projections))
     estimates = -vt.T @ (projections / s)  # the augmented fit's step: min ‖r + Z⊥β‖
     dof = int(keep.sum())
     return statistic, dof, chi2_survival(statistic, dof), estimates
@@ -295,11 +311,6 @@ def diagnose(
         signatures["drift"] = (white["drift"], np.eye(6), "µm/h", 1e3)
     if "joints" in white:
         signatures["joints"] = (white["joints"], np.eye(white["joints"].shape[1]), "µm", 1e3)
-    priors = {"lead": budget.lead_sigma, "drift": budget.thermal_drift, "joints": joint_offset}
-    tests = []
-    for name, (extra, basis, unit, factor) in signatures.items():  # per-leg values: basis @ parameters × factor
-        statistic, directions, p, estimates = score_test(whitened_jacobian, whitened_residuals, extra, priors[name])
-        tests.append(SignatureTest(name, statistic, directions, p, tuple((basis @ estimates * factor).tolist()), unit))
     declared, heat, at_use = {"lead": whiten(columns["lead"]) * budget.lead_sigma}, None, None
     if "drift" in white:  # correlated as the statement draws it
         declared["heat"] = white["drift"] @ thermal_factor() * budget.thermal_drift
@@ -307,5 +318,10 @@ def diagnose(
     if "joints" in white:
         at_use = fitted_shift(whitened_jacobian, white["joints"])
         declared["joints"] = white["joints"] * joint_offset
+    held = np.hstack(list(declared.values()))  # every test allows for every declared source (module docstring)
+    tests = []
+    for name, (extra, basis, unit, factor) in signatures.items():  # per-leg values: basis @ parameters × factor
+        statistic, directions, p, estimates = score_test(whitened_jacobian, whitened_residuals, extra, declared=held)
+        tests.append(SignatureTest(name, statistic, directions, p, tuple((basis @ estimates * factor).tolist()), unit))
     null = residual_null(whitened_jacobian, dof, declared)
     return Diagnosis(fitted_shift(whitened_jacobian, whiten(columns["lead"])), at_use, heat, tuple(tests), null)
