@@ -20,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
+from calib.setup.planes import DEFAULT_PER_PLANE, DEFAULT_PLANES
 from testbed.lab.study import run_study
 from testbed.lab.study_factors import Study
 from testbed.lab.study_summary import write_summary
@@ -108,7 +109,9 @@ def main() -> None:
         "alone; every other imperfection is `docs/error-sources.md`'s. "
         "Each run draws its own true machine (paper errors: ±5 mm on q_off, "
         "±3 mm elsewhere), table height map (5 µm P-V) and noise from a seed derived with `SeedSequence`, "
-        "and commissions it with the default design (C1: 3 planes × 60, C3: 3 planes × 20; 1 µm indicators, "
+        "and commissions it with the default design ("
+        + ", ".join(f"{c}: {DEFAULT_PLANES[c]} planes × {DEFAULT_PER_PLANE[c]}" for c in ("C1", "C3"))
+        + "; 1 µm indicators, "
         "±2 µm acceptance, the paper's approach, backlash estimated from the recorded directions). "
         "Cells show median / 95th percentile over the converged runs.",
         "",

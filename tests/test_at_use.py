@@ -244,7 +244,7 @@ def test_the_truth_is_never_coarser_fewer_or_shorter_than_the_statement(tmp_path
     met or exceeded by the truth's."""
     from testbed.lab.commission import CommissionSettings, run_commissioning
 
-    settings = CommissionSettings(physics=False, constraint="C3", per_plane=12, recording=False, seed=5)
+    settings = CommissionSettings(physics=False, constraint="C3", planes=3, per_plane=12, recording=False, seed=5)
     accuracy = run_commissioning(settings, tmp_path / "run", report=False).summary["accuracy"]
     predicted, true = accuracy["predicted"], accuracy["true"]
     assert true["grid_per_axis"] >= max(predicted["grid_per_axis"], 5)

@@ -99,7 +99,8 @@ def default_runs(tmp_path_factory):
 
     Both on the same true machine.
     """
-    # C3's honest statement over the tilted working volume is ~150 µm (its refusal at 50 µm: docs/accuracy.md);
+    # C3 on the paper's design (3 planes × 20; its default is 5 × 12): its honest statement over the tilted
+    # working volume is ~150 µm (its refusal at 50 µm: docs/accuracy.md);
     # C1's, at use with the paper's sensing declared (P3 screws, 5 µm of play either way, an hour), ≈ 64 µm: here
     # each calibration is held to the paper's own checks, so their tolerances are relaxed
     tolerance = {"C1": 100e-3, "C3": 1.0}
@@ -110,6 +111,7 @@ def default_runs(tmp_path_factory):
             constraint=constraint,
             seed=21,
             tolerance=tolerance[constraint],
+            **({"planes": 3, "per_plane": 20} if constraint == "C3" else {}),
             **TODAY,
         )
         for constraint in ("C1", "C3")
@@ -473,7 +475,19 @@ def test_the_unidirectional_approach_turns_backlash_into_an_offset(tmp_path):
 
 
 # ---------------------------------------------------------------------- resume, provenance
-SMALL_RUN = ["commission", "--twin", "--constraint", "C3", "--per-plane", "6", "--no-recording", "--seed", "5"]
+SMALL_RUN = [
+    "commission",
+    "--twin",
+    "--constraint",
+    "C3",
+    "--planes",
+    "3",
+    "--per-plane",
+    "6",
+    "--no-recording",
+    "--seed",
+    "5",
+]
 
 
 def _keys(data):

@@ -260,7 +260,7 @@ def test_a_user_profile_is_applied_and_recorded(tmp_path, capsys):
     path = tmp_path / "my-shop.toml"
     path.write_text(USER_PROFILE)
     out = tmp_path / "run"
-    code = main(["commission", "--twin", "--constraint", "C3", "--per-plane", "6", "--no-recording",
+    code = main(["commission", "--twin", "--constraint", "C3", "--planes", "3", "--per-plane", "6", "--no-recording",
                  "--profile", str(path), "--out", str(out)])  # fmt: skip
     assert code in (0, EXIT_REFUSED), capsys.readouterr().err
     recorded = tomllib.loads((out / "profile.toml").read_text())
@@ -274,8 +274,8 @@ def test_a_user_profile_is_applied_and_recorded(tmp_path, capsys):
     assert json.loads((out / "settings.json").read_text())["profile"] == str(path)
     # applied: the same run on the ideal profile measures something else
     ideal = tmp_path / "ideal"
-    main(["commission", "--twin", "--constraint", "C3", "--per-plane", "6", "--no-recording", "--profile", "ideal",
-          "--out", str(ideal)])  # fmt: skip
+    main(["commission", "--twin", "--constraint", "C3", "--planes", "3", "--per-plane", "6", "--no-recording",
+          "--profile", "ideal", "--out", str(ideal)])  # fmt: skip
     assert (ideal / "measurements.csv").read_text() != (out / "measurements.csv").read_text()
     # and the resolved file is the same machine again
     again = Profile.load(out / "profile.toml").resolve(12345)
@@ -335,7 +335,7 @@ def test_the_physics_measures_its_compliance_and_nothing_else_than_the_twin(desi
 
 
 def test_a_profiled_run_is_seeded_and_the_ideal_one_is_today_s(tmp_path):
-    settings = CommissionSettings(constraint="C3", per_plane=6, physics=False, recording=False, seed=3)
+    settings = CommissionSettings(constraint="C3", planes=3, per_plane=6, physics=False, recording=False, seed=3)
     first = run_commissioning(settings, tmp_path / "a", report=False)
     again = run_commissioning(settings, tmp_path / "b", report=False)
     assert (first.folder / "measurements.csv").read_bytes() == (again.folder / "measurements.csv").read_bytes()

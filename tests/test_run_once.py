@@ -27,7 +27,7 @@ from testbed.profiles import Profile
 #: Indicator noise that every reading shows (no quantum to hide it).
 NOISY = HardwareOptions(indicator_noise=1e-3, indicator_resolution=0.0)
 #: A small twin run (C3, 3 planes × 12, the design other tests share, solved): every phase, the report included.
-SMALL = {"physics": False, "constraint": "C3", "per_plane": 12, "recording": False, "seed": 5}
+SMALL = {"physics": False, "constraint": "C3", "planes": 3, "per_plane": 12, "recording": False, "seed": 5}
 #: What 43fee2d's runs declared of the machine (its sensing's P3 screws and shop), as the stored run was made.
 DECLARED_THEN = {"lead_ppm": 40.0, "lead_periodic": 6e-3, "thermal_drift": 5e-3}
 

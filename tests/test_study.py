@@ -44,11 +44,22 @@ PIDFD = Path("/proc/self/stat").exists() and hasattr(os, "pidfd_open")
 
 #: The study the pool and the cluster must agree on: two cells of a float factor (given as "0,5"), runs that
 #: converge (C3 on 3 planes × 12 is about the smallest design that does), one run per cell.
-POOL_STUDY = ["--runs", "1", "--factor", "constraint=C3", "--factor", "per_plane=12", "--factor", "backlash_um=0,5"]
+POOL_STUDY = [
+    "--runs",
+    "1",
+    "--factor",
+    "constraint=C3",
+    "--factor",
+    "planes=3",
+    "--factor",
+    "per_plane=12",
+    "--factor",
+    "backlash_um=0,5",
+]
 POOL_SEED = 5
 #: Runs for what is about orchestration, not accuracy: a small design (the fit is refused: too few equations).
-CHEAP = {"constraint": ["C3"], "per_plane": [6]}
-CHEAP_OPTIONS = ["--factor", "constraint=C3", "--factor", "per_plane=6"]
+CHEAP = {"constraint": ["C3"], "planes": [3], "per_plane": [6]}
+CHEAP_OPTIONS = ["--factor", "constraint=C3", "--factor", "planes=3", "--factor", "per_plane=6"]
 #: A time limit (s) for runs that need only last a little: each ends after about this long, as a row "timed out".
 SHORT = 0.5
 #: The killed study: killed once two of its runs are written. It cannot have finished by then: the run its
@@ -103,7 +114,9 @@ def test_pool_and_local_cluster_give_identical_rows(pool_study, tmp_path):
     out, status = pool_study
     assert status == 0
     study = Study.from_dict(json.loads((out / "study.json").read_text()))
-    assert study == Study({"constraint": ["C3"], "per_plane": [12], "backlash_um": [0.0, 5.0]}, runs=1, seed=POOL_SEED)
+    assert study == Study(
+        {"constraint": ["C3"], "planes": [3], "per_plane": [12], "backlash_um": [0.0, 5.0]}, runs=1, seed=POOL_SEED
+    )
     pool = read_rows(out)
     cluster = run_study(study, tmp_path / "dask", workers=2, scheduler="local")
     assert len(pool) == 2

@@ -199,8 +199,8 @@ def add_parsers(commands) -> None:
         "set-up design folder of --design (hexcal design --setup); plate is --constraint C1 and plate-3 "
         "--constraint C3, the same run (default: none: the plate of --constraint)",
     )
-    option("--planes", type=int, help="constraint planes (default 3)")
-    option("--per-plane", type=int, help="configurations per plane (default C1 60, C3 20)")
+    option("--planes", type=int, help="constraint planes (default C1 3, C3 5)")
+    option("--per-plane", type=int, help="configurations per plane (default C1 60, C3 12)")
     option("--seed", type=int, help="seeds the true machine and every noise (default 0)")
     option("--out", help="run folder (default runs/commission-<constraint>-seed<N>)")
     option("--force", action="store_true", help="replace an existing run folder")

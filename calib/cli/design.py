@@ -12,7 +12,7 @@ from calib.cli import common
 from calib.errors import HexcalError
 from calib.machine.geometry import Geometry, shared_joints
 from calib.setup.constraints import DEFAULT_CONSTRAINT, ConstraintOperator
-from calib.setup.planes import CalibrationSetup, ConstraintPlane, default_planes
+from calib.setup.planes import DEFAULT_PER_PLANE, DEFAULT_PLANES, CalibrationSetup, ConstraintPlane, default_planes
 
 
 def _planes_from_args(args: argparse.Namespace, operator: ConstraintOperator) -> list[ConstraintPlane]:
@@ -21,7 +21,7 @@ def _planes_from_args(args: argparse.Namespace, operator: ConstraintOperator) ->
             raise HexcalError("--heights: expected at least one table height in mm")
         planes = default_planes(operator, len(args.heights), tilt=args.tilt)
         return [ConstraintPlane(h, d.held_tilt) for h, d in zip(args.heights, planes, strict=True)]
-    return default_planes(operator, args.planes, span=args.span, tilt=args.tilt)
+    return default_planes(operator, args.planes or DEFAULT_PLANES[operator.name], span=args.span, tilt=args.tilt)
 
 
 def _setup_from_args(args: argparse.Namespace) -> CalibrationSetup:
@@ -111,13 +111,14 @@ def run_design(args: argparse.Namespace) -> int:
     # the assessment's numbers, checked before the design
     budget = common.error_budget(vars(args), table_side=min(setup.table_size))
     tolerance = args.tolerance_um * 1e-3 if args.tolerance_um is not None else None
+    per_plane = args.per_plane or DEFAULT_PER_PLANE[operator.name]
     print(
-        f"designing {args.per_plane} configurations on each of {len(planes)} plane(s) for "
+        f"designing {per_plane} configurations on each of {len(planes)} plane(s) for "
         f"{operator.name} on {geometry.name} …",
         file=sys.stderr,
         flush=True,
     )
-    design = design_configurations(geometry, operator, planes, args.per_plane, **_search_options(args, setup, True))
+    design = design_configurations(geometry, operator, planes, per_plane, **_search_options(args, setup, True))
     save_design(design, out)  # replaces an existing folder only once the new one is complete
     extra = design.report.gauge.beyond_structural()
     if extra and args.fix is None:
@@ -242,7 +243,7 @@ def _add_design_options(parser: argparse.ArgumentParser) -> None:
         "(plate is --constraint C1, plate-3 --constraint C3; default: none: the plate of --constraint)",
     )
     option("--free", help="free vector F, comma-separated (e.g. px,py,wz); default all")
-    option("--planes", type=int, default=3, action=_Given, help="number of constraint planes")
+    option("--planes", type=int, action=_Given, help="number of constraint planes (default C1 3, C3 5)")
     option(
         "--heights",
         type=common.float_list,
@@ -434,7 +435,7 @@ def add_parsers(commands) -> None:
     design = commands.add_parser("design", help="design calibration configurations into a folder", handler=run_design)
     _add_design_options(design)
     option = design.add_argument
-    option("--per-plane", type=int, default=60, action=_Given, help="configurations per plane")
+    option("--per-plane", type=int, action=_Given, help="configurations per plane (default C1 60, C3 12)")
     option("--out", required=True, help="design folder to write")
     option("--force", action="store_true", help="replace an existing folder")
     _sensing_option(design, "flatness", "table P-V, µm", action=_Given)

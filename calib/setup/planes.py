@@ -30,6 +30,13 @@ from calib.machine.kinematics import leg_vectors, point_positions, within_stroke
 from calib.machine.rotation import TWIST_COORDINATES, rotation_matrix
 from calib.setup.constraints import ConstraintOperator
 
+#: A plate design's planes and configurations per plane when none are given, by constraint. C1: the paper's
+#: 3 × 60. C3 holds each plane's tilt, and the platform joints' heights (P3z + P4z, with the leg offsets) are
+#: told apart only by planes held at tilts of both signs: on the paper's 3 × 20 (tilts 0, +t about X, +t about
+#: Y) that direction dominates the statement (146 µm median on the physics, 2.1× the truth); 5 planes cycle
+#: ±t about both axes and, with the same 60 configurations (180 equations), state half that (docs/accuracy.md).
+DEFAULT_PLANES = {"C1": 3, "C3": 5}
+DEFAULT_PER_PLANE = {"C1": 60, "C3": 12}
 #: Search box half-widths of free angles around the reference: Ω_x, Ω_y, Ω_z, rad.
 ANGLE_SEARCH_HALF_WIDTH = (0.35, 0.35, 0.6)
 #: Search box half-width of a free vertical position (operators that leave P_z free), mm.

@@ -46,6 +46,7 @@ from calib.run.resume import ResumeState
 from calib.run.session import VirtualRun, run_session
 from calib.setup.budget import ErrorBudget
 from calib.setup.constraints import DEFAULT_CONSTRAINT, ConstraintOperator
+from calib.setup.planes import DEFAULT_PER_PLANE, DEFAULT_PLANES
 from calib.setup.references import PLATE_CONSTRAINTS, ReferenceSetup
 
 from ..emulation import HardwareOptions
@@ -61,9 +62,6 @@ from .evaluation import evaluate, volume_check
 from .references import SetupBench, draw_true_references
 
 logger = logging.getLogger(__name__)
-
-#: Configurations per plane by default: the paper's simulation (180 equations either way).
-DEFAULT_PER_PLANE = {"C1": 60, "C3": 20}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -86,7 +84,7 @@ class CommissionSettings:
 
     machine: str = "pmc-design"
     constraint: str = DEFAULT_CONSTRAINT
-    planes: int = 3
+    planes: int | None = None
     per_plane: int | None = None
     seed: int = 0
     physics: bool = True
@@ -125,7 +123,7 @@ class CommissionSettings:
             object.__setattr__(self, "constraint", constraint)
             object.__setattr__(self, "setup", None)
         ProcedureSettings(approach=self.approach)
-        if self.planes < 1:
+        if self.planes is not None and self.planes < 1:
             raise HexcalError(f"planes: expected at least 1, got {self.planes}")
         if self.per_plane is not None and self.per_plane < 2:
             raise HexcalError(f"per_plane: expected at least 2, got {self.per_plane}")
@@ -193,13 +191,18 @@ class CommissionSettings:
         return declaration.use(self.working_period_h, self.tool_length, self.compensate_play)
 
     @property
+    def plane_count(self) -> int:
+        """The planes of the run's design: as given, or the constraint's default (:data:`DEFAULT_PLANES`)."""
+        return self.planes or DEFAULT_PLANES[self.constraint.upper()]
+
+    @property
     def configurations_per_plane(self) -> int:
         return self.per_plane or DEFAULT_PER_PLANE[self.constraint.upper()]
 
     def describe(self) -> str:
         """A one-line name of the run: seed, testbed, set-up and design."""
         per_plane = self.configurations_per_plane
-        design = f"set-up {self.setup}" if self.setup else f"{self.constraint} {self.planes} × {per_plane}"
+        design = f"set-up {self.setup}" if self.setup else f"{self.constraint} {self.plane_count} × {per_plane}"
         return f"seed {self.seed} · {'physics' if self.physics else 'twin'} · {design} · {self.profile}"
 
 
@@ -374,17 +377,17 @@ def run_plan(
     if resume:
         design = load_design(folder / DESIGN_FOLDER)
     elif design is None:
-        planes = f"{settings.constraint}, {settings.planes} planes × {per_plane}"
+        planes = f"{settings.constraint}, {settings.plane_count} planes × {per_plane}"
         say(f"design: {planes} configurations on {settings.machine}")
         if settings.design:
             design = load_design(settings.design)
         else:
             model, constraint = Geometry.load(settings.machine), ConstraintOperator.from_name(settings.constraint).name
-            design = cached_design(model, constraint, settings.planes, per_plane, settings.design_seed, say)
+            design = cached_design(model, constraint, settings.plane_count, per_plane, settings.design_seed, say)
     # the settings a design fixes: settings.json says what ran
     counts = np.bincount(design.plane_of, minlength=len(design.planes))
     recorded = {"constraint": design.operator.name, "planes": len(design.planes), "per_plane": int(counts.max())}
-    asked = {"constraint": settings.constraint.upper(), "planes": settings.planes, "per_plane": per_plane}
+    asked = {"constraint": settings.constraint.upper(), "planes": settings.plane_count, "per_plane": per_plane}
     differing = [f"{k} {asked[k]!r} against the design's {v!r}" for k, v in recorded.items() if asked[k] != v]
     if differing:
         raise HexcalError("settings and design disagree: " + ", ".join(differing))

@@ -66,7 +66,7 @@ def _settings(task: Task):
     return CommissionSettings(
         machine=task.machine,
         constraint=str(f["constraint"]),
-        planes=int(f["planes"]),
+        planes=int(f["planes"]) or None,
         per_plane=int(f["per_plane"]) or None,
         seed=task.seed,
         physics=f["testbed"] == "physics",
@@ -230,14 +230,14 @@ def pending_tasks(study: Study, folder: Path, say: Callable[[str], None]) -> tup
     """
     from calib.design import cached_design
     from calib.machine.geometry import Geometry
-
-    from .commission import DEFAULT_PER_PLANE
+    from calib.setup.planes import DEFAULT_PER_PLANE, DEFAULT_PLANES
 
     model, cells = Geometry.load(study.machine), study.cells()
     designs, tasks = {}, []  # designs by (constraint, planes, per plane)
     for index, cell in enumerate(cells):
+        planes = int(cell["planes"]) or DEFAULT_PLANES[str(cell["constraint"])]
         per_plane = int(cell["per_plane"]) or DEFAULT_PER_PLANE[str(cell["constraint"])]
-        key = (cell["constraint"], int(cell["planes"]), per_plane)
+        key = (cell["constraint"], planes, per_plane)
         if key not in designs:
             say(f"design for {key[0]}, {key[1]} planes × {key[2]} (once per cell, shared)")
             designs[key] = cached_design(model, *key)

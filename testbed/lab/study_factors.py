@@ -34,8 +34,8 @@ def factors() -> dict[str, tuple[type, object, str]]:
     sensing = defaults.sensing()
     return {
         "constraint": (str, "C1", ""),
-        "planes": (int, 3, ""),
-        "per_plane": (int, 0, "0: the default for the constraint (C1 60, C3 20)"),
+        "planes": (int, 0, "0: the default for the constraint (C1 3, C3 5)"),
+        "per_plane": (int, 0, "0: the default for the constraint (C1 60, C3 12)"),
         "noise_um": (float, sensing.indicator_noise * 1e3, "µm"),
         "resolution_um": (float, sensing.indicator_resolution * 1e3, "µm"),
         "flatness_um": (float, sensing.flatness * 1e3, "µm"),
