@@ -161,6 +161,8 @@ def one_pole(drive: np.ndarray, start: np.ndarray, decay: float) -> np.ndarray:
     ``scipy.signal.lfilter([1], [1, −decay], drive, axis=0, zi=decay·start)`` to the bit (a test holds it), without
     importing scipy.signal and scipy.stats (≈ 0.5 s) in every process that heats a machine.
     """
+    if start.shape[0] != drive.shape[1]:
+        raise ValueError("one_pole: start must hold one state per column of drive")
     states = np.empty_like(drive)
     state = start.copy()
     for k in range(drive.shape[0]):

@@ -100,7 +100,7 @@ def default_runs(tmp_path_factory):
     Both on the same true machine.
     """
     # C3 on the paper's design (3 planes × 20; its default is 5 × 12): its honest statement over the tilted
-    # working volume is ~150 µm (its refusal at 50 µm: docs/accuracy.md);
+    # working volume is ~150 µm (conventions §11);
     # C1's, at use with the paper's sensing declared (P3 screws, 5 µm of play either way, an hour), ≈ 64 µm: here
     # each calibration is held to the paper's own checks, so their tolerances are relaxed
     tolerance = {"C1": 100e-3, "C3": 1.0}

@@ -101,6 +101,9 @@ def test_the_heating_filter_is_scipy_s_one_pole_filter_to_the_bit():
         decay = math.exp(-rng.uniform(1e-3, 1.0) / 1800.0)
         expected = scipy.signal.lfilter([1.0], [1.0, -decay], drive, axis=0, zi=(decay * start)[None, :])[0]
         assert np.array_equal(one_pole(drive, start, decay), expected)
+    assert one_pole(np.zeros((0, 6)), np.ones(6), 0.5).shape == (0, 6)
+    with pytest.raises(ValueError, match="one state per column"):
+        one_pole(np.zeros((3, 6)), np.ones(3), 0.5)
 
 
 # ---------------------------------------------------------------------- joints

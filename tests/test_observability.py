@@ -211,6 +211,8 @@ def test_design_folder_round_trip(small_design, tmp_path):
         assert (again / name).read_bytes() == (folder / name).read_bytes(), name
     (folder / "condition-number.png").write_bytes(b"drawn once")  # a copy takes its folder's plot, not a new drawing
     assert (save_design(loaded, tmp_path / "copied") / "condition-number.png").read_bytes() == b"drawn once"
+    other = dataclasses.replace(loaded, history=loaded.history[:-1])  # another history: drawn anew, not copied
+    assert (save_design(other, tmp_path / "other") / "condition-number.png").read_bytes() != b"drawn once"
     np.testing.assert_array_equal(loaded.poses, small_design.poses)
     np.testing.assert_array_equal(loaded.plane_of, small_design.plane_of)
     np.testing.assert_allclose(loaded.dq, inverse_kinematics(loaded.machine, loaded.poses), atol=1e-12)

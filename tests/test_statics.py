@@ -109,3 +109,5 @@ def test_a_pose_where_the_legs_cannot_hold_a_load_is_named(design, precision):
     leg_forces(design, home, carried_payload(design, precision))  # the design holds it
     with pytest.raises(HexcalError, match="cannot hold a load"):
         leg_forces(on_a_line, home, carried_payload(design, precision))
+    with pytest.raises(HexcalError, match="expected finite"):  # nor at a pose that is not one, said so
+        leg_forces(design, np.full((1, 6), np.nan), carried_payload(design, precision))

@@ -33,7 +33,7 @@ pytest.importorskip("dask.distributed")
 from calib.cli import EXIT_USER_ERROR, main
 from calib.errors import HexcalError
 from calib.setup.references import ReferenceSetup
-from testbed.lab.study import RESULT_COLUMNS, THREAD_ENVIRONMENT, read_rows, run_study
+from testbed.lab.study import RESULT_COLUMNS, STUDY_FILE, THREAD_ENVIRONMENT, _check_folder, read_rows, run_study
 from testbed.lab.study_factors import Study, parse_factor, run_seed
 from testbed.lab.study_summary import write_summary
 
@@ -466,3 +466,15 @@ def test_a_lost_worker_costs_only_the_runs_it_had_in_flight(tmp_path, dask_clust
     for cell, run in victim["written"]:
         key = f"hexcal-{study.digest}-cell{cell}-run{run}"
         assert completions.get(key) == 1, f"{key} was computed {completions.get(key)} times"
+
+
+def test_a_study_records_the_default_design_it_takes_so_an_older_folder_never_resumes_with_another(tmp_path):
+    c3 = Study({"constraint": ["C3"]}, runs=1)
+    assert c3.to_dict()["default_designs"] == {"C3": [5, 12]} and Study.from_dict(c3.to_dict()) == c3
+    assert "default_designs" not in Study({"constraint": ["C1"]}, runs=1).to_dict()  # C1's is as it was
+    assert "default_designs" not in Study({"constraint": ["C3"], "planes": [3], "per_plane": [20]}, runs=1).to_dict()
+    # a folder made when C3's default was the paper's 3 × 20 (the same factors, no design recorded)
+    before = {name: value for name, value in c3.to_dict().items() if name != "default_designs"}
+    (tmp_path / STUDY_FILE).write_text(json.dumps(before), encoding="utf-8")
+    with pytest.raises(HexcalError, match="holds a different study"):
+        _check_folder(tmp_path, c3)

@@ -20,6 +20,7 @@ import numpy as np
 from calib.cli import common
 from calib.cli.run_settings import driver_settings
 from calib.errors import HexcalError
+from calib.setup.planes import DEFAULT_PER_PLANE, DEFAULT_PLANES, by_constraint
 
 #: A driver run takes these from its design folder.
 DESIGN_FIXES = ("constraint", "planes", "per_plane")
@@ -199,8 +200,8 @@ def add_parsers(commands) -> None:
         "set-up design folder of --design (hexcal design --setup); plate is --constraint C1 and plate-3 "
         "--constraint C3, the same run (default: none: the plate of --constraint)",
     )
-    option("--planes", type=int, help="constraint planes (default C1 3, C3 5)")
-    option("--per-plane", type=int, help="configurations per plane (default C1 60, C3 12)")
+    option("--planes", type=int, help=f"constraint planes (default {by_constraint(DEFAULT_PLANES)})")
+    option("--per-plane", type=int, help=f"configurations per plane (default {by_constraint(DEFAULT_PER_PLANE)})")
     option("--seed", type=int, help="seeds the true machine and every noise (default 0)")
     option("--out", help="run folder (default runs/commission-<constraint>-seed<N>)")
     option("--force", action="store_true", help="replace an existing run folder")

@@ -12,7 +12,14 @@ from calib.cli import common
 from calib.errors import HexcalError
 from calib.machine.geometry import Geometry, shared_joints
 from calib.setup.constraints import DEFAULT_CONSTRAINT, ConstraintOperator
-from calib.setup.planes import DEFAULT_PER_PLANE, DEFAULT_PLANES, CalibrationSetup, ConstraintPlane, default_planes
+from calib.setup.planes import (
+    DEFAULT_PER_PLANE,
+    DEFAULT_PLANES,
+    CalibrationSetup,
+    ConstraintPlane,
+    by_constraint,
+    default_planes,
+)
 
 
 def _planes_from_args(args: argparse.Namespace, operator: ConstraintOperator) -> list[ConstraintPlane]:
@@ -243,7 +250,12 @@ def _add_design_options(parser: argparse.ArgumentParser) -> None:
         "(plate is --constraint C1, plate-3 --constraint C3; default: none: the plate of --constraint)",
     )
     option("--free", help="free vector F, comma-separated (e.g. px,py,wz); default all")
-    option("--planes", type=int, action=_Given, help="number of constraint planes (default C1 3, C3 5)")
+    option(
+        "--planes",
+        type=int,
+        action=_Given,
+        help=f"number of constraint planes (default {by_constraint(DEFAULT_PLANES)})",
+    )
     option(
         "--heights",
         type=common.float_list,
@@ -435,7 +447,12 @@ def add_parsers(commands) -> None:
     design = commands.add_parser("design", help="design calibration configurations into a folder", handler=run_design)
     _add_design_options(design)
     option = design.add_argument
-    option("--per-plane", type=int, action=_Given, help="configurations per plane (default C1 60, C3 12)")
+    option(
+        "--per-plane",
+        type=int,
+        action=_Given,
+        help=f"configurations per plane (default {by_constraint(DEFAULT_PER_PLANE)})",
+    )
     option("--out", required=True, help="design folder to write")
     option("--force", action="store_true", help="replace an existing folder")
     _sensing_option(design, "flatness", "table P-V, µm", action=_Given)

@@ -10,6 +10,7 @@ design is kept as a design folder; a set-up design
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import functools
 import hashlib
 import json
@@ -63,7 +64,10 @@ def cached_design(
     )
     folder = cache_dir() / design_key(model, constraint, planes, per_plane, seed)
     # drawn once, here: a run folder's copy of the design takes the plot from the cache (Design.folder)
-    return cached_search(folder, _cached, search, save_design, "design")
+    found = cached_search(folder, _cached, search, save_design, "design")
+    if found.folder is None and (folder / DESIGN_FILE).is_file():  # searched here and cached: its copies take the plot
+        found = dataclasses.replace(found, folder=folder.resolve())
+    return found
 
 
 def _cached(folder: Path) -> Design | None:

@@ -68,13 +68,26 @@ def _fill_folder(design: Design, staging: Path, plot: bool) -> None:
             for step, entry in enumerate(design.history)
         ]
         write_text_atomic(staging / HISTORY_FILE, csv_text(rows))
-    drawn = None if design.folder is None else design.folder / PLOT_FILE
-    if plot and drawn is not None and drawn.is_file():  # the folder it was read from drew it from the same history
-        shutil.copyfile(drawn, staging / PLOT_FILE)
-    elif plot and any(step.phase == "augment" for step in design.history):
+    if plot and not _copy_plot(design, staging) and any(step.phase == "augment" for step in design.history):
         from calib.plots import plot_condition_numbers
 
         plot_condition_numbers([design], [design.operator.name], staging / PLOT_FILE)
+
+
+def _copy_plot(design: Design, staging: Path) -> bool:
+    """Copy the plot of the folder ``design`` was read from, where that folder drew it from the same history."""
+    if design.folder is None or not design.history:
+        return False
+    try:
+        same = (design.folder / HISTORY_FILE).read_text(encoding="utf-8") == (staging / HISTORY_FILE).read_text(
+            encoding="utf-8"
+        )
+        if same and (design.folder / PLOT_FILE).is_file():
+            shutil.copyfile(design.folder / PLOT_FILE, staging / PLOT_FILE)
+            return True
+    except OSError:  # the folder went away meanwhile: drawn again
+        pass
+    return False
 
 
 def design_toml(design: Design) -> str:
@@ -177,7 +190,8 @@ def load_design(folder: str | os.PathLike[str]) -> Design:
     design = Design(machine, operator, setup, planes, free, plane_of, poses, dq, None, (), None if seed < 0 else seed)
     report = analyse(design.matrix(), operator.parameters_for(machine), machine, fixed=gauge.fixed)
     report = dataclasses.replace(report, gauge=gauge)  # why each is fixed: as the design said, not "by the user"
-    return dataclasses.replace(design, report=report, history=read_history(folder / HISTORY_FILE), folder=folder)
+    history = read_history(folder / HISTORY_FILE)
+    return dataclasses.replace(design, report=report, history=history, folder=folder.resolve())
 
 
 def csv_text(rows: Sequence[Sequence[object]]) -> str:

@@ -19,7 +19,7 @@ source or another that leaves a residual along the same directions. Under the mo
 p ~ N(0, I + Uᵀ D Dᵀ U), so T ~ χ² with as many degrees of freedom as Z⊥ has directions
 the fit cannot already take (a uniform lead error, an exact scale of the machine, is one
 it can). With D the test's own columns alone, each parameter independent at σ_prior,
-Uᵀ D = σ_prior S and T = Σ_j (u_jᵀ r)² / (1 + σ_prior² s_j²).
+Uᵀ D = σ_prior S Vᵀ and T = Σ_j (u_jᵀ r)² / (1 + σ_prior² s_j²).
 
 The χ² test itself is held to the same declaration (:class:`ResidualNull`): the lead,
 the heat and the joints' offsets the error model declares are not in the equations'
@@ -191,7 +191,7 @@ def score_test(
         parameters).
     declared : (m, k) ndarray, optional
         Whitened columns at 1σ of the declared sources the residual carries beyond the equations' covariance
-        (the test's own among them, correlated as declared; in place of ``prior_sd``).
+        (the test's own among them, correlated as declared); counted besides ``prior_sd``: give one or the other.
 
     Returns
     -------
@@ -206,7 +206,7 @@ def score_test(
     projections = u.T @ residuals
     covariance = np.diag(1.0 + (prior_sd * s) ** 2)  # of the projections under the model
     if declared is not None and declared.size:
-        spread = u.T @ declared  # U ⊥ J: the fit takes none of the sources along these directions
+        spread = u.T @ np.reshape(declared, (len(residuals), -1))  # U ⊥ J: the fit takes none of them here
         covariance += spread @ spread.T
     statistic = float(projections @ scipy.linalg.cho_solve(scipy.linalg.cho_factor(covariance), projections))
     estimates = -vt.T @ (projections / s)  # the augmented fit's step: min ‖r + Z⊥β‖

@@ -40,7 +40,7 @@ SIGNATURE_CAUSES = {
         "Check the screws' lead (a laser along each leg), or declare the class they have (--lead-ppm)",
     ),
     "drift": (
-        "machine time: the legs grow or shrink during the run",
+        "machine time: the legs grow or shrink during the run beyond the declared thermal stability",
         "Warm the machine up first, keep the shop's temperature steady, or measure in a shorter run",
     ),
     "joints": (

@@ -111,7 +111,9 @@ def leg_forces(geometry: Geometry, poses: np.ndarray, payload: Payload) -> np.nd
         inverse = np.linalg.inv(matrix)
     except np.linalg.LinAlgError:
         inverse = np.full_like(matrix, np.inf)
-    if np.any(np.abs(matrix).sum(axis=-2).max(axis=-1) * np.abs(inverse).sum(axis=-2).max(axis=-1) > SINGULAR):
+    with np.errstate(invalid="ignore"):  # NaN (a pose not finite, 0 · ∞) is no condition number: refused too
+        condition = np.abs(matrix).sum(axis=-2).max(axis=-1) * np.abs(inverse).sum(axis=-2).max(axis=-1)
+    if not np.all(condition <= SINGULAR):
         raise HexcalError("leg_forces: a pose where the legs cannot hold a load (singular)")
     return np.linalg.solve(matrix, -wrench[..., None])[..., 0]
 

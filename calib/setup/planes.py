@@ -37,6 +37,13 @@ from calib.setup.constraints import ConstraintOperator
 #: ±t about both axes and, with the same 60 configurations (180 equations), state half that (docs/accuracy.md).
 DEFAULT_PLANES = {"C1": 3, "C3": 5}
 DEFAULT_PER_PLANE = {"C1": 60, "C3": 12}
+
+
+def by_constraint(defaults: dict[str, int]) -> str:
+    """A default by constraint as help texts say it: ``"C1 3, C3 5"``."""
+    return ", ".join(f"{constraint} {value}" for constraint, value in defaults.items())
+
+
 #: Search box half-widths of free angles around the reference: Ω_x, Ω_y, Ω_z, rad.
 ANGLE_SEARCH_HALF_WIDTH = (0.35, 0.35, 0.6)
 #: Search box half-width of a free vertical position (operators that leave P_z free), mm.

@@ -21,6 +21,7 @@ import numpy as np
 
 from calib import defaults
 from calib.errors import HexcalError
+from calib.setup.planes import DEFAULT_PER_PLANE, DEFAULT_PLANES, by_constraint
 
 from ..profiles import DEFAULT_PROFILE, KEYS, Profile
 
@@ -34,8 +35,8 @@ def factors() -> dict[str, tuple[type, object, str]]:
     sensing = defaults.sensing()
     return {
         "constraint": (str, "C1", ""),
-        "planes": (int, 0, "0: the default for the constraint (C1 3, C3 5)"),
-        "per_plane": (int, 0, "0: the default for the constraint (C1 60, C3 12)"),
+        "planes": (int, 0, f"0: the default for the constraint ({by_constraint(DEFAULT_PLANES)})"),
+        "per_plane": (int, 0, f"0: the default for the constraint ({by_constraint(DEFAULT_PER_PLANE)})"),
         "noise_um": (float, sensing.indicator_noise * 1e3, "µm"),
         "resolution_um": (float, sensing.indicator_resolution * 1e3, "µm"),
         "flatness_um": (float, sensing.flatness * 1e3, "µm"),
@@ -51,6 +52,8 @@ def factors() -> dict[str, tuple[type, object, str]]:
     }
 
 
+#: The design a cell took by default before a study recorded it (C3's was the paper's 3 × 20 until issue 27).
+DESIGNS_BEFORE = {"C1": (3, 60), "C3": (3, 20)}
 #: The factors that name something, and the names each takes.
 CHOICES = {"constraint": ("C1", "C3"), "testbed": ("twin", "physics"), "approach": ("paper", "unidirectional")}
 
@@ -146,7 +149,22 @@ class Study:
         data = dataclasses.asdict(self)
         if not self.plain_seeds:  # the studies of before: the same identity
             del data["plain_seeds"]
+        designs = self.default_designs()
+        if designs:
+            data["default_designs"] = designs
         return data
+
+    def default_designs(self) -> dict[str, list[int]]:
+        """The design, [planes, per plane], that the cells of each constraint take by default, where it is not the
+        one studies took before they recorded it (:data:`DESIGNS_BEFORE`): part of the study's identity, so that
+        a folder made before never resumes with another design."""
+        taken = {}
+        for cell in self.cells():
+            constraint, planes, per_plane = str(cell["constraint"]), int(cell["planes"]), int(cell["per_plane"])
+            size = (planes or DEFAULT_PLANES[constraint], per_plane or DEFAULT_PER_PLANE[constraint])
+            if not (planes and per_plane) and size != DESIGNS_BEFORE[constraint]:
+                taken[constraint] = list(size)
+        return taken
 
     @property
     def digest(self) -> str:
@@ -160,7 +178,7 @@ class Study:
 
     @classmethod
     def from_dict(cls, data: dict[str, object]) -> Study:
-        return cls(**data)
+        return cls(**{name: value for name, value in data.items() if name != "default_designs"})  # derived
 
 
 def run_seed(study_seed: int, cell: int, run: int) -> int:
