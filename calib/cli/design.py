@@ -19,6 +19,7 @@ from calib.setup.planes import (
     ConstraintPlane,
     by_constraint,
     default_planes,
+    design_size,
 )
 
 
@@ -28,7 +29,7 @@ def _planes_from_args(args: argparse.Namespace, operator: ConstraintOperator) ->
             raise HexcalError("--heights: expected at least one table height in mm")
         planes = default_planes(operator, len(args.heights), tilt=args.tilt)
         return [ConstraintPlane(h, d.held_tilt) for h, d in zip(args.heights, planes, strict=True)]
-    return default_planes(operator, args.planes or DEFAULT_PLANES[operator.name], span=args.span, tilt=args.tilt)
+    return default_planes(operator, design_size(operator.name, args.planes)[0], span=args.span, tilt=args.tilt)
 
 
 def _setup_from_args(args: argparse.Namespace) -> CalibrationSetup:
@@ -118,7 +119,7 @@ def run_design(args: argparse.Namespace) -> int:
     # the assessment's numbers, checked before the design
     budget = common.error_budget(vars(args), table_side=min(setup.table_size))
     tolerance = args.tolerance_um * 1e-3 if args.tolerance_um is not None else None
-    per_plane = args.per_plane or DEFAULT_PER_PLANE[operator.name]
+    per_plane = design_size(operator.name, per_plane=args.per_plane)[1]
     print(
         f"designing {per_plane} configurations on each of {len(planes)} plane(s) for "
         f"{operator.name} on {geometry.name} …",

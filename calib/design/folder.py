@@ -61,28 +61,29 @@ def _fill_folder(design: Design, staging: Path, plot: bool) -> None:
         config = last[int(plane)] = last.get(int(plane), -1) + 1
         rows.append([int(plane), config, *map(repr, pose.tolist()), *map(repr, dq.tolist())])
     write_text_atomic(staging / CONFIGURATIONS_FILE, csv_text(rows))
+    history = ""
     if design.history:
         rows = [["step", "phase", "plane", "rank", "score", "equations"]]
         rows += [
             [step, entry.phase, entry.plane, entry.rank, repr(entry.score), entry.equations]
             for step, entry in enumerate(design.history)
         ]
-        write_text_atomic(staging / HISTORY_FILE, csv_text(rows))
-    if plot and not _copy_plot(design, staging) and any(step.phase == "augment" for step in design.history):
+        write_text_atomic(staging / HISTORY_FILE, history := csv_text(rows))
+    if plot and not _copy_plot(design, history, staging) and any(step.phase == "augment" for step in design.history):
         from calib.plots import plot_condition_numbers
 
         plot_condition_numbers([design], [design.operator.name], staging / PLOT_FILE)
 
 
-def _copy_plot(design: Design, staging: Path) -> bool:
-    """Copy the plot of the folder ``design`` was read from, where that folder drew it from the same history."""
-    if design.folder is None or not design.history:
+def _copy_plot(design: Design, history: str, staging: Path) -> bool:
+    """Copy the plot of the folder ``design`` was read from, where that folder drew it from the same ``history``
+    (the text of its ``history.csv``)."""
+    if design.folder is None or not history:
         return False
     try:
-        same = (design.folder / HISTORY_FILE).read_text(encoding="utf-8") == (staging / HISTORY_FILE).read_text(
-            encoding="utf-8"
-        )
-        if same and (design.folder / PLOT_FILE).is_file():
+        if (design.folder / HISTORY_FILE).read_text(encoding="utf-8") == history and (
+            design.folder / PLOT_FILE
+        ).is_file():
             shutil.copyfile(design.folder / PLOT_FILE, staging / PLOT_FILE)
             return True
     except OSError:  # the folder went away meanwhile: drawn again

@@ -39,6 +39,12 @@ DEFAULT_PLANES = {"C1": 3, "C3": 5}
 DEFAULT_PER_PLANE = {"C1": 60, "C3": 12}
 
 
+def design_size(constraint: str, planes: int | None = None, per_plane: int | None = None) -> tuple[int, int]:
+    """(planes, configurations per plane) of a plate design: as given, the constraint's default where 0 or None."""
+    constraint = constraint.upper()
+    return planes or DEFAULT_PLANES[constraint], per_plane or DEFAULT_PER_PLANE[constraint]
+
+
 def by_constraint(defaults: dict[str, int]) -> str:
     """A default by constraint as help texts say it: ``"C1 3, C3 5"``."""
     return ", ".join(f"{constraint} {value}" for constraint, value in defaults.items())

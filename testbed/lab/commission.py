@@ -46,7 +46,7 @@ from calib.run.resume import ResumeState
 from calib.run.session import VirtualRun, run_session
 from calib.setup.budget import ErrorBudget
 from calib.setup.constraints import DEFAULT_CONSTRAINT, ConstraintOperator
-from calib.setup.planes import DEFAULT_PER_PLANE, DEFAULT_PLANES
+from calib.setup.planes import design_size
 from calib.setup.references import PLATE_CONSTRAINTS, ReferenceSetup
 
 from ..emulation import HardwareOptions
@@ -192,12 +192,12 @@ class CommissionSettings:
 
     @property
     def plane_count(self) -> int:
-        """The planes of the run's design: as given, or the constraint's default (:data:`DEFAULT_PLANES`)."""
-        return self.planes or DEFAULT_PLANES[self.constraint.upper()]
+        """The planes of the run's design: as given, or the constraint's default (:func:`design_size`)."""
+        return design_size(self.constraint, self.planes)[0]
 
     @property
     def configurations_per_plane(self) -> int:
-        return self.per_plane or DEFAULT_PER_PLANE[self.constraint.upper()]
+        return design_size(self.constraint, per_plane=self.per_plane)[1]
 
     def describe(self) -> str:
         """A one-line name of the run: seed, testbed, set-up and design."""

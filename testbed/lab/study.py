@@ -230,14 +230,12 @@ def pending_tasks(study: Study, folder: Path, say: Callable[[str], None]) -> tup
     """
     from calib.design import cached_design
     from calib.machine.geometry import Geometry
-    from calib.setup.planes import DEFAULT_PER_PLANE, DEFAULT_PLANES
+    from calib.setup.planes import design_size
 
     model, cells = Geometry.load(study.machine), study.cells()
     designs, tasks = {}, []  # designs by (constraint, planes, per plane)
     for index, cell in enumerate(cells):
-        planes = int(cell["planes"]) or DEFAULT_PLANES[str(cell["constraint"])]
-        per_plane = int(cell["per_plane"]) or DEFAULT_PER_PLANE[str(cell["constraint"])]
-        key = (cell["constraint"], planes, per_plane)
+        key = (cell["constraint"], *design_size(str(cell["constraint"]), int(cell["planes"]), int(cell["per_plane"])))
         if key not in designs:
             say(f"design for {key[0]}, {key[1]} planes × {key[2]} (once per cell, shared)")
             designs[key] = cached_design(model, *key)

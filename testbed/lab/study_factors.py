@@ -21,7 +21,7 @@ import numpy as np
 
 from calib import defaults
 from calib.errors import HexcalError
-from calib.setup.planes import DEFAULT_PER_PLANE, DEFAULT_PLANES, by_constraint
+from calib.setup.planes import DEFAULT_PER_PLANE, DEFAULT_PLANES, by_constraint, design_size
 
 from ..profiles import DEFAULT_PROFILE, KEYS, Profile
 
@@ -161,7 +161,7 @@ class Study:
         taken = {}
         for cell in self.cells():
             constraint, planes, per_plane = str(cell["constraint"]), int(cell["planes"]), int(cell["per_plane"])
-            size = (planes or DEFAULT_PLANES[constraint], per_plane or DEFAULT_PER_PLANE[constraint])
+            size = design_size(constraint, planes, per_plane)
             if not (planes and per_plane) and size != DESIGNS_BEFORE[constraint]:
                 taken[constraint] = list(size)
         return taken
