@@ -3,8 +3,12 @@
 The legs are servoed to the set-points the backlash leaves them (position
 actuators on the slides), the platform hangs on the six closed loops, and the
 indicators read the true heights of the contact-ball sites over the table.
-Stepping uses :func:`mujoco.rollout` (no Python per step) along the whole
-path, then in short chunks until the machine has settled.
+Stepping uses :func:`mujoco.rollout` (no Python per step) along the path,
+then in short chunks until the machine has settled. MuJoCo carries the platform
+along the path at most :data:`PATH_STRIDE_MM` of leg per step: the machine reads
+the platform at rest, which the stiff servo and loops reach from any such path
+(the settle checks it to :data:`SETTLE_POSITION`), while the drives, the heat and
+the recording's clock keep the path's real time.
 """
 
 from __future__ import annotations
@@ -30,6 +34,13 @@ SETTLE_POSITION = 1e-10
 SETTLE_SPEED = 1e-7
 #: Steps simulated between settle checks, and the longest settle, s.
 SETTLE_CHUNK, MAX_SETTLE_TIME = 10, 1.0
+#: Largest set-point step of any leg between two simulated steps along a path, mm (the path's own samples
+#: step at most ``feed × PATH_STEP``, 0.1 mm at the default feed; a 10 mm step settles in 13–33 steps, NOTES.md).
+PATH_STRIDE_MM = 1.0
+#: … but the path's last samples, each simulated, so the machine arrives and settles as along the whole path: 100 ms,
+#: a hundred time constants of the loaded servo (√(kp/m) ≈ 1000 rad/s, mjcf/pmc.xml); at 50 ms some settles ended a
+#: check (10 ms) later than the whole path's.
+PATH_TAIL = 100
 #: A leg loop open by more than this after a move means the legs cannot close there, mm.
 LOOP_LIMIT_MM = 1e-3
 _STATE = mujoco.mjtState.mjSTATE_FULLPHYSICS
@@ -43,6 +54,17 @@ def pose_from_state(model: mujoco.MjModel, index: ModelIndex, qpos: np.ndarray) 
     for k, quat in enumerate(qpos[:, address + 3 : address + 7]):
         mujoco.mju_quat2Mat(R[k], quat)
     return np.column_stack([angles_from_matrix(R.reshape(-1, 3, 3)), qpos[:, address : address + 3] / MM])
+
+
+def strided_samples(
+    start: np.ndarray, samples: PathSamples, stride: float = PATH_STRIDE_MM, tail: int = PATH_TAIL
+) -> np.ndarray:
+    """Indices of the path's samples MuJoCo steps through, increasing: the first after each ``stride`` mm of the
+    largest leg's travel from ``start`` (6,) mm, every waypoint, and each of the last ``tail``."""
+    count = len(samples.legs)
+    travel = np.cumsum(np.max(np.abs(np.diff(np.vstack([start, samples.legs]), axis=0)), axis=1))
+    crossings = np.searchsorted(travel, np.arange(stride, travel[-1], stride))
+    return np.unique(np.r_[crossings, samples.segment_ends, np.arange(max(count - tail, 0), count)])
 
 
 class PhysicsPlatform:
@@ -138,12 +160,15 @@ class PhysicsPlatform:
     # ------------------------------------------------------------------ Platform
     def run(self, samples: PathSamples, recording: bool) -> tuple[bool, float, np.ndarray]:
         before, control, target, steps = self.state(), self.data.ctrl.copy(), self.target.copy(), self.steps
+        simulated = strided_samples(self.target / MM, samples, PATH_STRIDE_MM, PATH_TAIL)
         # the integral action's part of the command, carried along
-        states = self._rollout(samples.legs * MM + (self.data.ctrl - self.target))
+        states = self._rollout(samples.legs[simulated] * MM + (self.data.ctrl - self.target))
         self.target = samples.legs[-1] * MM
         poses = np.zeros((0, 6))
         if recording:  # the recording keeps every PATH_DECIMATION-th sample and every waypoint: only those are posed
-            poses = samples.at_kept(pose_from_state(self.model, self.index, self._qpos(states[samples.kept()])))
+            # each at the first simulated step at or after it
+            at = np.searchsorted(simulated, samples.kept())
+            poses = samples.at_kept(pose_from_state(self.model, self.index, self._qpos(states[at])))
         settled, elapsed = self.settle()
         gap = self.loop_error()
         if gap > LOOP_LIMIT_MM:  # the legs do not close on the platform there: a real machine would jam

@@ -183,8 +183,9 @@ def _same(stored, now, tolerance: float, where: str, ignore: frozenset[str] = fr
                 continue
             if key not in stored or key not in now:
                 differences.append(f"{where}.{key}: only in the {'new' if key in now else 'stored'} run")
-            else:
-                differences += _same(stored[key], now[key], tolerance, f"{where}.{key}", ignore)
+            else:  # a tolerance in mm holds a figure in µm a thousand times as large
+                within = tolerance * (1e3 if key.endswith("_um") else 1.0)
+                differences += _same(stored[key], now[key], within, f"{where}.{key}", ignore)
         return differences
     if isinstance(stored, list) and isinstance(now, list):
         if len(stored) != len(now):
@@ -214,11 +215,11 @@ def assert_same_results(
     """Every file of the stored run ``stored`` equals the run folder ``folder``'s, cell for cell.
 
     JSON files leaf for leaf (but the signature tests added since, and every test's statistic and p, which the
-    rule sets: :data:`RULE`), CSV files cell for cell (a trace's header line
-    by line, but its ``model`` line, which names a file, and lines added since), TOML files line for line; numbers
-    within ``tolerance`` (0: the same float). A message naming the run folder names it ``{run}`` in the stored
-    files. ``ignore``: keys and file names left out (:data:`AT_USE`); ``only``: the files compared
-    (:data:`MEASURED`), by name.
+    rule sets: :data:`RULE`), CSV files cell for cell (a trace's header line by line, but its ``model`` line,
+    which names a file, and lines added since), TOML files line for line; numbers within ``tolerance`` (0: the
+    same float; in mm or the file's unit, and a key named ``*_um`` takes it in µm). A message naming the run
+    folder names it ``{run}`` in the stored files. ``ignore``: keys and file names left out (:data:`AT_USE`);
+    ``only``: the files compared (:data:`MEASURED`), by name.
     """
     import csv
     import json

@@ -32,11 +32,14 @@ from testbed import (  # noqa: E402
     Recorder,
     TableSurface,
     draw_true_machine,
+    physics,
 )
 from testbed.imperfections import Compliance, Imperfections  # noqa: E402
 from testbed.lab.replay import entity_rows  # noqa: E402
+from testbed.machine import PathSamples  # noqa: E402
 from testbed.model import build_model, mjcf_dir  # noqa: E402
 from testbed.physics import SimulationUnstable, check_stable_settings, mujoco_warnings  # noqa: E402
+from testbed.profiles import Profile  # noqa: E402
 
 EXACT = HardwareOptions.ideal()  # exact sensing
 
@@ -242,6 +245,38 @@ def test_gravity_carried_by_rigid_legs_leaves_the_kinematics(truth):
         kinematic = forward_kinematics(truth, target, guess=machine.pose()).poses
         np.testing.assert_allclose(machine.pose(), kinematic, rtol=0, atol=2e-5)  # the loops' give, nm
     assert 0.0 < machine.loop_error() < 2e-5
+
+
+def test_a_path_simulated_in_strides_comes_to_rest_where_the_whole_path_does(truth, design, monkeypatch):
+    """MuJoCo takes a path's samples a leg-millimetre apart and its last 100 ms each; the realistic machine (payload,
+    compliance, joints, heat) settles where the sample-by-sample simulation of the same path settles, and it takes
+    the same machine time (the settle checks, 10 ms apart, end alike)."""
+    imperfections = Profile.load("precision").resolve(3)
+    targets = inverse_kinematics(design, sample_poses(design, 4, rng=2, margin=5.0))
+    path = np.vstack([targets[:2], targets[2:]])
+
+    def rest(tail: int) -> tuple[np.ndarray, float, int]:
+        monkeypatch.setattr(physics, "PATH_TAIL", tail)
+        machine = PhysicsMachine(truth, EXACT, rng=0, imperfections=imperfections)
+        start = machine.steps
+        for k in range(0, len(path), 2):
+            machine.move_legs(path[k : k + 2], feed_rate=50.0)
+        return machine.pose(), machine.time, machine.steps - start
+
+    strided, whole = rest(physics.PATH_TAIL), rest(10**9)
+    np.testing.assert_allclose(strided[0][3:], whole[0][3:], rtol=0, atol=1e-7)  # mm: the settle's tolerance
+    np.testing.assert_allclose(strided[0][:3], whole[0][:3], rtol=0, atol=1e-9)  # rad
+    assert strided[1] == pytest.approx(whole[1], abs=1e-12)  # machine time, s
+    assert strided[2] < whole[2] / 3  # the point of it
+
+
+def test_the_strides_keep_every_waypoint_and_the_path_s_end():
+    legs = np.column_stack([np.linspace(0.0, 30.0, 300)] * 6)
+    samples = PathSamples(np.arange(300) * 1e-3, legs, legs, np.array([99, 299]))
+    simulated = physics.strided_samples(np.zeros(6), samples, stride=1.0, tail=20)
+    assert {99, *range(280, 300)} <= set(simulated) and np.all(np.diff(simulated) > 0)
+    assert np.max(np.diff(legs[np.r_[0, simulated], 0])) <= 1.0 + 0.1 + 1e-12  # a stride and one sample's step
+    assert len(simulated) < 60
 
 
 def test_same_seed_gives_a_bit_identical_run(truth, design):
