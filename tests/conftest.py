@@ -126,6 +126,7 @@ RUNS = {
     "killed",
     "dask_cluster",
     "setup_twin_run",
+    "twin_run",
 }
 
 

@@ -60,6 +60,7 @@ def test_the_statement_scales_with_the_covariance_and_is_seeded(design):
     assert with_lead.max_um > 0.0
 
 
+@pytest.mark.slow
 def test_a_twin_run_states_its_accuracy_and_the_truth_beside_it(tmp_path):
     # at use (either direction, an hour, a 100 mm tool) this machine's statement is near the default 50 µm
     # (docs/accuracy.md): held here to 80 µm, so that the run is accepted and its report complete
@@ -83,6 +84,7 @@ def test_a_twin_run_states_its_accuracy_and_the_truth_beside_it(tmp_path):
 
 
 # ---------------------------------------------------------------------- refusals
+@pytest.mark.slow
 def test_too_few_equations_and_one_plane_are_refused_saying_what_to_add(design, tmp_path):
     truth = draw_true_machine(design, 4)
     for planes, per_plane in ((3, 15), (1, 60)):
@@ -94,6 +96,7 @@ def test_too_few_equations_and_one_plane_are_refused_saying_what_to_add(design, 
         assert f"{len(data)} equations for {result.unknowns} unknowns" in result.message
 
 
+@pytest.mark.slow
 def test_a_lead_error_beyond_the_declared_class_is_refused_as_model_inadequate(design, tmp_path):
     truth = draw_true_machine(design, 5)
     plan = cached_design(design, "C1", 3, 60)
@@ -114,6 +117,7 @@ def test_a_lead_error_beyond_the_declared_class_is_refused_as_model_inadequate(d
     assert all(t.p > 1e-3 for t in clean.signatures)
 
 
+@pytest.mark.slow
 def test_the_statement_draws_the_lead_as_it_shifted_the_fit_and_as_it_acts_at_use(design, tmp_path):
     # within the declared class a lead error passes every test; what it does to the fit and at use must be
     # what the statement draws: the same truth and noise with and without it, fitted and commanded on the twin
@@ -147,6 +151,7 @@ def test_the_statement_draws_the_lead_as_it_shifted_the_fit_and_as_it_acts_at_us
     assert not np.allclose(at_use_only, lead_tool, atol=0.1 * np.abs(lead_tool).max())  # the shift matters
 
 
+@pytest.mark.slow
 def test_the_fit_records_how_the_heat_while_measuring_moved_it(design, tmp_path):
     # legs drifting within the declared stability during the run: the fit moves by ∂θ̂/∂(rate) · rate (the rows'
     # times about their mean; each leg offset takes its growth to the mean time besides), which the statement draws
@@ -169,6 +174,7 @@ def test_the_fit_records_how_the_heat_while_measuring_moved_it(design, tmp_path)
     assert np.linalg.norm(moved - expected) < 0.4 * np.linalg.norm(expected)  # none: 1×, the other sign: 2×
 
 
+@pytest.mark.slow
 def test_legs_that_drift_during_the_run_are_refused_unless_the_drift_is_declared(design, tmp_path):
     truth = draw_true_machine(design, 6)
     plan = cached_design(design, "C1", 3, 60)
@@ -186,6 +192,7 @@ def test_legs_that_drift_during_the_run_are_refused_unless_the_drift_is_declared
     assert test.p > 1e-3
 
 
+@pytest.mark.slow
 def test_joints_worn_beyond_their_declaration_are_refused_by_their_signature(design, tmp_path):
     # universal joints whose axes miss each other by 60 µm, on a machine declared with point joints: the leg
     # length error that follows the pose is named, and declared at that size it is no signature
@@ -311,6 +318,7 @@ def test_the_chi2_test_holds_the_heat_the_statement_draws_mostly_shared_between_
     assert refused(rng.normal(size=(2000, 6)) * budget.thermal_drift) > 0.2
 
 
+@pytest.mark.slow
 def test_over_tolerance_is_refused_and_accept_writes_the_machine_with_its_verdict(design, tmp_path, capsys):
     truth = draw_true_machine(design, 6)
     data = tmp_path / "data.csv"
@@ -326,6 +334,7 @@ def test_over_tolerance_is_refused_and_accept_writes_the_machine_with_its_verdic
     assert main([*args[:-4], "--out", str(tmp_path / "ok.toml"), "--lost-motion", "0"]) == EXIT_OK
 
 
+@pytest.mark.slow
 def test_lost_motions_are_not_negative(design, tmp_path):
     truth = draw_true_machine(design, 8)
     plan = cached_design(design, "C1", 3, 60)
@@ -335,6 +344,7 @@ def test_lost_motions_are_not_negative(design, tmp_path):
     assert result.at_bound and any("ended at its bound" in w for w in result.warnings)
 
 
+@pytest.mark.slow
 def test_design_flags_what_cannot_support_a_calibration(tmp_path, capsys):
     assert main(["design", "--planes", "3", "--per-plane", "15", "--out", str(tmp_path / "d45")]) == EXIT_OK
     err = capsys.readouterr().err

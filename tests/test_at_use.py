@@ -239,6 +239,7 @@ def test_use_conditions_name_what_is_wrong_and_read_back():
     assert not UseConditions(lost_motion=0.0).with_play(backlash).play_compensated  # no play declared: none to take
 
 
+@pytest.mark.slow
 def test_the_truth_is_never_coarser_fewer_or_shorter_than_the_statement(tmp_path):
     """A twin run's ``summary.json`` (a small C3 one, its tool preset): every condition the statement names is
     met or exceeded by the truth's."""

@@ -136,6 +136,7 @@ def twin_run(tmp_path_factory):
     return run_commissioning(CommissionSettings(physics=False, recording=False, seed=1), tmp_path_factory.mktemp("run"))
 
 
+@pytest.mark.slow
 def test_commissioning_runs_the_ballbar_and_validate_reads_its_traces(twin_run, tmp_path, capsys):
     ideal = run_commissioning(CommissionSettings(physics=False, recording=False, ideal=True), tmp_path / "ideal")
     summary = json.loads((ideal.folder / "summary.json").read_text())
@@ -211,6 +212,7 @@ def test_circles_drawn_apart_share_the_statement_s_draws_and_G_is_iso_s_without_
     assert (g * 1e3, radius * 1e3) == pytest.approx((iso.circular_deviation_um, iso.radius_error_um))
 
 
+@pytest.mark.slow
 def test_the_plan_round_trips_and_its_g_code_runs_its_circles(cli_plan, tmp_path):
     code, folder = cli_plan
     tilted = BallbarPlan.load(folder)

@@ -47,6 +47,7 @@ def _truth_errors(result):
     return ident.values - truth.parameters(ident.parameters)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("constraint", ["C1", "C3"])
 def test_ideal_twin_recovers_the_truth_to_0_01_um(tmp_path_factory, constraint):
     result = _commission(
@@ -64,6 +65,7 @@ def test_ideal_twin_recovers_the_truth_to_0_01_um(tmp_path_factory, constraint):
     assert set(result.identification.gauge) == {"W_B1x", "W_B1y", "W_B1z", "B2y"}
 
 
+@pytest.mark.slow
 def test_ideal_physics_within_2_um_and_3_sigma(tmp_path_factory):
     result = _commission(
         tmp_path_factory, "ideal-physics", constraint="C1", ideal=True, per_plane=30, recording=False, seed=4
@@ -427,6 +429,7 @@ def test_the_error_model_keeps_systematic_errors_correlated():
     assert abs(apart[0, 1]) < 1e-9 * apart[0, 0]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("lost_um", [5.0, 20.0])
 def test_each_lost_motion_is_estimated_within_3_sigma_on_the_twin(tmp_path, lost_um):
     result = run_commissioning(
@@ -440,6 +443,7 @@ def test_each_lost_motion_is_estimated_within_3_sigma_on_the_twin(tmp_path, lost
         assert abs(value - lost_um * 1e-3) <= 3 * sigma, f"{leg}: {value * 1e3:.2f} ± {sigma * 1e3:.2f} µm"
 
 
+@pytest.mark.slow
 def test_the_unidirectional_approach_turns_backlash_into_an_offset(tmp_path):
     """Every leg's last move extends: one side of the play everywhere, which the leg offsets absorb."""
     lost = 40e-3

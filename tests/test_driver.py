@@ -138,6 +138,7 @@ per_level = 25
 """
 
 
+@pytest.mark.slow
 def test_a_set_up_through_the_driver_measures_its_design_and_keeps_a_run_folder(tmp_path, capsys):
     """hexcal design --setup, then commission --driver on a served virtual lab: the operator's steps travel the
     protocol, the run folder holds what a virtual set-up run holds but the truth."""
@@ -314,6 +315,7 @@ def test_move_refused_travels_as_move_refused(design):
         JsonMachine(io.StringIO("garbage\n"), io.StringIO())
 
 
+@pytest.mark.slow
 def test_manual_driver_in_a_terminal_with_a_typo_and_an_out_of_band_reading(design, tmp_path):
     """A person at a terminal: confirms moves, types readings (one typo, one out of band), quits, resumes."""
     pexpect = pytest.importorskip("pexpect")

@@ -202,6 +202,7 @@ def test_legs_sharing_both_joints_and_a_level_reference_pose_are_refused(tmp_pat
         import_hal(*_write(tmp_path, hal, level))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("case", ["simulator, inch", "standing 3-3, mm"])
 def test_a_standing_machine_with_a_plate_above_is_observed_and_commissioned(tmp_path, capsys, case):
     """observe --setup gives the full rank; a twin commissioning converges with its statement honest."""
@@ -298,6 +299,7 @@ def test_a_3_3_machine_takes_other_frame_joints_and_names_its_parameters_for_the
         Geometry.from_parameters([1.0], machine, [f"P{toward + 1}y"])
 
 
+@pytest.mark.slow
 def test_shared_joints_tied_are_one_point_with_fewer_parameters_and_observe_says_what_that_changes(tmp_path, capsys):
     """The option to tie: followers sit on their leaders, their columns add to the leaders' (checked against
     finite differences of the forward kinematics), and observe --setup sets the two side by side."""

@@ -63,6 +63,7 @@ def _random_reachable_rows(machine, operator, rng, per_plane=250):
     return centered_rows(np.concatenate(blocks), np.concatenate(planes))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("machine", ["design", "perturbed"])
 @pytest.mark.parametrize("operator", [C1, C3], ids=lambda o: o.name)
 def test_rank_and_null_space_match_an_independent_svd(machines, greedy_designs, machine, operator):

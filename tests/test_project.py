@@ -244,6 +244,7 @@ sys.exit(main(sys.argv[1:]))
 """
 
 
+@pytest.mark.slow
 def test_the_core_works_without_the_testbed_and_virtual_commands_name_the_extra(tmp_path):
     """`pip install .` without extras: a real machine's commands run, virtual ones say what to install."""
 

@@ -115,6 +115,7 @@ def _finite_difference_jacobian(machine, setup, rows, names, step=1e-5):
     return np.column_stack([(perturbed(name, step) - perturbed(name, -step)) / (2 * step) for name in names])
 
 
+@pytest.mark.slow
 def test_the_plate_set_up_reproduces_the_c1_design_assessment(machine, plate_rows):
     """The generalised equations on the plate are C1's: the same statement from an independent code path (one way,
     the play met in full: the plate's design for a controller that does not compensate it, without lag unknowns)."""
@@ -165,6 +166,7 @@ def test_ranks_and_null_spaces_agree_with_an_independent_svd(machine, plate_rows
         assert np.linalg.norm(assessment.null_space[turn]) > 1e-4
 
 
+@pytest.mark.slow
 def test_a_square_sharpens_the_in_plane_statement(machine, plate_rows):
     square_rows = _square_rows(machine, plate_rows, 60)
     # exact screws: the references, not the lead, set the floor, and the faces see X and Y
@@ -219,6 +221,7 @@ per_level = 30
     assert Reference("wall", (2.0, 0.0, 0.0)).normal.tolist() == [1.0, 0.0, 0.0]
 
 
+@pytest.mark.slow
 def test_the_setup_command_reports_rank_and_statement(capsys):
     assert main(["setup", "plate+square", "--json"]) == EXIT_OK
     data = json.loads(capsys.readouterr().out)
@@ -256,6 +259,7 @@ def _measure(machine, truth, setup, seed, lead=None, sensing=None):
     return references, data, imperfections
 
 
+@pytest.mark.slow
 def test_exact_data_on_a_square_give_the_true_machine_mountings_and_square(machine):
 
     setup = _exact(SETUPS["plate+square"])
@@ -272,6 +276,7 @@ def test_exact_data_on_a_square_give_the_true_machine_mountings_and_square(machi
             assert fit.values[fit.parameters.index(name)] == pytest.approx(mounting.ball[axis], abs=1e-4)
 
 
+@pytest.mark.slow
 def test_the_lead_model_needs_a_length_standard_and_gauge_blocks_give_each_leg(machine, plate_rows):
 
     blocks = SETUPS["plate+gauge-blocks"]
@@ -300,6 +305,7 @@ def test_the_lead_model_needs_a_length_standard_and_gauge_blocks_give_each_leg(m
     assert errors.accuracy().max_um < 0.05  # the controller's lead compensation puts the tool where commanded
 
 
+@pytest.mark.slow
 def test_a_step_on_the_square_determines_each_leg_s_lead_to_5_ppm_where_heights_alone_do_not(machine):
     """The lead model's σ per leg under the error model (the paper's sensing, screws otherwise exact), and one
     twin run of the step set-up within 3σ of ±50 ppm true leads (docs/setups.md runs 50)."""
@@ -319,6 +325,7 @@ def test_a_step_on_the_square_determines_each_leg_s_lead_to_5_ppm_where_heights_
     assert spread.max() <= 5.0 and np.all(np.abs(estimated - lead) < 3.0 * spread)
 
 
+@pytest.mark.slow
 def test_certificates_round_trip_and_take_the_map_out(machine, tmp_path):
 
     setup = SETUPS["plate+square"]  # real maps: 5 µm plate, 2 µm faces
@@ -377,6 +384,7 @@ def test_a_mixed_design_fills_every_touch_and_reaches_the_pools_rank(machine, mi
     assert assessment.accuracy.max_um < assess_setup(machine, setup, random_faces).accuracy.max_um
 
 
+@pytest.mark.slow
 def test_design_and_observe_take_a_set_up(tmp_path, capsys):
     import tomllib
 
@@ -407,6 +415,7 @@ def test_design_and_observe_take_a_set_up(tmp_path, capsys):
     assert plate == json.loads(capsys.readouterr().out)
 
 
+@pytest.mark.slow
 def test_a_set_up_measurement_file_round_trips_and_identify_takes_it(machine, tmp_path, capsys):
     from calib.acquisition.setup_measurements import read_setup_measurements, save_setup_measurements
 
@@ -455,6 +464,7 @@ def test_a_set_up_measurement_file_round_trips_and_identify_takes_it(machine, tm
     assert "row 1: plane 0 of set-up 'plate+square' is probe on plate" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_the_set_up_procedure_drives_the_protocol_and_writes_what_it_measured(machine, tmp_path):
     # operator steps once per (touch, level), a touch-off from commanded poses far off the true faces, every
     # row in a measurement file that reads back as the data; a machine without references is refused

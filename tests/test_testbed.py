@@ -360,6 +360,7 @@ def c1_design(design):
     return cached_design(design, "C1", 3, 60)
 
 
+@pytest.mark.slow
 def test_drawn_truths_assemble_over_the_design_and_keep_their_seed(design, c1_design):
     """120 draws: every truth reaches every design configuration; good first draws are kept."""
     seeds = [SEED_THAT_CRASHED, *np.random.default_rng(99).integers(0, 2**32, 119).tolist()]
