@@ -664,6 +664,29 @@ def test_a_report_is_rebuilt_from_its_run_folder_alone(default_runs, tmp_path, c
     )
 
 
+def test_hexcal_design_reads_the_design_a_run_searched_and_searches_what_differs(tmp_path, monkeypatch, design):
+    """`hexcal design` computes through the user's cache: the inputs of a run's design give its folder, read back
+    (no search); another plane, free vector, set-up or seed is another key, searched."""
+    import calib.design.cache as cache
+
+    monkeypatch.setenv("HEXCAL_CACHE", str(tmp_path / "cache"))
+    searches = []
+    search = cache.design_configurations
+    monkeypatch.setattr(cache, "design_configurations", lambda *a, **k: searches.append(k) or search(*a, **k))
+    run_design = cached_design(design, "C3", 1, 6)  # what a run asks for
+    argv = ["design", "--constraint", "C3", "--planes", "1", "--per-plane", "6", "--out"]
+    assert main([*argv, str(tmp_path / "same")]) == 0
+    assert len(searches) == 1  # the run's search alone
+    for name in ("configurations.csv", "history.csv", "design.toml"):
+        assert (tmp_path / "same" / name).read_bytes() == (run_design.folder / name).read_bytes(), name
+    for other in (["--heights", "10"], ["--free", "px,py"], ["--table-size", "400"], ["--seed", "1"]):
+        assert main([*argv, str(tmp_path / other[1].replace(",", "")), *other]) == 0
+    assert len(searches) == 5  # each difference searched
+    assert searches[2]["free"] == ["px", "py"] and searches[3]["setup"].table_size == (400.0, 400.0)
+    keys = {path.name for path in cache.cache_dir().iterdir() if path.is_dir()}
+    assert len(keys) == 5 and cache.design_key(design, "C3", 1, 6, 0) in keys  # the run's key is as it was
+
+
 def test_two_runs_asking_for_one_design_at_once_search_it_once(tmp_path, monkeypatch, design):
     """The second waits on the first's search (the cache's lock) and reads what it saved."""
     import threading

@@ -104,7 +104,7 @@ def run_observe(args: argparse.Namespace) -> int:
 
 
 def run_design(args: argparse.Namespace) -> int:
-    from calib.design import design_configurations
+    from calib.design import cached_design
     from calib.design.folder import save_design
 
     out = Path(args.out)
@@ -126,7 +126,11 @@ def run_design(args: argparse.Namespace) -> int:
         file=sys.stderr,
         flush=True,
     )
-    design = design_configurations(geometry, operator, planes, per_plane, **_search_options(args, setup, True))
+    options = _search_options(args, setup, True)
+    # the design these inputs compute: a run or an earlier `hexcal design` may have searched it (the user's cache)
+    design = cached_design(
+        geometry, operator.name, planes, per_plane, options.pop("rng"), options.pop("progress"), **options
+    )
     save_design(design, out)  # replaces an existing folder only once the new one is complete
     extra = design.report.gauge.beyond_structural()
     if extra and args.fix is None:

@@ -16,7 +16,7 @@ import hashlib
 import json
 import logging
 import os
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import TypeVar
 
@@ -25,7 +25,7 @@ from calib.design.record import Design
 from calib.design.search import design_configurations
 from calib.machine.geometry import Geometry
 from calib.setup.constraints import ConstraintOperator
-from calib.setup.planes import default_planes
+from calib.setup.planes import CalibrationSetup, ConstraintPlane, default_planes
 
 logger = logging.getLogger(__name__)
 
@@ -43,26 +43,75 @@ def cache_dir() -> Path:
     return Path(root) / "designs"
 
 
-def design_key(model: Geometry, constraint: str, planes: int, per_plane: int, seed: int) -> str:
-    """A digest of everything a design depends on."""
-    text = json.dumps([model.to_toml(), constraint.upper(), planes, per_plane, seed, CACHE_VERSION])
+def design_key(
+    model: Geometry,
+    constraint: str,
+    planes: int,
+    per_plane: int,
+    seed: int,
+    options: dict[str, object] | None = None,
+) -> str:
+    """A digest of everything a design depends on: ``options``, the search's inputs beyond the constraint's default
+    planes (``planes``, their count, and the default set-up, free vector and gauge), as :func:`search_options` gives
+    them (None: the defaults, the key the cache has always had for them)."""
+    fields = [model.to_toml(), constraint.upper(), planes, per_plane, seed, CACHE_VERSION]
+    text = json.dumps(fields + ([options] if options else []))
     return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+def search_options(
+    operator: ConstraintOperator,
+    planes: Sequence[ConstraintPlane],
+    setup: CalibrationSetup | None = None,
+    free: Sequence[str] | None = None,
+    fixed: Sequence[str] | None = None,
+) -> dict[str, object]:
+    """What a search takes beyond the defaults, as the key holds it (empty: the defaults)."""
+    options: dict[str, object] = {}
+    if list(planes) != default_planes(operator, len(planes)):
+        options["planes"] = [plane.to_dict() for plane in planes]
+    if setup is not None and setup != CalibrationSetup():
+        options["setup"] = setup.to_dict()
+    if free is not None:
+        options["free"] = list(free)
+    if fixed is not None:
+        options["fixed"] = list(fixed)
+    return options
 
 
 def cached_design(
     model: Geometry,
     constraint: str,
-    planes: int,
+    planes: int | Sequence[ConstraintPlane],
     per_plane: int,
     seed: int = 0,
     progress: Callable[[str], None] | None = None,
+    *,
+    setup: CalibrationSetup | None = None,
+    free: Sequence[str] | None = None,
+    fixed: Sequence[str] | None = None,
 ) -> Design:
-    """The design for these settings: from the cache, or computed and cached."""
+    """The design for these settings: from the cache, or computed and cached.
+
+    ``planes``: their count (the constraint's default planes) or the planes; ``setup``, ``free`` and ``fixed`` as
+    :func:`calib.design.design_configurations` takes them (None: the defaults).
+    """
     operator = ConstraintOperator.from_name(constraint)
+    planes = default_planes(operator, planes) if isinstance(planes, int) else list(planes)
     search = functools.partial(
-        design_configurations, model, operator, default_planes(operator, planes), per_plane, rng=seed, progress=progress
+        design_configurations,
+        model,
+        operator,
+        planes,
+        per_plane,
+        free=free,
+        setup=setup,
+        fixed=fixed,
+        rng=seed,
+        progress=progress,
     )
-    folder = cache_dir() / design_key(model, constraint, planes, per_plane, seed)
+    options = search_options(operator, planes, setup, free, fixed)
+    folder = cache_dir() / design_key(model, constraint, len(planes), per_plane, seed, options)
     # drawn once, here: a run folder's copy of the design takes the plot from the cache (Design.folder)
     found = cached_search(folder, _cached, search, save_design, "design")
     if found.folder is None and (folder / DESIGN_FILE).is_file():  # searched here and cached: its copies take the plot
