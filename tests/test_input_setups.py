@@ -260,7 +260,9 @@ def test_a_set_up_file_without_rows_is_refused_and_a_cut_last_line_is_said(tmp_p
     main([*argv, "--data", str(cut), "--out", str(tmp_path / "b.toml")])
     captured = capsys.readouterr()
     report = json.loads(captured.out[: captured.out.rindex("}") + 1])
-    assert report["dof"] == report["equations"] - report["unknowns"]
+    assert report["priors"] == 1  # the square's squareness, held to its certificate: χ² sums it, ν counts it
+    assert report["dof"] == report["equations"] + report["priors"] - report["unknowns"]
+    assert report["chi2_null"] is None or report["chi2_null"]["dof"] == report["dof"]  # the χ² test's ν is it
     assert any("cut short" in warning for warning in report["warnings"]), report["warnings"]
     assert "cut short" in captured.err and "internal error" not in captured.err
 

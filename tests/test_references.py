@@ -589,6 +589,10 @@ def test_one_report_serves_a_set_up_run_with_the_plate_s_verdict(setup_twin_run)
     assert said[0].startswith(f"- **{summary['status']}**; calibrated machine written: ")
     assert said[1].startswith(f"- equations {summary['equations']} for {summary['unknowns']} unknowns (")
     assert said[2].startswith(f"- model adequacy: χ² = {summary['chi2']:.4g} for ν = {summary['dof']} degrees")
+    # χ² sums the readings' residuals and the square's prior (its certified squareness): ν counts both, as its test
+    fit = json.loads((run / "identification.json").read_text())
+    assert fit["priors"] == 1 and summary["dof"] == summary["equations"] + 1 - summary["unknowns"]
+    assert fit["chi2_null"]["dof"] == summary["dof"]
     assert said[3].startswith("- worst rows: largest normalised residuals: row ") and " on plate at " in said[3]
     assert any(line.startswith("- signature of the legs' extensions: χ² = ") for line in said)
     predicted = summary["accuracy"]["predicted"]["max_um"]

@@ -186,6 +186,7 @@ class IdentificationResult:
     converged: bool = False
     equations: int = 0
     unknowns: int = 0
+    priors: int = 0  # a set-up's prior equations (certificates), which χ² holds beside the readings'
     chi2: float = math.nan
     chi2_p: float = math.nan
     chi2_null: ResidualNull | None = None
@@ -229,8 +230,8 @@ class IdentificationResult:
 
     @property
     def dof(self) -> int:
-        """ν, the degrees of freedom of the fit: equations less unknowns."""
-        return self.equations - self.unknowns
+        """ν, the degrees of freedom of the fit: equations (the readings' and the priors') less unknowns."""
+        return self.equations + self.priors - self.unknowns
 
     def to_dict(self) -> dict[str, object]:
         backlash = {leg: {"lost_motion": v * 1e3, "standard_error": e * 1e3} for leg, (v, e) in self.backlash.items()}
@@ -263,8 +264,14 @@ class IdentificationResult:
         }
 
     def _setup_dict(self) -> dict[str, object]:
-        """What a set-up's fit says beyond the plate's keys: every unknown's 1σ in its unit, and the unit."""
-        return {"setup": self.setup, "standard_errors": self.sigma_by_name(), "units": self.units_by_name()}
+        """What a set-up's fit says beyond the plate's keys: every unknown's 1σ in its unit, the unit, and its prior
+        equations (which ν counts)."""
+        return {
+            "setup": self.setup,
+            "standard_errors": self.sigma_by_name(),
+            "units": self.units_by_name(),
+            "priors": self.priors,
+        }
 
     def sigma_by_name(self) -> dict[str, float]:
         """Every parameter's 1σ in its unit (NaN where the fit did not get as far as a covariance)."""
@@ -353,7 +360,9 @@ def verdict(
 
 
 #: What a :class:`FitContext` gives each of its results as it holds it.
-_SHARED = "parameters operator gauge budget budget_rms equations unknowns workspace tolerance setup units use".split()
+_SHARED = (
+    "parameters operator gauge budget budget_rms equations unknowns priors workspace tolerance setup units use".split()
+)
 
 
 @dataclasses.dataclass(kw_only=True)
@@ -365,7 +374,8 @@ class FitContext:
     ``parameters``: the result's columns, the machine's ``free`` parameters first; ``sigma`` (n, k): the
     marginal σ (mm) of each of the n rows' k equations; ``started``: :func:`time.perf_counter` at the start;
     ``model``: the starting machine; ``labels``: each row's name (:func:`worst_rows`); ``remedy``: what to
-    add when a solved fit is over the tolerance.
+    add when a solved fit is over the tolerance; ``priors``: the prior equations (a set-up's certificates) among
+    the residuals beside the readings' (χ² holds them, and ν counts them).
     """
 
     source: str
@@ -386,6 +396,7 @@ class FitContext:
     setup: str | None = None
     units: tuple[str, ...] = ()
     use: UseConditions = dataclasses.field(default_factory=UseConditions)
+    priors: int = 0
 
     @property
     def equations(self) -> int:
@@ -393,7 +404,8 @@ class FitContext:
 
     @property
     def dof(self) -> int:
-        return self.equations - self.unknowns
+        """ν: the residuals χ² sums (the readings' equations and the priors) less the unknowns."""
+        return self.equations + self.priors - self.unknowns
 
     @property
     def budget_rms(self) -> float:

@@ -345,6 +345,7 @@ def identify_setup(
         setup=setup.name,
         units=tuple(unknown_unit(name) for name in names),
         use=use,
+        priors=len(prior_matrix),
     )
 
     # the rank guard, before the solve (as the plate's identification does): what no row can move stays named

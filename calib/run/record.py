@@ -129,6 +129,7 @@ class IdentificationRecord:
     accepted: bool = False
     equations: int = 0
     unknowns: int = 0
+    dof: int = 0  # ν of χ²: the equations (a set-up's priors among them) less the unknowns
     chi2: float | None = None
     chi2_p: float | None = None
     lost_motion_at_bound: tuple[str, ...] = ()
@@ -137,7 +138,7 @@ class IdentificationRecord:
     @classmethod
     def of(cls, result: IdentificationResult, accepted: bool | None = None) -> IdentificationRecord:
         """The record of ``result``; ``accepted``: whether its machine was written (default: it is ``ok``)."""
-        named = "converged message constraint rank nfev equations unknowns".split()  # the result's own, by name
+        named = "converged message constraint rank nfev equations unknowns dof".split()  # the result's own, by name
         return cls(
             **{name: getattr(result, name) for name in named},
             **{name: tuple(getattr(result, name)) for name in ("gauge", "warnings", "unobservable")},
@@ -361,7 +362,6 @@ class RunRecord:
             "standard_errors_um": dict(ident.predicted_standard_errors_um),
             "validation_design_pv_um": self.validation.design_pv_um,
             "validation_calibrated_pv_um": self.validation.calibrated_pv_um,
-            "dof": ident.equations - ident.unknowns,
             # the truth of the statement: a virtual run's (None: a driver run, or no calibrated machine to hold)
             "accuracy": {**ident.accuracy.to_dict(), "true": _plain(evaluation.accuracy_true) if evaluation else None},
         }
@@ -438,7 +438,8 @@ def _array(value: object) -> np.ndarray:
 _IDENTIFICATION_KEYS = (
     "status message constraint setup units parameters values_mm standard_errors_mm covariance_mm2 gauge rank"
     " unobservable cost_history value_history_mm residuals_mm residual_rms_mm budget_rms_mm held_values_mm budget_mm"
-    " nfev wall_s backlash_mm warnings calibrated converged equations unknowns chi2 chi2_p chi2_null accuracy workspace"
+    " nfev wall_s backlash_mm warnings calibrated converged equations unknowns priors chi2 chi2_p chi2_null accuracy"
+    " workspace"
     " tolerance_mm lost_motion_at_bound normalised signatures use bias"
 ).split()
 
@@ -454,7 +455,7 @@ def identification_to_dict(result: IdentificationResult) -> dict[str, object]:
         "lost_motion_at_bound": list(result.at_bound),
         "bias": None if result.bias is None else _bias_dict(result.bias),
     }
-    keys = [key for key in _IDENTIFICATION_KEYS if result.setup is not None or key not in ("setup", "units")]
+    keys = [key for key in _IDENTIFICATION_KEYS if result.setup is not None or key not in ("setup", "units", "priors")]
     attribute = {key: key.removesuffix("_mm2").removesuffix("_mm").removesuffix("_s") for key in keys}
     return {key: named[key] if key in named else _plain(getattr(result, attribute[key])) for key in keys}
 
@@ -508,6 +509,7 @@ def identification_from_dict(data: dict[str, object]) -> IdentificationResult:
         converged=bool(data.get("converged", geometry is not None)),
         equations=int(data.get("equations", 0)),
         unknowns=int(data.get("unknowns", 0)),
+        priors=int(data.get("priors", 0)),
         chi2=_number(data.get("chi2")),
         chi2_p=_number(data.get("chi2_p")),
         chi2_null=ResidualNull.from_dict(data["chi2_null"]) if data.get("chi2_null") else None,

@@ -270,7 +270,7 @@ def _setup_lines(run: RunContents) -> list[str]:
             f"{proc.correction_rounds} (the paper needed one round under C1, two or three under C3)",
         ]
     ident = run.record.identification
-    dof = ident.equations - ident.unknowns
+    dof = ident.dof
     ratio = f" = {_number(ident.chi2 / dof)}" if dof > 0 and ident.chi2 is not None else ""
     lines += [
         f"- set-up: `{run.record.setup.setup_source}`; {proc.accepted} of {proc.planned} planned configurations "

@@ -123,7 +123,7 @@ def result_row(record: RunRecord) -> dict[str, object]:
         # the calibrated machine on the virtual one over the working volume (conventions §16)
         "tool_error_um": tool.norm_um if tool is not None else None,
         **{f"tool_error_{axis}_um": getattr(tool, f"{axis}_um", None) for axis in "xyz"},
-        "chi2_over_dof": ident.chi2 / (ident.equations - ident.unknowns) if ident.chi2 is not None else None,
+        "chi2_over_dof": ident.chi2 / ident.dof if ident.chi2 is not None and ident.dof > 0 else None,
         "predicted_max_um": predicted.max_um if predicted is not None else None,
         "predicted_median_um": predicted.median_um if predicted is not None else None,  # the statement's draws'
         "true_max_um": true.max_um if true is not None else None,
