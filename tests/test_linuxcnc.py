@@ -8,6 +8,7 @@ above the base at ``[TRAJ] HOME``, lengths in inch, joint limits of ±1000 inch.
 
 from __future__ import annotations
 
+import io
 import json
 import re
 
@@ -384,4 +385,77 @@ def test_the_calibrated_play_reaches_each_joint_s_backlash_and_reads_back(tmp_pa
     text = path.read_text(encoding="utf-8")
     path.write_text(re.sub(r'"backlash6" = .*\n', "", text), encoding="utf-8")
     with pytest.raises(HexcalError, match="backlash6 missing"):
+        Geometry.load(path)
+
+
+def _linuxcnc_motor(table: str, start: float, joints: np.ndarray) -> np.ndarray:
+    """Motor commands (k,) for joint targets (k,) from ``start`` (homed, moving positive) through a
+    ``COMP_FILE_TYPE = 1`` table by LinuxCNC's rule (taskintf.cc reads nominal, forward trim, reverse trim;
+    control.c's compute_screw_comp adds the trim, interpolated linearly, forward while the joint moves positive,
+    reverse while negative, the last one while still)."""
+    nominal, forward_trim, reverse_trim = np.loadtxt(io.StringIO(table), ndmin=2).T
+    motor, last, forward = np.empty(len(joints)), start, True
+    for k, joint in enumerate(joints):
+        if joint != last:
+            forward = joint > last
+        trim = np.interp(joint, nominal, forward_trim if forward else reverse_trim)
+        motor[k], last = joint + trim, joint
+    return motor
+
+
+def test_estimated_leads_reach_each_joint_s_compensation_table_and_command_as_the_statement_takes(tmp_path, design):
+    """A calibration that estimated each leg's lead writes it in ``[controller] lead1…6`` (ppm): the machine file
+    reads it back, and the export writes every joint a ``COMP_FILE`` (type 1, the play in its trims, no BACKLASH)
+    in the configuration's units. Applied by LinuxCNC's rules to a contour's joint targets, the tables command
+    each motor where the virtual controller the statement is checked with does (its lead, then play,
+    compensation) within a nanometre (the virtual one takes the play before the lead: p·s, 0.3 nm here), up to
+    the homing datum's half play."""
+    import configparser
+
+    from calib.machine.linuxcnc import compensation_files
+    from testbed import HardwareOptions, KinematicTwin
+    from testbed.lab.ballbar import PlayCompensated
+    from testbed.lab.references import LeadCompensated
+
+    leads, play = np.array([40.0, -25.0, 12.5, 0.0, -60.0, 33.0]) * 1e-6, np.full(6, 5e-3)
+    machine = design.with_play_compensation(play).with_lead_compensation(leads)
+    path = tmp_path / "calibrated.toml"
+    machine.save(path)
+    np.testing.assert_allclose(Geometry.load(path).lead_compensation, leads, rtol=1e-12)
+    assert Geometry.load(path) == machine and design.lead_compensation is None and compensation_files(design) == {}
+    # a contour's leg extensions, reversing: what LinuxCNC's joints (strut lengths) are told
+    poses = sample_poses(design, 40, rng=3, margin=10.0)
+    extensions = inverse_kinematics(design, poses)
+    twin = KinematicTwin(design, HardwareOptions.ideal(), rng=0)
+    virtual = PlayCompensated(LeadCompensated(twin, leads), play)
+    commanded = []
+    for target in extensions:
+        virtual.move_legs(target[None])
+        commanded.append(twin.read_encoders())  # the motor's extension from encoder zero
+    commanded = np.array(commanded)
+    for units, scale in (("mm", 1.0), ("inch", INCH)):
+        tables = compensation_files(machine, units)
+        _, ini = export_hal(machine, units=units)
+        parser = configparser.ConfigParser(inline_comment_prefixes=("#",))
+        parser.read_string(ini)
+        assert "COMP_FILE ignores BACKLASH" in ini and "HOME_LATCH_VEL > 0" in ini
+        for n, offset in enumerate(machine.leg_offsets):
+            joint = parser[f"JOINT_{n}"]
+            assert "BACKLASH" not in joint and joint["COMP_FILE_TYPE"] == "1"
+            table = tables[joint["COMP_FILE"]]
+            assert len(table.splitlines()) <= 256  # LinuxCNC's table size
+            strut = (offset + extensions[:, n]) / scale
+            motor = _linuxcnc_motor(table, offset / scale, strut)
+            linuxcnc = motor * scale - offset - play[n] / 2  # the datum: the switch latched forward
+            np.testing.assert_allclose(linuxcnc, commanded[:, n], rtol=0, atol=1e-6)
+            assert np.ptp(linuxcnc - extensions[:, n]) > 1e-3  # the table moves the motor: over a µm here
+    assert len(re.findall(r"(?m)^BACKLASH = ", export_hal(machine.with_lead_compensation(None))[1])) == 6
+    out = tmp_path / "export"
+    assert main(["export", "linuxcnc", str(path), "--out", str(out)]) == EXIT_OK
+    for name, text in compensation_files(machine).items():
+        assert (out / name).read_text(encoding="utf-8") == text  # beside the INI snippet that names it
+    assert main(["export", "linuxcnc", str(path), "--out", str(out)]) != EXIT_OK  # never overwritten unasked
+    text = path.read_text(encoding="utf-8")
+    path.write_text(re.sub(r'"lead3" = .*\n', "", text), encoding="utf-8")
+    with pytest.raises(HexcalError, match="lead3 missing"):
         Geometry.load(path)

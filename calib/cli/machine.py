@@ -201,16 +201,26 @@ def run_export_linuxcnc(args: argparse.Namespace) -> int:
     )
     if args.controlled_point == "probe":
         geometry = linuxcnc.controlled_at_probe(geometry)
+    tables = {out / name: text for name, text in linuxcnc.compensation_files(geometry, units).items()}
+    for path in tables:
+        check_output(path, inputs=[("MACHINE", args.machine)], force=args.force)
     out.mkdir(parents=True, exist_ok=True)
     write_text_atomic(hal_file, hal)
     write_text_atomic(ini_file, ini + "\n")
-    written = [str(hal_file), str(ini_file)]
+    for path, text in tables.items():
+        write_text_atomic(path, text)
+    written = [str(hal_file), str(ini_file), *map(str, tables)]
     print_json(
         {"written": written, "units": units, "controlled_point": args.controlled_point, "setp": _setp_values(hal)}
     )
     print(
         f"written: {hal_file} (setp lines to include), {ini_file} ([TRAJ] HOME; HOME_OFFSET, HOME and limits per joint)"
     )
+    if tables:
+        print(
+            f"  {len(tables)} compensation tables (COMP_FILE, the screws' lead and the play per joint): copy them "
+            "beside your INI file"
+        )
     for note in linuxcnc.home_moved_note(geometry, units):
         print(f"  {note.removeprefix('# NOTE: ')}: copy the new one into your INI file")
     tool = linuxcnc.user_point(geometry, geometry.probe_ball)

@@ -464,6 +464,10 @@ class FitContext:
         calibrated = Geometry.from_parameters(fields["values"][: len(self.free)], self.model, self.free)
         play = [backlash[f"leg{leg}"][0] for leg in range(1, 7)] if self.use.play_compensated else None
         geometry = dataclasses.replace(calibrated, name=f"{self.model.name}-calibrated").with_play_compensation(play)
+        if LEAD_SCALES[0] in self.parameters:  # the leads the statement takes as compensated: the controller's
+            geometry = geometry.with_lead_compensation(
+                [fields["values"][self.parameters.index(n)] for n in LEAD_SCALES]
+            )
         found = assess(geometry) if converged else {}
         null = found.get("chi2_null") or ResidualNull(self.dof)  # unconverged: χ²_ν, and none recorded
         chi2_p = null.survival(chi2)

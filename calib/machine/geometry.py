@@ -34,6 +34,7 @@ from calib.machine.legs import (
     leg_vectors_from_joints,
 )
 from calib.machine.machine_file import (
+    LEAD_KEYS,
     PLAY_KEYS,
     MachineFields,
     MachineFileError,
@@ -376,6 +377,22 @@ class Geometry:
         """This machine with the controller compensating each leg's ``lost_motion`` (6,) mm (None: no compensation)."""
         kept = tuple((key, value) for key, value in self.controller if key not in PLAY_KEYS)
         added = () if lost_motion is None else tuple(zip(PLAY_KEYS, map(float, lost_motion), strict=True))
+        return dataclasses.replace(self, controller=(*kept, *added))
+
+    @property
+    def lead_compensation(self) -> np.ndarray | None:
+        """Each leg's lead scale s (6,) the controller compensates (``[controller] lead1…6``, ppm), or None.
+
+        The nut travels m·(1 + s) for the motor's m from encoder zero: the controller commands m = e / (1 + s)
+        for an extension e (LinuxCNC: each joint's ``COMP_FILE``, :func:`calib.machine.linuxcnc.compensation_files`).
+        """
+        settings = dict(self.controller)  # every key or none (check_controller)
+        return np.array([settings[key] for key in LEAD_KEYS]) * 1e-6 if LEAD_KEYS[0] in settings else None
+
+    def with_lead_compensation(self, scales: np.ndarray | None) -> Geometry:
+        """This machine with the controller compensating each leg's lead scale ``scales`` (6,) (None: none)."""
+        kept = tuple((key, value) for key, value in self.controller if key not in LEAD_KEYS)
+        added = () if scales is None else tuple((key, float(s) * 1e6) for key, s in zip(LEAD_KEYS, scales, strict=True))
         return dataclasses.replace(self, controller=(*kept, *added))
 
     @property

@@ -532,20 +532,75 @@ def export_hal(
         "HOME = " + " ".join(repr(float(v)) for v in linuxcnc_pose(geometry, geometry.home_pose, units)),
         "",
     ]
-    play = geometry.play_compensation
-    if play is not None:
+    play, tables = geometry.play_compensation, compensation_files(geometry, units)
+    if tables:
+        ini[-1:-1] = LEAD_NOTE
+    elif play is not None:
         ini[-1:-1] = PLAY_NOTE
     for n, offset in enumerate(geometry.leg_offsets):
+        if tables:
+            compensation = [f"COMP_FILE = {comp_file_name(n)}", "COMP_FILE_TYPE = 1"]
+        else:
+            compensation = [] if play is None else [f"BACKLASH = {float(play[n]) * scale!r}"]
         ini += [
             f"[JOINT_{n}]",
             f"HOME_OFFSET = {float(offset) * scale!r}",
             f"HOME = {float(offset) * scale!r}",
             f"MIN_LIMIT = {float(offset + geometry.stroke[0]) * scale!r}",
             f"MAX_LIMIT = {float(offset + geometry.stroke[1]) * scale!r}",
-            *([] if play is None else [f"BACKLASH = {float(play[n]) * scale!r}"]),
+            *compensation,
             "",
         ]
     return "\n".join(lines) + "\n", "\n".join(ini)
+
+
+#: Entries of each joint's compensation table over its stroke (LinuxCNC holds at most 256; the lead's trim is
+#: linear in the joint's position, which LinuxCNC interpolates linearly, so the entries between the ends are for
+#: the reader).
+COMP_ENTRIES = 11
+
+
+def comp_file_name(joint: int) -> str:
+    """The compensation table of ``[JOINT_n]`` (0-based ``joint``), beside the INI snippet."""
+    return f"joint-{joint}.comp"
+
+
+def compensation_files(geometry: Geometry, units: str = "mm") -> dict[str, str]:
+    """Each joint's ``COMP_FILE`` (``COMP_FILE_TYPE = 1``: nominal position, forward trim, reverse trim, in
+    ``units``) where the machine's controller compensates the screws' lead (:attr:`Geometry.lead_compensation`);
+    empty where it does not.
+
+    LinuxCNC commands a joint at J to its motor at J + trim(J), the trim interpolated linearly between entries,
+    the forward one moving positive (its ``compute_screw_comp``). The lead's: a leg extended e = J − q_off from
+    encoder zero (the joint's HOME_OFFSET) is commanded e / (1 + s); the play (``[controller] backlash1…6``,
+    which a joint with a table no longer takes from ``BACKLASH``) adds half of it forward and takes half off in
+    reverse, as ``BACKLASH`` does, so homing with a positive latch keeps the calibrated datum.
+    """
+    leads = geometry.lead_compensation
+    if leads is None:
+        return {}
+    scale = 1.0 / UNITS_MM[units]
+    play = geometry.play_compensation if geometry.play_compensation is not None else np.zeros(6)
+    extensions = np.linspace(geometry.stroke[0], geometry.stroke[1], COMP_ENTRIES)  # mm from encoder zero
+    files = {}
+    for n, (offset, lead, lost) in enumerate(zip(geometry.leg_offsets, leads, play, strict=True)):
+        trim = extensions / (1.0 + lead) - extensions
+        rows = [
+            " ".join(repr(float(value) * scale) for value in (offset + e, t + lost / 2, t - lost / 2))
+            for e, t in zip(extensions, trim, strict=True)
+        ]
+        files[comp_file_name(n)] = "\n".join(rows) + "\n"
+    return files
+
+
+#: What the INI snippet says of the compensation tables (LinuxCNC 2.9 taskintf.cc, control.c; conventions §17).
+LEAD_NOTE = [
+    "# COMP_FILE: each leg's screw-lead compensation as calibrated (the fit estimated each leg's lead), with its",
+    "# play as the forward and reverse trims' difference (a joint with a COMP_FILE ignores BACKLASH). The",
+    "# accuracy statement holds with these tables loaded. Copy the joint-N.comp files beside your INI file (a",
+    "# relative COMP_FILE is read from the configuration's folder); the HOME_OFFSETs hold when the home switch",
+    "# latches moving positive (HOME_LATCH_VEL > 0), as with BACKLASH.",
+]
 
 
 #: What the INI snippet says of the play compensation (LinuxCNC 2.9 control.c and homing.c, conventions §17).

@@ -267,19 +267,32 @@ def check_joint_layout(
 
 #: The controller's play compensation per leg, mm (:attr:`calib.machine.geometry.Geometry.play_compensation`).
 PLAY_KEYS = tuple(f"backlash{leg}" for leg in range(1, 7))
+#: The controller's screw-lead compensation per leg, ppm of the travel from encoder zero
+#: (:attr:`calib.machine.geometry.Geometry.lead_compensation`).
+LEAD_KEYS = tuple(f"lead{leg}" for leg in range(1, 7))
+#: A lead scale beyond this, ppm (1 %), is no screw's.
+LEAD_LIMIT_PPM = 1e4
 
 
 def check_controller(settings: object) -> tuple[tuple[str, float], ...]:
     """(key, value) pairs with string keys and finite values, in the given order."""
     pairs = tuple(settings.items()) if isinstance(settings, Mapping) else tuple(settings)
     for key, value in pairs:
+        unit = "ppm" if key in LEAD_KEYS else "mm"
         if not isinstance(key, str) or not isinstance(value, int | float) or not math.isfinite(value):
-            raise HexcalError(f"controller.{key}: expected a finite number (mm), got {value!r}")
+            raise HexcalError(f"controller.{key}: expected a finite number ({unit}), got {value!r}")
         if key in PLAY_KEYS and not 0.0 <= value < 1.0:
             raise HexcalError(f"controller.{key}: expected a leg's lost motion, 0 ≤ mm < 1, got {value!r}")
-    missing = [key for key in PLAY_KEYS if key not in dict(pairs)]
-    if 0 < len(missing) < len(PLAY_KEYS):
-        raise HexcalError(f"controller: {', '.join(missing)} missing: the play is compensated on every leg or on none")
+        if key in LEAD_KEYS and not abs(value) < LEAD_LIMIT_PPM:
+            raise HexcalError(
+                f"controller.{key}: expected a leg's lead scale, |ppm| < {LEAD_LIMIT_PPM:g}, got {value!r}"
+            )
+    for keys, what in ((PLAY_KEYS, "the play"), (LEAD_KEYS, "the lead")):
+        missing = [key for key in keys if key not in dict(pairs)]
+        if 0 < len(missing) < len(keys):
+            raise HexcalError(
+                f"controller: {', '.join(missing)} missing: {what} is compensated on every leg or on none"
+            )
     return tuple((key, float(value)) for key, value in pairs)
 
 
@@ -499,8 +512,8 @@ def machine_toml(fields: MachineFields, assembly: str) -> str:
         )
     if fields.controller:
         text += (
-            "\n[controller]  # the controller's settings folded into the joints, and the play it compensates "
-            "per leg (backlash1…6), mm\n"
+            "\n[controller]  # the controller's settings folded into the joints, and what it compensates per leg: "
+            "the play (backlash1…6), mm, and the screws' lead (lead1…6), ppm\n"
         )
         text += "".join(f"{_toml.value(key)} = {value!r}\n" for key, value in fields.controller)
     return text
