@@ -19,7 +19,7 @@ import mujoco
 import numpy as np
 from mujoco import rollout
 
-from calib import Geometry, angles_from_matrix
+from calib import Geometry, angles_from_matrix, follow_path
 from calib.acquisition.hardware import MoveRefused
 from calib.errors import HexcalError
 
@@ -60,11 +60,15 @@ def strided_samples(
     start: np.ndarray, samples: PathSamples, stride: float = PATH_STRIDE_MM, tail: int = PATH_TAIL
 ) -> np.ndarray:
     """Indices of the path's samples MuJoCo steps through, increasing: the first after each ``stride`` mm of the
-    largest leg's travel from ``start`` (6,) mm, every waypoint, and each of the last ``tail``."""
+    largest leg's travel from ``start`` (6,) mm, every waypoint, each of the last ``tail`` and the last one."""
+    if not stride > 0.0 or tail < 0:
+        raise ValueError(f"strided_samples: expected stride > 0 mm and tail ≥ 0, got {stride} and {tail}")
     count = len(samples.legs)
+    if count == 0:
+        return np.zeros(0, dtype=int)
     travel = np.cumsum(np.max(np.abs(np.diff(np.vstack([start, samples.legs]), axis=0)), axis=1))
     crossings = np.searchsorted(travel, np.arange(stride, travel[-1], stride))
-    return np.unique(np.r_[crossings, samples.segment_ends, np.arange(max(count - tail, 0), count)])
+    return np.unique(np.r_[crossings, samples.segment_ends, np.arange(max(count - tail, 0), count), count - 1])
 
 
 class PhysicsPlatform:
@@ -166,9 +170,7 @@ class PhysicsPlatform:
         self.target = samples.legs[-1] * MM
         poses = np.zeros((0, 6))
         if recording:  # the recording keeps every PATH_DECIMATION-th sample and every waypoint: only those are posed
-            # each at the first simulated step at or after it
-            at = np.searchsorted(simulated, samples.kept())
-            poses = samples.at_kept(pose_from_state(self.model, self.index, self._qpos(states[at])))
+            poses = samples.at_kept(self._recorded_poses(samples, simulated, states, before))
         settled, elapsed = self.settle()
         gap = self.loop_error()
         if gap > LOOP_LIMIT_MM:  # the legs do not close on the platform there: a real machine would jam
@@ -181,6 +183,27 @@ class PhysicsPlatform:
                 f"mm (the leg loops stay open by {gap:.3g} mm)"
             )
         return settled, elapsed, poses
+
+    def _recorded_poses(
+        self, samples: PathSamples, simulated: np.ndarray, states: np.ndarray, before: np.ndarray
+    ) -> np.ndarray:
+        """The platform's poses (k, 6) at the path's kept samples: MuJoCo's over the second half of the path's
+        tail (stepped one by one since its start, where the strides' transient has died away), and before it the
+        truth's kinematics at the set-points as the servos follow them (the strides carry the platform faster than
+        the path goes: MuJoCo's pose there is not where it was)."""
+        kept = samples.kept()
+        at = np.searchsorted(simulated, kept)
+        stepped = kept >= len(samples.legs) - PATH_TAIL // 2
+        poses = np.empty((len(kept), 6))
+        poses[stepped] = pose_from_state(self.model, self.index, self._qpos(states[at[stepped]]))
+        if not np.all(stepped):
+            # a position servo follows a ramp kv/kp behind (the set-point's time, less that lag)
+            lag = float(np.mean(-self.model.actuator_biasprm[:, 2] / self.model.actuator_gainprm[:, 0]))
+            behind = np.maximum(kept[~stepped] - lag / PATH_STEP, 0.0)
+            legs = np.column_stack([np.interp(behind, np.arange(len(samples.legs)), leg) for leg in samples.legs.T])
+            start = pose_from_state(self.model, self.index, self._qpos(before))[0]
+            poses[~stepped] = follow_path(self.truth, legs, start).poses
+        return poses
 
     def hold(self, legs: np.ndarray) -> None:
         target = np.asarray(legs, dtype=float) * MM

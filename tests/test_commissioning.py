@@ -664,6 +664,7 @@ def test_a_report_is_rebuilt_from_its_run_folder_alone(default_runs, tmp_path, c
     )
 
 
+@pytest.mark.slow
 def test_hexcal_design_reads_the_design_a_run_searched_and_searches_what_differs(tmp_path, monkeypatch, design):
     """`hexcal design` computes through the user's cache: the inputs of a run's design give its folder, read back
     (no search); another plane, free vector, set-up or seed is another key, searched."""

@@ -388,18 +388,25 @@ def test_the_calibrated_play_reaches_each_joint_s_backlash_and_reads_back(tmp_pa
         Geometry.load(path)
 
 
-def _linuxcnc_motor(table: str, start: float, joints: np.ndarray) -> np.ndarray:
-    """Motor commands (k,) for joint targets (k,) from ``start`` (homed, moving positive) through a
-    ``COMP_FILE_TYPE = 1`` table by LinuxCNC's rule (taskintf.cc reads nominal, forward trim, reverse trim;
-    control.c's compute_screw_comp adds the trim, interpolated linearly, forward while the joint moves positive,
-    reverse while negative, the last one while still)."""
+def _linuxcnc_motor(table: str, home_offset: float, switch: float, joints: np.ndarray) -> np.ndarray:
+    """Motor travel (k,) from the home switch for joint targets (k,) through a ``COMP_FILE_TYPE = 1`` table by
+    LinuxCNC's rules: usrmotintf.cc reads nominal, forward trim, reverse trim; control.c's compute_screw_comp
+    adds the trim, interpolated linearly (held beyond the ends), forward while the joint moves positive, reverse
+    while negative, the last while still, homed or not; homing.c latches the switch, met moving positive at the
+    unhomed joint position ``switch`` (counted from 0 at start-up), as ``home_offset`` with the trim then in
+    effect."""
     nominal, forward_trim, reverse_trim = np.loadtxt(io.StringIO(table), ndmin=2).T
-    motor, last, forward = np.empty(len(joints)), start, True
+
+    def trim(joint: float, forward: bool) -> float:
+        return float(np.interp(joint, nominal, forward_trim if forward else reverse_trim))
+
+    latched = switch + trim(switch, True)  # the motor at the switch, unhomed (motor offset 0)
+    offset = latched - home_offset - trim(switch, True)  # homing: the joint is home_offset there
+    motor, last, forward = np.empty(len(joints)), home_offset, True
     for k, joint in enumerate(joints):
         if joint != last:
             forward = joint > last
-        trim = np.interp(joint, nominal, forward_trim if forward else reverse_trim)
-        motor[k], last = joint + trim, joint
+        motor[k], last = joint + trim(joint, forward) + offset - latched, joint
     return motor
 
 
@@ -408,8 +415,8 @@ def test_estimated_leads_reach_each_joint_s_compensation_table_and_command_as_th
     reads it back, and the export writes every joint a ``COMP_FILE`` (type 1, the play in its trims, no BACKLASH)
     in the configuration's units. Applied by LinuxCNC's rules to a contour's joint targets, the tables command
     each motor where the virtual controller the statement is checked with does (its lead, then play,
-    compensation) within a nanometre (the virtual one takes the play before the lead: p·s, 0.3 nm here), up to
-    the homing datum's half play."""
+    compensation) within a nanometre (the virtual one takes the play before the lead: p·s, 0.3 nm here), homed
+    from start-up as LinuxCNC homes (the table applies before homing too)."""
     import configparser
 
     from calib.machine.linuxcnc import compensation_files
@@ -445,8 +452,8 @@ def test_estimated_leads_reach_each_joint_s_compensation_table_and_command_as_th
             table = tables[joint["COMP_FILE"]]
             assert len(table.splitlines()) <= 256  # LinuxCNC's table size
             strut = (offset + extensions[:, n]) / scale
-            motor = _linuxcnc_motor(table, offset / scale, strut)
-            linuxcnc = motor * scale - offset - play[n] / 2  # the datum: the switch latched forward
+            switch = (machine.stroke[1] - machine.stroke[0]) / 2 / scale  # reached from 0 at start-up
+            linuxcnc = _linuxcnc_motor(table, offset / scale, switch, strut) * scale
             np.testing.assert_allclose(linuxcnc, commanded[:, n], rtol=0, atol=1e-6)
             assert np.ptp(linuxcnc - extensions[:, n]) > 1e-3  # the table moves the motor: over a µm here
     assert len(re.findall(r"(?m)^BACKLASH = ", export_hal(machine.with_lead_compensation(None))[1])) == 6
@@ -459,3 +466,18 @@ def test_estimated_leads_reach_each_joint_s_compensation_table_and_command_as_th
     path.write_text(re.sub(r'"lead3" = .*\n', "", text), encoding="utf-8")
     with pytest.raises(HexcalError, match="lead3 missing"):
         Geometry.load(path)
+
+
+def test_a_fit_without_the_lead_model_hands_on_no_lead_compensation(design):
+    """The calibrated machine's compensation is what its own fit estimated: a plate fit (no lead model) from a
+    machine file that carried leads writes none, so the export writes no tables the statement never took."""
+    from conftest import STORED_RUNS
+
+    from calib.acquisition.measurements import read_measurements
+    from calib.estimation.identification import identify
+
+    carried = design.with_lead_compensation(np.full(6, 30e-6))
+    data = read_measurements(STORED_RUNS / "e1cae5a-twin-c1-seed0" / "measurements.csv")
+    fit = identify(carried, data)
+    assert fit.converged and fit.geometry.lead_compensation is None
+    assert "COMP_FILE = " not in export_hal(fit.geometry)[1]

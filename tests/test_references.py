@@ -294,7 +294,7 @@ def test_the_lead_model_needs_a_length_standard_and_gauge_blocks_give_each_leg(m
     estimated, _ = fit.lead_ppm()
     assert np.allclose(estimated, lead, atol=0.05)
     # the calibrated machine carries them to the controller ([controller] lead1…6, LinuxCNC's COMP_FILEs)
-    np.testing.assert_allclose(fit.geometry.lead_compensation, estimated * 1e-6, rtol=1e-12)
+    np.testing.assert_allclose(fit.geometry.lead_compensation, estimated * 1e-6, rtol=0, atol=1e-14)
 
     with KinematicTwin(truth, HardwareOptions.ideal(), rng=0, imperfections=imperfections) as twin:
         errors = tool_point_errors(

@@ -255,19 +255,33 @@ def test_a_path_simulated_in_strides_comes_to_rest_where_the_whole_path_does(tru
     targets = inverse_kinematics(design, sample_poses(design, 4, rng=2, margin=5.0))
     path = np.vstack([targets[:2], targets[2:]])
 
-    def rest(tail: int) -> tuple[np.ndarray, float, int]:
+    class Paths:  # what a recording is told of each move: its samples' poses
+        def __init__(self):
+            self.poses = []
+
+        def log_path(self, samples, poses):
+            self.poses.append(poses)
+
+        def __getattr__(self, name):
+            return lambda *args, **kwargs: None
+
+    def rest(tail: int) -> tuple[np.ndarray, float, int, np.ndarray]:
         monkeypatch.setattr(physics, "PATH_TAIL", tail)
-        machine = PhysicsMachine(truth, EXACT, rng=0, imperfections=imperfections)
+        machine = PhysicsMachine(truth, EXACT, rng=0, imperfections=imperfections, recorder=Paths())
         start = machine.steps
         for k in range(0, len(path), 2):
             machine.move_legs(path[k : k + 2], feed_rate=50.0)
-        return machine.pose(), machine.time, machine.steps - start
+        return machine.pose(), machine.time, machine.steps - start, np.vstack(machine.recorder.poses)
 
     strided, whole = rest(physics.PATH_TAIL), rest(10**9)
     np.testing.assert_allclose(strided[0][3:], whole[0][3:], rtol=0, atol=1e-7)  # mm: the settle's tolerance
     np.testing.assert_allclose(strided[0][:3], whole[0][:3], rtol=0, atol=1e-9)  # rad
     assert strided[1] == pytest.approx(whole[1], abs=1e-12)  # machine time, s
     assert strided[2] < whole[2] / 3  # the point of it
+    # the recording shows where the platform was along the path: the servos' lag held, the load's sag not (mm)
+    recorded = ~np.isnan(whole[3][:, 0])
+    assert np.array_equal(recorded, ~np.isnan(strided[3][:, 0])) and recorded.sum() > 50
+    np.testing.assert_allclose(strided[3][recorded, 3:], whole[3][recorded, 3:], rtol=0, atol=0.1)  # 64 µm here
 
 
 def test_the_strides_keep_every_waypoint_and_the_path_s_end():

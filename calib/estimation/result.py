@@ -130,8 +130,10 @@ class IdentificationResult:
         The solver converged (whatever the verdict).
     equations, unknowns : int
         Equations, and unknowns the data must determine: free parameters, held values, lost motions.
+    priors : int
+        A set-up's prior equations (its certificates: squareness, length standards), beside the readings'.
     chi2 : float
-        Σ of the whitened residuals² at the solution; ν = equations − unknowns.
+        Σ of the whitened residuals² at the solution, the priors' included; ν = equations + priors − unknowns.
     chi2_p : float
         P(χ² ≥ chi2) under the error model, its declared lead, heat and joints included (``chi2_null``):
         small means the model does not fit.
@@ -463,11 +465,11 @@ class FitContext:
         self.use = self.use.with_play(backlash)  # the statement and the machine: the play compensated, or met in full
         calibrated = Geometry.from_parameters(fields["values"][: len(self.free)], self.model, self.free)
         play = [backlash[f"leg{leg}"][0] for leg in range(1, 7)] if self.use.play_compensated else None
-        geometry = dataclasses.replace(calibrated, name=f"{self.model.name}-calibrated").with_play_compensation(play)
-        if LEAD_SCALES[0] in self.parameters:  # the leads the statement takes as compensated: the controller's
-            geometry = geometry.with_lead_compensation(
-                [fields["values"][self.parameters.index(n)] for n in LEAD_SCALES]
-            )
+        # the leads the statement takes as compensated (a converged fit with the lead model): the controller's
+        estimated = LEAD_SCALES[0] in self.parameters and converged
+        leads = [fields["values"][self.parameters.index(n)] for n in LEAD_SCALES] if estimated else None
+        geometry = dataclasses.replace(calibrated, name=f"{self.model.name}-calibrated")
+        geometry = geometry.with_play_compensation(play).with_lead_compensation(leads)
         found = assess(geometry) if converged else {}
         null = found.get("chi2_null") or ResidualNull(self.dof)  # unconverged: χ²_ν, and none recorded
         chi2_p = null.survival(chi2)

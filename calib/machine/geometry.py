@@ -137,7 +137,8 @@ class Geometry:
         Settings of the controller's kinematics already folded into the joints, mm (a LinuxCNC
         configuration's ``spindle-offset``, ``tool-offset``), kept to write the configuration
         back; hexcal's kinematics do not use them. ``backlash1`` … ``backlash6``: each leg's
-        lost motion the controller compensates, as calibrated (:attr:`play_compensation`).
+        lost motion the controller compensates, as calibrated (:attr:`play_compensation`); ``lead1`` …
+        ``lead6``: each leg's lead scale it compensates, ppm (:attr:`lead_compensation`).
     frame_joints : (int, int)
         The platform joints (0-based) that define {P} with P1: X_P toward the first, the
         second in the X_P–Y_P plane — P2 and P6 unless a 3-3 machine's pairs forbid them
@@ -392,7 +393,12 @@ class Geometry:
     def with_lead_compensation(self, scales: np.ndarray | None) -> Geometry:
         """This machine with the controller compensating each leg's lead scale ``scales`` (6,) (None: none)."""
         kept = tuple((key, value) for key, value in self.controller if key not in LEAD_KEYS)
-        added = () if scales is None else tuple((key, float(s) * 1e6) for key, s in zip(LEAD_KEYS, scales, strict=True))
+        # ppm to 1e-9 of a ppm: a nanometre in a thousand kilometres, and no float noise in the machine file
+        added = (
+            ()
+            if scales is None
+            else tuple((key, round(float(s) * 1e6, 9)) for key, s in zip(LEAD_KEYS, scales, strict=True))
+        )
         return dataclasses.replace(self, controller=(*kept, *added))
 
     @property

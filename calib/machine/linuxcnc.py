@@ -560,6 +560,10 @@ def export_hal(
 COMP_ENTRIES = 11
 
 
+#: Where the rows beyond the joint's limits stand, mm from them (they hold the trims at encoder zero).
+COMP_MARGIN_MM = 1.0
+
+
 def comp_file_name(joint: int) -> str:
     """The compensation table of ``[JOINT_n]`` (0-based ``joint``), beside the INI snippet."""
     return f"joint-{joint}.comp"
@@ -574,17 +578,24 @@ def compensation_files(geometry: Geometry, units: str = "mm") -> dict[str, str]:
     the forward one moving positive (its ``compute_screw_comp``). The lead's: a leg extended e = J − q_off from
     encoder zero (the joint's HOME_OFFSET) is commanded e / (1 + s); the play (``[controller] backlash1…6``,
     which a joint with a table no longer takes from ``BACKLASH``) adds half of it forward and takes half off in
-    reverse, as ``BACKLASH`` does, so homing with a positive latch keeps the calibrated datum.
+    reverse, as ``BACKLASH`` does, so homing with a positive latch keeps the calibrated datum. LinuxCNC applies
+    the table before homing too: the rows :data:`COMP_MARGIN_MM` beyond the limits hold the trims at encoder
+    zero, so an unhomed joint (counting from 0, below the table) latches its switch with them.
     """
     leads = geometry.lead_compensation
     if leads is None:
         return {}
     scale = 1.0 / UNITS_MM[units]
     play = geometry.play_compensation if geometry.play_compensation is not None else np.zeros(6)
-    extensions = np.linspace(geometry.stroke[0], geometry.stroke[1], COMP_ENTRIES)  # mm from encoder zero
+    lower, upper = geometry.stroke
+    # beyond the limits, the trims at encoder zero: LinuxCNC compensates before homing too, the joint counting from
+    # 0, below the table while the strut's shortest length exceeds its stroke; its switch then latches with the
+    # home's trims, as with BACKLASH
+    extensions = np.r_[lower - COMP_MARGIN_MM, np.linspace(lower, upper, COMP_ENTRIES), upper + COMP_MARGIN_MM]
+    within = (extensions >= lower) & (extensions <= upper)
     files = {}
     for n, (offset, lead, lost) in enumerate(zip(geometry.leg_offsets, leads, play, strict=True)):
-        trim = extensions / (1.0 + lead) - extensions
+        trim = np.where(within, extensions / (1.0 + lead) - extensions, 0.0)  # mm
         rows = [
             " ".join(repr(float(value) * scale) for value in (offset + e, t + lost / 2, t - lost / 2))
             for e, t in zip(extensions, trim, strict=True)
@@ -593,13 +604,14 @@ def compensation_files(geometry: Geometry, units: str = "mm") -> dict[str, str]:
     return files
 
 
-#: What the INI snippet says of the compensation tables (LinuxCNC 2.9 taskintf.cc, control.c; conventions §17).
+#: What the INI snippet says of the compensation tables (LinuxCNC 2.9 usrmotintf.cc, control.c; conventions §17).
 LEAD_NOTE = [
     "# COMP_FILE: each leg's screw-lead compensation as calibrated (the fit estimated each leg's lead), with its",
     "# play as the forward and reverse trims' difference (a joint with a COMP_FILE ignores BACKLASH). The",
     "# accuracy statement holds with these tables loaded. Copy the joint-N.comp files beside your INI file (a",
     "# relative COMP_FILE is read from the configuration's folder); the HOME_OFFSETs hold when the home switch",
-    "# latches moving positive (HOME_LATCH_VEL > 0), as with BACKLASH.",
+    "# latches moving positive (HOME_LATCH_VEL > 0), as with BACKLASH. Measure a calibration without the tables",
+    "# (no COMP_FILE, BACKLASH = 0), so that the fit sees the screws as they are.",
 ]
 
 

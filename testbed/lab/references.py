@@ -203,7 +203,8 @@ class LeadCompensated:
     """A machine commanded through a controller's screw-lead compensation: motor = nut / (1 + s) per leg.
 
     Wraps any :class:`calib.acquisition.hardware.Machine`; encoders read back in nut travel. What a
-    calibration with the lead model hands the controller besides its machine file.
+    calibration with the lead model hands the controller in its machine file (``[controller] lead1…6``,
+    LinuxCNC's ``COMP_FILE`` per joint: :func:`calib.machine.linuxcnc.compensation_files`).
     """
 
     def __init__(self, machine, scales: np.ndarray) -> None:
