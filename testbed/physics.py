@@ -24,7 +24,7 @@ from calib.acquisition.hardware import MoveRefused
 from calib.errors import HexcalError
 
 from .emulation import TableSurface
-from .imperfections import Imperfections
+from .imperfections import Imperfections, JointGeometry
 from .machine import PATH_STEP, PathSamples, VirtualMachine
 from .model import MM, ModelIndex, build_model
 
@@ -80,6 +80,9 @@ class PhysicsPlatform:
         self.truth = truth
         # the servos hold their set-points with integral action when they carry the payload's weight
         self.integral = imperfections.compliance.gravity
+        # the joints' geometry, for the recording's kinematic poses along a path (as the twin follows it)
+        self.joints = imperfections.joints if imperfections.joints.active else None
+        self.axes = JointGeometry.first_axes(truth) if self.joints is not None else None
         self.model = build_model(truth, imperfections)
         check_stable_settings(self.model)
         self._warnings: Counter[str] = Counter()
@@ -202,6 +205,8 @@ class PhysicsPlatform:
             behind = np.maximum(kept[~stepped] - lag / PATH_STEP, 0.0)
             legs = np.column_stack([np.interp(behind, np.arange(len(samples.legs)), leg) for leg in samples.legs.T])
             start = pose_from_state(self.model, self.index, self._qpos(before))[0]
+            if self.joints is not None:  # the point-joint legs: the actuators and the joints' correction
+                legs = legs + self.joints.correction(self.truth, start, self.axes)
             poses[~stepped] = follow_path(self.truth, legs, start).poses
         return poses
 

@@ -388,35 +388,36 @@ def test_the_calibrated_play_reaches_each_joint_s_backlash_and_reads_back(tmp_pa
         Geometry.load(path)
 
 
-def _linuxcnc_motor(table: str, home_offset: float, switch: float, joints: np.ndarray) -> np.ndarray:
+def _linuxcnc_motor(table: str, home_offset: float, joints: np.ndarray) -> np.ndarray:
     """Motor travel (k,) from the home switch for joint targets (k,) through a ``COMP_FILE_TYPE = 1`` table by
     LinuxCNC's rules: usrmotintf.cc reads nominal, forward trim, reverse trim; control.c's compute_screw_comp
     adds the trim, interpolated linearly (held beyond the ends), forward while the joint moves positive, reverse
-    while negative, the last while still, homed or not; homing.c latches the switch, met moving positive at the
-    unhomed joint position ``switch`` (counted from 0 at start-up), as ``home_offset`` with the trim then in
-    effect."""
+    while negative, the last while still; homing.c sets the joint to ``home_offset`` at the switch's first trip
+    (its coarse position, so that the table applies where the joint is), backs off and latches moving positive:
+    the datum is the switch with the forward trim at ``home_offset``."""
     nominal, forward_trim, reverse_trim = np.loadtxt(io.StringIO(table), ndmin=2).T
 
     def trim(joint: float, forward: bool) -> float:
         return float(np.interp(joint, nominal, forward_trim if forward else reverse_trim))
 
-    latched = switch + trim(switch, True)  # the motor at the switch, unhomed (motor offset 0)
-    offset = latched - home_offset - trim(switch, True)  # homing: the joint is home_offset there
+    latched = home_offset + trim(home_offset, True)  # the motor at the latch, less the motor offset
     motor, last, forward = np.empty(len(joints)), home_offset, True
     for k, joint in enumerate(joints):
         if joint != last:
             forward = joint > last
-        motor[k], last = joint + trim(joint, forward) + offset - latched, joint
+        motor[k], last = joint + trim(joint, forward) - latched, joint
     return motor
 
 
-def test_estimated_leads_reach_each_joint_s_compensation_table_and_command_as_the_statement_takes(tmp_path, design):
+def test_estimated_leads_reach_each_joint_s_compensation_table_and_command_as_the_statement_takes(
+    tmp_path, design, capsys
+):
     """A calibration that estimated each leg's lead writes it in ``[controller] lead1…6`` (ppm): the machine file
     reads it back, and the export writes every joint a ``COMP_FILE`` (type 1, the play in its trims, no BACKLASH)
     in the configuration's units. Applied by LinuxCNC's rules to a contour's joint targets, the tables command
     each motor where the virtual controller the statement is checked with does (its lead, then play,
     compensation) within a nanometre (the virtual one takes the play before the lead: p·s, 0.3 nm here), homed
-    from start-up as LinuxCNC homes (the table applies before homing too)."""
+    as LinuxCNC homes."""
     import configparser
 
     from calib.machine.linuxcnc import compensation_files
@@ -452,11 +453,12 @@ def test_estimated_leads_reach_each_joint_s_compensation_table_and_command_as_th
             table = tables[joint["COMP_FILE"]]
             assert len(table.splitlines()) <= 256  # LinuxCNC's table size
             strut = (offset + extensions[:, n]) / scale
-            switch = (machine.stroke[1] - machine.stroke[0]) / 2 / scale  # reached from 0 at start-up
-            linuxcnc = _linuxcnc_motor(table, offset / scale, switch, strut) * scale
+            linuxcnc = _linuxcnc_motor(table, offset / scale, strut) * scale
             np.testing.assert_allclose(linuxcnc, commanded[:, n], rtol=0, atol=1e-6)
             assert np.ptp(linuxcnc - extensions[:, n]) > 1e-3  # the table moves the motor: over a µm here
     assert len(re.findall(r"(?m)^BACKLASH = ", export_hal(machine.with_lead_compensation(None))[1])) == 6
+    assert main(["machine", "show", str(path)]) == EXIT_OK
+    assert "lead1 40 ppm, lead2 -25 ppm" in capsys.readouterr().out
     out = tmp_path / "export"
     assert main(["export", "linuxcnc", str(path), "--out", str(out)]) == EXIT_OK
     for name, text in compensation_files(machine).items():

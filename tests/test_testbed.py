@@ -281,7 +281,7 @@ def test_a_path_simulated_in_strides_comes_to_rest_where_the_whole_path_does(tru
     # the recording shows where the platform was along the path: the servos' lag held, the load's sag not (mm)
     recorded = ~np.isnan(whole[3][:, 0])
     assert np.array_equal(recorded, ~np.isnan(strided[3][:, 0])) and recorded.sum() > 50
-    np.testing.assert_allclose(strided[3][recorded, 3:], whole[3][recorded, 3:], rtol=0, atol=0.1)  # 64 µm here
+    np.testing.assert_allclose(strided[3][recorded, 3:], whole[3][recorded, 3:], rtol=0, atol=0.1)  # 42 µm here
 
 
 def test_the_strides_keep_every_waypoint_and_the_path_s_end():

@@ -578,9 +578,10 @@ def compensation_files(geometry: Geometry, units: str = "mm") -> dict[str, str]:
     the forward one moving positive (its ``compute_screw_comp``). The lead's: a leg extended e = J − q_off from
     encoder zero (the joint's HOME_OFFSET) is commanded e / (1 + s); the play (``[controller] backlash1…6``,
     which a joint with a table no longer takes from ``BACKLASH``) adds half of it forward and takes half off in
-    reverse, as ``BACKLASH`` does, so homing with a positive latch keeps the calibrated datum. LinuxCNC applies
+    reverse, as ``BACKLASH`` does, so homing with a positive latch keeps the calibrated datum (LinuxCNC sets the
+    joint's coarse position at the switch's first trip, then latches where the trims are the home's). It applies
     the table before homing too: the rows :data:`COMP_MARGIN_MM` beyond the limits hold the trims at encoder
-    zero, so an unhomed joint (counting from 0, below the table) latches its switch with them.
+    zero, so the correction an unhomed joint (counting from 0, below the table) meets does not jump there.
     """
     leads = geometry.lead_compensation
     if leads is None:
@@ -589,8 +590,8 @@ def compensation_files(geometry: Geometry, units: str = "mm") -> dict[str, str]:
     play = geometry.play_compensation if geometry.play_compensation is not None else np.zeros(6)
     lower, upper = geometry.stroke
     # beyond the limits, the trims at encoder zero: LinuxCNC compensates before homing too, the joint counting from
-    # 0, below the table while the strut's shortest length exceeds its stroke; its switch then latches with the
-    # home's trims, as with BACKLASH
+    # 0 (below the table while the strut's shortest length exceeds its stroke), and the correction does not jump
+    # when homing sets its coarse position
     extensions = np.r_[lower - COMP_MARGIN_MM, np.linspace(lower, upper, COMP_ENTRIES), upper + COMP_MARGIN_MM]
     within = (extensions >= lower) & (extensions <= upper)
     files = {}
