@@ -506,11 +506,11 @@ def run_commissioning(
         wall["evaluation"] = time.perf_counter() - tick
         tick = time.perf_counter()
         say("ballbar circles (ISO 230-4) in XY, YZ and ZX, both directions")
-        leads = identification.lead_ppm()
-        scales = None if leads is None else leads[0] * 1e-6
         bar = VirtualBallbar.exact() if settings.ideal else VirtualBallbar()
         points = PHYSICS_POINTS if settings.physics else DEFAULT_POINTS
         models = commanding_models(truth, model, identification)
+        # the controller compensates the leads the calibrated machine file hands it (the user's export)
+        scales = models["calibrated"].lead_compensation if "calibrated" in models else None
         ballbar = ballbar_check(truth, models, cold, folder, bar, rng=settings.seed, points=points, leads=scales)
         wall["ballbar"] = time.perf_counter() - tick
         tick = time.perf_counter()

@@ -248,12 +248,11 @@ def volume_check(
     commanding = commanding_model(truth, identification)
     if commanding is None or truth_in_gauge is None:
         return None
-    leads = identification.lead_ppm()
     stated = identification.workspace
     workspace = dataclasses.replace(stated, per_axis=max(TRUTH_GRID, stated.per_axis))
     poses = workspace.poses(commanding)
     use = dataclasses.replace(identification.use, directions="either") if use is None else use
-    scales = None if leads is None else leads[0] * 1e-6
+    scales = commanding.lead_compensation  # what the calibrated machine file hands the controller
     worst, maxima, turns = errors_at_use(
         truth, frame_map(truth, truth_in_gauge), imperfections, commanding, poses, use, state, payload, scales
     )
