@@ -19,14 +19,15 @@ import mujoco
 import numpy as np
 from mujoco import rollout
 
-from calib import Geometry, angles_from_matrix, follow_path
+from calib import Geometry, angles_from_matrix
 from calib.acquisition.hardware import MoveRefused
 from calib.errors import HexcalError
 
 from .emulation import TableSurface
-from .imperfections import Imperfections, JointGeometry
+from .imperfections import Imperfections
 from .machine import PATH_STEP, PathSamples, VirtualMachine
 from .model import MM, ModelIndex, build_model
+from .twin import KinematicPlatform
 
 #: Settled: every slide within this of its set-point, m, …
 SETTLE_POSITION = 1e-10
@@ -80,11 +81,12 @@ class PhysicsPlatform:
         self.truth = truth
         # the servos hold their set-points with integral action when they carry the payload's weight
         self.integral = imperfections.compliance.gravity
-        # the joints' geometry, for the recording's kinematic poses along a path (as the twin follows it)
-        self.joints = imperfections.joints if imperfections.joints.active else None
-        self.axes = JointGeometry.first_axes(truth) if self.joints is not None else None
+        # the recording's poses along a path: the true kinematics, as the twin follows it, behind the set-points
+        # by the position servos' lag (a ramp is followed kv/kp behind)
+        self._kinematic = KinematicPlatform(truth, imperfections)
         self.model = build_model(truth, imperfections)
         check_stable_settings(self.model)
+        self._lag = float(np.mean(-self.model.actuator_biasprm[:, 2] / self.model.actuator_gainprm[:, 0]))  # s
         self._warnings: Counter[str] = Counter()
         self.index = ModelIndex.of(self.model)
         self.data = mujoco.MjData(self.model)
@@ -200,14 +202,10 @@ class PhysicsPlatform:
         poses = np.empty((len(kept), 6))
         poses[stepped] = pose_from_state(self.model, self.index, self._qpos(states[at[stepped]]))
         if not np.all(stepped):
-            # a position servo follows a ramp kv/kp behind (the set-point's time, less that lag)
-            lag = float(np.mean(-self.model.actuator_biasprm[:, 2] / self.model.actuator_gainprm[:, 0]))
-            behind = np.maximum(kept[~stepped] - lag / PATH_STEP, 0.0)
+            behind = np.maximum(kept[~stepped] - self._lag / PATH_STEP, 0.0)  # the set-points the servos were at
             legs = np.column_stack([np.interp(behind, np.arange(len(samples.legs)), leg) for leg in samples.legs.T])
             start = pose_from_state(self.model, self.index, self._qpos(before))[0]
-            if self.joints is not None:  # the point-joint legs: the actuators and the joints' correction
-                legs = legs + self.joints.correction(self.truth, start, self.axes)
-            poses[~stepped] = follow_path(self.truth, legs, start).poses
+            poses[~stepped] = self._kinematic.along(legs, start)[1].poses
         return poses
 
     def hold(self, legs: np.ndarray) -> None:

@@ -45,10 +45,15 @@ class KinematicPlatform:
     def pose(self) -> np.ndarray:
         return self._pose.copy()
 
+    def along(self, legs: np.ndarray, start: np.ndarray):
+        """The true kinematics along actuator extensions (n, 6) from the pose ``start``: the point-joint legs (the
+        actuators and the joints' correction at ``start``) and :func:`calib.follow_path`'s result for them."""
+        targets = legs if self.joints is None else legs + self.joints.correction(self.truth, start, self.axes)
+        return targets, follow_path(self.truth, targets, start)
+
     def _follow(self, legs: np.ndarray, start: np.ndarray) -> np.ndarray:
         """Poses along actuator extensions (n, 6) from ``start``; refused where the machine cannot assemble."""
-        targets = legs if self.joints is None else legs + self.joints.correction(self.truth, start, self.axes)
-        result = follow_path(self.truth, targets, start)
+        targets, result = self.along(legs, start)
         if not result.converged[-1]:
             raise self._refused(legs, result)
         if self.joints is not None:

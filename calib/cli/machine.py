@@ -79,8 +79,7 @@ def _print_machine(report: dict[str, object]) -> None:
     if report["controller_units"] is not None:
         out(f"  controller units          {report['controller_units']} (the configuration's; the export's default)\n")
     if offsets:
-        unit = {key: "ppm" for key in LEAD_KEYS}
-        settings = ", ".join(f"{k} {v:g} {unit.get(k, 'mm')}" for k, v in offsets.items())
+        settings = ", ".join(f"{k} {v:g} {'ppm' if k in LEAD_KEYS else 'mm'}" for k, v in offsets.items())
         out(f"  controller settings       {settings}\n")
     items = list(report["parameters"].items())
     out(

@@ -532,7 +532,7 @@ def export_hal(
         "HOME = " + " ".join(repr(float(v)) for v in linuxcnc_pose(geometry, geometry.home_pose, units)),
         "",
     ]
-    play, tables = geometry.play_compensation, compensation_files(geometry, units)
+    play, tables = geometry.play_compensation, geometry.lead_compensation is not None  # compensation_files
     if tables:
         ini[-1:-1] = LEAD_NOTE
     elif play is not None:
