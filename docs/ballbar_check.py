@@ -115,8 +115,6 @@ def check_run(fault: str, seed: int) -> dict[str, object]:
     truth = Geometry.load(folder / TRUTH_FILE)
     imperfections = Profile.load(folder / PROFILE_FILE).resolve(settings.seed)
     commanding = commanding_model(truth, from_file)
-    leads = from_file.lead_ppm()
-    scales = None if leads is None else leads[0] * 1e-6
     points = PHYSICS_POINTS if settings.physics else 360
     record: dict[str, object] = {
         "fault": fault,
@@ -131,7 +129,8 @@ def check_run(fault: str, seed: int) -> dict[str, object]:
         shutil.rmtree(where)
     write_plan(plan, model, where)
     with virtual_machine(settings, Geometry.load(settings.machine), None, truth, imperfections) as machine:
-        runs = run_plan(plan, machine, truth, commanding, VirtualBallbar(), rng=seed, points=points, leads=scales)
+        screws = model.screw_table  # the calibrated machine's, as the controller's tables apply it
+        runs = run_plan(plan, machine, truth, commanding, VirtualBallbar(), rng=seed, points=points, screws=screws)
     paths = [circle.trace.save(where / f"trace-{name}.csv") for name, circle in runs.items()]
     verdict = check_traces(plan, {str(path): read_trace(path) for path in paths})  # as a real bar's files
     truths = {name: evaluate_trace(circle.truth) for name, circle in runs.items()}

@@ -41,7 +41,7 @@ from calib.setup.references import SETUPS
 from testbed import HardwareOptions, KinematicTwin, draw_true_machine
 from testbed.imperfections import Imperfections, LeadError
 from testbed.lab.evaluation import express_in_gauge, tool_point_errors
-from testbed.lab.references import LeadCompensated, certify, draw_true_references, measure_on_twin, with_certificates
+from testbed.lab.references import ScrewCompensated, certify, draw_true_references, measure_on_twin, with_certificates
 
 DOCS = Path(__file__).resolve().parent
 RUNS = Path("runs") / "setups"
@@ -120,11 +120,10 @@ def monte_carlo_run(machine: Geometry, case: str, seed: int, lab=None) -> dict[s
     if fit.geometry is None:
         return {"seed": seed, "predicted": float("nan"), "true": float("nan")}
     leads = fit.lead_ppm()
-    scales = np.zeros(6) if leads is None else leads[0] * 1e-6
+    screws = fit.geometry.screw_table  # what the calibrated machine hands the controller, as its tables apply it
     with KinematicTwin(truth, options, rng=seed, imperfections=imperfections) as twin:
-        errors = tool_point_errors(
-            LeadCompensated(twin, scales), truth, truth_in_gauge, fit.geometry, Workspace().poses(fit.geometry)
-        )
+        controlled = twin if screws is None else ScrewCompensated(twin, screws)
+        errors = tool_point_errors(controlled, truth, truth_in_gauge, fit.geometry, Workspace().poses(fit.geometry))
     row = {
         "seed": seed,
         "predicted": fit.accuracy.max_um,

@@ -21,6 +21,7 @@ from calib.errors import HexcalError
 from calib.machine.geometry import shared_joints
 from calib.machine.linuxcnc import export_hal, genhexkins_inverse, import_hal, linuxcnc_pose, user_point
 from calib.machine.machine_file import MachineFileError
+from calib.machine.screws import ScrewCompensation
 from calib.machine.workspace import sample_poses
 
 INCH = 25.4
@@ -423,19 +424,26 @@ def test_estimated_leads_reach_each_joint_s_compensation_table_and_command_as_th
     from calib.machine.linuxcnc import compensation_files
     from testbed import HardwareOptions, KinematicTwin
     from testbed.lab.ballbar import PlayCompensated
-    from testbed.lab.references import LeadCompensated
+    from testbed.lab.references import ScrewCompensated
 
     leads, play = np.array([40.0, -25.0, 12.5, 0.0, -60.0, 33.0]) * 1e-6, np.full(6, 5e-3)
-    machine = design.with_play_compensation(play).with_lead_compensation(leads)
+    phase = np.linspace(0.0, 5.0, 6)  # each screw's periodic error: 1 µm at its own phase
+    screws = ScrewCompensation(leads, 1e-3 * np.cos(phase), 1e-3 * np.sin(phase), 10.0)
+    machine = design.with_play_compensation(play).with_screw_compensation(screws)
     path = tmp_path / "calibrated.toml"
     machine.save(path)
-    np.testing.assert_allclose(Geometry.load(path).lead_compensation, leads, rtol=1e-12)
-    assert Geometry.load(path) == machine and design.lead_compensation is None and compensation_files(design) == {}
+    loaded = Geometry.load(path).screw_compensation
+    for field in ("scales", "sine", "cosine"):
+        np.testing.assert_allclose(getattr(loaded, field), getattr(screws, field), rtol=1e-9, atol=1e-12)
+    assert Geometry.load(path) == machine and design.screw_compensation is None and compensation_files(design) == {}
+    # the tables' linear interpolation leaves a small part of the periodic error, and the INI snippet says how much
+    left = screws.tabled(design.stroke).table_residual()
+    assert 0.0 < left < 0.1 * 1e-3  # 256 entries over 300 mm: 8.4 per screw lead
     # a contour's leg extensions, reversing: what LinuxCNC's joints (strut lengths) are told
     poses = sample_poses(design, 40, rng=3, margin=10.0)
     extensions = inverse_kinematics(design, poses)
     twin = KinematicTwin(design, HardwareOptions.ideal(), rng=0)
-    virtual = PlayCompensated(LeadCompensated(twin, leads), play)
+    virtual = PlayCompensated(ScrewCompensated(twin, screws), play)
     commanded = []
     for target in extensions:
         virtual.move_legs(target[None])
@@ -447,18 +455,20 @@ def test_estimated_leads_reach_each_joint_s_compensation_table_and_command_as_th
         parser = configparser.ConfigParser(inline_comment_prefixes=("#",))
         parser.read_string(ini)
         assert "COMP_FILE ignores BACKLASH" in ini and "HOME_LATCH_VEL > 0" in ini
+        assert f"leaves at most {left * 1e3:.3g} µm" in ini
         for n, offset in enumerate(machine.leg_offsets):
             joint = parser[f"JOINT_{n}"]
             assert "BACKLASH" not in joint and joint["COMP_FILE_TYPE"] == "1"
             table = tables[joint["COMP_FILE"]]
-            assert len(table.splitlines()) <= 256  # LinuxCNC's table size
+            assert 100 < len(table.splitlines()) <= 256  # the periodic error's entries, within LinuxCNC's size
             strut = (offset + extensions[:, n]) / scale
             linuxcnc = _linuxcnc_motor(table, offset / scale, strut) * scale
-            np.testing.assert_allclose(linuxcnc, commanded[:, n], rtol=0, atol=1e-6)
+            np.testing.assert_allclose(linuxcnc, commanded[:, n], rtol=0, atol=left + 1e-6)
             assert np.ptp(linuxcnc - extensions[:, n]) > 1e-3  # the table moves the motor: over a µm here
-    assert len(re.findall(r"(?m)^BACKLASH = ", export_hal(machine.with_lead_compensation(None))[1])) == 6
+    assert len(re.findall(r"(?m)^BACKLASH = ", export_hal(machine.with_screw_compensation(None))[1])) == 6
     assert main(["machine", "show", str(path)]) == EXIT_OK
-    assert "lead1 40 ppm, lead2 -25 ppm" in capsys.readouterr().out
+    shown = capsys.readouterr().out
+    assert "lead1 40 ppm, lead2 -25 ppm" in shown and "lead_sin1 1 µm" in shown and "lead_pitch 10 mm" in shown
     out = tmp_path / "export"
     assert main(["export", "linuxcnc", str(path), "--out", str(out)]) == EXIT_OK
     for name, text in compensation_files(machine).items():
@@ -467,6 +477,9 @@ def test_estimated_leads_reach_each_joint_s_compensation_table_and_command_as_th
     text = path.read_text(encoding="utf-8")
     path.write_text(re.sub(r'"lead3" = .*\n', "", text), encoding="utf-8")
     with pytest.raises(HexcalError, match="lead3 missing"):
+        Geometry.load(path)
+    path.write_text(re.sub(r'"lead_cos2" = .*\n', "", text), encoding="utf-8")
+    with pytest.raises(HexcalError, match="lead_cos2 missing: the periodic error is compensated on every leg"):
         Geometry.load(path)
 
 
@@ -478,8 +491,8 @@ def test_a_fit_without_the_lead_model_hands_on_no_lead_compensation(design):
     from calib.acquisition.measurements import read_measurements
     from calib.estimation.identification import identify
 
-    carried = design.with_lead_compensation(np.full(6, 30e-6))
+    carried = design.with_screw_compensation(ScrewCompensation(np.full(6, 30e-6), np.full(6, 1e-3), np.zeros(6)))
     data = read_measurements(STORED_RUNS / "e1cae5a-twin-c1-seed0" / "measurements.csv")
     fit = identify(carried, data)
-    assert fit.converged and fit.geometry.lead_compensation is None
+    assert fit.converged and fit.geometry.screw_compensation is None
     assert "COMP_FILE = " not in export_hal(fit.geometry)[1]

@@ -20,7 +20,7 @@ from calib.cli import EXIT_OK, EXIT_REFUSED, EXIT_USER_ERROR, main
 from calib.design import cached_design
 from calib.design.mixed import design_rows
 from calib.errors import HexcalError
-from calib.estimation.accuracy import LEAD_SCALES
+from calib.estimation.accuracy import LEAD_SCALES, PERIODIC_TERMS
 from calib.estimation.identification import identify
 from calib.estimation.observability import STRUCTURAL_GAUGE
 from calib.estimation.reference_equations import (
@@ -42,7 +42,7 @@ from testbed import HardwareOptions, KinematicTwin, draw_true_machine
 from testbed.imperfections import Imperfections, LeadError
 from testbed.lab.evaluation import express_in_gauge, tool_point_errors
 from testbed.lab.references import (
-    LeadCompensated,
+    ScrewCompensated,
     SetupBench,
     certify,
     draw_true_references,
@@ -76,11 +76,17 @@ def _finite_difference_jacobian(machine, setup, rows, names, step=1e-5):
     """∂h/∂(unknowns) by central differences: every unknown perturbed in the model it belongs to."""
     legs = inverse_kinematics(machine, rows.poses)
 
-    def held(geometry, changed_setup):
-        poses = forward_kinematics(geometry, legs).poses
+    def held(geometry, changed_setup, lengths=legs):
+        poses = forward_kinematics(geometry, lengths).poses
         return reference_values(geometry, changed_setup, dataclasses.replace(rows, poses=poses))
 
     def perturbed(name, delta):
+        if name in LEAD_SCALES or name in PERIODIC_TERMS:  # the nut's travel for the motor's (the encoders')
+            leg, angle = int(name[-1]) - 1, 2.0 * np.pi * legs / 10.0
+            term = {"lead_sin": np.sin(angle), "lead_cos": np.cos(angle) - 1.0}.get(name[:-1], legs)
+            lengths = legs.copy()
+            lengths[:, leg] += delta * term[:, leg]
+            return held(machine, setup, lengths)
         if name in PARAMETER_NAMES:
             values = machine.parameters([name]) + delta
             return held(Geometry.from_parameters(values, machine, [name]), setup)
@@ -140,7 +146,7 @@ def test_the_jacobian_is_the_derivative_of_the_held_quantities(machine, plate_ro
     exact, names = reference_jacobian(machine, setup, rows)
     numeric = _finite_difference_jacobian(machine, setup, rows, names)
     assert np.allclose(exact, numeric, atol=1e-6 * max(1.0, np.abs(exact).max()))
-    assert {"stylus-x.x", "square.turn", "square.squareness", "square-y@0"} <= set(names)
+    assert {"stylus-x.x", "square.turn", "square.squareness", "square-y@0", "lead_sin1", "lead_cos6"} <= set(names)
 
 
 @pytest.mark.parametrize("name", ["plate", "plate+square"])
@@ -250,11 +256,13 @@ EXACT = ErrorBudget(
 )
 
 
-def _measure(machine, truth, setup, seed, lead=None, sensing=None):
-
+def _measure(machine, truth, setup, seed, lead=None, sensing=None, periodic=None):
+    """``periodic``: each screw's periodic error, (amplitude µm, phase rad) of (6,) each."""
     options = sensing or HardwareOptions.ideal()
     references = draw_true_references(setup, machine, truth, seed)
-    imperfections = Imperfections(lead=LeadError(scale_ppm=np.zeros(6) if lead is None else lead))
+    amplitude, phase = (np.zeros(6), np.zeros(6)) if periodic is None else periodic
+    screws = LeadError(np.zeros(6) if lead is None else lead, amplitude, 10.0, phase)
+    imperfections = Imperfections(lead=screws)
     data = measure_on_twin(truth, machine, references, design_rows(machine, setup, seed), options, imperfections, seed)
     return references, data, imperfections
 
@@ -278,6 +286,9 @@ def test_exact_data_on_a_square_give_the_true_machine_mountings_and_square(machi
 
 @pytest.mark.slow
 def test_the_lead_model_needs_a_length_standard_and_gauge_blocks_give_each_leg(machine, plate_rows):
+    """Each leg's lead scale needs a length standard; its periodic screw error does not. On exact data both are
+    recovered, the calibrated machine hands them to the controller, and its compensation (exact, and as
+    LinuxCNC's tables of 256 entries interpolate it) puts the tool where commanded."""
 
     blocks = SETUPS["plate+gauge-blocks"]
     without = dataclasses.replace(blocks, standards=())
@@ -288,23 +299,32 @@ def test_the_lead_model_needs_a_length_standard_and_gauge_blocks_give_each_leg(m
     seen = assess_setup(machine, blocks, plate_rows)
     assert seen.rank == seen.unknowns
     truth = draw_true_machine(machine, 4)
+    assert set(PERIODIC_TERMS) <= set(unseen.names)  # determined without the standard: the rank lacks one only
     lead = np.array([50.0, -40.0, 30.0, -20.0, 10.0, -50.0])
-    _, data, imperfections = _measure(machine, truth, _exact(blocks), 4, lead)
+    periodic = np.array([2.0, 1.0, 0.5, 1.5, 2.5, 1.0]), np.linspace(0.5, 5.5, 6)  # µm, rad
+    _, data, imperfections = _measure(machine, truth, _exact(blocks), 4, lead, periodic=periodic)
     fit = identify(machine, data, setup=_exact(blocks), budget=EXACT)
     estimated, _ = fit.lead_ppm()
     assert np.allclose(estimated, lead, atol=0.05)
-    # the calibrated machine carries them to the controller ([controller] lead1…6, LinuxCNC's COMP_FILEs)
-    np.testing.assert_allclose(fit.geometry.lead_compensation, estimated * 1e-6, rtol=0, atol=1e-14)
+    amplitude, _, phase = fit.periodic_um()
+    np.testing.assert_allclose(amplitude, periodic[0], rtol=0, atol=1e-3)
+    np.testing.assert_allclose(np.angle(np.exp(1j * (phase - periodic[1]))), 0.0, rtol=0, atol=1e-3)
+    # the calibrated machine carries them to the controller ([controller] lead1…6, lead_sin…, LinuxCNC's COMP_FILEs)
+    screws = fit.geometry.screw_compensation
+    np.testing.assert_allclose(screws.scales, estimated * 1e-6, rtol=0, atol=1e-14)
+    np.testing.assert_allclose(np.hypot(screws.sine, screws.cosine), amplitude * 1e-3, rtol=0, atol=1e-12)
 
-    with KinematicTwin(truth, HardwareOptions.ideal(), rng=0, imperfections=imperfections) as twin:
-        errors = tool_point_errors(
-            LeadCompensated(twin, fit.geometry.lead_compensation),
-            truth,
-            express_in_gauge(truth, machine, STRUCTURAL_GAUGE),
-            fit.geometry,
-            Workspace().poses(fit.geometry),
-        )
-    assert errors.accuracy().max_um < 0.05  # the controller's lead compensation puts the tool where commanded
+    def worst(compensation):
+        with KinematicTwin(truth, HardwareOptions.ideal(), rng=0, imperfections=imperfections) as twin:
+            controlled = twin if compensation is None else ScrewCompensated(twin, compensation)
+            truth_in_gauge = express_in_gauge(truth, machine, STRUCTURAL_GAUGE)
+            poses = Workspace().poses(fit.geometry)
+            return tool_point_errors(controlled, truth, truth_in_gauge, fit.geometry, poses).accuracy().max_um
+
+    assert worst(screws) < 0.05  # the controller's compensation puts the tool where commanded
+    table = fit.geometry.screw_table  # as LinuxCNC's tables interpolate it: 8.4 entries per screw lead
+    assert 0.0 < table.table_residual() < 0.25e-3 and worst(table) < 1.0
+    assert worst(None) > 10.0
 
 
 @pytest.mark.slow
@@ -612,6 +632,29 @@ def test_one_report_serves_a_set_up_run_with_the_plate_s_verdict(setup_twin_run)
 def _directions(run):
     """Each row's recorded last direction per leg (n, 6) in a run's measurement file."""
     return read_measurements(run / "measurements.csv").directions
+
+
+def test_a_set_up_run_identifies_each_screw_s_periodic_error_and_hands_it_to_the_controller(setup_twin_run):
+    """plate+square models each screw's periodic error: on the twin (precision: 1 µm per screw at a random phase)
+    each is found within 0.3 µm and 3σ, the calibrated machine carries it, the report tables it, and the equations'
+    budget no longer holds it as noise."""
+    from calib.run.record import load_identification
+    from testbed.profiles import Profile
+
+    run, _, summary = setup_twin_run
+    true = Profile.load(run / "profile.toml").resolve(2).lead  # the run's seed
+    truth = true.periodic_um * np.cos(true.phase_rad), true.periodic_um * np.sin(true.phase_rad)
+    fit = load_identification(run)
+    columns = [fit.parameters.index(name) for name in PERIODIC_TERMS]
+    estimated, sigma = fit.values[columns] * 1e3, fit.standard_errors[columns] * 1e3
+    error = estimated - np.concatenate(truth)
+    assert np.all(np.abs(error) < 0.3) and np.all(np.abs(error) < 3.0 * sigma + 0.05), (error, sigma)
+    screws = Geometry.load(run / "calibrated.toml").screw_compensation
+    assert screws.scales is None and screws.periodic and screws.pitch == 10.0  # no length standard: no lead
+    np.testing.assert_allclose(np.r_[screws.sine, screws.cosine] * 1e3, estimated, rtol=0, atol=1e-8)
+    assert fit.budget.lead_periodic == 0.0 and summary["status"] == "ok"
+    report = (run / "report.md").read_text(encoding="utf-8")
+    assert "## Each screw's periodic error" in report
 
 
 def test_a_set_up_run_approached_both_ways_estimates_each_leg_s_lost_motion(setup_twin_run):

@@ -63,7 +63,7 @@ from calib.checks.ballbar import (
     evaluate_trace,
 )
 from calib.errors import HexcalError
-from calib.estimation.accuracy import LEAD_SCALES, MeasurementBias, predict_accuracy, statement_draws
+from calib.estimation.accuracy import LEAD_SCALES, PERIODIC_TERMS, MeasurementBias, predict_accuracy, statement_draws
 from calib.estimation.result import IdentificationResult
 from calib.estimation.use import LEG_OFFSETS, UseConditions
 from calib.files import json_text, write_text_atomic
@@ -135,11 +135,13 @@ class Statement:
             model = model.with_play_compensation(commanded.play_compensation)
         names, covariance, lead_sigma, notes = list(result.parameters), np.asarray(result.covariance), None, []
         if result.setup is not None:
-            keep = [k for k, n in enumerate(names) if n in model.parameter_names or n in LEAD_SCALES]
+            screws = (*LEAD_SCALES, *PERIODIC_TERMS)
+            keep = [k for k, n in enumerate(names) if n in model.parameter_names or n in screws]
             names, covariance = [names[k] for k in keep], covariance[np.ix_(keep, keep)]
             if set(LEAD_SCALES) <= set(names):
                 lead_sigma = 0.0
-                notes.append("the lead scales were estimated: run the circles with the controller's lead compensation")
+            if set(screws) & set(names):
+                notes.append("the screws were estimated: run the circles with the controller's screw compensation")
         lead_sigma = result.budget.lead_sigma if lead_sigma is None else lead_sigma
         bias = result.bias
         if bias is not None and bias.lead.shape[0] != len(names):

@@ -14,7 +14,7 @@ from calib.cli.common import EXIT_OK, add_json_option, float_list, print_json, w
 from calib.errors import HexcalError
 from calib.files import check_output, write_text_atomic
 from calib.machine.geometry import Geometry, shared_joints
-from calib.machine.machine_file import LEAD_KEYS, available_machines
+from calib.machine.machine_file import available_machines, controller_unit
 from calib.machine.rotation import TWIST_COORDINATES
 
 #: The geometry's arrays in the machine's report, each as ``NAME_mm``.
@@ -79,7 +79,7 @@ def _print_machine(report: dict[str, object]) -> None:
     if report["controller_units"] is not None:
         out(f"  controller units          {report['controller_units']} (the configuration's; the export's default)\n")
     if offsets:
-        settings = ", ".join(f"{k} {v:g} {'ppm' if k in LEAD_KEYS else 'mm'}" for k, v in offsets.items())
+        settings = ", ".join(f"{k} {v:g} {controller_unit(k)}" for k, v in offsets.items())
         out(f"  controller settings       {settings}\n")
     items = list(report["parameters"].items())
     out(

@@ -48,8 +48,15 @@ from calib.design.folder import CONFIGURATIONS_FILE, DESIGN_FILE, MACHINE_FILE, 
 from calib.design.record import DesignError
 from calib.design.selection import Pool
 from calib.errors import HexcalError
-from calib.estimation.observability import structural_gauge_of
-from calib.estimation.reference_equations import SetupRows, prior_rows, reference_jacobian, touching_poses
+from calib.estimation.accuracy import PERIODIC_TERMS
+from calib.estimation.observability import numerical_rank, structural_gauge_of
+from calib.estimation.reference_equations import (
+    SetupRows,
+    prior_rows,
+    reference_jacobian,
+    touching_poses,
+    unknown_names,
+)
 from calib.estimation.setup_fit import SetupAssessment
 from calib.files import json_text, make_folder_atomic, write_text_atomic
 from calib.machine.geometry import Geometry
@@ -145,12 +152,17 @@ def _candidates(
     return SetupRows(touch, level, np.vstack(poses)), np.array(group_of, dtype=int), quota
 
 
+def _free(geometry: Geometry) -> tuple[str, ...]:
+    """The design model's parameters a set-up design is chosen for: all but the structural gauge."""
+    gauge = structural_gauge_of(geometry)
+    return tuple(name for name in geometry.parameter_names if name not in gauge)
+
+
 def _whitened_rows(
     geometry: Geometry, setup: ReferenceSetup, rows: SetupRows, budget: ErrorBudget
 ) -> tuple[np.ndarray, np.ndarray]:
     """Each candidate's row of the Jacobian over every unknown, whitened and column-scaled; the prior rows."""
-    parameters = tuple(name for name in geometry.parameter_names if name not in structural_gauge_of(geometry))
-    jacobian, names = reference_jacobian(geometry, setup, rows, parameters)
+    jacobian, names = reference_jacobian(geometry, setup, rows, _free(geometry))
     legs = jacobian[:, [names.index(f"q_off{i}") for i in range(1, 7)]]
     sigma = budget.independent_sigmas(legs[:, None, :]).reshape(-1)  # the maps' correlation: the assessment's
     whitened = jacobian / sigma[:, None]
@@ -193,7 +205,12 @@ def design_setup(
     budget = budget or ErrorBudget(lost_motion=0.0)
     drawn, group_of, quota = _candidates(geometry, setup, int(candidates), rng)
     say(f"set-up {setup.name}: {len(drawn.poses)} candidate configurations over {len(setup.touches)} touch(es)")
-    rows, prior = _whitened_rows(geometry, setup, drawn, budget)
+    full, full_prior = _whitened_rows(geometry, setup, drawn, budget)
+    # chosen for the geometry and the set-up's unknowns: the screws' periodic terms swing with every mm of a leg, and
+    # QR would spend the rows on them; any spread of configurations over the screws' turns determines them (the
+    # rank below is over every unknown)
+    searched = [k for k, name in enumerate(unknown_names(setup, _free(geometry))) if name not in PERIODIC_TERMS]
+    rows, prior = full[:, searched], full_prior[:, searched]
     groups = list(quota)
     selection = Pool(
         rows[:, None, :],
@@ -214,10 +231,11 @@ def design_setup(
     selection.augment(columns, rank)
     order = sorted(selection.items, key=lambda i: group_of[i])
     designed = SetupRows(drawn.touch[order], drawn.level[order], drawn.poses[order])
-    condition = selection.condition_number(columns, rank)
+    rank, singular = numerical_rank(np.vstack([full[order], full_prior]))
+    condition = float(singular[0] / singular[rank - 1]) if rank else float("inf")
     wall = time.perf_counter() - started
     say(f"set-up design: {len(order)} configurations, rank {rank}, condition number {condition:.4g} ({wall:.1f} s)")
-    return SetupDesign(setup, designed, tuple(selection.history), rank, rows.shape[1], condition, wall)
+    return SetupDesign(setup, designed, tuple(selection.history), rank, full.shape[1], condition, wall)
 
 
 def design_rows(geometry: Geometry, setup: ReferenceSetup, rng: np.random.Generator | int | None = 0) -> SetupRows:
@@ -239,7 +257,7 @@ SETUP_CONFIGURATION_COLUMNS = (
 
 
 #: The same for a set-up design's search.
-SETUP_CACHE_VERSION = "setup-design-v2"
+SETUP_CACHE_VERSION = "setup-design-v3"
 #: A cached set-up design's file in its cache folder.
 SETUP_DESIGN_FILE = "setup-design.json"
 #: What makes a cached set-up design broken (it is searched again).

@@ -15,7 +15,14 @@ import numpy as np
 import scipy.linalg
 
 from calib.estimation.equations import point_jacobian, pose_parameter_jacobian
-from calib.estimation.use import LEG_OFFSETS, UseConditions, leg_error_maps, use_errors, worst_directions
+from calib.estimation.use import (
+    LEAD_PITCH,
+    LEG_OFFSETS,
+    UseConditions,
+    leg_error_maps,
+    use_errors,
+    worst_directions,
+)
 from calib.machine.geometry import Geometry
 from calib.machine.rotation import angular_velocity_map, rotation_matrix
 from calib.setup.budget import ErrorBudget
@@ -71,22 +78,30 @@ PREDICTION_DRAWS = 400
 PREDICTION_PERCENTILE = 95.0
 #: The lead model's per-leg scales (:func:`volume_sensitivities`).
 LEAD_SCALES = tuple(f"lead{i}" for i in range(1, 7))
+#: Each leg's periodic screw error (mm): a = A cos φ, then b = A sin φ of a·sin(2πm/p) + b·(cos(2πm/p) − 1)
+#: (:class:`calib.machine.screws.ScrewCompensation`; the set-ups' periodic model).
+PERIODIC_TERMS = (*(f"lead_sin{i}" for i in range(1, 7)), *(f"lead_cos{i}" for i in range(1, 7)))
 
 
 def volume_sensitivities(
-    model: Geometry, poses: np.ndarray, names: Sequence[str], point: np.ndarray | None = None
+    model: Geometry,
+    poses: np.ndarray,
+    names: Sequence[str],
+    point: np.ndarray | None = None,
+    pitch: float = LEAD_PITCH,
 ) -> tuple[np.ndarray, np.ndarray]:
     """∂(tool point)/∂ρ (n, 3, p) mm/mm and ∂(platform turn)/∂ρ (n, 3, p) rad/mm at poses, relative to the first
     (the tool point ``point`` in {P}, default the probe ball).
 
     Besides the machine's parameters, ``names`` may hold the lead scales ``lead1..6``
     (:mod:`calib.setup.references`' lead model; per unit scale): a leg's length error is its
-    scale times its extension at the pose.
+    scale times its extension at the pose; and the periodic terms :data:`PERIODIC_TERMS` (per mm), at the
+    screws' lead ``pitch`` (mm): sin(2πe/p) and cos(2πe/p) − 1 of the extension e.
     """
     from calib.machine.kinematics import inverse_kinematics
 
     names = tuple(names)
-    leads = [k for k, name in enumerate(names) if name.startswith("lead")]
+    leads = [k for k, name in enumerate(names) if name in LEAD_SCALES or name in PERIODIC_TERMS]
     geometric = [k for k in range(len(names)) if k not in leads]
     poses = np.asarray(poses, dtype=float)
     tool = np.zeros((len(poses), 3, len(names)))
@@ -99,11 +114,27 @@ def volume_sensitivities(
 
     tool[:, :, geometric], turn[:, :, geometric] = sensitivities([names[k] for k in geometric])
     if leads:
-        legs = [int(names[k][4:]) - 1 for k in leads]
-        extension = inverse_kinematics(model, poses)[:, None, legs]
+        legs = [int(names[k][-1]) - 1 for k in leads]
+        length = leg_error_columns(inverse_kinematics(model, poses), [names[k] for k in leads], pitch)[:, None]
         lead_tool, lead_turn = sensitivities([f"q_off{leg + 1}" for leg in legs])
-        tool[:, :, leads], turn[:, :, leads] = lead_tool * extension, lead_turn * extension
+        tool[:, :, leads], turn[:, :, leads] = lead_tool * length, lead_turn * length
     return tool - tool[:1], turn - turn[:1]
+
+
+def leg_error_columns(extensions: np.ndarray, names: Sequence[str], pitch: float) -> np.ndarray:
+    """Each screw term's leg length error (n, k), mm per unit, at extensions (n, 6) mm from encoder zero: a lead
+    scale's ``lead<i>`` the extension, a periodic term's ``lead_sin<i>``, ``lead_cos<i>`` its sine and cosine − 1 at
+    the screws' lead ``pitch``, mm."""
+    columns = []
+    for name in names:
+        extension = extensions[:, int(name[-1]) - 1]
+        if name.startswith("lead_sin"):
+            columns.append(np.sin(2.0 * np.pi * extension / pitch))
+        elif name.startswith("lead_cos"):
+            columns.append(np.cos(2.0 * np.pi * extension / pitch) - 1.0)
+        else:
+            columns.append(extension)
+    return np.column_stack(columns) if columns else np.zeros((len(extensions), 0))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -204,6 +235,7 @@ def lead_sensitivities(
     names: Sequence[str],
     bias: MeasurementBias | None = None,
     point: np.ndarray | None = None,
+    pitch: float = LEAD_PITCH,
 ) -> tuple[np.ndarray, np.ndarray]:
     """∂(tool-point error)/∂s_i (n, 3, 6), mm, and ∂(platform turn)/∂s_i (n, 3, 6), rad, of each leg's lead scale.
 
@@ -214,7 +246,7 @@ def lead_sensitivities(
     lead_tool, lead_turn = volume_sensitivities(model, poses, LEAD_SCALES, point)
     lead_tool, lead_turn = -lead_tool, -lead_turn  # the truth's leg is the longer one
     if bias is not None:
-        tool, turn = volume_sensitivities(model, poses, names, point)
+        tool, turn = volume_sensitivities(model, poses, names, point, pitch)
         lead_tool, lead_turn = lead_tool + tool @ bias.lead, lead_turn + turn @ bias.lead
     return lead_tool, lead_turn
 
@@ -264,7 +296,8 @@ def statement_draws(
     rng = np.random.default_rng(rng)
     poses = np.asarray(poses, dtype=float)
     points = [model.probe_ball] if use is None else list(use.tool_points(model))
-    maps = [volume_sensitivities(model, poses, names, point) for point in points]
+    pitch = LEAD_PITCH if use is None else use.lead_pitch
+    maps = [volume_sensitivities(model, poses, names, point, pitch) for point in points]
     tool, turn = np.stack([m[0] for m in maps]), maps[0][1]  # (P, n, 3, p), (n, 3, p)
     factor = np.linalg.cholesky(covariance + 1e-30 * np.eye(len(covariance)))
     samples = rng.standard_normal((draws, len(covariance))) @ factor.T  # (draws, p)
@@ -273,7 +306,7 @@ def statement_draws(
     errors = np.einsum("Pnap,dp->dPna", tool, samples)
     turns = np.einsum("nap,dp->dna", turn, samples)
     if lead_sigma > 0.0:
-        leads = [lead_sensitivities(model, poses, names, bias, point) for point in points]
+        leads = [lead_sensitivities(model, poses, names, bias, point, pitch) for point in points]
         lead_tool, lead_turn = np.stack([m[0] for m in leads]), leads[0][1]
         scales = rng.standard_normal((draws, 6)) * lead_sigma
         errors += np.einsum("Pnai,di->dPna", lead_tool, scales)

@@ -258,6 +258,9 @@ class Diagnosis:
     tests : tuple of SignatureTest
     null : ResidualNull
         χ²'s distribution under the declared sources.
+    declared : (u, k) ndarray
+        How every declared source the residual's null holds (the lead, the heat, the joints), at 1σ, moves the
+        unknowns: their covariance beside the noise's is ``declared @ declared.T``.
     """
 
     lead: np.ndarray
@@ -265,6 +268,7 @@ class Diagnosis:
     heat: np.ndarray | None
     tests: tuple[SignatureTest, ...]
     null: ResidualNull
+    declared: np.ndarray
 
 
 def diagnose(
@@ -324,4 +328,5 @@ def diagnose(
         statistic, directions, p, estimates = score_test(whitened_jacobian, whitened_residuals, extra, declared=held)
         tests.append(SignatureTest(name, statistic, directions, p, tuple((basis @ estimates * factor).tolist()), unit))
     null = residual_null(whitened_jacobian, dof, declared)
-    return Diagnosis(fitted_shift(whitened_jacobian, whiten(columns["lead"])), at_use, heat, tuple(tests), null)
+    lead = fitted_shift(whitened_jacobian, whiten(columns["lead"]))
+    return Diagnosis(lead, at_use, heat, tuple(tests), null, fitted_shift(whitened_jacobian, held))

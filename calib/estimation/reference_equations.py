@@ -21,8 +21,9 @@ from collections.abc import Sequence
 import numpy as np
 
 from calib.errors import HexcalError
-from calib.estimation.accuracy import LEAD_SCALES
+from calib.estimation.accuracy import LEAD_SCALES, PERIODIC_TERMS, leg_error_columns
 from calib.estimation.equations import point_jacobian, pose_parameter_jacobian
+from calib.estimation.use import LEAD_PITCH
 from calib.machine.geometry import Geometry
 from calib.machine.kinematics import inverse_kinematics, within_stroke
 from calib.machine.rotation import rotation_matrix
@@ -58,8 +59,13 @@ def unknown_names(setup: ReferenceSetup, parameters: Sequence[str]) -> tuple[str
     balls = [name for touch in setup.touches for name in setup.mounting(touch.mounting).parameters]
     squares = [f"{square.name}.{what}" for square in setup.squares for what in ("turn", "squareness")]
     held = [f"{t.reference}@{level:g}" for t in setup.touches for level in t.levels]
-    lead = LEAD_SCALES if setup.lead_model else ()
-    return (*parameters, *lead, *dict.fromkeys(balls), *squares, *dict.fromkeys(held))
+    return (*parameters, *screw_terms(setup), *dict.fromkeys(balls), *squares, *dict.fromkeys(held))
+
+
+def screw_terms(setup: ReferenceSetup) -> tuple[str, ...]:
+    """The screws' unknowns of a set-up: each leg's lead scale (its lead model), its periodic error (its periodic
+    model)."""
+    return (*(LEAD_SCALES if setup.lead_model else ()), *(PERIODIC_TERMS if setup.periodic_model else ()))
 
 
 def unknown_unit(name: str) -> str:
@@ -67,7 +73,7 @@ def unknown_unit(name: str) -> str:
     a lead scale, ``mm`` for every other (the machine's parameters, mounting balls, held values)."""
     if name.endswith((".turn", ".squareness")):
         return "rad"
-    return "1" if name in LEAD_SCALES else "mm"
+    return "1" if name in LEAD_SCALES else "mm"  # a periodic term is an amplitude, mm
 
 
 def contacts(geometry: Geometry, setup: ReferenceSetup, rows: SetupRows) -> tuple[np.ndarray, np.ndarray]:
@@ -80,12 +86,19 @@ def contacts(geometry: Geometry, setup: ReferenceSetup, rows: SetupRows) -> tupl
 
 
 def reference_jacobian(
-    geometry: Geometry, setup: ReferenceSetup, rows: SetupRows, parameters: Sequence[str] | None = None
+    geometry: Geometry,
+    setup: ReferenceSetup,
+    rows: SetupRows,
+    parameters: Sequence[str] | None = None,
+    motor: np.ndarray | None = None,
+    pitch: float = LEAD_PITCH,
 ) -> tuple[np.ndarray, tuple[str, ...]]:
     """Exact ∂h/∂(unknowns) (n, u) of the held quantities, the encoder readings held, and the columns' names.
 
     At the set-up's references as given (:func:`calib.setup.references.with_unknowns` puts a fit's square
-    turn and squareness into their normals); ``parameters`` are the machine's (any of the 39).
+    turn and squareness into their normals); ``parameters`` are the machine's (any of the 39). The screws'
+    terms (:func:`screw_terms`) are taken at the motors' positions ``motor`` (n, 6) mm from encoder zero (default
+    the legs' extensions at the rows' poses), the periodic ones at the screws' lead ``pitch`` (mm).
     """
     parameters = geometry.parameter_names if parameters is None else tuple(parameters)
     names = unknown_names(setup, parameters)
@@ -113,10 +126,13 @@ def reference_jacobian(
                 first = next(r for r in setup.references if r.square == reference.square and not r.second_face)
                 out[k, column[f"{reference.square}.squareness"]] = first.normal @ world[k]
         out[k, column[f"{touch.reference}@{touch.levels[rows.level[k]]:g}"]] = -1.0
-    if setup.lead_model:  # a leg's length error s·Δq moves h as its offset does, times its extension
+    screws = screw_terms(setup)
+    if screws:  # a leg's length error moves h as its offset does, times the term's (s·m; a sine of m)
         offsets = pose_parameter_jacobian(geometry, rows.poses, [f"q_off{leg}" for leg in range(1, 7)])
         legs = np.einsum("ni,nip->np", normals, point_jacobian(rows.poses, offsets, balls))
-        out[:, [column[name] for name in LEAD_SCALES]] = legs * inverse_kinematics(geometry, rows.poses)
+        motor = inverse_kinematics(geometry, rows.poses) if motor is None else np.asarray(motor, dtype=float)
+        legs_of = [int(name[-1]) - 1 for name in screws]
+        out[:, [column[name] for name in screws]] = legs[:, legs_of] * leg_error_columns(motor, screws, pitch)
     return out, names
 
 

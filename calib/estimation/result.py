@@ -21,10 +21,11 @@ import numpy as np
 
 from calib import defaults
 from calib.errors import HexcalError
-from calib.estimation.accuracy import LEAD_SCALES, MeasurementBias, PredictedAccuracy
+from calib.estimation.accuracy import LEAD_SCALES, PERIODIC_TERMS, MeasurementBias, PredictedAccuracy
 from calib.estimation.adequacy import ResidualNull, SignatureTest
 from calib.estimation.use import UseConditions, compliant_equivalent
 from calib.machine.geometry import Geometry
+from calib.machine.screws import ScrewCompensation
 from calib.machine.workspace import Workspace
 from calib.setup.budget import ErrorBudget
 from calib.setup.constraints import ConstraintOperator
@@ -217,6 +218,20 @@ class IdentificationResult:
         if not values.size:
             return {}
         return {n: float(v) * 1e3 for n, v in zip(self.parameters, values, strict=True) if self.unit(n) == "mm"}
+
+    def periodic_um(self) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+        """Each leg's identified periodic screw error, its amplitude A and 1σ of it (6,) µm and its phase φ (6,) rad
+        (a set-up fit with the periodic model only): a = A cos φ, b = A sin φ."""
+        if PERIODIC_TERMS[0] not in self.parameters or not self.values.size:
+            return None
+        columns = [self.parameters.index(name) for name in PERIODIC_TERMS]
+        a, b = self.values[columns[:6]], self.values[columns[6:]]
+        amplitude = np.hypot(a, b)
+        block = self.covariance[np.ix_(columns, columns)]
+        # σ of A along the estimate's own direction (a, b)/A: the 2 × 2 block of each leg
+        unit = np.stack([a, b]) / np.where(amplitude > 0.0, amplitude, 1.0)
+        variance = [unit[:, i] @ block[np.ix_([i, i + 6], [i, i + 6])] @ unit[:, i] for i in range(6)]
+        return amplitude * 1e3, np.sqrt(variance) * 1e3, np.arctan2(b, a)
 
     def lead_ppm(self) -> tuple[np.ndarray, np.ndarray] | None:
         """Each leg's identified lead scale and its 1σ, ppm (a set-up fit with the lead model only)."""
@@ -449,6 +464,17 @@ class FitContext:
         )
         return self.result(IdentificationStatus.TOO_FEW_EQUATIONS, message, rank=rank)
 
+    def _screws(self, fields: dict, converged: bool) -> ScrewCompensation | None:
+        """What the statement takes the controller as compensating of the screws: what a converged fit estimated
+        (the lead model's scales, the periodic model's terms at the declared screw lead), or nothing."""
+        values = dict(zip(self.parameters, fields["values"], strict=False))
+        leads = [values[n] for n in LEAD_SCALES] if LEAD_SCALES[0] in values else None
+        periodic = [values[n] for n in PERIODIC_TERMS] if PERIODIC_TERMS[0] in values else None
+        if not converged or (leads is None and periodic is None):
+            return None
+        sine, cosine = (None, None) if periodic is None else (periodic[:6], periodic[6:])
+        return ScrewCompensation(leads, sine, cosine, self.use.lead_pitch)
+
     def conclude(
         self, solution, *, solved: str, assess: Callable[[Geometry], dict[str, object]], **fields
     ) -> IdentificationResult:
@@ -465,11 +491,8 @@ class FitContext:
         self.use = self.use.with_play(backlash)  # the statement and the machine: the play compensated, or met in full
         calibrated = Geometry.from_parameters(fields["values"][: len(self.free)], self.model, self.free)
         play = [backlash[f"leg{leg}"][0] for leg in range(1, 7)] if self.use.play_compensated else None
-        # the leads the statement takes as compensated (a converged fit with the lead model): the controller's
-        estimated = LEAD_SCALES[0] in self.parameters and converged
-        leads = [fields["values"][self.parameters.index(n)] for n in LEAD_SCALES] if estimated else None
         geometry = dataclasses.replace(calibrated, name=f"{self.model.name}-calibrated")
-        geometry = geometry.with_play_compensation(play).with_lead_compensation(leads)
+        geometry = geometry.with_play_compensation(play).with_screw_compensation(self._screws(fields, converged))
         found = assess(geometry) if converged else {}
         null = found.get("chi2_null") or ResidualNull(self.dof)  # unconverged: χ²_ν, and none recorded
         chi2_p = null.survival(chi2)

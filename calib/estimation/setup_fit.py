@@ -21,7 +21,14 @@ import numpy as np
 
 from calib.acquisition.measurements import MeasurementError
 from calib.acquisition.setup_measurements import SetupData, setup_groups, setup_row_labels
-from calib.estimation.accuracy import LEAD_SCALES, MeasurementBias, PredictedAccuracy, fitted_shift, predict_accuracy
+from calib.estimation.accuracy import (
+    LEAD_SCALES,
+    PERIODIC_TERMS,
+    MeasurementBias,
+    PredictedAccuracy,
+    fitted_shift,
+    predict_accuracy,
+)
 from calib.estimation.adequacy import diagnose, error_columns
 from calib.estimation.backlash import (
     LostMotions,
@@ -51,6 +58,7 @@ from calib.estimation.reference_equations import (
     prior_rows,
     reference_jacobian,
     reference_values,
+    screw_terms,
     unknown_names,
     unknown_unit,
 )
@@ -130,11 +138,12 @@ def assess_setup(
     so). The default budget is the default sensing's with the backlash term out.
     """
     setup.check_on(geometry)
-    budget = budget or ErrorBudget(lost_motion=0.0)  # lost motions estimated, as the identification does
+    budget = modelled(setup, budget or ErrorBudget(lost_motion=0.0))  # lost motions estimated, as identify does
     workspace = workspace or Workspace()
     gauge = structural_gauge_of(geometry) if gauge is None else tuple(gauge)
     parameters = tuple(name for name in geometry.parameter_names if name not in set(gauge))
-    jacobian, names = reference_jacobian(geometry, setup, rows, parameters)
+    pitch = (use or UseConditions()).lead_pitch
+    jacobian, names = reference_jacobian(geometry, setup, rows, parameters, pitch=pitch)
     offset_columns = [names.index(f"q_off{i}") for i in range(1, 7)]
     legs = jacobian[:, offset_columns]
     directions = np.repeat(approach_sides(rows, both_ways)[:, None], 6, axis=1)  # what the rows will record
@@ -166,6 +175,12 @@ def assess_setup(
     return SetupAssessment(setup.name, len(rows.poses), len(columns), rank, vt[rank:].T, columns, accuracy, full)
 
 
+def modelled(setup: ReferenceSetup, budget: ErrorBudget) -> ErrorBudget:
+    """The error budget of a set-up's equations: without the screws' periodic error where the set-up models it
+    (its estimate's error then holds it, in the equations and at use)."""
+    return dataclasses.replace(budget, lead_periodic=0.0) if setup.periodic_model else budget
+
+
 def _whitening(whitener: np.ndarray, priors: int) -> Callable[[np.ndarray], np.ndarray]:
     """Columns (n, e) of the readings, unwhitened, to rows of a set-up's whitened system: the priors' ``priors``
     rows below see none of them."""
@@ -190,11 +205,14 @@ def _statement(
     (without it, the declared lead at use and as it shifted the fit: ``shift`` (u, 6), ∂θ̂/∂s); at ``use``, with
     ``at_use`` (u, 6) and ``heat`` (u, 6) how the joints' axis offsets and the legs' drift shifted the fit
     (:func:`calib.estimation.adequacy.diagnose`)."""
-    chosen = [*parameters, *(LEAD_SCALES if setup.lead_model else ())]
+    chosen = [*parameters, *screw_terms(setup)]
     keep = [names.index(name) for name in chosen]
     lead = np.zeros((len(keep), 6)) if setup.lead_model else shift[keep]
     bias = MeasurementBias(lead, *(None if extra is None else extra[keep] for extra in (at_use, heat)))
     lead_sigma = 0.0 if setup.lead_model else budget.lead_sigma
+    table = geometry.screw_table
+    if setup.periodic_model and table is not None:  # what the controller's tables leave of it, at its largest as 1σ
+        budget = dataclasses.replace(budget, lead_periodic=4.0 * table.table_residual())
     poses = workspace.poses(geometry)
     return predict_accuracy(
         geometry,
@@ -253,7 +271,7 @@ def identify_setup(
     if len(data.dq) == 0:
         raise MeasurementError(f"{source}: no rows")
     setup.check_on(model)
-    budget = budget or ErrorBudget(lost_motion=0.0)
+    budget = modelled(setup, budget or ErrorBudget(lost_motion=0.0))
     gauge = structural_gauge_of(model) if gauge is None else tuple(gauge)
     parameters = tuple(name for name in model.parameter_names if name not in set(gauge))
     names = unknown_names(setup, parameters)
@@ -271,18 +289,30 @@ def identify_setup(
         warnings.append(one_sided(source, estimated))
 
     lead_columns = [names.index(name) for name in LEAD_SCALES] if setup.lead_model else []
+    periodic_columns = [names.index(name) for name in PERIODIC_TERMS] if setup.periodic_model else []
+    pitch = use.lead_pitch
+
+    def nut(measured: np.ndarray, theta: np.ndarray) -> np.ndarray:
+        """Each row's nut travel (n, 6) mm for the motors' ``measured``: the screws' terms at ``theta``."""
+        travel = measured * (1.0 + theta[lead_columns]) if lead_columns else measured
+        if periodic_columns:
+            sine, cosine = theta[periodic_columns[:6]], theta[periodic_columns[6:]]
+            angle = 2.0 * np.pi * measured / pitch
+            travel = travel + sine * np.sin(angle) + cosine * (np.cos(angle) - 1.0)
+        return travel
 
     last: list[np.ndarray | None] = [None]  # warm start: the parameters move little between evaluations
+    motors: list[np.ndarray] = [dq]  # the motors' positions of the last rows unpacked, mm
 
     def unpack(theta: np.ndarray) -> tuple[Geometry, ReferenceSetup, SetupRows]:
         geometry = Geometry.from_parameters(theta[:p], model, parameters)
         current = with_unknowns(setup, dict(zip(names, theta[:u], strict=True)))
         measured = dq if lag is None else lag.extensions(dq, theta[u:])  # each leg's lag off its reading
-        extension = measured * (1.0 + theta[lead_columns]) if lead_columns else measured  # the nut's for the motor's
-        result = forward_kinematics(geometry, extension, last[0], check_stroke=False)
+        result = forward_kinematics(geometry, nut(measured, theta), last[0], check_stroke=False)
         if not result.success:
             raise KinematicsError(f"forward kinematics of {geometry.name}: {result.message}")
         last[0] = result.poses
+        motors[0] = measured
         return geometry, current, SetupRows(data.touch, data.level, result.poses, data.offsets)
 
     touches = [setup.touches[t] for t in data.touch]  # each row's, and the column of its held value:
@@ -317,9 +347,7 @@ def identify_setup(
 
     def jac(theta: np.ndarray) -> np.ndarray:
         geometry, current, rows = unpack(theta)
-        j, _ = reference_jacobian(geometry, current, rows, parameters)
-        if lead_columns:  # at the nut's travel: the extension seen by the lead columns is the motor's
-            j[:, lead_columns] /= 1.0 + theta[lead_columns]
+        j, _ = reference_jacobian(geometry, current, rows, parameters, motors[0], pitch)  # the screws' at the motors
         if lag is not None:  # ∂h/∂β = −s·∂h/∂(the nut's travel), (1 + lead) of the motor's
             offsets = j[:, [offset_columns[leg] for leg in estimated]]
             j = np.hstack(
@@ -391,7 +419,10 @@ def identify_setup(
     covariance = fit_covariance(final, 2.0 * float(solution.cost), found.null.mean)
     values, backlash, at_bound, transform = solution.x, {}, (), None
     if lag is not None:  # each leg's lost motion, and the leg offsets as an extending approach reaches them
-        backlash, at_bound = lost_motions(estimated, solution, covariance, u)
+        # its standard error holds the declared sources besides the noise: with the screws modelled, the lead, heat
+        # and joints the fit leaves unmodelled move it more than the readings' noise does
+        declared = found.declared @ found.declared.T
+        backlash, at_bound = lost_motions(estimated, solution, covariance + declared, u)
         transform = to_reported(u, len(columns), [offset_columns[leg] for leg in estimated], u)
         values, covariance = transform @ solution.x, transform @ covariance @ transform.T
         if at_bound:

@@ -12,6 +12,7 @@
   kernels (:mod:`~calib.machine._kernels`, numba on first use) and their interpreted twin
   (:mod:`~calib.machine._interpreted`);
 - :mod:`~calib.machine.workspace` — the working volume within the leg stroke;
+- :mod:`~calib.machine.screws` — what a controller compensates of each leg's ball screw: its lead and periodic error;
 - :mod:`~calib.machine.statics` — the payload's weight on the legs: each leg's force and how far it gives;
 - :mod:`~calib.machine.linuxcnc` — the machine as LinuxCNC's genhexkins sees it (INI/HAL in and out).
 

@@ -35,6 +35,7 @@ from calib.machine.legs import (
 )
 from calib.machine.machine_file import (
     LEAD_KEYS,
+    PERIODIC_KEYS,
     PLAY_KEYS,
     MachineFields,
     MachineFileError,
@@ -59,6 +60,7 @@ from calib.machine.parameters import (
     parameter_names_for,
     tied_parameter_names,
 )
+from calib.machine.screws import ScrewCompensation
 
 logger = logging.getLogger(__name__)
 
@@ -138,7 +140,8 @@ class Geometry:
         configuration's ``spindle-offset``, ``tool-offset``), kept to write the configuration
         back; hexcal's kinematics do not use them. ``backlash1`` … ``backlash6``: each leg's
         lost motion the controller compensates, as calibrated (:attr:`play_compensation`); ``lead1`` …
-        ``lead6``: each leg's lead scale it compensates, ppm (:attr:`lead_compensation`).
+        ``lead6``: each leg's lead scale it compensates, ppm, ``lead_sin1`` … ``lead_cos6`` and ``lead_pitch``
+        its periodic error (:attr:`screw_compensation`).
     frame_joints : (int, int)
         The platform joints (0-based) that define {P} with P1: X_P toward the first, the
         second in the X_P–Y_P plane — P2 and P6 unless a 3-3 machine's pairs forbid them
@@ -381,24 +384,41 @@ class Geometry:
         return dataclasses.replace(self, controller=(*kept, *added))
 
     @property
-    def lead_compensation(self) -> np.ndarray | None:
-        """Each leg's lead scale s (6,) the controller compensates (``[controller] lead1…6``, ppm), or None.
+    def screw_compensation(self) -> ScrewCompensation | None:
+        """What the controller compensates of each leg's screw (``[controller] lead1…6``, ppm, and ``lead_sin1…6``,
+        ``lead_cos1…6``, µm, at ``lead_pitch``, mm), or None.
 
-        The nut travels m·(1 + s) for the motor's m from encoder zero: the controller commands m = e / (1 + s)
-        for an extension e (LinuxCNC: each joint's ``COMP_FILE``, :func:`calib.machine.linuxcnc.compensation_files`).
+        The nut travels m·(1 + s) + a·sin(2πm/p) + b·(cos(2πm/p) − 1) for the motor's m from encoder zero: the
+        controller commands the motor that puts the nut at the extension it wants (LinuxCNC: each joint's
+        ``COMP_FILE``, :func:`calib.machine.linuxcnc.compensation_files`).
         """
-        settings = dict(self.controller)  # every key or none (check_controller)
-        return np.array([settings[key] for key in LEAD_KEYS]) * 1e-6 if LEAD_KEYS[0] in settings else None
+        settings = dict(self.controller)  # every key of a group or none (check_controller)
+        fields = {}
+        if LEAD_KEYS[0] in settings:
+            fields["scales"] = [settings[key] * 1e-6 for key in LEAD_KEYS]
+        if PERIODIC_KEYS[0] in settings:
+            fields["sine"] = [settings[key] * 1e-3 for key in PERIODIC_KEYS[:6]]
+            fields["cosine"] = [settings[key] * 1e-3 for key in PERIODIC_KEYS[6:12]]
+            fields["pitch"] = settings[PERIODIC_KEYS[12]]
+        return ScrewCompensation(**fields) if fields else None
 
-    def with_lead_compensation(self, scales: np.ndarray | None) -> Geometry:
-        """This machine with the controller compensating each leg's lead scale ``scales`` (6,) (None: none)."""
-        kept = tuple((key, value) for key, value in self.controller if key not in LEAD_KEYS)
-        # ppm to 1e-9 of a ppm: a nanometre in a thousand kilometres, and no float noise in the machine file
-        added = (
-            ()
-            if scales is None
-            else tuple((key, round(float(s) * 1e6, 9)) for key, s in zip(LEAD_KEYS, scales, strict=True))
-        )
+    @property
+    def screw_table(self) -> ScrewCompensation | None:
+        """:attr:`screw_compensation` as the controller's tables over the stroke apply it (LinuxCNC's
+        ``COMP_FILE``: :meth:`ScrewCompensation.tabled`), or None."""
+        screws = self.screw_compensation
+        return None if screws is None else screws.tabled(self.stroke)
+
+    def with_screw_compensation(self, screws: ScrewCompensation | None) -> Geometry:
+        """This machine with the controller compensating ``screws`` (None: nothing)."""
+        kept = tuple((key, value) for key, value in self.controller if key not in (*LEAD_KEYS, *PERIODIC_KEYS))
+        added = []
+        # ppm and µm to 1e-9: a nanometre in a thousand kilometres, and no float noise in the machine file
+        if screws is not None and screws.scales is not None:
+            added += [(key, round(s * 1e6, 9)) for key, s in zip(LEAD_KEYS, screws.scales, strict=True)]
+        if screws is not None and screws.periodic:
+            terms = (*screws.sine, *screws.cosine, screws.pitch * 1e-3)
+            added += [(key, round(v * 1e3, 9)) for key, v in zip(PERIODIC_KEYS, terms, strict=True)]
         return dataclasses.replace(self, controller=(*kept, *added))
 
     @property

@@ -532,9 +532,16 @@ def export_hal(
         "HOME = " + " ".join(repr(float(v)) for v in linuxcnc_pose(geometry, geometry.home_pose, units)),
         "",
     ]
-    play, tables = geometry.play_compensation, geometry.lead_compensation is not None  # compensation_files
+    play, tables = geometry.play_compensation, geometry.screw_compensation is not None  # compensation_files
     if tables:
         ini[-1:-1] = LEAD_NOTE
+        table = geometry.screw_compensation.tabled(geometry.stroke)
+        if table.periodic:
+            entries, left = len(table.knots) + 2, table.table_residual()
+            ini[-1:-1] = [
+                f"# The screws' periodic error is in the tables too: {entries} entries per joint, whose linear",
+                f"# interpolation leaves at most {left * 1e3:.3g} µm of it on a joint.",
+            ]
     elif play is not None:
         ini[-1:-1] = PLAY_NOTE
     for n, offset in enumerate(geometry.leg_offsets):
@@ -554,12 +561,6 @@ def export_hal(
     return "\n".join(lines) + "\n", "\n".join(ini)
 
 
-#: Entries of each joint's compensation table over its stroke (LinuxCNC holds at most 256; the lead's trim is
-#: linear in the joint's position, which LinuxCNC interpolates linearly, so the entries between the ends are for
-#: the reader).
-COMP_ENTRIES = 11
-
-
 #: Where the rows beyond the joint's limits stand, mm from them (they hold the trims at encoder zero).
 COMP_MARGIN_MM = 1.0
 
@@ -571,20 +572,22 @@ def comp_file_name(joint: int) -> str:
 
 def compensation_files(geometry: Geometry, units: str = "mm") -> dict[str, str]:
     """Each joint's ``COMP_FILE`` (``COMP_FILE_TYPE = 1``: nominal position, forward trim, reverse trim, in
-    ``units``) where the machine's controller compensates the screws' lead (:attr:`Geometry.lead_compensation`);
+    ``units``) where the machine's controller compensates the screws (:attr:`Geometry.screw_compensation`);
     empty where it does not.
 
     LinuxCNC commands a joint at J to its motor at J + trim(J), the trim interpolated linearly between entries,
-    the forward one moving positive (its ``compute_screw_comp``). The lead's: a leg extended e = J − q_off from
-    encoder zero (the joint's HOME_OFFSET) is commanded e / (1 + s); the play (``[controller] backlash1…6``,
+    the forward one moving positive (its ``compute_screw_comp``). The screw's: a leg extended e = J − q_off from
+    encoder zero (the joint's HOME_OFFSET) is commanded the motor that puts its nut at e (e / (1 + s) for the
+    lead alone; with the periodic error, as many entries as LinuxCNC's 256 hold: :meth:`ScrewCompensation.tabled`,
+    whose ``table_residual`` says what the interpolation leaves); the play (``[controller] backlash1…6``,
     which a joint with a table no longer takes from ``BACKLASH``) adds half of it forward and takes half off in
     reverse, as ``BACKLASH`` does, so homing with a positive latch keeps the calibrated datum (LinuxCNC sets the
     joint's coarse position at the switch's first trip, then latches where the trims are the home's). It applies
     the table before homing too: the rows :data:`COMP_MARGIN_MM` beyond the limits hold the trims at encoder
     zero, so the correction an unhomed joint (counting from 0, below the table) meets does not jump there.
     """
-    leads = geometry.lead_compensation
-    if leads is None:
+    screws = geometry.screw_compensation
+    if screws is None:
         return {}
     scale = 1.0 / UNITS_MM[units]
     play = geometry.play_compensation if geometry.play_compensation is not None else np.zeros(6)
@@ -592,11 +595,13 @@ def compensation_files(geometry: Geometry, units: str = "mm") -> dict[str, str]:
     # beyond the limits, the trims at encoder zero: LinuxCNC compensates before homing too, the joint counting from
     # 0 (below the table while the strut's shortest length exceeds its stroke), and the correction does not jump
     # when homing sets its coarse position
-    extensions = np.r_[lower - COMP_MARGIN_MM, np.linspace(lower, upper, COMP_ENTRIES), upper + COMP_MARGIN_MM]
+    table = screws.tabled(geometry.stroke)
+    extensions = np.r_[lower - COMP_MARGIN_MM, table.knots, upper + COMP_MARGIN_MM]
     within = (extensions >= lower) & (extensions <= upper)
+    trims = np.where(within[:, None], table.motor(extensions[:, None]) - extensions[:, None], 0.0)  # (entries, 6) mm
     files = {}
-    for n, (offset, lead, lost) in enumerate(zip(geometry.leg_offsets, leads, play, strict=True)):
-        trim = np.where(within, extensions / (1.0 + lead) - extensions, 0.0)  # mm
+    for n, (offset, lost) in enumerate(zip(geometry.leg_offsets, play, strict=True)):
+        trim = trims[:, n]
         rows = [
             " ".join(repr(float(value) * scale) for value in (offset + e, t + lost / 2, t - lost / 2))
             for e, t in zip(extensions, trim, strict=True)
@@ -607,8 +612,8 @@ def compensation_files(geometry: Geometry, units: str = "mm") -> dict[str, str]:
 
 #: What the INI snippet says of the compensation tables (LinuxCNC 2.9 usrmotintf.cc, control.c; conventions §17).
 LEAD_NOTE = [
-    "# COMP_FILE: each leg's screw-lead compensation as calibrated (the fit estimated each leg's lead), with its",
-    "# play as the forward and reverse trims' difference (a joint with a COMP_FILE ignores BACKLASH). The",
+    "# COMP_FILE: each leg's screw compensation as calibrated (the fit estimated each leg's lead or periodic error),",
+    "# with its play as the forward and reverse trims' difference (a joint with a COMP_FILE ignores BACKLASH). The",
     "# accuracy statement holds with these tables loaded. Copy the joint-N.comp files beside your INI file (a",
     "# relative COMP_FILE is read from the configuration's folder); the HOME_OFFSETs hold when the home switch",
     "# latches moving positive (HOME_LATCH_VEL > 0), as with BACKLASH. Measure a calibration without the tables",

@@ -268,17 +268,29 @@ def check_joint_layout(
 #: The controller's play compensation per leg, mm (:attr:`calib.machine.geometry.Geometry.play_compensation`).
 PLAY_KEYS = tuple(f"backlash{leg}" for leg in range(1, 7))
 #: The controller's screw-lead compensation per leg, ppm of the travel from encoder zero
-#: (:attr:`calib.machine.geometry.Geometry.lead_compensation`).
+#: (:attr:`calib.machine.geometry.Geometry.screw_compensation`).
 LEAD_KEYS = tuple(f"lead{leg}" for leg in range(1, 7))
+#: The controller's compensation of each leg's periodic screw error, µm: a = A cos φ and b = A sin φ at the screws'
+#: lead ``lead_pitch`` (mm) (:class:`calib.machine.screws.ScrewCompensation`).
+PERIODIC_KEYS = (*(f"lead_sin{leg}" for leg in range(1, 7)), *(f"lead_cos{leg}" for leg in range(1, 7)), "lead_pitch")
+#: A periodic amplitude beyond this, µm, is no screw's.
+PERIODIC_LIMIT_UM = 1e3
 #: A lead scale beyond this, ppm (1 %), is no screw's.
 LEAD_LIMIT_PPM = 1e4
+
+
+def controller_unit(key: str) -> str:
+    """The unit of a ``[controller]`` setting."""
+    if key in LEAD_KEYS:
+        return "ppm"
+    return "µm" if key in PERIODIC_KEYS[:-1] else "mm"
 
 
 def check_controller(settings: object) -> tuple[tuple[str, float], ...]:
     """(key, value) pairs with string keys and finite values, in the given order."""
     pairs = tuple(settings.items()) if isinstance(settings, Mapping) else tuple(settings)
     for key, value in pairs:
-        unit = "ppm" if key in LEAD_KEYS else "mm"
+        unit = controller_unit(key)
         if not isinstance(key, str) or not isinstance(value, int | float) or not math.isfinite(value):
             raise HexcalError(f"controller.{key}: expected a finite number ({unit}), got {value!r}")
         if key in PLAY_KEYS and not 0.0 <= value < 1.0:
@@ -287,7 +299,14 @@ def check_controller(settings: object) -> tuple[tuple[str, float], ...]:
             raise HexcalError(
                 f"controller.{key}: expected a leg's lead scale, |ppm| < {LEAD_LIMIT_PPM:g}, got {value!r}"
             )
-    for keys, what in ((PLAY_KEYS, "the play"), (LEAD_KEYS, "the lead")):
+        if key in PERIODIC_KEYS[:-1] and not abs(value) < PERIODIC_LIMIT_UM:
+            raise HexcalError(
+                f"controller.{key}: expected a periodic screw error, |µm| < {PERIODIC_LIMIT_UM:g}, got {value!r}"
+            )
+        if key == PERIODIC_KEYS[-1] and not value > 0.0:
+            raise HexcalError(f"controller.{key}: expected the screws' lead, mm > 0, got {value!r}")
+    whats = ((PLAY_KEYS, "the play"), (LEAD_KEYS, "the lead"), (PERIODIC_KEYS, "the periodic error"))
+    for keys, what in whats:
         missing = [key for key in keys if key not in dict(pairs)]
         if 0 < len(missing) < len(keys):
             raise HexcalError(

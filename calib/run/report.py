@@ -185,10 +185,16 @@ def _declared_lines(ident) -> list[str]:
         if use.play_compensated
         else f"{use.lost_motion * 1e3:g} µm of lost motion met from either direction, not compensated"
     )
+    periodic = (
+        f"their periodic error identified per screw on a {use.lead_pitch:g} mm lead (the set-up's periodic model) and "
+        "compensated by the controller's tables, what they leave in the statement"
+        if ident.periodic_um() is not None
+        else f"v2πp {budget.lead_periodic * 1e3:g} µm on a {use.lead_pitch:g} mm lead"
+    )
     return [
-        f"- declared of the machine: screws of {budget.lead_ppm:g} ppm at 2σ with v2πp {budget.lead_periodic * 1e3:g} "
-        f"µm on a {use.lead_pitch:g} mm lead, joints to ±{use.joint_offset * 1e3:g} µm (1σ), a thermal drift of "
-        f"{budget.thermal_drift * 1e3:.3g} µm/h (1σ) over {use.working_period_h + use.elapsed_h:.3g} h (the period "
+        f"- declared of the machine: screws of {budget.lead_ppm:g} ppm at 2σ with {periodic}, joints to "
+        f"±{use.joint_offset * 1e3:g} µm (1σ), a thermal drift of {budget.thermal_drift * 1e3:.3g} µm/h (1σ) over "
+        f"{use.working_period_h + use.elapsed_h:.3g} h (the period "
         f"and {use.elapsed_h:.2g} h since the middle of the measuring), {play};",
         f"- {carried}.",
     ]
@@ -401,6 +407,15 @@ def _setup_accuracy_lines(run: RunContents) -> list[str]:
         lines += _blocks(
             "## Each leg's lead (identified with the set-up's length standards)",
             ["| leg | lead, ppm | 1σ, ppm |", "|---|---|---|", *rows],
+        )
+    if (periodic := ident.periodic_um()) is not None:
+        rows = [
+            f"| {leg} | {_number(amplitude, '.2f')} | {_number(sigma, '.2f')} | {_number(phase, '.2f')} |"
+            for leg, (amplitude, sigma, phase) in enumerate(zip(*periodic, strict=True), start=1)
+        ]
+        lines += _blocks(
+            "## Each screw's periodic error (identified: A·sin(2πm/p + φ), in the controller's tables)",
+            ["| leg | amplitude A, µm | 1σ, µm | phase φ, rad |", "|---|---|---|---|", *rows],
         )
     if ident.values.size:
         rows = [

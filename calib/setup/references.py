@@ -332,7 +332,10 @@ class ReferenceSetup:
 
     ``standards`` are known separations of levels; ``lead_model`` adds each leg's lead
     scale (``lead1``..``lead6``) to the unknowns — determined only with a length standard,
-    since a lead error common to all legs is an exact scale of the machine otherwise.
+    since a lead error common to all legs is an exact scale of the machine otherwise;
+    ``periodic_model`` adds each leg's periodic screw error at the declared screw lead
+    (``lead_sin1``..``lead_cos6``, :data:`calib.estimation.accuracy.PERIODIC_TERMS`), which
+    the configurations' spread over each screw's turn determines without a standard.
     """
 
     name: str
@@ -343,6 +346,7 @@ class ReferenceSetup:
     squares: tuple[Square, ...] = ()
     standards: tuple[LengthStandard, ...] = ()
     lead_model: bool = False
+    periodic_model: bool = False
 
     def __post_init__(self) -> None:
         for kind, items in (("reference", self.references), ("mounting", self.mountings)):
@@ -466,7 +470,8 @@ class ReferenceSetup:
             name, description = str(data.get("name", Path(source).stem)), str(data.get("description", ""))
             # the tables in the order of the set-up's fields
             tables = [tuple(entry(table, item) for item in _file_tables(data, table)) for table in SETUP_TABLES]
-            return cls(name, description, *tables, _flag(data.get("lead_model", False), "lead_model"))
+            models = (_flag(data.get(key, False), key) for key in ("lead_model", "periodic_model"))
+            return cls(name, description, *tables, *models)
         except HexcalError as error:
             raise HexcalError(f"{source}: {error}") from None
 
@@ -489,7 +494,7 @@ SETUP_TABLES: dict[str, type] = {
     "square": Square,
     "standard": LengthStandard,
 }
-SETUP_FILE_KEYS = ("name", "description", *SETUP_TABLES, "lead_model")
+SETUP_FILE_KEYS = ("name", "description", *SETUP_TABLES, "lead_model", "periodic_model")
 
 
 def _file_tables(data: dict, table: str) -> list[dict]:

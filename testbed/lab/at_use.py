@@ -23,6 +23,7 @@ import numpy as np
 
 from calib import Geometry, forward_kinematics, inverse_kinematics, point_positions, rotation_matrix
 from calib.estimation.use import DIRECTION_PATTERNS, UseConditions
+from calib.machine.screws import ScrewCompensation
 from calib.machine.statics import Payload, leg_deflections
 
 from ..imperfections import Imperfections, JointGeometry
@@ -88,13 +89,13 @@ def errors_at_use(
     use: UseConditions,
     state: MachineState,
     payload: Payload | None,
-    lead_scales: np.ndarray | None = None,
+    screws: ScrewCompensation | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The worst error (n, 3) mm, the largest error along each axis (n, 3) mm and the worst turn (n, 3) rad of
     ``model`` commanding the truth at poses (n, 6), over the directions, the period and the two points.
 
     ``truth_in_gauge_map``: R, t taking the truth's {W} to the identification's (:func:`frame_map`);
-    ``lead_scales`` (6,): the controller's screw compensation, motor = nut / (1 + s). Relative to the
+    ``screws``: the controller's screw compensation (the motor that puts each nut where asked). Relative to the
     datum: home, every leg extending, at the period's start. NaN where the truth does not assemble.
     """
     from scipy.spatial.transform import Rotation
@@ -112,7 +113,7 @@ def errors_at_use(
     play = model.play_compensation
     if play is not None:  # the controller's compensation (LinuxCNC BACKLASH, positive latch): retracting, that shorter
         encoders = encoders - patterns[grid[:, 1]] * play
-    motor = encoders if lead_scales is None else encoders / (1.0 + np.asarray(lead_scales))
+    motor = encoders if screws is None else screws.motor(encoders)
     reached, converged = reached_poses(
         truth, imperfections, motor, patterns[grid[:, 1]], hours, state, payload, commanded
     )

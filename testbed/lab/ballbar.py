@@ -24,11 +24,12 @@ from calib import Geometry, inverse_kinematics, point_positions
 from calib.acquisition.hardware import Machine, MoveRefused
 from calib.checks import ballbar as iso
 from calib.checks.ballbar_plan import BallbarPlan
+from calib.machine.screws import ScrewCompensation
 from calib.run.layout import BALLBAR_FOLDER
 from calib.run.statement import BallbarCircles
 
 from .evaluation import commanding_model
-from .references import LeadCompensated
+from .references import ScrewCompensated
 
 
 @dataclasses.dataclass(frozen=True)
@@ -171,17 +172,17 @@ def run_plan(
     bar: VirtualBallbar | None = None,
     rng: np.random.Generator | int | None = None,
     points: int = iso.DEFAULT_POINTS,
-    leads: np.ndarray | None = None,
+    screws: ScrewCompensation | None = None,
 ) -> dict[str, BallbarRun]:
     """A plan's circles (:mod:`calib.checks.ballbar_plan`) on ``machine``, one after the other as in a shop,
     commanded with the calibrated ``model`` through the controller's compensations: the play the model holds
-    (:class:`PlayCompensated`) and ``leads`` (6,), each leg's estimated lead scale (:class:`LeadCompensated`).
+    (:class:`PlayCompensated`) and ``screws``, each leg's screw as calibrated (:class:`ScrewCompensated`).
 
     Returns each circle's run by its plan name (a circle the machine refused is left out: the verdict names it
     as not measured); ``run.trace`` is what a real bar writes (``trace.save``), read back the same way.
     """
     rng = np.random.default_rng(rng)
-    controlled = machine if leads is None else LeadCompensated(machine, leads)
+    controlled = machine if screws is None else ScrewCompensated(machine, screws)
     if model.play_compensation is not None:
         controlled = PlayCompensated(controlled, model.play_compensation)
     runs = {}
@@ -226,12 +227,12 @@ def ballbar_check(
     bar: VirtualBallbar | None = None,
     rng: np.random.Generator | int | None = None,
     points: int = iso.DEFAULT_POINTS,
-    leads: np.ndarray | None = None,
+    screws: ScrewCompensation | None = None,
 ) -> dict[str, BallbarCircles]:
     """Circles in every plane, both directions, commanded with each model on a fresh virtual machine each.
 
-    ``leads`` (6,): each leg's lead scale a calibration with the lead model estimated; the controller
-    compensates it when it commands the ``calibrated`` model (:class:`testbed.lab.references.LeadCompensated`).
+    ``screws``: each leg's screw as a calibration with the lead or periodic model estimated it; the controller
+    compensates it when it commands the ``calibrated`` model (:class:`testbed.lab.references.ScrewCompensated`).
     Returns per plane its :class:`calib.run.statement.BallbarCircles`.
 
     Writes each trace to ``folder/ballbar/{model}-{plane}-{direction}.csv``, the model
@@ -248,7 +249,7 @@ def ballbar_check(
         # preset) nor written when the fit was refused, and a path out of the folder breaks when it is copied
         header = model.save(folder / BALLBAR_FOLDER / f"{label}{MODEL_SUFFIX}").name
         with machine() as made:  # one test session per model: circle after circle, as in a shop
-            fresh = LeadCompensated(made, leads) if leads is not None and label == "calibrated" else made
+            fresh = ScrewCompensated(made, screws) if screws is not None and label == "calibrated" else made
             for plane in iso.PLANES:
                 measured, true = [], []
                 for direction in iso.DIRECTIONS:

@@ -509,9 +509,9 @@ def run_commissioning(
         bar = VirtualBallbar.exact() if settings.ideal else VirtualBallbar()
         points = PHYSICS_POINTS if settings.physics else DEFAULT_POINTS
         models = commanding_models(truth, model, identification)
-        # the controller compensates the leads the calibrated machine file hands it (the user's export)
-        scales = models["calibrated"].lead_compensation if "calibrated" in models else None
-        ballbar = ballbar_check(truth, models, cold, folder, bar, rng=settings.seed, points=points, leads=scales)
+        # the controller compensates the screws as the calibrated machine file hands them (the user's export)
+        screws = models["calibrated"].screw_table if "calibrated" in models else None
+        ballbar = ballbar_check(truth, models, cold, folder, bar, rng=settings.seed, points=points, screws=screws)
         wall["ballbar"] = time.perf_counter() - tick
         tick = time.perf_counter()
         evaluation = evaluate(truth, None if setup else plan.design, identification, lost, comparison, volume, ballbar)

@@ -239,7 +239,8 @@ def volume_check(
     on the twin). On a grid at least as fine as the statement's and at least :data:`TRUTH_GRID` per axis, legs
     from either direction, over the statement's working period, at the probe ball and its tool
     (:func:`testbed.lab.at_use.errors_at_use`). Under C3 the tool is preset: the model commands with the true
-    probe ball. A fit that estimated each leg's lead scale commands through the controller's lead compensation.
+    probe ball. A fit that estimated the screws (their lead, their periodic error) commands through the controller's
+    compensation of them.
     ``use``: other conditions than the statement's (a study of one source: the calibration's own way, say).
     """
     from .at_use import errors_at_use
@@ -252,9 +253,9 @@ def volume_check(
     workspace = dataclasses.replace(stated, per_axis=max(TRUTH_GRID, stated.per_axis))
     poses = workspace.poses(commanding)
     use = dataclasses.replace(identification.use, directions="either") if use is None else use
-    scales = commanding.lead_compensation  # what the calibrated machine file hands the controller
+    screws = commanding.screw_table  # what the calibrated machine file hands the controller, as its tables apply it
     worst, maxima, turns = errors_at_use(
-        truth, frame_map(truth, truth_in_gauge), imperfections, commanding, poses, use, state, payload, scales
+        truth, frame_map(truth, truth_in_gauge), imperfections, commanding, poses, use, state, payload, screws
     )
     played = commanding.play_compensation is not None
     conditions = (workspace.per_axis, use.directions, use.working_period_h, use.tool_length, played)

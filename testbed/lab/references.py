@@ -21,6 +21,7 @@ from calib.acquisition.hardware import IndicatorReadings
 from calib.acquisition.setup_measurements import SetupData
 from calib.errors import HexcalError
 from calib.estimation.reference_equations import SetupRows
+from calib.machine.screws import ScrewCompensation
 from calib.run.procedure import run_procedure
 from calib.run.setup_procedure import SetupVisits
 from calib.setup.references import PROBE, Certificate, ReferenceSetup, with_unknowns
@@ -199,23 +200,24 @@ def with_certificates(setup: ReferenceSetup, certificates: dict[str, Certificate
     return dataclasses.replace(setup, references=references)
 
 
-class LeadCompensated:
-    """A machine commanded through a controller's screw-lead compensation: motor = nut / (1 + s) per leg.
+class ScrewCompensated:
+    """A machine commanded through a controller's screw compensation: the motor that puts each nut where asked.
 
     Wraps any :class:`calib.acquisition.hardware.Machine`; encoders read back in nut travel. What a
-    calibration with the lead model hands the controller in its machine file (``[controller] lead1…6``,
-    LinuxCNC's ``COMP_FILE`` per joint: :func:`calib.machine.linuxcnc.compensation_files`).
+    calibration with the lead or periodic model hands the controller in its machine file (``[controller]
+    lead1…6``, ``lead_sin1…6``, ``lead_cos1…6``; LinuxCNC's ``COMP_FILE`` per joint:
+    :func:`calib.machine.linuxcnc.compensation_files`).
     """
 
-    def __init__(self, machine, scales: np.ndarray) -> None:
-        self.machine, self.scale = machine, 1.0 + np.asarray(scales, dtype=float)
+    def __init__(self, machine, screws: ScrewCompensation) -> None:
+        self.machine, self.screws = machine, screws
 
     def move_legs(self, path: np.ndarray, feed_rate: float | None = None):
-        path = np.asarray(path, dtype=float) / self.scale
+        path = self.screws.motor(path)
         return self.machine.move_legs(path) if feed_rate is None else self.machine.move_legs(path, feed_rate)
 
     def read_encoders(self) -> np.ndarray:
-        return self.machine.read_encoders() * self.scale
+        return self.screws.nut(self.machine.read_encoders())
 
     def __getattr__(self, name: str):
         return getattr(self.machine, name)
