@@ -63,12 +63,21 @@ HONEST_HEADER = (
     "predicted ÷ true, median | the statement's own spread | holds |",
     "|---|---|---|---|---|---|---|---|---|---|---|---|",
 )
-#: C3 and the other embedded set-ups on the physics: how much larger than the truth the statement is (≤ 1.6 asked).
+#: The best set-up with each screw's periodic error modelled (conventions §19, the periodic model): its set-up
+#: file, written from the embedded one with ``periodic_model = true`` (:func:`write_periodic_setup`).
+PERIODIC_SETUP = RUNS / f"{BEST}+periodic.toml"
+PERIODIC = f"{BEST} with the periodic model"
+#: C3 and the other embedded set-ups on the physics: how much larger than the truth the statement is (≤ 1.6 asked);
+#: and the best set-up with the periodic model.
 TIGHT = {
     "C3, the plate's three indicators (physics)": ({"testbed": ["physics"], "constraint": ["C3"]}, SEEDS, FIRST_SEED),
     **{
         f"{name} (physics)": ({"testbed": ["physics"], "setup": [name]}, SEEDS, FIRST_SEED)
         for name in ("plate+square", "plate+gauge-blocks")
+    },
+    **{
+        f"{PERIODIC} ({testbed})": ({"testbed": [testbed], "setup": [str(PERIODIC_SETUP)]}, SEEDS, FIRST_SEED)
+        for testbed in ("physics", "twin")
     },
 }
 #: Harmful sources: every run either refused as model-inadequate or true ≤ 1.5× predicted.
@@ -223,9 +232,40 @@ def refusals() -> list[str]:
     return lines
 
 
+def write_periodic_setup() -> None:
+    """The best set-up's file with ``periodic_model = true``: the embedded one's text, the flag added."""
+    import calib.setups
+
+    text = (Path(calib.setups.__file__).parent / f"{BEST}.toml").read_text(encoding="utf-8")
+    rest = text.split("\n", 1)[1]  # its first line is its name
+    PERIODIC_SETUP.parent.mkdir(parents=True, exist_ok=True)
+    PERIODIC_SETUP.write_text(f'name = "{BEST}+periodic"\nperiodic_model = true\n{rest}', encoding="utf-8")
+
+
+def periodic_line(honest: dict, tight: dict) -> str:
+    """What the periodic model changes on the best set-up, from the runs."""
+    parts = []
+    for testbed in ("physics", "twin"):
+        without, with_ = honest[f"{BEST} ({testbed})"], tight[f"{PERIODIC} ({testbed})"]
+        refused = sum(r.get("status") == "model-inadequate" for r in with_)
+        parts.append(
+            f"on the {testbed}, true {_median(without, 'true_max_um'):.3g} → {_median(with_, 'true_max_um'):.3g} µm "
+            f"and predicted {_median(without, 'predicted_max_um'):.3g} → {_median(with_, 'predicted_max_um'):.3g} µm "
+            f"(medians), {refused} of {len(with_)} refused as model-inadequate (χ²/ν median "
+            f"{_median(with_, 'chi2_over_dof'):.2f}, against {_median(without, 'chi2_over_dof'):.2f} without)"
+        )
+    return (
+        f"- Each screw's periodic error modelled on {BEST} (`periodic_model = true`, conventions §19; the controller's "
+        f"tables compensate it): {'; '.join(parts)}. With the periodic error out of the equations' noise, χ² sees "
+        "on the physics testbed a residual the twin lacks and the declared model does not hold (not the legs' "
+        "stiffness: χ² is least at the declared one): no embedded set-up turns the model on until it is found."
+    )
+
+
 def main() -> None:
     started = time.perf_counter()
     Profile.load(UNEVEN_THERMAL)  # a profile that cannot be read is an error now
+    write_periodic_setup()
     honest = {label: _run(label, *case) for label, case in HONEST.items()}
     tight = {label: _run(label, *case) for label, case in TIGHT.items()}
     harmful = {label: _run(label, *case) for label, case in HARMFUL.items()}
@@ -326,6 +366,7 @@ def main() -> None:
         "off the readings and estimates the rigid geometry, and the machine exported is the point-joint machine "
         "that best commands the loaded one at the tool (conventions §17). What it cannot take up stays in the "
         "statement.",
+        periodic_line(honest, tight),
         "",
         f"_Runs: {sum(len(rows) for rows in everything.values())}, "
         f"{sum(float(r.get('wall_s') or 0.0) for rows in everything.values() for r in rows) / 60:.0f} "

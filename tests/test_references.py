@@ -12,10 +12,11 @@ import numpy as np
 import pytest
 import scipy.linalg
 
-from calib import Geometry, forward_kinematics, inverse_kinematics
+from calib import Geometry, defaults, forward_kinematics, inverse_kinematics
 from calib.acquisition.hardware import SetupMachine
 from calib.acquisition.measurements import MeasurementWriter, read_measurements
 from calib.acquisition.setup_measurements import read_setup_measurements, setup_groups
+from calib.checks.ballbar_plan import Statement
 from calib.cli import EXIT_OK, EXIT_REFUSED, EXIT_USER_ERROR, main
 from calib.design import cached_design
 from calib.design.mixed import design_rows
@@ -72,9 +73,11 @@ def _square_rows(machine, plate_rows, per_face=40):
     )
 
 
-def _finite_difference_jacobian(machine, setup, rows, names, step=1e-5):
-    """∂h/∂(unknowns) by central differences: every unknown perturbed in the model it belongs to."""
+def _finite_difference_jacobian(machine, setup, rows, names, step=1e-5, motor=None, pitch=10.0):
+    """∂h/∂(unknowns) by central differences: every unknown perturbed in the model it belongs to; a screw's term at
+    the motors' positions ``motor`` (default the legs' lengths from encoder zero) and lead ``pitch``."""
     legs = inverse_kinematics(machine, rows.poses)
+    motor = legs if motor is None else motor
 
     def held(geometry, changed_setup, lengths=legs):
         poses = forward_kinematics(geometry, lengths).poses
@@ -82,8 +85,8 @@ def _finite_difference_jacobian(machine, setup, rows, names, step=1e-5):
 
     def perturbed(name, delta):
         if name in LEAD_SCALES or name in PERIODIC_TERMS:  # the nut's travel for the motor's (the encoders')
-            leg, angle = int(name[-1]) - 1, 2.0 * np.pi * legs / 10.0
-            term = {"lead_sin": np.sin(angle), "lead_cos": np.cos(angle) - 1.0}.get(name[:-1], legs)
+            leg, angle = int(name[-1]) - 1, 2.0 * np.pi * motor / pitch
+            term = {"lead_sin": np.sin(angle), "lead_cos": np.cos(angle) - 1.0}.get(name[:-1], motor)
             lengths = legs.copy()
             lengths[:, leg] += delta * term[:, leg]
             return held(machine, setup, lengths)
@@ -139,7 +142,7 @@ def test_the_plate_set_up_reproduces_the_c1_design_assessment(machine, plate_row
 
 
 def test_the_jacobian_is_the_derivative_of_the_held_quantities(machine, plate_rows):
-    setup = SETUPS["plate+square"]
+    setup = dataclasses.replace(SETUPS["plate+square"], periodic_model=True)
     rows = _square_rows(machine, plate_rows, per_face=10)
     picked = np.r_[0:8, 180:200]
     rows = SetupRows(rows.touch[picked], rows.level[picked], rows.poses[picked])
@@ -147,6 +150,13 @@ def test_the_jacobian_is_the_derivative_of_the_held_quantities(machine, plate_ro
     numeric = _finite_difference_jacobian(machine, setup, rows, names)
     assert np.allclose(exact, numeric, atol=1e-6 * max(1.0, np.abs(exact).max()))
     assert {"stylus-x.x", "square.turn", "square.squareness", "square-y@0", "lead_sin1", "lead_cos6"} <= set(names)
+    # the screws' columns at motors off the legs' lengths (a lead, a lag) and another screw lead
+    motor = inverse_kinematics(machine, rows.poses) + np.linspace(0.5, 3.0, 6)
+    exact, _ = reference_jacobian(machine, setup, rows, motor=motor, pitch=7.0)
+    screws = [names.index(n) for n in PERIODIC_TERMS]
+    numeric = _finite_difference_jacobian(machine, setup, rows, PERIODIC_TERMS, motor=motor, pitch=7.0)
+    assert np.allclose(exact[:, screws], numeric, atol=1e-6 * max(1.0, np.abs(numeric).max()))
+    assert not np.allclose(exact[:, screws], reference_jacobian(machine, setup, rows)[0][:, screws], atol=1e-3)
 
 
 @pytest.mark.parametrize("name", ["plate", "plate+square"])
@@ -290,7 +300,7 @@ def test_the_lead_model_needs_a_length_standard_and_gauge_blocks_give_each_leg(m
     recovered, the calibrated machine hands them to the controller, and its compensation (exact, and as
     LinuxCNC's tables of 256 entries interpolate it) puts the tool where commanded."""
 
-    blocks = SETUPS["plate+gauge-blocks"]
+    blocks = dataclasses.replace(SETUPS["plate+gauge-blocks"], periodic_model=True)
     without = dataclasses.replace(blocks, standards=())
     unseen = assess_setup(machine, without, plate_rows)
     assert unseen.rank == unseen.unknowns - 1  # a lead common to every leg is an exact scale of the machine
@@ -299,7 +309,8 @@ def test_the_lead_model_needs_a_length_standard_and_gauge_blocks_give_each_leg(m
     seen = assess_setup(machine, blocks, plate_rows)
     assert seen.rank == seen.unknowns
     truth = draw_true_machine(machine, 4)
-    assert set(PERIODIC_TERMS) <= set(unseen.names)  # determined without the standard: the rank lacks one only
+    periodic_rows = [unseen.names.index(n) for n in PERIODIC_TERMS]
+    assert np.abs(unseen.null_space[periodic_rows]).max() < 1e-6  # the periodic error is seen without the standard
     lead = np.array([50.0, -40.0, 30.0, -20.0, 10.0, -50.0])
     periodic = np.array([2.0, 1.0, 0.5, 1.5, 2.5, 1.0]), np.linspace(0.5, 5.5, 6)  # µm, rad
     _, data, imperfections = _measure(machine, truth, _exact(blocks), 4, lead, periodic=periodic)
@@ -634,27 +645,36 @@ def _directions(run):
     return read_measurements(run / "measurements.csv").directions
 
 
-def test_a_set_up_run_identifies_each_screw_s_periodic_error_and_hands_it_to_the_controller(setup_twin_run):
-    """plate+square models each screw's periodic error: on the twin (precision: 1 µm per screw at a random phase)
-    each is found within 0.3 µm and 3σ, the calibrated machine carries it, the report tables it, and the equations'
-    budget no longer holds it as noise."""
+def test_the_periodic_model_identifies_each_screw_s_periodic_error_and_hands_it_to_the_controller(setup_twin_run):
+    """A set-up with ``periodic_model`` (here plate+square's measurements on the twin, the precision profile: 1 µm
+    per screw at a random phase, re-identified as the run declared its machine) finds each screw's periodic error
+    within 0.3 µm and 3σ; the calibrated machine carries it; the equations' budget no longer holds it as noise; and
+    the ballbar's bands draw the statement again, with what the controller's tables leave of it."""
+    from calib.acquisition.setup_measurements import read_setup_measurements
     from calib.run.record import load_identification
     from testbed.profiles import Profile
 
-    run, _, summary = setup_twin_run
+    run, _, _ = setup_twin_run
+    declared = load_identification(run)  # without the periodic model: the declared class's v2πp as noise
+    setup = dataclasses.replace(SETUPS["plate+square"], periodic_model=True)
+    data = read_setup_measurements(run / "measurements.csv", setup, defaults.sensing().indicator_travel)
+    machine = Geometry.load("pmc-design")
+    fit = identify(machine, data, setup=setup, budget=declared.budget, use=declared.use, tolerance=0.08)
+    assert fit.success, fit.message
     true = Profile.load(run / "profile.toml").resolve(2).lead  # the run's seed
-    truth = true.periodic_um * np.cos(true.phase_rad), true.periodic_um * np.sin(true.phase_rad)
-    fit = load_identification(run)
+    truth = np.r_[true.periodic_um * np.cos(true.phase_rad), true.periodic_um * np.sin(true.phase_rad)]
     columns = [fit.parameters.index(name) for name in PERIODIC_TERMS]
     estimated, sigma = fit.values[columns] * 1e3, fit.standard_errors[columns] * 1e3
-    error = estimated - np.concatenate(truth)
+    error = estimated - truth
     assert np.all(np.abs(error) < 0.3) and np.all(np.abs(error) < 3.0 * sigma + 0.05), (error, sigma)
-    screws = Geometry.load(run / "calibrated.toml").screw_compensation
+    screws = fit.geometry.screw_compensation
     assert screws.scales is None and screws.periodic and screws.pitch == 10.0  # no length standard: no lead
     np.testing.assert_allclose(np.r_[screws.sine, screws.cosine] * 1e3, estimated, rtol=0, atol=1e-8)
-    assert fit.budget.lead_periodic == 0.0 and summary["status"] == "ok"
-    report = (run / "report.md").read_text(encoding="utf-8")
-    assert "## Each screw's periodic error" in report
+    assert declared.budget.lead_periodic > 0.0 and fit.budget.lead_periodic == 0.0
+    assert fit.accuracy.max_um < declared.accuracy.max_um  # the periodic error out of the statement, its estimate in
+    statement = Statement.of(fit, fit.geometry)
+    assert statement.budget.lead_periodic > 0.0 and statement.notes[0].startswith("the screws were estimated")
+    assert statement.recomputed_um() == pytest.approx(fit.accuracy.max_um, rel=1e-9)
 
 
 def test_a_set_up_run_approached_both_ways_estimates_each_leg_s_lost_motion(setup_twin_run):

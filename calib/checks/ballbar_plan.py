@@ -1,40 +1,39 @@
 """Ballbar circles planned where a calibration's statement is least sure, and the verdict on their traces.
 
-A calibration's accuracy statement (:func:`calib.estimation.accuracy.predict_accuracy`) is taken of draws
-of the calibrated machine's errors (:func:`calib.estimation.accuracy.statement_draws`: the covariance,
-the declared lead and how it shifted the fit, and every source at use). The same draws at a circle's
-poses say what a ballbar would read there: the centre ball is set where the machine puts the tool at
-the circle's centre (the centre pose is the draws' reference), so the bar reads d(θ) = u(θ)·(e(θ) −
-e(centre)) at the probe ball, u the radial direction, plus each draw's lost motion where a leg arrives
-retracting along the path in the circle's direction (from the legs' velocity signs; the centre's own
-approach drops out: a constant shift is the trace's first harmonic). Per draw the circle's G and radius
-error follow (:func:`circle_statistics`), with the bar's own noise and length uncertainty
-(:data:`BAR_NOISE`, :data:`BAR_LENGTH`). Bars are length-calibrated: the radius error is a reading, and
-it is what a screw's lead scale shows most.
+A calibration's accuracy statement (:func:`calib.estimation.accuracy.predict_accuracy`) is taken of draws of the
+calibrated machine's errors (:func:`calib.estimation.accuracy.statement_draws`: the covariance, the declared lead and
+how it shifted the fit, and every source at use). The same draws at a circle's poses say what a ballbar would read
+there: the centre ball is set where the machine puts the tool at the circle's centre (the centre pose is the draws'
+reference), so the bar reads d(θ) = u(θ)·(e(θ) − e(centre)) at the probe ball, u the radial direction, plus each
+draw's lost motion where a leg arrives retracting along the path in the circle's direction (from the legs' velocity
+signs; the centre's own approach drops out: a constant shift is the trace's first harmonic). Per draw the circle's G
+and radius error follow (:func:`circle_statistics`), with the bar's own noise and length uncertainty
+(:data:`BAR_NOISE`, :data:`BAR_LENGTH`). Bars are length-calibrated: the radius error is a reading, and it is what a
+screw's lead scale shows most.
 
-**G of the smooth trace.** The plan's G is the span of the trace's harmonics 2 to :data:`HARMONICS` about
-the least-squares circle, not ISO 230-4's span of every reading (reported beside it). What the statement
-is made of is smooth in the pose — the geometry, the leads' scales, the joints, the load, the heat — and
-over a circle it is nearly a polynomial of low degree in the position: harmonics up to 4. The screws'
-periodic error (at a 10 mm lead, 20 or more undulations per revolution) and the bar's sampling of it are
-above: ISO's G holds them in full where the statement's 3-D error hardly does, so that a trace would fail
-for a ripple the statement is right to make little of, and its G would depend on how finely the bar samples.
+**G of the smooth trace.** The plan's G is the span of the trace's harmonics 2 to :data:`HARMONICS` about the
+least-squares circle, not ISO 230-4's span of every reading (reported beside it). What the statement is made of is
+smooth in the pose — the geometry, the leads' scales, the joints, the load, the heat — and over a circle it is nearly
+a polynomial of low degree in the position: harmonics up to 4. The screws' periodic error (at a 10 mm lead, 20 or more
+undulations per revolution) and the bar's sampling of it are above: ISO's G holds them in full where the statement's
+3-D error hardly does, so that a trace would fail for a ripple the statement is right to make little of, and its G
+would depend on how finely the bar samples.
 
-**Where** (:func:`plan_ballbar`): candidates over the statement's working volume — its lowest, middle and
-highest heights and a few centres (each circle inside the volume's box where its radius allows, else
-centred on that axis), the three planes, level and tilted by ± the volume's tilt about X and about Y, both
-directions — are drawn at :data:`SEARCH_POINTS` per circle; the plan keeps the ``count`` whose bands are
-largest (the 95th percentiles of G and of |radius error| added: where the statement is least sure, a
-wrong calibration has the most room to show), the largest of each plane first, no two at one plane and
-centre (a trace names its circle by plane, centre, radius and direction: :func:`match_trace`).
+**Where** (:func:`plan_ballbar`): candidates over the statement's working volume — its lowest, middle and highest
+heights and a few centres (each circle inside the volume's box where its radius allows, else centred on that axis),
+the three planes, level and tilted by ± the volume's tilt about X and about Y, both directions — are drawn at
+:data:`SEARCH_POINTS` per circle; the plan keeps the ``count`` whose bands are largest (the 95th percentiles of G and
+of |radius error| added: where the statement is least sure, a wrong calibration has the most room to show), the
+largest of each plane first, no two at one plane and centre (a trace names its circle by plane, centre, radius and
+direction: :func:`match_trace`).
 
-**Bands**: the kept circles are drawn again at :data:`PLAN_POINTS` per circle, all from the same
-:data:`PLAN_DRAWS` draws. Each circle's 95th percentiles q_G and q_r standardise its draws; per draw the
-largest of G/q_G and |r|/q_r over every circle is the plan's exceedance, and its 95th percentile k (≥ 1)
-makes each band k·q. A calibration whose errors are as its statement draws them then passes with
-probability 0.95 over the whole plan, however many circles — a Bonferroni level per circle would ask
-less of each circle only by assuming them independent, when one lead or one joint error moves them all.
-Only the calibrated model, its covariance, its declared conditions and the traces enter; never a truth.
+**Bands**: the kept circles are drawn again at :data:`PLAN_POINTS` per circle, all from the same :data:`PLAN_DRAWS`
+draws. Each circle's 95th percentiles q_G and q_r standardise its draws; per draw the largest of G/q_G and |r|/q_r over
+every circle is the plan's exceedance, and its 95th percentile k (≥ 1) makes each band k·q. A calibration whose errors
+are as its statement draws them then passes with probability 0.95 over the whole plan, however many circles — a
+Bonferroni level per circle would ask less of each circle only by assuming them independent, when one lead or one joint
+error moves them all. Only the calibrated model, its covariance, its declared conditions and the traces enter; never a
+truth.
 """
 
 from __future__ import annotations
@@ -65,6 +64,7 @@ from calib.checks.ballbar import (
 from calib.errors import HexcalError
 from calib.estimation.accuracy import LEAD_SCALES, PERIODIC_TERMS, MeasurementBias, predict_accuracy, statement_draws
 from calib.estimation.result import IdentificationResult
+from calib.estimation.setup_fit import tables_left
 from calib.estimation.use import LEG_OFFSETS, UseConditions
 from calib.files import json_text, write_text_atomic
 from calib.machine.geometry import Geometry
@@ -121,8 +121,7 @@ class Statement:
         """The statement of an identification (its ``geometry``, or ``model``: the calibrated machine file; under a
         declared payload, the rigid estimate behind it, from the identification's values).
 
-        A set-up's fit holds the mountings' unknowns too: the statement is of the machine's parameters and,
-        with the lead model, the estimated lead scales (the controller compensates them; no declared lead).
+        A set-up's fit holds the mountings' unknowns too: the statement is of the machine's and the screws' alone.
         """
         model, commanded = model or result.geometry, None
         if model is None or result.covariance is None or not len(result.parameters):
@@ -133,19 +132,20 @@ class Statement:
             rigid = Geometry.from_parameters(result.values[free], model, [result.parameters[k] for k in free])
             commanded, model = model, dataclasses.replace(rigid, name=model.name)
             model = model.with_play_compensation(commanded.play_compensation)
-        names, covariance, lead_sigma, notes = list(result.parameters), np.asarray(result.covariance), None, []
+        names, covariance, notes = list(result.parameters), np.asarray(result.covariance), []
+        bias, budget, lead_sigma = result.bias, result.budget, result.budget.lead_sigma
         if result.setup is not None:
             screws = (*LEAD_SCALES, *PERIODIC_TERMS)
             keep = [k for k, n in enumerate(names) if n in model.parameter_names or n in screws]
             names, covariance = [names[k] for k in keep], covariance[np.ix_(keep, keep)]
-            if set(LEAD_SCALES) <= set(names):
-                lead_sigma = 0.0
+            if bias is not None and bias.lead.shape[0] == len(result.parameters):  # the statement's rows of it
+                bias = bias.rows(keep)
+            lead_sigma = 0.0 if set(LEAD_SCALES) <= set(names) else lead_sigma  # estimated: none declared
             if set(screws) & set(names):
                 notes.append("the screws were estimated: run the circles with the controller's screw compensation")
-        lead_sigma = result.budget.lead_sigma if lead_sigma is None else lead_sigma
-        bias = result.bias
-        if bias is not None and bias.lead.shape[0] != len(names):
-            bias = None
+            if set(PERIODIC_TERMS) <= set(names) and result.use is not None:  # what the tables leave of it
+                budget = tables_left(budget, commanded or model, result.use.lead_pitch)
+        bias = None if bias is None or bias.lead.shape[0] != len(names) else bias
         if bias is None and set(LEG_OFFSETS) <= set(names) and lead_sigma > 0.0:
             notes.append(
                 "the identification file does not hold how the lead during the measurement shifted the fit (its "
@@ -153,7 +153,7 @@ class Statement:
                 "at use alone, wider than the statement's, and the statement drawn again is not the recorded one"
             )
         max_um = None if result.accuracy is None else result.accuracy.max_um
-        given = (model, covariance, tuple(names), lead_sigma, bias, result.use, result.budget, result.workspace)
+        given = (model, covariance, tuple(names), lead_sigma, bias, result.use, budget, result.workspace)
         return cls(*given, max_um, tuple(notes), commanded)
 
     def _keywords(self) -> dict[str, object]:

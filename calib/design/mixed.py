@@ -57,7 +57,7 @@ from calib.estimation.reference_equations import (
     touching_poses,
     unknown_names,
 )
-from calib.estimation.setup_fit import SetupAssessment
+from calib.estimation.setup_fit import SetupAssessment, modelled
 from calib.files import json_text, make_folder_atomic, write_text_atomic
 from calib.machine.geometry import Geometry
 from calib.machine.kinematics import inverse_kinematics
@@ -202,7 +202,7 @@ def design_setup(
         raise HexcalError(f"candidates: expected a whole number ≥ 1 per configuration, got {candidates!r}")
     setup.check_on(geometry)  # a ball the platform cannot carry is refused before any candidate is drawn
     rng = np.random.default_rng(rng)
-    budget = budget or ErrorBudget(lost_motion=0.0)
+    budget = modelled(setup, budget or ErrorBudget(lost_motion=0.0))  # the equations' budget, as identify's
     drawn, group_of, quota = _candidates(geometry, setup, int(candidates), rng)
     say(f"set-up {setup.name}: {len(drawn.poses)} candidate configurations over {len(setup.touches)} touch(es)")
     full, full_prior = _whitened_rows(geometry, setup, drawn, budget)
@@ -257,7 +257,7 @@ SETUP_CONFIGURATION_COLUMNS = (
 
 
 #: The same for a set-up design's search.
-SETUP_CACHE_VERSION = "setup-design-v3"
+SETUP_CACHE_VERSION = "setup-design-v4"
 #: A cached set-up design's file in its cache folder.
 SETUP_DESIGN_FILE = "setup-design.json"
 #: What makes a cached set-up design broken (it is searched again).

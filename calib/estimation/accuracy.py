@@ -222,6 +222,11 @@ class MeasurementBias:
     at_use: np.ndarray | None = None
     heat: np.ndarray | None = None
 
+    def rows(self, keep: Sequence[int]) -> MeasurementBias:
+        """The shifts of the unknowns ``keep`` (indices) alone."""
+        shifts = (self.lead, self.at_use, self.heat)
+        return MeasurementBias(*(None if shift is None else shift[keep] for shift in shifts))
+
 
 def fitted_shift(whitened_jacobian: np.ndarray, whitened_columns: np.ndarray) -> np.ndarray:
     """∂θ̂/∂β (u, e): a truth whose residuals hold ``columns`` · β more than the model's is fitted with its

@@ -230,7 +230,12 @@ class IdentificationResult:
         block = self.covariance[np.ix_(columns, columns)]
         # σ of A along the estimate's own direction (a, b)/A: the 2 × 2 block of each leg
         unit = np.stack([a, b]) / np.where(amplitude > 0.0, amplitude, 1.0)
-        variance = [unit[:, i] @ block[np.ix_([i, i + 6], [i, i + 6])] @ unit[:, i] for i in range(6)]
+        legs = [block[np.ix_([i, i + 6], [i, i + 6])] for i in range(6)]  # each leg's 2 × 2 of (a, b)
+        # along the estimate's direction; where the amplitude is no larger than its noise, the mean of the two
+        variance = [
+            unit[:, i] @ leg @ unit[:, i] if amplitude[i] ** 2 > np.trace(leg) else np.trace(leg) / 2.0
+            for i, leg in enumerate(legs)
+        ]
         return amplitude * 1e3, np.sqrt(variance) * 1e3, np.arctan2(b, a)
 
     def lead_ppm(self) -> tuple[np.ndarray, np.ndarray] | None:

@@ -66,6 +66,7 @@ from calib.estimation.result import FitContext, IdentificationResult, Identifica
 from calib.estimation.use import UseConditions, predicted_play, rigid_readings, systematic_leg_errors
 from calib.machine.geometry import Geometry
 from calib.machine.kinematics import inverse_kinematics
+from calib.machine.screws import ScrewCompensation
 from calib.machine.workspace import Workspace
 from calib.setup.budget import ErrorBudget
 from calib.setup.references import ReferenceSetup, with_unknowns
@@ -138,7 +139,8 @@ def assess_setup(
     so). The default budget is the default sensing's with the backlash term out.
     """
     setup.check_on(geometry)
-    budget = modelled(setup, budget or ErrorBudget(lost_motion=0.0))  # lost motions estimated, as identify does
+    declared = budget or ErrorBudget(lost_motion=0.0)  # lost motions estimated, as identify does
+    budget = modelled(setup, declared)
     workspace = workspace or Workspace()
     gauge = structural_gauge_of(geometry) if gauge is None else tuple(gauge)
     parameters = tuple(name for name in geometry.parameter_names if name not in set(gauge))
@@ -171,14 +173,37 @@ def assess_setup(
         if estimated:  # the leg offsets as the fit reports them, q_off − β
             transform = to_reported(len(columns), len(columns), [offset_columns[leg] for leg in estimated], len(names))
             full, shift, at_use = transform @ full @ transform.T, transform @ shift, transform @ at_use
-        accuracy = _statement(geometry, setup, names, parameters, full, budget, workspace, use, shift, at_use, None)
+        at_use_budget = tables_left(budget, geometry, use.lead_pitch, declared.lead_periodic)
+        accuracy = _statement(
+            geometry, setup, names, parameters, full, at_use_budget, workspace, use, shift, at_use, None
+        )
     return SetupAssessment(setup.name, len(rows.poses), len(columns), rank, vt[rank:].T, columns, accuracy, full)
 
 
 def modelled(setup: ReferenceSetup, budget: ErrorBudget) -> ErrorBudget:
     """The error budget of a set-up's equations: without the screws' periodic error where the set-up models it
-    (its estimate's error then holds it, in the equations and at use)."""
+    (its estimate's error then holds it, in the equations and at use, besides :func:`tables_left`)."""
     return dataclasses.replace(budget, lead_periodic=0.0) if setup.periodic_model else budget
+
+
+def tables_left(budget: ErrorBudget, geometry: Geometry, pitch: float, declared: float | None = None) -> ErrorBudget:
+    """The budget at use of a fit that modelled the screws' periodic error (``budget``: :func:`modelled`'s): what the
+    controller's tables leave of it by their linear interpolation, held as a periodic error of that size (1σ
+    amplitude) — the calibrated machine's tables where it has them, else (a design) the ``declared`` class's
+    v2πp (mm) through tables over this stroke at the screws' lead ``pitch`` (mm). Unchanged where the periodic
+    error was not modelled (``budget`` still holds it) or ``declared`` is None."""
+    if budget.lead_periodic > 0.0:
+        return budget
+    table = geometry.screw_table
+    if table is not None and table.periodic:
+        left = table.table_residual()
+    elif declared:  # the residual is linear in the amplitude: one of σ = v2πp / 4 through tables of this stroke
+        sigma = declared / 4.0
+        unit = ScrewCompensation(sine=(sigma,) * 6, cosine=(0.0,) * 6, pitch=pitch).tabled(geometry.stroke)
+        left = unit.table_residual()
+    else:
+        return budget
+    return dataclasses.replace(budget, lead_periodic=4.0 * left)
 
 
 def _whitening(whitener: np.ndarray, priors: int) -> Callable[[np.ndarray], np.ndarray]:
@@ -210,9 +235,6 @@ def _statement(
     lead = np.zeros((len(keep), 6)) if setup.lead_model else shift[keep]
     bias = MeasurementBias(lead, *(None if extra is None else extra[keep] for extra in (at_use, heat)))
     lead_sigma = 0.0 if setup.lead_model else budget.lead_sigma
-    table = geometry.screw_table
-    if setup.periodic_model and table is not None:  # what the controller's tables leave of it, at its largest as 1σ
-        budget = dataclasses.replace(budget, lead_periodic=4.0 * table.table_residual())
     poses = workspace.poses(geometry)
     return predict_accuracy(
         geometry,
@@ -433,8 +455,12 @@ def identify_setup(
         shifts = [found.lead, found.at_use, found.heat]
         if transform is not None:
             shifts = [None if shift is None else transform @ shift for shift in shifts]
-        accuracy = _statement(geometry, setup, names, parameters, covariance, budget, workspace, fit.use, *shifts)
-        return {"accuracy": accuracy, "signatures": found.tests, "chi2_null": found.null}
+        left = tables_left(budget, geometry, fit.use.lead_pitch) if setup.periodic_model else budget
+        accuracy = _statement(geometry, setup, names, parameters, covariance, left, workspace, fit.use, *shifts)
+        # the shifts over the unknowns (the lags' rows out), as the statement drew them: its ballbar plan draws them too
+        lead = np.zeros((u, 6)) if setup.lead_model else shifts[0][:u]
+        bias = MeasurementBias(lead, *(None if shift is None else shift[:u] for shift in shifts[1:]))
+        return {"accuracy": accuracy, "signatures": found.tests, "bias": bias, "chi2_null": found.null}
 
     return fit.conclude(
         solution,

@@ -312,6 +312,15 @@ def check_controller(settings: object) -> tuple[tuple[str, float], ...]:
             raise HexcalError(
                 f"controller: {', '.join(missing)} missing: {what} is compensated on every leg or on none"
             )
+    found = dict(pairs)
+    if PERIODIC_KEYS[0] in found:  # the amplitude against the lead: a screw's (ScrewCompensation checks it)
+        from calib.machine.screws import ScrewCompensation
+
+        terms = [found[key] * 1e-3 for key in PERIODIC_KEYS[:12]]
+        try:
+            ScrewCompensation(None, terms[:6], terms[6:], found[PERIODIC_KEYS[12]])
+        except HexcalError as error:
+            raise HexcalError(f"controller: {error}") from None
     return tuple((key, float(value)) for key, value in pairs)
 
 

@@ -26,9 +26,13 @@ TABLE_MAX_ENTRIES = 256
 #: LinuxCNC interpolates linearly, so the entries between the ends are for the reader).
 TABLE_LEAD_ENTRIES = 11
 #: Entries per screw lead where the periodic error is compensated, as many as the table holds: a sine sampled
-#: 16 times per period and interpolated linearly is within 2 % of its amplitude (1 − cos(π/16)).
+#: 16 times per period and interpolated linearly is within 2 % of its amplitude (1 − cos(π/16)); over a 300 mm
+#: stroke the 256 hold 8.4 per 10 mm lead, within 7 %.
 TABLE_PER_PITCH = 16
 
+#: The periodic error's largest slope, 2πA/p, beyond which a nut is no screw's (its travel would barely rise with
+#: the motor's, and the inverse would not converge in :data:`INVERSE_STEPS`).
+SLOPE_LIMIT = 0.1
 #: Fixed-point steps of :meth:`ScrewCompensation.motor`: each shrinks the error by 2πA/p (6e-4 for 1 µm at 10 mm).
 INVERSE_STEPS = 4
 
@@ -74,6 +78,14 @@ class ScrewCompensation:
         if not (math.isfinite(self.pitch) and self.pitch > 0.0):
             raise HexcalError(f"ScrewCompensation.pitch: expected a screw lead > 0 mm, got {self.pitch!r}")
         object.__setattr__(self, "pitch", float(self.pitch))
+        if self.periodic:
+            amplitude = float(np.hypot(self.sine, self.cosine).max())
+            slope = 2.0 * np.pi * amplitude / self.pitch
+            if not slope < SLOPE_LIMIT:
+                raise HexcalError(
+                    f"ScrewCompensation: a periodic error of {amplitude * 1e3:.4g} µm on a "
+                    f"{self.pitch:g} mm lead is no screw's (2πA/p = {slope:.3g}, expected < {SLOPE_LIMIT:g})"
+                )
 
     @property
     def periodic(self) -> bool:
@@ -118,6 +130,7 @@ class ScrewCompensation:
         entries = TABLE_LEAD_ENTRIES
         if self.periodic:
             entries = min(math.ceil((upper - lower) / self.pitch * TABLE_PER_PITCH) + 1, TABLE_MAX_ENTRIES - 2)
+            entries = max(entries, 3)  # a knot at encoder zero besides the ends
         knots = np.linspace(lower, upper, entries)
         if lower < 0.0 < upper:  # a knot at encoder zero: the table's trim there is exact, and so the homed datum
             below = min(max(2, round(-lower / (upper - lower) * (entries - 1)) + 1), entries - 1)
