@@ -741,3 +741,9 @@ def test_a_set_up_design_is_searched_once_and_read_back_from_the_cache_to_the_bi
     assert mixed.setup_design_key(machine.turned_about_table_normal(0.1), "plate", 1) != mixed.setup_design_key(
         machine, "plate", 1
     )
+    # an embedded set-up enters by its file's text, as a set-up file does: a changed embedded set-up is another design
+    copy = tmp_path / "plate.toml"
+    copy.write_text(mixed.embedded_setup_text("plate"), encoding="utf-8")
+    assert mixed.setup_design_key(machine, str(copy), 1) == mixed.setup_design_key(machine, "plate", 1)
+    monkeypatch.setattr(mixed, "embedded_setup_text", lambda name: "periodic_model = true\n" + copy.read_text())
+    assert mixed.setup_design_key(machine, "plate", 1) != mixed.setup_design_key(machine, str(copy), 1)

@@ -63,7 +63,7 @@ from calib.machine.geometry import Geometry
 from calib.machine.kinematics import inverse_kinematics
 from calib.machine.rotation import TWIST_COORDINATES
 from calib.setup.budget import ErrorBudget
-from calib.setup.references import PROBE, SETUPS, ReferenceSetup
+from calib.setup.references import PROBE, SETUPS, ReferenceSetup, embedded_setup_text
 
 #: Candidates drawn per planned configuration of each touch and level.
 CANDIDATES_PER_ROW = 4
@@ -267,9 +267,10 @@ BROKEN = (ValueError, KeyError, TypeError)
 def setup_design_key(model: Geometry, source: str, seed: int) -> str:
     """A digest of everything a set-up design depends on: the design model, the set-up as given, the seed.
 
-    ``source`` is an embedded set-up's name, or a set-up file, which enters by its text.
+    ``source`` is an embedded set-up's name, or a set-up file: either enters by its file's text (an embedded
+    set-up changed by an update of hexcal is another design).
     """
-    setup_text = source if source in SETUPS else Path(source).read_text(encoding="utf-8")
+    setup_text = embedded_setup_text(source) if source in SETUPS else Path(source).read_text(encoding="utf-8")
     text = json.dumps([model.to_toml(), setup_text, int(seed), SETUP_CACHE_VERSION])
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
