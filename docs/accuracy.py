@@ -2,7 +2,7 @@
 
 Run from the repository root with the project installed::
 
-    .venv/bin/python docs/accuracy.py            # 25 minutes on 2 cores (2026-12-21); resumable
+    .venv/bin/python docs/accuracy.py            # 25–35 minutes on 2 cores (2026-12-21); resumable
 
 Each case commissions seeds 200–219 (``plain_seeds`` from 200: the same true machines in
 every case, none the suite uses) with the ``precision`` profile unless it says otherwise,
