@@ -254,11 +254,18 @@ def periodic_line(honest: dict, tight: dict) -> str:
             f"(medians), {refused} of {len(with_)} refused as model-inadequate (χ²/ν median "
             f"{_median(with_, 'chi2_over_dof'):.2f}, against {_median(without, 'chi2_over_dof'):.2f} without)"
         )
+    physics = tight[f"{PERIODIC} (physics)"]
+    refused = sum(r.get("status") == "model-inadequate" for r in physics)
+    verdict = (
+        f"on the physics χ² refuses {refused} of {len(physics)}, more than the one the honest cases allow: no embedded "
+        "set-up turns the model on until what its residual holds beyond the declared sources is found"
+        if refused > 1
+        else "the refusals are within the honest cases' one"
+    )
     return (
         f"- Each screw's periodic error modelled on {BEST} (`periodic_model = true`, conventions §19; the controller's "
-        f"tables compensate it): {'; '.join(parts)}. With the periodic error out of the equations' noise, χ² sees "
-        "on the physics testbed a residual the twin lacks and the declared model does not hold (not the legs' "
-        "stiffness: χ² is least at the declared one): no embedded set-up turns the model on until it is found."
+        f"tables compensate it): {'; '.join(parts)}. With the periodic error out of the equations' noise the residual "
+        f"holds more than the declared sources do on both testbeds; {verdict}."
     )
 
 
@@ -310,7 +317,8 @@ def main() -> None:
         "## How much larger than the truth is it?",
         "",
         "The median of predicted ÷ true over the solved runs is asked to be at most 1.6 for C1 and every embedded "
-        "set-up on the physics; the three not above (*holds*: that median alone). *The statement's own spread* is "
+        f"set-up on the physics; the {len(tight)} cases here are those not above and the periodic model's (*holds*: "
+        "that median alone; the refusals stand beside it). *The statement's own spread* is "
         "the median over the runs of the statement's 95th percentile ÷ the median of its own draws: where the truth "
         "is drawn as the statement says, that is predicted ÷ true on median. A statement at a 95th percentile can "
         "come nearer the truth than its spread only by being dishonest; it comes nearer by a fit that leaves less "

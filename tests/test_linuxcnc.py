@@ -413,12 +413,13 @@ def _linuxcnc_motor(table: str, home_offset: float, joints: np.ndarray) -> np.nd
 def test_estimated_leads_reach_each_joint_s_compensation_table_and_command_as_the_statement_takes(
     tmp_path, design, capsys
 ):
-    """A calibration that estimated each leg's lead writes it in ``[controller] lead1…6`` (ppm): the machine file
-    reads it back, and the export writes every joint a ``COMP_FILE`` (type 1, the play in its trims, no BACKLASH)
-    in the configuration's units. Applied by LinuxCNC's rules to a contour's joint targets, the tables command
-    each motor where the virtual controller the statement is checked with does (its lead, then play,
-    compensation) within a nanometre (the virtual one takes the play before the lead: p·s, 0.3 nm here), homed
-    as LinuxCNC homes."""
+    """A calibration that estimated each leg's lead and periodic screw error writes them in ``[controller]``
+    (``lead1…6`` ppm, ``lead_sin1…6``, ``lead_cos1…6`` µm, ``lead_pitch`` mm): the machine file reads them back, and
+    the export writes every joint a ``COMP_FILE`` (type 1, the play in its trims, no BACKLASH) in the
+    configuration's units. Applied by LinuxCNC's rules to a contour's joint targets, homed as LinuxCNC homes, the
+    tables command each motor where the virtual controller the statement is checked with does (the same tables,
+    then the play) within nanometres (the virtual one takes the play before the screw: the play times the trim's
+    slope, 3 nm here)."""
     import configparser
 
     from calib.machine.linuxcnc import compensation_files
@@ -443,7 +444,7 @@ def test_estimated_leads_reach_each_joint_s_compensation_table_and_command_as_th
     poses = sample_poses(design, 40, rng=3, margin=10.0)
     extensions = inverse_kinematics(design, poses)
     twin = KinematicTwin(design, HardwareOptions.ideal(), rng=0)
-    virtual = PlayCompensated(ScrewCompensated(twin, screws), play)
+    virtual = PlayCompensated(ScrewCompensated(twin, machine.screw_table), play)  # as the virtual truth commands
     commanded = []
     for target in extensions:
         virtual.move_legs(target[None])
@@ -463,7 +464,8 @@ def test_estimated_leads_reach_each_joint_s_compensation_table_and_command_as_th
             assert 100 < len(table.splitlines()) <= 256  # the periodic error's entries, within LinuxCNC's size
             strut = (offset + extensions[:, n]) / scale
             linuxcnc = _linuxcnc_motor(table, offset / scale, strut) * scale
-            np.testing.assert_allclose(linuxcnc, commanded[:, n], rtol=0, atol=left + 1e-6)
+            # the virtual controller takes the play before the screw: play × the trim's slope (2πA/p), 3 nm here
+            np.testing.assert_allclose(linuxcnc, commanded[:, n], rtol=0, atol=4e-6)
             assert np.ptp(linuxcnc - extensions[:, n]) > 1e-3  # the table moves the motor: over a µm here
     assert len(re.findall(r"(?m)^BACKLASH = ", export_hal(machine.with_screw_compensation(None))[1])) == 6
     assert main(["machine", "show", str(path)]) == EXIT_OK

@@ -155,10 +155,6 @@ class Selection:
     def rank(self) -> int:
         return numerical_rank(self.matrix())[0] if self.rows or len(self.priors) else 0
 
-    def condition_number(self, columns: np.ndarray, rank: int | None = None) -> float:
-        """N of the stacked rows over ``columns``, over their ``rank`` largest directions (default all)."""
-        return float(conditions(self.gram(columns)[None], len(columns) if rank is None else rank)[0])
-
     def _progress(self, line: str) -> None:
         if len(self.rows) % self.every == 0:
             self.say(line)

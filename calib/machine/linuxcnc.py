@@ -534,8 +534,8 @@ def export_hal(
     ]
     play, tables = geometry.play_compensation, geometry.screw_compensation is not None  # compensation_files
     if tables:
-        ini[-1:-1] = LEAD_NOTE
-        table = geometry.screw_compensation.tabled(geometry.stroke)
+        ini[-1:-1] = SCREW_NOTE
+        table = geometry.screw_table
         if table.periodic:
             entries, left = len(table.knots) + 2, table.table_residual()
             ini[-1:-1] = [
@@ -586,8 +586,8 @@ def compensation_files(geometry: Geometry, units: str = "mm") -> dict[str, str]:
     the table before homing too: the rows :data:`COMP_MARGIN_MM` beyond the limits hold the trims at encoder
     zero, so the correction an unhomed joint (counting from 0, below the table) meets does not jump there.
     """
-    screws = geometry.screw_compensation
-    if screws is None:
+    table = geometry.screw_table
+    if table is None:
         return {}
     scale = 1.0 / UNITS_MM[units]
     play = geometry.play_compensation if geometry.play_compensation is not None else np.zeros(6)
@@ -595,7 +595,6 @@ def compensation_files(geometry: Geometry, units: str = "mm") -> dict[str, str]:
     # beyond the limits, the trims at encoder zero: LinuxCNC compensates before homing too, the joint counting from
     # 0 (below the table while the strut's shortest length exceeds its stroke), and the correction does not jump
     # when homing sets its coarse position
-    table = screws.tabled(geometry.stroke)
     extensions = np.r_[lower - COMP_MARGIN_MM, table.knots, upper + COMP_MARGIN_MM]
     within = (extensions >= lower) & (extensions <= upper)
     trims = np.where(within[:, None], table.motor(extensions[:, None]) - extensions[:, None], 0.0)  # (entries, 6) mm
@@ -611,7 +610,7 @@ def compensation_files(geometry: Geometry, units: str = "mm") -> dict[str, str]:
 
 
 #: What the INI snippet says of the compensation tables (LinuxCNC 2.9 usrmotintf.cc, control.c; conventions §17).
-LEAD_NOTE = [
+SCREW_NOTE = [
     "# COMP_FILE: each leg's screw compensation as calibrated (the fit estimated each leg's lead or periodic error),",
     "# with its play as the forward and reverse trims' difference (a joint with a COMP_FILE ignores BACKLASH). The",
     "# accuracy statement holds with these tables loaded. Copy the joint-N.comp files beside your INI file (a",

@@ -273,8 +273,6 @@ LEAD_KEYS = tuple(f"lead{leg}" for leg in range(1, 7))
 #: The controller's compensation of each leg's periodic screw error, µm: a = A cos φ and b = A sin φ at the screws'
 #: lead ``lead_pitch`` (mm) (:class:`calib.machine.screws.ScrewCompensation`).
 PERIODIC_KEYS = (*(f"lead_sin{leg}" for leg in range(1, 7)), *(f"lead_cos{leg}" for leg in range(1, 7)), "lead_pitch")
-#: A periodic amplitude beyond this, µm, is no screw's.
-PERIODIC_LIMIT_UM = 1e3
 #: A lead scale beyond this, ppm (1 %), is no screw's.
 LEAD_LIMIT_PPM = 1e4
 
@@ -298,10 +296,6 @@ def check_controller(settings: object) -> tuple[tuple[str, float], ...]:
         if key in LEAD_KEYS and not abs(value) < LEAD_LIMIT_PPM:
             raise HexcalError(
                 f"controller.{key}: expected a leg's lead scale, |ppm| < {LEAD_LIMIT_PPM:g}, got {value!r}"
-            )
-        if key in PERIODIC_KEYS[:-1] and not abs(value) < PERIODIC_LIMIT_UM:
-            raise HexcalError(
-                f"controller.{key}: expected a periodic screw error, |µm| < {PERIODIC_LIMIT_UM:g}, got {value!r}"
             )
         if key == PERIODIC_KEYS[-1] and not value > 0.0:
             raise HexcalError(f"controller.{key}: expected the screws' lead, mm > 0, got {value!r}")

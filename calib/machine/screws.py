@@ -33,6 +33,8 @@ TABLE_PER_PITCH = 16
 #: The periodic error's largest slope, 2πA/p, beyond which a nut is no screw's (its travel would barely rise with
 #: the motor's, and the inverse would not converge in :data:`INVERSE_STEPS`).
 SLOPE_LIMIT = 0.1
+#: A lead scale beyond this (1 %) is no screw's.
+SCALE_LIMIT = 1e-2
 #: Fixed-point steps of :meth:`ScrewCompensation.motor`: each shrinks the error by 2πA/p (6e-4 for 1 µm at 10 mm).
 INVERSE_STEPS = 4
 
@@ -75,7 +77,11 @@ class ScrewCompensation:
             if values.shape != (6,) or not np.all(np.isfinite(values)):
                 raise HexcalError(f"ScrewCompensation.{name}: expected 6 finite values, got {getattr(self, name)!r}")
             object.__setattr__(self, name, tuple(values.tolist()))
-        if not (math.isfinite(self.pitch) and self.pitch > 0.0):
+        if self.scales is not None and not np.all(np.abs(self.scales) < SCALE_LIMIT):
+            raise HexcalError(
+                f"ScrewCompensation.scales: expected lead scales |s| < {SCALE_LIMIT:g}, got {self.scales}"
+            )
+        if not (isinstance(self.pitch, int | float) and math.isfinite(self.pitch) and self.pitch > 0.0):
             raise HexcalError(f"ScrewCompensation.pitch: expected a screw lead > 0 mm, got {self.pitch!r}")
         object.__setattr__(self, "pitch", float(self.pitch))
         if self.periodic:

@@ -414,7 +414,7 @@ def _setup_accuracy_lines(run: RunContents) -> list[str]:
             for leg, (amplitude, sigma, phase) in enumerate(zip(*periodic, strict=True), start=1)
         ]
         lines += _blocks(
-            "## Each screw's periodic error (identified: A·sin(2πm/p + φ), in the controller's tables)",
+            "## Each screw's periodic error (identified: A·[sin(2πm/p + φ) − sin φ], in the controller's tables)",
             ["| leg | amplitude A, µm | 1σ, µm | phase φ, rad |", "|---|---|---|---|", *rows],
         )
     if ident.values.size:

@@ -525,12 +525,12 @@ def _file_tables(data: dict, table: str) -> list[dict]:
 PLATE_CONSTRAINTS: dict[str, str] = {"plate": "C1", "plate-3": "C3"}
 
 
-#: Embedded set-ups by name: the set-up files of :mod:`calib.setups`, in :data:`calib.defaults.EMBEDDED_SETUPS`' order.
 def embedded_setup_text(name: str) -> str:
     """The set-up file of the embedded set-up ``name`` (:mod:`calib.setups`), as its text."""
     return resources.files("calib.setups").joinpath(f"{name}.toml").read_text(encoding="utf-8")
 
 
+#: Embedded set-ups by name: the set-up files of :mod:`calib.setups`, in :data:`calib.defaults.EMBEDDED_SETUPS`' order.
 SETUPS: dict[str, ReferenceSetup] = {
     name: ReferenceSetup.from_toml(embedded_setup_text(name), f"{name}.toml") for name in defaults.EMBEDDED_SETUPS
 }
