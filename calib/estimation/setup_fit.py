@@ -66,7 +66,7 @@ from calib.estimation.result import FitContext, IdentificationResult, Identifica
 from calib.estimation.use import UseConditions, predicted_play, rigid_readings, systematic_leg_errors
 from calib.machine.geometry import Geometry
 from calib.machine.kinematics import inverse_kinematics
-from calib.machine.screws import ScrewCompensation
+from calib.machine.screws import ScrewCompensation, periodic_travel
 from calib.machine.workspace import Workspace
 from calib.setup.budget import ErrorBudget
 from calib.setup.references import ReferenceSetup, with_unknowns
@@ -174,9 +174,8 @@ def assess_setup(
             transform = to_reported(len(columns), len(columns), [offset_columns[leg] for leg in estimated], len(names))
             full, shift, at_use = transform @ full @ transform.T, transform @ shift, transform @ at_use
         at_use_budget = tables_left(budget, geometry, use.lead_pitch, declared.lead_periodic)
-        accuracy = _statement(
-            geometry, setup, names, parameters, full, at_use_budget, workspace, use, shift, at_use, None
-        )
+        bias = _bias(setup, len(names), shift, at_use, None)
+        accuracy = _statement(geometry, setup, names, parameters, full, at_use_budget, workspace, use, bias)
     return SetupAssessment(setup.name, len(rows.poses), len(columns), rank, vt[rank:].T, columns, accuracy, full)
 
 
@@ -212,6 +211,16 @@ def _whitening(whitener: np.ndarray, priors: int) -> Callable[[np.ndarray], np.n
     return lambda extra: np.vstack([np.linalg.solve(whitener, extra), np.zeros((priors, extra.shape[1]))])
 
 
+def _bias(
+    setup: ReferenceSetup, unknowns: int, shift: np.ndarray, at_use: np.ndarray | None, heat: np.ndarray | None
+) -> MeasurementBias:
+    """How the declared sources shifted a set-up's first ``unknowns`` unknowns (the lags' rows out): the lead's
+    ``shift`` (none where the lead model estimates it), the joints' ``at_use`` and the legs' drift ``heat``, each
+    (u, 6) from :func:`calib.estimation.adequacy.diagnose` (None: not given)."""
+    lead = np.zeros((unknowns, 6)) if setup.lead_model else shift[:unknowns]
+    return MeasurementBias(lead, *(None if extra is None else extra[:unknowns] for extra in (at_use, heat)))
+
+
 def _statement(
     geometry: Geometry,
     setup: ReferenceSetup,
@@ -221,19 +230,15 @@ def _statement(
     budget: ErrorBudget,
     workspace: Workspace,
     use: UseConditions,
-    shift: np.ndarray,
-    at_use: np.ndarray | None,
-    heat: np.ndarray | None,
+    bias: MeasurementBias,
 ) -> PredictedAccuracy:
     """The statement of §17 from a set-up's covariance: the machine's parameters, and with the lead
     model the estimated lead scales (jointly, as the controller compensates them) instead of the declared lead
-    (without it, the declared lead at use and as it shifted the fit: ``shift`` (u, 6), ∂θ̂/∂s); at ``use``, with
-    ``at_use`` (u, 6) and ``heat`` (u, 6) how the joints' axis offsets and the legs' drift shifted the fit
-    (:func:`calib.estimation.adequacy.diagnose`)."""
+    (without it, the declared lead at use and as it shifted the fit); at ``use``, with ``bias`` over the unknowns
+    ``names`` (:func:`_bias`)."""
     chosen = [*parameters, *screw_terms(setup)]
     keep = [names.index(name) for name in chosen]
-    lead = np.zeros((len(keep), 6)) if setup.lead_model else shift[keep]
-    bias = MeasurementBias(lead, *(None if extra is None else extra[keep] for extra in (at_use, heat)))
+    bias = bias.rows(keep)
     lead_sigma = 0.0 if setup.lead_model else budget.lead_sigma
     poses = workspace.poses(geometry)
     return predict_accuracy(
@@ -317,10 +322,8 @@ def identify_setup(
     def nut(measured: np.ndarray, theta: np.ndarray) -> np.ndarray:
         """Each row's nut travel (n, 6) mm for the motors' ``measured``: the screws' terms at ``theta``."""
         travel = measured * (1.0 + theta[lead_columns]) if lead_columns else measured
-        if periodic_columns:
-            sine, cosine = theta[periodic_columns[:6]], theta[periodic_columns[6:]]
-            angle = 2.0 * np.pi * measured / pitch
-            travel = travel + sine * np.sin(angle) + cosine * (np.cos(angle) - 1.0)
+        if periodic_columns:  # the solver's raw values: no ScrewCompensation (which would refuse a wild step)
+            travel = travel + periodic_travel(measured, theta[periodic_columns[:6]], theta[periodic_columns[6:]], pitch)
         return travel
 
     last: list[np.ndarray | None] = [None]  # warm start: the parameters move little between evaluations
@@ -456,10 +459,8 @@ def identify_setup(
         if transform is not None:
             shifts = [None if shift is None else transform @ shift for shift in shifts]
         left = tables_left(budget, geometry, fit.use.lead_pitch) if setup.periodic_model else budget
-        accuracy = _statement(geometry, setup, names, parameters, covariance, left, workspace, fit.use, *shifts)
-        # the shifts over the unknowns (the lags' rows out), as the statement drew them: its ballbar plan draws them too
-        lead = np.zeros((u, 6)) if setup.lead_model else shifts[0][:u]
-        bias = MeasurementBias(lead, *(None if shift is None else shift[:u] for shift in shifts[1:]))
+        bias = _bias(setup, u, *shifts)  # recorded: the ballbar plan draws the statement again from it
+        accuracy = _statement(geometry, setup, names, parameters, covariance, left, workspace, fit.use, bias)
         return {"accuracy": accuracy, "signatures": found.tests, "bias": bias, "chi2_null": found.null}
 
     return fit.conclude(

@@ -39,6 +39,13 @@ SCALE_LIMIT = 1e-2
 INVERSE_STEPS = 4
 
 
+def periodic_travel(motor: np.ndarray, sine: np.ndarray, cosine: np.ndarray, pitch: float) -> np.ndarray:
+    """The periodic part of each nut's travel (..., 6) mm: a·sin(2πm/p) + b·(cos(2πm/p) − 1) for the motors' m
+    (..., 6) mm from encoder zero, ``sine`` a and ``cosine`` b (6,) mm, ``pitch`` p mm."""
+    angle = 2.0 * np.pi * np.asarray(motor, dtype=float) / pitch
+    return np.asarray(sine) * np.sin(angle) + np.asarray(cosine) * (np.cos(angle) - 1.0)
+
+
 @dataclasses.dataclass(frozen=True)
 class ScrewCompensation:
     """Each leg's screw as the controller compensates it.
@@ -107,8 +114,7 @@ class ScrewCompensation:
         travel = motor * self._scale()
         if not self.periodic:
             return travel
-        angle = 2.0 * np.pi * motor / self.pitch
-        return travel + np.array(self.sine) * np.sin(angle) + np.array(self.cosine) * (np.cos(angle) - 1.0)
+        return travel + periodic_travel(motor, self.sine, self.cosine, self.pitch)
 
     def motor(self, extension: np.ndarray) -> np.ndarray:
         """The motor's position (..., 6) mm that puts each nut at ``extension`` (..., 6) mm from encoder zero (with
