@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import contextlib
 import os
-import re
 import select
 import signal
 import subprocess
@@ -147,112 +146,43 @@ def pytest_collection_modifyitems(config, items) -> None:
 #: Runs made on e1cae5a, the commit before issue 25 (``tests/stored-runs/README.md``): what a run finds must not
 #: change when the code that finds it is made faster.
 STORED_RUNS = Path(__file__).resolve().parent / "stored-runs"
-#: What a stored run's files hold that is not a result: how long it took, and what later commits added or made
-#: optional (the approach comparison, off by default since issue 25).
-NOT_RESULTS = {"wall_s", "wall_split_s", "approach_comparison_twin", "compare_approaches", "recording"}
-#: What issue 27 changed by design: the statement holds at use (either direction, a working period, a tool, on a
-#: 5 × 5 × 5 grid) and the truth is taken at least as strictly — its keys and ``accuracy.json``; the measuring, the
-#: fit and every other check are compared as before.
-AT_USE = {
-    *("accuracy", "use", "tool_point_error_um", "accuracy_true", "accuracy.json", "working_period_h", "tool_length"),
-    *("grid_per_axis", "message"),  # the statement's grid, and the verdict's words that quote it (its status is kept)
-    "bias",  # identification.json's record of the fit's shifts, kept since the ballbar check draws the statement again
-    *("chi2_null", "chi2_p"),  # χ² held to the declared sources the equations leave out (its χ² and status are kept)
-}
-#: A calibrated machine file's line that says the controller compensates the play (issue 27: ``[controller]``).
-MACHINE_FILE_HEAD = "# hexcal machine file"
-PLAY_LINE = re.compile(r'^(\[controller\]|"backlash[1-6]" = )')
-#: What a run measured, and the machine it measured: what issue 27 left as it was whatever the declaration.
-MEASURED = {"measurements.csv", "outcomes.csv"}
-#: A signature test's figures the rule sets, not the fit: its statistic and p (since issue 27, under every declared
-#: source); its name, directions, estimates and unit are compared.
-RULE = frozenset({"statistic", "p"})
+#: What a run measured: its measuring is compared with a stored run's; its fit follows the error model, which
+#: issues since have changed (the declaration, issue 27; the table's field, conventions §17).
+MEASURED = ("measurements.csv", "outcomes.csv")
 
 
-def machine_lines(text: str) -> list[str]:
-    """A machine file's lines, but blank ones and the play compensation issue 27 added (:data:`PLAY_LINE`)."""
-    return [line for line in text.splitlines() if line and not PLAY_LINE.match(line)]
+def _cell_differences(stored: list[list[str]], now: list[list[str]], tolerance: float, where: str) -> list[str]:
+    """Where the CSV rows ``now`` differ from ``stored``: numbers within ``tolerance``, other cells as text."""
+    if len(stored) != len(now):
+        return [f"{where}: {len(now)} rows, stored {len(stored)}"]
+    differences = []
+    for k, (old_row, new_row) in enumerate(zip(stored, now, strict=True)):
+        if len(old_row) != len(new_row):
+            differences.append(f"{where}[{k}]: {len(new_row)} cells, stored {len(old_row)}")
+            continue
+        for j, (old, new) in enumerate(zip(old_row, new_row, strict=True)):
+            try:  # a number read back from text; NaN is never the same
+                same = old == new or abs(float(old) - float(new)) <= tolerance
+            except ValueError:
+                same = old == new
+            if not same:
+                differences.append(f"{where}[{k}][{j}]: {new!r}, stored {old!r}")
+    return differences
 
 
-def _same(stored, now, tolerance: float, where: str, ignore: frozenset[str] = frozenset()) -> list[str]:
-    """Where ``now`` differs from ``stored`` (parsed JSON or CSV cells): numbers within ``tolerance``; keys in
-    ``ignore`` (and :data:`NOT_RESULTS`) left out."""
-    if isinstance(stored, dict) and isinstance(now, dict):
-        differences = []
-        for key in sorted(set(stored) | set(now)):
-            if key in NOT_RESULTS or key in ignore:
-                continue
-            if key not in stored or key not in now:
-                differences.append(f"{where}.{key}: only in the {'new' if key in now else 'stored'} run")
-            else:  # a tolerance in mm holds a figure in µm a thousand times as large
-                within = tolerance * (1e3 if key.endswith("_um") else 1.0)
-                differences += _same(stored[key], now[key], within, f"{where}.{key}", ignore)
-        return differences
-    if isinstance(stored, list) and isinstance(now, list):
-        if len(stored) != len(now):
-            return [f"{where}: {len(now)} items, stored {len(stored)}"]
-        return [
-            d
-            for k, (a, b) in enumerate(zip(stored, now, strict=True))
-            for d in _same(a, b, tolerance, f"{where}[{k}]", ignore)
-        ]
-    if isinstance(stored, str) and isinstance(now, str) and stored != now:
-        if stored.startswith(MACHINE_FILE_HEAD):  # a calibrated machine file inside a JSON file
-            return _same(machine_lines(stored), machine_lines(now), tolerance, where, ignore)
-        try:  # a CSV cell: a number read back from text
-            stored, now = float(stored), float(now)
-        except ValueError:
-            return [f"{where}: {now!r}, stored {stored!r}"]
-    if isinstance(stored, (int, float)) and isinstance(now, (int, float)) and not isinstance(stored, bool):
-        if stored == now or abs(stored - now) <= tolerance:  # NaN is never the same
-            return []
-        return [f"{where}: {now!r}, stored {stored!r}"]
-    return [] if stored == now else [f"{where}: {now!r}, stored {stored!r}"]
+def assert_same_results(stored: Path, folder: Path, tolerance: float = 0.0) -> None:
+    """The stored run ``stored`` and the run folder ``folder`` measured the same, cell for cell (:data:`MEASURED`).
 
-
-def assert_same_results(
-    stored: Path, folder: Path, tolerance: float = 0.0, ignore: frozenset[str] = frozenset(), only: set | None = None
-) -> None:
-    """Every file of the stored run ``stored`` equals the run folder ``folder``'s, cell for cell.
-
-    JSON files leaf for leaf (but the signature tests added since, and every test's statistic and p, which the
-    rule sets: :data:`RULE`), CSV files cell for cell (a trace's header line by line, but its ``model`` line,
-    which names a file, and lines added since), TOML files line for line; numbers within ``tolerance`` (0: the
-    same float; in mm or the file's unit, and a key named ``*_um`` takes it in µm). A message naming the run
-    folder names it ``{run}`` in the stored files. ``ignore``: keys and file names left out (:data:`AT_USE`);
-    ``only``: the files compared (:data:`MEASURED`), by name.
+    Numbers within ``tolerance`` (0: the same float; in the file's unit, mm).
     """
     import csv
-    import json
 
     differences = []
-    for path in sorted(p for p in stored.rglob("*") if p.is_file() and p.name != "README.md"):
-        name = path.relative_to(stored).as_posix()
-        if name in ignore or (only is not None and name not in only):
-            continue
-        new = folder / name
+    for name in MEASURED:
+        old, new = stored / name, folder / name
         if not new.is_file():
             differences.append(f"{name}: not written")
             continue
-        if path.suffix == ".json":
-            old_data = json.loads(path.read_text(encoding="utf-8"))
-            new_data = json.loads(new.read_text(encoding="utf-8").replace(json.dumps(str(folder))[1:-1], "{run}"))
-            if isinstance(old_data, dict) and isinstance(old_data.get("signatures"), list):  # a test added since
-                known = {test["name"] for test in old_data["signatures"]}
-                new_data["signatures"] = [test for test in new_data.get("signatures", []) if test["name"] in known]
-                for data in (old_data, new_data):  # T and p follow the rule (every declared source, issue 27)
-                    data["signatures"] = [{k: v for k, v in t.items() if k not in RULE} for t in data["signatures"]]
-        elif path.suffix == ".csv":
-
-            def cells(p: Path) -> list[list[str]]:
-                lines = p.read_text(encoding="utf-8").splitlines()
-                header = [line for line in lines if line.startswith("#") and not line.startswith("# model:")]
-                return [header, *csv.reader(line for line in lines if not line.startswith("#"))]
-
-            old_data, new_data = cells(path), cells(new)
-            added = [line for line in new_data[0] if line not in old_data[0]]
-            new_data[0] = [line for line in new_data[0] if line not in added]  # a header line added since
-        else:
-            old_data, new_data = (machine_lines(p.read_text(encoding="utf-8")) for p in (path, new))
-        differences += _same(old_data, new_data, tolerance, name, frozenset(ignore))
+        rows = [list(csv.reader(path.read_text(encoding="utf-8").splitlines())) for path in (old, new)]
+        differences += _cell_differences(*rows, tolerance, name)
     assert not differences, f"{len(differences)} results differ from {stored.name}:\n" + "\n".join(differences[:40])

@@ -18,8 +18,8 @@ from calib.estimation.result import IdentificationStatus
 from calib.estimation.use import UseConditions
 from calib.machine.workspace import Workspace
 from calib.run.procedure import run_procedure
-from calib.setup.budget import ErrorBudget, thermal_factor
-from testbed import HardwareOptions, KinematicTwin, draw_true_machine
+from calib.setup.budget import TABLE_PV_SIGMAS, ErrorBudget, surface_covariance, thermal_factor
+from testbed import HardwareOptions, KinematicTwin, TableSurface, draw_true_machine
 from testbed.imperfections import Imperfections, JointGeometry, LeadError, ThermalGrowth
 from testbed.lab.at_use import MachineState
 from testbed.lab.commission import CommissionSettings, run_commissioning
@@ -232,6 +232,10 @@ def test_the_score_test_finds_an_omitted_parameter_and_not_one_the_model_has():
     # the same spread given as the sources' declared columns: the same statistic
     as_declared = score_test(jacobian, residual, extra, declared=extra * 10.0)[0]
     assert as_declared == pytest.approx(score_test(jacobian, residual, extra, prior_sd=10.0)[0], rel=1e-9)
+    # columns the model holds whole (a set-up's lead model and the lead signature): no direction is tested, where
+    # rounding left five of 1e-16 before and per-leg estimates of 1e14 ppm in the report
+    held = jacobian @ rng.normal(size=(8, 5))
+    assert score_test(jacobian, noise, held)[:3] == (0.0, 0, 1.0)
 
 
 def test_the_signature_tests_hold_every_declared_source_as_the_statement_draws_it():
@@ -262,6 +266,28 @@ def test_the_signature_tests_hold_every_declared_source_as_the_statement_draws_i
         refused["drift on its own"] += score_test(jacobian, residual, drift, budget.thermal_drift)[2] < 0.01
     assert refused["lead"] / draws < 0.025 and refused["drift"] / draws < 0.025
     assert refused["drift on its own"] / draws > 0.08
+
+
+def test_the_table_field_admits_the_plates_the_testbed_draws_and_its_peak_to_valley_is_its_own():
+    # the testbed's plates (bow, twist, waviness, a dip) are not drawn from the budget's field: the field must still
+    # take them for likely shapes, or the χ² test refuses sound runs (a squared exponential gives χ²/n ≈ 2.5 here)
+    rng = np.random.default_rng(21)
+    flatness, side, nugget = 5e-3, 500.0, 1e-4  # mm: the default table, read to 0.1 µm
+    ratios = []
+    for seed in range(60):
+        points = rng.uniform(-220.0, 220.0, (180, 2))
+        heights = TableSurface((side, side), flatness, rng=seed).deviation(points) + rng.normal(0.0, nugget, 180)
+        covariance = surface_covariance(points, flatness, side) + nugget**2 * np.eye(180)
+        ratios.append(heights @ np.linalg.solve(covariance, heights) / 180)
+    assert 0.4 < np.mean(ratios) < 1.2 and np.percentile(ratios, 90) < 1.5
+    # flatness is a peak-to-valley: a field of flatness 1 has a median one of 1 over the plate (TABLE_PV_SIGMAS σ)
+    nodes = np.linspace(-0.5 * side, 0.5 * side, 31)
+    grid = np.stack(np.meshgrid(nodes, nodes), axis=-1).reshape(-1, 2)
+    covariance = surface_covariance(grid, 1.0, side)
+    assert covariance[0, 0] == pytest.approx(TABLE_PV_SIGMAS**-2)
+    values, vectors = np.linalg.eigh(covariance)
+    fields = (vectors * np.sqrt(np.clip(values, 0.0, None))) @ rng.standard_normal((len(grid), 2000))
+    assert np.median(np.ptp(fields, axis=0)) == pytest.approx(1.0, rel=0.04)
 
 
 def test_chi2_is_held_to_the_declared_sources_the_equations_covariance_leaves_out():

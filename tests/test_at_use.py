@@ -148,7 +148,13 @@ def test_every_source_at_use_adds_to_the_statement_by_its_declared_size(statemen
     assert stated(dataclasses.replace(alone, tool_length=300.0)) > base
     assert stated(alone, dataclasses.replace(quiet, lead_periodic=6e-3)) > base
     assert stated(dataclasses.replace(alone, joint_offset=30e-3)) > base
-    assert stated(dataclasses.replace(alone, payload=PAYLOAD)) > base
+
+    # the deflection the exported machine leaves is a fixed error: it widens the spread (Anderson's theorem) by
+    # less than 400 draws' own scatter of a 95th percentile (±1 µm here): told apart on 4000
+    def drawn(use: UseConditions) -> float:
+        return predict_accuracy(plan.machine, covariance, names, poses, use=use, budget=quiet, draws=4000).max_um
+
+    assert drawn(dataclasses.replace(alone, payload=PAYLOAD)) > drawn(alone)
     # the play compensated by the controller: what a retracting leg meets is the estimate's error, not the play
     compensated = dataclasses.replace(alone, lost_motion=5e-3, play_error=(0.5e-3,) * 6)
     stated_compensated = predict_accuracy(plan.machine, covariance, names, poses, use=compensated, budget=quiet)

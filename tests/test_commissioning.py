@@ -13,7 +13,7 @@ import pytest
 
 pytest.importorskip("mujoco")
 
-from conftest import AT_USE, MEASURED, STORED_RUNS, assert_same_results
+from conftest import STORED_RUNS, assert_same_results
 from rerun.chunk import RrdReader
 from scipy.spatial.transform import Rotation
 
@@ -166,9 +166,9 @@ def test_default_run_meets_the_paper_and_its_own_predictions(default_runs, const
 
 def test_the_physics_run_finds_what_e1cae5a_found(default_runs):
     """The default physics run, made faster since (issue 25), against the same run stored from e1cae5a: the same
-    measuring and fit within 1e-9; the statement and its truth are at use since issue 27 (:data:`AT_USE`)."""
+    measuring within 1e-9. Its fit follows the error model, whose table field is Matérn's since (conventions §17)."""
     stored, folder = STORED_RUNS / "e1cae5a-physics-c1-seed21-today", default_runs["C1"].folder
-    assert_same_results(stored, folder, 1e-9, ignore=AT_USE | {"settings.json", "tolerance_mm", "tolerance_um"})
+    assert_same_results(stored, folder, 1e-9)
 
 
 @pytest.mark.slow
@@ -178,7 +178,7 @@ def test_the_plate_set_up_is_the_c1_run(tmp_path, capsys):
     out = tmp_path / "plate"
     run = ["commission", "--twin", "--no-recording", "--setup", "plate", "--tolerance-um", "80", "--out", str(out)]
     assert main(run) == 0
-    assert_same_results(STORED_RUNS / "e1cae5a-twin-c1-seed0", out, only=MEASURED)
+    assert_same_results(STORED_RUNS / "e1cae5a-twin-c1-seed0", out)
     assert json.loads((out / "settings.json").read_text())["setup"] is None  # said one way: the plate's run
     # the three-indicator plate is C3's run; a set-up name and a constraint that disagree are refused, naming both
     assert CommissionSettings(setup="plate-3", physics=False) == CommissionSettings(constraint="C3", physics=False)
@@ -410,7 +410,7 @@ def test_the_error_model_keeps_systematic_errors_correlated():
     # the independent height σ is the root sum of squares of its listed parts (µm)
     height_parts = ("indicator noise", "indicator resolution (res/√12)", "model floor")
     assert budget.height_sigma() * 1e3 == pytest.approx(np.sqrt(sum(parts[k] ** 2 for k in height_parts)), rel=1e-12)
-    assert budget.table_sigma == pytest.approx(budget.flatness / 4.1)
+    assert budget.table_sigma == pytest.approx(budget.flatness / 4.6)  # conventions §17
     # a leg's backlash, encoder and periodic lead enter through the height's sensitivity to that leg
     sensitivity = np.zeros((1, 1, 6))
     sensitivity[0, 0, 2] = 0.8
@@ -426,7 +426,7 @@ def test_the_error_model_keeps_systematic_errors_correlated():
     mean_variance = same.sum() / n**2  # of the mean of n readings at one point
     assert mean_variance == pytest.approx(budget.table_sigma**2 + expected**2 / n, rel=1e-9)  # the table never averages
     apart = budget.covariance(np.repeat(sensitivity, 2, axis=0), np.array([[[0.0, 0.0]], [[2000.0, 0.0]]]))
-    assert abs(apart[0, 1]) < 1e-9 * apart[0, 0]
+    assert abs(apart[0, 1]) < 1e-4 * apart[0, 0]  # 8 long correlation lengths: Matérn's (1 + √3·8)·e^(−√3·8)
 
 
 @pytest.mark.slow

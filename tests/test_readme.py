@@ -22,7 +22,7 @@ import shutil
 from pathlib import Path
 
 import pytest
-from conftest import MEASURED, STORED_RUNS, assert_same_results
+from conftest import STORED_RUNS, assert_same_results
 
 from calib import Geometry
 from calib.cli import build_parser, main
@@ -239,7 +239,7 @@ def test_the_first_example_finds_what_e1cae5a_found(outcomes):
     """The README's first run, made faster since (issue 25), against the same run stored from e1cae5a: its measuring,
     cell for cell (its fit and statement follow the machine's declaration since issue 27)."""
     _, work = outcomes
-    assert_same_results(STORED_RUNS / "e1cae5a-twin-c1-seed0", work / MAIN_RUN, only=MEASURED)
+    assert_same_results(STORED_RUNS / "e1cae5a-twin-c1-seed0", work / MAIN_RUN)
 
 
 @pytest.mark.slow

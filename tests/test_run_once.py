@@ -11,7 +11,7 @@ import sys
 
 import numpy as np
 import pytest
-from conftest import AT_USE, STORED_RUNS, assert_same_results
+from conftest import STORED_RUNS, assert_same_results
 
 pytest.importorskip("mujoco")
 
@@ -105,9 +105,9 @@ def test_a_run_builds_one_machine_reads_its_measurements_once_and_writes_its_sum
     assert "report" in summary["wall_split_s"]  # written once, after the report was timed
     assert "approach_comparison_twin" not in summary
     assert "approach comparison: not run (--compare-approaches)" in (tmp_path / "run" / "report.md").read_text()
-    # and it finds what the commit before issue 26's new layout found, cell for cell (the statement and its truth
-    # are at use since issue 27)
-    assert_same_results(STORED_RUNS / "43fee2d-twin-c3-seed5", tmp_path / "run", ignore=AT_USE | {"settings.json"})
+    # and it measures what the commit before issue 26's new layout measured, cell for cell (its fit follows the error
+    # model, whose table field is Matérn's since: conventions §17)
+    assert_same_results(STORED_RUNS / "43fee2d-twin-c3-seed5", tmp_path / "run")
 
 
 @pytest.mark.slow

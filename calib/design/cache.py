@@ -30,7 +30,7 @@ from calib.setup.planes import CalibrationSetup, ConstraintPlane, default_planes
 logger = logging.getLogger(__name__)
 
 #: Changes whenever a design, or its folder, would come out differently for the same settings.
-CACHE_VERSION = "design-v2"
+CACHE_VERSION = "design-v3"
 
 T = TypeVar("T")
 

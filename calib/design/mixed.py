@@ -257,7 +257,7 @@ SETUP_CONFIGURATION_COLUMNS = (
 
 
 #: The same for a set-up design's search.
-SETUP_CACHE_VERSION = "setup-design-v4"
+SETUP_CACHE_VERSION = "setup-design-v5"
 #: A cached set-up design's file in its cache folder.
 SETUP_DESIGN_FILE = "setup-design.json"
 #: What makes a cached set-up design broken (it is searched again).

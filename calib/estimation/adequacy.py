@@ -40,7 +40,8 @@ import scipy.special
 from calib.estimation.accuracy import fitted_shift
 from calib.setup.budget import ErrorBudget, thermal_factor
 
-#: Singular values of Z⊥ below this fraction of the largest are directions the model already has.
+#: Singular values of Z⊥ below this fraction of Z's largest are directions the model already has (a set-up's lead
+#: model holds the lead signature's whole span: the test then has no direction, not five of rounding error).
 DIRECTION_TOLERANCE = 1e-6
 
 
@@ -199,7 +200,8 @@ def score_test(
     """
     orthogonal = off_jacobian(jacobian, extra)
     u, s, vt = scipy.linalg.svd(orthogonal, full_matrices=False, check_finite=False)
-    keep = s > DIRECTION_TOLERANCE * max(float(s.max(initial=0.0)), np.finfo(float).tiny)
+    scale = float(np.linalg.norm(extra, 2)) if extra.size else 0.0
+    keep = s > DIRECTION_TOLERANCE * max(scale, np.finfo(float).tiny)
     if not keep.any():
         return 0.0, 0, 1.0, np.zeros(extra.shape[1])
     u, s, vt = u[:, keep], s[keep], vt[keep]

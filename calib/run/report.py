@@ -103,9 +103,13 @@ def _verdict_lines(run: RunContents) -> list[str]:
             f"- worst rows: {worst_rows(run.row_labels, ident.normalised)}",
         ]
         for test in ident.signatures:
+            cause = SIGNATURE_CAUSES[test.name][0].split(":")[0]
+            if test.dof == 0:  # the model's own unknowns hold it (a set-up's lead model, the lead's)
+                lines.append(f"- signature of {cause}: not tested, the model's unknowns hold all of it")
+                continue
             per_leg = ", ".join(f"{v:+.3g}" for v in test.estimates)
             lines.append(
-                f"- signature of {SIGNATURE_CAUSES[test.name][0].split(':')[0]}: χ² = {test.statistic:.4g} for "
+                f"- signature of {cause}: χ² = {test.statistic:.4g} for "
                 f"{test.dof}, p = {test.p:.2g} (refused below {ADEQUACY_P:g}); per leg {per_leg} {test.unit}"
             )
     if ident.at_bound:

@@ -7,11 +7,14 @@ design (its predicted accuracy) and the report (conventions §17):
   encoders' quantisation and, where it is not estimated, the backlash,
   propagated to the heights through each leg's sensitivity;
 - **the table's height map**, the same under every configuration and plane: a
-  correlated random field over the table, σ_t = flatness / 4.1, its correlation
-  between contact points d apart ½·exp(−d²/2ℓ_L²) + ½·exp(−d²/2ℓ_S²) with
-  ℓ_L = 0.5 and ℓ_S = 0.12 × the table's side — what a surveyed plate holds, a
-  long-wave part (bow, twist) and a short one (waviness, local dips); a field of
-  that correlation has a median peak-to-valley of 4.1σ over the plate;
+  correlated random field over the table, σ_t = flatness / 4.6, its correlation
+  between contact points d apart ½·m(d/ℓ_L) + ½·m(d/ℓ_S), m(x) = (1 + √3x)·e^(−√3x)
+  (Matérn, ν = 3/2), with ℓ_L = 0.5 and ℓ_S = 0.12 × the table's side — what a
+  surveyed plate holds, a long-wave part (bow, twist) and a short one (waviness,
+  local dips); a field of that correlation has a median peak-to-valley of 4.6σ
+  over the plate. Not the squared exponential, whose spectrum falls as e^(−f²):
+  it takes a plate's waviness and dips for near-impossible shapes, and the χ²
+  test refuses sound runs (conventions §17);
 - **each leg's lead** (the ball screw's travel error): its periodic part, within
   a revolution, independent per reading (the extensions of a calibration spread
   over many revolutions): a sine whose peak-to-peak has the class's tolerance
@@ -41,8 +44,9 @@ from calib.errors import HexcalError
 
 #: The unit of each :class:`ErrorBudget` field that is not in mm (what its refusals say).
 BUDGET_UNITS = {"lead_ppm": "ppm", "thermal_drift": "mm/h"}
-#: Peak-to-valley over σ of the table's field: the median over the plate of a field of its correlation.
-TABLE_PV_SIGMAS = 4.1
+#: Peak-to-valley over σ of the table's field: the median over the plate of a field of its correlation
+#: (4000 draws on 81 × 81 points over a square plate: 4.61; 4.52 on 41 × 41).
+TABLE_PV_SIGMAS = 4.6
 #: The table field's long and short correlation lengths as shares of the table's smaller side.
 TABLE_CORRELATION_SHARES = (0.5, 0.12)
 #: The share of the declared thermal drift each leg has on its own, beside the part every leg shares
@@ -61,12 +65,13 @@ def surface_covariance(points: np.ndarray, flatness: float, side: float) -> np.n
     """Covariance (n, n), mm², of a reference surface's map at ``points`` (n, 2) mm in its plane.
 
     The field of the table (conventions §17): σ = flatness / TABLE_PV_SIGMAS, two
-    squared-exponential parts of correlation lengths TABLE_CORRELATION_SHARES × ``side``.
+    Matérn-3/2 parts of correlation lengths TABLE_CORRELATION_SHARES × ``side``.
     """
     points = np.asarray(points, dtype=float)
-    squared = np.sum((points[:, None, :] - points[None, :, :]) ** 2, axis=-1)
+    distance = np.sqrt(np.sum((points[:, None, :] - points[None, :, :]) ** 2, axis=-1))
     sigma = flatness / TABLE_PV_SIGMAS
-    return sum(0.5 * sigma**2 * np.exp(-0.5 * squared / (share * side) ** 2) for share in TABLE_CORRELATION_SHARES)
+    scaled = (math.sqrt(3.0) * distance / (share * side) for share in TABLE_CORRELATION_SHARES)
+    return sum(0.5 * sigma**2 * (1.0 + x) * np.exp(-x) for x in scaled)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -79,7 +84,7 @@ class ErrorBudget:
     indicator_resolution : float, mm
         Quantisation: resolution / √12.
     flatness : float, mm
-        Table peak-to-valley: a correlated field of σ = flatness / 4.1 (module docstring).
+        Table peak-to-valley: a correlated field of σ = flatness / 4.6 (module docstring).
     encoder_resolution : float, mm
         Per leg, resolution / √12, propagated to heights.
     lost_motion : float, mm
