@@ -17,7 +17,7 @@ from calib.acquisition.hardware import SetupMachine
 from calib.acquisition.measurements import MeasurementWriter, read_measurements
 from calib.acquisition.setup_measurements import read_setup_measurements, setup_groups
 from calib.checks.ballbar_plan import Statement
-from calib.cli import EXIT_OK, EXIT_REFUSED, EXIT_USER_ERROR, main
+from calib.cli import EXIT_OK, EXIT_REFUSED, EXIT_USAGE, EXIT_USER_ERROR, main
 from calib.design import cached_design
 from calib.design.mixed import design_rows
 from calib.errors import HexcalError
@@ -38,7 +38,7 @@ from calib.machine.workspace import Workspace
 from calib.run.procedure import run_procedure
 from calib.run.setup_procedure import SETUP_BAND, SetupVisits
 from calib.setup.budget import ErrorBudget
-from calib.setup.references import SETUPS, Certificate, Mounting, Reference, ReferenceSetup
+from calib.setup.references import SETUPS, Certificate, Mounting, Reference, ReferenceSetup, embedded_setup_text
 from testbed import HardwareOptions, KinematicTwin, draw_true_machine
 from testbed.imperfections import Imperfections, LeadError
 from testbed.lab.evaluation import express_in_gauge, tool_point_errors
@@ -247,6 +247,23 @@ def test_the_setup_command_reports_rank_and_statement(capsys):
     assert set(data["mountings"]) == {"probe", "stylus-x", "stylus-y"}
     assert main(["setup", "granite-cube"]) == EXIT_USER_ERROR
     assert "embedded: plate, plate+square" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_the_setup_command_states_what_is_declared(tmp_path, capsys):
+    """``hexcal setup`` takes the machine's declaration as the design and the fit do: the screws' lead sets what a
+    periodic model's tables leave (LinuxCNC's 256 entries over the stroke: a 2 mm lead is tabled far more coarsely
+    than a 10 mm one); it states no verdict, so it takes no tolerance."""
+    path = tmp_path / "periodic.toml"
+    path.write_text("periodic_model = true\n" + embedded_setup_text("plate+square"), encoding="utf-8")
+
+    def predicted(*options: str) -> float:
+        assert main(["setup", str(path), *options, "--json"]) == EXIT_OK
+        return json.loads(capsys.readouterr().out)["predicted"]["max_um"]
+
+    assert predicted("--lead-pitch-mm", "2") > predicted() + 3.0
+    assert main(["setup", str(path), "--tolerance-um", "5"]) == EXIT_USAGE
+    assert "unrecognized arguments: --tolerance-um" in capsys.readouterr().err
 
 
 # ---------------------------------------------------------------------- measured on the virtual lab

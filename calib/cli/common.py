@@ -231,14 +231,17 @@ def _vector3(text: str) -> tuple[float, float, float]:
     return values
 
 
-def add_accuracy_options(parser: argparse.ArgumentParser, accept: bool = True, declare: bool = True) -> None:
-    """The options of an accuracy statement and its verdict: tolerance, declared lead, workspace, the machine at use
-    (``declare``: its joints, screws' lead and payload too) and --accept."""
-    parser.add_argument(
-        "--tolerance-um",
-        type=float,
-        help=f"accuracy a calibration must reach over the workspace, µm (default {sensing_um('tolerance'):g})",
-    )
+def add_accuracy_options(
+    parser: argparse.ArgumentParser, accept: bool = True, declare: bool = True, verdict: bool = True
+) -> None:
+    """The options of an accuracy statement and its verdict: tolerance (``verdict``), declared lead, workspace, the
+    machine at use (``declare``: its joints, screws' lead and payload too) and --accept."""
+    if verdict:
+        parser.add_argument(
+            "--tolerance-um",
+            type=float,
+            help=f"accuracy a calibration must reach over the workspace, µm (default {sensing_um('tolerance'):g})",
+        )
     parser.add_argument(
         "--lead-ppm",
         type=float,

@@ -336,13 +336,27 @@ def run_setup(args: argparse.Namespace) -> int:
         )
     setup = ReferenceSetup.load(args.setup)
     geometry = Geometry.load(args.machine)
-    assessment = assess_setup(geometry, setup, design_rows(geometry, setup, args.seed))
+    budget, workspace, use = _setup_declaration(args)
+    rows = design_rows(geometry, setup, args.seed)
+    assessment = assess_setup(geometry, setup, rows, budget=budget, workspace=workspace, use=use)
     data = _setup_data(setup, geometry, assessment)
     if args.json:
         common.print_json(data)
         return common.EXIT_OK
     _print_setup(data, setup, assessment)
     return common.EXIT_OK
+
+
+def _setup_declaration(args: argparse.Namespace):
+    """A set-up's error budget, workspace and machine at use from the options (``hexcal setup``, ``--setup``).
+
+    The budget takes the options a set-up shares with the plate's (the sensing's defaults, the backlash estimated
+    as the set-up fit does): the indicator's noise and resolution, the screws' declared lead; the machine at use
+    the rest (the play the fit estimates is still met at use; the screws' lead sets the periodic error's period).
+    """
+    options = ("indicator_noise", "indicator_resolution", "lead_ppm", "lead_periodic_um")
+    budget = common.error_budget(vars(args), options, lost_motion=0.0)
+    return budget, common.workspace_of(getattr(args, "workspace", None)), common.use_conditions(vars(args))
 
 
 def _designed_setup(args: argparse.Namespace):
@@ -358,18 +372,12 @@ def _designed_setup(args: argparse.Namespace):
             "indicators itself (the plate with one indicator is --setup plate); give one of them"
         )
     _refuse_plate_options(args)
-    # the error budget from the options a set-up design shares with the plate's (the sensing's defaults, the
-    # backlash estimated as the set-up fit does): the indicator's noise and resolution, the screws' declared lead
-    # (design); where accuracy is claimed (design)
-    options = ("indicator_noise", "indicator_resolution", "lead_ppm", "lead_periodic_um")
-    budget = common.error_budget(vars(args), options, lost_motion=0.0)
-    workspace = common.workspace_of(getattr(args, "workspace", None))
+    budget, workspace, use = _setup_declaration(args)
     setup = ReferenceSetup.load(args.setup)
     geometry = Geometry.load(args.machine)
     setup.check_on(geometry)  # refused before "designing" is said (design_setup checks it too)
     print(f"designing over set-up {setup.name} on {geometry.name} …", file=sys.stderr, flush=True)
     design = design_setup(geometry, setup, rng=args.seed, budget=budget, progress=common.progress_printer(True))
-    use = common.use_conditions(vars(args))  # the play the set-up's fit estimates is still met at use
     assessment = assess_setup(geometry, setup, design.rows, budget=budget, workspace=workspace, use=use)
     return setup, geometry, design, assessment, budget
 
@@ -447,6 +455,7 @@ def add_parsers(commands) -> None:
     )
     setup.add_argument("--machine", default="pmc-design", help="machine file or embedded name")
     setup.add_argument("--seed", type=int, default=0, help="seed of the configurations drawn on faces")
+    common.add_accuracy_options(setup, accept=False, verdict=False)  # what its data determine: no verdict
     common.add_json_option(setup, "what the set-up determines")
 
     design = commands.add_parser("design", help="design calibration configurations into a folder", handler=run_design)
