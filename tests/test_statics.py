@@ -8,13 +8,21 @@ by the statics' deflections.
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
 from calib import forward_kinematics, inverse_kinematics, point_positions
+from calib.acquisition.measurements import MeasurementWriter, read_measurements
+from calib.design import cached_design
+from calib.estimation.identification import identify
+from calib.estimation.use import UseConditions
 from calib.machine.statics import GRAVITY, leg_deflections, leg_forces
 from calib.machine.workspace import Workspace
-from testbed import HardwareOptions, PhysicsMachine, draw_true_machine
+from calib.run.procedure import run_procedure
+from calib.setup.budget import ErrorBudget
+from testbed import HardwareOptions, KinematicTwin, PhysicsMachine, draw_true_machine
 from testbed.imperfections import Imperfections
 from testbed.model import carried_payload
 from testbed.profiles import Profile
@@ -111,3 +119,33 @@ def test_a_pose_where_the_legs_cannot_hold_a_load_is_named(design, precision):
         leg_forces(on_a_line, home, carried_payload(design, precision))
     with pytest.raises(HexcalError, match="expected finite"):  # nor at a pose that is not one, said so
         leg_forces(design, np.full((1, 6), np.nan), carried_payload(design, precision))
+
+
+@pytest.mark.slow
+def test_the_fit_takes_the_load_on_the_machine_it_found(design, truth, precision, tmp_path):
+    """A loaded machine's readings (encoders longer than the legs by the truth's statics) and a budget of 0.1 µm:
+    the design's joints, millimetres off the truth's, put each leg's force a percent off — 0.2–0.3 µm of a 20 µm
+    sag, which χ² sees. The fit made again with the forces on the machine its first pass found reads the load as
+    the truth's, and finds the machine the unloaded readings give."""
+    plan = cached_design(design, "C1", 3, 60)
+    quiet = HardwareOptions(indicator_noise=1e-4, indicator_resolution=0.0, flatness=0.0, encoder_resolution=0.0)
+    with MeasurementWriter(tmp_path / "m.csv", plan.operator.n_equations) as writer:
+        run_procedure(KinematicTwin(truth, quiet, rng=0), plan, writer)
+    rigid = read_measurements(tmp_path / "m.csv")
+    payload = carried_payload(truth, precision)
+    poses = forward_kinematics(truth, rigid.dq).poses
+    loaded = dataclasses.replace(rigid, dq=rigid.dq + leg_deflections(truth, poses, payload))
+    exact = {"indicator_resolution": 0.0, "flatness": 0.0, "encoder_resolution": 0.0, "lost_motion": 0.0}
+    budget = ErrorBudget(indicator_noise=1e-4, lead_ppm=0.0, lead_periodic=0.0, thermal_drift=0.0, **exact)
+    declared = UseConditions(lost_motion=0.0, payload=payload)
+    unloaded = identify(design, rigid, budget=budget, use=UseConditions(lost_motion=0.0))
+    on_design = identify(design, loaded, budget=budget, use=declared, statics=design)
+    found = identify(design, loaded, budget=budget, use=declared)
+    assert on_design.chi2 > 2.0 * unloaded.chi2  # the design's forces leave the load's error in the residual
+    assert found.chi2 == pytest.approx(unloaded.chi2, rel=0.1)
+    assert found.wall > on_design.wall  # two fits
+
+    def off(fit) -> float:  # mm: the largest parameter's distance from what the unloaded readings give
+        return float(np.abs(fit.values - unloaded.values).max())
+
+    assert found.parameters == unloaded.parameters and off(found) < 0.5 * off(on_design)

@@ -127,6 +127,7 @@ def _check(
     workspace: Workspace,
     tolerance: float,
     use: UseConditions,
+    statics: Geometry,
 ) -> tuple[_Problem, int, IdentificationResult | None]:
     """Validate the data and build the weighted equations (raises on data that cannot be used at all); the rank
     with the held values eliminated, and a refusal if the free parameters are not all identifiable or too few
@@ -136,7 +137,7 @@ def _check(
     measurements.validate(model, travel, source)
     load = []
     if use.payload is not None:  # the declared load taken off the legs: the geometry is estimated rigid
-        rigid = rigid_readings(model, measurements.dq, use.payload)
+        rigid = rigid_readings(statics, measurements.dq, use.payload)
         load = [
             f"{source}: each row's legs taken as a rigid machine's: the declared payload's deflection "
             f"({np.abs(rigid - measurements.dq).max() * 1e3:.3g} µm at most) taken off the readings"
@@ -309,6 +310,7 @@ def identify(
     workspace: Workspace | None = None,
     tolerance: float | None = None,
     use: UseConditions | None = None,
+    statics: Geometry | None = None,
 ) -> IdentificationResult:
     """Identify the parameters of a machine from its measurement file, and say whether they can be used.
 
@@ -352,6 +354,11 @@ def identify(
         The machine at use the statement holds for (:mod:`calib.estimation.use`: the working
         period, the tool, the legs from either direction and what is declared of the screws'
         lead, the joints and the payload); default :class:`UseConditions`' defaults.
+    statics : Geometry, optional
+        The machine whose statics give each leg's force under the declared payload. By default the
+        fit is made twice: on ``model``'s, then on the machine that first fit found — the design's
+        joints, millimetres off, put the forces a percent off, 0.2–0.3 µm of a 20 µm sag, which the
+        χ² test sees once the screws' periodic error is modelled (conventions §17).
 
     Raises
     ------
@@ -362,9 +369,22 @@ def identify(
         raise HexcalError("identify: a set-up's rows (SetupData) and their set-up go together; give both")
     workspace = workspace or Workspace()
     tolerance = defaults.SENSING.tolerance if tolerance is None else float(tolerance)
+    use = use or UseConditions()
+    if statics is None and use.payload is not None:  # the forces on the machine found, not on the design
+        options = {"setup": setup, "travel": travel, "budget": budget, "gauge": gauge, "max_nfev": max_nfev}
+        options |= {"source": source, "estimate_backlash": estimate_backlash, "jacobian": jacobian}
+        options |= {"workspace": workspace, "tolerance": tolerance, "use": use}
+        first = identify(model, measurements, statics=model, **options)
+        if first.geometry is None:  # refused before a machine was found: the design's forces are the fit's
+            return first
+        second = identify(model, measurements, statics=first.geometry, **options)
+        return dataclasses.replace(second, wall=first.wall + second.wall)
+    statics = model if statics is None else statics
     if setup is not None:
         nfev = 100 if max_nfev is None else max_nfev
-        return identify_setup(model, setup, measurements, budget, gauge, workspace, nfev, tolerance, source, use)
+        return identify_setup(
+            model, setup, measurements, budget, gauge, workspace, nfev, tolerance, source, use, statics=statics
+        )
     source = "measurements" if source is None else source
     travel = defaults.SENSING.indicator_travel if travel is None else travel
     problem, rank, refusal = _check(
@@ -377,7 +397,8 @@ def identify(
         estimate_backlash,
         workspace,
         tolerance,
-        use or UseConditions(),
+        use,
+        statics,
     )
     if refusal is not None:
         return refusal

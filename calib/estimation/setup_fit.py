@@ -274,6 +274,7 @@ def identify_setup(
     tolerance: float,
     source: str | None,
     use: UseConditions | None = None,
+    statics: Geometry | None = None,
 ) -> IdentificationResult:
     """Identify the machine, the mountings' balls, the squares and the held values from a set-up's data.
 
@@ -285,8 +286,9 @@ def identify_setup(
     reported as q_off − β, the budget's backlash term out where every leg's is. Held to the plate's rules
     (:func:`calib.estimation.result.verdict`): every unknown determined, enough equations
     per unknown, converged, χ² and the signature tests consistent with the error model,
-    the statement over ``workspace`` within ``tolerance`` (mm). Call it
-    through :func:`calib.estimation.identification.identify`, which gives the defaults.
+    the statement over ``workspace`` within ``tolerance`` (mm). The declared payload's forces are taken on
+    ``statics`` (default ``model``). Call it through :func:`calib.estimation.identification.identify`, which
+    gives the defaults and fits twice under a payload (its ``statics``).
     """
     from scipy.linalg import solve_triangular
     from scipy.optimize import least_squares
@@ -304,7 +306,8 @@ def identify_setup(
     names = unknown_names(setup, parameters)
     p, u = len(parameters), len(names)
     use = (use or UseConditions()).after(data.time)
-    dq = rigid_readings(model, data.dq, use.payload)  # the declared load taken off: the geometry is estimated rigid
+    # the declared load taken off (its forces on ``statics``, default ``model``): the geometry is estimated rigid
+    dq = rigid_readings(model if statics is None else statics, data.dq, use.payload)
     estimated = backlash_legs(data.directions)  # the lags β follow the set-up's unknowns
     lag = LostMotions(data.directions, estimated) if estimated else None
     if len(estimated) == 6:
