@@ -286,6 +286,7 @@ def diagnose(
     *,
     dof: int,
     joint_offset: float = 0.0,
+    lead_tested: bool = True,
 ) -> Diagnosis:
     """Every signature's score test at a solved fit, χ²'s distribution, and how the legs' lead, the joints and the
     heat during the measurement shifted its unknowns, the plate's fit and a set-up's alike.
@@ -299,7 +300,9 @@ def diagnose(
     leg-length error that changes with pose (µm, prior ``joint_offset``).
 
     ``systematic`` (n, 6, e): each row's leg-length errors per unit of the sources the statement holds at
-    use (:func:`calib.estimation.use.systematic_leg_errors`).
+    use (:func:`calib.estimation.use.systematic_leg_errors`). ``lead_tested`` False: the fit's unknowns hold each
+    leg's lead (a set-up's lead model), and no lead signature is tested — what of it the fit's own columns miss
+    (taken at the motors, under the payload's correction) is a sliver whose estimates mean nothing.
 
     Returns
     -------
@@ -312,7 +315,7 @@ def diagnose(
         columns["joints"] = np.einsum("mi,mie->me", offset_columns, rows)
     white = {name: whiten(extra) for name, extra in columns.items() if name != "lead"}  # each whitened once
     differences = scipy.linalg.null_space(np.ones((1, 6)))  # (6, 5), orthonormal
-    signatures = {"lead": (whiten(columns["lead"] @ differences), differences, "ppm", 1e6)}
+    signatures = {"lead": (whiten(columns["lead"] @ differences), differences, "ppm", 1e6)} if lead_tested else {}
     if "drift" in white:
         signatures["drift"] = (white["drift"], np.eye(6), "µm/h", 1e3)
     if "joints" in white:

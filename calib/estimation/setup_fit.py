@@ -443,6 +443,7 @@ def identify_setup(
         systematic_leg_errors(model, rows.poses),
         dof=fit.dof,
         joint_offset=fit.use.joint_offset,
+        lead_tested=not setup.lead_model,
     )
     covariance = fit_covariance(final, 2.0 * float(solution.cost), found.null.mean)
     values, backlash, at_bound, transform = solution.x, {}, (), None
