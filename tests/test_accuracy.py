@@ -232,8 +232,8 @@ def test_the_score_test_finds_an_omitted_parameter_and_not_one_the_model_has():
     # the same spread given as the sources' declared columns: the same statistic
     as_declared = score_test(jacobian, residual, extra, declared=extra * 10.0)[0]
     assert as_declared == pytest.approx(score_test(jacobian, residual, extra, prior_sd=10.0)[0], rel=1e-9)
-    # columns the model holds whole (a set-up's lead model and the lead signature): no direction is tested, where
-    # rounding left five of 1e-16 before and per-leg estimates of 1e14 ppm in the report
+    # columns the model holds whole: no direction is tested, where rounding left one per column before (a set-up's
+    # lead model and the lead signature: per-leg estimates of 1e14 ppm in the report)
     held = jacobian @ rng.normal(size=(8, 5))
     assert score_test(jacobian, noise, held)[:3] == (0.0, 0, 1.0)
 
@@ -280,7 +280,8 @@ def test_the_table_field_admits_the_plates_the_testbed_draws_and_its_peak_to_val
         covariance = surface_covariance(points, flatness, side) + nugget**2 * np.eye(180)
         ratios.append(heights @ np.linalg.solve(covariance, heights) / 180)
     assert 0.4 < np.mean(ratios) < 1.2 and np.percentile(ratios, 90) < 1.5
-    # flatness is a peak-to-valley: a field of flatness 1 has a median one of 1 over the plate (TABLE_PV_SIGMAS σ)
+    # flatness is a peak-to-valley: a field of flatness 1 has a median one of 1 over the plate (TABLE_PV_SIGMAS σ;
+    # measured on 81 × 81 points, 4.61; this grid of 31 × 31 reads ~2.5 % less of the field's peaks)
     nodes = np.linspace(-0.5 * side, 0.5 * side, 31)
     grid = np.stack(np.meshgrid(nodes, nodes), axis=-1).reshape(-1, 2)
     covariance = surface_covariance(grid, 1.0, side)

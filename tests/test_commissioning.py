@@ -164,7 +164,7 @@ def test_default_run_meets_the_paper_and_its_own_predictions(default_runs, const
     assert len(summary["q_off_error_um"]) == 6
 
 
-def test_the_physics_run_finds_what_e1cae5a_found(default_runs):
+def test_the_physics_run_measures_what_e1cae5a_measured(default_runs):
     """The default physics run, made faster since (issue 25), against the same run stored from e1cae5a: the same
     measuring within 1e-9. Its fit follows the error model, whose table field is Matérn's since (conventions §17)."""
     stored, folder = STORED_RUNS / "e1cae5a-physics-c1-seed21-today", default_runs["C1"].folder

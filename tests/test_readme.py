@@ -235,7 +235,7 @@ def test_conventions_19_names_the_files_a_set_up_run_writes(outcomes):
 
 
 @pytest.mark.slow
-def test_the_first_example_finds_what_e1cae5a_found(outcomes):
+def test_the_first_example_measures_what_e1cae5a_measured(outcomes):
     """The README's first run, made faster since (issue 25), against the same run stored from e1cae5a: its measuring,
     cell for cell (its fit and statement follow the machine's declaration since issue 27)."""
     _, work = outcomes

@@ -335,7 +335,7 @@ def test_the_lead_model_needs_a_length_standard_and_gauge_blocks_give_each_leg(m
     estimated, _ = fit.lead_ppm()
     assert np.allclose(estimated, lead, atol=0.05)
     # the fit holds each leg's lead: no lead signature is tested (its sliver outside the fit read 1e5 ppm per leg)
-    assert "lead" not in {test.name for test in fit.signatures}  # a set-up without the lead model has it
+    assert {test.name for test in fit.signatures} == {"drift", "joints"}  # plate+square's has "lead" too (below)
     amplitude, _, phase = fit.periodic_um()
     np.testing.assert_allclose(amplitude, periodic[0], rtol=0, atol=1e-3)
     np.testing.assert_allclose(np.angle(np.exp(1j * (phase - periodic[1]))), 0.0, rtol=0, atol=1e-3)

@@ -13,7 +13,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-from calib import forward_kinematics, inverse_kinematics, point_positions
+from calib import Geometry, forward_kinematics, inverse_kinematics, point_positions
 from calib.acquisition.measurements import MeasurementWriter, read_measurements
 from calib.design import cached_design
 from calib.estimation.identification import identify
@@ -143,7 +143,13 @@ def test_the_fit_takes_the_load_on_the_machine_it_found(design, truth, precision
     found = identify(design, loaded, budget=budget, use=declared)
     assert on_design.chi2 > 2.0 * unloaded.chi2  # the design's forces leave the load's error in the residual
     assert found.chi2 == pytest.approx(unloaded.chi2, rel=0.1)
-    assert found.wall > on_design.wall  # two fits
+    # the second pass is the fit on the rigid machine the first found (not on its loaded equivalent)
+    names = tuple(n for n in on_design.parameters if n in design.parameter_names)
+    values = np.array([dict(zip(on_design.parameters, on_design.values, strict=True))[n] for n in names])
+    again = identify(
+        design, loaded, budget=budget, use=declared, statics=Geometry.from_parameters(values, design, names)
+    )
+    np.testing.assert_array_equal(found.values, again.values)
 
     def off(fit) -> float:  # mm: the largest parameter's distance from what the unloaded readings give
         return float(np.abs(fit.values - unloaded.values).max())

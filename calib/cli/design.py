@@ -6,6 +6,7 @@ import argparse
 import sys
 import tomllib
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from calib import defaults
 from calib.cli import common
@@ -21,6 +22,11 @@ from calib.setup.planes import (
     default_planes,
     design_size,
 )
+
+if TYPE_CHECKING:  # for the annotations only: a command loads what it uses
+    from calib.estimation.use import UseConditions
+    from calib.machine.workspace import Workspace
+    from calib.setup.budget import ErrorBudget
 
 
 def _planes_from_args(args: argparse.Namespace, operator: ConstraintOperator) -> list[ConstraintPlane]:
@@ -337,7 +343,7 @@ def run_setup(args: argparse.Namespace) -> int:
     setup = ReferenceSetup.load(args.setup)
     geometry = Geometry.load(args.machine)
     budget, workspace, use = _setup_declaration(args)
-    rows = design_rows(geometry, setup, args.seed)
+    rows = design_rows(geometry, setup, args.seed, budget)  # designed as hexcal design --setup would
     assessment = assess_setup(geometry, setup, rows, budget=budget, workspace=workspace, use=use)
     data = _setup_data(setup, geometry, assessment)
     if args.json:
@@ -347,7 +353,7 @@ def run_setup(args: argparse.Namespace) -> int:
     return common.EXIT_OK
 
 
-def _setup_declaration(args: argparse.Namespace):
+def _setup_declaration(args: argparse.Namespace) -> tuple[ErrorBudget, Workspace | None, UseConditions]:
     """A set-up's error budget, workspace and machine at use from the options (``hexcal setup``, ``--setup``).
 
     The budget takes the options a set-up shares with the plate's (the sensing's defaults, the backlash estimated

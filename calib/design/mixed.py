@@ -238,10 +238,15 @@ def design_setup(
     return SetupDesign(setup, designed, tuple(selection.history), rank, full.shape[1], condition, wall)
 
 
-def design_rows(geometry: Geometry, setup: ReferenceSetup, rng: np.random.Generator | int | None = 0) -> SetupRows:
+def design_rows(
+    geometry: Geometry,
+    setup: ReferenceSetup,
+    rng: np.random.Generator | int | None = 0,
+    budget: ErrorBudget | None = None,
+) -> SetupRows:
     """The configurations of a set-up: one design over all its references (:func:`design_setup`: greedy QR,
-    then condition-number augmentation, among candidates that include the plate's C1 design)."""
-    return design_setup(geometry, setup, rng).rows
+    then condition-number augmentation, among candidates that include the plate's C1 design), under ``budget``."""
+    return design_setup(geometry, setup, rng, budget=budget).rows
 
 
 # ---------------------------------------------------------------------- the folder

@@ -40,8 +40,8 @@ import scipy.special
 from calib.estimation.accuracy import fitted_shift
 from calib.setup.budget import ErrorBudget, thermal_factor
 
-#: Singular values of Z⊥ below this fraction of Z's largest are directions the model already has (a set-up's lead
-#: model holds the lead signature's whole span: the test then has no direction, not five of rounding error).
+#: Singular values of Z⊥ below this fraction of Z's largest are directions the model already has (columns in the
+#: Jacobian's span leave rounding error there: the test then has no direction, not one per column).
 DIRECTION_TOLERANCE = 1e-6
 
 

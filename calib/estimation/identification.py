@@ -355,10 +355,11 @@ def identify(
         period, the tool, the legs from either direction and what is declared of the screws'
         lead, the joints and the payload); default :class:`UseConditions`' defaults.
     statics : Geometry, optional
-        The machine whose statics give each leg's force under the declared payload. By default the
-        fit is made twice: on ``model``'s, then on the machine that first fit found — the design's
-        joints, millimetres off, put the forces a percent off, 0.2–0.3 µm of a 20 µm sag, which the
-        χ² test sees once the screws' periodic error is modelled (conventions §17).
+        The machine whose statics give each leg's force under a declared payload (without one it is not
+        used). By default, under a payload, the fit is made twice: on ``model``'s statics, then on the
+        rigid machine that first fit found — the design's joints, millimetres off, put the forces a
+        percent off, 0.2–0.3 µm of a 20 µm sag, which the χ² test sees once the screws' periodic error
+        is modelled (conventions §17). The result is the second fit's; its ``wall`` covers both.
 
     Raises
     ------
@@ -377,7 +378,11 @@ def identify(
         first = identify(model, measurements, statics=model, **options)
         if first.geometry is None:  # refused before a machine was found: the design's forces are the fit's
             return first
-        second = identify(model, measurements, statics=first.geometry, **options)
+        # the rigid machine it found (its geometry is the loaded one's point-joint equivalent, µm off)
+        found = dict(zip(first.parameters, first.values, strict=True))
+        machine = tuple(name for name in first.parameters if name in model.parameter_names)
+        rigid = Geometry.from_parameters(np.array([found[name] for name in machine]), model, machine)
+        second = identify(model, measurements, statics=rigid, **options)
         return dataclasses.replace(second, wall=first.wall + second.wall)
     statics = model if statics is None else statics
     if setup is not None:

@@ -436,7 +436,7 @@ def identify_setup(
         residuals(solution.x),
         _whitening(whitener, len(final) - len(offsets)),
         offsets,
-        data.dq,
+        dq,  # the rows' legs with the declared load taken off, as the fit's own columns and the plate's
         data.time,
         1,
         budget,

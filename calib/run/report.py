@@ -104,7 +104,7 @@ def _verdict_lines(run: RunContents) -> list[str]:
         ]
         for test in ident.signatures:
             cause = SIGNATURE_CAUSES[test.name][0].split(":")[0]
-            if test.dof == 0:  # the model's own unknowns hold it (a set-up's lead model, the lead's)
+            if test.dof == 0:  # the model's own unknowns hold every direction of it
                 lines.append(f"- signature of {cause}: not tested, the model's unknowns hold all of it")
                 continue
             per_leg = ", ".join(f"{v:+.3g}" for v in test.estimates)
