@@ -302,7 +302,7 @@ def diagnose(
     ``systematic`` (n, 6, e): each row's leg-length errors per unit of the sources the statement holds at
     use (:func:`calib.estimation.use.systematic_leg_errors`). ``lead_tested`` False: the fit's unknowns hold each
     leg's lead (a set-up's lead model), and no lead signature is tested — what of it the fit's own columns miss
-    (taken at the motors, under the payload's correction) is a sliver whose estimates mean nothing.
+    (they are taken at the motors' positions) is a sliver whose estimates mean nothing.
 
     Returns
     -------

@@ -26,6 +26,7 @@ but is never a calibrated machine by default.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import time
 from collections.abc import Sequence
 
@@ -372,17 +373,29 @@ def identify(
     tolerance = defaults.SENSING.tolerance if tolerance is None else float(tolerance)
     use = use or UseConditions()
     if statics is None and use.payload is not None:  # the forces on the machine found, not on the design
-        options = {"setup": setup, "travel": travel, "budget": budget, "gauge": gauge, "max_nfev": max_nfev}
-        options |= {"source": source, "estimate_backlash": estimate_backlash, "jacobian": jacobian}
-        options |= {"workspace": workspace, "tolerance": tolerance, "use": use}
-        first = identify(model, measurements, statics=model, **options)
+        fit = functools.partial(
+            identify,
+            model,
+            measurements,
+            setup=setup,
+            travel=travel,
+            budget=budget,
+            gauge=gauge,
+            max_nfev=max_nfev,
+            source=source,
+            estimate_backlash=estimate_backlash,
+            jacobian=jacobian,
+            workspace=workspace,
+            tolerance=tolerance,
+            use=use,
+        )
+        first = fit(statics=model)
         if first.geometry is None:  # refused before a machine was found: the design's forces are the fit's
             return first
         # the rigid machine it found (its geometry is the loaded one's point-joint equivalent, µm off)
         found = dict(zip(first.parameters, first.values, strict=True))
         machine = tuple(name for name in first.parameters if name in model.parameter_names)
-        rigid = Geometry.from_parameters(np.array([found[name] for name in machine]), model, machine)
-        second = identify(model, measurements, statics=rigid, **options)
+        second = fit(statics=Geometry.from_parameters(np.array([found[name] for name in machine]), model, machine))
         return dataclasses.replace(second, wall=first.wall + second.wall)
     statics = model if statics is None else statics
     if setup is not None:
