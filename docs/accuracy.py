@@ -58,10 +58,10 @@ HONEST = {
 }
 #: The head of an honest-statement table (:func:`honest_row`'s columns).
 HONEST_HEADER = (
-    "| case | runs | refused (status) | predicted, median (µm) | true, median (µm) | accepted: true ≤ predicted | "
-    "accepted: largest true ÷ predicted | solved: true ≤ predicted | solved: largest true ÷ predicted | "
-    "predicted ÷ true, median | the statement's own spread | holds |",
-    "|---|---|---|---|---|---|---|---|---|---|---|---|",
+    "| case | runs | refused (status) | predicted, median (µm) | true, median (µm) | true, 90th percentile (µm) | "
+    "accepted: true ≤ predicted | accepted: largest true ÷ predicted | solved: true ≤ predicted | solved: largest "
+    "true ÷ predicted | predicted ÷ true, median | the statement's own spread | holds |",
+    "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
 )
 #: The best set-up with each screw's periodic error modelled (conventions §19, the periodic model): its set-up
 #: file, written from the embedded one with ``periodic_model = true`` (:func:`write_periodic_setup`).
@@ -145,7 +145,11 @@ def honest_row(label: str, rows, tight: bool = False) -> tuple[str, bool]:
         holds = bool(solved.size) and float(np.median(1.0 / solved)) <= TIGHTEST
     text = (
         f"| {label} | {len(rows)} | {len(refused)} ({statuses}) | "
-        + (f"{np.median(predicted):.3g} | {np.median(true):.3g} | " if predicted.size else "— | — | ")
+        + (
+            f"{np.median(predicted):.3g} | {np.median(true):.3g} | {np.percentile(true, 90):.3g} | "
+            if predicted.size
+            else "— | — | — | "
+        )
         + f"{within} of {ratios.size} | {ratios.max() if ratios.size else float('nan'):.2f} | "
         f"{int(np.sum(solved <= 1.0))} of {solved.size} | {solved.max() if solved.size else float('nan'):.2f} | "
         f"{np.median(1.0 / solved) if solved.size else float('nan'):.2f} | {_spread(rows):.2f} | "
@@ -179,6 +183,55 @@ def default_rows(honest: dict[str, list[dict[str, object]]]) -> list[dict[str, o
 
 def _median(rows, key: str) -> float:
     return float(np.median([r[key] for r in rows if r.get(key) is not None]))
+
+
+#: Issue 28's targets on the physics: the 90th percentile of the true figure (µm) per case, and the screws' estimates
+#: (each leg's lead within 10 ppm in ≥ 95 % of the legs with 2σ ≤ 10 ppm; each periodic error within 0.3 µm).
+P90_TARGETS = {"C1, the default (physics)": 20.0, f"{BEST} (physics)": 8.0, f"{PERIODIC} (physics)": 8.0}
+LEAD_WITHIN_PPM, PERIODIC_WITHIN_UM, SHARE = 10.0, 0.3, 0.95
+
+
+def _legs(rows, key: str) -> np.ndarray:
+    """Every solved run's per-leg values of ``key`` (runs × 6), empty where no run has them."""
+    return np.array([r[key] for r in rows if r.get(key) is not None]).reshape(-1, 6)
+
+
+def target_lines(results: dict[str, list[dict[str, object]]]) -> list[str]:
+    """Issue 28's figures: each target case's 90th percentile, and each case's screws against the truth."""
+    lines = ["| case | true, 90th percentile (µm) | asked (µm) | holds |", "|---|---|---|---|"]
+    for label, asked in P90_TARGETS.items():
+        p90 = float(np.percentile([r["true_max_um"] for r in results[label] if r.get("true_max_um")], 90))
+        lines.append(f"| {label} | {p90:.3g} | ≤ {asked:g} | {'yes' if p90 <= asked else '**no**'} |")
+    lines += [
+        "",
+        "| case | legs | lead: within 10 ppm | lead: largest error (ppm) | lead: 2σ, median / largest (ppm) | "
+        "periodic: within 0.3 µm | periodic: largest error (µm) | periodic: 2σ, median (µm) | holds |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for label, rows in results.items():
+        lead, lead_sigma = _legs(rows, "lead_error_ppm"), _legs(rows, "lead_sigma_ppm")
+        periodic, periodic_sigma = _legs(rows, "periodic_error_um"), _legs(rows, "periodic_sigma_um")
+        if not lead.size and not periodic.size:
+            continue
+        holds = True
+        text = f"| {label} | {max(lead.size, periodic.size)} | "
+        if lead.size:
+            within = int(np.sum(np.abs(lead) <= LEAD_WITHIN_PPM))
+            holds &= within >= SHARE * lead.size and 2.0 * lead_sigma.max() <= LEAD_WITHIN_PPM
+            text += (
+                f"{within} of {lead.size} | {np.abs(lead).max():.3g} | "
+                f"{2.0 * np.median(lead_sigma):.3g} / {2.0 * lead_sigma.max():.3g} | "
+            )
+        else:
+            text += "— | — | — | "
+        if periodic.size:
+            within = int(np.sum(periodic <= PERIODIC_WITHIN_UM))
+            holds &= within >= SHARE * periodic.size
+            text += f"{within} of {periodic.size} | {periodic.max():.2f} | {2.0 * np.median(periodic_sigma):.2f} | "
+        else:
+            text += "— | — | — | "
+        lines.append(text + f"{'yes' if holds else '**no**'} |")
+    return lines
 
 
 def plot(results: dict[str, list[dict[str, object]]]) -> None:
@@ -328,6 +381,17 @@ def main() -> None:
         *tight_lines,
         "",
         "![predicted against true](accuracy-predicted-vs-true.png)",
+        "",
+        "## Machining accuracy: the 90th percentile, and the screws",
+        "",
+        "Issue 28 asks, on the physics: the 90th percentile of the true figure at most 20 µm for C1 and 8 µm for "
+        f"{BEST}; and with its length standard each leg's lead within {LEAD_WITHIN_PPM:g} ppm of the truth in "
+        f"≥ {SHARE:.0%} of the leg estimates (20 seeds × 6 legs) with a stated 2σ ≤ {LEAD_WITHIN_PPM:g} ppm, and "
+        f"where the periodic error is modelled each within {PERIODIC_WITHIN_UM:g} µm (the distance between the "
+        "estimated and the true error as vectors, amplitude at phase: at least the amplitude's error). The screws' "
+        "rows are every case whose fit estimated them.",
+        "",
+        *target_lines({**honest, **tight}),
         "",
         "## Harmful sources: refused, or still honest?",
         "",

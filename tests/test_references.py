@@ -41,7 +41,7 @@ from calib.setup.budget import ErrorBudget
 from calib.setup.references import SETUPS, Certificate, Mounting, Reference, ReferenceSetup, embedded_setup_text
 from testbed import HardwareOptions, KinematicTwin, draw_true_machine
 from testbed.imperfections import Imperfections, LeadError
-from testbed.lab.evaluation import express_in_gauge, tool_point_errors
+from testbed.lab.evaluation import express_in_gauge, screw_errors, tool_point_errors
 from testbed.lab.references import (
     ScrewCompensated,
     SetupBench,
@@ -339,6 +339,8 @@ def test_the_lead_model_needs_a_length_standard_and_gauge_blocks_give_each_leg(m
     amplitude, _, phase = fit.periodic_um()
     np.testing.assert_allclose(amplitude, periodic[0], rtol=0, atol=1e-3)
     np.testing.assert_allclose(np.angle(np.exp(1j * (phase - periodic[1]))), 0.0, rtol=0, atol=1e-3)
+    held = screw_errors(fit, imperfections.lead)  # a virtual run's summary: each screw against the truth
+    assert np.abs(held.lead_ppm).max() < 0.05 and np.max(held.periodic_um) < 2e-3
     # the calibrated machine carries them to the controller ([controller] lead1…6, lead_sin…, LinuxCNC's COMP_FILEs)
     screws = fit.geometry.screw_compensation
     np.testing.assert_allclose(screws.scales, estimated * 1e-6, rtol=0, atol=1e-14)
@@ -686,6 +688,9 @@ def test_the_periodic_model_identifies_each_screw_s_periodic_error_and_hands_it_
     estimated, sigma = fit.values[columns] * 1e3, fit.standard_errors[columns] * 1e3
     error = estimated - truth
     assert np.all(np.abs(error) < 0.3) and np.all(np.abs(error) < 3.0 * sigma + 0.05), (error, sigma)
+    held = screw_errors(fit, true)  # what a virtual run's summary holds of it: each leg's distance from the truth
+    np.testing.assert_allclose(held.periodic_um, np.hypot(error[:6], error[6:]), rtol=0, atol=1e-9)
+    assert held.lead_ppm is None and np.all(np.array(held.periodic_sigma_um) > 0.0)
     screws = fit.geometry.screw_compensation
     assert screws.scales is None and screws.periodic and screws.pitch == 10.0  # no length standard: no lead
     np.testing.assert_allclose(np.r_[screws.sine, screws.cosine] * 1e3, estimated, rtol=0, atol=1e-8)

@@ -26,6 +26,7 @@ import time
 from collections.abc import Iterator
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 pytest.importorskip("dask.distributed")
@@ -35,7 +36,7 @@ from calib.errors import HexcalError
 from calib.setup.references import ReferenceSetup
 from testbed.lab.study import RESULT_COLUMNS, STUDY_FILE, THREAD_ENVIRONMENT, _check_folder, read_rows, run_study
 from testbed.lab.study_factors import Study, parse_factor, run_seed
-from testbed.lab.study_summary import write_summary
+from testbed.lab.study_summary import flat_row, write_summary
 
 TIMING = {"wall_s", "worker_peak_mb", "worker"}  # where and how fast a run ran, not what it found
 HEXCAL = str(Path(sys.executable).with_name("hexcal"))
@@ -376,26 +377,33 @@ def _smaller_set_up(name: str, per_level: int, path: Path) -> Path:
         "mounting": [table(mounting) for mounting in setup.mountings],
         "square": [table(square) for square in setup.squares],
         "touch": [table(dataclasses.replace(touch, per_level=per_level)) for touch in setup.touches],
+        "periodic_model": True,  # each screw's periodic error estimated: the row holds it against the truth
     }
     path.write_text(_toml.dumps(data))
     return path
 
 
 def test_a_set_up_is_a_study_factor_with_the_plate_s_columns(tmp_path, dask_cluster):
-    # plate+square with a third of its configurations (enough for the six lost motions it estimates, approached both
-    # ways): a shorter run, and a smaller design of its plate to search (C1, 3 heights × 25: made the cell's, so the
-    # driver searches it and the run reads it from the cache)
-    setup = _smaller_set_up("plate+square", 25, tmp_path / "setup.toml")
+    # plate+square with 30 configurations per level (enough for the six lost motions and the screws' periodic errors
+    # it estimates, approached both ways): a shorter run, and a smaller design of its plate to search (C1, 3 heights
+    # × 25: made the cell's, so the driver searches it and the run reads it from the cache)
+    setup = _smaller_set_up("plate+square", 30, tmp_path / "setup.toml")
     study = Study({"setup": [str(setup)], "testbed": ["twin"], "per_plane": [25]}, runs=1, seed=2)
     (row,) = run_study(study, tmp_path / "setups", scheduler=dask_cluster.scheduler_address)
-    assert row["setup"] == str(setup) and row["converged"] and row["error"] == "", row.get("error")
+    assert row["setup"] == str(setup) and row["converged"] and row["error"] == "", (row.get("error"), row["status"])
     assert set(RESULT_COLUMNS) <= set(row)  # one row schema: the plate's columns, what it has no record of empty
     assert row["validation_design_pv_um"] > 100.0  # the plate's line, on its plate: the design model is mm off
     assert not row["parameter_errors_um"]  # no record of them: its unknowns are the set-up's
     assert row["predicted_max_um"] > 0.0 and row["true_max_um"] > 0.0
+    # the screws the fit estimated, per leg against the twin's (the precision profile's 1 µm at a random phase)
+    errors, sigma = np.array(row["periodic_error_um"]), np.array(row["periodic_sigma_um"])
+    assert row["lead_error_ppm"] is None and errors.shape == sigma.shape == (6,)
+    assert np.all(sigma > 0.0) and np.all(errors < 4.0 * sigma + 0.1), (errors, sigma)
+    flat = flat_row(row)
+    assert [flat[f"periodic_error_um_leg{leg}"] for leg in range(1, 7)] == row["periodic_error_um"]
     # most of every touch's configurations (the plate's three heights, the square's two faces), not the plate's alone
-    configurations = sum(25 * len(touch.levels) for touch in ReferenceSetup.load(str(setup)).touches)
-    assert configurations == 125 and 0.8 * configurations < row["configurations_accepted"] <= configurations
+    configurations = sum(30 * len(touch.levels) for touch in ReferenceSetup.load(str(setup)).touches)
+    assert configurations == 150 and 0.8 * configurations < row["configurations_accepted"] <= configurations
 
 
 def test_two_studies_on_one_cluster_keep_their_own_results(tmp_path, dask_cluster):

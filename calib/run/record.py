@@ -32,7 +32,14 @@ from calib.files import json_text, write_text_atomic
 from calib.machine.geometry import Geometry
 from calib.machine.workspace import Workspace
 from calib.run.layout import IDENTIFICATION_FILE, SETTINGS_FILE, SUMMARY_FILE, VALIDATION_FILE
-from calib.run.statement import BallbarCircles, DisplacementErrors, StatementRecord, ToolPointSummary, TrueAccuracy
+from calib.run.statement import (
+    BallbarCircles,
+    DisplacementErrors,
+    ScrewErrors,
+    StatementRecord,
+    ToolPointSummary,
+    TrueAccuracy,
+)
 from calib.setup.budget import ErrorBudget
 from calib.setup.constraints import ConstraintOperator
 
@@ -63,6 +70,7 @@ _READERS = {
     "tuple": lambda value: tuple(value or ()),
     "DisplacementErrors": DisplacementErrors.from_dict,
     "ToolPointSummary": ToolPointSummary.from_dict,
+    "ScrewErrors": ScrewErrors.from_dict,
 }
 
 
@@ -228,6 +236,8 @@ class Evaluation:
         The same as the accuracy statement's prediction, true.
     ballbar : dict of str to BallbarCircles
         Per plane (``xy``, ``yz``, ``zx``) the circular deviations (ISO 230-4). Traces in the run's ``ballbar/``.
+    screw_errors : ScrewErrors or None
+        Each screw's identified lead and periodic error against the virtual machine's (a fit that estimated them).
     """
 
     # in the order summary.json has them, but the two the record writes elsewhere (true_values_mm, accuracy.true)
@@ -243,6 +253,7 @@ class Evaluation:
     approach_comparison_twin: tuple[dict, ...] | None = None
     tool_point_error_um: ToolPointSummary | None = None
     ballbar: dict[str, BallbarCircles] = dataclasses.field(default_factory=dict)
+    screw_errors: ScrewErrors | None = None
     true_values_mm: dict[str, float] = dataclasses.field(default_factory=dict)
     accuracy_true: TrueAccuracy | None = None
 

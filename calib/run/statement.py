@@ -5,8 +5,9 @@ objects: the statement (:class:`StatementRecord`: where it is claimed, what it i
 what the error model predicts), and a virtual run's truth — the same statistics true
 (:class:`TrueAccuracy`), the tool-point errors over the working volume
 (:class:`ToolPointSummary`), the displacement errors of the workspace moves
-(:class:`DisplacementErrors`) and the ballbar's circular deviations per plane
-(:class:`BallbarCircles`). Each is read by attribute, its unit in its name, and written
+(:class:`DisplacementErrors`), the ballbar's circular deviations per plane
+(:class:`BallbarCircles`) and each screw's identified lead and periodic error against its own
+(:class:`ScrewErrors`). Each is read by attribute, its unit in its name, and written
 and read by its own ``to_dict``/``from_dict`` under the keys ``summary.json`` has always had.
 """
 
@@ -164,3 +165,31 @@ class BallbarCircles:
     @classmethod
     def from_dict(cls, data: dict[str, float | None]) -> BallbarCircles:
         return cls(**{f.name: data.get(f.name) for f in dataclasses.fields(cls)})
+
+
+@dataclasses.dataclass(frozen=True)
+class ScrewErrors:
+    """Each leg's identified screw against the virtual machine's own (a fit that estimated the screws), per leg.
+
+    ``summary.json``'s ``screw_errors``. Attributes, each (6,) legs 1–6 or None where the fit did not estimate it:
+
+    lead_ppm, lead_sigma_ppm : tuple of float
+        The identified lead scale less the true one, ppm of travel, and the fit's 1σ of it.
+    periodic_um, periodic_sigma_um : tuple of float
+        The distance between the identified and the true periodic error as vectors (amplitude at phase,
+        conventions §19), µm — at least the amplitude's error — and the fit's 1σ of the amplitude.
+    """
+
+    lead_ppm: tuple[float, ...] | None = None
+    lead_sigma_ppm: tuple[float, ...] | None = None
+    periodic_um: tuple[float, ...] | None = None
+    periodic_sigma_um: tuple[float, ...] | None = None
+
+    def to_dict(self) -> dict[str, list[float]]:
+        return {f.name: list(value) for f in dataclasses.fields(self) if (value := getattr(self, f.name)) is not None}
+
+    @classmethod
+    def from_dict(cls, data: dict[str, list[float]] | None) -> ScrewErrors | None:
+        if not data:
+            return None
+        return cls(**{f.name: tuple(map(float, data[f.name])) for f in dataclasses.fields(cls) if f.name in data})

@@ -514,7 +514,8 @@ def run_commissioning(
         ballbar = ballbar_check(truth, models, cold, folder, bar, rng=settings.seed, points=points, screws=screws)
         wall["ballbar"] = time.perf_counter() - tick
         tick = time.perf_counter()
-        evaluation = evaluate(truth, None if setup else plan.design, identification, lost, comparison, volume, ballbar)
+        design = None if setup else plan.design
+        evaluation = evaluate(truth, design, identification, lost, comparison, volume, ballbar, imperfections.lead)
         wall["evaluation"] += time.perf_counter() - tick
         return evaluation
 

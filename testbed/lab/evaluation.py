@@ -27,9 +27,9 @@ from calib.machine.statics import Payload
 from calib.machine.workspace import Workspace
 from calib.run.procedure import ProcedureSettings
 from calib.run.record import Evaluation
-from calib.run.statement import BallbarCircles, DisplacementErrors, ToolPointSummary, TrueAccuracy
+from calib.run.statement import BallbarCircles, DisplacementErrors, ScrewErrors, ToolPointSummary, TrueAccuracy
 
-from ..imperfections import Imperfections
+from ..imperfections import Imperfections, LeadError
 from .at_use import MachineState
 
 #: The truth's grid at least, per axis (a coarser one misses what a part meets: issue 27).
@@ -262,6 +262,21 @@ def volume_check(
     return ToolPointErrors(poses=poses, errors=worst, turns=turns, axis_maxima=maxima, conditions=conditions)
 
 
+def screw_errors(identification: IdentificationResult, lead: LeadError) -> ScrewErrors | None:
+    """Each screw the fit estimated against the virtual machine's ``lead`` (None: the fit estimated none)."""
+    leads, periodic = identification.lead_ppm(), identification.periodic_um()
+    if leads is None and periodic is None:
+        return None
+    errors = {}
+    if leads is not None:
+        errors.update(lead_ppm=tuple(leads[0] - lead.scale_ppm), lead_sigma_ppm=tuple(leads[1]))
+    if periodic is not None:
+        amplitude, sigma, phase = periodic
+        apart = np.abs(amplitude * np.exp(1j * phase) - lead.periodic_um * np.exp(1j * lead.phase_rad))
+        errors.update(periodic_um=tuple(apart), periodic_sigma_um=tuple(sigma))
+    return ScrewErrors(**{name: tuple(map(float, values)) for name, values in errors.items()})
+
+
 def evaluate(
     truth: Geometry,
     design: Design | None,
@@ -270,11 +285,13 @@ def evaluate(
     approach_comparison: Sequence[dict] | None = None,
     volume: ToolPointErrors | None = None,
     ballbar: dict[str, BallbarCircles] | None = None,
+    lead: LeadError | None = None,
 ) -> Evaluation:
     """A run's identification against its truth (the truth in its gauge, legs approached extending).
 
     ``volume``: the run's :func:`volume_check`, summarised into the evaluation;
-    ``ballbar``: its circular tests (:func:`testbed.lab.ballbar.ballbar_check`). ``design`` None: a
+    ``ballbar``: its circular tests (:func:`testbed.lab.ballbar.ballbar_check`); ``lead``: the virtual
+    machine's screws, held against what the fit estimated of them (:func:`screw_errors`). ``design`` None: a
     set-up's run, whose parameters are the set-up's unknowns (the truth holds the machine's): the
     volume and the ballbar alone.
     """
@@ -283,6 +300,7 @@ def evaluate(
         "tool_point_error_um": volume.summary() if volume is not None else None,
         "accuracy_true": volume.accuracy() if volume is not None else None,
         "ballbar": dict(ballbar or {}),
+        "screw_errors": screw_errors(identification, lead) if lead is not None else None,
     }
     if design is None:
         return Evaluation(**known)

@@ -31,6 +31,7 @@ from calib.checks.ballbar import PLANES
 from calib.errors import HexcalError
 from calib.files import json_text, write_text_atomic
 from calib.run.record import Evaluation, RunRecord
+from calib.run.statement import ScrewErrors
 
 from .study_factors import Study, is_profile_key
 
@@ -97,7 +98,9 @@ RESULT_COLUMNS = (
     *(f"ballbar_{plane}_um" for plane in PLANES),
     *(f"ballbar_{plane}_truth_um" for plane in PLANES),
     *("residual_rms_um", "residual_over_budget", "predicted_se_median_um", "predicted_se_max_um"),
-    *("configurations_accepted", "parameter_errors_um", "standard_errors_um", "error"),
+    *("configurations_accepted", "parameter_errors_um", "standard_errors_um"),
+    *("lead_error_ppm", "lead_sigma_ppm", "periodic_error_um", "periodic_sigma_um"),  # per leg, the screws estimated
+    "error",
 )
 
 
@@ -107,6 +110,14 @@ def _in_columns(values: dict[str, object]) -> dict[str, object]:
     if unknown:
         raise ValueError(f"a study row has no columns {unknown}")
     return {column: values.get(column) for column in RESULT_COLUMNS}
+
+
+def _screw_columns(screws: ScrewErrors | None) -> dict[str, list[float] | None]:
+    """The screws' columns of a row: each leg's error and σ as lists (None: not estimated)."""
+    names = {"lead_error_ppm": "lead_ppm", "lead_sigma_ppm": "lead_sigma_ppm"}
+    names |= {"periodic_error_um": "periodic_um", "periodic_sigma_um": "periodic_sigma_um"}
+    values = {column: getattr(screws, field) if screws is not None else None for column, field in names.items()}
+    return {column: list(value) if value is not None else None for column, value in values.items()}
 
 
 def result_row(record: RunRecord) -> dict[str, object]:
@@ -133,6 +144,7 @@ def result_row(record: RunRecord) -> dict[str, object]:
         "predicted_se_median_um": float(np.median(sigma)) if sigma else None,
         "predicted_se_max_um": float(np.max(sigma)) if sigma else None,
         "parameter_errors_um": dict(evaluation.parameter_errors_um),
+        **_screw_columns(evaluation.screw_errors),
         "error": "",
     }
     return _in_columns(row)
