@@ -35,6 +35,7 @@ from calib.estimation.setup_fit import assess_setup
 from calib.estimation.use import UseConditions
 from calib.machine.parameters import PARAMETER_NAMES
 from calib.machine.workspace import Workspace
+from calib.run.contents import RunContents
 from calib.run.procedure import run_procedure
 from calib.run.setup_procedure import SETUP_BAND, SetupVisits
 from calib.setup.budget import ErrorBudget
@@ -649,6 +650,13 @@ def test_one_report_serves_a_set_up_run_with_the_plate_s_verdict(setup_twin_run)
     assert fit["chi2_null"]["dof"] == summary["dof"]
     assert said[3].startswith("- worst rows: largest normalised residuals: row ") and " on plate at " in said[3]
     assert any(line.startswith("- signature of the legs' extensions: χ² = ") for line in said)
+    # a signature the model's unknowns hold in full (a lead model's own lead) is said not tested, not as a χ² of 0
+    contents = RunContents.load(run)
+    held = [dataclasses.replace(test, statistic=0.0, dof=0, p=1.0) for test in contents.identification.signatures]
+    ident = dataclasses.replace(contents.identification, signatures=held)
+    contents = dataclasses.replace(contents, identification=ident)
+    untested = [line for line in calib.run.report._verdict_lines(contents) if line.startswith("- signature of ")]
+    assert untested and all(line.endswith(": not tested, the model's unknowns hold all of it") for line in untested)
     predicted = summary["accuracy"]["predicted"]["max_um"]
     assert said[-1].startswith(f"- accuracy over the working volume: predicted {predicted:.3g} µm against the")
     assert "![residuals](residuals.png)" in verdict and (run / "residuals.png").is_file()

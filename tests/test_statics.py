@@ -16,14 +16,17 @@ import pytest
 from calib import Geometry, forward_kinematics, inverse_kinematics, point_positions
 from calib.acquisition.measurements import MeasurementWriter, read_measurements
 from calib.design import cached_design
+from calib.design.mixed import design_rows
 from calib.estimation.identification import identify
 from calib.estimation.use import UseConditions
 from calib.machine.statics import GRAVITY, leg_deflections, leg_forces
 from calib.machine.workspace import Workspace
 from calib.run.procedure import run_procedure
 from calib.setup.budget import ErrorBudget
+from calib.setup.references import SETUPS
 from testbed import HardwareOptions, KinematicTwin, PhysicsMachine, draw_true_machine
 from testbed.imperfections import Imperfections
+from testbed.lab.references import draw_true_references, measure_on_twin
 from testbed.model import carried_payload
 from testbed.profiles import Profile
 
@@ -32,6 +35,10 @@ from testbed.profiles import Profile
 def precision() -> Imperfections:
     """The "precision" profile's compliance alone: gravity on, 100 N/µm legs, 100 kg platform, 40 kg spindle."""
     return Imperfections(name="compliance only", compliance=Profile.load("precision").resolve(0).compliance)
+
+
+#: Quiet sensing: 0.1 µm indicators, no resolution, flat references, exact encoders.
+QUIET = HardwareOptions(indicator_noise=1e-4, indicator_resolution=0.0, flatness=0.0, encoder_resolution=0.0)
 
 
 @pytest.fixture(scope="module")
@@ -122,36 +129,53 @@ def test_a_pose_where_the_legs_cannot_hold_a_load_is_named(design, precision):
 
 
 @pytest.mark.slow
-def test_the_fit_takes_the_load_on_the_machine_it_found(design, truth, precision, tmp_path):
-    """A loaded machine's readings (encoders longer than the legs by the truth's statics) and a budget of 0.1 µm:
-    the design's joints, millimetres off the truth's, put each leg's force a percent off — 0.2–0.3 µm of a 20 µm
-    sag, which χ² sees. The fit made again with the forces on the machine its first pass found reads the load as
-    the truth's, and finds the machine the unloaded readings give."""
-    plan = cached_design(design, "C1", 3, 60)
-    quiet = HardwareOptions(indicator_noise=1e-4, indicator_resolution=0.0, flatness=0.0, encoder_resolution=0.0)
-    with MeasurementWriter(tmp_path / "m.csv", plan.operator.n_equations) as writer:
-        run_procedure(KinematicTwin(truth, quiet, rng=0), plan, writer)
-    rigid = read_measurements(tmp_path / "m.csv")
-    payload = carried_payload(truth, precision)
-    poses = forward_kinematics(truth, rigid.dq).poses
-    loaded = dataclasses.replace(rigid, dq=rigid.dq + leg_deflections(truth, poses, payload))
+def _takes_the_load_on_the_machine_it_found(design, rigid, loaded, payload, **options) -> None:
+    """The two-pass fit of ``loaded`` rows (``rigid``'s encoders lengthened by the truth's statics) against the fits
+    of ``rigid`` and of ``loaded`` on the design's forces: a budget of 0.1 µm, so χ² sees a percent of the sag."""
     exact = {"indicator_resolution": 0.0, "flatness": 0.0, "encoder_resolution": 0.0, "lost_motion": 0.0}
     budget = ErrorBudget(indicator_noise=1e-4, lead_ppm=0.0, lead_periodic=0.0, thermal_drift=0.0, **exact)
     declared = UseConditions(lost_motion=0.0, payload=payload)
-    unloaded = identify(design, rigid, budget=budget, use=UseConditions(lost_motion=0.0))
-    on_design = identify(design, loaded, budget=budget, use=declared, statics=design)
-    found = identify(design, loaded, budget=budget, use=declared)
+    unloaded = identify(design, rigid, budget=budget, use=UseConditions(lost_motion=0.0), **options)
+    on_design = identify(design, loaded, budget=budget, use=declared, statics=design, **options)
+    found = identify(design, loaded, budget=budget, use=declared, **options)
     assert on_design.chi2 > 2.0 * unloaded.chi2  # the design's forces leave the load's error in the residual
     assert found.chi2 == pytest.approx(unloaded.chi2, rel=0.1)
     # the second pass is the fit on the rigid machine the first found (not on its loaded equivalent)
     names = tuple(n for n in on_design.parameters if n in design.parameter_names)
     values = np.array([dict(zip(on_design.parameters, on_design.values, strict=True))[n] for n in names])
-    again = identify(
-        design, loaded, budget=budget, use=declared, statics=Geometry.from_parameters(values, design, names)
-    )
+    machine = Geometry.from_parameters(values, design, names)
+    again = identify(design, loaded, budget=budget, use=declared, statics=machine, **options)
     np.testing.assert_array_equal(found.values, again.values)
 
     def off(fit) -> float:  # mm: the largest parameter's distance from what the unloaded readings give
         return float(np.abs(fit.values - unloaded.values).max())
 
     assert found.parameters == unloaded.parameters and off(found) < 0.5 * off(on_design)
+
+
+def test_the_fit_takes_the_load_on_the_machine_it_found(design, truth, precision, tmp_path):
+    """A loaded machine's readings (encoders longer than the legs by the truth's statics): the design's joints,
+    millimetres off the truth's, put each leg's force a percent off — 0.2–0.3 µm of a 20 µm sag, which χ² sees. The
+    fit made again with the forces on the machine its first pass found reads the load as the truth's, and finds the
+    machine the unloaded readings give."""
+    plan = cached_design(design, "C1", 3, 60)
+    with MeasurementWriter(tmp_path / "m.csv", plan.operator.n_equations) as writer:
+        run_procedure(KinematicTwin(truth, QUIET, rng=0), plan, writer)
+    rigid = read_measurements(tmp_path / "m.csv")
+    payload = carried_payload(truth, precision)
+    poses = forward_kinematics(truth, rigid.dq).poses
+    loaded = dataclasses.replace(rigid, dq=rigid.dq + leg_deflections(truth, poses, payload))
+    _takes_the_load_on_the_machine_it_found(design, rigid, loaded, payload)
+
+
+@pytest.mark.slow
+def test_a_set_up_s_fit_takes_the_load_on_the_machine_it_found(design, truth, precision):
+    """The same of a set-up's fit (plate+square, its references exact): one pipeline, one two-pass fit."""
+    setup = SETUPS["plate+square"]
+    setup = dataclasses.replace(setup, references=tuple(dataclasses.replace(r, flatness=0.0) for r in setup.references))
+    references = draw_true_references(setup, design, truth, 0)
+    rigid = measure_on_twin(truth, design, references, design_rows(design, setup, 0), QUIET, Imperfections(), 0)
+    payload = carried_payload(truth, precision)
+    poses = forward_kinematics(truth, rigid.dq).poses
+    loaded = dataclasses.replace(rigid, dq=rigid.dq + leg_deflections(truth, poses, payload))
+    _takes_the_load_on_the_machine_it_found(design, rigid, loaded, payload, setup=setup)
