@@ -2,7 +2,7 @@
 
 Run from the repository root with the project installed::
 
-    .venv/bin/python docs/accuracy.py            # 25–35 minutes on 2 cores (2026-12-21); resumable
+    .venv/bin/python docs/accuracy.py            # 35–45 minutes on 2 cores (2026-12-22); resumable
 
 Each case commissions seeds 200–219 (``plain_seeds`` from 200: the same true machines in
 every case, none the suite uses) with the ``precision`` profile unless it says otherwise,
@@ -67,6 +67,20 @@ HONEST_HEADER = (
 #: file, written from the embedded one with ``periodic_model = true`` (:func:`write_periodic_setup`).
 PERIODIC_SETUP = RUNS / f"{BEST}+periodic.toml"
 PERIODIC = f"{BEST} with the periodic model"
+#: The same with the drift model besides (conventions §19): each leg's drift over the session estimated.
+DRIFT_SETUP = RUNS / f"{BEST}+periodic+drift.toml"
+DRIFT = f"{BEST} with the periodic and drift models"
+#: A long session: the precision machine read by hand for about 4 h in a shop drifting 0.5 K/h (its class declared
+#: so); its statement is over the default tolerance, so the case holds it to 100 µm, its honesty the question.
+FOUR_HOURS = DOCS / "profiles" / "four-hour-session.toml"
+LONG = {
+    f"{name}, a 4-hour session at 0.5 K/h (twin)": (
+        {"testbed": ["twin"], "setup": [str(path)], "profile": [str(FOUR_HOURS)], "tolerance_um": [100.0]},
+        SEEDS,
+        FIRST_SEED,
+    )
+    for name, path in ((PERIODIC, PERIODIC_SETUP), (DRIFT, DRIFT_SETUP))
+}
 #: C3 and the other embedded set-ups on the physics: how much larger than the truth the statement is (≤ 1.6 asked);
 #: and the best set-up with the periodic model.
 TIGHT = {
@@ -79,6 +93,7 @@ TIGHT = {
         f"{PERIODIC} ({testbed})": ({"testbed": [testbed], "setup": [str(PERIODIC_SETUP)]}, SEEDS, FIRST_SEED)
         for testbed in ("physics", "twin")
     },
+    f"{DRIFT} (physics)": ({"testbed": ["physics"], "setup": [str(DRIFT_SETUP)]}, SEEDS, FIRST_SEED),
 }
 #: Harmful sources: every run either refused as model-inadequate or true ≤ 1.5× predicted.
 HARMFUL = {
@@ -286,13 +301,16 @@ def refusals() -> list[str]:
 
 
 def write_periodic_setup() -> None:
-    """The best set-up's file with ``periodic_model = true``: the embedded one's text, the flag added."""
+    """The best set-up's files with ``periodic_model = true``, and with ``drift_model = true`` besides: the embedded
+    one's text, the flags added."""
     import calib.setups
 
     text = (Path(calib.setups.__file__).parent / f"{BEST}.toml").read_text(encoding="utf-8")
     rest = text.split("\n", 1)[1]  # its first line is its name
     PERIODIC_SETUP.parent.mkdir(parents=True, exist_ok=True)
     PERIODIC_SETUP.write_text(f'name = "{BEST}+periodic"\nperiodic_model = true\n{rest}', encoding="utf-8")
+    flags = "periodic_model = true\ndrift_model = true"
+    DRIFT_SETUP.write_text(f'name = "{BEST}+periodic+drift"\n{flags}\n{rest}', encoding="utf-8")
 
 
 def periodic_line(honest: dict, tight: dict) -> str:
@@ -322,18 +340,49 @@ def periodic_line(honest: dict, tight: dict) -> str:
     )
 
 
+def _lead_bias(rows) -> str:
+    """The leads' errors over a case's runs: their median over legs and runs, and the spread within a run."""
+    errors = _legs(rows, "lead_error_ppm")
+    return f"{np.median(errors):+.2g} ppm (within a run {np.median(np.std(errors, axis=1)):.2g} ppm)"
+
+
+def drift_line(tight: dict, long: dict) -> str:
+    """What the drift model changes, from the runs: the leads' bias, the true figure."""
+    pairs = [
+        ("on the physics", tight[f"{PERIODIC} (physics)"], tight[f"{DRIFT} (physics)"]),
+        ("over 4 h on the twin", *long.values()),
+    ]
+    parts = [
+        f"{where}, the leads' error {_lead_bias(without)} → {_lead_bias(with_)}, true "
+        f"{_median(without, 'true_max_um'):.3g} → {_median(with_, 'true_max_um'):.3g} µm and predicted "
+        f"{_median(without, 'predicted_max_um'):.3g} → "
+        f"{_median(with_, 'predicted_max_um'):.3g} µm (medians)"
+        for where, without, with_ in pairs
+    ]
+    thermal = Profile.load(FOUR_HOURS).resolve(FIRST_SEED).thermal
+    rate = thermal.cte_ppm_per_k * thermal.ambient_k_per_hour  # ppm of a leg's length per hour of the session
+    return (
+        f"- The drift model on {BEST} with the periodic model: {'; '.join(parts)}. The leads are held to the "
+        "screws' at the shop's reference temperature, machine time 0: in the long session the legs expand by "
+        f"{thermal.cte_ppm_per_k:g} ppm/K × {thermal.ambient_k_per_hour:g} K/h = {rate:.3g} ppm of their length an "
+        "hour, so the lead the machine had at the session's mean time is that much more for each hour to it."
+    )
+
+
 def main() -> None:
     started = time.perf_counter()
     Profile.load(UNEVEN_THERMAL)  # a profile that cannot be read is an error now
     write_periodic_setup()
     honest = {label: _run(label, *case) for label, case in HONEST.items()}
     tight = {label: _run(label, *case) for label, case in TIGHT.items()}
+    long = {label: _run(label, *case) for label, case in LONG.items()}
     harmful = {label: _run(label, *case) for label, case in HARMFUL.items()}
     plot({**honest, **tight})
     honest_lines, honest_holds = zip(*(honest_row(label, rows) for label, rows in honest.items()), strict=True)
     tight_lines, _ = zip(*(honest_row(label, rows, tight=True) for label, rows in tight.items()), strict=True)
+    long_lines, _ = zip(*(honest_row(label, rows) for label, rows in long.items()), strict=True)
     harmful_lines, harmful_holds = zip(*(harmful_row(label, rows) for label, rows in harmful.items()), strict=True)
-    everything = {**honest, **tight, **harmful}
+    everything = {**honest, **tight, **long, **harmful}
     default = default_rows(honest)
     lines = [
         "# Accuracy you can trust: the statement against the truth, at use",
@@ -391,7 +440,18 @@ def main() -> None:
         "estimated and the true error as vectors, amplitude at phase: at least the amplitude's error). The screws' "
         "rows are every case whose fit estimated them.",
         "",
-        *target_lines({**honest, **tight}),
+        *target_lines({**honest, **tight, **long}),
+        "",
+        "## A long session: the heat while measuring",
+        "",
+        f"The precision machine read by hand over about 4 h in a shop drifting 0.5 K/h (`{FOUR_HOURS.name}`, its "
+        "class declared so; 25 s a configuration), the statement held to 100 µm: the honesty rule as above. With "
+        "the drift model each leg's drift over the session is estimated (conventions §19).",
+        "",
+        *HONEST_HEADER,
+        *long_lines,
+        "",
+        drift_line(tight, long),
         "",
         "## Harmful sources: refused, or still honest?",
         "",

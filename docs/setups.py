@@ -2,7 +2,10 @@
 
 Run from the repository root with the project installed::
 
-    .venv/bin/python docs/setups.py            # about 20 minutes on 2 cores; finished cases are read back
+    .venv/bin/python docs/setups.py            # about 25 minutes on 2 cores; finished cases are read back
+
+The realistic machine comes first: docs/accuracy.py's physics cases (read back from ``runs/accuracy/``, or run)
+and the best set-up's runs with each source removed (:data:`LIMITS`).
 
 For each set-up (:data:`calib.setup.references.SETUPS`, and variants with 1 µm references and with exact
 screws), the configurations of ``calib.design.mixed.design_rows`` (one design over all the set-up's
@@ -259,8 +262,90 @@ def diagnose(machine: Geometry, rows: list[dict[str, float]]) -> str:
     )
 
 
+#: What limits the best set-up on the physics: each source removed from the machine in turn (the run still
+#: declares the profile's class), seeds 200–204 (:data:`LIMIT_SEEDS`), label → the profile's keys overridden.
+LIMITS = {
+    "as built (precision)": {},
+    "no heat (shop and screws)": {"thermal.ambient_k_per_hour": 0.0, "thermal.heating_um_per_mm_s": 0.0},
+    "exact joints": {"joints.axis_offset_sd_um": 0.0, "joints.eccentricity_sd_um": 0.0},
+    "no play": {"backlash.lost_motion_um": 0.0},
+    "exact screws": {"lead.scale_sd_ppm": 0.0, "lead.periodic_um": 0.0},
+}
+LIMIT_SEEDS = 5
+
+
+def _p90(rows) -> float:
+    return float(np.percentile([r["true_max_um"] for r in rows if r.get("true_max_um")], 90))
+
+
+def realistic_lines() -> list[str]:
+    """Every embedded set-up on the physics with the ``precision`` profile (docs/accuracy.py's runs, read back or
+    run), and what limits the best: its runs with each source removed."""
+    import accuracy  # docs/accuracy.py: its cases and its runs' folder, so that a run is made once for both pages
+
+    accuracy.write_periodic_setup()
+    everything = {**accuracy.HONEST, **accuracy.TIGHT}
+    cases = {label: case for label, case in everything.items() if label.endswith("(physics)")}
+    rows = {label: accuracy._run(label, *case) for label, case in cases.items()}
+    lines = [
+        "| set-up (physics, `precision`) | runs | refused | predicted, median (µm) | true, median (µm) | "
+        "true, 90th percentile (µm) |",
+        "|---|---|---|---|---|---|",
+    ]
+    for label, found in rows.items():
+        refused = sum(not r.get("accepted") for r in found)
+        lines.append(
+            f"| {label.removesuffix(' (physics)')} | {len(found)} | {refused} | "
+            f"{accuracy._median(found, 'predicted_max_um'):.3g} | {accuracy._median(found, 'true_max_um'):.3g} | "
+            f"{_p90(found):.3g} |"
+        )
+    best = min(rows, key=lambda label: _p90(rows[label]))
+    setup = cases[best][0]["setup"]
+    lines += [
+        "",
+        f"What limits the best, {best.removesuffix(' (physics)')}: the same runs (seeds {accuracy.FIRST_SEED}–"
+        f"{accuracy.FIRST_SEED + LIMIT_SEEDS - 1}) with one source removed from the machine, its class still "
+        "declared (so the statement stays; the truth shows what the source costs).",
+        "",
+        "| machine | runs | true, median (µm) | true, largest (µm) | predicted, median (µm) |",
+        "|---|---|---|---|---|",
+    ]
+    medians = {}
+    for label, overrides in LIMITS.items():
+        factors = {"testbed": ["physics"], "setup": setup, **{key: [value] for key, value in overrides.items()}}
+        found = accuracy._run(f"limits of the best set-up: {label}", factors, LIMIT_SEEDS)
+        true = [r["true_max_um"] for r in found if r.get("true_max_um")]
+        medians[label] = float(np.median(true))
+        lines.append(
+            f"| {label} | {len(found)} | {np.median(true):.3g} | {np.max(true):.3g} | "
+            f"{accuracy._median(found, 'predicted_max_um'):.3g} |"
+        )
+    # the payload cannot be removed while it is declared (the fit would take off a sag that is not there): the
+    # kinematic twin of the same machines, which carries and declares none, stands for it
+    twin = best.replace("(physics)", "(twin)")
+    found = [r for r in accuracy._run(twin, *everything[twin]) if r["run"] < LIMIT_SEEDS]
+    true = [r["true_max_um"] for r in found if r.get("true_max_um")]
+    lines.append(
+        f"| no payload (the kinematic twin of the same machines, none declared) | {len(found)} | "
+        f"{np.median(true):.3g} | {np.max(true):.3g} | {accuracy._median(found, 'predicted_max_um'):.3g} |"
+    )
+    medians["no payload"] = float(np.median(true))
+    built = medians.pop("as built (precision)")
+    order = sorted(medians, key=medians.get)
+    lines += [
+        "",
+        f"The best on the physics is {best.removesuffix(' (physics)')}, {_p90(rows[best]):.3g} µm at the 90th "
+        f"percentile (median {accuracy._median(rows[best], 'true_max_um'):.3g} µm). Removed one at a time, the "
+        "sources cost (the median as built less the median without): "
+        + ", ".join(f"{label} {built - medians[label]:+.2g} µm" for label in order)
+        + f"; no one source removed takes the median below {min(medians.values()):.2g} µm.",
+    ]
+    return lines
+
+
 def main() -> None:
     machine = Geometry.load("pmc-design")
+    realistic = realistic_lines()
     mc_lines, mc = monte_carlo(machine)
     diagnosis = diagnose(machine, mc["plate+square"])
     lines, medians = [], {}
@@ -298,6 +383,16 @@ def main() -> None:
         "(conventions §19), at use: the declared screws, the declared heat (5 µm/h) over a 1 h working period, a "
         "100 mm tool, no play; then the Monte Carlo against the virtual machine, its statement declared for the "
         "machine it measures.",
+        "",
+        "## On the realistic machine",
+        "",
+        "The physics testbed with the `precision` profile (screws of class P1, joints to ±10 µm, a shop's 0.2 K/h, "
+        "5 µm of play, the 141 kg payload), seeds 200–219, each run declaring its profile's class: the figures of "
+        "`docs/accuracy.md` (its runs), the 90th percentile of the true figure beside the medians.",
+        "",
+        *realistic,
+        "",
+        "## Predicted, by the error model",
         "",
         "| set-up | variant | equations / unknowns | max_um (95 %) | largest 1σ | X | Y | Z |",
         "|---|---|---|---|---|---|---|---|",

@@ -25,6 +25,7 @@ from calib.estimation.accuracy import LEAD_SCALES, PERIODIC_TERMS
 from calib.estimation.identification import identify
 from calib.estimation.observability import STRUCTURAL_GAUGE
 from calib.estimation.reference_equations import (
+    DRIFT_RATES,
     SetupRows,
     reference_jacobian,
     reference_values,
@@ -41,7 +42,7 @@ from calib.run.setup_procedure import SETUP_BAND, SetupVisits
 from calib.setup.budget import ErrorBudget
 from calib.setup.references import SETUPS, Certificate, Mounting, Reference, ReferenceSetup, embedded_setup_text
 from testbed import HardwareOptions, KinematicTwin, draw_true_machine
-from testbed.imperfections import Imperfections, LeadError
+from testbed.imperfections import Imperfections, LeadError, ThermalGrowth
 from testbed.lab.evaluation import express_in_gauge, screw_errors, tool_point_errors
 from testbed.lab.references import (
     ScrewCompensated,
@@ -51,6 +52,7 @@ from testbed.lab.references import (
     measure_on_twin,
     with_certificates,
 )
+from testbed.profiles import Profile
 
 
 @pytest.fixture(scope="module")
@@ -284,13 +286,16 @@ EXACT = ErrorBudget(
 )
 
 
-def _measure(machine, truth, setup, seed, lead=None, sensing=None, periodic=None):
-    """``periodic``: each screw's periodic error, (amplitude µm, phase rad) of (6,) each."""
+def _measure(machine, truth, setup, seed, lead=None, sensing=None, periodic=None, drift=None):
+    """``periodic``: each screw's periodic error, (amplitude µm, phase rad) of (6,) each; ``drift``: each leg's
+    drift (6,) µm/h, over a session timed as the precision profile's (dwells, table changes, mountings)."""
     options = sensing or HardwareOptions.ideal()
     references = draw_true_references(setup, machine, truth, seed)
     amplitude, phase = (np.zeros(6), np.zeros(6)) if periodic is None else periodic
     screws = LeadError(np.zeros(6) if lead is None else lead, amplitude, 10.0, phase)
-    imperfections = Imperfections(lead=screws)
+    thermal = ThermalGrowth(drift_um_per_hour=np.zeros(6) if drift is None else drift)
+    timing = Profile.load("precision").resolve(0).timing if drift is not None else Imperfections().timing
+    imperfections = Imperfections(lead=screws, thermal=thermal, timing=timing)
     data = measure_on_twin(truth, machine, references, design_rows(machine, setup, seed), options, imperfections, seed)
     return references, data, imperfections
 
@@ -358,6 +363,38 @@ def test_the_lead_model_needs_a_length_standard_and_gauge_blocks_give_each_leg(m
     table = fit.geometry.screw_table  # as LinuxCNC's tables interpolate it: 8.4 entries per screw lead
     assert 0.0 < table.table_residual() < 0.25e-3 and worst(table) < 1.0
     assert worst(None) > 10.0
+
+
+@pytest.mark.slow
+def test_the_drift_model_takes_the_legs_drift_off_the_leads_and_the_machine(machine):
+    """Exact data of plate+square+gauge-blocks over a session (about 1.8 h of machine time) on a twin whose legs
+    drift, each at its own rate: without the drift model the drift reads as lead (tens of ppm) and geometry; with it
+    (``drift_model = true``) each leg's rate is found, and the leads and the machine are the truth's."""
+    setup = _exact(SETUPS["plate+square+gauge-blocks"])
+    truth = draw_true_machine(machine, 7)
+    lead, drift = np.array([30.0, -20.0, 10.0, 0.0, -10.0, 20.0]), np.array([4.0, -3.0, 6.0, 2.0, -5.0, 1.0])
+    _, data, imperfections = _measure(machine, truth, setup, 7, lead, drift=drift)
+    assert np.ptp(data.time) > 3600.0
+    plain = identify(machine, data, setup=setup, budget=EXACT)
+    modelled = dataclasses.replace(setup, drift_model=True)
+    fit = identify(machine, data, setup=modelled, budget=EXACT)
+    assert fit.converged and fit.chi2 < 10.0 < plain.chi2  # the drift explained, to the model floor's σ of 1 nm
+    rates = np.array([fit.values[fit.parameters.index(name)] for name in DRIFT_RATES]) * 1e3
+    np.testing.assert_allclose(rates, drift, rtol=0, atol=0.01)
+    assert [fit.unit(name) for name in DRIFT_RATES] == ["mm/h"] * 6
+    assert np.abs(screw_errors(fit, imperfections.lead).lead_ppm).max() < 0.1
+    assert np.abs(screw_errors(plain, imperfections.lead).lead_ppm).max() > 5.0
+    expected = express_in_gauge(truth, machine, STRUCTURAL_GAUGE)
+    names = [n for n in fit.parameters if n in PARAMETER_NAMES and not n.startswith("q_off")]
+    assert np.abs(fit.values[[fit.parameters.index(n) for n in names]] - expected.parameters(names)).max() < 1e-4
+    # the leg offsets are the legs' at the session's mean time: the drift since machine time 0 in them
+    offsets = [fit.parameters.index(f"q_off{leg}") for leg in range(1, 7)]
+    at_mean = expected.leg_offsets + drift * 1e-3 * data.time.mean() / 3600.0
+    np.testing.assert_allclose(fit.values[offsets], at_mean, rtol=0, atol=1e-4)
+    # the drift signature is the model's own now: not tested
+    assert {test.name: test.dof for test in fit.signatures}["drift"] == 0
+    with pytest.raises(HexcalError, match=r"drift model .* needs each row's machine time"):
+        identify(machine, dataclasses.replace(data, time=None), setup=modelled, budget=EXACT)
 
 
 @pytest.mark.slow
@@ -681,7 +718,6 @@ def test_the_periodic_model_identifies_each_screw_s_periodic_error_and_hands_it_
     the ballbar's bands draw the statement again, with what the controller's tables leave of it."""
     from calib.acquisition.setup_measurements import read_setup_measurements
     from calib.run.record import load_identification
-    from testbed.profiles import Profile
 
     run, _, _ = setup_twin_run
     declared = load_identification(run)  # without the periodic model: the declared class's v2πp as noise
@@ -712,7 +748,6 @@ def test_the_periodic_model_identifies_each_screw_s_periodic_error_and_hands_it_
 def test_a_set_up_run_approached_both_ways_estimates_each_leg_s_lost_motion(setup_twin_run):
     """The set-up's default approach alternates from below and from above: every leg's lost motion is estimated,
     near the twin's, and the controller compensates it (the statement, and the calibrated machine's backlash)."""
-    from testbed.profiles import Profile
 
     run, _, summary = setup_twin_run
     directions = _directions(run)

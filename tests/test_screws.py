@@ -48,9 +48,11 @@ def test_a_compensation_no_screw_has_is_refused_naming_what_is_wrong(fields, exp
         ScrewCompensation(**fields)
 
 
-def test_a_set_up_file_turns_the_periodic_model_on_and_refuses_a_flag_that_is_not_one():
+@pytest.mark.parametrize("flag", ["periodic_model", "drift_model"])
+def test_a_set_up_file_turns_a_model_on_and_refuses_a_flag_that_is_not_one(flag):
     text = embedded_setup_text("plate+square")
-    assert not SETUPS["plate+square"].periodic_model  # no embedded set-up turns it on (docs/accuracy.md says why)
-    assert ReferenceSetup.from_toml("periodic_model = true\n" + text, "mine.toml").periodic_model
-    with pytest.raises(HexcalError, match="periodic_model: expected true or false"):
-        ReferenceSetup.from_toml('periodic_model = "yes"\n' + text, "mine.toml")
+    # no embedded set-up turns either on (docs/accuracy.md says why)
+    assert not any(getattr(setup, flag) for setup in SETUPS.values())
+    assert getattr(ReferenceSetup.from_toml(f"{flag} = true\n" + text, "mine.toml"), flag)
+    with pytest.raises(HexcalError, match=f"{flag}: expected true or false"):
+        ReferenceSetup.from_toml(f'{flag} = "yes"\n' + text, "mine.toml")

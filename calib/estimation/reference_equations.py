@@ -68,11 +68,18 @@ def screw_terms(setup: ReferenceSetup) -> tuple[str, ...]:
     return (*(LEAD_SCALES if setup.lead_model else ()), *(PERIODIC_TERMS if setup.periodic_model else ()))
 
 
+#: A set-up's drift model's unknowns: each leg's thermal drift rate over the session, mm/h.
+DRIFT_RATES = tuple(f"drift{leg}" for leg in range(1, 7))
+
+
 def unknown_unit(name: str) -> str:
-    """The unit of a set-up's unknown (:func:`unknown_names`): ``rad`` for a square's turn and squareness, ``1`` for
-    a lead scale, ``mm`` for every other (the machine's parameters, mounting balls, held values)."""
+    """The unit of a set-up's unknown (:func:`unknown_names`, :data:`DRIFT_RATES`): ``rad`` for a square's turn and
+    squareness, ``1`` for a lead scale, ``mm/h`` for a drift rate, ``mm`` for every other (the machine's
+    parameters, mounting balls, held values)."""
     if name.endswith((".turn", ".squareness")):
         return "rad"
+    if name in DRIFT_RATES:
+        return "mm/h"
     return "1" if name in LEAD_SCALES else "mm"  # a periodic term is an amplitude, mm
 
 

@@ -50,6 +50,7 @@ from calib.estimation.observability import (
     structural_gauge_of,
 )
 from calib.estimation.reference_equations import (
+    DRIFT_RATES,
     SetupRows,
     approach_sides,
     certified_map,
@@ -205,6 +206,26 @@ def tables_left(budget: ErrorBudget, geometry: Geometry, pitch: float, declared:
     return dataclasses.replace(budget, lead_periodic=4.0 * left)
 
 
+def session_hours(setup: ReferenceSetup, data: SetupData, source: str) -> np.ndarray | None:
+    """Each row's machine time from the session's mean time, (n,) h, where the set-up's drift model needs it (None:
+    no drift model).
+
+    Each leg's drift is r (t − t̄): the leg offsets are the legs' at the mean time, as without the model
+    (:meth:`calib.estimation.use.UseConditions.after`), and uncorrelated with the rates. Taken to the session's end
+    they would carry each rate's error over half the session, where the truth's datum at home takes up what the
+    legs share of the drift.
+    """
+    if not setup.drift_model:
+        return None
+    if data.time is None or not np.ptp(data.time) > 0.0:
+        raise MeasurementError(
+            f"{source}: the set-up's drift model (drift_model = true) needs each row's machine time, and a session "
+            "over time: the measurement file has no time_s column, or every row has one time"
+        )
+    time_s = np.asarray(data.time, dtype=float)
+    return (time_s - time_s.mean()) / 3600.0
+
+
 def _whitening(whitener: np.ndarray, priors: int) -> Callable[[np.ndarray], np.ndarray]:
     """Columns (n, e) of the readings, unwhitened, to rows of a set-up's whitened system: the priors' ``priors``
     rows below see none of them."""
@@ -303,8 +324,10 @@ def identify_setup(
     budget = modelled(setup, budget or ErrorBudget(lost_motion=0.0))
     gauge = structural_gauge_of(model) if gauge is None else tuple(gauge)
     parameters = tuple(name for name in model.parameter_names if name not in set(gauge))
-    names = unknown_names(setup, parameters)
-    p, u = len(parameters), len(names)
+    base = unknown_names(setup, parameters)  # the equations' own unknowns (reference_jacobian's columns)
+    hours = session_hours(setup, data, source)
+    names = (*base, *(DRIFT_RATES if hours is not None else ()))
+    p, b, u = len(parameters), len(base), len(names)
     use = (use or UseConditions()).after(data.time)
     # the declared load taken off (its forces on ``statics``, default ``model``): the geometry is estimated rigid
     dq = rigid_readings(model if statics is None else statics, data.dq, use.payload)
@@ -336,7 +359,10 @@ def identify_setup(
         geometry = Geometry.from_parameters(theta[:p], model, parameters)
         current = with_unknowns(setup, dict(zip(names, theta[:u], strict=True)))
         measured = dq if lag is None else lag.extensions(dq, theta[u:])  # each leg's lag off its reading
-        result = forward_kinematics(geometry, nut(measured, theta), last[0], check_stroke=False)
+        travel = nut(measured, theta)
+        if hours is not None:  # each leg's drift, r (t − t̄): the offsets are the legs' at the mean time
+            travel = travel + hours[:, None] * theta[b:u]
+        result = forward_kinematics(geometry, travel, last[0], check_stroke=False)
         if not result.success:
             raise KinematicsError(f"forward kinematics of {geometry.name}: {result.message}")
         last[0] = result.poses
@@ -376,6 +402,8 @@ def identify_setup(
     def jac(theta: np.ndarray) -> np.ndarray:
         geometry, current, rows = unpack(theta)
         j, _ = reference_jacobian(geometry, current, rows, parameters, motors[0], pitch)  # the screws' at the motors
+        if hours is not None:  # ∂h/∂r = ∂h/∂(the leg's length) (t − t̄), as its offset's
+            j = np.hstack([j, j[:, offset_columns] * hours[:, None]])
         if lag is not None:  # ∂h/∂β = −s·∂h/∂(the nut's travel), (1 + lead) of the motor's
             offsets = j[:, [offset_columns[leg] for leg in estimated]]
             j = np.hstack(

@@ -335,7 +335,9 @@ class ReferenceSetup:
     since a lead error common to all legs is an exact scale of the machine otherwise;
     ``periodic_model`` adds each leg's periodic screw error at the declared screw lead
     (``lead_sin1``..``lead_cos6``, :data:`calib.estimation.accuracy.PERIODIC_TERMS`), which
-    the configurations' spread over each screw's turn determines without a standard.
+    the configurations' spread over each screw's turn determines without a standard;
+    ``drift_model`` each leg's thermal drift over the session's machine time (``drift1``..``drift6``, mm/h,
+    linear about the session's mean time), so that heat while measuring biases neither the geometry nor the leads.
     """
 
     name: str
@@ -347,6 +349,7 @@ class ReferenceSetup:
     standards: tuple[LengthStandard, ...] = ()
     lead_model: bool = False
     periodic_model: bool = False
+    drift_model: bool = False
 
     def __post_init__(self) -> None:
         for kind, items in (("reference", self.references), ("mounting", self.mountings)):
@@ -470,7 +473,7 @@ class ReferenceSetup:
             name, description = str(data.get("name", Path(source).stem)), str(data.get("description", ""))
             # the tables in the order of the set-up's fields
             tables = [tuple(entry(table, item) for item in _file_tables(data, table)) for table in SETUP_TABLES]
-            models = (_flag(data.get(key, False), key) for key in ("lead_model", "periodic_model"))
+            models = (_flag(data.get(key, False), key) for key in MODEL_KEYS)
             return cls(name, description, *tables, *models)
         except HexcalError as error:
             raise HexcalError(f"{source}: {error}") from None
@@ -494,7 +497,9 @@ SETUP_TABLES: dict[str, type] = {
     "square": Square,
     "standard": LengthStandard,
 }
-SETUP_FILE_KEYS = ("name", "description", *SETUP_TABLES, "lead_model", "periodic_model")
+#: A set-up file's flags, the models its fit adds (in the order of the set-up's fields).
+MODEL_KEYS = ("lead_model", "periodic_model", "drift_model")
+SETUP_FILE_KEYS = ("name", "description", *SETUP_TABLES, *MODEL_KEYS)
 
 
 def _file_tables(data: dict, table: str) -> list[dict]:
