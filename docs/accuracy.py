@@ -18,6 +18,7 @@ tables and plots come here.
 
 from __future__ import annotations
 
+import collections
 import shutil
 import sys
 import tempfile
@@ -369,6 +370,12 @@ def drift_line(tight: dict, long: dict) -> str:
     )
 
 
+def code_versions(results: dict[str, list[dict[str, object]]]) -> str:
+    """Which code made the runs (each row's digest of hexcal's sources, testbed.lab.study.code_digest)."""
+    codes = collections.Counter(str(r.get("code") or "unrecorded") for rows in results.values() for r in rows)
+    return "made by code " + ", ".join(f"{code} ({count} runs)" for code, count in codes.most_common())
+
+
 def main() -> None:
     started = time.perf_counter()
     Profile.load(UNEVEN_THERMAL)  # a profile that cannot be read is an error now
@@ -503,7 +510,7 @@ def main() -> None:
         f"_Runs: {sum(len(rows) for rows in everything.values())}, "
         f"{sum(float(r.get('wall_s') or 0.0) for rows in everything.values() for r in rows) / 60:.0f} "
         f"worker-minutes in all; this regeneration took {time.perf_counter() - started:.0f} s (finished runs are "
-        "read back, not rerun)._",
+        f"read back, not rerun); {code_versions(everything)}._",
     ]
     (DOCS / "accuracy.md").write_text("\n".join(lines) + "\n", encoding="utf-8")
     print(f"wrote {DOCS / 'accuracy.md'}", file=sys.stderr)

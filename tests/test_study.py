@@ -165,6 +165,24 @@ def test_summary_and_cli(pool_study, capsys):
     assert "different study" in capsys.readouterr().err
 
 
+def test_a_resumed_study_names_the_runs_other_code_made(pool_study, monkeypatch):
+    """Each row records the code that made it (a digest of hexcal's sources): resuming a finished study says how
+    many of its runs other code made, and keeps them (they are the user's)."""
+    import testbed.lab.study
+
+    out, _ = pool_study
+    study = Study.from_dict(json.loads((out / "study.json").read_text()))
+    rows = read_rows(out)
+    assert {row["code"] for row in rows} == {testbed.lab.study.code_digest()}
+    said: list[str] = []
+    run_study(study, out, progress=said.append)
+    assert "resuming: 2 of 2 runs already done" in said
+    monkeypatch.setattr(testbed.lab.study, "code_digest", lambda: "other")
+    said.clear()
+    assert _strip(run_study(study, out, progress=said.append)) == _strip(rows)
+    assert any(line.startswith("resuming: 2 of 2 runs already done (2 made by other code than this") for line in said)
+
+
 @pytest.mark.parametrize(
     ("text", "message"),
     [

@@ -13,6 +13,8 @@ The per-cell statistics and plots of the rows are :mod:`testbed.lab.study_summar
 from __future__ import annotations
 
 import dataclasses
+import functools
+import hashlib
 import json
 import logging
 import os
@@ -204,6 +206,7 @@ def execute(task: Task) -> dict[str, object]:
     row["wall_s"] = time.perf_counter() - started
     row["worker_peak_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
     row["worker"] = f"{socket.gethostname()}:{os.getpid()}"  # which process ran it (host:pid)
+    row["code"] = code_digest()  # which code made it (a resumed study tells runs of other code apart)
     return row
 
 
@@ -221,6 +224,22 @@ def read_rows(folder: str | os.PathLike[str]) -> list[dict[str, object]]:
         except json.JSONDecodeError as error:  # pragma: no cover - writes are atomic
             logger.warning("skipping an unreadable part %s: %s", path, error)
     return rows
+
+
+@functools.cache
+def code_digest() -> str:
+    """A digest of the code a run is made by: every file of the ``calib`` and ``testbed`` packages (sources, embedded
+    machines, set-ups and profiles) and the MJCF model, by path and text. A study's row records it, so that a
+    resumed study says which of its finished runs other code made."""
+    import calib
+
+    root = Path(calib.__file__).resolve().parent.parent
+    files = [path for package in ("calib", "testbed", "mjcf") for path in sorted((root / package).rglob("*"))]
+    digest = hashlib.sha256()
+    for path in files:
+        if path.is_file() and path.suffix in {".py", ".toml", ".xml"}:
+            digest.update(path.relative_to(root).as_posix().encode() + b"\0" + path.read_bytes() + b"\0")
+    return digest.hexdigest()[:12]
 
 
 def _check_folder(folder: Path, study: Study) -> None:
@@ -294,7 +313,9 @@ def run_study(
         tasks, total = pending_tasks(study, folder, say)
         already = total - len(tasks)
         if already:
-            say(f"resuming: {already} of {total} runs already done")
+            other = sum(row.get("code") != code_digest() for row in read_rows(folder))
+            made = f" ({other} made by other code than this: `--clean` or another folder remakes them)" if other else ""
+            say(f"resuming: {already} of {total} runs already done{made}")
         started = time.perf_counter()
         if tasks:
             rows = _run_dask(tasks, client, scheduler, worker_timeout) if client else _run_pool(tasks, workers)
