@@ -83,7 +83,7 @@ LONG = {
     for name, path in ((PERIODIC, PERIODIC_SETUP), (DRIFT, DRIFT_SETUP))
 }
 #: C3 and the other embedded set-ups on the physics: how much larger than the truth the statement is (≤ 1.6 asked);
-#: and the best set-up with the periodic model.
+#: and the best set-up with the periodic model, and with the drift model besides.
 TIGHT = {
     "C3, the plate's three indicators (physics)": ({"testbed": ["physics"], "constraint": ["C3"]}, SEEDS, FIRST_SEED),
     **{
@@ -114,7 +114,16 @@ HARMFUL = {
 
 
 def _slug(text: str) -> str:
-    return "".join(c if c.isalnum() else "-" for c in text).strip("-")[:60]
+    """A case's folder name: its label's letters and digits, the rest dashes (whole: two labels, two folders)."""
+    return "".join(c if c.isalnum() else "-" for c in text).strip("-")
+
+
+def _check_slugs(*cases: dict) -> None:
+    """Every case its own folder (a label that another's slug repeats would resume the other's study)."""
+    labels = [label for case in cases for label in case]
+    slugs = [_slug(label) for label in labels]
+    if len(set(slugs)) != len(slugs):
+        raise ValueError(f"docs/accuracy.py: cases share a folder: {sorted(labels)}")
 
 
 def _run(label: str, factors: dict[str, list[object]], runs: int, seed: int = FIRST_SEED) -> list[dict[str, object]]:
@@ -202,21 +211,27 @@ def _median(rows, key: str) -> float:
 
 
 #: Issue 28's targets on the physics: the 90th percentile of the true figure (µm) per case, and the screws' estimates
-#: (each leg's lead within 10 ppm in ≥ 95 % of the legs with 2σ ≤ 10 ppm; each periodic error within 0.3 µm).
+#: (each leg's lead within 10 ppm in ≥ 95 % of the legs with 2σ ≤ 10 ppm; each periodic error within 0.3 µm in
+#: ≥ 95 % of them).
 P90_TARGETS = {"C1, the default (physics)": 20.0, f"{BEST} (physics)": 8.0, f"{PERIODIC} (physics)": 8.0}
 LEAD_WITHIN_PPM, PERIODIC_WITHIN_UM, SHARE = 10.0, 0.3, 0.95
 
 
 def _legs(rows, key: str) -> np.ndarray:
-    """Every solved run's per-leg values of ``key`` (runs × 6), empty where no run has them."""
-    return np.array([r[key] for r in rows if r.get(key) is not None]).reshape(-1, 6)
+    """Every converged run's per-leg values of ``key`` (runs × 6), empty where no run has them."""
+    return np.array([r[key] for r in rows if r.get("converged") and r.get(key) is not None]).reshape(-1, 6)
+
+
+def _p90(rows) -> float:
+    """The 90th percentile of the true figure over a case's runs, µm."""
+    return float(np.percentile([r["true_max_um"] for r in rows if r.get("true_max_um")], 90))
 
 
 def target_lines(results: dict[str, list[dict[str, object]]]) -> list[str]:
     """Issue 28's figures: each target case's 90th percentile, and each case's screws against the truth."""
     lines = ["| case | true, 90th percentile (µm) | asked (µm) | holds |", "|---|---|---|---|"]
     for label, asked in P90_TARGETS.items():
-        p90 = float(np.percentile([r["true_max_um"] for r in results[label] if r.get("true_max_um")], 90))
+        p90 = _p90(results[label])
         lines.append(f"| {label} | {p90:.3g} | ≤ {asked:g} | {'yes' if p90 <= asked else '**no**'} |")
     lines += [
         "",
@@ -344,6 +359,8 @@ def periodic_line(honest: dict, tight: dict) -> str:
 def _lead_bias(rows) -> str:
     """The leads' errors over a case's runs: their median over legs and runs, and the spread within a run."""
     errors = _legs(rows, "lead_error_ppm")
+    if not errors.size:
+        return "— (no run recorded its leads)"
     return f"{np.median(errors):+.2g} ppm (within a run {np.median(np.std(errors, axis=1)):.2g} ppm)"
 
 
@@ -379,6 +396,7 @@ def code_versions(results: dict[str, list[dict[str, object]]]) -> str:
 def main() -> None:
     started = time.perf_counter()
     Profile.load(UNEVEN_THERMAL)  # a profile that cannot be read is an error now
+    _check_slugs(HONEST, TIGHT, LONG, HARMFUL)
     write_periodic_setup()
     honest = {label: _run(label, *case) for label, case in HONEST.items()}
     tight = {label: _run(label, *case) for label, case in TIGHT.items()}
@@ -426,8 +444,8 @@ def main() -> None:
         "## How much larger than the truth is it?",
         "",
         "The median of predicted ÷ true over the solved runs is asked to be at most 1.6 for C1 and every embedded "
-        f"set-up on the physics; the {len(tight)} cases here are those not above and the periodic model's (*holds*: "
-        "that median alone; the refusals stand beside it). *The statement's own spread* is "
+        f"set-up on the physics; the {len(tight)} cases here are those not above and the periodic and drift "
+        "models' (*holds*: that median alone; the refusals stand beside it). *The statement's own spread* is "
         "the median over the runs of the statement's 95th percentile ÷ the median of its own draws: where the truth "
         "is drawn as the statement says, that is predicted ÷ true on median. A statement at a 95th percentile can "
         "come nearer the truth than its spread only by being dishonest; it comes nearer by a fit that leaves less "
@@ -443,9 +461,10 @@ def main() -> None:
         "Issue 28 asks, on the physics: the 90th percentile of the true figure at most 20 µm for C1 and 8 µm for "
         f"{BEST}; and with its length standard each leg's lead within {LEAD_WITHIN_PPM:g} ppm of the truth in "
         f"≥ {SHARE:.0%} of the leg estimates (20 seeds × 6 legs) with a stated 2σ ≤ {LEAD_WITHIN_PPM:g} ppm, and "
-        f"where the periodic error is modelled each within {PERIODIC_WITHIN_UM:g} µm (the distance between the "
-        "estimated and the true error as vectors, amplitude at phase: at least the amplitude's error). The screws' "
-        "rows are every case whose fit estimated them.",
+        f"where the periodic error is modelled each within {PERIODIC_WITHIN_UM:g} µm on the same terms (the distance "
+        "between the estimated and the true error as vectors, amplitude at phase: at least the amplitude's error; the "
+        "σ beside it the amplitude's). The screws' rows are every case whose fit estimated them (its converged "
+        "runs).",
         "",
         *target_lines({**honest, **tight, **long}),
         "",

@@ -262,10 +262,10 @@ def diagnose(machine: Geometry, rows: list[dict[str, float]]) -> str:
     )
 
 
-#: What limits the best set-up on the physics: each source removed from the machine in turn (the run still
-#: declares the profile's class), seeds 200–204 (:data:`LIMIT_SEEDS`), label → the profile's keys overridden.
+#: What limits the best set-up on the physics (docs/accuracy.py's plate+square+gauge-blocks with the periodic model):
+#: its runs with one source removed from the machine (the run still declares the profile's class), seeds 200–204
+#: (:data:`LIMIT_SEEDS`), label → the profile's keys overridden.
 LIMITS = {
-    "as built (precision)": {},
     "no heat (shop and screws)": {"thermal.ambient_k_per_hour": 0.0, "thermal.heating_um_per_mm_s": 0.0},
     "exact joints": {"joints.axis_offset_sd_um": 0.0, "joints.eccentricity_sd_um": 0.0},
     "no play": {"backlash.lost_motion_um": 0.0},
@@ -274,8 +274,12 @@ LIMITS = {
 LIMIT_SEEDS = 5
 
 
-def _p90(rows) -> float:
-    return float(np.percentile([r["true_max_um"] for r in rows if r.get("true_max_um")], 90))
+def _limit_line(label: str, rows) -> tuple[str, float]:
+    """A machine's line of the limits' table, and its median true figure (µm)."""
+    true = [r["true_max_um"] for r in rows if r.get("true_max_um")]
+    predicted = np.median([r["predicted_max_um"] for r in rows if r.get("predicted_max_um")])
+    line = f"| {label} | {len(rows)} | {np.median(true):.3g} | {np.max(true):.3g} | {predicted:.3g} |"
+    return line, float(np.median(true))
 
 
 def realistic_lines() -> list[str]:
@@ -297,46 +301,37 @@ def realistic_lines() -> list[str]:
         lines.append(
             f"| {label.removesuffix(' (physics)')} | {len(found)} | {refused} | "
             f"{accuracy._median(found, 'predicted_max_um'):.3g} | {accuracy._median(found, 'true_max_um'):.3g} | "
-            f"{_p90(found):.3g} |"
+            f"{accuracy._p90(found):.3g} |"
         )
-    best = min(rows, key=lambda label: _p90(rows[label]))
-    setup = cases[best][0]["setup"]
+    best = accuracy.PERIODIC  # its runs as built, and with each source removed
+    as_built = [r for r in rows[f"{best} (physics)"] if r["run"] < LIMIT_SEEDS]
     lines += [
         "",
-        f"What limits the best, {best.removesuffix(' (physics)')}: the same runs (seeds {accuracy.FIRST_SEED}–"
-        f"{accuracy.FIRST_SEED + LIMIT_SEEDS - 1}) with one source removed from the machine, its class still "
-        "declared (so the statement stays; the truth shows what the source costs).",
+        f"What limits {best}: its runs (seeds {accuracy.FIRST_SEED}–{accuracy.FIRST_SEED + LIMIT_SEEDS - 1}) with "
+        "one source removed from the machine, its class still declared (so the statement stays; the truth shows "
+        "what the source costs). The payload cannot be removed while it is declared (the fit would take off a sag "
+        "that is not there): the kinematic twin of the same machines, which carries and declares none, stands for it.",
         "",
         "| machine | runs | true, median (µm) | true, largest (µm) | predicted, median (µm) |",
         "|---|---|---|---|---|",
     ]
+    line, built = _limit_line("as built (precision)", as_built)
+    lines.append(line)
     medians = {}
+    setup = cases[f"{best} (physics)"][0]["setup"]
     for label, overrides in LIMITS.items():
         factors = {"testbed": ["physics"], "setup": setup, **{key: [value] for key, value in overrides.items()}}
-        found = accuracy._run(f"limits of the best set-up: {label}", factors, LIMIT_SEEDS)
-        true = [r["true_max_um"] for r in found if r.get("true_max_um")]
-        medians[label] = float(np.median(true))
-        lines.append(
-            f"| {label} | {len(found)} | {np.median(true):.3g} | {np.max(true):.3g} | "
-            f"{accuracy._median(found, 'predicted_max_um'):.3g} |"
-        )
-    # the payload cannot be removed while it is declared (the fit would take off a sag that is not there): the
-    # kinematic twin of the same machines, which carries and declares none, stands for it
-    twin = best.replace("(physics)", "(twin)")
-    found = [r for r in accuracy._run(twin, *everything[twin]) if r["run"] < LIMIT_SEEDS]
-    true = [r["true_max_um"] for r in found if r.get("true_max_um")]
-    lines.append(
-        f"| no payload (the kinematic twin of the same machines, none declared) | {len(found)} | "
-        f"{np.median(true):.3g} | {np.max(true):.3g} | {accuracy._median(found, 'predicted_max_um'):.3g} |"
-    )
-    medians["no payload"] = float(np.median(true))
-    built = medians.pop("as built (precision)")
+        line, medians[label] = _limit_line(label, accuracy._run(f"{best} (physics), {label}", factors, LIMIT_SEEDS))
+        lines.append(line)
+    twin = [r for r in accuracy._run(f"{best} (twin)", *everything[f"{best} (twin)"]) if r["run"] < LIMIT_SEEDS]
+    line, medians["no payload"] = _limit_line("no payload (the kinematic twin of the same machines)", twin)
+    lines.append(line)
     order = sorted(medians, key=medians.get)
     lines += [
         "",
-        f"The best on the physics is {best.removesuffix(' (physics)')}, {_p90(rows[best]):.3g} µm at the 90th "
-        f"percentile (median {accuracy._median(rows[best], 'true_max_um'):.3g} µm). Removed one at a time, the "
-        "sources cost (the median as built less the median without): "
+        f"On the physics {best} reaches {accuracy._p90(rows[f'{best} (physics)']):.3g} µm at the 90th percentile "
+        f"(median {accuracy._median(rows[f'{best} (physics)'], 'true_max_um'):.3g} µm over 20 seeds). Removed one at "
+        "a time, the sources cost (the median as built less the median without, 5 seeds): "
         + ", ".join(f"{label} {built - medians[label]:+.2g} µm" for label in order)
         + f"; no one source removed takes the median below {min(medians.values()):.2g} µm.",
     ]

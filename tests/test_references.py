@@ -6,6 +6,7 @@ import contextlib
 import dataclasses
 import io
 import json
+import math
 import shutil
 
 import numpy as np
@@ -814,3 +815,16 @@ def test_a_set_up_design_is_searched_once_and_read_back_from_the_cache_to_the_bi
     assert mixed.setup_design_key(machine, str(copy), 1) == mixed.setup_design_key(machine, "plate", 1)
     monkeypatch.setattr(mixed, "embedded_setup_text", lambda name: "periodic_model = true\n" + copy.read_text())
     assert mixed.setup_design_key(machine, "plate", 1) != mixed.setup_design_key(machine, str(copy), 1)
+
+
+def test_a_summary_s_screw_errors_read_back_with_a_number_not_known():
+    """``summary.json``'s ``screw_errors``: strict JSON writes a NaN (a σ not known) as null, which reads back NaN."""
+    from calib.files import json_text
+    from calib.run.statement import ScrewErrors
+
+    written = ScrewErrors(lead_ppm=(1.0, -2.0, 0.5, 0.0, 3.0, -1.0), lead_sigma_ppm=(np.nan, 1.0, 1.0, 1.0, 1.0, 1.0))
+    text = json_text(written.to_dict())
+    assert "null" in text and "periodic_um" not in text
+    read = ScrewErrors.from_dict(json.loads(text))
+    assert read.lead_ppm == written.lead_ppm and read.periodic_um is None and math.isnan(read.lead_sigma_ppm[0])
+    assert ScrewErrors.from_dict({}) is None

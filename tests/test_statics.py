@@ -128,7 +128,6 @@ def test_a_pose_where_the_legs_cannot_hold_a_load_is_named(design, precision):
         leg_forces(design, np.full((1, 6), np.nan), carried_payload(design, precision))
 
 
-@pytest.mark.slow
 def _takes_the_load_on_the_machine_it_found(design, rigid, loaded, payload, **options) -> None:
     """The two-pass fit of ``loaded`` rows (``rigid``'s encoders lengthened by the truth's statics) against the fits
     of ``rigid`` and of ``loaded`` on the design's forces: a budget of 0.1 µm, so χ² sees a percent of the sag."""
@@ -153,6 +152,7 @@ def _takes_the_load_on_the_machine_it_found(design, rigid, loaded, payload, **op
     assert found.parameters == unloaded.parameters and off(found) < 0.5 * off(on_design)
 
 
+@pytest.mark.slow
 def test_the_fit_takes_the_load_on_the_machine_it_found(design, truth, precision, tmp_path):
     """A loaded machine's readings (encoders longer than the legs by the truth's statics): the design's joints,
     millimetres off the truth's, put each leg's force a percent off — 0.2–0.3 µm of a 20 µm sag, which χ² sees. The

@@ -159,7 +159,7 @@ class IdentificationResult:
     setup : str or None
         The set-up of references the fit is over (None: the plate's ``operator``).
     units : tuple of str
-        Each parameter's unit (``mm``, ``rad``, ``1``) where not every one is mm (a set-up's unknowns).
+        Each parameter's unit (``mm``, ``rad``, ``1``, ``mm/h``) where not every one is mm (a set-up's unknowns).
     use : UseConditions
         The machine at use the statement holds for (:mod:`calib.estimation.use`).
     """
@@ -301,7 +301,7 @@ class IdentificationResult:
         return dict(zip(self.parameters, sigma.tolist(), strict=True))
 
     def units_by_name(self) -> dict[str, str]:
-        """Every parameter's unit (``mm``, ``rad``, ``1``)."""
+        """Every parameter's unit (``mm``, ``rad``, ``1``, ``mm/h``)."""
         return {name: self.unit(name) for name in self.parameters}
 
 

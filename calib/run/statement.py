@@ -14,6 +14,7 @@ and read by its own ``to_dict``/``from_dict`` under the keys ``summary.json`` ha
 from __future__ import annotations
 
 import dataclasses
+import math
 
 from calib.estimation.accuracy import PredictedAccuracy
 from calib.machine.workspace import Workspace
@@ -177,7 +178,8 @@ class ScrewErrors:
         The identified lead scale less the true one, ppm of travel, and the fit's 1σ of it.
     periodic_um, periodic_sigma_um : tuple of float
         The distance between the identified and the true periodic error as vectors (amplitude at phase,
-        conventions §19), µm — at least the amplitude's error — and the fit's 1σ of the amplitude.
+        conventions §19), µm — at least the amplitude's error — and the fit's 1σ of the amplitude (along the
+        estimate's own direction: the phase's share of the distance is not in it).
     """
 
     lead_ppm: tuple[float, ...] | None = None
@@ -192,4 +194,9 @@ class ScrewErrors:
     def from_dict(cls, data: dict[str, list[float]] | None) -> ScrewErrors | None:
         if not data:
             return None
-        return cls(**{f.name: tuple(map(float, data[f.name])) for f in dataclasses.fields(cls) if f.name in data})
+        return cls(**{f.name: tuple(map(_number, data[f.name])) for f in dataclasses.fields(cls) if f.name in data})
+
+
+def _number(value: float | None) -> float:
+    """A number of ``summary.json``: JSON writes one not known (NaN) as null, which reads back NaN."""
+    return math.nan if value is None else float(value)

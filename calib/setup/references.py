@@ -337,7 +337,8 @@ class ReferenceSetup:
     (``lead_sin1``..``lead_cos6``, :data:`calib.estimation.accuracy.PERIODIC_TERMS`), which
     the configurations' spread over each screw's turn determines without a standard;
     ``drift_model`` each leg's thermal drift over the session's machine time (``drift1``..``drift6``, mm/h,
-    linear about the session's mean time), so that heat while measuring biases neither the geometry nor the leads.
+    linear about the session's mean time), so that the legs' drift while measuring does not move the geometry and
+    the leads (the leads are then the screws' at the session's mean temperature).
     """
 
     name: str

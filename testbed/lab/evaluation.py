@@ -270,7 +270,7 @@ def screw_errors(identification: IdentificationResult, lead: LeadError) -> Screw
     errors = {}
     if leads is not None:
         errors.update(lead_ppm=tuple(leads[0] - lead.scale_ppm), lead_sigma_ppm=tuple(leads[1]))
-    if periodic is not None:
+    if periodic is not None:  # as vectors (a, b) = A (cos φ, sin φ), µm; the σ the amplitude's
         amplitude, sigma, phase = periodic
         apart = np.abs(amplitude * np.exp(1j * phase) - lead.periodic_um * np.exp(1j * lead.phase_rad))
         errors.update(periodic_um=tuple(apart), periodic_sigma_um=tuple(sigma))

@@ -89,6 +89,9 @@ def _settings(task: Task):
     )
 
 
+#: A row's per-leg columns (lists of 6, legs 1–6; None where the fit did not estimate them): each screw against the
+#: truth (:class:`calib.run.statement.ScrewErrors`).
+SCREW_COLUMNS = ("lead_error_ppm", "lead_sigma_ppm", "periodic_error_um", "periodic_sigma_um")
 #: A run's columns in a study's results, the plate's run and a set-up's alike (one record, :func:`result_row`):
 #: what a run has no record of is empty (None) — a set-up's parameters' errors, validation line, ballbar, …
 RESULT_COLUMNS = (
@@ -101,7 +104,7 @@ RESULT_COLUMNS = (
     *(f"ballbar_{plane}_truth_um" for plane in PLANES),
     *("residual_rms_um", "residual_over_budget", "predicted_se_median_um", "predicted_se_max_um"),
     *("configurations_accepted", "parameter_errors_um", "standard_errors_um"),
-    *("lead_error_ppm", "lead_sigma_ppm", "periodic_error_um", "periodic_sigma_um"),  # per leg, the screws estimated
+    *SCREW_COLUMNS,
     "error",
 )
 

@@ -17,7 +17,7 @@ import numpy as np
 from calib.errors import HexcalError
 from calib.files import write_bytes_atomic, write_text_atomic
 
-from .study import STUDY_FILE, read_rows
+from .study import SCREW_COLUMNS, STUDY_FILE, read_rows
 from .study_factors import Study, factors, is_profile_key
 
 SUMMARY_METRICS = (
@@ -78,10 +78,9 @@ def summarize(folder: str | os.PathLike[str]) -> tuple[list[dict[str, object]], 
 def flat_row(row: dict[str, object]) -> dict[str, object]:
     """A run's row with one column per parameter: ``error_{name}_um`` (identified − true), ``sigma_{name}_um``; and
     one per leg of a per-leg column (the screws'): ``lead_error_ppm`` as ``lead_error_ppm_leg1`` … ``_leg6``."""
-    flat = {key: value for key, value in row.items() if not isinstance(value, dict | list)}
-    for key, value in row.items():
-        if isinstance(value, list):
-            flat.update({f"{key}_leg{leg}": item for leg, item in enumerate(value, start=1)})
+    flat = {key: value for key, value in row.items() if not isinstance(value, dict) and key not in SCREW_COLUMNS}
+    for key in SCREW_COLUMNS:  # none where the fit did not estimate the screws
+        flat.update({f"{key}_leg{leg}": item for leg, item in enumerate(row.get(key) or (), start=1)})
     flat.update({f"error_{name}_um": value for name, value in (row.get("parameter_errors_um") or {}).items()})
     flat.update({f"sigma_{name}_um": value for name, value in (row.get("standard_errors_um") or {}).items()})
     return flat
