@@ -68,6 +68,9 @@ HONEST_HEADER = (
 #: file, written from the embedded one with ``periodic_model = true`` (:func:`write_periodic_setup`).
 PERIODIC_SETUP = RUNS / f"{BEST}+periodic.toml"
 PERIODIC = f"{BEST} with the periodic model"
+#: The plate alone (the one-reference set-up, ``--setup plate``: C1's configurations) with the periodic model.
+PLATE_PERIODIC_SETUP = RUNS / "plate+periodic.toml"
+PLATE_PERIODIC = "the plate (--setup plate) with the periodic model"
 #: The same with the drift model besides (conventions §19): each leg's drift over the session estimated.
 DRIFT_SETUP = RUNS / f"{BEST}+periodic+drift.toml"
 DRIFT = f"{BEST} with the periodic and drift models"
@@ -83,7 +86,7 @@ LONG = {
     for name, path in ((PERIODIC, PERIODIC_SETUP), (DRIFT, DRIFT_SETUP))
 }
 #: C3 and the other embedded set-ups on the physics: how much larger than the truth the statement is (≤ 1.6 asked);
-#: and the best set-up with the periodic model, and with the drift model besides.
+#: and the best set-up with the periodic model, and with the drift model besides; the plate with the periodic model.
 TIGHT = {
     "C3, the plate's three indicators (physics)": ({"testbed": ["physics"], "constraint": ["C3"]}, SEEDS, FIRST_SEED),
     **{
@@ -95,6 +98,14 @@ TIGHT = {
         for testbed in ("physics", "twin")
     },
     f"{DRIFT} (physics)": ({"testbed": ["physics"], "setup": [str(DRIFT_SETUP)]}, SEEDS, FIRST_SEED),
+    **{
+        f"{PLATE_PERIODIC} ({testbed})": (
+            {"testbed": [testbed], "setup": [str(PLATE_PERIODIC_SETUP)]},
+            SEEDS,
+            FIRST_SEED,
+        )
+        for testbed in ("physics", "twin")
+    },
 }
 #: Harmful sources: every run either refused as model-inadequate or true ≤ 1.5× predicted.
 HARMFUL = {
@@ -213,7 +224,12 @@ def _median(rows, key: str) -> float:
 #: Issue 28's targets on the physics: the 90th percentile of the true figure (µm) per case, and the screws' estimates
 #: (each leg's lead within 10 ppm in ≥ 95 % of the legs with 2σ ≤ 10 ppm; each periodic error within 0.3 µm in
 #: ≥ 95 % of them).
-P90_TARGETS = {"C1, the default (physics)": 20.0, f"{BEST} (physics)": 8.0, f"{PERIODIC} (physics)": 8.0}
+P90_TARGETS = {
+    "C1, the default (physics)": 20.0,
+    f"{PLATE_PERIODIC} (physics)": 20.0,
+    f"{BEST} (physics)": 8.0,
+    f"{PERIODIC} (physics)": 8.0,
+}
 LEAD_WITHIN_PPM, PERIODIC_WITHIN_UM, SHARE = 10.0, 0.3, 0.95
 
 
@@ -317,8 +333,8 @@ def refusals() -> list[str]:
 
 
 def write_periodic_setup() -> None:
-    """The best set-up's files with ``periodic_model = true``, and with ``drift_model = true`` besides: the embedded
-    one's text, the flags added."""
+    """The best set-up's files with ``periodic_model = true``, and with ``drift_model = true`` besides, and the plate's
+    with the periodic model: the embedded ones' text, the flags added."""
     import calib.setups
 
     text = (Path(calib.setups.__file__).parent / f"{BEST}.toml").read_text(encoding="utf-8")
@@ -327,6 +343,8 @@ def write_periodic_setup() -> None:
     PERIODIC_SETUP.write_text(f'name = "{BEST}+periodic"\nperiodic_model = true\n{rest}', encoding="utf-8")
     flags = "periodic_model = true\ndrift_model = true"
     DRIFT_SETUP.write_text(f'name = "{BEST}+periodic+drift"\n{flags}\n{rest}', encoding="utf-8")
+    plate = (Path(calib.setups.__file__).parent / "plate.toml").read_text(encoding="utf-8").split("\n", 1)[1]
+    PLATE_PERIODIC_SETUP.write_text(f'name = "plate+periodic"\nperiodic_model = true\n{plate}', encoding="utf-8")
 
 
 def periodic_line(honest: dict, tight: dict) -> str:
