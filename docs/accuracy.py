@@ -68,9 +68,10 @@ HONEST_HEADER = (
 #: file, written from the embedded one with ``periodic_model = true`` (:func:`write_periodic_setup`).
 PERIODIC_SETUP = RUNS / f"{BEST}+periodic.toml"
 PERIODIC = f"{BEST} with the periodic model"
-#: The plate alone (the one-reference set-up, ``--setup plate``: C1's configurations) with the periodic model.
+#: The plate alone with the periodic model: the embedded plate set-up's file with the flag (a set-up file's run, the
+#: set-up's fit; ``--setup plate`` itself is C1's run, whose fit has no periodic model).
 PLATE_PERIODIC_SETUP = RUNS / "plate+periodic.toml"
-PLATE_PERIODIC = "the plate (--setup plate) with the periodic model"
+PLATE_PERIODIC = "the plate alone with the periodic model"
 #: The same with the drift model besides (conventions §19): each leg's drift over the session estimated.
 DRIFT_SETUP = RUNS / f"{BEST}+periodic+drift.toml"
 DRIFT = f"{BEST} with the periodic and drift models"
