@@ -27,6 +27,7 @@ import concurrent.futures
 import dataclasses
 import hashlib
 import json
+import multiprocessing
 import sys
 from pathlib import Path
 
@@ -173,7 +174,8 @@ def monte_carlo(machine: Geometry) -> tuple[list[str], dict[str, list[dict[str, 
         if done.exists() and len(json.loads(done.read_text())) == MC_SEEDS:
             results[case] = json.loads(done.read_text())
             continue
-        with concurrent.futures.ProcessPoolExecutor() as pool:  # one true machine per task, all cores
+        # one true machine per task, all cores; spawned: this process has run studies (OpenMP threads, no fork)
+        with concurrent.futures.ProcessPoolExecutor(mp_context=multiprocessing.get_context("spawn")) as pool:
             results[case] = list(pool.map(monte_carlo_run, [machine] * MC_SEEDS, [case] * MC_SEEDS, range(MC_SEEDS)))
         done.write_text(json.dumps(results[case]))
     lines = []
