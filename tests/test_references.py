@@ -828,3 +828,30 @@ def test_a_summary_s_screw_errors_read_back_with_a_number_not_known():
     read = ScrewErrors.from_dict(json.loads(text))
     assert read.lead_ppm == written.lead_ppm and read.periodic_um is None and math.isnan(read.lead_sigma_ppm[0])
     assert ScrewErrors.from_dict({}) is None
+
+
+@pytest.mark.slow
+def test_a_solver_step_that_leaves_the_workspace_is_stepped_back_from(machine, monkeypatch):
+    """A set-up fit whose trial step leaves the workspace (the forward kinematics fails at one evaluation, as a wild
+    step of Levenberg–Marquardt does) is solved again by the trust-region method, which shrinks its step there:
+    the same solution, not a refusal as not converged."""
+    import calib.machine.kinematics
+
+    setup = _exact(SETUPS["plate+square"])
+    truth = draw_true_machine(machine, 3)
+    _, data, _ = _measure(machine, truth, setup, 3)
+    plain = identify(machine, data, setup=setup, budget=EXACT)
+    solve = calib.machine.kinematics.forward_kinematics
+    calls = []
+
+    def failing_once(geometry, dq, *args, **kwargs):  # the fourth evaluation: a trial step of the solver
+        calls.append(1)
+        result = solve(geometry, dq, *args, **kwargs)
+        if len(calls) == 4:  # its first configuration did not converge
+            return dataclasses.replace(result, converged=np.r_[False, result.converged[1:]])
+        return result
+
+    monkeypatch.setattr(calib.machine.kinematics, "forward_kinematics", failing_once)
+    stepped = identify(machine, data, setup=setup, budget=EXACT)
+    assert len(calls) > 4 and stepped.converged and stepped.status is plain.status, stepped.message
+    np.testing.assert_allclose(stepped.values, plain.values, rtol=0, atol=1e-6)

@@ -443,13 +443,24 @@ def identify_setup(
     if few is not None:
         return few
 
+    def within(theta: np.ndarray) -> np.ndarray:
+        """The residuals, or NaN where a trial step leaves the workspace: the trust region shrinks and tries again."""
+        try:
+            return residuals(theta)
+        except KinematicsError:
+            return np.full(len(start_residuals), np.nan)
+
     def solve(begin: np.ndarray, lower: np.ndarray):
         if np.all(np.isneginf(lower)):  # unbounded: Levenberg–Marquardt
-            return least_squares(residuals, begin, jac=jac, method="lm", max_nfev=max_nfev, x_scale="jac")
+            try:
+                return least_squares(residuals, begin, jac=jac, method="lm", max_nfev=max_nfev, x_scale="jac")
+            except KinematicsError:  # a step left the workspace, which MINPACK cannot step back from: the
+                pass  # trust-region reflective method from the start, which takes a shorter step instead
         bounds = (lower, np.inf)  # a lag held at its bound, 0: trust-region reflective
-        return least_squares(residuals, begin, jac=jac, bounds=bounds, method="trf", max_nfev=max_nfev, x_scale="jac")
+        return least_squares(within, begin, jac=jac, bounds=bounds, method="trf", max_nfev=max_nfev, x_scale="jac")
 
     try:
+        start_residuals = residuals(start)
         solution = solve_at_bound(solve, start, slice(u, None))
     except KinematicsError as error:
         message = f"{source}: the solver left the workspace ({error})"
