@@ -375,6 +375,25 @@ def periodic_line(honest: dict, tight: dict) -> str:
     )
 
 
+def plate_line(honest: dict, tight: dict) -> str:
+    """What the periodic model changes on the plate alone, against the default C1 run, from the runs."""
+    parts = []
+    for testbed in ("physics", "twin"):
+        without, with_ = honest[f"C1, the default ({testbed})"], tight[f"{PLATE_PERIODIC} ({testbed})"]
+        refused = ", ".join(f"seed {r['seed']} {r['status']}" for r in with_ if not r.get("accepted")) or "none"
+        parts.append(
+            f"on the {testbed}, true {_median(without, 'true_max_um'):.3g} → {_median(with_, 'true_max_um'):.3g} µm "
+            f"(90th percentile {_p90(without):.3g} → {_p90(with_):.3g}) and predicted "
+            f"{_median(without, 'predicted_max_um'):.3g} → {_median(with_, 'predicted_max_um'):.3g} µm (medians), "
+            f"refused: {refused}"
+        )
+    return (
+        "- The plate alone with each screw's periodic error modelled (the plate set-up's file with "
+        "`periodic_model = true`, the set-up's fit; the default C1 run's fit has no periodic model): "
+        f"{'; '.join(parts)}."
+    )
+
+
 def _lead_bias(rows) -> str:
     """The leads' errors over a case's runs: their median over legs and runs, and the spread within a run."""
     errors = _legs(rows, "lead_error_ppm")
@@ -544,6 +563,7 @@ def main() -> None:
         "that best commands the loaded one at the tool (conventions §17). What it cannot take up stays in the "
         "statement.",
         periodic_line(honest, tight),
+        plate_line(honest, tight),
         "",
         f"_Runs: {sum(len(rows) for rows in everything.values())}, "
         f"{sum(float(r.get('wall_s') or 0.0) for rows in everything.values() for r in rows) / 60:.0f} "
