@@ -312,7 +312,8 @@ def realistic_lines() -> list[str]:
         f"What limits {best}: its runs (seeds {accuracy.FIRST_SEED}–{accuracy.FIRST_SEED + LIMIT_SEEDS - 1}) with "
         "one source removed from the machine, its class still declared (so the statement stays; the truth shows "
         "what the source costs). The payload cannot be removed while it is declared (the fit would take off a sag "
-        "that is not there): the kinematic twin of the same machines, which carries and declares none, stands for it.",
+        "that is not there): the kinematic twin of the same machines, which carries and declares none, stands for it "
+        "(it has no servo dynamics either: what it saves is the payload's and the physics' together).",
         "",
         "| machine | runs | true, median (µm) | true, largest (µm) | predicted, median (µm) |",
         "|---|---|---|---|---|",
@@ -326,7 +327,7 @@ def realistic_lines() -> list[str]:
         line, medians[label] = _limit_line(label, accuracy._run(f"{best} (physics), {label}", factors, LIMIT_SEEDS))
         lines.append(line)
     twin = [r for r in accuracy._run(f"{best} (twin)", *everything[f"{best} (twin)"]) if r["run"] < LIMIT_SEEDS]
-    line, medians["no payload"] = _limit_line("no payload (the kinematic twin of the same machines)", twin)
+    line, medians["the twin"] = _limit_line("the kinematic twin of the same machines (no payload, no dynamics)", twin)
     lines.append(line)
     order = sorted(medians, key=medians.get)
     lines += [
