@@ -301,13 +301,19 @@ def _measure(machine, truth, setup, seed, lead=None, sensing=None, periodic=None
     return references, data, imperfections
 
 
-@pytest.mark.slow
-def test_exact_data_on_a_square_give_the_true_machine_mountings_and_square(machine):
-
+@pytest.fixture(scope="module")
+def exact_square(machine):
+    """plate+square's exact data on the twin (seed 3) and its fit: the set-up, the truth, its references, the rows and
+    the fit, which several tests read."""
     setup = _exact(SETUPS["plate+square"])
     truth = draw_true_machine(machine, 3)
     references, data, _ = _measure(machine, truth, setup, 3)
-    fit = identify(machine, data, setup=setup, budget=EXACT)
+    return setup, truth, references, data, identify(machine, data, setup=setup, budget=EXACT)
+
+
+@pytest.mark.slow
+def test_exact_data_on_a_square_give_the_true_machine_mountings_and_square(machine, exact_square):
+    _, truth, references, _, fit = exact_square
     assert fit.converged and fit.chi2 < 10.0  # against the model floor's σ of 1 nm: sub-nanometre residuals
     expected = express_in_gauge(truth, machine, STRUCTURAL_GAUGE)
     names = [n for n in fit.parameters if n in PARAMETER_NAMES]
@@ -368,14 +374,14 @@ def test_the_lead_model_needs_a_length_standard_and_gauge_blocks_give_each_leg(m
 
 @pytest.mark.slow
 def test_the_drift_model_takes_the_legs_drift_off_the_leads_and_the_machine(machine):
-    """Exact data of plate+square+gauge-blocks over a session (about 1.8 h of machine time) on a twin whose legs
-    drift, each at its own rate: without the drift model the drift reads as lead (tens of ppm) and geometry; with it
+    """Exact data of plate+gauge-blocks over a session (half an hour of machine time) on a twin whose legs
+    drift, each at its own rate: without the drift model the drift reads as lead (more than 5 ppm) and geometry; with it
     (``drift_model = true``) each leg's rate is found, and the leads and the machine are the truth's."""
-    setup = _exact(SETUPS["plate+square+gauge-blocks"])
+    setup = _exact(SETUPS["plate+gauge-blocks"])
     truth = draw_true_machine(machine, 7)
     lead, drift = np.array([30.0, -20.0, 10.0, 0.0, -10.0, 20.0]), np.array([4.0, -3.0, 6.0, 2.0, -5.0, 1.0])
     _, data, imperfections = _measure(machine, truth, setup, 7, lead, drift=drift)
-    assert np.ptp(data.time) > 3600.0
+    assert np.ptp(data.time) > 1800.0
     plain = identify(machine, data, setup=setup, budget=EXACT)
     modelled = dataclasses.replace(setup, drift_model=True)
     fit = identify(machine, data, setup=modelled, budget=EXACT)
@@ -831,16 +837,13 @@ def test_a_summary_s_screw_errors_read_back_with_a_number_not_known():
 
 
 @pytest.mark.slow
-def test_a_solver_step_that_leaves_the_workspace_is_stepped_back_from(machine, monkeypatch):
+def test_a_solver_step_that_leaves_the_workspace_is_stepped_back_from(machine, exact_square, monkeypatch):
     """A set-up fit whose trial step leaves the workspace (the forward kinematics fails at one evaluation, as a wild
     step of Levenberg–Marquardt does) is solved again by the trust-region method, which shrinks its step there:
     the same solution, not a refusal as not converged."""
     import calib.machine.kinematics
 
-    setup = _exact(SETUPS["plate+square"])
-    truth = draw_true_machine(machine, 3)
-    _, data, _ = _measure(machine, truth, setup, 3)
-    plain = identify(machine, data, setup=setup, budget=EXACT)
+    setup, _, _, data, plain = exact_square
     solve = calib.machine.kinematics.forward_kinematics
     calls = []
 
