@@ -497,8 +497,9 @@ def main() -> None:
         "## Machining accuracy: the 90th percentile, and the screws",
         "",
         "Issue 28 asks, on the physics: the 90th percentile of the true figure at most 20 µm for C1 and 8 µm for "
-        f"{BEST}; and with its length standard each leg's lead within {LEAD_WITHIN_PPM:g} ppm of the truth in "
-        f"≥ {SHARE:.0%} of the leg estimates (20 seeds × 6 legs) with a stated 2σ ≤ {LEAD_WITHIN_PPM:g} ppm, and "
+        f"{BEST} (here held so too: the plate alone with the periodic model to C1's, {BEST} with it to its own); "
+        f"and with its length standard each leg's lead within {LEAD_WITHIN_PPM:g} ppm of the truth in "
+        f"≥ {SHARE:.0%} of the leg estimates ({SEEDS} seeds × 6 legs) with a stated 2σ ≤ {LEAD_WITHIN_PPM:g} ppm, and "
         f"where the periodic error is modelled each within {PERIODIC_WITHIN_UM:g} µm on the same terms (the distance "
         "between the estimated and the true error as vectors, amplitude at phase: at least the amplitude's error; the "
         "σ beside it the amplitude's). The screws' rows are every case whose fit estimated them (its converged "

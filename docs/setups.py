@@ -333,10 +333,12 @@ def realistic_lines() -> list[str]:
     lines += [
         "",
         f"On the physics {best} reaches {accuracy._p90(rows[f'{best} (physics)']):.3g} µm at the 90th percentile "
-        f"(median {accuracy._median(rows[f'{best} (physics)'], 'true_max_um'):.3g} µm over 20 seeds). Removed one at "
-        "a time, the sources cost (the median as built less the median without, 5 seeds): "
+        f"(median {accuracy._median(rows[f'{best} (physics)'], 'true_max_um'):.3g} µm over "
+        f"{len(rows[f'{best} (physics)'])} seeds). Removed one at a time, the sources cost (the median as built less "
+        f"the median without, {LIMIT_SEEDS} seeds): "
         + ", ".join(f"{label} {built - medians[label]:+.2g} µm" for label in order)
-        + f"; no one source removed takes the median below {min(medians.values()):.2g} µm.",
+        + f"; no one source removed takes the median below {min(medians[label] for label in LIMITS):.2g} µm "
+        f"(the twin, without the payload and the physics' dynamics both, {medians['the twin']:.2g} µm).",
     ]
     return lines
 

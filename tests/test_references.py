@@ -838,23 +838,24 @@ def test_a_summary_s_screw_errors_read_back_with_a_number_not_known():
 
 @pytest.mark.slow
 def test_a_solver_step_that_leaves_the_workspace_is_stepped_back_from(machine, exact_square, monkeypatch):
-    """A set-up fit whose trial step leaves the workspace (the forward kinematics fails at one evaluation, as a wild
-    step of Levenberg–Marquardt does) is solved again by the trust-region method, which shrinks its step there:
-    the same solution, not a refusal as not converged."""
+    """A set-up fit whose step leaves the workspace (the forward kinematics fails at an evaluation, as a wild step
+    of Levenberg–Marquardt's does) is solved again by the trust-region method, which shrinks its step where the
+    forward kinematics fails again (here one of its trial steps too): the same solution, not a refusal as not
+    converged."""
     import calib.machine.kinematics
 
     setup, _, _, data, plain = exact_square
     solve = calib.machine.kinematics.forward_kinematics
     calls = []
 
-    def failing_once(geometry, dq, *args, **kwargs):  # the fourth evaluation: a trial step of the solver
+    def failing(geometry, dq, *args, **kwargs):  # the third evaluation: LM's first; the seventh: a trial step of trf
         calls.append(1)
         result = solve(geometry, dq, *args, **kwargs)
-        if len(calls) == 4:  # its first configuration did not converge
+        if len(calls) in (3, 7):  # its first configuration did not converge
             return dataclasses.replace(result, converged=np.r_[False, result.converged[1:]])
         return result
 
-    monkeypatch.setattr(calib.machine.kinematics, "forward_kinematics", failing_once)
+    monkeypatch.setattr(calib.machine.kinematics, "forward_kinematics", failing)
     stepped = identify(machine, data, setup=setup, budget=EXACT)
-    assert len(calls) > 4 and stepped.converged and stepped.status is plain.status, stepped.message
+    assert len(calls) > 7 and stepped.converged and stepped.status is plain.status, stepped.message
     np.testing.assert_allclose(stepped.values, plain.values, rtol=0, atol=1e-6)

@@ -183,6 +183,22 @@ def test_a_resumed_study_names_the_runs_other_code_made(pool_study, monkeypatch)
     assert any(line.startswith("resuming: 2 of 2 runs already done (2 made by other code than this") for line in said)
 
 
+def test_the_code_digest_follows_the_files_text_not_where_they_are(tmp_path, monkeypatch):
+    """The same files elsewhere (an installed copy's MJCF) give the same digest; a changed file another."""
+    import shutil
+
+    import testbed.lab.study
+    import testbed.model
+
+    here = testbed.lab.study.code_digest.__wrapped__()
+    copy = tmp_path / "mjcf"
+    shutil.copytree(testbed.model.mjcf_dir(), copy)
+    monkeypatch.setattr(testbed.model, "mjcf_dir", lambda: copy)
+    assert testbed.lab.study.code_digest.__wrapped__() == here
+    (copy / "scene.xml").write_text((copy / "scene.xml").read_text() + "<!-- changed -->\n")
+    assert testbed.lab.study.code_digest.__wrapped__() != here
+
+
 @pytest.mark.parametrize(
     ("text", "message"),
     [

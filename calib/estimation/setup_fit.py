@@ -448,19 +448,19 @@ def identify_setup(
         try:
             return residuals(theta)
         except KinematicsError:
-            return np.full(len(start_residuals), np.nan)
+            return np.full(len(sigma) + len(prior_targets), np.nan)
 
     def solve(begin: np.ndarray, lower: np.ndarray):
         if np.all(np.isneginf(lower)):  # unbounded: Levenberg–Marquardt
             try:
                 return least_squares(residuals, begin, jac=jac, method="lm", max_nfev=max_nfev, x_scale="jac")
             except KinematicsError:  # a step left the workspace, which MINPACK cannot step back from: the
-                pass  # trust-region reflective method from the start, which takes a shorter step instead
+                last[0] = None  # trust-region reflective method from the start, which takes a shorter step instead
+        residuals(begin)  # where the start itself is outside the workspace, that is the data's: KinematicsError
         bounds = (lower, np.inf)  # a lag held at its bound, 0: trust-region reflective
         return least_squares(within, begin, jac=jac, bounds=bounds, method="trf", max_nfev=max_nfev, x_scale="jac")
 
     try:
-        start_residuals = residuals(start)
         solution = solve_at_bound(solve, start, slice(u, None))
     except KinematicsError as error:
         message = f"{source}: the solver left the workspace ({error})"

@@ -231,17 +231,27 @@ def read_rows(folder: str | os.PathLike[str]) -> list[dict[str, object]]:
 
 @functools.cache
 def code_digest() -> str:
-    """A digest of the code a run is made by: every file of the ``calib`` and ``testbed`` packages (sources, embedded
-    machines, set-ups and profiles) and the MJCF model, by path and text. A study's row records it, so that a
-    resumed study says which of its finished runs other code made."""
+    """A digest of the code a run is made by: the ``calib`` and ``testbed`` packages' sources, embedded machines,
+    set-ups and profiles, and the MJCF model (:func:`testbed.model.mjcf_dir`), each by its name in the package and
+    its text — the same for a checkout and an installed copy. A study's row records it, so that a resumed study
+    says which of its finished runs other code made."""
     import calib
+    import testbed
+    from testbed.model import mjcf_dir
 
-    root = Path(calib.__file__).resolve().parent.parent
-    files = [path for package in ("calib", "testbed", "mjcf") for path in sorted((root / package).rglob("*"))]
     digest = hashlib.sha256()
-    for path in files:
-        if path.is_file() and path.suffix in {".py", ".toml", ".xml"}:
-            digest.update(path.relative_to(root).as_posix().encode() + b"\0" + path.read_bytes() + b"\0")
+
+    def add(name: str, path: Path) -> None:
+        digest.update(name.encode() + b"\0" + path.read_bytes() + b"\0")
+
+    for package in (calib, testbed):
+        root = Path(package.__file__).resolve().parent
+        for path in sorted(root.rglob("*")):
+            inside = path.relative_to(root).parts
+            if path.suffix in {".py", ".toml"} and path.is_file() and "mjcf" not in inside[:1]:
+                add(f"{package.__name__}/{'/'.join(inside)}", path)
+    for path in sorted(mjcf_dir().glob("*.xml")):
+        add(f"testbed.mjcf/{path.name}", path)
     return digest.hexdigest()[:12]
 
 
@@ -317,7 +327,8 @@ def run_study(
         already = total - len(tasks)
         if already:
             other = sum(row.get("code") != code_digest() for row in read_rows(folder))
-            made = f" ({other} made by other code than this: `--clean` or another folder remakes them)" if other else ""
+            again = "another --out folder, or this one's results/ removed, remakes them"
+            made = f" ({other} made by other code than this; {again})" if other else ""
             say(f"resuming: {already} of {total} runs already done{made}")
         started = time.perf_counter()
         if tasks:
