@@ -57,6 +57,11 @@ def json_safe(value: object) -> object:
     return value
 
 
+def json_number(value: object) -> float:
+    """A number of a JSON file :func:`json_safe` wrote: ``null`` (a number not known, NaN when written) is NaN."""
+    return math.nan if value is None else float(value)
+
+
 def json_text(data: object, indent: int | None = 2) -> str:
     """``data`` as a JSON document (one line with ``indent=None``), ending in a newline; strict JSON."""
     return json.dumps(json_safe(data), indent=indent, allow_nan=False) + "\n"

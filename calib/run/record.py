@@ -28,7 +28,7 @@ from calib.estimation.accuracy import MeasurementBias, PredictedAccuracy
 from calib.estimation.adequacy import ResidualNull, SignatureTest
 from calib.estimation.result import IdentificationResult, IdentificationStatus
 from calib.estimation.use import UseConditions
-from calib.files import json_text, write_text_atomic
+from calib.files import json_number, json_text, write_text_atomic
 from calib.machine.geometry import Geometry
 from calib.machine.workspace import Workspace
 from calib.run.layout import IDENTIFICATION_FILE, SETTINGS_FILE, SUMMARY_FILE, VALIDATION_FILE
@@ -42,11 +42,6 @@ from calib.run.statement import (
 )
 from calib.setup.budget import ErrorBudget
 from calib.setup.constraints import ConstraintOperator
-
-
-def _number(value: object) -> float:
-    """A float of a JSON file: ``null`` (a number not known, e.g. no residual without a solution) is NaN."""
-    return math.nan if value is None else float(value)
 
 
 def _plain(value: object) -> object:
@@ -65,7 +60,7 @@ _READERS = {
     "bool": bool,
     "str": str,
     "int": int,
-    "float": _number,
+    "float": json_number,
     "dict": lambda value: dict(value or {}),
     "tuple": lambda value: tuple(value or ()),
     "DisplacementErrors": DisplacementErrors.from_dict,
@@ -509,7 +504,7 @@ def identification_from_dict(data: dict[str, object]) -> IdentificationResult:
         cost_history=_array(data["cost_history"]),
         value_history=_array(data["value_history_mm"]).reshape(-1, len(parameters)),
         residuals=residuals,
-        residual_rms=_number(data["residual_rms_mm"]),
+        residual_rms=json_number(data["residual_rms_mm"]),
         budget_rms=float(data["budget_rms_mm"]),
         held_values=_array(data["held_values_mm"]).reshape(-1, readings),
         budget=ErrorBudget(**data["budget_mm"]),
@@ -521,8 +516,8 @@ def identification_from_dict(data: dict[str, object]) -> IdentificationResult:
         equations=int(data.get("equations", 0)),
         unknowns=int(data.get("unknowns", 0)),
         priors=int(data.get("priors", 0)),
-        chi2=_number(data.get("chi2")),
-        chi2_p=_number(data.get("chi2_p")),
+        chi2=json_number(data.get("chi2")),
+        chi2_p=json_number(data.get("chi2_p")),
         chi2_null=ResidualNull.from_dict(data["chi2_null"]) if data.get("chi2_null") else None,
         accuracy=PredictedAccuracy(**data["accuracy"]) if data.get("accuracy") else None,
         workspace=Workspace.from_dict(data["workspace"]) if data.get("workspace") else Workspace(),

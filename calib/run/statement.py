@@ -14,9 +14,9 @@ and read by its own ``to_dict``/``from_dict`` under the keys ``summary.json`` ha
 from __future__ import annotations
 
 import dataclasses
-import math
 
 from calib.estimation.accuracy import PredictedAccuracy
+from calib.files import json_number
 from calib.machine.workspace import Workspace
 
 
@@ -194,9 +194,5 @@ class ScrewErrors:
     def from_dict(cls, data: dict[str, list[float]] | None) -> ScrewErrors | None:
         if not data:
             return None
-        return cls(**{f.name: tuple(map(_number, data[f.name])) for f in dataclasses.fields(cls) if f.name in data})
-
-
-def _number(value: float | None) -> float:
-    """A number of ``summary.json``: JSON writes one not known (NaN) as null, which reads back NaN."""
-    return math.nan if value is None else float(value)
+        # JSON writes a number not known (NaN) as null, which reads back NaN
+        return cls(**{f.name: tuple(map(json_number, data[f.name])) for f in dataclasses.fields(cls) if f.name in data})
